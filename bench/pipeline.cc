@@ -65,26 +65,11 @@ absl::StatusOr<ExtractedFeatures> ExtractWith(const KeypointExtractor& extractor
 std::vector<Correspondence> MatchFeatures(const Features& template_features,
                                           const Features& frame_features,
                                           const MatchingOptions& options) {
-  std::vector<Correspondence> out;
-  if (template_features.descriptors.empty() || frame_features.descriptors.empty()) return out;
+  if (template_features.descriptors.empty() || frame_features.descriptors.empty()) return {};
   const std::vector<Match> matches =
       MatchDescriptors(template_features.descriptors, frame_features.descriptors,
                        /*candidates_per_feature=*/1, options);
-  out.reserve(matches.size());
-  for (const Match& m : matches) {
-    const cv::KeyPoint& t = template_features.keypoints[m.template_index];
-    const cv::KeyPoint& f = frame_features.keypoints[m.frame_index];
-    Correspondence c;
-    c.template_pt = t.pt;
-    c.frame_pt = f.pt;
-    c.template_angle = t.angle;
-    c.frame_angle = f.angle;
-    c.template_level = t.octave;
-    c.frame_level = f.octave;
-    c.distance = m.distance;
-    out.push_back(c);
-  }
-  return out;
+  return MakeCorrespondences(template_features.keypoints, frame_features.keypoints, matches);
 }
 
 std::string EstimatorName(Estimator estimator) {

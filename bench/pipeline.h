@@ -40,7 +40,8 @@ absl::StatusOr<ExtractedFeatures> ExtractWith(const KeypointExtractor& extractor
                                               const DescriptorOptions& descriptor_options = {});
 
 // Matches template -> frame features (one candidate per template feature) and packs them as
-// correspondences for the estimators.
+// correspondences for the estimators with core's MakeCorrespondences (positions, angles,
+// levels and patch sizes: the improved RANSAC's spatial vote needs the sizes for the scale).
 std::vector<Correspondence> MatchFeatures(const Features& template_features,
                                           const Features& frame_features,
                                           const MatchingOptions& options = {});

@@ -4,14 +4,18 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <sstream>
 
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
+#include "absl/strings/strip.h"
+#include "core/outline.h"
 
 namespace iamri::bench {
 namespace {
@@ -269,14 +273,12 @@ std::string AddNoise(double sigma, cv::RNG& rng, cv::Mat* frame) {
   return absl::StrFormat("noise %.0f", sigma);
 }
 
-std::string ApplyBlur(int index, cv::RNG& rng, cv::Mat* frame) {
-  if (index % 2 == 0) {
-    const double sigma = Uniform(rng, kGaussianSigmaPx);
-    cv::GaussianBlur(*frame, *frame, cv::Size(), sigma);
-    return absl::StrFormat("gaussian blur sigma %.1f px", sigma);
-  }
-  const int length = rng.uniform(kMotionLengthPx[0], kMotionLengthPx[1] + 1);
-  const double theta = rng.uniform(0.0, kPi);
+void GaussianBlurFrame(double sigma, cv::Mat* frame) {
+  cv::GaussianBlur(*frame, *frame, cv::Size(), sigma);
+}
+
+// Linear motion blur: an anti-aliased line of `length` px at `theta` radians as the kernel.
+void MotionBlurFrame(int length, double theta, cv::Mat* frame) {
   cv::Mat kernel = cv::Mat::zeros(length, length, CV_32F);
   const double half = (length - 1) / 2.0;
   const cv::Point2d d(std::cos(theta) * half, std::sin(theta) * half);
@@ -288,6 +290,17 @@ std::string ApplyBlur(int index, cv::RNG& rng, cv::Mat* frame) {
            cv::Scalar(1.0), 1, cv::LINE_AA, kShift);
   kernel /= cv::sum(kernel)[0];
   cv::filter2D(*frame, *frame, -1, kernel, cv::Point(-1, -1), 0, cv::BORDER_REFLECT_101);
+}
+
+std::string ApplyBlur(int index, cv::RNG& rng, cv::Mat* frame) {
+  if (index % 2 == 0) {
+    const double sigma = Uniform(rng, kGaussianSigmaPx);
+    GaussianBlurFrame(sigma, frame);
+    return absl::StrFormat("gaussian blur sigma %.1f px", sigma);
+  }
+  const int length = rng.uniform(kMotionLengthPx[0], kMotionLengthPx[1] + 1);
+  const double theta = rng.uniform(0.0, kPi);
+  MotionBlurFrame(length, theta, frame);
   return absl::StrFormat("motion blur %d px at %.0f deg", length, theta * 180.0 / kPi);
 }
 
@@ -298,15 +311,109 @@ cv::Mat Quantize(const cv::Mat& frame32) {
   return out;
 }
 
-std::string JpegRoundTrip(cv::RNG& rng, cv::Mat* gray8) {
-  const int quality = rng.uniform(kJpegQuality[0], kJpegQuality[1] + 1);
+void JpegEncodeDecode(int quality, cv::Mat* gray8) {
   std::vector<unsigned char> buffer;
   cv::imencode(".jpg", *gray8, buffer, {cv::IMWRITE_JPEG_QUALITY, quality});
   *gray8 = cv::imdecode(buffer, cv::IMREAD_GRAYSCALE);
+}
+
+std::string JpegRoundTrip(cv::RNG& rng, cv::Mat* gray8) {
+  const int quality = rng.uniform(kJpegQuality[0], kJpegQuality[1] + 1);
+  JpegEncodeDecode(quality, gray8);
   return absl::StrFormat("jpeg quality %d", quality);
 }
 
 int SetIndex(Condition condition) { return static_cast<int>(condition); }
+
+// ------------------------------------------------------------------ truth.csv
+
+constexpr int kHomographyEntries = 9;
+constexpr const char* kHomographyColumns[kHomographyEntries] = {"h11", "h12", "h13", "h21", "h22",
+                                                                "h23", "h31", "h32", "h33"};
+
+void WriteTruthHeader(std::ostream& csv) {
+  csv << "frame,clean,template,has_template";
+  for (const char* column : kHomographyColumns) csv << ',' << column;
+  csv << ",instance,template_width_px,module_width_px,distance_mm,tilt_x_deg,tilt_y_deg,"
+         "roll_deg,gaussian_sigma_px,motion_px,noise_sigma,jpeg_quality,light_strength,gamma,"
+         "degradation\n";
+}
+
+void WriteTruthLine(const FrameTruth& t, std::ostream& csv) {
+  csv << t.frame << ',' << t.clean << ',' << t.template_name << ',' << (t.has_template ? 1 : 0);
+  for (int k = 0; k < kHomographyEntries; ++k) {
+    csv << ',' << absl::StrFormat("%.10g", t.homography.val[k]);
+  }
+  const Photometry& p = t.photometry;
+  csv << absl::StrFormat(",%d,%d,%.3f,%.1f,%.2f,%.2f,%.2f,%.2f,%.1f,%.2f,%d,%.3f,%.3f", t.instance,
+                         t.template_width_px, t.module_width_px, t.pose.distance_mm,
+                         t.pose.tilt_x_deg, t.pose.tilt_y_deg, t.pose.roll_deg,
+                         p.gaussian_sigma_px, p.motion_px, p.noise_sigma, p.jpeg_quality,
+                         p.light_strength, p.gamma);
+  csv << ",\"" << t.degradation << "\"\n";
+}
+
+// Reads the named columns of one truth line; columns absent from `header` keep their defaults.
+class TruthFields {
+ public:
+  TruthFields(const std::vector<std::string>& header, const std::vector<std::string>& fields)
+      : header_(header), fields_(fields) {}
+
+  bool Has(absl::string_view column) const { return Index(column) >= 0; }
+  std::string Text(absl::string_view column) const {
+    const int i = Index(column);
+    return i < 0 ? std::string() : fields_[i];
+  }
+  // False when the column is present but not a number.
+  bool Number(absl::string_view column, double* value) const {
+    const int i = Index(column);
+    return i < 0 || absl::SimpleAtod(fields_[i], value);
+  }
+  bool Integer(absl::string_view column, int* value) const {
+    const int i = Index(column);
+    return i < 0 || absl::SimpleAtoi(fields_[i], value);
+  }
+
+ private:
+  int Index(absl::string_view column) const {
+    for (size_t i = 0; i < header_.size(); ++i) {
+      if (header_[i] == column) return static_cast<int>(i);
+    }
+    return -1;
+  }
+  const std::vector<std::string>& header_;
+  const std::vector<std::string>& fields_;
+};
+
+absl::StatusOr<FrameTruth> ParseTruthLine(const std::vector<std::string>& header,
+                                          const std::vector<std::string>& fields) {
+  if (fields.size() != header.size()) return absl::DataLossError("wrong number of fields");
+  const TruthFields f(header, fields);
+  for (const char* required : {"frame", "template", "has_template"}) {
+    if (!f.Has(required)) return absl::DataLossError(absl::StrCat("no column ", required));
+  }
+  FrameTruth t;
+  t.frame = f.Text("frame");
+  t.clean = f.Text("clean");
+  t.template_name = f.Text("template");
+  t.has_template = f.Text("has_template") == "1";
+  bool ok = true;
+  for (int k = 0; k < kHomographyEntries; ++k) {
+    ok = ok && f.Has(kHomographyColumns[k]) && f.Number(kHomographyColumns[k], &t.homography.val[k]);
+  }
+  Photometry& p = t.photometry;
+  ok = ok && f.Integer("instance", &t.instance) &&
+       f.Integer("template_width_px", &t.template_width_px) &&
+       f.Number("module_width_px", &t.module_width_px) &&
+       f.Number("distance_mm", &t.pose.distance_mm) && f.Number("tilt_x_deg", &t.pose.tilt_x_deg) &&
+       f.Number("tilt_y_deg", &t.pose.tilt_y_deg) && f.Number("roll_deg", &t.pose.roll_deg) &&
+       f.Number("gaussian_sigma_px", &p.gaussian_sigma_px) && f.Number("motion_px", &p.motion_px) &&
+       f.Number("noise_sigma", &p.noise_sigma) && f.Integer("jpeg_quality", &p.jpeg_quality) &&
+       f.Number("light_strength", &p.light_strength) && f.Number("gamma", &p.gamma);
+  if (!ok) return absl::DataLossError("a number does not parse");
+  t.degradation = std::string(absl::StripSuffix(absl::StripPrefix(f.Text("degradation"), "\""), "\""));
+  return t;
+}
 
 }  // namespace
 
@@ -409,7 +516,7 @@ absl::Status WriteDataset(Condition condition, const std::string& folder,
     }
   }
   std::ofstream csv(folder + "/truth.csv");
-  csv << "frame,clean,template,has_template,h11,h12,h13,h21,h22,h23,h31,h32,h33,degradation\n";
+  WriteTruthHeader(csv);
   for (int i = 0; i < options.positives + options.negatives; ++i) {
     FrameTruth truth;
     cv::Mat clean;
@@ -418,10 +525,7 @@ absl::Status WriteDataset(Condition condition, const std::string& folder,
         !cv::imwrite(folder + "/" + truth.clean, clean)) {
       return absl::InternalError(absl::StrCat("cannot write ", folder, "/", truth.frame));
     }
-    csv << truth.frame << ',' << truth.clean << ',' << truth.template_name << ','
-        << (truth.has_template ? 1 : 0);
-    for (int k = 0; k < 9; ++k) csv << ',' << absl::StrFormat("%.10g", truth.homography.val[k]);
-    csv << ",\"" << truth.degradation << "\"\n";
+    WriteTruthLine(truth, csv);
   }
   if (!csv) return absl::InternalError(absl::StrCat("cannot write ", folder, "/truth.csv"));
   return absl::OkStatus();
@@ -434,23 +538,23 @@ absl::StatusOr<Dataset> ReadDataset(const std::string& folder, const std::string
   std::ifstream csv(folder + "/truth.csv");
   if (!csv) return absl::NotFoundError(absl::StrCat("no ", folder, "/truth.csv"));
   std::string line;
-  std::getline(csv, line);  // Header.
-  // frame, clean, template, has_template, nine entries of H.
-  constexpr int kFixedFields = 13;
+  std::getline(csv, line);
+  const std::vector<std::string> header = absl::StrSplit(line, ',');
+  if (header.empty() || header.back() != "degradation") {
+    return absl::DataLossError(absl::StrCat("bad header in ", folder, "/truth.csv: ", line));
+  }
   while (std::getline(csv, line)) {
     if (line.empty()) continue;
-    std::vector<std::string> fields = absl::StrSplit(line, absl::MaxSplits(',', kFixedFields));
-    if (fields.size() != kFixedFields + 1) {
-      return absl::DataLossError(absl::StrCat("bad line in ", folder, "/truth.csv: ", line));
+    // The degradation (last) may hold commas: split off the fields before it only.
+    const std::vector<std::string> fields =
+        absl::StrSplit(line, absl::MaxSplits(',', static_cast<int>(header.size()) - 1));
+    absl::StatusOr<FrameTruth> truth = ParseTruthLine(header, fields);
+    if (!truth.ok()) {
+      return absl::DataLossError(
+          absl::StrCat("bad line in ", folder, "/truth.csv: ", line, " (", truth.status().message(),
+                       ")"));
     }
-    FrameTruth truth;
-    truth.frame = fields[0];
-    truth.clean = fields[1];
-    truth.template_name = fields[2];
-    truth.has_template = fields[3] == "1";
-    for (int k = 0; k < 9; ++k) truth.homography.val[k] = std::stod(fields[4 + k]);
-    truth.degradation = fields[kFixedFields];
-    dataset.frames.push_back(truth);
+    dataset.frames.push_back(*std::move(truth));
   }
   for (const auto& entry : std::filesystem::directory_iterator(folder + "/templates")) {
     cv::Mat gray = cv::imread(entry.path().string(), cv::IMREAD_GRAYSCALE);
@@ -461,6 +565,564 @@ absl::StatusOr<Dataset> ReadDataset(const std::string& folder, const std::string
   std::sort(dataset.templates.begin(), dataset.templates.end(),
             [](const NamedImage& a, const NamedImage& b) { return a.name < b.name; });
   return dataset;
+}
+
+
+// ------------------------------------------------------------------ envelope sets (issue 8)
+
+namespace {
+
+struct Range {
+  double lo;
+  double hi;
+};
+
+// What each envelope case varies. Widths are ModuleWidthPx in the frame.
+struct CaseSpec {
+  Range width_px;
+  bool spread_widths;       // Spread evenly over the frames (one module each), else at random.
+  double max_tilt_deg;      // About each axis, either sign.
+  int templates_per_frame;  // 0 (no module), 1, or 2 different ones (env_mixed).
+  int min_instances;        // Per template and frame.
+  int max_instances;
+  bool blur;                // Gaussian (even frames) or motion blur (odd), spread over the ranges.
+  bool binned_light;        // Light strength spread over the kLightStrengthEdges bins.
+  Range light_strength;     // Else drawn at random from this range (0: a mild global gain).
+  Range noise_sigma;
+  Range jpeg_quality;
+};
+
+// Moderate photometry that every frame gets: sensor noise and a light JPEG.
+constexpr Range kModerateNoise = {1.0, 2.5};
+constexpr Range kModerateJpeg = {85.0, 95.0};
+// env_blur's ranges (the issue's: Gaussian sigma up to 3.5, motion up to 21 px, noise up to 5,
+// JPEG quality down to 75).
+constexpr Range kEnvGaussianSigma = {1.0, 3.5};
+constexpr Range kEnvMotionPx = {7.0, 21.0};
+constexpr Range kEnvBlurNoise = {2.0, 5.0};
+constexpr Range kEnvBlurJpeg = {75.0, 90.0};
+// Global gamma of the light fields (env_light; env_none takes a milder one).
+constexpr Range kEnvGamma = {0.7, 1.5};
+constexpr Range kMildGamma = {0.8, 1.25};
+// Frames without a light field get a global gain in this range.
+constexpr Range kMildGain = {0.85, 1.15};
+// Tilt of the cases that do not vary it.
+constexpr double kModerateTiltDeg = 20.0;
+constexpr double kFullTiltDeg = 45.0;
+constexpr Range kNoLight = {0.0, 0.0};
+
+CaseSpec SpecOf(EnvelopeCase c) {
+  // width, spread, tilt, templates, instances, blur, binned light, light, noise, jpeg
+  switch (c) {
+    case EnvelopeCase::kNear:
+      return {{150, 400}, true, kModerateTiltDeg, 1, 1, 1, false, false, kNoLight, kModerateNoise,
+              kModerateJpeg};
+    case EnvelopeCase::kFar:
+      return {{64, 165}, true, kModerateTiltDeg, 1, 1, 1, false, false, kNoLight, kModerateNoise,
+              kModerateJpeg};
+    case EnvelopeCase::kTilt:
+      return {{150, 300}, false, kFullTiltDeg, 1, 1, 1, false, false, kNoLight, kModerateNoise,
+              kModerateJpeg};
+    case EnvelopeCase::kBlur:
+      return {{150, 300}, false, kModerateTiltDeg, 1, 1, 1, true, false, kNoLight, kEnvBlurNoise,
+              kEnvBlurJpeg};
+    case EnvelopeCase::kLight:
+      return {{150, 300}, false, kModerateTiltDeg, 1, 1, 1, false, true, kNoLight, kModerateNoise,
+              kModerateJpeg};
+    case EnvelopeCase::kMulti:
+      return {{100, 220}, false, kModerateTiltDeg, 1, 2, 4, false, false, kNoLight,
+              kModerateNoise, kModerateJpeg};
+    case EnvelopeCase::kMixed:
+      return {{100, 220}, false, kModerateTiltDeg, 2, 1, 2, false, false, kNoLight,
+              kModerateNoise, kModerateJpeg};
+    case EnvelopeCase::kNone:
+    default:
+      return {{0, 0}, false, 0.0, 0, 0, 0, false, false, {0.0, 0.8}, kModerateNoise,
+              kModerateJpeg};
+  }
+}
+
+// Light field shapes (env_light, env_none): shadow band width, spotlight sigma, edge softness.
+constexpr Range kEnvBandWidthPx = {60.0, 160.0};
+constexpr Range kEnvSpotSigmaPx = {120.0, 260.0};
+constexpr double kEnvBandSoftnessPx = 8.0;
+
+// Placement: pixels kept free at the frame edge and between modules (as a fraction of the
+// module's own extent), tries per width, and the shrink applied when no place is found.
+constexpr double kEnvMarginPx = 8.0;
+constexpr double kEnvGapFactor = 1.15;
+constexpr int kPlacementTries = 300;
+constexpr double kPlacementShrink = 0.9;
+// Fixed-point iterations solving the distance for a module width.
+constexpr int kDistanceIterations = 8;
+// Faces are warped onto a canvas this many times finer than the frame, then area-averaged.
+constexpr int kSupersample = 2;
+// Faces larger than this many texture pixels per canvas pixel are first area-reduced.
+constexpr double kMaxTextureOversampling = 1.5;
+constexpr double kDegreesPerRadian = 180.0 / kPi;
+
+double Draw(cv::RNG& rng, Range r) { return r.lo < r.hi ? rng.uniform(r.lo, r.hi) : r.lo; }
+
+// Value `k` of `n` spread evenly over [lo, hi].
+double Spread(Range r, int k, int n) { return n > 1 ? r.lo + (r.hi - r.lo) * k / (n - 1.0) : r.lo; }
+
+// Maps pixel-centre coordinates of an image of size `from` onto an image of size `to` showing
+// the same picture (cv::resize's convention).
+cv::Matx33d ResizeMap(cv::Size from, cv::Size to) {
+  const double sx = static_cast<double>(to.width) / from.width;
+  const double sy = static_cast<double>(to.height) / from.height;
+  return cv::Matx33d(sx, 0, 0.5 * sx - 0.5, 0, sy, 0.5 * sy - 0.5, 0, 0, 1);
+}
+
+cv::Matx33d Translation(double dx, double dy) { return cv::Matx33d(1, 0, dx, 0, 1, dy, 0, 0, 1); }
+
+cv::Size TemplateSize(const cv::Mat& face, int width) {
+  return cv::Size(width, std::max(1, static_cast<int>(std::lround(
+                                         static_cast<double>(width) * face.rows / face.cols))));
+}
+
+// The centred crop of `photo` with the aspect width_mm : height_mm.
+cv::Mat CropToAspect(const cv::Mat& photo, const ModuleGeometry& module) {
+  const double aspect = module.width_mm / module.height_mm;
+  int w = photo.cols;
+  int h = static_cast<int>(std::lround(w / aspect));
+  if (h > photo.rows) {
+    h = photo.rows;
+    w = static_cast<int>(std::lround(h * aspect));
+  }
+  return photo(cv::Rect((photo.cols - w) / 2, (photo.rows - h) / 2, w, h)).clone();
+}
+
+bool InsideFrame(absl::Span<const cv::Point2d> outline, cv::Size frame) {
+  for (const cv::Point2d& p : outline) {
+    if (p.x < kEnvMarginPx || p.y < kEnvMarginPx || p.x > frame.width - 1 - kEnvMarginPx ||
+        p.y > frame.height - 1 - kEnvMarginPx) {
+      return false;
+    }
+  }
+  return true;
+}
+
+// `outline` grown about its centroid by `factor`.
+std::vector<cv::Point2d> Grown(absl::Span<const cv::Point2d> outline, double factor) {
+  const cv::Point2d c = PolygonCentroid(outline);
+  std::vector<cv::Point2d> out;
+  for (const cv::Point2d& p : outline) out.push_back(c + (p - c) * factor);
+  return out;
+}
+
+bool ClearOf(absl::Span<const cv::Point2d> outline,
+             const std::vector<std::vector<cv::Point2d>>& taken) {
+  const std::vector<cv::Point2d> grown = Grown(outline, kEnvGapFactor);
+  for (const std::vector<cv::Point2d>& other : taken) {
+    if (ConvexIoU(grown, Grown(other, kEnvGapFactor)) > 0.0) return false;
+  }
+  return true;
+}
+
+// The distance at which the module, in `pose` otherwise, is `width_px` wide.
+double DistanceForWidth(const EnvelopeOptions& o, ModulePose pose, cv::Size template_size,
+                        double width_px) {
+  double distance = o.camera.focal_px * o.module.width_mm / width_px;
+  for (int k = 0; k < kDistanceIterations; ++k) {
+    pose.distance_mm = distance;
+    distance *= ModuleWidthPx(ModuleHomography(o.camera, o.module, pose, template_size),
+                              template_size) /
+                width_px;
+  }
+  return distance;
+}
+
+struct Placement {
+  ModulePose pose;
+  cv::Matx33d homography;
+  std::vector<cv::Point2d> outline;  // Frame pixels.
+};
+
+// A pose showing the module about `width_px` wide (narrower when it does not fit), inside the
+// frame and clear of the `taken` outlines.
+Placement PlaceModule(const EnvelopeOptions& o, cv::Size template_size, double width_px,
+                      double max_tilt_deg, const std::vector<std::vector<cv::Point2d>>& taken,
+                      cv::RNG& rng) {
+  const cv::Size frame = o.camera.frame;
+  Placement p;
+  for (;; width_px *= kPlacementShrink) {
+    for (int attempt = 0; attempt < kPlacementTries; ++attempt) {
+      p.pose.tilt_x_deg = rng.uniform(-max_tilt_deg, max_tilt_deg);
+      p.pose.tilt_y_deg = rng.uniform(-max_tilt_deg, max_tilt_deg);
+      p.pose.roll_deg = rng.uniform(-180.0, 180.0);
+      p.pose.center_px = {rng.uniform(0.0, frame.width - 1.0), rng.uniform(0.0, frame.height - 1.0)};
+      p.pose.distance_mm = DistanceForWidth(o, p.pose, template_size, width_px);
+      p.homography = ModuleHomography(o.camera, o.module, p.pose, template_size);
+      p.outline = MapPoints(p.homography, RectangleOutline(template_size));
+      if (InsideFrame(p.outline, frame) && ClearOf(p.outline, taken)) return p;
+    }
+  }
+}
+
+// Composites the face, seen through `homography` (template pixels -> frame pixels, for a template
+// of `template_size`), onto `frame` (CV_32F): warped onto a kSupersample-times finer canvas
+// around the module, with an anti-aliased coverage mask, then area-averaged to frame pixels.
+void CompositeFace(const cv::Mat& face, cv::Size template_size, const cv::Matx33d& homography,
+                   cv::Mat* frame) {
+  const cv::Matx33d to_canvas = ResizeMap(frame->size(), frame->size() * kSupersample);
+  cv::Matx33d face_to_canvas =
+      to_canvas * homography * ResizeMap(face.size(), template_size);
+  const std::vector<cv::Point2d> outline = MapPoints(face_to_canvas, RectangleOutline(face.size()));
+  // Reduce the face first where it has far more pixels than the canvas area it covers.
+  const double ratio = PolygonDiameter(RectangleOutline(face.size())) / PolygonDiameter(outline);
+  cv::Mat texture;
+  face.convertTo(texture, CV_32F);
+  if (ratio > kMaxTextureOversampling) {
+    const cv::Size reduced(std::max(2, cvRound(face.cols * kMaxTextureOversampling / ratio)),
+                           std::max(2, cvRound(face.rows * kMaxTextureOversampling / ratio)));
+    cv::resize(texture, texture, reduced, 0, 0, cv::INTER_AREA);
+    face_to_canvas = face_to_canvas * ResizeMap(reduced, face.size());
+  }
+  // The canvas region of the module, on whole frame pixels.
+  cv::Rect2d box = cv::boundingRect(std::vector<cv::Point2f>(outline.begin(), outline.end()));
+  const int x0 = std::max(0, static_cast<int>(std::floor(box.x / kSupersample)) - 1);
+  const int y0 = std::max(0, static_cast<int>(std::floor(box.y / kSupersample)) - 1);
+  const int x1 = std::min(frame->cols, static_cast<int>(std::ceil(box.br().x / kSupersample)) + 2);
+  const int y1 = std::min(frame->rows, static_cast<int>(std::ceil(box.br().y / kSupersample)) + 2);
+  if (x1 <= x0 || y1 <= y0) return;
+  const cv::Rect roi(x0, y0, x1 - x0, y1 - y0);
+  const cv::Matx33d to_roi =
+      Translation(-x0 * kSupersample, -y0 * kSupersample) * face_to_canvas;
+  const cv::Size canvas = roi.size() * kSupersample;
+  cv::Mat warped;
+  cv::Mat mask;
+  cv::warpPerspective(texture, warped, cv::Mat(to_roi), canvas, cv::INTER_LINEAR,
+                      cv::BORDER_CONSTANT, 0);
+  cv::warpPerspective(cv::Mat::ones(texture.size(), CV_32F), mask, cv::Mat(to_roi), canvas,
+                      cv::INTER_LINEAR, cv::BORDER_CONSTANT, 0);
+  cv::resize(warped, warped, roi.size(), 0, 0, cv::INTER_AREA);
+  cv::resize(mask, mask, roi.size(), 0, 0, cv::INTER_AREA);
+  cv::Mat target = (*frame)(roi);
+  cv::Mat blended = target.mul(1.0 - mask) + warped;
+  blended.copyTo(target);
+}
+
+// Gradient + spotlight + shadow band of strength s: gain = (1 - s max(ramp, band)) (1 + s spot),
+// ramp rising 0 -> 1 across the frame, band 1 inside a soft-edged shadow band, spot a Gaussian
+// spotlight peaking at 1; so the darkest light is 1 - s and the brightest 1 + s of the unlit
+// level. Then a global gamma (gray = 255 (gray / 255)^gamma).
+std::string ApplyEnvelopeLight(double strength, double gamma, cv::RNG& rng, cv::Mat* frame) {
+  const cv::Size size = frame->size();
+  cv::Mat ramp = Projection(size, rng.uniform(0.0, 2.0 * kPi));
+  cv::normalize(ramp, ramp, 0.0, 1.0, cv::NORM_MINMAX);
+  const double band_theta = rng.uniform(0.0, kPi);
+  cv::Mat across = Projection(size, band_theta);
+  double lo = 0.0;
+  double hi = 0.0;
+  cv::minMaxLoc(across, &lo, &hi);
+  const double band_centre = rng.uniform(lo, hi);
+  const double band_width = Draw(rng, kEnvBandWidthPx);
+  cv::Mat band = cv::Mat::zeros(size, CV_32F);
+  const cv::Mat inside = cv::abs(across - band_centre) < band_width / 2.0;  // 255 inside.
+  band.setTo(1.0, inside);
+  cv::GaussianBlur(band, band, cv::Size(), kEnvBandSoftnessPx);
+  const cv::Point2d spot(rng.uniform(0.0, size.width - 1.0), rng.uniform(0.0, size.height - 1.0));
+  const double sigma = Draw(rng, kEnvSpotSigmaPx);
+  cv::Mat gain(size, CV_32F);
+  for (int y = 0; y < size.height; ++y) {
+    const float* r = ramp.ptr<float>(y);
+    const float* b = band.ptr<float>(y);
+    float* g = gain.ptr<float>(y);
+    for (int x = 0; x < size.width; ++x) {
+      const double d2 = (x - spot.x) * (x - spot.x) + (y - spot.y) * (y - spot.y);
+      const double lit = 1.0 + strength * std::exp(-d2 / (2.0 * sigma * sigma));
+      g[x] = static_cast<float>((1.0 - strength * std::max(r[x], b[x])) * lit);
+    }
+  }
+  *frame = frame->mul(gain);
+  cv::Mat normalised = cv::max(*frame / kMaxGray, 0.0);
+  cv::pow(normalised, gamma, normalised);
+  *frame = normalised * kMaxGray;
+  return absl::StrFormat(
+      "light strength %.2f (band %.0f px at %.0f deg, spot sigma %.0f px at (%.0f, %.0f)), "
+      "gamma %.2f",
+      strength, band_width, band_theta * kDegreesPerRadian, sigma, spot.x, spot.y, gamma);
+}
+
+// Light strength of frame `index` of env_light: each bin gets an equal share of the frames.
+double BinnedStrength(int index, int frames) {
+  constexpr int kBins = static_cast<int>(std::size(kLightStrengthEdges)) - 1;
+  const int per_bin = std::max(1, frames / kBins);
+  const int bin = std::min(kBins - 1, index / per_bin);
+  const int k = index - bin * per_bin;
+  // Evenly inside [lo, hi): the last bin reaches its upper edge.
+  const Range r = {kLightStrengthEdges[bin], kLightStrengthEdges[bin + 1]};
+  return bin == kBins - 1 ? Spread(r, k, per_bin) : r.lo + (r.hi - r.lo) * k / per_bin;
+}
+
+// Light, blur, noise (and the JPEG of the caller) of one frame; fills `photometry`.
+std::vector<std::string> Degrade(const CaseSpec& spec, int index, int frames, cv::RNG& rng,
+                                 cv::Mat* frame, Photometry* photometry) {
+  std::vector<std::string> steps;
+  Photometry& p = *photometry;
+  if (spec.binned_light || spec.light_strength.hi > 0.0) {
+    p.light_strength = spec.binned_light ? BinnedStrength(index, frames)
+                                         : Draw(rng, spec.light_strength);
+    p.gamma = Draw(rng, spec.binned_light ? kEnvGamma : kMildGamma);
+    steps.push_back(ApplyEnvelopeLight(p.light_strength, p.gamma, rng, frame));
+  } else {
+    const double gain = Draw(rng, kMildGain);
+    *frame *= gain;
+    steps.push_back(absl::StrFormat("gain %.2f", gain));
+  }
+  if (spec.blur && index % 2 == 0) {
+    p.gaussian_sigma_px = Spread(kEnvGaussianSigma, index / 2, (frames + 1) / 2);
+    GaussianBlurFrame(p.gaussian_sigma_px, frame);
+    steps.push_back(absl::StrFormat("gaussian blur sigma %.2f px", p.gaussian_sigma_px));
+  } else if (spec.blur) {
+    const int length = static_cast<int>(std::lround(Spread(kEnvMotionPx, index / 2, frames / 2)));
+    const double theta = rng.uniform(0.0, kPi);
+    p.motion_px = length;
+    MotionBlurFrame(length, theta, frame);
+    steps.push_back(absl::StrFormat("motion blur %d px at %.0f deg", length,
+                                    theta * kDegreesPerRadian));
+  }
+  p.noise_sigma = Draw(rng, spec.noise_sigma);
+  steps.push_back(AddNoise(p.noise_sigma, rng, frame));
+  p.jpeg_quality = static_cast<int>(std::lround(Draw(rng, spec.jpeg_quality)));
+  return steps;
+}
+
+// Which textures frame `index` shows, and how many instances of each.
+std::vector<std::pair<int, int>> FrameContent(const CaseSpec& spec, int index, int textures) {
+  std::vector<std::pair<int, int>> content;
+  if (spec.templates_per_frame == 0) return content;
+  const int first = index % textures;
+  const int span = spec.max_instances - spec.min_instances + 1;
+  if (spec.templates_per_frame == 1) {
+    content.emplace_back(first, spec.min_instances + index % span);
+    return content;
+  }
+  // Two different textures; their instance counts run through every combination.
+  const int second = (first + 1 + (index / textures) % (textures - 1)) % textures;
+  content.emplace_back(first, spec.min_instances + index % span);
+  content.emplace_back(second, spec.min_instances + (index / span) % span);
+  return content;
+}
+
+}  // namespace
+
+std::string EnvelopeCaseName(EnvelopeCase envelope_case) {
+  switch (envelope_case) {
+    case EnvelopeCase::kNear:
+      return "env_near";
+    case EnvelopeCase::kFar:
+      return "env_far";
+    case EnvelopeCase::kTilt:
+      return "env_tilt";
+    case EnvelopeCase::kBlur:
+      return "env_blur";
+    case EnvelopeCase::kLight:
+      return "env_light";
+    case EnvelopeCase::kMulti:
+      return "env_multi";
+    case EnvelopeCase::kMixed:
+      return "env_mixed";
+    case EnvelopeCase::kNone:
+      return "env_none";
+  }
+  return "unknown";
+}
+
+absl::StatusOr<EnvelopeCase> ParseEnvelopeCase(absl::string_view name) {
+  for (EnvelopeCase c : kAllEnvelopeCases) {
+    if (EnvelopeCaseName(c) == name) return c;
+  }
+  return absl::InvalidArgumentError(absl::StrCat("unknown envelope set ", name));
+}
+
+cv::Matx33d CameraModel::Intrinsics() const {
+  return cv::Matx33d(focal_px, 0, (frame.width - 1) / 2.0, 0, focal_px, (frame.height - 1) / 2.0,
+                     0, 0, 1);
+}
+
+cv::Matx33d ModuleHomography(const CameraModel& camera, const ModuleGeometry& module,
+                             const ModulePose& pose, cv::Size template_size) {
+  // Template pixel centres -> module millimetres: the pixels tile the face edge to edge.
+  const double sx = module.width_mm / template_size.width;
+  const double sy = module.height_mm / template_size.height;
+  const cv::Matx33d to_module(sx, 0, 0.5 * sx - module.width_mm / 2.0, 0, sy,
+                              0.5 * sy - module.height_mm / 2.0, 0, 0, 1);
+  const double ax = pose.tilt_x_deg / kDegreesPerRadian;
+  const double ay = pose.tilt_y_deg / kDegreesPerRadian;
+  const double az = pose.roll_deg / kDegreesPerRadian;
+  const cv::Matx33d rx(1, 0, 0, 0, std::cos(ax), -std::sin(ax), 0, std::sin(ax), std::cos(ax));
+  const cv::Matx33d ry(std::cos(ay), 0, std::sin(ay), 0, 1, 0, -std::sin(ay), 0, std::cos(ay));
+  const cv::Matx33d rz(std::cos(az), -std::sin(az), 0, std::sin(az), std::cos(az), 0, 0, 0, 1);
+  const cv::Matx33d r = rz * ry * rx;
+  const cv::Matx33d k = camera.Intrinsics();
+  const cv::Vec3d ray = k.inv() * cv::Vec3d(pose.center_px.x, pose.center_px.y, 1.0);
+  const cv::Vec3d t = ray * (pose.distance_mm / ray[2]);
+  const cv::Matx33d plane(r(0, 0), r(0, 1), t[0], r(1, 0), r(1, 1), t[1], r(2, 0), r(2, 1), t[2]);
+  cv::Matx33d h = k * plane * to_module;
+  return h * (1.0 / h(2, 2));
+}
+
+double ModuleWidthPx(const cv::Matx33d& homography, cv::Size template_size) {
+  const std::vector<cv::Point2d> p = MapPoints(homography, RectangleOutline(template_size));
+  return 0.5 * (cv::norm(p[1] - p[0]) + cv::norm(p[2] - p[3]));
+}
+
+absl::StatusOr<std::vector<ModuleTexture>> LoadModuleTextures(const std::string& data_dir,
+                                                              const EnvelopeOptions& options) {
+  absl::StatusOr<std::vector<NamedImage>> photos = LoadImages(data_dir, options.textures);
+  if (!photos.ok()) return photos.status();
+  std::vector<ModuleTexture> out;
+  for (const NamedImage& photo : *photos) {
+    out.push_back({photo.name, CropToAspect(photo.gray, options.module)});
+  }
+  return out;
+}
+
+absl::StatusOr<std::vector<NamedImage>> LoadEnvelopeBackgrounds(const std::string& data_dir,
+                                                                const EnvelopeOptions& options) {
+  for (const std::string& b : options.backgrounds) {
+    if (std::find(options.textures.begin(), options.textures.end(), b) != options.textures.end()) {
+      return absl::InvalidArgumentError(absl::StrCat(b, " is both a texture and a background"));
+    }
+  }
+  return LoadImages(data_dir, options.backgrounds);
+}
+
+int EnvelopeTemplateWidth(EnvelopeCase envelope_case, int texture_index,
+                          const EnvelopeOptions& options) {
+  // 13 is coprime with 32: k -> 13 k mod 32 visits every slot once.
+  constexpr int kSlots = 32;
+  constexpr int kStride = 13;
+  constexpr int kTexturesPerCase = 4;
+  const int k = static_cast<int>(envelope_case) * kTexturesPerCase + texture_index;
+  const int slot = (kStride * k) % kSlots;
+  return static_cast<int>(std::lround(
+      Spread({static_cast<double>(options.min_template_width_px),
+              static_cast<double>(options.max_template_width_px)},
+             slot, kSlots)));
+}
+
+std::vector<NamedImage> EnvelopeTemplates(EnvelopeCase envelope_case,
+                                          const std::vector<ModuleTexture>& textures,
+                                          const EnvelopeOptions& options) {
+  std::vector<NamedImage> out;
+  for (size_t i = 0; i < textures.size(); ++i) {
+    const cv::Mat& face = textures[i].face;
+    const cv::Size size =
+        TemplateSize(face, EnvelopeTemplateWidth(envelope_case, static_cast<int>(i), options));
+    cv::Mat gray;
+    cv::resize(face, gray, size, 0, 0, size.width < face.cols ? cv::INTER_AREA : cv::INTER_CUBIC);
+    out.push_back({textures[i].name, gray});
+  }
+  return out;
+}
+
+int EnvelopeFrameCount(EnvelopeCase envelope_case, const EnvelopeOptions& options) {
+  switch (envelope_case) {
+    case EnvelopeCase::kLight:
+      return options.light_frames;
+    case EnvelopeCase::kMulti:
+    case EnvelopeCase::kMixed:
+      return options.multi_frames;
+    case EnvelopeCase::kNone:
+      return options.none_frames;
+    default:
+      return options.single_frames;
+  }
+}
+
+cv::Mat RenderEnvelopeFrame(EnvelopeCase envelope_case, int index,
+                            const std::vector<ModuleTexture>& textures,
+                            const std::vector<NamedImage>& backgrounds,
+                            const EnvelopeOptions& options, std::vector<FrameTruth>* truths,
+                            cv::Mat* clean) {
+  const CaseSpec spec = SpecOf(envelope_case);
+  const int frames = EnvelopeFrameCount(envelope_case, options);
+  cv::RNG rng(options.base_seed + kSeedStride * static_cast<int>(envelope_case) + index);
+  const int background = rng.uniform(0, static_cast<int>(backgrounds.size()));
+  cv::Mat frame;
+  BackgroundCrop(backgrounds[background].gray, options.camera.frame, rng)
+      .convertTo(frame, CV_32F);
+  std::vector<std::string> steps = {absl::StrCat("background ", backgrounds[background].name)};
+  truths->clear();
+  std::vector<std::vector<cv::Point2d>> taken;
+  for (const auto& [texture, instances] :
+       FrameContent(spec, index, static_cast<int>(textures.size()))) {
+    const int width = EnvelopeTemplateWidth(envelope_case, texture, options);
+    const cv::Size template_size = TemplateSize(textures[texture].face, width);
+    for (int k = 0; k < instances; ++k) {
+      const double target = spec.spread_widths ? Spread(spec.width_px, index, frames)
+                                               : Draw(rng, spec.width_px);
+      const Placement p = PlaceModule(options, template_size, target, spec.max_tilt_deg, taken, rng);
+      taken.push_back(p.outline);
+      CompositeFace(textures[texture].face, template_size, p.homography, &frame);
+      FrameTruth t;
+      t.template_name = textures[texture].name;
+      t.has_template = true;
+      t.homography = p.homography;
+      t.instance = static_cast<int>(truths->size());
+      t.template_width_px = width;
+      t.module_width_px = ModuleWidthPx(p.homography, template_size);
+      t.pose = p.pose;
+      truths->push_back(t);
+      steps.push_back(absl::StrFormat(
+          "%s %.0f px wide at %.0f mm, tilt %.0f / %.0f deg, roll %.0f deg", t.template_name,
+          t.module_width_px, p.pose.distance_mm, p.pose.tilt_x_deg, p.pose.tilt_y_deg,
+          p.pose.roll_deg));
+    }
+  }
+  if (truths->empty()) truths->push_back(FrameTruth());
+  if (clean != nullptr) *clean = Quantize(frame);
+  Photometry photometry;
+  for (std::string& step : Degrade(spec, index, frames, rng, &frame, &photometry)) {
+    steps.push_back(std::move(step));
+  }
+  cv::Mat gray = Quantize(frame);
+  JpegEncodeDecode(photometry.jpeg_quality, &gray);
+  steps.push_back(absl::StrFormat("jpeg quality %d", photometry.jpeg_quality));
+  const std::string degradation = absl::StrJoin(steps, "; ");
+  for (FrameTruth& t : *truths) {
+    t.frame = absl::StrFormat("frame_%03d.png", index);
+    t.clean = absl::StrFormat("clean_%03d.png", index);
+    t.photometry = photometry;
+    t.degradation = degradation;
+  }
+  return gray;
+}
+
+absl::Status WriteEnvelopeDataset(EnvelopeCase envelope_case, const std::string& folder,
+                                  const std::vector<ModuleTexture>& textures,
+                                  const std::vector<NamedImage>& backgrounds,
+                                  const EnvelopeOptions& options) {
+  std::error_code error;
+  std::filesystem::remove_all(folder, error);
+  std::filesystem::create_directories(folder + "/templates", error);
+  if (error) {
+    return absl::InternalError(absl::StrCat("cannot create ", folder, ": ", error.message()));
+  }
+  for (const NamedImage& t : EnvelopeTemplates(envelope_case, textures, options)) {
+    if (!cv::imwrite(folder + "/templates/" + t.name + ".png", t.gray)) {
+      return absl::InternalError(absl::StrCat("cannot write template ", t.name));
+    }
+  }
+  std::ofstream csv(folder + "/truth.csv");
+  WriteTruthHeader(csv);
+  for (int i = 0; i < EnvelopeFrameCount(envelope_case, options); ++i) {
+    std::vector<FrameTruth> truths;
+    cv::Mat clean;
+    const cv::Mat gray =
+        RenderEnvelopeFrame(envelope_case, i, textures, backgrounds, options, &truths, &clean);
+    const std::string& name = truths.front().frame;
+    if (!cv::imwrite(folder + "/" + name, gray) ||
+        !cv::imwrite(folder + "/" + truths.front().clean, clean)) {
+      return absl::InternalError(absl::StrCat("cannot write ", folder, "/", name));
+    }
+    for (const FrameTruth& t : truths) WriteTruthLine(t, csv);
+  }
+  if (!csv) return absl::InternalError(absl::StrCat("cannot write ", folder, "/truth.csv"));
+  return absl::OkStatus();
 }
 
 }  // namespace iamri::bench

@@ -8,18 +8,29 @@
 //   frame_NNN.png         the frames (8-bit gray, lossless),
 //   clean_NNN.png         the same frames before any photometric degradation (same pixels
 //                         geometrically: the identity maps a clean frame onto its frame),
-//   truth.csv             one line per frame: frame, clean, template, has_template (0/1),
-//                         h11..h33 (template pixels -> frame pixels), degradation.
+//   truth.csv             one line per frame and module instance: frame, clean, template,
+//                         has_template (0/1), h11..h33 (template pixels -> frame pixels), the
+//                         envelope columns below (envelope sets only), degradation (last,
+//                         quoted). A frame holding several modules repeats its name; a frame
+//                         holding none has one has_template = 0 line.
+//
+// The envelope sets (issue 8, env_*) are rendered differently: a pinhole camera (CameraModel)
+// looks at planar modules (ModuleGeometry) at known 3D poses (ModulePose); their truth adds the
+// columns instance, template_width_px, module_width_px, distance_mm, tilt_x_deg, tilt_y_deg,
+// roll_deg, gaussian_sigma_px, motion_px, noise_sigma, jpeg_quality, light_strength, gamma.
+// ReadDataset reads both layouts (columns are found by their header names).
 #ifndef IAMRI_BENCH_SYNTHETIC_H_
 #define IAMRI_BENCH_SYNTHETIC_H_
 
 #include <cstdint>
+#include <limits>
 #include <opencv2/core.hpp>
 #include <string>
 #include <vector>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
 
 namespace iamri::bench {
 
@@ -52,6 +63,25 @@ struct NamedImage {
   cv::Mat gray;      // CV_8UC1.
 };
 
+// Where a module sits in front of the camera (envelope sets).
+struct ModulePose {
+  double distance_mm = 0.0;  // Depth (camera z) of the module's centre.
+  double tilt_x_deg = 0.0;   // Rotation about the module's horizontal axis (top away: > 0).
+  double tilt_y_deg = 0.0;   // Rotation about the module's vertical axis.
+  double roll_deg = 0.0;     // In-plane rotation, about the optical axis.
+  cv::Point2d center_px;     // Where the module's centre is seen (frame pixels).
+};
+
+// The photometric degradations of an envelope frame; 0 (gamma 1) when not applied.
+struct Photometry {
+  double gaussian_sigma_px = 0.0;
+  double motion_px = 0.0;  // Length of the linear motion-blur kernel.
+  double noise_sigma = 0.0;
+  int jpeg_quality = 0;        // 0: no JPEG round trip.
+  double light_strength = 0.0;  // Light field (gradient + spotlight + shadow band), 0..0.95.
+  double gamma = 1.0;
+};
+
 struct FrameTruth {
   std::string frame;          // File name, e.g. "frame_003.png".
   std::string clean;          // The undegraded frame, e.g. "clean_003.png".
@@ -59,6 +89,12 @@ struct FrameTruth {
   bool has_template = false;
   cv::Matx33d homography = cv::Matx33d::eye();  // Template -> frame (positives only).
   std::string degradation;                      // Human-readable list of what was applied.
+  // Envelope sets only (left at these values in the Light / Scale / Blur sets).
+  int instance = 0;            // Index of the module in its frame.
+  int template_width_px = 0;   // Width of the template image the identifier is given.
+  double module_width_px = std::numeric_limits<double>::quiet_NaN();  // ModuleWidthPx.
+  ModulePose pose;             // center_px is not stored (the homography holds it).
+  Photometry photometry;
 };
 
 struct Dataset {
@@ -88,6 +124,123 @@ absl::Status WriteDataset(Condition condition, const std::string& folder,
 
 // Reads a set written by WriteDataset (templates and truth; frames are read on demand).
 absl::StatusOr<Dataset> ReadDataset(const std::string& folder, const std::string& name);
+
+// ------------------------------------------------------------------ envelope sets (issue 8)
+//
+// What a robot's camera sees: modules 64-400 px wide, tilted up to 45 degrees about both axes
+// at any in-plane rotation, blurred, in strong non-uniform light, several per frame, or none.
+// Each case is its own set (EnvelopeCaseName). A frame is a background photograph, with module
+// faces projected in through a pinhole camera (f = 620 px, principal point at the frame centre,
+// no distortion) from known 3D poses, then a light field, blur, noise and JPEG. The module is a
+// 425 x 270 mm plane; its face is the texture photograph centre-cropped to 425:270 (the
+// photograph's aspect is not kept: the crop drops what does not fit). The identifier is given
+// the face resized to a template width between 200 and 1500 px, one width per (case, texture),
+// spread over that range (EnvelopeTemplateWidth). Faces are rendered from the photograph at its
+// own resolution, not from the (possibly up- or down-sampled) template, anti-aliased by a 2 x 2
+// supersampled warp. Pixel coordinates are pixel centres throughout (template and frame).
+
+enum class EnvelopeCase { kNear, kFar, kTilt, kBlur, kLight, kMulti, kMixed, kNone };
+
+inline constexpr EnvelopeCase kAllEnvelopeCases[] = {
+    EnvelopeCase::kNear,  EnvelopeCase::kFar,   EnvelopeCase::kTilt,  EnvelopeCase::kBlur,
+    EnvelopeCase::kLight, EnvelopeCase::kMulti, EnvelopeCase::kMixed, EnvelopeCase::kNone};
+
+// "env_near", "env_far", "env_tilt", "env_blur", "env_light", "env_multi", "env_mixed",
+// "env_none".
+std::string EnvelopeCaseName(EnvelopeCase envelope_case);
+// The inverse; InvalidArgument for any other name.
+absl::StatusOr<EnvelopeCase> ParseEnvelopeCase(absl::string_view name);
+
+struct CameraModel {
+  double focal_px = 620.0;  // Both axes (square pixels).
+  cv::Size frame = {848, 800};
+  // Intrinsics; the principal point is the frame centre ((w - 1) / 2, (h - 1) / 2).
+  cv::Matx33d Intrinsics() const;
+};
+
+struct ModuleGeometry {
+  double width_mm = 425.0;
+  double height_mm = 270.0;
+};
+
+// Template pixels -> frame pixels for a template of `template_size` that shows the whole module
+// face: H = K [r1 r2 t] M, with M mapping template pixels onto the module plane (millimetres,
+// origin at the module centre, the template's pixels spanning the face edge to edge), R the
+// pose's rotations (tilt about x, then y, then roll) and t the centre at distance_mm along the
+// ray through center_px.
+cv::Matx33d ModuleHomography(const CameraModel& camera, const ModuleGeometry& module,
+                             const ModulePose& pose, cv::Size template_size);
+
+// Width of a module in the frame: the mean length of its two long edges (the top and bottom
+// sides of the template) mapped by `homography`, frame pixels.
+double ModuleWidthPx(const cv::Matx33d& homography, cv::Size template_size);
+
+struct EnvelopeOptions {
+  CameraModel camera;
+  ModuleGeometry module;
+  // Case c, frame i draws from base_seed + 1000 * c + i.
+  uint64_t base_seed = 20240801;
+  // Module faces: printed packaging, a fine painting, a page of text, sparse line art (opencv-doc
+  // file names). Never used as backgrounds.
+  std::vector<std::string> textures = {"box.png", "starry_night.jpg", "imageTextN.png",
+                                       "pic1.png"};
+  std::vector<std::string> backgrounds = {"building.jpg", "fruits.jpg",   "home.jpg",
+                                          "stuff.jpg",    "aero1.jpg",    "messi5.jpg",
+                                          "baboon.jpg",   "graf1.png",    "board.jpg",
+                                          "leuvenA.jpg",  "pca_test1.jpg", "squirrel_cls.jpg"};
+  // Template widths given to the identifier are spread over this range.
+  int min_template_width_px = 200;
+  int max_template_width_px = 1500;
+  // Frames per set: the single-module cases, env_light (a multiple of its 3 strength bins),
+  // env_multi and env_mixed, env_none.
+  int single_frames = 20;
+  int light_frames = 24;
+  int multi_frames = 16;
+  int none_frames = 12;
+};
+
+// The light-strength bins of env_light: frames are spread evenly over each bin in turn (so that
+// every bin has the same number of frames), and the report bins by the same edges.
+inline constexpr double kLightStrengthEdges[] = {0.2, 0.5, 0.8, 0.95};
+
+// A module face: the texture photograph centre-cropped to the module's aspect, at the
+// photograph's resolution.
+struct ModuleTexture {
+  std::string name;  // File stem, e.g. "box".
+  cv::Mat face;      // CV_8UC1.
+};
+
+absl::StatusOr<std::vector<ModuleTexture>> LoadModuleTextures(const std::string& data_dir,
+                                                              const EnvelopeOptions& options);
+absl::StatusOr<std::vector<NamedImage>> LoadEnvelopeBackgrounds(const std::string& data_dir,
+                                                                const EnvelopeOptions& options);
+
+// Width of the template of texture `texture_index` in `envelope_case`, within the options'
+// range; the 8 cases x 4 textures take 32 widths spread evenly over it, in a scrambled order.
+int EnvelopeTemplateWidth(EnvelopeCase envelope_case, int texture_index,
+                          const EnvelopeOptions& options);
+
+// The templates the identifier is given in `envelope_case`: every face resized to its width.
+std::vector<NamedImage> EnvelopeTemplates(EnvelopeCase envelope_case,
+                                          const std::vector<ModuleTexture>& textures,
+                                          const EnvelopeOptions& options);
+
+int EnvelopeFrameCount(EnvelopeCase envelope_case, const EnvelopeOptions& options);
+
+// Renders frame `index` of the case; `truths` receives one line per module instance (one
+// has_template = 0 line when there is none). `clean` (optional) receives the frame before any
+// photometric change (light, blur, noise, JPEG). Deterministic.
+cv::Mat RenderEnvelopeFrame(EnvelopeCase envelope_case, int index,
+                            const std::vector<ModuleTexture>& textures,
+                            const std::vector<NamedImage>& backgrounds,
+                            const EnvelopeOptions& options, std::vector<FrameTruth>* truths,
+                            cv::Mat* clean = nullptr);
+
+// Renders the whole set into `folder` (created if needed), in the layout above.
+absl::Status WriteEnvelopeDataset(EnvelopeCase envelope_case, const std::string& folder,
+                                  const std::vector<ModuleTexture>& textures,
+                                  const std::vector<NamedImage>& backgrounds,
+                                  const EnvelopeOptions& options);
 
 }  // namespace iamri::bench
 

@@ -2,10 +2,12 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <opencv2/imgproc.hpp>
 #include <set>
+#include <string>
 #include <utility>
 
 namespace iamri {
@@ -203,6 +205,267 @@ TEST(DetectAdaptiveFastTest, CornersAreSuppressedLocalMaximaInsideTheBorder) {
       }
     }
   }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Reference implementation of DetectAdaptiveFast, written for clarity, not speed: every pixel
+// of a cell gets the brute-force segment test at floor(T_a), the FAST score is summed over the
+// whole circle, and the cells are processed in raster order with the same halving rule. The
+// optimised detector must reproduce it corner for corner, bit for bit.
+
+// Sum over the circle of the excess of the brighter (sign +1) or darker (sign -1) pixels over
+// the integer threshold t.
+int ReferenceExcess(const cv::Mat& image, int x, int y, int t, int sign) {
+  const int center = image.at<uint8_t>(y, x);
+  int sum = 0;
+  for (const cv::Point& o : kCircle) {
+    const int v = image.at<uint8_t>(y + o.y, x + o.x);
+    const int excess = sign > 0 ? v - (center + t) : (center - t) - v;
+    if (excess > 0) sum += excess;
+  }
+  return sum;
+}
+
+bool ReferenceArc(const cv::Mat& image, int x, int y, int t, int arc, int sign) {
+  const int center = image.at<uint8_t>(y, x);
+  for (int start = 0; start < 16; ++start) {
+    bool all = true;
+    for (int k = 0; k < arc && all; ++k) {
+      const cv::Point o = kCircle[(start + k) % 16];
+      const int v = image.at<uint8_t>(y + o.y, x + o.x);
+      all = sign > 0 ? v > center + t : v < center - t;
+    }
+    if (all) return true;
+  }
+  return false;
+}
+
+// FAST score at integer threshold t, 0 when (x, y) is not a corner.
+float ReferenceScore(const cv::Mat& image, int x, int y, int t, int arc) {
+  const bool bright = ReferenceArc(image, x, y, t, arc, 1);
+  const bool dark = ReferenceArc(image, x, y, t, arc, -1);
+  if (!bright && !dark) return 0.0f;
+  return 1.0f + static_cast<float>(std::max(bright ? ReferenceExcess(image, x, y, t, 1) : 0,
+                                            dark ? ReferenceExcess(image, x, y, t, -1) : 0));
+}
+
+// The Harris response with the arithmetic (and so the rounding) of the detector's contract.
+float ReferenceHarris(const cv::Mat& image, int x, int y, int block, double k) {
+  float sxx = 0.0f;
+  float syy = 0.0f;
+  float sxy = 0.0f;
+  for (int v = -block / 2; v <= block / 2; ++v) {
+    for (int u = -block / 2; u <= block / 2; ++u) {
+      auto at = [&](int du, int dv) { return static_cast<int>(image.at<uint8_t>(y + v + dv, x + u + du)); };
+      const float gx = static_cast<float>((at(1, -1) + 2 * at(1, 0) + at(1, 1)) -
+                                          (at(-1, -1) + 2 * at(-1, 0) + at(-1, 1))) /
+                       8.0f;
+      const float gy = static_cast<float>((at(-1, 1) + 2 * at(0, 1) + at(1, 1)) -
+                                          (at(-1, -1) + 2 * at(0, -1) + at(1, -1))) /
+                       8.0f;
+      sxx += gx * gx;
+      syy += gy * gy;
+      sxy += gx * gy;
+    }
+  }
+  const float trace = sxx + syy;
+  return sxx * syy - sxy * sxy - static_cast<float>(k) * trace * trace;
+}
+
+// Strict maximum over the neighbours before it in raster order, >= over those after it.
+bool ReferenceLocalMaximum(const cv::Mat1f& s, int x, int y) {
+  const float v = s(y, x);
+  for (int dy = -1; dy <= 1; ++dy) {
+    for (int dx = -1; dx <= 1; ++dx) {
+      if (dx == 0 && dy == 0) continue;
+      const bool before = dy < 0 || (dy == 0 && dx < 0);
+      if (before ? !(v > s(y + dy, x + dx)) : !(v >= s(y + dy, x + dx))) return false;
+    }
+  }
+  return true;
+}
+
+FastResult ReferenceDetect(const cv::Mat& image, const cv::Rect& region, int per_cell_target,
+                           const AdaptiveFastOptions& o) {
+  FastResult result;
+  const cv::Rect inner(o.border_px, o.border_px, image.cols - 2 * o.border_px,
+                       image.rows - 2 * o.border_px);
+  const cv::Rect area = region & inner;
+  if (area.width <= 0 || area.height <= 0) return result;
+  // One pixel of zeros around `area`; map coordinates are image coordinates + 1 - area.tl().
+  cv::Mat1f s(area.height + 2, area.width + 2, 0.0f);
+  const cv::Point shift = cv::Point(1, 1) - area.tl();
+  const std::vector<cv::Rect> cells = GridCells(area, o.cell_size);
+  result.cells = static_cast<int>(cells.size());
+  std::vector<std::vector<cv::Point>> cell_corners(cells.size());
+  for (size_t k = 0; k < cells.size(); ++k) {
+    const cv::Rect& cell = cells[k];
+    double threshold = std::max(o.min_threshold, AdaptiveThreshold(image, cell, o.min_mean));
+    for (int attempt = 0;; ++attempt) {
+      const int t = static_cast<int>(std::floor(threshold));
+      cell_corners[k].clear();
+      s(cell + shift).setTo(0.0f);
+      for (int y = cell.y; y < cell.br().y; ++y) {
+        for (int x = cell.x; x < cell.br().x; ++x) {
+          const float score = ReferenceScore(image, x, y, t, o.arc_length);
+          if (score > 0.0f) {
+            s(y + shift.y, x + shift.x) = score;
+            cell_corners[k].push_back(cv::Point(x, y) + shift);
+          }
+        }
+      }
+      // Counted while the later cells are still empty.
+      int found = 0;
+      for (const cv::Point& p : cell_corners[k]) found += ReferenceLocalMaximum(s, p.x, p.y);
+      const double next = std::max(o.min_threshold, threshold / 2.0);
+      if (found >= per_cell_target || attempt >= o.max_halvings ||
+          static_cast<int>(std::floor(next)) >= t) {
+        break;
+      }
+      threshold = next;
+      ++result.halvings;
+    }
+  }
+  const size_t cap = static_cast<size_t>(std::max(o.max_corners_per_cell, 2 * per_cell_target));
+  for (size_t k = 0; k < cells.size(); ++k) {
+    std::vector<std::pair<float, cv::Point>> kept;
+    for (const cv::Point& p : cell_corners[k]) {
+      if (ReferenceLocalMaximum(s, p.x, p.y)) kept.emplace_back(s(p.y, p.x), p - shift);
+    }
+    // Strongest first. Equal scores keep the order std::partial_sort gives them from raster
+    // order: part of the contract, since the cap may fall between equal scores.
+    const size_t keep = std::min(kept.size(), cap);
+    std::partial_sort(kept.begin(), kept.begin() + keep, kept.end(),
+                      [](const auto& a, const auto& b) { return a.first > b.first; });
+    kept.resize(keep);
+    for (const auto& [score, p] : kept) {
+      LevelCorner c;
+      c.pt = cv::Point2f(static_cast<float>(p.x), static_cast<float>(p.y));
+      c.fast_score = score;
+      c.harris = ReferenceHarris(image, p.x, p.y, o.harris_block, o.harris_k);
+      result.corners.push_back(c);
+    }
+  }
+  return result;
+}
+
+// Test images: each exercises a different path of the detector.
+std::vector<std::pair<std::string, cv::Mat>> ReferenceImages() {
+  std::vector<std::pair<std::string, cv::Mat>> images;
+  cv::RNG rng(2024);
+  cv::Mat noise(130, 170, CV_8U);
+  rng.fill(noise, cv::RNG::UNIFORM, 0, 256);
+  images.emplace_back("noise", noise);
+  cv::Mat faint(130, 170, CV_8U);
+  rng.fill(faint, cv::RNG::NORMAL, 128, 3);
+  images.emplace_back("faint noise", faint);
+  cv::Mat gradient(120, 160, CV_8U);
+  for (int y = 0; y < gradient.rows; ++y) {
+    for (int x = 0; x < gradient.cols; ++x) gradient.at<uint8_t>(y, x) = cv::saturate_cast<uint8_t>(x + y / 2);
+  }
+  images.emplace_back("gradient", gradient);
+  cv::Mat checker(140, 150, CV_8U);
+  for (int y = 0; y < checker.rows; ++y) {
+    for (int x = 0; x < checker.cols; ++x) {
+      checker.at<uint8_t>(y, x) = ((x / 7 + y / 5) % 2) ? 200 : 40;
+    }
+  }
+  images.emplace_back("checkerboard", checker);
+  cv::Mat lit;
+  Texture(cv::Size(180, 150), 90.0, 5).convertTo(lit, CV_8U, 1.0, 128.0);
+  cv::Mat dark_bright = lit.clone();
+  dark_bright(cv::Rect(0, 0, 90, 150)) *= 0.08;  // Nearly black left half ...
+  dark_bright(cv::Rect(90, 0, 90, 150)) = dark_bright(cv::Rect(90, 0, 90, 150)) * 0.1 + 225;
+  images.emplace_back("texture", lit);
+  images.emplace_back("dark and bright", dark_bright);  // ... and a nearly white right half.
+  cv::Mat saturated = lit * 3 - 200;  // Clipped at 0 and 255.
+  images.emplace_back("saturated", saturated);
+  images.emplace_back("bars with faint blobs", BarsWithFaintBlobs());
+  cv::Mat blocks(8, 10, CV_8U);
+  rng.fill(blocks, cv::RNG::UNIFORM, 0, 256);
+  cv::Mat blocky;
+  cv::resize(blocks, blocky, cv::Size(170, 136), 0, 0, cv::INTER_NEAREST);
+  images.emplace_back("blocks", blocky);
+  return images;
+}
+
+void ExpectSameCorners(const FastResult& expected, const FastResult& actual,
+                       const std::string& what) {
+  EXPECT_EQ(actual.cells, expected.cells) << what;
+  EXPECT_EQ(actual.halvings, expected.halvings) << what;
+  ASSERT_EQ(actual.corners.size(), expected.corners.size()) << what;
+  for (size_t i = 0; i < expected.corners.size(); ++i) {
+    const LevelCorner& e = expected.corners[i];
+    const LevelCorner& a = actual.corners[i];
+    ASSERT_EQ(a.pt, e.pt) << what << " corner " << i;
+    // Bit-identical, not merely close.
+    ASSERT_EQ(a.fast_score, e.fast_score) << what << " corner " << i;
+    ASSERT_EQ(a.harris, e.harris) << what << " corner " << i;
+    ASSERT_EQ(a.angle, e.angle) << what << " corner " << i;
+  }
+}
+
+TEST(DetectAdaptiveFastTest, MatchesTheReferenceCornerForCorner) {
+  struct Variant {
+    std::string name;
+    AdaptiveFastOptions options;
+    int target;
+  };
+  std::vector<Variant> variants;
+  variants.push_back({"defaults", AdaptiveFastOptions(), 2});
+  AdaptiveFastOptions o;
+  o.min_threshold = 0.0;
+  o.max_halvings = 5;
+  variants.push_back({"no floor, 5 halvings", o, 6});
+  o = AdaptiveFastOptions();
+  o.arc_length = 9;
+  o.cell_size = 17;
+  o.max_corners_per_cell = 2;
+  variants.push_back({"FAST-9, 17-pixel cells", o, 1});
+  o = AdaptiveFastOptions();
+  o.arc_length = 16;
+  o.min_threshold = 7.5;
+  o.max_halvings = 0;
+  variants.push_back({"FAST-16, no halving", o, 3});
+  o = AdaptiveFastOptions();
+  o.border_px = 3;
+  o.cell_size = 40;
+  o.max_corners_per_cell = 50;
+  o.min_mean = 30.0;
+  variants.push_back({"border 3, 40-pixel cells", o, 20});
+  int total = 0;
+  for (const auto& [image_name, image] : ReferenceImages()) {
+    for (const Variant& v : variants) {
+      // The whole image, and a region that cuts cells off at an odd place.
+      const cv::Rect regions[] = {cv::Rect(0, 0, image.cols, image.rows),
+                                  cv::Rect(21, 19, image.cols - 40, image.rows - 33)};
+      for (const cv::Rect& region : regions) {
+        const std::string what = image_name + " / " + v.name + " / region " +
+                                 std::to_string(region.x) + "," + std::to_string(region.y);
+        absl::StatusOr<FastResult> actual = DetectAdaptiveFast(image, region, v.target, v.options);
+        ASSERT_TRUE(actual.ok()) << what;
+        const FastResult expected = ReferenceDetect(image, region, v.target, v.options);
+        ExpectSameCorners(expected, *actual, what);
+        total += static_cast<int>(expected.corners.size());
+      }
+    }
+  }
+  EXPECT_GT(total, 5000);  // The comparison had corners to compare.
+}
+
+TEST(DetectAdaptiveFastTest, MatchesTheReferenceOnAnImageView) {
+  // A view into a larger image: rows are not contiguous (step != cols).
+  cv::Mat big;
+  Texture(cv::Size(300, 200), 100.0, 77).convertTo(big, CV_8U, 1.0, 128.0);
+  const cv::Mat view = big(cv::Rect(37, 23, 201, 151));
+  ASSERT_FALSE(view.isContinuous());
+  const AdaptiveFastOptions options;
+  const cv::Rect all(0, 0, view.cols, view.rows);
+  absl::StatusOr<FastResult> actual = DetectAdaptiveFast(view, all, 3, options);
+  ASSERT_TRUE(actual.ok());
+  const FastResult expected = ReferenceDetect(view, all, 3, options);
+  EXPECT_GT(expected.corners.size(), 20u);
+  ExpectSameCorners(expected, *actual, "view");
 }
 
 TEST(HarrisResponseTest, CornerBeatsEdgeBeatsFlat) {

@@ -2,6 +2,9 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <vector>
+
 #include "core/descriptor.h"
 
 namespace iamri {
@@ -64,6 +67,85 @@ TEST(MatchDescriptorsTest, ReturnsTheKNearestPerTemplateFeature) {
   EXPECT_EQ(matches[0].distance, 0);
   EXPECT_EQ(matches[1].frame_index, 30);
   EXPECT_EQ(matches[1].distance, 3);
+}
+
+// Reference: every distance bit by bit, the k nearest by a stable sort on distance (equal
+// distances keep the lower frame index first), then the acceptance rule.
+std::vector<Match> ReferenceMatches(const cv::Mat& templ, const cv::Mat& frame, int k,
+                                    const MatchingOptions& options) {
+  std::vector<Match> candidates;
+  int global_min = 257;
+  for (int t = 0; t < templ.rows; ++t) {
+    std::vector<Match> row;
+    for (int f = 0; f < frame.rows; ++f) {
+      int d = 0;
+      for (int b = 0; b < 8 * kDescriptorBytes; ++b) {
+        d += ((templ.at<uint8_t>(t, b / 8) ^ frame.at<uint8_t>(f, b / 8)) >> (b % 8)) & 1;
+      }
+      row.push_back(Match{t, f, d});
+    }
+    std::stable_sort(row.begin(), row.end(),
+                     [](const Match& a, const Match& b) { return a.distance < b.distance; });
+    row.resize(std::min<size_t>(row.size(), k));
+    if (!row.empty()) global_min = std::min(global_min, row[0].distance);
+    candidates.insert(candidates.end(), row.begin(), row.end());
+  }
+  const double limit = std::min<double>(
+      options.max_distance,
+      std::max<double>(options.min_distance_factor * global_min, options.distance_floor));
+  std::vector<Match> kept;
+  for (const Match& m : candidates) {
+    if (m.distance < limit) kept.push_back(m);
+  }
+  return kept;
+}
+
+TEST(MatchDescriptorsTest, MatchesTheReference) {
+  cv::RNG rng(77);
+  const cv::Mat frame = RandomDescriptors(300, 8);
+  cv::Mat templ = RandomDescriptors(60, 9);
+  // Near copies at many distances, and exact duplicates, so that ties and the floor matter.
+  for (int r = 0; r < templ.rows; r += 2) {
+    frame.row(rng.uniform(0, frame.rows)).copyTo(templ.row(r));
+    FlipBits(&templ, r, rng.uniform(0, 90));
+  }
+  cv::Mat frame_with_ties = frame.clone();
+  for (int r = 0; r < 40; ++r) frame.row(r).copyTo(frame_with_ties.row(100 + r));
+  // A view with a row step other than 32 bytes.
+  cv::Mat wide(templ.rows, 3 * kDescriptorBytes, CV_8U, cv::Scalar(0));
+  templ.copyTo(wide.colRange(kDescriptorBytes, 2 * kDescriptorBytes));
+  const cv::Mat templ_view = wide.colRange(kDescriptorBytes, 2 * kDescriptorBytes);
+  MatchingOptions wide_open;
+  wide_open.distance_floor = 256;
+  wide_open.max_distance = 257;
+  int total = 0;
+  for (const cv::Mat& f : {frame, frame_with_ties}) {
+    for (const cv::Mat& t : {templ, templ_view}) {
+      for (const MatchingOptions& options : {MatchingOptions(), wide_open}) {
+        for (int k : {1, 2, 5}) {
+          const std::vector<Match> expected = ReferenceMatches(t, f, k, options);
+          const std::vector<Match> actual = MatchDescriptors(t, f, k, options);
+          ASSERT_EQ(actual.size(), expected.size()) << "k=" << k;
+          for (size_t i = 0; i < expected.size(); ++i) {
+            ASSERT_EQ(actual[i].template_index, expected[i].template_index) << i;
+            ASSERT_EQ(actual[i].frame_index, expected[i].frame_index) << i;
+            ASSERT_EQ(actual[i].distance, expected[i].distance) << i;
+          }
+          total += static_cast<int>(expected.size());
+        }
+      }
+    }
+  }
+  EXPECT_GT(total, 1000);
+}
+
+TEST(HammingDistanceTest, CountsEveryBit) {
+  cv::Mat a(1, kDescriptorBytes, CV_8U, cv::Scalar(0));
+  cv::Mat b = a.clone();
+  for (int bit = 0; bit < 8 * kDescriptorBytes; ++bit) {
+    b.at<uint8_t>(0, bit / 8) |= static_cast<uint8_t>(1 << (bit % 8));
+    ASSERT_EQ(HammingDistance(a.ptr<uint8_t>(0), b.ptr<uint8_t>(0)), bit + 1);
+  }
 }
 
 TEST(MatchDescriptorsTest, EmptyInputsGiveNoMatches) {

@@ -3,12 +3,17 @@
 //   - the generated Light / Scale / Blur sets (iamri_make_datasets),
 //   - the Oxford affine benchmark (img1 against img2..img6 of each sequence), when present,
 //   - box.png in box_in_scene.png (opencv-doc), against a SIFT reference homography,
+//   - the envelope sets env_* (issue 8): per configuration (--configs) the module instances
+//     found within 5 px of their true centre, false detections, duplicates and time per frame,
+//     and on env_light the illumination ablation per light-strength bin,
 // and writes CSV files into --out_dir for bench/report.py. Single-threaded (cv::setNumThreads(1)).
 //
 //   iamri_bench_harness --datasets_dir=.cache/datasets --out_dir=build/bench-results
+//   iamri_bench_harness --sets=env_far --configs=default     # one envelope row, quickly
 #include <algorithm>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <iostream>
 #include <limits>
 #include <map>
@@ -41,7 +46,14 @@ ABSL_FLAG(std::string, oxford_dir, IAMRI_OXFORD_DIR,
           "Folder of the Oxford affine benchmark (skipped when absent)");
 ABSL_FLAG(std::string, data_dir, IAMRI_DATA_DIR, "Folder of the opencv-doc photographs");
 ABSL_FLAG(std::string, out_dir, "build/bench-results", "Folder the CSV files are written to");
-ABSL_FLAG(std::string, sets, "light,scale,blur,oxford,box", "Comma-separated sets to run");
+ABSL_FLAG(std::string, sets,
+          "light,scale,blur,oxford,box,env_near,env_far,env_tilt,env_blur,env_light,env_multi,"
+          "env_mixed,env_none",
+          "Comma-separated sets to run");
+ABSL_FLAG(std::string, configs, "default,paper,sift,orb,ablation",
+          "Configurations run on the envelope sets: default, paper (IAMRI presets), sift "
+          "(SIFT + MAGSAC), orb (ORB + RANSAC), ablation (env_light: enhancement off / paper / "
+          "ours)");
 ABSL_FLAG(int, table_images, 3,
           "Light frames of the per-image uniformity and time table (the paper's Table 2 uses 3)");
 ABSL_FLAG(int, timing_repeats, 5,
@@ -521,6 +533,391 @@ absl::Status RunBox(Harness& harness, const std::string& data_dir, const std::st
   return harness.Evaluate(pair);
 }
 
+// ------------------------------------------------------------------ envelope sets (issue 8)
+
+// Instances per template a configuration may report per frame (the sets hold up to 4).
+constexpr int kEnvelopeMaxInstances = 4;
+// A detection counts for a true module when its centre is within this distance of the true
+// centre (the paper's guidance bound, §3.2).
+constexpr double kEnvelopeBoundPx = 5.0;
+// The illumination ablation's variants (AblationOptions).
+constexpr const char* kAblationVariants[] = {"off", "paper", "ours"};
+
+// What the envelope rows score of any configuration's detections.
+struct FoundModule {
+  std::string template_name;
+  cv::Point2d center;
+};
+
+// A configuration under test: takes the set's templates once, then finds modules in frames.
+class ModuleFinder {
+ public:
+  virtual ~ModuleFinder() = default;
+  virtual absl::Status AddTemplate(const std::string& name, const cv::Mat& gray) = 0;
+  virtual absl::StatusOr<std::vector<FoundModule>> Find(const cv::Mat& frame) = 0;
+};
+
+// IAMRI: one Identify call per frame with every template of the set.
+class IamriFinder : public ModuleFinder {
+ public:
+  static absl::StatusOr<std::unique_ptr<ModuleFinder>> Create(const IdentifierOptions& options) {
+    absl::StatusOr<Identifier> identifier = Identifier::Create(options);
+    if (!identifier.ok()) return identifier.status();
+    return std::unique_ptr<ModuleFinder>(new IamriFinder(*std::move(identifier)));
+  }
+
+  // A template the identifier refuses (too little texture) is reported and left out: its
+  // modules then count as not found.
+  absl::Status AddTemplate(const std::string& name, const cv::Mat& gray) override {
+    absl::StatusOr<Template> t = identifier_.PrepareTemplate(name, gray);
+    if (absl::IsFailedPrecondition(t.status())) {
+      std::cout << "harness: template " << name << " refused: " << t.status() << "\n";
+      return absl::OkStatus();
+    }
+    if (!t.ok()) return t.status();
+    templates_.push_back(*std::move(t));
+    return absl::OkStatus();
+  }
+
+  absl::StatusOr<std::vector<FoundModule>> Find(const cv::Mat& frame) override {
+    std::vector<const Template*> templates;
+    for (const Template& t : templates_) templates.push_back(&t);
+    IdentifyOptions options;
+    options.max_instances = kEnvelopeMaxInstances;
+    absl::StatusOr<IdentifyResult> result = identifier_.Identify(frame, templates, options);
+    if (!result.ok()) return result.status();
+    std::vector<FoundModule> found;
+    for (const Detection& d : result->detections) found.push_back({d.template_id, d.center});
+    return found;
+  }
+
+ private:
+  explicit IamriFinder(Identifier identifier) : identifier_(std::move(identifier)) {}
+  Identifier identifier_;
+  std::vector<Template> templates_;
+};
+
+// SIFT + MAGSAC or ORB + RANSAC (bench/pipeline.h).
+class AnchorFinder : public ModuleFinder {
+ public:
+  explicit AnchorFinder(AnchorDetector::Kind kind) : detector_(kind) {}
+
+  absl::Status AddTemplate(const std::string& name, const cv::Mat& gray) override {
+    detector_.AddTemplate(name, gray);
+    return absl::OkStatus();
+  }
+
+  absl::StatusOr<std::vector<FoundModule>> Find(const cv::Mat& frame) override {
+    std::vector<FoundModule> found;
+    for (const AnchorDetection& d : detector_.Detect(frame)) {
+      found.push_back({d.template_name, d.center});
+    }
+    return found;
+  }
+
+ private:
+  AnchorDetector detector_;
+};
+
+// The named IAMRI configurations.
+// TODO(issue 8): return IdentifierOptions::Preset(name) once core/identifier.h commits it; until
+// then "paper" is the defaults too.
+absl::StatusOr<IdentifierOptions> PresetOptions(const std::string& name) {
+  if (name != "default" && name != "paper") {
+    return absl::InvalidArgumentError(absl::StrCat("unknown preset ", name));
+  }
+  return IdentifierOptions();
+}
+
+// The ablation's variants: the defaults with the enhancement switched off ("off"), with the
+// paper preset's enhancement ("paper"), or as they are ("ours").
+absl::StatusOr<IdentifierOptions> AblationOptions(const std::string& variant) {
+  IdentifierOptions options;
+  if (variant == "off") {
+    options.frame.enhancement.enabled = false;
+    options.templates.enhancement.enabled = false;
+  } else if (variant == "paper") {
+    absl::StatusOr<IdentifierOptions> paper = PresetOptions("paper");
+    if (!paper.ok()) return paper.status();
+    options.frame.enhancement = paper->frame.enhancement;
+    options.templates.enhancement = paper->templates.enhancement;
+  } else if (variant != "ours") {
+    return absl::InvalidArgumentError(absl::StrCat("unknown ablation variant ", variant));
+  }
+  return options;
+}
+
+absl::StatusOr<std::unique_ptr<ModuleFinder>> MakeFinder(const std::string& config) {
+  if (config == "sift") {
+    return std::unique_ptr<ModuleFinder>(new AnchorFinder(AnchorDetector::Kind::kSiftMagsac));
+  }
+  if (config == "orb") {
+    return std::unique_ptr<ModuleFinder>(new AnchorFinder(AnchorDetector::Kind::kOrbRansac));
+  }
+  absl::StatusOr<IdentifierOptions> options = PresetOptions(config);
+  if (!options.ok()) return options.status();
+  return IamriFinder::Create(*options);
+}
+
+// One frame of an envelope set, with its true modules (none on a frame without).
+struct EnvelopeFrame {
+  std::string name;
+  cv::Mat gray;
+  std::vector<FrameTruth> modules;
+  std::vector<cv::Point2d> centres;  // Of the modules' true outlines (PolygonCentroid).
+  Photometry photometry;
+};
+
+absl::StatusOr<std::vector<EnvelopeFrame>> ReadEnvelopeFrames(const Dataset& dataset) {
+  std::map<std::string, cv::Size> sizes;
+  for (const NamedImage& t : dataset.templates) sizes[t.name] = t.gray.size();
+  std::vector<EnvelopeFrame> frames;
+  for (const FrameTruth& truth : dataset.frames) {
+    if (frames.empty() || frames.back().name != truth.frame) {
+      EnvelopeFrame frame;
+      frame.name = truth.frame;
+      frame.photometry = truth.photometry;
+      frame.gray = cv::imread(dataset.folder + "/" + truth.frame, cv::IMREAD_GRAYSCALE);
+      if (frame.gray.empty()) {
+        return absl::NotFoundError(absl::StrCat("cannot read ", dataset.folder, "/", truth.frame));
+      }
+      frames.push_back(std::move(frame));
+    }
+    if (!truth.has_template) continue;
+    const auto size = sizes.find(truth.template_name);
+    if (size == sizes.end()) {
+      return absl::DataLossError(absl::StrCat(dataset.name, ": no template ", truth.template_name));
+    }
+    frames.back().modules.push_back(truth);
+    frames.back().centres.push_back(
+        PolygonCentroid(MapPoints(truth.homography, RectangleOutline(size->second))));
+  }
+  return frames;
+}
+
+// Per true module: the centre error of its best detection within the bound (NaN when none)
+// and of the nearest detection of its template at any distance (NaN when there is none);
+// detections of a template farther than the bound from all its modules are false, further
+// detections within the bound of a module already found are duplicates.
+struct FrameScore {
+  std::vector<double> error_px;
+  std::vector<double> nearest_px;
+  int false_detections = 0;
+  int duplicates = 0;
+  double ms = 0.0;
+};
+
+FrameScore ScoreFrame(const EnvelopeFrame& frame, const std::vector<FoundModule>& found) {
+  const size_t n = frame.modules.size();
+  const std::vector<cv::Point2d>& centres = frame.centres;
+  FrameScore score;
+  score.error_px.assign(n, kNaN);
+  score.nearest_px.assign(n, kNaN);
+  std::vector<int> hits(n, 0);
+  for (const FoundModule& f : found) {
+    int best = -1;
+    double best_px = std::numeric_limits<double>::infinity();
+    for (size_t i = 0; i < n; ++i) {
+      if (frame.modules[i].template_name != f.template_name) continue;
+      const double px = cv::norm(f.center - centres[i]);
+      if (!(score.nearest_px[i] <= px)) score.nearest_px[i] = px;
+      if (px < best_px) {
+        best_px = px;
+        best = static_cast<int>(i);
+      }
+    }
+    if (best < 0 || best_px > kEnvelopeBoundPx) {
+      ++score.false_detections;
+      continue;
+    }
+    if (hits[best]++ > 0) ++score.duplicates;
+    if (!(score.error_px[best] <= best_px)) score.error_px[best] = best_px;
+  }
+  return score;
+}
+
+// Sums of frame scores: a row of envelope.csv or ablation.csv.
+struct Tally {
+  int frames = 0;
+  int instances = 0;
+  int found = 0;
+  int false_detections = 0;
+  int duplicates = 0;
+  std::vector<double> errors;
+  std::vector<double> ms;
+
+  void Add(const FrameScore& s) {
+    ++frames;
+    instances += static_cast<int>(s.error_px.size());
+    for (double e : s.error_px) {
+      if (std::isnan(e)) continue;
+      ++found;
+      errors.push_back(e);
+    }
+    false_detections += s.false_detections;
+    duplicates += s.duplicates;
+    ms.push_back(s.ms);
+  }
+
+  std::vector<std::string> Fields() const {
+    return {absl::StrCat(frames),           absl::StrCat(instances), absl::StrCat(found),
+            Num(Median(errors)),            absl::StrCat(false_detections),
+            absl::StrCat(duplicates),       Num(Median(ms))};
+  }
+
+  std::string Summary() const {
+    return absl::StrFormat("%d/%d within %.0fpx, median %s px, %d false, %d dup, %.0f ms", found,
+                           instances, kEnvelopeBoundPx,
+                           errors.empty() ? "-" : absl::StrFormat("%.2f", Median(errors)),
+                           false_detections, duplicates, Median(ms));
+  }
+};
+
+const std::vector<std::string> kTallyColumns = {
+    "frames", "instances", "found", "median_center_px", "false", "duplicates", "median_ms"};
+
+std::vector<std::string> Header(std::vector<std::string> first) {
+  first.insert(first.end(), kTallyColumns.begin(), kTallyColumns.end());
+  return first;
+}
+
+class EnvelopeRun {
+ public:
+  explicit EnvelopeRun(const std::string& out_dir)
+      : envelope_(out_dir + "/envelope.csv", Header({"set", "config"})),
+        ablation_(out_dir + "/ablation.csv",
+                  Header({"set", "variant", "strength_lo", "strength_hi"})),
+        instances_(out_dir + "/envelope_instances.csv",
+                   {"set", "config", "frame", "template", "instance", "module_width_px",
+                    "template_width_px", "tilt_x_deg", "tilt_y_deg", "gaussian_sigma_px",
+                    "motion_px", "noise_sigma", "light_strength", "found", "error_px",
+                    "nearest_px"}),
+        frames_(out_dir + "/envelope_frames.csv",
+                {"set", "config", "frame", "instances", "found", "false", "duplicates", "ms",
+                 "light_strength"}) {}
+
+  bool ok() const { return envelope_.ok() && ablation_.ok() && instances_.ok() && frames_.ok(); }
+
+  absl::Status RunSet(const std::string& folder, const std::string& name,
+                      const std::vector<std::string>& configs) {
+    absl::StatusOr<Dataset> dataset = ReadDataset(folder, name);
+    if (!dataset.ok()) return dataset.status();
+    absl::StatusOr<std::vector<EnvelopeFrame>> frames = ReadEnvelopeFrames(*dataset);
+    if (!frames.ok()) return frames.status();
+    for (const std::string& config : configs) {
+      if (config == "ablation") {
+        if (name != "env_light") continue;
+        if (absl::Status s = RunAblation(*dataset, *frames); !s.ok()) return s;
+        continue;
+      }
+      absl::StatusOr<std::unique_ptr<ModuleFinder>> finder = MakeFinder(config);
+      if (!finder.ok()) return finder.status();
+      absl::StatusOr<std::vector<FrameScore>> scores = Evaluate(**finder, *dataset, *frames, config);
+      if (!scores.ok()) return scores.status();
+      Tally tally;
+      for (const FrameScore& s : *scores) tally.Add(s);
+      std::vector<std::string> row = {name, config};
+      for (std::string& field : tally.Fields()) row.push_back(std::move(field));
+      envelope_.Row(row);
+      std::cout << name << " " << config << ": " << tally.Summary() << std::endl;
+    }
+    return absl::OkStatus();
+  }
+
+ private:
+  // Every frame through `finder`, timed; writes the per-instance and per-frame rows.
+  absl::StatusOr<std::vector<FrameScore>> Evaluate(ModuleFinder& finder, const Dataset& dataset,
+                                                   const std::vector<EnvelopeFrame>& frames,
+                                                   const std::string& config) {
+    for (const NamedImage& t : dataset.templates) {
+      if (absl::Status s = finder.AddTemplate(t.name, t.gray); !s.ok()) return s;
+    }
+    std::vector<FrameScore> scores;
+    for (const EnvelopeFrame& frame : frames) {
+      const int64_t start = NowNs();
+      absl::StatusOr<std::vector<FoundModule>> found = finder.Find(frame.gray);
+      const double ms = MillisecondsSince(start);
+      if (!found.ok()) return found.status();
+      FrameScore score = ScoreFrame(frame, *found);
+      score.ms = ms;
+      WriteFrameRows(dataset.name, config, frame, score);
+      scores.push_back(std::move(score));
+    }
+    return scores;
+  }
+
+  void WriteFrameRows(const std::string& set, const std::string& config,
+                      const EnvelopeFrame& frame, const FrameScore& score) {
+    int found = 0;
+    for (size_t i = 0; i < frame.modules.size(); ++i) {
+      const FrameTruth& m = frame.modules[i];
+      const bool hit = !std::isnan(score.error_px[i]);
+      found += hit ? 1 : 0;
+      instances_.Row({set, config, frame.name, m.template_name, absl::StrCat(m.instance),
+                      Num(m.module_width_px), absl::StrCat(m.template_width_px),
+                      Num(m.pose.tilt_x_deg), Num(m.pose.tilt_y_deg),
+                      Num(m.photometry.gaussian_sigma_px), Num(m.photometry.motion_px),
+                      Num(m.photometry.noise_sigma), Num(m.photometry.light_strength),
+                      hit ? "1" : "0", Num(score.error_px[i]), Num(score.nearest_px[i])});
+    }
+    frames_.Row({set, config, frame.name, absl::StrCat(frame.modules.size()), absl::StrCat(found),
+                 absl::StrCat(score.false_detections), absl::StrCat(score.duplicates),
+                 Num(score.ms), Num(frame.photometry.light_strength)});
+  }
+
+  // env_light with the enhancement off / as the paper sets it / ours, per strength bin.
+  absl::Status RunAblation(const Dataset& dataset, const std::vector<EnvelopeFrame>& frames) {
+    constexpr int kBins = static_cast<int>(std::size(kLightStrengthEdges)) - 1;
+    for (const char* variant : kAblationVariants) {
+      absl::StatusOr<IdentifierOptions> options = AblationOptions(variant);
+      if (!options.ok()) return options.status();
+      absl::StatusOr<std::unique_ptr<ModuleFinder>> finder = IamriFinder::Create(*options);
+      if (!finder.ok()) return finder.status();
+      const std::string config = absl::StrCat("ablation-", variant);
+      absl::StatusOr<std::vector<FrameScore>> scores = Evaluate(**finder, dataset, frames, config);
+      if (!scores.ok()) return scores.status();
+      std::vector<Tally> bins(kBins);
+      for (size_t i = 0; i < frames.size(); ++i) {
+        bins[StrengthBin(frames[i].photometry.light_strength)].Add((*scores)[i]);
+      }
+      for (int b = 0; b < kBins; ++b) {
+        std::vector<std::string> row = {dataset.name, variant, Num(kLightStrengthEdges[b]),
+                                        Num(kLightStrengthEdges[b + 1])};
+        for (std::string& field : bins[b].Fields()) row.push_back(std::move(field));
+        ablation_.Row(row);
+        std::cout << absl::StrFormat("%s ablation %s, strength %.2f-%.2f: %s\n", dataset.name,
+                                     variant, kLightStrengthEdges[b], kLightStrengthEdges[b + 1],
+                                     bins[b].Summary());
+      }
+    }
+    return absl::OkStatus();
+  }
+
+  // The bin [edge b, edge b+1) holding `strength`; the last bin includes its upper edge, and
+  // strengths outside the edges go to the nearest bin.
+  static int StrengthBin(double strength) {
+    constexpr int kBins = static_cast<int>(std::size(kLightStrengthEdges)) - 1;
+    int bin = 0;
+    while (bin + 1 < kBins && strength >= kLightStrengthEdges[bin + 1]) ++bin;
+    return bin;
+  }
+
+  Csv envelope_;
+  Csv ablation_;
+  Csv instances_;
+  Csv frames_;
+};
+
+absl::StatusOr<std::vector<std::string>> ParseConfigs(const std::string& flag) {
+  const std::vector<std::string> configs = absl::StrSplit(flag, ',', absl::SkipEmpty());
+  for (const std::string& c : configs) {
+    if (c != "default" && c != "paper" && c != "sift" && c != "orb" && c != "ablation") {
+      return absl::InvalidArgumentError(absl::StrCat("unknown configuration ", c));
+    }
+  }
+  return configs;
+}
+
 int Main() {
   cv::setNumThreads(1);
   const std::string out_dir = absl::GetFlag(FLAGS_out_dir);
@@ -534,9 +931,17 @@ int Main() {
   meta << "key,value\nopencv," << cv::getVersionString() << "\nthreads," << cv::getNumThreads()
        << "\n";
   const std::vector<std::string> sets = absl::StrSplit(absl::GetFlag(FLAGS_sets), ',');
+  absl::StatusOr<std::vector<std::string>> configs = ParseConfigs(absl::GetFlag(FLAGS_configs));
+  if (!configs.ok()) {
+    std::cerr << "harness: --configs: " << configs.status() << "\n";
+    return 1;
+  }
+  EnvelopeRun envelope(out_dir);
   for (const std::string& set : sets) {
     absl::Status status;
-    if (set == "light" || set == "scale" || set == "blur") {
+    if (ParseEnvelopeCase(set).ok()) {
+      status = envelope.RunSet(absl::GetFlag(FLAGS_datasets_dir) + "/" + set, set, *configs);
+    } else if (set == "light" || set == "scale" || set == "blur") {
       status = RunGenerated(**harness, absl::GetFlag(FLAGS_datasets_dir) + "/" + set, set);
     } else if (set == "oxford") {
       const std::string root = absl::GetFlag(FLAGS_oxford_dir);
@@ -558,7 +963,7 @@ int Main() {
       return 1;
     }
   }
-  if (!(*harness)->ok() || !meta) {
+  if (!(*harness)->ok() || !envelope.ok() || !meta) {
     std::cerr << "harness: writing the CSV files into " << out_dir << " failed\n";
     return 1;
   }

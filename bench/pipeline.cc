@@ -6,6 +6,7 @@
 #include <opencv2/calib3d.hpp>
 #include <utility>
 
+#include "core/outline.h"
 #include "core/pyramid.h"
 
 namespace iamri::bench {
@@ -151,6 +152,92 @@ EstimateResult Estimate(Estimator estimator, absl::Span<const Correspondence> co
   }
   result.ms = MillisecondsSince(start);
   return result;
+}
+
+AnchorDetector::AnchorDetector(Kind kind, const AnchorOptions& options)
+    : kind_(kind), options_(options) {
+  if (kind == Kind::kSiftMagsac) {
+    features_ = cv::SIFT::create();
+  } else {
+    features_ = cv::ORB::create(options.orb_features);
+  }
+}
+
+void AnchorDetector::AddTemplate(const std::string& name, const cv::Mat& gray) {
+  Prepared t;
+  t.name = name;
+  t.outline = RectangleOutline(gray.size());
+  features_->detectAndCompute(gray, cv::noArray(), t.keypoints, t.descriptors);
+  templates_.push_back(std::move(t));
+}
+
+std::vector<AnchorDetection> AnchorDetector::Detect(const cv::Mat& frame) const {
+  std::vector<cv::KeyPoint> keypoints;
+  cv::Mat descriptors;
+  features_->detectAndCompute(frame, cv::noArray(), keypoints, descriptors);
+  std::vector<AnchorDetection> out;
+  constexpr int kNeighbours = 2;
+  if (descriptors.empty()) return out;
+  const cv::BFMatcher matcher(kind_ == Kind::kSiftMagsac ? cv::NORM_L2 : cv::NORM_HAMMING);
+  for (const Prepared& t : templates_) {
+    if (t.descriptors.rows < kNeighbours) continue;
+    std::vector<std::vector<cv::DMatch>> knn;
+    matcher.knnMatch(descriptors, t.descriptors, knn, kNeighbours);
+    std::vector<cv::Point2f> template_pts;
+    std::vector<cv::Point2f> frame_pts;
+    for (const std::vector<cv::DMatch>& m : knn) {
+      if (m.size() == kNeighbours && m[0].distance < options_.ratio * m[1].distance) {
+        template_pts.push_back(t.keypoints[m[0].trainIdx].pt);
+        frame_pts.push_back(keypoints[m[0].queryIdx].pt);
+      }
+    }
+    DetectInstances(t, std::move(template_pts), std::move(frame_pts), &out);
+  }
+  return out;
+}
+
+void AnchorDetector::DetectInstances(const Prepared& t, std::vector<cv::Point2f> template_pts,
+                                     std::vector<cv::Point2f> frame_pts,
+                                     std::vector<AnchorDetection>* out) const {
+  const int method = kind_ == Kind::kSiftMagsac ? cv::USAC_MAGSAC : cv::RANSAC;
+  for (int instance = 0; instance < options_.max_instances; ++instance) {
+    if (static_cast<int>(frame_pts.size()) < std::max(kMinimalSample, options_.min_inliers)) {
+      return;
+    }
+    cv::Mat mask;
+    cv::Mat h;
+    try {
+      h = cv::findHomography(template_pts, frame_pts, method, options_.threshold_px, mask,
+                             options_.max_iterations, options_.confidence);
+    } catch (const cv::Exception&) {
+      return;  // Degenerate input: nothing more to find.
+    }
+    if (h.empty() || cv::countNonZero(mask) < options_.min_inliers) return;
+    AnchorDetection d;
+    d.template_name = t.name;
+    d.homography = cv::Matx33d(h);
+    if (!IsPlausibleHomography(d.homography, t.outline, options_.min_area_px2,
+                               options_.max_side_scale)) {
+      return;
+    }
+    d.outline = MapPoints(d.homography, t.outline);
+    d.center = PolygonCentroid(d.outline);
+    d.inliers = cv::countNonZero(mask);
+    // Keep only the matches outside this instance that were not its inliers.
+    size_t kept = 0;
+    for (size_t i = 0; i < frame_pts.size(); ++i) {
+      if (mask.at<unsigned char>(static_cast<int>(i)) != 0 ||
+          ConvexContains(d.outline, cv::Point2d(frame_pts[i]))) {
+        continue;
+      }
+      template_pts[kept] = template_pts[i];
+      frame_pts[kept] = frame_pts[i];
+      ++kept;
+    }
+    template_pts.resize(kept);
+    frame_pts.resize(kept);
+    out->push_back(std::move(d));
+  }
 }
 
 }  // namespace iamri::bench

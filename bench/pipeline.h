@@ -6,6 +6,7 @@
 #define IAMRI_BENCH_PIPELINE_H_
 
 #include <opencv2/core.hpp>
+#include <opencv2/features2d.hpp>
 #include <string>
 #include <vector>
 
@@ -78,6 +79,77 @@ struct EstimateResult {
 // check.
 EstimateResult Estimate(Estimator estimator, absl::Span<const Correspondence> correspondences,
                         absl::Span<const cv::Point2d> outline, const EstimatorOptions& options);
+
+// ------------------------------------------------------------------ anchors (issue 8)
+//
+// OpenCV's own detectors as anchors for the envelope sets, several instances per template:
+//   SIFT + MAGSAC: cv::SIFT with its default parameters, cv::findHomography(USAC_MAGSAC);
+//   ORB + RANSAC:  cv::ORB with 2000 features (IAMRI's frame budget) and its other defaults,
+//                  cv::findHomography(RANSAC).
+// Matching runs from the frame to each template: every frame feature takes its two nearest
+// template features (L2 for SIFT, Hamming for ORB) and is kept when the nearest is closer than
+// `ratio` times the second (Lowe's test). Matching that way round keeps the matches of every
+// instance of a template: from the template side, two instances would give each template
+// feature two equally near frame features and the ratio test would drop both. Then, per
+// template, up to `max_instances` times: fit a homography on the remaining matches; stop unless
+// it has min_inliers inliers and maps the template's outline to a plausible quadrilateral
+// (core's IsPlausibleHomography); otherwise report it and drop its inliers and every match whose
+// frame point lies inside its outline.
+
+struct AnchorOptions {
+  double ratio = 0.8;
+  // Reprojection threshold of cv::findHomography, frame px (OpenCV's default, 3).
+  double threshold_px = 3.0;
+  int max_iterations = 2000;
+  double confidence = 0.995;
+  int min_inliers = 10;
+  int max_instances = 4;
+  // Plausibility: minimal outline area (frame px^2) and side-scale bound. The bound is wider
+  // than the core's 20, because the envelope shows 1500 px templates 64 px wide (1/23) and
+  // tilted by 45 degrees on top.
+  double min_area_px2 = 100.0;
+  double max_side_scale = 50.0;
+  // cv::ORB's feature budget (frames and templates).
+  int orb_features = 2000;
+};
+
+struct AnchorDetection {
+  std::string template_name;
+  cv::Matx33d homography = cv::Matx33d::eye();  // Template -> frame.
+  std::vector<cv::Point2d> outline;             // Frame pixels.
+  cv::Point2d center;                           // PolygonCentroid of the outline.
+  int inliers = 0;
+};
+
+class AnchorDetector {
+ public:
+  enum class Kind { kSiftMagsac, kOrbRansac };
+
+  AnchorDetector(Kind kind, const AnchorOptions& options = {});
+
+  // Extracts a template's features once (8-bit gray).
+  void AddTemplate(const std::string& name, const cv::Mat& gray);
+
+  // Every instance of every template in `frame` (8-bit gray).
+  std::vector<AnchorDetection> Detect(const cv::Mat& frame) const;
+
+ private:
+  struct Prepared {
+    std::string name;
+    std::vector<cv::KeyPoint> keypoints;
+    cv::Mat descriptors;
+    std::vector<cv::Point2d> outline;  // Template pixels.
+  };
+
+  void DetectInstances(const Prepared& t, std::vector<cv::Point2f> template_pts,
+                       std::vector<cv::Point2f> frame_pts,
+                       std::vector<AnchorDetection>* out) const;
+
+  Kind kind_;
+  AnchorOptions options_;
+  cv::Ptr<cv::Feature2D> features_;
+  std::vector<Prepared> templates_;
+};
 
 // Milliseconds since `start` (std::chrono::steady_clock).
 double MillisecondsSince(int64_t start_ns);

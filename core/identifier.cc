@@ -5,6 +5,7 @@
 #include <utility>
 
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
 #include "core/cv_guard.h"
 #include "core/outline.h"
 #include "core/timing.h"
@@ -19,13 +20,27 @@ using internal::MillisecondsSince;
 constexpr size_t kMaxIdLength = 128;
 // Features extracted per frame (see IdentifierOptions::frame).
 constexpr int kFrameFeatures = 2000;
-// Levels of the template pyramid: the upper bound of eq. (2)'s clamp.
-constexpr int kTemplateLevels = 8;
+// The template pyramid (see IdentifierOptions::templates): at most this many levels, ended
+// earlier by the pyramid's minimum level side; its base at most this long side, small
+// templates enlarged towards the other bound; and its feature budget.
+constexpr int kTemplateLevels = 24;
+constexpr int kTemplateMaxBaseSidePx = 1024;
+constexpr int kTemplateUpsampleBelowPx = 512;
+constexpr int kTemplateFeatures = 2000;
 // Estimates rejected as duplicates still consume an attempt; this many extra attempts beyond
 // max_instances are allowed per template and frame.
 constexpr int kExtraInstanceAttempts = 2;
+// A candidate region holds one instance: one frame candidate per template feature.
+constexpr int kRegionCandidatesPerFeature = 1;
 // An outline vertex may lie this far (px) outside the template image.
 constexpr double kOutlineTolerancePx = 0.5;
+// Names of IdentifierOptions::Preset.
+constexpr absl::string_view kDefaultPreset = "default";
+constexpr absl::string_view kPaperPreset = "paper";
+// The paper preset's matching floor (bits): the customary lower bound of the "twice the
+// minimum distance" rule; 256-bit descriptors, so no cap.
+constexpr int kPaperDistanceFloor = 30;
+constexpr int kDescriptorBits = 8 * kDescriptorBytes;
 
 bool IsValidId(const std::string& id) {
   if (id.empty() || id.size() > kMaxIdLength) return false;
@@ -35,15 +50,34 @@ bool IsValidId(const std::string& id) {
   });
 }
 
-bool IsDuplicate(const std::vector<Detection>& accepted, const std::vector<cv::Point2d>& outline,
+// True when `center`, or `outline` (may be empty), coincides with an accepted detection.
+bool IsDuplicate(const std::vector<Detection>& accepted, absl::Span<const cv::Point2d> outline,
                  const cv::Point2d& center, double max_iou) {
   for (const Detection& d : accepted) {
-    if (ConvexContains(d.outline, center) || ConvexContains(outline, d.center) ||
-        ConvexIoU(d.outline, outline) > max_iou) {
+    if (ConvexContains(d.outline, center)) return true;
+    if (outline.size() >= 3 &&
+        (ConvexContains(outline, d.center) || ConvexIoU(d.outline, outline) > max_iou)) {
       return true;
     }
   }
   return false;
+}
+
+// Removes from `remaining` the correspondences at `indices` and those landing inside `outline`
+// (frame pixels; may be empty).
+void SetAside(absl::Span<const int> indices, absl::Span<const cv::Point2d> outline,
+              std::vector<Correspondence>* remaining) {
+  std::vector<bool> used(remaining->size(), false);
+  for (int i : indices) used[i] = true;
+  std::vector<Correspondence> rest;
+  rest.reserve(remaining->size());
+  for (size_t i = 0; i < remaining->size(); ++i) {
+    const cv::Point2d p((*remaining)[i].frame_pt.x, (*remaining)[i].frame_pt.y);
+    if (!used[i] && (outline.size() < 3 || !ConvexContains(outline, p))) {
+      rest.push_back((*remaining)[i]);
+    }
+  }
+  *remaining = std::move(rest);
 }
 
 void AddTimings(const StageTimings& from, StageTimings* to) {
@@ -58,6 +92,18 @@ void AddTimings(const StageTimings& from, StageTimings* to) {
   to->total_ms += from.total_ms;
 }
 
+IdentifierOptions PaperOptions() {
+  IdentifierOptions options;
+  options.frame = ExtractorOptions();
+  options.templates = ExtractorOptions();
+  options.matching.distance_floor = kPaperDistanceFloor;
+  options.matching.max_distance = kDescriptorBits + 1;
+  options.refinement.enabled = false;
+  options.second_look.enabled = false;
+  options.max_instances = 1;
+  return options;
+}
+
 }  // namespace
 
 ExtractorOptions IdentifierOptions::DefaultFrameExtraction() {
@@ -68,13 +114,29 @@ ExtractorOptions IdentifierOptions::DefaultFrameExtraction() {
 
 ExtractorOptions IdentifierOptions::DefaultTemplateExtraction() {
   ExtractorOptions options;
+  options.num_features = kTemplateFeatures;
   options.pyramid.num_levels_override = kTemplateLevels;
+  options.pyramid.max_levels = kTemplateLevels;
+  options.pyramid.max_base_side_px = kTemplateMaxBaseSidePx;
+  options.pyramid.upsample_below_px = kTemplateUpsampleBelowPx;
   return options;
+}
+
+absl::StatusOr<IdentifierOptions> IdentifierOptions::Preset(absl::string_view name) {
+  if (name == kDefaultPreset) return IdentifierOptions();
+  if (name == kPaperPreset) return PaperOptions();
+  return absl::InvalidArgumentError(absl::StrCat("unknown preset '", name, "'; use one of: ",
+                                                 absl::StrJoin(PresetNames(), ", ")));
+}
+
+std::vector<std::string> IdentifierOptions::PresetNames() {
+  return {std::string(kDefaultPreset), std::string(kPaperPreset)};
 }
 
 absl::Status IdentifierOptions::Validate() const {
   for (const absl::Status& status : {frame.Validate(), templates.Validate(), matching.Validate(),
-                                     ransac.Validate(), refinement.Validate()}) {
+                                     ransac.Validate(), refinement.Validate(),
+                                     second_look.Validate()}) {
     if (!status.ok()) return status;
   }
   if (max_instances < 1) {
@@ -90,6 +152,12 @@ absl::Status IdentifierOptions::Validate() const {
                                                    ") must be >= ransac.min_inliers (",
                                                    ransac.min_inliers, ")"));
   }
+  if (unverified_min_inliers < ransac.min_inliers) {
+    return absl::InvalidArgumentError(absl::StrCat("unverified_min_inliers (",
+                                                   unverified_min_inliers,
+                                                   ") must be >= ransac.min_inliers (",
+                                                   ransac.min_inliers, ")"));
+  }
   if (!(score_inlier_scale > 0.0)) {
     return absl::InvalidArgumentError(
         absl::StrCat("score_inlier_scale must be > 0, got ", score_inlier_scale));
@@ -102,10 +170,11 @@ absl::Status IdentifierOptions::Validate() const {
 }
 
 Identifier::Identifier(const IdentifierOptions& options, FeatureExtractor frame_extractor,
-                       FeatureExtractor template_extractor)
+                       FeatureExtractor template_extractor, FeatureExtractor region_extractor)
     : options_(options),
       frame_extractor_(std::move(frame_extractor)),
-      template_extractor_(std::move(template_extractor)) {}
+      template_extractor_(std::move(template_extractor)),
+      region_extractor_(std::move(region_extractor)) {}
 
 absl::StatusOr<Identifier> Identifier::Create(const IdentifierOptions& options) {
   if (absl::Status status = options.Validate(); !status.ok()) return status;
@@ -113,7 +182,10 @@ absl::StatusOr<Identifier> Identifier::Create(const IdentifierOptions& options) 
   if (!frame.ok()) return frame.status();
   absl::StatusOr<FeatureExtractor> templates = FeatureExtractor::Create(options.templates);
   if (!templates.ok()) return templates.status();
-  return Identifier(options, std::move(*frame), std::move(*templates));
+  absl::StatusOr<FeatureExtractor> regions =
+      FeatureExtractor::Create(options.second_look.extraction);
+  if (!regions.ok()) return regions.status();
+  return Identifier(options, std::move(*frame), std::move(*templates), std::move(*regions));
 }
 
 absl::StatusOr<Template> Identifier::PrepareTemplate(const std::string& id, const cv::Mat& image,
@@ -215,79 +287,126 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyFeatures(
     for (const Template* t : templates) {
       if (t == nullptr) return absl::InvalidArgumentError("identify: null template");
       Clock::time_point start = Clock::now();
-      const std::vector<Match> matches = MatchDescriptors(
-          t->features.descriptors, frame_features.descriptors, max_instances, options_.matching);
-      result.timings.matching_ms += MillisecondsSince(start);
-
-      start = Clock::now();
-      std::vector<Correspondence> remaining =
-          MakeCorrespondences(t->features.keypoints, frame_features.keypoints, matches);
-      std::vector<Detection> found;
-      for (int attempt = 0; static_cast<int>(found.size()) < max_instances &&
-                            attempt < max_instances + kExtraInstanceAttempts &&
-                            static_cast<int>(remaining.size()) >= options_.ransac.min_inliers;
-           ++attempt) {
-        absl::StatusOr<HomographyEstimate> estimate =
-            EstimateHomography(remaining, t->outline, options_.ransac);
-        if (absl::IsNotFound(estimate.status())) break;
-        if (!estimate.ok()) return estimate.status();
-        Detection detection;
-        detection.template_id = t->id;
-        detection.homography = estimate->homography;
-        bool verified = true;
-        if (options_.refinement.enabled && !frame_features.image.empty()) {
-          absl::StatusOr<Refinement> refined =
-              RefineHomography(t->pyramid, t->outline, frame_features.image, estimate->homography,
-                               options_.refinement);
-          if (refined.ok()) {
-            detection.homography = refined->homography;
-          } else {
-            verified = !options_.refinement.drop_unverified;
-          }
-        }
-        detection.outline = MapPoints(detection.homography, t->outline);
-        detection.center = PolygonCentroid(detection.outline);
-        detection.inliers = static_cast<int>(estimate->inliers.size());
-        // The correspondences of this instance: its inliers and every putative match landing
-        // inside its outline. They are removed before looking for the next instance.
-        std::vector<bool> used(remaining.size(), false);
-        for (int i : estimate->inliers) used[i] = true;
-        int inside = 0;
-        for (size_t i = 0; i < remaining.size(); ++i) {
-          const cv::Point2d p(remaining[i].frame_pt.x, remaining[i].frame_pt.y);
-          if (ConvexContains(detection.outline, p)) {
-            used[i] = true;
-            ++inside;
-          }
-        }
-        detection.matches = std::max(inside, detection.inliers);
-        const double ratio = static_cast<double>(detection.inliers) / detection.matches;
-        detection.score =
-            ratio * (1.0 - std::exp(-detection.inliers / options_.score_inlier_scale));
-        if (identify_options.include_inlier_pairs) {
-          for (int i : estimate->inliers) {
-            detection.inlier_pairs.emplace_back(remaining[i].template_pt, remaining[i].frame_pt);
-          }
-        }
-        std::vector<Correspondence> rest;
-        rest.reserve(remaining.size());
-        for (size_t i = 0; i < remaining.size(); ++i) {
-          if (!used[i]) rest.push_back(remaining[i]);
-        }
-        remaining = std::move(rest);
-        if (verified &&
-            !IsDuplicate(found, detection.outline, detection.center, options_.duplicate_iou)) {
-          found.push_back(std::move(detection));
-        }
-      }
-      std::stable_sort(found.begin(), found.end(),
-                       [](const Detection& a, const Detection& b) { return a.score > b.score; });
-      for (Detection& d : found) result.detections.push_back(std::move(d));
+      absl::StatusOr<std::vector<Detection>> found = IdentifyTemplate(
+          *t, frame_features, max_instances, identify_options.include_inlier_pairs);
+      if (!found.ok()) return found.status();
+      for (Detection& d : *found) result.detections.push_back(std::move(d));
       result.timings.ransac_ms += MillisecondsSince(start);
     }
     result.timings.total_ms = MillisecondsSince(begin);
     return result;
   });
+}
+
+absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
+    const Template& t, const Features& frame_features, int max_instances,
+    bool include_inlier_pairs) const {
+  const std::vector<Match> matches = MatchDescriptors(
+      t.features.descriptors, frame_features.descriptors, max_instances, options_.matching);
+  std::vector<Correspondence> remaining =
+      MakeCorrespondences(t.features.keypoints, frame_features.keypoints, matches);
+  std::vector<Detection> found;
+  // First look: the frame's own features, one instance at a time; the correspondences of each
+  // estimate (its inliers and every putative match inside its outline) are set aside.
+  for (int attempt = 0; static_cast<int>(found.size()) < max_instances &&
+                        attempt < max_instances + kExtraInstanceAttempts &&
+                        static_cast<int>(remaining.size()) >= options_.ransac.min_inliers;
+       ++attempt) {
+    absl::StatusOr<HomographyEstimate> estimate =
+        EstimateHomography(remaining, t.outline, options_.ransac);
+    if (absl::IsNotFound(estimate.status())) break;
+    if (!estimate.ok()) return estimate.status();
+    std::optional<Detection> detection =
+        Confirm(t, frame_features.image, *estimate, remaining, include_inlier_pairs);
+    const std::vector<cv::Point2d> outline =
+        MapPoints(detection ? detection->homography : estimate->homography, t.outline);
+    SetAside(estimate->inliers, outline, &remaining);
+    if (detection && !IsDuplicate(found, detection->outline, detection->center,
+                                  options_.duplicate_iou)) {
+      found.push_back(std::move(*detection));
+    }
+  }
+  if (options_.second_look.enabled && !frame_features.image.empty()) {
+    if (absl::Status status = SecondLook(t, frame_features.image, max_instances,
+                                         include_inlier_pairs, &remaining, &found);
+        !status.ok()) {
+      return status;
+    }
+  }
+  std::stable_sort(found.begin(), found.end(),
+                   [](const Detection& a, const Detection& b) { return a.score > b.score; });
+  return found;
+}
+
+absl::Status Identifier::SecondLook(const Template& t, const cv::Mat& frame_image,
+                                    int max_instances, bool include_inlier_pairs,
+                                    std::vector<Correspondence>* remaining,
+                                    std::vector<Detection>* found) const {
+  const SecondLookOptions& look = options_.second_look;
+  for (int c = 0; c < look.max_candidates && static_cast<int>(found->size()) < max_instances;
+       ++c) {
+    const std::optional<CandidateRegion> candidate =
+        NextCandidate(*remaining, t.outline, frame_image.size(), look);
+    if (!candidate) break;
+    SetAside(candidate->members, {}, remaining);
+    const cv::Point2d center(candidate->region.x + candidate->region.width / 2.0,
+                             candidate->region.y + candidate->region.height / 2.0);
+    if (IsDuplicate(*found, {}, center, options_.duplicate_iou)) continue;
+    absl::StatusOr<Features> region = ExtractRegion(region_extractor_, frame_image, *candidate);
+    if (!region.ok()) return region.status();
+    const std::vector<Match> matches = MatchDescriptors(
+        t.features.descriptors, region->descriptors, kRegionCandidatesPerFeature, options_.matching);
+    const std::vector<Correspondence> correspondences =
+        MakeCorrespondences(t.features.keypoints, region->keypoints, matches);
+    absl::StatusOr<HomographyEstimate> estimate =
+        EstimateHomography(correspondences, t.outline, options_.ransac);
+    if (absl::IsNotFound(estimate.status())) continue;
+    if (!estimate.ok()) return estimate.status();
+    std::optional<Detection> detection =
+        Confirm(t, frame_image, *estimate, correspondences, include_inlier_pairs);
+    if (!detection) continue;
+    SetAside({}, detection->outline, remaining);
+    if (!IsDuplicate(*found, detection->outline, detection->center, options_.duplicate_iou)) {
+      found->push_back(std::move(*detection));
+    }
+  }
+  return absl::OkStatus();
+}
+
+std::optional<Detection> Identifier::Confirm(const Template& t, const cv::Mat& frame_image,
+                                             const HomographyEstimate& estimate,
+                                             absl::Span<const Correspondence> correspondences,
+                                             bool include_inlier_pairs) const {
+  Detection detection;
+  detection.template_id = t.id;
+  detection.homography = estimate.homography;
+  if (options_.refinement.enabled && !frame_image.empty()) {
+    absl::StatusOr<Refinement> refined = RefineHomography(
+        t.pyramid, t.outline, frame_image, estimate.homography, options_.refinement);
+    if (refined.ok()) {
+      detection.homography = refined->homography;
+    } else if (options_.refinement.drop_unverified &&
+               static_cast<int>(estimate.inliers.size()) < options_.unverified_min_inliers) {
+      return std::nullopt;
+    }
+  }
+  detection.outline = MapPoints(detection.homography, t.outline);
+  detection.center = PolygonCentroid(detection.outline);
+  detection.inliers = static_cast<int>(estimate.inliers.size());
+  int inside = 0;
+  for (const Correspondence& c : correspondences) {
+    inside += ConvexContains(detection.outline, cv::Point2d(c.frame_pt.x, c.frame_pt.y));
+  }
+  detection.matches = std::max(inside, detection.inliers);
+  const double ratio = static_cast<double>(detection.inliers) / detection.matches;
+  detection.score = ratio * (1.0 - std::exp(-detection.inliers / options_.score_inlier_scale));
+  if (include_inlier_pairs) {
+    for (int i : estimate.inliers) {
+      detection.inlier_pairs.emplace_back(correspondences[i].template_pt,
+                                          correspondences[i].frame_pt);
+    }
+  }
+  return detection;
 }
 
 }  // namespace iamri

@@ -13,17 +13,20 @@
 #define IAMRI_CORE_IDENTIFIER_H_
 
 #include <memory>
+#include <optional>
 #include <opencv2/core.hpp>
 #include <string>
 #include <vector>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
 #include "absl/types/span.h"
 #include "core/extractor.h"
 #include "core/matching.h"
 #include "core/photometric_refinement.h"
 #include "core/robust_homography.h"
+#include "core/second_look.h"
 #include "core/types.h"
 
 namespace iamri {
@@ -40,11 +43,19 @@ struct IdentifierOptions {
   MatchingOptions matching;
   RobustHomographyOptions ransac;
   RefinementOptions refinement;
+  // A closer look at regions where a few correspondences agree on a module that the frame's
+  // own features could not confirm: far modules and further instances (core/second_look.h).
+  SecondLookOptions second_look;
   // Upper bound of instances of one template reported per frame (modules are identical).
   int max_instances = 4;
   // A further instance is a duplicate, and dropped, when its outline overlaps an earlier one
   // by more than this intersection-over-union, or its centre lies inside an earlier outline.
   double duplicate_iou = 0.2;
+  // A detection that the photometric refinement cannot verify (ECC fails on small, blurred
+  // or unevenly lit modules) is still reported, with its feature-based homography, when its
+  // feature evidence alone is this strong (inliers); else it is dropped
+  // (refinement.drop_unverified).
+  int unverified_min_inliers = 30;
   // Templates with fewer features than this are refused (FailedPrecondition): too little
   // texture to identify.
   int min_template_features = 20;
@@ -53,6 +64,18 @@ struct IdentifierOptions {
 
   static ExtractorOptions DefaultFrameExtraction();
   static ExtractorOptions DefaultTemplateExtraction();
+
+  // Named configurations:
+  //   "default"  these defaults: the most accurate configuration within the speed budget;
+  //   "paper"    the paper as published (§2-3): 1000 frame features on the eq. (2) pyramid,
+  //              templates extracted the same way, the §2.3 matching rule (below twice the
+  //              minimum distance, with the customary floor of 30 bits against a zero
+  //              minimum), the improved RANSAC, no photometric refinement, no second look,
+  //              one instance.
+  // InvalidArgument for any other name.
+  static absl::StatusOr<IdentifierOptions> Preset(absl::string_view name);
+  static std::vector<std::string> PresetNames();
+
   absl::Status Validate() const;
 };
 
@@ -110,11 +133,28 @@ class Identifier {
 
  private:
   Identifier(const IdentifierOptions& options, FeatureExtractor frame_extractor,
-             FeatureExtractor template_extractor);
+             FeatureExtractor template_extractor, FeatureExtractor region_extractor);
+
+  // The instances of one template in the frame, best score first.
+  absl::StatusOr<std::vector<Detection>> IdentifyTemplate(const Template& t,
+                                                          const Features& frame_features,
+                                                          int max_instances,
+                                                          bool include_inlier_pairs) const;
+  // Looks again at the candidate regions left among `remaining`; adds to `found`.
+  absl::Status SecondLook(const Template& t, const cv::Mat& frame_image, int max_instances,
+                          bool include_inlier_pairs, std::vector<Correspondence>* remaining,
+                          std::vector<Detection>* found) const;
+  // The detection of `estimate` (refined and verified on the frame image when there is one),
+  // or nullopt when the verification rejects it. `correspondences` are those it was fitted to.
+  std::optional<Detection> Confirm(const Template& t, const cv::Mat& frame_image,
+                                   const HomographyEstimate& estimate,
+                                   absl::Span<const Correspondence> correspondences,
+                                   bool include_inlier_pairs) const;
 
   IdentifierOptions options_;
   FeatureExtractor frame_extractor_;
   FeatureExtractor template_extractor_;
+  FeatureExtractor region_extractor_;
 };
 
 }  // namespace iamri

@@ -44,7 +44,33 @@ absl::Status PyramidOptions::Validate() const {
     return absl::InvalidArgumentError(
         absl::StrCat("pyramid.blur_sigma must be in [0, 10], got ", blur_sigma));
   }
+  if (max_base_side_px < 0 || upsample_below_px < 0) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "pyramid.max_base_side_px and upsample_below_px must be >= 0, got ", max_base_side_px,
+        " and ", upsample_below_px));
+  }
+  if (max_base_side_px > 0 && upsample_below_px > max_base_side_px) {
+    return absl::InvalidArgumentError(absl::StrCat("pyramid.upsample_below_px (", upsample_below_px,
+                                                   ") must not exceed max_base_side_px (",
+                                                   max_base_side_px, ")"));
+  }
+  if (!(max_upsampling >= 1.0 && max_upsampling <= 4.0)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("pyramid.max_upsampling must be in [1, 4], got ", max_upsampling));
+  }
   return absl::OkStatus();
+}
+
+double PyramidBaseScale(cv::Size image_size, const PyramidOptions& options) {
+  const int longer = std::max(image_size.width, image_size.height);
+  if (options.max_base_side_px > 0 && longer > options.max_base_side_px) {
+    return static_cast<double>(longer) / options.max_base_side_px;
+  }
+  if (options.upsample_below_px > 0 && longer < options.upsample_below_px) {
+    return std::max(1.0 / options.max_upsampling,
+                    static_cast<double>(longer) / options.upsample_below_px);
+  }
+  return 1.0;
 }
 
 int NumPyramidLevels(cv::Size image_size, const PyramidOptions& options) {
@@ -70,18 +96,24 @@ absl::StatusOr<Pyramid> BuildPyramid(const cv::Mat& gray, const PyramidOptions& 
   }
   return internal::GuardOpenCv("pyramid", [&]() -> absl::StatusOr<Pyramid> {
     const int wanted = NumPyramidLevels(gray.size(), options);
+    const double base_scale = PyramidBaseScale(gray.size(), options);
     Pyramid pyramid;
-    cv::Mat base;
+    cv::Mat base = gray;
+    if (base_scale != 1.0) {
+      const cv::Size size(static_cast<int>(std::lround(gray.cols / base_scale)),
+                          static_cast<int>(std::lround(gray.rows / base_scale)));
+      cv::resize(gray, base, size, 0, 0, base_scale > 1.0 ? cv::INTER_AREA : cv::INTER_CUBIC);
+    }
     if (options.blur_sigma > 0.0) {
-      cv::GaussianBlur(gray, base, cv::Size(), options.blur_sigma, options.blur_sigma,
+      cv::GaussianBlur(base, base, cv::Size(), options.blur_sigma, options.blur_sigma,
                        cv::BORDER_REFLECT_101);
-    } else {
+    } else if (base_scale == 1.0) {
       base = gray.clone();
     }
     pyramid.levels.push_back(base);
-    pyramid.scales.push_back(1.0);
+    pyramid.scales.push_back(base_scale);
     for (int k = 1; k < wanted; ++k) {
-      const double scale = std::pow(options.scale_factor, k);
+      const double scale = base_scale * std::pow(options.scale_factor, k);
       const cv::Size size(static_cast<int>(std::lround(gray.cols / scale)),
                           static_cast<int>(std::lround(gray.rows / scale)));
       if (std::min(size.width, size.height) < options.min_level_side_px) break;

@@ -28,12 +28,22 @@ struct PyramidOptions {
   // Standard deviation, in level-0 pixels, of the Gaussian blur of O_1 (§2.1). It suppresses
   // sensor noise before the segment test; 0 disables the blur.
   double blur_sigma = 1.0;
+  // Resolution of level 0 (beyond the paper; 0 disables either). An image whose longer side
+  // exceeds max_base_side_px is first shrunk to it: a module never shows finer detail than a
+  // frame holds, so finer levels only cost time and memory. An image whose longer side is
+  // below upsample_below_px is enlarged towards it, at most by max_upsampling, so that a small
+  // template still meets a module that fills much of the frame. Scales stay relative to the
+  // input image: scales[0] is then not 1.
+  int max_base_side_px = 0;
+  int upsample_below_px = 0;
+  double max_upsampling = 2.0;
 
   absl::Status Validate() const;
 };
 
-// Level k is the blurred input resized by 1/scales[k]; scales[0] == 1. A level pixel (x, y)
-// corresponds to the image pixel (x * scales[k], y * scales[k]).
+// Level k is the blurred input resized by 1/scales[k]; scales[0] == 1 unless the options
+// resize the base (max_base_side_px, upsample_below_px), and scales[k] = scales[0] T^k. A level
+// pixel centre (x, y) is the image pixel centre ((x + 1/2) scales[k] - 1/2, ...).
 struct Pyramid {
   std::vector<cv::Mat> levels;  // CV_8UC1.
   std::vector<double> scales;
@@ -42,6 +52,10 @@ struct Pyramid {
 // K of eq. (2): floor(log2(min(rows, cols))) - floor(mu / f) - 3, clamped to
 // [min_levels, max_levels], or the override when set.
 int NumPyramidLevels(cv::Size image_size, const PyramidOptions& options);
+
+// scales[0] of the pyramid of an image of this size: > 1 when the base is shrunk, < 1 when
+// it is enlarged.
+double PyramidBaseScale(cv::Size image_size, const PyramidOptions& options);
 
 // Builds the pyramid of an 8-bit single-channel image. Fails with InvalidArgument on an empty,
 // non-CV_8UC1 or too small image. Thread-safe (no shared state).

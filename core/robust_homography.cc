@@ -131,7 +131,7 @@ std::vector<int> OrderByLocalAgreement(absl::Span<const Correspondence> correspo
   const double c = std::cos(rotation_degrees * kDegreesToRadians);
   const double s = std::sin(rotation_degrees * kDegreesToRadians);
   auto similarity_residual = [&](const Correspondence& seed, const Correspondence& other) {
-    const double scale = seed.template_size > 0.0f ? seed.frame_size / seed.template_size : 1.0;
+    const double scale = CorrespondenceScale(seed);
     const double dx = other.template_pt.x - seed.template_pt.x;
     const double dy = other.template_pt.y - seed.template_pt.y;
     const double px = seed.frame_pt.x + scale * (c * dx - s * dy);
@@ -142,7 +142,7 @@ std::vector<int> OrderByLocalAgreement(absl::Span<const Correspondence> correspo
   int best_support = -1;
   for (int a = 0; a < n; ++a) {
     const Correspondence& seed = correspondences[indices[a]];
-    const double scale = seed.template_size > 0.0f ? seed.frame_size / seed.template_size : 1.0;
+    const double scale = CorrespondenceScale(seed);
     const double tolerance = tolerance_fraction * scale * template_diagonal;
     int support = 0;
     for (int b = 0; b < n; ++b) {
@@ -154,7 +154,7 @@ std::vector<int> OrderByLocalAgreement(absl::Span<const Correspondence> correspo
     }
   }
   const Correspondence& seed = correspondences[indices[best_seed]];
-  const double seed_scale = seed.template_size > 0.0f ? seed.frame_size / seed.template_size : 1.0;
+  const double seed_scale = CorrespondenceScale(seed);
   const double tolerance = tolerance_fraction * seed_scale * template_diagonal;
   // Least-squares affine map on the seed's supporters: [x' y']^T = A [x y 1]^T.
   Eigen::Matrix3d normal = Eigen::Matrix3d::Zero();
@@ -288,6 +288,20 @@ std::vector<int> DirectionFilter(absl::Span<const Correspondence> correspondence
   return kept;
 }
 
+double CorrespondenceScale(const Correspondence& c) {
+  return c.template_size > 0.0f ? c.frame_size / c.template_size : 1.0;
+}
+
+cv::Point2d PredictedReference(const Correspondence& c, double rotation_degrees,
+                               const cv::Point2d& reference) {
+  const double cs = std::cos(rotation_degrees * kDegreesToRadians);
+  const double sn = std::sin(rotation_degrees * kDegreesToRadians);
+  const double scale = CorrespondenceScale(c);
+  const double dx = reference.x - c.template_pt.x;
+  const double dy = reference.y - c.template_pt.y;
+  return {c.frame_pt.x + scale * (cs * dx - sn * dy), c.frame_pt.y + scale * (sn * dx + cs * dy)};
+}
+
 std::vector<int> SpatialFilter(absl::Span<const Correspondence> correspondences,
                                absl::Span<const int> indices, double rotation_degrees,
                                absl::Span<const cv::Point2d> outline, double bin_fraction,
@@ -295,19 +309,13 @@ std::vector<int> SpatialFilter(absl::Span<const Correspondence> correspondences,
   if (indices.empty() || outline.size() < 3) return {};
   const cv::Point2d reference = PolygonCentroid(outline);
   const double diagonal = PolygonDiameter(outline);
-  const double c = std::cos(rotation_degrees * kDegreesToRadians);
-  const double s = std::sin(rotation_degrees * kDegreesToRadians);
   // Predicted reference point per match and the median predicted object scale.
   std::vector<cv::Point2d> predicted(indices.size());
   std::vector<double> scales(indices.size());
   for (size_t i = 0; i < indices.size(); ++i) {
     const Correspondence& m = correspondences[indices[i]];
-    const double scale = m.template_size > 0.0f ? m.frame_size / m.template_size : 1.0;
-    const double dx = reference.x - m.template_pt.x;
-    const double dy = reference.y - m.template_pt.y;
-    predicted[i] = cv::Point2d(m.frame_pt.x + scale * (c * dx - s * dy),
-                               m.frame_pt.y + scale * (s * dx + c * dy));
-    scales[i] = scale;
+    predicted[i] = PredictedReference(m, rotation_degrees, reference);
+    scales[i] = CorrespondenceScale(m);
   }
   std::nth_element(scales.begin(), scales.begin() + scales.size() / 2, scales.end());
   const double bin = std::max(min_bin_px, bin_fraction * diagonal * scales[scales.size() / 2]);

@@ -89,6 +89,14 @@ absl::StatusOr<HomographyEstimate> EstimateHomography(
 std::vector<int> DirectionFilter(absl::Span<const Correspondence> correspondences,
                                  absl::Span<const int> indices, int bins, double* dominant_degrees);
 
+// Where `c`, under a similarity of its own scale (frame / template patch size) and the given
+// rotation, puts the template point `reference` in the frame.
+cv::Point2d PredictedReference(const Correspondence& c, double rotation_degrees,
+                               const cv::Point2d& reference);
+
+// Frame / template patch size of `c`: its scale under the similarity above.
+double CorrespondenceScale(const Correspondence& c);
+
 // Spatial-consistency filter alone (see RobustHomographyOptions), for a rotation in degrees.
 std::vector<int> SpatialFilter(absl::Span<const Correspondence> correspondences,
                                absl::Span<const int> indices, double rotation_degrees,

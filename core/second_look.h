@@ -1,0 +1,89 @@
+// Stage 7c (beyond the paper): a second, closer look at candidate regions of the frame.
+//
+// Why: the frame's feature budget is spread uniformly (§2.2), so a module far away (64-165 px
+// wide in an 848 x 800 frame) holds only a handful of frame features, and at that size its
+// texture is finer than the 31-pixel descriptor patch can resolve on level 0. Raising the whole
+// frame's budget or enlarging the whole frame would multiply the cost of every frame. Instead,
+// the few correspondences that do land on such a module still agree on where its centre is
+// (the spatial-consistency vote of the improved RANSAC): each such cluster is a candidate, and
+// only its neighbourhood is looked at again, enlarged (at most max_upsampling x) so that the
+// module spans about target_diameter_px, with a dense feature budget of its own. The same look
+// recovers instances that lost the competition for matches to a larger one in the frame.
+#ifndef IAMRI_CORE_SECOND_LOOK_H_
+#define IAMRI_CORE_SECOND_LOOK_H_
+
+#include <opencv2/core.hpp>
+#include <optional>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/types/span.h"
+#include "core/extractor.h"
+#include "core/robust_homography.h"
+#include "core/types.h"
+
+namespace iamri {
+
+struct SecondLookOptions {
+  bool enabled = true;
+  // A candidate is a cluster of at least this many correspondences that agree, after the
+  // direction and spatial-consistency filters, on the module's centre. Three random matches
+  // rarely agree on position, rotation and scale at once; true ones on a far module do.
+  int min_votes = 3;
+  // The vote of a correspondence: the module's centre, scale and rotation under the similarity
+  // of its own keypoints; binned in octaves of scale, degrees of rotation and fractions of the
+  // module diameter (at the scale bin) of position; a cluster is the peak bin with its
+  // neighbours in every dimension.
+  double scale_bin_octaves = 1.0;
+  double rotation_bin_degrees = 30.0;
+  double position_bin_fraction = 0.25;
+  // Votes for modules larger than this (diameter, frame pixels) are not counted: such a
+  // module holds enough of the frame's own features for the first look.
+  double max_module_diameter_px = 420.0;
+  // Candidates looked at per template and frame, strongest cluster first.
+  int max_candidates = 4;
+  // The region is a square around the predicted centre, this many predicted module diameters
+  // wide (any rotation of the module fits in one diameter; the rest is margin for errors of the
+  // predicted scale).
+  double region_diameters = 1.8;
+  // The region is resized so that the predicted module diameter spans about this many pixels,
+  // enlarging at most max_upsampling x (beyond that there is no detail to gain) ...
+  double target_diameter_px = 320.0;
+  double max_upsampling = 2.0;
+  // ... and shrunk further when the resized region would exceed this many pixels (time).
+  int max_region_pixels = 360000;
+  // Extraction inside the region: a dense budget of its own.
+  ExtractorOptions extraction = DefaultRegionExtraction();
+
+  static ExtractorOptions DefaultRegionExtraction();
+  absl::Status Validate() const;
+};
+
+// A region of the frame to look at again.
+struct CandidateRegion {
+  cv::Rect region;           // Frame pixels, inside the frame.
+  double resize = 1.0;       // Region pixels are resized by this factor before extraction.
+  std::vector<int> members;  // The correspondences of the cluster (indices into the input).
+};
+
+// The strongest cluster among `correspondences` (template -> frame) as a candidate region, or
+// nullopt when no cluster has min_votes members. `outline` is the template outline (template
+// pixels), `frame_size` the frame's.
+std::optional<CandidateRegion> NextCandidate(absl::Span<const Correspondence> correspondences,
+                                             absl::Span<const cv::Point2d> outline,
+                                             cv::Size frame_size,
+                                             const SecondLookOptions& options);
+
+// Rotation bins of the vote (360 / rotation_bin_degrees, rounded).
+int RotationBins(const SecondLookOptions& options);
+
+// Features of `candidate.region` of `frame` (8-bit gray), resized by candidate.resize and
+// extracted with `extractor`, with keypoints (positions and patch sizes) mapped back to frame
+// pixels. Features::image stays empty.
+absl::StatusOr<Features> ExtractRegion(const FeatureExtractor& extractor, const cv::Mat& frame,
+                                       const CandidateRegion& candidate);
+
+}  // namespace iamri
+
+#endif  // IAMRI_CORE_SECOND_LOOK_H_

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cstdint>
 #include <cstring>
+#include <opencv2/core/hal/intrin.hpp>
 
 #include "absl/strings/str_cat.h"
 #include "core/descriptor.h"
@@ -10,17 +11,78 @@
 namespace iamri {
 namespace {
 
-constexpr int kWords = kDescriptorBytes / static_cast<int>(sizeof(uint64_t));
 constexpr int kDescriptorBits = 8 * kDescriptorBytes;
 
-// Bits set in a 64-bit word, by the parallel (SWAR) sum: portable to CPUs without a popcount
-// instruction, and without a library call.
-inline int PopCount(uint64_t v) {
+#if CV_SIMD128
+// A descriptor as two 16-byte vectors.
+constexpr int kHalf = cv::v_uint8x16::nlanes;
+static_assert(kDescriptorBytes == 2 * kHalf, "the kernel handles 32-byte descriptors");
+
+// Shifts every byte right by n bits: a 16-bit shift, the bits that cross into a neighbouring
+// byte are masked off by the caller.
+template <int n>
+inline cv::v_uint8x16 ShiftBytes(const cv::v_uint8x16& v) {
+  return cv::v_reinterpret_as_u8(cv::v_shr<n>(cv::v_reinterpret_as_u16(v)));
+}
+
+// Bits set in the 32 bytes x0, x1, by the parallel (SWAR) sum on vectors: 2-bit, then 4-bit
+// fields of each half, the halves added as nibbles (<= 8), then bytes (<= 16) summed by a sum of
+// absolute differences. The u8 + and - of the universal intrinsics saturate; no field here
+// underflows or exceeds 255, so they are exact.
+inline int PopCount32(cv::v_uint8x16 x0, cv::v_uint8x16 x1) {
+  const cv::v_uint8x16 m1 = cv::v_setall_u8(0x55);
+  const cv::v_uint8x16 m2 = cv::v_setall_u8(0x33);
+  const cv::v_uint8x16 m4 = cv::v_setall_u8(0x0F);
+  x0 = x0 - (ShiftBytes<1>(x0) & m1);
+  x1 = x1 - (ShiftBytes<1>(x1) & m1);
+  x0 = (x0 & m2) + (ShiftBytes<2>(x0) & m2);
+  x1 = (x1 & m2) + (ShiftBytes<2>(x1) & m2);
+  const cv::v_uint8x16 nibbles = x0 + x1;
+  return static_cast<int>(cv::v_reduce_sum((nibbles & m4) + (ShiftBytes<4>(nibbles) & m4)));
+}
+
+// One descriptor, loaded once and compared with many.
+class Query {
+ public:
+  explicit Query(const unsigned char* d) : q0_(cv::v_load(d)), q1_(cv::v_load(d + kHalf)) {}
+  int DistanceTo(const unsigned char* d) const {
+    return PopCount32(q0_ ^ cv::v_load(d), q1_ ^ cv::v_load(d + kHalf));
+  }
+
+ private:
+  cv::v_uint8x16 q0_;
+  cv::v_uint8x16 q1_;
+};
+#else
+// Without SIMD: 64-bit words and the scalar parallel sum.
+constexpr int kWords = kDescriptorBytes / static_cast<int>(sizeof(uint64_t));
+
+inline int PopCount64(uint64_t v) {
   v = v - ((v >> 1) & 0x5555555555555555ULL);
   v = (v & 0x3333333333333333ULL) + ((v >> 2) & 0x3333333333333333ULL);
   v = (v + (v >> 4)) & 0x0F0F0F0F0F0F0F0FULL;
   return static_cast<int>((v * 0x0101010101010101ULL) >> 56);
 }
+
+class Query {
+ public:
+  explicit Query(const unsigned char* d) : d_(d) {}
+  int DistanceTo(const unsigned char* d) const {
+    int distance = 0;
+    for (int w = 0; w < kWords; ++w) {
+      uint64_t x;
+      uint64_t y;
+      std::memcpy(&x, d_ + w * sizeof(uint64_t), sizeof(uint64_t));
+      std::memcpy(&y, d + w * sizeof(uint64_t), sizeof(uint64_t));
+      distance += PopCount64(x ^ y);
+    }
+    return distance;
+  }
+
+ private:
+  const unsigned char* d_;
+};
+#endif
 
 }  // namespace
 
@@ -41,15 +103,7 @@ absl::Status MatchingOptions::Validate() const {
 }
 
 int HammingDistance(const unsigned char* a, const unsigned char* b) {
-  int distance = 0;
-  for (int w = 0; w < kWords; ++w) {
-    uint64_t x;
-    uint64_t y;
-    std::memcpy(&x, a + w * sizeof(uint64_t), sizeof(uint64_t));
-    std::memcpy(&y, b + w * sizeof(uint64_t), sizeof(uint64_t));
-    distance += PopCount(x ^ y);
-  }
-  return distance;
+  return Query(a).DistanceTo(b);
 }
 
 std::vector<Match> MatchDescriptors(const cv::Mat& template_descriptors,
@@ -66,10 +120,10 @@ std::vector<Match> MatchDescriptors(const cv::Mat& template_descriptors,
   candidates.reserve(static_cast<size_t>(template_descriptors.rows) * k);
   int global_min = kDescriptorBits + 1;
   for (int t = 0; t < template_descriptors.rows; ++t) {
-    const unsigned char* query = template_descriptors.ptr<unsigned char>(t);
+    const Query query(template_descriptors.ptr<unsigned char>(t));
     int filled = 0;
     for (int f = 0; f < frame_descriptors.rows; ++f) {
-      const int d = HammingDistance(query, frame_descriptors.ptr<unsigned char>(f));
+      const int d = query.DistanceTo(frame_descriptors.ptr<unsigned char>(f));
       if (filled == k && d >= best[k - 1].distance) continue;
       // Insertion into the sorted list of the k best.
       int pos = filled < k ? filled++ : k - 1;

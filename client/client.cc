@@ -129,6 +129,7 @@ IdentifyResult ToResult(const pb::IdentifyResponse& response) {
   out.timings.descriptor_ms = t.descriptor_ms();
   out.timings.matching_ms = t.matching_ms();
   out.timings.ransac_ms = t.ransac_ms();
+  out.timings.second_look_ms = t.second_look_ms();
   out.timings.total_ms = t.total_ms();
   out.queue_ms = t.queue_ms();
   out.frame_features = response.frame_features();

@@ -107,7 +107,8 @@ std::string TimingsJson(const StageTimings& t) {
       ",\"fast\":", JsonNumber(t.fast_ms), ",\"quadtree\":", JsonNumber(t.quadtree_ms),
       ",\"enhancement\":", JsonNumber(t.enhancement_ms),
       ",\"descriptors\":", JsonNumber(t.descriptor_ms), ",\"matching\":", JsonNumber(t.matching_ms),
-      ",\"ransac\":", JsonNumber(t.ransac_ms), ",\"total\":", JsonNumber(t.total_ms), "}");
+      ",\"ransac\":", JsonNumber(t.ransac_ms), ",\"second_look\":", JsonNumber(t.second_look_ms),
+      ",\"total\":", JsonNumber(t.total_ms), "}");
 }
 
 std::string FrameResultJson(std::string_view frame, const IdentifyResult& result) {

@@ -20,61 +20,47 @@ constexpr std::array<int, kCirclePixels> kCircleDx = {0, 1,  2,  3,  3,  3,  2, 
 constexpr std::array<int, kCirclePixels> kCircleDy = {-3, -3, -2, -1, 0, 1,  2,  3,
                                                       3,  3,  2,  1,  0, -1, -2, -3};
 constexpr int kCircleRadius = 3;
-// Every fourth circle pixel (top, right, bottom, left): an arc of n contiguous pixels covers
-// at least n / 4 of them, which gives the early rejection test.
-constexpr int kCompassStep = 4;
+// Arcs are tested by doubling: runs of 2, 4 and 8 contiguous circle pixels, then two runs of 8
+// that overlap to cover the arc (arc_length is in [9, 16]).
+constexpr int kLongRun = 8;
 // A cell asked for n features passes on at least this many times n corners.
 constexpr int kCornersPerTargetFeature = 2;
 // Sobel kernels sum to 8 on each side; dividing by it gives gray levels per pixel.
 constexpr float kSobelNorm = 1.0f / 8.0f;
+// Scores and thresholds fit in 8 bits: a threshold of 255 or more admits no corner.
+constexpr int kMaxGray = 255;
 
-std::array<int, kCirclePixels> CircleOffsets(size_t step) {
-  std::array<int, kCirclePixels> offsets{};
+using Offsets = std::array<int, kCirclePixels>;
+
+Offsets CircleOffsets(size_t step) {
+  Offsets offsets{};
   for (int i = 0; i < kCirclePixels; ++i) {
     offsets[i] = kCircleDy[i] * static_cast<int>(step) + kCircleDx[i];
   }
   return offsets;
 }
 
-// For every 16-bit circle mask, the longest run of contiguous set bits (circularly). Built
-// once, on first use (thread-safe static initialisation).
-const std::array<uint8_t, 1 << kCirclePixels>& LongestArcTable() {
-  static const std::array<uint8_t, 1 << kCirclePixels> table = [] {
-    std::array<uint8_t, 1 << kCirclePixels> t{};
-    for (uint32_t mask = 0; mask < (1u << kCirclePixels); ++mask) {
-      int longest = 0;
-      int run = 0;
-      // Two turns of the circle catch runs that wrap past bit 15.
-      for (int i = 0; i < 2 * kCirclePixels; ++i) {
-        run = ((mask >> (i % kCirclePixels)) & 1u) ? run + 1 : 0;
-        longest = std::max(longest, std::min(run, kCirclePixels));
-      }
-      t[mask] = static_cast<uint8_t>(longest);
-    }
-    return t;
-  }();
-  return table;
+// The circle mask rotated by n positions (bit i moves to bit i - n, circularly).
+inline uint32_t Rotate(uint32_t mask, int n) {
+  return ((mask >> n) | (mask << (kCirclePixels - n))) & ((1u << kCirclePixels) - 1);
 }
 
-bool HasContiguousArc(uint32_t mask, int arc) { return LongestArcTable()[mask] >= arc; }
+// True when `mask` holds `arc` contiguous set bits, circularly.
+inline bool HasContiguousArc(uint32_t mask, int arc) {
+  const uint32_t run2 = mask & Rotate(mask, 1);
+  const uint32_t run4 = run2 & Rotate(run2, 2);
+  const uint32_t run8 = run4 & Rotate(run4, 4);
+  return (run8 & Rotate(run8, arc - kLongRun)) != 0;
+}
 
-// Segment test on a pixel pointer with an integer threshold: a circle pixel counts as brighter
-// when I > I_p + t, i.e. I - I_p > t; for integer I and real T_a this equals
-// I - I_p > floor(T_a).
-bool SegmentTestAt(const uint8_t* p, const std::array<int, kCirclePixels>& offsets, int t, int arc,
-                   float* score) {
-  const int center = p[0];
-  const int high = center + t;
-  const int low = center - t;
-  const int min_compass = arc / kCompassStep;
-  int bright_compass = 0;
-  int dark_compass = 0;
-  for (int i = 0; i < kCirclePixels; i += kCompassStep) {
-    const int v = p[offsets[i]];
-    bright_compass += v > high;
-    dark_compass += v < low;
-  }
-  if (bright_compass < min_compass && dark_compass < min_compass) return false;
+// FAST score of the pixel at p with the integer threshold t, 0 when it is not a corner: a circle
+// pixel counts as brighter when I > I_p + t, i.e. I - I_p > t; for integer I and real T_a this
+// equals I - I_p > floor(T_a). The score is the larger summed excess over the threshold of the
+// sides that hold an arc (Rosten), plus one so that a corner exactly at the threshold still
+// scores above empty pixels.
+int PixelScore(const uint8_t* p, const Offsets& offsets, int t, int arc) {
+  const int high = p[0] + t;
+  const int low = p[0] - t;
   uint32_t bright = 0;
   uint32_t dark = 0;
   int bright_sum = 0;
@@ -89,61 +75,106 @@ bool SegmentTestAt(const uint8_t* p, const std::array<int, kCirclePixels>& offse
       dark_sum += low - v;
     }
   }
-  const bool is_bright = bright_compass >= min_compass && HasContiguousArc(bright, arc);
-  const bool is_dark = dark_compass >= min_compass && HasContiguousArc(dark, arc);
-  if (!is_bright && !is_dark) return false;
-  if (score != nullptr) {
-    // FAST score: the larger summed excess over the threshold of the two sides (Rosten).
-    // One is added so that a corner exactly at the threshold still scores above empty pixels.
-    *score =
-        1.0f + static_cast<float>(std::max(is_bright ? bright_sum : 0, is_dark ? dark_sum : 0));
-  }
-  return true;
+  const bool is_bright = HasContiguousArc(bright, arc);
+  const bool is_dark = HasContiguousArc(dark, arc);
+  if (!is_bright && !is_dark) return 0;
+  return 1 + std::max(is_bright ? bright_sum : 0, is_dark ? dark_sum : 0);
 }
 
-// First pass of the segment test over `width` pixels of a row: pass[i] is non-zero when at
-// least `needed` of the 8 even-numbered circle pixels are all brighter, or all darker, than
-// pixel i by more than t. An arc of n contiguous circle pixels covers at least n / 2 of them,
-// so no corner is lost. 8-bit saturating bounds are exact: a saturated bound cannot be
-// exceeded, as with unbounded integers. Vectorised with OpenCV's universal intrinsics.
-void EvenPixelPrefilter(const uint8_t* row, const std::array<int, kCirclePixels>& offsets,
-                        int width, int t, int needed, uint8_t* pass) {
-  const uint8_t threshold = static_cast<uint8_t>(std::clamp(t, 0, 255));
-  int i = 0;
 #if CV_SIMD128
-  const cv::v_uint8x16 v_threshold = cv::v_setall_u8(threshold);
-  const cv::v_uint8x16 v_one = cv::v_setall_u8(1);
-  const cv::v_uint8x16 v_needed = cv::v_setall_u8(static_cast<uint8_t>(needed));
-  constexpr int kLanes = cv::v_uint8x16::nlanes;
-  for (; i < width && width >= kLanes; i += kLanes) {
-    // The last block overlaps the previous one instead of leaving a scalar tail.
-    i = std::min(i, width - kLanes);
-    const cv::v_uint8x16 c = cv::v_load(row + i);
-    const cv::v_uint8x16 high = c + v_threshold;  // Saturating.
-    const cv::v_uint8x16 low = c - v_threshold;   // Saturating.
-    cv::v_uint8x16 bright = cv::v_setzero_u8();
-    cv::v_uint8x16 dark = cv::v_setzero_u8();
-    for (int k = 0; k < kCirclePixels; k += 2) {
-      const cv::v_uint8x16 v = cv::v_load(row + i + offsets[k]);
-      bright += (v > high) & v_one;
-      dark += (v < low) & v_one;
-    }
-    cv::v_store(pass + i, (bright >= v_needed) | (dark >= v_needed));
+constexpr int kLanes = cv::v_uint8x16::nlanes;
+constexpr int kHalfLanes = kLanes / 2;
+constexpr int kBitsPerByte = 8;
+constexpr uint16_t kFullMask = 0xFFFF;
+
+// The 16-bit circle masks of 8 pixels (one per lane), rotated by n positions.
+inline cv::v_uint16x8 Rotate(const cv::v_uint16x8& mask, int n) {
+  return (mask >> n) | (mask << (kCirclePixels - n));
+}
+
+// 0xFFFF in the lanes whose circle mask holds `arc` contiguous set bits: HasContiguousArc on
+// 8 pixels at once.
+inline cv::v_uint16x8 ArcLanes(const cv::v_uint16x8& mask, int arc) {
+  const cv::v_uint16x8 run2 = mask & Rotate(mask, 1);
+  const cv::v_uint16x8 run4 = run2 & Rotate(run2, 2);
+  const cv::v_uint16x8 run8 = run4 & Rotate(run4, 4);
+  return ~((run8 & Rotate(run8, arc - kLongRun)) == cv::v_setzero_u16());
+}
+
+// Interleaves the masks of circle pixels 0-7 (low) and 8-15 (high), one bit per circle pixel
+// and one byte per image pixel, into the 16-bit circle masks of pixels 0-7 and 8-15.
+inline void JoinMasks(const cv::v_uint8x16& low, const cv::v_uint8x16& high,
+                      cv::v_uint16x8* first, cv::v_uint16x8* second) {
+  cv::v_uint8x16 a;
+  cv::v_uint8x16 b;
+  cv::v_zip(low, high, a, b);
+  *first = cv::v_reinterpret_as_u16(a);
+  *second = cv::v_reinterpret_as_u16(b);
+}
+
+// PixelScore of the 16 pixels p[0..15] into out[0..15]. 8-bit saturating arithmetic is exact
+// here: the saturating difference v - (I_p + t) is the excess of a brighter circle pixel and 0
+// for every other one, also when I_p + t saturates (no pixel exceeds 255); likewise
+// (I_p - t) - v for the darker ones. A circle pixel is brighter when its excess is non-zero.
+void BlockScores(const uint8_t* p, const Offsets& offsets, const cv::v_uint8x16& threshold,
+                 int arc, uint16_t* out) {
+  const cv::v_uint8x16 center = cv::v_load(p);
+  const cv::v_uint8x16 high = center + threshold;  // Saturating.
+  const cv::v_uint8x16 low = center - threshold;   // Saturating.
+  const cv::v_uint8x16 zero = cv::v_setzero_u8();
+  // Bit k % 8 of byte j: circle pixel k of image pixel j is NOT brighter (darker); k < 8 in
+  // the first vector of each pair, k >= 8 in the second.
+  cv::v_uint8x16 not_bright[2] = {zero, zero};
+  cv::v_uint8x16 not_dark[2] = {zero, zero};
+  cv::v_uint16x8 bright_sum[2] = {cv::v_setzero_u16(), cv::v_setzero_u16()};
+  cv::v_uint16x8 dark_sum[2] = {cv::v_setzero_u16(), cv::v_setzero_u16()};
+  for (int k = 0; k < kCirclePixels; ++k) {
+    const cv::v_uint8x16 v = cv::v_load(p + offsets[k]);
+    const cv::v_uint8x16 bright_excess = v - high;  // Saturating.
+    const cv::v_uint8x16 dark_excess = low - v;     // Saturating.
+    const cv::v_uint8x16 bit = cv::v_setall_u8(static_cast<uint8_t>(1u << (k % kBitsPerByte)));
+    not_bright[k / kBitsPerByte] |= (bright_excess == zero) & bit;
+    not_dark[k / kBitsPerByte] |= (dark_excess == zero) & bit;
+    cv::v_uint16x8 lo;
+    cv::v_uint16x8 hi;
+    cv::v_expand(bright_excess, lo, hi);
+    bright_sum[0] += lo;
+    bright_sum[1] += hi;
+    cv::v_expand(dark_excess, lo, hi);
+    dark_sum[0] += lo;
+    dark_sum[1] += hi;
   }
-  if (width >= kLanes) return;
+  cv::v_uint16x8 bright_mask[2];
+  cv::v_uint16x8 dark_mask[2];
+  JoinMasks(not_bright[0], not_bright[1], &bright_mask[0], &bright_mask[1]);
+  JoinMasks(not_dark[0], not_dark[1], &dark_mask[0], &dark_mask[1]);
+  const cv::v_uint16x8 full = cv::v_setall_u16(kFullMask);
+  const cv::v_uint16x8 one = cv::v_setall_u16(1);
+  for (int h = 0; h < 2; ++h) {
+    const cv::v_uint16x8 is_bright = ArcLanes(bright_mask[h] ^ full, arc);
+    const cv::v_uint16x8 is_dark = ArcLanes(dark_mask[h] ^ full, arc);
+    const cv::v_uint16x8 best = cv::v_max(bright_sum[h] & is_bright, dark_sum[h] & is_dark);
+    cv::v_store(out + h * kHalfLanes, (best + one) & (is_bright | is_dark));
+  }
+}
 #endif
-  for (; i < width; ++i) {
-    const int c = row[i];
-    const int high = std::min(255, c + threshold);
-    const int low = std::max(0, c - threshold);
-    int bright = 0;
-    int dark = 0;
-    for (int k = 0; k < kCirclePixels; k += 2) {
-      const int v = row[i + offsets[k]];
-      bright += v > high;
-      dark += v < low;
+
+// PixelScore of the `width` pixels row[0 .. width - 1] into out[].
+void RowScores(const uint8_t* row, const Offsets& offsets, int width, int t, int arc,
+               uint16_t* out) {
+#if CV_SIMD128
+  if (width >= kLanes) {
+    const cv::v_uint8x16 threshold = cv::v_setall_u8(static_cast<uint8_t>(std::min(t, kMaxGray)));
+    for (int i = 0; i < width; i += kLanes) {
+      // The last block overlaps the previous one instead of leaving a scalar tail.
+      const int start = std::min(i, width - kLanes);
+      BlockScores(row + start, offsets, threshold, arc, out + start);
     }
-    pass[i] = static_cast<uint8_t>(bright >= needed || dark >= needed);
+    return;
+  }
+#endif
+  for (int i = 0; i < width; ++i) {
+    out[i] = static_cast<uint16_t>(PixelScore(row + i, offsets, t, arc));
   }
 }
 
@@ -152,11 +183,11 @@ int IntegerThreshold(double threshold) { return static_cast<int>(std::floor(thre
 // True when the score at (x, y) beats its 8 neighbours. A pixel must exceed its neighbours
 // earlier in raster order strictly and equal or exceed the later ones, so that exactly one
 // pixel of a plateau survives.
-bool IsLocalMaximum(const cv::Mat1f& scores, int x, int y) {
-  const float s = scores(y, x);
-  const float* up = scores.ptr<float>(y - 1);
-  const float* row = scores.ptr<float>(y);
-  const float* down = scores.ptr<float>(y + 1);
+bool IsLocalMaximum(const cv::Mat1w& scores, int x, int y) {
+  const uint16_t s = scores(y, x);
+  const uint16_t* up = scores.ptr<uint16_t>(y - 1);
+  const uint16_t* row = scores.ptr<uint16_t>(y);
+  const uint16_t* down = scores.ptr<uint16_t>(y + 1);
   return s > up[x - 1] && s > up[x] && s > up[x + 1] && s > row[x - 1] && s >= row[x + 1] &&
          s >= down[x - 1] && s >= down[x] && s >= down[x + 1];
 }
@@ -232,9 +263,10 @@ double AdaptiveThreshold(const cv::Mat& image, const cv::Rect& cell, double min_
 
 bool SegmentTest(const cv::Mat& image, int x, int y, double threshold, int arc_length,
                  float* score) {
-  const std::array<int, kCirclePixels> offsets = CircleOffsets(image.step[0]);
-  return SegmentTestAt(image.ptr<uint8_t>(y) + x, offsets, IntegerThreshold(threshold), arc_length,
-                       score);
+  const int s = PixelScore(image.ptr<uint8_t>(y) + x, CircleOffsets(image.step[0]),
+                           IntegerThreshold(threshold), arc_length);
+  if (s > 0 && score != nullptr) *score = static_cast<float>(s);
+  return s > 0;
 }
 
 float HarrisResponse(const cv::Mat& image, int x, int y, int block, double k) {
@@ -276,19 +308,18 @@ absl::StatusOr<FastResult> DetectAdaptiveFast(const cv::Mat& image, const cv::Re
   FastResult result;
   if (area.width <= 0 || area.height <= 0) return result;
 
-  const std::array<int, kCirclePixels> offsets = CircleOffsets(image.step[0]);
+  const Offsets offsets = CircleOffsets(image.step[0]);
   // Scores live on a map one pixel larger than `area` on each side so that the 3x3
   // non-maximum suppression reads zeros outside it.
   const cv::Rect padded(area.x - 1, area.y - 1, area.width + 2, area.height + 2);
-  cv::Mat1f scores(padded.size(), 0.0f);
+  cv::Mat1w scores(padded.size(), 0);
   std::vector<cv::Point> candidates;  // In `padded` coordinates.
 
   const std::vector<cv::Rect> cells = GridCells(area, options.cell_size);
   result.cells = static_cast<int>(cells.size());
-  const int min_even = options.arc_length / 2;
   int widest = 0;
   for (const cv::Rect& cell : cells) widest = std::max(widest, cell.width);
-  std::vector<uint8_t> pass(widest);
+  std::vector<uint16_t> row_scores(widest);
   // candidates[cell_candidates[k] .. cell_candidates[k + 1]) belong to cells[k].
   std::vector<size_t> cell_candidates;
   cell_candidates.reserve(cells.size() + 1);
@@ -300,17 +331,13 @@ absl::StatusOr<FastResult> DetectAdaptiveFast(const cv::Mat& image, const cv::Re
     for (int attempt = 0;; ++attempt) {
       const int t = IntegerThreshold(threshold);
       for (int y = cell.y; y < cell.y + cell.height; ++y) {
-        const uint8_t* row = image.ptr<uint8_t>(y);
-        float* score_row = scores.ptr<float>(y - padded.y);
-        EvenPixelPrefilter(row + cell.x, offsets, cell.width, t, min_even, pass.data());
+        RowScores(image.ptr<uint8_t>(y) + cell.x, offsets, cell.width, t, options.arc_length,
+                  row_scores.data());
+        uint16_t* score_row = scores.ptr<uint16_t>(y - padded.y) + (cell.x - padded.x);
         for (int i = 0; i < cell.width; ++i) {
-          if (!pass[i]) continue;
-          const int x = cell.x + i;
-          float score = 0.0f;
-          if (SegmentTestAt(row + x, offsets, t, options.arc_length, &score)) {
-            score_row[x - padded.x] = score;
-            candidates.emplace_back(x - padded.x, y - padded.y);
-          }
+          if (row_scores[i] == 0) continue;
+          score_row[i] = row_scores[i];
+          candidates.emplace_back(cell.x + i - padded.x, y - padded.y);
         }
       }
       int found = 0;
@@ -323,7 +350,7 @@ absl::StatusOr<FastResult> DetectAdaptiveFast(const cv::Mat& image, const cv::Re
         break;
       }
       for (size_t i = cell_begin; i < candidates.size(); ++i) {
-        scores(candidates[i].y, candidates[i].x) = 0.0f;
+        scores(candidates[i].y, candidates[i].x) = 0;
       }
       candidates.resize(cell_begin);
       threshold = next;
@@ -334,12 +361,14 @@ absl::StatusOr<FastResult> DetectAdaptiveFast(const cv::Mat& image, const cv::Re
 
   // Non-maximum suppression, then per cell the strongest corners by FAST score get a Harris
   // response and are returned.
-  std::vector<std::pair<float, cv::Point>> survivors;
+  std::vector<std::pair<float, cv::Point>> survivors;  // Float: the order of the sort below.
   for (size_t k = 0; k < cells.size(); ++k) {
     survivors.clear();
     for (size_t i = cell_candidates[k]; i < cell_candidates[k + 1]; ++i) {
       const cv::Point& c = candidates[i];
-      if (IsLocalMaximum(scores, c.x, c.y)) survivors.emplace_back(scores(c.y, c.x), c);
+      if (IsLocalMaximum(scores, c.x, c.y)) {
+        survivors.emplace_back(static_cast<float>(scores(c.y, c.x)), c);
+      }
     }
     const size_t keep =
         std::min(survivors.size(),

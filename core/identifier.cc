@@ -80,6 +80,20 @@ void SetAside(absl::Span<const int> indices, absl::Span<const cv::Point2d> outli
   *remaining = std::move(rest);
 }
 
+// The keypoints and descriptor rows of `features` at `indices`.
+Features SelectFeatures(const Features& features, const std::vector<int>& indices) {
+  Features subset;
+  subset.image_size = features.image_size;
+  subset.descriptors = cv::Mat(static_cast<int>(indices.size()), features.descriptors.cols,
+                               features.descriptors.type());
+  subset.keypoints.reserve(indices.size());
+  for (int row = 0; row < static_cast<int>(indices.size()); ++row) {
+    subset.keypoints.push_back(features.keypoints[indices[row]]);
+    features.descriptors.row(indices[row]).copyTo(subset.descriptors.row(row));
+  }
+  return subset;
+}
+
 void AddTimings(const StageTimings& from, StageTimings* to) {
   to->decode_ms += from.decode_ms;
   to->pyramid_ms += from.pyramid_ms;
@@ -89,6 +103,7 @@ void AddTimings(const StageTimings& from, StageTimings* to) {
   to->descriptor_ms += from.descriptor_ms;
   to->matching_ms += from.matching_ms;
   to->ransac_ms += from.ransac_ms;
+  to->second_look_ms += from.second_look_ms;
   to->total_ms += from.total_ms;
 }
 
@@ -228,9 +243,7 @@ absl::StatusOr<Template> Identifier::PrepareTemplate(const std::string& id, cons
   prepared.outline = std::move(outline);
   prepared.pyramid = std::move(extraction->pyramid);
   // Only features on the module itself (inside its outline) describe it.
-  Features& all = extraction->features;
-  prepared.features.image_size = all.image_size;
-  prepared.features.image = all.image.clone();
+  const Features& all = extraction->features;
   std::vector<int> inside;
   for (int i = 0; i < static_cast<int>(all.keypoints.size()); ++i) {
     const cv::Point2d p(all.keypoints[i].pt.x, all.keypoints[i].pt.y);
@@ -241,12 +254,8 @@ absl::StatusOr<Template> Identifier::PrepareTemplate(const std::string& id, cons
         "template '", id, "' has too little texture to identify: ", inside.size(),
         " features inside its outline, at least ", options_.min_template_features, " needed"));
   }
-  prepared.features.descriptors =
-      cv::Mat(static_cast<int>(inside.size()), all.descriptors.cols, all.descriptors.type());
-  for (int row = 0; row < static_cast<int>(inside.size()); ++row) {
-    prepared.features.keypoints.push_back(all.keypoints[inside[row]]);
-    all.descriptors.row(inside[row]).copyTo(prepared.features.descriptors.row(row));
-  }
+  prepared.features = SelectFeatures(all, inside);
+  prepared.features.image = all.image.clone();
   return prepared;
 }
 
@@ -286,12 +295,11 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyFeatures(
     result.frame_features = static_cast<int>(frame_features.keypoints.size());
     for (const Template* t : templates) {
       if (t == nullptr) return absl::InvalidArgumentError("identify: null template");
-      Clock::time_point start = Clock::now();
-      absl::StatusOr<std::vector<Detection>> found = IdentifyTemplate(
-          *t, frame_features, max_instances, identify_options.include_inlier_pairs);
+      absl::StatusOr<std::vector<Detection>> found =
+          IdentifyTemplate(*t, frame_features, max_instances,
+                           identify_options.include_inlier_pairs, &result.timings);
       if (!found.ok()) return found.status();
       for (Detection& d : *found) result.detections.push_back(std::move(d));
-      result.timings.ransac_ms += MillisecondsSince(start);
     }
     result.timings.total_ms = MillisecondsSince(begin);
     return result;
@@ -300,9 +308,12 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyFeatures(
 
 absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
     const Template& t, const Features& frame_features, int max_instances,
-    bool include_inlier_pairs) const {
+    bool include_inlier_pairs, StageTimings* timings) const {
+  Clock::time_point start = Clock::now();
   const std::vector<Match> matches = MatchDescriptors(
       t.features.descriptors, frame_features.descriptors, max_instances, options_.matching);
+  timings->matching_ms += MillisecondsSince(start);
+  start = Clock::now();
   std::vector<Correspondence> remaining =
       MakeCorrespondences(t.features.keypoints, frame_features.keypoints, matches);
   std::vector<Detection> found;
@@ -326,12 +337,15 @@ absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
       found.push_back(std::move(*detection));
     }
   }
+  timings->ransac_ms += MillisecondsSince(start);
   if (options_.second_look.enabled && !frame_features.image.empty()) {
+    start = Clock::now();
     if (absl::Status status = SecondLook(t, frame_features.image, max_instances,
                                          include_inlier_pairs, &remaining, &found);
         !status.ok()) {
       return status;
     }
+    timings->second_look_ms += MillisecondsSince(start);
   }
   std::stable_sort(found.begin(), found.end(),
                    [](const Detection& a, const Detection& b) { return a.score > b.score; });
@@ -354,10 +368,13 @@ absl::Status Identifier::SecondLook(const Template& t, const cv::Mat& frame_imag
     if (IsDuplicate(*found, {}, center, options_.duplicate_iou)) continue;
     absl::StatusOr<Features> region = ExtractRegion(region_extractor_, frame_image, *candidate);
     if (!region.ok()) return region.status();
+    const Features subset = SelectFeatures(
+        t.features, LevelsForCandidate(t.features.keypoints, PolygonDiameter(t.outline),
+                                       options_.templates.descriptor.patch_size, *candidate, look));
     const std::vector<Match> matches = MatchDescriptors(
-        t.features.descriptors, region->descriptors, kRegionCandidatesPerFeature, options_.matching);
+        subset.descriptors, region->descriptors, kRegionCandidatesPerFeature, options_.matching);
     const std::vector<Correspondence> correspondences =
-        MakeCorrespondences(t.features.keypoints, region->keypoints, matches);
+        MakeCorrespondences(subset.keypoints, region->keypoints, matches);
     absl::StatusOr<HomographyEstimate> estimate =
         EstimateHomography(correspondences, t.outline, options_.ransac);
     if (absl::IsNotFound(estimate.status())) continue;

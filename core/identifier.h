@@ -139,7 +139,8 @@ class Identifier {
   absl::StatusOr<std::vector<Detection>> IdentifyTemplate(const Template& t,
                                                           const Features& frame_features,
                                                           int max_instances,
-                                                          bool include_inlier_pairs) const;
+                                                          bool include_inlier_pairs,
+                                                          StageTimings* timings) const;
   // Looks again at the candidate regions left among `remaining`; adds to `found`.
   absl::Status SecondLook(const Template& t, const cv::Mat& frame_image, int max_instances,
                           bool include_inlier_pairs, std::vector<Correspondence>* remaining,

@@ -118,6 +118,20 @@ bool Refit(absl::Span<const Correspondence> correspondences, const std::vector<i
   return true;
 }
 
+// Distance (frame pixels) from `other`'s frame point to where the similarity of `seed` (its own
+// scale, the given rotation) maps `other`'s template point.
+double SimilarityResidual(const Correspondence& seed, const Correspondence& other,
+                          double rotation_degrees) {
+  const double c = std::cos(rotation_degrees * kDegreesToRadians);
+  const double s = std::sin(rotation_degrees * kDegreesToRadians);
+  const double scale = CorrespondenceScale(seed);
+  const double dx = other.template_pt.x - seed.template_pt.x;
+  const double dy = other.template_pt.y - seed.template_pt.y;
+  const double px = seed.frame_pt.x + scale * (c * dx - s * dy);
+  const double py = seed.frame_pt.y + scale * (s * dx + c * dy);
+  return std::hypot(px - other.frame_pt.x, py - other.frame_pt.y);
+}
+
 // Orders `indices` for progressive sampling. Each correspondence, with the dominant rotation
 // and its own scale, implies a similarity template -> frame; the one most others agree with
 // (within `tolerance_fraction` of the predicted outline diagonal) seeds an affine fit by least
@@ -128,31 +142,12 @@ std::vector<int> OrderByLocalAgreement(absl::Span<const Correspondence> correspo
                                        double template_diagonal, double tolerance_fraction) {
   const int n = static_cast<int>(indices.size());
   if (n < kMinimalSample) return indices;
-  const double c = std::cos(rotation_degrees * kDegreesToRadians);
-  const double s = std::sin(rotation_degrees * kDegreesToRadians);
+  const int best_seed = BestSimilaritySeed(correspondences, indices, rotation_degrees,
+                                           template_diagonal, tolerance_fraction)
+                            .first;
   auto similarity_residual = [&](const Correspondence& seed, const Correspondence& other) {
-    const double scale = CorrespondenceScale(seed);
-    const double dx = other.template_pt.x - seed.template_pt.x;
-    const double dy = other.template_pt.y - seed.template_pt.y;
-    const double px = seed.frame_pt.x + scale * (c * dx - s * dy);
-    const double py = seed.frame_pt.y + scale * (s * dx + c * dy);
-    return std::hypot(px - other.frame_pt.x, py - other.frame_pt.y);
+    return SimilarityResidual(seed, other, rotation_degrees);
   };
-  int best_seed = 0;
-  int best_support = -1;
-  for (int a = 0; a < n; ++a) {
-    const Correspondence& seed = correspondences[indices[a]];
-    const double scale = CorrespondenceScale(seed);
-    const double tolerance = tolerance_fraction * scale * template_diagonal;
-    int support = 0;
-    for (int b = 0; b < n; ++b) {
-      support += similarity_residual(seed, correspondences[indices[b]]) < tolerance;
-    }
-    if (support > best_support) {
-      best_support = support;
-      best_seed = a;
-    }
-  }
   const Correspondence& seed = correspondences[indices[best_seed]];
   const double seed_scale = CorrespondenceScale(seed);
   const double tolerance = tolerance_fraction * seed_scale * template_diagonal;
@@ -300,6 +295,23 @@ cv::Point2d PredictedReference(const Correspondence& c, double rotation_degrees,
   const double dx = reference.x - c.template_pt.x;
   const double dy = reference.y - c.template_pt.y;
   return {c.frame_pt.x + scale * (cs * dx - sn * dy), c.frame_pt.y + scale * (sn * dx + cs * dy)};
+}
+
+std::pair<int, int> BestSimilaritySeed(absl::Span<const Correspondence> correspondences,
+                                       absl::Span<const int> indices, double rotation_degrees,
+                                       double template_diameter, double tolerance_fraction) {
+  const int n = static_cast<int>(indices.size());
+  std::pair<int, int> best{0, 0};
+  for (int a = 0; a < n; ++a) {
+    const Correspondence& seed = correspondences[indices[a]];
+    const double tolerance = tolerance_fraction * CorrespondenceScale(seed) * template_diameter;
+    int support = 0;
+    for (int b = 0; b < n; ++b) {
+      support += SimilarityResidual(seed, correspondences[indices[b]], rotation_degrees) < tolerance;
+    }
+    if (support > best.second) best = {a, support};
+  }
+  return best;
 }
 
 std::vector<int> SpatialFilter(absl::Span<const Correspondence> correspondences,

@@ -6,6 +6,7 @@
 
 #include <cstdint>
 #include <opencv2/core.hpp>
+#include <utility>
 #include <vector>
 
 #include "absl/status/status.h"
@@ -96,6 +97,13 @@ cv::Point2d PredictedReference(const Correspondence& c, double rotation_degrees,
 
 // Frame / template patch size of `c`: its scale under the similarity above.
 double CorrespondenceScale(const Correspondence& c);
+
+// The position in `indices` of the correspondence whose similarity (its own scale, the given
+// rotation) the most of `indices` agree with, within tolerance_fraction x its predicted module
+// diameter, and how many agree (itself included); {0, 0} when `indices` is empty.
+std::pair<int, int> BestSimilaritySeed(absl::Span<const Correspondence> correspondences,
+                                       absl::Span<const int> indices, double rotation_degrees,
+                                       double template_diameter, double tolerance_fraction);
 
 // Spatial-consistency filter alone (see RobustHomographyOptions), for a rotation in degrees.
 std::vector<int> SpatialFilter(absl::Span<const Correspondence> correspondences,

@@ -64,50 +64,41 @@ Vote CastVote(const Correspondence& c, const cv::Point2d& reference, double temp
   return vote;
 }
 
+// True when `k` lies within one bin of `key` in every dimension (rotation circular).
+bool IsNeighbour(const BinKey& k, const BinKey& key, int rotation_bins) {
+  const int turn = (k.rotation - key.rotation + rotation_bins) % rotation_bins;
+  return std::abs(k.scale - key.scale) <= 1 && std::min(turn, rotation_bins - turn) <= 1 &&
+         std::abs(k.x - key.x) <= 1 && std::abs(k.y - key.y) <= 1;
+}
+
+// Votes in the neighbourhood of `key`, from the histogram.
+int NeighbourhoodCount(const std::map<BinKey, int>& histogram, const BinKey& key,
+                       const SecondLookOptions& options) {
+  const int bins = RotationBins(options);
+  int count = 0;
+  for (int ds = -1; ds <= 1; ++ds) {
+    for (int dr = -1; dr <= 1; ++dr) {
+      for (long long dx = -1; dx <= 1; ++dx) {
+        for (long long dy = -1; dy <= 1; ++dy) {
+          const auto it = histogram.find(
+              {key.scale + ds, (key.rotation + dr + bins) % bins, key.x + dx, key.y + dy});
+          if (it != histogram.end()) count += it->second;
+        }
+      }
+    }
+  }
+  return count;
+}
+
 // The votes within one bin of `key` in every dimension (rotation circular).
 std::vector<int> Neighbourhood(const std::vector<Vote>& votes, const BinKey& key,
                                const SecondLookOptions& options) {
   const int bins = RotationBins(options);
   std::vector<int> members;
   for (int i = 0; i < static_cast<int>(votes.size()); ++i) {
-    const BinKey& k = votes[i].key;
-    const int turn = (k.rotation - key.rotation + bins) % bins;
-    if (std::abs(k.scale - key.scale) <= 1 && std::min(turn, bins - turn) <= 1 &&
-        std::abs(k.x - key.x) <= 1 && std::abs(k.y - key.y) <= 1) {
-      members.push_back(i);
-    }
+    if (IsNeighbour(votes[i].key, key, bins)) members.push_back(i);
   }
   return members;
-}
-
-// Several template features may match one frame feature; a cluster counts it once.
-int DistinctFramePoints(absl::Span<const Correspondence> correspondences,
-                        const std::vector<int>& voters, const std::vector<int>& members) {
-  std::vector<std::pair<float, float>> points;
-  points.reserve(members.size());
-  for (int i : members) {
-    const cv::Point2f& p = correspondences[voters[i]].frame_pt;
-    points.emplace_back(p.x, p.y);
-  }
-  std::sort(points.begin(), points.end());
-  return static_cast<int>(std::unique(points.begin(), points.end()) - points.begin());
-}
-
-// Votes a neighbourhood of `key` would receive if the votes of its scale and rotation bins
-// fell uniformly over the frame.
-double ExpectedRandomVotes(const std::map<std::pair<int, int>, int>& slabs, const BinKey& key,
-                           double template_diameter, double frame_area,
-                           const SecondLookOptions& options) {
-  const int bins = RotationBins(options);
-  double expected = 0.0;
-  for (int ds = -1; ds <= 1; ++ds) {
-    const double side = 3.0 * PositionBin(key.scale + ds, template_diameter, options);
-    for (int dr = -1; dr <= 1; ++dr) {
-      const auto it = slabs.find({key.scale + ds, (key.rotation + dr + bins) % bins});
-      if (it != slabs.end()) expected += it->second * std::min(1.0, side * side / frame_area);
-    }
-  }
-  return expected;
 }
 
 double Median(std::vector<double> values) {
@@ -145,6 +136,19 @@ absl::Status SecondLookOptions::Validate() const {
         scale_bin_octaves, ", rotation ", rotation_bin_degrees, ", position ",
         position_bin_fraction));
   }
+  if (examined_bins < 1 || !(agreement_fraction > 0.0)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "second_look.examined_bins must be >= 1 and agreement_fraction > 0, got ", examined_bins,
+        " and ", agreement_fraction));
+  }
+  if (!(level_tolerance >= 1.0)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("second_look.level_tolerance must be >= 1, got ", level_tolerance));
+  }
+  if (extraction.pyramid.num_levels_override < 1) {
+    return absl::InvalidArgumentError(
+        "second_look.extraction.pyramid.num_levels_override must be set (>= 1)");
+  }
   if (!(region_diameters >= 1.0)) {
     return absl::InvalidArgumentError(
         absl::StrCat("second_look.region_diameters must be >= 1, got ", region_diameters));
@@ -177,37 +181,41 @@ std::optional<CandidateRegion> NextCandidate(absl::Span<const Correspondence> co
   // Modules predicted larger than max_module_diameter_px hold enough frame features for the
   // first look; their votes are left out.
   std::vector<Vote> votes;
+  std::vector<int> voters;  // The correspondence of each vote.
   std::map<BinKey, int> histogram;
-  std::map<std::pair<int, int>, int> slabs;  // Votes per (scale, rotation) bin.
-  std::vector<int> voters;
   for (size_t i = 0; i < correspondences.size(); ++i) {
     const Vote vote = CastVote(correspondences[i], reference, template_diameter, options);
     if (vote.diameter > options.max_module_diameter_px) continue;
     votes.push_back(vote);
     voters.push_back(static_cast<int>(i));
     ++histogram[vote.key];
-    ++slabs[{vote.key.scale, vote.key.rotation}];
   }
-  // The peak: the bin whose neighbourhood (+-1 in every dimension, rotation circular) holds
-  // the most votes from distinct frame points beyond what votes spread uniformly over the
-  // frame would put there (coarse bins gather more random votes).
-  const double frame_area = static_cast<double>(frame_size.area());
-  BinKey best{};
-  int best_votes = 0;
-  double best_excess = 0.0;
+  // The bins whose neighbourhoods (+-1 in every dimension, rotation circular) hold the most
+  // votes are examined; random votes crowd into a neighbourhood as easily as true ones, but
+  // true ones also agree on one similarity: the peak is the examined bin with the largest
+  // such agreement.
+  std::vector<std::pair<int, BinKey>> ranked;
   for (const auto& [key, count] : histogram) {
-    if (count < 1) continue;
-    const std::vector<int> members = Neighbourhood(votes, key, options);
-    const int distinct = DistinctFramePoints(correspondences, voters, members);
-    const double excess =
-        distinct - ExpectedRandomVotes(slabs, key, template_diameter, frame_area, options);
-    if (excess > best_excess) {
-      best_excess = excess;
-      best_votes = distinct;
-      best = key;
+    ranked.emplace_back(NeighbourhoodCount(histogram, key, options), key);
+  }
+  const size_t examined = std::min(ranked.size(), static_cast<size_t>(options.examined_bins));
+  std::partial_sort(ranked.begin(), ranked.begin() + examined, ranked.end(),
+                    [](const auto& a, const auto& b) { return a.first > b.first; });
+  BinKey best{};
+  int best_support = 0;
+  for (size_t r = 0; r < examined; ++r) {
+    std::vector<int> members;
+    for (int i : Neighbourhood(votes, ranked[r].second, options)) members.push_back(voters[i]);
+    const double rotation = (ranked[r].second.rotation + 0.5) * options.rotation_bin_degrees;
+    const int support = BestSimilaritySeed(correspondences, members, rotation, template_diameter,
+                                           options.agreement_fraction)
+                            .second;
+    if (support > best_support) {
+      best_support = support;
+      best = ranked[r].second;
     }
   }
-  if (best_votes < options.min_votes) return std::nullopt;
+  if (best_support < options.min_votes) return std::nullopt;
   CandidateRegion candidate;
   std::vector<double> xs;
   std::vector<double> ys;
@@ -229,7 +237,26 @@ std::optional<CandidateRegion> NextCandidate(absl::Span<const Correspondence> co
   const double pixels = static_cast<double>(candidate.region.area()) * resize * resize;
   if (pixels > options.max_region_pixels) resize *= std::sqrt(options.max_region_pixels / pixels);
   candidate.resize = resize;
+  candidate.module_diameter_px = diameter;
   return candidate;
+}
+
+std::vector<int> LevelsForCandidate(const std::vector<cv::KeyPoint>& template_keypoints,
+                                    double template_diameter, int patch_size,
+                                    const CandidateRegion& candidate,
+                                    const SecondLookOptions& options) {
+  const double in_region = candidate.module_diameter_px * candidate.resize;
+  const PyramidOptions& pyramid = options.extraction.pyramid;
+  const double deepest = std::pow(pyramid.scale_factor, NumPyramidLevels({}, pyramid) - 1);
+  const double low = in_region / deepest / options.level_tolerance;
+  const double high = in_region * options.level_tolerance;
+  std::vector<int> selected;
+  for (int i = 0; i < static_cast<int>(template_keypoints.size()); ++i) {
+    const double level_scale = template_keypoints[i].size / patch_size;
+    const double seen = template_diameter / level_scale;
+    if (seen >= low && seen <= high) selected.push_back(i);
+  }
+  return selected;
 }
 
 absl::StatusOr<Features> ExtractRegion(const FeatureExtractor& extractor, const cv::Mat& frame,

@@ -27,10 +27,9 @@ namespace iamri {
 
 struct SecondLookOptions {
   bool enabled = true;
-  // A candidate is a cluster of at least this many correspondences that agree, after the
-  // direction and spatial-consistency filters, on the module's centre. Three random matches
-  // rarely agree on position, rotation and scale at once; true ones on a far module do.
-  int min_votes = 3;
+  // A candidate is a cluster of at least this many correspondences that agree on one
+  // similarity transform (see below): random matches rarely do, true ones on a far module do.
+  int min_votes = 4;
   // The vote of a correspondence: the module's centre, scale and rotation under the similarity
   // of its own keypoints; binned in octaves of scale, degrees of rotation and fractions of the
   // module diameter (at the scale bin) of position; a cluster is the peak bin with its
@@ -41,6 +40,11 @@ struct SecondLookOptions {
   // Votes for modules larger than this (diameter, frame pixels) are not counted: such a
   // module holds enough of the frame's own features for the first look.
   double max_module_diameter_px = 420.0;
+  // Bins examined for the peak (most votes in their neighbourhood first), and the tolerance,
+  // as a fraction of the predicted module diameter, within which the votes of a true cluster
+  // agree on one similarity transform.
+  int examined_bins = 8;
+  double agreement_fraction = 0.1;
   // Candidates looked at per template and frame, strongest cluster first.
   int max_candidates = 4;
   // The region is a square around the predicted centre, this many predicted module diameters
@@ -53,6 +57,9 @@ struct SecondLookOptions {
   double max_upsampling = 2.0;
   // ... and shrunk further when the resized region would exceed this many pixels (time).
   int max_region_pixels = 360000;
+  // Only template features of levels where the module's diameter is within this factor of
+  // its predicted diameter in the resized region are matched there.
+  double level_tolerance = 2.0;
   // Extraction inside the region: a dense budget of its own.
   ExtractorOptions extraction = DefaultRegionExtraction();
 
@@ -64,6 +71,7 @@ struct SecondLookOptions {
 struct CandidateRegion {
   cv::Rect region;           // Frame pixels, inside the frame.
   double resize = 1.0;       // Region pixels are resized by this factor before extraction.
+  double module_diameter_px = 0.0;  // Predicted module diameter, frame pixels.
   std::vector<int> members;  // The correspondences of the cluster (indices into the input).
 };
 
@@ -77,6 +85,15 @@ std::optional<CandidateRegion> NextCandidate(absl::Span<const Correspondence> co
 
 // Rotation bins of the vote (360 / rotation_bin_degrees, rounded).
 int RotationBins(const SecondLookOptions& options);
+
+// Indices of the template keypoints (cv::KeyPoint::size = patch side x level scale, template
+// pixels) of levels at which a template of diameter `template_diameter` (template pixels)
+// appears about as large as the candidate's module does in its resized region (within
+// options.level_tolerance, and the region pyramid's depth).
+std::vector<int> LevelsForCandidate(const std::vector<cv::KeyPoint>& template_keypoints,
+                                    double template_diameter, int patch_size,
+                                    const CandidateRegion& candidate,
+                                    const SecondLookOptions& options);
 
 // Features of `candidate.region` of `frame` (8-bit gray), resized by candidate.resize and
 // extracted with `extractor`, with keypoints (positions and patch sizes) mapped back to frame

@@ -53,6 +53,7 @@ struct StageTimings {
   double descriptor_ms = 0.0;
   double matching_ms = 0.0;
   double ransac_ms = 0.0;  // Improved RANSAC, refinement, outline and centre.
+  double second_look_ms = 0.0;  // Everything done in candidate regions (core/second_look.h).
   double total_ms = 0.0;
 };
 

@@ -132,6 +132,7 @@ void ToProto(const iamri::IdentifyResult& result, double queue_ms, v1::IdentifyR
   timings->set_descriptor_ms(t.descriptor_ms);
   timings->set_matching_ms(t.matching_ms);
   timings->set_ransac_ms(t.ransac_ms);
+  timings->set_second_look_ms(t.second_look_ms);
   timings->set_total_ms(t.total_ms);
   timings->set_queue_ms(queue_ms);
   out->set_frame_features(result.frame_features);

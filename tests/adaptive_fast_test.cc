@@ -428,11 +428,13 @@ TEST(DetectAdaptiveFastTest, MatchesTheReferenceCornerForCorner) {
   o.max_halvings = 0;
   variants.push_back({"FAST-16, no halving", o, 3});
   o = AdaptiveFastOptions();
-  o.border_px = 3;
+  o.border_px = 5;  // The least that fits the 7 x 7 Harris window and its Sobel ring.
+  o.orientation_radius = 4;
   o.cell_size = 40;
   o.max_corners_per_cell = 50;
   o.min_mean = 30.0;
-  variants.push_back({"border 3, 40-pixel cells", o, 20});
+  variants.push_back({"border 5, 40-pixel cells", o, 20});
+  for (const Variant& v : variants) ASSERT_TRUE(v.options.Validate().ok()) << v.name;
   int total = 0;
   for (const auto& [image_name, image] : ReferenceImages()) {
     for (const Variant& v : variants) {

@@ -39,6 +39,10 @@ absl::Status EnhancementOptions::Validate() const {
     return absl::InvalidArgumentError(
         absl::StrCat("enhancement.clahe_tiles must be >= 1, got ", clahe_tiles));
   }
+  if (max_sparse_corners < 0) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "enhancement.max_sparse_corners must be >= 0, got ", max_sparse_corners));
+  }
   if (min_node_side_px < 2 * kSampleRadius + 1) {
     return absl::InvalidArgumentError(
         absl::StrCat("enhancement.min_node_side_px must be >= 3, got ", min_node_side_px));

@@ -13,9 +13,18 @@ namespace iamri {
 
 struct EnhancementOptions {
   bool enabled = true;
-  // t1 and t2 of §2.2: Avg > t1 is a bright node, Avg < t2 a dark node.
-  double bright_threshold = 120.0;
-  double dark_threshold = 100.0;
+  // Which quadtree leaves are sparse nodes (§2.2): leaves that stopped splitting before the
+  // maximum depth while holding at most this many corners (too few to split), whatever the
+  // level's budget. With only_under_budget they are enhanced only while the level is short
+  // of its feature budget (this project's first reading, kept for the ablation).
+  int max_sparse_corners = 1;
+  bool only_under_budget = false;
+  // Avg > bright_threshold is a bright node, Avg < dark_threshold a dark node. The paper's t1
+  // and t2 (§2.2) are 120 and 100, which call nearly every node bright or dark (the "paper"
+  // preset keeps them); our defaults enhance only nodes that are really badly lit: measured
+  // in docs/results.md (illumination ablation).
+  double bright_threshold = 170.0;
+  double dark_threshold = 70.0;
   // Pixel-selection pattern of eq. (4) (the paper's Fig. 7 is not reproduced): samples evenly
   // spaced along the node's two diagonals, its horizontal and its vertical centre line; each
   // sample is the mean of the 3x3 pixels around it.

@@ -30,15 +30,97 @@ cv::Rect ToPixelRect(const cv::Rect2f& r) {
   return {x0, y0, x1 - x0, y1 - y0};
 }
 
+// SubtreeCapacity saturates at this depth difference (4^8 corners).
+constexpr int kMaxCapacityDepth = 8;
+
 int PerCellTarget(int budget, int cells) {
   return cells > 0 ? std::max(1, (budget + cells - 1) / cells) : 1;
 }
 
+// Capacity of a quadtree leaf at `depth` if it were split down to the maximum depth.
+int SubtreeCapacity(int depth, const QuadtreeOptions& options) {
+  return 1 << (2 * std::clamp(options.max_depth - depth, 0, kMaxCapacityDepth));
+}
+
+// §2.2 on one level: every sparse leaf of `tree` (see EnhancementOptions) in a bright or dark
+// region is enhanced and searched again; when that finds more corners than the leaf had, its
+// corners are replaced by the enhanced node's (at most what the leaf could hold if split to
+// the maximum depth). The enhanced pixels of those nodes are written into `*enhanced_level`
+// (a copy of the level, made at the first such node) so that the corners are oriented and
+// described on them.
+absl::Status EnhanceSparseNodes(const cv::Mat& level, const cv::Rect& inner, int target,
+                                int budget, const QuadtreeResult& tree,
+                                const ExtractorOptions& options,
+                                std::vector<std::vector<LevelCorner>>* leaf_corners, int* total,
+                                cv::Mat* enhanced_level, LevelStats* stats) {
+  const AdaptiveFastOptions& fast_options = options.fast;
+  const EnhancementOptions& enhancement = options.enhancement;
+  // The largest sparse nodes lack the most features: first.
+  std::vector<int> sparse;
+  for (int i = 0; i < static_cast<int>(tree.leaves.size()); ++i) {
+    const QuadtreeLeaf& leaf = tree.leaves[i];
+    if (leaf.depth < options.quadtree.max_depth && leaf.candidates <= enhancement.max_sparse_corners) {
+      sparse.push_back(i);
+    }
+  }
+  std::stable_sort(sparse.begin(), sparse.end(), [&tree](int a, int b) {
+    return tree.leaves[a].region.area() > tree.leaves[b].region.area();
+  });
+  for (int leaf_index : sparse) {
+    if (enhancement.only_under_budget && *total >= budget) break;
+    const QuadtreeLeaf& leaf = tree.leaves[leaf_index];
+    const cv::Rect node = ToPixelRect(leaf.region) & inner;
+    NodeBrightness brightness = NodeBrightness::kNormal;
+    cv::Rect patch_region;
+    absl::StatusOr<cv::Mat> patch = EnhanceNode(level, node, fast_options.border_px, enhancement,
+                                                &brightness, &patch_region);
+    if (!patch.ok()) return patch.status();
+    if (patch->empty()) continue;
+    ++stats->enhanced_nodes;
+    const cv::Rect local_node(node.x - patch_region.x, node.y - patch_region.y, node.width,
+                              node.height);
+    // The node lies inside the level border and the patch extends it by the border on every
+    // side that is not the level edge, so the segment test may run on the whole node.
+    AdaptiveFastOptions patch_options = fast_options;
+    patch_options.border_px = 0;
+    absl::StatusOr<FastResult> again = DetectAdaptiveFast(*patch, local_node, target, patch_options);
+    if (!again.ok()) return again.status();
+    std::vector<LevelCorner>& corners = (*leaf_corners)[leaf_index];
+    if (static_cast<int>(again->corners.size()) <= static_cast<int>(corners.size())) continue;
+    QuadtreeOptions subtree = options.quadtree;
+    subtree.max_depth = std::max(0, options.quadtree.max_depth - leaf.depth);
+    int room = SubtreeCapacity(leaf.depth, options.quadtree);
+    if (enhancement.only_under_budget) {
+      room = std::min(room, budget - *total + static_cast<int>(corners.size()));
+    }
+    const QuadtreeResult refined =
+        DistributeQuadtree(again->corners, cv::Rect2f(local_node), room, subtree);
+    if (refined.kept.size() <= corners.size()) continue;
+    *total -= static_cast<int>(corners.size());
+    corners.clear();
+    const cv::Point2f offset(static_cast<float>(patch_region.x),
+                             static_cast<float>(patch_region.y));
+    for (int k : refined.kept) {
+      LevelCorner corner = again->corners[k];
+      corner.pt += offset;
+      corner.enhanced = true;
+      corners.push_back(corner);
+    }
+    *total += static_cast<int>(refined.kept.size());
+    stats->enhanced_kept += static_cast<int>(refined.kept.size());
+    if (enhanced_level->empty()) *enhanced_level = level.clone();
+    (*patch)(local_node).copyTo((*enhanced_level)(node));
+  }
+  return absl::OkStatus();
+}
+
 // Adaptive FAST, quadtree and enhancement of one pyramid level: the features kept, in level
-// coordinates (angle not yet set).
+// coordinates (angle not yet set). `*enhanced_level` receives the level with its enhanced
+// nodes' pixels, or stays empty when no node was enhanced.
 absl::StatusOr<std::vector<LevelCorner>> DetectOnLevel(const cv::Mat& level, int budget,
                                                        const ExtractorOptions& options,
-                                                       LevelStats* stats, StageTimings* timings) {
+                                                       cv::Mat* enhanced_level, LevelStats* stats,
+                                                       StageTimings* timings) {
   const AdaptiveFastOptions& fast_options = options.fast;
   const cv::Rect inner(fast_options.border_px, fast_options.border_px,
                        level.cols - 2 * fast_options.border_px,
@@ -55,8 +137,8 @@ absl::StatusOr<std::vector<LevelCorner>> DetectOnLevel(const cv::Mat& level, int
   stats->corners = static_cast<int>(fast->corners.size());
 
   start = Clock::now();
-  const cv::Rect2f region(inner);
-  QuadtreeResult tree = DistributeQuadtree(fast->corners, region, budget, options.quadtree);
+  const QuadtreeResult tree =
+      DistributeQuadtree(fast->corners, cv::Rect2f(inner), budget, options.quadtree);
   timings->quadtree_ms += MillisecondsSince(start);
 
   // Per leaf, the corners it contributes; enhancement may replace a sparse leaf's corner.
@@ -68,64 +150,55 @@ absl::StatusOr<std::vector<LevelCorner>> DetectOnLevel(const cv::Mat& level, int
       ++total;
     }
   }
-
-  if (options.enhancement.enabled && total < budget) {
+  if (options.enhancement.enabled) {
     start = Clock::now();
-    // Sparse nodes stopped splitting before depth D; the largest lack the most features.
-    std::vector<int> sparse;
-    for (int i = 0; i < static_cast<int>(tree.leaves.size()); ++i) {
-      if (tree.leaves[i].depth < options.quadtree.max_depth) sparse.push_back(i);
-    }
-    std::stable_sort(sparse.begin(), sparse.end(), [&tree](int a, int b) {
-      return tree.leaves[a].region.area() > tree.leaves[b].region.area();
-    });
-    for (int leaf_index : sparse) {
-      if (total >= budget) break;
-      const QuadtreeLeaf& leaf = tree.leaves[leaf_index];
-      const cv::Rect node = ToPixelRect(leaf.region) & inner;
-      NodeBrightness brightness = NodeBrightness::kNormal;
-      cv::Rect patch_region;
-      absl::StatusOr<cv::Mat> patch = EnhanceNode(level, node, fast_options.border_px,
-                                                  options.enhancement, &brightness, &patch_region);
-      if (!patch.ok()) return patch.status();
-      if (patch->empty()) continue;
-      ++stats->enhanced_nodes;
-      const cv::Rect local_node(node.x - patch_region.x, node.y - patch_region.y, node.width,
-                                node.height);
-      // The node lies inside the level border and the patch extends it by the border on every
-      // side that is not the level edge, so the segment test may run on the whole node.
-      AdaptiveFastOptions patch_options = fast_options;
-      patch_options.border_px = 0;
-      absl::StatusOr<FastResult> again =
-          DetectAdaptiveFast(*patch, local_node, target, patch_options);
-      if (!again.ok()) return again.status();
-      if (again->corners.empty()) continue;
-      QuadtreeOptions subtree = options.quadtree;
-      subtree.max_depth = std::max(0, options.quadtree.max_depth - leaf.depth);
-      const int room = budget - total + static_cast<int>(leaf_corners[leaf_index].size());
-      QuadtreeResult refined =
-          DistributeQuadtree(again->corners, cv::Rect2f(local_node), room, subtree);
-      if (refined.kept.size() <= leaf_corners[leaf_index].size()) continue;
-      total -= static_cast<int>(leaf_corners[leaf_index].size());
-      leaf_corners[leaf_index].clear();
-      const cv::Point2f offset(static_cast<float>(patch_region.x),
-                               static_cast<float>(patch_region.y));
-      for (int k : refined.kept) {
-        LevelCorner corner = again->corners[k];
-        corner.pt += offset;
-        leaf_corners[leaf_index].push_back(corner);
-      }
-      total += static_cast<int>(refined.kept.size());
-      stats->enhanced_kept += static_cast<int>(refined.kept.size());
+    if (absl::Status status = EnhanceSparseNodes(level, inner, target, budget, tree, options,
+                                                 &leaf_corners, &total, enhanced_level, stats);
+        !status.ok()) {
+      return status;
     }
     timings->enhancement_ms += MillisecondsSince(start);
   }
-
   for (auto& corners : leaf_corners) {
     for (LevelCorner& c : corners) kept.push_back(c);
   }
   stats->kept = static_cast<int>(kept.size());
   return kept;
+}
+
+// rBRIEF descriptors of `keypoints`: those found on enhanced pixels (§2.2) are described on
+// them, the others on the pyramid. Fills features->keypoints and ->descriptors.
+absl::Status DescribeKeypoints(const Pyramid& pyramid, const EnhancedPixels& enhanced,
+                               const DescriptorOptions& options,
+                               std::vector<cv::KeyPoint> keypoints, Features* features) {
+  std::vector<cv::KeyPoint> plain;
+  std::vector<cv::KeyPoint> on_enhanced;
+  for (size_t i = 0; i < keypoints.size(); ++i) {
+    (enhanced.keypoints[i] ? on_enhanced : plain).push_back(keypoints[i]);
+  }
+  if (absl::Status status =
+          ComputeDescriptors(pyramid, options, &plain, &features->descriptors);
+      !status.ok() || on_enhanced.empty()) {
+    features->keypoints = std::move(plain);
+    return status;
+  }
+  Pyramid enhanced_pyramid = pyramid;
+  for (size_t k = 0; k < enhanced.levels.size(); ++k) {
+    if (!enhanced.levels[k].empty()) enhanced_pyramid.levels[k] = enhanced.levels[k];
+  }
+  cv::Mat enhanced_descriptors;
+  if (absl::Status status =
+          ComputeDescriptors(enhanced_pyramid, options, &on_enhanced, &enhanced_descriptors);
+      !status.ok()) {
+    return status;
+  }
+  features->keypoints = std::move(plain);
+  features->keypoints.insert(features->keypoints.end(), on_enhanced.begin(), on_enhanced.end());
+  if (enhanced_descriptors.empty()) return absl::OkStatus();
+  return internal::GuardOpenCv("descriptors", [&]() {
+    cv::vconcat(features->descriptors, enhanced_descriptors, features->descriptors);
+    return absl::OkStatus();
+  });
 }
 
 }  // namespace
@@ -198,7 +271,8 @@ absl::StatusOr<FeatureExtractor> FeatureExtractor::Create(const ExtractorOptions
 }
 
 absl::StatusOr<std::vector<cv::KeyPoint>> FeatureExtractor::DetectKeypoints(
-    const Pyramid& pyramid, std::vector<LevelStats>* stats, StageTimings* timings) const {
+    const Pyramid& pyramid, std::vector<LevelStats>* stats, StageTimings* timings,
+    EnhancedPixels* enhanced) const {
   return internal::GuardOpenCv(
       "keypoint detection", [&]() -> absl::StatusOr<std::vector<cv::KeyPoint>> {
         const int levels = static_cast<int>(pyramid.levels.size());
@@ -208,9 +282,11 @@ absl::StatusOr<std::vector<cv::KeyPoint>> FeatureExtractor::DetectKeypoints(
         const std::vector<int> extents = CircularPatchExtents(options_.fast.orientation_radius);
         std::vector<cv::KeyPoint> keypoints;
         keypoints.reserve(options_.num_features);
+        if (enhanced != nullptr) *enhanced = EnhancedPixels();
         for (int k = 0; k < levels; ++k) {
-          absl::StatusOr<std::vector<LevelCorner>> corners =
-              DetectOnLevel(pyramid.levels[k], budgets[k], options_, &(*stats)[k], timings);
+          cv::Mat enhanced_level;
+          absl::StatusOr<std::vector<LevelCorner>> corners = DetectOnLevel(
+              pyramid.levels[k], budgets[k], options_, &enhanced_level, &(*stats)[k], timings);
           if (!corners.ok()) return corners.status();
           const Clock::time_point start = Clock::now();
           const double scale = pyramid.scales[k];
@@ -219,13 +295,16 @@ absl::StatusOr<std::vector<cv::KeyPoint>> FeatureExtractor::DetectKeypoints(
             const int y = static_cast<int>(c.pt.y);
             cv::KeyPoint kp;
             kp.pt = LevelToImage(c.pt, scale);
-            kp.angle = IntensityCentroidAngle(pyramid.levels[k], x, y, extents);
+            kp.angle = IntensityCentroidAngle(c.enhanced ? enhanced_level : pyramid.levels[k], x,
+                                              y, extents);
+            if (enhanced != nullptr) enhanced->keypoints.push_back(c.enhanced);
             kp.response = c.harris;
             kp.octave = k;
             kp.size = static_cast<float>(options_.descriptor.patch_size * scale);
             keypoints.push_back(kp);
           }
           timings->fast_ms += MillisecondsSince(start);
+          if (enhanced != nullptr) enhanced->levels.push_back(std::move(enhanced_level));
         }
         return keypoints;
       });
@@ -242,15 +321,14 @@ absl::StatusOr<Extraction> FeatureExtractor::Extract(const cv::Mat& image) const
   if (!pyramid.ok()) return pyramid.status();
   extraction.timings.pyramid_ms = MillisecondsSince(start);
 
+  EnhancedPixels enhanced;
   absl::StatusOr<std::vector<cv::KeyPoint>> keypoints =
-      DetectKeypoints(*pyramid, &extraction.levels, &extraction.timings);
+      DetectKeypoints(*pyramid, &extraction.levels, &extraction.timings, &enhanced);
   if (!keypoints.ok()) return keypoints.status();
 
   start = Clock::now();
-  extraction.features.keypoints = std::move(*keypoints);
-  if (absl::Status status =
-          ComputeDescriptors(*pyramid, options_.descriptor, &extraction.features.keypoints,
-                             &extraction.features.descriptors);
+  if (absl::Status status = DescribeKeypoints(*pyramid, enhanced, options_.descriptor,
+                                              std::move(*keypoints), &extraction.features);
       !status.ok()) {
     return status;
   }

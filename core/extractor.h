@@ -39,6 +39,12 @@ struct LevelStats {
   int enhanced_kept = 0;   // Features kept from enhanced nodes.
 };
 
+// The pixels enhanced by §2.2 in one extraction, and which keypoints were found on them.
+struct EnhancedPixels {
+  std::vector<cv::Mat> levels;  // Per pyramid level: the level with its enhanced nodes, or empty.
+  std::vector<bool> keypoints;  // Per keypoint returned: found (and to be described) on them.
+};
+
 struct Extraction {
   Features features;
   Pyramid pyramid;  // The pyramid the features were found on.
@@ -59,10 +65,11 @@ class FeatureExtractor {
 
   // Keypoints only (no descriptors), in image coordinates, from a prebuilt pyramid; used by the
   // benchmark to swap extractors while sharing the descriptor, matching and RANSAC stages.
-  // `stats` (resized to one entry per level) and `timings` (added to) must not be null.
-  absl::StatusOr<std::vector<cv::KeyPoint>> DetectKeypoints(const Pyramid& pyramid,
-                                                            std::vector<LevelStats>* stats,
-                                                            StageTimings* timings) const;
+  // `stats` (resized to one entry per level) and `timings` (added to) must not be null;
+  // `enhanced` (optional) receives the enhanced pixels and which keypoints lie on them.
+  absl::StatusOr<std::vector<cv::KeyPoint>> DetectKeypoints(
+      const Pyramid& pyramid, std::vector<LevelStats>* stats, StageTimings* timings,
+      EnhancedPixels* enhanced = nullptr) const;
 
   // The per-level feature budget n_k described above; sums to num_features.
   static std::vector<int> LevelBudgets(int num_features, int num_levels, double scale_factor);

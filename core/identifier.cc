@@ -41,6 +41,9 @@ constexpr absl::string_view kPaperPreset = "paper";
 // minimum distance" rule; 256-bit descriptors, so no cap.
 constexpr int kPaperDistanceFloor = 30;
 constexpr int kDescriptorBits = 8 * kDescriptorBytes;
+// t1 and t2 of §2.2.
+constexpr double kPaperBrightThreshold = 120.0;
+constexpr double kPaperDarkThreshold = 100.0;
 
 bool IsValidId(const std::string& id) {
   if (id.empty() || id.size() > kMaxIdLength) return false;
@@ -111,6 +114,10 @@ IdentifierOptions PaperOptions() {
   IdentifierOptions options;
   options.frame = ExtractorOptions();
   options.templates = ExtractorOptions();
+  for (ExtractorOptions* extraction : {&options.frame, &options.templates}) {
+    extraction->enhancement.bright_threshold = kPaperBrightThreshold;
+    extraction->enhancement.dark_threshold = kPaperDarkThreshold;
+  }
   options.matching.distance_floor = kPaperDistanceFloor;
   options.matching.max_distance = kDescriptorBits + 1;
   options.refinement.enabled = false;

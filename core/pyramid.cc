@@ -98,17 +98,19 @@ absl::StatusOr<Pyramid> BuildPyramid(const cv::Mat& gray, const PyramidOptions& 
     const int wanted = NumPyramidLevels(gray.size(), options);
     const double base_scale = PyramidBaseScale(gray.size(), options);
     Pyramid pyramid;
-    cv::Mat base = gray;
+    // Never written in place: `gray` is the caller's image.
+    cv::Mat resized = gray;
     if (base_scale != 1.0) {
       const cv::Size size(static_cast<int>(std::lround(gray.cols / base_scale)),
                           static_cast<int>(std::lround(gray.rows / base_scale)));
-      cv::resize(gray, base, size, 0, 0, base_scale > 1.0 ? cv::INTER_AREA : cv::INTER_CUBIC);
+      cv::resize(gray, resized, size, 0, 0, base_scale > 1.0 ? cv::INTER_AREA : cv::INTER_CUBIC);
     }
+    cv::Mat base;
     if (options.blur_sigma > 0.0) {
-      cv::GaussianBlur(base, base, cv::Size(), options.blur_sigma, options.blur_sigma,
+      cv::GaussianBlur(resized, base, cv::Size(), options.blur_sigma, options.blur_sigma,
                        cv::BORDER_REFLECT_101);
-    } else if (base_scale == 1.0) {
-      base = gray.clone();
+    } else {
+      base = resized.clone();
     }
     pyramid.levels.push_back(base);
     pyramid.scales.push_back(base_scale);

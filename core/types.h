@@ -21,6 +21,7 @@ struct LevelCorner {
   float fast_score = 0.0f;  // Sum of the segment-test excesses over the threshold (gray levels).
   float harris = 0.0f;      // Harris response (k = 0.04) on a 7x7 window.
   float angle = 0.0f;       // Intensity-centroid orientation, degrees.
+  bool enhanced = false;    // Found in an enhanced node (§2.2), on its enhanced pixels.
 };
 
 // Features of one image: keypoints in image coordinates (cv::KeyPoint::octave holds the

@@ -78,7 +78,9 @@ TEST(EnhancementTest, MarginGrowsTheEnhancedRegionInsideTheImage) {
 }
 
 TEST(EnhancementTest, ClassificationUsesTheThresholds) {
-  const EnhancementOptions options;  // t1 = 120, t2 = 100.
+  EnhancementOptions options;
+  options.bright_threshold = 120.0;  // The paper's t1 and t2.
+  options.dark_threshold = 100.0;
   EXPECT_EQ(ClassifyBrightness(121, options), NodeBrightness::kBright);
   EXPECT_EQ(ClassifyBrightness(120, options), NodeBrightness::kNormal);
   EXPECT_EQ(ClassifyBrightness(100, options), NodeBrightness::kNormal);

@@ -619,14 +619,12 @@ class AnchorFinder : public ModuleFinder {
   AnchorDetector detector_;
 };
 
-// The named IAMRI configurations.
-// TODO(issue 8): return IdentifierOptions::Preset(name) once core/identifier.h commits it; until
-// then "paper" is the defaults too.
+// What the "paper" configuration is, for the report (meta.csv).
+constexpr const char* kPaperPresetSource = "IdentifierOptions::Preset(\"paper\")";
+
+// The named IAMRI configurations ("default", "paper": core's presets).
 absl::StatusOr<IdentifierOptions> PresetOptions(const std::string& name) {
-  if (name != "default" && name != "paper") {
-    return absl::InvalidArgumentError(absl::StrCat("unknown preset ", name));
-  }
-  return IdentifierOptions();
+  return IdentifierOptions::Preset(name);
 }
 
 // The ablation's variants: the defaults with the enhancement switched off ("off"), with the
@@ -833,11 +831,20 @@ class EnvelopeRun {
       if (absl::Status s = finder.AddTemplate(t.name, t.gray); !s.ok()) return s;
     }
     std::vector<FrameScore> scores;
+    bool warned = false;
     for (const EnvelopeFrame& frame : frames) {
+      // Each configuration sees its own copy: a finder that wrote into its input would
+      // otherwise change the frames of the configurations after it.
+      const cv::Mat input = frame.gray.clone();
       const int64_t start = NowNs();
-      absl::StatusOr<std::vector<FoundModule>> found = finder.Find(frame.gray);
+      absl::StatusOr<std::vector<FoundModule>> found = finder.Find(input);
       const double ms = MillisecondsSince(start);
       if (!found.ok()) return found.status();
+      if (!warned && cv::norm(input, frame.gray, cv::NORM_INF) != 0.0) {
+        std::cout << "harness: " << config << " changed the pixels of its input frame "
+                  << frame.name << " (" << dataset.name << ")\n";
+        warned = true;
+      }
       FrameScore score = ScoreFrame(frame, *found);
       score.ms = ms;
       WriteFrameRows(dataset.name, config, frame, score);
@@ -937,6 +944,14 @@ int Main() {
     return 1;
   }
   EnvelopeRun envelope(out_dir);
+  meta << "paper_preset," << kPaperPresetSource << "\n";
+  const AnchorOptions anchor;
+  meta << absl::StrFormat(
+      "anchor_settings,cv::SIFT (defaults) and cv::ORB (%d features); frame -> template matching "
+      "with Lowe's ratio %.2f; cv::findHomography USAC_MAGSAC / RANSAC at %.0f px with up to %d "
+      "iterations (confidence %.3f); a model needs %d inliers and a plausible outline\n",
+      anchor.orb_features, anchor.ratio, anchor.threshold_px, anchor.max_iterations,
+      anchor.confidence, anchor.min_inliers);
   for (const std::string& set : sets) {
     absl::Status status;
     if (ParseEnvelopeCase(set).ok()) {

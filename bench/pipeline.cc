@@ -206,6 +206,7 @@ void AnchorDetector::DetectInstances(const Prepared& t, std::vector<cv::Point2f>
     }
     cv::Mat mask;
     cv::Mat h;
+    cv::theRNG() = cv::RNG(options_.seed);
     try {
       h = cv::findHomography(template_pts, frame_pts, method, options_.threshold_px, mask,
                              options_.max_iterations, options_.confidence);

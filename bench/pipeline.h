@@ -5,6 +5,7 @@
 #ifndef IAMRI_BENCH_PIPELINE_H_
 #define IAMRI_BENCH_PIPELINE_H_
 
+#include <cstdint>
 #include <opencv2/core.hpp>
 #include <opencv2/features2d.hpp>
 #include <string>
@@ -100,8 +101,15 @@ struct AnchorOptions {
   double ratio = 0.8;
   // Reprojection threshold of cv::findHomography, frame px (OpenCV's default, 3).
   double threshold_px = 3.0;
-  int max_iterations = 2000;
-  double confidence = 0.995;
+  // Iteration cap and confidence. Above OpenCV's defaults (2000, 0.995): a module 64-165 px
+  // wide has some 15-40 inliers among a few hundred ratio-test matches, and with 2000 iterations
+  // whether it is found was a matter of the random draw (9 to 19 of 20 on env_far between
+  // draws).
+  int max_iterations = 20000;
+  double confidence = 0.999;
+  // OpenCV's estimators draw from cv::theRNG(); it is reset to this seed before every fit so
+  // that a result does not depend on what ran before in the process.
+  uint64_t seed = 0x5eed;
   int min_inliers = 10;
   int max_instances = 4;
   // Plausibility: minimal outline area (frame px^2) and side-scale bound. The bound is wider

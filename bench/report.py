@@ -27,6 +27,20 @@ EXTRACTORS = ["ORB", "MA", "Y-ORB", "S-ORB", "IAMRI"]
 BASELINES = EXTRACTORS[:-1]
 ESTIMATORS = ["improved-RANSAC", "RANSAC-2000", "MAGSAC"]
 GENERATED = ["light", "scale", "blur"]
+# The envelope sets of issue 8 (bench/synthetic.h), in table order; what each varies is read
+# from its truth.csv (describe_envelope).
+ENVELOPE = ["env_near", "env_far", "env_tilt", "env_blur", "env_light", "env_multi", "env_mixed",
+            "env_none"]
+# Envelope columns: harness configuration -> heading.
+ENVELOPE_CONFIGS = [
+    ("default", "IAMRI **default** (`IdentifierOptions{}`)"),
+    ("paper", "IAMRI **paper** preset"),
+    ("sift", "SIFT + MAGSAC (anchor)"),
+    ("orb", "ORB + RANSAC (anchor)"),
+]
+ABLATION_VARIANTS = [("off", "enhancement off"), ("paper", "paper's enhancement"),
+                     ("ours", "ours (default)")]
+TARGET_ENVELOPE_PCT = 90.0
 # What each Oxford sequence varies (the benchmark's README).
 OXFORD_CONDITION = {
     "leuven": "light",
@@ -55,6 +69,10 @@ COLORS = {"ORB": "#9e9e9e", "MA": "#64b5f6", "Y-ORB": "#81c784", "S-ORB": "#ffb7
 def read(path):
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
+
+
+def read_optional(path):
+    return read(path) if os.path.exists(path) else []
 
 
 def num(value):
@@ -133,6 +151,8 @@ class Report:
         self.timing = read(os.path.join(results, "timing.csv"))
         self.keypoints = read(os.path.join(results, "keypoints.csv"))
         self.meta = {r["key"]: r["value"] for r in read(os.path.join(results, "meta.csv"))}
+        self.envelope = read_optional(os.path.join(results, "envelope.csv"))
+        self.ablation = read_optional(os.path.join(results, "ablation.csv"))
         present = {group_of(r["dataset"]) for r in self.localization}
         self.groups = [g for g in GENERATED + ["oxford", "box"] if g in present]
         self.oxford_sequences = sorted({r["dataset"][len("oxford-"):] for r in self.localization
@@ -494,6 +514,146 @@ class Report:
             out.append(table(header, body))
         return "\n".join(out)
 
+    def section_envelope(self):
+        rows = {(r["set"], r["config"]): r for r in self.envelope}
+        cases = [(name, self.describe_envelope(name)) for name in ENVELOPE
+                 if any(k[0] == name for k in rows)]
+        if not cases:
+            return "## Envelope (issue 8)\n\nNot run (no env_* set in this harness run).\n"
+        configs = [(c, label) for c, label in ENVELOPE_CONFIGS if any(k[1] == c for k in rows)]
+        paper = self.meta.get("paper_preset", "?")
+        out = ["## Envelope (issue 8)\n",
+               "Generated frames of what a robot's camera sees (bench/synthetic.h: a pinhole "
+               "camera, f = 620 px, 848 × 800, looking at 425 × 270 mm modules at known 3D poses; "
+               "faces box / starry_night / imageTextN / pic1; templates 200–1500 px wide). Each "
+               "frame is identified against every template of its set at once, up to 4 "
+               "instances per template. Per cell: true modules found within 5 px of their true "
+               "centre / all, median centre error of those found, false detections (farther than "
+               "5 px from every module of their template), duplicates (a further detection of a "
+               "module already found), median identify time per frame (single thread, "
+               "templates prepared beforehand). The **default** column is `IdentifierOptions{}`; "
+               f"the **paper** column is the paper preset ({paper}). The anchors run in the same "
+               f"run: {self.meta.get('anchor_settings', '?')}; instances are found one after "
+               "another, each dropping its inliers and the matches inside its outline "
+               "(bench/pipeline.h).\n"]
+        body = []
+        for name, what in cases:
+            cells = [f"**{name}**", what]
+            for c, _ in configs:
+                r = rows.get((name, c))
+                cells.append(self.envelope_cell(r) if r else "–")
+            body.append(cells)
+        out.append(table(["Case", "What varies"] + [label for _, label in configs], body))
+        self.envelope_targets(rows, [n for n, _ in cases])
+        return "\n".join(out)
+
+    def describe_envelope(self, name):
+        """What the set's truth.csv says it holds: module widths, tilt, blur, light, counts."""
+        path = os.path.join(self.datasets, name, "truth.csv")
+        if not os.path.exists(path):
+            return "?"
+        truth = read(path)
+        frames = defaultdict(list)
+        for r in truth:
+            frames[r["frame"]].append(r)
+        modules = [r for r in truth if r["has_template"] == "1"]
+        parts = [f"{len(frames)} frames"]
+        if not modules:
+            parts.append("no module")
+        else:
+            def span(key, digits=0):
+                values = [num(r[key]) for r in modules]
+                return f"{min(values):.{digits}f}–{max(values):.{digits}f}"
+
+            tilt = max(max(abs(num(r["tilt_x_deg"])), abs(num(r["tilt_y_deg"]))) for r in modules)
+            parts.append(f"{span('module_width_px')} px wide, tilt ≤ {tilt:.0f}°")
+            per_frame = [len([r for r in rs if r["has_template"] == "1"]) for rs in frames.values()]
+            kinds = max(len({r["template"] for r in rs}) for rs in frames.values())
+            if max(per_frame) > 1:
+                parts.append(f"{min(per_frame)}–{max(per_frame)} modules per frame of {kinds} "
+                             f"template{'s' if kinds > 1 else ''}")
+        rows = [rs[0] for rs in frames.values()]
+        sigma = max(num(r["gaussian_sigma_px"]) for r in rows)
+        motion = max(num(r["motion_px"]) for r in rows)
+        if sigma > 0 or motion > 0:
+            parts.append(f"Gaussian σ ≤ {sigma:.1f} px or motion ≤ {motion:.0f} px")
+        noise = [num(r["noise_sigma"]) for r in rows]
+        jpeg = [int(r["jpeg_quality"]) for r in rows]
+        parts.append(f"noise σ {min(noise):.1f}–{max(noise):.1f}, JPEG q {min(jpeg)}–{max(jpeg)}")
+        strength = [num(r["light_strength"]) for r in rows]
+        if max(strength) > 0:
+            gamma = [num(r["gamma"]) for r in rows]
+            parts.append(f"light strength {min(strength):.2f}–{max(strength):.2f}, gamma "
+                         f"{min(gamma):.2f}–{max(gamma):.2f}")
+        return "; ".join(parts)
+
+    @staticmethod
+    def envelope_cell(r):
+        n, total = int(r["found"]), int(r["instances"])
+        ms = f"{fmt(num(r['median_ms']), 0)} ms"
+        if total == 0:
+            return f"{r['false']} false · {r['duplicates']} dup · {ms}"
+        share = 100.0 * n / total
+        return (f"{n}/{total} ({share:.0f} %) · {fmt(num(r['median_center_px']))} px · "
+                f"{r['false']} false · {r['duplicates']} dup · {ms}")
+
+    def envelope_targets(self, rows, cases):
+        def share(name, config):
+            r = rows.get((name, config))
+            return 100.0 * int(r["found"]) / int(r["instances"]) if r and int(
+                r["instances"]) else math.nan
+
+        positive = [n for n in cases if n != "env_none" and (n, "default") in rows]
+        if positive:
+            worst = min(positive, key=lambda n: share(n, "default"))
+            self.targets.append([
+                "Envelope: every row ≥ 90 % of the instances within 5 px (IAMRI default)",
+                f"lowest: {worst} {share(worst, 'default'):.0f} %",
+                "yes" if share(worst, "default") >= TARGET_ENVELOPE_PCT else "no"])
+            below = [n for n in positive if (n, "sift") in rows and
+                     share(n, "default") < share(n, "sift")]
+            self.targets.append([
+                "Envelope: no row below SIFT + MAGSAC (IAMRI default)",
+                "below on " + ", ".join(below) if below else "none below",
+                "no" if below else "yes"])
+        if ("env_none", "default") in rows:
+            false = int(rows[("env_none", "default")]["false"])
+            self.targets.append(["0 false detections on frames without the module (IAMRI "
+                                 "default, env_none)", str(false), "yes" if false == 0 else "no"])
+        dups = sum(int(rows[(n, "default")]["duplicates"]) for n in cases if (n, "default") in rows)
+        if positive:
+            self.targets.append(["0 duplicates (IAMRI default, all envelope sets)", str(dups),
+                                 "yes" if dups == 0 else "no"])
+
+    def section_ablation(self):
+        if not self.ablation:
+            return "## Illumination ablation (issue 8)\n\nNot run.\n"
+        by = {(r["variant"], r["strength_lo"], r["strength_hi"]): r for r in self.ablation}
+        bins = sorted({(r["strength_lo"], r["strength_hi"]) for r in self.ablation},
+                      key=lambda b: num(b[0]))
+        out = ["## Illumination ablation (issue 8)\n",
+               "env_light, binned by the light field's strength s (darkest light 1 − s, "
+               "spotlight peak 1 + s of the unlit level, then a global gamma 0.7–1.5). Three "
+               "variants of the default options: the §2.2 enhancement switched off in frame and "
+               "template extraction (`enhancement.enabled = false`); the paper preset's "
+               "`EnhancementOptions` in both; the defaults as they are. Cells as in the envelope "
+               "table: found within 5 px / modules, median centre error, median ms per frame.\n"]
+        body = []
+        for lo, hi in bins:
+            cells = [f"{num(lo):.2f}–{num(hi):.2f}"]
+            for v, _ in ABLATION_VARIANTS:
+                r = by.get((v, lo, hi))
+                if not r:
+                    cells.append("–")
+                    continue
+                n, total = int(r["found"]), int(r["instances"])
+                cells.append(f"{n}/{total} ({100.0 * n / total:.0f} %) · "
+                             f"{fmt(num(r['median_center_px']))} px · "
+                             f"{fmt(num(r['median_ms']), 0)} ms" if total else "–")
+            body.append(cells)
+        out.append(table(["Light strength"] + [label for _, label in ABLATION_VARIANTS], body))
+        return "\n".join(out)
+
     def section_server_load(self):
         path = os.path.join(self.results, "server_load.md")
         if not os.path.exists(path):
@@ -681,7 +841,8 @@ class Report:
         info = machine()
         images = self.plots()
         sections = [self.section_table2(), self.section_detection(), self.section_matching(),
-                    self.section_localization(), self.section_oxford(), self.section_timing(),
+                    self.section_localization(), self.section_envelope(),
+                    self.section_ablation(), self.section_oxford(), self.section_timing(),
                     self.section_microbench(), self.section_server_load()]
         oxford = self.meta.get("oxford", "not run")
         head = [
@@ -700,7 +861,8 @@ class Report:
             "against img2..img6 of every sequence (" +
             ", ".join(f"{s}: {OXFORD_CONDITION.get(s, '?')}" for s in self.oxford_sequences) +
             "); **box** — box.png in box_in_scene.png, scored against a SIFT reference "
-            "homography (no ground truth exists). Baselines MA, Y-ORB and S-ORB are "
+            "homography (no ground truth exists); **env_\\*** — the envelope sets of issue 8 "
+            "(see the Envelope section). Baselines MA, Y-ORB and S-ORB are "
             "reconstructions (bench/README.md).\n",
         ]
         targets = ["## Where we stand against the issue's targets\n",

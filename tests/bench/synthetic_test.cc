@@ -1,10 +1,16 @@
-// The generated datasets (bench/synthetic.h): determinism and the ground truth they record.
+// The generated datasets (bench/synthetic.h): determinism and the ground truth they record, for
+// the Light / Scale / Blur sets and the envelope sets env_*.
 #include "bench/synthetic.h"
 
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <filesystem>
+#include <iterator>
+#include <fstream>
 #include <opencv2/imgproc.hpp>
+#include <set>
+#include <string>
 #include <vector>
 
 #include "core/outline.h"
@@ -96,6 +102,254 @@ TEST_F(SyntheticTest, NegativesHaveNoTemplate) {
   RenderFrame(Condition::kLight, options_.positives, templates_, backgrounds_, options_, &truth);
   EXPECT_FALSE(truth.has_template);
   EXPECT_EQ(truth.homography, cv::Matx33d::eye());
+}
+
+// ------------------------------------------------------------------ envelope sets
+
+// Synthetic faces (so that pixels can be checked) on a black background.
+class EnvelopeTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    // Left half bright, right half dark: shows position and orientation.
+    for (const char* name : {"a", "b", "c", "d"}) {
+      cv::Mat face(kFaceHeight, kFaceWidth, CV_8UC1, cv::Scalar(kDark));
+      face.colRange(0, kFaceWidth / 2).setTo(kBright);
+      textures_.push_back({name, face});
+    }
+    backgrounds_.push_back({"black", cv::Mat::zeros(600, 900, CV_8UC1)});
+    // Fewer frames than the sets have, so that the tests stay quick; the spreads still reach
+    // both ends of their ranges and every instance count.
+    options_.single_frames = 5;
+    options_.light_frames = 6;
+    options_.multi_frames = 6;
+  }
+
+  std::vector<FrameTruth> Render(EnvelopeCase c, int index, cv::Mat* clean = nullptr,
+                                 cv::Mat* frame = nullptr) const {
+    std::vector<FrameTruth> truths;
+    const cv::Mat gray = RenderEnvelopeFrame(c, index, textures_, backgrounds_, options_, &truths,
+                                             clean);
+    if (frame != nullptr) *frame = gray;
+    return truths;
+  }
+
+  cv::Size TemplateSizeOf(EnvelopeCase c, const FrameTruth& t) const {
+    for (const NamedImage& n : EnvelopeTemplates(c, textures_, options_)) {
+      if (n.name == t.template_name) return n.gray.size();
+    }
+    return {};
+  }
+
+  std::vector<cv::Point2d> Outline(EnvelopeCase c, const FrameTruth& t) const {
+    return MapPoints(t.homography, RectangleOutline(TemplateSizeOf(c, t)));
+  }
+
+  static constexpr int kFaceWidth = 425;
+  static constexpr int kFaceHeight = 270;
+  static constexpr int kBright = 250;
+  static constexpr int kDark = 60;
+  EnvelopeOptions options_;
+  std::vector<ModuleTexture> textures_;
+  std::vector<NamedImage> backgrounds_;
+};
+
+TEST(EnvelopeGeometry, FrontalModuleAtTheCentreIsFocalTimesSizeOverDistance) {
+  const CameraModel camera;
+  const ModuleGeometry module;
+  ModulePose pose;
+  pose.distance_mm = 2000.0;
+  pose.center_px = {(camera.frame.width - 1) / 2.0, (camera.frame.height - 1) / 2.0};
+  const cv::Size size(850, 540);
+  const cv::Matx33d h = ModuleHomography(camera, module, pose, size);
+  EXPECT_NEAR(ModuleWidthPx(h, size), camera.focal_px * module.width_mm / pose.distance_mm, 1e-6);
+  // The template's centre (pixel centres: (w - 1) / 2) is seen at the principal point.
+  const cv::Point2d c = MapPoints(h, {{(size.width - 1) / 2.0, (size.height - 1) / 2.0}})[0];
+  EXPECT_NEAR(c.x, pose.center_px.x, 1e-6);
+  EXPECT_NEAR(c.y, pose.center_px.y, 1e-6);
+}
+
+TEST_F(EnvelopeTest, FramesAreDeterministicAndDistinct) {
+  cv::Mat first;
+  cv::Mat again;
+  cv::Mat other;
+  const std::vector<FrameTruth> a = Render(EnvelopeCase::kBlur, 3, nullptr, &first);
+  const std::vector<FrameTruth> b = Render(EnvelopeCase::kBlur, 3, nullptr, &again);
+  Render(EnvelopeCase::kBlur, 4, nullptr, &other);
+  ASSERT_EQ(first.size(), options_.camera.frame);
+  ASSERT_EQ(first.type(), CV_8UC1);
+  EXPECT_EQ(cv::norm(first, again, cv::NORM_INF), 0.0);
+  ASSERT_EQ(a.size(), b.size());
+  EXPECT_EQ(a[0].homography, b[0].homography);
+  EXPECT_EQ(a[0].degradation, b[0].degradation);
+  EXPECT_GT(cv::norm(first, other, cv::NORM_L1), 0.0);
+}
+
+TEST_F(EnvelopeTest, TruthHomographyMapsTheFaceOntoTheRenderedModule) {
+  for (EnvelopeCase c : {EnvelopeCase::kNear, EnvelopeCase::kTilt}) {
+    cv::Mat clean;
+    const std::vector<FrameTruth> truths = Render(c, 5, &clean);
+    ASSERT_EQ(truths.size(), 1u);
+    const FrameTruth& t = truths[0];
+    const cv::Size size = TemplateSizeOf(c, t);
+    // The face's physical corners are half a template pixel outside the corner pixel centres.
+    const std::vector<cv::Point2d> corners = {{-0.5, -0.5},
+                                              {size.width - 0.5, -0.5},
+                                              {size.width - 0.5, size.height - 0.5},
+                                              {-0.5, size.height - 0.5}};
+    const std::vector<cv::Point2d> seen = MapPoints(t.homography, corners);
+    const cv::Point2d centre = PolygonCentroid(seen);
+    for (const cv::Point2d& p : seen) {
+      const cv::Point2d out = (p - centre) * (1.0 / cv::norm(p - centre));
+      constexpr double kOffsetPx = 2.5;
+      const cv::Point2d inside = p - out * kOffsetPx;
+      const cv::Point2d outside = p + out * kOffsetPx;
+      EXPECT_GT(clean.at<unsigned char>(cvRound(inside.y), cvRound(inside.x)), kDark / 2)
+          << "inside corner " << p;
+      EXPECT_EQ(clean.at<unsigned char>(cvRound(outside.y), cvRound(outside.x)), 0)
+          << "outside corner " << p;
+    }
+    // Left half bright, right half dark, where the homography says.
+    const cv::Point2d left = MapPoints(t.homography, {{size.width * 0.25, size.height * 0.5}})[0];
+    const cv::Point2d right = MapPoints(t.homography, {{size.width * 0.75, size.height * 0.5}})[0];
+    EXPECT_NEAR(clean.at<unsigned char>(cvRound(left.y), cvRound(left.x)), kBright, 2);
+    EXPECT_NEAR(clean.at<unsigned char>(cvRound(right.y), cvRound(right.x)), kDark, 2);
+    // The rendered gray mass is what the two halves, mapped, cover (anti-aliased edges).
+    const double split = -0.5 + size.width * (kFaceWidth / 2) / static_cast<double>(kFaceWidth);
+    const std::vector<cv::Point2d> left_half = {
+        corners[0], {split, -0.5}, {split, size.height - 0.5}, corners[3]};
+    const std::vector<cv::Point2d> right_half = {
+        {split, -0.5}, corners[1], corners[2], {split, size.height - 0.5}};
+    const double expected = kBright * std::abs(SignedArea(MapPoints(t.homography, left_half))) +
+                            kDark * std::abs(SignedArea(MapPoints(t.homography, right_half)));
+    EXPECT_NEAR(cv::sum(clean)[0], expected, 0.005 * expected);
+  }
+}
+
+TEST_F(EnvelopeTest, ModuleWidthsStayInTheirCaseRange) {
+  struct Expected {
+    EnvelopeCase c;
+    double lo, hi;
+  };
+  for (const Expected& e : {Expected{EnvelopeCase::kFar, 64, 165},
+                            Expected{EnvelopeCase::kNear, 150, 400},
+                            Expected{EnvelopeCase::kMulti, 100, 220}}) {
+    double smallest = 1e9;
+    double largest = 0.0;
+    for (int i = 0; i < EnvelopeFrameCount(e.c, options_); ++i) {
+      for (const FrameTruth& t : Render(e.c, i)) {
+        ASSERT_TRUE(t.has_template);
+        EXPECT_NEAR(t.module_width_px, ModuleWidthPx(t.homography, TemplateSizeOf(e.c, t)), 1e-6);
+        smallest = std::min(smallest, t.module_width_px);
+        largest = std::max(largest, t.module_width_px);
+        EXPECT_GE(t.module_width_px, e.lo - 0.5) << EnvelopeCaseName(e.c) << " frame " << i;
+        EXPECT_LE(t.module_width_px, e.hi + 0.5) << EnvelopeCaseName(e.c) << " frame " << i;
+      }
+    }
+    if (e.c != EnvelopeCase::kMulti) {  // Spread evenly: both ends are reached.
+      EXPECT_NEAR(smallest, e.lo, 0.5);
+      EXPECT_NEAR(largest, e.hi, 0.5);
+    }
+  }
+}
+
+TEST_F(EnvelopeTest, InstancesDoNotOverlap) {
+  std::set<int> counts;
+  for (EnvelopeCase c : {EnvelopeCase::kMulti, EnvelopeCase::kMixed}) {
+    for (int i = 0; i < EnvelopeFrameCount(c, options_); ++i) {
+      const std::vector<FrameTruth> truths = Render(c, i);
+      std::set<std::string> names;
+      for (const FrameTruth& t : truths) names.insert(t.template_name);
+      EXPECT_EQ(names.size(), c == EnvelopeCase::kMulti ? 1u : 2u);
+      EXPECT_GE(truths.size(), 2u);
+      EXPECT_LE(truths.size(), 4u);
+      if (c == EnvelopeCase::kMulti) counts.insert(static_cast<int>(truths.size()));
+      for (size_t a = 0; a < truths.size(); ++a) {
+        EXPECT_EQ(truths[a].instance, static_cast<int>(a));
+        for (size_t b = a + 1; b < truths.size(); ++b) {
+          EXPECT_EQ(ConvexIoU(Outline(c, truths[a]), Outline(c, truths[b])), 0.0)
+              << EnvelopeCaseName(c) << " frame " << i;
+        }
+      }
+    }
+  }
+  EXPECT_EQ(counts, (std::set<int>{2, 3, 4}));
+}
+
+TEST_F(EnvelopeTest, NegativesHoldNothing) {
+  for (int i = 0; i < 3; ++i) {
+    cv::Mat clean;
+    const std::vector<FrameTruth> truths = Render(EnvelopeCase::kNone, i, &clean);
+    ASSERT_EQ(truths.size(), 1u);
+    EXPECT_FALSE(truths[0].has_template);
+    EXPECT_TRUE(truths[0].template_name.empty());
+    EXPECT_EQ(cv::countNonZero(clean), 0);  // Black background, no face.
+  }
+}
+
+TEST_F(EnvelopeTest, LightStrengthFillsEveryBinEqually) {
+  constexpr int kBins = static_cast<int>(std::size(kLightStrengthEdges)) - 1;
+  std::vector<int> per_bin(kBins, 0);
+  double strongest = 0.0;
+  const int frames = EnvelopeFrameCount(EnvelopeCase::kLight, options_);
+  for (int i = 0; i < frames; ++i) {
+    const std::vector<FrameTruth> truths = Render(EnvelopeCase::kLight, i);
+    const double s = truths[0].photometry.light_strength;
+    strongest = std::max(strongest, s);
+    EXPECT_GE(truths[0].photometry.gamma, 0.7);
+    EXPECT_LE(truths[0].photometry.gamma, 1.5);
+    int bin = 0;
+    while (bin + 1 < kBins && s >= kLightStrengthEdges[bin + 1]) ++bin;
+    ++per_bin[bin];
+  }
+  for (int b = 0; b < kBins; ++b) EXPECT_EQ(per_bin[b], frames / kBins) << "bin " << b;
+  EXPECT_NEAR(strongest, 0.95, 1e-9);
+}
+
+TEST_F(EnvelopeTest, WrittenSetReadsBackAndOldLayoutStillReads) {
+  const std::string folder = ::testing::TempDir() + "/env_mixed_test";
+  EnvelopeOptions small = options_;
+  small.multi_frames = 2;
+  ASSERT_TRUE(
+      WriteEnvelopeDataset(EnvelopeCase::kMixed, folder, textures_, backgrounds_, small).ok());
+  absl::StatusOr<Dataset> read = ReadDataset(folder, "env_mixed");
+  ASSERT_TRUE(read.ok()) << read.status();
+  std::vector<FrameTruth> expected;
+  for (int i = 0; i < 2; ++i) {
+    std::vector<FrameTruth> truths;
+    RenderEnvelopeFrame(EnvelopeCase::kMixed, i, textures_, backgrounds_, small, &truths);
+    expected.insert(expected.end(), truths.begin(), truths.end());
+  }
+  ASSERT_EQ(read->frames.size(), expected.size());
+  EXPECT_EQ(read->templates.size(), textures_.size());
+  for (size_t i = 0; i < expected.size(); ++i) {
+    const FrameTruth& a = read->frames[i];
+    const FrameTruth& b = expected[i];
+    EXPECT_EQ(a.frame, b.frame);
+    EXPECT_EQ(a.template_name, b.template_name);
+    EXPECT_EQ(a.instance, b.instance);
+    EXPECT_EQ(a.template_width_px, b.template_width_px);
+    EXPECT_NEAR(a.module_width_px, b.module_width_px, 1e-3);
+    EXPECT_NEAR(a.photometry.noise_sigma, b.photometry.noise_sigma, 1e-2);
+    EXPECT_EQ(a.photometry.jpeg_quality, b.photometry.jpeg_quality);
+    EXPECT_EQ(a.degradation, b.degradation);
+    for (int k = 0; k < 9; ++k) {  // Written with 10 significant digits.
+      const double v = b.homography.val[k];
+      EXPECT_NEAR(a.homography.val[k], v, 1e-9 * std::max(1.0, std::abs(v)));
+    }
+  }
+  // The layout before the envelope columns.
+  const std::string old_folder = ::testing::TempDir() + "/old_layout_test";
+  std::filesystem::create_directories(old_folder + "/templates");
+  std::ofstream(old_folder + "/truth.csv")
+      << "frame,clean,template,has_template,h11,h12,h13,h21,h22,h23,h31,h32,h33,degradation\n"
+         "frame_000.png,clean_000.png,box,1,2,0,10,0,2,20,0,0,1,\"background x; a, b\"\n";
+  absl::StatusOr<Dataset> old = ReadDataset(old_folder, "light");
+  ASSERT_TRUE(old.ok()) << old.status();
+  ASSERT_EQ(old->frames.size(), 1u);
+  EXPECT_TRUE(old->frames[0].has_template);
+  EXPECT_EQ(old->frames[0].homography, cv::Matx33d(2, 0, 10, 0, 2, 20, 0, 0, 1));
+  EXPECT_EQ(old->frames[0].degradation, "background x; a, b");
+  EXPECT_TRUE(std::isnan(old->frames[0].module_width_px));
 }
 
 }  // namespace

@@ -43,6 +43,10 @@ std::string HumanSummary(const std::string& frame, const IdentifyResult& result)
 }
 
 int RunOfflineIdentify(const OfflineIdentifyArgs& args, std::ostream& out, std::ostream& err) {
+  // Threads: frames are identified one at a time on this thread and no worker pool competes for
+  // the cores, so OpenCV deliberately keeps its default thread pool (one thread per core) for
+  // the calls that use it. The server, which runs one worker per core, sets it to 1 instead
+  // (server/server.cc, Server::Start).
   absl::StatusOr<Identifier> identifier = Identifier::Create(IdentifierOptions());
   if (!identifier.ok()) {
     err << "iamri: " << identifier.status().message() << "\n";

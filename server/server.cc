@@ -7,6 +7,7 @@
 #include <chrono>
 #include <limits>
 #include <mutex>
+#include <opencv2/core/utility.hpp>
 #include <thread>
 #include <utility>
 
@@ -84,9 +85,15 @@ std::string Server::target() const { return HostPort(options_.listen, port_); }
 absl::StatusOr<std::unique_ptr<Server>> Server::Start(const Options& options) {
   if (absl::Status status = options.Validate(); !status.ok()) return status;
   std::unique_ptr<Server> s(new Server(options));
-  const int workers = options.workers > 0
-                          ? options.workers
-                          : std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
+  const int cores = std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
+  const int workers = options.workers > 0 ? options.workers : cores;
+  // OpenCV's own thread pool, set here, once, before anything calls OpenCV: each worker runs
+  // one frame on one core, so with one worker per core (the default) OpenCV runs sequentially
+  // in the worker (1 thread; its pool would only add threads that compete for the same cores).
+  // With fewer workers than cores, each worker's OpenCV calls may use the cores left over.
+  // Process-wide (cv::setNumThreads is global).
+  const int opencv_threads = std::max(1, cores / workers);
+  cv::setNumThreads(opencv_threads);
 
   absl::StatusOr<iamri::Identifier> identifier = iamri::Identifier::Create(options.identifier);
   if (!identifier.ok()) return identifier.status();
@@ -170,8 +177,9 @@ absl::StatusOr<std::unique_ptr<Server>> Server::Start(const Options& options) {
     s->metrics_http_ = *std::move(http);
     s->metrics_port_ = s->metrics_http_->port();
   }
-  Log(LogLevel::kInfo, "listening on %s (metrics port %d), %d workers, queue depth %d", s->target(),
-      s->metrics_port_, workers, options.queue_depth);
+  Log(LogLevel::kInfo,
+      "listening on %s (metrics port %d), %d workers, %d OpenCV thread(s) each, queue depth %d",
+      s->target(), s->metrics_port_, workers, opencv_threads, options.queue_depth);
   return s;
 }
 

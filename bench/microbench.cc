@@ -1,7 +1,8 @@
 // Google Benchmark of the IAMRI stages and of whole frames on one generated 848 x 800 Light
 // frame (bench/synthetic.h, frame 0), beside cv::ORB detectAndCompute and the baseline
 // extractors on the same frame. Single-threaded (cv::setNumThreads(1)). After the table it
-// prints the ratios of the per-frame times measured in this run.
+// prints the CPU-time ratio of every stage and of the whole frame (extraction, Identify) to
+// cv::ORB's detectAndCompute measured in this run.
 //
 //   iamri_microbench [--benchmark_filter=...] [--benchmark_min_time=...]
 #include <benchmark/benchmark.h>
@@ -250,14 +251,14 @@ class RatioReporter : public benchmark::ConsoleReporter {
     for (const auto& [name, times] : medians_) times_[name] = times;
     const auto orb = times_.find(kReference);
     if (orb == times_.end() || orb->second.real <= 0.0 || orb->second.cpu <= 0.0) return;
-    std::printf("\nPer-frame time relative to %s (same run, same 848 x 800 frame%s):\n", kReference,
-                medians_.empty() ? "" : ", medians of the repetitions");
-    std::printf("  %-36s %8s %8s\n", "", "real", "CPU");
+    std::printf("\nTime relative to %s (same run, same 848 x 800 frame%s).\n"
+                "CPU is the figure to compare; a stage is one call (one level, node or template):\n",
+                kReference, medians_.empty() ? "" : ", medians of the repetitions");
+    std::printf("  %-36s %9s %9s\n", "", "CPU", "real");
     for (const auto& [name, times] : times_) {
-      if (name.rfind("BM_Extract", 0) == 0 || name == "BM_IamriIdentify") {
-        std::printf("  %-36s %6.2f x %6.2f x\n", name.c_str(), times.real / orb->second.real,
-                    times.cpu / orb->second.cpu);
-      }
+      if (name == kReference) continue;
+      std::printf("  %-36s %7.3f x %7.3f x\n", name.c_str(), times.cpu / orb->second.cpu,
+                  times.real / orb->second.real);
     }
   }
 

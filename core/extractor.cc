@@ -120,7 +120,8 @@ absl::Status EnhanceSparseNodes(const cv::Mat& level, const cv::Rect& inner, int
 absl::StatusOr<std::vector<LevelCorner>> DetectOnLevel(const cv::Mat& level, int budget,
                                                        const ExtractorOptions& options,
                                                        cv::Mat* enhanced_level, LevelStats* stats,
-                                                       StageTimings* timings) {
+                                                       StageTimings* timings,
+                                                       std::vector<LevelCorner>* all_corners) {
   const AdaptiveFastOptions& fast_options = options.fast;
   const cv::Rect inner(fast_options.border_px, fast_options.border_px,
                        level.cols - 2 * fast_options.border_px,
@@ -163,6 +164,7 @@ absl::StatusOr<std::vector<LevelCorner>> DetectOnLevel(const cv::Mat& level, int
     for (LevelCorner& c : corners) kept.push_back(c);
   }
   stats->kept = static_cast<int>(kept.size());
+  if (all_corners != nullptr) *all_corners = std::move(fast->corners);
   return kept;
 }
 
@@ -201,9 +203,59 @@ absl::Status DescribeKeypoints(const Pyramid& pyramid, const EnhancedPixels& enh
   });
 }
 
+// Upsampling of the fine features (see ExtractorOptions::fine_features) and their octave.
+constexpr double kFineUpsampling = 2.0;
+constexpr int kFineOctave = -1;
+
+// The fine features of ExtractorOptions::fine_features, appended to `features`.
+absl::Status AddFineFeatures(const Pyramid& pyramid, const std::vector<LevelCorner>& corners,
+                             const ExtractorOptions& options, Features* features) {
+  if (corners.empty()) return absl::OkStatus();
+  return internal::GuardOpenCv("fine features", [&]() -> absl::Status {
+    const cv::Mat& level0 = pyramid.levels[0];
+    const int border = options.fast.border_px;
+    const cv::Rect2f inner(border, border, level0.cols - 2 * border, level0.rows - 2 * border);
+    QuadtreeOptions deeper = options.quadtree;
+    ++deeper.max_depth;
+    const QuadtreeResult tree =
+        DistributeQuadtree(corners, inner, options.fine_features, deeper);
+    Pyramid fine;
+    cv::resize(level0, fine.levels.emplace_back(), cv::Size(), kFineUpsampling, kFineUpsampling,
+               cv::INTER_LINEAR);
+    fine.scales.push_back(pyramid.scales[0] / kFineUpsampling);
+    const std::vector<int> extents = CircularPatchExtents(options.fast.orientation_radius);
+    std::vector<cv::KeyPoint> keypoints;
+    keypoints.reserve(tree.kept.size());
+    for (int i : tree.kept) {
+      const cv::Point2f up = LevelToImage(corners[i].pt, kFineUpsampling);
+      cv::KeyPoint kp;
+      kp.pt = LevelToImage(corners[i].pt, pyramid.scales[0]);
+      kp.angle = IntensityCentroidAngle(fine.levels[0], static_cast<int>(std::lround(up.x)),
+                                        static_cast<int>(std::lround(up.y)), extents);
+      kp.response = corners[i].harris;
+      kp.octave = 0;
+      kp.size = static_cast<float>(options.descriptor.patch_size * fine.scales[0]);
+      keypoints.push_back(kp);
+    }
+    cv::Mat descriptors;
+    if (absl::Status status = ComputeDescriptors(fine, options.descriptor, &keypoints, &descriptors);
+        !status.ok()) {
+      return status;
+    }
+    for (cv::KeyPoint& kp : keypoints) kp.octave = kFineOctave;
+    features->keypoints.insert(features->keypoints.end(), keypoints.begin(), keypoints.end());
+    if (!descriptors.empty()) cv::vconcat(features->descriptors, descriptors, features->descriptors);
+    return absl::OkStatus();
+  });
+}
+
 }  // namespace
 
 absl::Status ExtractorOptions::Validate() const {
+  if (fine_features < 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("extractor.fine_features must be >= 0, got ", fine_features));
+  }
   if (num_features < 1) {
     return absl::InvalidArgumentError(
         absl::StrCat("extractor.num_features must be >= 1, got ", num_features));
@@ -272,7 +324,7 @@ absl::StatusOr<FeatureExtractor> FeatureExtractor::Create(const ExtractorOptions
 
 absl::StatusOr<std::vector<cv::KeyPoint>> FeatureExtractor::DetectKeypoints(
     const Pyramid& pyramid, std::vector<LevelStats>* stats, StageTimings* timings,
-    EnhancedPixels* enhanced) const {
+    EnhancedPixels* enhanced, std::vector<LevelCorner>* level0_corners) const {
   return internal::GuardOpenCv(
       "keypoint detection", [&]() -> absl::StatusOr<std::vector<cv::KeyPoint>> {
         const int levels = static_cast<int>(pyramid.levels.size());
@@ -285,8 +337,9 @@ absl::StatusOr<std::vector<cv::KeyPoint>> FeatureExtractor::DetectKeypoints(
         if (enhanced != nullptr) *enhanced = EnhancedPixels();
         for (int k = 0; k < levels; ++k) {
           cv::Mat enhanced_level;
-          absl::StatusOr<std::vector<LevelCorner>> corners = DetectOnLevel(
-              pyramid.levels[k], budgets[k], options_, &enhanced_level, &(*stats)[k], timings);
+          absl::StatusOr<std::vector<LevelCorner>> corners =
+              DetectOnLevel(pyramid.levels[k], budgets[k], options_, &enhanced_level,
+                            &(*stats)[k], timings, k == 0 ? level0_corners : nullptr);
           if (!corners.ok()) return corners.status();
           const Clock::time_point start = Clock::now();
           const double scale = pyramid.scales[k];
@@ -322,8 +375,10 @@ absl::StatusOr<Extraction> FeatureExtractor::Extract(const cv::Mat& image) const
   extraction.timings.pyramid_ms = MillisecondsSince(start);
 
   EnhancedPixels enhanced;
+  std::vector<LevelCorner> level0_corners;
   absl::StatusOr<std::vector<cv::KeyPoint>> keypoints =
-      DetectKeypoints(*pyramid, &extraction.levels, &extraction.timings, &enhanced);
+      DetectKeypoints(*pyramid, &extraction.levels, &extraction.timings, &enhanced,
+                      options_.fine_features > 0 ? &level0_corners : nullptr);
   if (!keypoints.ok()) return keypoints.status();
 
   start = Clock::now();
@@ -331,6 +386,13 @@ absl::StatusOr<Extraction> FeatureExtractor::Extract(const cv::Mat& image) const
                                               std::move(*keypoints), &extraction.features);
       !status.ok()) {
     return status;
+  }
+  if (options_.fine_features > 0) {
+    if (absl::Status status = AddFineFeatures(*pyramid, level0_corners, options_,
+                                              &extraction.features);
+        !status.ok()) {
+      return status;
+    }
   }
   extraction.timings.descriptor_ms = MillisecondsSince(start);
   extraction.features.image = *gray;

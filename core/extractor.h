@@ -22,6 +22,12 @@ struct ExtractorOptions {
   // Total number of features over all levels (the paper extracts 1000, §3.1). Level k gets
   // the geometric share n_k = N (1 - 1/T) / (1 - 1/T^K) / T^k.
   int num_features = 1000;
+  // Beyond the paper: this many further features from level 0's corners, distributed by a
+  // quadtree one level deeper, oriented and described at twice level 0's resolution (octave
+  // -1). A module 64-100 px wide leaves too little room for a 31-pixel patch on level 0; at
+  // twice the resolution its corners meet the template levels where it is 130-200 px wide.
+  // 0 disables them.
+  int fine_features = 0;
   PyramidOptions pyramid;
   AdaptiveFastOptions fast;
   QuadtreeOptions quadtree;
@@ -67,9 +73,11 @@ class FeatureExtractor {
   // benchmark to swap extractors while sharing the descriptor, matching and RANSAC stages.
   // `stats` (resized to one entry per level) and `timings` (added to) must not be null;
   // `enhanced` (optional) receives the enhanced pixels and which keypoints lie on them.
+  // `level0_corners` (optional) receives every corner adaptive FAST found on level 0.
   absl::StatusOr<std::vector<cv::KeyPoint>> DetectKeypoints(
       const Pyramid& pyramid, std::vector<LevelStats>* stats, StageTimings* timings,
-      EnhancedPixels* enhanced = nullptr) const;
+      EnhancedPixels* enhanced = nullptr,
+      std::vector<LevelCorner>* level0_corners = nullptr) const;
 
   // The per-level feature budget n_k described above; sums to num_features.
   static std::vector<int> LevelBudgets(int num_features, int num_levels, double scale_factor);

@@ -20,6 +20,8 @@ using internal::MillisecondsSince;
 constexpr size_t kMaxIdLength = 128;
 // Features extracted per frame (see IdentifierOptions::frame).
 constexpr int kFrameFeatures = 2000;
+// Fine features per frame (ExtractorOptions::fine_features): far modules.
+constexpr int kFrameFineFeatures = 1000;
 // The template pyramid (see IdentifierOptions::templates): at most this many levels, ended
 // earlier by the pyramid's minimum level side; its base at most this long side, small
 // templates enlarged towards the other bound; and its feature budget.
@@ -131,6 +133,7 @@ IdentifierOptions PaperOptions() {
 ExtractorOptions IdentifierOptions::DefaultFrameExtraction() {
   ExtractorOptions options;
   options.num_features = kFrameFeatures;
+  options.fine_features = kFrameFineFeatures;
   return options;
 }
 

@@ -118,20 +118,6 @@ bool Refit(absl::Span<const Correspondence> correspondences, const std::vector<i
   return true;
 }
 
-// Distance (frame pixels) from `other`'s frame point to where the similarity of `seed` (its own
-// scale, the given rotation) maps `other`'s template point.
-double SimilarityResidual(const Correspondence& seed, const Correspondence& other,
-                          double rotation_degrees) {
-  const double c = std::cos(rotation_degrees * kDegreesToRadians);
-  const double s = std::sin(rotation_degrees * kDegreesToRadians);
-  const double scale = CorrespondenceScale(seed);
-  const double dx = other.template_pt.x - seed.template_pt.x;
-  const double dy = other.template_pt.y - seed.template_pt.y;
-  const double px = seed.frame_pt.x + scale * (c * dx - s * dy);
-  const double py = seed.frame_pt.y + scale * (s * dx + c * dy);
-  return std::hypot(px - other.frame_pt.x, py - other.frame_pt.y);
-}
-
 // Orders `indices` for progressive sampling. Each correspondence, with the dominant rotation
 // and its own scale, implies a similarity template -> frame; the one most others agree with
 // (within `tolerance_fraction` of the predicted outline diagonal) seeds an affine fit by least
@@ -281,6 +267,18 @@ std::vector<int> DirectionFilter(absl::Span<const Correspondence> correspondence
     *dominant_degrees = kept.empty() ? 0.0 : std::atan2(sum_sin, sum_cos) / kDegreesToRadians;
   }
   return kept;
+}
+
+double SimilarityResidual(const Correspondence& seed, const Correspondence& other,
+                          double rotation_degrees) {
+  const double c = std::cos(rotation_degrees * kDegreesToRadians);
+  const double s = std::sin(rotation_degrees * kDegreesToRadians);
+  const double scale = CorrespondenceScale(seed);
+  const double dx = other.template_pt.x - seed.template_pt.x;
+  const double dy = other.template_pt.y - seed.template_pt.y;
+  const double px = seed.frame_pt.x + scale * (c * dx - s * dy);
+  const double py = seed.frame_pt.y + scale * (s * dx + c * dy);
+  return std::hypot(px - other.frame_pt.x, py - other.frame_pt.y);
 }
 
 double CorrespondenceScale(const Correspondence& c) {

@@ -64,8 +64,10 @@ struct RobustHomographyOptions {
   int min_inliers = 10;
   // Degeneracy checks on the template outline mapped into the frame: minimal area (frame px^2),
   // the outline must stay convex and simple, and the scale change of any side is bounded.
+  // The scale bound admits a 1500 px template seen 64 px wide (1 / 23) and a 200 px one
+  // filling a frame (x 4).
   double min_area_px2 = 100.0;
-  double max_side_scale = 20.0;
+  double max_side_scale = 50.0;
   // Seed of the sampler; equal inputs and seeds give equal results.
   uint64_t seed = 0x1a3d5c7e9b2f4d6bULL;
 
@@ -97,6 +99,11 @@ cv::Point2d PredictedReference(const Correspondence& c, double rotation_degrees,
 
 // Frame / template patch size of `c`: its scale under the similarity above.
 double CorrespondenceScale(const Correspondence& c);
+
+// Distance (frame pixels) from `other`'s frame point to where the similarity of `seed` (its own
+// scale, the given rotation) maps `other`'s template point.
+double SimilarityResidual(const Correspondence& seed, const Correspondence& other,
+                          double rotation_degrees);
 
 // The position in `indices` of the correspondence whose similarity (its own scale, the given
 // rotation) the most of `indices` agree with, within tolerance_fraction x its predicted module

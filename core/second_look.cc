@@ -64,41 +64,68 @@ Vote CastVote(const Correspondence& c, const cv::Point2d& reference, double temp
   return vote;
 }
 
-// True when `k` lies within one bin of `key` in every dimension (rotation circular).
-bool IsNeighbour(const BinKey& k, const BinKey& key, int rotation_bins) {
-  const int turn = (k.rotation - key.rotation + rotation_bins) % rotation_bins;
-  return std::abs(k.scale - key.scale) <= 1 && std::min(turn, rotation_bins - turn) <= 1 &&
-         std::abs(k.x - key.x) <= 1 && std::abs(k.y - key.y) <= 1;
-}
-
-// Votes in the neighbourhood of `key`, from the histogram.
-int NeighbourhoodCount(const std::map<BinKey, int>& histogram, const BinKey& key,
-                       const SecondLookOptions& options) {
+// True when vote `v` lies within one bin of `key` in scale and rotation (circular) and in the
+// 3 x 3 block of position bins around `key` at key's scale (neighbouring scale bins have
+// other position bins; the block is what they are compared with).
+bool IsNeighbour(const Vote& v, const BinKey& key, double template_diameter,
+                 const SecondLookOptions& options) {
   const int bins = RotationBins(options);
-  int count = 0;
-  for (int ds = -1; ds <= 1; ++ds) {
-    for (int dr = -1; dr <= 1; ++dr) {
-      for (long long dx = -1; dx <= 1; ++dx) {
-        for (long long dy = -1; dy <= 1; ++dy) {
-          const auto it = histogram.find(
-              {key.scale + ds, (key.rotation + dr + bins) % bins, key.x + dx, key.y + dy});
-          if (it != histogram.end()) count += it->second;
-        }
-      }
-    }
-  }
-  return count;
+  const int turn = (v.key.rotation - key.rotation + bins) % bins;
+  if (std::abs(v.key.scale - key.scale) > 1 || std::min(turn, bins - turn) > 1) return false;
+  const double bin = PositionBin(key.scale, template_diameter, options);
+  return std::abs(static_cast<long long>(std::floor(v.center.x / bin)) - key.x) <= 1 &&
+         std::abs(static_cast<long long>(std::floor(v.center.y / bin)) - key.y) <= 1;
 }
 
 // The votes within one bin of `key` in every dimension (rotation circular).
 std::vector<int> Neighbourhood(const std::vector<Vote>& votes, const BinKey& key,
-                               const SecondLookOptions& options) {
-  const int bins = RotationBins(options);
+                               double template_diameter, const SecondLookOptions& options) {
   std::vector<int> members;
   for (int i = 0; i < static_cast<int>(votes.size()); ++i) {
-    if (IsNeighbour(votes[i].key, key, bins)) members.push_back(i);
+    if (IsNeighbour(votes[i], key, template_diameter, options)) members.push_back(i);
   }
   return members;
+}
+
+// Votes the neighbourhood of `key` would hold if the votes of its scale and rotation bins fell
+// uniformly over the frame: coarse position bins gather more random votes than fine ones.
+double ExpectedRandomVotes(const std::map<std::pair<int, int>, int>& slabs, const BinKey& key,
+                           double template_diameter, double frame_area,
+                           const SecondLookOptions& options) {
+  const int bins = RotationBins(options);
+  double expected = 0.0;
+  const double side = 3.0 * PositionBin(key.scale, template_diameter, options);
+  for (int ds = -1; ds <= 1; ++ds) {
+    for (int dr = -1; dr <= 1; ++dr) {
+      const auto it = slabs.find({key.scale + ds, (key.rotation + dr + bins) % bins});
+      if (it != slabs.end()) expected += it->second * std::min(1.0, side * side / frame_area);
+    }
+  }
+  return expected;
+}
+
+int CountDistinct(std::vector<std::pair<float, float>> points) {
+  std::sort(points.begin(), points.end());
+  return static_cast<int>(std::unique(points.begin(), points.end()) - points.begin());
+}
+
+// Supporters of the similarity of members[seed] (see BestSimilaritySeed), counting each frame
+// point and each template point once: many template features may match one blurred blob.
+int DistinctSupporters(absl::Span<const Correspondence> correspondences,
+                       const std::vector<int>& members, int seed, double rotation_degrees,
+                       double template_diameter, double tolerance_fraction) {
+  if (members.empty()) return 0;
+  const Correspondence& s = correspondences[members[seed]];
+  const double tolerance = tolerance_fraction * CorrespondenceScale(s) * template_diameter;
+  std::vector<std::pair<float, float>> frame_points;
+  std::vector<std::pair<float, float>> template_points;
+  for (int i : members) {
+    const Correspondence& c = correspondences[i];
+    if (SimilarityResidual(s, c, rotation_degrees) >= tolerance) continue;
+    frame_points.emplace_back(c.frame_pt.x, c.frame_pt.y);
+    template_points.emplace_back(c.template_pt.x, c.template_pt.y);
+  }
+  return std::min(CountDistinct(std::move(frame_points)), CountDistinct(std::move(template_points)));
 }
 
 double Median(std::vector<double> values) {
@@ -194,9 +221,17 @@ std::optional<CandidateRegion> NextCandidate(absl::Span<const Correspondence> co
   // votes are examined; random votes crowd into a neighbourhood as easily as true ones, but
   // true ones also agree on one similarity: the peak is the examined bin with the largest
   // such agreement.
-  std::vector<std::pair<int, BinKey>> ranked;
-  for (const auto& [key, count] : histogram) {
-    ranked.emplace_back(NeighbourhoodCount(histogram, key, options), key);
+  std::map<std::pair<int, int>, int> slabs;  // Votes per (scale, rotation) bin.
+  for (const Vote& vote : votes) ++slabs[{vote.key.scale, vote.key.rotation}];
+  const double frame_area = static_cast<double>(frame_size.area());
+  std::vector<std::pair<double, BinKey>> ranked;
+  for (const auto& entry : histogram) {
+    const BinKey& key = entry.first;
+    const double count =
+        static_cast<double>(Neighbourhood(votes, key, template_diameter, options).size());
+    const double expected =
+        ExpectedRandomVotes(slabs, key, template_diameter, frame_area, options);
+    ranked.emplace_back((count - expected) / std::sqrt(expected + 1.0), key);
   }
   const size_t examined = std::min(ranked.size(), static_cast<size_t>(options.examined_bins));
   std::partial_sort(ranked.begin(), ranked.begin() + examined, ranked.end(),
@@ -205,14 +240,17 @@ std::optional<CandidateRegion> NextCandidate(absl::Span<const Correspondence> co
   int best_support = 0;
   for (size_t r = 0; r < examined; ++r) {
     std::vector<int> members;
-    for (int i : Neighbourhood(votes, ranked[r].second, options)) members.push_back(voters[i]);
+    for (int i : Neighbourhood(votes, ranked[r].second, template_diameter, options)) members.push_back(voters[i]);
     const double rotation = (ranked[r].second.rotation + 0.5) * options.rotation_bin_degrees;
-    const int support = BestSimilaritySeed(correspondences, members, rotation, template_diameter,
-                                           options.agreement_fraction)
-                            .second;
-    if (support > best_support) {
+    const int seed = BestSimilaritySeed(correspondences, members, rotation, template_diameter,
+                                        options.agreement_fraction)
+                         .first;
+    const int support = DistinctSupporters(correspondences, members, seed, rotation,
+                                           template_diameter, options.agreement_fraction);
+    if (support >= options.min_votes) {
       best_support = support;
       best = ranked[r].second;
+      break;
     }
   }
   if (best_support < options.min_votes) return std::nullopt;
@@ -220,7 +258,7 @@ std::optional<CandidateRegion> NextCandidate(absl::Span<const Correspondence> co
   std::vector<double> xs;
   std::vector<double> ys;
   std::vector<double> diameters;
-  for (int i : Neighbourhood(votes, best, options)) {
+  for (int i : Neighbourhood(votes, best, template_diameter, options)) {
     candidate.members.push_back(voters[i]);
     xs.push_back(votes[i].center.x);
     ys.push_back(votes[i].center.y);

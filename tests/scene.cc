@@ -104,6 +104,23 @@ cv::Mat BlurAndNoise(const cv::Mat& frame, double blur_sigma, double noise_sigma
   return out;
 }
 
+cv::Mat MotionBlur(const cv::Mat& frame, int length_px, double degrees) {
+  cv::Mat1f kernel(length_px, length_px, 0.0f);
+  const double c = (length_px - 1) / 2.0;
+  const double a = degrees * kPi / 180.0;
+  // Dense samples along the segment, each splatted onto its nearest kernel cell.
+  const int samples = 8 * length_px;
+  for (int i = 0; i < samples; ++i) {
+    const double t = (static_cast<double>(i) / (samples - 1) - 0.5) * (length_px - 1);
+    kernel(static_cast<int>(std::lround(c + t * std::sin(a))),
+           static_cast<int>(std::lround(c + t * std::cos(a)))) += 1.0f;
+  }
+  kernel /= cv::sum(kernel)[0];
+  cv::Mat out;
+  cv::filter2D(frame, out, -1, kernel, cv::Point(-1, -1), 0, cv::BORDER_REFLECT_101);
+  return out;
+}
+
 std::vector<cv::Point2d> TrueOutline(cv::Size template_size, const cv::Matx33d& h) {
   return MapPoints(h, RectangleOutline(template_size));
 }

@@ -33,6 +33,10 @@ cv::Mat ApplyLightField(const cv::Mat& frame, double dark_gain, double bright_ga
 // Gaussian blur with the given sigma, then zero-mean Gaussian noise (fixed seed).
 cv::Mat BlurAndNoise(const cv::Mat& frame, double blur_sigma, double noise_sigma, uint64_t seed);
 
+// Linear motion blur: the mean of `length_px` pixels along a line at `degrees` (a camera or
+// module moving during the exposure).
+cv::Mat MotionBlur(const cv::Mat& frame, int length_px, double degrees);
+
 // The template rectangle mapped through `h` and its centroid.
 std::vector<cv::Point2d> TrueOutline(cv::Size template_size, const cv::Matx33d& h);
 cv::Point2d TrueCenter(cv::Size template_size, const cv::Matx33d& h);

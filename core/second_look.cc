@@ -77,6 +77,23 @@ bool IsNeighbour(const Vote& v, const BinKey& key, double template_diameter,
          std::abs(static_cast<long long>(std::floor(v.center.y / bin)) - key.y) <= 1;
 }
 
+// Votes in the neighbourhood of `key` (see IsNeighbour), from the votes' reach.
+int NeighbourhoodCount(const std::map<BinKey, int>& reach, const BinKey& key,
+                       const SecondLookOptions& options) {
+  const int bins = RotationBins(options);
+  int count = 0;
+  for (int dr = -1; dr <= 1; ++dr) {
+    for (long long dx = -1; dx <= 1; ++dx) {
+      for (long long dy = -1; dy <= 1; ++dy) {
+        const auto it =
+            reach.find({key.scale, (key.rotation + dr + bins) % bins, key.x + dx, key.y + dy});
+        if (it != reach.end()) count += it->second;
+      }
+    }
+  }
+  return count;
+}
+
 // The votes within one bin of `key` in every dimension (rotation circular).
 std::vector<int> Neighbourhood(const std::vector<Vote>& votes, const BinKey& key,
                                double template_diameter, const SecondLookOptions& options) {
@@ -224,11 +241,21 @@ std::optional<CandidateRegion> NextCandidate(absl::Span<const Correspondence> co
   std::map<std::pair<int, int>, int> slabs;  // Votes per (scale, rotation) bin.
   for (const Vote& vote : votes) ++slabs[{vote.key.scale, vote.key.rotation}];
   const double frame_area = static_cast<double>(frame_size.area());
+  // Every vote counted once for each key scale it neighbours, in that scale's position bins,
+  // so that a neighbourhood's count is a sum of 27 bins.
+  std::map<BinKey, int> reach;
+  for (const Vote& vote : votes) {
+    for (int ds = -1; ds <= 1; ++ds) {
+      const int scale = vote.key.scale + ds;
+      const double bin = PositionBin(scale, template_diameter, options);
+      ++reach[{scale, vote.key.rotation, static_cast<long long>(std::floor(vote.center.x / bin)),
+               static_cast<long long>(std::floor(vote.center.y / bin))}];
+    }
+  }
   std::vector<std::pair<double, BinKey>> ranked;
   for (const auto& entry : histogram) {
     const BinKey& key = entry.first;
-    const double count =
-        static_cast<double>(Neighbourhood(votes, key, template_diameter, options).size());
+    const double count = NeighbourhoodCount(reach, key, options);
     const double expected =
         ExpectedRandomVotes(slabs, key, template_diameter, frame_area, options);
     ranked.emplace_back((count - expected) / std::sqrt(expected + 1.0), key);

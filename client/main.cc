@@ -16,8 +16,9 @@ constexpr int kUsageError = iamri::cli::kExitUsage;
 
 constexpr char kUsage[] =
     "usage: iamri identify --template T.png [--template-id ID] [--max-instances N] [--json]\n"
-    "                      [--annotate DIR] FRAME...\n"
+    "                      [--annotate DIR] [--preset default|paper] FRAME...\n"
     "  Identifies the template in each frame with the IAMRI library, in-process.\n"
+    "  --preset        the identifier's configuration (default: default; paper: as published)\n"
     "  --json          one JSON object per frame and line, in input order\n"
     "  --annotate DIR  writes each frame as PNG with outline, centre and inliers drawn\n"
     "\n"
@@ -72,6 +73,10 @@ int Identify(const std::vector<std::string>& args) {
       }
     } else if (arg == "--json") {
       parsed.json = true;
+    } else if (arg == "--preset") {
+      if (!value(&parsed.preset) || !iamri::IdentifierOptions::Preset(parsed.preset).ok()) {
+        return Usage("--preset needs a name: default or paper");
+      }
     } else if (arg == "--annotate") {
       if (!value(&parsed.annotate_dir)) return Usage("--annotate needs a folder");
     } else if (arg == "--help" || arg == "-h") {

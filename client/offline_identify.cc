@@ -47,7 +47,12 @@ int RunOfflineIdentify(const OfflineIdentifyArgs& args, std::ostream& out, std::
   // the cores, so OpenCV deliberately keeps its default thread pool (one thread per core) for
   // the calls that use it. The server, which runs one worker per core, sets it to 1 instead
   // (server/server.cc, Server::Start).
-  absl::StatusOr<Identifier> identifier = Identifier::Create(IdentifierOptions());
+  absl::StatusOr<IdentifierOptions> preset = IdentifierOptions::Preset(args.preset);
+  if (!preset.ok()) {
+    err << "iamri: " << preset.status().message() << "\n";
+    return 1;
+  }
+  absl::StatusOr<Identifier> identifier = Identifier::Create(*preset);
   if (!identifier.ok()) {
     err << "iamri: " << identifier.status().message() << "\n";
     return 1;

@@ -337,11 +337,14 @@ absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
         EstimateHomography(remaining, t.outline, options_.ransac);
     if (absl::IsNotFound(estimate.status())) break;
     if (!estimate.ok()) return estimate.status();
+    const std::vector<cv::Point2d> estimated = MapPoints(estimate->homography, t.outline);
+    if (IsDuplicate(found, estimated, PolygonCentroid(estimated), options_.duplicate_iou)) {
+      SetAside(estimate->inliers, estimated, &remaining);
+      continue;
+    }
     std::optional<Detection> detection =
         Confirm(t, frame_features.image, *estimate, remaining, include_inlier_pairs);
-    const std::vector<cv::Point2d> outline =
-        MapPoints(detection ? detection->homography : estimate->homography, t.outline);
-    SetAside(estimate->inliers, outline, &remaining);
+    SetAside(estimate->inliers, detection ? detection->outline : estimated, &remaining);
     if (detection && !IsDuplicate(found, detection->outline, detection->center,
                                   options_.duplicate_iou)) {
       found.push_back(std::move(*detection));
@@ -373,9 +376,7 @@ absl::Status Identifier::SecondLook(const Template& t, const cv::Mat& frame_imag
         NextCandidate(*remaining, t.outline, frame_image.size(), look);
     if (!candidate) break;
     SetAside(candidate->members, {}, remaining);
-    const cv::Point2d center(candidate->region.x + candidate->region.width / 2.0,
-                             candidate->region.y + candidate->region.height / 2.0);
-    if (IsDuplicate(*found, {}, center, options_.duplicate_iou)) continue;
+    if (IsDuplicate(*found, {}, candidate->module_center, options_.duplicate_iou)) continue;
     absl::StatusOr<Features> region = ExtractRegion(region_extractor_, frame_image, *candidate);
     if (!region.ok()) return region.status();
     const Features subset = SelectFeatures(
@@ -389,6 +390,10 @@ absl::Status Identifier::SecondLook(const Template& t, const cv::Mat& frame_imag
         EstimateHomography(correspondences, t.outline, options_.ransac);
     if (absl::IsNotFound(estimate.status())) continue;
     if (!estimate.ok()) return estimate.status();
+    // An instance found already (its model before refinement says so) is not verified again.
+    const std::vector<cv::Point2d> outline = MapPoints(estimate->homography, t.outline);
+    SetAside({}, outline, remaining);
+    if (IsDuplicate(*found, outline, PolygonCentroid(outline), options_.duplicate_iou)) continue;
     std::optional<Detection> detection =
         Confirm(t, frame_image, *estimate, correspondences, include_inlier_pairs);
     if (!detection) continue;

@@ -303,6 +303,7 @@ std::optional<CandidateRegion> NextCandidate(absl::Span<const Correspondence> co
   if (pixels > options.max_region_pixels) resize *= std::sqrt(options.max_region_pixels / pixels);
   candidate.resize = resize;
   candidate.module_diameter_px = diameter;
+  candidate.module_center = center;
   return candidate;
 }
 

@@ -72,6 +72,7 @@ struct CandidateRegion {
   cv::Rect region;           // Frame pixels, inside the frame.
   double resize = 1.0;       // Region pixels are resized by this factor before extraction.
   double module_diameter_px = 0.0;  // Predicted module diameter, frame pixels.
+  cv::Point2d module_center;        // Predicted module centre, frame pixels.
   std::vector<int> members;  // The correspondences of the cluster (indices into the input).
 };
 

@@ -11,6 +11,7 @@
 #include "absl/flags/parse.h"
 #include "absl/flags/usage.h"
 #include "absl/time/time.h"
+#include "core/identifier.h"
 #include "server/log.h"
 #include "server/server.h"
 
@@ -38,6 +39,8 @@ ABSL_FLAG(int, metrics_port, kDefaults.metrics_port,
 ABSL_FLAG(int, batch_max_in_flight, kDefaults.batch_max_in_flight,
           "Frames of one BatchIdentify call in the work queue at once; 0 means --workers.");
 ABSL_FLAG(std::string, log_level, "info", "debug, info, warning or error.");
+ABSL_FLAG(std::string, preset, "default",
+          "The identifier's configuration: default, or paper (the paper as published).");
 
 int main(int argc, char** argv) {
   // absl flags are identifiers: accept --data-dir for --data_dir.
@@ -65,6 +68,13 @@ int main(int argc, char** argv) {
   iamri::server::SetLogLevel(*level);
 
   iamri::server::Server::Options options;
+  absl::StatusOr<iamri::IdentifierOptions> preset =
+      iamri::IdentifierOptions::Preset(absl::GetFlag(FLAGS_preset));
+  if (!preset.ok()) {
+    std::fprintf(stderr, "iamri-server: %s\n", std::string(preset.status().message()).c_str());
+    return 2;
+  }
+  options.identifier = *preset;
   options.listen = absl::GetFlag(FLAGS_listen);
   options.port = absl::GetFlag(FLAGS_port);
   options.data_dir = absl::GetFlag(FLAGS_data_dir);

@@ -28,8 +28,10 @@ struct RefinementOptions {
   double high_pass_sigma_px = 8.0;
   int crop_margin_px = 16;
   // The template level used has at most this many pixels (speed), and is not finer than the
-  // module's scale in the frame (detail the frame does not have).
-  int max_template_pixels = 30000;
+  // module's scale in the frame (detail the frame does not have). 60000 (about 290 x 200): a
+  // coarser level leaves a module that fills the frame several frame pixels off (Oxford wall,
+  // 30-60 degrees of viewpoint: 8-16 px at 30000).
+  int max_template_pixels = 60000;
   // A first ECC pass this many template levels coarser widens the basin of convergence.
   int coarse_levels = 2;
   // The refined model is kept only when the correlation reaches this value and no outline

@@ -122,8 +122,8 @@ class Identifier {
 
   // The same on features already extracted from a frame (to share one extraction between
   // several calls). Extraction timings are the caller's. The photometric refinement and
-  // verification need `frame_features.image`; without it detections keep the feature-based
-  // homography and are not verified.
+  // verification and the second look need `frame_features.image`; without it detections keep
+  // the feature-based homography, are not verified, and no region is looked at again.
   absl::StatusOr<IdentifyResult> IdentifyFeatures(const Features& frame_features,
                                                   absl::Span<const Template* const> templates,
                                                   const IdentifyOptions& identify_options) const;

@@ -48,8 +48,11 @@ TEST_F(PhotometricRefinementTest, RemovesAFewPixelsOfErrorUnderLightAndBlur) {
       RefineHomography(pyramid_, outline_, frame, off, RefinementOptions());
   ASSERT_TRUE(refined.ok()) << refined.status();
   const double after = CenterError(refined->homography, truth);
-  EXPECT_LT(after, 1.2);
-  EXPECT_LT(after, before / 3.0);
+  // 3.9 px -> 1.27 px with the default cap of 60000 template pixels (template level 1 here;
+  // the coarser level 2 of a 30000 cap ends 1.1 px off, but leaves modules that fill the frame
+  // several pixels off: RefinementOptions::max_template_pixels).
+  EXPECT_LT(after, 1.5);
+  EXPECT_LT(after, before / 2.5);
   EXPECT_GT(refined->correlation, 0.6);
   EXPECT_DOUBLE_EQ(refined->homography(2, 2), 1.0);
 }

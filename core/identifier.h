@@ -35,10 +35,13 @@ struct IdentifierOptions {
   // Extraction on frames: the stages of the paper on an eq. (2) pyramid, but 2000 features
   // instead of the paper's 1000: a uniform distribution spreads the budget over the whole
   // frame, and a module seen at half size (a few percent of an 848 x 800 frame) then keeps
-  // too few features (about 20 correct matches instead of 40 in our half-scale scene).
+  // too few features (about 20 correct matches instead of 40 in our half-scale scene). Plus
+  // 1000 fine features described at twice level 0's resolution (far modules, 64-100 px).
   ExtractorOptions frame = DefaultFrameExtraction();
-  // Extraction on templates: the same stages, but eight levels (the eq. (2) clamp's upper
-  // bound) so that a module seen at a quarter of its template size still meets its features.
+  // Extraction on templates: the same stages and 2000 features, on a pyramid whose base is at
+  // most 1024 px (templates under 512 px enlarged, by at most 2x) and whose levels go down to
+  // 48 px, so that a module meets features of its own scale whether it fills the frame or is
+  // 64 px wide, whatever the template's resolution (200-1500 px).
   ExtractorOptions templates = DefaultTemplateExtraction();
   MatchingOptions matching;
   RobustHomographyOptions ransac;

@@ -19,8 +19,9 @@ struct DescriptorOptions {
   absl::Status Validate() const;
 };
 
-// Bytes per descriptor (256 bits).
+// Bytes and bits per descriptor.
 inline constexpr int kDescriptorBytes = 32;
+inline constexpr int kDescriptorBits = 8 * kDescriptorBytes;
 
 // Computes descriptors for `keypoints` (image coordinates, octave = level). Keypoints whose
 // patch does not fit their level are removed; on return `keypoints` and the rows of

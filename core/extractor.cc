@@ -168,6 +168,13 @@ absl::StatusOr<std::vector<LevelCorner>> DetectOnLevel(const cv::Mat& level, int
   return kept;
 }
 
+// Appends keypoints and their descriptor rows (one to one) to `features`.
+void AppendFeatures(const std::vector<cv::KeyPoint>& keypoints, const cv::Mat& descriptors,
+                    Features* features) {
+  features->keypoints.insert(features->keypoints.end(), keypoints.begin(), keypoints.end());
+  if (!descriptors.empty()) cv::vconcat(features->descriptors, descriptors, features->descriptors);
+}
+
 // rBRIEF descriptors of `keypoints`: those found on enhanced pixels (§2.2) are described on
 // them, the others on the pyramid. Fills features->keypoints and ->descriptors.
 absl::Status DescribeKeypoints(const Pyramid& pyramid, const EnhancedPixels& enhanced,
@@ -195,10 +202,8 @@ absl::Status DescribeKeypoints(const Pyramid& pyramid, const EnhancedPixels& enh
     return status;
   }
   features->keypoints = std::move(plain);
-  features->keypoints.insert(features->keypoints.end(), on_enhanced.begin(), on_enhanced.end());
-  if (enhanced_descriptors.empty()) return absl::OkStatus();
   return internal::GuardOpenCv("descriptors", [&]() {
-    cv::vconcat(features->descriptors, enhanced_descriptors, features->descriptors);
+    AppendFeatures(on_enhanced, enhanced_descriptors, features);
     return absl::OkStatus();
   });
 }
@@ -243,8 +248,7 @@ absl::Status AddFineFeatures(const Pyramid& pyramid, const std::vector<LevelCorn
       return status;
     }
     for (cv::KeyPoint& kp : keypoints) kp.octave = kFineOctave;
-    features->keypoints.insert(features->keypoints.end(), keypoints.begin(), keypoints.end());
-    if (!descriptors.empty()) cv::vconcat(features->descriptors, descriptors, features->descriptors);
+    AppendFeatures(keypoints, descriptors, features);
     return absl::OkStatus();
   });
 }

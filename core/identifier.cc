@@ -42,7 +42,6 @@ constexpr absl::string_view kPaperPreset = "paper";
 // The paper preset's matching floor (bits): the customary lower bound of the "twice the
 // minimum distance" rule; 256-bit descriptors, so no cap.
 constexpr int kPaperDistanceFloor = 30;
-constexpr int kDescriptorBits = 8 * kDescriptorBytes;
 // t1 and t2 of §2.2.
 constexpr double kPaperBrightThreshold = 120.0;
 constexpr double kPaperDarkThreshold = 100.0;

@@ -11,7 +11,6 @@
 namespace iamri {
 namespace {
 
-constexpr int kDescriptorBits = 8 * kDescriptorBytes;
 
 #if CV_SIMD128
 // A descriptor as two 16-byte vectors.

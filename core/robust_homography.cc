@@ -244,8 +244,7 @@ std::vector<int> DirectionFilter(absl::Span<const Correspondence> correspondence
   const double bin_width = kFullTurnDegrees / bins;
   for (size_t i = 0; i < indices.size(); ++i) {
     const Correspondence& c = correspondences[indices[i]];
-    double difference = std::fmod(c.frame_angle - c.template_angle, kFullTurnDegrees);
-    if (difference < 0.0) difference += kFullTurnDegrees;
+    const double difference = CorrespondenceRotation(c);
     rotation[i] = difference;
     bin_of[i] = std::min(bins - 1, static_cast<int>(difference / bin_width));
     ++histogram[bin_of[i]];
@@ -279,6 +278,12 @@ double SimilarityResidual(const Correspondence& seed, const Correspondence& othe
   const double px = seed.frame_pt.x + scale * (c * dx - s * dy);
   const double py = seed.frame_pt.y + scale * (s * dx + c * dy);
   return std::hypot(px - other.frame_pt.x, py - other.frame_pt.y);
+}
+
+double CorrespondenceRotation(const Correspondence& c) {
+  double rotation = std::fmod(c.frame_angle - c.template_angle, kFullTurnDegrees);
+  if (rotation < 0.0) rotation += kFullTurnDegrees;
+  return rotation;
 }
 
 double CorrespondenceScale(const Correspondence& c) {

@@ -100,6 +100,9 @@ cv::Point2d PredictedReference(const Correspondence& c, double rotation_degrees,
 // Frame / template patch size of `c`: its scale under the similarity above.
 double CorrespondenceScale(const Correspondence& c);
 
+// Frame minus template keypoint angle of `c`, degrees in [0, 360): its rotation.
+double CorrespondenceRotation(const Correspondence& c);
+
 // Distance (frame pixels) from `other`'s frame point to where the similarity of `seed` (its own
 // scale, the given rotation) maps `other`'s template point.
 double SimilarityResidual(const Correspondence& seed, const Correspondence& other,

@@ -4,6 +4,7 @@
 #include <cmath>
 #include <map>
 #include <numeric>
+#include <set>
 #include <tuple>
 #include <opencv2/imgproc.hpp>
 
@@ -48,8 +49,7 @@ double PositionBin(int scale_bin, double template_diameter, const SecondLookOpti
 
 Vote CastVote(const Correspondence& c, const cv::Point2d& reference, double template_diameter,
               const SecondLookOptions& options) {
-  double rotation = std::fmod(c.frame_angle - c.template_angle, kFullTurnDegrees);
-  if (rotation < 0.0) rotation += kFullTurnDegrees;
+  const double rotation = CorrespondenceRotation(c);
   const double scale = CorrespondenceScale(c);
   Vote vote;
   vote.center = PredictedReference(c, rotation, reference);
@@ -226,13 +226,13 @@ std::optional<CandidateRegion> NextCandidate(absl::Span<const Correspondence> co
   // first look; their votes are left out.
   std::vector<Vote> votes;
   std::vector<int> voters;  // The correspondence of each vote.
-  std::map<BinKey, int> histogram;
+  std::set<BinKey> keys;  // The bins holding votes.
   for (size_t i = 0; i < correspondences.size(); ++i) {
     const Vote vote = CastVote(correspondences[i], reference, template_diameter, options);
     if (vote.diameter > options.max_module_diameter_px) continue;
     votes.push_back(vote);
     voters.push_back(static_cast<int>(i));
-    ++histogram[vote.key];
+    keys.insert(vote.key);
   }
   // The bins whose neighbourhoods (+-1 in every dimension, rotation circular) hold the most
   // votes are examined; random votes crowd into a neighbourhood as easily as true ones, but
@@ -253,8 +253,7 @@ std::optional<CandidateRegion> NextCandidate(absl::Span<const Correspondence> co
     }
   }
   std::vector<std::pair<double, BinKey>> ranked;
-  for (const auto& entry : histogram) {
-    const BinKey& key = entry.first;
+  for (const BinKey& key : keys) {
     const double count = NeighbourhoodCount(reach, key, options);
     const double expected =
         ExpectedRandomVotes(slabs, key, template_diameter, frame_area, options);

@@ -7,6 +7,8 @@
 #include <system_error>
 
 #include "absl/strings/str_cat.h"
+#include "core/outline.h"
+#include "core/pose.h"
 
 namespace iamri::cli {
 namespace {
@@ -22,11 +24,31 @@ constexpr int kInlierRadiusPx = 2;
 constexpr double kFontScale = 0.6;
 constexpr int kTextOffsetPx = 8;
 
+const cv::Scalar kAxisColors[] = {{0, 0, 255}, {0, 220, 0}, {255, 80, 0}};  // x, y, z (BGR).
+// Axis length as a fraction of the face's diagonal.
+constexpr double kAxisFraction = 1.0 / 3.0;
+
 cv::Point Rounded(const cv::Point2d& p) { return {cvRound(p.x), cvRound(p.y)}; }
+
+// The module's axes at its origin. The face's size is not known here: its diagonal in
+// millimetres is the outline's diagonal in pixels scaled by depth / focal length.
+void DrawAxes(const Detection& d, const CameraIntrinsics& camera, cv::Mat* canvas) {
+  const Pose& pose = *d.pose;
+  const double length = kAxisFraction * PolygonDiameter(d.outline) * pose.translation_mm[2] /
+                        (0.5 * (camera.fx + camera.fy));
+  const cv::Point3d points[] = {{0, 0, 0}, {length, 0, 0}, {0, length, 0}, {0, 0, length}};
+  absl::StatusOr<std::vector<cv::Point2d>> image = ProjectModulePoints(camera, pose, points);
+  if (!image.ok() || image->size() != 4) return;
+  for (int axis = 0; axis < 3; ++axis) {
+    cv::arrowedLine(*canvas, Rounded((*image)[0]), Rounded((*image)[axis + 1]), kAxisColors[axis],
+                    kOutlineThickness, cv::LINE_AA, 0, 0.15);
+  }
+}
 
 }  // namespace
 
-cv::Mat AnnotateFrame(const cv::Mat& frame, const std::vector<Detection>& detections) {
+cv::Mat AnnotateFrame(const cv::Mat& frame, const std::vector<Detection>& detections,
+                      const std::optional<CameraIntrinsics>& camera) {
   cv::Mat canvas;
   if (frame.channels() == 1) {
     cv::cvtColor(frame, canvas, cv::COLOR_GRAY2BGR);
@@ -47,6 +69,7 @@ cv::Mat AnnotateFrame(const cv::Mat& frame, const std::vector<Detection>& detect
                    kOutlineThickness, cv::LINE_AA);
     cv::putText(canvas, d.template_id, Rounded(d.center) + cv::Point(kTextOffsetPx, -kTextOffsetPx),
                 cv::FONT_HERSHEY_SIMPLEX, kFontScale, kTextColor, 1, cv::LINE_AA);
+    if (camera && d.pose) DrawAxes(d, *camera, &canvas);
   }
   return canvas;
 }

@@ -27,7 +27,7 @@ using Clock = std::chrono::steady_clock;
 constexpr char kBatchUsage[] =
     "usage: iamri batch [--server HOST:PORT] [--jobs N] [--out results.jsonl] [--annotate DIR]\n"
     "                   [--template-id ID ...] [--max-instances N] [--deadline SECONDS]\n"
-    "                   DIR|FILES...\n"
+    "                   [--camera fx,fy,cx,cy[,k1,k2,p1,p2[,k3]]] DIR|FILES...\n"
     "  Every image file of each folder (recursively) and every named file, through the server's\n"
     "  BatchIdentify. One JSON line per frame (completion order) on --out or stdout; progress\n"
     "  and the summary on stderr. --jobs N: frames in flight at once (default 4; the server\n"
@@ -183,7 +183,7 @@ void WriteAnnotation(const BatchArgs& args, size_t index, const std::string& pat
   const absl::Status written =
       frame.empty() ? absl::InvalidArgumentError(DescribeUnreadable(path))
                     : WritePng(AnnotationPath(args.annotate_dir, path, static_cast<int>(index)),
-                               AnnotateFrame(frame, result.detections));
+                               AnnotateFrame(frame, result.detections, args.identify.camera));
   if (!written.ok()) std::cerr << "\niamri: annotate: " << written.message() << "\n";
 }
 

@@ -16,6 +16,8 @@
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/strings/str_split.h"
+#include "core/pose.h"
 #include "client/json.h"
 
 namespace iamri::cli {
@@ -75,7 +77,48 @@ bool ArgReader::DoubleValue(const std::string& option, double min, double* out) 
   return true;
 }
 
+absl::StatusOr<CameraIntrinsics> ParseCamera(const std::string& text) {
+  std::vector<double> values;
+  for (absl::string_view part : absl::StrSplit(text, ',')) {
+    double v = 0.0;
+    if (!absl::SimpleAtod(part, &v)) {
+      return absl::InvalidArgumentError(absl::StrCat("--camera: \"", part, "\" is not a number"));
+    }
+    values.push_back(v);
+  }
+  if (values.size() != 4 && values.size() != 8 && values.size() != 9) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "--camera takes fx,fy,cx,cy[,k1,k2,p1,p2[,k3]] (4, 8 or 9 numbers), got ", values.size()));
+  }
+  CameraIntrinsics camera;
+  camera.fx = values[0];
+  camera.fy = values[1];
+  camera.cx = values[2];
+  camera.cy = values[3];
+  camera.distortion.assign(values.begin() + 4, values.end());
+  if (absl::Status valid = ValidateCameraIntrinsics(camera); !valid.ok()) {
+    return absl::InvalidArgumentError(absl::StrCat("--camera: ", valid.message()));
+  }
+  return camera;
+}
+
+bool ArgReader::CameraValue(const std::string& option, std::optional<CameraIntrinsics>* out) {
+  std::string text;
+  if (!Value(option, &text)) return false;
+  absl::StatusOr<CameraIntrinsics> camera = ParseCamera(text);
+  if (!camera.ok()) {
+    Fail(std::string(camera.status().message()));
+    return false;
+  }
+  *out = *std::move(camera);
+  return true;
+}
+
 bool ArgReader::IdentifyOption(const std::string& arg, client::IdentifyOptions* options) {
+  if (arg == "--camera") {
+    CameraValue(arg, &options->camera);
+    return true;
+  }
   if (arg == "--template-id") {
     std::string id;
     if (Value(arg, &id)) options->template_ids.push_back(id);

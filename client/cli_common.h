@@ -5,6 +5,7 @@
 
 #include <cstddef>
 #include <memory>
+#include <optional>
 #include <ostream>
 #include <string>
 #include <string_view>
@@ -53,7 +54,10 @@ class ArgReader {
   bool DoubleValue(const std::string& option, double min, double* out);
   // Handles --server, --deadline and --json; true when `arg` was one of them.
   bool Global(const std::string& arg, GlobalFlags* flags);
-  // Handles --template-id ID (repeatable) and --max-instances N; true when `arg` was one.
+  // --camera fx,fy,cx,cy[,k1,k2,p1,p2[,k3]] (ParseCamera).
+  bool CameraValue(const std::string& option, std::optional<CameraIntrinsics>* out);
+  // Handles --template-id ID (repeatable), --max-instances N and --camera ...; true when `arg`
+  // was one.
   bool IdentifyOption(const std::string& arg, client::IdentifyOptions* options);
 
   // Empty while no usage error happened.
@@ -67,6 +71,9 @@ class ArgReader {
   size_t index_ = 0;
   std::string error_;
 };
+
+// The camera of `--camera fx,fy,cx,cy[,k1,k2,p1,p2[,k3]]`; InvalidArgument naming the problem.
+absl::StatusOr<CameraIntrinsics> ParseCamera(const std::string& text);
 
 // True for "-x" and "--x" (but not "-", which some tools read as stdin).
 bool IsOption(const std::string& arg);

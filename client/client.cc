@@ -21,6 +21,8 @@ namespace {
 namespace pb = ::iamri::v1;
 
 constexpr int kHomographySize = 9;
+constexpr int kRotationSize = 9;
+constexpr int kTranslationSize = 3;
 // The health protocol's Check method; its messages are encoded by hand below (one string field
 // in the request, one enum field in the answer) so that no second copy of health.proto is
 // linked beside a server's.
@@ -95,6 +97,14 @@ void FillParameters(const IdentifyOptions& options, pb::IdentifyParameters* para
   for (const std::string& id : options.template_ids) parameters->add_template_ids(id);
   parameters->set_max_instances(options.max_instances);
   parameters->set_include_matches(options.include_matches);
+  if (options.camera) {
+    pb::CameraIntrinsics* camera = parameters->mutable_camera();
+    camera->set_fx(options.camera->fx);
+    camera->set_fy(options.camera->fy);
+    camera->set_cx(options.camera->cx);
+    camera->set_cy(options.camera->cy);
+    for (double k : options.camera->distortion) camera->add_distortion(k);
+  }
 }
 
 cv::Point2d ToPoint(const pb::Point& p) { return {p.x(), p.y()}; }
@@ -113,6 +123,15 @@ Detection ToDetection(const pb::Detection& d) {
   for (const pb::MatchPair& pair : d.inlier_matches()) {
     out.inlier_pairs.emplace_back(cv::Point2f(pair.template_point().x(), pair.template_point().y()),
                                   cv::Point2f(pair.frame_point().x(), pair.frame_point().y()));
+  }
+  if (d.has_pose() && d.pose().rotation_size() == kRotationSize &&
+      d.pose().translation_mm_size() == kTranslationSize) {
+    Pose pose;
+    for (int i = 0; i < kRotationSize; ++i) pose.rotation.val[i] = d.pose().rotation(i);
+    for (int i = 0; i < kTranslationSize; ++i) pose.translation_mm[i] = d.pose().translation_mm(i);
+    pose.reprojection_px = d.pose().reprojection_px();
+    pose.ambiguous = d.pose().ambiguous();
+    out.pose = pose;
   }
   return out;
 }

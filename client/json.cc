@@ -36,6 +36,19 @@ std::string PointJson(double x, double y) {
   return absl::StrCat("[", JsonNumber(x), ",", JsonNumber(y), "]");
 }
 
+std::string NumbersJson(const double* values, int count) {
+  std::string out = "[";
+  for (int i = 0; i < count; ++i) absl::StrAppend(&out, i > 0 ? "," : "", JsonNumber(values[i]));
+  return out + "]";
+}
+
+std::string PoseJson(const Pose& pose) {
+  return absl::StrCat("{\"rotation\":", NumbersJson(pose.rotation.val, 9),
+                      ",\"translation_mm\":", NumbersJson(pose.translation_mm.val, 3),
+                      ",\"reprojection_px\":", JsonNumber(pose.reprojection_px),
+                      ",\"ambiguous\":", pose.ambiguous ? "true" : "false", "}");
+}
+
 }  // namespace
 
 std::string JsonString(std::string_view text) {
@@ -98,7 +111,9 @@ std::string DetectionJson(const Detection& detection) {
                       ",\"found\":true,\"homography\":[", homography, "],\"corners\":[", corners,
                       "],\"center\":", PointJson(detection.center.x, detection.center.y),
                       ",\"matches\":", detection.matches, ",\"inliers\":", detection.inliers,
-                      ",\"score\":", JsonNumber(detection.score), "}");
+                      ",\"score\":", JsonNumber(detection.score),
+                      detection.pose ? absl::StrCat(",\"pose\":", PoseJson(*detection.pose)) : "",
+                      "}");
 }
 
 std::string TimingsJson(const StageTimings& t) {

@@ -17,7 +17,9 @@ std::string JsonString(std::string_view text);
 std::string JsonNumber(double value);
 
 // {"template_id": ..., "found": true, "homography": [...], "corners": [[x,y],...],
-//  "center": [x,y], "matches": n, "inliers": n, "score": s}
+//  "center": [x,y], "matches": n, "inliers": n, "score": s[, "pose": {"rotation": [9 numbers,
+//  row-major], "translation_mm": [x,y,z], "reprojection_px": e, "ambiguous": b}]}; no "pose"
+//  key when the detection has none (no camera or no physical size).
 std::string DetectionJson(const Detection& detection);
 
 // {"pyramid": ms, "fast": ms, ...}: every stage of StageTimings, milliseconds.

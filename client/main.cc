@@ -9,6 +9,7 @@
 #include "client/cli_common.h"
 #include "client/commands.h"
 #include "client/offline_identify.h"
+#include "core/pose.h"
 
 namespace {
 
@@ -16,22 +17,26 @@ constexpr int kUsageError = iamri::cli::kExitUsage;
 
 constexpr char kUsage[] =
     "usage: iamri identify --template T.png [--template-id ID] [--max-instances N] [--json]\n"
-    "                      [--annotate DIR] [--preset default|paper] FRAME...\n"
+    "                      [--annotate DIR] [--preset default|paper] [--size-mm W H]\n"
+    "                      [--camera fx,fy,cx,cy[,k1,k2,p1,p2[,k3]]] FRAME...\n"
     "  Identifies the template in each frame with the IAMRI library, in-process.\n"
     "  --preset        the identifier's configuration (default: default; paper: as published)\n"
     "  --json          one JSON object per frame and line, in input order\n"
-    "  --annotate DIR  writes each frame as PNG with outline, centre and inliers drawn\n"
+    "  --annotate DIR  writes each frame as PNG with outline, centre, inliers (and axes) drawn\n"
+    "  --size-mm W H   the template face's physical size; with --camera (pixels, OpenCV's\n"
+    "                  distortion model) every detection gets its pose in millimetres\n"
     "\n"
     "Against an iamri-server (--server HOST:PORT, default $IAMRI_SERVER or localhost:50051;\n"
     "--deadline SECONDS for every call; --json where results are printed):\n"
     "  iamri identify --server HOST:PORT [--template-id ID ...] [--max-instances N]\n"
-    "                 [--annotate DIR] FRAME...\n"
+    "                 [--camera fx,fy,cx,cy[,...]] [--annotate DIR] FRAME...\n"
     "  iamri template add ID IMAGE [--name NAME] [--size-mm W H] [--outline x1,y1,...]\n"
     "                 [--overwrite]\n"
     "  iamri template list | show ID | rm ID\n"
-    "  iamri batch [--jobs N] [--out results.jsonl] [--annotate DIR] DIR|FILES...\n"
+    "  iamri batch [--jobs N] [--out results.jsonl] [--annotate DIR] [--camera ...]\n"
+    "              DIR|FILES...\n"
     "  iamri stream [--fps F] [--max-frames N] [--skip-stale] [--annotate-video OUT.avi]\n"
-    "               VIDEO|DEVICE\n"
+    "               [--camera ...] VIDEO|DEVICE\n"
     "  iamri load [--clients N] [--fps F] [--duration S] [--raw] FRAMES...\n"
     "  iamri health\n"
     "Exit codes: 0 ok, 1 a call or some frames failed, 2 usage.\n";
@@ -79,6 +84,19 @@ int Identify(const std::vector<std::string>& args) {
       }
     } else if (arg == "--annotate") {
       if (!value(&parsed.annotate_dir)) return Usage("--annotate needs a folder");
+    } else if (arg == "--camera") {
+      if (!value(&text)) return Usage("--camera needs fx,fy,cx,cy[,k1,k2,p1,p2[,k3]]");
+      absl::StatusOr<iamri::CameraIntrinsics> camera = iamri::cli::ParseCamera(text);
+      if (!camera.ok()) return Usage(std::string(camera.status().message()));
+      parsed.camera = *std::move(camera);
+    } else if (arg == "--size-mm") {
+      iamri::PhysicalSize size;
+      std::string height;
+      if (!value(&text) || !value(&height) || !absl::SimpleAtod(text, &size.width_mm) ||
+          !absl::SimpleAtod(height, &size.height_mm) || !iamri::ValidatePhysicalSize(size).ok()) {
+        return Usage("--size-mm needs the width and the height in millimetres, both > 0");
+      }
+      parsed.size = size;
     } else if (arg == "--help" || arg == "-h") {
       std::cout << kUsage;
       return 0;

@@ -9,6 +9,7 @@
 #include "client/annotate.h"
 #include "client/json.h"
 #include "core/identifier.h"
+#include "core/pose.h"
 
 namespace iamri::cli {
 namespace {
@@ -38,6 +39,11 @@ std::string HumanSummary(const std::string& frame, const IdentifyResult& result)
   for (const Detection& d : result.detections) {
     absl::StrAppendFormat(&line, "\n  %s at (%.1f, %.1f): %d/%d inliers, score %.2f", d.template_id,
                           d.center.x, d.center.y, d.inliers, d.matches, d.score);
+    if (d.pose) {
+      const cv::Vec3d& t = d.pose->translation_mm;
+      absl::StrAppendFormat(&line, ", at (%.1f, %.1f, %.1f) mm%s", t[0], t[1], t[2],
+                            d.pose->ambiguous ? " (tilt ambiguous)" : "");
+    }
   }
   return line;
 }
@@ -70,9 +76,20 @@ int RunOfflineIdentify(const OfflineIdentifyArgs& args, std::ostream& out, std::
     err << "iamri: template " << args.template_path << ": " << prepared.status().message() << "\n";
     return 1;
   }
+  prepared->physical_size = args.size;
+  std::optional<PoseEstimator> poses;
+  if (args.camera) {
+    absl::StatusOr<PoseEstimator> estimator = PoseEstimator::Create(PoseOptions(), *args.camera);
+    if (!estimator.ok()) {
+      err << "iamri: " << estimator.status().message() << "\n";
+      return 1;
+    }
+    poses.emplace(*std::move(estimator));
+  }
   IdentifyOptions options;
   options.max_instances = args.max_instances;
-  options.include_inlier_pairs = !args.annotate_dir.empty();
+  // Poses are fitted to the inliers.
+  options.include_inlier_pairs = !args.annotate_dir.empty() || poses.has_value();
   const Template* templates[] = {&*prepared};
 
   int failures = 0;
@@ -95,12 +112,16 @@ int RunOfflineIdentify(const OfflineIdentifyArgs& args, std::ostream& out, std::
       }
       continue;
     }
+    if (poses) poses->AddPoses(templates, &result->detections);
+    if (args.annotate_dir.empty()) {
+      for (Detection& d : result->detections) d.inlier_pairs.clear();
+    }
     result->timings.decode_ms = decode_ms;
     result->timings.total_ms += decode_ms;
     out << (args.json ? FrameResultJson(path, *result) : HumanSummary(path, *result)) << "\n";
     if (!args.annotate_dir.empty()) {
       const absl::Status written = WritePng(AnnotationPath(args.annotate_dir, path, index),
-                                            AnnotateFrame(frame, result->detections));
+                                            AnnotateFrame(frame, result->detections, args.camera));
       if (!written.ok()) {
         ++failures;
         err << "iamri: " << written.message() << "\n";

@@ -2,6 +2,7 @@
 #ifndef IAMRI_CLIENT_OFFLINE_IDENTIFY_H_
 #define IAMRI_CLIENT_OFFLINE_IDENTIFY_H_
 
+#include <optional>
 #include <ostream>
 #include <string>
 #include <vector>
@@ -18,6 +19,9 @@ struct OfflineIdentifyArgs {
   std::string preset = "default";  // IdentifierOptions::Preset.
   bool json = false;
   std::string annotate_dir;  // Empty: no pictures.
+  // Both known: detections get a pose.
+  std::optional<PhysicalSize> size;
+  std::optional<CameraIntrinsics> camera;
   std::vector<std::string> frames;
 };
 

@@ -25,8 +25,11 @@ constexpr char kTemplateUsage[] =
 
 constexpr char kIdentifyUsage[] =
     "usage: iamri identify [--server HOST:PORT] [--template-id ID ...] [--max-instances N]\n"
-    "                      [--annotate DIR] [--json] [--deadline SECONDS] FRAME...\n"
-    "  Identifies registered templates (all of them without --template-id) on the server.\n";
+    "                      [--camera fx,fy,cx,cy[,k1,k2,p1,p2[,k3]]] [--annotate DIR] [--json]\n"
+    "                      [--deadline SECONDS] FRAME...\n"
+    "  Identifies registered templates (all of them without --template-id) on the server.\n"
+    "  --camera  the frames' camera (pixels, OpenCV's distortion model): detections of\n"
+    "            templates registered with --size-mm get their pose in millimetres.\n";
 
 constexpr char kHealthUsage[] =
     "usage: iamri health [--server HOST:PORT] [--deadline SECONDS] [--json]\n"
@@ -288,7 +291,7 @@ int RunServerIdentify(const std::vector<std::string>& args) {
       const absl::Status written = frame.empty()
                                        ? absl::InvalidArgumentError(DescribeUnreadable(path))
                                        : WritePng(AnnotationPath(annotate_dir, path, index),
-                                                  AnnotateFrame(frame, result->detections));
+                                                  AnnotateFrame(frame, result->detections, options.camera));
       if (!written.ok()) {
         ++failures;
         std::cerr << "iamri: " << written.message() << "\n";

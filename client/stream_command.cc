@@ -23,7 +23,7 @@ using Clock = std::chrono::steady_clock;
 constexpr char kStreamUsage[] =
     "usage: iamri stream [--server HOST:PORT] [--fps F] [--max-frames N] [--skip-stale]\n"
     "                    [--annotate-video OUT.avi] [--template-id ID ...] [--max-instances N]\n"
-    "                    [--json] VIDEO|DEVICE\n"
+    "                    [--camera fx,fy,cx,cy[,k1,k2,p1,p2[,k3]]] [--json] VIDEO|DEVICE\n"
     "  Sends the frames of a video file (or camera number DEVICE) over IdentifyStream at the\n"
     "  source's frame rate (or --fps F; 0 sends as fast as the server takes them) and prints\n"
     "  one line per frame and a summary.\n";
@@ -225,7 +225,8 @@ int RunStream(const std::vector<std::string>& argv) {
     std::cout.flush();
     if (!frame.empty()) {
       const cv::Mat picture =
-          outcome->status.ok() ? AnnotateFrame(frame, outcome->result.detections) : frame;
+          outcome->status.ok() ? AnnotateFrame(frame, outcome->result.detections, args.identify.camera)
+                              : frame;
       if (!video.isOpened()) {
         video.open(args.annotate_video, kAnnotateFourcc, fps > 0.0 ? fps : kFallbackFps,
                    picture.size());

@@ -9,6 +9,7 @@ add_library(iamri_core
   orientation.cc
   outline.cc
   photometric_refinement.cc
+  pose.cc
   second_look.cc
   pyramid.cc
   quadtree.cc

@@ -89,6 +89,9 @@ struct Template {
   std::vector<cv::Point2d> outline;  // Template pixels; the image rectangle unless given.
   Features features;
   Pyramid pyramid;  // The template's pyramid, for the photometric refinement.
+  // The face the image shows, when known (set by the caller after PrepareTemplate): needed for
+  // poses (core/pose.h).
+  std::optional<PhysicalSize> physical_size;
 };
 
 struct IdentifyOptions {

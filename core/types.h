@@ -10,6 +10,7 @@
 
 #include <cstdint>
 #include <opencv2/core.hpp>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -58,6 +59,34 @@ struct StageTimings {
   double total_ms = 0.0;
 };
 
+// Physical size of a module face (what a template image shows edge to edge), millimetres.
+struct PhysicalSize {
+  double width_mm = 0.0;
+  double height_mm = 0.0;
+};
+
+// A pinhole camera with OpenCV's distortion model: frame pixels x = fx * u' + cx,
+// y = fy * v' + cy, where (u', v') is the distorted normalised point.
+struct CameraIntrinsics {
+  double fx = 0.0;
+  double fy = 0.0;
+  double cx = 0.0;
+  double cy = 0.0;
+  // k1, k2, p1, p2[, k3]: none (no distortion), 4 or 5 values.
+  std::vector<double> distortion;
+};
+
+// Where a module is in space: x_camera = rotation * x_module + translation_mm. Camera frame:
+// OpenCV's (x right, y down, z forward). Module frame: origin at the centre of the template
+// image, x along its columns, y along its rows, z = x cross y (into the face), millimetres.
+struct Pose {
+  cv::Matx33d rotation = cv::Matx33d::eye();
+  cv::Vec3d translation_mm;
+  double reprojection_px = 0.0;  // RMS reprojection error of the points it was fitted to.
+  // The two planar solutions explain the points about equally well (PoseOptions).
+  bool ambiguous = false;
+};
+
 // A template (robot module) found in a frame.
 struct Detection {
   std::string template_id;
@@ -70,6 +99,8 @@ struct Detection {
   double score = 0.0;                // Confidence in [0, 1]; see IdentifierOptions.
   // Inlier correspondences (template pixel, frame pixel); filled when requested.
   std::vector<std::pair<cv::Point2f, cv::Point2f>> inlier_pairs;
+  // Set when the camera and the template's physical size are known (core/pose.h).
+  std::optional<Pose> pose;
 };
 
 }  // namespace iamri

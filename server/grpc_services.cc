@@ -149,6 +149,7 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
       } else {
         if (frames_ == 0) skip_stale_ = SkipStale(read_buffer_);
         ++frames_;
+        KeepCamera(&read_buffer_);
         if (skip_stale_) {
           // Every waiting frame is stale now: keep its id for the answer, free its pixels.
           for (Pending& older : pending_) older.request.reset();
@@ -215,6 +216,15 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
   }
 
   absl::Status CheckContinue() const { return CheckCall(cancelled_.load(), deadline_); }
+
+  // A frame without a camera uses the last one the stream gave.
+  void KeepCamera(Request* request) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    if (request->parameters().has_camera()) {
+      camera_ = request->parameters().camera();
+    } else if (camera_) {
+      *request->mutable_parameters()->mutable_camera() = *camera_;
+    }
+  }
 
   // Worker thread: identify one frame.
   v1::FrameResult Process(const Pending& pending) const {
@@ -341,6 +351,7 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
   int frames_ ABSL_GUARDED_BY(mu_) = 0;
   int skipped_ ABSL_GUARDED_BY(mu_) = 0;
   int errors_ ABSL_GUARDED_BY(mu_) = 0;
+  std::optional<v1::CameraIntrinsics> camera_ ABSL_GUARDED_BY(mu_);
 };
 
 }  // namespace

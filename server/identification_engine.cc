@@ -10,8 +10,9 @@ namespace iamri::server {
 
 IdentificationEngine::IdentificationEngine(const iamri::Identifier* identifier,
                                            const TemplateRegistry* registry,
-                                           const DecodeLimits& limits)
-    : identifier_(identifier), registry_(registry), limits_(limits) {}
+                                           const DecodeLimits& limits,
+                                           const iamri::PoseOptions& pose_options)
+    : identifier_(identifier), registry_(registry), limits_(limits), pose_options_(pose_options) {}
 
 absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
     const ImageInput& image, const IdentifyParams& params,
@@ -19,6 +20,13 @@ absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
   if (params.max_instances < 0) {
     return absl::InvalidArgumentError(
         absl::StrFormat("max_instances must be >= 0, got %d", params.max_instances));
+  }
+  std::optional<iamri::PoseEstimator> poses;
+  if (params.camera) {
+    absl::StatusOr<iamri::PoseEstimator> estimator =
+        iamri::PoseEstimator::Create(pose_options_, *params.camera);
+    if (!estimator.ok()) return estimator.status();
+    poses.emplace(*std::move(estimator));
   }
   // The snapshot keeps these templates alive even if they are replaced meanwhile.
   absl::StatusOr<std::vector<std::shared_ptr<const RegisteredTemplate>>> snapshot =
@@ -46,11 +54,16 @@ absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
   if (absl::Status status = should_continue(); !status.ok()) return status;
   iamri::IdentifyOptions options;
   options.max_instances = params.max_instances;
-  options.include_inlier_pairs = params.include_matches;
+  // Poses are fitted to the inliers.
+  options.include_inlier_pairs = params.include_matches || poses.has_value();
   absl::StatusOr<iamri::IdentifyResult> identified =
       identifier_->IdentifyFeatures(extraction->features, templates, options);
   if (!identified.ok()) return identified.status();
   result = *std::move(identified);
+  if (poses) poses->AddPoses(templates, &result.detections);
+  if (!params.include_matches) {
+    for (iamri::Detection& d : result.detections) d.inlier_pairs.clear();
+  }
   const iamri::StageTimings& e = extraction->timings;
   result.timings.pyramid_ms = e.pyramid_ms;
   result.timings.fast_ms = e.fast_ms;

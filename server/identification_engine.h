@@ -7,12 +7,14 @@
 #define IAMRI_SERVER_IDENTIFICATION_ENGINE_H_
 
 #include <functional>
+#include <optional>
 #include <string>
 #include <vector>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "core/identifier.h"
+#include "core/pose.h"
 #include "server/frame_decoder.h"
 #include "server/template_registry.h"
 
@@ -22,6 +24,8 @@ struct IdentifyParams {
   std::vector<std::string> template_ids;  // Empty: every registered template.
   int max_instances = 0;                  // 0: the identifier's default (which also caps it).
   bool include_matches = false;
+  // Detections of templates with a physical size get a pose (core/pose.h).
+  std::optional<iamri::CameraIntrinsics> camera;
 };
 
 // Returns OK to go on, or the status the work stops with (Cancelled, DeadlineExceeded).
@@ -31,11 +35,13 @@ class IdentificationEngine {
  public:
   // `identifier` and `registry` must outlive the engine.
   IdentificationEngine(const iamri::Identifier* identifier, const TemplateRegistry* registry,
-                       const DecodeLimits& limits);
+                       const DecodeLimits& limits,
+                       const iamri::PoseOptions& pose_options = iamri::PoseOptions());
 
   // Identifies `image`. `should_continue` is asked before each expensive stage (decode,
   // extraction, matching); a non-OK answer stops the work and is returned. Errors: NotFound
-  // (unknown template), InvalidArgument (bad parameters or image, see DecodeImage), core errors.
+  // (unknown template), InvalidArgument (bad parameters, camera or image, see DecodeImage), core
+  // errors.
   // timings.decode_ms and timings.total_ms (decode excluded) are wall-clock milliseconds.
   absl::StatusOr<iamri::IdentifyResult> Run(const ImageInput& image, const IdentifyParams& params,
                                             const ContinueCheck& should_continue) const;
@@ -46,6 +52,7 @@ class IdentificationEngine {
   const iamri::Identifier* const identifier_;
   const TemplateRegistry* const registry_;
   const DecodeLimits limits_;
+  const iamri::PoseOptions pose_options_;
 };
 
 }  // namespace iamri::server

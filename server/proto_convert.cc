@@ -29,7 +29,24 @@ PixelFormat ToPixelFormat(v1::PixelFormat format) {
   }
 }
 
+void ToProto(const iamri::Pose& pose, v1::Pose* out) {
+  for (int i = 0; i < 9; ++i) out->add_rotation(pose.rotation.val[i]);
+  for (int i = 0; i < 3; ++i) out->add_translation_mm(pose.translation_mm[i]);
+  out->set_reprojection_px(pose.reprojection_px);
+  out->set_ambiguous(pose.ambiguous);
+}
+
 }  // namespace
+
+iamri::CameraIntrinsics ToCameraIntrinsics(const v1::CameraIntrinsics& camera) {
+  iamri::CameraIntrinsics out;
+  out.fx = camera.fx();
+  out.fy = camera.fy();
+  out.cx = camera.cx();
+  out.cy = camera.cy();
+  out.distortion.assign(camera.distortion().begin(), camera.distortion().end());
+  return out;
+}
 
 ImageInput ToImageInput(const v1::Image& image) {
   switch (image.source_case()) {
@@ -51,6 +68,7 @@ IdentifyParams ToIdentifyParams(const v1::IdentifyParameters& parameters) {
   params.template_ids.assign(parameters.template_ids().begin(), parameters.template_ids().end());
   params.max_instances = parameters.max_instances();
   params.include_matches = parameters.include_matches();
+  if (parameters.has_camera()) params.camera = ToCameraIntrinsics(parameters.camera());
   return params;
 }
 
@@ -121,6 +139,7 @@ void ToProto(const iamri::IdentifyResult& result, double queue_ms, v1::IdentifyR
       ToProto(template_pt, pair->mutable_template_point());
       ToProto(frame_pt, pair->mutable_frame_point());
     }
+    if (d.pose) ToProto(*d.pose, detection->mutable_pose());
   }
   const iamri::StageTimings& t = result.timings;
   v1::StageTimings* timings = out->mutable_timings();

@@ -19,6 +19,9 @@ namespace iamri::server {
 // A view of the image in `image`; borrows its bytes, so `image` must outlive the result.
 ImageInput ToImageInput(const v1::Image& image);
 
+// Unchecked: the engine validates the camera (core/pose.h).
+iamri::CameraIntrinsics ToCameraIntrinsics(const v1::CameraIntrinsics& camera);
+
 IdentifyParams ToIdentifyParams(const v1::IdentifyParameters& parameters);
 
 // The outline and physical size of a registration (the image is decoded separately).

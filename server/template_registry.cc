@@ -11,22 +11,12 @@
 #include "absl/time/clock.h"
 #include "absl/time/time.h"
 #include "core/extractor.h"
+#include "core/pose.h"
 
 namespace iamri::server {
 namespace {
 
 bool IsIdChar(char c) { return absl::ascii_isalnum(c) || c == '.' || c == '_' || c == '-'; }
-
-absl::Status ValidatePhysicalSize(const std::optional<PhysicalSize>& size) {
-  if (!size) return absl::OkStatus();
-  if (!(std::isfinite(size->width_mm) && size->width_mm > 0.0 && std::isfinite(size->height_mm) &&
-        size->height_mm > 0.0)) {
-    return absl::InvalidArgumentError(
-        absl::StrFormat("physical size must be finite and > 0 mm, got %g x %g mm", size->width_mm,
-                        size->height_mm));
-  }
-  return absl::OkStatus();
-}
 
 // Prefixes `status` with the store file and row, keeping its code.
 absl::Status AtRow(const StoreLocation& where, const absl::Status& status) {
@@ -110,6 +100,7 @@ absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> TemplateRegistry::Prep
   absl::StatusOr<iamri::Template> prepared =
       identifier_->PrepareTemplate(stored.id, gray, stored.outline);
   if (!prepared.ok()) return prepared.status();
+  prepared->physical_size = stored.physical_size;
   auto entry = std::make_shared<RegisteredTemplate>();
   entry->info.id = stored.id;
   entry->info.display_name = stored.display_name;
@@ -130,8 +121,10 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const RegisterParams& pa
         absl::StrFormat("display name of %d bytes exceeds the limit of %d bytes",
                         params.display_name.size(), options_.max_display_name_bytes));
   }
-  if (absl::Status status = ValidatePhysicalSize(params.physical_size); !status.ok()) {
-    return status;
+  if (params.physical_size) {
+    if (absl::Status status = iamri::ValidatePhysicalSize(*params.physical_size); !status.ok()) {
+      return status;
+    }
   }
   absl::StatusOr<cv::Mat> gray = iamri::ToGray8(params.image);
   if (!gray.ok()) return gray.status();

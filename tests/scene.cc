@@ -129,4 +129,28 @@ cv::Point2d TrueCenter(cv::Size template_size, const cv::Matx33d& h) {
   return PolygonCentroid(TrueOutline(template_size, h));
 }
 
+cv::Matx33d RotationXYZ(double tilt_x_deg, double tilt_y_deg, double roll_deg) {
+  const double ax = tilt_x_deg * CV_PI / 180.0, ay = tilt_y_deg * CV_PI / 180.0,
+               az = roll_deg * CV_PI / 180.0;
+  const cv::Matx33d rx(1, 0, 0, 0, std::cos(ax), -std::sin(ax), 0, std::sin(ax), std::cos(ax));
+  const cv::Matx33d ry(std::cos(ay), 0, std::sin(ay), 0, 1, 0, -std::sin(ay), 0, std::cos(ay));
+  const cv::Matx33d rz(std::cos(az), -std::sin(az), 0, std::sin(az), std::cos(az), 0, 0, 0, 1);
+  return rz * ry * rx;
+}
+
+cv::Matx33d PoseHomography(const cv::Matx33d& camera, const cv::Matx33d& rotation,
+                           const cv::Vec3d& translation_mm, cv::Size template_size,
+                           cv::Size2d face_mm) {
+  const double sx = face_mm.width / template_size.width;
+  const double sy = face_mm.height / template_size.height;
+  // Template pixel (x, y) -> face point ((x - (w - 1) / 2) sx, (y - (h - 1) / 2) sy).
+  const cv::Matx33d to_face(sx, 0, -(template_size.width - 1) / 2.0 * sx, 0, sy,
+                            -(template_size.height - 1) / 2.0 * sy, 0, 0, 1);
+  const cv::Matx33d plane(rotation(0, 0), rotation(0, 1), translation_mm[0], rotation(1, 0),
+                          rotation(1, 1), translation_mm[1], rotation(2, 0), rotation(2, 1),
+                          translation_mm[2]);
+  const cv::Matx33d h = camera * plane * to_face;
+  return h * (1.0 / h(2, 2));
+}
+
 }  // namespace iamri::testing

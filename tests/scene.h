@@ -37,6 +37,19 @@ cv::Mat BlurAndNoise(const cv::Mat& frame, double blur_sigma, double noise_sigma
 // module moving during the exposure).
 cv::Mat MotionBlur(const cv::Mat& frame, int length_px, double degrees);
 
+// Rotation about x by `tilt_x_deg`, then about y by `tilt_y_deg`, then about z (the optical
+// axis) by `roll_deg`.
+cv::Matx33d RotationXYZ(double tilt_x_deg, double tilt_y_deg, double roll_deg);
+
+// Template pixels -> frame pixels of a template of `template_size` showing a flat face of
+// `face_mm` (width, height) at pose (rotation, translation_mm) before the pinhole camera
+// `camera` (3 x 3, no distortion). The face frame as issue 12 defines it, stated here
+// independently of core: origin at the template image's centre, x along columns, y along rows,
+// the template's pixels tiling the face edge to edge.
+cv::Matx33d PoseHomography(const cv::Matx33d& camera, const cv::Matx33d& rotation,
+                           const cv::Vec3d& translation_mm, cv::Size template_size,
+                           cv::Size2d face_mm);
+
 // The template rectangle mapped through `h` and its centroid.
 std::vector<cv::Point2d> TrueOutline(cv::Size template_size, const cv::Matx33d& h);
 cv::Point2d TrueCenter(cv::Size template_size, const cv::Matx33d& h);

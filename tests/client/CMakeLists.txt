@@ -20,7 +20,8 @@ endfunction()
 
 iamri_client_test(client_library_test client_library_test.cc)
 iamri_client_test(client_cli_test cli_test.cc)
-target_link_libraries(client_cli_test PRIVATE nlohmann_json::nlohmann_json opencv_videoio)
+target_link_libraries(client_cli_test PRIVATE nlohmann_json::nlohmann_json opencv_videoio
+                      iamri_test_scene)
 
 # Writes 848 x 800 frames of box.png at known poses (for `iamri load` and the demo).
 add_executable(client_make_scenes make_scenes.cc)

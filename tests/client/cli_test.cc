@@ -10,6 +10,7 @@
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 #include <opencv2/videoio.hpp>
 #include <string>
 #include <thread>
@@ -20,6 +21,7 @@
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "tests/client/test_support.h"
+#include "tests/scene.h"
 
 namespace iamri::testing {
 namespace {
@@ -37,6 +39,9 @@ constexpr double kMinDrawnShare = 0.8;
 // Frames of the generated test video.
 constexpr int kVideoFrames = 8;
 constexpr double kVideoFps = 10.0;
+// Pose bounds of the generated posed scene (the issue's targets).
+constexpr double kMaxPoseRotationDeg = 1.0;
+constexpr double kMaxPoseTranslationFraction = 0.01;
 
 std::vector<json> JsonLines(const std::string& text) {
   std::vector<json> lines;
@@ -311,6 +316,107 @@ TEST_F(CliEndToEnd, AnnotatedPicturesShowTheOutline) {
     // Far from the module nothing is drawn.
     EXPECT_EQ(annotated.at<cv::Vec3b>(0, 0), scenes[i].image.at<cv::Vec3b>(0, 0));
   }
+}
+
+// The pose contract of issue 12, the same in every mode: "pose" holds exactly rotation (9),
+// translation_mm (3), reprojection_px and ambiguous, and is there only with a camera and a size.
+void ExpectPose(const json& detection, const cv::Matx33d& rotation, const cv::Vec3d& t) {
+  ASSERT_TRUE(detection.contains("pose")) << detection.dump();
+  const json& pose = detection["pose"];
+  std::vector<std::string> keys;
+  for (const auto& item : pose.items()) keys.push_back(item.key());
+  EXPECT_EQ(keys, (std::vector<std::string>{"ambiguous", "reprojection_px", "rotation",
+                                            "translation_mm"}));
+  ASSERT_EQ(pose["rotation"].size(), 9u);
+  ASSERT_EQ(pose["translation_mm"].size(), 3u);
+  EXPECT_TRUE(pose["ambiguous"].is_boolean());
+  EXPECT_GE(pose["reprojection_px"].get<double>(), 0.0);
+  cv::Matx33d r;
+  for (int i = 0; i < 9; ++i) r.val[i] = pose["rotation"][i].get<double>();
+  cv::Vec3d found;
+  for (int i = 0; i < 3; ++i) found[i] = pose["translation_mm"][i].get<double>();
+  const double cos_angle = std::clamp((cv::trace(r.t() * rotation) - 1.0) / 2.0, -1.0, 1.0);
+  EXPECT_LT(std::acos(cos_angle) * 180.0 / CV_PI, kMaxPoseRotationDeg) << pose.dump();
+  EXPECT_LT(cv::norm(found - t) / cv::norm(t), kMaxPoseTranslationFraction) << pose.dump();
+}
+
+TEST_F(CliEndToEnd, PoseInEveryModeOnlyWithCameraAndSize) {
+  const cv::Matx33d rotation = RotationXYZ(20.0, -12.0, 15.0);
+  const cv::Vec3d t(30.0, -20.0, 420.0);
+  const cv::Matx33d k(600.0, 0.0, 423.5, 0.0, 600.0, 399.5, 0.0, 0.0, 1.0);
+  const Scene scene = MakeScene(PoseHomography(k, rotation, t, {324, 223}, {120.0, 80.0}));
+  const std::string scene_path = dir_ + "/posed.png";
+  WriteImage(scene_path, scene.image);
+  const std::string camera = "600,600,423.5,399.5";
+  CliResult r =
+      Run({"template", "add", "box", DataPath("box.png"), "--size-mm", "120", "80"});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+
+  r = Run({"identify", "--json", "--camera", camera, "--annotate", dir_ + "/axes", scene_path});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  std::vector<json> frames = JsonLines(r.out);
+  ASSERT_EQ(frames.size(), 1u);
+  ASSERT_EQ(frames[0]["detections"].size(), 1u) << r.out;
+  ExpectPose(frames[0]["detections"][0], rotation, t);
+  // --annotate draws the axes: pure red (x) and blue (z) strokes appear near the origin.
+  const cv::Mat annotated = cv::imread(dir_ + "/axes/0-posed.png", cv::IMREAD_COLOR);
+  ASSERT_FALSE(annotated.empty());
+  cv::Mat red, blue;
+  cv::inRange(annotated, cv::Scalar(0, 0, 200), cv::Scalar(60, 60, 255), red);
+  cv::inRange(annotated, cv::Scalar(200, 40, 0), cv::Scalar(255, 120, 60), blue);
+  EXPECT_GT(cv::countNonZero(red), 50);
+  EXPECT_GT(cv::countNonZero(blue), 20);
+
+  r = Run({"identify", "--json", scene_path});  // No camera: no pose.
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  frames = JsonLines(r.out);
+  ASSERT_EQ(frames[0]["detections"].size(), 1u) << r.out;
+  EXPECT_FALSE(frames[0]["detections"][0].contains("pose")) << r.out;
+
+  r = Run({"batch", "--camera", camera, scene_path});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  frames = JsonLines(r.out);
+  ASSERT_EQ(frames.size(), 1u) << r.out;
+  ASSERT_EQ(frames[0]["detections"].size(), 1u) << r.out;
+  ExpectPose(frames[0]["detections"][0], rotation, t);
+
+  const std::string video_path = dir_ + "/posed.avi";
+  {
+    cv::VideoWriter video(video_path, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), kVideoFps,
+                          kSceneSize);
+    ASSERT_TRUE(video.isOpened());
+    for (int i = 0; i < 2; ++i) video.write(scene.image);
+  }
+  r = Run({"stream", "--json", "--fps", "0", "--camera", camera, video_path});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  frames = JsonLines(r.out);
+  ASSERT_EQ(frames.size(), 2u) << r.out;
+  for (const json& frame : frames) {
+    ASSERT_EQ(frame["detections"].size(), 1u) << frame.dump();
+    ExpectPose(frame["detections"][0], rotation, t);
+  }
+
+  // Offline: the same with --size-mm; without it, no pose.
+  r = RunCli({"identify", "--template", DataPath("box.png"), "--size-mm", "120", "80", "--camera",
+              camera, "--json", scene_path});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  frames = JsonLines(r.out);
+  ASSERT_EQ(frames[0]["detections"].size(), 1u) << r.out;
+  ExpectPose(frames[0]["detections"][0], rotation, t);
+  r = RunCli({"identify", "--template", DataPath("box.png"), "--camera", camera, "--json",
+              scene_path});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  frames = JsonLines(r.out);
+  ASSERT_EQ(frames[0]["detections"].size(), 1u) << r.out;
+  EXPECT_FALSE(frames[0]["detections"][0].contains("pose")) << r.out;
+
+  // A bad camera is a usage error (offline) or a clear error (server).
+  r = RunCli({"identify", "--template", DataPath("box.png"), "--camera", "600,600,1", scene_path});
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_TRUE(absl::StrContains(r.err, "--camera")) << r.err;
+  r = Run({"identify", "--camera", "0,600,400,400", scene_path});
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_TRUE(absl::StrContains(r.err, "focal")) << r.err;
 }
 
 TEST_F(CliEndToEnd, ServerFromTheEnvironmentAndHealth) {

@@ -82,6 +82,9 @@ struct IdentifyOptions {
   int max_instances = 0;
   // Fill Detection::inlier_pairs (template pixel, frame pixel).
   bool include_matches = false;
+  // The camera that took the frame: detections of templates registered with a physical size
+  // get Detection::pose. In a stream, frames without one use the last camera written.
+  std::optional<CameraIntrinsics> camera;
 };
 
 struct IdentifyResult {

@@ -1,7 +1,11 @@
 # The identification server: domain code without gRPC types (iamri_server_domain), the gRPC
 # callback-API adapter and server assembly (iamri_server), and the iamri-server binary.
 find_package(SQLite3 REQUIRED)
+find_package(ZLIB REQUIRED)
 find_package(gRPC REQUIRED)
+# libpqxx (Debian's libpqxx-dev) ships a pkg-config file, no CMake package.
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(PQXX REQUIRED IMPORTED_TARGET libpqxx)
 
 add_library(iamri_server_domain
   frame_decoder.cc
@@ -9,8 +13,11 @@ add_library(iamri_server_domain
   log.cc
   metrics.cc
   metrics_http_server.cc
+  postgres_template_store.cc
   sqlite_template_store.cc
   template_registry.cc
+  template_store.cc
+  template_sync.cc
   worker_pool.cc
 )
 target_include_directories(iamri_server_domain PUBLIC ${PROJECT_SOURCE_DIR})
@@ -18,9 +25,9 @@ target_link_libraries(iamri_server_domain
   PUBLIC
     iamri::core opencv_core opencv_imgcodecs
     absl::status absl::statusor absl::strings absl::str_format absl::synchronization
-    absl::time absl::base Threads::Threads
+    absl::time absl::base Threads::Threads PkgConfig::PQXX
   PRIVATE
-    SQLite::SQLite3
+    SQLite::SQLite3 ZLIB::ZLIB
 )
 
 add_library(iamri_server

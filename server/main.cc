@@ -23,7 +23,12 @@ ABSL_FLAG(std::string, listen, kDefaults.listen,
           "Address to listen on (IPv4 or IPv6 literal); 0.0.0.0 in containers.");
 ABSL_FLAG(int, port, kDefaults.port, "gRPC port; 0 picks a free one (logged at start).");
 ABSL_FLAG(std::string, data_dir, kDefaults.data_dir,
-          "Folder of the template store (created if missing).");
+          "Folder of the SQLite template store (created if missing) when --store is not given.");
+ABSL_FLAG(std::string, store, kDefaults.store,
+          "Template store: postgresql://USER@HOST:PORT/DB (shared by replicas) or sqlite:PATH; "
+          "empty for the SQLite store in --data-dir.");
+ABSL_FLAG(absl::Duration, resync_interval, kDefaults.resync_interval,
+          "Shared store: full comparison with the database besides its change notices, e.g. 30s.");
 ABSL_FLAG(int, workers, kDefaults.workers, "Worker threads; 0 means one per core.");
 ABSL_FLAG(int, queue_depth, kDefaults.queue_depth,
           "Jobs that may wait for a worker; beyond, calls get RESOURCE_EXHAUSTED.");
@@ -56,7 +61,8 @@ int main(int argc, char** argv) {
   }
   absl::SetProgramUsageMessage(
       "Serves IAMRI robot-module identification over gRPC.\n"
-      "Usage: iamri-server --data-dir=DIR [--port=50051] [--listen=127.0.0.1] ...");
+      "Usage: iamri-server [--data-dir=DIR | --store=postgresql://USER@HOST:PORT/DB] [--port=50051]\n"
+      "                    [--listen=127.0.0.1] ...");
   absl::ParseCommandLine(static_cast<int>(argv_underscored.size()), argv_underscored.data());
 
   absl::StatusOr<iamri::server::LogLevel> level =
@@ -78,6 +84,8 @@ int main(int argc, char** argv) {
   options.listen = absl::GetFlag(FLAGS_listen);
   options.port = absl::GetFlag(FLAGS_port);
   options.data_dir = absl::GetFlag(FLAGS_data_dir);
+  options.store = absl::GetFlag(FLAGS_store);
+  options.resync_interval = absl::GetFlag(FLAGS_resync_interval);
   options.workers = absl::GetFlag(FLAGS_workers);
   options.queue_depth = absl::GetFlag(FLAGS_queue_depth);
   options.max_frame_bytes = absl::GetFlag(FLAGS_max_frame_bytes);

@@ -20,8 +20,9 @@
 #include "server/log.h"
 #include "server/metrics.h"
 #include "server/metrics_http_server.h"
-#include "server/sqlite_template_store.h"
 #include "server/template_registry.h"
+#include "server/template_store.h"
+#include "server/template_sync.h"
 #include "server/worker_pool.h"
 
 namespace iamri::server {
@@ -47,7 +48,12 @@ absl::Status Server::Options::Validate() const {
     return absl::InvalidArgumentError(
         absl::StrFormat("metrics port must be in [-1, %d], got %d", kMaxPort, metrics_port));
   }
-  if (data_dir.empty()) return absl::InvalidArgumentError("data dir is empty");
+  if (data_dir.empty() && store.empty()) {
+    return absl::InvalidArgumentError("data dir is empty");
+  }
+  if (resync_interval <= absl::ZeroDuration()) {
+    return absl::InvalidArgumentError("resync interval must be > 0");
+  }
   if (workers < 0) {
     return absl::InvalidArgumentError(absl::StrFormat("workers must be >= 0, got %d", workers));
   }
@@ -99,8 +105,8 @@ absl::StatusOr<std::unique_ptr<Server>> Server::Start(const Options& options) {
   if (!identifier.ok()) return identifier.status();
   s->identifier_ = std::make_unique<iamri::Identifier>(*std::move(identifier));
 
-  absl::StatusOr<std::unique_ptr<SqliteTemplateStore>> store =
-      SqliteTemplateStore::Open(options.data_dir);
+  absl::StatusOr<std::unique_ptr<TemplateStore>> store =
+      OpenTemplateStore(options.store, options.data_dir);
   if (!store.ok()) return store.status();
   s->store_ = *std::move(store);
 
@@ -112,7 +118,15 @@ absl::StatusOr<std::unique_ptr<Server>> Server::Start(const Options& options) {
   if (!registry.ok()) return registry.status();
   s->registry_ = *std::move(registry);
   Log(LogLevel::kInfo, "loaded %d templates from %s in %.0f ms", s->registry_->size(),
-      s->store_->path(), absl::ToDoubleMilliseconds(absl::Now() - load_start));
+      s->store_->name(), absl::ToDoubleMilliseconds(absl::Now() - load_start));
+  if (s->store_->shared()) {
+    TemplateSync::Options sync_options;
+    sync_options.resync_interval = options.resync_interval;
+    absl::StatusOr<std::unique_ptr<TemplateSync>> sync =
+        TemplateSync::Start(sync_options, s->store_.get(), s->registry_.get());
+    if (!sync.ok()) return sync.status();
+    s->sync_ = *std::move(sync);
+  }
 
   WorkerPool::Options pool_options;
   pool_options.workers = workers;
@@ -195,6 +209,7 @@ absl::Status Server::Shutdown() {
     grpc_server_->Wait();
   }
   if (pool_ != nullptr) pool_->Shutdown();
+  if (sync_ != nullptr) sync_->Stop();
   metrics_http_.reset();
   absl::Status status = absl::OkStatus();
   if (store_ != nullptr) status = store_->Close();

@@ -24,8 +24,9 @@ class IdentificationEngine;
 class IdentificationServiceImpl;
 class Metrics;
 class MetricsHttpServer;
-class SqliteTemplateStore;
 class TemplateRegistry;
+class TemplateStore;
+class TemplateSync;
 class TemplateServiceImpl;
 class WorkerPool;
 struct ServiceContext;
@@ -37,8 +38,15 @@ class Server {
     std::string listen = "127.0.0.1";
     // gRPC port; 0 picks a free one (see port()).
     int port = 50051;
-    // Folder of the template store (created if missing).
+    // Folder of the SQLite template store (created if missing) when `store` is empty.
     std::string data_dir = "iamri-data";
+    // Template store: empty for the SQLite store in data_dir, "sqlite:PATH" for a SQLite
+    // database file, "postgresql://USER@HOST:PORT/DB" for a PostgreSQL database that several
+    // replicas share (see OpenTemplateStore).
+    std::string store;
+    // Shared stores: full comparison of the templates held with the store's, besides the
+    // change notices that arrive within a second (see TemplateSync).
+    absl::Duration resync_interval = absl::Seconds(30);
     // Worker threads; 0 means one per core.
     int workers = 0;
     // Jobs that may wait for a worker; beyond, calls get RESOURCE_EXHAUSTED at once.
@@ -80,7 +88,8 @@ class Server {
   Server& operator=(const Server&) = delete;
 
   // Graceful stop: health NOT_SERVING, new calls refused, in-flight calls get grace_period to
-  // finish (then they are cancelled), workers drained, metrics endpoint stopped, store closed.
+  // finish (then they are cancelled), workers drained, template sync and metrics endpoint
+  // stopped, store closed.
   // Idempotent; returns the store's close status.
   absl::Status Shutdown();
 
@@ -98,9 +107,10 @@ class Server {
   int port_ = 0;
   int metrics_port_ = -1;
   bool shut_down_ = false;
-  std::unique_ptr<SqliteTemplateStore> store_;
+  std::unique_ptr<TemplateStore> store_;
   std::unique_ptr<iamri::Identifier> identifier_;
   std::unique_ptr<TemplateRegistry> registry_;
+  std::unique_ptr<TemplateSync> sync_;
   std::unique_ptr<WorkerPool> pool_;
   std::unique_ptr<IdentificationEngine> engine_;
   std::unique_ptr<Metrics> metrics_;

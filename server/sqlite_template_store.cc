@@ -2,8 +2,6 @@
 
 #include <sqlite3.h>
 
-#include <cerrno>
-#include <cstring>
 #include <filesystem>
 #include <system_error>
 #include <utility>
@@ -13,40 +11,34 @@
 namespace iamri::server {
 namespace {
 
-// Schema version kept in PRAGMA user_version.
-constexpr int kSchemaVersion = 1;
+// Schema version kept in PRAGMA user_version. 1: templates; 2: + revision, image_crc32 and the
+// store_meta counter of revisions.
+constexpr int kSchemaVersion = 2;
 // How long a statement waits for a lock held by another connection, milliseconds.
 constexpr int kBusyTimeoutMs = 5000;
-// Bytes of one outline point: two IEEE-754 doubles, little-endian.
-constexpr size_t kPointBytes = 16;
-constexpr int kBitsPerByte = 8;
 
-constexpr char kCreateTable[] =
+constexpr char kCreateTables[] =
     "CREATE TABLE IF NOT EXISTS templates ("
     "  id TEXT PRIMARY KEY NOT NULL,"
     "  display_name TEXT NOT NULL,"
     "  version INTEGER NOT NULL,"
     "  image_png BLOB NOT NULL,"
-    "  outline BLOB NOT NULL,"  // kPointBytes per point; empty for the image rectangle.
+    "  outline BLOB NOT NULL,"  // EncodeOutline; empty for the image rectangle.
     "  width_mm REAL,"          // NULL when no physical size was given.
     "  height_mm REAL,"
-    "  registered_unix_ms INTEGER NOT NULL)";
+    "  registered_unix_ms INTEGER NOT NULL,"
+    "  revision INTEGER NOT NULL DEFAULT 0,"
+    "  image_crc32 INTEGER);"  // ImageChecksum(image_png).
+    "CREATE TABLE IF NOT EXISTS store_meta (last_revision INTEGER NOT NULL);"
+    "INSERT INTO store_meta SELECT 0 WHERE NOT EXISTS (SELECT 1 FROM store_meta);";
+// Version 1 -> 2: the new columns, filled in per row by Migrate.
+constexpr char kMigrate1To2[] =
+    "ALTER TABLE templates ADD COLUMN revision INTEGER NOT NULL DEFAULT 0;"
+    "ALTER TABLE templates ADD COLUMN image_crc32 INTEGER;";
 
-void AppendDouble(double value, std::string* out) {
-  uint64_t bits = 0;
-  std::memcpy(&bits, &value, sizeof(bits));
-  for (size_t i = 0; i < sizeof(bits); ++i) {
-    out->push_back(static_cast<char>((bits >> (kBitsPerByte * i)) & 0xFF));
-  }
-}
-
-double ReadDouble(const unsigned char* p) {
-  uint64_t bits = 0;
-  for (size_t i = 0; i < sizeof(bits); ++i) bits |= uint64_t{p[i]} << (kBitsPerByte * i);
-  double value = 0.0;
-  std::memcpy(&value, &bits, sizeof(value));
-  return value;
-}
+constexpr char kSelectColumns[] =
+    "SELECT rowid, id, display_name, version, image_png, outline, width_mm, height_mm, "
+    "registered_unix_ms, revision, image_crc32 FROM templates";
 
 // Finalises a statement when it goes out of scope.
 struct Statement {
@@ -56,6 +48,22 @@ struct Statement {
 
 std::string RowName(int64_t rowid, const std::string& id) {
   return absl::StrFormat("row %d (id \"%s\")", rowid, id);
+}
+
+std::string ColumnBytes(sqlite3_stmt* s, int column) {
+  const void* data = sqlite3_column_blob(s, column);
+  return data ? std::string(static_cast<const char*>(data), sqlite3_column_bytes(s, column))
+              : std::string();
+}
+
+bool BindText(sqlite3_stmt* s, int index, const std::string& text) {
+  return sqlite3_bind_text(s, index, text.data(), static_cast<int>(text.size()),
+                           SQLITE_TRANSIENT) == SQLITE_OK;
+}
+
+bool BindBlob(sqlite3_stmt* s, int index, const std::string& bytes) {
+  return sqlite3_bind_blob(s, index, bytes.data(), static_cast<int>(bytes.size()),
+                           SQLITE_TRANSIENT) == SQLITE_OK;
 }
 
 }  // namespace
@@ -69,7 +77,18 @@ absl::StatusOr<std::unique_ptr<SqliteTemplateStore>> SqliteTemplateStore::Open(
         absl::StrFormat("cannot create the data directory %s: %s", data_dir,
                         ec ? ec.message() : std::string("a file of that name exists")));
   }
-  const std::string path = (std::filesystem::path(data_dir) / kFileName).string();
+  return OpenFile((std::filesystem::path(data_dir) / kFileName).string());
+}
+
+absl::StatusOr<std::unique_ptr<SqliteTemplateStore>> SqliteTemplateStore::OpenFile(
+    const std::string& path) {
+  const std::filesystem::path folder = std::filesystem::path(path).parent_path();
+  std::error_code ec;
+  if (!folder.empty()) std::filesystem::create_directories(folder, ec);
+  if (ec) {
+    return absl::UnavailableError(
+        absl::StrFormat("cannot create the folder of %s: %s", path, ec.message()));
+  }
   sqlite3* db = nullptr;
   const int rc =
       sqlite3_open_v2(path.c_str(), &db,
@@ -100,15 +119,50 @@ absl::StatusOr<std::unique_ptr<SqliteTemplateStore>> SqliteTemplateStore::Open(
         absl::StrFormat("the template store %s has schema version %d; this server reads up to %d",
                         path, user_version, kSchemaVersion));
   }
-  for (const char* sql : {"PRAGMA journal_mode=WAL", "PRAGMA synchronous=FULL", kCreateTable}) {
+  for (const char* sql : {"PRAGMA journal_mode=WAL", "PRAGMA synchronous=FULL"}) {
     if (absl::Status status = store->Exec(sql); !status.ok()) return status;
   }
-  if (absl::Status status =
-          store->Exec(absl::StrFormat("PRAGMA user_version=%d", kSchemaVersion).c_str());
-      !status.ok()) {
-    return status;
+  if (user_version < kSchemaVersion) {
+    if (absl::Status status = store->Migrate(user_version); !status.ok()) return status;
   }
   return store;
+}
+
+// One transaction from `from_version` (0: a new file) to kSchemaVersion.
+absl::Status SqliteTemplateStore::Migrate(int from_version) {
+  if (absl::Status status = Exec("BEGIN IMMEDIATE"); !status.ok()) return status;
+  absl::Status status = from_version == 1 ? Exec(kMigrate1To2) : absl::OkStatus();
+  if (status.ok()) status = Exec(kCreateTables);
+  if (status.ok() && from_version == 1) {
+    // Version 1 rows: revision = rowid, their checksum computed here.
+    Statement select;
+    Statement update;
+    bool ok = sqlite3_prepare_v2(db_, "SELECT rowid, image_png FROM templates", -1, &select.stmt,
+                                 nullptr) == SQLITE_OK &&
+              sqlite3_prepare_v2(db_,
+                                 "UPDATE templates SET revision = rowid, image_crc32 = ? "
+                                 "WHERE rowid = ?",
+                                 -1, &update.stmt, nullptr) == SQLITE_OK;
+    while (ok && sqlite3_step(select.stmt) == SQLITE_ROW) {
+      const std::string image = ColumnBytes(select.stmt, 1);
+      ok = sqlite3_bind_int64(update.stmt, 1, ImageChecksum(image)) == SQLITE_OK &&
+           sqlite3_bind_int64(update.stmt, 2, sqlite3_column_int64(select.stmt, 0)) == SQLITE_OK &&
+           sqlite3_step(update.stmt) == SQLITE_DONE && sqlite3_reset(update.stmt) == SQLITE_OK;
+    }
+    if (!ok) status = Error("migrating the schema to version 2");
+    if (status.ok()) {
+      status = Exec("UPDATE store_meta SET last_revision = "
+                    "(SELECT COALESCE(MAX(rowid), 0) FROM templates)");
+    }
+  }
+  if (status.ok()) {
+    status = Exec(absl::StrFormat("PRAGMA user_version=%d", kSchemaVersion).c_str());
+  }
+  if (!status.ok()) {
+    Exec("ROLLBACK").IgnoreError();
+    return status;
+  }
+  return Exec("COMMIT");
 }
 
 SqliteTemplateStore::SqliteTemplateStore(std::string path, sqlite3* db)
@@ -133,106 +187,175 @@ absl::Status SqliteTemplateStore::Exec(const char* sql) {
   return absl::OkStatus();
 }
 
-absl::StatusOr<std::vector<StoredTemplate>> SqliteTemplateStore::LoadAll() {
-  absl::MutexLock lock(&mu_);
-  if (db_ == nullptr) return absl::FailedPreconditionError("the template store is closed");
-  Statement select;
-  if (sqlite3_prepare_v2(db_,
-                         "SELECT rowid, id, display_name, version, image_png, outline, width_mm, "
-                         "height_mm, registered_unix_ms FROM templates ORDER BY id",
-                         -1, &select.stmt, nullptr) != SQLITE_OK) {
-    return Error("reading the templates");
+absl::StatusOr<StoredTemplate> SqliteTemplateStore::ReadRow(sqlite3_stmt* s) const {
+  const int64_t rowid = sqlite3_column_int64(s, 0);
+  StoredTemplate t;
+  if (sqlite3_column_type(s, 1) == SQLITE_TEXT) {
+    t.id = reinterpret_cast<const char*>(sqlite3_column_text(s, 1));
   }
+  auto corrupt = [&](absl::string_view what) {
+    return absl::DataLossError(
+        absl::StrFormat("template store %s, %s: %s", path_, RowName(rowid, t.id), what));
+  };
+  if (t.id.empty()) return corrupt("id is not a non-empty text");
+  if (sqlite3_column_type(s, 2) != SQLITE_TEXT) return corrupt("display_name is not text");
+  t.display_name = reinterpret_cast<const char*>(sqlite3_column_text(s, 2));
+  if (sqlite3_column_type(s, 3) != SQLITE_INTEGER || sqlite3_column_int64(s, 3) < 1) {
+    return corrupt("version is not a positive integer");
+  }
+  t.version = sqlite3_column_int64(s, 3);
+  if (sqlite3_column_type(s, 4) != SQLITE_BLOB) return corrupt("image_png is not a blob");
+  t.image_png = ColumnBytes(s, 4);
+  const int outline_type = sqlite3_column_type(s, 5);
+  if (outline_type != SQLITE_BLOB && sqlite3_column_bytes(s, 5) != 0) {
+    return corrupt("outline is not a blob");
+  }
+  absl::StatusOr<std::vector<cv::Point2d>> outline = DecodeOutline(ColumnBytes(s, 5));
+  if (!outline.ok()) return corrupt(outline.status().message());
+  t.outline = *std::move(outline);
+  const bool has_width = sqlite3_column_type(s, 6) != SQLITE_NULL;
+  const bool has_height = sqlite3_column_type(s, 7) != SQLITE_NULL;
+  if (has_width != has_height) return corrupt("only one of width_mm and height_mm is set");
+  if (has_width) {
+    t.physical_size = PhysicalSize{sqlite3_column_double(s, 6), sqlite3_column_double(s, 7)};
+  }
+  if (sqlite3_column_type(s, 8) != SQLITE_INTEGER) {
+    return corrupt("registered_unix_ms is not an integer");
+  }
+  t.registered_unix_ms = sqlite3_column_int64(s, 8);
+  t.revision = sqlite3_column_int64(s, 9);
+  if (sqlite3_column_type(s, 10) != SQLITE_INTEGER ||
+      sqlite3_column_int64(s, 10) != ImageChecksum(t.image_png)) {
+    return corrupt(absl::StrFormat("image_png (%d bytes) does not match its CRC-32",
+                                   t.image_png.size()));
+  }
+  return t;
+}
+
+absl::StatusOr<std::vector<StoredTemplate>> SqliteTemplateStore::ReadRows(sqlite3_stmt* select) {
   std::vector<StoredTemplate> out;
   int rc = SQLITE_OK;
-  while ((rc = sqlite3_step(select.stmt)) == SQLITE_ROW) {
-    sqlite3_stmt* s = select.stmt;
-    const int64_t rowid = sqlite3_column_int64(s, 0);
-    StoredTemplate t;
-    if (sqlite3_column_type(s, 1) == SQLITE_TEXT) {
-      t.id = reinterpret_cast<const char*>(sqlite3_column_text(s, 1));
-    }
-    auto corrupt = [&](const char* what) {
-      return absl::DataLossError(
-          absl::StrFormat("template store %s, %s: %s", path_, RowName(rowid, t.id), what));
-    };
-    if (t.id.empty()) return corrupt("id is not a non-empty text");
-    if (sqlite3_column_type(s, 2) != SQLITE_TEXT) return corrupt("display_name is not text");
-    t.display_name = reinterpret_cast<const char*>(sqlite3_column_text(s, 2));
-    if (sqlite3_column_type(s, 3) != SQLITE_INTEGER || sqlite3_column_int64(s, 3) < 1) {
-      return corrupt("version is not a positive integer");
-    }
-    t.version = sqlite3_column_int64(s, 3);
-    if (sqlite3_column_type(s, 4) != SQLITE_BLOB) return corrupt("image_png is not a blob");
-    t.image_png.assign(static_cast<const char*>(sqlite3_column_blob(s, 4)),
-                       sqlite3_column_bytes(s, 4));
-    const int outline_type = sqlite3_column_type(s, 5);
-    const size_t outline_bytes = sqlite3_column_bytes(s, 5);
-    if ((outline_type != SQLITE_BLOB && outline_bytes != 0) || outline_bytes % kPointBytes != 0) {
-      return corrupt("outline is not a blob of (x, y) doubles");
-    }
-    const auto* p = static_cast<const unsigned char*>(sqlite3_column_blob(s, 5));
-    for (size_t i = 0; i < outline_bytes; i += kPointBytes) {
-      t.outline.emplace_back(ReadDouble(p + i), ReadDouble(p + i + sizeof(double)));
-    }
-    const bool has_width = sqlite3_column_type(s, 6) != SQLITE_NULL;
-    const bool has_height = sqlite3_column_type(s, 7) != SQLITE_NULL;
-    if (has_width != has_height) return corrupt("only one of width_mm and height_mm is set");
-    if (has_width) {
-      t.physical_size = PhysicalSize{sqlite3_column_double(s, 6), sqlite3_column_double(s, 7)};
-    }
-    if (sqlite3_column_type(s, 8) != SQLITE_INTEGER) {
-      return corrupt("registered_unix_ms is not an integer");
-    }
-    t.registered_unix_ms = sqlite3_column_int64(s, 8);
-    out.push_back(std::move(t));
+  while ((rc = sqlite3_step(select)) == SQLITE_ROW) {
+    absl::StatusOr<StoredTemplate> t = ReadRow(select);
+    if (!t.ok()) return t.status();
+    out.push_back(*std::move(t));
   }
   if (rc != SQLITE_DONE) return Error("reading the templates");
   return out;
 }
 
-absl::Status SqliteTemplateStore::Put(const StoredTemplate& t) {
+absl::StatusOr<std::vector<StoredTemplate>> SqliteTemplateStore::LoadAll() {
   absl::MutexLock lock(&mu_);
   if (db_ == nullptr) return absl::FailedPreconditionError("the template store is closed");
-  std::string outline;
-  for (const cv::Point2d& point : t.outline) {
-    AppendDouble(point.x, &outline);
-    AppendDouble(point.y, &outline);
+  Statement select;
+  if (sqlite3_prepare_v2(db_, absl::StrFormat("%s ORDER BY id", kSelectColumns).c_str(), -1,
+                         &select.stmt, nullptr) != SQLITE_OK) {
+    return Error("reading the templates");
   }
+  return ReadRows(select.stmt);
+}
+
+absl::StatusOr<StoredTemplate> SqliteTemplateStore::Get(const std::string& id) {
+  absl::MutexLock lock(&mu_);
+  if (db_ == nullptr) return absl::FailedPreconditionError("the template store is closed");
+  Statement select;
+  if (sqlite3_prepare_v2(db_, absl::StrFormat("%s WHERE id = ?", kSelectColumns).c_str(), -1,
+                         &select.stmt, nullptr) != SQLITE_OK ||
+      !BindText(select.stmt, 1, id)) {
+    return Error("reading a template");
+  }
+  absl::StatusOr<std::vector<StoredTemplate>> rows = ReadRows(select.stmt);
+  if (!rows.ok()) return rows.status();
+  if (rows->empty()) return TemplateNotFoundError(id);
+  return std::move(rows->front());
+}
+
+absl::StatusOr<std::vector<StoredRevision>> SqliteTemplateStore::ListRevisions() {
+  absl::MutexLock lock(&mu_);
+  if (db_ == nullptr) return absl::FailedPreconditionError("the template store is closed");
+  Statement select;
+  if (sqlite3_prepare_v2(db_, "SELECT id, revision FROM templates ORDER BY id", -1, &select.stmt,
+                         nullptr) != SQLITE_OK) {
+    return Error("listing the templates");
+  }
+  std::vector<StoredRevision> out;
+  int rc = SQLITE_OK;
+  while ((rc = sqlite3_step(select.stmt)) == SQLITE_ROW) {
+    const unsigned char* id = sqlite3_column_text(select.stmt, 0);
+    out.push_back({id ? reinterpret_cast<const char*>(id) : "",
+                   sqlite3_column_int64(select.stmt, 1)});
+  }
+  if (rc != SQLITE_DONE) return Error("listing the templates");
+  return out;
+}
+
+absl::StatusOr<StoredVersion> SqliteTemplateStore::Put(const StoredTemplate& t, bool overwrite) {
+  absl::MutexLock lock(&mu_);
+  if (db_ == nullptr) return absl::FailedPreconditionError("the template store is closed");
   if (absl::Status status = Exec("BEGIN IMMEDIATE"); !status.ok()) return status;
+  absl::StatusOr<StoredVersion> assigned = PutLocked(t, overwrite);
+  if (!assigned.ok()) {
+    Exec("ROLLBACK").IgnoreError();
+    return assigned.status();
+  }
+  if (absl::Status status = Exec("COMMIT"); !status.ok()) return status;
+  return assigned;
+}
+
+absl::StatusOr<StoredVersion> SqliteTemplateStore::PutLocked(const StoredTemplate& t,
+                                                             bool overwrite) {
+  StoredVersion assigned;
+  {
+    Statement select;
+    if (sqlite3_prepare_v2(db_,
+                           "SELECT (SELECT version FROM templates WHERE id = ?), "
+                           "last_revision FROM store_meta",
+                           -1, &select.stmt, nullptr) != SQLITE_OK ||
+        !BindText(select.stmt, 1, t.id) || sqlite3_step(select.stmt) != SQLITE_ROW) {
+      return Error("reading the stored version");
+    }
+    const bool exists = sqlite3_column_type(select.stmt, 0) != SQLITE_NULL;
+    if (exists && !overwrite) {
+      return TemplateExistsError(t.id, sqlite3_column_int64(select.stmt, 0));
+    }
+    assigned.version = exists ? sqlite3_column_int64(select.stmt, 0) + 1 : 1;
+    assigned.revision = sqlite3_column_int64(select.stmt, 1) + 1;
+  }
   Statement upsert;
   bool ok =
       sqlite3_prepare_v2(db_,
                          "INSERT INTO templates (id, display_name, version, image_png, outline, "
-                         "width_mm, height_mm, registered_unix_ms) VALUES (?, ?, ?, ?, ?, ?, ?, ?) "
+                         "width_mm, height_mm, registered_unix_ms, revision, image_crc32) "
+                         "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?) "
                          "ON CONFLICT(id) DO UPDATE SET display_name = excluded.display_name, "
                          "version = excluded.version, image_png = excluded.image_png, "
                          "outline = excluded.outline, width_mm = excluded.width_mm, "
                          "height_mm = excluded.height_mm, "
-                         "registered_unix_ms = excluded.registered_unix_ms",
+                         "registered_unix_ms = excluded.registered_unix_ms, "
+                         "revision = excluded.revision, image_crc32 = excluded.image_crc32",
                          -1, &upsert.stmt, nullptr) == SQLITE_OK;
   if (ok) {
     sqlite3_stmt* s = upsert.stmt;
-    ok = sqlite3_bind_text(s, 1, t.id.data(), t.id.size(), SQLITE_TRANSIENT) == SQLITE_OK &&
-         sqlite3_bind_text(s, 2, t.display_name.data(), t.display_name.size(), SQLITE_TRANSIENT) ==
-             SQLITE_OK &&
-         sqlite3_bind_int64(s, 3, t.version) == SQLITE_OK &&
-         sqlite3_bind_blob(s, 4, t.image_png.data(), t.image_png.size(), SQLITE_TRANSIENT) ==
-             SQLITE_OK &&
-         sqlite3_bind_blob(s, 5, outline.data(), outline.size(), SQLITE_TRANSIENT) == SQLITE_OK &&
+    ok = BindText(s, 1, t.id) && BindText(s, 2, t.display_name) &&
+         sqlite3_bind_int64(s, 3, assigned.version) == SQLITE_OK && BindBlob(s, 4, t.image_png) &&
+         BindBlob(s, 5, EncodeOutline(t.outline)) &&
          (t.physical_size ? sqlite3_bind_double(s, 6, t.physical_size->width_mm)
                           : sqlite3_bind_null(s, 6)) == SQLITE_OK &&
          (t.physical_size ? sqlite3_bind_double(s, 7, t.physical_size->height_mm)
                           : sqlite3_bind_null(s, 7)) == SQLITE_OK &&
          sqlite3_bind_int64(s, 8, t.registered_unix_ms) == SQLITE_OK &&
+         sqlite3_bind_int64(s, 9, assigned.revision) == SQLITE_OK &&
+         sqlite3_bind_int64(s, 10, ImageChecksum(t.image_png)) == SQLITE_OK &&
          sqlite3_step(s) == SQLITE_DONE;
   }
-  if (!ok) {
-    absl::Status status = Error("storing the template");
-    Exec("ROLLBACK").IgnoreError();
+  if (!ok) return Error("storing the template");
+  if (absl::Status status =
+          Exec(absl::StrFormat("UPDATE store_meta SET last_revision = %d", assigned.revision)
+                   .c_str());
+      !status.ok()) {
     return status;
   }
-  return Exec("COMMIT");
+  return assigned;
 }
 
 absl::Status SqliteTemplateStore::Delete(const std::string& id) {
@@ -241,12 +364,11 @@ absl::Status SqliteTemplateStore::Delete(const std::string& id) {
   Statement del;
   if (sqlite3_prepare_v2(db_, "DELETE FROM templates WHERE id = ?", -1, &del.stmt, nullptr) !=
           SQLITE_OK ||
-      sqlite3_bind_text(del.stmt, 1, id.data(), id.size(), SQLITE_TRANSIENT) != SQLITE_OK ||
-      sqlite3_step(del.stmt) != SQLITE_DONE) {
+      !BindText(del.stmt, 1, id) || sqlite3_step(del.stmt) != SQLITE_DONE) {
     return Error("deleting the template");
   }
   if (sqlite3_changes(db_) == 0) {
-    return absl::NotFoundError(absl::StrFormat("no template with id \"%s\"", id));
+    return TemplateNotFoundError(id);
   }
   return absl::OkStatus();
 }
@@ -258,8 +380,7 @@ StoreLocation SqliteTemplateStore::Locate(const std::string& id) const {
   if (db_ != nullptr &&
       sqlite3_prepare_v2(db_, "SELECT rowid FROM templates WHERE id = ?", -1, &select.stmt,
                          nullptr) == SQLITE_OK &&
-      sqlite3_bind_text(select.stmt, 1, id.data(), id.size(), SQLITE_TRANSIENT) == SQLITE_OK &&
-      sqlite3_step(select.stmt) == SQLITE_ROW) {
+      BindText(select.stmt, 1, id) && sqlite3_step(select.stmt) == SQLITE_ROW) {
     row = RowName(sqlite3_column_int64(select.stmt, 0), id);
   }
   return StoreLocation{path_, row};

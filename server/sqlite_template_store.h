@@ -1,6 +1,6 @@
 // The default TemplateStore: one SQLite database file in WAL mode, one row per template, each
 // Put or Delete one transaction (synchronous=FULL, so a committed registration survives a
-// crash or power loss).
+// crash or power loss). Schema version in PRAGMA user_version, migrated at open.
 //
 // Thread-safety: all methods may be called from any thread; calls are serialised on one
 // connection under a mutex.
@@ -9,12 +9,14 @@
 
 #include <memory>
 #include <string>
+#include <vector>
 
 #include "absl/base/thread_annotations.h"
 #include "absl/synchronization/mutex.h"
 #include "server/template_store.h"
 
 struct sqlite3;
+struct sqlite3_stmt;
 
 namespace iamri::server {
 
@@ -23,25 +25,38 @@ class SqliteTemplateStore : public TemplateStore {
   // Database file name inside the data directory.
   static constexpr char kFileName[] = "templates.sqlite3";
 
-  // Creates `data_dir` if needed and opens (or creates) the database in it. Unavailable (with
+  // Creates `data_dir` if needed and opens (or creates) kFileName in it. Unavailable (with
   // the path and SQLite's reason) when the directory or file cannot be created or opened,
   // DataLoss when the file is not a database of ours.
   static absl::StatusOr<std::unique_ptr<SqliteTemplateStore>> Open(const std::string& data_dir);
+  // The same for the database file `path` (its folder is created if needed).
+  static absl::StatusOr<std::unique_ptr<SqliteTemplateStore>> OpenFile(const std::string& path);
 
   ~SqliteTemplateStore() override;
 
   absl::StatusOr<std::vector<StoredTemplate>> LoadAll() override;
-  absl::Status Put(const StoredTemplate& t) override;
+  absl::StatusOr<StoredTemplate> Get(const std::string& id) override;
+  absl::StatusOr<std::vector<StoredRevision>> ListRevisions() override;
+  absl::StatusOr<StoredVersion> Put(const StoredTemplate& t, bool overwrite) override;
   absl::Status Delete(const std::string& id) override;
   StoreLocation Locate(const std::string& id) const override;
+  std::string name() const override { return path_; }
   absl::Status Close() override;
 
   const std::string& path() const { return path_; }
 
  private:
   SqliteTemplateStore(std::string path, sqlite3* db);
+  absl::Status Migrate(int from_version) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   absl::Status Exec(const char* sql) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   absl::Status Error(const char* what) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Reads the row `select` stands on (columns as in kSelectColumns).
+  absl::StatusOr<StoredTemplate> ReadRow(sqlite3_stmt* select) const;
+  // Runs `select` (kSelectColumns) and reads every row.
+  absl::StatusOr<std::vector<StoredTemplate>> ReadRows(sqlite3_stmt* select)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  absl::StatusOr<StoredVersion> PutLocked(const StoredTemplate& t, bool overwrite)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 
   const std::string path_;
   mutable absl::Mutex mu_;

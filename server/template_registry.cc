@@ -76,25 +76,9 @@ absl::StatusOr<std::unique_ptr<TemplateRegistry>> TemplateRegistry::Create(
   if (!stored.ok()) return stored.status();
   absl::MutexLock lock(&registry->mu_);
   for (const StoredTemplate& t : *stored) {
-    const StoreLocation where = store->Locate(t.id);
-    if (absl::Status status = ValidateTemplateId(t.id); !status.ok()) {
-      return AtRow(where, absl::DataLossError(status.message()));
-    }
-    cv::Mat gray;
-    try {
-      gray = cv::imdecode(cv::Mat(1, static_cast<int>(t.image_png.size()), CV_8UC1,
-                                  const_cast<char*>(t.image_png.data())),
-                          cv::IMREAD_GRAYSCALE);
-    } catch (const cv::Exception& e) {
-      return AtRow(where, absl::DataLossError(absl::StrFormat("image: %s", e.what())));
-    }
-    if (gray.empty()) {
-      return AtRow(where,
-                   absl::DataLossError(absl::StrFormat(
-                       "image_png (%d bytes) is not a decodable image", t.image_png.size())));
-    }
-    absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> prepared = registry->Prepare(t, gray);
-    if (!prepared.ok()) return AtRow(where, prepared.status());
+    absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> prepared =
+        registry->PrepareStored(t);
+    if (!prepared.ok()) return prepared.status();
     registry->templates_[t.id] = *std::move(prepared);
   }
   if (static_cast<int>(registry->templates_.size()) > options.max_templates) {
@@ -103,6 +87,29 @@ absl::StatusOr<std::unique_ptr<TemplateRegistry>> TemplateRegistry::Create(
         registry->templates_.size(), options.max_templates));
   }
   return registry;
+}
+
+absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> TemplateRegistry::PrepareStored(
+    const StoredTemplate& t) const {
+  const StoreLocation where = store_->Locate(t.id);
+  if (absl::Status status = ValidateTemplateId(t.id); !status.ok()) {
+    return AtRow(where, absl::DataLossError(status.message()));
+  }
+  cv::Mat gray;
+  try {
+    gray = cv::imdecode(cv::Mat(1, static_cast<int>(t.image_png.size()), CV_8UC1,
+                                const_cast<char*>(t.image_png.data())),
+                        cv::IMREAD_GRAYSCALE);
+  } catch (const cv::Exception& e) {
+    return AtRow(where, absl::DataLossError(absl::StrFormat("image: %s", e.what())));
+  }
+  if (gray.empty()) {
+    return AtRow(where, absl::DataLossError(absl::StrFormat(
+                            "image_png (%d bytes) is not a decodable image", t.image_png.size())));
+  }
+  absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> prepared = Prepare(t, gray);
+  if (!prepared.ok()) return AtRow(where, prepared.status());
+  return prepared;
 }
 
 absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> TemplateRegistry::Prepare(
@@ -119,6 +126,7 @@ absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> TemplateRegistry::Prep
   entry->info.outline = prepared->outline;
   entry->info.physical_size = stored.physical_size;
   entry->info.registered_unix_ms = stored.registered_unix_ms;
+  entry->revision = stored.revision;
   entry->prepared = std::make_shared<const iamri::Template>(*std::move(prepared));
   return std::shared_ptr<const RegisteredTemplate>(std::move(entry));
 }
@@ -154,24 +162,21 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const RegisterParams& pa
   absl::MutexLock write_lock(&write_mu_);
   {
     absl::ReaderMutexLock lock(&mu_);
-    auto it = templates_.find(params.id);
-    if (it != templates_.end() && !params.overwrite) {
-      return absl::AlreadyExistsError(
-          absl::StrFormat("template \"%s\" exists (version %d); set overwrite to replace it",
-                          params.id, it->second->info.version));
-    }
-    if (it == templates_.end() && static_cast<int>(templates_.size()) >= options_.max_templates) {
+    if (templates_.count(params.id) == 0 &&
+        static_cast<int>(templates_.size()) >= options_.max_templates) {
       return absl::ResourceExhaustedError(absl::StrFormat(
           "the server holds the limit of %d templates (--max-templates); delete one first",
           options_.max_templates));
     }
-    stored.version = it == templates_.end() ? 1 : it->second->info.version + 1;
   }
   stored.registered_unix_ms = absl::ToUnixMillis(absl::Now());
-  if (absl::Status status = store_->Put(stored); !status.ok()) return status;
+  // The store decides whether the id is taken (another replica may have registered it).
+  absl::StatusOr<StoredVersion> assigned = store_->Put(stored, params.overwrite);
+  if (!assigned.ok()) return assigned.status();
   auto entry = std::make_shared<RegisteredTemplate>(**prepared);
-  entry->info.version = stored.version;
+  entry->info.version = assigned->version;
   entry->info.registered_unix_ms = stored.registered_unix_ms;
+  entry->revision = assigned->revision;
   TemplateInfo info = entry->info;
   absl::MutexLock lock(&mu_);
   templates_[params.id] = std::move(entry);
@@ -183,7 +188,7 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Get(const std::string& id) const 
   absl::ReaderMutexLock lock(&mu_);
   auto it = templates_.find(id);
   if (it == templates_.end()) {
-    return absl::NotFoundError(absl::StrFormat("no template with id \"%s\"", id));
+    return TemplateNotFoundError(id);
   }
   return it->second->info;
 }
@@ -191,16 +196,13 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Get(const std::string& id) const 
 absl::Status TemplateRegistry::Delete(const std::string& id) {
   if (absl::Status status = ValidateTemplateId(id); !status.ok()) return status;
   absl::MutexLock write_lock(&write_mu_);
-  {
-    absl::ReaderMutexLock lock(&mu_);
-    if (templates_.count(id) == 0) {
-      return absl::NotFoundError(absl::StrFormat("no template with id \"%s\"", id));
-    }
+  // The store decides whether the id is known (another replica may have deleted it already).
+  absl::Status status = store_->Delete(id);
+  if (status.ok() || absl::IsNotFound(status)) {
+    absl::MutexLock lock(&mu_);
+    templates_.erase(id);
   }
-  if (absl::Status status = store_->Delete(id); !status.ok()) return status;
-  absl::MutexLock lock(&mu_);
-  templates_.erase(id);
-  return absl::OkStatus();
+  return status;
 }
 
 absl::StatusOr<TemplatePage> TemplateRegistry::List(int page_size,
@@ -239,7 +241,7 @@ absl::StatusOr<std::vector<std::shared_ptr<const RegisteredTemplate>>> TemplateR
     auto it = templates_.find(id);
     if (it == templates_.end()) {
       if (absl::Status status = ValidateTemplateId(id); !status.ok()) return status;
-      return absl::NotFoundError(absl::StrFormat("no template with id \"%s\"", id));
+      return TemplateNotFoundError(id);
     }
     out.push_back(it->second);
   }
@@ -249,6 +251,52 @@ absl::StatusOr<std::vector<std::shared_ptr<const RegisteredTemplate>>> TemplateR
 int TemplateRegistry::size() const {
   absl::ReaderMutexLock lock(&mu_);
   return static_cast<int>(templates_.size());
+}
+
+absl::Status TemplateRegistry::Refresh(const std::string& id) {
+  absl::MutexLock write_lock(&write_mu_);
+  absl::StatusOr<StoredTemplate> stored = store_->Get(id);
+  if (absl::IsNotFound(stored.status())) {
+    absl::MutexLock lock(&mu_);
+    templates_.erase(id);
+    return absl::OkStatus();
+  }
+  if (!stored.ok()) return stored.status();
+  {
+    absl::ReaderMutexLock lock(&mu_);
+    auto it = templates_.find(id);
+    if (it != templates_.end() && it->second->revision == stored->revision) {
+      return absl::OkStatus();
+    }
+  }
+  absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> prepared = PrepareStored(*stored);
+  if (!prepared.ok()) return prepared.status();
+  absl::MutexLock lock(&mu_);
+  templates_[id] = *std::move(prepared);
+  return absl::OkStatus();
+}
+
+absl::Status TemplateRegistry::Resync() {
+  absl::StatusOr<std::vector<StoredRevision>> revisions = store_->ListRevisions();
+  if (!revisions.ok()) return revisions.status();
+  std::vector<std::string> differ;
+  {
+    absl::ReaderMutexLock lock(&mu_);
+    std::map<std::string, int64_t> held;
+    for (const auto& [id, entry] : templates_) held[id] = entry->revision;
+    for (const StoredRevision& r : *revisions) {
+      auto it = held.find(r.id);
+      if (it == held.end() || it->second != r.revision) differ.push_back(r.id);
+      if (it != held.end()) held.erase(it);
+    }
+    for (const auto& [id, revision] : held) differ.push_back(id);  // Gone from the store.
+  }
+  absl::Status first = absl::OkStatus();
+  for (const std::string& id : differ) {
+    absl::Status status = Refresh(id);
+    if (first.ok()) first = status;
+  }
+  return first;
 }
 
 }  // namespace iamri::server

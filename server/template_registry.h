@@ -2,9 +2,13 @@
 // TemplateStore. Identification takes a snapshot of shared, immutable templates, so it runs on
 // while a template is replaced or deleted.
 //
-// Thread-safety: all methods may be called from any thread. Lookups take a short reader lock;
-// registrations and deletions are serialised among themselves, and the feature extraction and
-// the store write of a registration run without blocking lookups.
+// With a shared store (several replicas), Refresh and Resync bring the registry up to date with
+// changes made through other replicas; the store, not the registry, decides whether an id is
+// taken or unknown.
+//
+// Thread-safety: all methods may be called from any thread. Lookups take a short reader lock
+// and never wait for the store; registrations, deletions and refreshes are serialised among
+// themselves, and their feature extraction and store calls run without blocking lookups.
 #ifndef IAMRI_SERVER_TEMPLATE_REGISTRY_H_
 #define IAMRI_SERVER_TEMPLATE_REGISTRY_H_
 
@@ -45,6 +49,7 @@ struct TemplateInfo {
 // A template ready for identification; immutable.
 struct RegisteredTemplate {
   TemplateInfo info;
+  int64_t revision = 0;  // StoredTemplate::revision of the version held.
   std::shared_ptr<const iamri::Template> prepared;
 };
 
@@ -102,16 +107,28 @@ class TemplateRegistry {
 
   int size() const;
 
+  // Reads template `id` from the store and holds what it holds: the stored version when its
+  // revision differs from the one held (prepared first), nothing when the store has none.
+  // Store errors and rows that cannot be prepared leave the registry as it was.
+  absl::Status Refresh(const std::string& id);
+  // Compares every id and revision with the store's and refreshes those that differ; returns
+  // the first error (the other ids are refreshed all the same).
+  absl::Status Resync();
+
  private:
   TemplateRegistry(const Options& options, const iamri::Identifier* identifier,
                    TemplateStore* store);
   absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> Prepare(const StoredTemplate& stored,
                                                                     const cv::Mat& gray) const;
+  // Decodes the stored image and prepares it; errors name the store and the row.
+  absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> PrepareStored(
+      const StoredTemplate& stored) const;
 
   const Options options_;
   const iamri::Identifier* const identifier_;
   TemplateStore* const store_;
-  // Held across a whole registration or deletion (check, store write, swap), before mu_.
+  // Held across a whole registration, deletion or refresh (check, store call, swap), before
+  // mu_.
   absl::Mutex write_mu_;
   mutable absl::Mutex mu_ ABSL_ACQUIRED_AFTER(write_mu_);
   std::map<std::string, std::shared_ptr<const RegisteredTemplate>> templates_ ABSL_GUARDED_BY(mu_);

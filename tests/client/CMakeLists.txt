@@ -1,6 +1,9 @@
 # Client tests: the iamri_client library and the real `iamri` binary against a real iamri-server
 # process started on a free loopback port with a temporary data folder.
 find_package(nlohmann_json 3 REQUIRED)
+# PostgreSQL 15 server programs (Debian's postgresql-15) for the throwaway test cluster.
+find_program(IAMRI_INITDB initdb PATHS /usr/lib/postgresql/15/bin NO_DEFAULT_PATH REQUIRED)
+get_filename_component(IAMRI_PG_BIN_DIR "${IAMRI_INITDB}" DIRECTORY)
 
 add_library(iamri_client_test_support STATIC test_support.cc)
 target_link_libraries(iamri_client_test_support PUBLIC iamri::client GTest::gtest opencv_imgcodecs
@@ -9,7 +12,8 @@ target_include_directories(iamri_client_test_support PUBLIC ${PROJECT_SOURCE_DIR
 target_compile_definitions(iamri_client_test_support PRIVATE
   IAMRI_DATA_DIR="${IAMRI_DATA_DIR}"
   IAMRI_SERVER_BINARY="$<TARGET_FILE:iamri-server>"
-  IAMRI_CLI_BINARY="$<TARGET_FILE:iamri>")
+  IAMRI_CLI_BINARY="$<TARGET_FILE:iamri>"
+  IAMRI_PG_BIN_DIR="${IAMRI_PG_BIN_DIR}")
 add_dependencies(iamri_client_test_support iamri iamri-server)
 
 function(iamri_client_test name)

@@ -4,6 +4,7 @@
 #include <fcntl.h>
 #include <gtest/gtest.h>
 #include <netinet/in.h>
+#include <pwd.h>
 #include <signal.h>
 #include <spawn.h>
 #include <sys/socket.h>
@@ -22,6 +23,7 @@
 
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
 #include "iamri/client.h"
 
 extern char** environ;
@@ -119,17 +121,18 @@ int PickFreePort() {
   return port;
 }
 
-absl::StatusOr<std::unique_ptr<ServerProcess>> ServerProcess::Start(const std::string& data_dir,
-                                                                    int port) {
+absl::StatusOr<std::unique_ptr<ServerProcess>> ServerProcess::Start(
+    const std::string& data_dir, int port, const std::vector<std::string>& flags) {
   const std::string log_path = data_dir + ".server.log";
   std::string last_log;
   const int attempts = port == 0 ? kStartAttempts : 1;
   for (int attempt = 0; attempt < attempts; ++attempt) {
     const int chosen = port == 0 ? PickFreePort() : port;
-    const pid_t pid =
-        Spawn({IAMRI_SERVER_BINARY, "--listen=127.0.0.1", absl::StrCat("--port=", chosen),
-               "--data-dir=" + data_dir, "--metrics-port=-1", "--log-level=warning"},
-              ChildEnvironment({}), log_path, log_path);
+    std::vector<std::string> argv = {IAMRI_SERVER_BINARY,         "--listen=127.0.0.1",
+                                     absl::StrCat("--port=", chosen), "--data-dir=" + data_dir,
+                                     "--metrics-port=-1",         "--log-level=warning"};
+    argv.insert(argv.end(), flags.begin(), flags.end());
+    const pid_t pid = Spawn(argv, ChildEnvironment({}), log_path, log_path);
     if (pid < 0) return absl::InternalError(absl::StrCat("cannot start ", IAMRI_SERVER_BINARY));
     auto server = std::unique_ptr<ServerProcess>(new ServerProcess(pid, chosen));
     client::ClientOptions options;
@@ -176,7 +179,89 @@ void ServerProcess::Stop() {
   pid_ = -1;
 }
 
+void ServerProcess::Kill() {
+  if (pid_ < 0) return;
+  kill(pid_, SIGKILL);
+  int status = 0;
+  waitpid(pid_, &status, 0);
+  pid_ = -1;
+}
+
 std::string ServerProcess::address() const { return absl::StrCat("127.0.0.1:", port_); }
+
+absl::StatusOr<std::unique_ptr<PostgresCluster>> PostgresCluster::Start() {
+  std::string pattern = "/tmp/iamri-pg-XXXXXX";  // Short: PostgreSQL limits path lengths.
+  if (mkdtemp(pattern.data()) == nullptr) return absl::InternalError("mkdtemp " + pattern);
+  if (getuid() == 0) {
+    const passwd* postgres = getpwnam("postgres");
+    if (postgres == nullptr || chown(pattern.c_str(), postgres->pw_uid, postgres->pw_gid) != 0) {
+      return absl::FailedPreconditionError(
+          "running as root, the cluster needs the postgres user (Debian's postgresql-15)");
+    }
+  }
+  std::unique_ptr<PostgresCluster> cluster(new PostgresCluster(pattern, PickFreePort()));
+  const std::string data = cluster->folder_ + "/data";
+  if (absl::Status status = cluster->Run({IAMRI_PG_BIN_DIR "/initdb", "-D", data, "-U", "iamri",
+                                          "--auth=trust", "--no-sync", "--no-instructions"});
+      !status.ok()) {
+    return status;
+  }
+  if (absl::Status status = cluster->Resume(); !status.ok()) return status;
+  return cluster;
+}
+
+PostgresCluster::~PostgresCluster() {
+  if (running_) {
+    Run({IAMRI_PG_BIN_DIR "/pg_ctl", "-D", folder_ + "/data", "-m", "immediate", "-w", "stop"})
+        .IgnoreError();
+  }
+  std::error_code ignored;
+  std::filesystem::remove_all(folder_, ignored);
+  std::filesystem::remove(folder_ + ".log", ignored);
+}
+
+absl::Status PostgresCluster::Run(const std::vector<std::string>& argv) {
+  std::vector<std::string> command;
+  if (getuid() == 0) command = {"/usr/sbin/runuser", "-u", "postgres", "--"};
+  command.insert(command.end(), argv.begin(), argv.end());
+  const std::string log = folder_ + ".log";
+  const pid_t pid = Spawn(command, ChildEnvironment({}), log, log);
+  int status = 0;
+  if (pid < 0 || waitpid(pid, &status, 0) != pid || !WIFEXITED(status) ||
+      WEXITSTATUS(status) != 0) {
+    return absl::InternalError(
+        absl::StrCat(absl::StrJoin(command, " "), " failed:\n", ReadWhole(log)));
+  }
+  return absl::OkStatus();
+}
+
+absl::Status PostgresCluster::Stop() {
+  absl::Status status =
+      Run({IAMRI_PG_BIN_DIR "/pg_ctl", "-D", folder_ + "/data", "-m", "fast", "-w", "stop"});
+  if (status.ok()) running_ = false;
+  return status;
+}
+
+absl::Status PostgresCluster::Resume() {
+  // fsync off: only an operating-system crash would lose data, which no test makes.
+  const std::string options = absl::StrCat(
+      "-p ", port_, " -c listen_addresses=127.0.0.1 -c unix_socket_directories='' -c fsync=off");
+  absl::Status status = Run({IAMRI_PG_BIN_DIR "/pg_ctl", "-D", folder_ + "/data", "-l",
+                             folder_ + "/server.log", "-o", options, "-w", "-t", "60", "start"});
+  if (status.ok()) running_ = true;
+  return status;
+}
+
+absl::StatusOr<std::string> PostgresCluster::CreateDatabase(const std::string& name) {
+  absl::Status status = Run({IAMRI_PG_BIN_DIR "/createdb", "-h", "127.0.0.1", "-p",
+                             absl::StrCat(port_), "-U", "iamri", name});
+  if (!status.ok()) return status;
+  return Uri(name);
+}
+
+std::string PostgresCluster::Uri(const std::string& name) const {
+  return absl::StrCat("postgresql://iamri@127.0.0.1:", port_, "/", name);
+}
 
 CliProcess StartCli(const std::vector<std::string>& args, const std::vector<std::string>& env) {
   CliProcess process;

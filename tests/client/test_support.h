@@ -1,5 +1,6 @@
-// Support of the client tests: a real iamri-server process on a free loopback port, running the
-// real `iamri` binary, and scenes generated from box.png with known homographies.
+// Support of the client, store and replica tests: a real iamri-server process on a free loopback
+// port, running the real `iamri` binary, a throwaway PostgreSQL cluster, and scenes generated
+// from box.png with known homographies.
 #ifndef IAMRI_TESTS_CLIENT_TEST_SUPPORT_H_
 #define IAMRI_TESTS_CLIENT_TEST_SUPPORT_H_
 
@@ -31,10 +32,11 @@ class ServerProcess {
  public:
   // Starts the server on `data_dir` and waits until its health check answers SERVING. With
   // port 0 a free port is picked, and another one when the server cannot bind it (a race with
-  // another process); with a given port only that one is tried. Errors: the server exited or
-  // did not become SERVING in time (the message quotes its log).
-  static absl::StatusOr<std::unique_ptr<ServerProcess>> Start(const std::string& data_dir,
-                                                              int port = 0);
+  // another process); with a given port only that one is tried. `flags` are added to the
+  // command line (e.g. --store=...). Errors: the server exited or did not become SERVING in
+  // time (the message quotes its log).
+  static absl::StatusOr<std::unique_ptr<ServerProcess>> Start(
+      const std::string& data_dir, int port = 0, const std::vector<std::string>& flags = {});
   ~ServerProcess();
 
   ServerProcess(const ServerProcess&) = delete;
@@ -42,6 +44,8 @@ class ServerProcess {
 
   // Ends the process and waits for it; idempotent.
   void Stop();
+  // SIGKILL, and waits for it.
+  void Kill();
 
   int port() const { return port_; }
   std::string address() const;  // "127.0.0.1:PORT"
@@ -50,6 +54,40 @@ class ServerProcess {
   ServerProcess(pid_t pid, int port) : pid_(pid), port_(port) {}
   pid_t pid_;
   int port_;
+};
+
+// A throwaway PostgreSQL cluster (Debian's postgresql-15): initdb in a fresh folder under /tmp,
+// a free loopback port, no Unix socket, user "iamri" trusted. As root (CI) the cluster runs as
+// the "postgres" system user through runuser, since PostgreSQL refuses to run as root. The
+// destructor stops it and removes its folder.
+class PostgresCluster {
+ public:
+  // Errors quote the log of initdb or pg_ctl.
+  static absl::StatusOr<std::unique_ptr<PostgresCluster>> Start();
+  ~PostgresCluster();
+
+  PostgresCluster(const PostgresCluster&) = delete;
+  PostgresCluster& operator=(const PostgresCluster&) = delete;
+
+  // Stops the cluster (fast shutdown: clients are disconnected) and starts it again on the
+  // same port.
+  absl::Status Stop();
+  absl::Status Resume();
+
+  // Creates database `name`; returns its URI.
+  absl::StatusOr<std::string> CreateDatabase(const std::string& name);
+  // postgresql://iamri@127.0.0.1:PORT/NAME
+  std::string Uri(const std::string& name) const;
+  int port() const { return port_; }
+
+ private:
+  PostgresCluster(std::string folder, int port) : folder_(std::move(folder)), port_(port) {}
+  // Runs a PostgreSQL program of the cluster's user; errors quote its output.
+  absl::Status Run(const std::vector<std::string>& argv);
+
+  const std::string folder_;
+  const int port_;
+  bool running_ = false;
 };
 
 struct CliResult {

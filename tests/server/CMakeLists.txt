@@ -41,6 +41,12 @@ endfunction()
 
 iamri_server_test(server_domain_test server_domain_test.cc)
 target_link_libraries(server_domain_test PRIVATE SQLite::SQLite3)
+# The store conformance suite runs as one process: one throwaway PostgreSQL cluster for all.
+add_executable(server_template_store_test template_store_test.cc)
+target_link_libraries(server_template_store_test PRIVATE iamri_server_test_support GTest::gtest_main
+                      SQLite::SQLite3 iamri_client_test_support)
+add_test(NAME server_template_store_test COMMAND server_template_store_test)
+set_tests_properties(server_template_store_test PROPERTIES TIMEOUT 300 LABELS server)
 iamri_server_test(server_api_test server_api_test.cc)
 iamri_server_test(server_persistence_test server_persistence_test.cc)
 target_link_libraries(server_persistence_test PRIVATE SQLite::SQLite3)

@@ -1,4 +1,4 @@
-// The server's domain parts without gRPC: worker pool, image headers and decoding, SQLite store.
+// The server's domain parts without gRPC: worker pool, image headers and decoding.
 #include <gtest/gtest.h>
 
 #include <atomic>
@@ -8,7 +8,6 @@
 
 #include "absl/synchronization/notification.h"
 #include "server/frame_decoder.h"
-#include "server/sqlite_template_store.h"
 #include "server/worker_pool.h"
 #include "tests/server/test_util.h"
 
@@ -121,53 +120,6 @@ TEST(FrameDecoderTest, WrapsRawPixelsWithStride) {
                                   absl::string_view(data).substr(0, kStride * 2 + kWidth - 1)};
   EXPECT_EQ(DecodeImage(short_by_one, DecodeLimits()).status().code(),
             absl::StatusCode::kInvalidArgument);
-}
-
-TEST(SqliteTemplateStoreTest, PutLoadReplaceDelete) {
-  const std::string dir = MakeTempDir("store");
-  StoredTemplate t;
-  t.id = "crm-1";
-  t.display_name = "CRM module 1";
-  t.version = 1;
-  t.image_png = EncodePng(LoadGray("box.png"));
-  t.outline = {{0.5, 1.25}, {300, 2}, {310, 220}, {3, 200.75}};
-  t.physical_size = PhysicalSize{120.0, 82.5};
-  t.registered_unix_ms = 1234567;
-  {
-    auto store = SqliteTemplateStore::Open(dir);
-    ASSERT_TRUE(store.ok()) << store.status();
-    ASSERT_TRUE((*store)->Put(t).ok());
-    StoredTemplate other = t;
-    other.id = "crm-0";
-    other.outline.clear();
-    other.physical_size.reset();
-    ASSERT_TRUE((*store)->Put(other).ok());
-    t.version = 2;
-    t.display_name = "replaced";
-    ASSERT_TRUE((*store)->Put(t).ok());
-    ASSERT_TRUE((*store)->Close().ok());
-  }
-  auto store = SqliteTemplateStore::Open(dir);
-  ASSERT_TRUE(store.ok()) << store.status();
-  auto loaded = (*store)->LoadAll();
-  ASSERT_TRUE(loaded.ok()) << loaded.status();
-  ASSERT_EQ(loaded->size(), 2u);
-  EXPECT_EQ((*loaded)[0].id, "crm-0");
-  EXPECT_TRUE((*loaded)[0].outline.empty());
-  EXPECT_FALSE((*loaded)[0].physical_size.has_value());
-  const StoredTemplate& back = (*loaded)[1];
-  EXPECT_EQ(back.id, t.id);
-  EXPECT_EQ(back.display_name, "replaced");
-  EXPECT_EQ(back.version, 2);
-  EXPECT_EQ(back.image_png, t.image_png);
-  EXPECT_EQ(back.outline, t.outline);
-  ASSERT_TRUE(back.physical_size.has_value());
-  EXPECT_EQ(back.physical_size->width_mm, 120.0);
-  EXPECT_EQ(back.physical_size->height_mm, 82.5);
-  EXPECT_EQ(back.registered_unix_ms, 1234567);
-  EXPECT_TRUE((*store)->Delete("crm-0").ok());
-  EXPECT_EQ((*store)->Delete("crm-0").code(), absl::StatusCode::kNotFound);
-  EXPECT_EQ((*store)->LoadAll()->size(), 1u);
 }
 
 }  // namespace

@@ -1,0 +1,373 @@
+// The store conformance suite: every TemplateStore behaves the same, whether SQLite (one
+// server) or PostgreSQL (a real throwaway cluster, several replicas). Then what only one of them
+// has: SQLite's schema migration, PostgreSQL's change notices and reconnection.
+#include <gtest/gtest.h>
+#include <sqlite3.h>
+
+#include <functional>
+#include <map>
+#include <pqxx/pqxx>
+#include <thread>
+
+#include "absl/strings/str_cat.h"
+#include "server/postgres_template_store.h"
+#include "server/sqlite_template_store.h"
+#include "tests/client/test_support.h"
+#include "tests/server/test_util.h"
+
+namespace iamri::server::testing {
+namespace {
+
+// One cluster for the whole test program, started on first use.
+iamri::testing::PostgresCluster* Cluster() {
+  static iamri::testing::PostgresCluster* cluster = [] {
+    absl::StatusOr<std::unique_ptr<iamri::testing::PostgresCluster>> started =
+        iamri::testing::PostgresCluster::Start();
+    EXPECT_TRUE(started.ok()) << started.status();
+    return started.ok() ? started->release() : nullptr;
+  }();
+  return cluster;
+}
+
+// Stops the cluster when the program ends.
+class ClusterEnvironment : public ::testing::Environment {
+ public:
+  void TearDown() override { delete Cluster(); }
+};
+const ::testing::Environment* const kEnvironment =
+    ::testing::AddGlobalTestEnvironment(new ClusterEnvironment);
+
+// A fresh store of one kind, and raw SQL access beside the store to damage it.
+class Backend {
+ public:
+  virtual ~Backend() = default;
+  virtual absl::StatusOr<std::unique_ptr<TemplateStore>> Open() = 0;
+  virtual void Exec(const std::string& sql) = 0;
+  // SQL that replaces the image of `id` by `png` (a valid image) without its checksum.
+  virtual std::string ReplaceImageSql(const std::string& id, const std::string& png) = 0;
+  virtual std::string SetSchemaVersionSql(int version) = 0;
+};
+
+std::string Hex(const std::string& bytes) {
+  static constexpr char kDigits[] = "0123456789abcdef";
+  std::string out;
+  for (unsigned char c : bytes) {
+    out.push_back(kDigits[c >> 4]);
+    out.push_back(kDigits[c & 15]);
+  }
+  return out;
+}
+
+class SqliteBackend : public Backend {
+ public:
+  SqliteBackend() : path_(MakeTempDir("store") + "/sub/templates.db") {}
+  absl::StatusOr<std::unique_ptr<TemplateStore>> Open() override {
+    return OpenTemplateStore("sqlite:" + path_, "");
+  }
+  void Exec(const std::string& sql) override {
+    sqlite3* db = nullptr;
+    ASSERT_EQ(sqlite3_open(path_.c_str(), &db), SQLITE_OK);
+    EXPECT_EQ(sqlite3_exec(db, sql.c_str(), nullptr, nullptr, nullptr), SQLITE_OK) << sql;
+    sqlite3_close(db);
+  }
+  std::string ReplaceImageSql(const std::string& id, const std::string& png) override {
+    return absl::StrCat("UPDATE templates SET image_png = X'", Hex(png), "' WHERE id = '", id,
+                        "'");
+  }
+  std::string SetSchemaVersionSql(int version) override {
+    return absl::StrCat("PRAGMA user_version = ", version);
+  }
+
+ private:
+  const std::string path_;
+};
+
+class PostgresBackend : public Backend {
+ public:
+  PostgresBackend() {
+    static int databases = 0;
+    if (Cluster() == nullptr) return;
+    absl::StatusOr<std::string> uri = Cluster()->CreateDatabase(absl::StrCat("t", databases++));
+    EXPECT_TRUE(uri.ok()) << uri.status();
+    if (uri.ok()) uri_ = *uri;
+  }
+  absl::StatusOr<std::unique_ptr<TemplateStore>> Open() override {
+    if (uri_.empty()) return absl::FailedPreconditionError("no PostgreSQL cluster");
+    return OpenTemplateStore(uri_, "");
+  }
+  void Exec(const std::string& sql) override {
+    pqxx::connection connection(uri_);
+    pqxx::nontransaction tx(connection);
+    tx.exec(sql);
+  }
+  std::string ReplaceImageSql(const std::string& id, const std::string& png) override {
+    return absl::StrCat("UPDATE templates SET image_png = '\\x", Hex(png), "'::bytea WHERE id = '",
+                        id, "'");
+  }
+  std::string SetSchemaVersionSql(int version) override {
+    return absl::StrCat("UPDATE schema_version SET version = ", version);
+  }
+  const std::string& uri() const { return uri_; }
+
+ private:
+  std::string uri_;
+};
+
+StoredTemplate Sample(const std::string& id) {
+  StoredTemplate t;
+  t.id = id;
+  t.display_name = "CRM module " + id;
+  t.image_png = EncodePng(LoadGray("box.png"));
+  t.outline = {{0.5, 1.25}, {300, 2}, {310, 220}, {3, 200.75}};
+  t.physical_size = PhysicalSize{120.0, 82.5};
+  t.registered_unix_ms = 1234567;
+  return t;
+}
+
+class StoreConformanceTest : public ::testing::TestWithParam<std::string> {
+ protected:
+  void SetUp() override {
+    if (GetParam() == "sqlite") {
+      backend_ = std::make_unique<SqliteBackend>();
+    } else {
+      backend_ = std::make_unique<PostgresBackend>();
+    }
+    absl::StatusOr<std::unique_ptr<TemplateStore>> store = backend_->Open();
+    ASSERT_TRUE(store.ok()) << store.status();
+    store_ = *std::move(store);
+  }
+
+  std::unique_ptr<Backend> backend_;
+  std::unique_ptr<TemplateStore> store_;
+};
+
+TEST_P(StoreConformanceTest, PutGetLoadAllKeepEveryField) {
+  StoredTemplate t = Sample("crm-1");
+  StoredTemplate plain = Sample("crm-0");
+  plain.outline.clear();
+  plain.physical_size.reset();
+  ASSERT_TRUE(store_->Put(t, false).ok());
+  ASSERT_TRUE(store_->Put(plain, false).ok());
+  absl::StatusOr<std::vector<StoredTemplate>> all = store_->LoadAll();
+  ASSERT_TRUE(all.ok()) << all.status();
+  ASSERT_EQ(all->size(), 2u);
+  EXPECT_EQ((*all)[0].id, "crm-0");  // Ordered by id.
+  EXPECT_TRUE((*all)[0].outline.empty());
+  EXPECT_FALSE((*all)[0].physical_size.has_value());
+  absl::StatusOr<StoredTemplate> back = store_->Get("crm-1");
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ(back->display_name, t.display_name);
+  EXPECT_EQ(back->version, 1);
+  EXPECT_EQ(back->image_png, t.image_png);
+  EXPECT_EQ(back->outline, t.outline);
+  ASSERT_TRUE(back->physical_size.has_value());
+  EXPECT_EQ(back->physical_size->width_mm, 120.0);
+  EXPECT_EQ(back->physical_size->height_mm, 82.5);
+  EXPECT_EQ(back->registered_unix_ms, 1234567);
+  EXPECT_EQ(back->revision, (*all)[1].revision);
+  EXPECT_EQ(store_->Get("crm-9").status().code(), absl::StatusCode::kNotFound);
+}
+
+TEST_P(StoreConformanceTest, VersionsAndRevisionsAreAssignedByTheStore) {
+  StoredTemplate t = Sample("crm-1");
+  t.version = 7;  // Ignored.
+  absl::StatusOr<StoredVersion> first = store_->Put(t, false);
+  ASSERT_TRUE(first.ok()) << first.status();
+  EXPECT_EQ(first->version, 1);
+  absl::StatusOr<StoredVersion> taken = store_->Put(t, false);
+  EXPECT_EQ(taken.status().code(), absl::StatusCode::kAlreadyExists);
+  EXPECT_NE(taken.status().message().find("version 1"), std::string::npos) << taken.status();
+  t.display_name = "replaced";
+  absl::StatusOr<StoredVersion> second = store_->Put(t, true);
+  ASSERT_TRUE(second.ok()) << second.status();
+  EXPECT_EQ(second->version, 2);
+  EXPECT_GT(second->revision, first->revision);
+  EXPECT_EQ(store_->Get("crm-1")->display_name, "replaced");
+  // Deleted and registered again: version 1, a revision never seen before.
+  ASSERT_TRUE(store_->Delete("crm-1").ok());
+  absl::StatusOr<StoredVersion> again = store_->Put(t, false);
+  ASSERT_TRUE(again.ok()) << again.status();
+  EXPECT_EQ(again->version, 1);
+  EXPECT_GT(again->revision, second->revision);
+  ASSERT_TRUE(store_->Put(Sample("a-0"), false).ok());
+  absl::StatusOr<std::vector<StoredRevision>> revisions = store_->ListRevisions();
+  ASSERT_TRUE(revisions.ok()) << revisions.status();
+  ASSERT_EQ(revisions->size(), 2u);
+  EXPECT_EQ((*revisions)[0].id, "a-0");
+  EXPECT_GT((*revisions)[0].revision, again->revision);
+  EXPECT_EQ((*revisions)[1].id, "crm-1");
+  EXPECT_EQ((*revisions)[1].revision, again->revision);
+}
+
+TEST_P(StoreConformanceTest, DeleteOfAnUnknownIdIsNotFound) {
+  ASSERT_TRUE(store_->Put(Sample("crm-1"), false).ok());
+  EXPECT_TRUE(store_->Delete("crm-1").ok());
+  EXPECT_EQ(store_->Delete("crm-1").code(), absl::StatusCode::kNotFound);
+  EXPECT_TRUE(store_->LoadAll()->empty());
+}
+
+TEST_P(StoreConformanceTest, ChangesPersistAcrossReopening) {
+  ASSERT_TRUE(store_->Put(Sample("crm-1"), false).ok());
+  ASSERT_TRUE(store_->Put(Sample("crm-1"), true).ok());
+  ASSERT_TRUE(store_->Close().ok());
+  EXPECT_EQ(store_->LoadAll().status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_EQ(store_->Put(Sample("x"), false).status().code(),
+            absl::StatusCode::kFailedPrecondition);
+  absl::StatusOr<std::unique_ptr<TemplateStore>> reopened = backend_->Open();
+  ASSERT_TRUE(reopened.ok()) << reopened.status();
+  absl::StatusOr<StoredTemplate> back = (*reopened)->Get("crm-1");
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ(back->version, 2);
+}
+
+TEST_P(StoreConformanceTest, AlteredImageIsDataLossNamingTheRow) {
+  ASSERT_TRUE(store_->Put(Sample("crm-1"), false).ok());
+  ASSERT_TRUE(store_->Put(Sample("crm-2"), false).ok());
+  // Still a valid PNG, but not the stored one: only the checksum can tell.
+  backend_->Exec(backend_->ReplaceImageSql("crm-2", EncodePng(LoadGray("box_in_scene.png"))));
+  for (const absl::Status& status : {store_->LoadAll().status(), store_->Get("crm-2").status()}) {
+    EXPECT_EQ(status.code(), absl::StatusCode::kDataLoss) << status;
+    EXPECT_NE(status.message().find(store_->name()), std::string::npos) << status;
+    EXPECT_NE(status.message().find("crm-2"), std::string::npos) << status;
+    EXPECT_NE(status.message().find("CRC-32"), std::string::npos) << status;
+  }
+  EXPECT_TRUE(store_->Get("crm-1").ok());
+}
+
+TEST_P(StoreConformanceTest, NewerSchemaIsRefused) {
+  ASSERT_TRUE(store_->Close().ok());
+  backend_->Exec(backend_->SetSchemaVersionSql(99));
+  absl::StatusOr<std::unique_ptr<TemplateStore>> reopened = backend_->Open();
+  EXPECT_EQ(reopened.status().code(), absl::StatusCode::kFailedPrecondition) << reopened.status();
+  EXPECT_NE(reopened.status().message().find("99"), std::string::npos);
+}
+
+TEST_P(StoreConformanceTest, ConcurrentWritersLoseNothing) {
+  constexpr int kThreads = 4;
+  constexpr int kPutsPerThread = 8;
+  std::vector<std::thread> threads;
+  for (int w = 0; w < kThreads; ++w) {
+    threads.emplace_back([&, w] {
+      StoredTemplate t = Sample("shared");
+      t.image_png = EncodePng(LoadGray("box.png")(cv::Rect(0, 0, 100 + w, 100)));
+      for (int i = 0; i < kPutsPerThread; ++i) {
+        EXPECT_TRUE(store_->Put(t, true).ok());
+        StoredTemplate own = t;
+        own.id = absl::StrCat("own-", w, "-", i);
+        EXPECT_TRUE(store_->Put(own, false).ok());
+      }
+    });
+  }
+  for (std::thread& t : threads) t.join();
+  absl::StatusOr<std::vector<StoredTemplate>> all = store_->LoadAll();
+  ASSERT_TRUE(all.ok()) << all.status();
+  EXPECT_EQ(all->size(), 1u + kThreads * kPutsPerThread);
+  EXPECT_EQ(store_->Get("shared")->version, kThreads * kPutsPerThread);
+}
+
+TEST_P(StoreConformanceTest, OnlySharedStoresReportChanges) {
+  if (!store_->shared()) {
+    EXPECT_EQ(store_->WaitForChanges(absl::Milliseconds(1)).status().code(),
+              absl::StatusCode::kUnimplemented);
+    return;
+  }
+  // A second server on the same database sees this one's changes, and the other way round.
+  absl::StatusOr<std::unique_ptr<TemplateStore>> other = backend_->Open();
+  ASSERT_TRUE(other.ok()) << other.status();
+  ASSERT_TRUE(store_->Put(Sample("crm-1"), false).ok());
+  std::vector<std::string> seen;
+  for (int i = 0; i < 10 && seen.empty(); ++i) {
+    absl::StatusOr<StoreChanges> changes = (*other)->WaitForChanges(absl::Milliseconds(500));
+    ASSERT_TRUE(changes.ok()) << changes.status();
+    seen = changes->ids;
+  }
+  EXPECT_EQ(seen, std::vector<std::string>{"crm-1"});
+  ASSERT_TRUE((*other)->Delete("crm-1").ok());
+  seen.clear();
+  for (int i = 0; i < 10 && seen.size() < 2; ++i) {
+    absl::StatusOr<StoreChanges> changes = store_->WaitForChanges(absl::Milliseconds(500));
+    ASSERT_TRUE(changes.ok()) << changes.status();
+    for (const std::string& id : changes->ids) seen.push_back(id);
+  }
+  // Its own Put and the other's Delete.
+  EXPECT_EQ(seen, (std::vector<std::string>{"crm-1", "crm-1"}));
+}
+
+INSTANTIATE_TEST_SUITE_P(Stores, StoreConformanceTest, ::testing::Values("sqlite", "postgresql"),
+                         [](const ::testing::TestParamInfo<std::string>& info) {
+                           return info.param;
+                         });
+
+TEST(SqliteTemplateStoreTest, MigratesVersion1Files) {
+  const std::string dir = MakeTempDir("migrate");
+  const std::string png = EncodePng(LoadGray("box.png"));
+  {
+    sqlite3* db = nullptr;
+    ASSERT_EQ(sqlite3_open((dir + "/" + SqliteTemplateStore::kFileName).c_str(), &db), SQLITE_OK);
+    const std::string sql = absl::StrCat(
+        "CREATE TABLE templates (id TEXT PRIMARY KEY NOT NULL, display_name TEXT NOT NULL, "
+        "version INTEGER NOT NULL, image_png BLOB NOT NULL, outline BLOB NOT NULL, width_mm "
+        "REAL, height_mm REAL, registered_unix_ms INTEGER NOT NULL);"
+        "INSERT INTO templates VALUES ('old', 'from v1', 3, X'",
+        Hex(png), "', X'', NULL, NULL, 42); PRAGMA user_version = 1;");
+    ASSERT_EQ(sqlite3_exec(db, sql.c_str(), nullptr, nullptr, nullptr), SQLITE_OK);
+    sqlite3_close(db);
+  }
+  absl::StatusOr<std::unique_ptr<TemplateStore>> store = OpenTemplateStore("", dir);
+  ASSERT_TRUE(store.ok()) << store.status();
+  absl::StatusOr<StoredTemplate> old = (*store)->Get("old");
+  ASSERT_TRUE(old.ok()) << old.status();
+  EXPECT_EQ(old->version, 3);
+  EXPECT_EQ(old->image_png, png);
+  absl::StatusOr<StoredVersion> next = (*store)->Put(Sample("new"), false);
+  ASSERT_TRUE(next.ok()) << next.status();
+  EXPECT_GT(next->revision, old->revision);
+}
+
+TEST(TemplateStoreTest, UnknownSchemeIsRefused) {
+  EXPECT_EQ(OpenTemplateStore("mysql://x", "").status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(OpenTemplateStore("sqlite:", "").status().code(), absl::StatusCode::kInvalidArgument);
+}
+
+TEST(PostgresTemplateStoreTest, ReplicasMigrateTogetherOnce) {
+  PostgresBackend backend;
+  std::vector<std::thread> threads;
+  for (int i = 0; i < 3; ++i) {
+    threads.emplace_back([&] {
+      absl::StatusOr<std::unique_ptr<TemplateStore>> store = backend.Open();
+      EXPECT_TRUE(store.ok()) << store.status();
+    });
+  }
+  for (std::thread& t : threads) t.join();
+}
+
+TEST(PostgresTemplateStoreTest, UnreachableDatabaseIsUnavailableWithoutPassword) {
+  const std::string uri = absl::StrCat("postgresql://iamri:secret@127.0.0.1:",
+                                       iamri::testing::PickFreePort(), "/none");
+  absl::StatusOr<std::unique_ptr<TemplateStore>> store = OpenTemplateStore(uri, "");
+  EXPECT_EQ(store.status().code(), absl::StatusCode::kUnavailable) << store.status();
+  EXPECT_EQ(store.status().message().find("secret"), std::string::npos) << store.status();
+}
+
+TEST(PostgresTemplateStoreTest, ReconnectsAfterTheDatabaseRestarted) {
+  PostgresBackend backend;
+  absl::StatusOr<std::unique_ptr<TemplateStore>> store = backend.Open();
+  ASSERT_TRUE(store.ok()) << store.status();
+  ASSERT_TRUE((*store)->Put(Sample("before"), false).ok());
+  ASSERT_TRUE((*store)->WaitForChanges(absl::Milliseconds(100)).ok());
+  ASSERT_TRUE(Cluster()->Stop().ok());
+  EXPECT_EQ((*store)->Put(Sample("during"), false).status().code(),
+            absl::StatusCode::kUnavailable);
+  EXPECT_EQ((*store)->WaitForChanges(absl::Milliseconds(100)).status().code(),
+            absl::StatusCode::kUnavailable);
+  ASSERT_TRUE(Cluster()->Resume().ok());
+  ASSERT_TRUE((*store)->Put(Sample("after"), false).ok());
+  absl::StatusOr<StoreChanges> changes = (*store)->WaitForChanges(absl::Milliseconds(100));
+  ASSERT_TRUE(changes.ok()) << changes.status();
+  EXPECT_TRUE(changes->resync);  // Notices sent while it was away are lost.
+  EXPECT_EQ((*store)->ListRevisions()->size(), 2u);
+}
+
+}  // namespace
+}  // namespace iamri::server::testing

@@ -191,7 +191,7 @@ class Harness {
                        EvaluateDetection(Points(c->features.keypoints), c->features.image_size,
                                          Points(ff.keypoints), ff.image_size, cv::Matx33d::eye()));
       }
-      const int64_t match_start = NowNs();
+      const Clock::time_point match_start = Clock::now();
       const std::vector<Correspondence> correspondences = MatchFeatures(tf, ff);
       const double match_ms = MillisecondsSince(match_start);
       std::vector<cv::Point2f> template_pts;
@@ -340,7 +340,7 @@ class Harness {
     std::vector<double> cpus;
     absl::StatusOr<IdentifyResult> result;
     for (int r = 0; r < repeats; ++r) {
-      const int64_t start = NowNs();
+      const Clock::time_point start = Clock::now();
       const int64_t start_cpu = ThreadCpuNs();
       result = identifier_.Identify(pair.frame_gray, templates, IdentifyOptions());
       if (!result.ok()) return result.status();
@@ -375,7 +375,7 @@ class Harness {
     for (int r = 0; r < repeats; ++r) {
       cv::Mat descriptors;
       keypoints.clear();
-      const int64_t start = NowNs();
+      const Clock::time_point start = Clock::now();
       const int64_t start_cpu = ThreadCpuNs();
       orb->detectAndCompute(pair.frame_gray, cv::noArray(), keypoints, descriptors);
       totals.push_back(MillisecondsSince(start));
@@ -836,7 +836,7 @@ class EnvelopeRun {
       // Each configuration sees its own copy: a finder that wrote into its input would
       // otherwise change the frames of the configurations after it.
       const cv::Mat input = frame.gray.clone();
-      const int64_t start = NowNs();
+      const Clock::time_point start = Clock::now();
       absl::StatusOr<std::vector<FoundModule>> found = finder.Find(input);
       const double ms = MillisecondsSince(start);
       if (!found.ok()) return found.status();

@@ -2,7 +2,6 @@
 
 #include <time.h>
 
-#include <chrono>
 #include <opencv2/calib3d.hpp>
 #include <utility>
 
@@ -11,20 +10,10 @@
 
 namespace iamri::bench {
 
-int64_t NowNs() {
-  return std::chrono::duration_cast<std::chrono::nanoseconds>(
-             std::chrono::steady_clock::now().time_since_epoch())
-      .count();
-}
-
 namespace {
 constexpr double kNsPerMs = 1e6;
 constexpr int64_t kNsPerS = 1000000000;
 }  // namespace
-
-double MillisecondsSince(int64_t start_ns) {
-  return static_cast<double>(NowNs() - start_ns) / kNsPerMs;
-}
 
 int64_t ThreadCpuNs() {
   timespec t{};
@@ -41,16 +30,16 @@ absl::StatusOr<ExtractedFeatures> ExtractWith(const KeypointExtractor& extractor
                                               const DescriptorOptions& descriptor_options) {
   ExtractedFeatures out;
   out.features.image_size = gray.size();
-  const int64_t begin = NowNs();
+  const Clock::time_point begin = Clock::now();
   const int64_t begin_cpu = ThreadCpuNs();
   absl::StatusOr<Pyramid> pyramid = BuildPyramid(gray, extractor.pyramid_options());
   if (!pyramid.ok()) return pyramid.status();
   out.times.pyramid_ms = MillisecondsSince(begin);
-  int64_t start = NowNs();
+  Clock::time_point start = Clock::now();
   absl::StatusOr<std::vector<cv::KeyPoint>> keypoints = extractor.Detect(gray, *pyramid);
   if (!keypoints.ok()) return keypoints.status();
   out.times.detect_ms = MillisecondsSince(start);
-  start = NowNs();
+  start = Clock::now();
   out.features.keypoints = *std::move(keypoints);
   if (absl::Status status = ComputeDescriptors(*pyramid, descriptor_options,
                                                &out.features.keypoints, &out.features.descriptors);
@@ -128,7 +117,7 @@ EstimateResult EstimateOpenCv(int method, int iterations, double confidence,
 
 EstimateResult Estimate(Estimator estimator, absl::Span<const Correspondence> correspondences,
                         absl::Span<const cv::Point2d> outline, const EstimatorOptions& options) {
-  const int64_t start = NowNs();
+  const Clock::time_point start = Clock::now();
   EstimateResult result;
   switch (estimator) {
     case Estimator::kImprovedRansac: {

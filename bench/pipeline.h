@@ -17,6 +17,7 @@
 #include "core/descriptor.h"
 #include "core/matching.h"
 #include "core/robust_homography.h"
+#include "core/timing.h"
 #include "core/types.h"
 
 namespace iamri::bench {
@@ -159,9 +160,7 @@ class AnchorDetector {
   std::vector<Prepared> templates_;
 };
 
-// Milliseconds since `start` (std::chrono::steady_clock).
-double MillisecondsSince(int64_t start_ns);
-int64_t NowNs();
+// Wall-clock time: Clock and MillisecondsSince of core/timing.h.
 
 // CPU time of the calling thread (CLOCK_THREAD_CPUTIME_ID), and milliseconds of it since `start`.
 int64_t ThreadCpuNs();

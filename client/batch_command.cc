@@ -8,6 +8,7 @@
 #include <iostream>
 #include <map>
 #include <opencv2/imgcodecs.hpp>
+#include <optional>
 #include <thread>
 
 #include "absl/strings/str_cat.h"
@@ -18,11 +19,10 @@
 #include "client/commands.h"
 #include "client/json.h"
 #include "client/offline_identify.h"
+#include "core/timing.h"
 
 namespace iamri::cli {
 namespace {
-
-using Clock = std::chrono::steady_clock;
 
 constexpr char kBatchUsage[] =
     "usage: iamri batch [--server HOST:PORT] [--jobs N] [--out results.jsonl] [--annotate DIR]\n"
@@ -63,19 +63,19 @@ class BatchState {
   }
 
   // One answered frame (or a local read error); writes its JSON line.
-  void Record(size_t index, const absl::Status& status, const client::IdentifyResult* result) {
+  void Record(size_t index, const absl::Status& status, const IdentifyResult* result) {
     absl::MutexLock lock(&mu_);
     const std::string& path = files_[index];
     if (status.ok()) {
       latency_.Add(
-          std::chrono::duration<double, std::milli>(Clock::now() - sent_at_[index]).count());
+          MillisecondsSince(sent_at_[index]));
       std::map<std::string, int> per_template;
       for (const Detection& d : result->detections) ++per_template[d.template_id];
       for (const auto& [id, n] : per_template) {
         ++frames_with_[id];
         detections_[id] += n;
       }
-      *out_ << FrameResultJson(path, ToCoreResult(*result)) << "\n";
+      *out_ << FrameResultJson(path, WithDecodeInTotal(*result)) << "\n";
     } else {
       errors_.push_back(absl::StrCat(path, ": ", status.message()));
       *out_ << FrameErrorJson(path, std::string(status.message())) << "\n";
@@ -172,7 +172,7 @@ class BatchState {
 };
 
 void WriteAnnotation(const BatchArgs& args, size_t index, const std::string& path,
-                     const client::IdentifyResult& result) {
+                     const IdentifyResult& result) {
   absl::StatusOr<std::string> bytes = ReadFileBytes(path);
   cv::Mat frame;
   if (bytes.ok()) {
@@ -246,34 +246,65 @@ void RunBatchCall(const BatchArgs& args, client::Client& client, BatchState& sta
   }
 }
 
-}  // namespace
-
-int RunBatch(const std::vector<std::string>& argv) {
-  BatchArgs args;
-  args.flags = DefaultGlobalFlags();
+// Parses the command line into `args`; an exit code when the command ends here (usage, --help).
+std::optional<int> ParseBatchArgs(const std::vector<std::string>& argv, BatchArgs* args) {
+  args->flags = DefaultGlobalFlags();
   ArgReader reader(argv);
   while (!reader.Done()) {
     const std::string& arg = reader.Next();
-    if (reader.Global(arg, &args.flags) || reader.IdentifyOption(arg, &args.identify)) continue;
+    if (reader.Global(arg, &args->flags) || reader.IdentifyOption(arg, &args->identify)) continue;
     if (arg == "--jobs") {
-      reader.IntValue(arg, 1, &args.jobs);
+      reader.IntValue(arg, 1, &args->jobs);
     } else if (arg == "--out") {
-      reader.Value(arg, &args.out_path);
+      reader.Value(arg, &args->out_path);
     } else if (arg == "--annotate") {
-      reader.Value(arg, &args.annotate_dir);
+      reader.Value(arg, &args->annotate_dir);
     } else if (arg == "--help" || arg == "-h") {
       std::cout << kBatchUsage;
       return kExitOk;
     } else if (IsOption(arg)) {
       reader.Fail("unknown option " + arg);
     } else {
-      args.inputs.push_back(arg);
+      args->inputs.push_back(arg);
     }
   }
   if (!reader.error().empty()) return UsageError(reader.error(), kBatchUsage);
-  if (args.inputs.empty()) return UsageError("batch needs folders or files", kBatchUsage);
-  args.identify.include_matches = !args.annotate_dir.empty();
+  if (args->inputs.empty()) return UsageError("batch needs folders or files", kBatchUsage);
+  args->identify.include_inlier_pairs = !args->annotate_dir.empty();
+  return std::nullopt;
+}
 
+// Progress thread: a bar on a terminal, a line per kPlainPeriod otherwise, until the batch ends;
+// the first Ctrl-C is announced, the second cancels the call.
+void ShowProgress(BatchState* state, Clock::time_point start) {
+  const bool tty = isatty(STDERR_FILENO) != 0;
+  auto elapsed_s = [&] { return MillisecondsSince(start) / 1000.0; };
+  bool told = false;
+  Clock::time_point last_plain = Clock::now();
+  while (!state->WaitFinished(kProgressTick)) {
+    const int interrupts = Interrupts();
+    if (interrupts > 0 && !told) {
+      told = true;
+      std::cerr << (tty ? "\n" : "")
+                << "iamri: interrupted: finishing the frames in flight (Ctrl-C again to "
+                   "abandon them)\n";
+    }
+    if (interrupts > 1) state->Cancel();
+    if (tty) {
+      std::cerr << "\r" << state->Progress(true, elapsed_s()) << "\033[K" << std::flush;
+    } else if (Clock::now() - last_plain >= absl::ToChronoNanoseconds(kPlainPeriod)) {
+      last_plain = Clock::now();
+      std::cerr << "progress: " << state->Progress(false, elapsed_s()) << "\n";
+    }
+  }
+  if (tty) std::cerr << "\r" << state->Progress(true, elapsed_s()) << "\033[K\n";
+}
+
+}  // namespace
+
+int RunBatch(const std::vector<std::string>& argv) {
+  BatchArgs args;
+  if (std::optional<int> exit_code = ParseBatchArgs(argv, &args)) return *exit_code;
   absl::StatusOr<std::vector<std::string>> files = CollectImages(args.inputs);
   if (!files.ok()) {
     std::cerr << "iamri: batch: " << files.status().message() << "\n";
@@ -302,37 +333,15 @@ int RunBatch(const std::vector<std::string>& argv) {
   }
 
   BatchState state(*std::move(files), args.out_path.empty() ? &std::cout : &out_file);
-  const bool tty = isatty(STDERR_FILENO) != 0;
   const Clock::time_point start = Clock::now();
-  auto elapsed_s = [&] { return std::chrono::duration<double>(Clock::now() - start).count(); };
   InstallInterruptHandler();
-  std::thread progress([&] {
-    bool told = false;
-    Clock::time_point last_plain = Clock::now();
-    while (!state.WaitFinished(kProgressTick)) {
-      const int interrupts = Interrupts();
-      if (interrupts > 0 && !told) {
-        told = true;
-        std::cerr << (tty ? "\n" : "")
-                  << "iamri: interrupted: finishing the frames in flight (Ctrl-C again to "
-                     "abandon them)\n";
-      }
-      if (interrupts > 1) state.Cancel();
-      if (tty) {
-        std::cerr << "\r" << state.Progress(true, elapsed_s()) << "\033[K" << std::flush;
-      } else if (Clock::now() - last_plain >= absl::ToChronoNanoseconds(kPlainPeriod)) {
-        last_plain = Clock::now();
-        std::cerr << "progress: " << state.Progress(false, elapsed_s()) << "\n";
-      }
-    }
-    if (tty) std::cerr << "\r" << state.Progress(true, elapsed_s()) << "\033[K\n";
-  });
+  std::thread progress(ShowProgress, &state, start);
   RunBatchCall(args, *client, state);
   state.Finish();
   progress.join();
   const bool interrupted = Interrupts() > 0;
   RestoreInterruptHandler();
-  return state.Summarize(elapsed_s(), interrupted,
+  return state.Summarize(MillisecondsSince(start) / 1000.0, interrupted,
                          args.out_path.empty() ? "the output above" : args.out_path, std::cerr);
 }
 

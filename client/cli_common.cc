@@ -207,13 +207,9 @@ absl::StatusOr<std::vector<std::string>> CollectImages(const std::vector<std::st
   return files;
 }
 
-IdentifyResult ToCoreResult(const client::IdentifyResult& result) {
-  IdentifyResult out;
-  out.detections = result.detections;
-  out.timings = result.timings;
-  out.timings.total_ms += result.timings.decode_ms;
-  out.frame_features = result.frame_features;
-  return out;
+IdentifyResult WithDecodeInTotal(IdentifyResult result) {
+  result.timings.total_ms += result.timings.decode_ms;
+  return result;
 }
 
 void InstallInterruptHandler() {

@@ -12,6 +12,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/synchronization/notification.h"
+#include "core/status_macros.h"
 #include "iamri/v1/identification_service.grpc.pb.h"
 #include "iamri/v1/template_service.grpc.pb.h"
 
@@ -91,10 +92,10 @@ absl::Status FillImage(const Frame& frame, pb::Image* image) {
   return absl::OkStatus();
 }
 
-void FillParameters(const IdentifyOptions& options, pb::IdentifyParameters* parameters) {
-  for (const std::string& id : options.template_ids) parameters->add_template_ids(id);
-  parameters->set_max_instances(options.max_instances);
-  parameters->set_include_matches(options.include_matches);
+void FillOptions(const IdentifyOptions& options, pb::IdentifyOptions* out) {
+  for (const std::string& id : options.template_ids) out->add_template_ids(id);
+  out->set_max_instances(options.max_instances);
+  out->set_include_inlier_pairs(options.include_inlier_pairs);
 }
 
 cv::Point2d ToPoint(const pb::Point& p) { return {p.x(), p.y()}; }
@@ -110,7 +111,7 @@ Detection ToDetection(const pb::Detection& d) {
   out.matches = d.matches();
   out.inliers = d.inliers();
   out.score = d.score();
-  for (const pb::MatchPair& pair : d.inlier_matches()) {
+  for (const pb::MatchPair& pair : d.inlier_pairs()) {
     out.inlier_pairs.emplace_back(cv::Point2f(pair.template_point().x(), pair.template_point().y()),
                                   cv::Point2f(pair.frame_point().x(), pair.frame_point().y()));
   }
@@ -131,7 +132,7 @@ IdentifyResult ToResult(const pb::IdentifyResponse& response) {
   out.timings.ransac_ms = t.ransac_ms();
   out.timings.second_look_ms = t.second_look_ms();
   out.timings.total_ms = t.total_ms();
-  out.queue_ms = t.queue_ms();
+  out.timings.queue_ms = t.queue_ms();
   out.frame_features = response.frame_features();
   return out;
 }
@@ -142,11 +143,12 @@ TemplateInfo ToInfo(const pb::TemplateInfo& info) {
   out.display_name = info.display_name();
   out.version = info.version();
   out.feature_count = info.feature_count();
-  out.size = cv::Size(info.width(), info.height());
+  out.image_size = cv::Size(info.width(), info.height());
   for (const pb::Point& p : info.outline()) out.outline.push_back(ToPoint(p));
-  out.width_mm = info.physical_size().width_mm();
-  out.height_mm = info.physical_size().height_mm();
-  out.registered = absl::FromUnixMillis(info.registered_unix_ms());
+  if (info.has_physical_size()) {
+    out.physical_size = PhysicalSize{info.physical_size().width_mm(), info.physical_size().height_mm()};
+  }
+  out.registered_unix_ms = info.registered_unix_ms();
   return out;
 }
 
@@ -264,10 +266,8 @@ class StreamImpl : public Stream::Impl {
                      const IdentifyOptions& options) override {
     Request request;
     request.set_frame_id(frame_id);
-    if (absl::Status filled = FillImage(frame, request.mutable_frame()); !filled.ok()) {
-      return filled;
-    }
-    FillParameters(options, request.mutable_parameters());
+    IAMRI_RETURN_IF_ERROR(FillImage(frame, request.mutable_frame()));
+    FillOptions(options, request.mutable_options());
     SetSkipStale(options_.skip_stale, &request);
     if (!stream_->Write(request)) {
       return absl::UnavailableError(
@@ -384,7 +384,7 @@ class Client::Impl {
 };
 
 absl::StatusOr<std::unique_ptr<Client>> Client::Connect(const ClientOptions& options) {
-  if (absl::Status valid = options.Validate(); !valid.ok()) return valid;
+  IAMRI_RETURN_IF_ERROR(options.Validate());
   grpc::ChannelArguments arguments;
   arguments.SetMaxReceiveMessageSize(options.max_receive_bytes);
   arguments.SetMaxSendMessageSize(-1);
@@ -405,10 +405,8 @@ const ClientOptions& Client::options() const { return impl_->options(); }
 absl::StatusOr<IdentifyResult> Client::Identify(const Frame& frame,
                                                 const IdentifyOptions& options) {
   pb::IdentifyRequest request;
-  if (absl::Status filled = FillImage(frame, request.mutable_frame()); !filled.ok()) {
-    return filled;
-  }
-  FillParameters(options, request.mutable_parameters());
+  IAMRI_RETURN_IF_ERROR(FillImage(frame, request.mutable_frame()));
+  FillOptions(options, request.mutable_options());
   pb::IdentifyResponse response;
   absl::Status status = impl_->Run(true, [&](grpc::ClientContext* context) {
     return impl_->identification().Identify(context, request, &response);
@@ -421,17 +419,15 @@ absl::StatusOr<TemplateInfo> Client::RegisterTemplate(const TemplateSpec& spec) 
   pb::RegisterTemplateRequest request;
   request.set_id(spec.id);
   request.set_display_name(spec.display_name);
-  if (absl::Status filled = FillImage(spec.image, request.mutable_image()); !filled.ok()) {
-    return filled;
-  }
+  IAMRI_RETURN_IF_ERROR(FillImage(spec.image, request.mutable_image()));
   for (const cv::Point2d& p : spec.outline) {
     pb::Point* point = request.add_outline();
     point->set_x(p.x);
     point->set_y(p.y);
   }
-  if (spec.width_mm > 0.0 || spec.height_mm > 0.0) {
-    request.mutable_physical_size()->set_width_mm(spec.width_mm);
-    request.mutable_physical_size()->set_height_mm(spec.height_mm);
+  if (spec.physical_size) {
+    request.mutable_physical_size()->set_width_mm(spec.physical_size->width_mm);
+    request.mutable_physical_size()->set_height_mm(spec.physical_size->height_mm);
   }
   request.set_overwrite(spec.overwrite);
   pb::RegisterTemplateResponse response;

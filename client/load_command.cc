@@ -12,11 +12,10 @@
 #include "client/cli_common.h"
 #include "client/commands.h"
 #include "client/json.h"
+#include "core/timing.h"
 
 namespace iamri::cli {
 namespace {
-
-using Clock = std::chrono::steady_clock;
 
 constexpr char kLoadUsage[] =
     "usage: iamri load [--server HOST:PORT] [--clients N] [--fps F] [--duration S] [--raw]\n"
@@ -172,7 +171,7 @@ void RunClient(const LoadArgs& args, int index, const std::vector<client::Frame>
       sent_at.erase(it);
     }
     stats.Answered(*outcome,
-                   std::chrono::duration<double, std::milli>(Clock::now() - sent).count());
+                   MillisecondsSince(sent));
   }
   writer.join();
   const absl::Status finished = (*stream)->Finish();

@@ -9,11 +9,10 @@
 #include "client/annotate.h"
 #include "client/json.h"
 #include "core/identifier.h"
+#include "core/timing.h"
 
 namespace iamri::cli {
 namespace {
-
-using Clock = std::chrono::steady_clock;
 
 // Reads an image as 8-bit BGR (color) or gray; an empty Mat when it cannot be decoded.
 cv::Mat ReadImage(const std::string& path, int flags) {
@@ -81,7 +80,7 @@ int RunOfflineIdentify(const OfflineIdentifyArgs& args, std::ostream& out, std::
     const Clock::time_point start = Clock::now();
     const cv::Mat frame = ReadImage(path, cv::IMREAD_COLOR);
     const double decode_ms =
-        std::chrono::duration<double, std::milli>(Clock::now() - start).count();
+        MillisecondsSince(start);
     absl::StatusOr<IdentifyResult> result =
         frame.empty() ? absl::InvalidArgumentError(DescribeUnreadable(path))
                       : identifier->Identify(frame, templates, options);

@@ -43,7 +43,12 @@ std::string OutlineText(const std::vector<cv::Point2d>& outline) {
   return out;
 }
 
-std::string InfoJson(const client::TemplateInfo& info) {
+absl::Time Registered(const TemplateInfo& info) {
+  return absl::FromUnixMillis(info.registered_unix_ms);
+}
+
+std::string InfoJson(const TemplateInfo& info) {
+  const PhysicalSize size = info.physical_size.value_or(PhysicalSize{});
   std::string outline;
   for (size_t i = 0; i < info.outline.size(); ++i) {
     absl::StrAppend(&outline, i > 0 ? "," : "", "[", JsonNumber(info.outline[i].x), ",",
@@ -52,24 +57,25 @@ std::string InfoJson(const client::TemplateInfo& info) {
   return absl::StrCat(
       "{\"id\":", JsonString(info.id), ",\"name\":", JsonString(info.display_name),
       ",\"version\":", info.version, ",\"features\":", info.feature_count,
-      ",\"width\":", info.size.width, ",\"height\":", info.size.height, ",\"outline\":[", outline,
-      "],\"size_mm\":[", JsonNumber(info.width_mm), ",", JsonNumber(info.height_mm),
-      "],\"registered\":",
-      JsonString(absl::FormatTime(absl::RFC3339_sec, info.registered, absl::UTCTimeZone())), "}");
+      ",\"width\":", info.image_size.width, ",\"height\":", info.image_size.height,
+      ",\"outline\":[", outline, "],\"size_mm\":[", JsonNumber(size.width_mm), ",",
+      JsonNumber(size.height_mm), "],\"registered\":",
+      JsonString(absl::FormatTime(absl::RFC3339_sec, Registered(info), absl::UTCTimeZone())), "}");
 }
 
-std::string InfoText(const client::TemplateInfo& info) {
+std::string InfoText(const TemplateInfo& info) {
   std::string out = absl::StrFormat(
       "%s\n  name:       %s\n  version:    %d\n  features:   %d\n  size:       %d x %d px\n",
       info.id, info.display_name.empty() ? "-" : info.display_name, info.version,
-      info.feature_count, info.size.width, info.size.height);
+      info.feature_count, info.image_size.width, info.image_size.height);
   absl::StrAppendFormat(&out, "  outline:    %s\n", OutlineText(info.outline));
-  if (info.width_mm > 0.0 || info.height_mm > 0.0) {
-    absl::StrAppendFormat(&out, "  size (mm):  %g x %g\n", info.width_mm, info.height_mm);
+  if (info.physical_size) {
+    absl::StrAppendFormat(&out, "  size (mm):  %g x %g\n", info.physical_size->width_mm,
+                          info.physical_size->height_mm);
   }
   absl::StrAppendFormat(
       &out, "  registered: %s",
-      absl::FormatTime("%Y-%m-%d %H:%M:%S UTC", info.registered, absl::UTCTimeZone()));
+      absl::FormatTime("%Y-%m-%d %H:%M:%S UTC", Registered(info), absl::UTCTimeZone()));
   return out;
 }
 
@@ -82,8 +88,10 @@ int TemplateAdd(ArgReader& reader, GlobalFlags flags) {
     if (arg == "--name") {
       reader.Value(arg, &spec.display_name);
     } else if (arg == "--size-mm") {
-      if (reader.DoubleValue(arg, 0.0, &spec.width_mm)) {
-        reader.DoubleValue(arg, 0.0, &spec.height_mm);
+      PhysicalSize size;
+      if (reader.DoubleValue(arg, 0.0, &size.width_mm) &&
+          reader.DoubleValue(arg, 0.0, &size.height_mm)) {
+        spec.physical_size = size;
       }
     } else if (arg == "--outline") {
       std::string text;
@@ -121,7 +129,7 @@ int TemplateAdd(ArgReader& reader, GlobalFlags flags) {
   spec.image = client::Frame::Encoded(*std::move(bytes));
   std::unique_ptr<client::Client> client = ConnectOrReport(flags, std::cerr);
   if (client == nullptr) return kExitFailed;
-  absl::StatusOr<client::TemplateInfo> info = client->RegisterTemplate(spec);
+  absl::StatusOr<TemplateInfo> info = client->RegisterTemplate(spec);
   if (!info.ok()) {
     std::cerr << "iamri: template add " << spec.id << ": " << Explain(info.status(), flags.server)
               << "\n";
@@ -131,8 +139,8 @@ int TemplateAdd(ArgReader& reader, GlobalFlags flags) {
     std::cout << InfoJson(*info) << "\n";
   } else {
     std::cout << absl::StrFormat("registered %s version %d: %d features, %d x %d px\n", info->id,
-                                 info->version, info->feature_count, info->size.width,
-                                 info->size.height);
+                                 info->version, info->feature_count, info->image_size.width,
+                                 info->image_size.height);
   }
   return kExitOk;
 }
@@ -166,29 +174,29 @@ int TemplateQuery(const std::string& verb, ArgReader& reader, GlobalFlags flags)
   std::unique_ptr<client::Client> client = ConnectOrReport(flags, std::cerr);
   if (client == nullptr) return kExitFailed;
   if (verb == "list") {
-    absl::StatusOr<std::vector<client::TemplateInfo>> all = client->ListTemplates();
+    absl::StatusOr<std::vector<TemplateInfo>> all = client->ListTemplates();
     if (!all.ok()) {
       std::cerr << "iamri: template list: " << Explain(all.status(), flags.server) << "\n";
       return kExitFailed;
     }
     if (flags.json) {
-      for (const client::TemplateInfo& info : *all) std::cout << InfoJson(info) << "\n";
+      for (const TemplateInfo& info : *all) std::cout << InfoJson(info) << "\n";
     } else if (all->empty()) {
       std::cout << "no templates registered on " << flags.server << "\n";
     } else {
       std::cout << absl::StrFormat("%-24s %7s %8s %11s  %s\n", "ID", "VERSION", "FEATURES",
                                    "SIZE (px)", "NAME");
-      for (const client::TemplateInfo& info : *all) {
+      for (const TemplateInfo& info : *all) {
         std::cout << absl::StrFormat(
             "%-24s %7d %8d %11s  %s\n", info.id, info.version, info.feature_count,
-            absl::StrCat(info.size.width, "x", info.size.height), info.display_name);
+            absl::StrCat(info.image_size.width, "x", info.image_size.height), info.display_name);
       }
     }
     return kExitOk;
   }
   const std::string& id = positional[0];
   if (verb == "show") {
-    absl::StatusOr<client::TemplateInfo> info = client->GetTemplate(id, !save_path.empty());
+    absl::StatusOr<TemplateInfo> info = client->GetTemplate(id, !save_path.empty());
     if (!info.ok()) {
       std::cerr << "iamri: template show: " << Explain(info.status(), flags.server) << "\n";
       return kExitFailed;
@@ -253,7 +261,7 @@ int RunServerIdentify(const std::vector<std::string>& args) {
   }
   if (!reader.error().empty()) return UsageError(reader.error(), kIdentifyUsage);
   if (frames.empty()) return UsageError("identify needs at least one frame", kIdentifyUsage);
-  options.include_matches = !annotate_dir.empty();
+  options.include_inlier_pairs = !annotate_dir.empty();
   std::unique_ptr<client::Client> client = ConnectOrReport(flags, std::cerr);
   if (client == nullptr) return kExitFailed;
 
@@ -261,7 +269,7 @@ int RunServerIdentify(const std::vector<std::string>& args) {
   for (int index = 0; index < static_cast<int>(frames.size()); ++index) {
     const std::string& path = frames[index];
     absl::StatusOr<std::string> bytes = ReadFileBytes(path);
-    absl::StatusOr<client::IdentifyResult> result =
+    absl::StatusOr<IdentifyResult> result =
         bytes.ok() ? client->Identify(client::Frame::Encoded(*bytes), options) : bytes.status();
     if (!result.ok()) {
       const absl::Status& status = result.status();
@@ -278,7 +286,7 @@ int RunServerIdentify(const std::vector<std::string>& args) {
       std::cerr << "iamri: identify " << path << ": " << Explain(status, flags.server) << "\n";
       return kExitFailed;
     }
-    const IdentifyResult core = ToCoreResult(*result);
+    const IdentifyResult core = WithDecodeInTotal(*result);
     std::cout << (flags.json ? FrameResultJson(path, core) : HumanSummary(path, core)) << "\n";
     std::cout.flush();
     if (!annotate_dir.empty()) {

@@ -3,6 +3,7 @@
 #include <filesystem>
 #include <iostream>
 #include <map>
+#include <optional>
 #include <opencv2/videoio.hpp>
 #include <thread>
 
@@ -14,11 +15,10 @@
 #include "client/cli_common.h"
 #include "client/commands.h"
 #include "client/json.h"
+#include "core/timing.h"
 
 namespace iamri::cli {
 namespace {
-
-using Clock = std::chrono::steady_clock;
 
 constexpr char kStreamUsage[] =
     "usage: iamri stream [--server HOST:PORT] [--fps F] [--max-frames N] [--skip-stale]\n"
@@ -67,7 +67,7 @@ std::string OutcomeJson(const client::FrameOutcome& o, double latency_ms) {
   return absl::StrCat("{\"frame_id\":", o.frame_id,
                       ",\"ok\":true,\"skipped\":", o.skipped ? "true" : "false",
                       ",\"detections\":[", detections, "],\"latency_ms\":", JsonNumber(latency_ms),
-                      ",\"timing_ms\":", TimingsJson(ToCoreResult(o.result).timings), "}");
+                      ",\"timing_ms\":", TimingsJson(WithDecodeInTotal(o.result).timings), "}");
 }
 
 // Frames sent and not yet answered: send time, and the picture when a video is annotated.
@@ -106,24 +106,22 @@ class Pending {
   uint64_t sent_ ABSL_GUARDED_BY(mu_) = 0;
 };
 
-}  // namespace
-
-int RunStream(const std::vector<std::string>& argv) {
-  StreamArgs args;
-  args.flags = DefaultGlobalFlags();
+// Parses the command line into `args`; an exit code when the command ends here (usage, --help).
+std::optional<int> ParseStreamArgs(const std::vector<std::string>& argv, StreamArgs* args) {
+  args->flags = DefaultGlobalFlags();
   std::vector<std::string> positional;
   ArgReader reader(argv);
   while (!reader.Done()) {
     const std::string& arg = reader.Next();
-    if (reader.Global(arg, &args.flags) || reader.IdentifyOption(arg, &args.identify)) continue;
+    if (reader.Global(arg, &args->flags) || reader.IdentifyOption(arg, &args->identify)) continue;
     if (arg == "--fps") {
-      reader.DoubleValue(arg, 0.0, &args.fps);
+      reader.DoubleValue(arg, 0.0, &args->fps);
     } else if (arg == "--max-frames") {
-      reader.IntValue(arg, 1, &args.max_frames);
+      reader.IntValue(arg, 1, &args->max_frames);
     } else if (arg == "--skip-stale") {
-      args.skip_stale = true;
+      args->skip_stale = true;
     } else if (arg == "--annotate-video") {
-      reader.Value(arg, &args.annotate_video);
+      reader.Value(arg, &args->annotate_video);
     } else if (arg == "--help" || arg == "-h") {
       std::cout << kStreamUsage;
       return kExitOk;
@@ -135,24 +133,120 @@ int RunStream(const std::vector<std::string>& argv) {
   }
   if (!reader.error().empty()) return UsageError(reader.error(), kStreamUsage);
   if (positional.size() != 1) return UsageError("stream needs one VIDEO or DEVICE", kStreamUsage);
-  args.source = positional[0];
-  args.identify.include_matches = !args.annotate_video.empty();
+  args->source = positional[0];
+  args->identify.include_inlier_pairs = !args->annotate_video.empty();
+  return std::nullopt;
+}
 
-  cv::VideoCapture capture;
+// Opens the video file or camera number `source`; false (reported) when it cannot be read.
+bool OpenCapture(const std::string& source, cv::VideoCapture* capture) {
   int device = 0;
-  if (absl::SimpleAtoi(args.source, &device) && !std::filesystem::exists(args.source)) {
-    capture.open(device);
-  } else if (!std::filesystem::exists(args.source)) {
-    std::cerr << "iamri: stream: no such file: " << args.source << "\n";
-    return kExitFailed;
+  if (absl::SimpleAtoi(source, &device) && !std::filesystem::exists(source)) {
+    capture->open(device);
+  } else if (!std::filesystem::exists(source)) {
+    std::cerr << "iamri: stream: no such file: " << source << "\n";
+    return false;
   } else {
-    capture.open(args.source);
+    capture->open(source);
   }
-  if (!capture.isOpened()) {
-    std::cerr << "iamri: stream: cannot open " << args.source
+  if (!capture->isOpened()) {
+    std::cerr << "iamri: stream: cannot open " << source
               << " as a video or camera (OpenCV's videoio reads AVI, MP4, ... and /dev/videoN)\n";
-    return kExitFailed;
+    return false;
   }
+  return true;
+}
+
+// Writer thread: the frames of `capture` at `fps` (0: unpaced) until the source ends,
+// --max-frames or Ctrl-C.
+void WriteFrames(const StreamArgs& args, double fps, Clock::time_point start,
+                 cv::VideoCapture* capture, client::Stream* stream, Pending* pending) {
+  const bool keep_frames = !args.annotate_video.empty();
+  uint64_t id = 0;
+  cv::Mat frame;
+  while ((args.max_frames == 0 || id < static_cast<uint64_t>(args.max_frames)) &&
+         Interrupts() == 0 && capture->read(frame) && !frame.empty()) {
+    if (fps > 0.0) {
+      std::this_thread::sleep_until(start + std::chrono::duration_cast<Clock::duration>(
+                                                std::chrono::duration<double>(id / fps)));
+    }
+    pending->Add(id, keep_frames ? frame.clone() : cv::Mat());
+    if (!stream->Write(id, client::Frame::Pixels(frame), args.identify).ok()) break;
+    ++id;
+    pending->SetSent(id);
+  }
+  stream->WritesDone().IgnoreError();
+}
+
+// The reading side: prints each answer, writes the annotated video, keeps the counts.
+class AnswerReport {
+ public:
+  AnswerReport(const StreamArgs& args, double fps) : args_(args), fps_(fps) {}
+
+  void Add(const client::FrameOutcome& outcome, double latency_ms, const cv::Mat& frame) {
+    ++answered;
+    if (outcome.frame_id != expected_) ++out_of_order;
+    expected_ = outcome.frame_id + 1;
+    if (!outcome.status.ok()) {
+      ++errors;
+    } else if (outcome.skipped) {
+      ++skipped;
+    } else {
+      latency.Add(latency_ms);
+    }
+    Print(outcome, latency_ms);
+    if (!frame.empty()) Annotate(outcome, frame);
+  }
+
+  uint64_t answered = 0, skipped = 0, errors = 0, out_of_order = 0;
+  LatencyStats latency;
+
+ private:
+  void Print(const client::FrameOutcome& outcome, double latency_ms) const {
+    if (args_.flags.json) {
+      std::cout << OutcomeJson(outcome, latency_ms) << "\n";
+    } else if (!outcome.status.ok()) {
+      std::cout << absl::StrFormat("frame %d: error: %s\n", outcome.frame_id,
+                                   outcome.status.message());
+    } else if (outcome.skipped) {
+      std::cout << absl::StrFormat("frame %d: skipped (stale)\n", outcome.frame_id);
+    } else {
+      std::cout << absl::StrFormat("frame %d: %s, %.1f ms\n", outcome.frame_id,
+                                   DetectionsText(outcome.result.detections), latency_ms);
+    }
+    std::cout.flush();
+  }
+
+  void Annotate(const client::FrameOutcome& outcome, const cv::Mat& frame) {
+    if (annotate_failed_) return;
+    const cv::Mat picture =
+        outcome.status.ok() ? AnnotateFrame(frame, outcome.result.detections) : frame;
+    if (!video_.isOpened()) {
+      video_.open(args_.annotate_video, kAnnotateFourcc, fps_ > 0.0 ? fps_ : kFallbackFps,
+                  picture.size());
+      if (!video_.isOpened()) {
+        std::cerr << "iamri: stream: cannot write " << args_.annotate_video << "\n";
+        annotate_failed_ = true;
+        return;
+      }
+    }
+    video_.write(picture);
+  }
+
+  const StreamArgs& args_;
+  const double fps_;
+  uint64_t expected_ = 0;
+  cv::VideoWriter video_;
+  bool annotate_failed_ = false;
+};
+
+}  // namespace
+
+int RunStream(const std::vector<std::string>& argv) {
+  StreamArgs args;
+  if (std::optional<int> exit_code = ParseStreamArgs(argv, &args)) return *exit_code;
+  cv::VideoCapture capture;
+  if (!OpenCapture(args.source, &capture)) return kExitFailed;
   const double source_fps = capture.get(cv::CAP_PROP_FPS);
   const double fps = args.fps >= 0.0 ? args.fps : (source_fps > 0.0 ? source_fps : kFallbackFps);
 
@@ -174,85 +268,34 @@ int RunStream(const std::vector<std::string>& argv) {
   InstallInterruptHandler();
   Pending pending;
   const Clock::time_point start = Clock::now();
-  std::thread writer([&] {
-    const bool keep_frames = !args.annotate_video.empty();
-    uint64_t id = 0;
-    cv::Mat frame;
-    while ((args.max_frames == 0 || id < static_cast<uint64_t>(args.max_frames)) &&
-           Interrupts() == 0 && capture.read(frame) && !frame.empty()) {
-      if (fps > 0.0) {
-        std::this_thread::sleep_until(start + std::chrono::duration_cast<Clock::duration>(
-                                                  std::chrono::duration<double>(id / fps)));
-      }
-      pending.Add(id, keep_frames ? frame.clone() : cv::Mat());
-      if (!(*stream)->Write(id, client::Frame::Pixels(frame), args.identify).ok()) break;
-      ++id;
-      pending.SetSent(id);
-    }
-    (*stream)->WritesDone().IgnoreError();
-  });
-
-  cv::VideoWriter video;
-  LatencyStats latency;
-  uint64_t answered = 0, skipped = 0, errors = 0, out_of_order = 0, expected = 0;
+  std::thread writer(WriteFrames, std::cref(args), fps, start, &capture, stream->get(), &pending);
+  AnswerReport report(args, fps);
   while (std::optional<client::FrameOutcome> outcome = (*stream)->Read()) {
     Clock::time_point sent;
     cv::Mat frame;
-    if (!pending.Take(outcome->frame_id, &sent, &frame)) continue;
-    const double latency_ms =
-        std::chrono::duration<double, std::milli>(Clock::now() - sent).count();
-    ++answered;
-    if (outcome->frame_id != expected) ++out_of_order;
-    expected = outcome->frame_id + 1;
-    if (!outcome->status.ok()) {
-      ++errors;
-    } else if (outcome->skipped) {
-      ++skipped;
-    } else {
-      latency.Add(latency_ms);
-    }
-    if (args.flags.json) {
-      std::cout << OutcomeJson(*outcome, latency_ms) << "\n";
-    } else if (!outcome->status.ok()) {
-      std::cout << absl::StrFormat("frame %d: error: %s\n", outcome->frame_id,
-                                   outcome->status.message());
-    } else if (outcome->skipped) {
-      std::cout << absl::StrFormat("frame %d: skipped (stale)\n", outcome->frame_id);
-    } else {
-      std::cout << absl::StrFormat("frame %d: %s, %.1f ms\n", outcome->frame_id,
-                                   DetectionsText(outcome->result.detections), latency_ms);
-    }
-    std::cout.flush();
-    if (!frame.empty()) {
-      const cv::Mat picture =
-          outcome->status.ok() ? AnnotateFrame(frame, outcome->result.detections) : frame;
-      if (!video.isOpened()) {
-        video.open(args.annotate_video, kAnnotateFourcc, fps > 0.0 ? fps : kFallbackFps,
-                   picture.size());
-        if (!video.isOpened()) {
-          std::cerr << "iamri: stream: cannot write " << args.annotate_video << "\n";
-          args.annotate_video.clear();
-        }
-      }
-      if (video.isOpened()) video.write(picture);
+    if (pending.Take(outcome->frame_id, &sent, &frame)) {
+      report.Add(*outcome, MillisecondsSince(sent), frame);
     }
   }
   writer.join();
   const absl::Status finished = (*stream)->Finish();
   RestoreInterruptHandler();
-  const double elapsed_s = std::chrono::duration<double>(Clock::now() - start).count();
+  const double elapsed_s = MillisecondsSince(start) / 1000.0;
   const uint64_t sent = pending.sent();
+  const uint64_t identified = report.answered - report.skipped - report.errors;
   std::cerr << absl::StrFormat(
       "stream: %d frames sent, %d answered (%d identified, %d skipped, %d errors) in %.1f s, "
       "%.1f frames/s\n  latency (send to answer): %s\n",
-      sent, answered, answered - skipped - errors, skipped, errors, elapsed_s,
-      elapsed_s > 0.0 ? (answered - skipped - errors) / elapsed_s : 0.0, latency.Summary());
-  if (out_of_order > 0) std::cerr << "  " << out_of_order << " answer(s) out of order\n";
+      sent, report.answered, identified, report.skipped, report.errors, elapsed_s,
+      elapsed_s > 0.0 ? identified / elapsed_s : 0.0, report.latency.Summary());
+  if (report.out_of_order > 0) {
+    std::cerr << "  " << report.out_of_order << " answer(s) out of order\n";
+  }
   if (!finished.ok()) {
     std::cerr << "iamri: stream: " << Explain(finished, args.flags.server) << "\n";
   }
-  const bool ok =
-      finished.ok() && errors == 0 && answered == sent && out_of_order == 0 && Interrupts() == 0;
+  const bool ok = finished.ok() && report.errors == 0 && report.answered == sent &&
+                  report.out_of_order == 0 && Interrupts() == 0;
   return ok ? kExitOk : kExitFailed;
 }
 

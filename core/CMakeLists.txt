@@ -12,6 +12,7 @@ add_library(iamri_core
   second_look.cc
   pyramid.cc
   quadtree.cc
+  template_id.cc
   robust_homography.cc
 )
 add_library(iamri::core ALIAS iamri_core)

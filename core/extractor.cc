@@ -13,9 +13,6 @@
 namespace iamri {
 namespace {
 
-using internal::Clock;
-using internal::MillisecondsSince;
-
 // Level pixel centres map to image pixel centres: x_image = (x_level + 1/2) s - 1/2.
 cv::Point2f LevelToImage(const cv::Point2f& p, double scale) {
   const float s = static_cast<float>(scale);

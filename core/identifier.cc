@@ -8,16 +8,12 @@
 #include "absl/strings/str_join.h"
 #include "core/cv_guard.h"
 #include "core/outline.h"
+#include "core/template_id.h"
 #include "core/timing.h"
 
 namespace iamri {
 namespace {
 
-using internal::Clock;
-using internal::MillisecondsSince;
-
-// Template ids are printable and bounded so that they can be logged and stored safely.
-constexpr size_t kMaxIdLength = 128;
 // Features extracted per frame (see IdentifierOptions::frame).
 constexpr int kFrameFeatures = 2000;
 // Fine features per frame (ExtractorOptions::fine_features): far modules.
@@ -45,14 +41,6 @@ constexpr int kPaperDistanceFloor = 30;
 // t1 and t2 of §2.2.
 constexpr double kPaperBrightThreshold = 120.0;
 constexpr double kPaperDarkThreshold = 100.0;
-
-bool IsValidId(const std::string& id) {
-  if (id.empty() || id.size() > kMaxIdLength) return false;
-  return std::all_of(id.begin(), id.end(), [](char c) {
-    return (c >= 'a' && c <= 'z') || (c >= 'A' && c <= 'Z') || (c >= '0' && c <= '9') || c == '-' ||
-           c == '_' || c == '.';
-  });
-}
 
 // True when `center`, or `outline` (may be empty), coincides with an accepted detection.
 bool IsDuplicate(const std::vector<Detection>& accepted, absl::Span<const cv::Point2d> outline,
@@ -214,11 +202,7 @@ absl::StatusOr<Identifier> Identifier::Create(const IdentifierOptions& options) 
 
 absl::StatusOr<Template> Identifier::PrepareTemplate(const std::string& id, const cv::Mat& image,
                                                      std::vector<cv::Point2d> outline) const {
-  if (!IsValidId(id)) {
-    return absl::InvalidArgumentError(absl::StrCat("template id '", id.substr(0, kMaxIdLength),
-                                                   "' is invalid: use 1 to ", kMaxIdLength,
-                                                   " characters of [A-Za-z0-9._-]"));
-  }
+  if (absl::Status status = ValidateTemplateId(id); !status.ok()) return status;
   if (image.empty()) {
     return absl::InvalidArgumentError(absl::StrCat("template '", id, "': the image is empty"));
   }

@@ -91,19 +91,6 @@ struct Template {
   Pyramid pyramid;  // The template's pyramid, for the photometric refinement.
 };
 
-struct IdentifyOptions {
-  // Instances per template; 0 uses IdentifierOptions::max_instances. Capped by it.
-  int max_instances = 0;
-  // Fill Detection::inlier_pairs.
-  bool include_inlier_pairs = false;
-};
-
-struct IdentifyResult {
-  std::vector<Detection> detections;  // Per template in the given order, best score first.
-  StageTimings timings;
-  int frame_features = 0;
-};
-
 class Identifier {
  public:
   // InvalidArgument when an option is out of range.

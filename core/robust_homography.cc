@@ -462,10 +462,8 @@ absl::StatusOr<HomographyEstimate> EstimateHomography(
     double rotation = 0.0;
     const std::vector<int> directed =
         DirectionFilter(correspondences, all, options.direction_bins, &rotation);
-    estimate.after_direction_filter = static_cast<int>(directed.size());
     std::vector<int> filtered = SpatialFilter(correspondences, directed, rotation, outline,
                                               options.vote_bin_fraction, options.min_vote_bin_px);
-    estimate.after_spatial_filter = static_cast<int>(filtered.size());
     const int n = static_cast<int>(filtered.size());
     if (n < kMinimalSample) {
       return absl::NotFoundError(

@@ -77,8 +77,6 @@ struct RobustHomographyOptions {
 struct HomographyEstimate {
   cv::Matx33d homography = cv::Matx33d::eye();  // Template -> frame, h33 = 1.
   std::vector<int> inliers;                     // Indices into the correspondences.
-  int after_direction_filter = 0;
-  int after_spatial_filter = 0;
 };
 
 // Estimates the template -> frame homography. `outline` (template pixels, >= 3 points) is used

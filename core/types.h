@@ -10,6 +10,7 @@
 
 #include <cstdint>
 #include <opencv2/core.hpp>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -46,6 +47,7 @@ struct Match {
 
 // Wall-clock milliseconds spent per stage; stages that did not run stay 0.
 struct StageTimings {
+  double queue_ms = 0.0;   // Filled by the server: time the frame waited for a worker.
   double decode_ms = 0.0;  // Filled by callers that decode images (server, CLI).
   double pyramid_ms = 0.0;
   double fast_ms = 0.0;  // Adaptive-threshold FAST, orientation and Harris response.
@@ -70,6 +72,45 @@ struct Detection {
   double score = 0.0;                // Confidence in [0, 1]; see IdentifierOptions.
   // Inlier correspondences (template pixel, frame pixel); filled when requested.
   std::vector<std::pair<cv::Point2f, cv::Point2f>> inlier_pairs;
+};
+
+// What to look for in a frame (Identifier::Identify). The server and the clients extend it with
+// the template ids to look for (client::IdentifyOptions, iamri.v1.IdentifyOptions).
+struct IdentifyOptions {
+  // Instances per template; 0 uses IdentifierOptions::max_instances. Capped by it.
+  int max_instances = 0;
+  // Fill Detection::inlier_pairs.
+  bool include_inlier_pairs = false;
+};
+
+// The answer to one frame (Identifier::Identify, the server, the client library).
+struct IdentifyResult {
+  std::vector<Detection> detections;  // Per template in the given order, best score first.
+  StageTimings timings;
+  int frame_features = 0;  // Features extracted from the frame.
+};
+
+// Physical size of a module's template face, millimetres.
+struct PhysicalSize {
+  double width_mm = 0.0;
+  double height_mm = 0.0;
+};
+
+// A registered template as a template store holds it and clients see it (the server's registry,
+// the client library, the command line).
+struct TemplateInfo {
+  std::string id;
+  std::string display_name;
+  int64_t version = 0;  // 1 at registration, +1 per overwrite.
+  int feature_count = 0;
+  cv::Size image_size;               // Template image, pixels.
+  std::vector<cv::Point2d> outline;  // Template pixels; the image rectangle when none was given.
+  std::optional<PhysicalSize> physical_size;
+  int64_t registered_unix_ms = 0;  // Registration of this version.
+  // Only when asked for (GetTemplate with include_image): the 8-bit gray template image and its
+  // features (template pixels; octave = pyramid level, response = Harris response).
+  cv::Mat image;
+  std::vector<cv::KeyPoint> keypoints;
 };
 
 }  // namespace iamri

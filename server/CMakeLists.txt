@@ -40,4 +40,6 @@ target_link_libraries(iamri-server PRIVATE iamri_server absl::flags absl::flags_
 
 # Load benchmark (not a test): iamri-server-loadbench --photos=.cache/opencv-doc/data
 add_executable(iamri-server-loadbench load_benchmark.cc)
-target_link_libraries(iamri-server-loadbench PRIVATE iamri_server absl::flags absl::flags_parse)
+# Latency percentiles from the command line's LatencyStats (client/cli_common.h).
+target_link_libraries(iamri-server-loadbench PRIVATE iamri_server iamri_cli_common absl::flags
+                      absl::flags_parse)

@@ -7,6 +7,7 @@
 
 #include "absl/strings/match.h"
 #include "absl/strings/str_format.h"
+#include "core/status_macros.h"
 
 namespace iamri::server {
 namespace {
@@ -173,12 +174,10 @@ absl::Status CheckBytes(size_t size, const DecodeLimits& limits) {
 
 absl::StatusOr<cv::Mat> DecodeEncoded(absl::string_view bytes, const DecodeLimits& limits) {
   if (bytes.empty()) return absl::InvalidArgumentError("encoded image is empty (0 bytes)");
-  if (absl::Status status = CheckBytes(bytes.size(), limits); !status.ok()) return status;
+  IAMRI_RETURN_IF_ERROR(CheckBytes(bytes.size(), limits));
   absl::StatusOr<ImageHeader> header = ReadImageHeader(bytes);
   if (!header.ok()) return header.status();
-  if (absl::Status status = CheckPixels(header->width, header->height, limits); !status.ok()) {
-    return status;
-  }
+  IAMRI_RETURN_IF_ERROR(CheckPixels(header->width, header->height, limits));
   cv::Mat decoded;
   try {
     const cv::Mat buffer(1, static_cast<int>(bytes.size()), CV_8UC1,
@@ -203,21 +202,12 @@ absl::StatusOr<cv::Mat> DecodeEncoded(absl::string_view bytes, const DecodeLimit
 }
 
 absl::StatusOr<cv::Mat> DecodeRaw(const RawImageView& raw, const DecodeLimits& limits) {
-  int channels = 0;
-  switch (raw.format) {
-    case PixelFormat::kGray8:
-      channels = 1;
-      break;
-    case PixelFormat::kBgr8:
-      channels = 3;
-      break;
-    case PixelFormat::kUnspecified:
-      return absl::InvalidArgumentError("raw image has no pixel format; use GRAY8 or BGR8");
+  const int channels = raw.channels;
+  if (channels != 1 && channels != 3) {
+    return absl::InvalidArgumentError("raw image has no pixel format; use GRAY8 or BGR8");
   }
-  if (absl::Status status = CheckPixels(raw.width, raw.height, limits); !status.ok()) {
-    return status;
-  }
-  if (absl::Status status = CheckBytes(raw.data.size(), limits); !status.ok()) return status;
+  IAMRI_RETURN_IF_ERROR(CheckPixels(raw.width, raw.height, limits));
+  IAMRI_RETURN_IF_ERROR(CheckBytes(raw.data.size(), limits));
   const int64_t row_bytes = int64_t{raw.width} * channels;
   const int64_t stride = raw.stride == 0 ? row_bytes : raw.stride;
   if (stride < row_bytes) {

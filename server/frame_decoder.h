@@ -17,14 +17,12 @@
 
 namespace iamri::server {
 
-enum class PixelFormat { kUnspecified, kGray8, kBgr8 };
-
 // Uncompressed pixels; `data` is borrowed and must outlive the decoded Mat.
 struct RawImageView {
   int width = 0;   // Pixels.
   int height = 0;  // Pixels.
   int stride = 0;  // Bytes per row; 0 means width * bytes per pixel.
-  PixelFormat format = PixelFormat::kUnspecified;
+  int channels = 0;  // 1 (gray) or 3 (BGR), the request's pixel format; 0 when it named none.
   absl::string_view data;
 };
 

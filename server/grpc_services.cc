@@ -12,8 +12,8 @@
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
 #include "absl/synchronization/mutex.h"
-#include "absl/time/clock.h"
-#include "absl/time/time.h"
+#include "core/status_macros.h"
+#include "core/timing.h"
 #include "server/grpc_status.h"
 #include "server/log.h"
 #include "server/proto_convert.h"
@@ -26,10 +26,6 @@ using SystemTime = std::chrono::system_clock::time_point;
 // Answers of one stream waiting to be written; no further frame is read beyond this, so a
 // client that does not read its answers cannot make the server buffer without bound.
 constexpr size_t kMaxQueuedAnswers = 64;
-
-double MillisecondsSince(absl::Time start) {
-  return absl::ToDoubleMilliseconds(absl::Now() - start);
-}
 
 absl::Status CheckCall(bool cancelled, SystemTime deadline) {
   if (std::chrono::system_clock::now() >= deadline) {
@@ -66,7 +62,7 @@ std::string TemplatesLabel(const google::protobuf::RepeatedPtrField<std::string>
 class CallLog {
  public:
   CallLog(const ServiceContext* c, const char* method, grpc::CallbackServerContext* ctx)
-      : c_(c), method_(method), peer_(ctx->peer()), start_(absl::Now()) {}
+      : c_(c), method_(method), peer_(ctx->peer()), start_(Clock::now()) {}
 
   void Finish(const absl::Status& status, absl::string_view details) const {
     const double ms = MillisecondsSince(start_);
@@ -77,13 +73,12 @@ class CallLog {
   }
 
   const char* method() const { return method_; }
-  absl::Time start() const { return start_; }
 
  private:
   const ServiceContext* const c_;
   const char* const method_;
   const std::string peer_;
-  const absl::Time start_;
+  const Clock::time_point start_;
 };
 
 // Work of a unary call: fills the response and `details` (for the log line).
@@ -155,7 +150,7 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
         }
         pending_.push_back(Pending{read_buffer_.frame_id(),
                                    std::make_shared<const Request>(std::move(read_buffer_)),
-                                   absl::Now()});
+                                   Clock::now()});
         read_buffer_.Clear();
       }
       actions = Pump();
@@ -199,7 +194,7 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
   struct Pending {
     uint64_t frame_id = 0;
     std::shared_ptr<const Request> request;  // Null once the frame is known to be stale.
-    absl::Time received;
+    Clock::time_point received;
   };
   // gRPC operations decided under mu_, started after releasing it.
   struct Actions {
@@ -221,14 +216,16 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
     const double queue_ms = MillisecondsSince(pending.received);
     v1::FrameResult result;
     result.set_frame_id(pending.request->frame_id());
-    absl::StatusOr<iamri::IdentifyResult> identified = c_->engine->Run(
-        ToImageInput(pending.request->frame()), ToIdentifyParams(pending.request->parameters()),
-        [this] { return CheckContinue(); });
+    const v1::IdentifyOptions& options = pending.request->options();
+    absl::StatusOr<iamri::IdentifyResult> identified =
+        c_->engine->Run(ToImageInput(pending.request->frame()), ToTemplateIds(options),
+                        ToIdentifyOptions(options), [this] { return CheckContinue(); });
     const absl::Status status = identified.status();
     ToProto(status, result.mutable_status());
     int detections = 0;
     if (identified.ok()) {
-      ToProto(*identified, queue_ms, result.mutable_result());
+      identified->timings.queue_ms = queue_ms;
+      ToProto(*identified, result.mutable_result());
       detections = static_cast<int>(identified->detections.size());
     }
     c_->metrics->RecordFrame(log_.method(), status.code(),
@@ -351,17 +348,16 @@ grpc::ServerUnaryReactor* TemplateServiceImpl::RegisterTemplate(
   const ServiceContext* c = c_;
   return RunOnPool(c_, ctx, "RegisterTemplate", [c, request, response](std::string* details) {
     *details = absl::StrFormat("template=%s", request->id());
-    RegisterParams params = ToRegisterParams(*request);
+    TemplateSpec spec = ToTemplateSpec(*request);
     absl::StatusOr<cv::Mat> image = DecodeImage(ToImageInput(request->image()), c->limits);
     if (!image.ok()) {
       return absl::Status(image.status().code(),
                           absl::StrCat("template image: ", image.status().message()));
     }
-    params.image = *std::move(image);
-    absl::StatusOr<TemplateInfo> info = c->registry->Register(params);
-    if (!info.ok()) return info.status();
-    ToProto(*info, response->mutable_template_info());
-    absl::StrAppendFormat(details, " version=%d features=%d", info->version, info->feature_count);
+    spec.image = *std::move(image);
+    IAMRI_ASSIGN_OR_RETURN(const TemplateInfo info, c->registry->Register(spec));
+    ToProto(info, response->mutable_template_info());
+    absl::StrAppendFormat(details, " version=%d features=%d", info.version, info.feature_count);
     return absl::OkStatus();
   });
 }
@@ -416,20 +412,22 @@ grpc::ServerUnaryReactor* IdentificationServiceImpl::Identify(grpc::CallbackServ
                                                               const v1::IdentifyRequest* request,
                                                               v1::IdentifyResponse* response) {
   const ServiceContext* c = c_;
-  const absl::Time received = absl::Now();
+  const Clock::time_point received = Clock::now();
   return RunOnPool(
       c_, ctx, "Identify", [c, ctx, request, response, received](std::string* details) {
         const double queue_ms = MillisecondsSince(received);
-        *details =
-            absl::StrFormat("templates=%s", TemplatesLabel(request->parameters().template_ids()));
+        const v1::IdentifyOptions& options = request->options();
+        *details = absl::StrFormat("templates=%s", TemplatesLabel(options.template_ids()));
         absl::StatusOr<iamri::IdentifyResult> result =
-            c->engine->Run(ToImageInput(request->frame()), ToIdentifyParams(request->parameters()),
+            c->engine->Run(ToImageInput(request->frame()), ToTemplateIds(options),
+                           ToIdentifyOptions(options),
                            [ctx] { return CheckCall(ctx->IsCancelled(), ctx->deadline()); });
         const int detections = result.ok() ? static_cast<int>(result->detections.size()) : 0;
         c->metrics->RecordFrame("Identify", result.status().code(),
                                 MillisecondsSince(received) / 1000.0, detections);
         if (!result.ok()) return result.status();
-        ToProto(*result, queue_ms, response);
+        result->timings.queue_ms = queue_ms;
+        ToProto(*result, response);
         absl::StrAppendFormat(details, " detections=%d features=%d", detections,
                               result->frame_features);
         return absl::OkStatus();

@@ -18,12 +18,6 @@
 
 namespace iamri::server {
 
-struct IdentifyParams {
-  std::vector<std::string> template_ids;  // Empty: every registered template.
-  int max_instances = 0;                  // 0: the identifier's default (which also caps it).
-  bool include_matches = false;
-};
-
 // Returns OK to go on, or the status the work stops with (Cancelled, DeadlineExceeded).
 using ContinueCheck = std::function<absl::Status()>;
 
@@ -33,11 +27,14 @@ class IdentificationEngine {
   IdentificationEngine(const iamri::Identifier* identifier, const TemplateRegistry* registry,
                        const DecodeLimits& limits);
 
-  // Identifies `image`. `should_continue` is asked before each expensive stage (decode,
+  // Identifies the templates of `template_ids` (every registered one when empty) in `image`
+  // (`options.max_instances` 0: the identifier's default, which also caps it). `should_continue` is asked before each expensive stage (decode,
   // extraction, matching); a non-OK answer stops the work and is returned. Errors: NotFound
   // (unknown template), InvalidArgument (bad parameters or image, see DecodeImage), core errors.
   // timings.decode_ms and timings.total_ms (decode excluded) are wall-clock milliseconds.
-  absl::StatusOr<iamri::IdentifyResult> Run(const ImageInput& image, const IdentifyParams& params,
+  absl::StatusOr<iamri::IdentifyResult> Run(const ImageInput& image,
+                                            const std::vector<std::string>& template_ids,
+                                            const iamri::IdentifyOptions& options,
                                             const ContinueCheck& should_continue) const;
 
   const DecodeLimits& limits() const { return limits_; }

@@ -21,7 +21,9 @@
 #include "absl/strings/str_format.h"
 #include "absl/time/clock.h"
 #include "absl/time/time.h"
+#include "client/cli_common.h"
 #include "core/identifier.h"
+#include "core/timing.h"
 #include "iamri/v1/identification_service.grpc.pb.h"
 #include "iamri/v1/template_service.grpc.pb.h"
 #include "server/log.h"
@@ -34,6 +36,8 @@ ABSL_FLAG(int, jpeg_quality, 90, "JPEG quality of the encoded frames.");
 
 namespace {
 
+using iamri::Clock;
+using iamri::MillisecondsSince;
 using iamri::server::Server;
 namespace v1 = iamri::v1;
 
@@ -51,13 +55,6 @@ struct Run {
   double p99_ms = 0.0;
   int failures = 0;
 };
-
-double Percentile(std::vector<double> values, double q) {
-  if (values.empty()) return 0.0;
-  std::sort(values.begin(), values.end());
-  const size_t index = std::min(values.size() - 1, static_cast<size_t>(q * values.size()));
-  return values[index];
-}
 
 std::vector<cv::Mat> MakeFrames(const cv::Mat& box) {
   std::vector<cv::Mat> frames;
@@ -81,22 +78,97 @@ Run Measure(int threads, int total, const Job& job) {
   std::atomic<int> next{0};
   std::vector<std::vector<double>> latencies(threads);
   std::atomic<int> failures{0};
-  const absl::Time start = absl::Now();
+  const Clock::time_point start = Clock::now();
   std::vector<std::thread> pool;
   for (int t = 0; t < threads; ++t) {
     pool.emplace_back([&, t] {
       for (int i = next++; i < total; i = next++) {
-        const absl::Time begin = absl::Now();
+        const Clock::time_point begin = Clock::now();
         if (!job(t, i)) ++failures;
-        latencies[t].push_back(absl::ToDoubleMilliseconds(absl::Now() - begin));
+        latencies[t].push_back(MillisecondsSince(begin));
       }
     });
   }
   for (std::thread& t : pool) t.join();
-  const double seconds = absl::ToDoubleSeconds(absl::Now() - start);
-  std::vector<double> all;
-  for (const auto& l : latencies) all.insert(all.end(), l.begin(), l.end());
-  return Run{total / seconds, Percentile(all, 0.5), Percentile(all, 0.99), failures.load()};
+  const double seconds = MillisecondsSince(start) / 1000.0;
+  iamri::cli::LatencyStats all;
+  for (const auto& l : latencies) {
+    for (double ms : l) all.Add(ms);
+  }
+  return Run{total / seconds, all.Percentile(50.0), all.Percentile(99.0), failures.load()};
+}
+
+// The frames as raw GRAY8 and as JPEG Identify requests.
+void MakeRequests(const std::vector<cv::Mat>& frames, std::vector<v1::IdentifyRequest>* raw,
+                  std::vector<v1::IdentifyRequest>* jpeg) {
+  for (const cv::Mat& frame : frames) {
+    v1::RawImage* r = raw->emplace_back().mutable_frame()->mutable_raw();
+    r->set_width(frame.cols);
+    r->set_height(frame.rows);
+    r->set_format(v1::PIXEL_FORMAT_GRAY8);
+    r->set_data(frame.data, frame.total());
+    std::vector<unsigned char> bytes;
+    cv::imencode(".jpg", frame, bytes, {cv::IMWRITE_JPEG_QUALITY, absl::GetFlag(FLAGS_jpeg_quality)});
+    jpeg->emplace_back().mutable_frame()->set_encoded(bytes.data(), bytes.size());
+  }
+}
+
+bool RegisterBox(const Server& server, const cv::Mat& box) {
+  auto channel = grpc::CreateChannel(server.target(), grpc::InsecureChannelCredentials());
+  auto stub = v1::TemplateService::NewStub(channel);
+  v1::RegisterTemplateRequest request;
+  request.set_id("box");
+  v1::RawImage* raw = request.mutable_image()->mutable_raw();
+  raw->set_width(box.cols);
+  raw->set_height(box.rows);
+  raw->set_format(v1::PIXEL_FORMAT_GRAY8);
+  raw->set_data(box.data, box.total());
+  v1::RegisterTemplateResponse response;
+  grpc::ClientContext context;
+  return stub->RegisterTemplate(&context, request, &response).ok();
+}
+
+// One row per frame encoding and client count, each client on its own channel.
+std::vector<std::pair<std::string, Run>> MeasureGrpc(
+    const Server& server, int frames_per_run, const std::vector<v1::IdentifyRequest>& raw,
+    const std::vector<v1::IdentifyRequest>& jpeg) {
+  std::vector<std::pair<std::string, Run>> rows;
+  for (const auto* set : {&raw, &jpeg}) {
+    for (int clients : kClientCounts) {
+      std::vector<std::unique_ptr<v1::IdentificationService::Stub>> stubs;
+      for (int c = 0; c < clients; ++c) {
+        // A channel per client, as separate module controllers would have.
+        grpc::ChannelArguments args;
+        args.SetInt(GRPC_ARG_USE_LOCAL_SUBCHANNEL_POOL, 1);
+        stubs.push_back(v1::IdentificationService::NewStub(
+            grpc::CreateCustomChannel(server.target(), grpc::InsecureChannelCredentials(), args)));
+      }
+      const Run run = Measure(clients, frames_per_run, [&](int c, int i) {
+        v1::IdentifyResponse response;
+        grpc::ClientContext context;
+        return stubs[c]->Identify(&context, (*set)[i % kPoses], &response).ok() &&
+               response.detections_size() == 1;
+      });
+      rows.emplace_back(absl::StrFormat("%s | %d", set == &raw ? "raw" : "JPEG", clients), run);
+    }
+  }
+  return rows;
+}
+
+void PrintTable(int workers, int frames_per_run, const Run& before, const Run& after,
+                const std::vector<std::pair<std::string, Run>>& rows) {
+  const double in_process_fps = (before.fps + after.fps) / 2.0;
+  std::printf(
+      "Identify on %d x %d frames, %d workers, %d frames per row. In-process Identifier with %d "
+      "threads: %.1f fps before and %.1f fps after the gRPC rows (p50 %.1f ms).\n\n",
+      kFrameSize.width, kFrameSize.height, workers, frames_per_run, workers, before.fps, after.fps,
+      before.p50_ms);
+  std::printf("| frames | clients | fps | p50 ms | p99 ms | %% of in-process | failures |\n");
+  std::printf("|---|---|---|---|---|---|---|\n");
+  for (const auto& [label, run] : rows) {
+    std::printf("| %s | %.1f | %.1f | %.1f | %.0f %% | %d |\n", label.c_str(), run.fps, run.p50_ms,
+                run.p99_ms, 100.0 * run.fps / in_process_fps, run.failures);
+  }
 }
 
 }  // namespace
@@ -112,18 +184,8 @@ int main(int argc, char** argv) {
     return 1;
   }
   const std::vector<cv::Mat> frames = MakeFrames(box);
-  std::vector<v1::IdentifyRequest> raw(kPoses), jpeg(kPoses);
-  for (int i = 0; i < kPoses; ++i) {
-    v1::RawImage* r = raw[i].mutable_frame()->mutable_raw();
-    r->set_width(frames[i].cols);
-    r->set_height(frames[i].rows);
-    r->set_format(v1::PIXEL_FORMAT_GRAY8);
-    r->set_data(frames[i].data, frames[i].total());
-    std::vector<unsigned char> bytes;
-    cv::imencode(".jpg", frames[i], bytes,
-                 {cv::IMWRITE_JPEG_QUALITY, absl::GetFlag(FLAGS_jpeg_quality)});
-    jpeg[i].mutable_frame()->set_encoded(bytes.data(), bytes.size());
-  }
+  std::vector<v1::IdentifyRequest> raw, jpeg;
+  MakeRequests(frames, &raw, &jpeg);
 
   absl::StatusOr<iamri::Identifier> identifier = iamri::Identifier::Create({});
   if (!identifier.ok()) return 1;
@@ -149,53 +211,11 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "%s\n", server.status().ToString().c_str());
     return 1;
   }
-  {
-    auto channel = grpc::CreateChannel((*server)->target(), grpc::InsecureChannelCredentials());
-    auto stub = v1::TemplateService::NewStub(channel);
-    v1::RegisterTemplateRequest request;
-    request.set_id("box");
-    request.mutable_image()->mutable_raw()->set_width(box.cols);
-    request.mutable_image()->mutable_raw()->set_height(box.rows);
-    request.mutable_image()->mutable_raw()->set_format(v1::PIXEL_FORMAT_GRAY8);
-    request.mutable_image()->mutable_raw()->set_data(box.data, box.total());
-    v1::RegisterTemplateResponse response;
-    grpc::ClientContext context;
-    if (!stub->RegisterTemplate(&context, request, &response).ok()) return 1;
-  }
-
-  std::vector<std::pair<std::string, Run>> rows;
-  for (const auto* set : {&raw, &jpeg}) {
-    for (int clients : kClientCounts) {
-      std::vector<std::unique_ptr<v1::IdentificationService::Stub>> stubs;
-      for (int c = 0; c < clients; ++c) {
-        // A channel per client, as separate module controllers would have.
-        grpc::ChannelArguments args;
-        args.SetInt(GRPC_ARG_USE_LOCAL_SUBCHANNEL_POOL, 1);
-        stubs.push_back(v1::IdentificationService::NewStub(grpc::CreateCustomChannel(
-            (*server)->target(), grpc::InsecureChannelCredentials(), args)));
-      }
-      const Run run = Measure(clients, frames_per_run, [&](int c, int i) {
-        v1::IdentifyResponse response;
-        grpc::ClientContext context;
-        return stubs[c]->Identify(&context, (*set)[i % kPoses], &response).ok() &&
-               response.detections_size() == 1;
-      });
-      rows.emplace_back(absl::StrFormat("%s | %d", set == &raw ? "raw" : "JPEG", clients), run);
-    }
-  }
+  if (!RegisterBox(**server, box)) return 1;
+  const std::vector<std::pair<std::string, Run>> rows =
+      MeasureGrpc(**server, frames_per_run, raw, jpeg);
   const Run after = run_in_process();
-  const double in_process_fps = (before.fps + after.fps) / 2.0;
-  std::printf(
-      "Identify on %d x %d frames, %d workers, %d frames per row. In-process Identifier with %d "
-      "threads: %.1f fps before and %.1f fps after the gRPC rows (p50 %.1f ms).\n\n",
-      kFrameSize.width, kFrameSize.height, workers, frames_per_run, workers, before.fps, after.fps,
-      before.p50_ms);
-  std::printf("| frames | clients | fps | p50 ms | p99 ms | %% of in-process | failures |\n");
-  std::printf("|---|---|---|---|---|---|---|\n");
-  for (const auto& [label, run] : rows) {
-    std::printf("| %s | %.1f | %.1f | %.1f | %.0f %% | %d |\n", label.c_str(), run.fps, run.p50_ms,
-                run.p99_ms, 100.0 * run.fps / in_process_fps, run.failures);
-  }
+  PrintTable(workers, frames_per_run, before, after, rows);
   (*server)->Shutdown().IgnoreError();
   std::error_code ec;
   std::filesystem::remove_all(options.data_dir, ec);

@@ -18,14 +18,15 @@ void ToProto(const cv::Point2f& point, v1::Point* out) {
   out->set_y(point.y);
 }
 
-PixelFormat ToPixelFormat(v1::PixelFormat format) {
+// Channels of a raw pixel format; 0 for none.
+int Channels(v1::PixelFormat format) {
   switch (format) {
     case v1::PIXEL_FORMAT_GRAY8:
-      return PixelFormat::kGray8;
+      return 1;
     case v1::PIXEL_FORMAT_BGR8:
-      return PixelFormat::kBgr8;
+      return 3;
     default:
-      return PixelFormat::kUnspecified;
+      return 0;
   }
 }
 
@@ -37,7 +38,7 @@ ImageInput ToImageInput(const v1::Image& image) {
       return EncodedImageView{image.encoded()};
     case v1::Image::kRaw: {
       const v1::RawImage& raw = image.raw();
-      return RawImageView{raw.width(), raw.height(), raw.stride(), ToPixelFormat(raw.format()),
+      return RawImageView{raw.width(), raw.height(), raw.stride(), Channels(raw.format()),
                           raw.data()};
     }
     case v1::Image::SOURCE_NOT_SET:
@@ -46,25 +47,28 @@ ImageInput ToImageInput(const v1::Image& image) {
   return NoImage{};
 }
 
-IdentifyParams ToIdentifyParams(const v1::IdentifyParameters& parameters) {
-  IdentifyParams params;
-  params.template_ids.assign(parameters.template_ids().begin(), parameters.template_ids().end());
-  params.max_instances = parameters.max_instances();
-  params.include_matches = parameters.include_matches();
-  return params;
+std::vector<std::string> ToTemplateIds(const v1::IdentifyOptions& options) {
+  return {options.template_ids().begin(), options.template_ids().end()};
 }
 
-RegisterParams ToRegisterParams(const v1::RegisterTemplateRequest& request) {
-  RegisterParams params;
-  params.id = request.id();
-  params.display_name = request.display_name();
-  for (const v1::Point& p : request.outline()) params.outline.emplace_back(p.x(), p.y());
+iamri::IdentifyOptions ToIdentifyOptions(const v1::IdentifyOptions& options) {
+  iamri::IdentifyOptions out;
+  out.max_instances = options.max_instances();
+  out.include_inlier_pairs = options.include_inlier_pairs();
+  return out;
+}
+
+TemplateSpec ToTemplateSpec(const v1::RegisterTemplateRequest& request) {
+  TemplateSpec spec;
+  spec.id = request.id();
+  spec.display_name = request.display_name();
+  for (const v1::Point& p : request.outline()) spec.outline.emplace_back(p.x(), p.y());
   if (request.has_physical_size()) {
-    params.physical_size =
+    spec.physical_size =
         PhysicalSize{request.physical_size().width_mm(), request.physical_size().height_mm()};
   }
-  params.overwrite = request.overwrite();
-  return params;
+  spec.overwrite = request.overwrite();
+  return spec;
 }
 
 void ToProto(const TemplateInfo& info, v1::TemplateInfo* out) {
@@ -104,7 +108,7 @@ absl::Status AddImageAndKeypoints(const iamri::Template& prepared, v1::TemplateI
   return absl::OkStatus();
 }
 
-void ToProto(const iamri::IdentifyResult& result, double queue_ms, v1::IdentifyResponse* out) {
+void ToProto(const iamri::IdentifyResult& result, v1::IdentifyResponse* out) {
   for (const iamri::Detection& d : result.detections) {
     v1::Detection* detection = out->add_detections();
     detection->set_template_id(d.template_id);
@@ -117,7 +121,7 @@ void ToProto(const iamri::IdentifyResult& result, double queue_ms, v1::IdentifyR
     detection->set_inliers(d.inliers);
     detection->set_score(d.score);
     for (const auto& [template_pt, frame_pt] : d.inlier_pairs) {
-      v1::MatchPair* pair = detection->add_inlier_matches();
+      v1::MatchPair* pair = detection->add_inlier_pairs();
       ToProto(template_pt, pair->mutable_template_point());
       ToProto(frame_pt, pair->mutable_frame_point());
     }
@@ -134,7 +138,7 @@ void ToProto(const iamri::IdentifyResult& result, double queue_ms, v1::IdentifyR
   timings->set_ransac_ms(t.ransac_ms);
   timings->set_second_look_ms(t.second_look_ms);
   timings->set_total_ms(t.total_ms);
-  timings->set_queue_ms(queue_ms);
+  timings->set_queue_ms(t.queue_ms);
   out->set_frame_features(result.frame_features);
 }
 

@@ -5,6 +5,9 @@
 #ifndef IAMRI_SERVER_PROTO_CONVERT_H_
 #define IAMRI_SERVER_PROTO_CONVERT_H_
 
+#include <string>
+#include <vector>
+
 #include "absl/status/status.h"
 #include "core/identifier.h"
 #include "iamri/v1/frame.pb.h"
@@ -19,16 +22,18 @@ namespace iamri::server {
 // A view of the image in `image`; borrows its bytes, so `image` must outlive the result.
 ImageInput ToImageInput(const v1::Image& image);
 
-IdentifyParams ToIdentifyParams(const v1::IdentifyParameters& parameters);
+std::vector<std::string> ToTemplateIds(const v1::IdentifyOptions& options);
+iamri::IdentifyOptions ToIdentifyOptions(const v1::IdentifyOptions& options);
 
 // The outline and physical size of a registration (the image is decoded separately).
-RegisterParams ToRegisterParams(const v1::RegisterTemplateRequest& request);
+TemplateSpec ToTemplateSpec(const v1::RegisterTemplateRequest& request);
 
 void ToProto(const TemplateInfo& info, v1::TemplateInfo* out);
 // The template image (PNG) and its features, for GetTemplate with include_image. Internal when
 // the image cannot be encoded.
 absl::Status AddImageAndKeypoints(const iamri::Template& prepared, v1::TemplateInfo* out);
-void ToProto(const iamri::IdentifyResult& result, double queue_ms, v1::IdentifyResponse* out);
+// The result's timings include queue_ms.
+void ToProto(const iamri::IdentifyResult& result, v1::IdentifyResponse* out);
 void ToProto(const absl::Status& status, v1::FrameStatus* out);
 
 }  // namespace iamri::server

@@ -13,6 +13,8 @@
 
 #include "absl/strings/match.h"
 #include "absl/strings/str_format.h"
+#include "core/status_macros.h"
+#include "core/timing.h"
 #include "iamri/v1/identification_service.grpc.pb.h"
 #include "iamri/v1/template_service.grpc.pb.h"
 #include "server/grpc_services.h"
@@ -66,13 +68,10 @@ absl::Status Server::Options::Validate() const {
         absl::StrFormat("max frame bytes must be below %d (gRPC's message size is an int), got %d",
                         std::numeric_limits<int>::max() - kMessageOverheadBytes, max_frame_bytes));
   }
-  if (absl::Status status = DecodeLimits{max_frame_bytes, max_frame_pixels}.Validate();
-      !status.ok()) {
-    return status;
-  }
+  IAMRI_RETURN_IF_ERROR(DecodeLimits{max_frame_bytes, max_frame_pixels}.Validate());
   TemplateRegistry::Options registry;
   registry.max_templates = max_templates;
-  if (absl::Status status = registry.Validate(); !status.ok()) return status;
+  IAMRI_RETURN_IF_ERROR(registry.Validate());
   return identifier.Validate();
 }
 
@@ -83,7 +82,7 @@ Server::~Server() { Shutdown().IgnoreError(); }
 std::string Server::target() const { return HostPort(options_.listen, port_); }
 
 absl::StatusOr<std::unique_ptr<Server>> Server::Start(const Options& options) {
-  if (absl::Status status = options.Validate(); !status.ok()) return status;
+  IAMRI_RETURN_IF_ERROR(options.Validate());
   std::unique_ptr<Server> s(new Server(options));
   const int cores = std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
   const int workers = options.workers > 0 ? options.workers : cores;
@@ -95,36 +94,39 @@ absl::StatusOr<std::unique_ptr<Server>> Server::Start(const Options& options) {
   const int opencv_threads = std::max(1, cores / workers);
   cv::setNumThreads(opencv_threads);
 
-  absl::StatusOr<iamri::Identifier> identifier = iamri::Identifier::Create(options.identifier);
-  if (!identifier.ok()) return identifier.status();
-  s->identifier_ = std::make_unique<iamri::Identifier>(*std::move(identifier));
+  IAMRI_RETURN_IF_ERROR(s->LoadTemplates());
+  IAMRI_RETURN_IF_ERROR(s->StartWorkers(workers));
+  IAMRI_RETURN_IF_ERROR(s->StartGrpc());
+  IAMRI_RETURN_IF_ERROR(s->StartMetrics());
+  Log(LogLevel::kInfo,
+      "listening on %s (metrics port %d), %d workers, %d OpenCV thread(s) each, queue depth %d",
+      s->target(), s->metrics_port_, workers, opencv_threads, options.queue_depth);
+  return s;
+}
 
-  absl::StatusOr<std::unique_ptr<SqliteTemplateStore>> store =
-      SqliteTemplateStore::Open(options.data_dir);
-  if (!store.ok()) return store.status();
-  s->store_ = *std::move(store);
-
+absl::Status Server::LoadTemplates() {
+  IAMRI_ASSIGN_OR_RETURN(iamri::Identifier identifier,
+                         iamri::Identifier::Create(options_.identifier));
+  identifier_ = std::make_unique<iamri::Identifier>(std::move(identifier));
+  IAMRI_ASSIGN_OR_RETURN(store_, SqliteTemplateStore::Open(options_.data_dir));
   TemplateRegistry::Options registry_options;
-  registry_options.max_templates = options.max_templates;
-  const absl::Time load_start = absl::Now();
-  absl::StatusOr<std::unique_ptr<TemplateRegistry>> registry =
-      TemplateRegistry::Create(registry_options, s->identifier_.get(), s->store_.get());
-  if (!registry.ok()) return registry.status();
-  s->registry_ = *std::move(registry);
-  Log(LogLevel::kInfo, "loaded %d templates from %s in %.0f ms", s->registry_->size(),
-      s->store_->path(), absl::ToDoubleMilliseconds(absl::Now() - load_start));
+  registry_options.max_templates = options_.max_templates;
+  const Clock::time_point load_start = Clock::now();
+  IAMRI_ASSIGN_OR_RETURN(registry_,
+                         TemplateRegistry::Create(registry_options, identifier_.get(), store_.get()));
+  Log(LogLevel::kInfo, "loaded %d templates from %s in %.0f ms", registry_->size(),
+      store_->path(), MillisecondsSince(load_start));
+  return absl::OkStatus();
+}
 
+absl::Status Server::StartWorkers(int workers) {
   WorkerPool::Options pool_options;
   pool_options.workers = workers;
-  pool_options.queue_depth = options.queue_depth;
-  absl::StatusOr<std::unique_ptr<WorkerPool>> pool = WorkerPool::Create(pool_options);
-  if (!pool.ok()) return pool.status();
-  s->pool_ = *std::move(pool);
-
-  const DecodeLimits limits{options.max_frame_bytes, options.max_frame_pixels};
-  s->engine_ =
-      std::make_unique<IdentificationEngine>(s->identifier_.get(), s->registry_.get(), limits);
-  s->metrics_ = std::make_unique<Metrics>([pool = s->pool_.get(), reg = s->registry_.get()] {
+  pool_options.queue_depth = options_.queue_depth;
+  IAMRI_ASSIGN_OR_RETURN(pool_, WorkerPool::Create(pool_options));
+  const DecodeLimits limits{options_.max_frame_bytes, options_.max_frame_pixels};
+  engine_ = std::make_unique<IdentificationEngine>(identifier_.get(), registry_.get(), limits);
+  metrics_ = std::make_unique<Metrics>([pool = pool_.get(), reg = registry_.get()] {
     Metrics::Gauges g;
     g.queue_depth = pool->queued();
     g.workers_busy = pool->running();
@@ -132,55 +134,56 @@ absl::StatusOr<std::unique_ptr<Server>> Server::Start(const Options& options) {
     g.templates = reg->size();
     return g;
   });
-  s->context_ = std::make_unique<ServiceContext>();
-  s->context_->registry = s->registry_.get();
-  s->context_->engine = s->engine_.get();
-  s->context_->pool = s->pool_.get();
-  s->context_->metrics = s->metrics_.get();
-  s->context_->limits = limits;
-  s->context_->stream_read_ahead = options.stream_read_ahead;
-  s->context_->batch_max_in_flight =
-      options.batch_max_in_flight > 0 ? options.batch_max_in_flight : workers;
-  s->template_service_ = std::make_unique<TemplateServiceImpl>(s->context_.get());
-  s->identification_service_ = std::make_unique<IdentificationServiceImpl>(s->context_.get());
+  context_ = std::make_unique<ServiceContext>();
+  context_->registry = registry_.get();
+  context_->engine = engine_.get();
+  context_->pool = pool_.get();
+  context_->metrics = metrics_.get();
+  context_->limits = limits;
+  context_->stream_read_ahead = options_.stream_read_ahead;
+  context_->batch_max_in_flight =
+      options_.batch_max_in_flight > 0 ? options_.batch_max_in_flight : workers;
+  template_service_ = std::make_unique<TemplateServiceImpl>(context_.get());
+  identification_service_ = std::make_unique<IdentificationServiceImpl>(context_.get());
+  return absl::OkStatus();
+}
 
+absl::Status Server::StartGrpc() {
   static std::once_flag grpc_plugins;
   std::call_once(grpc_plugins, [] {
     grpc::EnableDefaultHealthCheckService(true);
     grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   });
   grpc::ServerBuilder builder;
-  builder.AddListeningPort(HostPort(options.listen, options.port),
-                           grpc::InsecureServerCredentials(), &s->port_);
+  builder.AddListeningPort(HostPort(options_.listen, options_.port),
+                           grpc::InsecureServerCredentials(), &port_);
   builder.SetMaxReceiveMessageSize(
-      static_cast<int>(options.max_frame_bytes + kMessageOverheadBytes));
-  builder.RegisterService(s->template_service_.get());
-  builder.RegisterService(s->identification_service_.get());
-  s->grpc_server_ = builder.BuildAndStart();
-  if (s->grpc_server_ == nullptr || s->port_ == 0) {
+      static_cast<int>(options_.max_frame_bytes + kMessageOverheadBytes));
+  builder.RegisterService(template_service_.get());
+  builder.RegisterService(identification_service_.get());
+  grpc_server_ = builder.BuildAndStart();
+  if (grpc_server_ == nullptr || port_ == 0) {
     return absl::UnavailableError(
         absl::StrFormat("cannot listen on %s (in use, or not an address of this machine)",
-                        HostPort(options.listen, options.port)));
+                        HostPort(options_.listen, options_.port)));
   }
-  grpc::HealthCheckServiceInterface* health = s->grpc_server_->GetHealthCheckService();
+  grpc::HealthCheckServiceInterface* health = grpc_server_->GetHealthCheckService();
   health->SetServingStatus(true);
   for (const char* service :
        {v1::TemplateService::service_full_name(), v1::IdentificationService::service_full_name()}) {
     health->SetServingStatus(service, true);
   }
+  return absl::OkStatus();
+}
 
-  if (options.metrics_port >= 0) {
-    absl::StatusOr<std::unique_ptr<MetricsHttpServer>> http = MetricsHttpServer::Start(
-        options.listen, options.metrics_port,
-        [metrics = s->metrics_.get()] { return metrics->RenderPrometheus(); });
-    if (!http.ok()) return http.status();
-    s->metrics_http_ = *std::move(http);
-    s->metrics_port_ = s->metrics_http_->port();
-  }
-  Log(LogLevel::kInfo,
-      "listening on %s (metrics port %d), %d workers, %d OpenCV thread(s) each, queue depth %d",
-      s->target(), s->metrics_port_, workers, opencv_threads, options.queue_depth);
-  return s;
+absl::Status Server::StartMetrics() {
+  if (options_.metrics_port < 0) return absl::OkStatus();
+  IAMRI_ASSIGN_OR_RETURN(
+      metrics_http_,
+      MetricsHttpServer::Start(options_.listen, options_.metrics_port,
+                               [metrics = metrics_.get()] { return metrics->RenderPrometheus(); }));
+  metrics_port_ = metrics_http_->port();
+  return absl::OkStatus();
 }
 
 absl::Status Server::Shutdown() {

@@ -93,6 +93,11 @@ class Server {
 
  private:
   explicit Server(const Options& options);
+  // The steps of Start(), in this order.
+  absl::Status LoadTemplates();  // Identifier, store, registry.
+  absl::Status StartWorkers(int workers);  // Pool, engine, metrics, services.
+  absl::Status StartGrpc();
+  absl::Status StartMetrics();
 
   Options options_;
   int port_ = 0;

@@ -9,6 +9,7 @@
 #include <utility>
 
 #include "absl/strings/str_format.h"
+#include "core/status_macros.h"
 
 namespace iamri::server {
 namespace {
@@ -101,7 +102,7 @@ absl::StatusOr<std::unique_ptr<SqliteTemplateStore>> SqliteTemplateStore::Open(
                         path, user_version, kSchemaVersion));
   }
   for (const char* sql : {"PRAGMA journal_mode=WAL", "PRAGMA synchronous=FULL", kCreateTable}) {
-    if (absl::Status status = store->Exec(sql); !status.ok()) return status;
+    IAMRI_RETURN_IF_ERROR(store->Exec(sql));
   }
   if (absl::Status status =
           store->Exec(absl::StrFormat("PRAGMA user_version=%d", kSchemaVersion).c_str());
@@ -199,7 +200,7 @@ absl::Status SqliteTemplateStore::Put(const StoredTemplate& t) {
     AppendDouble(point.x, &outline);
     AppendDouble(point.y, &outline);
   }
-  if (absl::Status status = Exec("BEGIN IMMEDIATE"); !status.ok()) return status;
+  IAMRI_RETURN_IF_ERROR(Exec("BEGIN IMMEDIATE"));
   Statement upsert;
   bool ok =
       sqlite3_prepare_v2(db_,

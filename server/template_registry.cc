@@ -11,11 +11,11 @@
 #include "absl/time/clock.h"
 #include "absl/time/time.h"
 #include "core/extractor.h"
+#include "core/status_macros.h"
+#include "core/template_id.h"
 
 namespace iamri::server {
 namespace {
-
-bool IsIdChar(char c) { return absl::ascii_isalnum(c) || c == '.' || c == '_' || c == '-'; }
 
 absl::Status ValidatePhysicalSize(const std::optional<PhysicalSize>& size) {
   if (!size) return absl::OkStatus();
@@ -35,19 +35,6 @@ absl::Status AtRow(const StoreLocation& where, const absl::Status& status) {
 }
 
 }  // namespace
-
-absl::Status ValidateTemplateId(absl::string_view id) {
-  const bool ok = !id.empty() && static_cast<int>(id.size()) <= kMaxTemplateIdLength &&
-                  absl::ascii_isalnum(id[0]) &&
-                  std::all_of(id.begin(), id.end(), [](char c) { return IsIdChar(c); });
-  if (!ok) {
-    return absl::InvalidArgumentError(absl::StrFormat(
-        "bad template id \"%s\": use 1 to %d characters of [A-Za-z0-9._-], starting with a "
-        "letter or digit",
-        absl::CHexEscape(id.substr(0, kMaxTemplateIdLength + 1)), kMaxTemplateIdLength));
-  }
-  return absl::OkStatus();
-}
 
 absl::Status TemplateRegistry::Options::Validate() const {
   if (max_templates <= 0) {
@@ -70,12 +57,11 @@ TemplateRegistry::TemplateRegistry(const Options& options, const iamri::Identifi
 
 absl::StatusOr<std::unique_ptr<TemplateRegistry>> TemplateRegistry::Create(
     const Options& options, const iamri::Identifier* identifier, TemplateStore* store) {
-  if (absl::Status status = options.Validate(); !status.ok()) return status;
+  IAMRI_RETURN_IF_ERROR(options.Validate());
   std::unique_ptr<TemplateRegistry> registry(new TemplateRegistry(options, identifier, store));
-  absl::StatusOr<std::vector<StoredTemplate>> stored = store->LoadAll();
-  if (!stored.ok()) return stored.status();
+  IAMRI_ASSIGN_OR_RETURN(const std::vector<StoredTemplate> stored, store->LoadAll());
   absl::MutexLock lock(&registry->mu_);
-  for (const StoredTemplate& t : *stored) {
+  for (const StoredTemplate& t : stored) {
     const StoreLocation where = store->Locate(t.id);
     if (absl::Status status = ValidateTemplateId(t.id); !status.ok()) {
       return AtRow(where, absl::DataLossError(status.message()));
@@ -107,58 +93,54 @@ absl::StatusOr<std::unique_ptr<TemplateRegistry>> TemplateRegistry::Create(
 
 absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> TemplateRegistry::Prepare(
     const StoredTemplate& stored, const cv::Mat& gray) const {
-  absl::StatusOr<iamri::Template> prepared =
-      identifier_->PrepareTemplate(stored.id, gray, stored.outline);
-  if (!prepared.ok()) return prepared.status();
+  IAMRI_ASSIGN_OR_RETURN(iamri::Template prepared,
+                         identifier_->PrepareTemplate(stored.id, gray, stored.outline));
   auto entry = std::make_shared<RegisteredTemplate>();
   entry->info.id = stored.id;
   entry->info.display_name = stored.display_name;
   entry->info.version = stored.version;
-  entry->info.feature_count = static_cast<int>(prepared->features.keypoints.size());
-  entry->info.image_size = prepared->image_size;
-  entry->info.outline = prepared->outline;
+  entry->info.feature_count = static_cast<int>(prepared.features.keypoints.size());
+  entry->info.image_size = prepared.image_size;
+  entry->info.outline = prepared.outline;
   entry->info.physical_size = stored.physical_size;
   entry->info.registered_unix_ms = stored.registered_unix_ms;
-  entry->prepared = std::make_shared<const iamri::Template>(*std::move(prepared));
+  entry->prepared = std::make_shared<const iamri::Template>(std::move(prepared));
   return std::shared_ptr<const RegisteredTemplate>(std::move(entry));
 }
 
-absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const RegisterParams& params) {
-  if (absl::Status status = ValidateTemplateId(params.id); !status.ok()) return status;
-  if (static_cast<int>(params.display_name.size()) > options_.max_display_name_bytes) {
+absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const TemplateSpec& spec) {
+  IAMRI_RETURN_IF_ERROR(ValidateTemplateId(spec.id));
+  if (static_cast<int>(spec.display_name.size()) > options_.max_display_name_bytes) {
     return absl::InvalidArgumentError(
         absl::StrFormat("display name of %d bytes exceeds the limit of %d bytes",
-                        params.display_name.size(), options_.max_display_name_bytes));
+                        spec.display_name.size(), options_.max_display_name_bytes));
   }
-  if (absl::Status status = ValidatePhysicalSize(params.physical_size); !status.ok()) {
-    return status;
-  }
-  absl::StatusOr<cv::Mat> gray = iamri::ToGray8(params.image);
-  if (!gray.ok()) return gray.status();
+  IAMRI_RETURN_IF_ERROR(ValidatePhysicalSize(spec.physical_size));
+  IAMRI_ASSIGN_OR_RETURN(const cv::Mat gray, iamri::ToGray8(spec.image));
   StoredTemplate stored;
-  stored.id = params.id;
-  stored.display_name = params.display_name;
-  stored.outline = params.outline;
-  stored.physical_size = params.physical_size;
+  stored.id = spec.id;
+  stored.display_name = spec.display_name;
+  stored.outline = spec.outline;
+  stored.physical_size = spec.physical_size;
   std::vector<unsigned char> png;
   try {
-    if (!cv::imencode(".png", *gray, png)) return absl::InternalError("PNG encoding failed");
+    if (!cv::imencode(".png", gray, png)) return absl::InternalError("PNG encoding failed");
   } catch (const cv::Exception& e) {
     return absl::InternalError(absl::StrFormat("PNG encoding failed: %s", e.what()));
   }
   stored.image_png.assign(png.begin(), png.end());
   // The expensive part, outside every lock: an unchanged id's old version stays in service.
-  absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> prepared = Prepare(stored, *gray);
-  if (!prepared.ok()) return prepared.status();
+  IAMRI_ASSIGN_OR_RETURN(const std::shared_ptr<const RegisteredTemplate> prepared,
+                         Prepare(stored, gray));
 
   absl::MutexLock write_lock(&write_mu_);
   {
     absl::ReaderMutexLock lock(&mu_);
-    auto it = templates_.find(params.id);
-    if (it != templates_.end() && !params.overwrite) {
+    auto it = templates_.find(spec.id);
+    if (it != templates_.end() && !spec.overwrite) {
       return absl::AlreadyExistsError(
           absl::StrFormat("template \"%s\" exists (version %d); set overwrite to replace it",
-                          params.id, it->second->info.version));
+                          spec.id, it->second->info.version));
     }
     if (it == templates_.end() && static_cast<int>(templates_.size()) >= options_.max_templates) {
       return absl::ResourceExhaustedError(absl::StrFormat(
@@ -168,18 +150,18 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const RegisterParams& pa
     stored.version = it == templates_.end() ? 1 : it->second->info.version + 1;
   }
   stored.registered_unix_ms = absl::ToUnixMillis(absl::Now());
-  if (absl::Status status = store_->Put(stored); !status.ok()) return status;
-  auto entry = std::make_shared<RegisteredTemplate>(**prepared);
+  IAMRI_RETURN_IF_ERROR(store_->Put(stored));
+  auto entry = std::make_shared<RegisteredTemplate>(*prepared);
   entry->info.version = stored.version;
   entry->info.registered_unix_ms = stored.registered_unix_ms;
   TemplateInfo info = entry->info;
   absl::MutexLock lock(&mu_);
-  templates_[params.id] = std::move(entry);
+  templates_[spec.id] = std::move(entry);
   return info;
 }
 
 absl::StatusOr<TemplateInfo> TemplateRegistry::Get(const std::string& id) const {
-  if (absl::Status status = ValidateTemplateId(id); !status.ok()) return status;
+  IAMRI_RETURN_IF_ERROR(ValidateTemplateId(id));
   absl::ReaderMutexLock lock(&mu_);
   auto it = templates_.find(id);
   if (it == templates_.end()) {
@@ -189,7 +171,7 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Get(const std::string& id) const 
 }
 
 absl::Status TemplateRegistry::Delete(const std::string& id) {
-  if (absl::Status status = ValidateTemplateId(id); !status.ok()) return status;
+  IAMRI_RETURN_IF_ERROR(ValidateTemplateId(id));
   absl::MutexLock write_lock(&write_mu_);
   {
     absl::ReaderMutexLock lock(&mu_);
@@ -197,7 +179,7 @@ absl::Status TemplateRegistry::Delete(const std::string& id) {
       return absl::NotFoundError(absl::StrFormat("no template with id \"%s\"", id));
     }
   }
-  if (absl::Status status = store_->Delete(id); !status.ok()) return status;
+  IAMRI_RETURN_IF_ERROR(store_->Delete(id));
   absl::MutexLock lock(&mu_);
   templates_.erase(id);
   return absl::OkStatus();
@@ -238,7 +220,7 @@ absl::StatusOr<std::vector<std::shared_ptr<const RegisteredTemplate>>> TemplateR
   for (const std::string& id : ids) {
     auto it = templates_.find(id);
     if (it == templates_.end()) {
-      if (absl::Status status = ValidateTemplateId(id); !status.ok()) return status;
+      IAMRI_RETURN_IF_ERROR(ValidateTemplateId(id));
       return absl::NotFoundError(absl::StrFormat("no template with id \"%s\"", id));
     }
     out.push_back(it->second);

@@ -25,30 +25,14 @@
 
 namespace iamri::server {
 
-// 1 to kMaxTemplateIdLength characters of [A-Za-z0-9._-], the first a letter or digit.
-inline constexpr int kMaxTemplateIdLength = 64;
-// InvalidArgument naming the rule when `id` breaks it.
-absl::Status ValidateTemplateId(absl::string_view id);
-
-// What a client sees of a template.
-struct TemplateInfo {
-  std::string id;
-  std::string display_name;
-  int64_t version = 0;
-  int feature_count = 0;
-  cv::Size image_size;
-  std::vector<cv::Point2d> outline;  // Template pixels; the image rectangle when none was given.
-  std::optional<PhysicalSize> physical_size;
-  int64_t registered_unix_ms = 0;
-};
-
 // A template ready for identification; immutable.
 struct RegisteredTemplate {
   TemplateInfo info;
   std::shared_ptr<const iamri::Template> prepared;
 };
 
-struct RegisterParams {
+// A template to register (the client library's TemplateSpec, with the image decoded).
+struct TemplateSpec {
   std::string id;
   std::string display_name;
   cv::Mat image;                     // 8-bit gray or BGR.
@@ -84,7 +68,7 @@ class TemplateRegistry {
   // Prepares and stores a template. Errors: InvalidArgument (id, display name, image,
   // outline, physical size), AlreadyExists (id taken without overwrite), ResourceExhausted
   // (max_templates), FailedPrecondition (too little texture), store errors.
-  absl::StatusOr<TemplateInfo> Register(const RegisterParams& params);
+  absl::StatusOr<TemplateInfo> Register(const TemplateSpec& spec);
 
   // NotFound for an unknown id; InvalidArgument for a malformed one.
   absl::StatusOr<TemplateInfo> Get(const std::string& id) const;

@@ -13,14 +13,9 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "core/types.h"
 
 namespace iamri::server {
-
-// Physical size of a module face, millimetres.
-struct PhysicalSize {
-  double width_mm = 0.0;
-  double height_mm = 0.0;
-};
 
 // One stored template version.
 struct StoredTemplate {

@@ -4,6 +4,7 @@
 #include <utility>
 
 #include "absl/strings/str_format.h"
+#include "core/status_macros.h"
 
 namespace iamri::server {
 
@@ -19,7 +20,7 @@ absl::Status WorkerPool::Options::Validate() const {
 }
 
 absl::StatusOr<std::unique_ptr<WorkerPool>> WorkerPool::Create(const Options& options) {
-  if (absl::Status status = options.Validate(); !status.ok()) return status;
+  IAMRI_RETURN_IF_ERROR(options.Validate());
   std::unique_ptr<WorkerPool> pool(new WorkerPool(options));
   pool->threads_.reserve(options.workers);
   for (int i = 0; i < options.workers; ++i) {

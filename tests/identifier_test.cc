@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "core/outline.h"
+#include "core/template_id.h"
 #include "tests/scene.h"
 
 namespace iamri {
@@ -187,6 +188,13 @@ TEST_F(IdentifierTest, BadInputGivesClearStatuses) {
   EXPECT_EQ(flat.code(), absl::StatusCode::kFailedPrecondition) << flat;
   EXPECT_NE(flat.message().find("texture"), std::string::npos) << flat.message();
   EXPECT_EQ(identifier_->PrepareTemplate("bad id!", box_).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  // The one id rule (core/template_id.h), as the server's registry applies it.
+  EXPECT_EQ(identifier_->PrepareTemplate(std::string(kMaxTemplateIdLength + 1, 'a'), box_)
+                .status()
+                .code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(identifier_->PrepareTemplate("_box", box_).status().code(),
             absl::StatusCode::kInvalidArgument);
   EXPECT_EQ(identifier_->PrepareTemplate("box16", cv::Mat(box_.size(), CV_16U)).status().code(),
             absl::StatusCode::kInvalidArgument);

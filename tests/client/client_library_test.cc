@@ -38,12 +38,11 @@ client::TemplateSpec BoxSpec() {
   spec.id = "box";
   spec.display_name = "Cardboard box";
   spec.image = client::Frame::Encoded(FileBytes(DataPath("box.png")));
-  spec.width_mm = 120.0;
-  spec.height_mm = 80.0;
+  spec.physical_size = PhysicalSize{120.0, 80.0};
   return spec;
 }
 
-void ExpectFound(const absl::StatusOr<client::IdentifyResult>& result, const Scene& scene) {
+void ExpectFound(const absl::StatusOr<IdentifyResult>& result, const Scene& scene) {
   ASSERT_TRUE(result.ok()) << result.status();
   ASSERT_EQ(result->detections.size(), 1u);
   const Detection& d = result->detections[0];
@@ -120,22 +119,23 @@ class ClientAgainstServer : public ::testing::Test {
 };
 
 TEST_F(ClientAgainstServer, TemplatesAndIdentification) {
-  absl::StatusOr<client::TemplateInfo> added = client_->RegisterTemplate(BoxSpec());
+  absl::StatusOr<TemplateInfo> added = client_->RegisterTemplate(BoxSpec());
   ASSERT_TRUE(added.ok()) << added.status();
   EXPECT_EQ(added->version, 1);
-  EXPECT_EQ(added->size, cv::Size(324, 223));
+  EXPECT_EQ(added->image_size, cv::Size(324, 223));
   EXPECT_EQ(client_->RegisterTemplate(BoxSpec()).status().code(), absl::StatusCode::kAlreadyExists);
 
-  absl::StatusOr<std::vector<client::TemplateInfo>> all = client_->ListTemplates();
+  absl::StatusOr<std::vector<TemplateInfo>> all = client_->ListTemplates();
   ASSERT_TRUE(all.ok()) << all.status();
   ASSERT_EQ(all->size(), 1u);
   EXPECT_EQ((*all)[0].display_name, "Cardboard box");
-  EXPECT_DOUBLE_EQ((*all)[0].width_mm, 120.0);
+  ASSERT_TRUE((*all)[0].physical_size.has_value());
+  EXPECT_DOUBLE_EQ((*all)[0].physical_size->width_mm, 120.0);
 
   const Scene scene = MakeScene(Similarity(0.8, 15.0, 300.0, 250.0));
   client::IdentifyOptions look_for;
   look_for.template_ids = {"box"};
-  look_for.include_matches = true;
+  look_for.include_inlier_pairs = true;
   // Raw pixels (gray and BGR) and encoded bytes give the same module.
   ExpectFound(client_->Identify(client::Frame::Pixels(scene.image), look_for), scene);
   cv::Mat gray;
@@ -143,14 +143,14 @@ TEST_F(ClientAgainstServer, TemplatesAndIdentification) {
   ExpectFound(client_->Identify(client::Frame::Pixels(gray), look_for), scene);
   std::vector<uchar> png;
   cv::imencode(".png", scene.image, png);
-  const absl::StatusOr<client::IdentifyResult> encoded =
+  const absl::StatusOr<IdentifyResult> encoded =
       client_->Identify(client::Frame::Encoded(std::string(png.begin(), png.end())), look_for);
   ExpectFound(encoded, scene);
   ASSERT_TRUE(encoded.ok());
   EXPECT_FALSE(encoded->detections[0].inlier_pairs.empty());
 
   look_for.template_ids = {"nope"};
-  const absl::StatusOr<client::IdentifyResult> unknown =
+  const absl::StatusOr<IdentifyResult> unknown =
       client_->Identify(client::Frame::Pixels(scene.image), look_for);
   EXPECT_EQ(unknown.status().code(), absl::StatusCode::kNotFound);
   EXPECT_TRUE(absl::StrContains(unknown.status().message(), "nope")) << unknown.status();
@@ -177,8 +177,8 @@ TEST_F(ClientAgainstServer, StreamAnswersEveryFrameInOrder) {
     ASSERT_TRUE(outcome.has_value());
     EXPECT_EQ(outcome->frame_id, static_cast<uint64_t>(100 + i));
     EXPECT_FALSE(outcome->skipped);
-    ExpectFound(outcome->status.ok() ? absl::StatusOr<client::IdentifyResult>(outcome->result)
-                                     : absl::StatusOr<client::IdentifyResult>(outcome->status),
+    ExpectFound(outcome->status.ok() ? absl::StatusOr<IdentifyResult>(outcome->result)
+                                     : absl::StatusOr<IdentifyResult>(outcome->status),
                 scenes[i]);
   }
   std::optional<client::FrameOutcome> bad = (*stream)->Read();
@@ -220,7 +220,7 @@ TEST_F(ClientAgainstServer, SurvivesAServerRestartBetweenTwoCalls) {
   // server started again on the same port and data.
   absl::StatusOr<std::unique_ptr<ServerProcess>> restarted;
   std::thread restart([&] { restarted = ServerProcess::Start(data_dir(), port); });
-  const absl::StatusOr<client::IdentifyResult> after =
+  const absl::StatusOr<IdentifyResult> after =
       retrying->Identify(client::Frame::Pixels(scene.image), look_for);
   restart.join();
   ASSERT_TRUE(restarted.ok()) << restarted.status();

@@ -115,7 +115,7 @@ class ServerApiTest : public ::testing::Test {
                         const std::vector<std::string>& ids = {}) {
     v1::IdentifyRequest request;
     *request.mutable_frame() = frame;
-    for (const std::string& id : ids) request.mutable_parameters()->add_template_ids(id);
+    for (const std::string& id : ids) request.mutable_options()->add_template_ids(id);
     grpc::ClientContext context;
     return running_.identification->Identify(&context, request, response);
   }
@@ -276,7 +276,7 @@ TEST_F(ServerApiTest, IdentifyFindsTheWarpedTemplate) {
   EXPECT_GE(d.inliers(), 10);
   EXPECT_LE(d.inliers(), d.matches());
   EXPECT_GT(d.score(), 0.0);
-  EXPECT_EQ(d.inlier_matches_size(), 0);
+  EXPECT_EQ(d.inlier_pairs_size(), 0);
   EXPECT_GT(response.frame_features(), 0);
 }
 
@@ -284,15 +284,15 @@ TEST_F(ServerApiTest, IdentifyInARealPhotograph) {
   ASSERT_NO_FATAL_FAILURE(StartWithBox());
   v1::IdentifyRequest request;
   request.mutable_frame()->set_encoded(ReadFile(std::string(IAMRI_DATA_DIR) + "/box_in_scene.png"));
-  request.mutable_parameters()->add_template_ids("box");
-  request.mutable_parameters()->set_include_matches(true);
+  request.mutable_options()->add_template_ids("box");
+  request.mutable_options()->set_include_inlier_pairs(true);
   v1::IdentifyResponse response;
   grpc::ClientContext context;
   ASSERT_TRUE(running_.identification->Identify(&context, request, &response).ok());
   ASSERT_GE(response.detections_size(), 1);
   const v1::Detection& d = response.detections(0);
   EXPECT_EQ(d.template_id(), "box");
-  EXPECT_EQ(d.inlier_matches_size(), d.inliers());
+  EXPECT_EQ(d.inlier_pairs_size(), d.inliers());
   // The box lies in the left half of the 512 x 384 scene, centred near (190, 225).
   EXPECT_GT(d.center().x(), 140.0);
   EXPECT_LT(d.center().x(), 240.0);

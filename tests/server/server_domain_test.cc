@@ -107,17 +107,17 @@ TEST(FrameDecoderTest, WrapsRawPixelsWithStride) {
   for (int y = 0; y < kHeight; ++y) {
     for (int x = 0; x < kWidth; ++x) data[y * kStride + x] = static_cast<char>(10 * y + x);
   }
-  const RawImageView raw{kWidth, kHeight, kStride, PixelFormat::kGray8, data};
+  const RawImageView raw{kWidth, kHeight, kStride, 1, data};
   absl::StatusOr<cv::Mat> image = DecodeImage(raw, DecodeLimits());
   ASSERT_TRUE(image.ok()) << image.status();
   EXPECT_EQ(image->cols, kWidth);
   EXPECT_EQ(image->rows, kHeight);
   EXPECT_EQ(image->at<unsigned char>(2, 4), 24);
   // Without the padding of the last row is accepted too; one byte less is not.
-  const RawImageView minimal{kWidth, kHeight, kStride, PixelFormat::kGray8,
+  const RawImageView minimal{kWidth, kHeight, kStride, 1,
                              absl::string_view(data).substr(0, kStride * 2 + kWidth)};
   EXPECT_TRUE(DecodeImage(minimal, DecodeLimits()).ok());
-  const RawImageView short_by_one{kWidth, kHeight, kStride, PixelFormat::kGray8,
+  const RawImageView short_by_one{kWidth, kHeight, kStride, 1,
                                   absl::string_view(data).substr(0, kStride * 2 + kWidth - 1)};
   EXPECT_EQ(DecodeImage(short_by_one, DecodeLimits()).status().code(),
             absl::StatusCode::kInvalidArgument);

@@ -254,7 +254,7 @@ TEST(PersistenceTest, SigkillDuringRegistrationsLeavesAConsistentStore) {
   const SyntheticFrame frame = WarpIntoCanvas(box, kCanvas, 0.0, 1.0, {400.0, 400.0});
   v1::IdentifyRequest request;
   *request.mutable_frame() = RawImage(frame.image);
-  request.mutable_parameters()->add_template_ids(stored.begin()->first);
+  request.mutable_options()->add_template_ids(stored.begin()->first);
   v1::IdentifyResponse response;
   grpc::ClientContext context;
   ASSERT_TRUE(running.identification->Identify(&context, request, &response).ok());

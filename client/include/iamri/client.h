@@ -19,7 +19,8 @@
 //   if (!client.ok()) return client.status();
 //   iamri::client::IdentifyOptions look_for;
 //   look_for.template_ids = {"crm-1"};
-//   absl::StatusOr<iamri::client::IdentifyResult> result =
+//   look_for.max_instances = 2;
+//   absl::StatusOr<iamri::IdentifyResult> result =
 //       (*client)->Identify(iamri::client::Frame::Pixels(camera_image), look_for);
 //   if (result.ok()) {
 //     for (const iamri::Detection& d : result->detections) Steer(d.center);
@@ -74,26 +75,15 @@ struct Frame {
   std::string encoded;  // Used when non-empty; `pixels` otherwise.
 };
 
-// What to look for in a frame.
-struct IdentifyOptions {
-  // Template ids; empty means every registered template.
+// What to look for in a frame: the server's templates of `template_ids` (all when empty), with
+// the core's options (max_instances: 0 uses the server's default, which also caps it;
+// include_inlier_pairs fills Detection::inlier_pairs with template pixel, frame pixel).
+struct IdentifyOptions : iamri::IdentifyOptions {
   std::vector<std::string> template_ids;
-  // Instances per template; 0 uses the server's default (which also caps it).
-  int max_instances = 0;
-  // Fill Detection::inlier_pairs (template pixel, frame pixel).
-  bool include_matches = false;
 };
 
-struct IdentifyResult {
-  // Per template in request order (registry order for all), best score first.
-  std::vector<Detection> detections;
-  // Server-side milliseconds per stage (decode included in total_ms as the server reports).
-  StageTimings timings;
-  // Milliseconds the frame waited in the server's work queue.
-  double queue_ms = 0.0;
-  // Features extracted from the frame.
-  int frame_features = 0;
-};
+// The answer to a frame is an iamri::IdentifyResult (core/types.h): the detections, the
+// server's milliseconds per stage (queue_ms: the wait for a worker) and the frame's features.
 
 // A template to register.
 struct TemplateSpec {
@@ -103,29 +93,13 @@ struct TemplateSpec {
   Frame image;
   // Convex outline in template pixels (>= 3 points); empty means the image rectangle.
   std::vector<cv::Point2d> outline;
-  // Physical size of the module face, millimetres; 0 x 0 means unknown.
-  double width_mm = 0.0;
-  double height_mm = 0.0;
+  // Physical size of the module face; none when unknown.
+  std::optional<PhysicalSize> physical_size;
   // Replace an existing template of the same id (its version goes up by one).
   bool overwrite = false;
 };
 
-// A registered template as the server holds it.
-struct TemplateInfo {
-  std::string id;
-  std::string display_name;
-  int64_t version = 0;  // 1 at registration, +1 per overwrite.
-  int feature_count = 0;
-  cv::Size size;  // Template image, pixels.
-  std::vector<cv::Point2d> outline;
-  double width_mm = 0.0;  // 0 when unknown.
-  double height_mm = 0.0;
-  absl::Time registered;  // Registration of this version.
-  // Only from GetTemplate(id, /*include_image=*/true): the 8-bit gray template image and its
-  // features (template pixels; octave = pyramid level, response = Harris response).
-  cv::Mat image;
-  std::vector<cv::KeyPoint> keypoints;
-};
+// A registered template as the server holds it: iamri::TemplateInfo (core/types.h).
 
 enum class ServingStatus { kUnknown, kServing, kNotServing, kServiceUnknown };
 

@@ -22,8 +22,9 @@
 #include "server/log.h"
 #include "server/metrics.h"
 #include "server/metrics_http_server.h"
-#include "server/sqlite_template_store.h"
 #include "server/template_registry.h"
+#include "server/template_store.h"
+#include "server/template_sync.h"
 #include "server/worker_pool.h"
 
 namespace iamri::server {
@@ -49,7 +50,12 @@ absl::Status Server::Options::Validate() const {
     return absl::InvalidArgumentError(
         absl::StrFormat("metrics port must be in [-1, %d], got %d", kMaxPort, metrics_port));
   }
-  if (data_dir.empty()) return absl::InvalidArgumentError("data dir is empty");
+  if (data_dir.empty() && store.empty()) {
+    return absl::InvalidArgumentError("data dir is empty");
+  }
+  if (resync_interval <= absl::ZeroDuration()) {
+    return absl::InvalidArgumentError("resync interval must be > 0");
+  }
   if (workers < 0) {
     return absl::InvalidArgumentError(absl::StrFormat("workers must be >= 0, got %d", workers));
   }
@@ -108,14 +114,20 @@ absl::Status Server::LoadTemplates() {
   IAMRI_ASSIGN_OR_RETURN(iamri::Identifier identifier,
                          iamri::Identifier::Create(options_.identifier));
   identifier_ = std::make_unique<iamri::Identifier>(std::move(identifier));
-  IAMRI_ASSIGN_OR_RETURN(store_, SqliteTemplateStore::Open(options_.data_dir));
+  IAMRI_ASSIGN_OR_RETURN(store_, OpenTemplateStore(options_.store, options_.data_dir));
   TemplateRegistry::Options registry_options;
   registry_options.max_templates = options_.max_templates;
   const Clock::time_point load_start = Clock::now();
   IAMRI_ASSIGN_OR_RETURN(registry_,
                          TemplateRegistry::Create(registry_options, identifier_.get(), store_.get()));
-  Log(LogLevel::kInfo, "loaded %d templates from %s in %.0f ms", registry_->size(),
-      store_->path(), MillisecondsSince(load_start));
+  Log(LogLevel::kInfo, "loaded %d templates from %s in %.0f ms", registry_->size(), store_->name(),
+      MillisecondsSince(load_start));
+  if (store_->shared()) {
+    TemplateSync::Options sync_options;
+    sync_options.resync_interval = options_.resync_interval;
+    IAMRI_ASSIGN_OR_RETURN(sync_,
+                           TemplateSync::Start(sync_options, store_.get(), registry_.get()));
+  }
   return absl::OkStatus();
 }
 
@@ -198,6 +210,7 @@ absl::Status Server::Shutdown() {
     grpc_server_->Wait();
   }
   if (pool_ != nullptr) pool_->Shutdown();
+  if (sync_ != nullptr) sync_->Stop();
   metrics_http_.reset();
   absl::Status status = absl::OkStatus();
   if (store_ != nullptr) status = store_->Close();

@@ -5,8 +5,6 @@
 #include <opencv2/imgcodecs.hpp>
 #include <utility>
 
-#include "absl/strings/ascii.h"
-#include "absl/strings/escaping.h"
 #include "absl/strings/str_format.h"
 #include "absl/time/clock.h"
 #include "absl/time/time.h"
@@ -59,28 +57,13 @@ absl::StatusOr<std::unique_ptr<TemplateRegistry>> TemplateRegistry::Create(
     const Options& options, const iamri::Identifier* identifier, TemplateStore* store) {
   IAMRI_RETURN_IF_ERROR(options.Validate());
   std::unique_ptr<TemplateRegistry> registry(new TemplateRegistry(options, identifier, store));
-  IAMRI_ASSIGN_OR_RETURN(const std::vector<StoredTemplate> stored, store->LoadAll());
+  absl::StatusOr<std::vector<StoredTemplate>> stored = store->LoadAll();
+  if (!stored.ok()) return stored.status();
   absl::MutexLock lock(&registry->mu_);
-  for (const StoredTemplate& t : stored) {
-    const StoreLocation where = store->Locate(t.id);
-    if (absl::Status status = ValidateTemplateId(t.id); !status.ok()) {
-      return AtRow(where, absl::DataLossError(status.message()));
-    }
-    cv::Mat gray;
-    try {
-      gray = cv::imdecode(cv::Mat(1, static_cast<int>(t.image_png.size()), CV_8UC1,
-                                  const_cast<char*>(t.image_png.data())),
-                          cv::IMREAD_GRAYSCALE);
-    } catch (const cv::Exception& e) {
-      return AtRow(where, absl::DataLossError(absl::StrFormat("image: %s", e.what())));
-    }
-    if (gray.empty()) {
-      return AtRow(where,
-                   absl::DataLossError(absl::StrFormat(
-                       "image_png (%d bytes) is not a decodable image", t.image_png.size())));
-    }
-    absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> prepared = registry->Prepare(t, gray);
-    if (!prepared.ok()) return AtRow(where, prepared.status());
+  for (const StoredTemplate& t : *stored) {
+    absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> prepared =
+        registry->PrepareStored(t);
+    if (!prepared.ok()) return prepared.status();
     registry->templates_[t.id] = *std::move(prepared);
   }
   if (static_cast<int>(registry->templates_.size()) > options.max_templates) {
@@ -91,20 +74,45 @@ absl::StatusOr<std::unique_ptr<TemplateRegistry>> TemplateRegistry::Create(
   return registry;
 }
 
+absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> TemplateRegistry::PrepareStored(
+    const StoredTemplate& t) const {
+  const StoreLocation where = store_->Locate(t.id);
+  if (absl::Status status = ValidateTemplateId(t.id); !status.ok()) {
+    return AtRow(where, absl::DataLossError(status.message()));
+  }
+  cv::Mat gray;
+  try {
+    gray = cv::imdecode(cv::Mat(1, static_cast<int>(t.image_png.size()), CV_8UC1,
+                                const_cast<char*>(t.image_png.data())),
+                        cv::IMREAD_GRAYSCALE);
+  } catch (const cv::Exception& e) {
+    return AtRow(where, absl::DataLossError(absl::StrFormat("image: %s", e.what())));
+  }
+  if (gray.empty()) {
+    return AtRow(where, absl::DataLossError(absl::StrFormat(
+                            "image_png (%d bytes) is not a decodable image", t.image_png.size())));
+  }
+  absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> prepared = Prepare(t, gray);
+  if (!prepared.ok()) return AtRow(where, prepared.status());
+  return prepared;
+}
+
 absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> TemplateRegistry::Prepare(
     const StoredTemplate& stored, const cv::Mat& gray) const {
-  IAMRI_ASSIGN_OR_RETURN(iamri::Template prepared,
-                         identifier_->PrepareTemplate(stored.id, gray, stored.outline));
+  absl::StatusOr<iamri::Template> prepared =
+      identifier_->PrepareTemplate(stored.id, gray, stored.outline);
+  if (!prepared.ok()) return prepared.status();
   auto entry = std::make_shared<RegisteredTemplate>();
   entry->info.id = stored.id;
   entry->info.display_name = stored.display_name;
   entry->info.version = stored.version;
-  entry->info.feature_count = static_cast<int>(prepared.features.keypoints.size());
-  entry->info.image_size = prepared.image_size;
-  entry->info.outline = prepared.outline;
+  entry->info.feature_count = static_cast<int>(prepared->features.keypoints.size());
+  entry->info.image_size = prepared->image_size;
+  entry->info.outline = prepared->outline;
   entry->info.physical_size = stored.physical_size;
   entry->info.registered_unix_ms = stored.registered_unix_ms;
-  entry->prepared = std::make_shared<const iamri::Template>(std::move(prepared));
+  entry->revision = stored.revision;
+  entry->prepared = std::make_shared<const iamri::Template>(*std::move(prepared));
   return std::shared_ptr<const RegisteredTemplate>(std::move(entry));
 }
 
@@ -116,7 +124,8 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const TemplateSpec& spec
                         spec.display_name.size(), options_.max_display_name_bytes));
   }
   IAMRI_RETURN_IF_ERROR(ValidatePhysicalSize(spec.physical_size));
-  IAMRI_ASSIGN_OR_RETURN(const cv::Mat gray, iamri::ToGray8(spec.image));
+  absl::StatusOr<cv::Mat> gray = iamri::ToGray8(spec.image);
+  if (!gray.ok()) return gray.status();
   StoredTemplate stored;
   stored.id = spec.id;
   stored.display_name = spec.display_name;
@@ -124,36 +133,33 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const TemplateSpec& spec
   stored.physical_size = spec.physical_size;
   std::vector<unsigned char> png;
   try {
-    if (!cv::imencode(".png", gray, png)) return absl::InternalError("PNG encoding failed");
+    if (!cv::imencode(".png", *gray, png)) return absl::InternalError("PNG encoding failed");
   } catch (const cv::Exception& e) {
     return absl::InternalError(absl::StrFormat("PNG encoding failed: %s", e.what()));
   }
   stored.image_png.assign(png.begin(), png.end());
   // The expensive part, outside every lock: an unchanged id's old version stays in service.
-  IAMRI_ASSIGN_OR_RETURN(const std::shared_ptr<const RegisteredTemplate> prepared,
-                         Prepare(stored, gray));
+  absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> prepared = Prepare(stored, *gray);
+  if (!prepared.ok()) return prepared.status();
 
   absl::MutexLock write_lock(&write_mu_);
   {
     absl::ReaderMutexLock lock(&mu_);
-    auto it = templates_.find(spec.id);
-    if (it != templates_.end() && !spec.overwrite) {
-      return absl::AlreadyExistsError(
-          absl::StrFormat("template \"%s\" exists (version %d); set overwrite to replace it",
-                          spec.id, it->second->info.version));
-    }
-    if (it == templates_.end() && static_cast<int>(templates_.size()) >= options_.max_templates) {
+    if (templates_.count(spec.id) == 0 &&
+        static_cast<int>(templates_.size()) >= options_.max_templates) {
       return absl::ResourceExhaustedError(absl::StrFormat(
           "the server holds the limit of %d templates (--max-templates); delete one first",
           options_.max_templates));
     }
-    stored.version = it == templates_.end() ? 1 : it->second->info.version + 1;
   }
   stored.registered_unix_ms = absl::ToUnixMillis(absl::Now());
-  IAMRI_RETURN_IF_ERROR(store_->Put(stored));
-  auto entry = std::make_shared<RegisteredTemplate>(*prepared);
-  entry->info.version = stored.version;
+  // The store decides whether the id is taken (another replica may have registered it).
+  absl::StatusOr<StoredVersion> assigned = store_->Put(stored, spec.overwrite);
+  if (!assigned.ok()) return assigned.status();
+  auto entry = std::make_shared<RegisteredTemplate>(**prepared);
+  entry->info.version = assigned->version;
   entry->info.registered_unix_ms = stored.registered_unix_ms;
+  entry->revision = assigned->revision;
   TemplateInfo info = entry->info;
   absl::MutexLock lock(&mu_);
   templates_[spec.id] = std::move(entry);
@@ -165,7 +171,7 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Get(const std::string& id) const 
   absl::ReaderMutexLock lock(&mu_);
   auto it = templates_.find(id);
   if (it == templates_.end()) {
-    return absl::NotFoundError(absl::StrFormat("no template with id \"%s\"", id));
+    return TemplateNotFoundError(id);
   }
   return it->second->info;
 }
@@ -173,16 +179,13 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Get(const std::string& id) const 
 absl::Status TemplateRegistry::Delete(const std::string& id) {
   IAMRI_RETURN_IF_ERROR(ValidateTemplateId(id));
   absl::MutexLock write_lock(&write_mu_);
-  {
-    absl::ReaderMutexLock lock(&mu_);
-    if (templates_.count(id) == 0) {
-      return absl::NotFoundError(absl::StrFormat("no template with id \"%s\"", id));
-    }
+  // The store decides whether the id is known (another replica may have deleted it already).
+  absl::Status status = store_->Delete(id);
+  if (status.ok() || absl::IsNotFound(status)) {
+    absl::MutexLock lock(&mu_);
+    templates_.erase(id);
   }
-  IAMRI_RETURN_IF_ERROR(store_->Delete(id));
-  absl::MutexLock lock(&mu_);
-  templates_.erase(id);
-  return absl::OkStatus();
+  return status;
 }
 
 absl::StatusOr<TemplatePage> TemplateRegistry::List(int page_size,
@@ -221,7 +224,7 @@ absl::StatusOr<std::vector<std::shared_ptr<const RegisteredTemplate>>> TemplateR
     auto it = templates_.find(id);
     if (it == templates_.end()) {
       IAMRI_RETURN_IF_ERROR(ValidateTemplateId(id));
-      return absl::NotFoundError(absl::StrFormat("no template with id \"%s\"", id));
+      return TemplateNotFoundError(id);
     }
     out.push_back(it->second);
   }
@@ -231,6 +234,52 @@ absl::StatusOr<std::vector<std::shared_ptr<const RegisteredTemplate>>> TemplateR
 int TemplateRegistry::size() const {
   absl::ReaderMutexLock lock(&mu_);
   return static_cast<int>(templates_.size());
+}
+
+absl::Status TemplateRegistry::Refresh(const std::string& id) {
+  absl::MutexLock write_lock(&write_mu_);
+  absl::StatusOr<StoredTemplate> stored = store_->Get(id);
+  if (absl::IsNotFound(stored.status())) {
+    absl::MutexLock lock(&mu_);
+    templates_.erase(id);
+    return absl::OkStatus();
+  }
+  if (!stored.ok()) return stored.status();
+  {
+    absl::ReaderMutexLock lock(&mu_);
+    auto it = templates_.find(id);
+    if (it != templates_.end() && it->second->revision == stored->revision) {
+      return absl::OkStatus();
+    }
+  }
+  absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> prepared = PrepareStored(*stored);
+  if (!prepared.ok()) return prepared.status();
+  absl::MutexLock lock(&mu_);
+  templates_[id] = *std::move(prepared);
+  return absl::OkStatus();
+}
+
+absl::Status TemplateRegistry::Resync() {
+  absl::StatusOr<std::vector<StoredRevision>> revisions = store_->ListRevisions();
+  if (!revisions.ok()) return revisions.status();
+  std::vector<std::string> differ;
+  {
+    absl::ReaderMutexLock lock(&mu_);
+    std::map<std::string, int64_t> held;
+    for (const auto& [id, entry] : templates_) held[id] = entry->revision;
+    for (const StoredRevision& r : *revisions) {
+      auto it = held.find(r.id);
+      if (it == held.end() || it->second != r.revision) differ.push_back(r.id);
+      if (it != held.end()) held.erase(it);
+    }
+    for (const auto& [id, revision] : held) differ.push_back(id);  // Gone from the store.
+  }
+  absl::Status first = absl::OkStatus();
+  for (const std::string& id : differ) {
+    absl::Status status = Refresh(id);
+    if (first.ok()) first = status;
+  }
+  return first;
 }
 
 }  // namespace iamri::server

@@ -9,12 +9,10 @@
 #include "client/annotate.h"
 #include "client/json.h"
 #include "core/identifier.h"
-#include "core/pose.h"
+#include "core/timing.h"
 
 namespace iamri::cli {
 namespace {
-
-using Clock = std::chrono::steady_clock;
 
 // Reads an image as 8-bit BGR (color) or gray; an empty Mat when it cannot be decoded.
 cv::Mat ReadImage(const std::string& path, int flags) {
@@ -77,19 +75,10 @@ int RunOfflineIdentify(const OfflineIdentifyArgs& args, std::ostream& out, std::
     return 1;
   }
   prepared->physical_size = args.size;
-  std::optional<PoseEstimator> poses;
-  if (args.camera) {
-    absl::StatusOr<PoseEstimator> estimator = PoseEstimator::Create(PoseOptions(), *args.camera);
-    if (!estimator.ok()) {
-      err << "iamri: " << estimator.status().message() << "\n";
-      return 1;
-    }
-    poses.emplace(*std::move(estimator));
-  }
   IdentifyOptions options;
   options.max_instances = args.max_instances;
-  // Poses are fitted to the inliers.
-  options.include_inlier_pairs = !args.annotate_dir.empty() || poses.has_value();
+  options.include_inlier_pairs = !args.annotate_dir.empty();
+  options.camera = args.camera;
   const Template* templates[] = {&*prepared};
 
   int failures = 0;
@@ -98,7 +87,7 @@ int RunOfflineIdentify(const OfflineIdentifyArgs& args, std::ostream& out, std::
     const Clock::time_point start = Clock::now();
     const cv::Mat frame = ReadImage(path, cv::IMREAD_COLOR);
     const double decode_ms =
-        std::chrono::duration<double, std::milli>(Clock::now() - start).count();
+        MillisecondsSince(start);
     absl::StatusOr<IdentifyResult> result =
         frame.empty() ? absl::InvalidArgumentError(DescribeUnreadable(path))
                       : identifier->Identify(frame, templates, options);
@@ -111,10 +100,6 @@ int RunOfflineIdentify(const OfflineIdentifyArgs& args, std::ostream& out, std::
         out << path << ": error: " << message << "\n";
       }
       continue;
-    }
-    if (poses) poses->AddPoses(templates, &result->detections);
-    if (args.annotate_dir.empty()) {
-      for (Detection& d : result->detections) d.inlier_pairs.clear();
     }
     result->timings.decode_ms = decode_ms;
     result->timings.total_ms += decode_ms;

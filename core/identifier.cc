@@ -8,16 +8,12 @@
 #include "absl/strings/str_join.h"
 #include "core/cv_guard.h"
 #include "core/outline.h"
+#include "core/template_id.h"
 #include "core/timing.h"
 
 namespace iamri {
 namespace {
 
-using internal::Clock;
-using internal::MillisecondsSince;
-
-// Template ids are printable and bounded so that they can be logged and stored safely.
-constexpr size_t kMaxIdLength = 128;
 // Features extracted per frame (see IdentifierOptions::frame).
 constexpr int kFrameFeatures = 2000;
 // Fine features per frame (ExtractorOptions::fine_features): far modules.
@@ -45,14 +41,6 @@ constexpr int kPaperDistanceFloor = 30;
 // t1 and t2 of §2.2.
 constexpr double kPaperBrightThreshold = 120.0;
 constexpr double kPaperDarkThreshold = 100.0;
-
-bool IsValidId(const std::string& id) {
-  if (id.empty() || id.size() > kMaxIdLength) return false;
-  return std::all_of(id.begin(), id.end(), [](char c) {
-    return (c >= 'a' && c <= 'z') || (c >= 'A' && c <= 'Z') || (c >= '0' && c <= '9') || c == '-' ||
-           c == '_' || c == '.';
-  });
-}
 
 // True when `center`, or `outline` (may be empty), coincides with an accepted detection.
 bool IsDuplicate(const std::vector<Detection>& accepted, absl::Span<const cv::Point2d> outline,
@@ -160,7 +148,7 @@ std::vector<std::string> IdentifierOptions::PresetNames() {
 absl::Status IdentifierOptions::Validate() const {
   for (const absl::Status& status : {frame.Validate(), templates.Validate(), matching.Validate(),
                                      ransac.Validate(), refinement.Validate(),
-                                     second_look.Validate()}) {
+                                     second_look.Validate(), pose.Validate()}) {
     if (!status.ok()) return status;
   }
   if (max_instances < 1) {
@@ -214,11 +202,7 @@ absl::StatusOr<Identifier> Identifier::Create(const IdentifierOptions& options) 
 
 absl::StatusOr<Template> Identifier::PrepareTemplate(const std::string& id, const cv::Mat& image,
                                                      std::vector<cv::Point2d> outline) const {
-  if (!IsValidId(id)) {
-    return absl::InvalidArgumentError(absl::StrCat("template id '", id.substr(0, kMaxIdLength),
-                                                   "' is invalid: use 1 to ", kMaxIdLength,
-                                                   " characters of [A-Za-z0-9._-]"));
-  }
+  if (absl::Status status = ValidateTemplateId(id); !status.ok()) return status;
   if (image.empty()) {
     return absl::InvalidArgumentError(absl::StrCat("template '", id, "': the image is empty"));
   }
@@ -298,18 +282,27 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyFeatures(
   const int max_instances = identify_options.max_instances == 0
                                 ? options_.max_instances
                                 : std::min(identify_options.max_instances, options_.max_instances);
+  std::optional<PoseEstimator> poses;
+  if (identify_options.camera) {
+    absl::StatusOr<PoseEstimator> estimator =
+        PoseEstimator::Create(options_.pose, *identify_options.camera);
+    if (!estimator.ok()) return estimator.status();
+    poses.emplace(*std::move(estimator));
+  }
   return internal::GuardOpenCv("identify", [&]() -> absl::StatusOr<IdentifyResult> {
     const Clock::time_point begin = Clock::now();
     IdentifyResult result;
     result.frame_features = static_cast<int>(frame_features.keypoints.size());
     for (const Template* t : templates) {
       if (t == nullptr) return absl::InvalidArgumentError("identify: null template");
-      absl::StatusOr<std::vector<Detection>> found =
-          IdentifyTemplate(*t, frame_features, max_instances,
-                           identify_options.include_inlier_pairs, &result.timings);
+      // Poses are fitted to the inliers.
+      absl::StatusOr<std::vector<Detection>> found = IdentifyTemplate(
+          *t, frame_features, max_instances,
+          identify_options.include_inlier_pairs || poses.has_value(), &result.timings);
       if (!found.ok()) return found.status();
       for (Detection& d : *found) result.detections.push_back(std::move(d));
     }
+    if (poses) poses->AddPoses(templates, identify_options.include_inlier_pairs, &result.detections);
     result.timings.total_ms = MillisecondsSince(begin);
     return result;
   });

@@ -25,6 +25,7 @@
 #include "core/extractor.h"
 #include "core/matching.h"
 #include "core/photometric_refinement.h"
+#include "core/pose.h"
 #include "core/robust_homography.h"
 #include "core/second_look.h"
 #include "core/types.h"
@@ -49,6 +50,8 @@ struct IdentifierOptions {
   // A closer look at regions where a few correspondences agree on a module that the frame's
   // own features could not confirm: far modules and further instances (core/second_look.h).
   SecondLookOptions second_look;
+  // Poses of detections when IdentifyOptions::camera is given (core/pose.h).
+  PoseOptions pose;
   // Upper bound of instances of one template reported per frame (modules are identical).
   int max_instances = 4;
   // A further instance is a duplicate, and dropped, when its outline overlaps an earlier one
@@ -92,19 +95,6 @@ struct Template {
   // The face the image shows, when known (set by the caller after PrepareTemplate): needed for
   // poses (core/pose.h).
   std::optional<PhysicalSize> physical_size;
-};
-
-struct IdentifyOptions {
-  // Instances per template; 0 uses IdentifierOptions::max_instances. Capped by it.
-  int max_instances = 0;
-  // Fill Detection::inlier_pairs.
-  bool include_inlier_pairs = false;
-};
-
-struct IdentifyResult {
-  std::vector<Detection> detections;  // Per template in the given order, best score first.
-  StageTimings timings;
-  int frame_features = 0;
 };
 
 class Identifier {

@@ -8,6 +8,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "core/cv_guard.h"
+#include "core/identifier.h"
 #include "core/outline.h"
 
 namespace iamri {
@@ -220,7 +221,7 @@ absl::StatusOr<Pose> PoseEstimator::Estimate(const Detection& detection, const T
 }
 
 void PoseEstimator::AddPoses(absl::Span<const Template* const> templates,
-                             std::vector<Detection>* detections) const {
+                             bool keep_inlier_pairs, std::vector<Detection>* detections) const {
   for (Detection& d : *detections) {
     const auto it = std::find_if(templates.begin(), templates.end(), [&](const Template* t) {
       return t->id == d.template_id;
@@ -228,6 +229,9 @@ void PoseEstimator::AddPoses(absl::Span<const Template* const> templates,
     if (it == templates.end() || !(*it)->physical_size) continue;
     absl::StatusOr<Pose> pose = Estimate(d, **it);
     if (pose.ok()) d.pose = *std::move(pose);
+  }
+  if (!keep_inlier_pairs) {
+    for (Detection& d : *detections) d.inlier_pairs.clear();
   }
 }
 

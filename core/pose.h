@@ -21,10 +21,11 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "absl/types/span.h"
-#include "core/identifier.h"
 #include "core/types.h"
 
 namespace iamri {
+
+struct Template;  // core/identifier.h
 
 struct PoseOptions {
   // The pose is ambiguous when the second IPPE solution, after refinement, is a different pose
@@ -70,8 +71,9 @@ class PoseEstimator {
   absl::StatusOr<Pose> Estimate(const Detection& detection, const Template& t) const;
 
   // Sets the pose of every detection whose template (found by id among `templates`) has a
-  // physical size; a detection whose pose cannot be estimated keeps none.
-  void AddPoses(absl::Span<const Template* const> templates,
+  // physical size; a detection whose pose cannot be estimated keeps none. Clears the inlier
+  // pairs afterwards unless `keep_inlier_pairs`.
+  void AddPoses(absl::Span<const Template* const> templates, bool keep_inlier_pairs,
                 std::vector<Detection>* detections) const;
 
  private:

@@ -7,26 +7,16 @@
 #define IAMRI_SERVER_IDENTIFICATION_ENGINE_H_
 
 #include <functional>
-#include <optional>
 #include <string>
 #include <vector>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "core/identifier.h"
-#include "core/pose.h"
 #include "server/frame_decoder.h"
 #include "server/template_registry.h"
 
 namespace iamri::server {
-
-struct IdentifyParams {
-  std::vector<std::string> template_ids;  // Empty: every registered template.
-  int max_instances = 0;                  // 0: the identifier's default (which also caps it).
-  bool include_matches = false;
-  // Detections of templates with a physical size get a pose (core/pose.h).
-  std::optional<iamri::CameraIntrinsics> camera;
-};
 
 // Returns OK to go on, or the status the work stops with (Cancelled, DeadlineExceeded).
 using ContinueCheck = std::function<absl::Status()>;
@@ -35,15 +25,16 @@ class IdentificationEngine {
  public:
   // `identifier` and `registry` must outlive the engine.
   IdentificationEngine(const iamri::Identifier* identifier, const TemplateRegistry* registry,
-                       const DecodeLimits& limits,
-                       const iamri::PoseOptions& pose_options = iamri::PoseOptions());
+                       const DecodeLimits& limits);
 
-  // Identifies `image`. `should_continue` is asked before each expensive stage (decode,
+  // Identifies the templates of `template_ids` (every registered one when empty) in `image`
+  // (`options.max_instances` 0: the identifier's default, which also caps it). `should_continue` is asked before each expensive stage (decode,
   // extraction, matching); a non-OK answer stops the work and is returned. Errors: NotFound
-  // (unknown template), InvalidArgument (bad parameters, camera or image, see DecodeImage), core
-  // errors.
+  // (unknown template), InvalidArgument (bad parameters or image, see DecodeImage), core errors.
   // timings.decode_ms and timings.total_ms (decode excluded) are wall-clock milliseconds.
-  absl::StatusOr<iamri::IdentifyResult> Run(const ImageInput& image, const IdentifyParams& params,
+  absl::StatusOr<iamri::IdentifyResult> Run(const ImageInput& image,
+                                            const std::vector<std::string>& template_ids,
+                                            const iamri::IdentifyOptions& options,
                                             const ContinueCheck& should_continue) const;
 
   const DecodeLimits& limits() const { return limits_; }
@@ -52,7 +43,6 @@ class IdentificationEngine {
   const iamri::Identifier* const identifier_;
   const TemplateRegistry* const registry_;
   const DecodeLimits limits_;
-  const iamri::PoseOptions pose_options_;
 };
 
 }  // namespace iamri::server

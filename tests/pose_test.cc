@@ -68,11 +68,11 @@ class PoseTest : public ::testing::Test {
     const cv::Mat frame = ComposeScene(background_, box_, {h});
     const Template* templates[] = {&*template_};
     IdentifyOptions options;
-    options.include_inlier_pairs = true;
+    options.camera = TestCamera();
     absl::StatusOr<IdentifyResult> result = identifier_->Identify(frame, templates, options);
     EXPECT_TRUE(result.ok()) << result.status();
     if (!result.ok()) return {};
-    estimator_->AddPoses(templates, &result->detections);
+    for (const Detection& d : result->detections) EXPECT_TRUE(d.inlier_pairs.empty());
     return result->detections;
   }
 
@@ -109,13 +109,18 @@ TEST_F(PoseTest, NoPoseWithoutPhysicalSize) {
   const Template* templates[] = {&unsized};
   IdentifyOptions options;
   options.include_inlier_pairs = true;
-  absl::StatusOr<IdentifyResult> result =
-      identifier_->Identify(ComposeScene(background_, box_, {h}), templates, options);
+  options.camera = TestCamera();
+  const cv::Mat frame = ComposeScene(background_, box_, {h});
+  absl::StatusOr<IdentifyResult> result = identifier_->Identify(frame, templates, options);
   ASSERT_TRUE(result.ok()) << result.status();
   ASSERT_EQ(result->detections.size(), 1u);
-  estimator_->AddPoses(templates, &result->detections);
   EXPECT_FALSE(result->detections[0].pose.has_value());
+  EXPECT_FALSE(result->detections[0].inlier_pairs.empty());
   EXPECT_FALSE(estimator_->Estimate(result->detections[0], unsized).ok());
+  // A camera out of range is the caller's error.
+  options.camera->fy = -1.0;
+  EXPECT_EQ(identifier_->Identify(frame, templates, options).status().code(),
+            absl::StatusCode::kInvalidArgument);
 }
 
 // Points of the face projected exactly, plus noise: a far module seen face on hardly shows the

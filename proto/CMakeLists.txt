@@ -6,6 +6,7 @@ set(IAMRI_PROTO_FILES
   iamri/v1/frame.proto
   iamri/v1/template_service.proto
   iamri/v1/identification_service.proto
+  iamri/v1/server_config.proto
 )
 # Also used by tests/server to generate the Python stubs.
 set(IAMRI_PROTO_DIR "${CMAKE_CURRENT_SOURCE_DIR}" CACHE INTERNAL "Root of the iamri .proto files")

@@ -3,6 +3,12 @@
 find_package(SQLite3 REQUIRED)
 find_package(ZLIB REQUIRED)
 find_package(gRPC REQUIRED)
+# The metrics endpoint (libcivetweb-dev) and JSON log lines (nlohmann-json3-dev).
+# (Debian's civetweb CMake package names /usr/bin/civetweb of another package: the library and
+# header are found directly.)
+find_library(CIVETWEB_LIBRARY civetweb REQUIRED)
+find_path(CIVETWEB_INCLUDE_DIR civetweb.h REQUIRED)
+find_package(nlohmann_json 3 REQUIRED)
 # libpqxx (Debian's libpqxx-dev) ships a pkg-config file, no CMake package.
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(PQXX REQUIRED IMPORTED_TARGET libpqxx)
@@ -27,7 +33,7 @@ target_link_libraries(iamri_server_domain
     absl::status absl::statusor absl::strings absl::str_format absl::synchronization
     absl::time absl::base Threads::Threads PkgConfig::PQXX
   PRIVATE
-    SQLite::SQLite3 ZLIB::ZLIB
+    SQLite::SQLite3 ${CIVETWEB_LIBRARY} nlohmann_json::nlohmann_json ZLIB::ZLIB
 )
 
 add_library(iamri_server
@@ -35,6 +41,7 @@ add_library(iamri_server
   grpc_status.cc
   proto_convert.cc
   server.cc
+  server_config.cc
 )
 target_link_libraries(iamri_server
   PUBLIC iamri_server_domain iamri::proto gRPC::grpc++
@@ -43,7 +50,7 @@ target_link_libraries(iamri_server
 
 add_executable(iamri-server main.cc)
 target_link_libraries(iamri-server PRIVATE iamri_server absl::flags absl::flags_parse
-                      absl::flags_usage)
+                      absl::flags_usage absl::flags_reflection absl::flat_hash_set)
 
 # Load benchmark (not a test): iamri-server-loadbench --photos=.cache/opencv-doc/data
 add_executable(iamri-server-loadbench load_benchmark.cc)

@@ -5,6 +5,7 @@
 #include <deque>
 #include <memory>
 #include <optional>
+#include <random>
 #include <string>
 #include <utility>
 
@@ -54,38 +55,64 @@ LogLevel LevelFor(absl::StatusCode code) {
   }
 }
 
-std::string TemplatesLabel(const google::protobuf::RepeatedPtrField<std::string>& ids) {
-  return ids.empty() ? std::string("all") : absl::StrJoin(ids, ",");
+// The templates asked for, for the log: how many, and their ids (cut when written).
+void AddTemplates(const google::protobuf::RepeatedPtrField<std::string>& ids, LogFields* fields) {
+  fields->Add("templates", ids.size());
+  if (!ids.empty()) fields->Add("template_ids", absl::StrJoin(ids, ","));
 }
 
-// Records the metrics and writes the one log line of a finished call.
+// A new random request id, 16 hex digits.
+std::string NewRequestId() {
+  thread_local std::mt19937_64 random{std::random_device{}()};
+  return absl::StrFormat("%016x", random());
+}
+
+// Records the metrics and writes the one log line of a finished call. The call's request id is
+// in the log line and in the response's initial and trailing metadata (kRequestIdKey).
 class CallLog {
  public:
   CallLog(const ServiceContext* c, const char* method, grpc::CallbackServerContext* ctx)
-      : c_(c), method_(method), peer_(ctx->peer()), start_(Clock::now()) {}
+      : c_(c),
+        method_(method),
+        peer_(ctx->peer()),
+        request_id_(NewRequestId()),
+        start_(Clock::now()) {
+    ctx->AddInitialMetadata(kRequestIdKey, request_id_);
+    ctx->AddTrailingMetadata(kRequestIdKey, request_id_);
+  }
 
-  void Finish(const absl::Status& status, absl::string_view details) const {
+  void Finish(const absl::Status& status, const LogFields& details) const {
     const double ms = MillisecondsSince(start_);
     c_->metrics->RecordCall(method_, status.code(), ms / 1000.0);
-    Log(LevelFor(status.code()), "%s peer=%s code=%s%s%s latency_ms=%.1f%s%s", method_, peer_,
-        absl::StatusCodeToString(status.code()), details.empty() ? "" : " ", details, ms,
-        status.ok() ? "" : " error=", status.message());
+    LogFields fields;
+    fields.Add("request_id", request_id_)
+        .Add("method", method_)
+        .Add("peer", peer_)
+        .Add("code", absl::StatusCodeToString(status.code()))
+        .Add("latency_ms", ms);
+    for (const auto& [key, value] : details.fields()) {
+      std::visit([&, k = key](const auto& v) { fields.Add(k, v); }, value);
+    }
+    if (!status.ok()) fields.Add("error", status.message());
+    LogLine(LevelFor(status.code()), "rpc", fields);
   }
 
   const char* method() const { return method_; }
+  const std::string& request_id() const { return request_id_; }
 
  private:
   const ServiceContext* const c_;
   const char* const method_;
   const std::string peer_;
+  const std::string request_id_;
   const Clock::time_point start_;
 };
 
 // Work of a unary call: fills the response and `details` (for the log line).
-using UnaryWork = std::function<absl::Status(std::string* details)>;
+using UnaryWork = std::function<absl::Status(LogFields* details)>;
 
 void FinishUnary(grpc::ServerUnaryReactor* reactor, const CallLog& log, const absl::Status& status,
-                 absl::string_view details) {
+                 const LogFields& details) {
   log.Finish(status, details);
   reactor->Finish(ToGrpcStatus(status));
 }
@@ -98,11 +125,11 @@ grpc::ServerUnaryReactor* RunOnPool(const ServiceContext* c, grpc::CallbackServe
   auto log = std::make_shared<const CallLog>(c, method, ctx);
   absl::Status submitted = c->pool->TrySubmit([reactor, log, ctx, work = std::move(work)] {
     absl::Status status = CheckCall(ctx->IsCancelled(), ctx->deadline());
-    std::string details;
+    LogFields details;
     if (status.ok()) status = work(&details);
     FinishUnary(reactor, *log, status, details);
   });
-  if (!submitted.ok()) FinishUnary(reactor, *log, submitted, "");
+  if (!submitted.ok()) FinishUnary(reactor, *log, submitted, LogFields());
   return reactor;
 }
 
@@ -230,8 +257,13 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
     }
     c_->metrics->RecordFrame(log_.method(), status.code(),
                              MillisecondsSince(pending.received) / 1000.0, detections);
-    Log(LogLevel::kDebug, "%s frame_id=%d code=%s detections=%d", log_.method(),
-        pending.request->frame_id(), absl::StatusCodeToString(status.code()), detections);
+    LogLine(LogLevel::kDebug, "frame",
+            LogFields()
+                .Add("request_id", log_.request_id())
+                .Add("method", log_.method())
+                .Add("frame_id", static_cast<int64_t>(pending.request->frame_id()))
+                .Add("code", absl::StatusCodeToString(status.code()))
+                .Add("detections", detections));
     return result;
   }
 
@@ -310,7 +342,7 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
         if (status.ok()) status = absl::CancelledError("the client went away");
       }
       log_.Finish(status,
-                  absl::StrFormat("frames=%d skipped=%d errors=%d", frames_, skipped_, errors_));
+                  LogFields().Add("frames", frames_).Add("skipped", skipped_).Add("errors", errors_));
       actions.finish = ToGrpcStatus(status);
     }
     return actions;
@@ -346,8 +378,8 @@ grpc::ServerUnaryReactor* TemplateServiceImpl::RegisterTemplate(
     grpc::CallbackServerContext* ctx, const v1::RegisterTemplateRequest* request,
     v1::RegisterTemplateResponse* response) {
   const ServiceContext* c = c_;
-  return RunOnPool(c_, ctx, "RegisterTemplate", [c, request, response](std::string* details) {
-    *details = absl::StrFormat("template=%s", request->id());
+  return RunOnPool(c_, ctx, "RegisterTemplate", [c, request, response](LogFields* details) {
+    details->Add("template", request->id());
     TemplateSpec spec = ToTemplateSpec(*request);
     absl::StatusOr<cv::Mat> image = DecodeImage(ToImageInput(request->image()), c->limits);
     if (!image.ok()) {
@@ -357,7 +389,7 @@ grpc::ServerUnaryReactor* TemplateServiceImpl::RegisterTemplate(
     spec.image = *std::move(image);
     IAMRI_ASSIGN_OR_RETURN(const TemplateInfo info, c->registry->Register(spec));
     ToProto(info, response->mutable_template_info());
-    absl::StrAppendFormat(details, " version=%d features=%d", info.version, info.feature_count);
+    details->Add("version", info.version).Add("features", info.feature_count);
     return absl::OkStatus();
   });
 }
@@ -376,7 +408,7 @@ grpc::ServerUnaryReactor* TemplateServiceImpl::GetTemplate(grpc::CallbackServerC
     status =
         found.ok() ? AddImageAndKeypoints(*found->front()->prepared, response) : found.status();
   }
-  FinishUnary(reactor, log, status, absl::StrFormat("template=%s", request->id()));
+  FinishUnary(reactor, log, status, LogFields().Add("template", request->id()));
   return reactor;
 }
 
@@ -387,11 +419,11 @@ grpc::ServerUnaryReactor* TemplateServiceImpl::ListTemplates(
   const CallLog log(c_, "ListTemplates", ctx);
   absl::StatusOr<TemplatePage> page =
       c_->registry->List(request->page_size(), request->page_token());
-  std::string details;
+  LogFields details;
   if (page.ok()) {
     for (const TemplateInfo& info : page->templates) ToProto(info, response->add_templates());
     response->set_next_page_token(page->next_page_token);
-    details = absl::StrFormat("templates=%d", page->templates.size());
+    details.Add("templates", static_cast<int64_t>(page->templates.size()));
   }
   FinishUnary(reactor, log, page.status(), details);
   return reactor;
@@ -402,8 +434,8 @@ grpc::ServerUnaryReactor* TemplateServiceImpl::DeleteTemplate(
     v1::DeleteTemplateResponse*) {
   const ServiceContext* c = c_;
   // On the pool: the store write waits for the disk.
-  return RunOnPool(c_, ctx, "DeleteTemplate", [c, request](std::string* details) {
-    *details = absl::StrFormat("template=%s", request->id());
+  return RunOnPool(c_, ctx, "DeleteTemplate", [c, request](LogFields* details) {
+    details->Add("template", request->id());
     return c->registry->Delete(request->id());
   });
 }
@@ -414,10 +446,10 @@ grpc::ServerUnaryReactor* IdentificationServiceImpl::Identify(grpc::CallbackServ
   const ServiceContext* c = c_;
   const Clock::time_point received = Clock::now();
   return RunOnPool(
-      c_, ctx, "Identify", [c, ctx, request, response, received](std::string* details) {
+      c_, ctx, "Identify", [c, ctx, request, response, received](LogFields* details) {
         const double queue_ms = MillisecondsSince(received);
         const v1::IdentifyOptions& options = request->options();
-        *details = absl::StrFormat("templates=%s", TemplatesLabel(options.template_ids()));
+        AddTemplates(options.template_ids(), details);
         absl::StatusOr<iamri::IdentifyResult> result =
             c->engine->Run(ToImageInput(request->frame()), ToTemplateIds(options),
                            ToIdentifyOptions(options),
@@ -428,8 +460,7 @@ grpc::ServerUnaryReactor* IdentificationServiceImpl::Identify(grpc::CallbackServ
         if (!result.ok()) return result.status();
         result->timings.queue_ms = queue_ms;
         ToProto(*result, response);
-        absl::StrAppendFormat(details, " detections=%d features=%d", detections,
-                              result->frame_features);
+        details->Add("detections", detections).Add("features", result->frame_features);
         return absl::OkStatus();
       });
 }

@@ -19,6 +19,9 @@
 
 namespace iamri::server {
 
+// Response metadata key of the request id every call gets (also in its log line).
+inline constexpr char kRequestIdKey[] = "x-request-id";
+
 // What the services work with; everything pointed to outlives the services and every job they
 // have submitted (the pool is shut down before they are destroyed).
 struct ServiceContext {

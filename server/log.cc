@@ -2,9 +2,12 @@
 
 #include <atomic>
 #include <cstdio>
+#include <nlohmann/json.hpp>
 
 #include "absl/status/status.h"
 #include "absl/strings/ascii.h"
+#include "absl/strings/escaping.h"
+#include "absl/strings/str_cat.h"
 #include "absl/synchronization/mutex.h"
 #include "absl/time/clock.h"
 #include "absl/time/time.h"
@@ -13,6 +16,7 @@ namespace iamri::server {
 namespace {
 
 std::atomic<int> g_level{static_cast<int>(LogLevel::kInfo)};
+std::atomic<int> g_format{static_cast<int>(LogFormat::kText)};
 
 absl::Mutex& OutputMutex() {
   static absl::Mutex* mu = new absl::Mutex();
@@ -33,6 +37,49 @@ const char* LevelName(LogLevel level) {
   return "?";
 }
 
+// `value` cut to kMaxLogValueBytes, with a note of its length when cut.
+std::string Cut(absl::string_view value) {
+  if (value.size() <= kMaxLogValueBytes) return std::string(value);
+  return absl::StrCat(value.substr(0, kMaxLogValueBytes), "...(", value.size(), " bytes)");
+}
+
+std::string TextLine(absl::string_view time, LogLevel level, absl::string_view message,
+                     const LogFields& fields) {
+  std::string line = absl::StrCat(time, " ", LevelName(level), " ", EscapeLogValue(message));
+  for (const auto& [key, value] : fields.fields()) {
+    absl::StrAppend(&line, " ", key, "=");
+    if (const auto* s = std::get_if<std::string>(&value)) {
+      absl::StrAppend(&line, "\"", EscapeLogValue(*s), "\"");
+    } else if (const auto* i = std::get_if<int64_t>(&value)) {
+      absl::StrAppend(&line, *i);
+    } else {
+      absl::StrAppend(&line, absl::StrFormat("%.1f", std::get<double>(value)));
+    }
+  }
+  return line;
+}
+
+std::string JsonLine(absl::string_view time, LogLevel level, absl::string_view message,
+                     const LogFields& fields) {
+  nlohmann::ordered_json line;
+  line["time"] = time;
+  line["level"] = LevelName(level);
+  line["message"] = Cut(message);
+  for (const auto& [key, value] : fields.fields()) {
+    std::visit(
+        [&, k = key](const auto& v) {
+          if constexpr (std::is_same_v<std::decay_t<decltype(v)>, std::string>) {
+            line[k] = Cut(v);
+          } else {
+            line[k] = v;
+          }
+        },
+        value);
+  }
+  // Bytes that are not UTF-8 become U+FFFD instead of failing the line.
+  return line.dump(-1, ' ', false, nlohmann::ordered_json::error_handler_t::replace);
+}
+
 }  // namespace
 
 absl::StatusOr<LogLevel> ParseLogLevel(absl::string_view name) {
@@ -41,18 +88,50 @@ absl::StatusOr<LogLevel> ParseLogLevel(absl::string_view name) {
   if (lower == "info") return LogLevel::kInfo;
   if (lower == "warning") return LogLevel::kWarning;
   if (lower == "error") return LogLevel::kError;
+  return absl::InvalidArgumentError(absl::StrFormat(
+      "unknown log level \"%s\"; use debug, info, warning or error", EscapeLogValue(name)));
+}
+
+absl::StatusOr<LogFormat> ParseLogFormat(absl::string_view name) {
+  const std::string lower = absl::AsciiStrToLower(name);
+  if (lower == "text") return LogFormat::kText;
+  if (lower == "json") return LogFormat::kJson;
   return absl::InvalidArgumentError(
-      absl::StrFormat("unknown log level \"%s\"; use debug, info, warning or error", name));
+      absl::StrFormat("unknown log format \"%s\"; use text or json", EscapeLogValue(name)));
 }
 
 void SetLogLevel(LogLevel level) { g_level.store(static_cast<int>(level)); }
 
 bool LogEnabled(LogLevel level) { return static_cast<int>(level) >= g_level.load(); }
 
-void LogLine(LogLevel level, absl::string_view message) {
-  const std::string line = absl::StrFormat(
-      "%s %s %s\n", absl::FormatTime("%Y-%m-%dT%H:%M:%E3SZ", absl::Now(), absl::UTCTimeZone()),
-      LevelName(level), message);
+void SetLogFormat(LogFormat format) { g_format.store(static_cast<int>(format)); }
+
+std::string EscapeLogValue(absl::string_view value) { return absl::CHexEscape(Cut(value)); }
+
+LogFields& LogFields::Add(absl::string_view key, absl::string_view value) {
+  fields_.emplace_back(std::string(key), std::string(value));
+  return *this;
+}
+
+LogFields& LogFields::Add(absl::string_view key, int64_t value) {
+  fields_.emplace_back(std::string(key), value);
+  return *this;
+}
+
+LogFields& LogFields::Add(absl::string_view key, double value) {
+  fields_.emplace_back(std::string(key), value);
+  return *this;
+}
+
+void LogLine(LogLevel level, absl::string_view message, const LogFields& fields) {
+  if (!LogEnabled(level)) return;
+  const std::string time =
+      absl::FormatTime("%Y-%m-%dT%H:%M:%E3SZ", absl::Now(), absl::UTCTimeZone());
+  const std::string line =
+      absl::StrCat(static_cast<LogFormat>(g_format.load()) == LogFormat::kJson
+                       ? JsonLine(time, level, message, fields)
+                       : TextLine(time, level, message, fields),
+                   "\n");
   absl::MutexLock lock(&OutputMutex());
   std::fwrite(line.data(), 1, line.size(), stderr);
   std::fflush(stderr);

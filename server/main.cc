@@ -1,26 +1,37 @@
-// iamri-server: parses the command line into Server::Options, runs the server until SIGTERM or
+// iamri-server: reads the configuration (--config FILE, protobuf text format of
+// iamri.v1.ServerConfig) and the flags into Server::Options, runs the server until SIGTERM or
 // SIGINT, then shuts it down gracefully. Flags may be spelled with dashes or underscores
-// (--data-dir or --data_dir).
+// (--data-dir or --data_dir); each flag given on the command line overrides the config field of
+// its name.
 #include <csignal>
 #include <cstdio>
 #include <string>
 #include <thread>
 #include <vector>
 
+#include "absl/container/flat_hash_set.h"
 #include "absl/flags/flag.h"
 #include "absl/flags/parse.h"
+#include "absl/flags/reflection.h"
 #include "absl/flags/usage.h"
+#include "absl/flags/usage_config.h"
+#include "absl/strings/match.h"
 #include "absl/time/time.h"
-#include "core/identifier.h"
+#include "core/status_macros.h"
 #include "server/log.h"
 #include "server/server.h"
+#include "server/server_config.h"
 
 namespace {
 const iamri::server::Server::Options kDefaults;
 }  // namespace
 
+ABSL_FLAG(std::string, config, "",
+          "Configuration file: protobuf text format of iamri.v1.ServerConfig "
+          "(proto/iamri/v1/server_config.proto), every server and identifier option; the flags "
+          "below override it.");
 ABSL_FLAG(std::string, listen, kDefaults.listen,
-          "Address to listen on (IPv4 or IPv6 literal); 0.0.0.0 in containers.");
+          "Address of the gRPC service (IPv4 or IPv6 literal); 0.0.0.0 in containers.");
 ABSL_FLAG(int, port, kDefaults.port, "gRPC port; 0 picks a free one (logged at start).");
 ABSL_FLAG(std::string, data_dir, kDefaults.data_dir,
           "Folder of the SQLite template store (created if missing) when --store is not given.");
@@ -39,61 +50,94 @@ ABSL_FLAG(int64_t, max_frame_pixels, kDefaults.max_frame_pixels,
 ABSL_FLAG(int, max_templates, kDefaults.max_templates, "Templates held at most.");
 ABSL_FLAG(absl::Duration, grace_period, kDefaults.grace_period,
           "Time in-flight calls get to finish at shutdown, e.g. 10s.");
+ABSL_FLAG(std::string, metrics_listen, kDefaults.metrics_listen,
+          "Address of the Prometheus /metrics endpoint (IPv4 or IPv6 literal).");
 ABSL_FLAG(int, metrics_port, kDefaults.metrics_port,
           "Port of the Prometheus /metrics endpoint; 0 picks a free one, -1 disables it.");
+ABSL_FLAG(int, stream_read_ahead, kDefaults.stream_read_ahead,
+          "IdentifyStream: frames read ahead of the one being worked on.");
 ABSL_FLAG(int, batch_max_in_flight, kDefaults.batch_max_in_flight,
           "Frames of one BatchIdentify call in the work queue at once; 0 means --workers.");
 ABSL_FLAG(std::string, log_level, "info", "debug, info, warning or error.");
+ABSL_FLAG(std::string, log_format, "text",
+          "text, or json: one JSON object per line (one line per request, with its request id).");
 ABSL_FLAG(std::string, preset, "default",
-          "The identifier's configuration: default, or paper (the paper as published).");
+          "The identifier's configuration: default, or paper (the paper as published); the "
+          "config's identifier fields change it.");
 
-int main(int argc, char** argv) {
-  // absl flags are identifiers: accept --data-dir for --data_dir.
+namespace {
+
+bool IsServerFlagFile(absl::string_view file) { return absl::EndsWith(file, "server/main.cc"); }
+
+// absl flags are identifiers: --data-dir becomes --data_dir.
+std::vector<std::string> Underscored(int argc, char** argv) {
   std::vector<std::string> args(argv, argv + argc);
-  std::vector<char*> argv_underscored;
   for (std::string& arg : args) {
     if (arg.rfind("--", 0) == 0) {
       for (size_t i = 2; i < arg.size() && arg[i] != '='; ++i) {
         if (arg[i] == '-') arg[i] = '_';
       }
     }
-    argv_underscored.push_back(arg.data());
   }
+  return args;
+}
+
+// Names of the flags on the command line ("--name", "--name=value", "--noname").
+absl::flat_hash_set<std::string> GivenFlags(const std::vector<std::string>& args) {
+  absl::flat_hash_set<std::string> given;
+  for (const std::string& arg : args) {
+    if (arg == "--") break;
+    if (arg.rfind("--", 0) != 0) continue;
+    const std::string name = arg.substr(2, arg.find('=') - 2);
+    given.insert(name);
+    if (absl::StartsWith(name, "no")) given.insert(name.substr(2));
+  }
+  return given;
+}
+
+// The config file (if any) with every flag given on the command line written over it.
+absl::StatusOr<iamri::v1::ServerConfig> ConfigWithFlags(
+    const absl::flat_hash_set<std::string>& given) {
+  iamri::v1::ServerConfig config;
+  if (!absl::GetFlag(FLAGS_config).empty()) {
+    IAMRI_ASSIGN_OR_RETURN(config, iamri::server::ReadServerConfig(absl::GetFlag(FLAGS_config)));
+  }
+  for (const auto& [name, flag] : absl::GetAllFlags()) {
+    if (!IsServerFlagFile(flag->Filename()) || given.count(name) == 0 || name == "config") {
+      continue;
+    }
+    absl::Status status = iamri::server::SetConfigField(name, flag->CurrentValue(), &config);
+    // A flag that is no config field is applied by its own code.
+    if (!status.ok() && !absl::IsNotFound(status)) return status;
+  }
+  return config;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  absl::FlagsUsageConfig usage;
+  usage.contains_help_flags = IsServerFlagFile;
+  usage.contains_helpshort_flags = IsServerFlagFile;
+  absl::SetFlagsUsageConfig(usage);
   absl::SetProgramUsageMessage(
       "Serves IAMRI robot-module identification over gRPC.\n"
-      "Usage: iamri-server [--data-dir=DIR | --store=postgresql://USER@HOST:PORT/DB] [--port=50051]\n"
-      "                    [--listen=127.0.0.1] ...");
-  absl::ParseCommandLine(static_cast<int>(argv_underscored.size()), argv_underscored.data());
+      "Usage: iamri-server [--config=FILE] [--data-dir=DIR | --store=postgresql://USER@HOST:PORT/DB]\n"
+      "                    [--port=50051] [--listen=127.0.0.1] ...");
+  std::vector<std::string> args = Underscored(argc, argv);
+  std::vector<char*> arg_pointers;
+  for (std::string& arg : args) arg_pointers.push_back(arg.data());
+  absl::ParseCommandLine(static_cast<int>(arg_pointers.size()), arg_pointers.data());
 
-  absl::StatusOr<iamri::server::LogLevel> level =
-      iamri::server::ParseLogLevel(absl::GetFlag(FLAGS_log_level));
-  if (!level.ok()) {
-    std::fprintf(stderr, "iamri-server: %s\n", std::string(level.status().message()).c_str());
+  absl::StatusOr<iamri::v1::ServerConfig> config = ConfigWithFlags(GivenFlags(args));
+  absl::StatusOr<iamri::server::ServerSettings> settings =
+      config.ok() ? iamri::server::ToServerSettings(*config) : config.status();
+  if (!settings.ok()) {
+    std::fprintf(stderr, "iamri-server: %s\n", std::string(settings.status().message()).c_str());
     return 2;
   }
-  iamri::server::SetLogLevel(*level);
-
-  iamri::server::Server::Options options;
-  absl::StatusOr<iamri::IdentifierOptions> preset =
-      iamri::IdentifierOptions::Preset(absl::GetFlag(FLAGS_preset));
-  if (!preset.ok()) {
-    std::fprintf(stderr, "iamri-server: %s\n", std::string(preset.status().message()).c_str());
-    return 2;
-  }
-  options.identifier = *preset;
-  options.listen = absl::GetFlag(FLAGS_listen);
-  options.port = absl::GetFlag(FLAGS_port);
-  options.data_dir = absl::GetFlag(FLAGS_data_dir);
-  options.store = absl::GetFlag(FLAGS_store);
-  options.resync_interval = absl::GetFlag(FLAGS_resync_interval);
-  options.workers = absl::GetFlag(FLAGS_workers);
-  options.queue_depth = absl::GetFlag(FLAGS_queue_depth);
-  options.max_frame_bytes = absl::GetFlag(FLAGS_max_frame_bytes);
-  options.max_frame_pixels = absl::GetFlag(FLAGS_max_frame_pixels);
-  options.max_templates = absl::GetFlag(FLAGS_max_templates);
-  options.grace_period = absl::GetFlag(FLAGS_grace_period);
-  options.metrics_port = absl::GetFlag(FLAGS_metrics_port);
-  options.batch_max_in_flight = absl::GetFlag(FLAGS_batch_max_in_flight);
+  iamri::server::SetLogLevel(settings->log_level);
+  iamri::server::SetLogFormat(settings->log_format);
 
   // Block the stop signals in every thread (the server's threads inherit this mask) and take
   // them synchronously below.
@@ -104,7 +148,7 @@ int main(int argc, char** argv) {
   pthread_sigmask(SIG_BLOCK, &stop_signals, nullptr);
 
   absl::StatusOr<std::unique_ptr<iamri::server::Server>> server =
-      iamri::server::Server::Start(options);
+      iamri::server::Server::Start(settings->server);
   if (!server.ok()) {
     iamri::server::Log(iamri::server::LogLevel::kError, "cannot start: %s",
                        server.status().ToString());

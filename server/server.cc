@@ -42,6 +42,9 @@ std::string HostPort(const std::string& host, int port) {
 
 absl::Status Server::Options::Validate() const {
   if (listen.empty()) return absl::InvalidArgumentError("listen address is empty");
+  if (metrics_listen.empty() && metrics_port >= 0) {
+    return absl::InvalidArgumentError("metrics listen address is empty");
+  }
   if (port < 0 || port > kMaxPort) {
     return absl::InvalidArgumentError(
         absl::StrFormat("port must be in [0, %d], got %d", kMaxPort, port));
@@ -105,8 +108,10 @@ absl::StatusOr<std::unique_ptr<Server>> Server::Start(const Options& options) {
   IAMRI_RETURN_IF_ERROR(s->StartGrpc());
   IAMRI_RETURN_IF_ERROR(s->StartMetrics());
   Log(LogLevel::kInfo,
-      "listening on %s (metrics port %d), %d workers, %d OpenCV thread(s) each, queue depth %d",
-      s->target(), s->metrics_port_, workers, opencv_threads, options.queue_depth);
+      "listening on %s (metrics on %s port %d), %d workers, %d OpenCV thread(s) each, queue "
+      "depth %d",
+      s->target(), options.metrics_listen, s->metrics_port_, workers, opencv_threads,
+      options.queue_depth);
   return s;
 }
 
@@ -190,10 +195,13 @@ absl::Status Server::StartGrpc() {
 
 absl::Status Server::StartMetrics() {
   if (options_.metrics_port < 0) return absl::OkStatus();
+  MetricsHttpServer::Options http;
+  http.address = options_.metrics_listen;
+  http.port = options_.metrics_port;
   IAMRI_ASSIGN_OR_RETURN(
-      metrics_http_,
-      MetricsHttpServer::Start(options_.listen, options_.metrics_port,
-                               [metrics = metrics_.get()] { return metrics->RenderPrometheus(); }));
+      metrics_http_, MetricsHttpServer::Start(http, [metrics = metrics_.get()] {
+        return metrics->RenderPrometheus();
+      }));
   metrics_port_ = metrics_http_->port();
   return absl::OkStatus();
 }

@@ -34,7 +34,7 @@ struct ServiceContext;
 class Server {
  public:
   struct Options {
-    // Address to listen on, an IPv4 or IPv6 literal (gRPC and metrics); 0.0.0.0 in containers.
+    // Address of the gRPC service, an IPv4 or IPv6 literal; 0.0.0.0 in containers.
     std::string listen = "127.0.0.1";
     // gRPC port; 0 picks a free one (see port()).
     int port = 50051;
@@ -60,7 +60,9 @@ class Server {
     int max_templates = 1000;
     // How long in-flight calls may take to finish after Shutdown() starts.
     absl::Duration grace_period = absl::Seconds(10);
-    // Port of the Prometheus endpoint on the same address; 0 picks a free one, -1 disables.
+    // Address and port of the Prometheus endpoint (its own address: loopback unless metrics
+    // are to be scraped from elsewhere); port 0 picks a free one, -1 disables.
+    std::string metrics_listen = "127.0.0.1";
     int metrics_port = 9464;
     // IdentifyStream: frames read ahead of the one being worked on (without skip_stale).
     int stream_read_ahead = 2;

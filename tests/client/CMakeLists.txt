@@ -23,6 +23,7 @@ function(iamri_client_test name)
 endfunction()
 
 iamri_client_test(client_library_test client_library_test.cc)
+iamri_client_test(server_config_test server_config_test.cc)
 iamri_client_test(client_cli_test cli_test.cc)
 target_link_libraries(client_cli_test PRIVATE nlohmann_json::nlohmann_json opencv_videoio)
 

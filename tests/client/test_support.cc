@@ -263,15 +263,28 @@ std::string PostgresCluster::Uri(const std::string& name) const {
   return absl::StrCat("postgresql://iamri@127.0.0.1:", port_, "/", name);
 }
 
-CliProcess StartCli(const std::vector<std::string>& args, const std::vector<std::string>& env) {
+namespace {
+
+CliProcess StartProgram(const char* binary, const std::vector<std::string>& args,
+                        const std::vector<std::string>& env) {
   CliProcess process;
   process.dir = MakeTempDir();
-  std::vector<std::string> argv = {IAMRI_CLI_BINARY};
+  std::vector<std::string> argv = {binary};
   argv.insert(argv.end(), args.begin(), args.end());
   process.pid =
       Spawn(argv, ChildEnvironment(env), process.dir + "/stdout", process.dir + "/stderr");
-  EXPECT_GT(process.pid, 0) << "cannot start " << IAMRI_CLI_BINARY;
+  EXPECT_GT(process.pid, 0) << "cannot start " << binary;
   return process;
+}
+
+}  // namespace
+
+CliResult RunServerBinary(const std::vector<std::string>& args) {
+  return WaitCli(StartProgram(IAMRI_SERVER_BINARY, args, {}));
+}
+
+CliProcess StartCli(const std::vector<std::string>& args, const std::vector<std::string>& env) {
+  return StartProgram(IAMRI_CLI_BINARY, args, env);
 }
 
 CliResult WaitCli(const CliProcess& process) {

@@ -100,6 +100,9 @@ struct CliResult {
 // given in `env`, as NAME=VALUE entries) and collects its output.
 CliResult RunCli(const std::vector<std::string>& args, const std::vector<std::string>& env = {});
 
+// Runs the iamri-server binary with `args` until it exits (for start-up errors).
+CliResult RunServerBinary(const std::vector<std::string>& args);
+
 // The same in two steps, to signal the process while it runs: pid -1 when it did not start.
 struct CliProcess {
   pid_t pid = -1;

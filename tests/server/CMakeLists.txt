@@ -48,6 +48,9 @@ target_link_libraries(server_template_store_test PRIVATE iamri_server_test_suppo
 add_test(NAME server_template_store_test COMMAND server_template_store_test)
 set_tests_properties(server_template_store_test PROPERTIES TIMEOUT 300 LABELS server)
 iamri_server_test(server_api_test server_api_test.cc)
+iamri_server_test(server_observability_test server_observability_test.cc)
+find_package(nlohmann_json 3 REQUIRED)
+target_link_libraries(server_observability_test PRIVATE nlohmann_json::nlohmann_json)
 iamri_server_test(server_persistence_test server_persistence_test.cc)
 target_link_libraries(server_persistence_test PRIVATE SQLite::SQLite3)
 target_compile_definitions(server_persistence_test PRIVATE

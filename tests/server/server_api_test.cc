@@ -636,7 +636,7 @@ TEST_F(ServerApiTest, HealthReflectionAndMetrics) {
   garbage.set_encoded("nope");
   EXPECT_FALSE(Identify(garbage, &response).ok());
   const std::string metrics = HttpGet(running_.server->metrics_port(), "/metrics");
-  EXPECT_NE(metrics.find("HTTP/1.0 200 OK"), std::string::npos);
+  EXPECT_NE(metrics.find("200 OK"), std::string::npos);
   for (const char* line :
        {"iamri_rpc_calls_total{method=\"Identify\",code=\"OK\"} 1\n",
         "iamri_rpc_calls_total{method=\"Identify\",code=\"INVALID_ARGUMENT\"} 1\n",

@@ -1,0 +1,110 @@
+// iamri-server --config FILE: the identifier options of a config file take effect in a real
+// server process, flags override the file, and bad files stop the start naming the field.
+#include <gtest/gtest.h>
+
+#include <fstream>
+#include <string>
+
+#include "iamri/client.h"
+#include "tests/client/test_support.h"
+
+namespace iamri::testing {
+namespace {
+
+std::string WriteConfig(const std::string& dir, const std::string& text) {
+  const std::string path = dir + "/server.cfg";
+  std::ofstream(path) << text;
+  return path;
+}
+
+std::unique_ptr<client::Client> ClientOf(const ServerProcess& server) {
+  client::ClientOptions options;
+  options.address = server.address();
+  absl::StatusOr<std::unique_ptr<client::Client>> client = client::Client::Connect(options);
+  EXPECT_TRUE(client.ok()) << client.status();
+  return client.ok() ? *std::move(client) : nullptr;
+}
+
+client::TemplateSpec Box() {
+  client::TemplateSpec spec;
+  spec.id = "box";
+  spec.image = client::Frame::Encoded([] {
+    std::ifstream in(DataPath("box.png"), std::ios::binary);
+    return std::string(std::istreambuf_iterator<char>(in), {});
+  }());
+  return spec;
+}
+
+TEST(ServerConfig, IdentifierOptionsTakeEffectAndFlagsOverrideTheFile) {
+  const std::string dir = MakeTempDir();
+  // max_templates 0 alone would be refused: the flag below overrides it.
+  const std::string config = WriteConfig(dir, R"(
+    max_templates: 0
+    identifier {
+      frame { num_features: 300 fine_features: 0 }
+      max_instances: 1
+    }
+  )");
+  absl::StatusOr<std::unique_ptr<ServerProcess>> server =
+      ServerProcess::Start(dir + "/data", 0, {"--config=" + config, "--max-templates=5"});
+  ASSERT_TRUE(server.ok()) << server.status();
+  std::unique_ptr<client::Client> client = ClientOf(**server);
+  ASSERT_NE(client, nullptr);
+  ASSERT_TRUE(client->RegisterTemplate(Box()).ok());
+  const Scene scene = MakeScene(Similarity(0.8, 15.0, 300.0, 250.0));
+  client::IdentifyOptions look_for;
+  absl::StatusOr<IdentifyResult> result =
+      client->Identify(client::Frame::Pixels(scene.image), look_for);
+  ASSERT_TRUE(result.ok()) << result.status();
+  EXPECT_GT(result->frame_features, 0);
+  EXPECT_LE(result->frame_features, 300);  // The defaults extract 2000 + 1000 fine features.
+  EXPECT_EQ(result->detections.size(), 1u);
+
+  // An identifier option that refuses every template shows through the API.
+  const std::string strict_dir = MakeTempDir();
+  const std::string strict =
+      WriteConfig(strict_dir, "identifier { min_template_features: 100000 }\n");
+  absl::StatusOr<std::unique_ptr<ServerProcess>> strict_server =
+      ServerProcess::Start(strict_dir + "/data", 0, {"--config=" + strict});
+  ASSERT_TRUE(strict_server.ok()) << strict_server.status();
+  std::unique_ptr<client::Client> strict_client = ClientOf(**strict_server);
+  ASSERT_NE(strict_client, nullptr);
+  EXPECT_EQ(strict_client->RegisterTemplate(Box()).status().code(),
+            absl::StatusCode::kFailedPrecondition);
+}
+
+TEST(ServerConfig, BadFilesStopTheStartNamingTheField) {
+  const std::string dir = MakeTempDir();
+  const struct {
+    const char* text;
+    const char* named;
+  } cases[] = {
+      {"identifier { matching { no_such_option: 1 } }", "no_such_option"},
+      {"identifier { matching { max_distance: 999 } }", "identifier.matching"},
+      {"identifier { ransac { inlier_threshold_px: -1 } }", "identifier.ransac"},
+      {"workers: -3", "workers"},
+      {"grace_period: \"soon\"", "grace_period"},
+      {"preset: \"fastest\"", "preset"},
+      {"log_format: \"xml\"", "log format"},
+  };
+  for (const auto& c : cases) {
+    const CliResult run = RunServerBinary({"--config=" + WriteConfig(dir, c.text),
+                                           "--data-dir=" + dir + "/data", "--port=0"});
+    EXPECT_EQ(run.exit_code, 2) << c.text << "\n" << run.err;
+    EXPECT_NE(run.err.find(c.named), std::string::npos) << c.text << "\n" << run.err;
+  }
+  const CliResult missing = RunServerBinary({"--config=" + dir + "/none.cfg"});
+  EXPECT_EQ(missing.exit_code, 2);
+  EXPECT_NE(missing.err.find("none.cfg"), std::string::npos) << missing.err;
+}
+
+TEST(ServerConfig, HelpListsTheServersFlags) {
+  const CliResult help = RunServerBinary({"--help"});
+  for (const char* flag : {"--config", "--port", "--data_dir", "--metrics_listen", "--log_format",
+                           "--preset", "--workers"}) {
+    EXPECT_NE(help.out.find(flag), std::string::npos) << flag << "\n" << help.out << help.err;
+  }
+}
+
+}  // namespace
+}  // namespace iamri::testing

@@ -83,6 +83,42 @@ class Query {
 };
 #endif
 
+// Distances from `query` to `rows` descriptors starting at `first`, `step` bytes apart.
+void PortableDistances(const unsigned char* query, const unsigned char* first, size_t step,
+                       int rows, int* out) {
+  const Query q(query);
+  for (int r = 0; r < rows; ++r) out[r] = q.DistanceTo(first + r * step);
+}
+
+#if defined(__x86_64__) && defined(__GNUC__)
+// The same with the POPCNT instruction (every x86-64 CPU since 2008 has it, but it is not in
+// the x86-64 baseline the library is compiled for): chosen at run time when the CPU has it.
+// Four 64-bit counts per pair instead of the vector parallel sum, about half the instructions.
+__attribute__((target("popcnt"))) void PopcntDistances(const unsigned char* query,
+                                                       const unsigned char* first, size_t step,
+                                                       int rows, int* out) {
+  uint64_t q[4];
+  std::memcpy(q, query, sizeof(q));
+  for (int r = 0; r < rows; ++r) {
+    uint64_t d[4];
+    std::memcpy(d, first + r * step, sizeof(d));
+    out[r] = __builtin_popcountll(q[0] ^ d[0]) + __builtin_popcountll(q[1] ^ d[1]) +
+             __builtin_popcountll(q[2] ^ d[2]) + __builtin_popcountll(q[3] ^ d[3]);
+  }
+}
+
+using DistancesFn = void (*)(const unsigned char*, const unsigned char*, size_t, int, int*);
+DistancesFn Distances() {
+  static const DistancesFn chosen = [] {
+    __builtin_cpu_init();
+    return __builtin_cpu_supports("popcnt") ? PopcntDistances : PortableDistances;
+  }();
+  return chosen;
+}
+#else
+constexpr auto Distances = [] { return PortableDistances; };
+#endif
+
 }  // namespace
 
 absl::Status MatchingOptions::Validate() const {
@@ -102,7 +138,9 @@ absl::Status MatchingOptions::Validate() const {
 }
 
 int HammingDistance(const unsigned char* a, const unsigned char* b) {
-  return Query(a).DistanceTo(b);
+  int distance = 0;
+  Distances()(a, b, 0, 1, &distance);
+  return distance;
 }
 
 std::vector<Match> MatchDescriptors(const cv::Mat& template_descriptors,
@@ -118,11 +156,13 @@ std::vector<Match> MatchDescriptors(const cv::Mat& template_descriptors,
   std::vector<Match> candidates;
   candidates.reserve(static_cast<size_t>(template_descriptors.rows) * k);
   int global_min = kDescriptorBits + 1;
+  std::vector<int> distances(frame_descriptors.rows);
   for (int t = 0; t < template_descriptors.rows; ++t) {
-    const Query query(template_descriptors.ptr<unsigned char>(t));
+    Distances()(template_descriptors.ptr<unsigned char>(t), frame_descriptors.ptr<unsigned char>(0),
+               frame_descriptors.step[0], frame_descriptors.rows, distances.data());
     int filled = 0;
     for (int f = 0; f < frame_descriptors.rows; ++f) {
-      const int d = query.DistanceTo(frame_descriptors.ptr<unsigned char>(f));
+      const int d = distances[f];
       if (filled == k && d >= best[k - 1].distance) continue;
       // Insertion into the sorted list of the k best.
       int pos = filled < k ? filled++ : k - 1;

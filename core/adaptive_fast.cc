@@ -255,10 +255,28 @@ std::vector<cv::Rect> GridCells(const cv::Rect& region, int cell_size) {
 
 double AdaptiveThreshold(const cv::Mat& image, const cv::Rect& cell, double min_mean) {
   if (cell.area() <= 0) return 0.0;
-  cv::Scalar mean;
-  cv::Scalar deviation;
-  cv::meanStdDev(image(cell), mean, deviation);  // Population variance: 1/n, as eq. (3).
-  return deviation[0] * deviation[0] / std::max(mean[0], min_mean);
+  // Exact integer sums of the gray values and of their squares (a row of up to 2^16 pixels
+  // keeps its squares below 2^32), then the population variance (1/n, as eq. 3) in the same
+  // floating-point steps as cv::meanStdDev, which this replaces: bit for bit the same T_a
+  // (tests/adaptive_fast_test.cc) without its per-call set-up, which dominated on 30 x 30 cells.
+  int64_t sum = 0;
+  int64_t squares = 0;
+  for (int y = cell.y; y < cell.y + cell.height; ++y) {
+    const uint8_t* row = image.ptr<uint8_t>(y) + cell.x;
+    uint32_t row_sum = 0;
+    uint32_t row_squares = 0;
+    for (int x = 0; x < cell.width; ++x) {
+      row_sum += row[x];
+      row_squares += static_cast<uint32_t>(row[x]) * row[x];
+    }
+    sum += row_sum;
+    squares += row_squares;
+  }
+  const double scale = 1.0 / cell.area();
+  const double mean = static_cast<double>(sum) * scale;
+  const double deviation =
+      std::sqrt(std::max(static_cast<double>(squares) * scale - mean * mean, 0.0));
+  return deviation * deviation / std::max(mean, min_mean);
 }
 
 bool SegmentTest(const cv::Mat& image, int x, int y, double threshold, int arc_length,

@@ -83,7 +83,14 @@ double NodeAverageBrightness(const cv::Mat& image, const cv::Rect& node, int sam
                                      2 * kSampleRadius + 1, 2 * kSampleRadius + 1) &
                             bounds;
     if (window.area() == 0) continue;
-    total += cv::mean(image(window))[0];  // \overline{I_j}: the sample's 3x3 mean.
+    // \overline{I_j}: the sample's 3x3 mean (as cv::mean computes it: the exact sum times
+    // 1 / n, bit for bit; summed here directly, without cv::mean's per-call set-up).
+    int sum = 0;
+    for (int y = window.y; y < window.y + window.height; ++y) {
+      const uint8_t* row = image.ptr<uint8_t>(y);
+      for (int x = window.x; x < window.x + window.width; ++x) sum += row[x];
+    }
+    total += sum * (1.0 / window.area());
     ++used;
   }
   return used > 0 ? total / used : 0.0;

@@ -108,6 +108,25 @@ TEST(AdaptiveThresholdTest, EqualsVarianceOverMean) {
   EXPECT_NEAR(AdaptiveThreshold(image, cell, 1.0), expected, 1e-9 * expected);
 }
 
+// Bit for bit what cv::meanStdDev gives, on cells of every shape the grid makes (the merged
+// last cells are up to twice as large) and on flat, dark and saturated content.
+TEST(AdaptiveThresholdTest, SameBitsAsMeanStdDev) {
+  cv::RNG rng(11);
+  cv::Mat image(240, 260, CV_8U);
+  for (int trial = 0; trial < 2000; ++trial) {
+    const int low = rng.uniform(0, 256);
+    const int high = std::min(256, low + rng.uniform(1, 257));
+    rng.fill(image, cv::RNG::UNIFORM, low, high);
+    const cv::Rect cell(rng.uniform(0, 100), rng.uniform(0, 100), rng.uniform(1, 120),
+                        rng.uniform(1, 120));
+    cv::Scalar mean;
+    cv::Scalar deviation;
+    cv::meanStdDev(image(cell), mean, deviation);
+    const double expected = deviation[0] * deviation[0] / std::max(mean[0], 1.0);
+    ASSERT_EQ(AdaptiveThreshold(image, cell, 1.0), expected) << "trial " << trial;
+  }
+}
+
 TEST(AdaptiveThresholdTest, GuardsBlackCells) {
   const cv::Mat black(30, 30, CV_8U, cv::Scalar(0));
   EXPECT_EQ(AdaptiveThreshold(black, cv::Rect(0, 0, 30, 30), 1.0), 0.0);

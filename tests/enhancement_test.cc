@@ -100,6 +100,28 @@ TEST(EnhancementTest, SamplePatternCoversDiagonalsAndCross) {
   EXPECT_NEAR(NodeAverageBrightness(image, node, 16), 200.0, 1e-9);
 }
 
+// The sample means are cv::mean's, bit for bit, also where a window is clipped by the image.
+TEST(EnhancementTest, AverageBrightnessSameBitsAsCvMean) {
+  cv::RNG rng(5);
+  cv::Mat image(64, 80, CV_8U);
+  rng.fill(image, cv::RNG::UNIFORM, 0, 256);
+  for (int trial = 0; trial < 500; ++trial) {
+    const cv::Rect node(rng.uniform(-4, 60), rng.uniform(-4, 50), rng.uniform(3, 40),
+                        rng.uniform(3, 40));
+    const std::vector<cv::Point> points = BrightnessSamplePoints(node, 8);
+    double total = 0.0;
+    int used = 0;
+    for (const cv::Point& p : points) {
+      const cv::Rect window = cv::Rect(p.x - 1, p.y - 1, 3, 3) & cv::Rect(0, 0, 80, 64);
+      if (window.area() == 0) continue;
+      total += cv::mean(image(window))[0];
+      ++used;
+    }
+    ASSERT_EQ(NodeAverageBrightness(image, node, 8), used > 0 ? total / used : 0.0)
+        << "trial " << trial;
+  }
+}
+
 TEST(AdaptiveGammaTest, TableIsMonotoneAndBrightens) {
   const cv::Mat patch = Texture(cv::Size(64, 64), 20, 120, 5);
   const std::vector<unsigned char> table = AdaptiveGammaTable(patch);

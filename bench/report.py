@@ -703,7 +703,53 @@ class Report:
                                  f"vs {fmt(cpu[ref])} ms; real time "
                                  f"{real['BM_ExtractIamri'] / real[ref]:.2f} ×)",
                                  "yes" if ratio_cpu <= TARGET_TIME_RATIO else "no"])
+        if ref in cpu and "BM_IamriIdentify" in cpu:
+            ratio_identify = cpu["BM_IamriIdentify"] / cpu[ref]
+            self.targets.append(["Identify time, one template, Google Benchmark (same frame, same "
+                                 "run, CPU time)", f"{ratio_identify:.2f} × cv::ORB "
+                                 f"({fmt(cpu['BM_IamriIdentify'])} vs {fmt(cpu[ref])} ms)",
+                                 "yes" if ratio_identify <= TARGET_TIME_RATIO else "no"])
+            out.append(self.ratio_history(cpu["BM_ExtractIamri"] / cpu[ref], ratio_identify))
         return "\n".join(out)
+
+    def ratio_history(self, extract_ratio, identify_ratio):
+        """Adds this run to docs/ratio_history.csv (one row per measured commit) and plots it."""
+        path = os.path.join(self.docs, "ratio_history.csv")
+        fields = ["measured_at", "date", "measure", "extract_ratio", "identify_ratio"]
+        rows = []
+        if os.path.exists(path):
+            with open(path) as f:
+                rows = list(csv.DictReader(f))
+        commit = machine()["commit"]
+        rows = [r for r in rows if r["measured_at"] != commit]
+        rows.append({"measured_at": commit, "date": datetime.date.today().isoformat(),
+                     "measure": "cpu", "extract_ratio": f"{extract_ratio:.2f}",
+                     "identify_ratio": f"{identify_ratio:.2f}"})
+        with open(path, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=fields)
+            writer.writeheader()
+            writer.writerows(rows)
+        fig, ax = plt.subplots(figsize=(8, 3.6))
+        x = range(len(rows))
+        ax.plot(x, [float(r["extract_ratio"]) for r in rows], "o-", label="FeatureExtractor::Extract")
+        ax.plot(x, [float(r["identify_ratio"]) for r in rows], "s-", label="Identifier::Identify")
+        ax.axhline(1.0, color="gray", linestyle="--", linewidth=1, label="cv::ORB(1000)")
+        ax.set_xticks(list(x))
+        ax.set_xticklabels([r["measured_at"][:7] for r in rows], rotation=45, fontsize=7)
+        ax.set_ylabel("× cv::ORB detectAndCompute")
+        ax.set_title("Per-frame cost against cv::ORB, same run (history)")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        image = os.path.join(self.docs, "img", "ratio_history.png")
+        fig.savefig(image, dpi=PLOT_DPI)
+        plt.close(fig)
+        listed = [[r["measured_at"][:7], r["date"], r["measure"], r["extract_ratio"],
+                   r["identify_ratio"]] for r in rows]
+        return ("\n### Ratio history\n\nEvery run of bench/run_all adds its ratios to "
+                "docs/ratio_history.csv (the earlier rows come from the results.md of each "
+                "earlier run; the first two were wall-clock ratios, the later ones CPU-time "
+                "ratios).\n\n![ratio_history.png](img/ratio_history.png)\n\n" +
+                table(["Measured at", "Date", "Time", "Extract × ORB", "Identify × ORB"], listed))
 
     # ------------------------------------------------------------------ plots
 

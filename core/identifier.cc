@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <functional>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
@@ -111,6 +112,23 @@ void AddTimings(const StageTimings& from, StageTimings* to) {
   to->total_ms += from.total_ms;
 }
 
+// Extracts `frame`'s features and identifies them with `identify`; the extraction's stage
+// timings are added to the result's and total_ms covers both.
+absl::StatusOr<IdentifyResult> ExtractAndIdentify(
+    const FeatureExtractor& extractor, const cv::Mat& frame,
+    const std::function<absl::StatusOr<IdentifyResult>(const Features&)>& identify) {
+  const Clock::time_point begin = Clock::now();
+  absl::StatusOr<Extraction> extraction = extractor.Extract(frame);
+  if (!extraction.ok()) return extraction.status();
+  absl::StatusOr<IdentifyResult> result = identify(extraction->features);
+  if (!result.ok()) return result.status();
+  StageTimings extraction_timings = extraction->timings;
+  extraction_timings.total_ms = 0.0;
+  AddTimings(extraction_timings, &result->timings);
+  result->timings.total_ms = MillisecondsSince(begin);
+  return result;
+}
+
 IdentifierOptions PaperOptions() {
   IdentifierOptions options;
   options.frame = ExtractorOptions();
@@ -160,7 +178,7 @@ std::vector<std::string> IdentifierOptions::PresetNames() {
 absl::Status IdentifierOptions::Validate() const {
   for (const absl::Status& status : {frame.Validate(), templates.Validate(), matching.Validate(),
                                      ransac.Validate(), refinement.Validate(),
-                                     second_look.Validate()}) {
+                                     second_look.Validate(), index.Validate()}) {
     if (!status.ok()) return status;
   }
   if (max_instances < 1) {
@@ -275,15 +293,41 @@ absl::StatusOr<Extraction> Identifier::ExtractFrame(const cv::Mat& frame) const 
 absl::StatusOr<IdentifyResult> Identifier::Identify(const cv::Mat& frame,
                                                     absl::Span<const Template* const> templates,
                                                     const IdentifyOptions& identify_options) const {
+  return ExtractAndIdentify(frame_extractor_, frame, [&](const Features& features) {
+    return IdentifyFeatures(features, templates, identify_options);
+  });
+}
+
+absl::StatusOr<IdentifyResult> Identifier::Identify(const cv::Mat& frame,
+                                                    const TemplateIndex& index,
+                                                    const IdentifyOptions& identify_options) const {
+  return ExtractAndIdentify(frame_extractor_, frame, [&](const Features& features) {
+    return IdentifyFeatures(features, index, identify_options);
+  });
+}
+
+absl::StatusOr<TemplateIndex> Identifier::BuildIndex(
+    std::vector<std::shared_ptr<const Template>> templates) const {
+  return TemplateIndex::Build(std::move(templates), options_.index);
+}
+
+absl::StatusOr<IdentifyResult> Identifier::IdentifyFeatures(
+    const Features& frame_features, const TemplateIndex& index,
+    const IdentifyOptions& identify_options) const {
   const Clock::time_point begin = Clock::now();
-  absl::StatusOr<Extraction> extraction = frame_extractor_.Extract(frame);
-  if (!extraction.ok()) return extraction.status();
+  absl::StatusOr<std::vector<int>> candidates =
+      internal::GuardOpenCv("template index", [&]() -> absl::StatusOr<std::vector<int>> {
+        return index.Candidates(frame_features, options_.second_look);
+      });
+  if (!candidates.ok()) return candidates.status();
+  const double index_ms = MillisecondsSince(begin);
+  std::vector<const Template*> selected;
+  selected.reserve(candidates->size());
+  for (int t : *candidates) selected.push_back(index.templates()[t].get());
   absl::StatusOr<IdentifyResult> result =
-      IdentifyFeatures(extraction->features, templates, identify_options);
+      IdentifyFeatures(frame_features, selected, identify_options);
   if (!result.ok()) return result.status();
-  StageTimings extraction_timings = extraction->timings;
-  extraction_timings.total_ms = 0.0;
-  AddTimings(extraction_timings, &result->timings);
+  result->timings.matching_ms += index_ms;
   result->timings.total_ms = MillisecondsSince(begin);
   return result;
 }
@@ -302,6 +346,7 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyFeatures(
     const Clock::time_point begin = Clock::now();
     IdentifyResult result;
     result.frame_features = static_cast<int>(frame_features.keypoints.size());
+    result.identified_templates = static_cast<int>(templates.size());
     for (const Template* t : templates) {
       if (t == nullptr) return absl::InvalidArgumentError("identify: null template");
       absl::StatusOr<std::vector<Detection>> found =

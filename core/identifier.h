@@ -27,6 +27,7 @@
 #include "core/photometric_refinement.h"
 #include "core/robust_homography.h"
 #include "core/second_look.h"
+#include "core/template_index.h"
 #include "core/types.h"
 
 namespace iamri {
@@ -49,6 +50,9 @@ struct IdentifierOptions {
   // A closer look at regions where a few correspondences agree on a module that the frame's
   // own features could not confirm: far modules and further instances (core/second_look.h).
   SecondLookOptions second_look;
+  // The index over many templates' descriptors that picks the templates a frame may hold
+  // (core/template_index.h); used by BuildIndex and the Identify calls given an index.
+  TemplateIndexOptions index;
   // Upper bound of instances of one template reported per frame (modules are identical).
   int max_instances = 4;
   // A further instance is a duplicate, and dropped, when its outline overlaps an earlier one
@@ -99,9 +103,12 @@ struct IdentifyOptions {
 };
 
 struct IdentifyResult {
-  std::vector<Detection> detections;  // Per template in the given order, best score first.
+  // Per template in the given (or index) order, best score first.
+  std::vector<Detection> detections;
   StageTimings timings;
   int frame_features = 0;
+  // Templates identified one by one: all given, or the index's candidates.
+  int identified_templates = 0;
 };
 
 class Identifier {
@@ -129,6 +136,20 @@ class Identifier {
   // the feature-based homography, are not verified, and no region is looked at again.
   absl::StatusOr<IdentifyResult> IdentifyFeatures(const Features& frame_features,
                                                   absl::Span<const Template* const> templates,
+                                                  const IdentifyOptions& identify_options) const;
+
+  // An index over `templates` with the index options, for the calls below; the templates
+  // are kept alive by the index. InvalidArgument for a null template.
+  absl::StatusOr<TemplateIndex> BuildIndex(
+      std::vector<std::shared_ptr<const Template>> templates) const;
+
+  // The same as Identify / IdentifyFeatures over every template of `index`, but only the
+  // templates the index finds candidates in the frame (TemplateIndex::Candidates) are
+  // identified one by one; the others yield no detection. The index's time counts as matching.
+  absl::StatusOr<IdentifyResult> Identify(const cv::Mat& frame, const TemplateIndex& index,
+                                          const IdentifyOptions& identify_options) const;
+  absl::StatusOr<IdentifyResult> IdentifyFeatures(const Features& frame_features,
+                                                  const TemplateIndex& index,
                                                   const IdentifyOptions& identify_options) const;
 
   // Frame extraction with the frame options.

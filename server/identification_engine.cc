@@ -20,13 +20,23 @@ absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
     return absl::InvalidArgumentError(
         absl::StrFormat("max_instances must be >= 0, got %d", params.max_instances));
   }
-  // The snapshot keeps these templates alive even if they are replaced meanwhile.
-  absl::StatusOr<std::vector<std::shared_ptr<const RegisteredTemplate>>> snapshot =
-      registry_->Resolve(params.template_ids);
-  if (!snapshot.ok()) return snapshot.status();
+  // The snapshot keeps these templates alive even if they are replaced meanwhile. Every
+  // registered template is searched through the registry's index; templates asked for by id
+  // are identified one by one.
+  std::shared_ptr<const iamri::TemplateIndex> index;
+  std::vector<std::shared_ptr<const RegisteredTemplate>> snapshot;
+  if (params.template_ids.empty()) {
+    index = registry_->Index();
+  } else {
+    absl::StatusOr<std::vector<std::shared_ptr<const RegisteredTemplate>>> resolved =
+        registry_->Resolve(params.template_ids);
+    if (!resolved.ok()) return resolved.status();
+    snapshot = *std::move(resolved);
+  }
   std::vector<const iamri::Template*> templates;
-  templates.reserve(snapshot->size());
-  for (const auto& entry : *snapshot) templates.push_back(entry->prepared.get());
+  templates.reserve(snapshot.size());
+  for (const auto& entry : snapshot) templates.push_back(entry->prepared.get());
+  const bool nothing_to_find = index ? index->templates().empty() : templates.empty();
 
   if (absl::Status status = should_continue(); !status.ok()) return status;
   const absl::Time decode_start = absl::Now();
@@ -35,7 +45,7 @@ absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
   const double decode_ms = absl::ToDoubleMilliseconds(absl::Now() - decode_start);
 
   iamri::IdentifyResult result;
-  if (templates.empty()) {  // Nothing registered: nothing to find.
+  if (nothing_to_find) {  // Nothing registered: nothing to find.
     result.timings.decode_ms = decode_ms;
     return result;
   }
@@ -48,7 +58,8 @@ absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
   options.max_instances = params.max_instances;
   options.include_inlier_pairs = params.include_matches;
   absl::StatusOr<iamri::IdentifyResult> identified =
-      identifier_->IdentifyFeatures(extraction->features, templates, options);
+      index ? identifier_->IdentifyFeatures(extraction->features, *index, options)
+            : identifier_->IdentifyFeatures(extraction->features, templates, options);
   if (!identified.ok()) return identified.status();
   result = *std::move(identified);
   const iamri::StageTimings& e = extraction->timings;

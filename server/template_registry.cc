@@ -102,6 +102,11 @@ absl::StatusOr<std::unique_ptr<TemplateRegistry>> TemplateRegistry::Create(
         "the template store holds %d templates, more than the limit of %d (--max-templates)",
         registry->templates_.size(), options.max_templates));
   }
+  std::vector<std::shared_ptr<const iamri::Template>> prepared;
+  for (const auto& [id, entry] : registry->templates_) prepared.push_back(entry->prepared);
+  absl::StatusOr<iamri::TemplateIndex> index = identifier->BuildIndex(std::move(prepared));
+  if (!index.ok()) return index.status();
+  registry->index_ = std::make_shared<const iamri::TemplateIndex>(*std::move(index));
   return registry;
 }
 
@@ -168,13 +173,16 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const RegisterParams& pa
     stored.version = it == templates_.end() ? 1 : it->second->info.version + 1;
   }
   stored.registered_unix_ms = absl::ToUnixMillis(absl::Now());
-  if (absl::Status status = store_->Put(stored); !status.ok()) return status;
   auto entry = std::make_shared<RegisteredTemplate>(**prepared);
   entry->info.version = stored.version;
   entry->info.registered_unix_ms = stored.registered_unix_ms;
+  absl::StatusOr<std::shared_ptr<const iamri::TemplateIndex>> index = IndexWith(params.id, entry);
+  if (!index.ok()) return index.status();
+  if (absl::Status status = store_->Put(stored); !status.ok()) return status;
   TemplateInfo info = entry->info;
   absl::MutexLock lock(&mu_);
   templates_[params.id] = std::move(entry);
+  index_ = *std::move(index);
   return info;
 }
 
@@ -197,10 +205,33 @@ absl::Status TemplateRegistry::Delete(const std::string& id) {
       return absl::NotFoundError(absl::StrFormat("no template with id \"%s\"", id));
     }
   }
+  absl::StatusOr<std::shared_ptr<const iamri::TemplateIndex>> index = IndexWith(id, nullptr);
+  if (!index.ok()) return index.status();
   if (absl::Status status = store_->Delete(id); !status.ok()) return status;
   absl::MutexLock lock(&mu_);
   templates_.erase(id);
+  index_ = *std::move(index);
   return absl::OkStatus();
+}
+
+absl::StatusOr<std::shared_ptr<const iamri::TemplateIndex>> TemplateRegistry::IndexWith(
+    const std::string& id, const std::shared_ptr<const RegisteredTemplate>& entry) const {
+  std::map<std::string, std::shared_ptr<const iamri::Template>> by_id;
+  {
+    absl::ReaderMutexLock lock(&mu_);
+    for (const auto& [other_id, other] : templates_) by_id[other_id] = other->prepared;
+  }
+  if (entry != nullptr) {
+    by_id[id] = entry->prepared;
+  } else {
+    by_id.erase(id);
+  }
+  std::vector<std::shared_ptr<const iamri::Template>> prepared;
+  prepared.reserve(by_id.size());
+  for (auto& [other_id, t] : by_id) prepared.push_back(std::move(t));
+  absl::StatusOr<iamri::TemplateIndex> index = identifier_->BuildIndex(std::move(prepared));
+  if (!index.ok()) return index.status();
+  return std::make_shared<const iamri::TemplateIndex>(*std::move(index));
 }
 
 absl::StatusOr<TemplatePage> TemplateRegistry::List(int page_size,
@@ -244,6 +275,11 @@ absl::StatusOr<std::vector<std::shared_ptr<const RegisteredTemplate>>> TemplateR
     out.push_back(it->second);
   }
   return out;
+}
+
+std::shared_ptr<const iamri::TemplateIndex> TemplateRegistry::Index() const {
+  absl::ReaderMutexLock lock(&mu_);
+  return index_;
 }
 
 int TemplateRegistry::size() const {

@@ -3,8 +3,8 @@
 // while a template is replaced or deleted.
 //
 // Thread-safety: all methods may be called from any thread. Lookups take a short reader lock;
-// registrations and deletions are serialised among themselves, and the feature extraction and
-// the store write of a registration run without blocking lookups.
+// registrations and deletions are serialised among themselves, and the feature extraction, the
+// index rebuild and the store write of a registration run without blocking lookups.
 #ifndef IAMRI_SERVER_TEMPLATE_REGISTRY_H_
 #define IAMRI_SERVER_TEMPLATE_REGISTRY_H_
 
@@ -100,6 +100,10 @@ class TemplateRegistry {
   absl::StatusOr<std::vector<std::shared_ptr<const RegisteredTemplate>>> Resolve(
       const std::vector<std::string>& ids) const;
 
+  // The index over every registered template (core/template_index.h), rebuilt on each
+  // registration and deletion; a snapshot that stays valid while templates change.
+  std::shared_ptr<const iamri::TemplateIndex> Index() const;
+
   int size() const;
 
  private:
@@ -107,6 +111,11 @@ class TemplateRegistry {
                    TemplateStore* store);
   absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> Prepare(const StoredTemplate& stored,
                                                                     const cv::Mat& gray) const;
+  // The index over `templates` in id order, with `id` replaced by `entry` (removed when null).
+  // Called under write_mu_, so that the templates do not change meanwhile.
+  absl::StatusOr<std::shared_ptr<const iamri::TemplateIndex>> IndexWith(
+      const std::string& id, const std::shared_ptr<const RegisteredTemplate>& entry) const
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(write_mu_) ABSL_LOCKS_EXCLUDED(mu_);
 
   const Options options_;
   const iamri::Identifier* const identifier_;
@@ -115,6 +124,7 @@ class TemplateRegistry {
   absl::Mutex write_mu_;
   mutable absl::Mutex mu_ ABSL_ACQUIRED_AFTER(write_mu_);
   std::map<std::string, std::shared_ptr<const RegisteredTemplate>> templates_ ABSL_GUARDED_BY(mu_);
+  std::shared_ptr<const iamri::TemplateIndex> index_ ABSL_GUARDED_BY(mu_);
 };
 
 }  // namespace iamri::server

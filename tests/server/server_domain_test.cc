@@ -1,14 +1,18 @@
-// The server's domain parts without gRPC: worker pool, image headers and decoding, SQLite store.
+// The server's domain parts without gRPC: worker pool, image headers and decoding, SQLite store,
+// the template registry's index.
 #include <gtest/gtest.h>
 
 #include <atomic>
 #include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 #include <string>
 #include <vector>
 
 #include "absl/synchronization/notification.h"
 #include "server/frame_decoder.h"
+#include "server/identification_engine.h"
 #include "server/sqlite_template_store.h"
+#include "server/template_registry.h"
 #include "server/worker_pool.h"
 #include "tests/server/test_util.h"
 
@@ -168,6 +172,67 @@ TEST(SqliteTemplateStoreTest, PutLoadReplaceDelete) {
   EXPECT_TRUE((*store)->Delete("crm-0").ok());
   EXPECT_EQ((*store)->Delete("crm-0").code(), absl::StatusCode::kNotFound);
   EXPECT_EQ((*store)->LoadAll()->size(), 1u);
+}
+
+// Ids of the templates an index snapshot holds, in its order.
+std::vector<std::string> IndexIds(const iamri::TemplateIndex& index) {
+  std::vector<std::string> ids;
+  for (const auto& t : index.templates()) ids.push_back(t->id);
+  return ids;
+}
+
+TEST(TemplateRegistryTest, IndexFollowsRegistrationsAndOldSnapshotsStayIntact) {
+  absl::StatusOr<iamri::Identifier> identifier = iamri::Identifier::Create({});
+  ASSERT_TRUE(identifier.ok()) << identifier.status();
+  auto store = SqliteTemplateStore::Open(MakeTempDir("registry"));
+  ASSERT_TRUE(store.ok()) << store.status();
+  auto registry = TemplateRegistry::Create({}, &*identifier, store->get());
+  ASSERT_TRUE(registry.ok()) << registry.status();
+  const std::shared_ptr<const iamri::TemplateIndex> empty = (*registry)->Index();
+  ASSERT_NE(empty, nullptr);
+  EXPECT_TRUE(empty->templates().empty());
+
+  const cv::Mat box = LoadGray("box.png");
+  cv::Mat graf;
+  cv::resize(LoadGray("graf1.png"), graf, cv::Size(400, 320));
+  RegisterParams params;
+  params.id = "graf";
+  params.image = graf;
+  ASSERT_TRUE((*registry)->Register(params).ok());
+  params.id = "box";
+  params.image = box;
+  ASSERT_TRUE((*registry)->Register(params).ok());
+  const std::shared_ptr<const iamri::TemplateIndex> both = (*registry)->Index();
+  EXPECT_EQ(IndexIds(*both), (std::vector<std::string>{"box", "graf"}));  // Id order.
+  EXPECT_TRUE(empty->templates().empty());
+
+  // Identify over every registered template goes through the index and finds the box.
+  const IdentificationEngine engine(&*identifier, registry->get(), DecodeLimits());
+  const SyntheticFrame frame = WarpIntoCanvas(box, cv::Size(848, 800), 20.0, 1.0, {400, 380});
+  const std::string png = EncodePng(frame.image);
+  absl::StatusOr<iamri::IdentifyResult> found =
+      engine.Run(EncodedImageView{png}, IdentifyParams(), [] { return absl::OkStatus(); });
+  ASSERT_TRUE(found.ok()) << found.status();
+  ASSERT_EQ(found->detections.size(), 1u);
+  EXPECT_EQ(found->detections[0].template_id, "box");
+  EXPECT_EQ(found->identified_templates, 1);
+
+  // Replacing a template puts its new version into a new index; deleting removes it.
+  params.overwrite = true;
+  ASSERT_TRUE((*registry)->Register(params).ok());
+  const std::shared_ptr<const iamri::TemplateIndex> replaced = (*registry)->Index();
+  EXPECT_EQ(IndexIds(*replaced), (std::vector<std::string>{"box", "graf"}));
+  EXPECT_NE(replaced->templates()[0], both->templates()[0]);
+  EXPECT_EQ(replaced->templates()[1], both->templates()[1]);
+  ASSERT_TRUE((*registry)->Delete("graf").ok());
+  EXPECT_EQ(IndexIds(*(*registry)->Index()), (std::vector<std::string>{"box"}));
+  // The snapshots taken before still hold what they held.
+  EXPECT_EQ(IndexIds(*both), (std::vector<std::string>{"box", "graf"}));
+
+  // A registry loaded from the store builds its index at start.
+  auto reloaded = TemplateRegistry::Create({}, &*identifier, store->get());
+  ASSERT_TRUE(reloaded.ok()) << reloaded.status();
+  EXPECT_EQ(IndexIds(*(*reloaded)->Index()), (std::vector<std::string>{"box"}));
 }
 
 }  // namespace

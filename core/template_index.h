@@ -1,0 +1,96 @@
+// Stage 6a (beyond the paper): one index over the descriptors of every registered template, so
+// that a frame is matched once against all of them and only the templates it may hold go on to
+// the per-template matching, RANSAC and second look (issue 9).
+//
+// The index is multi-index hashing (Norouzi et al., "Fast search in Hamming space with
+// multi-index hashing", CVPR 2012): the 256-bit descriptor is cut into 16 chunks of 16 bits, and
+// table c lists, for every value of chunk c, the template features holding it. A frame
+// descriptor looks up its own 16 chunk values; every template feature found is compared over
+// all 256 bits, and kept within max_distance. A pair that differs in d bits shares at least one
+// whole chunk with probability about 1 - (1 - (1 - d / 256)^16)^16: 87 % at 32 bits, 66 % at
+// 40 (exactly 1 below 16 bits).
+//
+// A template is a candidate when the frame features its index matches agree on one similarity
+// transform (the second look's Hough vote, NextCandidate, over every module size) with at least
+// min_votes distinct supporters: a template in the frame collects such a cluster, one that is
+// absent scatters its chance matches.
+//
+// Why hand-made and not cv::flann's LSH: FLANN draws its hash bits from the process-wide
+// std::rand() state (the same templates give another index, and other candidates, depending on
+// what ran before), answers k-nearest-neighbour rather than radius queries (the nearest features
+// of 100 templates crowd out the one true match), and keeps its buckets in per-bucket vectors;
+// here the tables are two flat arrays each, built deterministically by a counting sort.
+//
+// Thread-safety: immutable after Build; every method is const and may be called from any number
+// of threads at once.
+#ifndef IAMRI_CORE_TEMPLATE_INDEX_H_
+#define IAMRI_CORE_TEMPLATE_INDEX_H_
+
+#include <cstdint>
+#include <memory>
+#include <opencv2/core.hpp>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "core/second_look.h"
+#include "core/types.h"
+
+namespace iamri {
+
+struct Template;  // core/identifier.h
+
+struct TemplateIndexOptions {
+  // A frame feature is matched to a template feature of the index within this many bits (of
+  // 256). True matches of a module in the frame lie mostly below 40; every template feature
+  // holds a chance match of some frame feature from about 36 on.
+  int max_distance = 40;
+  // A template is a candidate when at least this many distinct matches agree on one similarity.
+  // Templates absent from our test frames reached 7 at most (box_in_scene, 40 bits).
+  int min_votes = 8;
+
+  absl::Status Validate() const;
+};
+
+class TemplateIndex {
+ public:
+  // Indexes the descriptors of `templates` (kept alive by the index; their order is the index
+  // order). InvalidArgument for a null template or bad options.
+  static absl::StatusOr<TemplateIndex> Build(std::vector<std::shared_ptr<const Template>> templates,
+                                             const TemplateIndexOptions& options);
+
+  const std::vector<std::shared_ptr<const Template>>& templates() const { return templates_; }
+  const TemplateIndexOptions& options() const { return options_; }
+
+  // Per template (index order), every pair of a frame descriptor and a template descriptor
+  // within max_distance that the tables find (Match::template_index is the template's own
+  // feature index), ordered by frame index, then template feature.
+  std::vector<std::vector<Match>> MatchFrame(const cv::Mat& frame_descriptors) const;
+
+  // Indices (index order) of the templates whose matches with `frame` hold a cluster of
+  // min_votes distinct matches agreeing on one similarity. `bins` gives the vote's bins
+  // (scale, rotation, position, agreement); its vote threshold and module size limit are not
+  // used.
+  std::vector<int> Candidates(const Features& frame, const SecondLookOptions& bins) const;
+
+  // Bytes held by the tables and the descriptor copy (not the templates).
+  size_t MemoryBytes() const;
+
+ private:
+  TemplateIndex() = default;
+
+  TemplateIndexOptions options_;
+  std::vector<std::shared_ptr<const Template>> templates_;
+  // Feature g of the index is feature g - first_[t] of template t = owner_[g].
+  std::vector<uint32_t> first_;
+  std::vector<uint32_t> owner_;
+  cv::Mat descriptors_;  // One 32-byte row per feature g, contiguous.
+  // Table c: the features whose chunk c has value v are entries_[c][offsets_[c][v] ...
+  // offsets_[c][v + 1]).
+  std::vector<std::vector<uint32_t>> offsets_;
+  std::vector<std::vector<uint32_t>> entries_;
+};
+
+}  // namespace iamri
+
+#endif  // IAMRI_CORE_TEMPLATE_INDEX_H_

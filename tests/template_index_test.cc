@@ -1,0 +1,211 @@
+// The index over many templates (core/template_index.h): what its tables find, and that
+// identifying a frame over many templates through it finds exactly the detections of
+// identifying it one template at a time.
+#include "core/template_index.h"
+
+#include <gtest/gtest.h>
+
+#include <memory>
+#include <opencv2/imgproc.hpp>
+#include <random>
+#include <set>
+#include <string>
+#include <tuple>
+#include <vector>
+
+#include "core/descriptor.h"
+#include "core/identifier.h"
+#include "core/matching.h"
+#include "tests/scene.h"
+
+namespace iamri {
+namespace {
+
+using testing::ApplyLightField;
+using testing::BlurAndNoise;
+using testing::ComposeScene;
+using testing::LoadPhoto;
+using testing::PlaceTemplate;
+
+// A template of `rows` random descriptors (keypoints at the origin: only descriptors matter).
+std::shared_ptr<const Template> RandomTemplate(const std::string& id, int rows,
+                                               std::mt19937* rng) {
+  auto t = std::make_shared<Template>();
+  t->id = id;
+  t->features.descriptors.create(rows, kDescriptorBytes, CV_8UC1);
+  for (int r = 0; r < rows; ++r) {
+    for (int b = 0; b < kDescriptorBytes; ++b) {
+      t->features.descriptors.at<unsigned char>(r, b) = static_cast<unsigned char>((*rng)() & 0xFF);
+    }
+  }
+  t->features.keypoints.assign(rows, cv::KeyPoint(0.0f, 0.0f, 31.0f));
+  return t;
+}
+
+// `row` of `from` with `bits` distinct bits flipped.
+void CopyWithFlips(const cv::Mat& from, int row, int bits, std::mt19937* rng, cv::Mat* to,
+                   int to_row) {
+  from.row(row).copyTo(to->row(to_row));
+  std::vector<int> positions(kDescriptorBits);
+  for (int i = 0; i < kDescriptorBits; ++i) positions[i] = i;
+  std::shuffle(positions.begin(), positions.end(), *rng);
+  for (int i = 0; i < bits; ++i) {
+    to->at<unsigned char>(to_row, positions[i] / 8) ^= static_cast<unsigned char>(1 << (positions[i] % 8));
+  }
+}
+
+TEST(TemplateIndexTest, FindsEveryPairWithinFifteenBitsAndOnlyTruePairs) {
+  std::mt19937 rng(7);
+  std::vector<std::shared_ptr<const Template>> templates;
+  for (int t = 0; t < 3; ++t) templates.push_back(RandomTemplate("t" + std::to_string(t), 500, &rng));
+  TemplateIndexOptions options;
+  options.max_distance = 60;
+  absl::StatusOr<TemplateIndex> index = TemplateIndex::Build(templates, options);
+  ASSERT_TRUE(index.ok()) << index.status();
+  // 300 frame descriptors: copies of template features with 0..40 bits flipped, and random ones.
+  cv::Mat frame = RandomTemplate("frame", 400, &rng)->features.descriptors.clone();
+  std::set<std::tuple<int, int, int>> planted;  // (template, feature, frame row) within 15 bits.
+  for (int f = 0; f < 300; ++f) {
+    const int t = f % 3;
+    const int feature = (f * 7) % 500;
+    const int bits = f % 41;
+    CopyWithFlips(templates[t]->features.descriptors, feature, bits, &rng, &frame, f);
+    if (bits <= 15) planted.insert({t, feature, f});
+  }
+  const std::vector<std::vector<Match>> found = index->MatchFrame(frame);
+  ASSERT_EQ(found.size(), templates.size());
+  std::set<std::tuple<int, int, int>> reported;
+  for (int t = 0; t < 3; ++t) {
+    for (const Match& m : found[t]) {
+      const int d = HammingDistance(templates[t]->features.descriptors.ptr<unsigned char>(m.template_index),
+                                    frame.ptr<unsigned char>(m.frame_index));
+      EXPECT_EQ(m.distance, d);
+      EXPECT_LT(d, options.max_distance);
+      EXPECT_TRUE(reported.insert({t, m.template_index, m.frame_index}).second) << "reported twice";
+    }
+  }
+  for (const auto& pair : planted) EXPECT_EQ(reported.count(pair), 1u);
+  // Beyond 15 bits the tables find most pairs, not all (the probability in the header).
+  EXPECT_GT(reported.size(), planted.size());
+}
+
+TEST(TemplateIndexTest, BadInputGivesClearStatuses) {
+  EXPECT_EQ(TemplateIndex::Build({nullptr}, {}).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  TemplateIndexOptions options;
+  options.max_distance = 0;
+  EXPECT_EQ(TemplateIndex::Build({}, options).status().code(), absl::StatusCode::kInvalidArgument);
+  options = TemplateIndexOptions();
+  options.min_votes = 1;
+  EXPECT_EQ(TemplateIndex::Build({}, options).status().code(), absl::StatusCode::kInvalidArgument);
+  absl::StatusOr<TemplateIndex> empty = TemplateIndex::Build({}, {});
+  ASSERT_TRUE(empty.ok());
+  std::mt19937 rng(3);
+  EXPECT_TRUE(empty->MatchFrame(RandomTemplate("f", 10, &rng)->features.descriptors).empty());
+}
+
+// Distinct templates (photographs and crops of them) and frames that hold some of them.
+class ManyTemplatesTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    absl::StatusOr<Identifier> identifier = Identifier::Create(IdentifierOptions());
+    ASSERT_TRUE(identifier.ok()) << identifier.status();
+    identifier_.emplace(std::move(*identifier));
+    box_ = LoadPhoto("box.png");
+    cv::resize(LoadPhoto("graf1.png"), graf_, cv::Size(400, 320), 0, 0, cv::INTER_AREA);
+    background_ = LoadPhoto("fruits.jpg");
+    Add("box", box_);
+    Add("graf", graf_);
+    for (const char* name : {"building.jpg", "home.jpg", "baboon.jpg", "starry_night.jpg",
+                             "messi5.jpg", "aero1.jpg", "butterfly.jpg", "leuvenA.jpg"}) {
+      const cv::Mat photo = LoadPhoto(name);
+      // The photograph's left half, 400 px wide: another module than the whole one.
+      cv::Mat half;
+      cv::resize(photo(cv::Rect(0, 0, photo.cols / 2, photo.rows)), half,
+                 cv::Size(400, 400 * photo.rows / (photo.cols / 2)), 0, 0, cv::INTER_AREA);
+      Add(std::string(name, std::string(name).find('.')) + "-left", half);
+    }
+    absl::StatusOr<TemplateIndex> index = identifier_->BuildIndex(templates_);
+    ASSERT_TRUE(index.ok()) << index.status();
+    index_.emplace(std::move(*index));
+  }
+
+  void Add(const std::string& id, const cv::Mat& image) {
+    absl::StatusOr<Template> prepared = identifier_->PrepareTemplate(id, image);
+    ASSERT_TRUE(prepared.ok()) << prepared.status();
+    templates_.push_back(std::make_shared<const Template>(std::move(*prepared)));
+  }
+
+  // Identifies `frame` through the index and one template at a time; expects the same
+  // detections in the same order and returns them.
+  std::vector<Detection> ExpectSameDetections(const cv::Mat& frame) {
+    absl::StatusOr<IdentifyResult> many = identifier_->Identify(frame, *index_, {});
+    EXPECT_TRUE(many.ok()) << many.status();
+    if (!many.ok()) return {};
+    std::vector<Detection> one_at_a_time;
+    for (const std::shared_ptr<const Template>& t : templates_) {
+      const Template* single[] = {t.get()};
+      absl::StatusOr<IdentifyResult> one = identifier_->Identify(frame, single, {});
+      EXPECT_TRUE(one.ok()) << one.status();
+      if (!one.ok()) return {};
+      for (const Detection& d : one->detections) one_at_a_time.push_back(d);
+    }
+    EXPECT_EQ(many->detections.size(), one_at_a_time.size());
+    for (size_t i = 0; i < std::min(many->detections.size(), one_at_a_time.size()); ++i) {
+      const Detection& a = many->detections[i];
+      const Detection& b = one_at_a_time[i];
+      EXPECT_EQ(a.template_id, b.template_id);
+      EXPECT_EQ(a.inliers, b.inliers);
+      EXPECT_EQ(a.matches, b.matches);
+      EXPECT_EQ(a.score, b.score);
+      for (int k = 0; k < 9; ++k) EXPECT_EQ(a.homography.val[k], b.homography.val[k]);
+    }
+    // The index's purpose: most templates are not identified one by one.
+    EXPECT_LT(many->identified_templates, static_cast<int>(templates_.size()) / 2);
+    return many->detections;
+  }
+
+  static int Count(const std::vector<Detection>& found, const std::string& id) {
+    int n = 0;
+    for (const Detection& d : found) n += d.template_id == id;
+    return n;
+  }
+
+  std::optional<Identifier> identifier_;
+  cv::Mat box_;
+  cv::Mat graf_;
+  cv::Mat background_;
+  std::vector<std::shared_ptr<const Template>> templates_;
+  std::optional<TemplateIndex> index_;
+};
+
+TEST_F(ManyTemplatesTest, TwoModulesUnderLightAndNoise) {
+  cv::Mat frame = ComposeScene(background_, box_, {PlaceTemplate(box_.size(), 0.9, 20.0, 0.1, {250, 300})});
+  frame = ComposeScene(frame, graf_, {PlaceTemplate(graf_.size(), 0.7, -35.0, -0.1, {600, 560})});
+  frame = BlurAndNoise(ApplyLightField(frame, 0.5, 1.3), 1.0, 4.0, 11);
+  const std::vector<Detection> found = ExpectSameDetections(frame);
+  EXPECT_EQ(Count(found, "box"), 1);
+  EXPECT_EQ(Count(found, "graf"), 1);
+}
+
+TEST_F(ManyTemplatesTest, AFarModuleAndTwoInstances) {
+  const cv::Mat frame = ComposeScene(
+      background_, box_,
+      {PlaceTemplate(box_.size(), 0.35, 10.0, 0.0, {200, 200}),
+       PlaceTemplate(box_.size(), 0.8, 60.0, 0.1, {560, 520}),
+       PlaceTemplate(box_.size(), 0.7, -20.0, -0.1, {250, 620})});
+  const std::vector<Detection> found = ExpectSameDetections(frame);
+  EXPECT_GE(Count(found, "box"), 2);
+}
+
+TEST_F(ManyTemplatesTest, TheRealBoxScene) {
+  const std::vector<Detection> found = ExpectSameDetections(LoadPhoto("box_in_scene.png"));
+  EXPECT_EQ(Count(found, "box"), 1);
+}
+
+TEST_F(ManyTemplatesTest, AFrameWithoutModules) {
+  EXPECT_TRUE(ExpectSameDetections(ComposeScene(background_, box_, {})).empty());
+}
+
+}  // namespace
+}  // namespace iamri

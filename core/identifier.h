@@ -95,22 +95,6 @@ struct Template {
   Pyramid pyramid;  // The template's pyramid, for the photometric refinement.
 };
 
-struct IdentifyOptions {
-  // Instances per template; 0 uses IdentifierOptions::max_instances. Capped by it.
-  int max_instances = 0;
-  // Fill Detection::inlier_pairs.
-  bool include_inlier_pairs = false;
-};
-
-struct IdentifyResult {
-  // Per template in the given (or index) order, best score first.
-  std::vector<Detection> detections;
-  StageTimings timings;
-  int frame_features = 0;
-  // Templates identified one by one: all given, or the index's candidates.
-  int identified_templates = 0;
-};
-
 class Identifier {
  public:
   // InvalidArgument when an option is out of range.

@@ -140,6 +140,11 @@ void Apply(const v1::SecondLookOptions& c, SecondLookOptions* o) {
   Apply(c.extraction(), &o->extraction);
 }
 
+void Apply(const v1::TemplateIndexOptions& c, TemplateIndexOptions* o) {
+  IAMRI_CONFIG_SET(c, *o, max_distance);
+  IAMRI_CONFIG_SET(c, *o, min_votes);
+}
+
 // The identifier options: the preset, then the config's fields, each block validated with its
 // own Validate() and named in the error.
 absl::StatusOr<IdentifierOptions> ToIdentifierOptions(const v1::ServerConfig& config) {
@@ -154,6 +159,7 @@ absl::StatusOr<IdentifierOptions> ToIdentifierOptions(const v1::ServerConfig& co
   Apply(c.ransac(), &o.ransac);
   Apply(c.refinement(), &o.refinement);
   Apply(c.second_look(), &o.second_look);
+  Apply(c.index(), &o.index);
   IAMRI_CONFIG_SET(c, o, max_instances);
   IAMRI_CONFIG_SET(c, o, duplicate_iou);
   IAMRI_CONFIG_SET(c, o, unverified_min_inliers);
@@ -166,6 +172,7 @@ absl::StatusOr<IdentifierOptions> ToIdentifierOptions(const v1::ServerConfig& co
       {"identifier.ransac", o.ransac.Validate()},
       {"identifier.refinement", o.refinement.Validate()},
       {"identifier.second_look", o.second_look.Validate()},
+      {"identifier.index", o.index.Validate()},
       {"identifier", o.Validate()},
   };
   for (const auto& [name, status] : blocks) {

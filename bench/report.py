@@ -14,6 +14,7 @@ import datetime
 import math
 import os
 import platform
+import re
 import subprocess
 from collections import defaultdict
 
@@ -712,6 +713,66 @@ class Report:
             out.append(self.ratio_history(cpu["BM_ExtractIamri"] / cpu[ref], ratio_identify))
         return "\n".join(out)
 
+    # Stages of the per-stage profile: (label, function name prefix in callgrind_annotate).
+    PROFILE_STAGES = [
+        ("Identify, whole (one template)", "iamri::Identifier::Identify("),
+        ("— frame and region extraction (FeatureExtractor::Extract)",
+         "iamri::FeatureExtractor::Extract("),
+        ("—— adaptive FAST (eq. 3 threshold, segment test, NMS, Harris)",
+         "iamri::DetectAdaptiveFast("),
+        ("—— descriptors (rBRIEF, cv::ORB::compute per level)", "iamri::ComputeDescriptors("),
+        ("—— pyramid", "iamri::BuildPyramid("),
+        ("—— quadtree", "iamri::DistributeQuadtree("),
+        ("—— enhancement (§2.2)", "iamri::EnhanceNode("),
+        ("— matching (all MatchDescriptors calls)", "iamri::MatchDescriptors("),
+        ("— robust homography (all EstimateHomography calls)", "iamri::EstimateHomography("),
+        ("— photometric refinement (ECC)", "iamri::RefineHomography("),
+        ("— second look, whole (its extraction, matching, estimation, ECC)",
+         "iamri::Identifier::SecondLook("),
+        ("—— second look's region extraction", "iamri::ExtractRegion("),
+    ]
+
+    def callgrind_totals(self, name):
+        """Inclusive instruction counts by function from callgrind_annotate's text, or None."""
+        path = os.path.join(self.results, f"callgrind.{name}.txt")
+        if not os.path.exists(path):
+            return None
+        counts = {}
+        line_format = re.compile(r"^\s*([\d,]+)\s+\(\s*[\d.]+%\)\s+(?:\?\?\?:)?(.*)$")
+        with open(path) as f:
+            for line in f:
+                m = line_format.match(line)
+                if m:
+                    counts.setdefault(m.group(2).strip(), int(m.group(1).replace(",", "")))
+        return counts
+
+    def section_profile(self):
+        identify = self.callgrind_totals("BM_IamriIdentify")
+        orb = self.callgrind_totals("BM_CvOrbDetectAndCompute")
+        if not identify or not orb:
+            return "## Per-stage profile\n\nNot run (valgrind or the Google Benchmark missing).\n"
+
+        def find(counts, prefix):
+            return max((v for k, v in counts.items() if k.startswith(prefix)), default=0)
+
+        orb_total = find(orb, "iamri::bench::(anonymous namespace)::BM_CvOrbDetectAndCompute")
+        whole = find(identify, "iamri::Identifier::Identify(")
+        rows = [[label, fmt(find(identify, prefix) / 1e6, 1),
+                 f"{100.0 * find(identify, prefix) / whole:.1f} %" if whole else "–",
+                 fmt(find(identify, prefix) / orb_total, 2) if orb_total else "–"]
+                for label, prefix in self.PROFILE_STAGES]
+        rows.append(["`cv::ORB(1000)::detectAndCompute`, whole", fmt(orb_total / 1e6, 1), "–",
+                     "1.00"])
+        return ("## Per-stage profile (valgrind --tool=callgrind)\n\n"
+                "Instruction counts (Ir, millions, inclusive) of one call of `BM_IamriIdentify` "
+                "(the Google Benchmark frame, one template) and of `BM_CvOrbDetectAndCompute`, "
+                "collected only inside each benchmark body by bench/run_all. Unlike times they "
+                "repeat exactly on a shared machine; they understate the gain of vector code "
+                "(one instruction, many pixels). Lines starting with a dash are parts of the "
+                "line above them; the extraction line counts the frame's and the second look's "
+                "regions.\n\n" +
+                table(["Stage", "Ir (M)", "Share of Identify", "× ORB's Ir"], rows) + "\n")
+
     def ratio_history(self, extract_ratio, identify_ratio):
         """Adds this run to docs/ratio_history.csv (one row per measured commit) and plots it."""
         path = os.path.join(self.docs, "ratio_history.csv")
@@ -889,7 +950,8 @@ class Report:
         sections = [self.section_table2(), self.section_detection(), self.section_matching(),
                     self.section_localization(), self.section_envelope(),
                     self.section_ablation(), self.section_oxford(), self.section_timing(),
-                    self.section_microbench(), self.section_server_load()]
+                    self.section_microbench(), self.section_profile(),
+                    self.section_server_load()]
         oxford = self.meta.get("oxford", "not run")
         head = [
             "# Benchmark results\n",

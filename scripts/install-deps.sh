@@ -9,7 +9,7 @@ packages=(
   libgrpc++-dev libprotobuf-dev protobuf-compiler protobuf-compiler-grpc
   libsqlite3-dev zlib1g-dev libpqxx-dev postgresql-15 python3-grpcio python3-protobuf python3-yaml
   libgtest-dev libgmock-dev libbenchmark-dev nlohmann-json3-dev
-  python3 python3-matplotlib python3-numpy
+  python3 python3-matplotlib python3-numpy valgrind
 )
 
 missing=()

@@ -97,13 +97,19 @@ void PortableDistances(const unsigned char* query, const unsigned char* first, s
 __attribute__((target("popcnt"))) void PopcntDistances(const unsigned char* query,
                                                        const unsigned char* first, size_t step,
                                                        int rows, int* out) {
-  uint64_t q[4];
-  std::memcpy(q, query, sizeof(q));
+  const auto word = [](const unsigned char* p, int i) {
+    uint64_t w;
+    std::memcpy(&w, p + i * sizeof(uint64_t), sizeof(w));
+    return w;
+  };
+  const uint64_t q0 = word(query, 0);
+  const uint64_t q1 = word(query, 1);
+  const uint64_t q2 = word(query, 2);
+  const uint64_t q3 = word(query, 3);
   for (int r = 0; r < rows; ++r) {
-    uint64_t d[4];
-    std::memcpy(d, first + r * step, sizeof(d));
-    out[r] = __builtin_popcountll(q[0] ^ d[0]) + __builtin_popcountll(q[1] ^ d[1]) +
-             __builtin_popcountll(q[2] ^ d[2]) + __builtin_popcountll(q[3] ^ d[3]);
+    const unsigned char* d = first + r * step;
+    out[r] = __builtin_popcountll(q0 ^ word(d, 0)) + __builtin_popcountll(q1 ^ word(d, 1)) +
+             __builtin_popcountll(q2 ^ word(d, 2)) + __builtin_popcountll(q3 ^ word(d, 3));
   }
 }
 

@@ -112,10 +112,30 @@ inline void JoinMasks(const cv::v_uint8x16& low, const cv::v_uint8x16& high,
   *second = cv::v_reinterpret_as_u16(b);
 }
 
+// Summed excess over the threshold of the circle pixels of p[0..15] on one side (bright: the
+// saturating v - high; dark: low - v), in 16 bits (at most 16 x 255), pixels 0-7 and 8-15.
+template <bool kBright>
+inline void ExcessSums(const uint8_t* p, const Offsets& offsets, const cv::v_uint8x16& high,
+                       const cv::v_uint8x16& low, cv::v_uint16x8* sum) {
+  sum[0] = cv::v_setzero_u16();
+  sum[1] = cv::v_setzero_u16();
+  for (int k = 0; k < kCirclePixels; ++k) {
+    const cv::v_uint8x16 v = cv::v_load(p + offsets[k]);
+    const cv::v_uint8x16 excess = kBright ? v - high : low - v;  // Saturating.
+    cv::v_uint16x8 lo;
+    cv::v_uint16x8 hi;
+    cv::v_expand(excess, lo, hi);
+    sum[0] += lo;
+    sum[1] += hi;
+  }
+}
+
 // PixelScore of the 16 pixels p[0..15] into out[0..15]. 8-bit saturating arithmetic is exact
 // here: the saturating difference v - (I_p + t) is the excess of a brighter circle pixel and 0
 // for every other one, also when I_p + t saturates (no pixel exceeds 255); likewise
 // (I_p - t) - v for the darker ones. A circle pixel is brighter when its excess is non-zero.
+// The arcs are found first; the excess sums, which cost more, only for a side on which some
+// of the 16 pixels is a corner (most blocks hold no corner of one side, many of either).
 void BlockScores(const uint8_t* p, const Offsets& offsets, const cv::v_uint8x16& threshold,
                  int arc, uint16_t* out) {
   const cv::v_uint8x16 center = cv::v_load(p);
@@ -126,35 +146,34 @@ void BlockScores(const uint8_t* p, const Offsets& offsets, const cv::v_uint8x16&
   // the first vector of each pair, k >= 8 in the second.
   cv::v_uint8x16 not_bright[2] = {zero, zero};
   cv::v_uint8x16 not_dark[2] = {zero, zero};
-  cv::v_uint16x8 bright_sum[2] = {cv::v_setzero_u16(), cv::v_setzero_u16()};
-  cv::v_uint16x8 dark_sum[2] = {cv::v_setzero_u16(), cv::v_setzero_u16()};
   for (int k = 0; k < kCirclePixels; ++k) {
     const cv::v_uint8x16 v = cv::v_load(p + offsets[k]);
-    const cv::v_uint8x16 bright_excess = v - high;  // Saturating.
-    const cv::v_uint8x16 dark_excess = low - v;     // Saturating.
     const cv::v_uint8x16 bit = cv::v_setall_u8(static_cast<uint8_t>(1u << (k % kBitsPerByte)));
-    not_bright[k / kBitsPerByte] |= (bright_excess == zero) & bit;
-    not_dark[k / kBitsPerByte] |= (dark_excess == zero) & bit;
-    cv::v_uint16x8 lo;
-    cv::v_uint16x8 hi;
-    cv::v_expand(bright_excess, lo, hi);
-    bright_sum[0] += lo;
-    bright_sum[1] += hi;
-    cv::v_expand(dark_excess, lo, hi);
-    dark_sum[0] += lo;
-    dark_sum[1] += hi;
+    not_bright[k / kBitsPerByte] |= ((v - high) == zero) & bit;
+    not_dark[k / kBitsPerByte] |= ((low - v) == zero) & bit;
   }
   cv::v_uint16x8 bright_mask[2];
   cv::v_uint16x8 dark_mask[2];
   JoinMasks(not_bright[0], not_bright[1], &bright_mask[0], &bright_mask[1]);
   JoinMasks(not_dark[0], not_dark[1], &dark_mask[0], &dark_mask[1]);
   const cv::v_uint16x8 full = cv::v_setall_u16(kFullMask);
+  cv::v_uint16x8 is_bright[2];
+  cv::v_uint16x8 is_dark[2];
+  for (int h = 0; h < 2; ++h) {
+    is_bright[h] = ArcLanes(bright_mask[h] ^ full, arc);
+    is_dark[h] = ArcLanes(dark_mask[h] ^ full, arc);
+  }
+  const bool any_bright = cv::v_check_any(is_bright[0] | is_bright[1]);
+  const bool any_dark = cv::v_check_any(is_dark[0] | is_dark[1]);
+  cv::v_uint16x8 bright_sum[2] = {cv::v_setzero_u16(), cv::v_setzero_u16()};
+  cv::v_uint16x8 dark_sum[2] = {cv::v_setzero_u16(), cv::v_setzero_u16()};
+  if (any_bright) ExcessSums<true>(p, offsets, high, low, bright_sum);
+  if (any_dark) ExcessSums<false>(p, offsets, high, low, dark_sum);
   const cv::v_uint16x8 one = cv::v_setall_u16(1);
   for (int h = 0; h < 2; ++h) {
-    const cv::v_uint16x8 is_bright = ArcLanes(bright_mask[h] ^ full, arc);
-    const cv::v_uint16x8 is_dark = ArcLanes(dark_mask[h] ^ full, arc);
-    const cv::v_uint16x8 best = cv::v_max(bright_sum[h] & is_bright, dark_sum[h] & is_dark);
-    cv::v_store(out + h * kHalfLanes, (best + one) & (is_bright | is_dark));
+    const cv::v_uint16x8 best =
+        cv::v_max(bright_sum[h] & is_bright[h], dark_sum[h] & is_dark[h]);
+    cv::v_store(out + h * kHalfLanes, (best + one) & (is_bright[h] | is_dark[h]));
   }
 }
 #endif

@@ -3,16 +3,20 @@
 # (iamri_cli_common: JSON output, annotated pictures, offline mode, server subcommands) and the
 # `iamri` executable.
 find_package(gRPC REQUIRED)
+include(GNUInstallDirs)
 
 add_library(iamri_client client.cc)
 add_library(iamri::client ALIAS iamri_client)
 target_include_directories(iamri_client PUBLIC
-  ${CMAKE_CURRENT_SOURCE_DIR}/include
-  ${PROJECT_SOURCE_DIR}  # core/types.h
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
+  $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}>  # core/types.h
+  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>
 )
+set_target_properties(iamri_client PROPERTIES EXPORT_NAME client)
 target_link_libraries(iamri_client
   PUBLIC opencv_core absl::status absl::statusor absl::time
-  PRIVATE iamri::proto gRPC::grpc++ absl::strings absl::str_format absl::synchronization
+  PRIVATE iamri::proto gRPC::grpc++ opencv_imgcodecs absl::strings absl::str_format
+          absl::synchronization
 )
 
 add_library(iamri_cli_common
@@ -32,3 +36,22 @@ target_link_libraries(iamri_cli_common PUBLIC iamri::core iamri_client opencv_im
 
 add_executable(iamri main.cc)
 target_link_libraries(iamri PRIVATE iamri_cli_common)
+
+# `cmake --install`: the client library (static, with the generated messages it uses), its header
+# and core/types.h, and a CMake package: find_package(iamri CONFIG) and iamri::client.
+include(GNUInstallDirs)
+include(CMakePackageConfigHelpers)
+install(TARGETS iamri_client iamri_proto EXPORT iamriTargets
+        ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR})
+install(FILES include/iamri/client.h DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/iamri)
+install(FILES ${PROJECT_SOURCE_DIR}/core/types.h DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/core)
+set(iamri_cmake_dir ${CMAKE_INSTALL_LIBDIR}/cmake/iamri)
+install(EXPORT iamriTargets NAMESPACE iamri:: DESTINATION ${iamri_cmake_dir})
+configure_package_config_file(${PROJECT_SOURCE_DIR}/cmake/iamriConfig.cmake.in
+  ${CMAKE_CURRENT_BINARY_DIR}/iamriConfig.cmake INSTALL_DESTINATION ${iamri_cmake_dir})
+write_basic_package_version_file(${CMAKE_CURRENT_BINARY_DIR}/iamriConfigVersion.cmake
+  COMPATIBILITY SameMinorVersion)
+install(FILES ${CMAKE_CURRENT_BINARY_DIR}/iamriConfig.cmake
+              ${CMAKE_CURRENT_BINARY_DIR}/iamriConfigVersion.cmake
+        DESTINATION ${iamri_cmake_dir})
+install(FILES ${PROJECT_SOURCE_DIR}/LICENSE DESTINATION ${CMAKE_INSTALL_DATADIR}/doc/iamri)

@@ -1,6 +1,5 @@
 #include "iamri/client.h"
 
-#include <grpcpp/generic/generic_stub.h>
 #include <grpcpp/grpcpp.h>
 
 #include <algorithm>
@@ -11,7 +10,8 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
-#include "absl/synchronization/notification.h"
+#include "core/status_macros.h"
+#include "grpc/health/v1/health.grpc.pb.h"
 #include "core/status_macros.h"
 #include "iamri/v1/identification_service.grpc.pb.h"
 #include "iamri/v1/template_service.grpc.pb.h"
@@ -22,17 +22,6 @@ namespace {
 namespace pb = ::iamri::v1;
 
 constexpr int kHomographySize = 9;
-// The health protocol's Check method; its messages are encoded by hand below (one string field
-// in the request, one enum field in the answer) so that no second copy of health.proto is
-// linked beside a server's.
-constexpr char kHealthCheckMethod[] = "/grpc.health.v1.Health/Check";
-constexpr uint8_t kHealthStatusTag = 0x08;  // Field 1, varint.
-constexpr int kHealthServing = 1;
-constexpr int kHealthNotServing = 2;
-constexpr int kHealthServiceUnknown = 3;
-// High bit of a varint byte: more bytes follow (never for the four health values).
-constexpr uint8_t kVarintContinuation = 0x80;
-
 // Texts of gRPC's own UNAVAILABLE statuses that mean "nobody answered at that address".
 constexpr absl::string_view kUnreachableHints[] = {
     "failed to connect", "Connection refused", "DNS resolution failed", "connections to all",
@@ -166,27 +155,13 @@ void SetSkipStale(bool skip_stale, pb::IdentifyStreamRequest* request) {
 }
 void SetSkipStale(bool /*skip_stale*/, pb::BatchIdentifyRequest* /*request*/) {}
 
-// Decodes the health answer: an empty message (UNKNOWN) or the status field as one varint.
-absl::StatusOr<ServingStatus> ParseHealth(const grpc::ByteBuffer& buffer) {
-  std::vector<grpc::Slice> slices;
-  if (buffer.Valid() && !buffer.Dump(&slices).ok()) {
-    return absl::InternalError("unreadable health answer");
-  }
-  std::string bytes;
-  for (const grpc::Slice& s : slices) {
-    bytes.append(reinterpret_cast<const char*>(s.begin()), s.size());
-  }
-  if (bytes.empty()) return ServingStatus::kUnknown;
-  if (bytes.size() != 2 || static_cast<uint8_t>(bytes[0]) != kHealthStatusTag ||
-      (static_cast<uint8_t>(bytes[1]) & kVarintContinuation) != 0) {
-    return absl::InternalError("unexpected health answer");
-  }
-  switch (static_cast<uint8_t>(bytes[1])) {
-    case kHealthServing:
+ServingStatus ToServingStatus(grpc::health::v1::HealthCheckResponse::ServingStatus status) {
+  switch (status) {
+    case grpc::health::v1::HealthCheckResponse::SERVING:
       return ServingStatus::kServing;
-    case kHealthNotServing:
+    case grpc::health::v1::HealthCheckResponse::NOT_SERVING:
       return ServingStatus::kNotServing;
-    case kHealthServiceUnknown:
+    case grpc::health::v1::HealthCheckResponse::SERVICE_UNKNOWN:
       return ServingStatus::kServiceUnknown;
     default:
       return ServingStatus::kUnknown;
@@ -331,7 +306,7 @@ class Client::Impl {
         channel_(channel),
         templates_(pb::TemplateService::NewStub(channel)),
         identification_(pb::IdentificationService::NewStub(channel)),
-        generic_(channel) {}
+        health_(grpc::health::v1::Health::NewStub(channel)) {}
 
   const ClientOptions& options() const { return options_; }
 
@@ -356,7 +331,7 @@ class Client::Impl {
 
   pb::TemplateService::Stub& templates() { return *templates_; }
   pb::IdentificationService::Stub& identification() { return *identification_; }
-  grpc::GenericStub& generic() { return generic_; }
+  grpc::health::v1::Health::Stub& health() { return *health_; }
 
   template <typename Request>
   absl::StatusOr<std::unique_ptr<Stream>> Open(const StreamOptions& options) {
@@ -380,7 +355,7 @@ class Client::Impl {
   std::shared_ptr<grpc::Channel> channel_;
   std::unique_ptr<pb::TemplateService::Stub> templates_;
   std::unique_ptr<pb::IdentificationService::Stub> identification_;
-  grpc::GenericStub generic_;
+  std::unique_ptr<grpc::health::v1::Health::Stub> health_;
 };
 
 absl::StatusOr<std::unique_ptr<Client>> Client::Connect(const ClientOptions& options) {
@@ -494,24 +469,12 @@ absl::Status Client::DeleteTemplate(const std::string& id) {
 }
 
 absl::StatusOr<ServingStatus> Client::Health() {
-  grpc::ByteBuffer answer;
-  absl::Status status = impl_->Run(true, [&](grpc::ClientContext* context) {
-    // An empty HealthCheckRequest (service "" = the whole server) encodes to no bytes.
-    const grpc::Slice empty{std::string()};
-    const grpc::ByteBuffer request(&empty, 1);
-    grpc::Status result;
-    absl::Notification done;
-    answer.Clear();
-    impl_->generic().UnaryCall(context, kHealthCheckMethod, grpc::StubOptions(), &request, &answer,
-                               [&](grpc::Status s) {
-                                 result = std::move(s);
-                                 done.Notify();
-                               });
-    done.WaitForNotification();
-    return result;
-  });
-  if (!status.ok()) return status;
-  return ParseHealth(answer);
+  grpc::health::v1::HealthCheckRequest request;  // Service "": the whole server.
+  grpc::health::v1::HealthCheckResponse response;
+  IAMRI_RETURN_IF_ERROR(impl_->Run(true, [&](grpc::ClientContext* context) {
+    return impl_->health().Check(context, request, &response);
+  }));
+  return ToServingStatus(response.status());
 }
 
 absl::StatusOr<std::unique_ptr<Stream>> Client::OpenStream(const StreamOptions& options) {

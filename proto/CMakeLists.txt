@@ -7,6 +7,9 @@ set(IAMRI_PROTO_FILES
   iamri/v1/template_service.proto
   iamri/v1/identification_service.proto
   iamri/v1/server_config.proto
+  # The standard gRPC health protocol, for the clients' health checks (the server uses gRPC's
+  # built-in service).
+  grpc/health/v1/health.proto
 )
 # Also used by tests/server to generate the Python stubs.
 set(IAMRI_PROTO_DIR "${CMAKE_CURRENT_SOURCE_DIR}" CACHE INTERNAL "Root of the iamri .proto files")
@@ -40,5 +43,6 @@ set(IAMRI_PROTO_FILES_ABS "${absolute_protos}" CACHE INTERNAL "Absolute paths of
 
 add_library(iamri_proto ${generated_sources})
 add_library(iamri::proto ALIAS iamri_proto)
-target_include_directories(iamri_proto SYSTEM PUBLIC "${generated_dir}")
+target_include_directories(iamri_proto SYSTEM PUBLIC "$<BUILD_INTERFACE:${generated_dir}>")
+set_target_properties(iamri_proto PROPERTIES EXPORT_NAME proto)
 target_link_libraries(iamri_proto PUBLIC protobuf::libprotobuf gRPC::grpc++)

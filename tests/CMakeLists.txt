@@ -27,3 +27,10 @@ iamri_add_test(envelope_test envelope_test.cc)
 add_subdirectory(bench)
 add_subdirectory(server)
 add_subdirectory(client)
+
+# The installed client: cmake --install, a consumer project built with find_package(iamri), run
+# against a real iamri-server.
+add_test(NAME install_consumer
+  COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/install/run.sh ${PROJECT_BINARY_DIR}
+    $<TARGET_FILE:iamri-server> ${IAMRI_DATA_DIR}/box.png)
+set_tests_properties(install_consumer PROPERTIES TIMEOUT 300 LABELS client)

@@ -6,29 +6,9 @@ find_package(SQLite3 REQUIRED)
 # python3 earlier on PATH (pyenv, venv) would not see.
 find_program(IAMRI_SYSTEM_PYTHON python3 PATHS /usr/bin NO_DEFAULT_PATH REQUIRED)
 
-# C++ client stubs of the standard health protocol (the server is gRPC's built-in one). The
-# reflection messages come with libgrpc++_reflection and are used through the descriptor pool.
-set(test_proto_dir "${CMAKE_CURRENT_SOURCE_DIR}/proto")
-set(test_gen_dir "${CMAKE_CURRENT_BINARY_DIR}/gen")
-file(MAKE_DIRECTORY "${test_gen_dir}")
-set(test_proto_sources)
-foreach(stem grpc/health/v1/health)
-  set(outputs
-    "${test_gen_dir}/${stem}.pb.h" "${test_gen_dir}/${stem}.pb.cc"
-    "${test_gen_dir}/${stem}.grpc.pb.h" "${test_gen_dir}/${stem}.grpc.pb.cc")
-  add_custom_command(
-    OUTPUT ${outputs}
-    COMMAND protobuf::protoc --proto_path=${test_proto_dir} --cpp_out=${test_gen_dir}
-      --grpc_out=${test_gen_dir} --plugin=protoc-gen-grpc=$<TARGET_FILE:gRPC::grpc_cpp_plugin>
-      ${stem}.proto
-    DEPENDS "${test_proto_dir}/${stem}.proto"
-    WORKING_DIRECTORY "${test_proto_dir}"
-    COMMENT "protoc ${stem}.proto (test client)"
-    VERBATIM)
-  list(APPEND test_proto_sources ${outputs})
-endforeach()
-add_library(iamri_server_test_support test_util.cc ${test_proto_sources})
-target_include_directories(iamri_server_test_support SYSTEM PUBLIC "${test_gen_dir}")
+# The health protocol's C++ stubs come with iamri::proto (proto/grpc/health/v1). The reflection
+# messages come with libgrpc++_reflection and are used through the descriptor pool.
+add_library(iamri_server_test_support test_util.cc)
 target_link_libraries(iamri_server_test_support PUBLIC iamri_server GTest::gtest
                       opencv_imgcodecs opencv_imgproc)
 target_compile_definitions(iamri_server_test_support PUBLIC IAMRI_DATA_DIR="${IAMRI_DATA_DIR}")

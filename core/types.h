@@ -118,9 +118,12 @@ struct IdentifyOptions {
 
 // The answer to one frame (Identifier::Identify, the server, the client library).
 struct IdentifyResult {
-  std::vector<Detection> detections;  // Per template in the given order, best score first.
+  // Per template in the given (or index) order, best score first.
+  std::vector<Detection> detections;
   StageTimings timings;
   int frame_features = 0;  // Features extracted from the frame.
+  // Templates identified one by one: all given, or the candidates of a template index.
+  int identified_templates = 0;
 };
 
 // A registered template as a template store holds it and clients see it (the server's registry,

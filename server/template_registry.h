@@ -6,9 +6,13 @@
 // changes made through other replicas; the store, not the registry, decides whether an id is
 // taken or unknown.
 //
+// Every change rebuilds the index over all templates (core/template_index.h) that identify
+// searches them with; the old index stays valid for the identifications that hold it.
+//
 // Thread-safety: all methods may be called from any thread. Lookups take a short reader lock
 // and never wait for the store; registrations, deletions and refreshes are serialised among
-// themselves, and their feature extraction and store calls run without blocking lookups.
+// themselves, and their feature extraction, index rebuild and store calls run without blocking
+// lookups.
 #ifndef IAMRI_SERVER_TEMPLATE_REGISTRY_H_
 #define IAMRI_SERVER_TEMPLATE_REGISTRY_H_
 
@@ -89,6 +93,10 @@ class TemplateRegistry {
   absl::StatusOr<std::vector<std::shared_ptr<const RegisteredTemplate>>> Resolve(
       const std::vector<std::string>& ids) const;
 
+  // The index over every template held, in id order: a snapshot that stays valid while
+  // templates change.
+  std::shared_ptr<const iamri::TemplateIndex> Index() const;
+
   int size() const;
 
   // Reads template `id` from the store and holds what it holds: the stored version when its
@@ -107,6 +115,14 @@ class TemplateRegistry {
   // Decodes the stored image and prepares it; errors name the store and the row.
   absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> PrepareStored(
       const StoredTemplate& stored) const;
+  // The index over the templates held, with `id` replaced by `entry` (removed when null).
+  absl::StatusOr<std::shared_ptr<const iamri::TemplateIndex>> IndexWith(
+      const std::string& id, const std::shared_ptr<const RegisteredTemplate>& entry) const
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(write_mu_) ABSL_LOCKS_EXCLUDED(mu_);
+  // Holds `entry` for `id` (removes it when null) with `index`, built by IndexWith.
+  void Commit(const std::string& id, std::shared_ptr<const RegisteredTemplate> entry,
+              std::shared_ptr<const iamri::TemplateIndex> index)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(write_mu_) ABSL_LOCKS_EXCLUDED(mu_);
 
   const Options options_;
   const iamri::Identifier* const identifier_;
@@ -116,6 +132,7 @@ class TemplateRegistry {
   absl::Mutex write_mu_;
   mutable absl::Mutex mu_ ABSL_ACQUIRED_AFTER(write_mu_);
   std::map<std::string, std::shared_ptr<const RegisteredTemplate>> templates_ ABSL_GUARDED_BY(mu_);
+  std::shared_ptr<const iamri::TemplateIndex> index_ ABSL_GUARDED_BY(mu_);
 };
 
 }  // namespace iamri::server

@@ -33,6 +33,9 @@ constexpr int kExtraInstanceAttempts = 2;
 constexpr int kRegionCandidatesPerFeature = 1;
 // An outline vertex may lie this far (px) outside the template image.
 constexpr double kOutlineTolerancePx = 0.5;
+// Vertices of an outline at most: each detection maps it and tests points against it, so its
+// length multiplies the cost of every identification (32 make a smooth circle).
+constexpr size_t kMaxOutlinePoints = 32;
 // Names of IdentifierOptions::Preset.
 constexpr absl::string_view kDefaultPreset = "default";
 constexpr absl::string_view kPaperPreset = "paper";
@@ -103,10 +106,10 @@ void AddTimings(const StageTimings& from, StageTimings* to) {
 // Extracts `frame`'s features and identifies them with `identify`; the extraction's stage
 // timings are added to the result's and total_ms covers both.
 absl::StatusOr<IdentifyResult> ExtractAndIdentify(
-    const FeatureExtractor& extractor, const cv::Mat& frame,
+    const FeatureExtractor& extractor, const cv::Mat& frame, const ContinueCheck& should_continue,
     const std::function<absl::StatusOr<IdentifyResult>(const Features&)>& identify) {
   const Clock::time_point begin = Clock::now();
-  absl::StatusOr<Extraction> extraction = extractor.Extract(frame);
+  absl::StatusOr<Extraction> extraction = extractor.Extract(frame, should_continue);
   if (!extraction.ok()) return extraction.status();
   absl::StatusOr<IdentifyResult> result = identify(extraction->features);
   if (!result.ok()) return result.status();
@@ -228,6 +231,11 @@ absl::StatusOr<Template> Identifier::PrepareTemplate(const std::string& id, cons
   if (outline.empty()) {
     outline = RectangleOutline(image.size());
   } else {
+    if (outline.size() > kMaxOutlinePoints) {
+      return absl::InvalidArgumentError(absl::StrCat("template '", id, "': the outline has ",
+                                                     outline.size(), " points; at most ",
+                                                     kMaxOutlinePoints));
+    }
     if (!IsConvexPolygon(outline)) {
       return absl::InvalidArgumentError(
           absl::StrCat("template '", id,
@@ -236,8 +244,10 @@ absl::StatusOr<Template> Identifier::PrepareTemplate(const std::string& id, cons
                        outline.size(), " points"));
     }
     for (const cv::Point2d& p : outline) {
-      if (p.x < -kOutlineTolerancePx || p.y < -kOutlineTolerancePx ||
-          p.x > image.cols + kOutlineTolerancePx || p.y > image.rows + kOutlineTolerancePx) {
+      const bool inside = p.x >= -kOutlineTolerancePx && p.y >= -kOutlineTolerancePx &&
+                          p.x <= image.cols + kOutlineTolerancePx &&
+                          p.y <= image.rows + kOutlineTolerancePx;  // NaN: false.
+      if (!inside) {
         return absl::InvalidArgumentError(absl::StrCat("template '", id, "': outline point (", p.x,
                                                        ", ", p.y, ") lies outside the ", image.cols,
                                                        "x", image.rows, " image"));
@@ -253,7 +263,20 @@ absl::StatusOr<Template> Identifier::PrepareTemplate(const std::string& id, cons
   prepared.id = id;
   prepared.image_size = image.size();
   prepared.outline = std::move(outline);
-  prepared.pyramid = std::move(extraction->pyramid);
+  // The refinement reads only levels of at most max_template_pixels (and coarser ones): the
+  // finer levels are not kept (memory: at most ~200 kB of pyramid per template whatever its
+  // resolution).
+  if (options_.refinement.enabled) {
+    Pyramid& pyramid = extraction->pyramid;
+    size_t first = 0;
+    while (first + 1 < pyramid.levels.size() &&
+           pyramid.levels[first].total() >
+               static_cast<size_t>(options_.refinement.max_template_pixels)) {
+      ++first;
+    }
+    prepared.pyramid.levels.assign(pyramid.levels.begin() + first, pyramid.levels.end());
+    prepared.pyramid.scales.assign(pyramid.scales.begin() + first, pyramid.scales.end());
+  }
   // Only features on the module itself (inside its outline) describe it.
   const Features& all = extraction->features;
   std::vector<int> inside;
@@ -267,18 +290,18 @@ absl::StatusOr<Template> Identifier::PrepareTemplate(const std::string& id, cons
         " features inside its outline, at least ", options_.min_template_features, " needed"));
   }
   prepared.features = SelectFeatures(all, inside);
-  prepared.features.image = all.image.clone();
   return prepared;
 }
 
-absl::StatusOr<Extraction> Identifier::ExtractFrame(const cv::Mat& frame) const {
-  return frame_extractor_.Extract(frame);
+absl::StatusOr<Extraction> Identifier::ExtractFrame(const cv::Mat& frame,
+                                                    const ContinueCheck& should_continue) const {
+  return frame_extractor_.Extract(frame, should_continue);
 }
 
 absl::StatusOr<IdentifyResult> Identifier::Identify(const cv::Mat& frame,
                                                     absl::Span<const Template* const> templates,
                                                     const IdentifyOptions& identify_options) const {
-  return ExtractAndIdentify(frame_extractor_, frame, [&](const Features& features) {
+  return ExtractAndIdentify(frame_extractor_, frame, identify_options.should_continue, [&](const Features& features) {
     return IdentifyFeatures(features, templates, identify_options);
   });
 }
@@ -286,7 +309,7 @@ absl::StatusOr<IdentifyResult> Identifier::Identify(const cv::Mat& frame,
 absl::StatusOr<IdentifyResult> Identifier::Identify(const cv::Mat& frame,
                                                     const TemplateIndex& index,
                                                     const IdentifyOptions& identify_options) const {
-  return ExtractAndIdentify(frame_extractor_, frame, [&](const Features& features) {
+  return ExtractAndIdentify(frame_extractor_, frame, identify_options.should_continue, [&](const Features& features) {
     return IdentifyFeatures(features, index, identify_options);
   });
 }
@@ -341,10 +364,14 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyFeatures(
     result.identified_templates = static_cast<int>(templates.size());
     for (const Template* t : templates) {
       if (t == nullptr) return absl::InvalidArgumentError("identify: null template");
+      if (absl::Status status = AskToContinue(identify_options.should_continue); !status.ok()) {
+        return status;
+      }
       // Poses are fitted to the inliers.
       absl::StatusOr<std::vector<Detection>> found = IdentifyTemplate(
           *t, frame_features, max_instances,
-          identify_options.include_inlier_pairs || poses.has_value(), &result.timings);
+          identify_options.include_inlier_pairs || poses.has_value(),
+          identify_options.should_continue, &result.timings);
       if (!found.ok()) return found.status();
       for (Detection& d : *found) result.detections.push_back(std::move(d));
     }
@@ -356,7 +383,7 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyFeatures(
 
 absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
     const Template& t, const Features& frame_features, int max_instances,
-    bool include_inlier_pairs, StageTimings* timings) const {
+    bool include_inlier_pairs, const ContinueCheck& should_continue, StageTimings* timings) const {
   Clock::time_point start = Clock::now();
   const std::vector<Match> matches = MatchDescriptors(
       t.features.descriptors, frame_features.descriptors, max_instances, options_.matching);
@@ -371,6 +398,7 @@ absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
                         attempt < max_instances + kExtraInstanceAttempts &&
                         static_cast<int>(remaining.size()) >= options_.ransac.min_inliers;
        ++attempt) {
+    if (absl::Status status = AskToContinue(should_continue); !status.ok()) return status;
     absl::StatusOr<HomographyEstimate> estimate =
         EstimateHomography(remaining, t.outline, options_.ransac);
     if (absl::IsNotFound(estimate.status())) break;
@@ -392,7 +420,7 @@ absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
   if (options_.second_look.enabled && !frame_features.image.empty()) {
     start = Clock::now();
     if (absl::Status status = SecondLook(t, frame_features.image, max_instances,
-                                         include_inlier_pairs, &remaining, &found);
+                                         include_inlier_pairs, should_continue, &remaining, &found);
         !status.ok()) {
       return status;
     }
@@ -405,11 +433,13 @@ absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
 
 absl::Status Identifier::SecondLook(const Template& t, const cv::Mat& frame_image,
                                     int max_instances, bool include_inlier_pairs,
+                                    const ContinueCheck& should_continue,
                                     std::vector<Correspondence>* remaining,
                                     std::vector<Detection>* found) const {
   const SecondLookOptions& look = options_.second_look;
   for (int c = 0; c < look.max_candidates && static_cast<int>(found->size()) < max_instances;
        ++c) {
+    if (absl::Status status = AskToContinue(should_continue); !status.ok()) return status;
     const std::optional<CandidateRegion> candidate =
         NextCandidate(*remaining, t.outline, frame_image.size(), look);
     if (!candidate) break;

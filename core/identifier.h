@@ -108,7 +108,7 @@ class Identifier {
 
   const IdentifierOptions& options() const { return options_; }
 
-  // Extracts the template's features once. `outline` (template pixels, convex, >= 3 points)
+  // Extracts the template's features once. `outline` (template pixels, convex, 3 to 32 points)
   // defaults to the image rectangle. Errors: InvalidArgument (empty, non-8-bit, too small
   // image, bad id or outline), FailedPrecondition (too little texture).
   absl::StatusOr<Template> PrepareTemplate(const std::string& id, const cv::Mat& image,
@@ -142,8 +142,9 @@ class Identifier {
                                                   const TemplateIndex& index,
                                                   const IdentifyOptions& identify_options) const;
 
-  // Frame extraction with the frame options.
-  absl::StatusOr<Extraction> ExtractFrame(const cv::Mat& frame) const;
+  // Frame extraction with the frame options; `should_continue` as in IdentifyOptions.
+  absl::StatusOr<Extraction> ExtractFrame(const cv::Mat& frame,
+                                          const ContinueCheck& should_continue = {}) const;
 
  private:
   Identifier(const IdentifierOptions& options, FeatureExtractor frame_extractor,
@@ -154,10 +155,12 @@ class Identifier {
                                                           const Features& frame_features,
                                                           int max_instances,
                                                           bool include_inlier_pairs,
+                                                          const ContinueCheck& should_continue,
                                                           StageTimings* timings) const;
   // Looks again at the candidate regions left among `remaining`; adds to `found`.
   absl::Status SecondLook(const Template& t, const cv::Mat& frame_image, int max_instances,
-                          bool include_inlier_pairs, std::vector<Correspondence>* remaining,
+                          bool include_inlier_pairs, const ContinueCheck& should_continue,
+                          std::vector<Correspondence>* remaining,
                           std::vector<Detection>* found) const;
   // The detection of `estimate` (refined and verified on the frame image when there is one),
   // or nullopt when the verification rejects it. `correspondences` are those it was fitted to.

@@ -112,11 +112,13 @@ absl::Status PoseOptions::Validate() const {
 }
 
 absl::Status ValidatePhysicalSize(const PhysicalSize& size) {
-  if (!(Finite(size.width_mm) && size.width_mm > 0.0 && Finite(size.height_mm) &&
-        size.height_mm > 0.0)) {
+  // Largest side of a module face: 10 m (modules are well below 1 m). NaN fails too.
+  constexpr double kMaxSideMm = 10'000.0;
+  const auto in_range = [](double mm) { return mm > 0.0 && mm <= kMaxSideMm; };
+  if (!in_range(size.width_mm) || !in_range(size.height_mm)) {
     return absl::InvalidArgumentError(
-        absl::StrFormat("physical size must be finite and > 0 mm, got %g x %g mm", size.width_mm,
-                        size.height_mm));
+        absl::StrFormat("physical size must be in (0, %g] mm per side, got %g x %g mm",
+                        kMaxSideMm, size.width_mm, size.height_mm));
   }
   return absl::OkStatus();
 }

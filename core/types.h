@@ -9,10 +9,13 @@
 #define IAMRI_CORE_TYPES_H_
 
 #include <cstdint>
+#include <functional>
 #include <opencv2/core.hpp>
 #include <optional>
 #include <string>
 #include <vector>
+
+#include "absl/status/status.h"
 
 namespace iamri {
 
@@ -31,12 +34,23 @@ struct LevelCorner {
 struct Features {
   cv::Size image_size;
   // The 8-bit gray image the features were extracted from (a frame's shares the caller's
-  // pixels; a prepared template holds its own copy; may be empty). Used by the photometric
-  // refinement and to show a template.
+  // pixels; empty in a prepared template, which keeps only the pyramid levels the refinement
+  // uses). Used by the photometric refinement and the second look.
   cv::Mat image;
   std::vector<cv::KeyPoint> keypoints;
   cv::Mat descriptors;
 };
+
+// Asked between the expensive steps of a call (pyramid levels, templates, RANSAC rounds): OK to
+// go on, or the status the call stops with and returns (Cancelled, DeadlineExceeded). An empty
+// check never stops. It is asked from the calling thread only and must be cheap (it may be asked
+// hundreds of times per call).
+using ContinueCheck = std::function<absl::Status()>;
+
+// OK when `check` is empty, else its answer.
+inline absl::Status AskToContinue(const ContinueCheck& check) {
+  return check ? check() : absl::OkStatus();
+}
 
 // A putative match between a template keypoint and a frame keypoint.
 struct Match {
@@ -114,6 +128,9 @@ struct IdentifyOptions {
   // The camera that took the frame: detections of templates with a physical size get a pose
   // (core/pose.h). InvalidArgument when its values are out of range.
   std::optional<CameraIntrinsics> camera;
+  // Asked before each template and each RANSAC round (and between the frame's pyramid levels
+  // in Identify); its non-OK answer is returned. Empty: the call runs to its end.
+  ContinueCheck should_continue;
 };
 
 // The answer to one frame (Identifier::Identify, the server, the client library).

@@ -12,10 +12,16 @@ find_package(nlohmann_json 3 REQUIRED)
 # libpqxx (Debian's libpqxx-dev) ships a pkg-config file, no CMake package.
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(PQXX REQUIRED IMPORTED_TARGET libpqxx)
+# The image formats' own libraries, asked for an image's size before OpenCV decodes it.
+find_package(PNG REQUIRED)
+find_package(JPEG REQUIRED)
+find_package(TIFF REQUIRED)
+pkg_check_modules(WEBP REQUIRED IMPORTED_TARGET libwebp)
 
 add_library(iamri_server_domain
   frame_decoder.cc
   identification_engine.cc
+  image_formats.cc
   log.cc
   metrics.cc
   metrics_http_server.cc
@@ -31,9 +37,10 @@ target_link_libraries(iamri_server_domain
   PUBLIC
     iamri::core opencv_core opencv_imgcodecs
     absl::status absl::statusor absl::strings absl::str_format absl::synchronization
-    absl::time absl::base Threads::Threads PkgConfig::PQXX
+    absl::time absl::base absl::flat_hash_set Threads::Threads PkgConfig::PQXX
   PRIVATE
-    SQLite::SQLite3 ${CIVETWEB_LIBRARY} nlohmann_json::nlohmann_json ZLIB::ZLIB
+    SQLite::SQLite3 ${CIVETWEB_LIBRARY} nlohmann_json::nlohmann_json ZLIB::ZLIB PNG::PNG JPEG::JPEG
+    TIFF::TIFF PkgConfig::WEBP
 )
 
 add_library(iamri_server

@@ -28,7 +28,14 @@ using SystemTime = std::chrono::system_clock::time_point;
 // client that does not read its answers cannot make the server buffer without bound.
 constexpr size_t kMaxQueuedAnswers = 64;
 
-absl::Status CheckCall(bool cancelled, SystemTime deadline) {
+absl::Status CheckCall(const ServiceContext* c, bool cancelled, SystemTime deadline) {
+  const int64_t stop_at = c->stop_at_unix_ns.load(std::memory_order_relaxed);
+  if (stop_at != 0 && absl::GetCurrentTimeNanos() >= stop_at) {
+    // Answered before gRPC cancels the call, so that the client gets the reason the log shows.
+    return absl::UnavailableError(
+        "the server is shutting down and the call did not finish within its grace period; "
+        "send it again");
+  }
   if (std::chrono::system_clock::now() >= deadline) {
     return absl::DeadlineExceededError("the call's deadline passed before its work was done");
   }
@@ -123,8 +130,8 @@ grpc::ServerUnaryReactor* RunOnPool(const ServiceContext* c, grpc::CallbackServe
                                     const char* method, UnaryWork work) {
   grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
   auto log = std::make_shared<const CallLog>(c, method, ctx);
-  absl::Status submitted = c->pool->TrySubmit([reactor, log, ctx, work = std::move(work)] {
-    absl::Status status = CheckCall(ctx->IsCancelled(), ctx->deadline());
+  absl::Status submitted = c->pool->TrySubmit([c, reactor, log, ctx, work = std::move(work)] {
+    absl::Status status = CheckCall(c, ctx->IsCancelled(), ctx->deadline());
     LogFields details;
     if (status.ok()) status = work(&details);
     FinishUnary(reactor, *log, status, details);
@@ -237,7 +244,7 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
     if (actions.finish) this->Finish(*actions.finish);  // Last: `this` may be deleted after.
   }
 
-  absl::Status CheckContinue() const { return CheckCall(cancelled_.load(), deadline_); }
+  absl::Status CheckContinue() const { return CheckCall(c_, cancelled_.load(), deadline_); }
 
   // A frame without a camera uses the last one the stream gave.
   void KeepCamera(Request* request) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
@@ -416,8 +423,10 @@ grpc::ServerUnaryReactor* TemplateServiceImpl::GetTemplate(grpc::CallbackServerC
   if (info.ok() && request->include_image()) {
     absl::StatusOr<std::vector<std::shared_ptr<const RegisteredTemplate>>> found =
         c_->registry->Resolve({request->id()});
-    status =
-        found.ok() ? AddImageAndKeypoints(*found->front()->prepared, response) : found.status();
+    absl::StatusOr<std::string> png =
+        found.ok() ? c_->registry->StoredImagePng(*found->front()) : found.status();
+    status = png.status();
+    if (png.ok()) AddImageAndKeypoints(*found->front()->prepared, *png, response);
   }
   FinishUnary(reactor, log, status, LogFields().Add("template", request->id()));
   return reactor;
@@ -464,7 +473,7 @@ grpc::ServerUnaryReactor* IdentificationServiceImpl::Identify(grpc::CallbackServ
         absl::StatusOr<iamri::IdentifyResult> result =
             c->engine->Run(ToImageInput(request->frame()), ToTemplateIds(options),
                            ToIdentifyOptions(options),
-                           [ctx] { return CheckCall(ctx->IsCancelled(), ctx->deadline()); });
+                           [c, ctx] { return CheckCall(c, ctx->IsCancelled(), ctx->deadline()); });
         const int detections = result.ok() ? static_cast<int>(result->detections.size()) : 0;
         c->metrics->RecordFrame("Identify", result.status().code(),
                                 MillisecondsSince(received) / 1000.0, detections);

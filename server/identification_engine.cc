@@ -15,7 +15,7 @@ IdentificationEngine::IdentificationEngine(const iamri::Identifier* identifier,
 
 absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
     const ImageInput& image, const std::vector<std::string>& template_ids,
-    const iamri::IdentifyOptions& options, const ContinueCheck& should_continue) const {
+    const iamri::IdentifyOptions& options, const iamri::ContinueCheck& should_continue) const {
   if (options.max_instances < 0) {
     return absl::InvalidArgumentError(
         absl::StrFormat("max_instances must be >= 0, got %d", options.max_instances));
@@ -47,11 +47,13 @@ absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
   }
   IAMRI_RETURN_IF_ERROR(should_continue());
   const Clock::time_point start = Clock::now();
-  IAMRI_ASSIGN_OR_RETURN(const iamri::Extraction extraction, identifier_->ExtractFrame(frame));
-  IAMRI_RETURN_IF_ERROR(should_continue());
+  IAMRI_ASSIGN_OR_RETURN(const iamri::Extraction extraction,
+                         identifier_->ExtractFrame(frame, should_continue));
+  iamri::IdentifyOptions checked = options;
+  checked.should_continue = should_continue;
   IAMRI_ASSIGN_OR_RETURN(
-      result, index ? identifier_->IdentifyFeatures(extraction.features, *index, options)
-                    : identifier_->IdentifyFeatures(extraction.features, templates, options));
+      result, index ? identifier_->IdentifyFeatures(extraction.features, *index, checked)
+                    : identifier_->IdentifyFeatures(extraction.features, templates, checked));
   const iamri::StageTimings& e = extraction.timings;
   result.timings.pyramid_ms = e.pyramid_ms;
   result.timings.fast_ms = e.fast_ms;

@@ -6,7 +6,6 @@
 #ifndef IAMRI_SERVER_IDENTIFICATION_ENGINE_H_
 #define IAMRI_SERVER_IDENTIFICATION_ENGINE_H_
 
-#include <functional>
 #include <string>
 #include <vector>
 
@@ -18,8 +17,6 @@
 
 namespace iamri::server {
 
-// Returns OK to go on, or the status the work stops with (Cancelled, DeadlineExceeded).
-using ContinueCheck = std::function<absl::Status()>;
 
 class IdentificationEngine {
  public:
@@ -28,14 +25,16 @@ class IdentificationEngine {
                        const DecodeLimits& limits);
 
   // Identifies the templates of `template_ids` (every registered one when empty) in `image`
-  // (`options.max_instances` 0: the identifier's default, which also caps it). `should_continue` is asked before each expensive stage (decode,
-  // extraction, matching); a non-OK answer stops the work and is returned. Errors: NotFound
-  // (unknown template), InvalidArgument (bad parameters or image, see DecodeImage), core errors.
-  // timings.decode_ms and timings.total_ms (decode excluded) are wall-clock milliseconds.
+  // (`options.max_instances` 0: the identifier's default, which also caps it).
+  // `should_continue` is asked before decoding and then inside the pipeline (pyramid levels,
+  // templates, RANSAC rounds; see iamri::IdentifyOptions); a non-OK answer stops the work and
+  // is returned. Errors: NotFound (unknown template), InvalidArgument (bad parameters or image,
+  // see DecodeImage), core errors. timings.decode_ms and timings.total_ms (decode excluded) are
+  // wall-clock milliseconds.
   absl::StatusOr<iamri::IdentifyResult> Run(const ImageInput& image,
                                             const std::vector<std::string>& template_ids,
                                             const iamri::IdentifyOptions& options,
-                                            const ContinueCheck& should_continue) const;
+                                            const iamri::ContinueCheck& should_continue) const;
 
   const DecodeLimits& limits() const { return limits_; }
 

@@ -13,6 +13,7 @@
 #include "absl/status/statusor.h"
 #include "absl/time/time.h"
 #include "core/identifier.h"
+#include "server/frame_decoder.h"
 
 namespace grpc {
 class Server;
@@ -54,8 +55,8 @@ class Server {
     // Largest encoded frame or raw pixel buffer, bytes (16 MiB). gRPC messages may be up to
     // kMessageOverheadBytes larger.
     int64_t max_frame_bytes = int64_t{16} << 20;
-    // Largest width * height of a frame or template image, pixels.
-    int64_t max_frame_pixels = 40'000'000;
+    // Largest width * height of a frame or template image, pixels (a 3840 x 2160 frame).
+    int64_t max_frame_pixels = DecodeLimits().max_pixels;
     // Templates held at most.
     int max_templates = 1000;
     // How long in-flight calls may take to finish after Shutdown() starts.
@@ -99,6 +100,8 @@ class Server {
   // -1 when disabled.
   int metrics_port() const { return metrics_port_; }
   const Options& options() const { return options_; }
+  // The calls counted so far; valid until the server is destroyed (also after Shutdown()).
+  const Metrics& metrics() const { return *metrics_; }
   // The address clients connect to, e.g. "127.0.0.1:50051".
   std::string target() const;
 

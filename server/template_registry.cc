@@ -5,6 +5,8 @@
 #include <opencv2/imgcodecs.hpp>
 #include <utility>
 
+#include "absl/container/flat_hash_set.h"
+#include "absl/strings/match.h"
 #include "absl/strings/str_format.h"
 #include "absl/time/clock.h"
 #include "absl/time/time.h"
@@ -16,6 +18,33 @@
 namespace iamri::server {
 namespace {
 
+
+absl::Status ValidateDisplayName(absl::string_view name, int max_bytes) {
+  if (static_cast<int>(name.size()) > max_bytes) {
+    return absl::InvalidArgumentError(absl::StrFormat(
+        "display name of %d bytes exceeds the limit of %d bytes", name.size(), max_bytes));
+  }
+  // Every store keeps a name as text, and PostgreSQL text cannot hold NUL.
+  if (absl::StrContains(name, absl::string_view("\0", 1))) {
+    return absl::InvalidArgumentError("display name holds a NUL byte; names are text");
+  }
+  return absl::OkStatus();
+}
+
+// True when both hold the same image, outline, name and physical size: a registration sent
+// again (a retry after a lost answer) is then answered with the template already held.
+bool SameContent(const RegisteredTemplate& a, const RegisteredTemplate& b) {
+  const cv::Mat& x = a.prepared->features.image;
+  const cv::Mat& y = b.prepared->features.image;
+  const auto same_size = [](const std::optional<PhysicalSize>& p,
+                            const std::optional<PhysicalSize>& q) {
+    return p.has_value() == q.has_value() &&
+           (!p || (p->width_mm == q->width_mm && p->height_mm == q->height_mm));
+  };
+  return a.info.display_name == b.info.display_name && a.info.outline == b.info.outline &&
+         same_size(a.info.physical_size, b.info.physical_size) && x.size() == y.size() &&
+         x.type() == y.type() && cv::norm(x, y, cv::NORM_INF) == 0.0;
+}
 
 // Prefixes `status` with the store file and row, keeping its code.
 absl::Status AtRow(const StoreLocation& where, const absl::Status& status) {
@@ -115,11 +144,7 @@ absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> TemplateRegistry::Prep
 
 absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const TemplateSpec& spec) {
   IAMRI_RETURN_IF_ERROR(ValidateTemplateId(spec.id));
-  if (static_cast<int>(spec.display_name.size()) > options_.max_display_name_bytes) {
-    return absl::InvalidArgumentError(
-        absl::StrFormat("display name of %d bytes exceeds the limit of %d bytes",
-                        spec.display_name.size(), options_.max_display_name_bytes));
-  }
+  IAMRI_RETURN_IF_ERROR(ValidateDisplayName(spec.display_name, options_.max_display_name_bytes));
   if (spec.physical_size) IAMRI_RETURN_IF_ERROR(iamri::ValidatePhysicalSize(*spec.physical_size));
   absl::StatusOr<cv::Mat> gray = iamri::ToGray8(spec.image);
   if (!gray.ok()) return gray.status();
@@ -155,6 +180,11 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const TemplateSpec& spec
   if (!index.ok()) return index.status();
   // The store decides whether the id is taken (another replica may have registered it).
   absl::StatusOr<StoredVersion> assigned = store_->Put(stored, spec.overwrite);
+  if (absl::IsAlreadyExists(assigned.status())) {
+    absl::ReaderMutexLock lock(&mu_);
+    auto it = templates_.find(spec.id);
+    if (it != templates_.end() && SameContent(*it->second, **prepared)) return it->second->info;
+  }
   if (!assigned.ok()) return assigned.status();
   auto entry = std::make_shared<RegisteredTemplate>(**prepared);
   entry->info.version = assigned->version;
@@ -249,8 +279,15 @@ absl::StatusOr<std::vector<std::shared_ptr<const RegisteredTemplate>>> TemplateR
     for (const auto& [id, entry] : templates_) out.push_back(entry);
     return out;
   }
+  if (static_cast<int>(ids.size()) > options_.max_templates) {
+    return absl::InvalidArgumentError(
+        absl::StrFormat("%d template ids in one request; at most %d (--max-templates)",
+                        ids.size(), options_.max_templates));
+  }
   out.reserve(ids.size());
+  absl::flat_hash_set<absl::string_view> seen;
   for (const std::string& id : ids) {
+    if (!seen.insert(id).second) continue;  // A template is identified once per frame.
     auto it = templates_.find(id);
     if (it == templates_.end()) {
       IAMRI_RETURN_IF_ERROR(ValidateTemplateId(id));
@@ -264,6 +301,16 @@ absl::StatusOr<std::vector<std::shared_ptr<const RegisteredTemplate>>> TemplateR
 std::shared_ptr<const iamri::TemplateIndex> TemplateRegistry::Index() const {
   absl::ReaderMutexLock lock(&mu_);
   return index_;
+}
+
+absl::StatusOr<std::string> TemplateRegistry::StoredImagePng(
+    const RegisteredTemplate& held) const {
+  IAMRI_ASSIGN_OR_RETURN(StoredTemplate stored, store_->Get(held.info.id));
+  if (stored.revision != held.revision) {
+    return absl::AbortedError(absl::StrFormat(
+        "template \"%s\" changed while it was read; ask again", held.info.id));
+  }
+  return std::move(stored.image_png);
 }
 
 int TemplateRegistry::size() const {

@@ -75,7 +75,8 @@ class TemplateRegistry {
       const Options& options, const iamri::Identifier* identifier, TemplateStore* store);
 
   // Prepares and stores a template. Errors: InvalidArgument (id, display name, image,
-  // outline, physical size), AlreadyExists (id taken without overwrite), ResourceExhausted
+  // outline, physical size), AlreadyExists (id taken without overwrite, by other
+  // content: the same content again answers the template held, so a retry is safe), ResourceExhausted
   // (max_templates), FailedPrecondition (too little texture), store errors.
   absl::StatusOr<TemplateInfo> Register(const TemplateSpec& spec);
 
@@ -88,8 +89,9 @@ class TemplateRegistry {
   // malformed token.
   absl::StatusOr<TemplatePage> List(int page_size, const std::string& page_token) const;
 
-  // The templates of `ids` in that order, or all in id order when `ids` is empty. NotFound
-  // names the first unknown id.
+  // The templates of `ids` in that order, each once (repeated ids are collapsed), or all in id
+  // order when `ids` is empty. NotFound names the first unknown id; InvalidArgument when `ids`
+  // holds more than max_templates ids.
   absl::StatusOr<std::vector<std::shared_ptr<const RegisteredTemplate>>> Resolve(
       const std::vector<std::string>& ids) const;
 
@@ -98,6 +100,10 @@ class TemplateRegistry {
   std::shared_ptr<const iamri::TemplateIndex> Index() const;
 
   int size() const;
+
+  // The stored image (PNG) of `held`'s version, read from the store: prepared templates keep
+  // no image (memory). Aborted when the store holds another version meanwhile; store errors.
+  absl::StatusOr<std::string> StoredImagePng(const RegisteredTemplate& held) const;
 
   // Reads template `id` from the store and holds what it holds: the stored version when its
   // revision differs from the one held (prepared first), nothing when the store has none.

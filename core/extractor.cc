@@ -328,7 +328,8 @@ absl::StatusOr<FeatureExtractor> FeatureExtractor::Create(const ExtractorOptions
 
 absl::StatusOr<std::vector<cv::KeyPoint>> FeatureExtractor::DetectKeypoints(
     const Pyramid& pyramid, std::vector<LevelStats>* stats, StageTimings* timings,
-    EnhancedPixels* enhanced, std::vector<LevelCorner>* level0_corners) const {
+    EnhancedPixels* enhanced, std::vector<LevelCorner>* level0_corners,
+    const ContinueCheck& should_continue) const {
   return internal::GuardOpenCv(
       "keypoint detection", [&]() -> absl::StatusOr<std::vector<cv::KeyPoint>> {
         const int levels = static_cast<int>(pyramid.levels.size());
@@ -340,6 +341,7 @@ absl::StatusOr<std::vector<cv::KeyPoint>> FeatureExtractor::DetectKeypoints(
         keypoints.reserve(options_.num_features);
         if (enhanced != nullptr) *enhanced = EnhancedPixels();
         for (int k = 0; k < levels; ++k) {
+          if (absl::Status status = AskToContinue(should_continue); !status.ok()) return status;
           cv::Mat enhanced_level;
           absl::StatusOr<std::vector<LevelCorner>> corners =
               DetectOnLevel(pyramid.levels[k], budgets[k], options_, &enhanced_level,
@@ -367,7 +369,8 @@ absl::StatusOr<std::vector<cv::KeyPoint>> FeatureExtractor::DetectKeypoints(
       });
 }
 
-absl::StatusOr<Extraction> FeatureExtractor::Extract(const cv::Mat& image) const {
+absl::StatusOr<Extraction> FeatureExtractor::Extract(const cv::Mat& image,
+                                                     const ContinueCheck& should_continue) const {
   const Clock::time_point begin = Clock::now();
   absl::StatusOr<cv::Mat> gray = ToGray8(image);
   if (!gray.ok()) return gray.status();
@@ -382,8 +385,9 @@ absl::StatusOr<Extraction> FeatureExtractor::Extract(const cv::Mat& image) const
   std::vector<LevelCorner> level0_corners;
   absl::StatusOr<std::vector<cv::KeyPoint>> keypoints =
       DetectKeypoints(*pyramid, &extraction.levels, &extraction.timings, &enhanced,
-                      options_.fine_features > 0 ? &level0_corners : nullptr);
+                      options_.fine_features > 0 ? &level0_corners : nullptr, should_continue);
   if (!keypoints.ok()) return keypoints.status();
+  if (absl::Status status = AskToContinue(should_continue); !status.ok()) return status;
 
   start = Clock::now();
   if (absl::Status status = DescribeKeypoints(*pyramid, enhanced, options_.descriptor,
@@ -391,6 +395,7 @@ absl::StatusOr<Extraction> FeatureExtractor::Extract(const cv::Mat& image) const
       !status.ok()) {
     return status;
   }
+  if (absl::Status status = AskToContinue(should_continue); !status.ok()) return status;
   if (options_.fine_features > 0) {
     if (absl::Status status = AddFineFeatures(*pyramid, level0_corners, options_,
                                               &extraction.features);

@@ -268,15 +268,17 @@ absl::StatusOr<Template> Identifier::PrepareTemplate(const std::string& id, cons
   return prepared;
 }
 
-absl::StatusOr<Extraction> Identifier::ExtractFrame(const cv::Mat& frame) const {
-  return frame_extractor_.Extract(frame);
+absl::StatusOr<Extraction> Identifier::ExtractFrame(const cv::Mat& frame,
+                                                    const ContinueCheck& should_continue) const {
+  return frame_extractor_.Extract(frame, should_continue);
 }
 
 absl::StatusOr<IdentifyResult> Identifier::Identify(const cv::Mat& frame,
                                                     absl::Span<const Template* const> templates,
                                                     const IdentifyOptions& identify_options) const {
   const Clock::time_point begin = Clock::now();
-  absl::StatusOr<Extraction> extraction = frame_extractor_.Extract(frame);
+  absl::StatusOr<Extraction> extraction =
+      frame_extractor_.Extract(frame, identify_options.should_continue);
   if (!extraction.ok()) return extraction.status();
   absl::StatusOr<IdentifyResult> result =
       IdentifyFeatures(extraction->features, templates, identify_options);
@@ -304,9 +306,12 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyFeatures(
     result.frame_features = static_cast<int>(frame_features.keypoints.size());
     for (const Template* t : templates) {
       if (t == nullptr) return absl::InvalidArgumentError("identify: null template");
-      absl::StatusOr<std::vector<Detection>> found =
-          IdentifyTemplate(*t, frame_features, max_instances,
-                           identify_options.include_inlier_pairs, &result.timings);
+      if (absl::Status status = AskToContinue(identify_options.should_continue); !status.ok()) {
+        return status;
+      }
+      absl::StatusOr<std::vector<Detection>> found = IdentifyTemplate(
+          *t, frame_features, max_instances, identify_options.include_inlier_pairs,
+          identify_options.should_continue, &result.timings);
       if (!found.ok()) return found.status();
       for (Detection& d : *found) result.detections.push_back(std::move(d));
     }
@@ -317,7 +322,7 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyFeatures(
 
 absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
     const Template& t, const Features& frame_features, int max_instances,
-    bool include_inlier_pairs, StageTimings* timings) const {
+    bool include_inlier_pairs, const ContinueCheck& should_continue, StageTimings* timings) const {
   Clock::time_point start = Clock::now();
   const std::vector<Match> matches = MatchDescriptors(
       t.features.descriptors, frame_features.descriptors, max_instances, options_.matching);
@@ -332,6 +337,7 @@ absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
                         attempt < max_instances + kExtraInstanceAttempts &&
                         static_cast<int>(remaining.size()) >= options_.ransac.min_inliers;
        ++attempt) {
+    if (absl::Status status = AskToContinue(should_continue); !status.ok()) return status;
     absl::StatusOr<HomographyEstimate> estimate =
         EstimateHomography(remaining, t.outline, options_.ransac);
     if (absl::IsNotFound(estimate.status())) break;
@@ -353,7 +359,7 @@ absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
   if (options_.second_look.enabled && !frame_features.image.empty()) {
     start = Clock::now();
     if (absl::Status status = SecondLook(t, frame_features.image, max_instances,
-                                         include_inlier_pairs, &remaining, &found);
+                                         include_inlier_pairs, should_continue, &remaining, &found);
         !status.ok()) {
       return status;
     }
@@ -366,11 +372,13 @@ absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
 
 absl::Status Identifier::SecondLook(const Template& t, const cv::Mat& frame_image,
                                     int max_instances, bool include_inlier_pairs,
+                                    const ContinueCheck& should_continue,
                                     std::vector<Correspondence>* remaining,
                                     std::vector<Detection>* found) const {
   const SecondLookOptions& look = options_.second_look;
   for (int c = 0; c < look.max_candidates && static_cast<int>(found->size()) < max_instances;
        ++c) {
+    if (absl::Status status = AskToContinue(should_continue); !status.ok()) return status;
     const std::optional<CandidateRegion> candidate =
         NextCandidate(*remaining, t.outline, frame_image.size(), look);
     if (!candidate) break;

@@ -96,6 +96,9 @@ struct IdentifyOptions {
   int max_instances = 0;
   // Fill Detection::inlier_pairs.
   bool include_inlier_pairs = false;
+  // Asked before each template and each RANSAC round (and between the frame's pyramid levels
+  // in Identify); its non-OK answer is returned. Empty: the call runs to its end.
+  ContinueCheck should_continue;
 };
 
 struct IdentifyResult {
@@ -131,8 +134,9 @@ class Identifier {
                                                   absl::Span<const Template* const> templates,
                                                   const IdentifyOptions& identify_options) const;
 
-  // Frame extraction with the frame options.
-  absl::StatusOr<Extraction> ExtractFrame(const cv::Mat& frame) const;
+  // Frame extraction with the frame options; `should_continue` as in IdentifyOptions.
+  absl::StatusOr<Extraction> ExtractFrame(const cv::Mat& frame,
+                                          const ContinueCheck& should_continue = {}) const;
 
  private:
   Identifier(const IdentifierOptions& options, FeatureExtractor frame_extractor,
@@ -143,10 +147,12 @@ class Identifier {
                                                           const Features& frame_features,
                                                           int max_instances,
                                                           bool include_inlier_pairs,
+                                                          const ContinueCheck& should_continue,
                                                           StageTimings* timings) const;
   // Looks again at the candidate regions left among `remaining`; adds to `found`.
   absl::Status SecondLook(const Template& t, const cv::Mat& frame_image, int max_instances,
-                          bool include_inlier_pairs, std::vector<Correspondence>* remaining,
+                          bool include_inlier_pairs, const ContinueCheck& should_continue,
+                          std::vector<Correspondence>* remaining,
                           std::vector<Detection>* found) const;
   // The detection of `estimate` (refined and verified on the frame image when there is one),
   // or nullopt when the verification rejects it. `correspondences` are those it was fitted to.

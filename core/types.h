@@ -9,9 +9,12 @@
 #define IAMRI_CORE_TYPES_H_
 
 #include <cstdint>
+#include <functional>
 #include <opencv2/core.hpp>
 #include <string>
 #include <vector>
+
+#include "absl/status/status.h"
 
 namespace iamri {
 
@@ -36,6 +39,17 @@ struct Features {
   std::vector<cv::KeyPoint> keypoints;
   cv::Mat descriptors;
 };
+
+// Asked between the expensive steps of a call (pyramid levels, templates, RANSAC rounds): OK to
+// go on, or the status the call stops with and returns (Cancelled, DeadlineExceeded). An empty
+// check never stops. It is asked from the calling thread only and must be cheap (it may be asked
+// hundreds of times per call).
+using ContinueCheck = std::function<absl::Status()>;
+
+// OK when `check` is empty, else its answer.
+inline absl::Status AskToContinue(const ContinueCheck& check) {
+  return check ? check() : absl::OkStatus();
+}
 
 // A putative match between a template keypoint and a frame keypoint.
 struct Match {

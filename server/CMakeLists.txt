@@ -2,10 +2,17 @@
 # callback-API adapter and server assembly (iamri_server), and the iamri-server binary.
 find_package(SQLite3 REQUIRED)
 find_package(gRPC REQUIRED)
+# The image formats' own libraries, asked for an image's size before OpenCV decodes it.
+find_package(PNG REQUIRED)
+find_package(JPEG REQUIRED)
+find_package(TIFF REQUIRED)
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(WEBP REQUIRED IMPORTED_TARGET libwebp)
 
 add_library(iamri_server_domain
   frame_decoder.cc
   identification_engine.cc
+  image_formats.cc
   log.cc
   metrics.cc
   metrics_http_server.cc
@@ -18,9 +25,9 @@ target_link_libraries(iamri_server_domain
   PUBLIC
     iamri::core opencv_core opencv_imgcodecs
     absl::status absl::statusor absl::strings absl::str_format absl::synchronization
-    absl::time absl::base Threads::Threads
+    absl::time absl::base absl::flat_hash_set Threads::Threads
   PRIVATE
-    SQLite::SQLite3
+    SQLite::SQLite3 PNG::PNG JPEG::JPEG TIFF::TIFF PkgConfig::WEBP
 )
 
 add_library(iamri_server

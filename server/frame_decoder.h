@@ -1,6 +1,8 @@
 // Turns a submitted image (encoded bytes or raw pixels) into a cv::Mat, within limits: the byte
 // size, and the pixel count read from the format's header *before* any pixel is decoded, so
-// that a small file claiming a huge image (a decompression bomb) is refused cheaply.
+// that a small file claiming a huge image (a decompression bomb) is refused cheaply. EXIF
+// orientation is ignored for every format: frames and templates are used in the pixel order
+// the file stores (features are rotation invariant; outlines are in stored-pixel coordinates).
 //
 // Thread-safety: stateless; all functions may be called from any thread.
 #ifndef IAMRI_SERVER_FRAME_DECODER_H_
@@ -14,6 +16,7 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
+#include "server/image_formats.h"
 
 namespace iamri::server {
 
@@ -41,22 +44,12 @@ using ImageInput = std::variant<NoImage, EncodedImageView, RawImageView>;
 struct DecodeLimits {
   // Largest encoded file or raw pixel buffer, bytes (16 MiB).
   int64_t max_bytes = int64_t{16} << 20;
-  // Largest width * height, pixels (40 MP: a 4K frame is 8.3 MP).
-  int64_t max_pixels = 40'000'000;
+  // Largest width * height, pixels: a 3840 x 2160 (4K UHD) camera frame; the robot's
+  // cameras give 0.7-2 MP.
+  int64_t max_pixels = int64_t{3840} * 2160;
 
   absl::Status Validate() const;
 };
-
-// Width and height read from an encoded image's header, and the format's name.
-struct ImageHeader {
-  int64_t width = 0;
-  int64_t height = 0;
-  std::string format;
-};
-
-// Reads the header of a PNG, JPEG, BMP, PNM, WebP or TIFF file without decoding pixels.
-// InvalidArgument for an unrecognised or truncated header.
-absl::StatusOr<ImageHeader> ReadImageHeader(absl::string_view bytes);
 
 // Decodes `input` into an 8-bit gray (encoded input, raw GRAY8) or BGR (raw BGR8) image.
 // A raw image is wrapped without a copy: the result borrows `data`. Errors (all

@@ -15,7 +15,7 @@ IdentificationEngine::IdentificationEngine(const iamri::Identifier* identifier,
 
 absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
     const ImageInput& image, const IdentifyParams& params,
-    const ContinueCheck& should_continue) const {
+    const iamri::ContinueCheck& should_continue) const {
   if (params.max_instances < 0) {
     return absl::InvalidArgumentError(
         absl::StrFormat("max_instances must be >= 0, got %d", params.max_instances));
@@ -41,12 +41,13 @@ absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
   }
   if (absl::Status status = should_continue(); !status.ok()) return status;
   const absl::Time start = absl::Now();
-  absl::StatusOr<iamri::Extraction> extraction = identifier_->ExtractFrame(*frame);
+  absl::StatusOr<iamri::Extraction> extraction =
+      identifier_->ExtractFrame(*frame, should_continue);
   if (!extraction.ok()) return extraction.status();
-  if (absl::Status status = should_continue(); !status.ok()) return status;
   iamri::IdentifyOptions options;
   options.max_instances = params.max_instances;
   options.include_inlier_pairs = params.include_matches;
+  options.should_continue = should_continue;
   absl::StatusOr<iamri::IdentifyResult> identified =
       identifier_->IdentifyFeatures(extraction->features, templates, options);
   if (!identified.ok()) return identified.status();

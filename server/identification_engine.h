@@ -6,7 +6,6 @@
 #ifndef IAMRI_SERVER_IDENTIFICATION_ENGINE_H_
 #define IAMRI_SERVER_IDENTIFICATION_ENGINE_H_
 
-#include <functional>
 #include <string>
 #include <vector>
 
@@ -24,21 +23,19 @@ struct IdentifyParams {
   bool include_matches = false;
 };
 
-// Returns OK to go on, or the status the work stops with (Cancelled, DeadlineExceeded).
-using ContinueCheck = std::function<absl::Status()>;
-
 class IdentificationEngine {
  public:
   // `identifier` and `registry` must outlive the engine.
   IdentificationEngine(const iamri::Identifier* identifier, const TemplateRegistry* registry,
                        const DecodeLimits& limits);
 
-  // Identifies `image`. `should_continue` is asked before each expensive stage (decode,
-  // extraction, matching); a non-OK answer stops the work and is returned. Errors: NotFound
+  // Identifies `image`. `should_continue` is asked before decoding and then inside the
+  // pipeline (pyramid levels, templates, RANSAC rounds; see iamri::IdentifyOptions); a non-OK
+  // answer stops the work and is returned. Errors: NotFound
   // (unknown template), InvalidArgument (bad parameters or image, see DecodeImage), core errors.
   // timings.decode_ms and timings.total_ms (decode excluded) are wall-clock milliseconds.
   absl::StatusOr<iamri::IdentifyResult> Run(const ImageInput& image, const IdentifyParams& params,
-                                            const ContinueCheck& should_continue) const;
+                                            const iamri::ContinueCheck& should_continue) const;
 
   const DecodeLimits& limits() const { return limits_; }
 

@@ -13,6 +13,7 @@
 #include "absl/status/statusor.h"
 #include "absl/time/time.h"
 #include "core/identifier.h"
+#include "server/frame_decoder.h"
 
 namespace grpc {
 class Server;
@@ -46,8 +47,8 @@ class Server {
     // Largest encoded frame or raw pixel buffer, bytes (16 MiB). gRPC messages may be up to
     // kMessageOverheadBytes larger.
     int64_t max_frame_bytes = int64_t{16} << 20;
-    // Largest width * height of a frame or template image, pixels.
-    int64_t max_frame_pixels = 40'000'000;
+    // Largest width * height of a frame or template image, pixels (a 3840 x 2160 frame).
+    int64_t max_frame_pixels = DecodeLimits().max_pixels;
     // Templates held at most.
     int max_templates = 1000;
     // How long in-flight calls may take to finish after Shutdown() starts.

@@ -5,6 +5,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <utility>
 
+#include "absl/container/flat_hash_set.h"
 #include "absl/strings/ascii.h"
 #include "absl/strings/escaping.h"
 #include "absl/strings/str_format.h"
@@ -234,8 +235,15 @@ absl::StatusOr<std::vector<std::shared_ptr<const RegisteredTemplate>>> TemplateR
     for (const auto& [id, entry] : templates_) out.push_back(entry);
     return out;
   }
+  if (static_cast<int>(ids.size()) > options_.max_templates) {
+    return absl::InvalidArgumentError(
+        absl::StrFormat("%d template ids in one request; at most %d (--max-templates)",
+                        ids.size(), options_.max_templates));
+  }
   out.reserve(ids.size());
+  absl::flat_hash_set<absl::string_view> seen;
   for (const std::string& id : ids) {
+    if (!seen.insert(id).second) continue;  // A template is identified once per frame.
     auto it = templates_.find(id);
     if (it == templates_.end()) {
       if (absl::Status status = ValidateTemplateId(id); !status.ok()) return status;

@@ -95,8 +95,9 @@ class TemplateRegistry {
   // malformed token.
   absl::StatusOr<TemplatePage> List(int page_size, const std::string& page_token) const;
 
-  // The templates of `ids` in that order, or all in id order when `ids` is empty. NotFound
-  // names the first unknown id.
+  // The templates of `ids` in that order, each once (repeated ids are collapsed), or all in id
+  // order when `ids` is empty. NotFound names the first unknown id; InvalidArgument when `ids`
+  // holds more than max_templates ids.
   absl::StatusOr<std::vector<std::shared_ptr<const RegisteredTemplate>>> Resolve(
       const std::vector<std::string>& ids) const;
 

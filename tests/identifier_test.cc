@@ -122,6 +122,38 @@ TEST_F(IdentifierTest, FindsNothingInAFrameWithoutTheTemplate) {
   EXPECT_TRUE(Find(other).empty());
 }
 
+// The check is asked between pyramid levels, templates and RANSAC rounds, and its first non-OK
+// answer ends the call with that status: nothing runs after it.
+TEST_F(IdentifierTest, StopsAtTheFirstNegativeAnswerOfTheContinueCheck) {
+  const cv::Matx33d truth = PlaceTemplate(box_.size(), 0.8, 10.0, 0.0, {420, 400});
+  const cv::Mat frame = ComposeScene(background_, box_, {truth});
+  constexpr int kTemplates = 6;
+  const std::vector<const Template*> templates(kTemplates, &*template_);
+  int asked = 0;
+  IdentifyOptions options;
+  options.should_continue = [&asked] {
+    ++asked;
+    return absl::OkStatus();
+  };
+  absl::StatusOr<IdentifyResult> full = identifier_->Identify(frame, templates, options);
+  ASSERT_TRUE(full.ok()) << full.status();
+  const int asked_in_full_run = asked;
+  // At least once per level of the frame's pyramid, per template and per RANSAC round.
+  EXPECT_GT(asked_in_full_run, 2 * kTemplates);
+
+  for (const int stop_at : {1, asked_in_full_run / 2}) {
+    asked = 0;
+    options.should_continue = [&asked, stop_at]() -> absl::Status {
+      if (++asked < stop_at) return absl::OkStatus();
+      return asked == stop_at ? absl::DeadlineExceededError("deadline")
+                              : absl::InternalError("asked again after stopping");
+    };
+    absl::StatusOr<IdentifyResult> stopped = identifier_->Identify(frame, templates, options);
+    EXPECT_TRUE(absl::IsDeadlineExceeded(stopped.status())) << stopped.status();
+    EXPECT_EQ(asked, stop_at);
+  }
+}
+
 TEST_F(IdentifierTest, AgreesWithSiftMagsacOnTheRealBoxScene) {
   const cv::Mat scene = LoadPhoto("box_in_scene.png");
   // Reference homography: SIFT, ratio test, USAC_MAGSAC.

@@ -280,6 +280,24 @@ TEST_F(ServerApiTest, IdentifyFindsTheWarpedTemplate) {
   EXPECT_GT(response.frame_features(), 0);
 }
 
+// Probe: the same id 2000 times kept every worker busy for a minute. A repeated id is now
+// identified once, and a request may name at most --max-templates ids.
+TEST_F(ServerApiTest, RepeatedTemplateIdsAreCollapsedAndTheirNumberCapped) {
+  options_.max_templates = 600;
+  ASSERT_NO_FATAL_FAILURE(StartWithBox());
+  const SyntheticFrame frame = WarpIntoCanvas(box_, kCanvas, 25.0, 0.9, {400.0, 380.0});
+  v1::IdentifyResponse response;
+  ASSERT_TRUE(Identify(EncodedImage(frame.image), &response,
+                       std::vector<std::string>(options_.max_templates, "box"))
+                  .ok());
+  EXPECT_EQ(response.detections_size(), 1);
+  const grpc::Status too_many = Identify(EncodedImage(frame.image), &response,
+                                         std::vector<std::string>(options_.max_templates + 1, "x"));
+  EXPECT_EQ(too_many.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_NE(too_many.error_message().find("at most 600 (--max-templates)"), std::string::npos)
+      << too_many.error_message();
+}
+
 TEST_F(ServerApiTest, IdentifyInARealPhotograph) {
   ASSERT_NO_FATAL_FAILURE(StartWithBox());
   v1::IdentifyRequest request;

@@ -101,6 +101,131 @@ TEST(FrameDecoderTest, RefusesHugeAndBrokenHeaders) {
   }
 }
 
+std::string Encode(const std::string& ext, const cv::Mat& image) {
+  std::vector<unsigned char> bytes;
+  EXPECT_TRUE(cv::imencode(ext, image, bytes)) << ext;
+  return std::string(bytes.begin(), bytes.end());
+}
+
+absl::StatusOr<cv::Mat> Decode(const std::string& bytes, int64_t max_pixels = 0) {
+  DecodeLimits limits;
+  if (max_pixels > 0) limits.max_pixels = max_pixels;
+  return DecodeImage(EncodedImageView{bytes}, limits);
+}
+
+// Probe: a JPEG cut to half its bytes was accepted (libjpeg pads the rest with gray).
+TEST(FrameDecoderTest, RefusesTruncatedImagesOfEveryFormat) {
+  const cv::Mat box = LoadGray("box.png");
+  for (const std::string ext : {".png", ".jpg", ".bmp", ".pgm", ".tiff", ".webp"}) {
+    const std::string bytes = Encode(ext, box);
+    const absl::StatusOr<cv::Mat> half = Decode(bytes.substr(0, bytes.size() / 2));
+    EXPECT_EQ(half.status().code(), absl::StatusCode::kInvalidArgument) << ext;
+  }
+}
+
+// The JPEG decoder (libjpeg, gray output) gives OpenCV's pixels.
+TEST(FrameDecoderTest, JpegPixelsAreOpenCvsGrayPixels) {
+  cv::Mat color = cv::imread(std::string(IAMRI_DATA_DIR) + "/fruits.jpg", cv::IMREAD_COLOR);
+  ASSERT_FALSE(color.empty());
+  for (const cv::Mat& image : {color, LoadGray("box.png")}) {
+    const std::string bytes = Encode(".jpg", image);
+    const cv::Mat expected = cv::imdecode(
+        cv::Mat(1, static_cast<int>(bytes.size()), CV_8UC1, const_cast<char*>(bytes.data())),
+        cv::IMREAD_GRAYSCALE);
+    const absl::StatusOr<cv::Mat> decoded = Decode(bytes);
+    ASSERT_TRUE(decoded.ok()) << decoded.status();
+    ASSERT_EQ(decoded->size(), expected.size());
+    EXPECT_EQ(cv::countNonZero(*decoded != expected), 0);
+  }
+}
+
+// An APP1 Exif segment holding only the orientation tag (0x0112) with `orientation`.
+std::string ExifOrientationSegment(uint16_t orientation) {
+  std::string tiff("II*\0\x08\0\0\0", 8);
+  tiff += std::string("\x01\0", 2);                                   // One IFD entry.
+  tiff += std::string("\x12\x01\x03\0\x01\0\0\0", 8);                 // Orientation, SHORT, 1.
+  tiff += std::string(1, static_cast<char>(orientation)) + std::string(3, '\0');
+  tiff += std::string(4, '\0');                                       // No next IFD.
+  const std::string payload = std::string("Exif\0\0", 6) + tiff;
+  const size_t length = payload.size() + 2;
+  return std::string("\xff\xe1", 2) + static_cast<char>(length >> 8) +
+         static_cast<char>(length & 0xff) + payload;
+}
+
+// Probe: a phone JPEG with EXIF orientation 6 was refused (OpenCV rotated it, and the size check
+// then called it inconsistent). Orientation is ignored: the stored pixels, as for templates.
+TEST(FrameDecoderTest, IgnoresExifOrientation) {
+  const cv::Mat box = LoadGray("box.png");
+  ASSERT_NE(box.cols, box.rows);
+  const std::string plain = Encode(".jpg", box);
+  const std::string rotated = plain.substr(0, 2) + ExifOrientationSegment(6) + plain.substr(2);
+  const absl::StatusOr<cv::Mat> a = Decode(plain);
+  const absl::StatusOr<cv::Mat> b = Decode(rotated);
+  ASSERT_TRUE(a.ok()) << a.status();
+  ASSERT_TRUE(b.ok()) << b.status();
+  ASSERT_EQ(b->size(), box.size());
+  EXPECT_EQ(cv::countNonZero(*a != *b), 0);
+}
+
+// A little-endian, uncompressed, 8-bit gray TIFF of one strip whose directory holds `entries`
+// (tag, value; LONG values) and then the strip entries, in that order; pixels all 0.
+std::string Tiff(const std::vector<std::pair<uint16_t, uint32_t>>& entries, uint32_t width,
+                 uint32_t height) {
+  std::vector<std::pair<uint16_t, uint32_t>> all = entries;
+  const uint32_t count = static_cast<uint32_t>(all.size()) + 6;
+  const uint32_t pixels_at = 8 + 2 + count * 12 + 4;
+  for (const auto& entry : std::vector<std::pair<uint16_t, uint32_t>>{
+           {258, 8}, {259, 1}, {262, 1}, {273, pixels_at}, {278, height}, {279, width * height}}) {
+    all.push_back(entry);
+  }
+  auto u16 = [](uint32_t v) { return std::string{static_cast<char>(v), static_cast<char>(v >> 8)}; };
+  auto u32 = [&](uint32_t v) { return u16(v & 0xffff) + u16(v >> 16); };
+  std::string out = std::string("II*\0", 4) + u32(8) + u16(count);
+  for (const auto& [tag, value] : all) out += u16(tag) + u16(4) + u32(1) + u32(value);
+  out += u32(0);
+  return out + std::string(std::min<uint32_t>(width * height, 1 << 20), '\0');
+}
+
+// Probe: a TIFF whose first size says 100 x 100 and a duplicated tag 30000 x 30000 was decoded in
+// full (4.4 GB). The size checked is now the one libtiff, which decodes it, reads.
+TEST(FrameDecoderTest, ChecksTheTiffSizeLibtiffReads) {
+  constexpr int64_t kLimit = 1'000'000;
+  const std::string good = Tiff({{256, 100}, {257, 100}}, 100, 100);
+  const absl::StatusOr<cv::Mat> plain = Decode(good, kLimit);
+  ASSERT_TRUE(plain.ok()) << plain.status();
+  EXPECT_EQ(plain->size(), cv::Size(100, 100));
+  for (const auto& entries : std::vector<std::vector<std::pair<uint16_t, uint32_t>>>{
+           {{256, 100}, {257, 100}, {256, 8000}, {257, 8000}},
+           {{256, 8000}, {257, 8000}, {256, 100}, {257, 100}}}) {
+    const absl::StatusOr<ImageHeader> header = ReadImageHeader(Tiff(entries, 100, 100));
+    const absl::StatusOr<cv::Mat> decoded = Decode(Tiff(entries, 100, 100), kLimit);
+    if (header.ok() && header->width * header->height <= kLimit) {
+      // What was checked is what OpenCV (libtiff) decodes.
+      ASSERT_TRUE(decoded.ok()) << decoded.status();
+      EXPECT_EQ(decoded->cols, header->width);
+    } else {
+      EXPECT_EQ(decoded.status().code(), absl::StatusCode::kInvalidArgument);
+      EXPECT_EQ(decoded.status().message().find("decoded to"), std::string::npos)
+          << decoded.status();
+    }
+  }
+  // A strip of 1 x 8000000 rows claimed for a 1 x 100 image is clipped by the image; a tile
+  // larger than the limit is refused before libtiff allocates it.
+  const std::string tiled = Tiff({{256, 100}, {257, 100}, {322, 4096}, {323, 4096}}, 100, 100);
+  const absl::StatusOr<cv::Mat> tile = Decode(tiled, kLimit);
+  EXPECT_EQ(tile.status().code(), absl::StatusCode::kInvalidArgument);
+}
+
+// Probe: a 39 KB PNG of 6324 x 6324 zeros passed the 40 MP default (3.6 s of CPU). The default is
+// a 3840 x 2160 camera frame now.
+TEST(FrameDecoderTest, DefaultLimitIsACameraFrame) {
+  EXPECT_EQ(DecodeLimits().max_pixels, 3840 * 2160);
+  const cv::Mat zeros(6324, 6324, CV_8UC1, cv::Scalar(0));
+  const absl::StatusOr<cv::Mat> decoded = Decode(Encode(".png", zeros));
+  EXPECT_EQ(decoded.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(decoded.status().message().find("exceeds the limit"), std::string::npos);
+}
+
 TEST(FrameDecoderTest, WrapsRawPixelsWithStride) {
   constexpr int kWidth = 5, kHeight = 3, kStride = 8;
   std::string data(kStride * kHeight, '\0');

@@ -1,0 +1,44 @@
+// Encoded images read with each format's own library before any pixel is allocated: the
+// dimensions a decoder will allocate for PNG (libpng), JPEG (libjpeg), TIFF (libtiff, the
+// directory as libtiff resolves it, with its strip or tile size) and WebP (libwebp); BMP and PNM
+// have no Debian library (OpenCV decodes them itself), so their fixed header fields are read
+// here, the same fields OpenCV's decoders read. JPEG is also decoded here, with libjpeg, so that
+// a truncated or corrupt stream (which libjpeg only warns about, filling the rest with gray) is
+// an error, and EXIF orientation is never applied.
+//
+// Thread-safety: stateless; all functions may be called from any thread.
+#ifndef IAMRI_SERVER_IMAGE_FORMATS_H_
+#define IAMRI_SERVER_IMAGE_FORMATS_H_
+
+#include <cstdint>
+#include <opencv2/core.hpp>
+#include <string>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
+
+namespace iamri::server {
+
+// What an encoded image's header says.
+struct ImageHeader {
+  int64_t width = 0;
+  int64_t height = 0;
+  std::string format;  // "PNG", "JPEG", "BMP", "PNM", "WebP" or "TIFF".
+  // Pixels of the largest buffer the decoder allocates besides the image (a TIFF strip or
+  // tile); 0 when there is none.
+  int64_t block_pixels = 0;
+};
+
+// Reads the header of a PNG, JPEG, BMP, PNM, WebP or TIFF file without decoding pixels.
+// InvalidArgument for an unrecognised format or a truncated or corrupt header.
+absl::StatusOr<ImageHeader> ReadImageHeader(absl::string_view bytes);
+
+// Decodes a JPEG into 8-bit gray with libjpeg, ignoring EXIF orientation (the caller checks the
+// header's size first). InvalidArgument for a corrupt or truncated stream (even one libjpeg
+// would pad with gray), or one libjpeg cannot convert to gray (CMYK).
+absl::StatusOr<cv::Mat> DecodeJpegGray(absl::string_view bytes);
+
+}  // namespace iamri::server
+
+#endif  // IAMRI_SERVER_IMAGE_FORMATS_H_

@@ -1,12 +1,15 @@
 # The identification server: domain code without gRPC types (iamri_server_domain), the gRPC
 # callback-API adapter and server assembly (iamri_server), and the iamri-server binary.
 find_package(SQLite3 REQUIRED)
+find_package(ZLIB REQUIRED)
 find_package(gRPC REQUIRED)
+# libpqxx (Debian's libpqxx-dev) ships a pkg-config file, no CMake package.
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(PQXX REQUIRED IMPORTED_TARGET libpqxx)
 # The image formats' own libraries, asked for an image's size before OpenCV decodes it.
 find_package(PNG REQUIRED)
 find_package(JPEG REQUIRED)
 find_package(TIFF REQUIRED)
-find_package(PkgConfig REQUIRED)
 pkg_check_modules(WEBP REQUIRED IMPORTED_TARGET libwebp)
 
 add_library(iamri_server_domain
@@ -16,8 +19,11 @@ add_library(iamri_server_domain
   log.cc
   metrics.cc
   metrics_http_server.cc
+  postgres_template_store.cc
   sqlite_template_store.cc
   template_registry.cc
+  template_store.cc
+  template_sync.cc
   worker_pool.cc
 )
 target_include_directories(iamri_server_domain PUBLIC ${PROJECT_SOURCE_DIR})
@@ -25,9 +31,9 @@ target_link_libraries(iamri_server_domain
   PUBLIC
     iamri::core opencv_core opencv_imgcodecs
     absl::status absl::statusor absl::strings absl::str_format absl::synchronization
-    absl::time absl::base absl::flat_hash_set Threads::Threads
+    absl::time absl::base absl::flat_hash_set Threads::Threads PkgConfig::PQXX
   PRIVATE
-    SQLite::SQLite3 PNG::PNG JPEG::JPEG TIFF::TIFF PkgConfig::WEBP
+    SQLite::SQLite3 ZLIB::ZLIB PNG::PNG JPEG::JPEG TIFF::TIFF PkgConfig::WEBP
 )
 
 add_library(iamri_server

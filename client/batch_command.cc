@@ -2,17 +2,23 @@
 // stderr, JSON Lines results (completion order) and a summary.
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <fstream>
 #include <iostream>
 #include <map>
 #include <opencv2/imgcodecs.hpp>
+#include <optional>
 #include <thread>
+#include <utility>
+#include <vector>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/synchronization/mutex.h"
+#include "absl/time/clock.h"
+#include "absl/time/time.h"
 #include "client/annotate.h"
 #include "client/cli_common.h"
 #include "client/commands.h"
@@ -187,6 +193,81 @@ void WriteAnnotation(const BatchArgs& args, size_t index, const std::string& pat
   if (!written.ok()) std::cerr << "\niamri: annotate: " << written.message() << "\n";
 }
 
+// A frame the server refused with RESOURCE_EXHAUSTED (its queue was full) is sent again after
+// kResendBackoff, doubled per refusal up to kMaxResendBackoff, at most kMaxResends times; then
+// the refusal is its answer.
+constexpr absl::Duration kResendBackoff = absl::Milliseconds(50);
+constexpr absl::Duration kMaxResendBackoff = absl::Seconds(1);
+constexpr int kMaxResends = 20;
+
+// What the writer sends next: frames refused earlier (once their backoff passed) before new
+// ones, at most args.jobs in flight. Shared by the writer and the reader thread.
+class SendQueue {
+ public:
+  SendQueue(size_t files, int jobs) : files_(files), jobs_(jobs), resends_(files, 0) {}
+
+  // Blocks until a frame may be sent (its index), or nullopt: everything was sent and
+  // answered, the call ended, or Ctrl-C.
+  std::optional<size_t> Next() {
+    absl::MutexLock lock(&mu_);
+    for (;;) {
+      if (ended_ || Interrupts() > 0) return std::nullopt;
+      const absl::Time now = absl::Now();
+      if (in_flight_ < jobs_) {
+        for (auto it = waiting_.begin(); it != waiting_.end(); ++it) {
+          if (it->second <= now) {
+            const size_t index = it->first;
+            waiting_.erase(it);
+            ++in_flight_;
+            return index;
+          }
+        }
+        if (next_ < files_) {
+          ++in_flight_;
+          return next_++;
+        }
+      }
+      if (next_ == files_ && waiting_.empty() && in_flight_ == 0) return std::nullopt;
+      mu_.AwaitWithTimeout(absl::Condition(&changed_), kResendBackoff);
+      changed_ = false;
+    }
+  }
+
+  // The frame at `index` left flight (answered, or not sent). True when it is to be sent again
+  // (`status` is RESOURCE_EXHAUSTED and resends are left): nothing is to be recorded then.
+  bool Done(size_t index, const absl::Status& status) {
+    absl::MutexLock lock(&mu_);
+    --in_flight_;
+    changed_ = true;
+    if (!absl::IsResourceExhausted(status) || index >= files_ || resends_[index] >= kMaxResends) {
+      return false;
+    }
+    const absl::Duration backoff =
+        std::min(kMaxResendBackoff, kResendBackoff * (1 << std::min(resends_[index], 10)));
+    waiting_.emplace_back(index, absl::Now() + backoff);
+    ++resends_[index];
+    return true;
+  }
+
+  // The call ended (the server closed it): the writer stops waiting for room.
+  void End() {
+    absl::MutexLock lock(&mu_);
+    ended_ = true;
+    changed_ = true;
+  }
+
+ private:
+  const size_t files_;
+  const int jobs_;
+  absl::Mutex mu_;
+  size_t next_ ABSL_GUARDED_BY(mu_) = 0;
+  int in_flight_ ABSL_GUARDED_BY(mu_) = 0;
+  bool ended_ ABSL_GUARDED_BY(mu_) = false;
+  bool changed_ ABSL_GUARDED_BY(mu_) = false;
+  std::vector<int> resends_ ABSL_GUARDED_BY(mu_);
+  std::vector<std::pair<size_t, absl::Time>> waiting_ ABSL_GUARDED_BY(mu_);  // Index, not before.
+};
+
 // The BatchIdentify call: a writer thread keeps at most args.jobs frames in flight (so that
 // Ctrl-C stops soon and latencies are not queueing in buffers); this thread reads the answers.
 void RunBatchCall(const BatchArgs& args, client::Client& client, BatchState& state) {
@@ -198,46 +279,31 @@ void RunBatchCall(const BatchArgs& args, client::Client& client, BatchState& sta
     return;
   }
   state.SetStream(stream->get());
-  absl::Mutex mu;
-  int in_flight = 0;  // Guarded by mu.
+  SendQueue queue(state.files().size(), args.jobs);
   std::thread writer([&] {
-    for (size_t i = 0; i < state.files().size(); ++i) {
-      {
-        absl::MutexLock lock(&mu);
-        auto has_room = [&] { return in_flight < args.jobs; };
-        while (!has_room() && Interrupts() == 0) {
-          mu.AwaitWithTimeout(absl::Condition(&has_room), kProgressTick);
-        }
-      }
-      if (Interrupts() > 0) break;
-      absl::StatusOr<std::string> bytes = ReadFileBytes(state.files()[i]);
-      state.MarkSent(i);
+    while (std::optional<size_t> i = queue.Next()) {
+      absl::StatusOr<std::string> bytes = ReadFileBytes(state.files()[*i]);
+      state.MarkSent(*i);
       if (!bytes.ok()) {
-        state.Record(i, bytes.status(), nullptr);
+        queue.Done(*i, bytes.status());
+        state.Record(*i, bytes.status(), nullptr);
         continue;
       }
-      {
-        absl::MutexLock lock(&mu);
-        ++in_flight;
-      }
-      if (!(*stream)->Write(i, client::Frame::Encoded(*std::move(bytes)), args.identify).ok()) {
+      if (!(*stream)->Write(*i, client::Frame::Encoded(*std::move(bytes)), args.identify).ok()) {
         break;
       }
     }
     (*stream)->WritesDone().IgnoreError();
   });
   while (std::optional<client::FrameOutcome> outcome = (*stream)->Read()) {
-    {
-      absl::MutexLock lock(&mu);
-      --in_flight;
-    }
     const size_t index = static_cast<size_t>(outcome->frame_id);
-    if (index >= state.files().size()) continue;
+    if (queue.Done(index, outcome->status) || index >= state.files().size()) continue;
     state.Record(index, outcome->status, &outcome->result);
     if (outcome->status.ok() && !args.annotate_dir.empty()) {
       WriteAnnotation(args, index, state.files()[index], outcome->result);
     }
   }
+  queue.End();  // Frames not sent yet never will be: the writer must not wait for room.
   writer.join();
   const absl::Status finished = (*stream)->Finish();
   state.SetStream(nullptr);

@@ -36,6 +36,9 @@ constexpr int kExtraInstanceAttempts = 2;
 constexpr int kRegionCandidatesPerFeature = 1;
 // An outline vertex may lie this far (px) outside the template image.
 constexpr double kOutlineTolerancePx = 0.5;
+// Vertices of an outline at most: each detection maps it and tests points against it, so its
+// length multiplies the cost of every identification (32 make a smooth circle).
+constexpr size_t kMaxOutlinePoints = 32;
 // Names of IdentifierOptions::Preset.
 constexpr absl::string_view kDefaultPreset = "default";
 constexpr absl::string_view kPaperPreset = "paper";
@@ -225,6 +228,11 @@ absl::StatusOr<Template> Identifier::PrepareTemplate(const std::string& id, cons
   if (outline.empty()) {
     outline = RectangleOutline(image.size());
   } else {
+    if (outline.size() > kMaxOutlinePoints) {
+      return absl::InvalidArgumentError(absl::StrCat("template '", id, "': the outline has ",
+                                                     outline.size(), " points; at most ",
+                                                     kMaxOutlinePoints));
+    }
     if (!IsConvexPolygon(outline)) {
       return absl::InvalidArgumentError(
           absl::StrCat("template '", id,
@@ -233,8 +241,10 @@ absl::StatusOr<Template> Identifier::PrepareTemplate(const std::string& id, cons
                        outline.size(), " points"));
     }
     for (const cv::Point2d& p : outline) {
-      if (p.x < -kOutlineTolerancePx || p.y < -kOutlineTolerancePx ||
-          p.x > image.cols + kOutlineTolerancePx || p.y > image.rows + kOutlineTolerancePx) {
+      const bool inside = p.x >= -kOutlineTolerancePx && p.y >= -kOutlineTolerancePx &&
+                          p.x <= image.cols + kOutlineTolerancePx &&
+                          p.y <= image.rows + kOutlineTolerancePx;  // NaN: false.
+      if (!inside) {
         return absl::InvalidArgumentError(absl::StrCat("template '", id, "': outline point (", p.x,
                                                        ", ", p.y, ") lies outside the ", image.cols,
                                                        "x", image.rows, " image"));

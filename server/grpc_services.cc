@@ -31,7 +31,14 @@ double MillisecondsSince(absl::Time start) {
   return absl::ToDoubleMilliseconds(absl::Now() - start);
 }
 
-absl::Status CheckCall(bool cancelled, SystemTime deadline) {
+absl::Status CheckCall(const ServiceContext* c, bool cancelled, SystemTime deadline) {
+  const int64_t stop_at = c->stop_at_unix_ns.load(std::memory_order_relaxed);
+  if (stop_at != 0 && absl::GetCurrentTimeNanos() >= stop_at) {
+    // Answered before gRPC cancels the call, so that the client gets the reason the log shows.
+    return absl::UnavailableError(
+        "the server is shutting down and the call did not finish within its grace period; "
+        "send it again");
+  }
   if (std::chrono::system_clock::now() >= deadline) {
     return absl::DeadlineExceededError("the call's deadline passed before its work was done");
   }
@@ -101,8 +108,8 @@ grpc::ServerUnaryReactor* RunOnPool(const ServiceContext* c, grpc::CallbackServe
                                     const char* method, UnaryWork work) {
   grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
   auto log = std::make_shared<const CallLog>(c, method, ctx);
-  absl::Status submitted = c->pool->TrySubmit([reactor, log, ctx, work = std::move(work)] {
-    absl::Status status = CheckCall(ctx->IsCancelled(), ctx->deadline());
+  absl::Status submitted = c->pool->TrySubmit([c, reactor, log, ctx, work = std::move(work)] {
+    absl::Status status = CheckCall(c, ctx->IsCancelled(), ctx->deadline());
     std::string details;
     if (status.ok()) status = work(&details);
     FinishUnary(reactor, *log, status, details);
@@ -214,7 +221,7 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
     if (actions.finish) this->Finish(*actions.finish);  // Last: `this` may be deleted after.
   }
 
-  absl::Status CheckContinue() const { return CheckCall(cancelled_.load(), deadline_); }
+  absl::Status CheckContinue() const { return CheckCall(c_, cancelled_.load(), deadline_); }
 
   // Worker thread: identify one frame.
   v1::FrameResult Process(const Pending& pending) const {
@@ -424,7 +431,7 @@ grpc::ServerUnaryReactor* IdentificationServiceImpl::Identify(grpc::CallbackServ
             absl::StrFormat("templates=%s", TemplatesLabel(request->parameters().template_ids()));
         absl::StatusOr<iamri::IdentifyResult> result =
             c->engine->Run(ToImageInput(request->frame()), ToIdentifyParams(request->parameters()),
-                           [ctx] { return CheckCall(ctx->IsCancelled(), ctx->deadline()); });
+                           [c, ctx] { return CheckCall(c, ctx->IsCancelled(), ctx->deadline()); });
         const int detections = result.ok() ? static_cast<int>(result->detections.size()) : 0;
         c->metrics->RecordFrame("Identify", result.status().code(),
                                 MillisecondsSince(received) / 1000.0, detections);

@@ -9,6 +9,9 @@
 
 #include <grpcpp/grpcpp.h>
 
+#include <atomic>
+#include <cstdint>
+
 #include "iamri/v1/identification_service.grpc.pb.h"
 #include "iamri/v1/template_service.grpc.pb.h"
 #include "server/frame_decoder.h"
@@ -32,6 +35,9 @@ struct ServiceContext {
   int stream_read_ahead = 1;
   // BatchIdentify: frames of one batch in the pool at once.
   int batch_max_in_flight = 1;
+  // Set by the server's shutdown (absl::GetCurrentTimeNanos; 0 until then): calls still running
+  // at that time stop at their next check and answer UNAVAILABLE, before the grace period ends.
+  std::atomic<int64_t> stop_at_unix_ns{0};
 };
 
 class TemplateServiceImpl final : public v1::TemplateService::CallbackService {

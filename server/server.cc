@@ -13,6 +13,7 @@
 
 #include "absl/strings/match.h"
 #include "absl/strings/str_format.h"
+#include "absl/time/clock.h"
 #include "iamri/v1/identification_service.grpc.pb.h"
 #include "iamri/v1/template_service.grpc.pb.h"
 #include "server/grpc_services.h"
@@ -204,6 +205,10 @@ absl::Status Server::Shutdown() {
     Log(LogLevel::kInfo, "shutting down: NOT_SERVING, %s grace for in-flight calls",
         absl::FormatDuration(options_.grace_period));
     grpc_server_->GetHealthCheckService()->SetServingStatus(false);
+    // Calls still running when 80% of the grace period is over stop and answer UNAVAILABLE
+    // themselves; the rest of the grace period carries the answers out.
+    context_->stop_at_unix_ns.store(
+        absl::GetCurrentTimeNanos() + absl::ToInt64Nanoseconds(options_.grace_period * 0.8));
     grpc_server_->Shutdown(std::chrono::system_clock::now() +
                            absl::ToChronoMilliseconds(options_.grace_period));
     grpc_server_->Wait();

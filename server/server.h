@@ -98,6 +98,8 @@ class Server {
   // -1 when disabled.
   int metrics_port() const { return metrics_port_; }
   const Options& options() const { return options_; }
+  // The calls counted so far; valid until the server is destroyed (also after Shutdown()).
+  const Metrics& metrics() const { return *metrics_; }
   // The address clients connect to, e.g. "127.0.0.1:50051".
   std::string target() const;
 

@@ -2,6 +2,8 @@
 
 #include <sqlite3.h>
 
+#include <cerrno>
+#include <cstring>
 #include <filesystem>
 #include <system_error>
 #include <utility>
@@ -89,6 +91,14 @@ absl::StatusOr<std::unique_ptr<SqliteTemplateStore>> SqliteTemplateStore::OpenFi
     return absl::UnavailableError(
         absl::StrFormat("cannot create the folder of %s: %s", path, ec.message()));
   }
+  // SQLite takes an empty file for a new database: a store truncated to 0 bytes (or another
+  // file put there by mistake) would start the server on an empty store.
+  if (std::filesystem::exists(path, ec) && std::filesystem::file_size(path, ec) == 0 && !ec) {
+    return absl::DataLossError(absl::StrFormat(
+        "the template store %s is an empty file (0 bytes), not a database; remove it to start "
+        "with an empty store",
+        path));
+  }
   sqlite3* db = nullptr;
   const int rc =
       sqlite3_open_v2(path.c_str(), &db,
@@ -101,6 +111,11 @@ absl::StatusOr<std::unique_ptr<SqliteTemplateStore>> SqliteTemplateStore::OpenFi
   }
   std::unique_ptr<SqliteTemplateStore> store(new SqliteTemplateStore(path, db));
   absl::MutexLock lock(&store->mu_);
+  // SQLite opens a file it may not write read-only, silently.
+  if (sqlite3_db_readonly(db, "main") == 1) {
+    return absl::UnavailableError(
+        absl::StrFormat("the template store %s is not writable by this process", path));
+  }
   sqlite3_busy_timeout(db, kBusyTimeoutMs);
   // Reading the schema version is the first access to the file: a file that is not a
   // database fails here.
@@ -162,7 +177,7 @@ absl::Status SqliteTemplateStore::Migrate(int from_version) {
     Exec("ROLLBACK").IgnoreError();
     return status;
   }
-  return Exec("COMMIT");
+  return Commit();
 }
 
 SqliteTemplateStore::SqliteTemplateStore(std::string path, sqlite3* db)
@@ -171,20 +186,38 @@ SqliteTemplateStore::SqliteTemplateStore(std::string path, sqlite3* db)
 SqliteTemplateStore::~SqliteTemplateStore() { Close().IgnoreError(); }
 
 absl::Status SqliteTemplateStore::Error(const char* what) const {
-  return absl::InternalError(
-      absl::StrFormat("template store %s: %s failed: %s", path_, what, sqlite3_errmsg(db_)));
+  return StatusForError(absl::StrFormat("%s failed: %s", what, sqlite3_errmsg(db_)));
+}
+
+// A full disk, quota or file size limit is ResourceExhausted (room can be made, and the write
+// sent again); every other failure is Internal.
+absl::Status SqliteTemplateStore::StatusForError(const std::string& what) const {
+  const int error = sqlite3_system_errno(db_);
+  if (sqlite3_errcode(db_) == SQLITE_FULL || error == ENOSPC || error == EDQUOT ||
+      error == EFBIG) {
+    return absl::ResourceExhaustedError(absl::StrFormat(
+        "template store %s: %s (no room: %s)", path_, what,
+        error != 0 ? std::strerror(error) : "disk full"));
+  }
+  return absl::InternalError(absl::StrFormat("template store %s: %s", path_, what));
 }
 
 absl::Status SqliteTemplateStore::Exec(const char* sql) {
   char* message = nullptr;
   if (sqlite3_exec(db_, sql, nullptr, nullptr, &message) != SQLITE_OK) {
-    absl::Status status =
-        absl::InternalError(absl::StrFormat("template store %s: \"%s\" failed: %s", path_, sql,
-                                            message ? message : sqlite3_errmsg(db_)));
+    absl::Status status = StatusForError(
+        absl::StrFormat("\"%s\" failed: %s", sql, message ? message : sqlite3_errmsg(db_)));
     sqlite3_free(message);
     return status;
   }
   return absl::OkStatus();
+}
+
+absl::Status SqliteTemplateStore::Commit() {
+  absl::Status status = Exec("COMMIT");
+  // A failed COMMIT (a full disk) may leave the transaction open; every later one would fail.
+  if (!status.ok() && !sqlite3_get_autocommit(db_)) Exec("ROLLBACK").IgnoreError();
+  return status;
 }
 
 absl::StatusOr<StoredTemplate> SqliteTemplateStore::ReadRow(sqlite3_stmt* s) const {
@@ -199,7 +232,8 @@ absl::StatusOr<StoredTemplate> SqliteTemplateStore::ReadRow(sqlite3_stmt* s) con
   };
   if (t.id.empty()) return corrupt("id is not a non-empty text");
   if (sqlite3_column_type(s, 2) != SQLITE_TEXT) return corrupt("display_name is not text");
-  t.display_name = reinterpret_cast<const char*>(sqlite3_column_text(s, 2));
+  t.display_name.assign(reinterpret_cast<const char*>(sqlite3_column_text(s, 2)),
+                        sqlite3_column_bytes(s, 2));  // Byte for byte.
   if (sqlite3_column_type(s, 3) != SQLITE_INTEGER || sqlite3_column_int64(s, 3) < 1) {
     return corrupt("version is not a positive integer");
   }
@@ -298,7 +332,7 @@ absl::StatusOr<StoredVersion> SqliteTemplateStore::Put(const StoredTemplate& t, 
     Exec("ROLLBACK").IgnoreError();
     return assigned.status();
   }
-  if (absl::Status status = Exec("COMMIT"); !status.ok()) return status;
+  if (absl::Status status = Commit(); !status.ok()) return status;
   return assigned;
 }
 

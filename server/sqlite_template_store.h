@@ -50,6 +50,10 @@ class SqliteTemplateStore : public TemplateStore {
   absl::Status Migrate(int from_version) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   absl::Status Exec(const char* sql) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   absl::Status Error(const char* what) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // `what` with the store's path; ResourceExhausted when the disk is full, else Internal.
+  absl::Status StatusForError(const std::string& what) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // COMMIT; rolls the transaction back when the commit fails and leaves it open.
+  absl::Status Commit() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Reads the row `select` stands on (columns as in kSelectColumns).
   absl::StatusOr<StoredTemplate> ReadRow(sqlite3_stmt* select) const;
   // Runs `select` (kSelectColumns) and reads every row.

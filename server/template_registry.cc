@@ -8,6 +8,7 @@
 #include "absl/container/flat_hash_set.h"
 #include "absl/strings/ascii.h"
 #include "absl/strings/escaping.h"
+#include "absl/strings/match.h"
 #include "absl/strings/str_format.h"
 #include "absl/time/clock.h"
 #include "absl/time/time.h"
@@ -18,15 +19,45 @@ namespace {
 
 bool IsIdChar(char c) { return absl::ascii_isalnum(c) || c == '.' || c == '_' || c == '-'; }
 
+// Largest side of a module face, millimetres (10 m; modules are well below 1 m).
+constexpr double kMaxPhysicalSideMm = 10'000.0;
+
 absl::Status ValidatePhysicalSize(const std::optional<PhysicalSize>& size) {
   if (!size) return absl::OkStatus();
-  if (!(std::isfinite(size->width_mm) && size->width_mm > 0.0 && std::isfinite(size->height_mm) &&
-        size->height_mm > 0.0)) {
+  auto in_range = [](double mm) { return mm > 0.0 && mm <= kMaxPhysicalSideMm; };  // NaN: false.
+  if (!in_range(size->width_mm) || !in_range(size->height_mm)) {
     return absl::InvalidArgumentError(
-        absl::StrFormat("physical size must be finite and > 0 mm, got %g x %g mm", size->width_mm,
-                        size->height_mm));
+        absl::StrFormat("physical size must be in (0, %g] mm per side, got %g x %g mm",
+                        kMaxPhysicalSideMm, size->width_mm, size->height_mm));
   }
   return absl::OkStatus();
+}
+
+absl::Status ValidateDisplayName(absl::string_view name, int max_bytes) {
+  if (static_cast<int>(name.size()) > max_bytes) {
+    return absl::InvalidArgumentError(absl::StrFormat(
+        "display name of %d bytes exceeds the limit of %d bytes", name.size(), max_bytes));
+  }
+  // Every store keeps a name as text, and PostgreSQL text cannot hold NUL.
+  if (absl::StrContains(name, absl::string_view("\0", 1))) {
+    return absl::InvalidArgumentError("display name holds a NUL byte; names are text");
+  }
+  return absl::OkStatus();
+}
+
+// True when both hold the same image, outline, name and physical size: a registration sent
+// again (a retry after a lost answer) is then answered with the template already held.
+bool SameContent(const RegisteredTemplate& a, const RegisteredTemplate& b) {
+  const cv::Mat& x = a.prepared->features.image;
+  const cv::Mat& y = b.prepared->features.image;
+  const auto same_size = [](const std::optional<PhysicalSize>& p,
+                            const std::optional<PhysicalSize>& q) {
+    return p.has_value() == q.has_value() &&
+           (!p || (p->width_mm == q->width_mm && p->height_mm == q->height_mm));
+  };
+  return a.info.display_name == b.info.display_name && a.info.outline == b.info.outline &&
+         same_size(a.info.physical_size, b.info.physical_size) && x.size() == y.size() &&
+         x.type() == y.type() && cv::norm(x, y, cv::NORM_INF) == 0.0;
 }
 
 // Prefixes `status` with the store file and row, keeping its code.
@@ -134,10 +165,10 @@ absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> TemplateRegistry::Prep
 
 absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const RegisterParams& params) {
   if (absl::Status status = ValidateTemplateId(params.id); !status.ok()) return status;
-  if (static_cast<int>(params.display_name.size()) > options_.max_display_name_bytes) {
-    return absl::InvalidArgumentError(
-        absl::StrFormat("display name of %d bytes exceeds the limit of %d bytes",
-                        params.display_name.size(), options_.max_display_name_bytes));
+  if (absl::Status status =
+          ValidateDisplayName(params.display_name, options_.max_display_name_bytes);
+      !status.ok()) {
+    return status;
   }
   if (absl::Status status = ValidatePhysicalSize(params.physical_size); !status.ok()) {
     return status;
@@ -173,6 +204,11 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const RegisterParams& pa
   stored.registered_unix_ms = absl::ToUnixMillis(absl::Now());
   // The store decides whether the id is taken (another replica may have registered it).
   absl::StatusOr<StoredVersion> assigned = store_->Put(stored, params.overwrite);
+  if (absl::IsAlreadyExists(assigned.status())) {
+    absl::ReaderMutexLock lock(&mu_);
+    auto it = templates_.find(params.id);
+    if (it != templates_.end() && SameContent(*it->second, **prepared)) return it->second->info;
+  }
   if (!assigned.ok()) return assigned.status();
   auto entry = std::make_shared<RegisteredTemplate>(**prepared);
   entry->info.version = assigned->version;

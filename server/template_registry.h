@@ -87,7 +87,8 @@ class TemplateRegistry {
       const Options& options, const iamri::Identifier* identifier, TemplateStore* store);
 
   // Prepares and stores a template. Errors: InvalidArgument (id, display name, image,
-  // outline, physical size), AlreadyExists (id taken without overwrite), ResourceExhausted
+  // outline, physical size), AlreadyExists (id taken without overwrite, by other
+  // content: the same content again answers the template held, so a retry is safe), ResourceExhausted
   // (max_templates), FailedPrecondition (too little texture), store errors.
   absl::StatusOr<TemplateInfo> Register(const RegisterParams& params);
 

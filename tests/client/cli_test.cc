@@ -369,6 +369,41 @@ TEST_F(CliEndToEnd, BatchInterruptedKeepsWhatWasWritten) {
   for (const json& a : answers) EXPECT_EQ(a["ok"], true) << a.dump();
 }
 
+// Probe: `iamri batch` hung when the call ended early (deadline, server restart) with at least
+// --jobs frames unsent, and frames the server refused with RESOURCE_EXHAUSTED were reported as
+// errors, never sent again.
+TEST_F(CliEndToEnd, BatchEndsWithTheCallAndResendsRefusedFrames) {
+  ASSERT_NO_FATAL_FAILURE(AddBox());
+  constexpr int kFrames = 12;
+  const std::string folder = dir_ + "/frames";
+  std::filesystem::create_directories(folder);
+  const Scene scene = Scenes()[1];
+  for (int i = 0; i < kFrames; ++i) {
+    WriteImage(absl::StrCat(folder, "/frame-", 100 + i, ".png"), scene.image);
+  }
+  CliResult r = Run({"batch", "--jobs", "2", "--deadline", "100ms", "--out",
+                     dir_ + "/cut.jsonl", folder});
+  EXPECT_EQ(r.exit_code, 1) << r.err;
+  EXPECT_TRUE(absl::StrContains(r.err, "raise --deadline")) << r.err;
+
+  // One worker and no queue: of the 4 frames the server takes from the batch at once, all but
+  // one are refused, again and again; each is sent again until answered.
+  absl::StatusOr<std::unique_ptr<ServerProcess>> busy = ServerProcess::Start(
+      dir_ + "/busy", 0, {"--workers=1", "--queue-depth=0", "--batch-max-in-flight=4"});
+  ASSERT_TRUE(busy.ok()) << busy.status();
+  const CliResult added = RunCli(
+      {"template", "add", "box", DataPath("box.png"), "--server", (*busy)->address()});
+  ASSERT_EQ(added.exit_code, 0) << added.err;
+  const std::string results = dir_ + "/all.jsonl";
+  r = RunCli({"batch", "--jobs", "4", "--out", results, "--server", (*busy)->address(), folder});
+  EXPECT_EQ(r.exit_code, 0) << r.err;
+  std::ifstream in(results);
+  const std::string written((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const std::vector<json> answers = JsonLines(written);
+  EXPECT_EQ(answers.size(), static_cast<size_t>(kFrames));
+  for (const json& a : answers) EXPECT_EQ(a["ok"], true) << a.dump();
+}
+
 TEST(CliUsage, UsageErrorsExitTwo) {
   const std::vector<std::vector<std::string>> cases = {
       {},

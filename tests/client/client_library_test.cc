@@ -124,7 +124,14 @@ TEST_F(ClientAgainstServer, TemplatesAndIdentification) {
   ASSERT_TRUE(added.ok()) << added.status();
   EXPECT_EQ(added->version, 1);
   EXPECT_EQ(added->size, cv::Size(324, 223));
-  EXPECT_EQ(client_->RegisterTemplate(BoxSpec()).status().code(), absl::StatusCode::kAlreadyExists);
+  // The same registration again (a retry) is answered with the template held; other content
+  // under the same id is refused.
+  absl::StatusOr<client::TemplateInfo> again = client_->RegisterTemplate(BoxSpec());
+  ASSERT_TRUE(again.ok()) << again.status();
+  EXPECT_EQ(again->version, 1);
+  client::TemplateSpec renamed = BoxSpec();
+  renamed.display_name = "Another box";
+  EXPECT_EQ(client_->RegisterTemplate(renamed).status().code(), absl::StatusCode::kAlreadyExists);
 
   absl::StatusOr<std::vector<client::TemplateInfo>> all = client_->ListTemplates();
   ASSERT_TRUE(all.ok()) << all.status();

@@ -7,6 +7,7 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <cmath>
 #include <map>
 #include <opencv2/imgproc.hpp>
 #include <set>
@@ -15,6 +16,7 @@
 #include <vector>
 
 #include "grpc/health/v1/health.grpc.pb.h"
+#include "server/metrics.h"
 #include "tests/server/test_util.h"
 
 namespace iamri::server::testing {
@@ -191,9 +193,17 @@ TEST_F(ServerApiTest, RegisterGetListDelete) {
   }
 }
 
-TEST_F(ServerApiTest, DuplicateIdIsAlreadyExistsAndOverwriteBumpsVersion) {
+// Probe: a registration whose caller's deadline passed was stored anyway, and the retry got
+// ALREADY_EXISTS. The same content again is now answered OK with the template held.
+TEST_F(ServerApiTest, RetriedRegistrationIsOkAndOtherContentIsAlreadyExists) {
   ASSERT_NO_FATAL_FAILURE(StartWithBox());
-  const grpc::Status duplicate = Register(running_.templates.get(), "box", box_);
+  v1::RegisterTemplateResponse again;
+  const grpc::Status retry = Register(running_.templates.get(), "box", box_, false, &again);
+  ASSERT_TRUE(retry.ok()) << retry.error_message();
+  EXPECT_EQ(again.template_info().version(), 1);
+  cv::Mat flipped;
+  cv::flip(box_, flipped, 1);
+  const grpc::Status duplicate = Register(running_.templates.get(), "box", flipped);
   EXPECT_EQ(duplicate.error_code(), grpc::StatusCode::ALREADY_EXISTS);
   EXPECT_NE(duplicate.error_message().find("overwrite"), std::string::npos);
   v1::RegisterTemplateResponse replaced;
@@ -237,6 +247,23 @@ TEST_F(ServerApiTest, BadOutlineOrPhysicalSizeIsInvalidArgument) {
   const grpc::Status negative_size = request_with({}, -10.0);
   EXPECT_EQ(negative_size.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
   EXPECT_NE(negative_size.error_message().find("mm"), std::string::npos);
+  // Probe: 1e308 mm was accepted.
+  const grpc::Status huge_size = request_with({}, 1e308);
+  EXPECT_EQ(huge_size.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_NE(huge_size.error_message().find("(0, 10000] mm"), std::string::npos)
+      << huge_size.error_message();
+  const grpc::Status nan_point = request_with({{0, 0}, {300, 0}, {NAN, 200}}, 0.0);
+  EXPECT_EQ(nan_point.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  // Probe: a convex outline of 32000 points made every identification take 29 s.
+  std::vector<std::pair<double, double>> circle;
+  for (int i = 0; i < 32000; ++i) {
+    const double a = 2.0 * CV_PI * i / 32000;
+    circle.emplace_back(160.0 + 100.0 * std::cos(a), 110.0 + 100.0 * std::sin(a));
+  }
+  const grpc::Status many_points = request_with(circle, 0.0);
+  EXPECT_EQ(many_points.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_NE(many_points.error_message().find("at most 32"), std::string::npos)
+      << many_points.error_message();
   // Nothing was stored by the refused registrations.
   grpc::ClientContext context;
   v1::ListTemplatesRequest list;
@@ -341,12 +368,21 @@ TEST_F(ServerApiTest, BadFramesGiveClearErrors) {
   options_.max_frame_pixels = 10'000'000;
   ASSERT_NO_FATAL_FAILURE(StartWithBox());
   const std::string png = EncodePng(box_);
-  // A PNG header claiming 10000 x 10000 (100 MP) with a valid IHDR checksum, and nothing else.
-  std::string bomb = png.substr(0, 33);
+  // A PNG whose header claims 10000 x 10000 (100 MP), with a valid IHDR checksum.
+  std::string bomb = png.substr(0, 33);  // Signature and IHDR; the rest of the file follows.
   const uint32_t side = 10000;
   for (int at : {16, 20}) {
     for (int i = 0; i < 4; ++i) bomb[at + i] = static_cast<char>((side >> (24 - 8 * i)) & 0xFF);
   }
+  // The IHDR checksum (CRC-32 of its type and data, bytes 12-28), which libpng verifies.
+  uint32_t crc = 0xFFFFFFFFu;
+  for (int i = 12; i < 29; ++i) {
+    crc ^= static_cast<uint8_t>(bomb[i]);
+    for (int bit = 0; bit < 8; ++bit) crc = (crc >> 1) ^ (0xEDB88320u & (0u - (crc & 1u)));
+  }
+  crc ^= 0xFFFFFFFFu;
+  for (int i = 0; i < 4; ++i) bomb[29 + i] = static_cast<char>((crc >> (24 - 8 * i)) & 0xFF);
+  bomb += png.substr(33);
   struct Case {
     std::string name;
     v1::Image frame;
@@ -705,6 +741,41 @@ TEST_F(ServerApiTest, ShutdownLetsInFlightCallsFinishAndRefusesNewOnes) {
   *request.mutable_frame() = EncodedImage(box_);
   EXPECT_EQ(running_.identification->Identify(&context, request, &response).error_code(),
             grpc::StatusCode::UNAVAILABLE);
+}
+
+// Probe: SIGTERM during a long call (grace 10 s) exited 37.5 s later, the client got UNAVAILABLE
+// at 11 s while the server logged the call OK. The call now stops inside the pipeline when
+// 80% of the grace period is over and answers UNAVAILABLE, the code it logs.
+TEST_F(ServerApiTest, ShutdownStopsCallsThatOutlastTheGracePeriod) {
+  options_.workers = 1;
+  options_.grace_period = absl::Milliseconds(100);
+  ASSERT_NO_FATAL_FAILURE(StartWithBox());
+  const SyntheticFrame frame = WarpIntoCanvas(box_, cv::Size(3840, 2160), 0.0, 1.0, {900, 900});
+  const v1::Image raw = RawImage(frame.image);
+  grpc::Status in_flight;
+  std::atomic<bool> done{false};
+  std::thread caller([&] {
+    v1::IdentifyRequest request;
+    *request.mutable_frame() = raw;
+    v1::IdentifyResponse response;
+    grpc::ClientContext context;
+    in_flight = running_.identification->Identify(&context, request, &response);
+    done = true;
+  });
+  // Until the call is on the worker (a state read from the metrics, not a time).
+  while (!done && HttpGet(running_.server->metrics_port(), "/metrics")
+                          .find("iamri_workers_busy 1\n") == std::string::npos) {
+  }
+  ASSERT_FALSE(done) << in_flight.error_message();
+  EXPECT_TRUE(running_.server->Shutdown().ok());
+  caller.join();
+  // The client and the server's record agree (the answer may be gRPC's own cancellation when
+  // the next check comes after the grace period: the code is the same).
+  EXPECT_EQ(in_flight.error_code(), grpc::StatusCode::UNAVAILABLE) << in_flight.error_message();
+  const std::string metrics = running_.server->metrics().RenderPrometheus();
+  EXPECT_NE(metrics.find("iamri_rpc_calls_total{method=\"Identify\",code=\"UNAVAILABLE\"} 1\n"),
+            std::string::npos)
+      << metrics;
 }
 
 }  // namespace

@@ -59,7 +59,19 @@ TEST(PersistenceTest, RestartKeepsTemplatesAndResults) {
     ASSERT_TRUE(Register(running.templates.get(), "box", box).ok());
     v1::RegisterTemplateRequest request;
     request.set_id("box-inner");
-    request.set_display_name("inner part");
+    // Probe: a name holding a NUL byte read back whole until a restart, then cut at the NUL.
+    // NUL is refused (names are text in every store); every other byte comes back as sent.
+    request.set_display_name(std::string("inner\0part", 10));
+    *request.mutable_image() = RawImage(box);
+    {
+      v1::RegisterTemplateResponse refused;
+      grpc::ClientContext context;
+      const grpc::Status status =
+          running.templates->RegisterTemplate(&context, request, &refused);
+      EXPECT_EQ(status.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+      EXPECT_NE(status.error_message().find("NUL"), std::string::npos) << status.error_message();
+    }
+    request.set_display_name("inner part \xc3\xa4\t\x01\n\x7f 'quoted' \"end\"");
     *request.mutable_image() = RawImage(box);
     for (auto [x, y] : {std::pair{20.0, 20.0}, {300.0, 25.0}, {290.0, 200.0}, {25.0, 190.0}}) {
       v1::Point* p = request.add_outline();

@@ -3,7 +3,12 @@
 // has: SQLite's schema migration, PostgreSQL's change notices and reconnection.
 #include <gtest/gtest.h>
 #include <sqlite3.h>
+#include <sys/resource.h>
 
+#include <algorithm>
+#include <csignal>
+#include <filesystem>
+#include <fstream>
 #include <functional>
 #include <map>
 #include <pqxx/pqxx>
@@ -322,6 +327,51 @@ TEST(SqliteTemplateStoreTest, MigratesVersion1Files) {
   absl::StatusOr<StoredVersion> next = (*store)->Put(Sample("new"), false);
   ASSERT_TRUE(next.ok()) << next.status();
   EXPECT_GT(next->revision, old->revision);
+}
+
+// Probe: a failed SQLite COMMIT was never rolled back, so every later registration failed until
+// a restart. The file size limit (RLIMIT_FSIZE) makes the COMMIT's write fail; the next write
+// must succeed.
+TEST(SqliteTemplateStoreTest, FailedCommitIsRolledBackAndTheStoreGoesOn) {
+  const std::string dir = MakeTempDir("commit");
+  absl::StatusOr<std::unique_ptr<TemplateStore>> store = OpenTemplateStore("", dir);
+  ASSERT_TRUE(store.ok()) << store.status();
+  ASSERT_TRUE((*store)->Put(Sample("first"), false).ok());
+  uintmax_t largest = 0;
+  for (const auto& entry : std::filesystem::directory_iterator(dir)) {
+    largest = std::max(largest, entry.file_size());
+  }
+  StoredTemplate big = Sample("big");
+  cv::Mat noise(700, 700, CV_8UC1);
+  cv::randu(noise, 0, 256);
+  big.image_png = EncodePng(noise);
+  ASSERT_GT(big.image_png.size(), largest + 65536);
+  std::signal(SIGXFSZ, SIG_IGN);  // Writes beyond the limit fail instead of killing the process.
+  rlimit saved{};
+  ASSERT_EQ(getrlimit(RLIMIT_FSIZE, &saved), 0);
+  rlimit limited = saved;
+  limited.rlim_cur = largest + 4096;
+  ASSERT_EQ(setrlimit(RLIMIT_FSIZE, &limited), 0);
+  const absl::StatusOr<StoredVersion> refused = (*store)->Put(big, false);
+  ASSERT_EQ(setrlimit(RLIMIT_FSIZE, &saved), 0);
+  EXPECT_FALSE(refused.ok());
+  EXPECT_NE(refused.status().message().find(dir), std::string::npos) << refused.status();
+  const absl::StatusOr<StoredVersion> stored = (*store)->Put(big, false);
+  EXPECT_TRUE(stored.ok()) << stored.status();
+  absl::StatusOr<std::vector<StoredTemplate>> all = (*store)->LoadAll();
+  ASSERT_TRUE(all.ok()) << all.status();
+  EXPECT_EQ(all->size(), 2u);
+}
+
+// Probe: a zero-length store file started the server on an empty store.
+TEST(SqliteTemplateStoreTest, EmptyFileIsRefusedNamingIt) {
+  const std::string dir = MakeTempDir("empty");
+  const std::string path = dir + "/" + SqliteTemplateStore::kFileName;
+  std::ofstream(path).close();
+  const absl::StatusOr<std::unique_ptr<TemplateStore>> store = OpenTemplateStore("", dir);
+  EXPECT_EQ(store.status().code(), absl::StatusCode::kDataLoss) << store.status();
+  EXPECT_NE(store.status().message().find(path), std::string::npos) << store.status();
+  EXPECT_EQ(std::filesystem::file_size(path), 0u);  // Left as it was.
 }
 
 TEST(TemplateStoreTest, UnknownSchemeIsRefused) {

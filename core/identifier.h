@@ -91,22 +91,6 @@ struct Template {
   Pyramid pyramid;  // The template's pyramid, for the photometric refinement.
 };
 
-struct IdentifyOptions {
-  // Instances per template; 0 uses IdentifierOptions::max_instances. Capped by it.
-  int max_instances = 0;
-  // Fill Detection::inlier_pairs.
-  bool include_inlier_pairs = false;
-  // Asked before each template and each RANSAC round (and between the frame's pyramid levels
-  // in Identify); its non-OK answer is returned. Empty: the call runs to its end.
-  ContinueCheck should_continue;
-};
-
-struct IdentifyResult {
-  std::vector<Detection> detections;  // Per template in the given order, best score first.
-  StageTimings timings;
-  int frame_features = 0;
-};
-
 class Identifier {
  public:
   // InvalidArgument when an option is out of range.

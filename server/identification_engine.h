@@ -17,11 +17,6 @@
 
 namespace iamri::server {
 
-struct IdentifyParams {
-  std::vector<std::string> template_ids;  // Empty: every registered template.
-  int max_instances = 0;                  // 0: the identifier's default (which also caps it).
-  bool include_matches = false;
-};
 
 class IdentificationEngine {
  public:
@@ -29,12 +24,16 @@ class IdentificationEngine {
   IdentificationEngine(const iamri::Identifier* identifier, const TemplateRegistry* registry,
                        const DecodeLimits& limits);
 
-  // Identifies `image`. `should_continue` is asked before decoding and then inside the
-  // pipeline (pyramid levels, templates, RANSAC rounds; see iamri::IdentifyOptions); a non-OK
-  // answer stops the work and is returned. Errors: NotFound
-  // (unknown template), InvalidArgument (bad parameters or image, see DecodeImage), core errors.
-  // timings.decode_ms and timings.total_ms (decode excluded) are wall-clock milliseconds.
-  absl::StatusOr<iamri::IdentifyResult> Run(const ImageInput& image, const IdentifyParams& params,
+  // Identifies the templates of `template_ids` (every registered one when empty) in `image`
+  // (`options.max_instances` 0: the identifier's default, which also caps it).
+  // `should_continue` is asked before decoding and then inside the pipeline (pyramid levels,
+  // templates, RANSAC rounds; see iamri::IdentifyOptions); a non-OK answer stops the work and
+  // is returned. Errors: NotFound (unknown template), InvalidArgument (bad parameters or image,
+  // see DecodeImage), core errors. timings.decode_ms and timings.total_ms (decode excluded) are
+  // wall-clock milliseconds.
+  absl::StatusOr<iamri::IdentifyResult> Run(const ImageInput& image,
+                                            const std::vector<std::string>& template_ids,
+                                            const iamri::IdentifyOptions& options,
                                             const iamri::ContinueCheck& should_continue) const;
 
   const DecodeLimits& limits() const { return limits_; }

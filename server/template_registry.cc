@@ -6,18 +6,16 @@
 #include <utility>
 
 #include "absl/container/flat_hash_set.h"
-#include "absl/strings/ascii.h"
-#include "absl/strings/escaping.h"
 #include "absl/strings/match.h"
 #include "absl/strings/str_format.h"
 #include "absl/time/clock.h"
 #include "absl/time/time.h"
 #include "core/extractor.h"
+#include "core/status_macros.h"
+#include "core/template_id.h"
 
 namespace iamri::server {
 namespace {
-
-bool IsIdChar(char c) { return absl::ascii_isalnum(c) || c == '.' || c == '_' || c == '-'; }
 
 // Largest side of a module face, millimetres (10 m; modules are well below 1 m).
 constexpr double kMaxPhysicalSideMm = 10'000.0;
@@ -68,19 +66,6 @@ absl::Status AtRow(const StoreLocation& where, const absl::Status& status) {
 
 }  // namespace
 
-absl::Status ValidateTemplateId(absl::string_view id) {
-  const bool ok = !id.empty() && static_cast<int>(id.size()) <= kMaxTemplateIdLength &&
-                  absl::ascii_isalnum(id[0]) &&
-                  std::all_of(id.begin(), id.end(), [](char c) { return IsIdChar(c); });
-  if (!ok) {
-    return absl::InvalidArgumentError(absl::StrFormat(
-        "bad template id \"%s\": use 1 to %d characters of [A-Za-z0-9._-], starting with a "
-        "letter or digit",
-        absl::CHexEscape(id.substr(0, kMaxTemplateIdLength + 1)), kMaxTemplateIdLength));
-  }
-  return absl::OkStatus();
-}
-
 absl::Status TemplateRegistry::Options::Validate() const {
   if (max_templates <= 0) {
     return absl::InvalidArgumentError(
@@ -102,7 +87,7 @@ TemplateRegistry::TemplateRegistry(const Options& options, const iamri::Identifi
 
 absl::StatusOr<std::unique_ptr<TemplateRegistry>> TemplateRegistry::Create(
     const Options& options, const iamri::Identifier* identifier, TemplateStore* store) {
-  if (absl::Status status = options.Validate(); !status.ok()) return status;
+  IAMRI_RETURN_IF_ERROR(options.Validate());
   std::unique_ptr<TemplateRegistry> registry(new TemplateRegistry(options, identifier, store));
   absl::StatusOr<std::vector<StoredTemplate>> stored = store->LoadAll();
   if (!stored.ok()) return stored.status();
@@ -163,23 +148,17 @@ absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> TemplateRegistry::Prep
   return std::shared_ptr<const RegisteredTemplate>(std::move(entry));
 }
 
-absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const RegisterParams& params) {
-  if (absl::Status status = ValidateTemplateId(params.id); !status.ok()) return status;
-  if (absl::Status status =
-          ValidateDisplayName(params.display_name, options_.max_display_name_bytes);
-      !status.ok()) {
-    return status;
-  }
-  if (absl::Status status = ValidatePhysicalSize(params.physical_size); !status.ok()) {
-    return status;
-  }
-  absl::StatusOr<cv::Mat> gray = iamri::ToGray8(params.image);
+absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const TemplateSpec& spec) {
+  IAMRI_RETURN_IF_ERROR(ValidateTemplateId(spec.id));
+  IAMRI_RETURN_IF_ERROR(ValidateDisplayName(spec.display_name, options_.max_display_name_bytes));
+  IAMRI_RETURN_IF_ERROR(ValidatePhysicalSize(spec.physical_size));
+  absl::StatusOr<cv::Mat> gray = iamri::ToGray8(spec.image);
   if (!gray.ok()) return gray.status();
   StoredTemplate stored;
-  stored.id = params.id;
-  stored.display_name = params.display_name;
-  stored.outline = params.outline;
-  stored.physical_size = params.physical_size;
+  stored.id = spec.id;
+  stored.display_name = spec.display_name;
+  stored.outline = spec.outline;
+  stored.physical_size = spec.physical_size;
   std::vector<unsigned char> png;
   try {
     if (!cv::imencode(".png", *gray, png)) return absl::InternalError("PNG encoding failed");
@@ -194,7 +173,7 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const RegisterParams& pa
   absl::MutexLock write_lock(&write_mu_);
   {
     absl::ReaderMutexLock lock(&mu_);
-    if (templates_.count(params.id) == 0 &&
+    if (templates_.count(spec.id) == 0 &&
         static_cast<int>(templates_.size()) >= options_.max_templates) {
       return absl::ResourceExhaustedError(absl::StrFormat(
           "the server holds the limit of %d templates (--max-templates); delete one first",
@@ -203,10 +182,10 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const RegisterParams& pa
   }
   stored.registered_unix_ms = absl::ToUnixMillis(absl::Now());
   // The store decides whether the id is taken (another replica may have registered it).
-  absl::StatusOr<StoredVersion> assigned = store_->Put(stored, params.overwrite);
+  absl::StatusOr<StoredVersion> assigned = store_->Put(stored, spec.overwrite);
   if (absl::IsAlreadyExists(assigned.status())) {
     absl::ReaderMutexLock lock(&mu_);
-    auto it = templates_.find(params.id);
+    auto it = templates_.find(spec.id);
     if (it != templates_.end() && SameContent(*it->second, **prepared)) return it->second->info;
   }
   if (!assigned.ok()) return assigned.status();
@@ -216,12 +195,12 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const RegisterParams& pa
   entry->revision = assigned->revision;
   TemplateInfo info = entry->info;
   absl::MutexLock lock(&mu_);
-  templates_[params.id] = std::move(entry);
+  templates_[spec.id] = std::move(entry);
   return info;
 }
 
 absl::StatusOr<TemplateInfo> TemplateRegistry::Get(const std::string& id) const {
-  if (absl::Status status = ValidateTemplateId(id); !status.ok()) return status;
+  IAMRI_RETURN_IF_ERROR(ValidateTemplateId(id));
   absl::ReaderMutexLock lock(&mu_);
   auto it = templates_.find(id);
   if (it == templates_.end()) {
@@ -231,7 +210,7 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Get(const std::string& id) const 
 }
 
 absl::Status TemplateRegistry::Delete(const std::string& id) {
-  if (absl::Status status = ValidateTemplateId(id); !status.ok()) return status;
+  IAMRI_RETURN_IF_ERROR(ValidateTemplateId(id));
   absl::MutexLock write_lock(&write_mu_);
   // The store decides whether the id is known (another replica may have deleted it already).
   absl::Status status = store_->Delete(id);
@@ -284,7 +263,7 @@ absl::StatusOr<std::vector<std::shared_ptr<const RegisteredTemplate>>> TemplateR
     if (!seen.insert(id).second) continue;  // A template is identified once per frame.
     auto it = templates_.find(id);
     if (it == templates_.end()) {
-      if (absl::Status status = ValidateTemplateId(id); !status.ok()) return status;
+      IAMRI_RETURN_IF_ERROR(ValidateTemplateId(id));
       return TemplateNotFoundError(id);
     }
     out.push_back(it->second);

@@ -40,3 +40,8 @@ if(benchmark_FOUND)
 else()
   message(STATUS "Google Benchmark not found: iamri_microbench is not built")
 endif()
+
+# Identify against 1 / 10 / 100 / 1000 registered templates through the template index.
+add_executable(iamri_bench_templates templates.cc)
+target_link_libraries(iamri_bench_templates PRIVATE iamri::core absl::flags absl::flags_parse
+                      absl::strings)

@@ -655,6 +655,42 @@ class Report:
         out.append(table(["Light strength"] + [label for _, label in ABLATION_VARIANTS], body))
         return "\n".join(out)
 
+    def section_templates(self):
+        rows = read_optional(os.path.join(self.results, "templates.csv"))
+        if not rows:
+            return "## Many templates\n\nNot run (bench/iamri_bench_templates).\n"
+        base = num(rows[0]["median_cpu_ms"])
+        body = [[r["templates"], fmt(num(r["median_cpu_ms"]), 1),
+                 fmt(num(r["median_cpu_ms"]) / base), fmt(num(r["identified_templates"])),
+                 fmt(num(r["detections"])), fmt(num(r["rss_mb"]), 1),
+                 fmt(num(r["template_kb"]), 0), fmt(num(r["index_kb"]), 0),
+                 r["same_as_one_at_a_time"] or "not checked"] for r in rows]
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(1, 2, figsize=(8, 3.2))
+        counts = [num(r["templates"]) for r in rows]
+        ax[0].plot(counts, [num(r["median_cpu_ms"]) for r in rows], "o-")
+        ax[0].set_xscale("log")
+        ax[0].set_xlabel("registered templates")
+        ax[0].set_ylabel("CPU ms per identify")
+        ax[1].plot(counts, [num(r["rss_mb"]) for r in rows], "o-")
+        ax[1].set_xscale("log")
+        ax[1].set_xlabel("registered templates")
+        ax[1].set_ylabel("resident MB (growth)")
+        fig.tight_layout()
+        fig.savefig(os.path.join(self.img, "templates.png"), dpi=PLOT_DPI)
+        plt.close(fig)
+        return ("## Many templates (bench/iamri_bench_templates)\n\n"
+                "`Identifier::Identify` through the template index (core/template_index.h) over "
+                "1 / 10 / 100 / 1000 distinct generated textures, frames holding one or two of "
+                "them; median CPU ms of one thread, templates identified one by one (the index's "
+                "candidates), resident memory growth of the process, bytes per template "
+                "(features and kept pyramid levels; index tables and descriptor copy), and "
+                "frames where the detections equal those of one template at a time.\n\n" +
+                table(["templates", "CPU ms", "× 1 template", "identified", "detections",
+                       "RSS MB", "template kB", "index kB", "same detections"], body) +
+                "\n\n![templates.png](img/templates.png)\n")
+
     def section_server_load(self):
         path = os.path.join(self.results, "server_load.md")
         if not os.path.exists(path):
@@ -951,7 +987,7 @@ class Report:
                     self.section_localization(), self.section_envelope(),
                     self.section_ablation(), self.section_oxford(), self.section_timing(),
                     self.section_microbench(), self.section_profile(),
-                    self.section_server_load()]
+                    self.section_server_load(), self.section_templates()]
         oxford = self.meta.get("oxford", "not run")
         head = [
             "# Benchmark results\n",

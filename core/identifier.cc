@@ -252,7 +252,20 @@ absl::StatusOr<Template> Identifier::PrepareTemplate(const std::string& id, cons
   prepared.id = id;
   prepared.image_size = image.size();
   prepared.outline = std::move(outline);
-  prepared.pyramid = std::move(extraction->pyramid);
+  // The refinement reads only levels of at most max_template_pixels (and coarser ones): the
+  // finer levels are not kept (memory: at most ~200 kB of pyramid per template whatever its
+  // resolution).
+  if (options_.refinement.enabled) {
+    Pyramid& pyramid = extraction->pyramid;
+    size_t first = 0;
+    while (first + 1 < pyramid.levels.size() &&
+           pyramid.levels[first].total() >
+               static_cast<size_t>(options_.refinement.max_template_pixels)) {
+      ++first;
+    }
+    prepared.pyramid.levels.assign(pyramid.levels.begin() + first, pyramid.levels.end());
+    prepared.pyramid.scales.assign(pyramid.scales.begin() + first, pyramid.scales.end());
+  }
   // Only features on the module itself (inside its outline) describe it.
   const Features& all = extraction->features;
   std::vector<int> inside;
@@ -266,7 +279,6 @@ absl::StatusOr<Template> Identifier::PrepareTemplate(const std::string& id, cons
         " features inside its outline, at least ", options_.min_template_features, " needed"));
   }
   prepared.features = SelectFeatures(all, inside);
-  prepared.features.image = all.image.clone();
   return prepared;
 }
 

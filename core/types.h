@@ -31,8 +31,8 @@ struct LevelCorner {
 struct Features {
   cv::Size image_size;
   // The 8-bit gray image the features were extracted from (a frame's shares the caller's
-  // pixels; a prepared template holds its own copy; may be empty). Used by the photometric
-  // refinement and to show a template.
+  // pixels; empty in a prepared template, which keeps only the pyramid levels the refinement
+  // uses). Used by the photometric refinement and the second look.
   cv::Mat image;
   std::vector<cv::KeyPoint> keypoints;
   cv::Mat descriptors;

@@ -405,8 +405,10 @@ grpc::ServerUnaryReactor* TemplateServiceImpl::GetTemplate(grpc::CallbackServerC
   if (info.ok() && request->include_image()) {
     absl::StatusOr<std::vector<std::shared_ptr<const RegisteredTemplate>>> found =
         c_->registry->Resolve({request->id()});
-    status =
-        found.ok() ? AddImageAndKeypoints(*found->front()->prepared, response) : found.status();
+    absl::StatusOr<std::string> png =
+        found.ok() ? c_->registry->StoredImagePng(*found->front()) : found.status();
+    status = png.status();
+    if (png.ok()) AddImageAndKeypoints(*found->front()->prepared, *png, response);
   }
   FinishUnary(reactor, log, status, LogFields().Add("template", request->id()));
   return reactor;

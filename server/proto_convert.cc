@@ -86,16 +86,9 @@ void ToProto(const TemplateInfo& info, v1::TemplateInfo* out) {
   out->set_registered_unix_ms(info.registered_unix_ms);
 }
 
-absl::Status AddImageAndKeypoints(const iamri::Template& prepared, v1::TemplateInfo* out) {
-  std::vector<unsigned char> png;
-  try {
-    if (prepared.features.image.empty() || !cv::imencode(".png", prepared.features.image, png)) {
-      return absl::InternalError("the template image cannot be encoded as PNG");
-    }
-  } catch (const cv::Exception& e) {
-    return absl::InternalError(absl::StrCat("the template image cannot be encoded: ", e.what()));
-  }
-  out->set_image_png(png.data(), png.size());
+void AddImageAndKeypoints(const iamri::Template& prepared, const std::string& image_png,
+                          v1::TemplateInfo* out) {
+  out->set_image_png(image_png);
   for (const cv::KeyPoint& kp : prepared.features.keypoints) {
     v1::TemplateKeypoint* keypoint = out->add_keypoints();
     keypoint->set_x(kp.pt.x);
@@ -105,8 +98,7 @@ absl::Status AddImageAndKeypoints(const iamri::Template& prepared, v1::TemplateI
     keypoint->set_level(kp.octave);
     keypoint->set_response(kp.response);
   }
-  return absl::OkStatus();
-}
+  }
 
 void ToProto(const iamri::IdentifyResult& result, v1::IdentifyResponse* out) {
   for (const iamri::Detection& d : result.detections) {

@@ -29,9 +29,9 @@ iamri::IdentifyOptions ToIdentifyOptions(const v1::IdentifyOptions& options);
 TemplateSpec ToTemplateSpec(const v1::RegisterTemplateRequest& request);
 
 void ToProto(const TemplateInfo& info, v1::TemplateInfo* out);
-// The template image (PNG) and its features, for GetTemplate with include_image. Internal when
-// the image cannot be encoded.
-absl::Status AddImageAndKeypoints(const iamri::Template& prepared, v1::TemplateInfo* out);
+// The template image (PNG, as stored) and its features, for GetTemplate with include_image.
+void AddImageAndKeypoints(const iamri::Template& prepared, const std::string& image_png,
+                          v1::TemplateInfo* out);
 // The result's timings include queue_ms.
 void ToProto(const iamri::IdentifyResult& result, v1::IdentifyResponse* out);
 void ToProto(const absl::Status& status, v1::FrameStatus* out);

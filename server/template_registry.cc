@@ -274,6 +274,16 @@ std::shared_ptr<const iamri::TemplateIndex> TemplateRegistry::Index() const {
   return index_;
 }
 
+absl::StatusOr<std::string> TemplateRegistry::StoredImagePng(
+    const RegisteredTemplate& held) const {
+  IAMRI_ASSIGN_OR_RETURN(StoredTemplate stored, store_->Get(held.info.id));
+  if (stored.revision != held.revision) {
+    return absl::AbortedError(absl::StrFormat(
+        "template \"%s\" changed while it was read; ask again", held.info.id));
+  }
+  return std::move(stored.image_png);
+}
+
 int TemplateRegistry::size() const {
   absl::ReaderMutexLock lock(&mu_);
   return static_cast<int>(templates_.size());

@@ -99,6 +99,10 @@ class TemplateRegistry {
 
   int size() const;
 
+  // The stored image (PNG) of `held`'s version, read from the store: prepared templates keep
+  // no image (memory). Aborted when the store holds another version meanwhile; store errors.
+  absl::StatusOr<std::string> StoredImagePng(const RegisteredTemplate& held) const;
+
   // Reads template `id` from the store and holds what it holds: the stored version when its
   // revision differs from the one held (prepared first), nothing when the store has none.
   // Store errors and rows that cannot be prepared leave the registry as it was.

@@ -34,3 +34,13 @@ add_test(NAME install_consumer
   COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/install/run.sh ${PROJECT_BINARY_DIR}
     $<TARGET_FILE:iamri-server> ${IAMRI_DATA_DIR}/box.png)
 set_tests_properties(install_consumer PROPERTIES TIMEOUT 300 LABELS client)
+
+# The Python client (python/): against a real iamri-server, and its committed generated modules
+# against proto/. Debian's python3-grpcio / -protobuf / -grpc-tools live in /usr/bin/python3.
+find_program(IAMRI_DEBIAN_PYTHON python3 PATHS /usr/bin NO_DEFAULT_PATH REQUIRED)
+add_test(NAME python_client
+  COMMAND ${IAMRI_DEBIAN_PYTHON} ${PROJECT_SOURCE_DIR}/python/tests/test_iamri_client.py
+    --server $<TARGET_FILE:iamri-server> --data ${IAMRI_DATA_DIR})
+add_test(NAME python_generated_code
+  COMMAND ${IAMRI_DEBIAN_PYTHON} ${PROJECT_SOURCE_DIR}/python/tests/check_generated.py)
+set_tests_properties(python_client python_generated_code PROPERTIES TIMEOUT 120 LABELS client)

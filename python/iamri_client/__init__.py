@@ -1,0 +1,240 @@
+"""Python client of the iamri identification server (iamri.v1 over gRPC).
+
+Uses Debian's python3-grpcio and python3-protobuf; numpy only when frames are numpy arrays.
+The iamri.v1 modules beside this package (python/iamri/v1/*_pb2*.py) are generated from proto/
+by python3-grpc-tools and committed; tests/python regenerates them and fails on any difference.
+
+    from iamri_client import Client
+    client = Client("localhost:50051")
+    client.register_template("crm-1", "module.png", display_name="CRM module")
+    for d in client.identify("frame.png").detections:
+        print(d.template_id, d.center, d.score)
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+from typing import Iterable, Iterator, List, Optional, Sequence, Tuple, Union
+
+import grpc
+
+from iamri.v1 import frame_pb2
+from iamri.v1 import identification_service_pb2 as identification_pb2
+from iamri.v1 import identification_service_pb2_grpc as identification_grpc
+from iamri.v1 import template_service_pb2 as template_pb2
+from iamri.v1 import template_service_pb2_grpc as template_grpc
+
+__all__ = ["Client", "Detection", "FrameResult", "IamriError", "IdentifyResult", "TemplateInfo"]
+
+# A frame or template image: encoded file bytes, a path to an image file, or a numpy array of
+# 8-bit gray (H x W) or BGR (H x W x 3) pixels.
+Image = Union[bytes, str, os.PathLike, "numpy.ndarray"]
+Point = Tuple[float, float]
+
+
+class IamriError(Exception):
+    """A failed call: `code` is the grpc.StatusCode, `message` the server's explanation."""
+
+    def __init__(self, code: grpc.StatusCode, message: str):
+        super().__init__(f"{code.name}: {message}")
+        self.code = code
+        self.message = message
+
+
+@dataclasses.dataclass
+class Detection:
+    template_id: str
+    homography: List[List[float]]  # 3 x 3, template pixels -> frame pixels, h33 = 1.
+    outline: List[Point]  # Frame pixels.
+    center: Point
+    matches: int
+    inliers: int
+    score: float
+    pose: Optional[object] = None  # The server's Pose message, when it sends one.
+
+
+@dataclasses.dataclass
+class IdentifyResult:
+    detections: List[Detection]
+    timings_ms: dict  # Stage name (decode, pyramid, ..., queue) -> milliseconds.
+    frame_features: int
+
+
+@dataclasses.dataclass
+class FrameResult:
+    frame_id: int
+    code: grpc.StatusCode  # OK when the frame was identified.
+    message: str
+    skipped: bool  # Stale frame of a stream, skipped by the server.
+    result: Optional[IdentifyResult]
+
+
+@dataclasses.dataclass
+class TemplateInfo:
+    id: str
+    display_name: str
+    version: int
+    feature_count: int
+    width: int
+    height: int
+    outline: List[Point]
+    physical_size_mm: Optional[Tuple[float, float]]
+    registered_unix_ms: int
+
+
+_CODES = {code.value[0]: code for code in grpc.StatusCode}
+
+
+def _image(image: Image) -> frame_pb2.Image:
+    if isinstance(image, (bytes, bytearray)):
+        return frame_pb2.Image(encoded=bytes(image))
+    if isinstance(image, (str, os.PathLike)):
+        with open(image, "rb") as f:
+            return frame_pb2.Image(encoded=f.read())
+    import numpy  # Only needed for pixel arrays.
+
+    pixels = numpy.ascontiguousarray(image)
+    if pixels.dtype != numpy.uint8 or pixels.ndim not in (2, 3) or (
+            pixels.ndim == 3 and pixels.shape[2] != 3):
+        raise ValueError("pixel arrays must be uint8, H x W (gray) or H x W x 3 (BGR)")
+    pixel_format = frame_pb2.PIXEL_FORMAT_GRAY8 if pixels.ndim == 2 else frame_pb2.PIXEL_FORMAT_BGR8
+    return frame_pb2.Image(raw=frame_pb2.RawImage(
+        width=pixels.shape[1], height=pixels.shape[0], format=pixel_format, data=pixels.tobytes()))
+
+
+def _point(p) -> Point:
+    return (p.x, p.y)
+
+
+def _detection(d) -> Detection:
+    h = list(d.homography)
+    pose = d.pose if "pose" in d.DESCRIPTOR.fields_by_name and d.HasField("pose") else None
+    return Detection(template_id=d.template_id,
+                     homography=[h[0:3], h[3:6], h[6:9]] if len(h) == 9 else [],
+                     outline=[_point(p) for p in d.outline], center=_point(d.center),
+                     matches=d.matches, inliers=d.inliers, score=d.score, pose=pose)
+
+
+def _result(response) -> IdentifyResult:
+    timings = {field.name[:-len("_ms")]: value for field, value in response.timings.ListFields()}
+    return IdentifyResult(detections=[_detection(d) for d in response.detections],
+                          timings_ms=timings, frame_features=response.frame_features)
+
+
+def _frame_result(r) -> FrameResult:
+    code = _CODES.get(r.status.code, grpc.StatusCode.UNKNOWN)
+    ok = code == grpc.StatusCode.OK and not r.skipped
+    return FrameResult(frame_id=r.frame_id, code=code, message=r.status.message,
+                       skipped=r.skipped, result=_result(r.result) if ok else None)
+
+
+def _info(info) -> TemplateInfo:
+    size = ((info.physical_size.width_mm, info.physical_size.height_mm)
+            if info.HasField("physical_size") else None)
+    return TemplateInfo(id=info.id, display_name=info.display_name, version=info.version,
+                        feature_count=info.feature_count, width=info.width, height=info.height,
+                        outline=[_point(p) for p in info.outline], physical_size_mm=size,
+                        registered_unix_ms=info.registered_unix_ms)
+
+
+def _options(template_ids: Sequence[str], max_instances: int):
+    return identification_pb2.IdentifyOptions(template_ids=list(template_ids),
+                                              max_instances=max_instances)
+
+
+class Client:
+    """A connection to one iamri-server. Thread-safe (one gRPC channel)."""
+
+    def __init__(self, target: str, tls_ca: Optional[str] = None, token: Optional[str] = None,
+                 timeout: float = 30.0):
+        """`target` HOST:PORT; `tls_ca` a PEM file of the CA that signed the server's certificate
+        (TLS when given); `token` a bearer token sent with every call; `timeout` seconds per
+        unary call."""
+        options = [("grpc.max_receive_message_length", 64 << 20),
+                   ("grpc.max_send_message_length", -1)]
+        if tls_ca is not None:
+            with open(tls_ca, "rb") as f:
+                credentials = grpc.ssl_channel_credentials(root_certificates=f.read())
+            self._channel = grpc.secure_channel(target, credentials, options=options)
+        else:
+            self._channel = grpc.insecure_channel(target, options=options)
+        self._metadata = (("authorization", f"Bearer {token}"),) if token else ()
+        self._timeout = timeout
+        self._templates = template_grpc.TemplateServiceStub(self._channel)
+        self._identification = identification_grpc.IdentificationServiceStub(self._channel)
+
+    def close(self) -> None:
+        self._channel.close()
+
+    def __enter__(self) -> "Client":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _call(self, method, request):
+        try:
+            return method(request, timeout=self._timeout, metadata=self._metadata)
+        except grpc.RpcError as e:
+            raise IamriError(e.code(), e.details() or "") from None
+
+    def register_template(self, template_id: str, image: Image, display_name: str = "",
+                          outline: Optional[Sequence[Point]] = None,
+                          physical_size_mm: Optional[Tuple[float, float]] = None,
+                          overwrite: bool = False) -> TemplateInfo:
+        request = template_pb2.RegisterTemplateRequest(
+            id=template_id, display_name=display_name, image=_image(image),
+            outline=[frame_pb2.Point(x=x, y=y) for x, y in (outline or [])], overwrite=overwrite)
+        if physical_size_mm is not None:
+            request.physical_size.width_mm, request.physical_size.height_mm = physical_size_mm
+        return _info(self._call(self._templates.RegisterTemplate, request).template_info)
+
+    def get_template(self, template_id: str) -> TemplateInfo:
+        return _info(self._call(self._templates.GetTemplate,
+                                template_pb2.GetTemplateRequest(id=template_id)))
+
+    def list_templates(self) -> List[TemplateInfo]:
+        out, token = [], ""
+        while True:
+            page = self._call(self._templates.ListTemplates,
+                              template_pb2.ListTemplatesRequest(page_token=token))
+            out.extend(_info(t) for t in page.templates)
+            token = page.next_page_token
+            if not token:
+                return out
+
+    def delete_template(self, template_id: str) -> None:
+        self._call(self._templates.DeleteTemplate,
+                   template_pb2.DeleteTemplateRequest(id=template_id))
+
+    def identify(self, frame: Image, template_ids: Sequence[str] = (),
+                 max_instances: int = 0) -> IdentifyResult:
+        request = identification_pb2.IdentifyRequest(
+            frame=_image(frame), options=_options(template_ids, max_instances))
+        return _result(self._call(self._identification.Identify, request))
+
+    def identify_stream(self, frames: Iterable[Image], template_ids: Sequence[str] = (),
+                        max_instances: int = 0, skip_stale: bool = False) -> Iterator[FrameResult]:
+        """IdentifyStream: one FrameResult per frame, in order (frame_id = its index)."""
+        def requests():
+            for i, frame in enumerate(frames):
+                yield identification_pb2.IdentifyStreamRequest(
+                    frame_id=i, frame=_image(frame), options=_options(template_ids, max_instances),
+                    skip_stale=skip_stale)
+        return self._stream(self._identification.IdentifyStream, requests())
+
+    def batch(self, frames: Iterable[Image], template_ids: Sequence[str] = (),
+              max_instances: int = 0) -> Iterator[FrameResult]:
+        """BatchIdentify: one FrameResult per frame as they finish (frame_id = its index)."""
+        def requests():
+            for i, frame in enumerate(frames):
+                yield identification_pb2.BatchIdentifyRequest(
+                    frame_id=i, frame=_image(frame), options=_options(template_ids, max_instances))
+        return self._stream(self._identification.BatchIdentify, requests())
+
+    def _stream(self, method, requests) -> Iterator[FrameResult]:
+        try:
+            for result in method(requests, metadata=self._metadata):
+                yield _frame_result(result)
+        except grpc.RpcError as e:
+            raise IamriError(e.code(), e.details() or "") from None

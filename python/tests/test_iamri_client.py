@@ -1,0 +1,103 @@
+"""iamri_client against a real iamri-server process (ctest python_client).
+
+usage: test_iamri_client.py --server IAMRI_SERVER --data OPENCV_DOC_DATA_DIR
+"""
+import argparse
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import threading
+import unittest
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+import grpc  # noqa: E402
+import numpy  # noqa: E402
+
+from iamri_client import Client, IamriError  # noqa: E402
+
+ARGS = None
+
+
+class ClientAgainstServer(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.tmp = tempfile.TemporaryDirectory()
+        cls.server = subprocess.Popen(
+            [ARGS.server, "--port=0", "--metrics-port=-1", "--workers=2",
+             "--data-dir=" + os.path.join(cls.tmp.name, "data")],
+            stderr=subprocess.PIPE, text=True)
+        port = None
+        for line in cls.server.stderr:
+            match = re.search(r"listening on 127\.0\.0\.1:(\d+)", line)
+            if match:
+                port = match.group(1)
+                break
+        if port is None:
+            raise RuntimeError("iamri-server did not start")
+        # Keep reading its log so that it never blocks on a full pipe.
+        threading.Thread(target=lambda: [None for _ in cls.server.stderr], daemon=True).start()
+        cls.client = Client("127.0.0.1:" + port)
+        cls.box = os.path.join(ARGS.data, "box.png")
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.client.close()
+        cls.server.terminate()
+        cls.server.wait(timeout=60)
+        cls.tmp.cleanup()
+
+    def test_templates_identify_stream_batch(self):
+        info = self.client.register_template("box", self.box, display_name="Box",
+                                             physical_size_mm=(120.0, 80.0))
+        self.assertEqual((info.id, info.version, info.width, info.height), ("box", 1, 324, 223))
+        self.assertEqual(info.physical_size_mm, (120.0, 80.0))
+        self.assertEqual([t.id for t in self.client.list_templates()], ["box"])
+        self.assertEqual(self.client.get_template("box").display_name, "Box")
+
+        scene = os.path.join(ARGS.data, "box_in_scene.png")
+        for frame in (scene, open(scene, "rb").read()):
+            result = self.client.identify(frame, template_ids=["box"])
+            self.assertEqual(len(result.detections), 1)
+            d = result.detections[0]
+            self.assertEqual(d.template_id, "box")
+            self.assertEqual(len(d.homography), 3)
+            self.assertEqual(len(d.outline), 4)
+            self.assertGreater(d.inliers, 10)
+            self.assertGreater(result.frame_features, 0)
+            self.assertIn("total", result.timings_ms)
+        # numpy arrays go as raw GRAY8 / BGR8 pixels: a flat frame holds no module.
+        for pixels in (numpy.full((240, 320), 128, numpy.uint8),
+                       numpy.full((240, 320, 3), 128, numpy.uint8)):
+            self.assertEqual(self.client.identify(pixels).detections, [])
+
+        frames = [scene, self.box, b"not an image"]
+        streamed = list(self.client.identify_stream(frames))
+        self.assertEqual([r.frame_id for r in streamed], [0, 1, 2])
+        self.assertEqual(streamed[0].code, grpc.StatusCode.OK)
+        self.assertEqual(len(streamed[0].result.detections), 1)
+        self.assertEqual(streamed[2].code, grpc.StatusCode.INVALID_ARGUMENT)
+        batched = sorted(self.client.batch(frames), key=lambda r: r.frame_id)
+        self.assertEqual([r.code for r in batched], [r.code for r in streamed])
+
+        self.client.delete_template("box")
+        with self.assertRaises(IamriError) as error:
+            self.client.get_template("box")
+        self.assertEqual(error.exception.code, grpc.StatusCode.NOT_FOUND)
+
+    def test_errors_carry_the_status_code(self):
+        with self.assertRaises(IamriError) as error:
+            self.client.register_template("bad id!", self.box)
+        self.assertEqual(error.exception.code, grpc.StatusCode.INVALID_ARGUMENT)
+        with self.assertRaises(ValueError):
+            self.client.identify(numpy.zeros((4, 4), dtype=numpy.float32))
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--server", required=True)
+    parser.add_argument("--data", required=True)
+    ARGS, rest = parser.parse_known_args()
+    unittest.main(argv=[sys.argv[0]] + rest)

@@ -1,7 +1,11 @@
 #include "iamri/client.h"
 
 #include <grpcpp/generic/generic_stub.h>
+#include <arpa/inet.h>
 #include <grpcpp/grpcpp.h>
+#include <netdb.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
 
 #include <algorithm>
 #include <opencv2/imgcodecs.hpp>
@@ -11,6 +15,9 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
+#include "absl/strings/str_split.h"
+#include "absl/strings/ascii.h"
 #include "absl/synchronization/notification.h"
 #include "iamri/v1/identification_service.grpc.pb.h"
 #include "iamri/v1/template_service.grpc.pb.h"
@@ -64,6 +71,63 @@ absl::Status FromGrpc(const grpc::Status& status, const std::string& address,
     default:
       return absl::Status(static_cast<absl::StatusCode>(status.error_code()), message);
   }
+}
+
+// HOST:PORT split at the last colon; HOST keeps the brackets of an IPv6 literal.
+bool SplitHostPort(absl::string_view entry, std::string* host, std::string* port) {
+  const size_t colon = entry.rfind(':');
+  if (colon == absl::string_view::npos || colon == 0 || colon + 1 == entry.size()) return false;
+  *host = std::string(entry.substr(0, colon));
+  *port = std::string(entry.substr(colon + 1));
+  return true;
+}
+
+// The gRPC target of ClientOptions::address. One entry goes to gRPC as it is (its DNS resolver
+// gives every address of a name, and re-resolves when connections fail). Several comma-separated
+// HOST:PORT entries become one ipv4: (or ipv6:) list of literals, names resolved here, once,
+// with getaddrinfo (all their addresses). The channel balances over the list with gRPC's
+// round_robin policy.
+absl::StatusOr<std::string> ChannelTarget(const std::string& address) {
+  const std::vector<std::string> entries = absl::StrSplit(address, ',', absl::SkipWhitespace());
+  if (entries.size() <= 1) return address;
+  std::vector<std::string> v4;
+  std::vector<std::string> v6;
+  for (const std::string& raw : entries) {
+    const std::string entry(absl::StripAsciiWhitespace(raw));
+    std::string host;
+    std::string port;
+    if (!SplitHostPort(entry, &host, &port)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("server address \"", entry, "\" in \"", address, "\" is not HOST:PORT"));
+    }
+    if (absl::StartsWith(host, "[") && absl::EndsWith(host, "]")) {
+      host = host.substr(1, host.size() - 2);
+    }
+    addrinfo hints = {};
+    hints.ai_family = AF_UNSPEC;
+    hints.ai_socktype = SOCK_STREAM;
+    addrinfo* found = nullptr;
+    if (const int rc = getaddrinfo(host.c_str(), port.c_str(), &hints, &found); rc != 0) {
+      return absl::UnavailableError(absl::StrCat("cannot resolve the server address ", entry,
+                                                 ": ", gai_strerror(rc)));
+    }
+    for (const addrinfo* a = found; a != nullptr; a = a->ai_next) {
+      char text[INET6_ADDRSTRLEN] = {};
+      if (a->ai_family == AF_INET) {
+        inet_ntop(AF_INET, &reinterpret_cast<const sockaddr_in*>(a->ai_addr)->sin_addr, text,
+                  sizeof(text));
+        v4.push_back(absl::StrCat(text, ":", port));
+      } else if (a->ai_family == AF_INET6) {
+        inet_ntop(AF_INET6, &reinterpret_cast<const sockaddr_in6*>(a->ai_addr)->sin6_addr, text,
+                  sizeof(text));
+        v6.push_back(absl::StrCat("[", text, "]:", port));
+      }
+    }
+    freeaddrinfo(found);
+  }
+  // One list holds one family: IPv4 when there is any.
+  if (!v4.empty()) return absl::StrCat("ipv4:", absl::StrJoin(v4, ","));
+  return absl::StrCat("ipv6:", absl::StrJoin(v6, ","));
 }
 
 absl::Status FrameStatusToAbsl(const pb::FrameStatus& status) {
@@ -392,8 +456,13 @@ absl::StatusOr<std::unique_ptr<Client>> Client::Connect(const ClientOptions& opt
       static_cast<int>(absl::ToInt64Milliseconds(options.max_reconnect_backoff));
   arguments.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, reconnect_ms);
   arguments.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, reconnect_ms);
+  // Calls go to every replica in turn; one that failed is skipped until it is back, so a
+  // retried call lands on another replica.
+  arguments.SetLoadBalancingPolicyName("round_robin");
+  absl::StatusOr<std::string> target = ChannelTarget(options.address);
+  if (!target.ok()) return target.status();
   std::shared_ptr<grpc::Channel> channel =
-      grpc::CreateCustomChannel(options.address, grpc::InsecureChannelCredentials(), arguments);
+      grpc::CreateCustomChannel(*target, grpc::InsecureChannelCredentials(), arguments);
   return std::make_unique<Client>(std::make_unique<Impl>(options, std::move(channel)));
 }
 

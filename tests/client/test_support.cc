@@ -259,6 +259,11 @@ absl::StatusOr<std::string> PostgresCluster::CreateDatabase(const std::string& n
   return Uri(name);
 }
 
+absl::Status PostgresCluster::Execute(const std::string& name, const std::string& sql) {
+  return Run({IAMRI_PG_BIN_DIR "/psql", "-X", "-q", "-v", "ON_ERROR_STOP=1", "-h", "127.0.0.1",
+              "-p", absl::StrCat(port_), "-U", "iamri", "-d", name, "-c", sql});
+}
+
 std::string PostgresCluster::Uri(const std::string& name) const {
   return absl::StrCat("postgresql://iamri@127.0.0.1:", port_, "/", name);
 }

@@ -76,6 +76,8 @@ class PostgresCluster {
 
   // Creates database `name`; returns its URI.
   absl::StatusOr<std::string> CreateDatabase(const std::string& name);
+  // Runs `sql` in database `name` with psql (beside any server, e.g. to damage a row).
+  absl::Status Execute(const std::string& name, const std::string& sql);
   // postgresql://iamri@127.0.0.1:PORT/NAME
   std::string Uri(const std::string& name) const;
   int port() const { return port_; }

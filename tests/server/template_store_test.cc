@@ -6,7 +6,6 @@
 
 #include <functional>
 #include <map>
-#include <pqxx/pqxx>
 #include <thread>
 
 #include "absl/strings/str_cat.h"
@@ -87,7 +86,8 @@ class PostgresBackend : public Backend {
   PostgresBackend() {
     static int databases = 0;
     if (Cluster() == nullptr) return;
-    absl::StatusOr<std::string> uri = Cluster()->CreateDatabase(absl::StrCat("t", databases++));
+    database_ = absl::StrCat("t", databases++);
+    absl::StatusOr<std::string> uri = Cluster()->CreateDatabase(database_);
     EXPECT_TRUE(uri.ok()) << uri.status();
     if (uri.ok()) uri_ = *uri;
   }
@@ -96,9 +96,8 @@ class PostgresBackend : public Backend {
     return OpenTemplateStore(uri_, "");
   }
   void Exec(const std::string& sql) override {
-    pqxx::connection connection(uri_);
-    pqxx::nontransaction tx(connection);
-    tx.exec(sql);
+    const absl::Status status = Cluster()->Execute(database_, sql);
+    EXPECT_TRUE(status.ok()) << status;
   }
   std::string ReplaceImageSql(const std::string& id, const std::string& png) override {
     return absl::StrCat("UPDATE templates SET image_png = '\\x", Hex(png), "'::bytea WHERE id = '",
@@ -107,9 +106,9 @@ class PostgresBackend : public Backend {
   std::string SetSchemaVersionSql(int version) override {
     return absl::StrCat("UPDATE schema_version SET version = ", version);
   }
-  const std::string& uri() const { return uri_; }
 
  private:
+  std::string database_;
   std::string uri_;
 };
 

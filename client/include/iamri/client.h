@@ -6,7 +6,8 @@
 //
 // Failure behaviour: every call has a deadline (ClientOptions::deadline, all attempts
 // included). Idempotent calls (Identify, GetTemplate, ListTemplates, Health) are retried on
-// UNAVAILABLE with bounded exponential backoff; nothing is retried after a deadline, and
+// UNAVAILABLE with bounded exponential backoff, on another replica when several are given;
+// nothing is retried after a deadline, and
 // RegisterTemplate, DeleteTemplate and streams are never retried. Errors are absl::Status
 // values with the server's canonical code; an unreachable server is kUnavailable with a
 // message naming the address.
@@ -42,7 +43,9 @@
 namespace iamri::client {
 
 struct ClientOptions {
-  // Server address, HOST:PORT.
+  // Server address: HOST:PORT, or several replicas as HOST1:PORT,HOST2:PORT. Calls are
+  // balanced round-robin over every address (all addresses of a DNS name too); a replica that
+  // fails is skipped, and an idempotent call that failed on it is retried on another one.
   std::string address = "localhost:50051";
   // Deadline of every unary call, all retry attempts and backoff included.
   absl::Duration deadline = absl::Seconds(30);
@@ -181,7 +184,8 @@ class Client {
   class Impl;
 
   // Creates the channel to options.address; connects lazily, so an unreachable server shows
-  // at the first call. InvalidArgument for bad options.
+  // at the first call. InvalidArgument for bad options, Unavailable when a name of an
+  // address list cannot be resolved.
   static absl::StatusOr<std::unique_ptr<Client>> Connect(const ClientOptions& options);
 
   explicit Client(std::unique_ptr<Impl> impl);

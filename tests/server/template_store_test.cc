@@ -222,8 +222,10 @@ TEST_P(StoreConformanceTest, ChangesPersistAcrossReopening) {
 TEST_P(StoreConformanceTest, AlteredImageIsDataLossNamingTheRow) {
   ASSERT_TRUE(store_->Put(Sample("crm-1"), false).ok());
   ASSERT_TRUE(store_->Put(Sample("crm-2"), false).ok());
-  // Still a valid PNG, but not the stored one: only the checksum can tell.
-  backend_->Exec(backend_->ReplaceImageSql("crm-2", EncodePng(LoadGray("box_in_scene.png"))));
+  // Still a valid PNG, but not the stored one: only the checksum can tell. (Small: psql takes
+  // the statement as one argument.)
+  backend_->Exec(backend_->ReplaceImageSql(
+      "crm-2", EncodePng(LoadGray("box_in_scene.png")(cv::Rect(0, 0, 40, 30)))));
   for (const absl::Status& status : {store_->LoadAll().status(), store_->Get("crm-2").status()}) {
     EXPECT_EQ(status.code(), absl::StatusCode::kDataLoss) << status;
     EXPECT_NE(status.message().find(store_->name()), std::string::npos) << status;

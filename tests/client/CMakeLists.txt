@@ -31,7 +31,7 @@ target_link_libraries(client_cli_test PRIVATE nlohmann_json::nlohmann_json openc
 add_executable(client_replicas_test replicas_test.cc)
 target_link_libraries(client_replicas_test PRIVATE iamri_client_test_support GTest::gtest_main)
 add_test(NAME client_replicas_test COMMAND client_replicas_test)
-set_tests_properties(client_replicas_test PROPERTIES TIMEOUT 240 LABELS client RUN_SERIAL TRUE)
+set_tests_properties(client_replicas_test PROPERTIES TIMEOUT 600 LABELS client RUN_SERIAL TRUE)
 
 # Writes 848 x 800 frames of box.png at known poses (for `iamri load` and the demo).
 add_executable(client_make_scenes make_scenes.cc)

@@ -16,14 +16,9 @@
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
 #include "absl/time/time.h"
+#include "core/types.h"
 
 namespace iamri::server {
-
-// Physical size of a module face, millimetres.
-struct PhysicalSize {
-  double width_mm = 0.0;
-  double height_mm = 0.0;
-};
 
 // One stored template version.
 struct StoredTemplate {

@@ -86,7 +86,7 @@ class ReplicasTest : public ::testing::Test {
     const Clock::time_point start = Clock::now();
     const Clock::time_point give_up = start + absl::ToChronoMilliseconds(bound);
     while (Clock::now() < give_up) {
-      absl::StatusOr<client::TemplateInfo> info = c.GetTemplate(id);
+      absl::StatusOr<iamri::TemplateInfo> info = c.GetTemplate(id);
       if (version == 0 ? absl::IsNotFound(info.status()) : info.ok() && info->version == version) {
         return Clock::now() - start;
       }
@@ -107,7 +107,7 @@ client::TemplateSpec BoxSpec(const std::string& id) {
 }
 
 // True when `result` found box once, where `scene` put it.
-bool FoundBox(const client::IdentifyResult& result, const Scene& scene) {
+bool FoundBox(const iamri::IdentifyResult& result, const Scene& scene) {
   return result.detections.size() == 1 && result.detections[0].template_id == "box" &&
          std::hypot(result.detections[0].center.x - scene.center.x,
                     result.detections[0].center.y - scene.center.y) < kCenterTolerancePx;
@@ -125,7 +125,7 @@ TEST_F(ReplicasTest, ChangesThroughOneReplicaReachTheOthersWithinOneSecond) {
   ASSERT_TRUE(a->RegisterTemplate(BoxSpec("box")).ok());
   for (client::Client* other : {b.get(), c.get()}) {
     ASSERT_TRUE(WaitForVersion(*other, "box", 1, kPropagationBound).has_value());
-    absl::StatusOr<client::IdentifyResult> result =
+    absl::StatusOr<iamri::IdentifyResult> result =
         other->Identify(client::Frame::Pixels(scene.image), look_for);
     ASSERT_TRUE(result.ok()) << result.status();
     EXPECT_TRUE(FoundBox(*result, scene));
@@ -148,7 +148,7 @@ TEST_F(ReplicasTest, ChangesThroughOneReplicaReachTheOthersWithinOneSecond) {
       version = 0;
     } else {
       small.overwrite = version > 0;
-      absl::StatusOr<client::TemplateInfo> info = a->RegisterTemplate(small);
+      absl::StatusOr<iamri::TemplateInfo> info = a->RegisterTemplate(small);
       ASSERT_TRUE(info.ok()) << info.status();
       version = info->version;
     }
@@ -206,7 +206,7 @@ TEST_F(ReplicasTest, SigkillAndDatabaseRestartUnderLoadLoseNothing) {
       std::unique_ptr<client::Client> c = ClientOf(-1);
       while (Clock::now() < end) {
         const Clock::time_point t0 = Clock::now();
-        absl::StatusOr<client::IdentifyResult> result =
+        absl::StatusOr<iamri::IdentifyResult> result =
             c->Identify(client::Frame::Pixels(scene.image), look_for);
         absl::MutexLock lock(&mu);
         counts.max_ms = std::max(counts.max_ms, Ms(Clock::now() - t0));
@@ -268,10 +268,10 @@ TEST_F(ReplicasTest, SigkillAndDatabaseRestartUnderLoadLoseNothing) {
   ASSERT_TRUE(ClientOf(0)->RegisterTemplate(BoxSpec("after-restart")).ok());
   ASSERT_TRUE(WaitForVersion(*ClientOf(2), "after-restart", 1, kPropagationBound).has_value());
   for (int r : {0, 2}) {
-    absl::StatusOr<std::vector<client::TemplateInfo>> held = ClientOf(r)->ListTemplates();
+    absl::StatusOr<std::vector<iamri::TemplateInfo>> held = ClientOf(r)->ListTemplates();
     ASSERT_TRUE(held.ok()) << held.status();
     std::set<std::string> ids;
-    for (const client::TemplateInfo& info : *held) ids.insert(info.id);
+    for (const iamri::TemplateInfo& info : *held) ids.insert(info.id);
     for (const std::string& id : acknowledged) {
       EXPECT_EQ(ids.count(id), 1u) << "replica " << r << " lost acknowledged " << id;
     }

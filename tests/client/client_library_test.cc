@@ -11,6 +11,7 @@
 #include <thread>
 
 #include "absl/strings/match.h"
+#include "absl/strings/str_cat.h"
 #include "iamri/client.h"
 #include "tests/client/test_support.h"
 
@@ -92,6 +93,37 @@ TEST(ClientLibrary, RefusesFramesOfOtherPixelTypes) {
             absl::StatusCode::kInvalidArgument);
   EXPECT_EQ(c->Identify(client::Frame::Pixels(cv::Mat()), {}).status().code(),
             absl::StatusCode::kInvalidArgument);
+}
+
+TEST(ClientLibrary, AddressListsNeedHostAndPortAndResolvableNames) {
+  client::ClientOptions options;
+  options.address = "127.0.0.1:50051,no-port";
+  EXPECT_EQ(client::Client::Connect(options).status().code(), absl::StatusCode::kInvalidArgument);
+  options.address = "127.0.0.1:50051,no-such-host.invalid:50051";
+  const absl::Status unresolved = client::Client::Connect(options).status();
+  EXPECT_EQ(unresolved.code(), absl::StatusCode::kUnavailable);
+  EXPECT_TRUE(absl::StrContains(unresolved.message(), "no-such-host.invalid")) << unresolved;
+}
+
+TEST(ClientLibrary, AnAddressListReachesTheReplicaThatIsUp) {
+  const std::string dir = MakeTempDir();
+  absl::StatusOr<std::unique_ptr<ServerProcess>> server = ServerProcess::Start(dir + "/data");
+  ASSERT_TRUE(server.ok()) << server.status();
+  // A dead address first, a name second: calls are balanced over both and land on the live one.
+  client::ClientOptions options;
+  options.address =
+      absl::StrCat("127.0.0.1:", PickFreePort(), ", localhost:", (*server)->port());
+  std::unique_ptr<client::Client> c = Connect(options);
+  ASSERT_NE(c, nullptr);
+  for (int i = 0; i < 4; ++i) {
+    absl::StatusOr<client::ServingStatus> health = c->Health();
+    ASSERT_TRUE(health.ok()) << health.status();
+    EXPECT_EQ(*health, client::ServingStatus::kServing);
+  }
+  // The command line takes the same list from IAMRI_SERVER.
+  const CliResult cli = RunCli({"health"}, {"IAMRI_SERVER=" + options.address});
+  EXPECT_EQ(cli.exit_code, 0) << cli.err;
+  std::filesystem::remove_all(dir);
 }
 
 class ClientAgainstServer : public ::testing::Test {

@@ -16,7 +16,7 @@ FROM debian:12-slim
 # dependencies come with them). tests/deploy/check_runtime_packages.py compares this list with
 # ldd of the built binaries mapped to packages by dpkg -S, so it cannot rot silently.
 ARG RUNTIME_PACKAGES="\
- libabsl20220623 libc6 libgcc-s1 libgrpc29 libgrpc++1.51 libopencv-calib3d406 \
+ libabsl20220623 libc6 libcivetweb1 libgcc-s1 libgrpc29 libgrpc++1.51 libopencv-calib3d406 \
  libopencv-core406 libopencv-features2d406 libopencv-imgcodecs406 libopencv-imgproc406 \
  libopencv-video406 libopencv-videoio406 libpqxx-6.4 libprotobuf32 libsqlite3-0 libstdc++6 \
  zlib1g"

@@ -31,8 +31,8 @@ struct LevelCorner {
 struct Features {
   cv::Size image_size;
   // The 8-bit gray image the features were extracted from (a frame's shares the caller's
-  // pixels; a prepared template holds its own copy; may be empty). Used by the photometric
-  // refinement and to show a template.
+  // pixels; empty in a prepared template, which keeps only the pyramid levels the refinement
+  // uses). Used by the photometric refinement and the second look.
   cv::Mat image;
   std::vector<cv::KeyPoint> keypoints;
   cv::Mat descriptors;
@@ -85,9 +85,12 @@ struct IdentifyOptions {
 
 // The answer to one frame (Identifier::Identify, the server, the client library).
 struct IdentifyResult {
-  std::vector<Detection> detections;  // Per template in the given order, best score first.
+  // Per template in the given (or index) order, best score first.
+  std::vector<Detection> detections;
   StageTimings timings;
   int frame_features = 0;  // Features extracted from the frame.
+  // Templates identified one by one: all given, or the candidates of a template index.
+  int identified_templates = 0;
 };
 
 // Physical size of a module's template face, millimetres.

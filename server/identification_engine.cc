@@ -20,12 +20,20 @@ absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
     return absl::InvalidArgumentError(
         absl::StrFormat("max_instances must be >= 0, got %d", options.max_instances));
   }
-  // The snapshot keeps these templates alive even if they are replaced meanwhile.
-  IAMRI_ASSIGN_OR_RETURN(const std::vector<std::shared_ptr<const RegisteredTemplate>> snapshot,
-                         registry_->Resolve(template_ids));
+  // The snapshot keeps these templates alive even if they are replaced meanwhile. Every
+  // registered template is searched through the registry's index; templates asked for by id
+  // are identified one by one.
+  std::shared_ptr<const iamri::TemplateIndex> index;
+  std::vector<std::shared_ptr<const RegisteredTemplate>> snapshot;
+  if (template_ids.empty()) {
+    index = registry_->Index();
+  } else {
+    IAMRI_ASSIGN_OR_RETURN(snapshot, registry_->Resolve(template_ids));
+  }
   std::vector<const iamri::Template*> templates;
   templates.reserve(snapshot.size());
   for (const auto& entry : snapshot) templates.push_back(entry->prepared.get());
+  const bool nothing_to_find = index ? index->templates().empty() : templates.empty();
 
   IAMRI_RETURN_IF_ERROR(should_continue());
   const Clock::time_point decode_start = Clock::now();
@@ -33,7 +41,7 @@ absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
   const double decode_ms = MillisecondsSince(decode_start);
 
   iamri::IdentifyResult result;
-  if (templates.empty()) {  // Nothing registered: nothing to find.
+  if (nothing_to_find) {  // Nothing registered: nothing to find.
     result.timings.decode_ms = decode_ms;
     return result;
   }
@@ -41,8 +49,9 @@ absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
   const Clock::time_point start = Clock::now();
   IAMRI_ASSIGN_OR_RETURN(const iamri::Extraction extraction, identifier_->ExtractFrame(frame));
   IAMRI_RETURN_IF_ERROR(should_continue());
-  IAMRI_ASSIGN_OR_RETURN(result,
-                         identifier_->IdentifyFeatures(extraction.features, templates, options));
+  IAMRI_ASSIGN_OR_RETURN(
+      result, index ? identifier_->IdentifyFeatures(extraction.features, *index, options)
+                    : identifier_->IdentifyFeatures(extraction.features, templates, options));
   const iamri::StageTimings& e = extraction.timings;
   result.timings.pyramid_ms = e.pyramid_ms;
   result.timings.fast_ms = e.fast_ms;

@@ -71,6 +71,11 @@ absl::StatusOr<std::unique_ptr<TemplateRegistry>> TemplateRegistry::Create(
         "the template store holds %d templates, more than the limit of %d (--max-templates)",
         registry->templates_.size(), options.max_templates));
   }
+  std::vector<std::shared_ptr<const iamri::Template>> prepared;
+  for (const auto& [id, entry] : registry->templates_) prepared.push_back(entry->prepared);
+  absl::StatusOr<iamri::TemplateIndex> index = identifier->BuildIndex(std::move(prepared));
+  if (!index.ok()) return index.status();
+  registry->index_ = std::make_shared<const iamri::TemplateIndex>(*std::move(index));
   return registry;
 }
 
@@ -153,6 +158,9 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const TemplateSpec& spec
     }
   }
   stored.registered_unix_ms = absl::ToUnixMillis(absl::Now());
+  absl::StatusOr<std::shared_ptr<const iamri::TemplateIndex>> index =
+      IndexWith(spec.id, *prepared);
+  if (!index.ok()) return index.status();
   // The store decides whether the id is taken (another replica may have registered it).
   absl::StatusOr<StoredVersion> assigned = store_->Put(stored, spec.overwrite);
   if (!assigned.ok()) return assigned.status();
@@ -161,8 +169,7 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const TemplateSpec& spec
   entry->info.registered_unix_ms = stored.registered_unix_ms;
   entry->revision = assigned->revision;
   TemplateInfo info = entry->info;
-  absl::MutexLock lock(&mu_);
-  templates_[spec.id] = std::move(entry);
+  Commit(spec.id, std::move(entry), *std::move(index));
   return info;
 }
 
@@ -179,13 +186,44 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Get(const std::string& id) const 
 absl::Status TemplateRegistry::Delete(const std::string& id) {
   IAMRI_RETURN_IF_ERROR(ValidateTemplateId(id));
   absl::MutexLock write_lock(&write_mu_);
+  absl::StatusOr<std::shared_ptr<const iamri::TemplateIndex>> index = IndexWith(id, nullptr);
+  if (!index.ok()) return index.status();
   // The store decides whether the id is known (another replica may have deleted it already).
   absl::Status status = store_->Delete(id);
-  if (status.ok() || absl::IsNotFound(status)) {
-    absl::MutexLock lock(&mu_);
+  if (status.ok() || absl::IsNotFound(status)) Commit(id, nullptr, *std::move(index));
+  return status;
+}
+
+absl::StatusOr<std::shared_ptr<const iamri::TemplateIndex>> TemplateRegistry::IndexWith(
+    const std::string& id, const std::shared_ptr<const RegisteredTemplate>& entry) const {
+  std::map<std::string, std::shared_ptr<const iamri::Template>> by_id;
+  {
+    absl::ReaderMutexLock lock(&mu_);
+    for (const auto& [other_id, other] : templates_) by_id[other_id] = other->prepared;
+  }
+  if (entry != nullptr) {
+    by_id[id] = entry->prepared;
+  } else {
+    by_id.erase(id);
+  }
+  std::vector<std::shared_ptr<const iamri::Template>> prepared;
+  prepared.reserve(by_id.size());
+  for (auto& [other_id, t] : by_id) prepared.push_back(std::move(t));
+  absl::StatusOr<iamri::TemplateIndex> index = identifier_->BuildIndex(std::move(prepared));
+  if (!index.ok()) return index.status();
+  return std::make_shared<const iamri::TemplateIndex>(*std::move(index));
+}
+
+void TemplateRegistry::Commit(const std::string& id,
+                              std::shared_ptr<const RegisteredTemplate> entry,
+                              std::shared_ptr<const iamri::TemplateIndex> index) {
+  absl::MutexLock lock(&mu_);
+  if (entry != nullptr) {
+    templates_[id] = std::move(entry);
+  } else {
     templates_.erase(id);
   }
-  return status;
+  index_ = std::move(index);
 }
 
 absl::StatusOr<TemplatePage> TemplateRegistry::List(int page_size,
@@ -231,6 +269,21 @@ absl::StatusOr<std::vector<std::shared_ptr<const RegisteredTemplate>>> TemplateR
   return out;
 }
 
+std::shared_ptr<const iamri::TemplateIndex> TemplateRegistry::Index() const {
+  absl::ReaderMutexLock lock(&mu_);
+  return index_;
+}
+
+absl::StatusOr<std::string> TemplateRegistry::StoredImagePng(
+    const RegisteredTemplate& held) const {
+  IAMRI_ASSIGN_OR_RETURN(StoredTemplate stored, store_->Get(held.info.id));
+  if (stored.revision != held.revision) {
+    return absl::AbortedError(absl::StrFormat(
+        "template \"%s\" changed while it was read; ask again", held.info.id));
+  }
+  return std::move(stored.image_png);
+}
+
 int TemplateRegistry::size() const {
   absl::ReaderMutexLock lock(&mu_);
   return static_cast<int>(templates_.size());
@@ -240,8 +293,13 @@ absl::Status TemplateRegistry::Refresh(const std::string& id) {
   absl::MutexLock write_lock(&write_mu_);
   absl::StatusOr<StoredTemplate> stored = store_->Get(id);
   if (absl::IsNotFound(stored.status())) {
-    absl::MutexLock lock(&mu_);
-    templates_.erase(id);
+    {
+      absl::ReaderMutexLock lock(&mu_);
+      if (templates_.count(id) == 0) return absl::OkStatus();
+    }
+    absl::StatusOr<std::shared_ptr<const iamri::TemplateIndex>> index = IndexWith(id, nullptr);
+    if (!index.ok()) return index.status();
+    Commit(id, nullptr, *std::move(index));
     return absl::OkStatus();
   }
   if (!stored.ok()) return stored.status();
@@ -254,8 +312,9 @@ absl::Status TemplateRegistry::Refresh(const std::string& id) {
   }
   absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> prepared = PrepareStored(*stored);
   if (!prepared.ok()) return prepared.status();
-  absl::MutexLock lock(&mu_);
-  templates_[id] = *std::move(prepared);
+  absl::StatusOr<std::shared_ptr<const iamri::TemplateIndex>> index = IndexWith(id, *prepared);
+  if (!index.ok()) return index.status();
+  Commit(id, *std::move(prepared), *std::move(index));
   return absl::OkStatus();
 }
 

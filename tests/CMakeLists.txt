@@ -28,6 +28,7 @@ iamri_add_test(template_index_test template_index_test.cc)
 add_subdirectory(bench)
 add_subdirectory(server)
 add_subdirectory(client)
+add_subdirectory(deploy)
 
 # The installed client: cmake --install, a consumer project built with find_package(iamri), run
 # against a real iamri-server.

@@ -11,7 +11,6 @@
 #include <fstream>
 #include <functional>
 #include <map>
-#include <pqxx/pqxx>
 #include <thread>
 
 #include "absl/strings/str_cat.h"
@@ -92,7 +91,8 @@ class PostgresBackend : public Backend {
   PostgresBackend() {
     static int databases = 0;
     if (Cluster() == nullptr) return;
-    absl::StatusOr<std::string> uri = Cluster()->CreateDatabase(absl::StrCat("t", databases++));
+    database_ = absl::StrCat("t", databases++);
+    absl::StatusOr<std::string> uri = Cluster()->CreateDatabase(database_);
     EXPECT_TRUE(uri.ok()) << uri.status();
     if (uri.ok()) uri_ = *uri;
   }
@@ -101,9 +101,8 @@ class PostgresBackend : public Backend {
     return OpenTemplateStore(uri_, "");
   }
   void Exec(const std::string& sql) override {
-    pqxx::connection connection(uri_);
-    pqxx::nontransaction tx(connection);
-    tx.exec(sql);
+    const absl::Status status = Cluster()->Execute(database_, sql);
+    EXPECT_TRUE(status.ok()) << status;
   }
   std::string ReplaceImageSql(const std::string& id, const std::string& png) override {
     return absl::StrCat("UPDATE templates SET image_png = '\\x", Hex(png), "'::bytea WHERE id = '",
@@ -112,9 +111,9 @@ class PostgresBackend : public Backend {
   std::string SetSchemaVersionSql(int version) override {
     return absl::StrCat("UPDATE schema_version SET version = ", version);
   }
-  const std::string& uri() const { return uri_; }
 
  private:
+  std::string database_;
   std::string uri_;
 };
 
@@ -228,8 +227,10 @@ TEST_P(StoreConformanceTest, ChangesPersistAcrossReopening) {
 TEST_P(StoreConformanceTest, AlteredImageIsDataLossNamingTheRow) {
   ASSERT_TRUE(store_->Put(Sample("crm-1"), false).ok());
   ASSERT_TRUE(store_->Put(Sample("crm-2"), false).ok());
-  // Still a valid PNG, but not the stored one: only the checksum can tell.
-  backend_->Exec(backend_->ReplaceImageSql("crm-2", EncodePng(LoadGray("box_in_scene.png"))));
+  // Still a valid PNG, but not the stored one: only the checksum can tell. (Small: psql takes
+  // the statement as one argument.)
+  backend_->Exec(backend_->ReplaceImageSql(
+      "crm-2", EncodePng(LoadGray("box_in_scene.png")(cv::Rect(0, 0, 40, 30)))));
   for (const absl::Status& status : {store_->LoadAll().status(), store_->Get("crm-2").status()}) {
     EXPECT_EQ(status.code(), absl::StatusCode::kDataLoss) << status;
     EXPECT_NE(status.message().find(store_->name()), std::string::npos) << status;

@@ -43,19 +43,18 @@ absl::Status ValidateDisplayName(absl::string_view name, int max_bytes) {
   return absl::OkStatus();
 }
 
-// True when both hold the same image, outline, name and physical size: a registration sent
-// again (a retry after a lost answer) is then answered with the template already held.
-bool SameContent(const RegisteredTemplate& a, const RegisteredTemplate& b) {
-  const cv::Mat& x = a.prepared->features.image;
-  const cv::Mat& y = b.prepared->features.image;
+// True when both rows hold the same image (its PNG, which this registry encodes from the gray
+// pixels: the same pixels give the same bytes), outline, name and physical size: a
+// registration sent again (a retry after a lost answer) is then answered with the template
+// already held. Compared on the stored rows, as a prepared template keeps no image.
+bool SameContent(const StoredTemplate& a, const StoredTemplate& b) {
   const auto same_size = [](const std::optional<PhysicalSize>& p,
                             const std::optional<PhysicalSize>& q) {
     return p.has_value() == q.has_value() &&
            (!p || (p->width_mm == q->width_mm && p->height_mm == q->height_mm));
   };
-  return a.info.display_name == b.info.display_name && a.info.outline == b.info.outline &&
-         same_size(a.info.physical_size, b.info.physical_size) && x.size() == y.size() &&
-         x.type() == y.type() && cv::norm(x, y, cv::NORM_INF) == 0.0;
+  return a.display_name == b.display_name && a.outline == b.outline &&
+         same_size(a.physical_size, b.physical_size) && a.image_png == b.image_png;
 }
 
 // Prefixes `status` with the store file and row, keeping its code.
@@ -192,9 +191,14 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const TemplateSpec& spec
   // The store decides whether the id is taken (another replica may have registered it).
   absl::StatusOr<StoredVersion> assigned = store_->Put(stored, spec.overwrite);
   if (absl::IsAlreadyExists(assigned.status())) {
-    absl::ReaderMutexLock lock(&mu_);
-    auto it = templates_.find(spec.id);
-    if (it != templates_.end() && SameContent(*it->second, **prepared)) return it->second->info;
+    absl::StatusOr<StoredTemplate> held_row = store_->Get(spec.id);
+    if (held_row.ok() && SameContent(*held_row, stored)) {
+      absl::ReaderMutexLock lock(&mu_);
+      auto it = templates_.find(spec.id);
+      if (it != templates_.end() && it->second->revision == held_row->revision) {
+        return it->second->info;
+      }
+    }
   }
   if (!assigned.ok()) return assigned.status();
   auto entry = std::make_shared<RegisteredTemplate>(**prepared);

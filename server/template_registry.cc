@@ -11,13 +11,25 @@
 #include "absl/time/clock.h"
 #include "absl/time/time.h"
 #include "core/extractor.h"
-#include "core/pose.h"
 #include "core/status_macros.h"
 #include "core/template_id.h"
 
 namespace iamri::server {
 namespace {
 
+// Largest side of a module face, millimetres (10 m; modules are well below 1 m).
+constexpr double kMaxPhysicalSideMm = 10'000.0;
+
+absl::Status ValidatePhysicalSize(const std::optional<PhysicalSize>& size) {
+  if (!size) return absl::OkStatus();
+  auto in_range = [](double mm) { return mm > 0.0 && mm <= kMaxPhysicalSideMm; };  // NaN: false.
+  if (!in_range(size->width_mm) || !in_range(size->height_mm)) {
+    return absl::InvalidArgumentError(
+        absl::StrFormat("physical size must be in (0, %g] mm per side, got %g x %g mm",
+                        kMaxPhysicalSideMm, size->width_mm, size->height_mm));
+  }
+  return absl::OkStatus();
+}
 
 absl::Status ValidateDisplayName(absl::string_view name, int max_bytes) {
   if (static_cast<int>(name.size()) > max_bytes) {
@@ -31,19 +43,18 @@ absl::Status ValidateDisplayName(absl::string_view name, int max_bytes) {
   return absl::OkStatus();
 }
 
-// True when both hold the same image, outline, name and physical size: a registration sent
-// again (a retry after a lost answer) is then answered with the template already held.
-bool SameContent(const RegisteredTemplate& a, const RegisteredTemplate& b) {
-  const cv::Mat& x = a.prepared->features.image;
-  const cv::Mat& y = b.prepared->features.image;
+// True when both rows hold the same image (its PNG, which this registry encodes from the gray
+// pixels: the same pixels give the same bytes), outline, name and physical size: a
+// registration sent again (a retry after a lost answer) is then answered with the template
+// already held. Compared on the stored rows, as a prepared template keeps no image.
+bool SameContent(const StoredTemplate& a, const StoredTemplate& b) {
   const auto same_size = [](const std::optional<PhysicalSize>& p,
                             const std::optional<PhysicalSize>& q) {
     return p.has_value() == q.has_value() &&
            (!p || (p->width_mm == q->width_mm && p->height_mm == q->height_mm));
   };
-  return a.info.display_name == b.info.display_name && a.info.outline == b.info.outline &&
-         same_size(a.info.physical_size, b.info.physical_size) && x.size() == y.size() &&
-         x.type() == y.type() && cv::norm(x, y, cv::NORM_INF) == 0.0;
+  return a.display_name == b.display_name && a.outline == b.outline &&
+         same_size(a.physical_size, b.physical_size) && a.image_png == b.image_png;
 }
 
 // Prefixes `status` with the store file and row, keeping its code.
@@ -127,7 +138,6 @@ absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> TemplateRegistry::Prep
   absl::StatusOr<iamri::Template> prepared =
       identifier_->PrepareTemplate(stored.id, gray, stored.outline);
   if (!prepared.ok()) return prepared.status();
-  prepared->physical_size = stored.physical_size;
   auto entry = std::make_shared<RegisteredTemplate>();
   entry->info.id = stored.id;
   entry->info.display_name = stored.display_name;
@@ -145,7 +155,7 @@ absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> TemplateRegistry::Prep
 absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const TemplateSpec& spec) {
   IAMRI_RETURN_IF_ERROR(ValidateTemplateId(spec.id));
   IAMRI_RETURN_IF_ERROR(ValidateDisplayName(spec.display_name, options_.max_display_name_bytes));
-  if (spec.physical_size) IAMRI_RETURN_IF_ERROR(iamri::ValidatePhysicalSize(*spec.physical_size));
+  IAMRI_RETURN_IF_ERROR(ValidatePhysicalSize(spec.physical_size));
   absl::StatusOr<cv::Mat> gray = iamri::ToGray8(spec.image);
   if (!gray.ok()) return gray.status();
   StoredTemplate stored;
@@ -181,9 +191,14 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const TemplateSpec& spec
   // The store decides whether the id is taken (another replica may have registered it).
   absl::StatusOr<StoredVersion> assigned = store_->Put(stored, spec.overwrite);
   if (absl::IsAlreadyExists(assigned.status())) {
-    absl::ReaderMutexLock lock(&mu_);
-    auto it = templates_.find(spec.id);
-    if (it != templates_.end() && SameContent(*it->second, **prepared)) return it->second->info;
+    absl::StatusOr<StoredTemplate> held_row = store_->Get(spec.id);
+    if (held_row.ok() && SameContent(*held_row, stored)) {
+      absl::ReaderMutexLock lock(&mu_);
+      auto it = templates_.find(spec.id);
+      if (it != templates_.end() && it->second->revision == held_row->revision) {
+        return it->second->info;
+      }
+    }
   }
   if (!assigned.ok()) return assigned.status();
   auto entry = std::make_shared<RegisteredTemplate>(**prepared);

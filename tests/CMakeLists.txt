@@ -29,6 +29,7 @@ iamri_add_test(pose_test pose_test.cc)
 add_subdirectory(bench)
 add_subdirectory(server)
 add_subdirectory(client)
+add_subdirectory(deploy)
 
 # The installed client: cmake --install, a consumer project built with find_package(iamri), run
 # against a real iamri-server.

@@ -17,20 +17,6 @@
 namespace iamri::server {
 namespace {
 
-// Largest side of a module face, millimetres (10 m; modules are well below 1 m).
-constexpr double kMaxPhysicalSideMm = 10'000.0;
-
-absl::Status ValidatePhysicalSize(const std::optional<PhysicalSize>& size) {
-  if (!size) return absl::OkStatus();
-  auto in_range = [](double mm) { return mm > 0.0 && mm <= kMaxPhysicalSideMm; };  // NaN: false.
-  if (!in_range(size->width_mm) || !in_range(size->height_mm)) {
-    return absl::InvalidArgumentError(
-        absl::StrFormat("physical size must be in (0, %g] mm per side, got %g x %g mm",
-                        kMaxPhysicalSideMm, size->width_mm, size->height_mm));
-  }
-  return absl::OkStatus();
-}
-
 absl::Status ValidateDisplayName(absl::string_view name, int max_bytes) {
   if (static_cast<int>(name.size()) > max_bytes) {
     return absl::InvalidArgumentError(absl::StrFormat(
@@ -138,6 +124,7 @@ absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> TemplateRegistry::Prep
   absl::StatusOr<iamri::Template> prepared =
       identifier_->PrepareTemplate(stored.id, gray, stored.outline);
   if (!prepared.ok()) return prepared.status();
+  prepared->physical_size = stored.physical_size;
   auto entry = std::make_shared<RegisteredTemplate>();
   entry->info.id = stored.id;
   entry->info.display_name = stored.display_name;
@@ -155,7 +142,7 @@ absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> TemplateRegistry::Prep
 absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const TemplateSpec& spec) {
   IAMRI_RETURN_IF_ERROR(ValidateTemplateId(spec.id));
   IAMRI_RETURN_IF_ERROR(ValidateDisplayName(spec.display_name, options_.max_display_name_bytes));
-  IAMRI_RETURN_IF_ERROR(ValidatePhysicalSize(spec.physical_size));
+  if (spec.physical_size) IAMRI_RETURN_IF_ERROR(iamri::ValidatePhysicalSize(*spec.physical_size));
   absl::StatusOr<cv::Mat> gray = iamri::ToGray8(spec.image);
   if (!gray.ok()) return gray.status();
   StoredTemplate stored;

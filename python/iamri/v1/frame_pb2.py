@@ -20,7 +20,7 @@ DESCRIPTOR = _descriptor.FileDescriptor(
   name='iamri/v1/frame.proto',
   package='iamri.v1',
   syntax='proto3',
-  serialized_pb=_b('\n\x14iamri/v1/frame.proto\x12\x08iamri.v1\"n\n\x08RawImage\x12\r\n\x05width\x18\x01 \x01(\x05\x12\x0e\n\x06height\x18\x02 \x01(\x05\x12\x0e\n\x06stride\x18\x03 \x01(\x05\x12%\n\x06\x66ormat\x18\x04 \x01(\x0e\x32\x15.iamri.v1.PixelFormat\x12\x0c\n\x04\x64\x61ta\x18\x05 \x01(\x0c\"G\n\x05Image\x12\x11\n\x07\x65ncoded\x18\x01 \x01(\x0cH\x00\x12!\n\x03raw\x18\x02 \x01(\x0b\x32\x12.iamri.v1.RawImageH\x00\x42\x08\n\x06source\"\x1d\n\x05Point\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\"3\n\x0cPhysicalSize\x12\x10\n\x08width_mm\x18\x01 \x01(\x01\x12\x11\n\theight_mm\x18\x02 \x01(\x01\"\xd3\x01\n\tDetection\x12\x13\n\x0btemplate_id\x18\x01 \x01(\t\x12\x12\n\nhomography\x18\x02 \x03(\x01\x12 \n\x07outline\x18\x03 \x03(\x0b\x32\x0f.iamri.v1.Point\x12\x1f\n\x06\x63\x65nter\x18\x04 \x01(\x0b\x32\x0f.iamri.v1.Point\x12\x0f\n\x07matches\x18\x05 \x01(\x05\x12\x0f\n\x07inliers\x18\x06 \x01(\x05\x12\r\n\x05score\x18\x07 \x01(\x01\x12)\n\x0cinlier_pairs\x18\x08 \x03(\x0b\x32\x13.iamri.v1.MatchPair\"Z\n\tMatchPair\x12\'\n\x0etemplate_point\x18\x01 \x01(\x0b\x32\x0f.iamri.v1.Point\x12$\n\x0b\x66rame_point\x18\x02 \x01(\x0b\x32\x0f.iamri.v1.Point\"\xee\x01\n\x0cStageTimings\x12\x11\n\tdecode_ms\x18\x01 \x01(\x01\x12\x12\n\npyramid_ms\x18\x02 \x01(\x01\x12\x0f\n\x07\x66\x61st_ms\x18\x03 \x01(\x01\x12\x13\n\x0bquadtree_ms\x18\x04 \x01(\x01\x12\x16\n\x0e\x65nhancement_ms\x18\x05 \x01(\x01\x12\x15\n\rdescriptor_ms\x18\x06 \x01(\x01\x12\x13\n\x0bmatching_ms\x18\x07 \x01(\x01\x12\x11\n\transac_ms\x18\x08 \x01(\x01\x12\x10\n\x08total_ms\x18\t \x01(\x01\x12\x10\n\x08queue_ms\x18\n \x01(\x01\x12\x16\n\x0esecond_look_ms\x18\x0b \x01(\x01\",\n\x0b\x46rameStatus\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x0f\n\x07message\x18\x02 \x01(\t*Z\n\x0bPixelFormat\x12\x1c\n\x18PIXEL_FORMAT_UNSPECIFIED\x10\x00\x12\x16\n\x12PIXEL_FORMAT_GRAY8\x10\x01\x12\x15\n\x11PIXEL_FORMAT_BGR8\x10\x02\x42\x03\xf8\x01\x01\x62\x06proto3')
+  serialized_pb=_b('\n\x14iamri/v1/frame.proto\x12\x08iamri.v1\"n\n\x08RawImage\x12\r\n\x05width\x18\x01 \x01(\x05\x12\x0e\n\x06height\x18\x02 \x01(\x05\x12\x0e\n\x06stride\x18\x03 \x01(\x05\x12%\n\x06\x66ormat\x18\x04 \x01(\x0e\x32\x15.iamri.v1.PixelFormat\x12\x0c\n\x04\x64\x61ta\x18\x05 \x01(\x0c\"G\n\x05Image\x12\x11\n\x07\x65ncoded\x18\x01 \x01(\x0cH\x00\x12!\n\x03raw\x18\x02 \x01(\x0b\x32\x12.iamri.v1.RawImageH\x00\x42\x08\n\x06source\"\x1d\n\x05Point\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\"3\n\x0cPhysicalSize\x12\x10\n\x08width_mm\x18\x01 \x01(\x01\x12\x11\n\theight_mm\x18\x02 \x01(\x01\"V\n\x10\x43\x61meraIntrinsics\x12\n\n\x02\x66x\x18\x01 \x01(\x01\x12\n\n\x02\x66y\x18\x02 \x01(\x01\x12\n\n\x02\x63x\x18\x03 \x01(\x01\x12\n\n\x02\x63y\x18\x04 \x01(\x01\x12\x12\n\ndistortion\x18\x05 \x03(\x01\"\\\n\x04Pose\x12\x10\n\x08rotation\x18\x01 \x03(\x01\x12\x16\n\x0etranslation_mm\x18\x02 \x03(\x01\x12\x17\n\x0freprojection_px\x18\x03 \x01(\x01\x12\x11\n\tambiguous\x18\x04 \x01(\x08\"\xf1\x01\n\tDetection\x12\x13\n\x0btemplate_id\x18\x01 \x01(\t\x12\x12\n\nhomography\x18\x02 \x03(\x01\x12 \n\x07outline\x18\x03 \x03(\x0b\x32\x0f.iamri.v1.Point\x12\x1f\n\x06\x63\x65nter\x18\x04 \x01(\x0b\x32\x0f.iamri.v1.Point\x12\x0f\n\x07matches\x18\x05 \x01(\x05\x12\x0f\n\x07inliers\x18\x06 \x01(\x05\x12\r\n\x05score\x18\x07 \x01(\x01\x12)\n\x0cinlier_pairs\x18\x08 \x03(\x0b\x32\x13.iamri.v1.MatchPair\x12\x1c\n\x04pose\x18\t \x01(\x0b\x32\x0e.iamri.v1.Pose\"Z\n\tMatchPair\x12\'\n\x0etemplate_point\x18\x01 \x01(\x0b\x32\x0f.iamri.v1.Point\x12$\n\x0b\x66rame_point\x18\x02 \x01(\x0b\x32\x0f.iamri.v1.Point\"\xee\x01\n\x0cStageTimings\x12\x11\n\tdecode_ms\x18\x01 \x01(\x01\x12\x12\n\npyramid_ms\x18\x02 \x01(\x01\x12\x0f\n\x07\x66\x61st_ms\x18\x03 \x01(\x01\x12\x13\n\x0bquadtree_ms\x18\x04 \x01(\x01\x12\x16\n\x0e\x65nhancement_ms\x18\x05 \x01(\x01\x12\x15\n\rdescriptor_ms\x18\x06 \x01(\x01\x12\x13\n\x0bmatching_ms\x18\x07 \x01(\x01\x12\x11\n\transac_ms\x18\x08 \x01(\x01\x12\x10\n\x08total_ms\x18\t \x01(\x01\x12\x10\n\x08queue_ms\x18\n \x01(\x01\x12\x16\n\x0esecond_look_ms\x18\x0b \x01(\x01\",\n\x0b\x46rameStatus\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x0f\n\x07message\x18\x02 \x01(\t*Z\n\x0bPixelFormat\x12\x1c\n\x18PIXEL_FORMAT_UNSPECIFIED\x10\x00\x12\x16\n\x12PIXEL_FORMAT_GRAY8\x10\x01\x12\x15\n\x11PIXEL_FORMAT_BGR8\x10\x02\x42\x03\xf8\x01\x01\x62\x06proto3')
 )
 
 _PIXELFORMAT = _descriptor.EnumDescriptor(
@@ -44,8 +44,8 @@ _PIXELFORMAT = _descriptor.EnumDescriptor(
   ],
   containing_type=None,
   options=None,
-  serialized_start=896,
-  serialized_end=986,
+  serialized_start=1108,
+  serialized_end=1198,
 )
 _sym_db.RegisterEnumDescriptor(_PIXELFORMAT)
 
@@ -232,6 +232,117 @@ _PHYSICALSIZE = _descriptor.Descriptor(
 )
 
 
+_CAMERAINTRINSICS = _descriptor.Descriptor(
+  name='CameraIntrinsics',
+  full_name='iamri.v1.CameraIntrinsics',
+  filename=None,
+  file=DESCRIPTOR,
+  containing_type=None,
+  fields=[
+    _descriptor.FieldDescriptor(
+      name='fx', full_name='iamri.v1.CameraIntrinsics.fx', index=0,
+      number=1, type=1, cpp_type=5, label=1,
+      has_default_value=False, default_value=float(0),
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='fy', full_name='iamri.v1.CameraIntrinsics.fy', index=1,
+      number=2, type=1, cpp_type=5, label=1,
+      has_default_value=False, default_value=float(0),
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='cx', full_name='iamri.v1.CameraIntrinsics.cx', index=2,
+      number=3, type=1, cpp_type=5, label=1,
+      has_default_value=False, default_value=float(0),
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='cy', full_name='iamri.v1.CameraIntrinsics.cy', index=3,
+      number=4, type=1, cpp_type=5, label=1,
+      has_default_value=False, default_value=float(0),
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='distortion', full_name='iamri.v1.CameraIntrinsics.distortion', index=4,
+      number=5, type=1, cpp_type=5, label=3,
+      has_default_value=False, default_value=[],
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+  ],
+  extensions=[
+  ],
+  nested_types=[],
+  enum_types=[
+  ],
+  options=None,
+  is_extendable=False,
+  syntax='proto3',
+  extension_ranges=[],
+  oneofs=[
+  ],
+  serialized_start=303,
+  serialized_end=389,
+)
+
+
+_POSE = _descriptor.Descriptor(
+  name='Pose',
+  full_name='iamri.v1.Pose',
+  filename=None,
+  file=DESCRIPTOR,
+  containing_type=None,
+  fields=[
+    _descriptor.FieldDescriptor(
+      name='rotation', full_name='iamri.v1.Pose.rotation', index=0,
+      number=1, type=1, cpp_type=5, label=3,
+      has_default_value=False, default_value=[],
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='translation_mm', full_name='iamri.v1.Pose.translation_mm', index=1,
+      number=2, type=1, cpp_type=5, label=3,
+      has_default_value=False, default_value=[],
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='reprojection_px', full_name='iamri.v1.Pose.reprojection_px', index=2,
+      number=3, type=1, cpp_type=5, label=1,
+      has_default_value=False, default_value=float(0),
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='ambiguous', full_name='iamri.v1.Pose.ambiguous', index=3,
+      number=4, type=8, cpp_type=7, label=1,
+      has_default_value=False, default_value=False,
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+  ],
+  extensions=[
+  ],
+  nested_types=[],
+  enum_types=[
+  ],
+  options=None,
+  is_extendable=False,
+  syntax='proto3',
+  extension_ranges=[],
+  oneofs=[
+  ],
+  serialized_start=391,
+  serialized_end=483,
+)
+
+
 _DETECTION = _descriptor.Descriptor(
   name='Detection',
   full_name='iamri.v1.Detection',
@@ -295,6 +406,13 @@ _DETECTION = _descriptor.Descriptor(
       message_type=None, enum_type=None, containing_type=None,
       is_extension=False, extension_scope=None,
       options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='pose', full_name='iamri.v1.Detection.pose', index=8,
+      number=9, type=11, cpp_type=10, label=1,
+      has_default_value=False, default_value=None,
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
   ],
   extensions=[
   ],
@@ -307,8 +425,8 @@ _DETECTION = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=304,
-  serialized_end=515,
+  serialized_start=486,
+  serialized_end=727,
 )
 
 
@@ -345,8 +463,8 @@ _MATCHPAIR = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=517,
-  serialized_end=607,
+  serialized_start=729,
+  serialized_end=819,
 )
 
 
@@ -446,8 +564,8 @@ _STAGETIMINGS = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=610,
-  serialized_end=848,
+  serialized_start=822,
+  serialized_end=1060,
 )
 
 
@@ -484,8 +602,8 @@ _FRAMESTATUS = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=850,
-  serialized_end=894,
+  serialized_start=1062,
+  serialized_end=1106,
 )
 
 _RAWIMAGE.fields_by_name['format'].enum_type = _PIXELFORMAT
@@ -499,12 +617,15 @@ _IMAGE.fields_by_name['raw'].containing_oneof = _IMAGE.oneofs_by_name['source']
 _DETECTION.fields_by_name['outline'].message_type = _POINT
 _DETECTION.fields_by_name['center'].message_type = _POINT
 _DETECTION.fields_by_name['inlier_pairs'].message_type = _MATCHPAIR
+_DETECTION.fields_by_name['pose'].message_type = _POSE
 _MATCHPAIR.fields_by_name['template_point'].message_type = _POINT
 _MATCHPAIR.fields_by_name['frame_point'].message_type = _POINT
 DESCRIPTOR.message_types_by_name['RawImage'] = _RAWIMAGE
 DESCRIPTOR.message_types_by_name['Image'] = _IMAGE
 DESCRIPTOR.message_types_by_name['Point'] = _POINT
 DESCRIPTOR.message_types_by_name['PhysicalSize'] = _PHYSICALSIZE
+DESCRIPTOR.message_types_by_name['CameraIntrinsics'] = _CAMERAINTRINSICS
+DESCRIPTOR.message_types_by_name['Pose'] = _POSE
 DESCRIPTOR.message_types_by_name['Detection'] = _DETECTION
 DESCRIPTOR.message_types_by_name['MatchPair'] = _MATCHPAIR
 DESCRIPTOR.message_types_by_name['StageTimings'] = _STAGETIMINGS
@@ -539,6 +660,20 @@ PhysicalSize = _reflection.GeneratedProtocolMessageType('PhysicalSize', (_messag
   # @@protoc_insertion_point(class_scope:iamri.v1.PhysicalSize)
   ))
 _sym_db.RegisterMessage(PhysicalSize)
+
+CameraIntrinsics = _reflection.GeneratedProtocolMessageType('CameraIntrinsics', (_message.Message,), dict(
+  DESCRIPTOR = _CAMERAINTRINSICS,
+  __module__ = 'iamri.v1.frame_pb2'
+  # @@protoc_insertion_point(class_scope:iamri.v1.CameraIntrinsics)
+  ))
+_sym_db.RegisterMessage(CameraIntrinsics)
+
+Pose = _reflection.GeneratedProtocolMessageType('Pose', (_message.Message,), dict(
+  DESCRIPTOR = _POSE,
+  __module__ = 'iamri.v1.frame_pb2'
+  # @@protoc_insertion_point(class_scope:iamri.v1.Pose)
+  ))
+_sym_db.RegisterMessage(Pose)
 
 Detection = _reflection.GeneratedProtocolMessageType('Detection', (_message.Message,), dict(
   DESCRIPTOR = _DETECTION,

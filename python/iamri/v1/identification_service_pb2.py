@@ -20,7 +20,7 @@ DESCRIPTOR = _descriptor.FileDescriptor(
   name='iamri/v1/identification_service.proto',
   package='iamri.v1',
   syntax='proto3',
-  serialized_pb=_b('\n%iamri/v1/identification_service.proto\x12\x08iamri.v1\x1a\x14iamri/v1/frame.proto\"\\\n\x0fIdentifyOptions\x12\x14\n\x0ctemplate_ids\x18\x01 \x03(\t\x12\x15\n\rmax_instances\x18\x02 \x01(\x05\x12\x1c\n\x14include_inlier_pairs\x18\x03 \x01(\x08\"]\n\x0fIdentifyRequest\x12\x1e\n\x05\x66rame\x18\x01 \x01(\x0b\x32\x0f.iamri.v1.Image\x12*\n\x07options\x18\x02 \x01(\x0b\x32\x19.iamri.v1.IdentifyOptions\"|\n\x10IdentifyResponse\x12\'\n\ndetections\x18\x01 \x03(\x0b\x32\x13.iamri.v1.Detection\x12\'\n\x07timings\x18\x02 \x01(\x0b\x32\x16.iamri.v1.StageTimings\x12\x16\n\x0e\x66rame_features\x18\x03 \x01(\x05\"\x89\x01\n\x15IdentifyStreamRequest\x12\x10\n\x08\x66rame_id\x18\x01 \x01(\x04\x12\x1e\n\x05\x66rame\x18\x02 \x01(\x0b\x32\x0f.iamri.v1.Image\x12*\n\x07options\x18\x03 \x01(\x0b\x32\x19.iamri.v1.IdentifyOptions\x12\x12\n\nskip_stale\x18\x04 \x01(\x08\"t\n\x14\x42\x61tchIdentifyRequest\x12\x10\n\x08\x66rame_id\x18\x01 \x01(\x04\x12\x1e\n\x05\x66rame\x18\x02 \x01(\x0b\x32\x0f.iamri.v1.Image\x12*\n\x07options\x18\x03 \x01(\x0b\x32\x19.iamri.v1.IdentifyOptions\"\x83\x01\n\x0b\x46rameResult\x12\x10\n\x08\x66rame_id\x18\x01 \x01(\x04\x12%\n\x06status\x18\x02 \x01(\x0b\x32\x15.iamri.v1.FrameStatus\x12\x0f\n\x07skipped\x18\x03 \x01(\x08\x12*\n\x06result\x18\x04 \x01(\x0b\x32\x1a.iamri.v1.IdentifyResponse2\xf4\x01\n\x15IdentificationService\x12\x41\n\x08Identify\x12\x19.iamri.v1.IdentifyRequest\x1a\x1a.iamri.v1.IdentifyResponse\x12L\n\x0eIdentifyStream\x12\x1f.iamri.v1.IdentifyStreamRequest\x1a\x15.iamri.v1.FrameResult(\x01\x30\x01\x12J\n\rBatchIdentify\x12\x1e.iamri.v1.BatchIdentifyRequest\x1a\x15.iamri.v1.FrameResult(\x01\x30\x01\x42\x03\xf8\x01\x01\x62\x06proto3')
+  serialized_pb=_b('\n%iamri/v1/identification_service.proto\x12\x08iamri.v1\x1a\x14iamri/v1/frame.proto\"\x88\x01\n\x0fIdentifyOptions\x12\x14\n\x0ctemplate_ids\x18\x01 \x03(\t\x12\x15\n\rmax_instances\x18\x02 \x01(\x05\x12\x1c\n\x14include_inlier_pairs\x18\x03 \x01(\x08\x12*\n\x06\x63\x61mera\x18\x04 \x01(\x0b\x32\x1a.iamri.v1.CameraIntrinsics\"]\n\x0fIdentifyRequest\x12\x1e\n\x05\x66rame\x18\x01 \x01(\x0b\x32\x0f.iamri.v1.Image\x12*\n\x07options\x18\x02 \x01(\x0b\x32\x19.iamri.v1.IdentifyOptions\"|\n\x10IdentifyResponse\x12\'\n\ndetections\x18\x01 \x03(\x0b\x32\x13.iamri.v1.Detection\x12\'\n\x07timings\x18\x02 \x01(\x0b\x32\x16.iamri.v1.StageTimings\x12\x16\n\x0e\x66rame_features\x18\x03 \x01(\x05\"\x89\x01\n\x15IdentifyStreamRequest\x12\x10\n\x08\x66rame_id\x18\x01 \x01(\x04\x12\x1e\n\x05\x66rame\x18\x02 \x01(\x0b\x32\x0f.iamri.v1.Image\x12*\n\x07options\x18\x03 \x01(\x0b\x32\x19.iamri.v1.IdentifyOptions\x12\x12\n\nskip_stale\x18\x04 \x01(\x08\"t\n\x14\x42\x61tchIdentifyRequest\x12\x10\n\x08\x66rame_id\x18\x01 \x01(\x04\x12\x1e\n\x05\x66rame\x18\x02 \x01(\x0b\x32\x0f.iamri.v1.Image\x12*\n\x07options\x18\x03 \x01(\x0b\x32\x19.iamri.v1.IdentifyOptions\"\x83\x01\n\x0b\x46rameResult\x12\x10\n\x08\x66rame_id\x18\x01 \x01(\x04\x12%\n\x06status\x18\x02 \x01(\x0b\x32\x15.iamri.v1.FrameStatus\x12\x0f\n\x07skipped\x18\x03 \x01(\x08\x12*\n\x06result\x18\x04 \x01(\x0b\x32\x1a.iamri.v1.IdentifyResponse2\xf4\x01\n\x15IdentificationService\x12\x41\n\x08Identify\x12\x19.iamri.v1.IdentifyRequest\x1a\x1a.iamri.v1.IdentifyResponse\x12L\n\x0eIdentifyStream\x12\x1f.iamri.v1.IdentifyStreamRequest\x1a\x15.iamri.v1.FrameResult(\x01\x30\x01\x12J\n\rBatchIdentify\x12\x1e.iamri.v1.BatchIdentifyRequest\x1a\x15.iamri.v1.FrameResult(\x01\x30\x01\x42\x03\xf8\x01\x01\x62\x06proto3')
   ,
   dependencies=[iamri_dot_v1_dot_frame__pb2.DESCRIPTOR,])
 
@@ -55,6 +55,13 @@ _IDENTIFYOPTIONS = _descriptor.Descriptor(
       message_type=None, enum_type=None, containing_type=None,
       is_extension=False, extension_scope=None,
       options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='camera', full_name='iamri.v1.IdentifyOptions.camera', index=3,
+      number=4, type=11, cpp_type=10, label=1,
+      has_default_value=False, default_value=None,
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
   ],
   extensions=[
   ],
@@ -67,8 +74,8 @@ _IDENTIFYOPTIONS = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=73,
-  serialized_end=165,
+  serialized_start=74,
+  serialized_end=210,
 )
 
 
@@ -105,8 +112,8 @@ _IDENTIFYREQUEST = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=167,
-  serialized_end=260,
+  serialized_start=212,
+  serialized_end=305,
 )
 
 
@@ -150,8 +157,8 @@ _IDENTIFYRESPONSE = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=262,
-  serialized_end=386,
+  serialized_start=307,
+  serialized_end=431,
 )
 
 
@@ -202,8 +209,8 @@ _IDENTIFYSTREAMREQUEST = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=389,
-  serialized_end=526,
+  serialized_start=434,
+  serialized_end=571,
 )
 
 
@@ -247,8 +254,8 @@ _BATCHIDENTIFYREQUEST = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=528,
-  serialized_end=644,
+  serialized_start=573,
+  serialized_end=689,
 )
 
 
@@ -299,10 +306,11 @@ _FRAMERESULT = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=647,
-  serialized_end=778,
+  serialized_start=692,
+  serialized_end=823,
 )
 
+_IDENTIFYOPTIONS.fields_by_name['camera'].message_type = iamri_dot_v1_dot_frame__pb2._CAMERAINTRINSICS
 _IDENTIFYREQUEST.fields_by_name['frame'].message_type = iamri_dot_v1_dot_frame__pb2._IMAGE
 _IDENTIFYREQUEST.fields_by_name['options'].message_type = _IDENTIFYOPTIONS
 _IDENTIFYRESPONSE.fields_by_name['detections'].message_type = iamri_dot_v1_dot_frame__pb2._DETECTION
@@ -373,8 +381,8 @@ _IDENTIFICATIONSERVICE = _descriptor.ServiceDescriptor(
   file=DESCRIPTOR,
   index=0,
   options=None,
-  serialized_start=781,
-  serialized_end=1025,
+  serialized_start=826,
+  serialized_end=1070,
   methods=[
   _descriptor.MethodDescriptor(
     name='Identify',

@@ -3,6 +3,7 @@
 # (iamri_cli_common: JSON output, annotated pictures, offline mode, server subcommands) and the
 # `iamri` executable.
 find_package(gRPC REQUIRED)
+find_package(nlohmann_json 3 REQUIRED)  # The CLI's JSON Lines (client/json.h).
 include(GNUInstallDirs)
 
 add_library(iamri_client client.cc)
@@ -32,7 +33,8 @@ add_library(iamri_cli_common
 target_include_directories(iamri_cli_common PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(iamri_cli_common PUBLIC iamri::core iamri_client opencv_imgcodecs
                       opencv_imgproc opencv_videoio absl::status absl::statusor absl::strings
-                      absl::str_format absl::synchronization Threads::Threads)
+                      absl::str_format absl::synchronization Threads::Threads
+                      nlohmann_json::nlohmann_json)
 
 add_executable(iamri main.cc)
 target_link_libraries(iamri PRIVATE iamri_cli_common)

@@ -287,12 +287,10 @@ std::string LatencyStats::Summary() const {
   return out;
 }
 
-std::string LatencyStats::Json() const {
-  std::string out = "{";
-  for (double q : kPercentiles) {
-    absl::StrAppend(&out, "\"p", static_cast<int>(q), "\":", JsonNumber(Percentile(q)), ",");
-  }
-  absl::StrAppend(&out, "\"max\":", JsonNumber(Max()), "}");
+Json LatencyStats::JsonObject() const {
+  Json out = Json::object();
+  for (double q : kPercentiles) out[absl::StrCat("p", static_cast<int>(q))] = Percentile(q);
+  out["max"] = Max();
   return out;
 }
 

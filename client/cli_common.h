@@ -14,6 +14,7 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "absl/time/time.h"
+#include "client/json.h"
 #include "core/identifier.h"
 #include "iamri/client.h"
 
@@ -115,7 +116,7 @@ class LatencyStats {
   // "p50 12.3 ms, p90 ..., p99 ..., max ..." or "no answers".
   std::string Summary() const;
   // {"p50":..,"p90":..,"p99":..,"max":..}
-  std::string Json() const;
+  Json JsonObject() const;
 
  private:
   mutable std::vector<double> samples_;

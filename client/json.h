@@ -1,7 +1,9 @@
-// Minimal JSON writing for the command line's JSON Lines output.
+// The command line's JSON Lines output, written with nlohmann-json (nlohmann-json3-dev). Objects
+// are ordered_json, so keys come out in the order the contract lists them (README.md).
 #ifndef IAMRI_CLIENT_JSON_H_
 #define IAMRI_CLIENT_JSON_H_
 
+#include <nlohmann/json.hpp>
 #include <string>
 #include <string_view>
 
@@ -9,27 +11,34 @@
 
 namespace iamri::cli {
 
-// `text` as a JSON string literal, quotes included; control characters escaped and invalid
-// UTF-8 bytes replaced by U+FFFD.
-std::string JsonString(std::string_view text);
+using Json = nlohmann::ordered_json;
 
-// A finite number as JSON (shortest round-trip form); NaN and infinities become null.
-std::string JsonNumber(double value);
+// `value` on one line, no spaces; invalid UTF-8 in strings replaced by U+FFFD, NaN and
+// infinities written as null (nlohmann-json's own rules).
+std::string JsonLine(const Json& value);
 
-// {"template_id": ..., "found": true, "homography": [...], "corners": [[x,y],...],
-//  "center": [x,y], "matches": n, "inliers": n, "score": s[, "pose": {"rotation": [9 numbers,
-//  row-major], "translation_mm": [x,y,z], "reprojection_px": e, "ambiguous": b}]}; no "pose"
-//  key when the detection has none (no camera or no physical size).
-std::string DetectionJson(const Detection& detection);
+// {"template_id": ..., "template_version": v, "found": true, "homography": [...],
+//  "corners": [[x,y],...], "center": [x,y], "matches": n, "inliers": n, "score": s[, "pose":
+//  {"rotation": [9 numbers, row-major], "translation_mm": [x,y,z], "reprojection_px": e,
+//  "ambiguous": b}]}; no "pose" key when the detection has none (no camera or no physical size).
+Json DetectionObject(const Detection& detection);
 
-// {"pyramid": ms, "fast": ms, ...}: every stage of StageTimings, milliseconds.
-std::string TimingsJson(const StageTimings& timings);
+// {"decode": ms, "pyramid": ms, ...}: every stage of StageTimings, milliseconds.
+Json TimingsObject(const StageTimings& timings);
 
-// One line of the `identify --json` output for a frame that was identified.
+// One line of the `identify --json` output for a frame that was identified:
+// {"frame": ..., "ok": true, "detections": [...], "timing_ms": {...}}.
 std::string FrameResultJson(std::string_view frame, const IdentifyResult& result);
 
 // One line for a frame that failed: {"frame": ..., "ok": false, "error": ...}.
 std::string FrameErrorJson(std::string_view frame, std::string_view error);
+
+// String forms (JsonLine of one value), for callers that still assemble lines by hand
+// (stream_command.cc).
+std::string JsonString(std::string_view text);
+std::string JsonNumber(double value);
+std::string DetectionJson(const Detection& detection);
+std::string TimingsJson(const StageTimings& timings);
 
 }  // namespace iamri::cli
 

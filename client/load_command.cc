@@ -78,21 +78,27 @@ class LoadStats {
         std::chrono::duration<double>(std::max(last_answer_, start) - start).count();
     const double achieved = elapsed_s > 0.0 ? identified_ / elapsed_s : 0.0;
     uint64_t error_count = 0;
-    std::string errors_text, errors_json;
+    std::string errors_text;
+    Json errors_json = Json::object();
     for (const auto& [code, n] : errors_) {
       error_count += n;
       absl::StrAppend(&errors_text, errors_text.empty() ? "" : ", ", code, " ", n);
-      absl::StrAppend(&errors_json, errors_json.empty() ? "" : ",", JsonString(code), ":", n);
+      errors_json[code] = n;
     }
     if (args.flags.json) {
-      out << absl::StrCat("{\"clients\":", args.clients,
-                          ",\"fps_per_client\":", JsonNumber(args.fps),
-                          ",\"duration_s\":", JsonNumber(args.duration_s),
-                          ",\"frames\":", JsonString(frame_kind), ",\"sent\":", sent_,
-                          ",\"identified\":", identified_, ",\"skipped\":", skipped_,
-                          ",\"not_sent\":", not_sent_, ",\"achieved_fps\":", JsonNumber(achieved),
-                          ",\"latency_ms\":", latency_.Json(), ",\"errors\":{", errors_json, "}}")
-          << "\n";
+      Json summary;
+      summary["clients"] = args.clients;
+      summary["fps_per_client"] = args.fps;
+      summary["duration_s"] = args.duration_s;
+      summary["frames"] = frame_kind;
+      summary["sent"] = sent_;
+      summary["identified"] = identified_;
+      summary["skipped"] = skipped_;
+      summary["not_sent"] = not_sent_;
+      summary["achieved_fps"] = achieved;
+      summary["latency_ms"] = latency_.JsonObject();
+      summary["errors"] = std::move(errors_json);
+      out << JsonLine(summary) << "\n";
     } else {
       out << absl::StrFormat(
           "load: %d client(s) x %g frames/s for %g s, %s frames\n"

@@ -52,18 +52,19 @@ absl::Time Registered(const TemplateInfo& info) {
 
 std::string InfoJson(const TemplateInfo& info) {
   const PhysicalSize size = info.physical_size.value_or(PhysicalSize{});
-  std::string outline;
-  for (size_t i = 0; i < info.outline.size(); ++i) {
-    absl::StrAppend(&outline, i > 0 ? "," : "", "[", JsonNumber(info.outline[i].x), ",",
-                    JsonNumber(info.outline[i].y), "]");
-  }
-  return absl::StrCat(
-      "{\"id\":", JsonString(info.id), ",\"name\":", JsonString(info.display_name),
-      ",\"version\":", info.version, ",\"features\":", info.feature_count,
-      ",\"width\":", info.image_size.width, ",\"height\":", info.image_size.height,
-      ",\"outline\":[", outline, "],\"size_mm\":[", JsonNumber(size.width_mm), ",",
-      JsonNumber(size.height_mm), "],\"registered\":",
-      JsonString(absl::FormatTime(absl::RFC3339_sec, Registered(info), absl::UTCTimeZone())), "}");
+  Json out;
+  out["id"] = info.id;
+  out["name"] = info.display_name;
+  out["version"] = info.version;
+  out["features"] = info.feature_count;
+  out["width"] = info.image_size.width;
+  out["height"] = info.image_size.height;
+  Json outline = Json::array();
+  for (const cv::Point2d& p : info.outline) outline.push_back(Json::array({p.x, p.y}));
+  out["outline"] = std::move(outline);
+  out["size_mm"] = Json::array({size.width_mm, size.height_mm});
+  out["registered"] = absl::FormatTime(absl::RFC3339_sec, Registered(info), absl::UTCTimeZone());
+  return JsonLine(out);
 }
 
 std::string InfoText(const TemplateInfo& info) {
@@ -344,8 +345,10 @@ int RunHealth(const std::vector<std::string>& args) {
       break;
   }
   if (flags.json) {
-    std::cout << "{\"server\":" << JsonString(flags.server) << ",\"status\":" << JsonString(name)
-              << "}\n";
+    Json line;
+    line["server"] = flags.server;
+    line["status"] = name;
+    std::cout << JsonLine(line) << "\n";
   } else {
     std::cout << flags.server << ": " << name
               << (*status == client::ServingStatus::kNotServing ? " (starting or draining)" : "")

@@ -165,6 +165,7 @@ cv::Point2d ToPoint(const pb::Point& p) { return {p.x(), p.y()}; }
 Detection ToDetection(const pb::Detection& d) {
   Detection out;
   out.template_id = d.template_id();
+  out.template_version = d.template_version();
   if (d.homography_size() == kHomographySize) {
     for (int i = 0; i < kHomographySize; ++i) out.homography.val[i] = d.homography(i);
   }
@@ -201,6 +202,7 @@ IdentifyResult ToResult(const pb::IdentifyResponse& response) {
   out.timings.descriptor_ms = t.descriptor_ms();
   out.timings.matching_ms = t.matching_ms();
   out.timings.ransac_ms = t.ransac_ms();
+  out.timings.refinement_ms = t.refinement_ms();
   out.timings.second_look_ms = t.second_look_ms();
   out.timings.total_ms = t.total_ms();
   out.timings.queue_ms = t.queue_ms();

@@ -99,6 +99,7 @@ void AddTimings(const StageTimings& from, StageTimings* to) {
   to->descriptor_ms += from.descriptor_ms;
   to->matching_ms += from.matching_ms;
   to->ransac_ms += from.ransac_ms;
+  to->refinement_ms += from.refinement_ms;
   to->second_look_ms += from.second_look_ms;
   to->total_ms += from.total_ms;
 }
@@ -392,6 +393,7 @@ absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
   std::vector<Correspondence> remaining =
       MakeCorrespondences(t.features.keypoints, frame_features.keypoints, matches);
   std::vector<Detection> found;
+  double refinement_ms = 0.0;  // Inside the first look; the rest of it is RANSAC.
   // First look: the frame's own features, one instance at a time; the correspondences of each
   // estimate (its inliers and every putative match inside its outline) are set aside.
   for (int attempt = 0; static_cast<int>(found.size()) < max_instances &&
@@ -408,15 +410,18 @@ absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
       SetAside(estimate->inliers, estimated, &remaining);
       continue;
     }
+    const Clock::time_point confirm_start = Clock::now();
     std::optional<Detection> detection =
         Confirm(t, frame_features.image, *estimate, remaining, include_inlier_pairs);
+    refinement_ms += MillisecondsSince(confirm_start);
     SetAside(estimate->inliers, detection ? detection->outline : estimated, &remaining);
     if (detection && !IsDuplicate(found, detection->outline, detection->center,
                                   options_.duplicate_iou)) {
       found.push_back(std::move(*detection));
     }
   }
-  timings->ransac_ms += MillisecondsSince(start);
+  timings->ransac_ms += MillisecondsSince(start) - refinement_ms;
+  timings->refinement_ms += refinement_ms;
   if (options_.second_look.enabled && !frame_features.image.empty()) {
     start = Clock::now();
     if (absl::Status status = SecondLook(t, frame_features.image, max_instances,
@@ -479,6 +484,7 @@ std::optional<Detection> Identifier::Confirm(const Template& t, const cv::Mat& f
                                              bool include_inlier_pairs) const {
   Detection detection;
   detection.template_id = t.id;
+  detection.template_version = t.version;
   detection.homography = estimate.homography;
   if (options_.refinement.enabled && !frame_image.empty()) {
     absl::StatusOr<Refinement> refined = RefineHomography(

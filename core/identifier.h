@@ -92,6 +92,9 @@ struct IdentifierOptions {
 // A prepared template; immutable and cheap to share by pointer.
 struct Template {
   std::string id;
+  // Set by the owner after PrepareTemplate (the server's registry: TemplateInfo::version, the
+  // store's version of the id); 0 when no registry holds the template. Copied into detections.
+  int64_t version = 0;
   cv::Size image_size;
   std::vector<cv::Point2d> outline;  // Template pixels; the image rectangle unless given.
   Features features;

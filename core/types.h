@@ -69,7 +69,10 @@ struct StageTimings {
   double enhancement_ms = 0.0;  // Includes the re-detection in enhanced nodes.
   double descriptor_ms = 0.0;
   double matching_ms = 0.0;
-  double ransac_ms = 0.0;  // Improved RANSAC, refinement, outline and centre.
+  double ransac_ms = 0.0;  // The improved RANSAC of the first look (robust_homography.h).
+  // Confirming each first-look estimate: photometric refinement and its verification, outline,
+  // centre and score.
+  double refinement_ms = 0.0;
   double second_look_ms = 0.0;  // Everything done in candidate regions (core/second_look.h).
   double total_ms = 0.0;
 };
@@ -105,6 +108,9 @@ struct Pose {
 // A template (robot module) found in a frame.
 struct Detection {
   std::string template_id;
+  // Template::version of the template that matched (the registry's version of the id: 1 at
+  // registration, +1 per overwrite); 0 for a template that no registry holds (offline CLI).
+  int64_t template_version = 0;
   // Maps template pixels to frame pixels: s * [x' y' 1]^T = H [x y 1]^T, normalised to h33 = 1.
   cv::Matx33d homography = cv::Matx33d::eye();
   std::vector<cv::Point2d> outline;  // Template outline mapped into the frame, frame pixels.

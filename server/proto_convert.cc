@@ -122,6 +122,7 @@ void ToProto(const iamri::IdentifyResult& result, v1::IdentifyResponse* out) {
   for (const iamri::Detection& d : result.detections) {
     v1::Detection* detection = out->add_detections();
     detection->set_template_id(d.template_id);
+    detection->set_template_version(d.template_version);
     for (int r = 0; r < 3; ++r) {
       for (int c = 0; c < 3; ++c) detection->add_homography(d.homography(r, c));
     }
@@ -147,6 +148,7 @@ void ToProto(const iamri::IdentifyResult& result, v1::IdentifyResponse* out) {
   timings->set_descriptor_ms(t.descriptor_ms);
   timings->set_matching_ms(t.matching_ms);
   timings->set_ransac_ms(t.ransac_ms);
+  timings->set_refinement_ms(t.refinement_ms);
   timings->set_second_look_ms(t.second_look_ms);
   timings->set_total_ms(t.total_ms);
   timings->set_queue_ms(t.queue_ms);

@@ -114,17 +114,23 @@ absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> TemplateRegistry::Prep
     return AtRow(where, absl::DataLossError(absl::StrFormat(
                             "image_png (%d bytes) is not a decodable image", t.image_png.size())));
   }
-  absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> prepared = Prepare(t, gray);
+  absl::StatusOr<std::shared_ptr<iamri::Template>> prepared = PrepareCore(t, gray);
   if (!prepared.ok()) return AtRow(where, prepared.status());
-  return prepared;
+  return std::shared_ptr<const RegisteredTemplate>(MakeEntry(t, *std::move(prepared)));
 }
 
-absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> TemplateRegistry::Prepare(
+absl::StatusOr<std::shared_ptr<iamri::Template>> TemplateRegistry::PrepareCore(
     const StoredTemplate& stored, const cv::Mat& gray) const {
   absl::StatusOr<iamri::Template> prepared =
       identifier_->PrepareTemplate(stored.id, gray, stored.outline);
   if (!prepared.ok()) return prepared.status();
   prepared->physical_size = stored.physical_size;
+  prepared->version = stored.version;
+  return std::make_shared<iamri::Template>(*std::move(prepared));
+}
+
+std::shared_ptr<RegisteredTemplate> TemplateRegistry::MakeEntry(
+    const StoredTemplate& stored, std::shared_ptr<const iamri::Template> prepared) {
   auto entry = std::make_shared<RegisteredTemplate>();
   entry->info.id = stored.id;
   entry->info.display_name = stored.display_name;
@@ -135,8 +141,8 @@ absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> TemplateRegistry::Prep
   entry->info.physical_size = stored.physical_size;
   entry->info.registered_unix_ms = stored.registered_unix_ms;
   entry->revision = stored.revision;
-  entry->prepared = std::make_shared<const iamri::Template>(*std::move(prepared));
-  return std::shared_ptr<const RegisteredTemplate>(std::move(entry));
+  entry->prepared = std::move(prepared);
+  return entry;
 }
 
 absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const TemplateSpec& spec) {
@@ -158,8 +164,9 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const TemplateSpec& spec
   }
   stored.image_png.assign(png.begin(), png.end());
   // The expensive part, outside every lock: an unchanged id's old version stays in service.
-  absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> prepared = Prepare(stored, *gray);
+  absl::StatusOr<std::shared_ptr<iamri::Template>> prepared = PrepareCore(stored, *gray);
   if (!prepared.ok()) return prepared.status();
+  const std::shared_ptr<RegisteredTemplate> entry = MakeEntry(stored, *prepared);
 
   absl::MutexLock write_lock(&write_mu_);
   {
@@ -172,8 +179,7 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const TemplateSpec& spec
     }
   }
   stored.registered_unix_ms = absl::ToUnixMillis(absl::Now());
-  absl::StatusOr<std::shared_ptr<const iamri::TemplateIndex>> index =
-      IndexWith(spec.id, *prepared);
+  absl::StatusOr<std::shared_ptr<const iamri::TemplateIndex>> index = IndexWith(spec.id, entry);
   if (!index.ok()) return index.status();
   // The store decides whether the id is taken (another replica may have registered it).
   absl::StatusOr<StoredVersion> assigned = store_->Put(stored, spec.overwrite);
@@ -188,12 +194,14 @@ absl::StatusOr<TemplateInfo> TemplateRegistry::Register(const TemplateSpec& spec
     }
   }
   if (!assigned.ok()) return assigned.status();
-  auto entry = std::make_shared<RegisteredTemplate>(**prepared);
+  // Nothing has published the entry or the index yet (Commit does), so the version the store
+  // assigned is set on the prepared template itself, which detections copy it from.
+  (*prepared)->version = assigned->version;
   entry->info.version = assigned->version;
   entry->info.registered_unix_ms = stored.registered_unix_ms;
   entry->revision = assigned->revision;
   TemplateInfo info = entry->info;
-  Commit(spec.id, std::move(entry), *std::move(index));
+  Commit(spec.id, entry, *std::move(index));
   return info;
 }
 

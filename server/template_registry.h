@@ -116,8 +116,12 @@ class TemplateRegistry {
  private:
   TemplateRegistry(const Options& options, const iamri::Identifier* identifier,
                    TemplateStore* store);
-  absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> Prepare(const StoredTemplate& stored,
-                                                                    const cv::Mat& gray) const;
+  // The core template of `stored` from its decoded image, its physical size and version set.
+  absl::StatusOr<std::shared_ptr<iamri::Template>> PrepareCore(const StoredTemplate& stored,
+                                                               const cv::Mat& gray) const;
+  // The entry holding `prepared`, its info from `stored`.
+  static std::shared_ptr<RegisteredTemplate> MakeEntry(
+      const StoredTemplate& stored, std::shared_ptr<const iamri::Template> prepared);
   // Decodes the stored image and prepares it; errors name the store and the row.
   absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> PrepareStored(
       const StoredTemplate& stored) const;

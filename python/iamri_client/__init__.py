@@ -24,7 +24,8 @@ from iamri.v1 import identification_service_pb2_grpc as identification_grpc
 from iamri.v1 import template_service_pb2 as template_pb2
 from iamri.v1 import template_service_pb2_grpc as template_grpc
 
-__all__ = ["Client", "Detection", "FrameResult", "IamriError", "IdentifyResult", "TemplateInfo"]
+__all__ = ["Camera", "Client", "Detection", "FrameResult", "IamriError", "IdentifyResult", "Pose",
+           "TemplateInfo"]
 
 # A frame or template image: encoded file bytes, a path to an image file, or a numpy array of
 # 8-bit gray (H x W) or BGR (H x W x 3) pixels.
@@ -42,15 +43,37 @@ class IamriError(Exception):
 
 
 @dataclasses.dataclass
+class Camera:
+    """Pinhole intrinsics (pixels) and OpenCV distortion k1, k2, p1, p2[, k3] (none, 4 or 5)."""
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    distortion: Sequence[float] = ()
+
+
+@dataclasses.dataclass
+class Pose:
+    """x_camera = rotation x_module + translation_mm (OpenCV camera frame; module frame: origin
+    at the template centre, x along its columns, y along its rows, millimetres)."""
+    rotation: List[List[float]]  # 3 x 3.
+    translation_mm: Tuple[float, float, float]
+    reprojection_px: float  # RMS reprojection error of the points it was fitted to.
+    ambiguous: bool  # The two planar solutions explain the points about equally well.
+
+
+@dataclasses.dataclass
 class Detection:
     template_id: str
+    template_version: int  # TemplateInfo.version of the template that matched.
     homography: List[List[float]]  # 3 x 3, template pixels -> frame pixels, h33 = 1.
     outline: List[Point]  # Frame pixels.
     center: Point
     matches: int
     inliers: int
     score: float
-    pose: Optional[object] = None  # The server's Pose message, when it sends one.
+    # With a camera in the call and a template with a physical size.
+    pose: Optional[Pose] = None
 
 
 @dataclasses.dataclass
@@ -106,13 +129,24 @@ def _point(p) -> Point:
     return (p.x, p.y)
 
 
+def _rows3(values) -> List[List[float]]:
+    v = list(values)
+    return [v[0:3], v[3:6], v[6:9]] if len(v) == 9 else []
+
+
+def _pose(p) -> Optional[Pose]:
+    if len(p.rotation) != 9 or len(p.translation_mm) != 3:
+        return None
+    return Pose(rotation=_rows3(p.rotation), translation_mm=tuple(p.translation_mm),
+                reprojection_px=p.reprojection_px, ambiguous=p.ambiguous)
+
+
 def _detection(d) -> Detection:
-    h = list(d.homography)
-    pose = d.pose if "pose" in d.DESCRIPTOR.fields_by_name and d.HasField("pose") else None
-    return Detection(template_id=d.template_id,
-                     homography=[h[0:3], h[3:6], h[6:9]] if len(h) == 9 else [],
+    return Detection(template_id=d.template_id, template_version=d.template_version,
+                     homography=_rows3(d.homography),
                      outline=[_point(p) for p in d.outline], center=_point(d.center),
-                     matches=d.matches, inliers=d.inliers, score=d.score, pose=pose)
+                     matches=d.matches, inliers=d.inliers, score=d.score,
+                     pose=_pose(d.pose) if d.HasField("pose") else None)
 
 
 def _result(response) -> IdentifyResult:
@@ -137,9 +171,14 @@ def _info(info) -> TemplateInfo:
                         registered_unix_ms=info.registered_unix_ms)
 
 
-def _options(template_ids: Sequence[str], max_instances: int):
-    return identification_pb2.IdentifyOptions(template_ids=list(template_ids),
-                                              max_instances=max_instances)
+def _options(template_ids: Sequence[str], max_instances: int, camera: Optional[Camera]):
+    options = identification_pb2.IdentifyOptions(template_ids=list(template_ids),
+                                                 max_instances=max_instances)
+    if camera is not None:
+        options.camera.CopyFrom(frame_pb2.CameraIntrinsics(
+            fx=camera.fx, fy=camera.fy, cx=camera.cx, cy=camera.cy,
+            distortion=list(camera.distortion)))
+    return options
 
 
 class Client:
@@ -207,29 +246,32 @@ class Client:
         self._call(self._templates.DeleteTemplate,
                    template_pb2.DeleteTemplateRequest(id=template_id))
 
-    def identify(self, frame: Image, template_ids: Sequence[str] = (),
-                 max_instances: int = 0) -> IdentifyResult:
+    def identify(self, frame: Image, template_ids: Sequence[str] = (), max_instances: int = 0,
+                 camera: Optional[Camera] = None) -> IdentifyResult:
+        """With `camera`, detections of templates with a physical size carry a pose."""
         request = identification_pb2.IdentifyRequest(
-            frame=_image(frame), options=_options(template_ids, max_instances))
+            frame=_image(frame), options=_options(template_ids, max_instances, camera))
         return _result(self._call(self._identification.Identify, request))
 
     def identify_stream(self, frames: Iterable[Image], template_ids: Sequence[str] = (),
-                        max_instances: int = 0, skip_stale: bool = False) -> Iterator[FrameResult]:
+                        max_instances: int = 0, skip_stale: bool = False,
+                        camera: Optional[Camera] = None) -> Iterator[FrameResult]:
         """IdentifyStream: one FrameResult per frame, in order (frame_id = its index)."""
         def requests():
             for i, frame in enumerate(frames):
                 yield identification_pb2.IdentifyStreamRequest(
-                    frame_id=i, frame=_image(frame), options=_options(template_ids, max_instances),
-                    skip_stale=skip_stale)
+                    frame_id=i, frame=_image(frame),
+                    options=_options(template_ids, max_instances, camera), skip_stale=skip_stale)
         return self._stream(self._identification.IdentifyStream, requests())
 
     def batch(self, frames: Iterable[Image], template_ids: Sequence[str] = (),
-              max_instances: int = 0) -> Iterator[FrameResult]:
+              max_instances: int = 0, camera: Optional[Camera] = None) -> Iterator[FrameResult]:
         """BatchIdentify: one FrameResult per frame as they finish (frame_id = its index)."""
         def requests():
             for i, frame in enumerate(frames):
                 yield identification_pb2.BatchIdentifyRequest(
-                    frame_id=i, frame=_image(frame), options=_options(template_ids, max_instances))
+                    frame_id=i, frame=_image(frame),
+                    options=_options(template_ids, max_instances, camera))
         return self._stream(self._identification.BatchIdentify, requests())
 
     def _stream(self, method, requests) -> Iterator[FrameResult]:

@@ -16,7 +16,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 import grpc  # noqa: E402
 import numpy  # noqa: E402
 
-from iamri_client import Client, IamriError  # noqa: E402
+from iamri_client import Camera, Client, IamriError  # noqa: E402
 
 ARGS = None
 
@@ -86,6 +86,44 @@ class ClientAgainstServer(unittest.TestCase):
         with self.assertRaises(IamriError) as error:
             self.client.get_template("box")
         self.assertEqual(error.exception.code, grpc.StatusCode.NOT_FOUND)
+
+    def test_pose_and_template_version(self):
+        info = self.client.register_template("posed", self.box, physical_size_mm=(120.0, 80.0))
+        self.addCleanup(self.client.delete_template, "posed")
+        scene = os.path.join(ARGS.data, "box_in_scene.png")
+        camera = Camera(fx=600.0, fy=600.0, cx=255.5, cy=191.5)  # box_in_scene is 512 x 384.
+        plain = self.client.identify(scene, template_ids=["posed"]).detections
+        self.assertEqual(len(plain), 1)
+        self.assertIsNone(plain[0].pose)  # No camera, no pose.
+        self.assertEqual(plain[0].template_version, 1)
+
+        posed = self.client.identify(scene, template_ids=["posed"], camera=camera).detections
+        self.assertEqual(len(posed), 1)
+        pose = posed[0].pose
+        self.assertIsNotNone(pose)
+        rotation = numpy.array(pose.rotation)
+        self.assertLess(numpy.abs(rotation @ rotation.T - numpy.eye(3)).max(), 1e-6)
+        self.assertAlmostEqual(numpy.linalg.det(rotation), 1.0, places=6)
+        x, y, z = pose.translation_mm
+        self.assertGreater(z, 0.0)
+        # The module's centre seen through the pose lands where the homography maps the
+        # template's centre.
+        seen = (camera.fx * x / z + camera.cx, camera.fy * y / z + camera.cy)
+        centre = [(info.width - 1) / 2, (info.height - 1) / 2, 1]
+        mapped = numpy.array(posed[0].homography) @ centre
+        self.assertLess(numpy.hypot(seen[0] - mapped[0] / mapped[2],
+                                    seen[1] - mapped[1] / mapped[2]), 2.0)
+        self.assertLess(pose.reprojection_px, 3.0)
+        streamed = list(self.client.identify_stream([scene], template_ids=["posed"],
+                                                    camera=camera))
+        self.assertIsNotNone(streamed[0].result.detections[0].pose)
+
+        # Overwriting gives the id a new version, which the detections then name.
+        self.client.register_template("posed", self.box, physical_size_mm=(240.0, 160.0),
+                                      overwrite=True)
+        again = self.client.identify(scene, template_ids=["posed"], camera=camera).detections
+        self.assertEqual(again[0].template_version, 2)
+        self.assertAlmostEqual(again[0].pose.translation_mm[2] / z, 2.0, places=3)
 
     def test_errors_carry_the_status_code(self):
         with self.assertRaises(IamriError) as error:

@@ -5,7 +5,9 @@
 //   - box.png in box_in_scene.png (opencv-doc), against a SIFT reference homography,
 //   - the envelope sets env_* (issue 8): per configuration (--configs) the module instances
 //     found within 5 px of their true centre, false detections, duplicates and time per frame,
-//     and on env_light the illumination ablation per light-strength bin,
+//     and on env_light the illumination ablation per light-strength bin; with --configs pose,
+//     the pose error of the default configuration given the sets' camera and module size, beside
+//     cv::solvePnP (SOLVEPNP_IPPE) on the true corners (pose.csv),
 // and writes CSV files into --out_dir for bench/report.py. Single-threaded (cv::setNumThreads(1)).
 //
 //   iamri_bench_harness --datasets_dir=.cache/datasets --out_dir=build/bench-results
@@ -22,6 +24,7 @@
 #include <opencv2/core.hpp>
 #include <opencv2/features2d.hpp>
 #include <opencv2/imgcodecs.hpp>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -39,6 +42,7 @@
 #include "bench/synthetic.h"
 #include "core/identifier.h"
 #include "core/outline.h"
+#include "core/pose.h"
 
 ABSL_FLAG(std::string, datasets_dir, ".cache/datasets",
           "Folder of the generated light/scale/blur sets");
@@ -50,10 +54,10 @@ ABSL_FLAG(std::string, sets,
           "light,scale,blur,oxford,box,env_near,env_far,env_tilt,env_blur,env_light,env_multi,"
           "env_mixed,env_none",
           "Comma-separated sets to run");
-ABSL_FLAG(std::string, configs, "default,paper,sift,orb,ablation",
+ABSL_FLAG(std::string, configs, "default,paper,sift,orb,ablation,pose",
           "Configurations run on the envelope sets: default, paper (IAMRI presets), sift "
           "(SIFT + MAGSAC), orb (ORB + RANSAC), ablation (env_light: enhancement off / paper / "
-          "ours)");
+          "ours), pose (default given the camera and module size: pose.csv)");
 ABSL_FLAG(int, table_images, 3,
           "Light frames of the per-image uniformity and time table (the paper's Table 2 uses 3)");
 ABSL_FLAG(int, timing_repeats, 5,
@@ -246,7 +250,7 @@ class Harness {
         timing_(out_dir + "/timing.csv",
                 {"dataset", "image", "method", "width", "height", "keypoints", "total_ms", "cpu_ms",
                  "pyramid_ms", "fast_ms", "quadtree_ms", "enhancement_ms", "descriptor_ms",
-                 "matching_ms", "ransac_ms", "table"}),
+                 "matching_ms", "ransac_ms", "refinement_ms", "second_look_ms", "table"}),
         keypoints_(out_dir + "/keypoints.csv",
                    {"dataset", "image", "extractor", "x", "y", "level"}),
         identification_(out_dir + "/identification.csv",
@@ -321,7 +325,7 @@ class Harness {
                  absl::StrCat(pair.frame_gray.rows), absl::StrCat(keypoints), Num(Median(totals)),
                  Num(Median(cpus)), Num(t.pyramid_ms), Num(t.fast_ms), Num(t.quadtree_ms),
                  Num(t.enhancement_ms), Num(t.descriptor_ms), Num(t.matching_ms), Num(t.ransac_ms),
-                 pair.table ? "1" : "0"});
+                 Num(t.refinement_ms), Num(t.second_look_ms), pair.table ? "1" : "0"});
   }
 
   // The full Identifier (localization), and per-frame times of IAMRI's own Extract and of
@@ -537,9 +541,9 @@ absl::Status RunBox(Harness& harness, const std::string& data_dir, const std::st
 
 // Instances per template a configuration may report per frame (the sets hold up to 4).
 constexpr int kEnvelopeMaxInstances = 4;
-// A detection counts for a true module when its centre is within this distance of the true
-// centre (the paper's guidance bound, §3.2).
-constexpr double kEnvelopeBoundPx = 5.0;
+// A detection counts for a true module when its centre is within the paper's guidance bound
+// (§3.2) of the true centre.
+constexpr double kEnvelopeBoundPx = kGuidanceBoundPx;
 // The illumination ablation's variants (AblationOptions).
 constexpr const char* kAblationVariants[] = {"off", "paper", "ours"};
 
@@ -547,6 +551,13 @@ constexpr const char* kAblationVariants[] = {"off", "paper", "ours"};
 struct FoundModule {
   std::string template_name;
   cv::Point2d center;
+  std::optional<Pose> pose;  // IAMRI given a camera and the module's size (the pose bench).
+};
+
+// The camera and the module face the pose bench gives IAMRI.
+struct PoseSetup {
+  CameraIntrinsics camera;
+  PhysicalSize size;
 };
 
 // A configuration under test: takes the set's templates once, then finds modules in frames.
@@ -560,10 +571,12 @@ class ModuleFinder {
 // IAMRI: one Identify call per frame with every template of the set.
 class IamriFinder : public ModuleFinder {
  public:
-  static absl::StatusOr<std::unique_ptr<ModuleFinder>> Create(const IdentifierOptions& options) {
+  // With `pose`, every template gets its physical size and every frame the camera.
+  static absl::StatusOr<std::unique_ptr<ModuleFinder>> Create(
+      const IdentifierOptions& options, std::optional<PoseSetup> pose = std::nullopt) {
     absl::StatusOr<Identifier> identifier = Identifier::Create(options);
     if (!identifier.ok()) return identifier.status();
-    return std::unique_ptr<ModuleFinder>(new IamriFinder(*std::move(identifier)));
+    return std::unique_ptr<ModuleFinder>(new IamriFinder(*std::move(identifier), std::move(pose)));
   }
 
   // A template the identifier refuses (too little texture) is reported and left out: its
@@ -575,6 +588,7 @@ class IamriFinder : public ModuleFinder {
       return absl::OkStatus();
     }
     if (!t.ok()) return t.status();
+    if (pose_) t->physical_size = pose_->size;
     templates_.push_back(*std::move(t));
     return absl::OkStatus();
   }
@@ -584,16 +598,21 @@ class IamriFinder : public ModuleFinder {
     for (const Template& t : templates_) templates.push_back(&t);
     IdentifyOptions options;
     options.max_instances = kEnvelopeMaxInstances;
+    if (pose_) options.camera = pose_->camera;
     absl::StatusOr<IdentifyResult> result = identifier_.Identify(frame, templates, options);
     if (!result.ok()) return result.status();
     std::vector<FoundModule> found;
-    for (const Detection& d : result->detections) found.push_back({d.template_id, d.center});
+    for (const Detection& d : result->detections) {
+      found.push_back({d.template_id, d.center, d.pose});
+    }
     return found;
   }
 
  private:
-  explicit IamriFinder(Identifier identifier) : identifier_(std::move(identifier)) {}
+  IamriFinder(Identifier identifier, std::optional<PoseSetup> pose)
+      : identifier_(std::move(identifier)), pose_(std::move(pose)) {}
   Identifier identifier_;
+  std::optional<PoseSetup> pose_;
   std::vector<Template> templates_;
 };
 
@@ -610,7 +629,7 @@ class AnchorFinder : public ModuleFinder {
   absl::StatusOr<std::vector<FoundModule>> Find(const cv::Mat& frame) override {
     std::vector<FoundModule> found;
     for (const AnchorDetection& d : detector_.Detect(frame)) {
-      found.push_back({d.template_name, d.center});
+      found.push_back({d.template_name, d.center, std::nullopt});
     }
     return found;
   }
@@ -663,6 +682,7 @@ struct EnvelopeFrame {
   cv::Mat gray;
   std::vector<FrameTruth> modules;
   std::vector<cv::Point2d> centres;  // Of the modules' true outlines (PolygonCentroid).
+  std::vector<cv::Size> template_sizes;  // Of the modules' templates.
   Photometry photometry;
 };
 
@@ -689,6 +709,7 @@ absl::StatusOr<std::vector<EnvelopeFrame>> ReadEnvelopeFrames(const Dataset& dat
     frames.back().modules.push_back(truth);
     frames.back().centres.push_back(
         PolygonCentroid(MapPoints(truth.homography, RectangleOutline(size->second))));
+    frames.back().template_sizes.push_back(size->second);
   }
   return frames;
 }
@@ -699,6 +720,7 @@ absl::StatusOr<std::vector<EnvelopeFrame>> ReadEnvelopeFrames(const Dataset& dat
 // detections within the bound of a module already found are duplicates.
 struct FrameScore {
   std::vector<double> error_px;
+  std::vector<int> matched;  // Per true module: the index of that best detection, or -1.
   std::vector<double> nearest_px;
   int false_detections = 0;
   int duplicates = 0;
@@ -711,8 +733,10 @@ FrameScore ScoreFrame(const EnvelopeFrame& frame, const std::vector<FoundModule>
   FrameScore score;
   score.error_px.assign(n, kNaN);
   score.nearest_px.assign(n, kNaN);
+  score.matched.assign(n, -1);
   std::vector<int> hits(n, 0);
-  for (const FoundModule& f : found) {
+  for (size_t k = 0; k < found.size(); ++k) {
+    const FoundModule& f = found[k];
     int best = -1;
     double best_px = std::numeric_limits<double>::infinity();
     for (size_t i = 0; i < n; ++i) {
@@ -729,7 +753,10 @@ FrameScore ScoreFrame(const EnvelopeFrame& frame, const std::vector<FoundModule>
       continue;
     }
     if (hits[best]++ > 0) ++score.duplicates;
-    if (!(score.error_px[best] <= best_px)) score.error_px[best] = best_px;
+    if (!(score.error_px[best] <= best_px)) {
+      score.error_px[best] = best_px;
+      score.matched[best] = static_cast<int>(k);
+    }
   }
   return score;
 }
@@ -771,6 +798,44 @@ struct Tally {
   }
 };
 
+// The pose IPPE finds from the four corners of the template mapped by the true homography, with
+// the sets' camera (the ceiling of any pose from a detection's outline).
+absl::StatusOr<Pose> PoseFromTrueCorners(const FrameTruth& truth, cv::Size template_size,
+                                         const PoseSetup& setup) {
+  const std::vector<cv::Point2d> corners = RectangleOutline(template_size);
+  std::vector<cv::Point3d> object;
+  for (const cv::Point2d& c : corners) object.push_back(ModulePoint(c, template_size, setup.size));
+  const std::vector<cv::Point2d> image = MapPoints(truth.homography, corners);
+  cv::Vec3d rvec;
+  cv::Vec3d tvec;
+  if (!cv::solvePnP(object, image, CameraMatrix(setup.camera), cv::noArray(), rvec, tvec, false,
+                    cv::SOLVEPNP_IPPE)) {
+    return absl::InternalError("solvePnP (IPPE) found no pose");
+  }
+  Pose pose;
+  cv::Rodrigues(rvec, pose.rotation);
+  pose.translation_mm = tvec;
+  return pose;
+}
+
+// Rotation (degrees) and translation (% of distance) errors of poses against the truth.
+struct PoseErrors {
+  std::vector<double> rotation_deg;
+  std::vector<double> translation_pct;
+
+  void Add(const Pose& pose, const FrameTruth& truth) {
+    rotation_deg.push_back(RotationErrorDeg(pose.rotation, truth.rotation));
+    translation_pct.push_back(TranslationErrorPercent(pose.translation_mm, truth.translation_mm));
+  }
+  static double Max(const std::vector<double>& v) {
+    return v.empty() ? kNaN : *std::max_element(v.begin(), v.end());
+  }
+  std::vector<std::string> Fields() const {
+    return {Num(Median(rotation_deg)), Num(Max(rotation_deg)), Num(Median(translation_pct)),
+            Num(Max(translation_pct))};
+  }
+};
+
 const std::vector<std::string> kTallyColumns = {
     "frames", "instances", "found", "median_center_px", "false", "duplicates", "median_ms"};
 
@@ -792,9 +857,16 @@ class EnvelopeRun {
                     "nearest_px"}),
         frames_(out_dir + "/envelope_frames.csv",
                 {"set", "config", "frame", "instances", "found", "false", "duplicates", "ms",
-                 "light_strength"}) {}
+                 "light_strength"}),
+        pose_(out_dir + "/pose.csv",
+              {"set", "instances", "found", "with_pose", "ambiguous", "median_rotation_deg",
+               "max_rotation_deg", "median_translation_pct", "max_translation_pct",
+               "ceiling_median_rotation_deg", "ceiling_max_rotation_deg",
+               "ceiling_median_translation_pct", "ceiling_max_translation_pct"}) {}
 
-  bool ok() const { return envelope_.ok() && ablation_.ok() && instances_.ok() && frames_.ok(); }
+  bool ok() const {
+    return envelope_.ok() && ablation_.ok() && instances_.ok() && frames_.ok() && pose_.ok();
+  }
 
   absl::Status RunSet(const std::string& folder, const std::string& name,
                       const std::vector<std::string>& configs) {
@@ -806,6 +878,10 @@ class EnvelopeRun {
       if (config == "ablation") {
         if (name != "env_light") continue;
         if (absl::Status s = RunAblation(*dataset, *frames); !s.ok()) return s;
+        continue;
+      }
+      if (config == "pose") {
+        if (absl::Status s = RunPose(*dataset, *frames); !s.ok()) return s;
         continue;
       }
       absl::StatusOr<std::unique_ptr<ModuleFinder>> finder = MakeFinder(config);
@@ -872,6 +948,62 @@ class EnvelopeRun {
                  Num(score.ms), Num(frame.photometry.light_strength)});
   }
 
+  // The pose bench: the default configuration given the set's camera and module size; per
+  // module found within the bound, its pose against the truth, and the IPPE ceiling's.
+  absl::Status RunPose(const Dataset& dataset, const std::vector<EnvelopeFrame>& frames) {
+    const FrameTruth* any = nullptr;
+    for (const EnvelopeFrame& f : frames) {
+      if (!f.modules.empty()) any = &f.modules.front();
+    }
+    if (any == nullptr) return absl::OkStatus();  // env_none: no module, no pose.
+    if (std::isnan(any->camera[0]) || std::isnan(any->translation_mm[0])) {
+      return absl::FailedPreconditionError(absl::StrCat(
+          dataset.name, ": truth.csv has no camera or pose columns; run iamri_make_datasets"));
+    }
+    PoseSetup setup;
+    setup.camera = {any->camera[0], any->camera[1], any->camera[2], any->camera[3], {}};
+    setup.size = {any->module_width_mm, any->module_height_mm};
+    absl::StatusOr<std::unique_ptr<ModuleFinder>> finder =
+        IamriFinder::Create(IdentifierOptions(), setup);
+    if (!finder.ok()) return finder.status();
+    for (const NamedImage& t : dataset.templates) {
+      if (absl::Status s = (*finder)->AddTemplate(t.name, t.gray); !s.ok()) return s;
+    }
+    int instances = 0, found = 0, with_pose = 0, ambiguous = 0;
+    PoseErrors iamri, ceiling;
+    for (const EnvelopeFrame& frame : frames) {
+      absl::StatusOr<std::vector<FoundModule>> detections = (*finder)->Find(frame.gray.clone());
+      if (!detections.ok()) return detections.status();
+      const FrameScore score = ScoreFrame(frame, *detections);
+      instances += static_cast<int>(frame.modules.size());
+      for (size_t i = 0; i < frame.modules.size(); ++i) {
+        if (score.matched[i] < 0) continue;
+        ++found;
+        absl::StatusOr<Pose> best =
+            PoseFromTrueCorners(frame.modules[i], frame.template_sizes[i], setup);
+        if (!best.ok()) return best.status();
+        ceiling.Add(*best, frame.modules[i]);
+        const std::optional<Pose>& pose = (*detections)[score.matched[i]].pose;
+        if (!pose) continue;
+        ++with_pose;
+        ambiguous += pose->ambiguous ? 1 : 0;
+        iamri.Add(*pose, frame.modules[i]);
+      }
+    }
+    std::vector<std::string> row = {dataset.name, absl::StrCat(instances), absl::StrCat(found),
+                                    absl::StrCat(with_pose), absl::StrCat(ambiguous)};
+    for (std::string& field : iamri.Fields()) row.push_back(std::move(field));
+    for (std::string& field : ceiling.Fields()) row.push_back(std::move(field));
+    pose_.Row(row);
+    std::cout << absl::StrFormat(
+        "%s pose: %d/%d found, %d with a pose (%d ambiguous); median rotation %s deg, "
+        "translation %s %%; IPPE on the true corners %s deg, %s %%\n",
+        dataset.name, found, instances, with_pose, ambiguous, Num(Median(iamri.rotation_deg)),
+        Num(Median(iamri.translation_pct)), Num(Median(ceiling.rotation_deg)),
+        Num(Median(ceiling.translation_pct)));
+    return absl::OkStatus();
+  }
+
   // env_light with the enhancement off / as the paper sets it / ours, per strength bin.
   absl::Status RunAblation(const Dataset& dataset, const std::vector<EnvelopeFrame>& frames) {
     constexpr int kBins = static_cast<int>(std::size(kLightStrengthEdges)) - 1;
@@ -913,12 +1045,14 @@ class EnvelopeRun {
   Csv ablation_;
   Csv instances_;
   Csv frames_;
+  Csv pose_;
 };
 
 absl::StatusOr<std::vector<std::string>> ParseConfigs(const std::string& flag) {
   const std::vector<std::string> configs = absl::StrSplit(flag, ',', absl::SkipEmpty());
   for (const std::string& c : configs) {
-    if (c != "default" && c != "paper" && c != "sift" && c != "orb" && c != "ablation") {
+    if (c != "default" && c != "paper" && c != "sift" && c != "orb" && c != "ablation" &&
+        c != "pose") {
       return absl::InvalidArgumentError(absl::StrCat("unknown configuration ", c));
     }
   }

@@ -233,4 +233,18 @@ LocalizationError EvaluateLocalization(absl::Span<const cv::Point2d> true_outlin
   return error;
 }
 
+double RotationErrorDeg(const cv::Matx33d& estimated, const cv::Matx33d& truth) {
+  // atan2 of the sine (from the skew-symmetric part) and the cosine (from the trace): exact at
+  // small angles, where acos of the trace alone loses half the digits.
+  const cv::Matx33d d = estimated.t() * truth;
+  const cv::Vec3d skew(d(2, 1) - d(1, 2), d(0, 2) - d(2, 0), d(1, 0) - d(0, 1));
+  const double sine = 0.5 * cv::norm(skew);
+  const double cosine = 0.5 * (cv::trace(d) - 1.0);
+  return std::atan2(sine, cosine) * 180.0 / CV_PI;
+}
+
+double TranslationErrorPercent(const cv::Vec3d& estimated, const cv::Vec3d& truth) {
+  return 100.0 * cv::norm(estimated - truth) / cv::norm(truth);
+}
+
 }  // namespace iamri::bench

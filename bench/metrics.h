@@ -173,6 +173,16 @@ LocalizationError EvaluateLocalization(absl::Span<const cv::Point2d> true_outlin
 // 5 px.
 inline constexpr double kGuidanceBoundPx = 5.0;
 
+// ---------------------------------------------------------------------------------------------
+// Pose error (issue 12): a pose is x_camera = R x_module + t (core/types.h, Pose).
+
+// The angle of the rotation that takes `truth` to `estimated` (of R_estimated^T R_truth),
+// degrees in [0, 180].
+double RotationErrorDeg(const cv::Matx33d& estimated, const cv::Matx33d& truth);
+
+// |t_estimated - t_truth| in percent of the true distance |t_truth|.
+double TranslationErrorPercent(const cv::Vec3d& estimated, const cv::Vec3d& truth);
+
 }  // namespace iamri::bench
 
 #endif  // IAMRI_BENCH_METRICS_H_

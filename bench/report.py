@@ -60,6 +60,9 @@ TARGET_TIME_RATIO = 1.0
 TARGET_MATCHING_F_GAIN_PCT = 13.7
 TARGET_CENTER_ERROR_PX = 2.5
 TARGET_LIGHT_SUCCESS_PCT = 90.0
+# Issue 12: median pose error on every envelope row where the module is found.
+TARGET_POSE_ROTATION_DEG = 1.0
+TARGET_POSE_TRANSLATION_PCT = 1.0
 PLOT_DPI = 72
 # Inlier matches drawn per frame in the identification plot (the rest are subsampled away).
 MAX_DRAWN_MATCHES = 60
@@ -154,6 +157,7 @@ class Report:
         self.meta = {r["key"]: r["value"] for r in read(os.path.join(results, "meta.csv"))}
         self.envelope = read_optional(os.path.join(results, "envelope.csv"))
         self.ablation = read_optional(os.path.join(results, "ablation.csv"))
+        self.pose = read_optional(os.path.join(results, "pose.csv"))
         present = {group_of(r["dataset"]) for r in self.localization}
         self.groups = [g for g in GENERATED + ["oxford", "box"] if g in present]
         self.oxford_sequences = sorted({r["dataset"][len("oxford-"):] for r in self.localization
@@ -460,7 +464,7 @@ class Report:
                              "medians over the generated frames)",
                              "yes" if ratio_cpu <= TARGET_TIME_RATIO else "no"])
         stages = ("pyramid_ms", "fast_ms", "quadtree_ms", "enhancement_ms", "descriptor_ms",
-                  "matching_ms", "ransac_ms", "total_ms")
+                  "matching_ms", "ransac_ms", "refinement_ms", "second_look_ms", "total_ms")
         body = []
         for method in ("IAMRI Extract", "IAMRI Identify"):
             rows = by_method.get(method, [])
@@ -653,6 +657,50 @@ class Report:
                              f"{fmt(num(r['median_ms']), 0)} ms" if total else "–")
             body.append(cells)
         out.append(table(["Light strength"] + [label for _, label in ABLATION_VARIANTS], body))
+        return "\n".join(out)
+
+    def section_pose(self):
+        if not self.pose:
+            return "## Pose (issue 12)\n\nNot run (no `pose` configuration in this harness run).\n"
+        order = {name: i for i, name in enumerate(ENVELOPE)}
+        rows = sorted(self.pose, key=lambda r: order.get(r["set"], len(order)))
+        out = ["## Pose (issue 12)\n",
+               "The envelope sets again, with the default options given the sets' camera (fx = fy "
+               "= 620 px, principal point at the frame centre, no distortion) and the module's "
+               "face (425 × 270 mm), so that every detection carries a pose (core/pose.h: both "
+               "IPPE solutions on the inliers and the outline, refined by Levenberg-Marquardt). "
+               "Scored against the true pose of truth.csv for every module found within 5 px: "
+               "rotation error (the angle of R_est^T R_true) and translation error (|t_est − "
+               "t_true| in % of the true distance), median and largest. The ceiling is "
+               "`cv::solvePnP` with SOLVEPNP_IPPE on the module's four true corners (the truth "
+               "homography's, without noise).\n"]
+        body = []
+        for r in rows:
+            body.append([f"**{r['set']}**", f"{r['found']}/{r['instances']}",
+                         f"{r['with_pose']} ({r['ambiguous']} ambiguous)",
+                         f"{fmt(num(r['median_rotation_deg']))}° / "
+                         f"{fmt(num(r['max_rotation_deg']))}°",
+                         f"{fmt(num(r['median_translation_pct']))} % / "
+                         f"{fmt(num(r['max_translation_pct']))} %",
+                         f"{num(r['ceiling_median_rotation_deg']):.1e}° / "
+                         f"{num(r['ceiling_median_translation_pct']):.1e} %"])
+        out.append(table(["Case", "Found within 5 px", "With a pose", "Rotation median / max",
+                          "Translation median / max", "Ceiling (IPPE, true corners) medians"],
+                         body))
+        posed = [r for r in rows if int(r["with_pose"]) > 0]
+        if posed:
+            worst_r = max(posed, key=lambda r: num(r["median_rotation_deg"]))
+            worst_t = max(posed, key=lambda r: num(r["median_translation_pct"]))
+            self.targets.append([
+                "Pose: median rotation error ≤ 1° on every envelope row (IAMRI default)",
+                f"largest: {worst_r['set']} {fmt(num(worst_r['median_rotation_deg']))}°",
+                "yes" if num(worst_r["median_rotation_deg"]) <= TARGET_POSE_ROTATION_DEG
+                else "no"])
+            self.targets.append([
+                "Pose: median translation error ≤ 1 % of the distance on every envelope row",
+                f"largest: {worst_t['set']} {fmt(num(worst_t['median_translation_pct']))} %",
+                "yes" if num(worst_t["median_translation_pct"]) <= TARGET_POSE_TRANSLATION_PCT
+                else "no"])
         return "\n".join(out)
 
     def section_templates(self):
@@ -985,7 +1033,7 @@ class Report:
         images = self.plots()
         sections = [self.section_table2(), self.section_detection(), self.section_matching(),
                     self.section_localization(), self.section_envelope(),
-                    self.section_ablation(), self.section_oxford(), self.section_timing(),
+                    self.section_ablation(), self.section_pose(), self.section_oxford(), self.section_timing(),
                     self.section_microbench(), self.section_profile(),
                     self.section_server_load(), self.section_templates()]
         oxford = self.meta.get("oxford", "not run")

@@ -330,13 +330,22 @@ int SetIndex(Condition condition) { return static_cast<int>(condition); }
 constexpr int kHomographyEntries = 9;
 constexpr const char* kHomographyColumns[kHomographyEntries] = {"h11", "h12", "h13", "h21", "h22",
                                                                 "h23", "h31", "h32", "h33"};
+// The pose bench's columns (envelope sets), after the photometry's.
+constexpr const char* kCameraColumns[4] = {"fx", "fy", "cx", "cy"};
+constexpr const char* kRotationColumns[9] = {"r11", "r12", "r13", "r21", "r22",
+                                             "r23", "r31", "r32", "r33"};
+constexpr const char* kTranslationColumns[3] = {"tx_mm", "ty_mm", "tz_mm"};
 
 void WriteTruthHeader(std::ostream& csv) {
   csv << "frame,clean,template,has_template";
   for (const char* column : kHomographyColumns) csv << ',' << column;
   csv << ",instance,template_width_px,module_width_px,distance_mm,tilt_x_deg,tilt_y_deg,"
-         "roll_deg,gaussian_sigma_px,motion_px,noise_sigma,jpeg_quality,light_strength,gamma,"
-         "degradation\n";
+         "roll_deg,gaussian_sigma_px,motion_px,noise_sigma,jpeg_quality,light_strength,gamma";
+  for (const char* column : kCameraColumns) csv << ',' << column;
+  csv << ",module_width_mm,module_height_mm";
+  for (const char* column : kRotationColumns) csv << ',' << column;
+  for (const char* column : kTranslationColumns) csv << ',' << column;
+  csv << ",degradation\n";
 }
 
 void WriteTruthLine(const FrameTruth& t, std::ostream& csv) {
@@ -350,6 +359,10 @@ void WriteTruthLine(const FrameTruth& t, std::ostream& csv) {
                          t.pose.tilt_x_deg, t.pose.tilt_y_deg, t.pose.roll_deg,
                          p.gaussian_sigma_px, p.motion_px, p.noise_sigma, p.jpeg_quality,
                          p.light_strength, p.gamma);
+  for (int k = 0; k < 4; ++k) csv << ',' << absl::StrFormat("%.10g", t.camera[k]);
+  csv << absl::StrFormat(",%.10g,%.10g", t.module_width_mm, t.module_height_mm);
+  for (int k = 0; k < 9; ++k) csv << ',' << absl::StrFormat("%.12g", t.rotation.val[k]);
+  for (int k = 0; k < 3; ++k) csv << ',' << absl::StrFormat("%.12g", t.translation_mm[k]);
   csv << ",\"" << t.degradation << "\"\n";
 }
 
@@ -410,6 +423,11 @@ absl::StatusOr<FrameTruth> ParseTruthLine(const std::vector<std::string>& header
        f.Number("gaussian_sigma_px", &p.gaussian_sigma_px) && f.Number("motion_px", &p.motion_px) &&
        f.Number("noise_sigma", &p.noise_sigma) && f.Integer("jpeg_quality", &p.jpeg_quality) &&
        f.Number("light_strength", &p.light_strength) && f.Number("gamma", &p.gamma);
+  for (int k = 0; k < 4; ++k) ok = ok && f.Number(kCameraColumns[k], &t.camera[k]);
+  ok = ok && f.Number("module_width_mm", &t.module_width_mm) &&
+       f.Number("module_height_mm", &t.module_height_mm);
+  for (int k = 0; k < 9; ++k) ok = ok && f.Number(kRotationColumns[k], &t.rotation.val[k]);
+  for (int k = 0; k < 3; ++k) ok = ok && f.Number(kTranslationColumns[k], &t.translation_mm[k]);
   if (!ok) return absl::DataLossError("a number does not parse");
   t.degradation = std::string(absl::StripSuffix(absl::StripPrefix(f.Text("degradation"), "\""), "\""));
   return t;
@@ -942,6 +960,22 @@ cv::Matx33d CameraModel::Intrinsics() const {
                      0, 0, 1);
 }
 
+cv::Matx33d ModuleRotation(const ModulePose& pose) {
+  const double ax = pose.tilt_x_deg / kDegreesPerRadian;
+  const double ay = pose.tilt_y_deg / kDegreesPerRadian;
+  const double az = pose.roll_deg / kDegreesPerRadian;
+  const cv::Matx33d rx(1, 0, 0, 0, std::cos(ax), -std::sin(ax), 0, std::sin(ax), std::cos(ax));
+  const cv::Matx33d ry(std::cos(ay), 0, std::sin(ay), 0, 1, 0, -std::sin(ay), 0, std::cos(ay));
+  const cv::Matx33d rz(std::cos(az), -std::sin(az), 0, std::sin(az), std::cos(az), 0, 0, 0, 1);
+  return rz * ry * rx;
+}
+
+cv::Vec3d ModuleTranslation(const CameraModel& camera, const ModulePose& pose) {
+  const cv::Vec3d ray =
+      camera.Intrinsics().inv() * cv::Vec3d(pose.center_px.x, pose.center_px.y, 1.0);
+  return ray * (pose.distance_mm / ray[2]);
+}
+
 cv::Matx33d ModuleHomography(const CameraModel& camera, const ModuleGeometry& module,
                              const ModulePose& pose, cv::Size template_size) {
   // Template pixel centres -> module millimetres: the pixels tile the face edge to edge.
@@ -949,16 +983,9 @@ cv::Matx33d ModuleHomography(const CameraModel& camera, const ModuleGeometry& mo
   const double sy = module.height_mm / template_size.height;
   const cv::Matx33d to_module(sx, 0, 0.5 * sx - module.width_mm / 2.0, 0, sy,
                               0.5 * sy - module.height_mm / 2.0, 0, 0, 1);
-  const double ax = pose.tilt_x_deg / kDegreesPerRadian;
-  const double ay = pose.tilt_y_deg / kDegreesPerRadian;
-  const double az = pose.roll_deg / kDegreesPerRadian;
-  const cv::Matx33d rx(1, 0, 0, 0, std::cos(ax), -std::sin(ax), 0, std::sin(ax), std::cos(ax));
-  const cv::Matx33d ry(std::cos(ay), 0, std::sin(ay), 0, 1, 0, -std::sin(ay), 0, std::cos(ay));
-  const cv::Matx33d rz(std::cos(az), -std::sin(az), 0, std::sin(az), std::cos(az), 0, 0, 0, 1);
-  const cv::Matx33d r = rz * ry * rx;
+  const cv::Matx33d r = ModuleRotation(pose);
+  const cv::Vec3d t = ModuleTranslation(camera, pose);
   const cv::Matx33d k = camera.Intrinsics();
-  const cv::Vec3d ray = k.inv() * cv::Vec3d(pose.center_px.x, pose.center_px.y, 1.0);
-  const cv::Vec3d t = ray * (pose.distance_mm / ray[2]);
   const cv::Matx33d plane(r(0, 0), r(0, 1), t[0], r(1, 0), r(1, 1), t[1], r(2, 0), r(2, 1), t[2]);
   cv::Matx33d h = k * plane * to_module;
   return h * (1.0 / h(2, 2));
@@ -1066,6 +1093,12 @@ cv::Mat RenderEnvelopeFrame(EnvelopeCase envelope_case, int index,
       t.template_width_px = width;
       t.module_width_px = ModuleWidthPx(p.homography, template_size);
       t.pose = p.pose;
+      const cv::Matx33d intrinsics = options.camera.Intrinsics();
+      t.camera = {intrinsics(0, 0), intrinsics(1, 1), intrinsics(0, 2), intrinsics(1, 2)};
+      t.module_width_mm = options.module.width_mm;
+      t.module_height_mm = options.module.height_mm;
+      t.rotation = ModuleRotation(p.pose);
+      t.translation_mm = ModuleTranslation(options.camera, p.pose);
       truths->push_back(t);
       steps.push_back(absl::StrFormat(
           "%s %.0f px wide at %.0f mm, tilt %.0f / %.0f deg, roll %.0f deg", t.template_name,

@@ -17,7 +17,10 @@
 // The envelope sets (issue 8, env_*) are rendered differently: a pinhole camera (CameraModel)
 // looks at planar modules (ModuleGeometry) at known 3D poses (ModulePose); their truth adds the
 // columns instance, template_width_px, module_width_px, distance_mm, tilt_x_deg, tilt_y_deg,
-// roll_deg, gaussian_sigma_px, motion_px, noise_sigma, jpeg_quality, light_strength, gamma.
+// roll_deg, gaussian_sigma_px, motion_px, noise_sigma, jpeg_quality, light_strength, gamma, and
+// for the pose bench the camera (fx, fy, cx, cy; no distortion), the module face
+// (module_width_mm, module_height_mm) and the true pose (r11..r33, tx_mm, ty_mm, tz_mm:
+// x_camera = R x_module + t in core/pose.h's frames).
 // ReadDataset reads both layouts (columns are found by their header names).
 #ifndef IAMRI_BENCH_SYNTHETIC_H_
 #define IAMRI_BENCH_SYNTHETIC_H_
@@ -95,6 +98,13 @@ struct FrameTruth {
   double module_width_px = std::numeric_limits<double>::quiet_NaN();  // ModuleWidthPx.
   ModulePose pose;             // center_px is not stored (the homography holds it).
   Photometry photometry;
+  // The camera's fx, fy, cx, cy (pixels), the face's size and the true pose (envelope sets;
+  // NaN elsewhere).
+  cv::Vec4d camera = cv::Vec4d::all(std::numeric_limits<double>::quiet_NaN());
+  double module_width_mm = std::numeric_limits<double>::quiet_NaN();
+  double module_height_mm = std::numeric_limits<double>::quiet_NaN();
+  cv::Matx33d rotation = cv::Matx33d::all(std::numeric_limits<double>::quiet_NaN());
+  cv::Vec3d translation_mm = cv::Vec3d::all(std::numeric_limits<double>::quiet_NaN());
 };
 
 struct Dataset {
@@ -163,11 +173,15 @@ struct ModuleGeometry {
   double height_mm = 270.0;
 };
 
+// The module's rotation in the camera frame: tilt about x, then y, then roll (R = Rz Ry Rx).
+cv::Matx33d ModuleRotation(const ModulePose& pose);
+// The module centre in the camera frame: distance_mm along the ray through center_px.
+cv::Vec3d ModuleTranslation(const CameraModel& camera, const ModulePose& pose);
+
 // Template pixels -> frame pixels for a template of `template_size` that shows the whole module
 // face: H = K [r1 r2 t] M, with M mapping template pixels onto the module plane (millimetres,
-// origin at the module centre, the template's pixels spanning the face edge to edge), R the
-// pose's rotations (tilt about x, then y, then roll) and t the centre at distance_mm along the
-// ray through center_px.
+// origin at the module centre, the template's pixels spanning the face edge to edge), R =
+// ModuleRotation and t = ModuleTranslation.
 cv::Matx33d ModuleHomography(const CameraModel& camera, const ModuleGeometry& module,
                              const ModulePose& pose, cv::Size template_size);
 

@@ -199,5 +199,28 @@ TEST(LocalizationTest, CentreErrorIsTheCentroidNotTheCornerMean) {
   EXPECT_NEAR(e.center_px, std::hypot(49.0 / 6.0 - 6.0, 0.5), kEps);
 }
 
+// The rotation by `degrees` about `axis` (Rodrigues' formula).
+cv::Matx33d RotationAbout(cv::Vec3d axis, double degrees) {
+  axis /= cv::norm(axis);
+  const double a = degrees * CV_PI / 180.0;
+  const cv::Matx33d cross(0, -axis[2], axis[1], axis[2], 0, -axis[0], -axis[1], axis[0], 0);
+  return cv::Matx33d::eye() * std::cos(a) + cross * std::sin(a) +
+         (axis * axis.t()) * (1.0 - std::cos(a));
+}
+
+TEST(PoseErrorTest, RotationErrorIsTheAngleBetweenTheRotations) {
+  const cv::Matx33d truth = RotationAbout({0.3, -0.5, 0.8}, 40.0);
+  EXPECT_NEAR(RotationErrorDeg(truth, truth), 0.0, 1e-6);
+  // A further 2.5 degrees about any axis, on either side.
+  EXPECT_NEAR(RotationErrorDeg(RotationAbout({1, 2, 3}, 2.5) * truth, truth), 2.5, 1e-9);
+  EXPECT_NEAR(RotationErrorDeg(truth * RotationAbout({0, 1, 0}, -7.0), truth), 7.0, 1e-9);
+  EXPECT_NEAR(RotationErrorDeg(RotationAbout({0, 0, 1}, 180.0), cv::Matx33d::eye()), 180.0, 1e-6);
+}
+
+TEST(PoseErrorTest, TranslationErrorIsAPercentOfTheDistance) {
+  EXPECT_DOUBLE_EQ(TranslationErrorPercent({0, 0, 2000}, {0, 0, 2000}), 0.0);
+  EXPECT_NEAR(TranslationErrorPercent({30, 0, 2040}, {0, 0, 2000}), 2.5, 1e-12);  // 50 of 2000.
+}
+
 }  // namespace
 }  // namespace iamri::bench

@@ -14,6 +14,7 @@
 #include <vector>
 
 #include "core/outline.h"
+#include "core/pose.h"
 
 namespace iamri::bench {
 namespace {
@@ -166,6 +167,28 @@ TEST(EnvelopeGeometry, FrontalModuleAtTheCentreIsFocalTimesSizeOverDistance) {
   const cv::Point2d c = MapPoints(h, {{(size.width - 1) / 2.0, (size.height - 1) / 2.0}})[0];
   EXPECT_NEAR(c.x, pose.center_px.x, 1e-6);
   EXPECT_NEAR(c.y, pose.center_px.y, 1e-6);
+}
+
+// The written pose (core/pose.h's module frame) explains the truth homography: each template
+// pixel's module point, moved by R and t and projected by the camera, is where H maps the pixel.
+TEST_F(EnvelopeTest, TruthPoseExplainsTheHomography) {
+  for (EnvelopeCase c : {EnvelopeCase::kNear, EnvelopeCase::kTilt, EnvelopeCase::kMulti}) {
+    for (const FrameTruth& t : Render(c, 3)) {
+      const cv::Size size = TemplateSizeOf(c, t);
+      const PhysicalSize face{t.module_width_mm, t.module_height_mm};
+      EXPECT_NEAR(cv::determinant(t.rotation), 1.0, 1e-9);
+      EXPECT_NEAR(t.translation_mm[2], t.pose.distance_mm, 1e-6);
+      const cv::Matx33d k(t.camera[0], 0, t.camera[2], 0, t.camera[1], t.camera[3], 0, 0, 1);
+      for (const cv::Point2d& p : {cv::Point2d(0, 0), cv::Point2d(size.width - 1.0, 0),
+                                   cv::Point2d(size.width * 0.3, size.height * 0.8)}) {
+        const cv::Point3d m = ModulePoint(p, size, face);
+        const cv::Vec3d seen = k * (t.rotation * cv::Vec3d(m.x, m.y, m.z) + t.translation_mm);
+        const cv::Point2d mapped = MapPoints(t.homography, {p})[0];
+        EXPECT_NEAR(seen[0] / seen[2], mapped.x, 1e-6) << EnvelopeCaseName(c) << " " << p;
+        EXPECT_NEAR(seen[1] / seen[2], mapped.y, 1e-6) << EnvelopeCaseName(c) << " " << p;
+      }
+    }
+  }
 }
 
 TEST_F(EnvelopeTest, FramesAreDeterministicAndDistinct) {
@@ -336,6 +359,12 @@ TEST_F(EnvelopeTest, WrittenSetReadsBackAndOldLayoutStillReads) {
       const double v = b.homography.val[k];
       EXPECT_NEAR(a.homography.val[k], v, 1e-9 * std::max(1.0, std::abs(v)));
     }
+    if (!b.has_template) continue;  // No module: no camera or pose columns (nan).
+    EXPECT_EQ(a.camera, b.camera);
+    EXPECT_EQ(a.module_width_mm, b.module_width_mm);
+    EXPECT_EQ(a.module_height_mm, b.module_height_mm);
+    for (int k = 0; k < 9; ++k) EXPECT_NEAR(a.rotation.val[k], b.rotation.val[k], 1e-11);
+    for (int k = 0; k < 3; ++k) EXPECT_NEAR(a.translation_mm[k], b.translation_mm[k], 1e-6);
   }
   // The layout before the envelope columns.
   const std::string old_folder = ::testing::TempDir() + "/old_layout_test";

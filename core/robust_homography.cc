@@ -229,8 +229,8 @@ std::vector<Correspondence> MakeCorrespondences(const std::vector<cv::KeyPoint>&
   for (const Match& m : matches) {
     const cv::KeyPoint& a = template_keypoints[m.template_index];
     const cv::KeyPoint& b = frame_keypoints[m.frame_index];
-    correspondences.push_back(Correspondence{a.pt, b.pt, a.angle, b.angle, a.octave, b.octave,
-                                             m.distance, a.size, b.size});
+    correspondences.push_back(
+        Correspondence{a.pt, b.pt, a.angle, b.angle, m.distance, a.size, b.size});
   }
   return correspondences;
 }
@@ -449,6 +449,63 @@ bool IsPlausibleHomography(const cv::Matx33d& homography, absl::Span<const cv::P
          max_ratio / min_ratio <= max_side_scale;
 }
 
+namespace {
+
+// Local optimisation of a new best model (LO-RANSAC): refits `model` on its inliers among
+// `filtered` under a threshold shrinking from kLocalOptimisationScales[0] x the inlier threshold
+// to 1 x, while the MSAC cost (`cost`) falls and the model stays plausible.
+void LocallyOptimise(absl::Span<const Correspondence> correspondences,
+                     absl::Span<const int> filtered, absl::Span<const cv::Point2d> outline,
+                     const RobustHomographyOptions& options, cv::Matx33d* model, double* cost) {
+  const double threshold2 = options.inlier_threshold_px * options.inlier_threshold_px;
+  for (double scale : kLocalOptimisationScales) {
+    const double loose2 = threshold2 * scale * scale;
+    std::vector<cv::Point2d> inlier_from;
+    std::vector<cv::Point2d> inlier_to;
+    for (int i : filtered) {
+      if (ReprojectionError2(*model, correspondences[i]) < loose2) {
+        inlier_from.emplace_back(correspondences[i].template_pt);
+        inlier_to.emplace_back(correspondences[i].frame_pt);
+      }
+    }
+    cv::Matx33d refined;
+    if (!FitHomography(inlier_from, inlier_to, &refined) ||
+        !IsPlausibleHomography(refined, outline, options.min_area_px2, options.max_side_scale)) {
+      return;
+    }
+    const double refined_cost = MsacCost(refined, correspondences, filtered, threshold2);
+    if (refined_cost >= *cost) return;
+    *model = refined;
+    *cost = refined_cost;
+  }
+}
+
+// Re-scores every correspondence against `model` and refits on all its inliers, up to
+// refine_rounds times, while the inliers do not shrink and the model stays plausible; returns
+// the inliers of the final `model`.
+std::vector<int> RefitOnAllInliers(absl::Span<const Correspondence> correspondences,
+                                   absl::Span<const cv::Point2d> outline,
+                                   const RobustHomographyOptions& options, cv::Matx33d* model) {
+  const double threshold2 = options.inlier_threshold_px * options.inlier_threshold_px;
+  std::vector<int> inliers = Inliers(*model, correspondences, threshold2);
+  for (int round = 0; round < options.refine_rounds; ++round) {
+    cv::Matx33d refined;
+    if (!Refit(correspondences, inliers, &refined)) break;
+    if (!IsPlausibleHomography(refined, outline, options.min_area_px2, options.max_side_scale)) {
+      break;
+    }
+    std::vector<int> next = Inliers(refined, correspondences, threshold2);
+    if (next.size() < inliers.size()) break;
+    *model = refined;
+    const bool stable = next == inliers;
+    inliers = std::move(next);
+    if (stable) break;
+  }
+  return inliers;
+}
+
+}  // namespace
+
 absl::StatusOr<HomographyEstimate> EstimateHomography(
     absl::Span<const Correspondence> correspondences, absl::Span<const cv::Point2d> outline,
     const RobustHomographyOptions& options) {
@@ -502,29 +559,7 @@ absl::StatusOr<HomographyEstimate> EstimateHomography(
       }
       double cost = MsacCost(model, correspondences, filtered, threshold2);
       if (cost >= best_cost) continue;
-      // Local optimisation of a new best model (LO-RANSAC): refit on its inliers under a
-      // threshold shrinking from kLocalOptimisationScales[0] x the inlier threshold to 1 x.
-      for (double scale : kLocalOptimisationScales) {
-        const double loose2 = threshold2 * scale * scale;
-        std::vector<cv::Point2d> inlier_from;
-        std::vector<cv::Point2d> inlier_to;
-        for (int i : filtered) {
-          if (ReprojectionError2(model, correspondences[i]) < loose2) {
-            inlier_from.emplace_back(correspondences[i].template_pt);
-            inlier_to.emplace_back(correspondences[i].frame_pt);
-          }
-        }
-        cv::Matx33d refined;
-        if (!FitHomography(inlier_from, inlier_to, &refined) ||
-            !IsPlausibleHomography(refined, outline, options.min_area_px2,
-                                   options.max_side_scale)) {
-          break;
-        }
-        const double refined_cost = MsacCost(refined, correspondences, filtered, threshold2);
-        if (refined_cost >= cost) break;
-        model = refined;
-        cost = refined_cost;
-      }
+      LocallyOptimise(correspondences, filtered, outline, options, &model, &cost);
       best_cost = cost;
       best = model;
       have_model = true;
@@ -532,22 +567,7 @@ absl::StatusOr<HomographyEstimate> EstimateHomography(
     if (!have_model) {
       return absl::NotFoundError("homography: no plausible model in the RANSAC iterations");
     }
-
-    // Re-score every correspondence against the model and refit on all inliers.
-    std::vector<int> inliers = Inliers(best, correspondences, threshold2);
-    for (int round = 0; round < options.refine_rounds; ++round) {
-      cv::Matx33d refined;
-      if (!Refit(correspondences, inliers, &refined)) break;
-      if (!IsPlausibleHomography(refined, outline, options.min_area_px2, options.max_side_scale)) {
-        break;
-      }
-      std::vector<int> next = Inliers(refined, correspondences, threshold2);
-      if (next.size() < inliers.size()) break;
-      best = refined;
-      const bool stable = next == inliers;
-      inliers = std::move(next);
-      if (stable) break;
-    }
+    std::vector<int> inliers = RefitOnAllInliers(correspondences, outline, options, &best);
     if (static_cast<int>(inliers.size()) < options.min_inliers) {
       return absl::NotFoundError(absl::StrCat("homography: ", inliers.size(),
                                               " inliers, fewer than the ", options.min_inliers,

@@ -16,16 +16,14 @@
 
 namespace iamri {
 
-// One putative correspondence: template pixel -> frame pixel, with the orientations (degrees),
-// pyramid levels and patch diameters (image pixels, cv::KeyPoint::size) of both keypoints and
-// the descriptor distance.
+// One putative correspondence: template pixel -> frame pixel, with the orientations (degrees)
+// and patch diameters (image pixels, cv::KeyPoint::size) of both keypoints and the descriptor
+// distance.
 struct Correspondence {
   cv::Point2f template_pt;
   cv::Point2f frame_pt;
   float template_angle = 0.0f;
   float frame_angle = 0.0f;
-  int template_level = 0;
-  int frame_level = 0;
   int distance = 0;
   float template_size = 1.0f;
   float frame_size = 1.0f;

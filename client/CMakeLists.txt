@@ -3,9 +3,11 @@
 # (iamri_cli_common: JSON output, annotated pictures, offline mode, server subcommands) and the
 # `iamri` executable.
 find_package(gRPC REQUIRED)
+# The TLS probe (client/tls_probe.h): libssl-dev.
+find_package(OpenSSL REQUIRED)
 include(GNUInstallDirs)
 
-add_library(iamri_client client.cc)
+add_library(iamri_client client.cc tls_probe.cc)
 add_library(iamri::client ALIAS iamri_client)
 target_include_directories(iamri_client PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
@@ -16,7 +18,7 @@ set_target_properties(iamri_client PROPERTIES EXPORT_NAME client)
 target_link_libraries(iamri_client
   PUBLIC opencv_core absl::status absl::statusor absl::time
   PRIVATE iamri::proto gRPC::grpc++ opencv_imgcodecs absl::strings absl::str_format
-          absl::synchronization
+          absl::synchronization OpenSSL::SSL
 )
 
 add_library(iamri_cli_common

@@ -13,6 +13,7 @@
 #include <sstream>
 
 #include "absl/strings/ascii.h"
+#include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -45,6 +46,8 @@ GlobalFlags DefaultGlobalFlags() {
   GlobalFlags flags;
   const char* from_env = std::getenv(kServerEnv);
   flags.server = (from_env != nullptr && *from_env != '\0') ? from_env : kDefaultServer;
+  if (const char* ca = std::getenv(kTlsCaEnv); ca != nullptr) flags.tls_ca = ca;
+  if (const char* token = std::getenv(kTokenEnv); token != nullptr) flags.token = token;
   return flags;
 }
 
@@ -136,6 +139,15 @@ bool ArgReader::Global(const std::string& arg, GlobalFlags* flags) {
     Value(arg, &flags->server);
     return true;
   }
+  for (auto [name, out] : {std::pair{"--tls-ca", &flags->tls_ca},
+                           std::pair{"--tls-cert", &flags->tls_cert},
+                           std::pair{"--tls-key", &flags->tls_key},
+                           std::pair{"--token-file", &flags->token_file}}) {
+    if (arg == name) {
+      Value(arg, out);
+      return true;
+    }
+  }
   if (arg == "--json") {
     flags->json = true;
     return true;
@@ -170,13 +182,37 @@ int UsageError(std::string_view problem, std::string_view usage) {
   return kExitUsage;
 }
 
+// The token of --token-file (its first line, surrounding blanks dropped), else $IAMRI_TOKEN.
+absl::StatusOr<std::string> Token(const GlobalFlags& flags) {
+  if (flags.token_file.empty()) return flags.token;
+  std::ifstream in(flags.token_file, std::ios::binary);
+  std::string line;
+  if (!in || !std::getline(in, line)) {
+    return absl::NotFoundError(absl::StrCat("cannot read a token from ", flags.token_file));
+  }
+  return std::string(absl::StripAsciiWhitespace(line));
+}
+
 std::unique_ptr<client::Client> ConnectOrReport(const GlobalFlags& flags, std::ostream& err) {
   client::ClientOptions options;
   options.address = flags.server;
   options.deadline = flags.deadline;
+  options.tls_ca_file = flags.tls_ca;
+  options.tls_cert_file = flags.tls_cert;
+  options.tls_key_file = flags.tls_key;
+  absl::StatusOr<std::string> token = Token(flags);
+  if (!token.ok()) {
+    err << "iamri: " << token.status().message() << "\n";
+    return nullptr;
+  }
+  options.token = *std::move(token);
   absl::StatusOr<std::unique_ptr<client::Client>> connected = client::Client::Connect(options);
   if (!connected.ok()) {
-    err << "iamri: " << Explain(connected.status(), flags.server) << "\n";
+    // NotFound here is a local file (TLS), not a template on the server.
+    err << "iamri: "
+        << (absl::IsNotFound(connected.status()) ? std::string(connected.status().message())
+                                                 : Explain(connected.status(), flags.server))
+        << "\n";
     return nullptr;
   }
   return *std::move(connected);
@@ -186,9 +222,13 @@ std::string Explain(const absl::Status& status, const std::string& server) {
   const std::string message(status.message());
   switch (status.code()) {
     case absl::StatusCode::kUnavailable:
+      if (!absl::StartsWith(message, "cannot reach")) return message;  // E.g. a TLS mismatch.
       return absl::StrCat(message,
                           " Start it (iamri-server --data-dir DIR) or point --server HOST:PORT "
                           "or IAMRI_SERVER at it.");
+    case absl::StatusCode::kUnauthenticated:
+    case absl::StatusCode::kPermissionDenied:
+      return absl::StrCat("the server at ", server, " refused the call: ", message);
     case absl::StatusCode::kNotFound:
       return absl::StrCat(message, " on the server at ", server,
                           "; `iamri template list` shows the registered templates.");

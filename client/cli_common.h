@@ -27,6 +27,10 @@ inline constexpr int kExitUsage = 2;
 inline constexpr char kDefaultServer[] = "localhost:50051";
 // Environment variable holding the server address.
 inline constexpr char kServerEnv[] = "IAMRI_SERVER";
+// Environment variables of the TLS CA file (--tls-ca) and of the bearer token itself
+// (--token-file names a file holding it).
+inline constexpr char kTlsCaEnv[] = "IAMRI_TLS_CA";
+inline constexpr char kTokenEnv[] = "IAMRI_TOKEN";
 
 // Flags every server subcommand understands.
 struct GlobalFlags {
@@ -35,6 +39,13 @@ struct GlobalFlags {
   absl::Duration deadline = absl::Seconds(30);
   bool deadline_given = false;
   bool json = false;  // --json
+  // --tls-ca, else $IAMRI_TLS_CA; empty: plaintext. --tls-cert and --tls-key: mutual TLS.
+  std::string tls_ca;
+  std::string tls_cert;
+  std::string tls_key;
+  // --token-file (its first line), else $IAMRI_TOKEN; empty sends none.
+  std::string token_file;
+  std::string token;
 };
 
 // The defaults, with the server address from the environment.
@@ -52,7 +63,8 @@ class ArgReader {
   bool Value(const std::string& option, std::string* out);
   bool IntValue(const std::string& option, int min, int* out);
   bool DoubleValue(const std::string& option, double min, double* out);
-  // Handles --server, --deadline and --json; true when `arg` was one of them.
+  // Handles --server, --deadline, --json, --tls-ca, --tls-cert, --tls-key and --token-file;
+  // true when `arg` was one of them.
   bool Global(const std::string& arg, GlobalFlags* flags);
   // --camera fx,fy,cx,cy[,k1,k2,p1,p2[,k3]] (ParseCamera).
   bool CameraValue(const std::string& option, std::optional<CameraIntrinsics>* out);

@@ -7,7 +7,9 @@
 #include <sys/socket.h>
 
 #include <algorithm>
+#include <fstream>
 #include <opencv2/imgcodecs.hpp>
+#include <sstream>
 #include <type_traits>
 #include <utility>
 
@@ -17,6 +19,8 @@
 #include "absl/strings/ascii.h"
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
+#include "absl/types/span.h"
+#include "client/tls_probe.h"
 #include "core/status_macros.h"
 #include "grpc/health/v1/health.grpc.pb.h"
 #include "iamri/v1/identification_service.grpc.pb.h"
@@ -35,18 +39,66 @@ constexpr absl::string_view kUnreachableHints[] = {
     "failed to connect", "Connection refused", "DNS resolution failed", "connections to all",
     "Socket closed",     "Connection reset",   "Broken pipe",           "No address"};
 
+// Texts of gRPC's UNAVAILABLE statuses when a TLS client meets a plaintext server, or a server
+// refused the handshake (no or a wrong client certificate, a certificate not signed by the CA).
+constexpr absl::string_view kHandshakeHints[] = {"WRONG_VERSION_NUMBER", "Handshake failed",
+                                                 "handshake failed", "SSL_ERROR", "CERTIFICATE",
+                                                 "certificate"};
+
+bool MentionsAny(const std::string& message, absl::Span<const absl::string_view> hints) {
+  return std::any_of(hints.begin(), hints.end(),
+                     [&](absl::string_view hint) { return absl::StrContains(message, hint); });
+}
+
+// The error of a call that found no usable connection, when TLS is the cause; OK when it is
+// not. A plaintext client at a TLS server gets no gRPC answer (the server drops the
+// connection, which gRPC reports like an unreachable server), and a failed handshake looks the
+// same whether the server speaks no TLS or refused the certificates: the client asks the port
+// itself (ServerSpeaksTls) to tell these apart.
+absl::Status TlsMismatch(const std::string& message, const std::string& address, bool tls) {
+  const bool handshake = MentionsAny(message, kHandshakeHints);
+  const bool dropped = message.empty() || MentionsAny(message, kUnreachableHints);
+  if (!handshake && !dropped) return absl::OkStatus();
+  const bool server_tls = ServerSpeaksTls(address);
+  if (tls && handshake && !server_tls) {
+    return absl::UnavailableError(absl::StrCat(
+        "the iamri server at ", address,
+        " does not use TLS and this client does: drop --tls-ca / IAMRI_TLS_CA"));
+  }
+  if (tls && handshake) {
+    return absl::UnavailableError(absl::StrCat(
+        "the TLS handshake with the iamri server at ", address,
+        " failed: its certificate is not signed by the CA given or does not name that host (",
+        message, ")"));
+  }
+  if (tls && server_tls) {
+    // TLS 1.3: the client's side of the handshake ends before the server checks its
+    // certificate, so a refused client certificate shows as a dropped connection.
+    return absl::UnavailableError(absl::StrCat(
+        "the iamri server at ", address,
+        " closed the TLS connection: it requires a client certificate signed by its CA "
+        "(--tls-cert, --tls-key), and this client has none or one it does not accept"));
+  }
+  if (!tls && server_tls) {
+    return absl::UnavailableError(absl::StrCat(
+        "the iamri server at ", address,
+        " uses TLS and this client does not: give --tls-ca FILE or IAMRI_TLS_CA (the CA of its "
+        "certificate)"));
+  }
+  return absl::OkStatus();
+}
+
 // The canonical codes of gRPC and absl have the same numbers.
 absl::Status FromGrpc(const grpc::Status& status, const std::string& address,
-                      absl::Duration deadline) {
+                      absl::Duration deadline, bool tls) {
   if (status.ok()) return absl::OkStatus();
   const std::string& message = status.error_message();
   switch (status.error_code()) {
     case grpc::StatusCode::UNAVAILABLE: {
-      bool unreachable = message.empty();
-      for (absl::string_view hint : kUnreachableHints) {
-        unreachable = unreachable || absl::StrContains(message, hint);
+      if (absl::Status mismatch = TlsMismatch(message, address, tls); !mismatch.ok()) {
+        return mismatch;
       }
-      if (unreachable) {
+      if (message.empty() || MentionsAny(message, kUnreachableHints)) {
         return absl::UnavailableError(absl::StrCat("cannot reach the iamri server at ", address,
                                                    "; is iamri-server running there?"));
       }
@@ -119,6 +171,28 @@ absl::StatusOr<std::string> ChannelTarget(const std::string& address) {
   // One list holds one family: IPv4 when there is any.
   if (!v4.empty()) return absl::StrCat("ipv4:", absl::StrJoin(v4, ","));
   return absl::StrCat("ipv6:", absl::StrJoin(v6, ","));
+}
+
+absl::StatusOr<std::string> ReadPem(const std::string& path, const char* what) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) return absl::NotFoundError(absl::StrCat("cannot read the ", what, " file ", path));
+  std::ostringstream text;
+  text << in.rdbuf();
+  return text.str();
+}
+
+// Plaintext, TLS (tls_ca_file) or mutual TLS (also tls_cert_file and tls_key_file).
+absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> ChannelCredentials(
+    const ClientOptions& options) {
+  if (options.tls_ca_file.empty()) return grpc::InsecureChannelCredentials();
+  grpc::SslCredentialsOptions ssl;
+  IAMRI_ASSIGN_OR_RETURN(ssl.pem_root_certs, ReadPem(options.tls_ca_file, "TLS CA"));
+  if (!options.tls_cert_file.empty()) {
+    IAMRI_ASSIGN_OR_RETURN(ssl.pem_cert_chain,
+                           ReadPem(options.tls_cert_file, "TLS client certificate"));
+    IAMRI_ASSIGN_OR_RETURN(ssl.pem_private_key, ReadPem(options.tls_key_file, "TLS client key"));
+  }
+  return grpc::SslCredentials(ssl);
 }
 
 absl::Status FrameStatusToAbsl(const pb::FrameStatus& status) {
@@ -268,6 +342,15 @@ absl::Status ClientOptions::Validate() const {
     return absl::InvalidArgumentError("max_reconnect_backoff must be positive");
   }
   if (max_receive_bytes <= 0) return absl::InvalidArgumentError("max_receive_bytes must be > 0");
+  if (tls_cert_file.empty() != tls_key_file.empty()) {
+    return absl::InvalidArgumentError("a TLS client certificate needs its key, and the reverse");
+  }
+  if (!tls_cert_file.empty() && tls_ca_file.empty()) {
+    return absl::InvalidArgumentError("a TLS client certificate needs the server's CA (tls_ca_file)");
+  }
+  if (token.find_first_of("\r\n") != std::string::npos) {
+    return absl::InvalidArgumentError("the token holds a line break");
+  }
   return absl::OkStatus();
 }
 
@@ -304,9 +387,9 @@ class StreamImpl : public Stream::Impl {
  public:
   using ReaderWriter = grpc::ClientReaderWriter<Request, pb::FrameResult>;
 
-  StreamImpl(std::unique_ptr<grpc::ClientContext> context, std::string address,
+  StreamImpl(std::unique_ptr<grpc::ClientContext> context, std::string address, bool tls,
              const StreamOptions& options)
-      : context_(std::move(context)), address_(std::move(address)), options_(options) {}
+      : context_(std::move(context)), address_(std::move(address)), tls_(tls), options_(options) {}
 
   void Start(std::unique_ptr<ReaderWriter> stream) { stream_ = std::move(stream); }
 
@@ -349,7 +432,7 @@ class StreamImpl : public Stream::Impl {
   absl::Status Finish() override {
     if (!finished_) {
       finished_ = true;
-      final_status_ = FromGrpc(stream_->Finish(), address_, options_.deadline);
+      final_status_ = FromGrpc(stream_->Finish(), address_, options_.deadline, tls_);
     }
     return final_status_;
   }
@@ -359,6 +442,7 @@ class StreamImpl : public Stream::Impl {
  private:
   std::unique_ptr<grpc::ClientContext> context_;
   std::string address_;
+  bool tls_;
   StreamOptions options_;
   std::unique_ptr<ReaderWriter> stream_;
   bool finished_ = false;
@@ -402,12 +486,22 @@ class Client::Impl {
     for (int attempt = 1;; ++attempt) {
       grpc::ClientContext context;
       context.set_deadline(absl::ToChronoTime(deadline));
+      AddToken(&context);
       const grpc::Status status = call(&context);
       const bool retry = idempotent && status.error_code() == grpc::StatusCode::UNAVAILABLE &&
                          attempt < options_.max_attempts && absl::Now() + backoff < deadline;
-      if (!retry) return FromGrpc(status, options_.address, options_.deadline);
+      if (!retry) {
+        return FromGrpc(status, options_.address, options_.deadline,
+                        !options_.tls_ca_file.empty());
+      }
       absl::SleepFor(backoff);
       backoff = std::min(backoff * options_.backoff_multiplier, options_.max_backoff);
+    }
+  }
+
+  void AddToken(grpc::ClientContext* context) const {
+    if (!options_.token.empty()) {
+      context->AddMetadata("authorization", absl::StrCat("Bearer ", options_.token));
     }
   }
 
@@ -418,12 +512,14 @@ class Client::Impl {
   template <typename Request>
   absl::StatusOr<std::unique_ptr<Stream>> Open(const StreamOptions& options) {
     auto context = std::make_unique<grpc::ClientContext>();
+    AddToken(context.get());
     if (options.deadline != absl::InfiniteDuration()) {
       context->set_deadline(absl::ToChronoTime(absl::Now() + options.deadline));
     }
     grpc::ClientContext* raw_context = context.get();
     auto impl =
-        std::make_unique<StreamImpl<Request>>(std::move(context), options_.address, options);
+        std::make_unique<StreamImpl<Request>>(std::move(context), options_.address,
+                                              !options_.tls_ca_file.empty(), options);
     if constexpr (std::is_same_v<Request, pb::IdentifyStreamRequest>) {
       impl->Start(identification_->IdentifyStream(raw_context));
     } else {
@@ -454,8 +550,10 @@ absl::StatusOr<std::unique_ptr<Client>> Client::Connect(const ClientOptions& opt
   arguments.SetLoadBalancingPolicyName("round_robin");
   absl::StatusOr<std::string> target = ChannelTarget(options.address);
   if (!target.ok()) return target.status();
+  IAMRI_ASSIGN_OR_RETURN(std::shared_ptr<grpc::ChannelCredentials> credentials,
+                         ChannelCredentials(options));
   std::shared_ptr<grpc::Channel> channel =
-      grpc::CreateCustomChannel(*target, grpc::InsecureChannelCredentials(), arguments);
+      grpc::CreateCustomChannel(*target, credentials, arguments);
   return std::make_unique<Client>(std::make_unique<Impl>(options, std::move(channel)));
 }
 

@@ -3,6 +3,8 @@
 find_package(SQLite3 REQUIRED)
 find_package(ZLIB REQUIRED)
 find_package(gRPC REQUIRED)
+# SHA-256, constant-time comparison and the TLS files' checks (libssl-dev's libcrypto).
+find_package(OpenSSL REQUIRED)
 # The metrics endpoint (libcivetweb-dev) and JSON log lines (nlohmann-json3-dev).
 # (Debian's civetweb CMake package names /usr/bin/civetweb of another package: the library and
 # header are found directly.)
@@ -19,6 +21,7 @@ find_package(TIFF REQUIRED)
 pkg_check_modules(WEBP REQUIRED IMPORTED_TARGET libwebp)
 
 add_library(iamri_server_domain
+  auth_tokens.cc
   frame_decoder.cc
   identification_engine.cc
   image_formats.cc
@@ -30,6 +33,7 @@ add_library(iamri_server_domain
   template_registry.cc
   template_store.cc
   template_sync.cc
+  tls_certificates.cc
   worker_pool.cc
 )
 target_include_directories(iamri_server_domain PUBLIC ${PROJECT_SOURCE_DIR})
@@ -40,7 +44,7 @@ target_link_libraries(iamri_server_domain
     absl::time absl::base absl::flat_hash_set Threads::Threads PkgConfig::PQXX
   PRIVATE
     SQLite::SQLite3 ${CIVETWEB_LIBRARY} nlohmann_json::nlohmann_json ZLIB::ZLIB PNG::PNG JPEG::JPEG
-    TIFF::TIFF PkgConfig::WEBP
+    TIFF::TIFF PkgConfig::WEBP OpenSSL::Crypto
 )
 
 add_library(iamri_server
@@ -49,10 +53,11 @@ add_library(iamri_server
   proto_convert.cc
   server.cc
   server_config.cc
+  tls_server_credentials.cc
 )
 target_link_libraries(iamri_server
   PUBLIC iamri_server_domain iamri::proto gRPC::grpc++
-  PRIVATE gRPC::grpc++_reflection
+  PRIVATE gRPC::grpc++_reflection gRPC::grpc
 )
 
 add_executable(iamri-server main.cc)

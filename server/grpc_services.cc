@@ -54,6 +54,8 @@ LogLevel LevelFor(absl::StatusCode code) {
     case absl::StatusCode::kOutOfRange:
       return LogLevel::kInfo;
     case absl::StatusCode::kResourceExhausted:
+    case absl::StatusCode::kUnauthenticated:
+    case absl::StatusCode::kPermissionDenied:
     case absl::StatusCode::kDeadlineExceeded:
     case absl::StatusCode::kUnavailable:
       return LogLevel::kWarning;
@@ -74,19 +76,41 @@ std::string NewRequestId() {
   return absl::StrFormat("%016x", random());
 }
 
+// The call's `authorization` metadata value; empty when it has none.
+absl::string_view Authorization(const grpc::CallbackServerContext* ctx) {
+  const auto& metadata = ctx->client_metadata();
+  const auto found = metadata.find("authorization");
+  if (found == metadata.end()) return {};
+  return absl::string_view(found->second.data(), found->second.size());
+}
+
+// The caller's principal (its token's name, for the log), or why it may not make the call;
+// an unnamed principal when the server needs no tokens.
+absl::StatusOr<Principal> Authorize(const ServiceContext* c, const grpc::CallbackServerContext* ctx,
+                                    Role required) {
+  if (c->tokens == nullptr) return Principal{};
+  return c->tokens->Authorize(Authorization(ctx), required);
+}
+
 // Records the metrics and writes the one log line of a finished call. The call's request id is
-// in the log line and in the response's initial and trailing metadata (kRequestIdKey).
+// in the log line and in the response's initial and trailing metadata (kRequestIdKey). Also
+// authorizes the call (`required`): allowed() is checked before any work.
 class CallLog {
  public:
-  CallLog(const ServiceContext* c, const char* method, grpc::CallbackServerContext* ctx)
+  CallLog(const ServiceContext* c, const char* method, grpc::CallbackServerContext* ctx,
+          Role required)
       : c_(c),
         method_(method),
         peer_(ctx->peer()),
         request_id_(NewRequestId()),
-        start_(Clock::now()) {
+        start_(Clock::now()),
+        principal_(Authorize(c, ctx, required)) {
     ctx->AddInitialMetadata(kRequestIdKey, request_id_);
     ctx->AddTrailingMetadata(kRequestIdKey, request_id_);
   }
+
+  // OK, or UNAUTHENTICATED / PERMISSION_DENIED.
+  absl::Status allowed() const { return principal_.status(); }
 
   void Finish(const absl::Status& status, const LogFields& details) const {
     const double ms = MillisecondsSince(start_);
@@ -94,8 +118,9 @@ class CallLog {
     LogFields fields;
     fields.Add("request_id", request_id_)
         .Add("method", method_)
-        .Add("peer", peer_)
-        .Add("code", absl::StatusCodeToString(status.code()))
+        .Add("peer", peer_);
+    if (principal_.ok() && !principal_->name.empty()) fields.Add("client", principal_->name);
+    fields.Add("code", absl::StatusCodeToString(status.code()))
         .Add("latency_ms", ms);
     for (const auto& [key, value] : details.fields()) {
       std::visit([&, k = key](const auto& v) { fields.Add(k, v); }, value);
@@ -113,6 +138,7 @@ class CallLog {
   const std::string peer_;
   const std::string request_id_;
   const Clock::time_point start_;
+  const absl::StatusOr<Principal> principal_;
 };
 
 // Work of a unary call: fills the response and `details` (for the log line).
@@ -127,9 +153,13 @@ void FinishUnary(grpc::ServerUnaryReactor* reactor, const CallLog& log, const ab
 // Runs `work` on the worker pool and finishes the call with its status; RESOURCE_EXHAUSTED at
 // once when the queue is full.
 grpc::ServerUnaryReactor* RunOnPool(const ServiceContext* c, grpc::CallbackServerContext* ctx,
-                                    const char* method, UnaryWork work) {
+                                    const char* method, Role required, UnaryWork work) {
   grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
-  auto log = std::make_shared<const CallLog>(c, method, ctx);
+  auto log = std::make_shared<const CallLog>(c, method, ctx, required);
+  if (!log->allowed().ok()) {
+    FinishUnary(reactor, *log, log->allowed(), LogFields());
+    return reactor;
+  }
   absl::Status submitted = c->pool->TrySubmit([c, reactor, log, ctx, work = std::move(work)] {
     absl::Status status = CheckCall(c, ctx->IsCancelled(), ctx->deadline());
     LogFields details;
@@ -157,10 +187,19 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
   FrameStreamReactor(const ServiceContext* c, grpc::CallbackServerContext* ctx, const char* method,
                      int max_in_flight, int read_ahead)
       : c_(c),
-        log_(c, method, ctx),
+        log_(c, method, ctx, Role::kReader),
         deadline_(ctx->deadline()),
         max_in_flight_(max_in_flight),
         read_ahead_(read_ahead) {
+    if (const absl::Status allowed = log_.allowed(); !allowed.ok()) {
+      {
+        absl::MutexLock lock(&mu_);
+        finish_called_ = true;
+      }
+      log_.Finish(allowed, LogFields());
+      this->Finish(ToGrpcStatus(allowed));
+      return;
+    }
     {
       absl::MutexLock lock(&mu_);
       reading_ = true;
@@ -396,7 +435,7 @@ grpc::ServerUnaryReactor* TemplateServiceImpl::RegisterTemplate(
     grpc::CallbackServerContext* ctx, const v1::RegisterTemplateRequest* request,
     v1::RegisterTemplateResponse* response) {
   const ServiceContext* c = c_;
-  return RunOnPool(c_, ctx, "RegisterTemplate", [c, request, response](LogFields* details) {
+  return RunOnPool(c_, ctx, "RegisterTemplate", Role::kAdmin, [c, request, response](LogFields* details) {
     details->Add("template", request->id());
     TemplateSpec spec = ToTemplateSpec(*request);
     absl::StatusOr<cv::Mat> image = DecodeImage(ToImageInput(request->image()), c->limits);
@@ -416,7 +455,11 @@ grpc::ServerUnaryReactor* TemplateServiceImpl::GetTemplate(grpc::CallbackServerC
                                                            const v1::GetTemplateRequest* request,
                                                            v1::TemplateInfo* response) {
   grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
-  const CallLog log(c_, "GetTemplate", ctx);
+  const CallLog log(c_, "GetTemplate", ctx, Role::kReader);
+  if (!log.allowed().ok()) {
+    FinishUnary(reactor, log, log.allowed(), LogFields());
+    return reactor;
+  }
   absl::StatusOr<TemplateInfo> info = c_->registry->Get(request->id());
   absl::Status status = info.status();
   if (info.ok()) ToProto(*info, response);
@@ -436,7 +479,11 @@ grpc::ServerUnaryReactor* TemplateServiceImpl::ListTemplates(
     grpc::CallbackServerContext* ctx, const v1::ListTemplatesRequest* request,
     v1::ListTemplatesResponse* response) {
   grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
-  const CallLog log(c_, "ListTemplates", ctx);
+  const CallLog log(c_, "ListTemplates", ctx, Role::kReader);
+  if (!log.allowed().ok()) {
+    FinishUnary(reactor, log, log.allowed(), LogFields());
+    return reactor;
+  }
   absl::StatusOr<TemplatePage> page =
       c_->registry->List(request->page_size(), request->page_token());
   LogFields details;
@@ -454,7 +501,7 @@ grpc::ServerUnaryReactor* TemplateServiceImpl::DeleteTemplate(
     v1::DeleteTemplateResponse*) {
   const ServiceContext* c = c_;
   // On the pool: the store write waits for the disk.
-  return RunOnPool(c_, ctx, "DeleteTemplate", [c, request](LogFields* details) {
+  return RunOnPool(c_, ctx, "DeleteTemplate", Role::kAdmin, [c, request](LogFields* details) {
     details->Add("template", request->id());
     return c->registry->Delete(request->id());
   });
@@ -466,7 +513,7 @@ grpc::ServerUnaryReactor* IdentificationServiceImpl::Identify(grpc::CallbackServ
   const ServiceContext* c = c_;
   const Clock::time_point received = Clock::now();
   return RunOnPool(
-      c_, ctx, "Identify", [c, ctx, request, response, received](LogFields* details) {
+      c_, ctx, "Identify", Role::kReader, [c, ctx, request, response, received](LogFields* details) {
         const double queue_ms = MillisecondsSince(received);
         const v1::IdentifyOptions& options = request->options();
         AddTemplates(options.template_ids(), details);

@@ -14,6 +14,7 @@
 
 #include "iamri/v1/identification_service.grpc.pb.h"
 #include "iamri/v1/template_service.grpc.pb.h"
+#include "server/auth_tokens.h"
 #include "server/frame_decoder.h"
 #include "server/identification_engine.h"
 #include "server/metrics.h"
@@ -32,6 +33,8 @@ struct ServiceContext {
   const IdentificationEngine* engine = nullptr;
   WorkerPool* pool = nullptr;
   Metrics* metrics = nullptr;
+  // Role tokens every call of these services needs; null: every call is allowed.
+  const TokenFile* tokens = nullptr;
   // Limits of template images.
   DecodeLimits limits;
   // IdentifyStream: frames read ahead of the one being worked on (without skip_stale).

@@ -1,6 +1,7 @@
 // iamri-server: reads the configuration (--config FILE, protobuf text format of
 // iamri.v1.ServerConfig) and the flags into Server::Options, runs the server until SIGTERM or
-// SIGINT, then shuts it down gracefully. Flags may be spelled with dashes or underscores
+// SIGINT, then shuts it down gracefully; SIGHUP reads the TLS files and the tokens file again.
+// Flags may be spelled with dashes or underscores
 // (--data-dir or --data_dir); each flag given on the command line overrides the config field of
 // its name.
 #include <csignal>
@@ -58,6 +59,14 @@ ABSL_FLAG(int, stream_read_ahead, kDefaults.stream_read_ahead,
           "IdentifyStream: frames read ahead of the one being worked on.");
 ABSL_FLAG(int, batch_max_in_flight, kDefaults.batch_max_in_flight,
           "Frames of one BatchIdentify call in the work queue at once; 0 means --workers.");
+ABSL_FLAG(std::string, tls_cert, kDefaults.tls.cert_file,
+          "TLS: PEM certificate chain of the server (with --tls-key); reloaded on SIGHUP.");
+ABSL_FLAG(std::string, tls_key, kDefaults.tls.key_file, "TLS: PEM private key of --tls-cert.");
+ABSL_FLAG(std::string, tls_client_ca, kDefaults.tls.client_ca_file,
+          "Mutual TLS: PEM CA certificate(s); clients must present a certificate it signed.");
+ABSL_FLAG(std::string, auth_tokens, kDefaults.auth_tokens,
+          "Role tokens file, lines `ROLE SHA256HEX [NAME]` (reader or admin, the hex SHA-256 of "
+          "the bearer token); reloaded on SIGHUP. Empty: no tokens needed.");
 ABSL_FLAG(std::string, log_level, "info", "debug, info, warning or error.");
 ABSL_FLAG(std::string, log_format, "text",
           "text, or json: one JSON object per line (one line per request, with its request id).");
@@ -139,13 +148,14 @@ int main(int argc, char** argv) {
   iamri::server::SetLogLevel(settings->log_level);
   iamri::server::SetLogFormat(settings->log_format);
 
-  // Block the stop signals in every thread (the server's threads inherit this mask) and take
-  // them synchronously below.
-  sigset_t stop_signals;
-  sigemptyset(&stop_signals);
-  sigaddset(&stop_signals, SIGTERM);
-  sigaddset(&stop_signals, SIGINT);
-  pthread_sigmask(SIG_BLOCK, &stop_signals, nullptr);
+  // Block the stop and reload signals in every thread (the server's threads inherit this mask)
+  // and take them synchronously below.
+  sigset_t signals;
+  sigemptyset(&signals);
+  sigaddset(&signals, SIGTERM);
+  sigaddset(&signals, SIGINT);
+  sigaddset(&signals, SIGHUP);
+  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
 
   absl::StatusOr<std::unique_ptr<iamri::server::Server>> server =
       iamri::server::Server::Start(settings->server);
@@ -155,7 +165,13 @@ int main(int argc, char** argv) {
     return 1;
   }
   int signal = 0;
-  sigwait(&stop_signals, &signal);
+  while (sigwait(&signals, &signal) == 0 && signal == SIGHUP) {
+    iamri::server::Log(iamri::server::LogLevel::kInfo, "received SIGHUP");
+    if (absl::Status status = (*server)->Reload(); !status.ok()) {
+      iamri::server::Log(iamri::server::LogLevel::kError, "reload refused, kept what was in use: %s",
+                         status.ToString());
+    }
+  }
   iamri::server::Log(iamri::server::LogLevel::kInfo, "received %s",
                      signal == SIGTERM ? "SIGTERM" : "SIGINT");
   if (absl::Status status = (*server)->Shutdown(); !status.ok()) {

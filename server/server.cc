@@ -18,6 +18,7 @@
 #include "core/timing.h"
 #include "iamri/v1/identification_service.grpc.pb.h"
 #include "iamri/v1/template_service.grpc.pb.h"
+#include "server/auth_tokens.h"
 #include "server/grpc_services.h"
 #include "server/identification_engine.h"
 #include "server/log.h"
@@ -26,6 +27,7 @@
 #include "server/template_registry.h"
 #include "server/template_store.h"
 #include "server/template_sync.h"
+#include "server/tls_server_credentials.h"
 #include "server/worker_pool.h"
 
 namespace iamri::server {
@@ -78,6 +80,7 @@ absl::Status Server::Options::Validate() const {
         absl::StrFormat("max frame bytes must be below %d (gRPC's message size is an int), got %d",
                         std::numeric_limits<int>::max() - kMessageOverheadBytes, max_frame_bytes));
   }
+  IAMRI_RETURN_IF_ERROR(tls.Validate());
   IAMRI_RETURN_IF_ERROR(DecodeLimits{max_frame_bytes, max_frame_pixels}.Validate());
   TemplateRegistry::Options registry;
   registry.max_templates = max_templates;
@@ -109,10 +112,14 @@ absl::StatusOr<std::unique_ptr<Server>> Server::Start(const Options& options) {
   IAMRI_RETURN_IF_ERROR(s->StartGrpc());
   IAMRI_RETURN_IF_ERROR(s->StartMetrics());
   Log(LogLevel::kInfo,
-      "listening on %s (metrics on %s port %d), %d workers, %d OpenCV thread(s) each, queue "
-      "depth %d",
-      s->target(), options.metrics_listen, s->metrics_port_, workers, opencv_threads,
-      options.queue_depth);
+      "listening on %s (%s, %s; metrics on %s port %d), %d workers, %d OpenCV thread(s) each, "
+      "queue depth %d",
+      s->target(),
+      !options.tls.enabled()                ? "plaintext"
+      : options.tls.client_ca_file.empty() ? "TLS"
+                                            : "mutual TLS",
+      options.auth_tokens.empty() ? "no tokens" : "role tokens", options.metrics_listen,
+      s->metrics_port_, workers, opencv_threads, options.queue_depth);
   return s;
 }
 
@@ -159,6 +166,10 @@ absl::Status Server::StartWorkers(int workers) {
   context_->metrics = metrics_.get();
   context_->limits = limits;
   context_->stream_read_ahead = options_.stream_read_ahead;
+  if (!options_.auth_tokens.empty()) {
+    IAMRI_ASSIGN_OR_RETURN(tokens_, TokenFile::Open(options_.auth_tokens));
+  }
+  context_->tokens = tokens_.get();
   context_->batch_max_in_flight =
       options_.batch_max_in_flight > 0 ? options_.batch_max_in_flight : workers;
   template_service_ = std::make_unique<TemplateServiceImpl>(context_.get());
@@ -172,9 +183,13 @@ absl::Status Server::StartGrpc() {
     grpc::EnableDefaultHealthCheckService(true);
     grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   });
+  std::shared_ptr<grpc::ServerCredentials> credentials = grpc::InsecureServerCredentials();
+  if (options_.tls.enabled()) {
+    IAMRI_ASSIGN_OR_RETURN(tls_, ReloadableTlsCredentials::Create(options_.tls));
+    credentials = tls_->credentials();
+  }
   grpc::ServerBuilder builder;
-  builder.AddListeningPort(HostPort(options_.listen, options_.port),
-                           grpc::InsecureServerCredentials(), &port_);
+  builder.AddListeningPort(HostPort(options_.listen, options_.port), credentials, &port_);
   builder.SetMaxReceiveMessageSize(
       static_cast<int>(options_.max_frame_bytes + kMessageOverheadBytes));
   builder.RegisterService(template_service_.get());
@@ -204,6 +219,18 @@ absl::Status Server::StartMetrics() {
         return metrics->RenderPrometheus();
       }));
   metrics_port_ = metrics_http_->port();
+  return absl::OkStatus();
+}
+
+absl::Status Server::Reload() {
+  if (tls_ != nullptr) {
+    IAMRI_RETURN_IF_ERROR(tls_->Reload());
+    Log(LogLevel::kInfo, "reloaded the TLS certificate %s", options_.tls.cert_file);
+  }
+  if (tokens_ != nullptr) {
+    IAMRI_ASSIGN_OR_RETURN(const size_t tokens, tokens_->Reload());
+    Log(LogLevel::kInfo, "reloaded %d tokens from %s", tokens, options_.auth_tokens);
+  }
   return absl::OkStatus();
 }
 

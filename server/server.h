@@ -14,6 +14,7 @@
 #include "absl/time/time.h"
 #include "core/identifier.h"
 #include "server/frame_decoder.h"
+#include "server/tls_certificates.h"
 
 namespace grpc {
 class Server;
@@ -25,6 +26,8 @@ class IdentificationEngine;
 class IdentificationServiceImpl;
 class Metrics;
 class MetricsHttpServer;
+class ReloadableTlsCredentials;
+class TokenFile;
 class TemplateRegistry;
 class TemplateStore;
 class TemplateSync;
@@ -69,6 +72,10 @@ class Server {
     int stream_read_ahead = 2;
     // BatchIdentify: frames of one batch in the pool at once; 0 means the worker count.
     int batch_max_in_flight = 0;
+    // TLS of the gRPC service (plaintext when not enabled); mutual TLS with a client CA.
+    TlsOptions tls;
+    // Role tokens file (server/auth_tokens.h); empty: every call is allowed.
+    std::string auth_tokens;
     // The algorithm's options.
     iamri::IdentifierOptions identifier;
 
@@ -95,6 +102,11 @@ class Server {
   // stopped, store closed.
   // Idempotent; returns the store's close status.
   absl::Status Shutdown();
+
+  // SIGHUP: reads the TLS files and the tokens file again (what is configured); new
+  // connections get the new certificates, new calls the new tokens. On an error (named) what
+  // was in use stays.
+  absl::Status Reload();
 
   int port() const { return port_; }
   // -1 when disabled.
@@ -127,6 +139,8 @@ class Server {
   std::unique_ptr<ServiceContext> context_;
   std::unique_ptr<TemplateServiceImpl> template_service_;
   std::unique_ptr<IdentificationServiceImpl> identification_service_;
+  std::unique_ptr<TokenFile> tokens_;
+  std::unique_ptr<ReloadableTlsCredentials> tls_;  // Outlives grpc_server_.
   std::unique_ptr<grpc::Server> grpc_server_;
   std::unique_ptr<MetricsHttpServer> metrics_http_;
 };

@@ -253,6 +253,10 @@ absl::StatusOr<ServerSettings> ToServerSettings(const v1::ServerConfig& config) 
   IAMRI_CONFIG_SET(config, o, metrics_port);
   IAMRI_CONFIG_SET(config, o, stream_read_ahead);
   IAMRI_CONFIG_SET(config, o, batch_max_in_flight);
+  if (config.has_tls_cert()) o.tls.cert_file = config.tls_cert();
+  if (config.has_tls_key()) o.tls.key_file = config.tls_key();
+  if (config.has_tls_client_ca()) o.tls.client_ca_file = config.tls_client_ca();
+  IAMRI_CONFIG_SET(config, o, auth_tokens);
   IAMRI_ASSIGN_OR_RETURN(o.identifier, ToIdentifierOptions(config));
   if (config.has_log_level()) {
     IAMRI_ASSIGN_OR_RETURN(settings.log_level, ParseLogLevel(config.log_level()));

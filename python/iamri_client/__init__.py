@@ -146,15 +146,24 @@ class Client:
     """A connection to one iamri-server. Thread-safe (one gRPC channel)."""
 
     def __init__(self, target: str, tls_ca: Optional[str] = None, token: Optional[str] = None,
-                 timeout: float = 30.0):
+                 timeout: float = 30.0, tls_cert: Optional[str] = None,
+                 tls_key: Optional[str] = None):
         """`target` HOST:PORT; `tls_ca` a PEM file of the CA that signed the server's certificate
-        (TLS when given); `token` a bearer token sent with every call; `timeout` seconds per
-        unary call."""
+        (TLS when given); `tls_cert` and `tls_key` PEM files of this client's certificate and
+        key (mutual TLS, with `tls_ca`); `token` a bearer token sent with every call; `timeout`
+        seconds per unary call."""
         options = [("grpc.max_receive_message_length", 64 << 20),
                    ("grpc.max_send_message_length", -1)]
+        if (tls_cert is None) != (tls_key is None) or (tls_cert is not None and tls_ca is None):
+            raise ValueError("tls_cert needs tls_key and tls_ca")
         if tls_ca is not None:
-            with open(tls_ca, "rb") as f:
-                credentials = grpc.ssl_channel_credentials(root_certificates=f.read())
+            def read(path):
+                with open(path, "rb") as f:
+                    return f.read()
+            credentials = grpc.ssl_channel_credentials(
+                root_certificates=read(tls_ca),
+                private_key=read(tls_key) if tls_key else None,
+                certificate_chain=read(tls_cert) if tls_cert else None)
             self._channel = grpc.secure_channel(target, credentials, options=options)
         else:
             self._channel = grpc.insecure_channel(target, options=options)

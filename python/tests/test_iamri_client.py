@@ -3,6 +3,7 @@
 usage: test_iamri_client.py --server IAMRI_SERVER --data OPENCV_DOC_DATA_DIR
 """
 import argparse
+import hashlib
 import os
 import re
 import subprocess
@@ -21,24 +22,30 @@ from iamri_client import Client, IamriError  # noqa: E402
 ARGS = None
 
 
+def start_server(folder, flags=()):
+    """An iamri-server on a free port with its data in `folder`; returns (process, port)."""
+    server = subprocess.Popen(
+        [ARGS.server, "--port=0", "--metrics-port=-1", "--workers=2",
+         "--data-dir=" + os.path.join(folder, "data"), *flags],
+        stderr=subprocess.PIPE, text=True)
+    port = None
+    for line in server.stderr:
+        match = re.search(r"listening on 127\.0\.0\.1:(\d+)", line)
+        if match:
+            port = match.group(1)
+            break
+    if port is None:
+        raise RuntimeError("iamri-server did not start")
+    # Keep reading its log so that it never blocks on a full pipe.
+    threading.Thread(target=lambda: [None for _ in server.stderr], daemon=True).start()
+    return server, port
+
+
 class ClientAgainstServer(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
         cls.tmp = tempfile.TemporaryDirectory()
-        cls.server = subprocess.Popen(
-            [ARGS.server, "--port=0", "--metrics-port=-1", "--workers=2",
-             "--data-dir=" + os.path.join(cls.tmp.name, "data")],
-            stderr=subprocess.PIPE, text=True)
-        port = None
-        for line in cls.server.stderr:
-            match = re.search(r"listening on 127\.0\.0\.1:(\d+)", line)
-            if match:
-                port = match.group(1)
-                break
-        if port is None:
-            raise RuntimeError("iamri-server did not start")
-        # Keep reading its log so that it never blocks on a full pipe.
-        threading.Thread(target=lambda: [None for _ in cls.server.stderr], daemon=True).start()
+        cls.server, port = start_server(cls.tmp.name)
         cls.client = Client("127.0.0.1:" + port)
         cls.box = os.path.join(ARGS.data, "box.png")
 
@@ -93,6 +100,61 @@ class ClientAgainstServer(unittest.TestCase):
         self.assertEqual(error.exception.code, grpc.StatusCode.INVALID_ARGUMENT)
         with self.assertRaises(ValueError):
             self.client.identify(numpy.zeros((4, 4), dtype=numpy.float32))
+
+
+class ClientWithTlsAndToken(unittest.TestCase):
+    """Mutual TLS with certificates made by openssl here, and a reader's token."""
+
+    TOKEN = "python-reader-token-5d2e"
+
+    def test_mutual_tls_and_reader_token(self):
+        with tempfile.TemporaryDirectory() as tmp:
+            def path(name):
+                return os.path.join(tmp, name)
+
+            def run(*argv):
+                subprocess.run(argv, check=True, cwd=tmp, capture_output=True)
+
+            for name in ("ca", "server", "client"):
+                run("openssl", "genpkey", "-algorithm", "EC", "-pkeyopt",
+                    "ec_paramgen_curve:P-256", "-out", name + ".key")
+            run("openssl", "req", "-x509", "-new", "-key", "ca.key", "-out", "ca.pem", "-days",
+                "2", "-subj", "/CN=python-test-ca")
+            for name, extension in (("server", "subjectAltName=IP:127.0.0.1"),
+                                    ("client", "extendedKeyUsage=clientAuth")):
+                run("openssl", "req", "-new", "-key", name + ".key", "-out", name + ".csr",
+                    "-subj", "/CN=" + name)
+                with open(path(name + ".ext"), "w") as f:
+                    f.write(extension + "\n")
+                run("openssl", "x509", "-req", "-in", name + ".csr", "-CA", "ca.pem", "-CAkey",
+                    "ca.key", "-CAcreateserial", "-days", "2", "-extfile", name + ".ext",
+                    "-out", name + ".pem")
+            with open(path("tokens"), "w") as f:
+                f.write("reader %s python\n" % hashlib.sha256(self.TOKEN.encode()).hexdigest())
+            server, port = start_server(tmp, [
+                "--tls-cert=" + path("server.pem"), "--tls-key=" + path("server.key"),
+                "--tls-client-ca=" + path("ca.pem"), "--auth-tokens=" + path("tokens")])
+            try:
+                target = "127.0.0.1:" + port
+                tls = dict(tls_ca=path("ca.pem"), tls_cert=path("client.pem"),
+                           tls_key=path("client.key"))
+                with Client(target, token=self.TOKEN, **tls) as reader:
+                    self.assertEqual(reader.list_templates(), [])
+                    with self.assertRaises(IamriError) as error:
+                        reader.register_template("box", os.path.join(ARGS.data, "box.png"))
+                    self.assertEqual(error.exception.code, grpc.StatusCode.PERMISSION_DENIED)
+                with Client(target, **tls) as anonymous:
+                    with self.assertRaises(IamriError) as error:
+                        anonymous.list_templates()
+                    self.assertEqual(error.exception.code, grpc.StatusCode.UNAUTHENTICATED)
+                with Client(target, token=self.TOKEN, tls_ca=path("ca.pem"),
+                            timeout=5.0) as no_certificate:
+                    with self.assertRaises(IamriError) as error:
+                        no_certificate.list_templates()
+                    self.assertEqual(error.exception.code, grpc.StatusCode.UNAVAILABLE)
+            finally:
+                server.terminate()
+                server.wait(timeout=60)
 
 
 if __name__ == "__main__":

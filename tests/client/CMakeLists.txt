@@ -24,6 +24,9 @@ endfunction()
 
 iamri_client_test(client_library_test client_library_test.cc)
 iamri_client_test(server_config_test server_config_test.cc)
+iamri_client_test(client_security_test security_test.cc)
+find_package(OpenSSL REQUIRED)
+target_link_libraries(client_security_test PRIVATE OpenSSL::Crypto)
 iamri_client_test(client_cli_test cli_test.cc)
 target_link_libraries(client_cli_test PRIVATE nlohmann_json::nlohmann_json opencv_videoio
                       iamri_test_scene)

@@ -82,7 +82,10 @@ pid_t Spawn(const std::vector<std::string>& argv, const std::vector<std::string>
 std::vector<std::string> ChildEnvironment(const std::vector<std::string>& extra) {
   std::vector<std::string> env;
   for (char** e = environ; *e != nullptr; ++e) {
-    if (!absl::StartsWith(*e, "IAMRI_SERVER=")) env.push_back(*e);
+    if (!absl::StartsWith(*e, "IAMRI_SERVER=") && !absl::StartsWith(*e, "IAMRI_TLS_CA=") &&
+        !absl::StartsWith(*e, "IAMRI_TOKEN=")) {
+      env.push_back(*e);
+    }
   }
   env.insert(env.end(), extra.begin(), extra.end());
   return env;
@@ -122,8 +125,9 @@ int PickFreePort() {
 }
 
 absl::StatusOr<std::unique_ptr<ServerProcess>> ServerProcess::Start(
-    const std::string& data_dir, int port, const std::vector<std::string>& flags) {
-  const std::string log_path = data_dir + ".server.log";
+    const std::string& data_dir, int port, const std::vector<std::string>& flags,
+    client::ClientOptions health_options) {
+  const std::string log_path = LogPath(data_dir);
   std::string last_log;
   const int attempts = port == 0 ? kStartAttempts : 1;
   for (int attempt = 0; attempt < attempts; ++attempt) {
@@ -135,7 +139,7 @@ absl::StatusOr<std::unique_ptr<ServerProcess>> ServerProcess::Start(
     const pid_t pid = Spawn(argv, ChildEnvironment({}), log_path, log_path);
     if (pid < 0) return absl::InternalError(absl::StrCat("cannot start ", IAMRI_SERVER_BINARY));
     auto server = std::unique_ptr<ServerProcess>(new ServerProcess(pid, chosen));
-    client::ClientOptions options;
+    client::ClientOptions options = health_options;
     options.address = server->address();
     options.deadline = kHealthDeadline;
     options.max_attempts = 1;
@@ -160,6 +164,10 @@ absl::StatusOr<std::unique_ptr<ServerProcess>> ServerProcess::Start(
 }
 
 ServerProcess::~ServerProcess() { Stop(); }
+
+void ServerProcess::Signal(int signal) {
+  if (pid_ > 0) kill(pid_, signal);
+}
 
 void ServerProcess::Stop() {
   if (pid_ < 0) return;

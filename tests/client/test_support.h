@@ -14,6 +14,7 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "iamri/client.h"
 
 namespace iamri::testing {
 
@@ -35,8 +36,11 @@ class ServerProcess {
   // another process); with a given port only that one is tried. `flags` are added to the
   // command line (e.g. --store=...). Errors: the server exited or did not become SERVING in
   // time (the message quotes its log).
+  // `health` is how the health check connects (TLS, client certificate); its address is set
+  // here.
   static absl::StatusOr<std::unique_ptr<ServerProcess>> Start(
-      const std::string& data_dir, int port = 0, const std::vector<std::string>& flags = {});
+      const std::string& data_dir, int port = 0, const std::vector<std::string>& flags = {},
+      client::ClientOptions health = {});
   ~ServerProcess();
 
   ServerProcess(const ServerProcess&) = delete;
@@ -46,9 +50,13 @@ class ServerProcess {
   void Stop();
   // SIGKILL, and waits for it.
   void Kill();
+  // Sends `signal` (e.g. SIGHUP) to the running process.
+  void Signal(int signal);
 
   int port() const { return port_; }
   std::string address() const;  // "127.0.0.1:PORT"
+  // Its stdout and stderr: the file beside data_dir, DATA_DIR.server.log.
+  static std::string LogPath(const std::string& data_dir) { return data_dir + ".server.log"; }
 
  private:
   ServerProcess(pid_t pid, int port) : pid_(pid), port_(port) {}
@@ -98,8 +106,8 @@ struct CliResult {
   std::string err;
 };
 
-// Runs the real `iamri` binary with `args` (IAMRI_SERVER removed from its environment unless
-// given in `env`, as NAME=VALUE entries) and collects its output.
+// Runs the real `iamri` binary with `args` (IAMRI_SERVER, IAMRI_TLS_CA and IAMRI_TOKEN removed
+// from its environment unless given in `env`, as NAME=VALUE entries) and collects its output.
 CliResult RunCli(const std::vector<std::string>& args, const std::vector<std::string>& env = {});
 
 // Runs the iamri-server binary with `args` until it exits (for start-up errors).

@@ -8,6 +8,7 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
+#include <fstream>
 #include <map>
 #include <opencv2/imgproc.hpp>
 #include <set>
@@ -665,6 +666,28 @@ TEST_F(ServerApiTest, DeadlineIsHonoured) {
   // The server goes on serving.
   v1::IdentifyResponse after;
   EXPECT_TRUE(Identify(EncodedImage(box_), &after).ok());
+}
+
+// With role tokens, health and reflection stay open to callers without a token.
+TEST_F(ServerApiTest, HealthAndReflectionNeedNoToken) {
+  const std::string tokens = MakeTempDir("tokens") + "/tokens";
+  // The SHA-256 of "abc".
+  std::ofstream(tokens) << "admin ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad\n";
+  options_.auth_tokens = tokens;
+  ASSERT_NO_FATAL_FAILURE(Start());
+  auto health = grpc::health::v1::Health::NewStub(running_.channel);
+  grpc::ClientContext health_context;
+  grpc::health::v1::HealthCheckResponse serving;
+  ASSERT_TRUE(health->Check(&health_context, {}, &serving).ok());
+  EXPECT_EQ(serving.status(), grpc::health::v1::HealthCheckResponse::SERVING);
+  EXPECT_EQ(ReflectedServices(running_.channel).count("iamri.v1.TemplateService"), 1u);
+  v1::ListTemplatesResponse list;
+  grpc::ClientContext list_context;
+  EXPECT_EQ(running_.templates->ListTemplates(&list_context, {}, &list).error_code(),
+            grpc::StatusCode::UNAUTHENTICATED);
+  grpc::ClientContext admin_context;
+  admin_context.AddMetadata("authorization", "Bearer abc");
+  EXPECT_TRUE(running_.templates->ListTemplates(&admin_context, {}, &list).ok());
 }
 
 TEST_F(ServerApiTest, HealthReflectionAndMetrics) {

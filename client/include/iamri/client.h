@@ -10,7 +10,8 @@
 // nothing is retried after a deadline, and
 // RegisterTemplate, DeleteTemplate and streams are never retried. Errors are absl::Status
 // values with the server's canonical code; an unreachable server is kUnavailable with a
-// message naming the address.
+// message naming the address, and a TLS mismatch (a plaintext client at a TLS server, or the
+// reverse, a refused certificate) kUnavailable saying so.
 //
 // Example:
 //   iamri::client::ClientOptions options;
@@ -62,6 +63,17 @@ struct ClientOptions {
   absl::Duration max_reconnect_backoff = absl::Seconds(1);
   // Largest answer accepted from the server, bytes (64 MiB).
   int max_receive_bytes = 64 << 20;
+  // TLS: PEM file of the CA certificate(s) the server's certificate must be signed by; empty
+  // for a plaintext channel. The server's certificate must name the host of `address`.
+  std::string tls_ca_file;
+  // Mutual TLS: this client's PEM certificate chain and private key (both or neither; need
+  // tls_ca_file).
+  std::string tls_cert_file;
+  std::string tls_key_file;
+  // Bearer token sent with every call as `authorization: Bearer TOKEN` (servers started with
+  // --auth-tokens); empty sends none. Over a plaintext channel anyone on the network can read
+  // it.
+  std::string token;
 
   // InvalidArgument when a value is out of range.
   absl::Status Validate() const;

@@ -494,17 +494,9 @@ absl::StatusOr<cv::Matx33d> SiftReference(const cv::Mat& box, const cv::Mat& sce
   cv::Mat ds;
   sift->detectAndCompute(box, cv::noArray(), kb, db);
   sift->detectAndCompute(scene, cv::noArray(), ks, ds);
-  cv::BFMatcher matcher(cv::NORM_L2);
-  std::vector<std::vector<cv::DMatch>> knn;
-  matcher.knnMatch(db, ds, knn, 2);
   std::vector<cv::Point2f> from;
   std::vector<cv::Point2f> to;
-  for (const auto& m : knn) {
-    if (m.size() == 2 && m[0].distance < kSiftRatio * m[1].distance) {
-      from.push_back(kb[m[0].queryIdx].pt);
-      to.push_back(ks[m[0].trainIdx].pt);
-    }
-  }
+  RatioTestMatches(kb, db, ks, ds, cv::NORM_L2, kSiftRatio, &from, &to);
   cv::Mat mask;
   cv::Mat h = cv::findHomography(from, to, cv::RANSAC, kReferenceThresholdPx, mask,
                                  kReferenceIterations, kReferenceConfidence);

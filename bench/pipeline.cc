@@ -160,26 +160,36 @@ void AnchorDetector::AddTemplate(const std::string& name, const cv::Mat& gray) {
   templates_.push_back(std::move(t));
 }
 
+void RatioTestMatches(const std::vector<cv::KeyPoint>& query_keypoints,
+                      const cv::Mat& query_descriptors,
+                      const std::vector<cv::KeyPoint>& train_keypoints,
+                      const cv::Mat& train_descriptors, int norm, double ratio,
+                      std::vector<cv::Point2f>* query_pts, std::vector<cv::Point2f>* train_pts) {
+  constexpr int kNeighbours = 2;
+  if (query_descriptors.empty() || train_descriptors.rows < kNeighbours) return;
+  std::vector<std::vector<cv::DMatch>> knn;
+  cv::BFMatcher(norm).knnMatch(query_descriptors, train_descriptors, knn, kNeighbours);
+  for (const std::vector<cv::DMatch>& m : knn) {
+    if (m.size() == kNeighbours && m[0].distance < ratio * m[1].distance) {
+      query_pts->push_back(query_keypoints[m[0].queryIdx].pt);
+      train_pts->push_back(train_keypoints[m[0].trainIdx].pt);
+    }
+  }
+}
+
 std::vector<AnchorDetection> AnchorDetector::Detect(const cv::Mat& frame) const {
   std::vector<cv::KeyPoint> keypoints;
   cv::Mat descriptors;
   features_->detectAndCompute(frame, cv::noArray(), keypoints, descriptors);
   std::vector<AnchorDetection> out;
-  constexpr int kNeighbours = 2;
   if (descriptors.empty()) return out;
-  const cv::BFMatcher matcher(kind_ == Kind::kSiftMagsac ? cv::NORM_L2 : cv::NORM_HAMMING);
+  const int norm = kind_ == Kind::kSiftMagsac ? cv::NORM_L2 : cv::NORM_HAMMING;
   for (const Prepared& t : templates_) {
-    if (t.descriptors.rows < kNeighbours) continue;
-    std::vector<std::vector<cv::DMatch>> knn;
-    matcher.knnMatch(descriptors, t.descriptors, knn, kNeighbours);
     std::vector<cv::Point2f> template_pts;
     std::vector<cv::Point2f> frame_pts;
-    for (const std::vector<cv::DMatch>& m : knn) {
-      if (m.size() == kNeighbours && m[0].distance < options_.ratio * m[1].distance) {
-        template_pts.push_back(t.keypoints[m[0].trainIdx].pt);
-        frame_pts.push_back(keypoints[m[0].queryIdx].pt);
-      }
-    }
+    RatioTestMatches(keypoints, descriptors, t.keypoints, t.descriptors, norm, options_.ratio,
+                     &frame_pts, &template_pts);
+    if (frame_pts.empty()) continue;
     DetectInstances(t, std::move(template_pts), std::move(frame_pts), &out);
   }
   return out;

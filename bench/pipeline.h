@@ -98,6 +98,16 @@ EstimateResult Estimate(Estimator estimator, absl::Span<const Correspondence> co
 // (core's IsPlausibleHomography); otherwise report it and drop its inliers and every match whose
 // frame point lies inside its outline.
 
+// Lowe's ratio test: each descriptor of `query` with its nearest neighbour among `train`
+// (cv::BFMatcher with `norm`, two nearest), kept when the nearest is closer than `ratio` times the
+// second; the matched keypoints' points are appended, query side to *query_pts, train side to
+// *train_pts.
+void RatioTestMatches(const std::vector<cv::KeyPoint>& query_keypoints,
+                      const cv::Mat& query_descriptors,
+                      const std::vector<cv::KeyPoint>& train_keypoints,
+                      const cv::Mat& train_descriptors, int norm, double ratio,
+                      std::vector<cv::Point2f>* query_pts, std::vector<cv::Point2f>* train_pts);
+
 struct AnchorOptions {
   double ratio = 0.8;
   // Reprojection threshold of cv::findHomography, frame px (OpenCV's default, 3).

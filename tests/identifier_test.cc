@@ -10,6 +10,7 @@
 #include <opencv2/imgproc.hpp>
 #include <vector>
 
+#include "bench/pipeline.h"
 #include "core/outline.h"
 #include "core/template_id.h"
 #include "tests/scene.h"
@@ -165,17 +166,9 @@ TEST_F(IdentifierTest, AgreesWithSiftMagsacOnTheRealBoxScene) {
   cv::Mat ds;
   sift->detectAndCompute(box_, cv::noArray(), kb, db);
   sift->detectAndCompute(scene, cv::noArray(), ks, ds);
-  cv::BFMatcher matcher(cv::NORM_L2);
-  std::vector<std::vector<cv::DMatch>> knn;
-  matcher.knnMatch(db, ds, knn, 2);
   std::vector<cv::Point2f> from;
   std::vector<cv::Point2f> to;
-  for (const auto& m : knn) {
-    if (m.size() == 2 && m[0].distance < 0.75f * m[1].distance) {
-      from.push_back(kb[m[0].queryIdx].pt);
-      to.push_back(ks[m[0].trainIdx].pt);
-    }
-  }
+  bench::RatioTestMatches(kb, db, ks, ds, cv::NORM_L2, 0.75, &from, &to);
   ASSERT_GE(from.size(), 20u);
   const cv::Mat reference = cv::findHomography(from, to, cv::USAC_MAGSAC, 2.0);
   ASSERT_FALSE(reference.empty());

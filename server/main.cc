@@ -59,6 +59,10 @@ ABSL_FLAG(int, stream_read_ahead, kDefaults.stream_read_ahead,
           "IdentifyStream: frames read ahead of the one being worked on.");
 ABSL_FLAG(int, batch_max_in_flight, kDefaults.batch_max_in_flight,
           "Frames of one BatchIdentify call in the work queue at once; 0 means --workers.");
+ABSL_FLAG(int, max_concurrent_streams, kDefaults.max_concurrent_streams,
+          "Calls (HTTP/2 streams) one client connection may have open at once; more wait.");
+ABSL_FLAG(int64_t, memory_quota_bytes, kDefaults.memory_quota_bytes,
+          "Memory gRPC may use for connection buffers and messages (a resource quota), bytes.");
 ABSL_FLAG(std::string, tls_cert, kDefaults.tls.cert_file,
           "TLS: PEM certificate chain of the server (with --tls-key); reloaded on SIGHUP.");
 ABSL_FLAG(std::string, tls_key, kDefaults.tls.key_file, "TLS: PEM private key of --tls-cert.");

@@ -3,6 +3,7 @@
 #include <grpcpp/ext/proto_server_reflection_plugin.h>
 #include <grpcpp/grpcpp.h>
 #include <grpcpp/health_check_service_interface.h>
+#include <grpcpp/resource_quota.h>
 
 #include <chrono>
 #include <limits>
@@ -75,10 +76,19 @@ absl::Status Server::Options::Validate() const {
   if (stream_read_ahead < 0 || batch_max_in_flight < 0) {
     return absl::InvalidArgumentError("stream read-ahead and batch in-flight must be >= 0");
   }
+  if (max_concurrent_streams < 1) {
+    return absl::InvalidArgumentError(
+        absl::StrFormat("max concurrent streams must be >= 1, got %d", max_concurrent_streams));
+  }
   if (max_frame_bytes > std::numeric_limits<int>::max() - kMessageOverheadBytes) {
     return absl::InvalidArgumentError(
         absl::StrFormat("max frame bytes must be below %d (gRPC's message size is an int), got %d",
                         std::numeric_limits<int>::max() - kMessageOverheadBytes, max_frame_bytes));
+  }
+  if (memory_quota_bytes < max_frame_bytes + kMessageOverheadBytes) {
+    return absl::InvalidArgumentError(absl::StrFormat(
+        "memory quota must hold a message of the largest size (>= %d bytes), got %d",
+        max_frame_bytes + kMessageOverheadBytes, memory_quota_bytes));
   }
   IAMRI_RETURN_IF_ERROR(tls.Validate());
   IAMRI_RETURN_IF_ERROR(DecodeLimits{max_frame_bytes, max_frame_pixels}.Validate());
@@ -190,6 +200,10 @@ absl::Status Server::StartGrpc() {
   }
   grpc::ServerBuilder builder;
   builder.AddListeningPort(HostPort(options_.listen, options_.port), credentials, &port_);
+  builder.AddChannelArgument(GRPC_ARG_MAX_CONCURRENT_STREAMS, options_.max_concurrent_streams);
+  grpc::ResourceQuota quota("iamri-server");
+  quota.Resize(static_cast<size_t>(options_.memory_quota_bytes));
+  builder.SetResourceQuota(quota);
   builder.SetMaxReceiveMessageSize(
       static_cast<int>(options_.max_frame_bytes + kMessageOverheadBytes));
   builder.RegisterService(template_service_.get());

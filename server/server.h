@@ -72,6 +72,13 @@ class Server {
     int stream_read_ahead = 2;
     // BatchIdentify: frames of one batch in the pool at once; 0 means the worker count.
     int batch_max_in_flight = 0;
+    // HTTP/2 streams (calls) one client connection may have open at once; further calls of
+    // that connection wait for one to end (gRPC's own default is unlimited).
+    int max_concurrent_streams = 100;
+    // Memory gRPC may use for all connections' buffers and messages (a grpc::ResourceQuota),
+    // bytes; 1 GiB holds 64 frames of the largest size. Under pressure gRPC shrinks its read
+    // buffers and refuses new calls.
+    int64_t memory_quota_bytes = int64_t{1} << 30;
     // TLS of the gRPC service (plaintext when not enabled); mutual TLS with a client CA.
     TlsOptions tls;
     // Role tokens file (server/auth_tokens.h); empty: every call is allowed.

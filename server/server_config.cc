@@ -253,6 +253,8 @@ absl::StatusOr<ServerSettings> ToServerSettings(const v1::ServerConfig& config) 
   IAMRI_CONFIG_SET(config, o, metrics_port);
   IAMRI_CONFIG_SET(config, o, stream_read_ahead);
   IAMRI_CONFIG_SET(config, o, batch_max_in_flight);
+  IAMRI_CONFIG_SET(config, o, max_concurrent_streams);
+  IAMRI_CONFIG_SET(config, o, memory_quota_bytes);
   if (config.has_tls_cert()) o.tls.cert_file = config.tls_cert();
   if (config.has_tls_key()) o.tls.key_file = config.tls_key();
   if (config.has_tls_client_ca()) o.tls.client_ca_file = config.tls_client_ca();

@@ -16,6 +16,7 @@
 #include <thread>
 #include <vector>
 
+#include "absl/strings/match.h"
 #include "grpc/health/v1/health.grpc.pb.h"
 #include "server/metrics.h"
 #include "tests/server/test_util.h"
@@ -669,6 +670,49 @@ TEST_F(ServerApiTest, DeadlineIsHonoured) {
 }
 
 // With role tokens, health and reflection stay open to callers without a token.
+TEST(ServerOptions, ConnectionLimitsAreValidated) {
+  Server::Options options = TestOptions(MakeTempDir("limits"));
+  EXPECT_TRUE(options.Validate().ok());
+  options.max_concurrent_streams = 0;
+  EXPECT_TRUE(absl::StrContains(options.Validate().message(), "max concurrent streams"));
+  options.max_concurrent_streams = 1;
+  // Smaller than one message of the largest size.
+  options.memory_quota_bytes = options.max_frame_bytes;
+  EXPECT_TRUE(absl::StrContains(options.Validate().message(), "memory quota"));
+  options.memory_quota_bytes = options.max_frame_bytes + Server::kMessageOverheadBytes;
+  EXPECT_TRUE(options.Validate().ok());
+}
+
+// --max-concurrent-streams: a connection holding its limit of open calls makes its further calls
+// wait (here until their deadline); another connection is served meanwhile.
+TEST_F(ServerApiTest, ConcurrentStreamsArePerConnectionAndLimited) {
+  options_.max_concurrent_streams = 1;
+  ASSERT_NO_FATAL_FAILURE(Start());
+  grpc::ClientContext stream_context;
+  auto stream = running_.identification->IdentifyStream(&stream_context);
+  ASSERT_TRUE(stream->Write(v1::IdentifyStreamRequest()));  // The stream is open now.
+
+  auto list = [](v1::TemplateService::Stub* stub) {
+    grpc::ClientContext context;
+    context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(2));
+    v1::ListTemplatesResponse response;
+    return stub->ListTemplates(&context, {}, &response).error_code();
+  };
+  EXPECT_EQ(list(running_.templates.get()), grpc::StatusCode::DEADLINE_EXCEEDED);
+  grpc::ChannelArguments own_connection;
+  own_connection.SetInt(GRPC_ARG_USE_LOCAL_SUBCHANNEL_POOL, 1);
+  auto other = v1::TemplateService::NewStub(grpc::CreateCustomChannel(
+      running_.server->target(), grpc::InsecureChannelCredentials(), own_connection));
+  EXPECT_EQ(list(other.get()), grpc::StatusCode::OK);
+
+  ASSERT_TRUE(stream->WritesDone());
+  v1::FrameResult answer;
+  while (stream->Read(&answer)) {
+  }
+  stream->Finish();
+  EXPECT_EQ(list(running_.templates.get()), grpc::StatusCode::OK);
+}
+
 TEST_F(ServerApiTest, HealthAndReflectionNeedNoToken) {
   const std::string tokens = MakeTempDir("tokens") + "/tokens";
   // The SHA-256 of "abc".

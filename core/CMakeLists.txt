@@ -15,6 +15,7 @@ add_library(iamri_core
   pyramid.cc
   quadtree.cc
   template_id.cc
+  tracker.cc
   robust_homography.cc
 )
 add_library(iamri::core ALIAS iamri_core)

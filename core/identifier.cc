@@ -9,6 +9,7 @@
 #include "absl/strings/str_join.h"
 #include "core/cv_guard.h"
 #include "core/outline.h"
+#include "core/status_macros.h"
 #include "core/template_id.h"
 #include "core/timing.h"
 
@@ -445,17 +446,9 @@ absl::Status Identifier::SecondLook(const Template& t, const cv::Mat& frame_imag
     if (!candidate) break;
     SetAside(candidate->members, {}, remaining);
     if (IsDuplicate(*found, {}, candidate->module_center, options_.duplicate_iou)) continue;
-    absl::StatusOr<Features> region = ExtractRegion(region_extractor_, frame_image, *candidate);
-    if (!region.ok()) return region.status();
-    const Features subset = SelectFeatures(
-        t.features, LevelsForCandidate(t.features.keypoints, PolygonDiameter(t.outline),
-                                       options_.templates.descriptor.patch_size, *candidate, look));
-    const std::vector<Match> matches = MatchDescriptors(
-        subset.descriptors, region->descriptors, kRegionCandidatesPerFeature, options_.matching);
-    const std::vector<Correspondence> correspondences =
-        MakeCorrespondences(subset.keypoints, region->keypoints, matches);
+    std::vector<Correspondence> correspondences;
     absl::StatusOr<HomographyEstimate> estimate =
-        EstimateHomography(correspondences, t.outline, options_.ransac);
+        EstimateInRegion(t, frame_image, *candidate, &correspondences);
     if (absl::IsNotFound(estimate.status())) continue;
     if (!estimate.ok()) return estimate.status();
     // An instance found already (its model before refinement says so) is not verified again.
@@ -471,6 +464,42 @@ absl::Status Identifier::SecondLook(const Template& t, const cv::Mat& frame_imag
     }
   }
   return absl::OkStatus();
+}
+
+absl::StatusOr<HomographyEstimate> Identifier::EstimateInRegion(
+    const Template& t, const cv::Mat& frame_image, const CandidateRegion& candidate,
+    std::vector<Correspondence>* correspondences) const {
+  absl::StatusOr<Features> region = ExtractRegion(region_extractor_, frame_image, candidate);
+  if (!region.ok()) return region.status();
+  const Features subset = SelectFeatures(
+      t.features, LevelsForCandidate(t.features.keypoints, PolygonDiameter(t.outline),
+                                     options_.templates.descriptor.patch_size, candidate,
+                                     options_.second_look));
+  const std::vector<Match> matches = MatchDescriptors(
+      subset.descriptors, region->descriptors, kRegionCandidatesPerFeature, options_.matching);
+  *correspondences = MakeCorrespondences(subset.keypoints, region->keypoints, matches);
+  return EstimateHomography(*correspondences, t.outline, options_.ransac);
+}
+
+absl::StatusOr<std::optional<Detection>> Identifier::IdentifyInRegion(
+    const Template& t, const cv::Mat& frame, const CandidateRegion& region,
+    bool include_inlier_pairs) const {
+  IAMRI_ASSIGN_OR_RETURN(const cv::Mat gray, ToGray8(frame));
+  return internal::GuardOpenCv(
+      "identify in region", [&]() -> absl::StatusOr<std::optional<Detection>> {
+        std::vector<Correspondence> correspondences;
+        absl::StatusOr<HomographyEstimate> estimate =
+            EstimateInRegion(t, gray, region, &correspondences);
+        if (absl::IsNotFound(estimate.status())) return std::nullopt;
+        if (!estimate.ok()) return estimate.status();
+        return Confirm(t, gray, *estimate, correspondences, include_inlier_pairs);
+      });
+}
+
+double Identifier::Score(int inliers, int matches) const {
+  if (matches <= 0) return 0.0;
+  const double ratio = static_cast<double>(inliers) / matches;
+  return ratio * (1.0 - std::exp(-inliers / options_.score_inlier_scale));
 }
 
 std::optional<Detection> Identifier::Confirm(const Template& t, const cv::Mat& frame_image,
@@ -498,8 +527,7 @@ std::optional<Detection> Identifier::Confirm(const Template& t, const cv::Mat& f
     inside += ConvexContains(detection.outline, cv::Point2d(c.frame_pt.x, c.frame_pt.y));
   }
   detection.matches = std::max(inside, detection.inliers);
-  const double ratio = static_cast<double>(detection.inliers) / detection.matches;
-  detection.score = ratio * (1.0 - std::exp(-detection.inliers / options_.score_inlier_scale));
+  detection.score = Score(detection.inliers, detection.matches);
   if (include_inlier_pairs) {
     for (int i : estimate.inliers) {
       detection.inlier_pairs.emplace_back(correspondences[i].template_pt,

@@ -142,6 +142,20 @@ class Identifier {
                                                   const TemplateIndex& index,
                                                   const IdentifyOptions& identify_options) const;
 
+  // The best instance of `t` in `region` of `frame` (8-bit gray or BGR), found as the second
+  // look finds one (the region's own features against the template features of the levels its
+  // predicted module diameter selects, the improved RANSAC) and verified as every detection is
+  // (photometric refinement); nullopt when none is verified. A local search for a module whose
+  // place is predicted (core/tracker.h). No pose is set.
+  absl::StatusOr<std::optional<Detection>> IdentifyInRegion(const Template& t,
+                                                            const cv::Mat& frame,
+                                                            const CandidateRegion& region,
+                                                            bool include_inlier_pairs) const;
+
+  // The score of a detection with `inliers` of `matches` putative matches (see
+  // IdentifierOptions::score_inlier_scale); 0 without matches.
+  double Score(int inliers, int matches) const;
+
   // Frame extraction with the frame options; `should_continue` as in IdentifyOptions.
   absl::StatusOr<Extraction> ExtractFrame(const cv::Mat& frame,
                                           const ContinueCheck& should_continue = {}) const;
@@ -162,6 +176,11 @@ class Identifier {
                           bool include_inlier_pairs, const ContinueCheck& should_continue,
                           std::vector<Correspondence>* remaining,
                           std::vector<Detection>* found) const;
+  // The estimate of `t` in `candidate`'s region of `frame_image` (NotFound when none);
+  // `correspondences` receives those it was fitted to.
+  absl::StatusOr<HomographyEstimate> EstimateInRegion(
+      const Template& t, const cv::Mat& frame_image, const CandidateRegion& candidate,
+      std::vector<Correspondence>* correspondences) const;
   // The detection of `estimate` (refined and verified on the frame image when there is one),
   // or nullopt when the verification rejects it. `correspondences` are those it was fitted to.
   std::optional<Detection> Confirm(const Template& t, const cv::Mat& frame_image,

@@ -290,9 +290,17 @@ std::optional<CandidateRegion> NextCandidate(absl::Span<const Correspondence> co
     ys.push_back(votes[i].center.y);
     diameters.push_back(votes[i].diameter);
   }
-  const double diameter = Median(diameters);
+  std::vector<int> members = std::move(candidate.members);
+  candidate = RegionAround(cv::Point2d(Median(xs), Median(ys)), Median(diameters), frame_size,
+                           options);
+  candidate.members = std::move(members);
+  return candidate;
+}
+
+CandidateRegion RegionAround(const cv::Point2d& center, double diameter, cv::Size frame_size,
+                             const SecondLookOptions& options) {
+  CandidateRegion candidate;
   const double side = options.region_diameters * diameter;
-  const cv::Point2d center(Median(xs), Median(ys));
   const cv::Rect wanted(static_cast<int>(std::floor(center.x - side / 2)),
                         static_cast<int>(std::floor(center.y - side / 2)),
                         static_cast<int>(std::ceil(side)), static_cast<int>(std::ceil(side)));

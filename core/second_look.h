@@ -84,6 +84,11 @@ std::optional<CandidateRegion> NextCandidate(absl::Span<const Correspondence> co
                                              cv::Size frame_size,
                                              const SecondLookOptions& options);
 
+// The region of a module predicted at `center` with `diameter` (frame pixels): a square of
+// region_diameters x diameter inside the frame, resized as above; no members.
+CandidateRegion RegionAround(const cv::Point2d& center, double diameter, cv::Size frame_size,
+                             const SecondLookOptions& options);
+
 // Rotation bins of the vote (360 / rotation_bin_degrees, rounded).
 int RotationBins(const SecondLookOptions& options);
 

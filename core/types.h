@@ -71,6 +71,7 @@ struct StageTimings {
   double matching_ms = 0.0;
   double ransac_ms = 0.0;  // Improved RANSAC, refinement, outline and centre.
   double second_look_ms = 0.0;  // Everything done in candidate regions (core/second_look.h).
+  double tracking_ms = 0.0;  // Following the tracks of a stream (core/tracker.h).
   double total_ms = 0.0;
 };
 
@@ -116,6 +117,11 @@ struct Detection {
   std::vector<std::pair<cv::Point2f, cv::Point2f>> inlier_pairs;
   // Set when the camera and the template's physical size are known (core/pose.h).
   std::optional<Pose> pose;
+  // In a stream (core/tracker.h): the track the detection belongs to (> 0, the same while the
+  // module stays in view) and whether it was found by following that track from the previous
+  // frame (tracked) or by a detection in the whole frame (detected). 0 and false elsewhere.
+  int64_t track_id = 0;
+  bool tracked = false;
 };
 
 // What to look for in a frame (Identifier::Identify). The server and the clients extend it with
@@ -141,6 +147,14 @@ struct IdentifyResult {
   int frame_features = 0;  // Features extracted from the frame.
   // Templates identified one by one: all given, or the candidates of a template index.
   int identified_templates = 0;
+};
+
+// The answer to one frame of a stream (Tracker::Track).
+struct TrackedFrame {
+  IdentifyResult result;
+  // The whole frame was identified (a periodic full frame, a lost track, a failed
+  // verification, or no track yet); else every detection was found by its track.
+  bool full_detection = false;
 };
 
 // A registered template as a template store holds it and clients see it (the server's registry,

@@ -1,0 +1,424 @@
+#include "core/tracker.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <map>
+#include <opencv2/calib3d.hpp>
+#include <opencv2/imgproc.hpp>
+#include <opencv2/video/tracking.hpp>
+
+#include "absl/strings/str_cat.h"
+#include "core/cv_guard.h"
+#include "core/extractor.h"
+#include "core/outline.h"
+#include "core/photometric_refinement.h"
+#include "core/pose.h"
+#include "core/robust_homography.h"
+#include "core/second_look.h"
+#include "core/status_macros.h"
+#include "core/timing.h"
+
+namespace iamri {
+namespace {
+
+// Lucas-Kanade stops after this many iterations or this change (pixels) per level.
+constexpr int kFlowIterations = 30;
+constexpr double kFlowEpsilon = 0.01;
+// RANSAC of the frame-to-frame homography: iterations and confidence.
+constexpr int kFlowRansacIterations = 500;
+constexpr double kFlowRansacConfidence = 0.995;
+
+// `h` scaled to h33 = 1 (unchanged when h33 is 0).
+cv::Matx33d Normalized(const cv::Matx33d& h) {
+  return std::abs(h(2, 2)) > 0.0 ? h * (1.0 / h(2, 2)) : h;
+}
+
+// The constant-velocity prediction at `frame_number` of the template corners under the
+// homographies of `history` (least-squares line per corner coordinate over the frame numbers),
+// as a homography; the newest homography when the fit fails or there is one entry.
+cv::Matx33d PredictHomography(const std::deque<std::pair<int64_t, cv::Matx33d>>& history,
+                              cv::Size template_size, int64_t frame_number) {
+  const cv::Matx33d& newest = history.back().second;
+  if (history.size() < 2) return newest;
+  const std::vector<cv::Point2d> corners = RectangleOutline(template_size);
+  const double n = static_cast<double>(history.size());
+  double mean_t = 0.0;
+  for (const auto& [t, h] : history) mean_t += static_cast<double>(t) / n;
+  double var_t = 0.0;
+  for (const auto& [t, h] : history) var_t += (t - mean_t) * (t - mean_t);
+  if (!(var_t > 0.0)) return newest;
+  std::vector<cv::Point2d> predicted(corners.size());
+  std::vector<cv::Point2d> mean(corners.size());
+  std::vector<cv::Point2d> slope(corners.size());
+  for (const auto& [t, h] : history) {
+    const std::vector<cv::Point2d> mapped = MapPoints(h, corners);
+    for (size_t c = 0; c < corners.size(); ++c) {
+      mean[c] += mapped[c] * (1.0 / n);
+      slope[c] += mapped[c] * ((t - mean_t) / var_t);
+    }
+  }
+  for (size_t c = 0; c < corners.size(); ++c) {
+    predicted[c] = mean[c] + slope[c] * (static_cast<double>(frame_number) - mean_t);
+  }
+  cv::Matx33d h;
+  if (!FitHomography(corners, predicted, &h)) return newest;
+  return h;
+}
+
+// Points worth following on the module `outline` (frame pixels) of `gray`.
+std::vector<cv::Point2f> ChoosePoints(const cv::Mat& gray, absl::Span<const cv::Point2d> outline,
+                                      const TrackerOptions& options) {
+  std::vector<cv::Point> polygon;
+  for (const cv::Point2d& p : outline) polygon.emplace_back(cvRound(p.x), cvRound(p.y));
+  const cv::Rect box = cv::boundingRect(polygon) & cv::Rect(cv::Point(0, 0), gray.size());
+  std::vector<cv::Point2f> points;
+  if (box.width < 2 * options.flow_border_px + 2 || box.height < 2 * options.flow_border_px + 2) {
+    return points;
+  }
+  cv::Mat mask = cv::Mat::zeros(box.size(), CV_8U);
+  for (cv::Point& p : polygon) p -= box.tl();
+  cv::fillConvexPoly(mask, polygon, cv::Scalar(255));
+  if (options.flow_border_px > 0) {
+    const int side = 2 * options.flow_border_px + 1;
+    cv::erode(mask, mask, cv::getStructuringElement(cv::MORPH_RECT, cv::Size(side, side)));
+  }
+  cv::goodFeaturesToTrack(gray(box), points, options.flow_points, options.flow_quality,
+                          options.flow_min_distance_px, mask);
+  for (cv::Point2f& p : points)
+    p += cv::Point2f(static_cast<float>(box.x), static_cast<float>(box.y));
+  return points;
+}
+
+// The position of the template with id `id` in `templates`, or -1.
+int TemplatePosition(absl::Span<const Template* const> templates, const std::string& id) {
+  for (size_t i = 0; i < templates.size(); ++i) {
+    if (templates[i]->id == id) return static_cast<int>(i);
+  }
+  return -1;
+}
+
+}  // namespace
+
+absl::Status TrackerOptions::Validate() const {
+  if (full_frame_every < 1) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("full_frame_every must be >= 1, got ", full_frame_every));
+  }
+  if (motion_history < 1) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("motion_history must be >= 1, got ", motion_history));
+  }
+  if (flow_points < 4 || flow_min_inliers < 4 || flow_min_inliers > flow_points) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "flow_points and flow_min_inliers must be >= 4 and flow_min_inliers <= flow_points, got ",
+        flow_points, " and ", flow_min_inliers));
+  }
+  if (!(flow_quality > 0.0 && flow_quality < 1.0) || !(flow_min_distance_px >= 0.0) ||
+      flow_border_px < 0) {
+    return absl::InvalidArgumentError(
+        "flow_quality must be in (0, 1), flow_min_distance_px and flow_border_px >= 0");
+  }
+  if (flow_window_px < 5 || flow_window_px % 2 == 0 || flow_levels < 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("flow_window_px must be odd and >= 5, flow_levels >= 0, got ", flow_window_px,
+                     " and ", flow_levels));
+  }
+  if (!(flow_max_backward_error_px > 0.0) || !(flow_ransac_threshold_px > 0.0)) {
+    return absl::InvalidArgumentError(
+        "flow_max_backward_error_px and flow_ransac_threshold_px must be > 0");
+  }
+  if (!(flow_min_inlier_fraction >= 0.0 && flow_min_inlier_fraction <= 1.0)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("flow_min_inlier_fraction must be in [0, 1], got ", flow_min_inlier_fraction));
+  }
+  if (!(association_fraction > 0.0)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("association_fraction must be > 0, got ", association_fraction));
+  }
+  if (max_lost_frames < 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("max_lost_frames must be >= 0, got ", max_lost_frames));
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<Tracker> Tracker::Create(const Identifier* identifier,
+                                        const TrackerOptions& options) {
+  if (identifier == nullptr) return absl::InvalidArgumentError("tracker: null identifier");
+  IAMRI_RETURN_IF_ERROR(options.Validate());
+  return Tracker(identifier, options);
+}
+
+absl::StatusOr<TrackedFrame> Tracker::Track(const cv::Mat& frame,
+                                            absl::Span<const Template* const> templates,
+                                            const IdentifyOptions& identify_options) {
+  for (const Template* t : templates) {
+    if (t == nullptr) return absl::InvalidArgumentError("track: null template");
+  }
+  return Run(frame, templates, identify_options,
+             [&] { return identifier_->Identify(frame, templates, identify_options); });
+}
+
+absl::StatusOr<TrackedFrame> Tracker::Track(const cv::Mat& frame, const TemplateIndex& index,
+                                            const IdentifyOptions& identify_options) {
+  std::vector<const Template*> templates;
+  templates.reserve(index.templates().size());
+  for (const auto& t : index.templates()) templates.push_back(t.get());
+  return Run(frame, templates, identify_options,
+             [&] { return identifier_->Identify(frame, index, identify_options); });
+}
+
+absl::StatusOr<TrackedFrame> Tracker::Run(const cv::Mat& frame,
+                                          absl::Span<const Template* const> templates,
+                                          const IdentifyOptions& identify_options,
+                                          const FullDetection& detect) {
+  const Clock::time_point begin = Clock::now();
+  IAMRI_ASSIGN_OR_RETURN(const cv::Mat gray, ToGray8(frame));
+  ++frame_number_;
+  PrepareTracks(templates, gray.size());
+  if (options_.local_search == LocalSearch::kOpticalFlow) {
+    IAMRI_RETURN_IF_ERROR(internal::GuardOpenCv("tracking", [&] {
+      std::swap(pyramid_, previous_pyramid_);
+      cv::buildOpticalFlowPyramid(gray, pyramid_,
+                                  cv::Size(options_.flow_window_px, options_.flow_window_px),
+                                  options_.flow_levels);
+      return absl::OkStatus();
+    }));
+  }
+  TrackedFrame answer;
+  std::vector<Detection> found;
+  const bool periodic =
+      tracks_.empty() || frame_number_ - last_full_frame_ >= options_.full_frame_every;
+  bool all_followed = false;
+  if (!periodic) {
+    IAMRI_ASSIGN_OR_RETURN(all_followed,
+                           FollowTracks(templates, gray, identify_options.should_continue, &found));
+  }
+  double tracking_ms = MillisecondsSince(begin);
+  if (!all_followed) {
+    IAMRI_ASSIGN_OR_RETURN(IdentifyResult detected, detect());
+    const Clock::time_point after = Clock::now();
+    answer.full_detection = true;
+    last_full_frame_ = frame_number_;
+    answer.result.timings = detected.timings;
+    answer.result.frame_features = detected.frame_features;
+    answer.result.identified_templates = detected.identified_templates;
+    Associate(std::move(detected.detections), &found);
+    // Tracks the whole frame did not find may still be followed (a small or partly hidden
+    // module the frame's features miss).
+    if (periodic) {
+      IAMRI_RETURN_IF_ERROR(
+          FollowTracks(templates, gray, identify_options.should_continue, &found).status());
+    }
+    tracking_ms += MillisecondsSince(after);
+  }
+  for (const Detection& d : found) {
+    Update(d, gray);
+  }
+  if (identify_options.camera) {
+    IAMRI_ASSIGN_OR_RETURN(
+        const PoseEstimator poses,
+        PoseEstimator::Create(identifier_->options().pose, *identify_options.camera));
+    std::vector<Detection> tracked;
+    for (Detection& d : found) {
+      if (d.tracked) tracked.push_back(std::move(d));
+    }
+    poses.AddPoses(templates, identify_options.include_inlier_pairs, &tracked);
+    size_t next = 0;
+    for (Detection& d : found) {
+      if (d.tracked) d = std::move(tracked[next++]);
+    }
+  } else if (!identify_options.include_inlier_pairs) {
+    for (Detection& d : found) d.inlier_pairs.clear();
+  }
+  std::stable_sort(found.begin(), found.end(), [&](const Detection& a, const Detection& b) {
+    const int pa = TemplatePosition(templates, a.template_id);
+    const int pb = TemplatePosition(templates, b.template_id);
+    return pa != pb ? pa < pb : a.score > b.score;
+  });
+  answer.result.detections = std::move(found);
+  answer.result.timings.tracking_ms = tracking_ms;
+  answer.result.timings.total_ms = MillisecondsSince(begin);
+  return answer;
+}
+
+void Tracker::PrepareTracks(absl::Span<const Template* const> templates, cv::Size frame_size) {
+  if (frame_size != frame_size_) {
+    tracks_.clear();
+    pyramid_.clear();
+    previous_pyramid_.clear();
+    frame_size_ = frame_size;
+  }
+  std::vector<TrackState> kept;
+  for (TrackState& track : tracks_) {
+    const int position = TemplatePosition(templates, track.template_id);
+    if (position < 0 || frame_number_ - track.history.back().first > options_.max_lost_frames + 1) {
+      continue;
+    }
+    const Template& t = *templates[position];
+    track.predicted = PredictHomography(track.history, t.image_size, frame_number_);
+    track.predicted_outline = MapPoints(track.predicted, t.outline);
+    track.found = false;
+    kept.push_back(std::move(track));
+  }
+  tracks_ = std::move(kept);
+}
+
+absl::StatusOr<bool> Tracker::FollowTracks(absl::Span<const Template* const> templates,
+                                           const cv::Mat& gray,
+                                           const ContinueCheck& should_continue,
+                                           std::vector<Detection>* found) {
+  bool all = true;
+  for (TrackState& track : tracks_) {
+    if (track.found) continue;
+    IAMRI_RETURN_IF_ERROR(AskToContinue(should_continue));
+    const Template& t = *templates[TemplatePosition(templates, track.template_id)];
+    IAMRI_ASSIGN_OR_RETURN(std::optional<Detection> detection, Follow(track, t, gray));
+    if (!detection) {
+      all = false;
+      continue;
+    }
+    track.found = true;
+    detection->track_id = track.id;
+    detection->tracked = true;
+    found->push_back(std::move(*detection));
+  }
+  return all;
+}
+
+absl::StatusOr<std::optional<Detection>> Tracker::Follow(const TrackState& track, const Template& t,
+                                                         const cv::Mat& gray) const {
+  // Without the template's pyramid (no photometric refinement) only the region search can
+  // verify what it finds.
+  if (options_.local_search == LocalSearch::kOpticalFlow && !t.pyramid.levels.empty()) {
+    return internal::GuardOpenCv("tracking", [&]() -> absl::StatusOr<std::optional<Detection>> {
+      return FollowByFlow(track, t, gray);
+    });
+  }
+  const CandidateRegion region = RegionAround(PolygonCentroid(track.predicted_outline),
+                                              PolygonDiameter(track.predicted_outline), gray.size(),
+                                              identifier_->options().second_look);
+  if (region.region.area() == 0) return std::nullopt;
+  return identifier_->IdentifyInRegion(t, gray, region, /*include_inlier_pairs=*/true);
+}
+
+std::optional<Detection> Tracker::FollowByFlow(const TrackState& track, const Template& t,
+                                               const cv::Mat& gray) const {
+  // The points were chosen on the previous frame: a track lost since cannot be followed.
+  if (track.history.back().first != frame_number_ - 1 || previous_pyramid_.empty() ||
+      static_cast<int>(track.points.size()) < options_.flow_min_inliers) {
+    return std::nullopt;
+  }
+  const cv::Matx33d& last = track.history.back().second;
+  const cv::Matx33d motion = track.predicted * last.inv();
+  std::vector<cv::Point2f> guessed;
+  cv::perspectiveTransform(track.points, guessed, cv::Matx33f(motion));
+  const cv::Size window(options_.flow_window_px, options_.flow_window_px);
+  const cv::TermCriteria criteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, kFlowIterations,
+                                  kFlowEpsilon);
+  std::vector<cv::Point2f> forward = guessed;
+  std::vector<uchar> forward_ok;
+  std::vector<float> error;
+  cv::calcOpticalFlowPyrLK(previous_pyramid_, pyramid_, track.points, forward, forward_ok, error,
+                           window, options_.flow_levels, criteria, cv::OPTFLOW_USE_INITIAL_FLOW);
+  std::vector<cv::Point2f> backward = track.points;
+  std::vector<uchar> backward_ok;
+  cv::calcOpticalFlowPyrLK(pyramid_, previous_pyramid_, forward, backward, backward_ok, error,
+                           window, options_.flow_levels, criteria, cv::OPTFLOW_USE_INITIAL_FLOW);
+  std::vector<cv::Point2f> from;
+  std::vector<cv::Point2f> to;
+  for (size_t i = 0; i < track.points.size(); ++i) {
+    if (forward_ok[i] && backward_ok[i] &&
+        cv::norm(backward[i] - track.points[i]) <= options_.flow_max_backward_error_px) {
+      from.push_back(track.points[i]);
+      to.push_back(forward[i]);
+    }
+  }
+  if (static_cast<int>(from.size()) < options_.flow_min_inliers) return std::nullopt;
+  std::vector<uchar> inlier;
+  const cv::Mat fitted = cv::findHomography(from, to, cv::RANSAC, options_.flow_ransac_threshold_px,
+                                            inlier, kFlowRansacIterations, kFlowRansacConfidence);
+  const int inliers = static_cast<int>(std::count(inlier.begin(), inlier.end(), 1));
+  if (fitted.empty() || inliers < options_.flow_min_inliers ||
+      inliers < options_.flow_min_inlier_fraction * static_cast<double>(from.size())) {
+    return std::nullopt;
+  }
+  const cv::Matx33d followed = Normalized(cv::Matx33d(fitted) * last);
+  const RobustHomographyOptions& ransac = identifier_->options().ransac;
+  if (!IsPlausibleHomography(followed, t.outline, ransac.min_area_px2, ransac.max_side_scale)) {
+    return std::nullopt;
+  }
+  // The verification: the template's own pixels must agree with this frame's.
+  absl::StatusOr<Refinement> refined =
+      RefineHomography(t.pyramid, t.outline, gray, followed, identifier_->options().refinement);
+  if (!refined.ok()) return std::nullopt;
+  Detection detection;
+  detection.template_id = t.id;
+  detection.homography = refined->homography;
+  detection.outline = MapPoints(detection.homography, t.outline);
+  detection.center = PolygonCentroid(detection.outline);
+  detection.matches = static_cast<int>(from.size());
+  detection.inliers = inliers;
+  detection.score = identifier_->Score(inliers, detection.matches);
+  const cv::Matx33d to_template = detection.homography.inv();
+  for (size_t i = 0; i < to.size(); ++i) {
+    if (inlier[i] != 1) continue;
+    const std::vector<cv::Point2d> back = MapPoints(to_template, {cv::Point2d(to[i].x, to[i].y)});
+    detection.inlier_pairs.emplace_back(cv::Point2f(back[0]), to[i]);
+  }
+  return detection;
+}
+
+void Tracker::Associate(std::vector<Detection> detected, std::vector<Detection>* found) {
+  const size_t followed = found->size();
+  for (Detection& d : detected) {
+    bool repeated = false;
+    for (size_t i = 0; i < followed; ++i) {
+      repeated = repeated || ((*found)[i].template_id == d.template_id &&
+                              ConvexContains((*found)[i].outline, d.center));
+    }
+    if (repeated) continue;
+    int best = -1;
+    double best_distance = std::numeric_limits<double>::infinity();
+    for (size_t i = 0; i < tracks_.size(); ++i) {
+      const TrackState& track = tracks_[i];
+      if (track.found || track.template_id != d.template_id) continue;
+      const double distance =
+          std::min(cv::norm(d.center - PolygonCentroid(track.predicted_outline)),
+                   cv::norm(d.center - PolygonCentroid(track.last_outline)));
+      const double radius = options_.association_fraction * PolygonDiameter(track.last_outline);
+      if (distance <= radius && distance < best_distance) {
+        best = static_cast<int>(i);
+        best_distance = distance;
+      }
+    }
+    if (best < 0) {
+      TrackState started;
+      started.id = next_track_id_++;
+      started.template_id = d.template_id;
+      tracks_.push_back(std::move(started));
+      best = static_cast<int>(tracks_.size()) - 1;
+    }
+    tracks_[best].found = true;
+    d.track_id = tracks_[best].id;
+    d.tracked = false;
+    found->push_back(std::move(d));
+  }
+}
+
+void Tracker::Update(const Detection& detection, const cv::Mat& gray) {
+  for (TrackState& track : tracks_) {
+    if (track.id != detection.track_id) continue;
+    track.history.emplace_back(frame_number_, detection.homography);
+    while (static_cast<int>(track.history.size()) > options_.motion_history) {
+      track.history.pop_front();
+    }
+    track.last_outline = detection.outline;
+    if (options_.local_search == LocalSearch::kOpticalFlow) {
+      track.points = ChoosePoints(gray, detection.outline, options_);
+    }
+  }
+}
+
+}  // namespace iamri

@@ -27,6 +27,7 @@ target_link_libraries(identifier_test PRIVATE iamri_bench_lib)  # The SIFT refer
 iamri_add_test(envelope_test envelope_test.cc)
 iamri_add_test(template_index_test template_index_test.cc)
 iamri_add_test(pose_test pose_test.cc)
+iamri_add_test(tracker_test tracker_test.cc)
 add_subdirectory(bench)
 add_subdirectory(server)
 add_subdirectory(client)

@@ -45,3 +45,9 @@ endif()
 add_executable(iamri_bench_templates templates.cc)
 target_link_libraries(iamri_bench_templates PRIVATE iamri::core absl::flags absl::flags_parse
                       absl::strings)
+
+# Tracking in streams (issue 12): a generated 30 fps sequence through core/tracker.h.
+add_executable(iamri_bench_tracking tracking.cc)
+target_link_libraries(iamri_bench_tracking PRIVATE iamri_bench_lib absl::flags absl::flags_parse
+                      absl::str_format)
+target_compile_definitions(iamri_bench_tracking PRIVATE IAMRI_DATA_DIR="${IAMRI_DATA_DIR}")

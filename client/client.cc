@@ -260,6 +260,8 @@ Detection ToDetection(const pb::Detection& d) {
     pose.ambiguous = d.pose().ambiguous();
     out.pose = pose;
   }
+  out.tracked = d.tracked();
+  out.track_id = d.track_id();
   return out;
 }
 
@@ -276,6 +278,7 @@ IdentifyResult ToResult(const pb::IdentifyResponse& response) {
   out.timings.matching_ms = t.matching_ms();
   out.timings.ransac_ms = t.ransac_ms();
   out.timings.second_look_ms = t.second_look_ms();
+  out.timings.tracking_ms = t.tracking_ms();
   out.timings.total_ms = t.total_ms();
   out.timings.queue_ms = t.queue_ms();
   out.frame_features = response.frame_features();
@@ -306,10 +309,13 @@ FrameOutcome ToOutcome(const pb::FrameResult& result) {
   return out;
 }
 
-void SetSkipStale(bool skip_stale, pb::IdentifyStreamRequest* request) {
-  request->set_skip_stale(skip_stale);
+// The per-stream options (the server reads them from the first request).
+void SetStreamOptions(const StreamOptions& options, pb::IdentifyStreamRequest* request) {
+  request->set_skip_stale(options.skip_stale);
+  request->mutable_tracking()->set_disabled(!options.tracking);
+  request->mutable_tracking()->set_full_frame_every(options.full_frame_every);
 }
-void SetSkipStale(bool /*skip_stale*/, pb::BatchIdentifyRequest* /*request*/) {}
+void SetStreamOptions(const StreamOptions& /*options*/, pb::BatchIdentifyRequest* /*request*/) {}
 
 ServingStatus ToServingStatus(grpc::health::v1::HealthCheckResponse::ServingStatus status) {
   switch (status) {
@@ -408,7 +414,7 @@ class StreamImpl : public Stream::Impl {
     request.set_frame_id(frame_id);
     IAMRI_RETURN_IF_ERROR(FillImage(frame, request.mutable_frame()));
     FillOptions(options, request.mutable_options());
-    SetSkipStale(options_.skip_stale, &request);
+    SetStreamOptions(options_, &request);
     if (!stream_->Write(request)) {
       return absl::UnavailableError(
           absl::StrCat("the stream to ", address_, " was closed; its final status tells why"));

@@ -113,6 +113,10 @@ std::string DetectionJson(const Detection& detection) {
                       ",\"matches\":", detection.matches, ",\"inliers\":", detection.inliers,
                       ",\"score\":", JsonNumber(detection.score),
                       detection.pose ? absl::StrCat(",\"pose\":", PoseJson(*detection.pose)) : "",
+                      detection.track_id > 0
+                          ? absl::StrCat(",\"track_id\":", detection.track_id,
+                                         ",\"tracked\":", detection.tracked ? "true" : "false")
+                          : "",
                       "}");
 }
 
@@ -123,6 +127,7 @@ std::string TimingsJson(const StageTimings& t) {
       ",\"enhancement\":", JsonNumber(t.enhancement_ms),
       ",\"descriptors\":", JsonNumber(t.descriptor_ms), ",\"matching\":", JsonNumber(t.matching_ms),
       ",\"ransac\":", JsonNumber(t.ransac_ms), ",\"second_look\":", JsonNumber(t.second_look_ms),
+      ",\"tracking\":", JsonNumber(t.tracking_ms),
       ",\"total\":", JsonNumber(t.total_ms), "}");
 }
 

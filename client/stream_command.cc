@@ -3,8 +3,8 @@
 #include <filesystem>
 #include <iostream>
 #include <map>
-#include <optional>
 #include <opencv2/videoio.hpp>
+#include <optional>
 #include <thread>
 
 #include "absl/strings/numbers.h"
@@ -23,10 +23,13 @@ namespace {
 constexpr char kStreamUsage[] =
     "usage: iamri stream [--server HOST:PORT] [--fps F] [--max-frames N] [--skip-stale]\n"
     "                    [--annotate-video OUT.avi] [--template-id ID ...] [--max-instances N]\n"
-    "                    [--camera fx,fy,cx,cy[,k1,k2,p1,p2[,k3]]] [--json] VIDEO|DEVICE\n"
+    "                    [--camera fx,fy,cx,cy[,k1,k2,p1,p2[,k3]]] [--no-tracking]\n"
+    "                    [--full-frame-every N] [--json] VIDEO|DEVICE\n"
     "  Sends the frames of a video file (or camera number DEVICE) over IdentifyStream at the\n"
     "  source's frame rate (or --fps F; 0 sends as fast as the server takes them) and prints\n"
-    "  one line per frame and a summary.\n";
+    "  one line per frame and a summary. The server follows each module from frame to frame\n"
+    "  (track ids; the whole frame identified at least every N frames, server default 15);\n"
+    "  --no-tracking identifies every frame whole.\n";
 
 // Frame rate used when the source does not report one (many cameras), frames per second.
 constexpr double kFallbackFps = 30.0;
@@ -38,6 +41,8 @@ struct StreamArgs {
   double fps = -1.0;   // < 0: the source's rate; 0: unpaced.
   int max_frames = 0;  // 0: the whole source.
   bool skip_stale = false;
+  bool tracking = true;
+  int full_frame_every = 0;    // 0: the server's default.
   std::string annotate_video;  // Empty: none.
   client::IdentifyOptions identify;
   std::string source;
@@ -48,8 +53,11 @@ std::string DetectionsText(const std::vector<Detection>& detections) {
   std::string out;
   for (size_t i = 0; i < detections.size(); ++i) {
     const Detection& d = detections[i];
-    absl::StrAppendFormat(&out, "%s%s at (%.1f, %.1f) score %.2f", i > 0 ? ", " : "", d.template_id,
-                          d.center.x, d.center.y, d.score);
+    absl::StrAppendFormat(&out, "%s%s", i > 0 ? ", " : "", d.template_id);
+    if (d.track_id > 0) {
+      absl::StrAppendFormat(&out, " #%d %s", d.track_id, d.tracked ? "tracked" : "detected");
+    }
+    absl::StrAppendFormat(&out, " at (%.1f, %.1f) score %.2f", d.center.x, d.center.y, d.score);
   }
   return out;
 }
@@ -120,6 +128,10 @@ std::optional<int> ParseStreamArgs(const std::vector<std::string>& argv, StreamA
       reader.IntValue(arg, 1, &args->max_frames);
     } else if (arg == "--skip-stale") {
       args->skip_stale = true;
+    } else if (arg == "--no-tracking") {
+      args->tracking = false;
+    } else if (arg == "--full-frame-every") {
+      reader.IntValue(arg, 1, &args->full_frame_every);
     } else if (arg == "--annotate-video") {
       reader.Value(arg, &args->annotate_video);
     } else if (arg == "--help" || arg == "-h") {
@@ -241,48 +253,31 @@ class AnswerReport {
   bool annotate_failed_ = false;
 };
 
-}  // namespace
-
-int RunStream(const std::vector<std::string>& argv) {
-  StreamArgs args;
-  if (std::optional<int> exit_code = ParseStreamArgs(argv, &args)) return *exit_code;
-  cv::VideoCapture capture;
-  if (!OpenCapture(args.source, &capture)) return kExitFailed;
-  const double source_fps = capture.get(cv::CAP_PROP_FPS);
-  const double fps = args.fps >= 0.0 ? args.fps : (source_fps > 0.0 ? source_fps : kFallbackFps);
-
-  std::unique_ptr<client::Client> client = ConnectOrReport(args.flags, std::cerr);
-  if (client == nullptr) return kExitFailed;
-  if (absl::StatusOr<client::ServingStatus> health = client->Health(); !health.ok()) {
+// Connects, checks the server's health and opens the stream; null (reported) on failure.
+std::unique_ptr<client::Stream> OpenServerStream(const StreamArgs& args,
+                                                 std::unique_ptr<client::Client>* client) {
+  *client = ConnectOrReport(args.flags, std::cerr);
+  if (*client == nullptr) return nullptr;
+  if (absl::StatusOr<client::ServingStatus> health = (*client)->Health(); !health.ok()) {
     std::cerr << "iamri: stream: " << Explain(health.status(), args.flags.server) << "\n";
-    return kExitFailed;
+    return nullptr;
   }
   client::StreamOptions options;
   options.skip_stale = args.skip_stale;
+  options.tracking = args.tracking;
+  options.full_frame_every = args.full_frame_every;
   if (args.flags.deadline_given) options.deadline = args.flags.deadline;
-  absl::StatusOr<std::unique_ptr<client::Stream>> stream = client->OpenStream(options);
+  absl::StatusOr<std::unique_ptr<client::Stream>> stream = (*client)->OpenStream(options);
   if (!stream.ok()) {
     std::cerr << "iamri: stream: " << Explain(stream.status(), args.flags.server) << "\n";
-    return kExitFailed;
+    return nullptr;
   }
+  return *std::move(stream);
+}
 
-  InstallInterruptHandler();
-  Pending pending;
-  const Clock::time_point start = Clock::now();
-  std::thread writer(WriteFrames, std::cref(args), fps, start, &capture, stream->get(), &pending);
-  AnswerReport report(args, fps);
-  while (std::optional<client::FrameOutcome> outcome = (*stream)->Read()) {
-    Clock::time_point sent;
-    cv::Mat frame;
-    if (pending.Take(outcome->frame_id, &sent, &frame)) {
-      report.Add(*outcome, MillisecondsSince(sent), frame);
-    }
-  }
-  writer.join();
-  const absl::Status finished = (*stream)->Finish();
-  RestoreInterruptHandler();
-  const double elapsed_s = MillisecondsSince(start) / 1000.0;
-  const uint64_t sent = pending.sent();
+// The summary on stderr; true when every frame sent was answered in order without error.
+bool ReportSummary(const StreamArgs& args, const AnswerReport& report, uint64_t sent,
+                   double elapsed_s, const absl::Status& finished) {
   const uint64_t identified = report.answered - report.skipped - report.errors;
   std::cerr << absl::StrFormat(
       "stream: %d frames sent, %d answered (%d identified, %d skipped, %d errors) in %.1f s, "
@@ -295,8 +290,40 @@ int RunStream(const std::vector<std::string>& argv) {
   if (!finished.ok()) {
     std::cerr << "iamri: stream: " << Explain(finished, args.flags.server) << "\n";
   }
-  const bool ok = finished.ok() && report.errors == 0 && report.answered == sent &&
-                  report.out_of_order == 0 && Interrupts() == 0;
+  return finished.ok() && report.errors == 0 && report.answered == sent &&
+         report.out_of_order == 0 && Interrupts() == 0;
+}
+
+}  // namespace
+
+int RunStream(const std::vector<std::string>& argv) {
+  StreamArgs args;
+  if (std::optional<int> exit_code = ParseStreamArgs(argv, &args)) return *exit_code;
+  cv::VideoCapture capture;
+  if (!OpenCapture(args.source, &capture)) return kExitFailed;
+  const double source_fps = capture.get(cv::CAP_PROP_FPS);
+  const double fps = args.fps >= 0.0 ? args.fps : (source_fps > 0.0 ? source_fps : kFallbackFps);
+  std::unique_ptr<client::Client> client;
+  std::unique_ptr<client::Stream> stream = OpenServerStream(args, &client);
+  if (stream == nullptr) return kExitFailed;
+
+  InstallInterruptHandler();
+  Pending pending;
+  const Clock::time_point start = Clock::now();
+  std::thread writer(WriteFrames, std::cref(args), fps, start, &capture, stream.get(), &pending);
+  AnswerReport report(args, fps);
+  while (std::optional<client::FrameOutcome> outcome = stream->Read()) {
+    Clock::time_point sent;
+    cv::Mat frame;
+    if (pending.Take(outcome->frame_id, &sent, &frame)) {
+      report.Add(*outcome, MillisecondsSince(sent), frame);
+    }
+  }
+  writer.join();
+  const absl::Status finished = stream->Finish();
+  RestoreInterruptHandler();
+  const bool ok =
+      ReportSummary(args, report, pending.sent(), MillisecondsSince(start) / 1000.0, finished);
   return ok ? kExitOk : kExitFailed;
 }
 

@@ -173,6 +173,16 @@ grpc::ServerUnaryReactor* RunOnPool(const ServiceContext* c, grpc::CallbackServe
 bool SkipStale(const v1::IdentifyStreamRequest& request) { return request.skip_stale(); }
 bool SkipStale(const v1::BatchIdentifyRequest&) { return false; }
 
+// How the stream's modules are followed (from its first request); nullopt: not at all (batches
+// are not ordered).
+std::optional<iamri::TrackerOptions> Tracking(const v1::IdentifyStreamRequest& request) {
+  if (request.tracking().disabled()) return std::nullopt;
+  return ToTrackerOptions(request.tracking());
+}
+std::optional<iamri::TrackerOptions> Tracking(const v1::BatchIdentifyRequest&) {
+  return std::nullopt;
+}
+
 // Both streaming methods: reads frames, works on up to max_in_flight of them at once on the
 // pool and writes the answers in the order they finish. With max_in_flight == 1 that is request
 // order. With skip_stale (read from the first request) the stream reads on while a frame is
@@ -215,7 +225,10 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
       if (!ok) {
         read_closed_ = true;
       } else {
-        if (frames_ == 0) skip_stale_ = SkipStale(read_buffer_);
+        if (frames_ == 0) {
+          skip_stale_ = SkipStale(read_buffer_);
+          StartTracking(read_buffer_);
+        }
         ++frames_;
         KeepCamera(&read_buffer_);
         if (skip_stale_) {
@@ -294,15 +307,36 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
     }
   }
 
-  // Worker thread: identify one frame.
-  v1::FrameResult Process(const Pending& pending) const {
+  // The stream's tracker, when its first request asks for tracking (no identification here).
+  void StartTracking(const Request& first) {
+    const std::optional<iamri::TrackerOptions> options = Tracking(first);
+    if (!options) return;
+    absl::MutexLock lock(&tracker_mu_);
+    absl::StatusOr<iamri::Tracker> tracker = c_->engine->NewTracker(*options);
+    if (tracker.ok()) {
+      tracker_.emplace(*std::move(tracker));
+    } else {
+      tracking_status_ = absl::InvalidArgumentError(
+          absl::StrCat("stream tracking: ", tracker.status().message()));
+    }
+  }
+
+  // Worker thread: identify one frame (with the stream's tracker, one frame at a time).
+  v1::FrameResult Process(const Pending& pending) {
     const double queue_ms = MillisecondsSince(pending.received);
     v1::FrameResult result;
     result.set_frame_id(pending.request->frame_id());
     const v1::IdentifyOptions& options = pending.request->options();
-    absl::StatusOr<iamri::IdentifyResult> identified =
-        c_->engine->Run(ToImageInput(pending.request->frame()), ToTemplateIds(options),
-                        ToIdentifyOptions(options), [this] { return CheckContinue(); });
+    absl::StatusOr<iamri::IdentifyResult> identified;
+    {
+      absl::MutexLock lock(&tracker_mu_);
+      identified = !tracking_status_.ok()
+                       ? tracking_status_
+                       : c_->engine->Run(ToImageInput(pending.request->frame()),
+                                         ToTemplateIds(options), ToIdentifyOptions(options),
+                                         [this] { return CheckContinue(); },
+                                         tracker_ ? &*tracker_ : nullptr);
+    }
     const absl::Status status = identified.status();
     ToProto(status, result.mutable_status());
     int detections = 0;
@@ -427,6 +461,11 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
   int skipped_ ABSL_GUARDED_BY(mu_) = 0;
   int errors_ ABSL_GUARDED_BY(mu_) = 0;
   std::optional<v1::CameraIntrinsics> camera_ ABSL_GUARDED_BY(mu_);
+  // The stream's tracking state; taken by the one frame being worked on (IdentifyStream works
+  // on one frame at a time).
+  absl::Mutex tracker_mu_;
+  std::optional<iamri::Tracker> tracker_ ABSL_GUARDED_BY(tracker_mu_);
+  absl::Status tracking_status_ ABSL_GUARDED_BY(tracker_mu_);
 };
 
 }  // namespace

@@ -15,7 +15,8 @@ IdentificationEngine::IdentificationEngine(const iamri::Identifier* identifier,
 
 absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
     const ImageInput& image, const std::vector<std::string>& template_ids,
-    const iamri::IdentifyOptions& options, const iamri::ContinueCheck& should_continue) const {
+    const iamri::IdentifyOptions& options, const iamri::ContinueCheck& should_continue,
+    iamri::Tracker* tracker) const {
   if (options.max_instances < 0) {
     return absl::InvalidArgumentError(
         absl::StrFormat("max_instances must be >= 0, got %d", options.max_instances));
@@ -46,11 +47,18 @@ absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
     return result;
   }
   IAMRI_RETURN_IF_ERROR(should_continue());
+  iamri::IdentifyOptions checked = options;
+  checked.should_continue = should_continue;
+  if (tracker != nullptr) {
+    IAMRI_ASSIGN_OR_RETURN(iamri::TrackedFrame tracked,
+                           index ? tracker->Track(frame, *index, checked)
+                                 : tracker->Track(frame, templates, checked));
+    tracked.result.timings.decode_ms = decode_ms;
+    return std::move(tracked.result);
+  }
   const Clock::time_point start = Clock::now();
   IAMRI_ASSIGN_OR_RETURN(const iamri::Extraction extraction,
                          identifier_->ExtractFrame(frame, should_continue));
-  iamri::IdentifyOptions checked = options;
-  checked.should_continue = should_continue;
   IAMRI_ASSIGN_OR_RETURN(
       result, index ? identifier_->IdentifyFeatures(extraction.features, *index, checked)
                     : identifier_->IdentifyFeatures(extraction.features, templates, checked));
@@ -64,6 +72,11 @@ absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
   result.timings.total_ms = MillisecondsSince(start);
   result.frame_features = static_cast<int>(extraction.features.keypoints.size());
   return result;
+}
+
+absl::StatusOr<iamri::Tracker> IdentificationEngine::NewTracker(
+    const iamri::TrackerOptions& options) const {
+  return iamri::Tracker::Create(identifier_, options);
 }
 
 }  // namespace iamri::server

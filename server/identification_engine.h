@@ -12,6 +12,7 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "core/identifier.h"
+#include "core/tracker.h"
 #include "server/frame_decoder.h"
 #include "server/template_registry.h"
 
@@ -31,10 +32,17 @@ class IdentificationEngine {
   // is returned. Errors: NotFound (unknown template), InvalidArgument (bad parameters or image,
   // see DecodeImage), core errors. timings.decode_ms and timings.total_ms (decode excluded) are
   // wall-clock milliseconds.
+  // With a `tracker` (the stream's state, used by one frame at a time) the frame is the next
+  // of its stream: its modules are followed from the previous frames (core/tracker.h) and each
+  // detection carries its track id and tracked flag.
   absl::StatusOr<iamri::IdentifyResult> Run(const ImageInput& image,
                                             const std::vector<std::string>& template_ids,
                                             const iamri::IdentifyOptions& options,
-                                            const iamri::ContinueCheck& should_continue) const;
+                                            const iamri::ContinueCheck& should_continue,
+                                            iamri::Tracker* tracker = nullptr) const;
+
+  // A tracker for one stream, over this engine's identifier. InvalidArgument for bad options.
+  absl::StatusOr<iamri::Tracker> NewTracker(const iamri::TrackerOptions& options) const;
 
   const DecodeLimits& limits() const { return limits_; }
 

@@ -118,6 +118,12 @@ void AddImageAndKeypoints(const iamri::Template& prepared, const std::string& im
   }
   }
 
+iamri::TrackerOptions ToTrackerOptions(const v1::StreamTracking& tracking) {
+  iamri::TrackerOptions options;
+  if (tracking.full_frame_every() != 0) options.full_frame_every = tracking.full_frame_every();
+  return options;
+}
+
 void ToProto(const iamri::IdentifyResult& result, v1::IdentifyResponse* out) {
   for (const iamri::Detection& d : result.detections) {
     v1::Detection* detection = out->add_detections();
@@ -136,6 +142,8 @@ void ToProto(const iamri::IdentifyResult& result, v1::IdentifyResponse* out) {
       ToProto(frame_pt, pair->mutable_frame_point());
     }
     if (d.pose) ToProto(*d.pose, detection->mutable_pose());
+    detection->set_tracked(d.tracked);
+    detection->set_track_id(d.track_id);
   }
   const iamri::StageTimings& t = result.timings;
   v1::StageTimings* timings = out->mutable_timings();
@@ -148,6 +156,7 @@ void ToProto(const iamri::IdentifyResult& result, v1::IdentifyResponse* out) {
   timings->set_matching_ms(t.matching_ms);
   timings->set_ransac_ms(t.ransac_ms);
   timings->set_second_look_ms(t.second_look_ms);
+  timings->set_tracking_ms(t.tracking_ms);
   timings->set_total_ms(t.total_ms);
   timings->set_queue_ms(t.queue_ms);
   out->set_frame_features(result.frame_features);

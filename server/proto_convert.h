@@ -10,6 +10,7 @@
 
 #include "absl/status/status.h"
 #include "core/identifier.h"
+#include "core/tracker.h"
 #include "iamri/v1/frame.pb.h"
 #include "iamri/v1/identification_service.pb.h"
 #include "iamri/v1/template_service.pb.h"
@@ -27,6 +28,8 @@ iamri::CameraIntrinsics ToCameraIntrinsics(const v1::CameraIntrinsics& camera);
 
 std::vector<std::string> ToTemplateIds(const v1::IdentifyOptions& options);
 iamri::IdentifyOptions ToIdentifyOptions(const v1::IdentifyOptions& options);
+// Unchecked: the tracker validates them (core/tracker.h); full_frame_every 0 keeps the default.
+iamri::TrackerOptions ToTrackerOptions(const v1::StreamTracking& tracking);
 
 // The outline and physical size of a registration (the image is decoded separately).
 TemplateSpec ToTemplateSpec(const v1::RegisterTemplateRequest& request);

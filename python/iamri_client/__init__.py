@@ -51,6 +51,10 @@ class Detection:
     inliers: int
     score: float
     pose: Optional[object] = None  # The server's Pose message, when it sends one.
+    # In a stream with tracking: the module's track (> 0, stable while it stays in view) and
+    # whether its track found it (True) or the whole frame did (False).
+    track_id: int = 0
+    tracked: bool = False
 
 
 @dataclasses.dataclass
@@ -112,7 +116,8 @@ def _detection(d) -> Detection:
     return Detection(template_id=d.template_id,
                      homography=[h[0:3], h[3:6], h[6:9]] if len(h) == 9 else [],
                      outline=[_point(p) for p in d.outline], center=_point(d.center),
-                     matches=d.matches, inliers=d.inliers, score=d.score, pose=pose)
+                     matches=d.matches, inliers=d.inliers, score=d.score, pose=pose,
+                     track_id=d.track_id, tracked=d.tracked)
 
 
 def _result(response) -> IdentifyResult:

@@ -228,6 +228,41 @@ TEST_F(ClientAgainstServer, StreamAnswersEveryFrameInOrder) {
   EXPECT_TRUE((*stream)->Finish().ok());
 }
 
+// Tracking in the stream (core/tracker.h) through the real server: one track id while the
+// module stays in view, every frame after the first found by its track; none without tracking.
+TEST_F(ClientAgainstServer, StreamFollowsTheModuleUnderOneTrackId) {
+  ASSERT_TRUE(client_->RegisterTemplate(BoxSpec()).ok());
+  for (const bool tracking : {true, false}) {
+    client::StreamOptions options;
+    options.tracking = tracking;
+    options.full_frame_every = 100;
+    absl::StatusOr<std::unique_ptr<client::Stream>> stream = client_->OpenStream(options);
+    ASSERT_TRUE(stream.ok()) << stream.status();
+    constexpr int kFrames = 8;
+    std::vector<Scene> scenes;
+    for (int i = 0; i < kFrames; ++i) {
+      scenes.push_back(MakeScene(Similarity(0.8, 2.0 * i, 250.0 + 8.0 * i, 300.0 + 3.0 * i)));
+      ASSERT_TRUE((*stream)->Write(i, client::Frame::Pixels(scenes.back().image), {}).ok());
+    }
+    ASSERT_TRUE((*stream)->WritesDone().ok());
+    int64_t track_id = 0;
+    for (int i = 0; i < kFrames; ++i) {
+      std::optional<client::FrameOutcome> outcome = (*stream)->Read();
+      ASSERT_TRUE(outcome.has_value());
+      ASSERT_TRUE(outcome->status.ok()) << outcome->status;
+      ExpectFound(outcome->result, scenes[i]);
+      if (outcome->result.detections.empty()) continue;
+      const Detection& d = outcome->result.detections[0];
+      if (i == 0) track_id = d.track_id;
+      EXPECT_EQ(d.track_id, track_id) << "frame " << i;
+      EXPECT_EQ(d.tracked, tracking && i > 0) << "frame " << i;
+    }
+    EXPECT_EQ(track_id > 0, tracking);
+    EXPECT_FALSE((*stream)->Read().has_value());
+    EXPECT_TRUE((*stream)->Finish().ok());
+  }
+}
+
 TEST_F(ClientAgainstServer, SurvivesAServerRestartBetweenTwoCalls) {
   ASSERT_TRUE(client_->RegisterTemplate(BoxSpec()).ok());
   const Scene scene = MakeScene(Similarity(1.0, -10.0, 200.0, 300.0));

@@ -136,6 +136,11 @@ struct StreamOptions {
   // IdentifyStream only: the server answers frames that are stale when it gets to them as
   // skipped and works on the newest.
   bool skip_stale = false;
+  // IdentifyStream only: follow each module from frame to frame (Detection::track_id and
+  // ::tracked; core/tracker.h), identifying the whole frame at least every full_frame_every
+  // frames (0: the server's default, 15); false identifies every frame whole.
+  bool tracking = true;
+  int full_frame_every = 0;
 };
 
 // One IdentifyStream or BatchIdentify call. Write() and Read() may run on two threads at once;

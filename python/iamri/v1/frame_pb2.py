@@ -20,7 +20,7 @@ DESCRIPTOR = _descriptor.FileDescriptor(
   name='iamri/v1/frame.proto',
   package='iamri.v1',
   syntax='proto3',
-  serialized_pb=_b('\n\x14iamri/v1/frame.proto\x12\x08iamri.v1\"n\n\x08RawImage\x12\r\n\x05width\x18\x01 \x01(\x05\x12\x0e\n\x06height\x18\x02 \x01(\x05\x12\x0e\n\x06stride\x18\x03 \x01(\x05\x12%\n\x06\x66ormat\x18\x04 \x01(\x0e\x32\x15.iamri.v1.PixelFormat\x12\x0c\n\x04\x64\x61ta\x18\x05 \x01(\x0c\"G\n\x05Image\x12\x11\n\x07\x65ncoded\x18\x01 \x01(\x0cH\x00\x12!\n\x03raw\x18\x02 \x01(\x0b\x32\x12.iamri.v1.RawImageH\x00\x42\x08\n\x06source\"\x1d\n\x05Point\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\"3\n\x0cPhysicalSize\x12\x10\n\x08width_mm\x18\x01 \x01(\x01\x12\x11\n\theight_mm\x18\x02 \x01(\x01\"V\n\x10\x43\x61meraIntrinsics\x12\n\n\x02\x66x\x18\x01 \x01(\x01\x12\n\n\x02\x66y\x18\x02 \x01(\x01\x12\n\n\x02\x63x\x18\x03 \x01(\x01\x12\n\n\x02\x63y\x18\x04 \x01(\x01\x12\x12\n\ndistortion\x18\x05 \x03(\x01\"\\\n\x04Pose\x12\x10\n\x08rotation\x18\x01 \x03(\x01\x12\x16\n\x0etranslation_mm\x18\x02 \x03(\x01\x12\x17\n\x0freprojection_px\x18\x03 \x01(\x01\x12\x11\n\tambiguous\x18\x04 \x01(\x08\"\xf1\x01\n\tDetection\x12\x13\n\x0btemplate_id\x18\x01 \x01(\t\x12\x12\n\nhomography\x18\x02 \x03(\x01\x12 \n\x07outline\x18\x03 \x03(\x0b\x32\x0f.iamri.v1.Point\x12\x1f\n\x06\x63\x65nter\x18\x04 \x01(\x0b\x32\x0f.iamri.v1.Point\x12\x0f\n\x07matches\x18\x05 \x01(\x05\x12\x0f\n\x07inliers\x18\x06 \x01(\x05\x12\r\n\x05score\x18\x07 \x01(\x01\x12)\n\x0cinlier_pairs\x18\x08 \x03(\x0b\x32\x13.iamri.v1.MatchPair\x12\x1c\n\x04pose\x18\t \x01(\x0b\x32\x0e.iamri.v1.Pose\"Z\n\tMatchPair\x12\'\n\x0etemplate_point\x18\x01 \x01(\x0b\x32\x0f.iamri.v1.Point\x12$\n\x0b\x66rame_point\x18\x02 \x01(\x0b\x32\x0f.iamri.v1.Point\"\xee\x01\n\x0cStageTimings\x12\x11\n\tdecode_ms\x18\x01 \x01(\x01\x12\x12\n\npyramid_ms\x18\x02 \x01(\x01\x12\x0f\n\x07\x66\x61st_ms\x18\x03 \x01(\x01\x12\x13\n\x0bquadtree_ms\x18\x04 \x01(\x01\x12\x16\n\x0e\x65nhancement_ms\x18\x05 \x01(\x01\x12\x15\n\rdescriptor_ms\x18\x06 \x01(\x01\x12\x13\n\x0bmatching_ms\x18\x07 \x01(\x01\x12\x11\n\transac_ms\x18\x08 \x01(\x01\x12\x10\n\x08total_ms\x18\t \x01(\x01\x12\x10\n\x08queue_ms\x18\n \x01(\x01\x12\x16\n\x0esecond_look_ms\x18\x0b \x01(\x01\",\n\x0b\x46rameStatus\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x0f\n\x07message\x18\x02 \x01(\t*Z\n\x0bPixelFormat\x12\x1c\n\x18PIXEL_FORMAT_UNSPECIFIED\x10\x00\x12\x16\n\x12PIXEL_FORMAT_GRAY8\x10\x01\x12\x15\n\x11PIXEL_FORMAT_BGR8\x10\x02\x42\x03\xf8\x01\x01\x62\x06proto3')
+  serialized_pb=_b('\n\x14iamri/v1/frame.proto\x12\x08iamri.v1\"n\n\x08RawImage\x12\r\n\x05width\x18\x01 \x01(\x05\x12\x0e\n\x06height\x18\x02 \x01(\x05\x12\x0e\n\x06stride\x18\x03 \x01(\x05\x12%\n\x06\x66ormat\x18\x04 \x01(\x0e\x32\x15.iamri.v1.PixelFormat\x12\x0c\n\x04\x64\x61ta\x18\x05 \x01(\x0c\"G\n\x05Image\x12\x11\n\x07\x65ncoded\x18\x01 \x01(\x0cH\x00\x12!\n\x03raw\x18\x02 \x01(\x0b\x32\x12.iamri.v1.RawImageH\x00\x42\x08\n\x06source\"\x1d\n\x05Point\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\"3\n\x0cPhysicalSize\x12\x10\n\x08width_mm\x18\x01 \x01(\x01\x12\x11\n\theight_mm\x18\x02 \x01(\x01\"V\n\x10\x43\x61meraIntrinsics\x12\n\n\x02\x66x\x18\x01 \x01(\x01\x12\n\n\x02\x66y\x18\x02 \x01(\x01\x12\n\n\x02\x63x\x18\x03 \x01(\x01\x12\n\n\x02\x63y\x18\x04 \x01(\x01\x12\x12\n\ndistortion\x18\x05 \x03(\x01\"\\\n\x04Pose\x12\x10\n\x08rotation\x18\x01 \x03(\x01\x12\x16\n\x0etranslation_mm\x18\x02 \x03(\x01\x12\x17\n\x0freprojection_px\x18\x03 \x01(\x01\x12\x11\n\tambiguous\x18\x04 \x01(\x08\"\x94\x02\n\tDetection\x12\x13\n\x0btemplate_id\x18\x01 \x01(\t\x12\x12\n\nhomography\x18\x02 \x03(\x01\x12 \n\x07outline\x18\x03 \x03(\x0b\x32\x0f.iamri.v1.Point\x12\x1f\n\x06\x63\x65nter\x18\x04 \x01(\x0b\x32\x0f.iamri.v1.Point\x12\x0f\n\x07matches\x18\x05 \x01(\x05\x12\x0f\n\x07inliers\x18\x06 \x01(\x05\x12\r\n\x05score\x18\x07 \x01(\x01\x12)\n\x0cinlier_pairs\x18\x08 \x03(\x0b\x32\x13.iamri.v1.MatchPair\x12\x1c\n\x04pose\x18\t \x01(\x0b\x32\x0e.iamri.v1.Pose\x12\x0f\n\x07tracked\x18\x0b \x01(\x08\x12\x10\n\x08track_id\x18\x0c \x01(\x03\"Z\n\tMatchPair\x12\'\n\x0etemplate_point\x18\x01 \x01(\x0b\x32\x0f.iamri.v1.Point\x12$\n\x0b\x66rame_point\x18\x02 \x01(\x0b\x32\x0f.iamri.v1.Point\"\x83\x02\n\x0cStageTimings\x12\x11\n\tdecode_ms\x18\x01 \x01(\x01\x12\x12\n\npyramid_ms\x18\x02 \x01(\x01\x12\x0f\n\x07\x66\x61st_ms\x18\x03 \x01(\x01\x12\x13\n\x0bquadtree_ms\x18\x04 \x01(\x01\x12\x16\n\x0e\x65nhancement_ms\x18\x05 \x01(\x01\x12\x15\n\rdescriptor_ms\x18\x06 \x01(\x01\x12\x13\n\x0bmatching_ms\x18\x07 \x01(\x01\x12\x11\n\transac_ms\x18\x08 \x01(\x01\x12\x10\n\x08total_ms\x18\t \x01(\x01\x12\x10\n\x08queue_ms\x18\n \x01(\x01\x12\x16\n\x0esecond_look_ms\x18\x0b \x01(\x01\x12\x13\n\x0btracking_ms\x18\x0c \x01(\x01\",\n\x0b\x46rameStatus\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x0f\n\x07message\x18\x02 \x01(\t*Z\n\x0bPixelFormat\x12\x1c\n\x18PIXEL_FORMAT_UNSPECIFIED\x10\x00\x12\x16\n\x12PIXEL_FORMAT_GRAY8\x10\x01\x12\x15\n\x11PIXEL_FORMAT_BGR8\x10\x02\x42\x03\xf8\x01\x01\x62\x06proto3')
 )
 
 _PIXELFORMAT = _descriptor.EnumDescriptor(
@@ -44,8 +44,8 @@ _PIXELFORMAT = _descriptor.EnumDescriptor(
   ],
   containing_type=None,
   options=None,
-  serialized_start=1108,
-  serialized_end=1198,
+  serialized_start=1164,
+  serialized_end=1254,
 )
 _sym_db.RegisterEnumDescriptor(_PIXELFORMAT)
 
@@ -413,6 +413,20 @@ _DETECTION = _descriptor.Descriptor(
       message_type=None, enum_type=None, containing_type=None,
       is_extension=False, extension_scope=None,
       options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='tracked', full_name='iamri.v1.Detection.tracked', index=9,
+      number=11, type=8, cpp_type=7, label=1,
+      has_default_value=False, default_value=False,
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='track_id', full_name='iamri.v1.Detection.track_id', index=10,
+      number=12, type=3, cpp_type=2, label=1,
+      has_default_value=False, default_value=0,
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
   ],
   extensions=[
   ],
@@ -426,7 +440,7 @@ _DETECTION = _descriptor.Descriptor(
   oneofs=[
   ],
   serialized_start=486,
-  serialized_end=727,
+  serialized_end=762,
 )
 
 
@@ -463,8 +477,8 @@ _MATCHPAIR = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=729,
-  serialized_end=819,
+  serialized_start=764,
+  serialized_end=854,
 )
 
 
@@ -552,6 +566,13 @@ _STAGETIMINGS = _descriptor.Descriptor(
       message_type=None, enum_type=None, containing_type=None,
       is_extension=False, extension_scope=None,
       options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='tracking_ms', full_name='iamri.v1.StageTimings.tracking_ms', index=11,
+      number=12, type=1, cpp_type=5, label=1,
+      has_default_value=False, default_value=float(0),
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
   ],
   extensions=[
   ],
@@ -564,8 +585,8 @@ _STAGETIMINGS = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=822,
-  serialized_end=1060,
+  serialized_start=857,
+  serialized_end=1116,
 )
 
 
@@ -602,8 +623,8 @@ _FRAMESTATUS = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=1062,
-  serialized_end=1106,
+  serialized_start=1118,
+  serialized_end=1162,
 )
 
 _RAWIMAGE.fields_by_name['format'].enum_type = _PIXELFORMAT

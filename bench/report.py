@@ -691,6 +691,39 @@ class Report:
                        "RSS MB", "template kB", "index kB", "same detections"], body) +
                 "\n\n![templates.png](img/templates.png)\n")
 
+    def section_tracking(self):
+        rows = read_optional(os.path.join(self.results, "tracking.csv"))
+        if not rows:
+            return "## Tracking in streams\n\nNot run (bench/iamri_bench_tracking).\n"
+        body = []
+        for r in rows:
+            tracked, detected = num(r["tracked_cpu_ms"]), num(r["detected_cpu_ms"])
+            reacquire = int(r["reacquire_frames"])
+            body.append([r["mode"], f"{r['visible']}", f"{fmt(num(r['within_5px_pct']), 1)} %",
+                         fmt(num(r["median_error_px"])), fmt(num(r["p95_error_px"])),
+                         r["frames_lost"],
+                         ("never" if reacquire < 0 else str(reacquire)) +
+                         (" (same id)" if r["same_id_after_occlusion"] == "1" else ""),
+                         r["id_changes"], r["false_detections"],
+                         f"{r['tracked_frames']} / {r['detected_frames']}",
+                         fmt(tracked, 1), fmt(detected, 1),
+                         fmt(tracked / detected) if detected == detected and detected > 0 and
+                         tracked == tracked else "–"])
+        return ("## Tracking in streams (bench/iamri_bench_tracking)\n\n"
+                "`Tracker` (core/tracker.h) over a generated 180-frame 30 fps sequence with truth "
+                "per frame: module A approaches from 1800 to 800 mm while it moves, turns (roll "
+                "10 -> 100°) and tilts (±20°, ±15°); module B enters at frame 50 and leaves by "
+                "frame 150; an object hides the whole of A in frames 110-117; the light's gain "
+                "and gradient change every frame. Module-frames: frames where a module is wholly "
+                "in view and not hidden; lost: no detection of it within half its diameter; "
+                "re-acquired: frames after A is visible again until it is found; CPU ms: median "
+                "per frame of one thread, tracked frames (every track followed) and detected "
+                "frames (the whole frame identified) of the same run. With tracking, a module that enters is found at the next full frame (every 15 frames by default), so its first frames in view count as lost. Targets: ≥ 97 % within "
+                "5 px, re-acquisition ≤ 3 frames, tracked frame ≤ 1/3 of a detected one.\n\n" +
+                table(["mode", "module-frames", "within 5 px", "median px", "p95 px", "lost",
+                       "re-acquired after", "id changes", "false", "tracked / detected frames",
+                       "tracked CPU ms", "detected CPU ms", "tracked / detected"], body))
+
     def section_server_load(self):
         path = os.path.join(self.results, "server_load.md")
         if not os.path.exists(path):
@@ -987,7 +1020,8 @@ class Report:
                     self.section_localization(), self.section_envelope(),
                     self.section_ablation(), self.section_oxford(), self.section_timing(),
                     self.section_microbench(), self.section_profile(),
-                    self.section_server_load(), self.section_templates()]
+                    self.section_server_load(), self.section_templates(),
+                    self.section_tracking()]
         oxford = self.meta.get("oxford", "not run")
         head = [
             "# Benchmark results\n",

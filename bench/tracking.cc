@@ -22,6 +22,7 @@
 #include <iostream>
 #include <map>
 #include <opencv2/core/utility.hpp>
+#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <optional>
 #include <string>
@@ -38,6 +39,9 @@
 ABSL_FLAG(std::string, data_dir, IAMRI_DATA_DIR, "opencv-doc data folder");
 ABSL_FLAG(std::string, out_dir, ".", "where tracking.csv and tracking_frames.csv go");
 ABSL_FLAG(int, frames, 180, "frames of the sequence (30 fps)");
+ABSL_FLAG(std::string, write_sequence, "",
+          "also write the frames (frame_NNN.png) and templates (<id>.png) there, e.g. for "
+          "`iamri load` over the ordered sequence");
 
 namespace iamri::bench {
 namespace {
@@ -297,6 +301,12 @@ int Main() {
   for (int f = 0; f < absl::GetFlag(FLAGS_frames); ++f) {
     frames.push_back(RenderFrame(f, modules, (*backgrounds)[0].gray, (*backgrounds)[1].gray,
                                  envelope.camera, envelope.module, &truths[f]));
+  }
+  if (const std::string folder = absl::GetFlag(FLAGS_write_sequence); !folder.empty()) {
+    for (size_t f = 0; f < frames.size(); ++f) {
+      cv::imwrite(absl::StrFormat("%s/frame_%03d.png", folder, f), frames[f]);
+    }
+    for (const Module& m : modules) cv::imwrite(folder + "/" + m.id + ".png", m.template_image);
   }
   const std::string out = absl::GetFlag(FLAGS_out_dir);
   std::ofstream frames_csv(out + "/tracking_frames.csv");

@@ -11,7 +11,7 @@ packages=(
   libcivetweb-dev python3-grpc-tools
   libgtest-dev libgmock-dev libbenchmark-dev nlohmann-json3-dev
   python3 python3-matplotlib python3-numpy valgrind
-  libpng-dev libjpeg-dev libtiff-dev libwebp-dev openssl clang-14 libclang-rt-14-dev
+  libpng-dev libjpeg-dev libtiff-dev libwebp-dev openssl clang-14 libclang-rt-14-dev ninja-build
 )
 
 missing=()

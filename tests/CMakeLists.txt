@@ -4,12 +4,15 @@ target_link_libraries(iamri_test_scene PUBLIC iamri::core GTest::gtest opencv_im
                       opencv_imgproc)
 target_compile_definitions(iamri_test_scene PRIVATE IAMRI_DATA_DIR="${IAMRI_DATA_DIR}")
 
+# Every core suite, for the sanitizer presets (asan builds only these and the server suites).
+add_custom_target(iamri_core_tests)
 function(iamri_add_test name)
   add_executable(${name} ${ARGN})
+  add_dependencies(iamri_core_tests ${name})
   target_link_libraries(${name} PRIVATE iamri::core iamri_test_scene GTest::gtest
                         GTest::gtest_main opencv_imgcodecs opencv_calib3d opencv_features2d)
   target_compile_definitions(${name} PRIVATE IAMRI_DATA_DIR="${IAMRI_DATA_DIR}")
-  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300 LABELS core)
 endfunction()
 
 iamri_add_test(pyramid_test pyramid_test.cc)

@@ -13,8 +13,11 @@ target_link_libraries(iamri_server_test_support PUBLIC iamri_server GTest::gtest
                       opencv_imgcodecs opencv_imgproc)
 target_compile_definitions(iamri_server_test_support PUBLIC IAMRI_DATA_DIR="${IAMRI_DATA_DIR}")
 
+# Every server suite and what they run, for the sanitizer presets.
+add_custom_target(iamri_server_tests)
 function(iamri_server_test name)
   add_executable(${name} ${ARGN})
+  add_dependencies(iamri_server_tests ${name})
   target_link_libraries(${name} PRIVATE iamri_server_test_support GTest::gtest_main)
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120 LABELS server)
 endfunction()
@@ -27,6 +30,7 @@ target_link_libraries(server_template_store_test PRIVATE iamri_server_test_suppo
                       SQLite::SQLite3 iamri_client_test_support)
 add_test(NAME server_template_store_test COMMAND server_template_store_test)
 set_tests_properties(server_template_store_test PROPERTIES TIMEOUT 300 LABELS server)
+add_dependencies(iamri_server_tests server_template_store_test)
 iamri_server_test(server_api_test server_api_test.cc)
 iamri_server_test(server_observability_test server_observability_test.cc)
 find_package(nlohmann_json 3 REQUIRED)
@@ -56,6 +60,7 @@ add_custom_command(
   COMMENT "protoc iamri.v1 Python stubs"
   VERBATIM)
 add_custom_target(iamri_python_stubs ALL DEPENDS ${python_stubs} iamri-server)
+add_dependencies(iamri_server_tests iamri_python_stubs)
 add_test(NAME server_python_client
   COMMAND ${IAMRI_SYSTEM_PYTHON} "${CMAKE_CURRENT_SOURCE_DIR}/python_client_test.py"
     --server $<TARGET_FILE:iamri-server> --stubs "${python_out}" --data "${IAMRI_DATA_DIR}")

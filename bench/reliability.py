@@ -1,0 +1,378 @@
+"""Reliability runs against a real iamri-server process (issue 10, docs/reliability.md).
+
+  sigkill  ROUNDS rounds of REGISTRATIONS registrations by WRITERS concurrent clients, each round
+           on a fresh data folder: the server is killed with SIGKILL at a random moment, started
+           again on the same folder, and every registration it had acknowledged must be there
+           (templates lost must be 0); the unanswered ones are then retried (a retry of the same
+           content must be OK) and the rest registered, until all REGISTRATIONS are held.
+  probes   issue 10's probes that a client can send, against a fresh server: one line each with
+           the answer (status, time, log lines and bytes the probe added).
+  soak     CLIENTS `iamri load` streams for SECONDS while a churn client registers, replaces
+           and deletes templates; reports calls, errors by code, p50 / p99 and the server's RSS
+           at the start and the end.
+
+usage: /usr/bin/python3 bench/reliability.py sigkill --server BUILD/server/iamri-server
+           [--rounds 5] [--registrations 1000] [--writers 4] [--seed 1]
+       /usr/bin/python3 bench/reliability.py probes --server BUILD/server/iamri-server
+           --data .cache/opencv-doc/data
+       /usr/bin/python3 bench/reliability.py soak --server BUILD/server/iamri-server
+           --cli BUILD/client/iamri --data .cache/opencv-doc/data [--clients 8] [--seconds 600]
+Debian's python3-grpcio, python3-protobuf and python3-numpy (scripts/install-deps.sh).
+"""
+import argparse
+import collections
+import json
+import os
+import random
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "python"))
+
+import grpc  # noqa: E402
+import numpy  # noqa: E402
+
+from iamri_client import Client, IamriError  # noqa: E402
+
+
+class ServerProcess:
+    """iamri-server on a free loopback port; its log goes to `log_path`."""
+
+    def __init__(self, binary, data_dir, log_path, workers=2, metrics_port=-1):
+        self.log_path = log_path
+        self.log = open(log_path, "a", buffering=1)
+        self.proc = subprocess.Popen(
+            [binary, "--port=0", f"--metrics-port={metrics_port}", f"--workers={workers}",
+             "--data-dir=" + data_dir], stderr=subprocess.PIPE, text=True, errors="replace")
+        self.port = None
+        for line in self.proc.stderr:
+            self.log.write(line)
+            match = re.search(r"listening on 127\.0\.0\.1:(\d+) \(metrics on \S+ port (-?\d+)",
+                              line)
+            if match:
+                self.port, self.metrics_port = int(match.group(1)), int(match.group(2))
+                break
+        if self.port is None:
+            raise RuntimeError(f"iamri-server did not start (log {log_path})")
+        threading.Thread(target=self._drain, daemon=True).start()
+
+    def _drain(self):
+        for line in self.proc.stderr:
+            self.log.write(line)
+
+    def rss_kib(self):
+        with open(f"/proc/{self.proc.pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1])
+        return 0
+
+    def kill(self):
+        self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait()
+
+    def stop(self):
+        self.proc.terminate()
+        self.proc.wait(timeout=60)
+
+
+def texture(rng, size=96, block=8):
+    """A random block texture, gray, size x size: plenty of features, distinct per seed."""
+    cells = rng.integers(0, 256, (size // block, size // block), dtype=numpy.uint8)
+    return numpy.kron(cells, numpy.ones((block, block), dtype=numpy.uint8))
+
+
+def sigkill_round(args, round_index, tmp):
+    rng = random.Random(args.seed * 1000 + round_index)
+    data_dir = os.path.join(tmp, f"round{round_index}")
+    log_path = os.path.join(tmp, f"round{round_index}.log")
+    ids = [f"r{round_index}-{i:04d}" for i in range(args.registrations)]
+    images = {i: texture(numpy.random.default_rng(round_index * 100003 + n))
+              for n, i in enumerate(ids)}
+    kill_after = rng.randint(args.registrations // 10, args.registrations * 9 // 10)
+    acked, unanswered, errors = set(), set(), collections.Counter()
+    lock = threading.Lock()
+    server = ServerProcess(args.server, data_dir, log_path)
+    killed = threading.Event()
+
+    def write(my_ids, target):
+        with Client(target, timeout=30.0) as client:
+            for template_id in my_ids:
+                if killed.is_set():
+                    with lock:
+                        unanswered.add(template_id)
+                    continue
+                try:
+                    client.register_template(template_id, images[template_id])
+                    with lock:
+                        acked.add(template_id)
+                        if len(acked) == kill_after and not killed.is_set():
+                            server.kill()
+                            killed.set()
+                except IamriError as e:
+                    with lock:
+                        unanswered.add(template_id)
+                        errors[e.code.name] += 1
+
+    target = f"127.0.0.1:{server.port}"
+    writers = [threading.Thread(target=write, args=(ids[w::args.writers], target))
+               for w in range(args.writers)]
+    for t in writers:
+        t.start()
+    for t in writers:
+        t.join()
+    if not killed.is_set():
+        server.kill()
+    server = ServerProcess(args.server, data_dir, log_path)
+    with Client(f"127.0.0.1:{server.port}") as client:
+        held = {t.id for t in client.list_templates()}
+        lost = sorted(acked - held)
+        in_doubt_stored = len(unanswered & held)
+        retry_errors = collections.Counter()
+        for template_id in sorted(unanswered):
+            try:
+                client.register_template(template_id, images[template_id])
+            except IamriError as e:
+                retry_errors[e.code.name] += 1
+        final = len(client.list_templates())
+    server.stop()
+    print(f"round {round_index + 1}: killed after {kill_after} acknowledged registrations; "
+          f"{len(acked)} acknowledged, {len(unanswered)} unanswered "
+          f"({in_doubt_stored} of them stored), errors before the kill {dict(errors)}; "
+          f"after the restart {len(held)} held, lost {len(lost)}; retries failed "
+          f"{dict(retry_errors)}; finally {final} of {args.registrations} held", flush=True)
+    return len(lost) == 0 and not retry_errors and final == args.registrations
+
+
+def run_sigkill(args):
+    ok = True
+    with tempfile.TemporaryDirectory() as tmp:
+        start = time.time()
+        for r in range(args.rounds):
+            ok = sigkill_round(args, r, tmp) and ok
+        print(f"sigkill: {args.rounds} rounds in {time.time() - start:.0f} s: "
+              f"{'every acknowledged template kept' if ok else 'FAILED'}")
+    return 0 if ok else 1
+
+
+def churn(target, stop, counts, seconds_per_change=0.5):
+    """Registers, replaces and deletes templates c0..c9 in turn until `stop` is set."""
+    rng = numpy.random.default_rng(7)
+    with Client(target, timeout=30.0) as client:
+        step = 0
+        while not stop.is_set():
+            template_id = f"churn-{step % 10}"
+            kind = ("register", "overwrite", "delete")[(step // 10) % 3]
+            try:
+                if kind == "delete":
+                    client.delete_template(template_id)
+                else:
+                    client.register_template(template_id, texture(rng),
+                                             overwrite=(kind == "overwrite"))
+                counts[kind + " OK"] += 1
+            except IamriError as e:
+                counts[f"{kind} {e.code.name}"] += 1
+            step += 1
+            stop.wait(seconds_per_change)
+
+
+def run_soak(args):
+    with tempfile.TemporaryDirectory() as tmp:
+        server = ServerProcess(args.server, os.path.join(tmp, "data"), os.path.join(tmp, "log"),
+                               workers=args.workers)
+        target = f"127.0.0.1:{server.port}"
+        with Client(target) as client:
+            with open(os.path.join(args.data, "box.png"), "rb") as f:
+                client.register_template("box", f.read())
+        rss_start = server.rss_kib()
+        stop, counts = threading.Event(), collections.Counter()
+        churner = threading.Thread(target=churn, args=(target, stop, counts))
+        churner.start()
+        load = subprocess.run(
+            [args.cli, "load", "--server", target, "--clients", str(args.clients), "--fps",
+             str(args.fps), "--duration", str(args.seconds), "--json",
+             os.path.join(args.data, "box_in_scene.png")],
+            capture_output=True, text=True)
+        stop.set()
+        churner.join()
+        rss_end = server.rss_kib()
+        alive = server.proc.poll() is None
+        server.stop()
+        print(load.stderr, end="")
+        print(json.dumps({"load": json.loads(load.stdout) if load.stdout.strip() else None,
+                          "load_exit": load.returncode, "churn": dict(counts),
+                          "rss_start_kib": rss_start, "rss_end_kib": rss_end,
+                          "server_alive_at_end": alive}, indent=1))
+    return 0 if alive else 1
+
+
+def log_growth(server, action):
+    """Runs `action`; returns (its result, log lines and bytes it added)."""
+    time.sleep(0.2)
+    before = os.path.getsize(server.log_path)
+    lines_before = open(server.log_path, "rb").read().count(b"\n")
+    result = action()
+    time.sleep(0.5)
+    data = open(server.log_path, "rb").read()
+    return result, data.count(b"\n") - lines_before, len(data) - before
+
+
+def call_code(fn):
+    start = time.time()
+    try:
+        fn()
+        code, message = "OK", ""
+    except grpc.RpcError as e:
+        code, message = e.code().name, e.details() or ""
+    except IamriError as e:
+        code, message = e.code.name, e.message
+    return f"{code} after {time.time() - start:.2f} s" + (f": {message[:90]!r}" if message else "")
+
+
+def png_of_zeros(width, height):
+    """A gray PNG of zeros, compressed with zlib (a decompression bomb's shape)."""
+    import struct
+    import zlib
+
+    def chunk(kind, body):
+        return (struct.pack(">I", len(body)) + kind + body +
+                struct.pack(">I", zlib.crc32(kind + body) & 0xFFFFFFFF))
+    raw = zlib.compress(bytes(width + 1) * height, 9)
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0))
+            + chunk(b"IDAT", raw) + chunk(b"IEND", b""))
+
+
+def run_probes(args):
+    from iamri.v1 import frame_pb2
+    from iamri.v1 import identification_service_pb2 as ident_pb2
+    from iamri.v1 import identification_service_pb2_grpc as ident_grpc
+    from iamri.v1 import template_service_pb2 as tmpl_pb2
+    from iamri.v1 import template_service_pb2_grpc as tmpl_grpc
+    import socket
+    import urllib.request
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        server = ServerProcess(args.server, os.path.join(tmp, "data"), os.path.join(tmp, "log"),
+                               metrics_port=0)
+        target = f"127.0.0.1:{server.port}"
+        channel = grpc.insecure_channel(target, options=[("grpc.max_send_message_length", -1)])
+        templates = tmpl_grpc.TemplateServiceStub(channel)
+        ident = ident_grpc.IdentificationServiceStub(channel)
+        box = open(os.path.join(args.data, "box.png"), "rb").read()
+        scene = open(os.path.join(args.data, "box_in_scene.png"), "rb").read()
+        templates.RegisterTemplate(tmpl_pb2.RegisterTemplateRequest(
+            id="box", image=frame_pb2.Image(encoded=box)), timeout=60)
+
+        def identify(frame_bytes, ids=(), timeout=30):
+            return ident.Identify(ident_pb2.IdentifyRequest(
+                frame=frame_pb2.Image(encoded=frame_bytes),
+                options=ident_pb2.IdentifyOptions(template_ids=list(ids))), timeout=timeout)
+
+        def probe(name, fn):
+            answer, lines, nbytes = log_growth(server, lambda: call_code(fn))
+            rows.append((name, f"{answer}; log +{lines} line(s), +{nbytes} bytes"))
+
+        probe("Identify, the same template id 2000 times, 2 s deadline",
+              lambda: identify(scene, ["box"] * 2000, timeout=2))
+        probe("Identify right after it, 10 s deadline", lambda: identify(scene, timeout=10))
+        probe("GetTemplate with a 15 MiB id",
+              lambda: templates.GetTemplate(tmpl_pb2.GetTemplateRequest(id="x" * (15 << 20)),
+                                            timeout=30))
+        probe("Identify with 200 000 unknown ids",
+              lambda: identify(scene, [f"unknown-{i}" for i in range(200000)], timeout=30))
+        forged = "x\n2026-12-16T00:00:00Z ERROR forged line \x1b[31m"
+        probe("GetTemplate with an id holding a newline, a fake log line and an ANSI escape",
+              lambda: templates.GetTemplate(tmpl_pb2.GetTemplateRequest(id=forged), timeout=10))
+        log = open(server.log_path, "rb").read()
+        rows.append(("  ... does the forged line start a log line?",
+                     "yes" if b"\n2026-12-16T00:00:00Z ERROR forged" in log else "no"))
+        malformed = channel.unary_unary("/iamri.v1.IdentificationService/Identify",
+                                        request_serializer=lambda b: b,
+                                        response_deserializer=lambda b: b)
+        probe("a malformed protobuf on the wire (Identify)",
+              lambda: malformed(b"\x0a\xff\xff\xff\xff\x0f", timeout=10))
+        probe("a display name holding a NUL byte",
+              lambda: templates.RegisterTemplate(tmpl_pb2.RegisterTemplateRequest(
+                  id="nul", display_name="a\0b", image=frame_pb2.Image(encoded=box)), timeout=60))
+        probe("physical size 1e308 mm",
+              lambda: templates.RegisterTemplate(tmpl_pb2.RegisterTemplateRequest(
+                  id="huge", image=frame_pb2.Image(encoded=box),
+                  physical_size=frame_pb2.PhysicalSize(width_mm=1e308, height_mm=1e308)),
+                  timeout=60))
+        outline = [frame_pb2.Point(x=100 + 50 * numpy.cos(a), y=100 + 50 * numpy.sin(a))
+                   for a in numpy.linspace(0, 2 * numpy.pi, 32000, endpoint=False)]
+        probe("a template with a convex outline of 32 000 points",
+              lambda: templates.RegisterTemplate(tmpl_pb2.RegisterTemplateRequest(
+                  id="outline", image=frame_pb2.Image(encoded=box), outline=outline), timeout=60))
+        bomb = png_of_zeros(6324, 6324)
+        probe(f"a {len(bomb) // 1024} KB PNG of 6324 x 6324 zeros", lambda: identify(bomb))
+        jpeg = open(os.path.join(args.data, "baboon.jpg"), "rb").read()
+        probe("a JPEG (baboon.jpg) truncated to half its bytes", lambda: identify(jpeg[:len(jpeg) // 2]))
+        for ms in (1, 3, 5):
+            probe(f"RegisterTemplate with a {ms} ms deadline",
+                  lambda ms=ms: templates.RegisterTemplate(tmpl_pb2.RegisterTemplateRequest(
+                      id=f"deadline-{ms}", image=frame_pb2.Image(encoded=scene)),
+                      timeout=ms / 1000))
+            probe("  ... the same registration again",
+                  lambda ms=ms: templates.RegisterTemplate(tmpl_pb2.RegisterTemplateRequest(
+                      id=f"deadline-{ms}", image=frame_pb2.Image(encoded=scene)), timeout=60))
+        # The metrics endpoint: a client that connects and sends nothing, then a normal GET.
+        idle = socket.create_connection(("127.0.0.1", server.metrics_port))
+        start = time.time()
+        try:
+            urllib.request.urlopen(f"http://127.0.0.1:{server.metrics_port}/metrics",
+                                   timeout=5).read()
+            answer = f"answered in {time.time() - start:.2f} s"
+        except Exception as e:  # noqa: BLE001 - any failure is the probe's answer
+            answer = f"no answer ({e})"
+        idle.close()
+        rows.append(("metrics GET while another client holds a connection idle",
+                     f"{answer}; endpoint on 127.0.0.1 port {server.metrics_port}, gRPC on "
+                     f"{target}"))
+        channel.close()
+        server.stop()
+        empty_dir = os.path.join(tmp, "empty")
+        os.makedirs(empty_dir)
+        open(os.path.join(empty_dir, "templates.sqlite3"), "wb").close()
+        start = subprocess.run([args.server, "--port=0", "--metrics-port=-1",
+                                "--data-dir=" + empty_dir], capture_output=True, text=True,
+                               timeout=60)
+        rows.append(("a zero-length store file",
+                     f"exit {start.returncode}: {start.stderr.strip().splitlines()[-1][:150]!r}"))
+    for name, answer in rows:
+        print(f"| {name} | {answer} |")
+    return 0
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    kill = sub.add_parser("sigkill")
+    kill.add_argument("--server", required=True)
+    kill.add_argument("--rounds", type=int, default=5)
+    kill.add_argument("--registrations", type=int, default=1000)
+    kill.add_argument("--writers", type=int, default=4)
+    kill.add_argument("--seed", type=int, default=1)
+    probes = sub.add_parser("probes")
+    probes.add_argument("--server", required=True)
+    probes.add_argument("--data", required=True)
+    soak = sub.add_parser("soak")
+    soak.add_argument("--server", required=True)
+    soak.add_argument("--cli", required=True)
+    soak.add_argument("--data", required=True)
+    soak.add_argument("--clients", type=int, default=8)
+    soak.add_argument("--fps", type=float, default=5.0)
+    soak.add_argument("--seconds", type=float, default=600.0)
+    soak.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    return {"sigkill": run_sigkill, "probes": run_probes, "soak": run_soak}[args.command](args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -2,7 +2,7 @@
 # Builds and runs test suites under sanitizers (CMakePresets.json):
 #   scripts/sanitize.sh asan   ASan + UBSan (any finding fails): the core and server suites,
 #                              build/asan
-#   scripts/sanitize.sh tsan   TSan: the server suites, build/tsan (tests/tsan.supp says what is
+#   scripts/sanitize.sh tsan   TSan: the server suites, build/tsan (tests/sanitizers/tsan.supp says what is
 #                              suppressed and why)
 #   scripts/sanitize.sh        both
 # Extra arguments after the preset go to ctest (e.g. -R server_api).

@@ -52,7 +52,7 @@ class ServerProcess:
         self.port = None
         for line in self.proc.stderr:
             self.log.write(line)
-            match = re.search(r"listening on 127\.0\.0\.1:(\d+) \(metrics on \S+ port (-?\d+)",
+            match = re.search(r"listening on 127\.0\.0\.1:(\d+) \(.*?metrics on \S+ port (-?\d+)",
                               line)
             if match:
                 self.port, self.metrics_port = int(match.group(1)), int(match.group(2))

@@ -40,6 +40,10 @@ Json DetectionObject(const Detection& detection) {
   out["inliers"] = detection.inliers;
   out["score"] = detection.score;
   if (detection.pose) out["pose"] = PoseObject(*detection.pose);
+  if (detection.track_id > 0) {
+    out["track_id"] = detection.track_id;
+    out["tracked"] = detection.tracked;
+  }
   return out;
 }
 
@@ -55,6 +59,7 @@ Json TimingsObject(const StageTimings& t) {
   out["ransac"] = t.ransac_ms;
   out["refinement"] = t.refinement_ms;
   out["second_look"] = t.second_look_ms;
+  out["tracking"] = t.tracking_ms;
   out["total"] = t.total_ms;
   return out;
 }

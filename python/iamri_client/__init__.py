@@ -74,6 +74,10 @@ class Detection:
     score: float
     # With a camera in the call and a template with a physical size.
     pose: Optional[Pose] = None
+    # In a stream with tracking: the module's track (> 0, stable while it stays in view) and
+    # whether its track found it (True) or the whole frame did (False).
+    track_id: int = 0
+    tracked: bool = False
 
 
 @dataclasses.dataclass
@@ -146,7 +150,8 @@ def _detection(d) -> Detection:
                      homography=_rows3(d.homography),
                      outline=[_point(p) for p in d.outline], center=_point(d.center),
                      matches=d.matches, inliers=d.inliers, score=d.score,
-                     pose=_pose(d.pose) if d.HasField("pose") else None)
+                     pose=_pose(d.pose) if d.HasField("pose") else None,
+                     track_id=d.track_id, tracked=d.tracked)
 
 
 def _result(response) -> IdentifyResult:

@@ -4,6 +4,9 @@
 #include <cstdint>
 #include <cstring>
 #include <opencv2/core/hal/intrin.hpp>
+#if defined(__x86_64__) && defined(__GNUC__)
+#include <immintrin.h>
+#endif
 
 #include "absl/strings/str_cat.h"
 #include "core/descriptor.h"
@@ -83,20 +86,29 @@ class Query {
 };
 #endif
 
-// Distances from `query` to `rows` descriptors starting at `first`, `step` bytes apart.
-void PortableDistances(const unsigned char* query, const unsigned char* first, size_t step,
-                       int rows, int* out) {
+// The rows among `rows` descriptors starting at `first`, `step` bytes apart, whose distance to
+// `query` is below `limit`, with the portable count.
+int PortableCloseRows(const unsigned char* query, const unsigned char* first, size_t step,
+                      int rows, int limit, int* close_rows, int* distances) {
   const Query q(query);
-  for (int r = 0; r < rows; ++r) out[r] = q.DistanceTo(first + r * step);
+  int n = 0;
+  for (int r = 0; r < rows; ++r) {
+    const int d = q.DistanceTo(first + r * step);
+    if (d < limit) {
+      close_rows[n] = r;
+      distances[n++] = d;
+    }
+  }
+  return n;
 }
 
 #if defined(__x86_64__) && defined(__GNUC__)
 // The same with the POPCNT instruction (every x86-64 CPU since 2008 has it, but it is not in
-// the x86-64 baseline the library is compiled for): chosen at run time when the CPU has it.
-// Four 64-bit counts per pair instead of the vector parallel sum, about half the instructions.
-__attribute__((target("popcnt"))) void PopcntDistances(const unsigned char* query,
-                                                       const unsigned char* first, size_t step,
-                                                       int rows, int* out) {
+// the x86-64 baseline the library is compiled for): four 64-bit counts per pair.
+__attribute__((target("popcnt"))) int PopcntCloseRows(const unsigned char* query,
+                                                      const unsigned char* first, size_t step,
+                                                      int rows, int limit, int* close_rows,
+                                                      int* distances) {
   const auto word = [](const unsigned char* p, int i) {
     uint64_t w;
     std::memcpy(&w, p + i * sizeof(uint64_t), sizeof(w));
@@ -106,26 +118,144 @@ __attribute__((target("popcnt"))) void PopcntDistances(const unsigned char* quer
   const uint64_t q1 = word(query, 1);
   const uint64_t q2 = word(query, 2);
   const uint64_t q3 = word(query, 3);
+  int n = 0;
   for (int r = 0; r < rows; ++r) {
     const unsigned char* d = first + r * step;
-    out[r] = __builtin_popcountll(q0 ^ word(d, 0)) + __builtin_popcountll(q1 ^ word(d, 1)) +
-             __builtin_popcountll(q2 ^ word(d, 2)) + __builtin_popcountll(q3 ^ word(d, 3));
+    const int distance =
+        __builtin_popcountll(q0 ^ word(d, 0)) + __builtin_popcountll(q1 ^ word(d, 1)) +
+        __builtin_popcountll(q2 ^ word(d, 2)) + __builtin_popcountll(q3 ^ word(d, 3));
+    if (distance < limit) {
+      close_rows[n] = r;
+      distances[n++] = distance;
+    }
   }
+  return n;
 }
 
-using DistancesFn = void (*)(const unsigned char*, const unsigned char*, size_t, int, int*);
-DistancesFn Distances() {
-  static const DistancesFn chosen = [] {
-    __builtin_cpu_init();
-    return __builtin_cpu_supports("popcnt") ? PopcntDistances : PortableDistances;
-  }();
-  return chosen;
+// AVX2 and AVX-512 kernels: four descriptors per step, one 256-bit register each. Their
+// per-word counts (4 x 64 bits each) are summed across words for all four at once, compared
+// with the limit together, and only the (rare) rows below it are written out.
+
+// The sums of the four 64-bit lanes of each of s0..s3, as the four lanes of the result.
+__attribute__((target("avx2"))) inline __m256i SumLanes(__m256i s0, __m256i s1, __m256i s2,
+                                                       __m256i s3) {
+  // Per 128-bit half: [s0 (lanes 0+1 | 2+3), s1 (the same)], and for s2, s3.
+  const __m256i a = _mm256_add_epi64(_mm256_unpacklo_epi64(s0, s1), _mm256_unpackhi_epi64(s0, s1));
+  const __m256i b = _mm256_add_epi64(_mm256_unpacklo_epi64(s2, s3), _mm256_unpackhi_epi64(s2, s3));
+  return _mm256_add_epi64(_mm256_permute2x128_si256(a, b, 0x20),
+                          _mm256_permute2x128_si256(a, b, 0x31));
+}
+
+// Appends rows row..row+3 whose distance (lanes of `sums`) is below `limit`; returns the count.
+__attribute__((target("avx2"))) inline int EmitClose(__m256i sums, __m256i limit, int row,
+                                                    int* close_rows, int* distances, int n) {
+  const int below =
+      _mm256_movemask_pd(_mm256_castsi256_pd(_mm256_cmpgt_epi64(limit, sums)));
+  if (below == 0) return n;
+  alignas(32) int64_t d[4];
+  _mm256_store_si256(reinterpret_cast<__m256i*>(d), sums);
+  for (int i = 0; i < 4; ++i) {
+    if ((below >> i) & 1) {
+      close_rows[n] = row + i;
+      distances[n++] = static_cast<int>(d[i]);
+    }
+  }
+  return n;
+}
+
+// The rows left after the last full step of four, with POPCNT.
+inline int CloseTail(const unsigned char* query, const unsigned char* first, size_t step,
+                     int row, int rows, int limit, int* close_rows, int* distances, int n) {
+  const int added = PopcntCloseRows(query, first + row * step, step, rows - row, limit,
+                                    close_rows + n, distances + n);
+  for (int i = n; i < n + added; ++i) close_rows[i] += row;
+  return n + added;
+}
+
+__attribute__((target("avx2"))) inline __m256i LoadXor(__m256i q, const unsigned char* d) {
+  return _mm256_xor_si256(q, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(d)));
+}
+
+// Bits set per 64-bit lane with AVX2: a 16-entry table of nibble counts, summed per lane.
+__attribute__((target("avx2"))) inline __m256i LaneCountsAvx2(__m256i x) {
+  const __m256i table =
+      _mm256_setr_epi8(0, 1, 1, 2, 1, 2, 2, 3, 1, 2, 2, 3, 2, 3, 3, 4, 0, 1, 1, 2, 1, 2, 2, 3, 1,
+                       2, 2, 3, 2, 3, 3, 4);
+  const __m256i nibble = _mm256_set1_epi8(0x0F);
+  const __m256i low = _mm256_shuffle_epi8(table, _mm256_and_si256(x, nibble));
+  const __m256i high =
+      _mm256_shuffle_epi8(table, _mm256_and_si256(_mm256_srli_epi16(x, 4), nibble));
+  return _mm256_sad_epu8(_mm256_add_epi8(low, high), _mm256_setzero_si256());
+}
+
+__attribute__((target("avx2,popcnt"))) int Avx2CloseRows(const unsigned char* query,
+                                                         const unsigned char* first, size_t step,
+                                                         int rows, int limit, int* close_rows,
+                                                         int* distances) {
+  const __m256i q = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(query));
+  const __m256i limits = _mm256_set1_epi64x(limit);
+  int n = 0;
+  int r = 0;
+  for (; r + 4 <= rows; r += 4) {
+    const unsigned char* d = first + r * step;
+    const __m256i sums = SumLanes(
+        LaneCountsAvx2(LoadXor(q, d)), LaneCountsAvx2(LoadXor(q, d + step)),
+        LaneCountsAvx2(LoadXor(q, d + 2 * step)), LaneCountsAvx2(LoadXor(q, d + 3 * step)));
+    n = EmitClose(sums, limits, r, close_rows, distances, n);
+  }
+  return CloseTail(query, first, step, r, rows, limit, close_rows, distances, n);
+}
+
+// The same with AVX-512's 64-bit population count on 256-bit registers (VPOPCNTDQ + VL).
+__attribute__((target("avx2,popcnt,avx512f,avx512vl,avx512vpopcntdq"))) int Avx512CloseRows(
+    const unsigned char* query, const unsigned char* first, size_t step, int rows, int limit,
+    int* close_rows, int* distances) {
+  const __m256i q = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(query));
+  const __m256i limits = _mm256_set1_epi64x(limit);
+  int n = 0;
+  int r = 0;
+  for (; r + 4 <= rows; r += 4) {
+    const unsigned char* d = first + r * step;
+    const __m256i sums = SumLanes(
+        _mm256_popcnt_epi64(LoadXor(q, d)), _mm256_popcnt_epi64(LoadXor(q, d + step)),
+        _mm256_popcnt_epi64(LoadXor(q, d + 2 * step)),
+        _mm256_popcnt_epi64(LoadXor(q, d + 3 * step)));
+    n = EmitClose(sums, limits, r, close_rows, distances, n);
+  }
+  return CloseTail(query, first, step, r, rows, limit, close_rows, distances, n);
+}
+
+std::vector<internal::DistanceKernel> DetectKernels() {
+  __builtin_cpu_init();
+  std::vector<internal::DistanceKernel> kernels;
+  if (__builtin_cpu_supports("avx512vpopcntdq") && __builtin_cpu_supports("avx512vl")) {
+    kernels.push_back({"avx512-vpopcntdq", Avx512CloseRows});
+  }
+  if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("popcnt")) {
+    kernels.push_back({"avx2", Avx2CloseRows});
+  }
+  if (__builtin_cpu_supports("popcnt")) kernels.push_back({"popcnt", PopcntCloseRows});
+  kernels.push_back({"portable", PortableCloseRows});
+  return kernels;
 }
 #else
-constexpr auto Distances = [] { return PortableDistances; };
+std::vector<internal::DistanceKernel> DetectKernels() { return {{"portable", PortableCloseRows}}; }
 #endif
 
+internal::CloseRowsFn CloseRows() {
+  static const internal::CloseRowsFn chosen = internal::DistanceKernels().front().close_rows;
+  return chosen;
+}
+
 }  // namespace
+
+namespace internal {
+const std::vector<DistanceKernel>& DistanceKernels() {
+  static const std::vector<DistanceKernel>* const kernels =
+      new std::vector<DistanceKernel>(DetectKernels());
+  return *kernels;
+}
+}  // namespace internal
 
 absl::Status MatchingOptions::Validate() const {
   if (!(min_distance_factor >= 1.0)) {
@@ -144,8 +274,9 @@ absl::Status MatchingOptions::Validate() const {
 }
 
 int HammingDistance(const unsigned char* a, const unsigned char* b) {
+  int row = 0;
   int distance = 0;
-  Distances()(a, b, 0, 1, &distance);
+  CloseRows()(a, b, 0, 1, kDescriptorBits + 1, &row, &distance);
   return distance;
 }
 
@@ -162,13 +293,21 @@ std::vector<Match> MatchDescriptors(const cv::Mat& template_descriptors,
   std::vector<Match> candidates;
   candidates.reserve(static_cast<size_t>(template_descriptors.rows) * k);
   int global_min = kDescriptorBits + 1;
+  // Only frame rows closer than max_distance can pass the acceptance rule below (its limit is
+  // at most max_distance), so the kernel hands over only those; the k best among them, and the
+  // minimum, are those of all rows whenever any row is that close (and nothing passes
+  // otherwise): the same matches as comparing every row.
+  std::vector<int> close_rows(frame_descriptors.rows);
   std::vector<int> distances(frame_descriptors.rows);
+  const internal::CloseRowsFn close = CloseRows();
   for (int t = 0; t < template_descriptors.rows; ++t) {
-    Distances()(template_descriptors.ptr<unsigned char>(t), frame_descriptors.ptr<unsigned char>(0),
-               frame_descriptors.step[0], frame_descriptors.rows, distances.data());
+    const int n = close(template_descriptors.ptr<unsigned char>(t),
+                        frame_descriptors.ptr<unsigned char>(0), frame_descriptors.step[0],
+                        frame_descriptors.rows, options.max_distance, close_rows.data(),
+                        distances.data());
     int filled = 0;
-    for (int f = 0; f < frame_descriptors.rows; ++f) {
-      const int d = distances[f];
+    for (int i = 0; i < n; ++i) {
+      const int d = distances[i];
       if (filled == k && d >= best[k - 1].distance) continue;
       // Insertion into the sorted list of the k best.
       int pos = filled < k ? filled++ : k - 1;
@@ -176,7 +315,7 @@ std::vector<Match> MatchDescriptors(const cv::Mat& template_descriptors,
         best[pos] = best[pos - 1];
         --pos;
       }
-      best[pos] = Match{t, f, d};
+      best[pos] = Match{t, close_rows[i], d};
     }
     for (int i = 0; i < filled; ++i) candidates.push_back(best[i]);
     if (filled > 0) global_min = std::min(global_min, best[0].distance);

@@ -35,6 +35,22 @@ std::vector<Match> MatchDescriptors(const cv::Mat& template_descriptors,
 // Hamming distance of two 32-byte descriptors.
 int HammingDistance(const unsigned char* a, const unsigned char* b);
 
+namespace internal {
+// A distance kernel: the rows among `rows` 32-byte descriptors starting at `first`, `step`
+// bytes apart, whose Hamming distance to `query` is below `limit` — their indices into
+// `close_rows` and distances into `distances` (room for `rows` each), in row order; returns
+// how many.
+using CloseRowsFn = int (*)(const unsigned char* query, const unsigned char* first, size_t step,
+                            int rows, int limit, int* close_rows, int* distances);
+struct DistanceKernel {
+  const char* name;
+  CloseRowsFn close_rows;
+};
+// The kernels this CPU runs (chosen at run time), the one matching uses first; every kernel
+// gives the same rows and distances (tests compare them).
+const std::vector<DistanceKernel>& DistanceKernels();
+}  // namespace internal
+
 }  // namespace iamri
 
 #endif  // IAMRI_CORE_MATCHING_H_

@@ -139,6 +139,58 @@ TEST(MatchDescriptorsTest, MatchesTheReference) {
   EXPECT_GT(total, 1000);
 }
 
+// Every kernel this CPU runs against the bit-by-bit count: the same rows below the limit, in
+// order, for row counts around the kernels' steps of four, a row step other than 32 bytes,
+// and limits from nothing to everything.
+TEST(DistanceKernelsTest, AgreeWithTheBitCount) {
+  cv::RNG rng(21);
+  const cv::Mat queries = RandomDescriptors(20, 22);
+  cv::Mat frame = RandomDescriptors(203, 23);
+  for (int r = 0; r < frame.rows; r += 3) {
+    queries.row(rng.uniform(0, queries.rows)).copyTo(frame.row(r));
+    FlipBits(&frame, r, rng.uniform(0, 120));
+  }
+  cv::Mat wide(frame.rows, 2 * kDescriptorBytes, CV_8U, cv::Scalar(0));
+  frame.copyTo(wide.colRange(kDescriptorBytes / 2, kDescriptorBytes / 2 + kDescriptorBytes));
+  const cv::Mat frame_view = wide.colRange(kDescriptorBytes / 2, kDescriptorBytes / 2 + kDescriptorBytes);
+  ASSERT_FALSE(internal::DistanceKernels().empty());
+  int compared = 0;
+  for (const internal::DistanceKernel& kernel : internal::DistanceKernels()) {
+    for (const cv::Mat& f : {frame, frame_view}) {
+      for (int rows : {0, 1, 3, 4, 5, 8, 202, 203}) {
+        for (int limit : {0, 40, 80, 128, 257}) {
+          for (int q = 0; q < queries.rows; ++q) {
+            std::vector<int> expected_rows;
+            std::vector<int> expected_distances;
+            for (int r = 0; r < rows; ++r) {
+              int d = 0;
+              for (int b = 0; b < kDescriptorBits; ++b) {
+                d += ((queries.at<uint8_t>(q, b / 8) ^ f.at<uint8_t>(r, b / 8)) >> (b % 8)) & 1;
+              }
+              if (d < limit) {
+                expected_rows.push_back(r);
+                expected_distances.push_back(d);
+              }
+            }
+            std::vector<int> close_rows(rows + 1, -1);
+            std::vector<int> distances(rows + 1, -1);
+            const int n = kernel.close_rows(queries.ptr<uint8_t>(q), f.ptr<uint8_t>(0), f.step[0],
+                                            rows, limit, close_rows.data(), distances.data());
+            ASSERT_EQ(n, static_cast<int>(expected_rows.size()))
+                << kernel.name << " rows " << rows << " limit " << limit;
+            close_rows.resize(n);
+            distances.resize(n);
+            EXPECT_EQ(close_rows, expected_rows) << kernel.name;
+            EXPECT_EQ(distances, expected_distances) << kernel.name;
+            compared += n;
+          }
+        }
+      }
+    }
+  }
+  EXPECT_GT(compared, 10000);
+}
+
 TEST(HammingDistanceTest, CountsEveryBit) {
   cv::Mat a(1, kDescriptorBytes, CV_8U, cv::Scalar(0));
   cv::Mat b = a.clone();

@@ -6,6 +6,9 @@
 #include <cstdint>
 #include <opencv2/core.hpp>
 #include <opencv2/core/hal/intrin.hpp>
+#if defined(__x86_64__) && defined(__GNUC__)
+#include <immintrin.h>
+#endif
 
 #include "absl/strings/str_cat.h"
 #include "core/cv_guard.h"
@@ -178,23 +181,162 @@ void BlockScores(const uint8_t* p, const Offsets& offsets, const cv::v_uint8x16&
 }
 #endif
 
-// PixelScore of the `width` pixels row[0 .. width - 1] into out[].
-void RowScores(const uint8_t* row, const Offsets& offsets, int width, int t, int arc,
-               uint16_t* out) {
+// PixelScore of the `width` pixels row[0 .. width - 1] into out[], one pixel at a time.
+void ScalarRowScores(const uint8_t* row, const int* offsets, int width, int /*readable*/, int t,
+                     int arc, uint16_t* out) {
+  Offsets circle;
+  std::copy(offsets, offsets + kCirclePixels, circle.begin());
+  for (int i = 0; i < width; ++i) {
+    out[i] = static_cast<uint16_t>(PixelScore(row + i, circle, t, arc));
+  }
+}
+
 #if CV_SIMD128
-  if (width >= kLanes) {
-    const cv::v_uint8x16 threshold = cv::v_setall_u8(static_cast<uint8_t>(std::min(t, kMaxGray)));
-    for (int i = 0; i < width; i += kLanes) {
-      // The last block overlaps the previous one instead of leaving a scalar tail.
-      const int start = std::min(i, width - kLanes);
-      BlockScores(row + start, offsets, threshold, arc, out + start);
-    }
+// The same in blocks of 16 pixels (OpenCV's universal intrinsics).
+void Simd128RowScores(const uint8_t* row, const int* offsets, int width, int readable, int t,
+                      int arc, uint16_t* out) {
+  if (width < kLanes) {
+    ScalarRowScores(row, offsets, width, readable, t, arc, out);
     return;
   }
-#endif
-  for (int i = 0; i < width; ++i) {
-    out[i] = static_cast<uint16_t>(PixelScore(row + i, offsets, t, arc));
+  Offsets circle;
+  std::copy(offsets, offsets + kCirclePixels, circle.begin());
+  const cv::v_uint8x16 threshold = cv::v_setall_u8(static_cast<uint8_t>(std::min(t, kMaxGray)));
+  for (int i = 0; i < width; i += kLanes) {
+    // The last block overlaps the previous one instead of leaving a scalar tail.
+    const int start = std::min(i, width - kLanes);
+    BlockScores(row + start, circle, threshold, arc, out + start);
   }
+}
+#endif
+
+#if defined(__x86_64__) && defined(__GNUC__)
+// BlockScores on 32 pixels with AVX2, chosen at run time: the same steps on 256-bit registers.
+// The byte-to-16-bit unpacking works within each 128-bit half, so the 16-bit lanes of the
+// first register hold pixels 0-7 and 16-23, of the second 8-15 and 24-31, until the store.
+constexpr int kWideLanes = 32;
+
+__attribute__((target("avx2"))) inline __m256i RotateWide(__m256i mask, int n) {
+  return _mm256_or_si256(_mm256_srl_epi16(mask, _mm_cvtsi32_si128(n)),
+                         _mm256_sll_epi16(mask, _mm_cvtsi32_si128(kCirclePixels - n)));
+}
+
+__attribute__((target("avx2"))) inline __m256i ArcLanesWide(__m256i mask, int arc) {
+  const __m256i run2 = _mm256_and_si256(mask, RotateWide(mask, 1));
+  const __m256i run4 = _mm256_and_si256(run2, RotateWide(run2, 2));
+  const __m256i run8 = _mm256_and_si256(run4, RotateWide(run4, 4));
+  const __m256i arcs = _mm256_and_si256(run8, RotateWide(run8, arc - kLongRun));
+  return _mm256_xor_si256(_mm256_cmpeq_epi16(arcs, _mm256_setzero_si256()),
+                          _mm256_set1_epi16(-1));
+}
+
+template <bool kBright>
+__attribute__((target("avx2"))) inline void ExcessSumsWide(const uint8_t* p, const int* offsets,
+                                                          __m256i high, __m256i low,
+                                                          __m256i* sum) {
+  const __m256i zero = _mm256_setzero_si256();
+  sum[0] = zero;
+  sum[1] = zero;
+  for (int k = 0; k < kCirclePixels; ++k) {
+    const __m256i v = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p + offsets[k]));
+    const __m256i excess = kBright ? _mm256_subs_epu8(v, high) : _mm256_subs_epu8(low, v);
+    sum[0] = _mm256_add_epi16(sum[0], _mm256_unpacklo_epi8(excess, zero));
+    sum[1] = _mm256_add_epi16(sum[1], _mm256_unpackhi_epi8(excess, zero));
+  }
+}
+
+__attribute__((target("avx2"))) void BlockScoresWide(const uint8_t* p, const int* offsets,
+                                                     __m256i threshold, int arc, uint16_t* out) {
+  const __m256i center = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p));
+  const __m256i high = _mm256_adds_epu8(center, threshold);
+  const __m256i low = _mm256_subs_epu8(center, threshold);
+  const __m256i zero = _mm256_setzero_si256();
+  __m256i not_bright[2] = {zero, zero};
+  __m256i not_dark[2] = {zero, zero};
+  for (int k = 0; k < kCirclePixels; ++k) {
+    const __m256i v = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p + offsets[k]));
+    const __m256i bit = _mm256_set1_epi8(static_cast<char>(1u << (k % kBitsPerByte)));
+    __m256i& b = not_bright[k / kBitsPerByte];
+    __m256i& d = not_dark[k / kBitsPerByte];
+    b = _mm256_or_si256(b, _mm256_and_si256(_mm256_cmpeq_epi8(_mm256_subs_epu8(v, high), zero), bit));
+    d = _mm256_or_si256(d, _mm256_and_si256(_mm256_cmpeq_epi8(_mm256_subs_epu8(low, v), zero), bit));
+  }
+  const __m256i full = _mm256_set1_epi16(-1);
+  const __m256i bright_mask[2] = {
+      _mm256_xor_si256(_mm256_unpacklo_epi8(not_bright[0], not_bright[1]), full),
+      _mm256_xor_si256(_mm256_unpackhi_epi8(not_bright[0], not_bright[1]), full)};
+  const __m256i dark_mask[2] = {
+      _mm256_xor_si256(_mm256_unpacklo_epi8(not_dark[0], not_dark[1]), full),
+      _mm256_xor_si256(_mm256_unpackhi_epi8(not_dark[0], not_dark[1]), full)};
+  const __m256i is_bright[2] = {ArcLanesWide(bright_mask[0], arc), ArcLanesWide(bright_mask[1], arc)};
+  const __m256i is_dark[2] = {ArcLanesWide(dark_mask[0], arc), ArcLanesWide(dark_mask[1], arc)};
+  const __m256i any_bright = _mm256_or_si256(is_bright[0], is_bright[1]);
+  const __m256i any_dark = _mm256_or_si256(is_dark[0], is_dark[1]);
+  __m256i bright_sum[2] = {zero, zero};
+  __m256i dark_sum[2] = {zero, zero};
+  if (!_mm256_testz_si256(any_bright, any_bright)) {
+    ExcessSumsWide<true>(p, offsets, high, low, bright_sum);
+  }
+  if (!_mm256_testz_si256(any_dark, any_dark)) {
+    ExcessSumsWide<false>(p, offsets, high, low, dark_sum);
+  }
+  const __m256i one = _mm256_set1_epi16(1);
+  __m256i scores[2];
+  for (int h = 0; h < 2; ++h) {
+    const __m256i best = _mm256_max_epu16(_mm256_and_si256(bright_sum[h], is_bright[h]),
+                                          _mm256_and_si256(dark_sum[h], is_dark[h]));
+    scores[h] = _mm256_and_si256(_mm256_add_epi16(best, one),
+                                 _mm256_or_si256(is_bright[h], is_dark[h]));
+  }
+  _mm256_storeu_si256(reinterpret_cast<__m256i*>(out),
+                      _mm256_permute2x128_si256(scores[0], scores[1], 0x20));
+  _mm256_storeu_si256(reinterpret_cast<__m256i*>(out + kWideLanes / 2),
+                      _mm256_permute2x128_si256(scores[0], scores[1], 0x31));
+}
+
+// Blocks of 32: a row shorter than a block (a 30-pixel cell) is scored as a whole block when
+// the image holds `readable` >= 32 pixels from its start, and the extra scores are dropped.
+__attribute__((target("avx2"))) void Avx2RowScores(const uint8_t* row, const int* offsets,
+                                                   int width, int readable, int t, int arc,
+                                                   uint16_t* out) {
+  if (readable < kWideLanes) {
+#if CV_SIMD128
+    Simd128RowScores(row, offsets, width, readable, t, arc, out);
+#else
+    ScalarRowScores(row, offsets, width, readable, t, arc, out);
+#endif
+    return;
+  }
+  const __m256i threshold = _mm256_set1_epi8(static_cast<char>(std::min(t, kMaxGray)));
+  for (int i = 0; i < width; i += kWideLanes) {
+    const int start = std::min(i, readable - kWideLanes);
+    if (start + kWideLanes <= width) {
+      BlockScoresWide(row + start, offsets, threshold, arc, out + start);
+    } else {
+      uint16_t block[kWideLanes];
+      BlockScoresWide(row + start, offsets, threshold, arc, block);
+      std::copy(block, block + (width - start), out + start);
+    }
+  }
+}
+#endif
+
+std::vector<internal::RowScoreKernel> DetectRowScoreKernels() {
+  std::vector<internal::RowScoreKernel> kernels;
+#if defined(__x86_64__) && defined(__GNUC__)
+  __builtin_cpu_init();
+  if (__builtin_cpu_supports("avx2")) kernels.push_back({"avx2", Avx2RowScores});
+#endif
+#if CV_SIMD128
+  kernels.push_back({"simd128", Simd128RowScores});
+#endif
+  kernels.push_back({"scalar", ScalarRowScores});
+  return kernels;
+}
+
+internal::RowScoresFn RowScores() {
+  static const internal::RowScoresFn chosen = internal::RowScoreKernels().front().row_scores;
+  return chosen;
 }
 
 int IntegerThreshold(double threshold) { return static_cast<int>(std::floor(threshold)); }
@@ -212,6 +354,14 @@ bool IsLocalMaximum(const cv::Mat1w& scores, int x, int y) {
 }
 
 }  // namespace
+
+namespace internal {
+const std::vector<RowScoreKernel>& RowScoreKernels() {
+  static const std::vector<RowScoreKernel>* const kernels =
+      new std::vector<RowScoreKernel>(DetectRowScoreKernels());
+  return *kernels;
+}
+}  // namespace internal
 
 absl::Status AdaptiveFastOptions::Validate() const {
   if (cell_size < 2 * kCircleRadius + 1) {
@@ -357,6 +507,7 @@ absl::StatusOr<FastResult> DetectAdaptiveFast(const cv::Mat& image, const cv::Re
   int widest = 0;
   for (const cv::Rect& cell : cells) widest = std::max(widest, cell.width);
   std::vector<uint16_t> row_scores(widest);
+  const internal::RowScoresFn row_scores_of = RowScores();
   // candidates[cell_candidates[k] .. cell_candidates[k + 1]) belong to cells[k].
   std::vector<size_t> cell_candidates;
   cell_candidates.reserve(cells.size() + 1);
@@ -368,8 +519,9 @@ absl::StatusOr<FastResult> DetectAdaptiveFast(const cv::Mat& image, const cv::Re
     for (int attempt = 0;; ++attempt) {
       const int t = IntegerThreshold(threshold);
       for (int y = cell.y; y < cell.y + cell.height; ++y) {
-        RowScores(image.ptr<uint8_t>(y) + cell.x, offsets, cell.width, t, options.arc_length,
-                  row_scores.data());
+        row_scores_of(image.ptr<uint8_t>(y) + cell.x, offsets.data(), cell.width,
+                      image.cols - kCircleRadius - cell.x, t, options.arc_length,
+                      row_scores.data());
         uint16_t* score_row = scores.ptr<uint16_t>(y - padded.y) + (cell.x - padded.x);
         for (int i = 0; i < cell.width; ++i) {
           if (row_scores[i] == 0) continue;

@@ -2,6 +2,7 @@
 #ifndef IAMRI_CORE_ADAPTIVE_FAST_H_
 #define IAMRI_CORE_ADAPTIVE_FAST_H_
 
+#include <cstdint>
 #include <opencv2/core.hpp>
 #include <vector>
 
@@ -77,6 +78,23 @@ absl::StatusOr<FastResult> DetectAdaptiveFast(const cv::Mat& image, const cv::Re
 // Harris corner response (det - k trace^2) of the structure tensor summed over a block x block
 // window of Sobel gradients centred at (x, y), gradients normalised to gray levels per pixel.
 float HarrisResponse(const cv::Mat& image, int x, int y, int block, double k);
+
+namespace internal {
+// A segment-test kernel: the FAST score (as SegmentTest's, 0 when no corner) at integer
+// threshold `t` and arc length `arc` of the `width` pixels row[0 .. width - 1], into out[];
+// `offsets` are the 16 circle pixels' offsets from a pixel, and the image holds `readable`
+// pixels from `row` on whose circles lie inside it (a kernel may score, and drop, pixels up to
+// there).
+using RowScoresFn = void (*)(const uint8_t* row, const int* offsets, int width, int readable,
+                             int t, int arc, uint16_t* out);
+struct RowScoreKernel {
+  const char* name;
+  RowScoresFn row_scores;
+};
+// The kernels this CPU runs (chosen at run time), the one detection uses first; all give the
+// same scores (tests compare them).
+const std::vector<RowScoreKernel>& RowScoreKernels();
+}  // namespace internal
 
 }  // namespace iamri
 

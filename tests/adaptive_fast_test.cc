@@ -77,6 +77,50 @@ TEST(SegmentTestTest, MatchesBruteForceOnRandomImages) {
   EXPECT_GT(corners, 1000);  // The comparison exercised both outcomes.
 }
 
+// Every segment-test kernel this CPU runs gives SegmentTest's score at every pixel: rows
+// shorter and longer than the kernels' blocks, starting anywhere, with and without room to
+// score a whole block past the row's end, at thresholds from 0 to 255 and every arc length.
+TEST(RowScoreKernelsTest, AgreeWithTheSegmentTest) {
+  cv::Mat image(40, 120, CV_8U);
+  cv::RNG(31).fill(image, cv::RNG::UNIFORM, 0, 256);
+  cv::Mat smooth;
+  cv::GaussianBlur(image, smooth, cv::Size(5, 5), 1.0);
+  std::vector<int> offsets(16);
+  const int dx[16] = {0, 1, 2, 3, 3, 3, 2, 1, 0, -1, -2, -3, -3, -3, -2, -1};
+  const int dy[16] = {-3, -3, -2, -1, 0, 1, 2, 3, 3, 3, 2, 1, 0, -1, -2, -3};
+  ASSERT_GE(internal::RowScoreKernels().size(), 2u);
+  int corners = 0;
+  for (const cv::Mat& img : {image, smooth}) {
+    for (int i = 0; i < 16; ++i) offsets[i] = dy[i] * static_cast<int>(img.step[0]) + dx[i];
+    for (const internal::RowScoreKernel& kernel : internal::RowScoreKernels()) {
+      for (int arc : {9, 12, 16}) {
+        for (int t : {0, 5, 20, 60, 255}) {
+          for (int y = 3; y < img.rows - 3; y += 5) {
+            for (int x : {3, 4, 17, 40, 81}) {
+              for (int width : {1, 15, 16, 17, 30, 31, 32, 33, 36}) {
+                if (x + width > img.cols - 3) continue;
+                const int readable = img.cols - 3 - x;
+                std::vector<uint16_t> out(width, 9999);
+                kernel.row_scores(img.ptr<uint8_t>(y) + x, offsets.data(), width, readable, t,
+                                  arc, out.data());
+                for (int i = 0; i < width; ++i) {
+                  float score = 0.0f;
+                  const bool corner = SegmentTest(img, x + i, y, t, arc, &score);
+                  ASSERT_EQ(out[i], corner ? static_cast<uint16_t>(score) : 0)
+                      << kernel.name << " x " << x + i << " y " << y << " t " << t << " arc "
+                      << arc << " width " << width;
+                  corners += corner;
+                }
+              }
+            }
+          }
+        }
+      }
+    }
+  }
+  EXPECT_GT(corners, 1000);
+}
+
 TEST(SegmentTestTest, TwelveIsStricterThanNine) {
   // A bright wedge covering 10 circle pixels: FAST-9 fires, FAST-12 does not.
   cv::Mat image(9, 9, CV_8U, cv::Scalar(50));

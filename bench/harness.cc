@@ -28,6 +28,8 @@
 #include "absl/flags/flag.h"
 #include "absl/flags/parse.h"
 #include "absl/status/status.h"
+#include "absl/strings/match.h"
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
@@ -50,8 +52,9 @@ ABSL_FLAG(std::string, sets,
           "light,scale,blur,oxford,box,env_near,env_far,env_tilt,env_blur,env_light,env_multi,"
           "env_mixed,env_none",
           "Comma-separated sets to run");
-ABSL_FLAG(std::string, configs, "default,paper,sift,orb,ablation",
-          "Configurations run on the envelope sets: default, paper (IAMRI presets), sift "
+ABSL_FLAG(std::string, configs, "default,paper,index,sift,orb,ablation",
+          "Configurations run on the envelope sets: default, paper (IAMRI presets), index (the "
+          "defaults through the template index; index-N: with index.min_votes N), sift "
           "(SIFT + MAGSAC), orb (ORB + RANSAC), ablation (env_light: enhancement off / paper / "
           "ours)");
 ABSL_FLAG(int, table_images, 3,
@@ -557,13 +560,16 @@ class ModuleFinder {
   virtual absl::StatusOr<std::vector<FoundModule>> Find(const cv::Mat& frame) = 0;
 };
 
-// IAMRI: one Identify call per frame with every template of the set.
+// IAMRI: one Identify call per frame with every template of the set; with `through_index`,
+// through the template index over them (Identifier::BuildIndex), as the server identifies.
 class IamriFinder : public ModuleFinder {
  public:
-  static absl::StatusOr<std::unique_ptr<ModuleFinder>> Create(const IdentifierOptions& options) {
+  static absl::StatusOr<std::unique_ptr<ModuleFinder>> Create(const IdentifierOptions& options,
+                                                             bool through_index = false) {
     absl::StatusOr<Identifier> identifier = Identifier::Create(options);
     if (!identifier.ok()) return identifier.status();
-    return std::unique_ptr<ModuleFinder>(new IamriFinder(*std::move(identifier)));
+    return std::unique_ptr<ModuleFinder>(
+        new IamriFinder(*std::move(identifier), through_index));
   }
 
   // A template the identifier refuses (too little texture) is reported and left out: its
@@ -575,16 +581,27 @@ class IamriFinder : public ModuleFinder {
       return absl::OkStatus();
     }
     if (!t.ok()) return t.status();
-    templates_.push_back(*std::move(t));
+    templates_.push_back(std::make_shared<const Template>(*std::move(t)));
+    index_.reset();
     return absl::OkStatus();
   }
 
   absl::StatusOr<std::vector<FoundModule>> Find(const cv::Mat& frame) override {
-    std::vector<const Template*> templates;
-    for (const Template& t : templates_) templates.push_back(&t);
     IdentifyOptions options;
     options.max_instances = kEnvelopeMaxInstances;
-    absl::StatusOr<IdentifyResult> result = identifier_.Identify(frame, templates, options);
+    absl::StatusOr<IdentifyResult> result;
+    if (through_index_) {
+      if (!index_) {
+        absl::StatusOr<TemplateIndex> index = identifier_.BuildIndex(templates_);
+        if (!index.ok()) return index.status();
+        index_ = std::make_unique<TemplateIndex>(*std::move(index));
+      }
+      result = identifier_.Identify(frame, *index_, options);
+    } else {
+      std::vector<const Template*> templates;
+      for (const auto& t : templates_) templates.push_back(t.get());
+      result = identifier_.Identify(frame, templates, options);
+    }
     if (!result.ok()) return result.status();
     std::vector<FoundModule> found;
     for (const Detection& d : result->detections) found.push_back({d.template_id, d.center});
@@ -592,9 +609,12 @@ class IamriFinder : public ModuleFinder {
   }
 
  private:
-  explicit IamriFinder(Identifier identifier) : identifier_(std::move(identifier)) {}
+  IamriFinder(Identifier identifier, bool through_index)
+      : identifier_(std::move(identifier)), through_index_(through_index) {}
   Identifier identifier_;
-  std::vector<Template> templates_;
+  bool through_index_;
+  std::vector<std::shared_ptr<const Template>> templates_;
+  std::unique_ptr<TemplateIndex> index_;  // Built at the first frame after a template change.
 };
 
 // SIFT + MAGSAC or ORB + RANSAC (bench/pipeline.h).
@@ -618,6 +638,9 @@ class AnchorFinder : public ModuleFinder {
  private:
   AnchorDetector detector_;
 };
+
+// The configuration that identifies through the template index (see MakeFinder).
+constexpr const char* kIndexConfig = "index";
 
 // What the "paper" configuration is, for the report (meta.csv).
 constexpr const char* kPaperPresetSource = "IdentifierOptions::Preset(\"paper\")";
@@ -651,6 +674,15 @@ absl::StatusOr<std::unique_ptr<ModuleFinder>> MakeFinder(const std::string& conf
   }
   if (config == "orb") {
     return std::unique_ptr<ModuleFinder>(new AnchorFinder(AnchorDetector::Kind::kOrbRansac));
+  }
+  // "index": the defaults through the template index; "index-N": with index.min_votes = N.
+  if (absl::StartsWith(config, kIndexConfig)) {
+    IdentifierOptions options;
+    const std::string votes = config.substr(std::string(kIndexConfig).size());
+    if (!votes.empty() && !(votes[0] == '-' && absl::SimpleAtoi(votes.substr(1), &options.index.min_votes))) {
+      return absl::InvalidArgumentError(absl::StrCat("unknown configuration '", config, "'"));
+    }
+    return IamriFinder::Create(options, /*through_index=*/true);
   }
   absl::StatusOr<IdentifierOptions> options = PresetOptions(config);
   if (!options.ok()) return options.status();
@@ -918,9 +950,9 @@ class EnvelopeRun {
 absl::StatusOr<std::vector<std::string>> ParseConfigs(const std::string& flag) {
   const std::vector<std::string> configs = absl::StrSplit(flag, ',', absl::SkipEmpty());
   for (const std::string& c : configs) {
-    if (c != "default" && c != "paper" && c != "sift" && c != "orb" && c != "ablation") {
-      return absl::InvalidArgumentError(absl::StrCat("unknown configuration ", c));
-    }
+    if (c == "ablation") continue;
+    // Whatever MakeFinder refuses is unknown (or out of range).
+    if (absl::Status status = MakeFinder(c).status(); !status.ok()) return status;
   }
   return configs;
 }

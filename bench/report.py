@@ -36,6 +36,7 @@ ENVELOPE = ["env_near", "env_far", "env_tilt", "env_blur", "env_light", "env_mul
 ENVELOPE_CONFIGS = [
     ("default", "IAMRI **default** (`IdentifierOptions{}`)"),
     ("paper", "IAMRI **paper** preset"),
+    ("index", "IAMRI default through the template index (as the server)"),
     ("sift", "SIFT + MAGSAC (anchor)"),
     ("orb", "ORB + RANSAC (anchor)"),
 ]

@@ -134,7 +134,8 @@ class Identifier {
       std::vector<std::shared_ptr<const Template>> templates) const;
 
   // The same as Identify / IdentifyFeatures over every template of `index`, but only the
-  // templates the index finds candidates in the frame (TemplateIndex::Candidates) are
+  // templates the index finds candidates in the frame (TemplateIndex::Candidates; all of them
+  // below TemplateIndexOptions::min_templates) are
   // identified one by one; the others yield no detection. The index's time counts as matching.
   absl::StatusOr<IdentifyResult> Identify(const cv::Mat& frame, const TemplateIndex& index,
                                           const IdentifyOptions& identify_options) const;

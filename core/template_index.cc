@@ -31,6 +31,10 @@ absl::Status TemplateIndexOptions::Validate() const {
     return absl::InvalidArgumentError(
         absl::StrCat("index.max_distance must be in [1, 256], got ", max_distance));
   }
+  if (min_templates < 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("index.min_templates must be >= 0, got ", min_templates));
+  }
   if (min_votes < 2) {
     return absl::InvalidArgumentError(
         absl::StrCat("index.min_votes must be >= 2, got ", min_votes));

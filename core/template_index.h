@@ -48,6 +48,14 @@ struct TemplateIndexOptions {
   // A template is a candidate when at least this many distinct matches agree on one similarity.
   // Templates absent from our test frames reached 7 at most (box_in_scene, 40 bits).
   int min_votes = 8;
+  // Below this many templates the index picks none: every template is identified one by one
+  // (Identifier::IdentifyFeatures with an index), which is exact. The vote above needs matches
+  // within max_distance, and modules far away (64-165 px wide) rarely collect 8 of them: through
+  // the index the env_far set of the accuracy bench fell from 15/20 to 4/20 (bench/harness
+  // --configs=index), while a larger max_distance lets almost every absent template through
+  // (99 of 100 at 64 bits). A robot's few module types are therefore identified exactly, and
+  // the index pays where one-by-one identification would cost the most.
+  int min_templates = 32;
 
   absl::Status Validate() const;
 };

@@ -108,7 +108,10 @@ TEST(TemplateIndexTest, BadInputGivesClearStatuses) {
 class ManyTemplatesTest : public ::testing::Test {
  protected:
   void SetUp() override {
-    absl::StatusOr<Identifier> identifier = Identifier::Create(IdentifierOptions());
+    // The index's vote even for these 10 templates (by default it is consulted from 32 on).
+    IdentifierOptions options;
+    options.index.min_templates = 1;
+    absl::StatusOr<Identifier> identifier = Identifier::Create(options);
     ASSERT_TRUE(identifier.ok()) << identifier.status();
     identifier_.emplace(std::move(*identifier));
     box_ = LoadPhoto("box.png");

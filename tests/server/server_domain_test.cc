@@ -260,7 +260,10 @@ std::vector<std::string> IndexIds(const iamri::TemplateIndex& index) {
 }
 
 TEST(TemplateRegistryTest, IndexFollowsRegistrationsAndOldSnapshotsStayIntact) {
-  absl::StatusOr<iamri::Identifier> identifier = iamri::Identifier::Create({});
+  // The index's vote even for two templates (by default it is consulted from 32 on).
+  iamri::IdentifierOptions options;
+  options.index.min_templates = 1;
+  absl::StatusOr<iamri::Identifier> identifier = iamri::Identifier::Create(options);
   ASSERT_TRUE(identifier.ok()) << identifier.status();
   auto store = SqliteTemplateStore::Open(MakeTempDir("registry"));
   ASSERT_TRUE(store.ok()) << store.status();

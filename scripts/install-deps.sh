@@ -12,6 +12,7 @@ packages=(
   libgtest-dev libgmock-dev libbenchmark-dev nlohmann-json3-dev
   python3 python3-matplotlib python3-numpy valgrind
   libpng-dev libjpeg-dev libtiff-dev libwebp-dev openssl libssl-dev clang-14 libclang-rt-14-dev
+  ninja-build
 )
 
 missing=()

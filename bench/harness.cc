@@ -31,6 +31,8 @@
 #include "absl/flags/flag.h"
 #include "absl/flags/parse.h"
 #include "absl/status/status.h"
+#include "absl/strings/match.h"
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
@@ -54,8 +56,9 @@ ABSL_FLAG(std::string, sets,
           "light,scale,blur,oxford,box,env_near,env_far,env_tilt,env_blur,env_light,env_multi,"
           "env_mixed,env_none",
           "Comma-separated sets to run");
-ABSL_FLAG(std::string, configs, "default,paper,sift,orb,ablation,pose",
-          "Configurations run on the envelope sets: default, paper (IAMRI presets), sift "
+ABSL_FLAG(std::string, configs, "default,paper,index,sift,orb,ablation,pose",
+          "Configurations run on the envelope sets: default, paper (IAMRI presets), index (the "
+          "defaults through the template index; index-N: with index.min_votes N), sift "
           "(SIFT + MAGSAC), orb (ORB + RANSAC), ablation (env_light: enhancement off / paper / "
           "ours), pose (default given the camera and module size: pose.csv)");
 ABSL_FLAG(int, table_images, 3,
@@ -563,12 +566,16 @@ class ModuleFinder {
 // IAMRI: one Identify call per frame with every template of the set.
 class IamriFinder : public ModuleFinder {
  public:
-  // With `pose`, every template gets its physical size and every frame the camera.
+  // With `pose`, every template gets its physical size and every frame the camera; with
+  // `through_index`, frames are identified through the template index (Identifier::BuildIndex)
+  // over the set's templates, as the server identifies.
   static absl::StatusOr<std::unique_ptr<ModuleFinder>> Create(
-      const IdentifierOptions& options, std::optional<PoseSetup> pose = std::nullopt) {
+      const IdentifierOptions& options, std::optional<PoseSetup> pose = std::nullopt,
+      bool through_index = false) {
     absl::StatusOr<Identifier> identifier = Identifier::Create(options);
     if (!identifier.ok()) return identifier.status();
-    return std::unique_ptr<ModuleFinder>(new IamriFinder(*std::move(identifier), std::move(pose)));
+    return std::unique_ptr<ModuleFinder>(
+        new IamriFinder(*std::move(identifier), std::move(pose), through_index));
   }
 
   // A template the identifier refuses (too little texture) is reported and left out: its
@@ -581,17 +588,28 @@ class IamriFinder : public ModuleFinder {
     }
     if (!t.ok()) return t.status();
     if (pose_) t->physical_size = pose_->size;
-    templates_.push_back(*std::move(t));
+    templates_.push_back(std::make_shared<const Template>(*std::move(t)));
+    index_.reset();
     return absl::OkStatus();
   }
 
   absl::StatusOr<std::vector<FoundModule>> Find(const cv::Mat& frame) override {
-    std::vector<const Template*> templates;
-    for (const Template& t : templates_) templates.push_back(&t);
     IdentifyOptions options;
     options.max_instances = kEnvelopeMaxInstances;
     if (pose_) options.camera = pose_->camera;
-    absl::StatusOr<IdentifyResult> result = identifier_.Identify(frame, templates, options);
+    absl::StatusOr<IdentifyResult> result;
+    if (through_index_) {
+      if (!index_) {
+        absl::StatusOr<TemplateIndex> index = identifier_.BuildIndex(templates_);
+        if (!index.ok()) return index.status();
+        index_ = std::make_unique<TemplateIndex>(*std::move(index));
+      }
+      result = identifier_.Identify(frame, *index_, options);
+    } else {
+      std::vector<const Template*> templates;
+      for (const auto& t : templates_) templates.push_back(t.get());
+      result = identifier_.Identify(frame, templates, options);
+    }
     if (!result.ok()) return result.status();
     std::vector<FoundModule> found;
     for (const Detection& d : result->detections) {
@@ -601,12 +619,15 @@ class IamriFinder : public ModuleFinder {
   }
 
  private:
-  IamriFinder(Identifier identifier, std::optional<PoseSetup> pose)
-      : identifier_(std::move(identifier)), pose_(std::move(pose)) {}
+  IamriFinder(Identifier identifier, std::optional<PoseSetup> pose, bool through_index)
+      : identifier_(std::move(identifier)), pose_(std::move(pose)), through_index_(through_index) {}
   Identifier identifier_;
   std::optional<PoseSetup> pose_;
-  std::vector<Template> templates_;
+  bool through_index_;
+  std::vector<std::shared_ptr<const Template>> templates_;
+  std::unique_ptr<TemplateIndex> index_;  // Built at the first frame after a template change.
 };
+
 
 // SIFT + MAGSAC or ORB + RANSAC (bench/pipeline.h).
 class AnchorFinder : public ModuleFinder {
@@ -629,6 +650,9 @@ class AnchorFinder : public ModuleFinder {
  private:
   AnchorDetector detector_;
 };
+
+// The configuration that identifies through the template index (see MakeFinder).
+constexpr const char* kIndexConfig = "index";
 
 // What the "paper" configuration is, for the report (meta.csv).
 constexpr const char* kPaperPresetSource = "IdentifierOptions::Preset(\"paper\")";
@@ -662,6 +686,15 @@ absl::StatusOr<std::unique_ptr<ModuleFinder>> MakeFinder(const std::string& conf
   }
   if (config == "orb") {
     return std::unique_ptr<ModuleFinder>(new AnchorFinder(AnchorDetector::Kind::kOrbRansac));
+  }
+  // "index": the defaults through the template index; "index-N": with index.min_votes = N.
+  if (absl::StartsWith(config, kIndexConfig)) {
+    IdentifierOptions options;
+    const std::string votes = config.substr(std::string(kIndexConfig).size());
+    if (!votes.empty() && !(votes[0] == '-' && absl::SimpleAtoi(votes.substr(1), &options.index.min_votes))) {
+      return absl::InvalidArgumentError(absl::StrCat("unknown configuration '", config, "'"));
+    }
+    return IamriFinder::Create(options, std::nullopt, /*through_index=*/true);
   }
   absl::StatusOr<IdentifierOptions> options = PresetOptions(config);
   if (!options.ok()) return options.status();
@@ -1043,10 +1076,9 @@ class EnvelopeRun {
 absl::StatusOr<std::vector<std::string>> ParseConfigs(const std::string& flag) {
   const std::vector<std::string> configs = absl::StrSplit(flag, ',', absl::SkipEmpty());
   for (const std::string& c : configs) {
-    if (c != "default" && c != "paper" && c != "sift" && c != "orb" && c != "ablation" &&
-        c != "pose") {
-      return absl::InvalidArgumentError(absl::StrCat("unknown configuration ", c));
-    }
+    if (c == "ablation" || c == "pose") continue;
+    // Whatever MakeFinder refuses is unknown (or out of range).
+    if (absl::Status status = MakeFinder(c).status(); !status.ok()) return status;
   }
   return configs;
 }

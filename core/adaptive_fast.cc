@@ -503,7 +503,6 @@ absl::StatusOr<FastResult> DetectAdaptiveFast(const cv::Mat& image, const cv::Re
   std::vector<cv::Point> candidates;  // In `padded` coordinates.
 
   const std::vector<cv::Rect> cells = GridCells(area, options.cell_size);
-  result.cells = static_cast<int>(cells.size());
   int widest = 0;
   for (const cv::Rect& cell : cells) widest = std::max(widest, cell.width);
   std::vector<uint16_t> row_scores(widest);

@@ -62,7 +62,6 @@ bool SegmentTest(const cv::Mat& image, int x, int y, double threshold, int arc_l
 // Result of adaptive FAST in one region of one level.
 struct FastResult {
   std::vector<LevelCorner> corners;  // After non-maximum suppression, level coordinates.
-  int cells = 0;
   int halvings = 0;  // Total number of threshold halvings over all cells.
 };
 

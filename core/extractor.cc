@@ -104,7 +104,6 @@ absl::Status EnhanceSparseNodes(const cv::Mat& level, const cv::Rect& inner, int
       corners.push_back(corner);
     }
     *total += static_cast<int>(refined.kept.size());
-    stats->enhanced_kept += static_cast<int>(refined.kept.size());
     if (enhanced_level->empty()) *enhanced_level = level.clone();
     (*patch)(local_node).copyTo((*enhanced_level)(node));
   }

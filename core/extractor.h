@@ -42,7 +42,6 @@ struct LevelStats {
   int corners = 0;         // Corners found by adaptive FAST (after non-maximum suppression).
   int kept = 0;            // Features kept by the quadtree (including enhancement).
   int enhanced_nodes = 0;  // Sparse nodes that were enhanced.
-  int enhanced_kept = 0;   // Features kept from enhanced nodes.
 };
 
 // The pixels enhanced by §2.2 in one extraction, and which keypoints were found on them.

@@ -359,7 +359,6 @@ FastResult ReferenceDetect(const cv::Mat& image, const cv::Rect& region, int per
   cv::Mat1f s(area.height + 2, area.width + 2, 0.0f);
   const cv::Point shift = cv::Point(1, 1) - area.tl();
   const std::vector<cv::Rect> cells = GridCells(area, o.cell_size);
-  result.cells = static_cast<int>(cells.size());
   std::vector<std::vector<cv::Point>> cell_corners(cells.size());
   for (size_t k = 0; k < cells.size(); ++k) {
     const cv::Rect& cell = cells[k];
@@ -454,7 +453,6 @@ std::vector<std::pair<std::string, cv::Mat>> ReferenceImages() {
 
 void ExpectSameCorners(const FastResult& expected, const FastResult& actual,
                        const std::string& what) {
-  EXPECT_EQ(actual.cells, expected.cells) << what;
   EXPECT_EQ(actual.halvings, expected.halvings) << what;
   ASSERT_EQ(actual.corners.size(), expected.corners.size()) << what;
   for (size_t i = 0; i < expected.corners.size(); ++i) {

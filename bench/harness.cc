@@ -58,7 +58,7 @@ ABSL_FLAG(std::string, sets,
           "Comma-separated sets to run");
 ABSL_FLAG(std::string, configs, "default,paper,index,sift,orb,ablation,pose",
           "Configurations run on the envelope sets: default, paper (IAMRI presets), index (the "
-          "defaults through the template index; index-N: with index.min_votes N), sift "
+          "defaults through the template index; index-N: its vote forced, min_votes N), sift "
           "(SIFT + MAGSAC), orb (ORB + RANSAC), ablation (env_light: enhancement off / paper / "
           "ours), pose (default given the camera and module size: pose.csv)");
 ABSL_FLAG(int, table_images, 3,
@@ -687,12 +687,17 @@ absl::StatusOr<std::unique_ptr<ModuleFinder>> MakeFinder(const std::string& conf
   if (config == "orb") {
     return std::unique_ptr<ModuleFinder>(new AnchorFinder(AnchorDetector::Kind::kOrbRansac));
   }
-  // "index": the defaults through the template index; "index-N": with index.min_votes = N.
+  // "index": the defaults through the template index, as the server identifies (every template
+  // below index.min_templates); "index-N": the index's vote forced (min_templates 1) with
+  // index.min_votes = N.
   if (absl::StartsWith(config, kIndexConfig)) {
     IdentifierOptions options;
     const std::string votes = config.substr(std::string(kIndexConfig).size());
-    if (!votes.empty() && !(votes[0] == '-' && absl::SimpleAtoi(votes.substr(1), &options.index.min_votes))) {
-      return absl::InvalidArgumentError(absl::StrCat("unknown configuration '", config, "'"));
+    if (!votes.empty()) {
+      if (votes[0] != '-' || !absl::SimpleAtoi(votes.substr(1), &options.index.min_votes)) {
+        return absl::InvalidArgumentError(absl::StrCat("unknown configuration '", config, "'"));
+      }
+      options.index.min_templates = 1;
     }
     return IamriFinder::Create(options, std::nullopt, /*through_index=*/true);
   }

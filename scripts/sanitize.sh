@@ -1,20 +1,29 @@
 #!/usr/bin/env bash
-# Builds and runs test suites under sanitizers (CMakePresets.json):
+# Builds and runs test suites under sanitizers (CMakePresets.json); installs what is missing and
+# fetches the photographs first, so it runs from a fresh clone (CI):
 #   scripts/sanitize.sh asan   ASan + UBSan (any finding fails): the core and server suites,
 #                              build/asan
-#   scripts/sanitize.sh tsan   TSan: the server suites, build/tsan (tests/sanitizers/tsan.supp says what is
-#                              suppressed and why)
+#   scripts/sanitize.sh tsan   TSan: the server suites that run no gRPC server (worker pool, frame
+#                              decoder, registry, tokens, both stores with concurrent writers and
+#                              PostgreSQL notices), build/tsan; Debian's gRPC is not built with TSan,
+#                              so calls through it are not checked (docs/reliability.md, Sanitizers).
+#                              tests/sanitizers/tsan.supp says what is suppressed and why
 #   scripts/sanitize.sh        both
 # Extra arguments after the preset go to ctest (e.g. -R server_api).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
-mkdir -p build
 presets=("${1:-asan}")
 [ $# -gt 0 ] && shift || presets=(asan tsan)
+
+bash scripts/install-deps.sh
+bash scripts/fetch-data.sh
+launcher=()
+command -v ccache > /dev/null && launcher=(-DCMAKE_CXX_COMPILER_LAUNCHER=ccache)
+mkdir -p build
 for preset in "${presets[@]}"; do
   start=$(date +%s)
-  cmake --preset "$preset" > "build/$preset.configure.log" 2>&1 ||
+  cmake --preset "$preset" "${launcher[@]}" > "build/$preset.configure.log" 2>&1 ||
     { cat "build/$preset.configure.log"; exit 1; }
   cmake --build --preset "$preset" -j "$(nproc)"
   built=$(date +%s)

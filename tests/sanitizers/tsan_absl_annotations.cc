@@ -5,8 +5,11 @@
 // every call our code makes to these functions to the __wrap_ ones here: the real function
 // (__real_) between the annotations an Abseil built with TSan makes itself (TSan's mutex
 // interface: pre/post lock, pre/post unlock, reader locks, try-locks, destruction). Await and
-// CondVar waits release and retake the mutex inside; they are annotated as an unlock before and
-// a (writer) lock after: every Await and CondVar wait of ours holds the writer lock.
+// CondVar waits release and retake the mutex inside; they are annotated as an unlock around the
+// real call and a (writer) lock after it: every Await and CondVar wait of ours holds the writer
+// lock. TSan ignores the memory accesses between a pre and a post annotation (its mutex
+// interface's contract), which covers the conditions Abseil evaluates inside a lock, an unlock
+// or a wait, in whichever thread: they read our guarded fields while the mutex is really held.
 //
 // Calls made inside Debian's libraries (gRPC's own mutexes) are not redirected: that code is not
 // instrumented, so TSan sees neither its accesses nor its synchronisation.
@@ -39,12 +42,12 @@ void BeforeLock(void* mu, unsigned flags = 0) { __tsan_mutex_pre_lock(mu, flags)
 void AfterLock(void* mu, unsigned flags = 0) { __tsan_mutex_post_lock(mu, flags, 0); }
 void BeforeUnlock(void* mu, unsigned flags = 0) { __tsan_mutex_pre_unlock(mu, flags); }
 void AfterUnlock(void* mu, unsigned flags = 0) { __tsan_mutex_post_unlock(mu, flags); }
-// A wait that releases and retakes the writer lock inside.
-void ReleasedForWait(void* mu) {
-  BeforeUnlock(mu);
-  AfterUnlock(mu);
-}
+// A wait that releases and retakes the writer lock inside: the unlock spans the real call (so
+// that its first evaluation of the condition, with the lock held, is not seen as an unguarded
+// read), the lock follows it.
+void ReleasedForWait(void* mu) { BeforeUnlock(mu); }
 void RetakenAfterWait(void* mu) {
+  AfterUnlock(mu);
   BeforeLock(mu);
   AfterLock(mu);
 }

@@ -14,8 +14,12 @@
 #include <thread>
 
 #include "absl/strings/str_cat.h"
+#include "absl/time/clock.h"
+#include "core/identifier.h"
 #include "server/postgres_template_store.h"
 #include "server/sqlite_template_store.h"
+#include "server/template_registry.h"
+#include "server/template_sync.h"
 #include "tests/client/test_support.h"
 #include "tests/server/test_util.h"
 
@@ -418,6 +422,50 @@ TEST(PostgresTemplateStoreTest, ReconnectsAfterTheDatabaseRestarted) {
   ASSERT_TRUE(changes.ok()) << changes.status();
   EXPECT_TRUE(changes->resync);  // Notices sent while it was away are lost.
   EXPECT_EQ((*store)->ListRevisions()->size(), 2u);
+}
+
+// A registry kept up to date by TemplateSync (its own thread) with the changes another server
+// makes to the shared store, while this thread reads the registry.
+TEST(TemplateSyncTest, AppliesAnotherServersChangesWhileTheRegistryIsRead) {
+  PostgresBackend backend;
+  absl::StatusOr<std::unique_ptr<TemplateStore>> mine = backend.Open();
+  ASSERT_TRUE(mine.ok()) << mine.status();
+  absl::StatusOr<std::unique_ptr<TemplateStore>> other = backend.Open();
+  ASSERT_TRUE(other.ok()) << other.status();
+  absl::StatusOr<iamri::Identifier> identifier = iamri::Identifier::Create({});
+  ASSERT_TRUE(identifier.ok()) << identifier.status();
+  auto registry = TemplateRegistry::Create({}, &*identifier, mine->get());
+  ASSERT_TRUE(registry.ok()) << registry.status();
+  TemplateSync::Options options;
+  options.resync_interval = absl::Milliseconds(300);  // Resyncs run during the test too.
+  options.poll = absl::Milliseconds(50);
+  absl::StatusOr<std::unique_ptr<TemplateSync>> sync =
+      TemplateSync::Start(options, mine->get(), registry->get());
+  ASSERT_TRUE(sync.ok()) << sync.status();
+
+  // Waits (at most 60 s: a loaded machine) until Get(id).ok() is `want` for every id; lists the
+  // registry meanwhile.
+  const auto wait_for = [&](const std::vector<std::string>& ids, bool want) {
+    const absl::Time give_up = absl::Now() + absl::Seconds(60);
+    for (;;) {
+      bool all = true;
+      for (const std::string& id : ids) all = all && ((*registry)->Get(id).ok() == want);
+      EXPECT_TRUE((*registry)->List(0, "").ok());
+      if (all || absl::Now() > give_up) return all;
+      absl::SleepFor(absl::Milliseconds(10));
+    }
+  };
+  std::vector<std::string> ids;
+  for (int i = 0; i < 3; ++i) {
+    ids.push_back(absl::StrCat("crm-", i));
+    ASSERT_TRUE((*other)->Put(Sample(ids.back()), false).ok());
+  }
+  EXPECT_TRUE(wait_for(ids, true));
+  EXPECT_EQ((*registry)->size(), 3);
+  for (const std::string& id : ids) ASSERT_TRUE((*other)->Delete(id).ok());
+  EXPECT_TRUE(wait_for(ids, false));
+  EXPECT_EQ((*registry)->size(), 0);
+  (*sync)->Stop();
 }
 
 }  // namespace

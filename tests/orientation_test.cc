@@ -48,6 +48,42 @@ TEST(OrientationTest, FollowsARotatedPatch) {
   EXPECT_LT(AngleGap(IntensityCentroidAngle(rotated, 30, 30, extents), angle + 90.0), 1e-3);
 }
 
+// The angle from the moments summed pixel by pixel over the disc, as the paper defines them.
+float ReferenceAngle(const cv::Mat& image, int x, int y, const std::vector<int>& extents) {
+  const int radius = static_cast<int>(extents.size()) - 1;
+  long m10 = 0;
+  long m01 = 0;
+  for (int v = -radius; v <= radius; ++v) {
+    for (int u = -extents[std::abs(v)]; u <= extents[std::abs(v)]; ++u) {
+      m10 += u * image.at<uint8_t>(y + v, x + u);
+      m01 += v * image.at<uint8_t>(y + v, x + u);
+    }
+  }
+  double angle = std::atan2(static_cast<double>(m01), static_cast<double>(m10)) * 180.0 /
+                 3.14159265358979323846;
+  if (angle < 0.0) angle += 360.0;
+  if (angle >= 360.0) angle -= 360.0;
+  return static_cast<float>(angle);
+}
+
+// Every radius (the vector path covers 8-15, the scalar one the rest), on random pixels, with
+// patches that touch the image's edges (a read outside the patch would show under ASan).
+TEST(OrientationTest, SameAngleAsThePixelByPixelMoments) {
+  cv::RNG rng(7);
+  for (int radius = 3; radius <= 20; ++radius) {
+    const std::vector<int> extents = CircularPatchExtents(radius);
+    cv::Mat image(2 * radius + 9, 2 * radius + 13, CV_8U);
+    rng.fill(image, cv::RNG::UNIFORM, 0, 256);
+    for (int y = radius; y < image.rows - radius; ++y) {
+      for (int x = radius; x < image.cols - radius; ++x) {
+        ASSERT_EQ(IntensityCentroidAngle(image, x, y, extents),
+                  ReferenceAngle(image, x, y, extents))
+            << "radius " << radius << " at " << x << "," << y;
+      }
+    }
+  }
+}
+
 TEST(CircularPatchExtentsTest, SymmetricDisc) {
   const std::vector<int> extents = CircularPatchExtents(15);
   ASSERT_EQ(extents.size(), 16u);

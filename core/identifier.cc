@@ -327,11 +327,6 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyFeatures(
   const Clock::time_point begin = Clock::now();
   absl::StatusOr<std::vector<int>> candidates =
       internal::GuardOpenCv("template index", [&]() -> absl::StatusOr<std::vector<int>> {
-        if (static_cast<int>(index.templates().size()) < index.options().min_templates) {
-          std::vector<int> all(index.templates().size());
-          for (size_t t = 0; t < all.size(); ++t) all[t] = static_cast<int>(t);
-          return all;
-        }
         return index.Candidates(frame_features, options_.second_look);
       });
   if (!candidates.ok()) return candidates.status();

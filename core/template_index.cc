@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <limits>
+#include <numeric>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
@@ -122,11 +123,16 @@ std::vector<std::vector<Match>> TemplateIndex::MatchFrame(const cv::Mat& frame_d
 
 std::vector<int> TemplateIndex::Candidates(const Features& frame,
                                            const SecondLookOptions& bins) const {
+  std::vector<int> candidates;
+  if (static_cast<int>(templates_.size()) < options_.min_templates) {
+    candidates.resize(templates_.size());
+    std::iota(candidates.begin(), candidates.end(), 0);
+    return candidates;
+  }
   SecondLookOptions vote = bins;
   vote.min_votes = options_.min_votes;
   vote.max_module_diameter_px = std::numeric_limits<double>::infinity();
   const std::vector<std::vector<Match>> matches = MatchFrame(frame.descriptors);
-  std::vector<int> candidates;
   for (size_t t = 0; t < templates_.size(); ++t) {
     if (static_cast<int>(matches[t].size()) < options_.min_votes) continue;
     const Template& module = *templates_[t];

@@ -48,8 +48,8 @@ struct TemplateIndexOptions {
   // A template is a candidate when at least this many distinct matches agree on one similarity.
   // Templates absent from our test frames reached 7 at most (box_in_scene, 40 bits).
   int min_votes = 8;
-  // Below this many templates the index picks none: every template is identified one by one
-  // (Identifier::IdentifyFeatures with an index), which is exact. The vote above needs matches
+  // Below this many templates the index does not vote: every template is a candidate
+  // (Candidates), so every template is identified one by one, which is exact. The vote above needs matches
   // within max_distance, and modules far away (64-165 px wide) rarely collect 8 of them: through
   // the index the env_far set of the accuracy bench fell from 15/20 to 4/20 (bench/harness
   // --configs=index), while a larger max_distance lets almost every absent template through
@@ -76,7 +76,8 @@ class TemplateIndex {
   std::vector<std::vector<Match>> MatchFrame(const cv::Mat& frame_descriptors) const;
 
   // Indices (index order) of the templates whose matches with `frame` hold a cluster of
-  // min_votes distinct matches agreeing on one similarity. `bins` gives the vote's bins
+  // min_votes distinct matches agreeing on one similarity; every template when the index holds
+  // fewer than min_templates. `bins` gives the vote's bins
   // (scale, rotation, position, agreement); its vote threshold and module size limit are not
   // used.
   std::vector<int> Candidates(const Features& frame, const SecondLookOptions& bins) const;

@@ -89,6 +89,27 @@ TEST(TemplateIndexTest, FindsEveryPairWithinFifteenBitsAndOnlyTruePairs) {
   EXPECT_GT(reported.size(), planted.size());
 }
 
+// Below min_templates every template is a candidate whatever the frame holds (exact
+// identification); from min_templates on the vote decides, and random descriptors win none.
+TEST(TemplateIndexTest, EveryTemplateIsACandidateBelowMinTemplates) {
+  std::mt19937 rng(5);
+  std::vector<std::shared_ptr<const Template>> templates;
+  for (int t = 0; t < 3; ++t) templates.push_back(RandomTemplate("t" + std::to_string(t), 200, &rng));
+  Features frame;
+  frame.descriptors = RandomTemplate("frame", 300, &rng)->features.descriptors;
+  frame.keypoints.assign(300, cv::KeyPoint(10.0f, 10.0f, 31.0f));
+  frame.image_size = cv::Size(640, 480);
+  TemplateIndexOptions options;
+  options.min_templates = 4;
+  absl::StatusOr<TemplateIndex> few = TemplateIndex::Build(templates, options);
+  ASSERT_TRUE(few.ok()) << few.status();
+  EXPECT_EQ(few->Candidates(frame, SecondLookOptions()), (std::vector<int>{0, 1, 2}));
+  options.min_templates = 3;
+  absl::StatusOr<TemplateIndex> voting = TemplateIndex::Build(templates, options);
+  ASSERT_TRUE(voting.ok()) << voting.status();
+  EXPECT_TRUE(voting->Candidates(frame, SecondLookOptions()).empty());
+}
+
 TEST(TemplateIndexTest, BadInputGivesClearStatuses) {
   EXPECT_EQ(TemplateIndex::Build({nullptr}, {}).status().code(),
             absl::StatusCode::kInvalidArgument);

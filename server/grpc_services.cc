@@ -3,6 +3,7 @@
 #include <atomic>
 #include <chrono>
 #include <deque>
+#include <functional>
 #include <memory>
 #include <optional>
 #include <random>
@@ -141,8 +142,34 @@ class CallLog {
   const absl::StatusOr<Principal> principal_;
 };
 
-// Work of a unary call: fills the response and `details` (for the log line).
-using UnaryWork = std::function<absl::Status(LogFields* details)>;
+// The one parser of every method's requests: `bytes` parsed as `message` the way gRPC's typed
+// methods parse them (grpc::SerializationTraits, reading the call's slices in place; the copy of
+// the ByteBuffer shares them). INVALID_ARGUMENT naming the message type and the size when the
+// bytes are not that message.
+absl::Status ParseRequest(const grpc::ByteBuffer& bytes, google::protobuf::MessageLite* message) {
+  grpc::ByteBuffer shared(bytes);
+  const size_t size = shared.Length();
+  if (grpc::SerializationTraits<google::protobuf::MessageLite>::Deserialize(&shared, message)
+          .ok()) {
+    return absl::OkStatus();
+  }
+  return absl::InvalidArgumentError(absl::StrFormat(
+      "the request is not a valid %s protobuf (%d bytes)", message->GetTypeName(), size));
+}
+
+// `message` serialized into `bytes` the way gRPC's typed methods serialize a response (it fails
+// only for a message over protobuf's 2 GiB limit).
+absl::Status SerializeResponse(const google::protobuf::MessageLite& message,
+                               grpc::ByteBuffer* bytes) {
+  bool own_buffer = false;
+  if (grpc::SerializationTraits<google::protobuf::MessageLite>::Serialize(message, bytes,
+                                                                          &own_buffer)
+          .ok()) {
+    return absl::OkStatus();
+  }
+  return absl::InternalError(absl::StrFormat("a %s of %d bytes could not be serialized",
+                                             message.GetTypeName(), message.ByteSizeLong()));
+}
 
 void FinishUnary(grpc::ServerUnaryReactor* reactor, const CallLog& log, const absl::Status& status,
                  const LogFields& details) {
@@ -150,22 +177,47 @@ void FinishUnary(grpc::ServerUnaryReactor* reactor, const CallLog& log, const ab
   reactor->Finish(ToGrpcStatus(status));
 }
 
-// Runs `work` on the worker pool and finishes the call with its status; RESOURCE_EXHAUSTED at
-// once when the queue is full.
-grpc::ServerUnaryReactor* RunOnPool(const ServiceContext* c, grpc::CallbackServerContext* ctx,
-                                    const char* method, Role required, UnaryWork work) {
+// What a unary call does with its request: fills the response and `details` (for the log line).
+template <typename Request, typename Response>
+using UnaryWork =
+    std::function<absl::Status(const Request& request, Response* response, LogFields* details)>;
+
+// Where a unary call's work runs: the pool for anything that waits for the CPU or a disk.
+enum class RunOn { kReactionThread, kPool };
+
+// One unary call: authorizes it, parses its request, runs `work` (on the pool: RESOURCE_EXHAUSTED
+// at once when the queue is full) and finishes the call with its status and, when OK, the
+// serialized response.
+template <typename Request, typename Response>
+grpc::ServerUnaryReactor* ServeUnary(const ServiceContext* c, grpc::CallbackServerContext* ctx,
+                                     const char* method, Role required, RunOn run_on,
+                                     const grpc::ByteBuffer* request_bytes,
+                                     grpc::ByteBuffer* response_bytes,
+                                     UnaryWork<Request, Response> work) {
   grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
   auto log = std::make_shared<const CallLog>(c, method, ctx, required);
   if (!log->allowed().ok()) {
     FinishUnary(reactor, *log, log->allowed(), LogFields());
     return reactor;
   }
-  absl::Status submitted = c->pool->TrySubmit([c, reactor, log, ctx, work = std::move(work)] {
+  auto request = std::make_shared<Request>();
+  if (const absl::Status parsed = ParseRequest(*request_bytes, request.get()); !parsed.ok()) {
+    FinishUnary(reactor, *log, parsed, LogFields());
+    return reactor;
+  }
+  auto run = [c, ctx, reactor, log, request, response_bytes, work = std::move(work)] {
     absl::Status status = CheckCall(c, ctx->IsCancelled(), ctx->deadline());
     LogFields details;
-    if (status.ok()) status = work(&details);
+    Response response;
+    if (status.ok()) status = work(*request, &response, &details);
+    if (status.ok()) status = SerializeResponse(response, response_bytes);
     FinishUnary(reactor, *log, status, details);
-  });
+  };
+  if (run_on == RunOn::kReactionThread) {
+    run();
+    return reactor;
+  }
+  const absl::Status submitted = c->pool->TrySubmit(std::move(run));
   if (!submitted.ok()) FinishUnary(reactor, *log, submitted, LogFields());
   return reactor;
 }
@@ -187,12 +239,14 @@ std::optional<iamri::TrackerOptions> Tracking(const v1::BatchIdentifyRequest&) {
 // pool and writes the answers in the order they finish. With max_in_flight == 1 that is request
 // order. With skip_stale (read from the first request) the stream reads on while a frame is
 // worked on, and when the worker gets free only the newest waiting frame is worked on; the
-// older ones are answered as skipped.
+// older ones are answered as skipped. A message that is not a Request ends the stream: nothing
+// after it is read, every frame read before it is answered, and the call finishes with
+// INVALID_ARGUMENT.
 //
 // All gRPC operations are started outside mu_ (gRPC may run reactions inline). The reactor
 // deletes itself once gRPC is done with it (OnDone) and no job of it is left in the pool.
 template <typename Request>
-class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::FrameResult> {
+class FrameStreamReactor final : public RawBidiReactor {
  public:
   FrameStreamReactor(const ServiceContext* c, grpc::CallbackServerContext* ctx, const char* method,
                      int max_in_flight, int read_ahead)
@@ -218,27 +272,35 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
   }
 
   void OnReadDone(bool ok) override {
+    // Parsed outside mu_ (a frame may be megabytes): read_buffer_ is this reaction's until the
+    // next StartRead, which only the Pump below decides.
+    Request request;
+    const absl::Status parsed = ok ? ParseRequest(read_buffer_, &request) : absl::OkStatus();
+    read_buffer_.Clear();
     Actions actions;
     {
       absl::MutexLock lock(&mu_);
       reading_ = false;
       if (!ok) {
         read_closed_ = true;
+      } else if (!parsed.ok()) {
+        EndReading(absl::InvalidArgumentError(
+            absl::StrCat("stream message ", frames_ + 1, ": ", parsed.message(),
+                         "; the stream ends there, nothing after it was read")));
       } else {
         if (frames_ == 0) {
-          skip_stale_ = SkipStale(read_buffer_);
-          StartTracking(read_buffer_);
+          skip_stale_ = SkipStale(request);
+          StartTracking(request);
         }
         ++frames_;
-        KeepCamera(&read_buffer_);
+        KeepCamera(&request);
         if (skip_stale_) {
           // Every waiting frame is stale now: keep its id for the answer, free its pixels.
           for (Pending& older : pending_) older.request.reset();
         }
-        pending_.push_back(Pending{read_buffer_.frame_id(),
-                                   std::make_shared<const Request>(std::move(read_buffer_)),
-                                   Clock::now()});
-        read_buffer_.Clear();
+        const uint64_t frame_id = request.frame_id();
+        pending_.push_back(
+            Pending{frame_id, std::make_shared<const Request>(std::move(request)), Clock::now()});
       }
       actions = Pump();
     }
@@ -286,7 +348,7 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
   // gRPC operations decided under mu_, started after releasing it.
   struct Actions {
     bool read = false;
-    const v1::FrameResult* write = nullptr;
+    const grpc::ByteBuffer* write = nullptr;
     std::optional<grpc::Status> finish;
   };
 
@@ -297,6 +359,21 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
   }
 
   absl::Status CheckContinue() const { return CheckCall(c_, cancelled_.load(), deadline_); }
+
+  // Reads no further message; the call finishes with `error` once every frame read is answered.
+  void EndReading(absl::Status error) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    read_closed_ = true;
+    if (stream_error_.ok()) stream_error_ = std::move(error);
+  }
+
+  // `result` serialized at the end of the answers to write.
+  void Queue(const v1::FrameResult& result) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    out_.emplace_back();
+    const absl::Status serialized = SerializeResponse(result, &out_.back());
+    if (serialized.ok()) return;
+    out_.pop_back();
+    EndReading(serialized);
+  }
 
   // A frame without a camera uses the last one the stream gave.
   void KeepCamera(Request* request) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
@@ -365,7 +442,7 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
       --in_flight_;
       if (!finish_called_) {
         if (result.status().code() != 0) ++errors_;
-        out_.push_back(std::move(result));
+        Queue(result);
         actions = Pump();
       }
       destroy = done_ && in_flight_ == 0;
@@ -390,7 +467,7 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
           skipped.set_frame_id(pending_.front().frame_id);
           skipped.set_skipped(true);
           skipped.mutable_status()->set_code(0);
-          out_.push_back(std::move(skipped));
+          Queue(skipped);
           c_->metrics->RecordSkippedFrame(log_.method());
           ++skipped_;
           pending_.pop_front();
@@ -409,7 +486,7 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
           ToProto(submitted, refused.mutable_status());
           c_->metrics->RecordFrame(log_.method(), submitted.code(), 0.0, 0);
           ++errors_;
-          out_.push_back(std::move(refused));
+          Queue(refused);
         }
       }
       const size_t window = static_cast<size_t>(max_in_flight_ + read_ahead_);
@@ -426,7 +503,7 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
     const bool drained = read_closed_ && pending_.empty() && in_flight_ == 0 && out_.empty();
     if (!writing_ && (stopping || drained)) {
       finish_called_ = true;
-      absl::Status status = absl::OkStatus();
+      absl::Status status = stream_error_;
       if (stopping) {
         status = CheckContinue();
         if (status.ok()) status = absl::CancelledError("the client went away");
@@ -444,7 +521,7 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
   const int max_in_flight_;
   const int read_ahead_;
   std::atomic<bool> cancelled_{false};
-  Request read_buffer_;  // Owned by gRPC while reading_.
+  grpc::ByteBuffer read_buffer_;  // Owned by gRPC while reading_.
 
   absl::Mutex mu_;
   bool reading_ ABSL_GUARDED_BY(mu_) = false;
@@ -456,7 +533,9 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
   bool skip_stale_ ABSL_GUARDED_BY(mu_) = false;
   int in_flight_ ABSL_GUARDED_BY(mu_) = 0;
   std::deque<Pending> pending_ ABSL_GUARDED_BY(mu_);
-  std::deque<v1::FrameResult> out_ ABSL_GUARDED_BY(mu_);  // Front is being written.
+  std::deque<grpc::ByteBuffer> out_ ABSL_GUARDED_BY(mu_);  // Serialized; front is being written.
+  // Why reading ended early (a malformed message); the call's status once all is answered.
+  absl::Status stream_error_ ABSL_GUARDED_BY(mu_);
   int frames_ ABSL_GUARDED_BY(mu_) = 0;
   int skipped_ ABSL_GUARDED_BY(mu_) = 0;
   int errors_ ABSL_GUARDED_BY(mu_) = 0;
@@ -470,96 +549,94 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
 
 }  // namespace
 
-grpc::ServerUnaryReactor* TemplateServiceImpl::RegisterTemplate(
-    grpc::CallbackServerContext* ctx, const v1::RegisterTemplateRequest* request,
-    v1::RegisterTemplateResponse* response) {
+grpc::ServerUnaryReactor* TemplateServiceImpl::RegisterTemplate(grpc::CallbackServerContext* ctx,
+                                                                const grpc::ByteBuffer* request,
+                                                                grpc::ByteBuffer* response) {
   const ServiceContext* c = c_;
-  return RunOnPool(c_, ctx, "RegisterTemplate", Role::kAdmin, [c, request, response](LogFields* details) {
-    details->Add("template", request->id());
-    TemplateSpec spec = ToTemplateSpec(*request);
-    absl::StatusOr<cv::Mat> image = DecodeImage(ToImageInput(request->image()), c->limits);
-    if (!image.ok()) {
-      return absl::Status(image.status().code(),
-                          absl::StrCat("template image: ", image.status().message()));
-    }
-    spec.image = *std::move(image);
-    IAMRI_ASSIGN_OR_RETURN(const TemplateInfo info, c->registry->Register(spec));
-    ToProto(info, response->mutable_template_info());
-    details->Add("version", info.version).Add("features", info.feature_count);
-    return absl::OkStatus();
-  });
+  return ServeUnary<v1::RegisterTemplateRequest, v1::RegisterTemplateResponse>(
+      c_, ctx, "RegisterTemplate", Role::kAdmin, RunOn::kPool, request, response,
+      [c](const v1::RegisterTemplateRequest& request, v1::RegisterTemplateResponse* response,
+          LogFields* details) {
+        details->Add("template", request.id());
+        TemplateSpec spec = ToTemplateSpec(request);
+        absl::StatusOr<cv::Mat> image = DecodeImage(ToImageInput(request.image()), c->limits);
+        if (!image.ok()) {
+          return absl::Status(image.status().code(),
+                              absl::StrCat("template image: ", image.status().message()));
+        }
+        spec.image = *std::move(image);
+        IAMRI_ASSIGN_OR_RETURN(const TemplateInfo info, c->registry->Register(spec));
+        ToProto(info, response->mutable_template_info());
+        details->Add("version", info.version).Add("features", info.feature_count);
+        return absl::OkStatus();
+      });
 }
 
 grpc::ServerUnaryReactor* TemplateServiceImpl::GetTemplate(grpc::CallbackServerContext* ctx,
-                                                           const v1::GetTemplateRequest* request,
-                                                           v1::TemplateInfo* response) {
-  grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
-  const CallLog log(c_, "GetTemplate", ctx, Role::kReader);
-  if (!log.allowed().ok()) {
-    FinishUnary(reactor, log, log.allowed(), LogFields());
-    return reactor;
-  }
-  absl::StatusOr<TemplateInfo> info = c_->registry->Get(request->id());
-  absl::Status status = info.status();
-  if (info.ok()) ToProto(*info, response);
-  if (info.ok() && request->include_image()) {
-    absl::StatusOr<std::vector<std::shared_ptr<const RegisteredTemplate>>> found =
-        c_->registry->Resolve({request->id()});
-    absl::StatusOr<std::string> png =
-        found.ok() ? c_->registry->StoredImagePng(*found->front()) : found.status();
-    status = png.status();
-    if (png.ok()) AddImageAndKeypoints(*found->front()->prepared, *png, response);
-  }
-  FinishUnary(reactor, log, status, LogFields().Add("template", request->id()));
-  return reactor;
+                                                           const grpc::ByteBuffer* request,
+                                                           grpc::ByteBuffer* response) {
+  const ServiceContext* c = c_;
+  return ServeUnary<v1::GetTemplateRequest, v1::TemplateInfo>(
+      c_, ctx, "GetTemplate", Role::kReader, RunOn::kReactionThread, request, response,
+      [c](const v1::GetTemplateRequest& request, v1::TemplateInfo* response, LogFields* details) {
+        details->Add("template", request.id());
+        IAMRI_ASSIGN_OR_RETURN(const TemplateInfo info, c->registry->Get(request.id()));
+        ToProto(info, response);
+        if (!request.include_image()) return absl::OkStatus();
+        IAMRI_ASSIGN_OR_RETURN(const std::vector<std::shared_ptr<const RegisteredTemplate>> found,
+                               c->registry->Resolve({request.id()}));
+        IAMRI_ASSIGN_OR_RETURN(const std::string png, c->registry->StoredImagePng(*found.front()));
+        AddImageAndKeypoints(*found.front()->prepared, png, response);
+        return absl::OkStatus();
+      });
 }
 
-grpc::ServerUnaryReactor* TemplateServiceImpl::ListTemplates(
-    grpc::CallbackServerContext* ctx, const v1::ListTemplatesRequest* request,
-    v1::ListTemplatesResponse* response) {
-  grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
-  const CallLog log(c_, "ListTemplates", ctx, Role::kReader);
-  if (!log.allowed().ok()) {
-    FinishUnary(reactor, log, log.allowed(), LogFields());
-    return reactor;
-  }
-  absl::StatusOr<TemplatePage> page =
-      c_->registry->List(request->page_size(), request->page_token());
-  LogFields details;
-  if (page.ok()) {
-    for (const TemplateInfo& info : page->templates) ToProto(info, response->add_templates());
-    response->set_next_page_token(page->next_page_token);
-    details.Add("templates", static_cast<int64_t>(page->templates.size()));
-  }
-  FinishUnary(reactor, log, page.status(), details);
-  return reactor;
+grpc::ServerUnaryReactor* TemplateServiceImpl::ListTemplates(grpc::CallbackServerContext* ctx,
+                                                             const grpc::ByteBuffer* request,
+                                                             grpc::ByteBuffer* response) {
+  const ServiceContext* c = c_;
+  return ServeUnary<v1::ListTemplatesRequest, v1::ListTemplatesResponse>(
+      c_, ctx, "ListTemplates", Role::kReader, RunOn::kReactionThread, request, response,
+      [c](const v1::ListTemplatesRequest& request, v1::ListTemplatesResponse* response,
+          LogFields* details) {
+        IAMRI_ASSIGN_OR_RETURN(const TemplatePage page,
+                               c->registry->List(request.page_size(), request.page_token()));
+        for (const TemplateInfo& info : page.templates) ToProto(info, response->add_templates());
+        response->set_next_page_token(page.next_page_token);
+        details->Add("templates", static_cast<int64_t>(page.templates.size()));
+        return absl::OkStatus();
+      });
 }
 
-grpc::ServerUnaryReactor* TemplateServiceImpl::DeleteTemplate(
-    grpc::CallbackServerContext* ctx, const v1::DeleteTemplateRequest* request,
-    v1::DeleteTemplateResponse*) {
+grpc::ServerUnaryReactor* TemplateServiceImpl::DeleteTemplate(grpc::CallbackServerContext* ctx,
+                                                              const grpc::ByteBuffer* request,
+                                                              grpc::ByteBuffer* response) {
   const ServiceContext* c = c_;
   // On the pool: the store write waits for the disk.
-  return RunOnPool(c_, ctx, "DeleteTemplate", Role::kAdmin, [c, request](LogFields* details) {
-    details->Add("template", request->id());
-    return c->registry->Delete(request->id());
-  });
+  return ServeUnary<v1::DeleteTemplateRequest, v1::DeleteTemplateResponse>(
+      c_, ctx, "DeleteTemplate", Role::kAdmin, RunOn::kPool, request, response,
+      [c](const v1::DeleteTemplateRequest& request, v1::DeleteTemplateResponse*,
+          LogFields* details) {
+        details->Add("template", request.id());
+        return c->registry->Delete(request.id());
+      });
 }
 
 grpc::ServerUnaryReactor* IdentificationServiceImpl::Identify(grpc::CallbackServerContext* ctx,
-                                                              const v1::IdentifyRequest* request,
-                                                              v1::IdentifyResponse* response) {
+                                                              const grpc::ByteBuffer* request,
+                                                              grpc::ByteBuffer* response) {
   const ServiceContext* c = c_;
   const Clock::time_point received = Clock::now();
-  return RunOnPool(
-      c_, ctx, "Identify", Role::kReader, [c, ctx, request, response, received](LogFields* details) {
+  return ServeUnary<v1::IdentifyRequest, v1::IdentifyResponse>(
+      c_, ctx, "Identify", Role::kReader, RunOn::kPool, request, response,
+      [c, ctx, received](const v1::IdentifyRequest& request, v1::IdentifyResponse* response,
+                         LogFields* details) {
         const double queue_ms = MillisecondsSince(received);
-        const v1::IdentifyOptions& options = request->options();
+        const v1::IdentifyOptions& options = request.options();
         AddTemplates(options.template_ids(), details);
-        absl::StatusOr<iamri::IdentifyResult> result =
-            c->engine->Run(ToImageInput(request->frame()), ToTemplateIds(options),
-                           ToIdentifyOptions(options),
-                           [c, ctx] { return CheckCall(c, ctx->IsCancelled(), ctx->deadline()); });
+        absl::StatusOr<iamri::IdentifyResult> result = c->engine->Run(
+            ToImageInput(request.frame()), ToTemplateIds(options), ToIdentifyOptions(options),
+            [c, ctx] { return CheckCall(c, ctx->IsCancelled(), ctx->deadline()); });
         const int detections = result.ok() ? static_cast<int>(result->detections.size()) : 0;
         c->metrics->RecordFrame("Identify", result.status().code(),
                                 MillisecondsSince(received) / 1000.0, detections);
@@ -571,15 +648,13 @@ grpc::ServerUnaryReactor* IdentificationServiceImpl::Identify(grpc::CallbackServ
       });
 }
 
-grpc::ServerBidiReactor<v1::IdentifyStreamRequest, v1::FrameResult>*
-IdentificationServiceImpl::IdentifyStream(grpc::CallbackServerContext* ctx) {
+RawBidiReactor* IdentificationServiceImpl::IdentifyStream(grpc::CallbackServerContext* ctx) {
   // One frame at a time per stream keeps the answers in request order.
   return new FrameStreamReactor<v1::IdentifyStreamRequest>(c_, ctx, "IdentifyStream", 1,
                                                            c_->stream_read_ahead);
 }
 
-grpc::ServerBidiReactor<v1::BatchIdentifyRequest, v1::FrameResult>*
-IdentificationServiceImpl::BatchIdentify(grpc::CallbackServerContext* ctx) {
+RawBidiReactor* IdentificationServiceImpl::BatchIdentify(grpc::CallbackServerContext* ctx) {
   return new FrameStreamReactor<v1::BatchIdentifyRequest>(c_, ctx, "BatchIdentify",
                                                           c_->batch_max_in_flight, 0);
 }

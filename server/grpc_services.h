@@ -2,6 +2,16 @@
 // expensive step on the worker pool (never on a gRPC reaction thread) and turn domain statuses
 // into gRPC statuses (through ToGrpcStatus only).
 //
+// Every method is a raw callback method (grpc::ByteBuffer in and out): the adapter parses each
+// request itself, so that bytes that are not the request message are answered INVALID_ARGUMENT
+// with a message and logged like every call. (With gRPC 1.51's typed callback methods gRPC parses
+// the request first and answers a failure UNIMPLEMENTED with no message, and on a stream a failed
+// read looks like the client's half-close; our own grpc::SerializationTraits would not change
+// that, since the callback handler drops the status they return.) Requests are parsed and
+// responses serialized with gRPC's own protobuf traits: the same work as the typed methods, no
+// extra copy. Reflection is unaffected: it describes the services' real message types from the
+// generated descriptors.
+//
 // Thread-safety: the services are stateless besides the shared ServiceContext; each stream
 // reactor guards its own state with a mutex.
 #ifndef IAMRI_SERVER_GRPC_SERVICES_H_
@@ -46,38 +56,59 @@ struct ServiceContext {
   std::atomic<int64_t> stop_at_unix_ns{0};
 };
 
-class TemplateServiceImpl final : public v1::TemplateService::CallbackService {
+// TemplateService with every method raw.
+using RawTemplateService = v1::TemplateService::WithRawCallbackMethod_RegisterTemplate<
+    v1::TemplateService::WithRawCallbackMethod_GetTemplate<
+        v1::TemplateService::WithRawCallbackMethod_ListTemplates<
+            v1::TemplateService::WithRawCallbackMethod_DeleteTemplate<
+                v1::TemplateService::Service>>>>;
+
+// IdentificationService with every method raw.
+using RawIdentificationService = v1::IdentificationService::WithRawCallbackMethod_Identify<
+    v1::IdentificationService::WithRawCallbackMethod_IdentifyStream<
+        v1::IdentificationService::WithRawCallbackMethod_BatchIdentify<
+            v1::IdentificationService::Service>>>;
+
+// The bidirectional streams' reactor type.
+using RawBidiReactor = grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer>;
+
+// Request: v1::RegisterTemplateRequest, response: v1::RegisterTemplateResponse; and so on, as
+// in proto/iamri/v1/template_service.proto.
+class TemplateServiceImpl final : public RawTemplateService {
  public:
   explicit TemplateServiceImpl(const ServiceContext* context) : c_(context) {}
 
   grpc::ServerUnaryReactor* RegisterTemplate(grpc::CallbackServerContext* ctx,
-                                             const v1::RegisterTemplateRequest* request,
-                                             v1::RegisterTemplateResponse* response) override;
+                                             const grpc::ByteBuffer* request,
+                                             grpc::ByteBuffer* response) override;
   grpc::ServerUnaryReactor* GetTemplate(grpc::CallbackServerContext* ctx,
-                                        const v1::GetTemplateRequest* request,
-                                        v1::TemplateInfo* response) override;
+                                        const grpc::ByteBuffer* request,
+                                        grpc::ByteBuffer* response) override;
   grpc::ServerUnaryReactor* ListTemplates(grpc::CallbackServerContext* ctx,
-                                          const v1::ListTemplatesRequest* request,
-                                          v1::ListTemplatesResponse* response) override;
+                                          const grpc::ByteBuffer* request,
+                                          grpc::ByteBuffer* response) override;
   grpc::ServerUnaryReactor* DeleteTemplate(grpc::CallbackServerContext* ctx,
-                                           const v1::DeleteTemplateRequest* request,
-                                           v1::DeleteTemplateResponse* response) override;
+                                           const grpc::ByteBuffer* request,
+                                           grpc::ByteBuffer* response) override;
 
  private:
   const ServiceContext* const c_;
 };
 
-class IdentificationServiceImpl final : public v1::IdentificationService::CallbackService {
+// Identify: v1::IdentifyRequest -> v1::IdentifyResponse; IdentifyStream: v1::IdentifyStreamRequest
+// -> v1::FrameResult; BatchIdentify: v1::BatchIdentifyRequest -> v1::FrameResult. A stream
+// message that is not its request message ends the stream with INVALID_ARGUMENT once every frame
+// read before it is answered (nothing after it is read: its frame id is unknown, so no answer
+// could name the frame).
+class IdentificationServiceImpl final : public RawIdentificationService {
  public:
   explicit IdentificationServiceImpl(const ServiceContext* context) : c_(context) {}
 
   grpc::ServerUnaryReactor* Identify(grpc::CallbackServerContext* ctx,
-                                     const v1::IdentifyRequest* request,
-                                     v1::IdentifyResponse* response) override;
-  grpc::ServerBidiReactor<v1::IdentifyStreamRequest, v1::FrameResult>* IdentifyStream(
-      grpc::CallbackServerContext* ctx) override;
-  grpc::ServerBidiReactor<v1::BatchIdentifyRequest, v1::FrameResult>* BatchIdentify(
-      grpc::CallbackServerContext* ctx) override;
+                                     const grpc::ByteBuffer* request,
+                                     grpc::ByteBuffer* response) override;
+  RawBidiReactor* IdentifyStream(grpc::CallbackServerContext* ctx) override;
+  RawBidiReactor* BatchIdentify(grpc::CallbackServerContext* ctx) override;
 
  private:
   const ServiceContext* const c_;

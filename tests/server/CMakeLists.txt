@@ -66,3 +66,9 @@ add_test(NAME server_python_client
   COMMAND ${IAMRI_SYSTEM_PYTHON} "${CMAKE_CURRENT_SOURCE_DIR}/python_client_test.py"
     --server $<TARGET_FILE:iamri-server> --stubs "${python_out}" --data "${IAMRI_DATA_DIR}")
 set_tests_properties(server_python_client PROPERTIES TIMEOUT 120 LABELS server)
+
+# Malformed request bytes sent raw to every RPC of a real iamri-server process.
+add_test(NAME server_malformed_requests
+  COMMAND ${IAMRI_SYSTEM_PYTHON} "${CMAKE_CURRENT_SOURCE_DIR}/malformed_requests_test.py"
+    --server $<TARGET_FILE:iamri-server> --stubs "${python_out}" --data "${IAMRI_DATA_DIR}")
+set_tests_properties(server_malformed_requests PROPERTIES TIMEOUT 120 LABELS server)

@@ -1,5 +1,6 @@
 // Every RPC through a real in-process server on a free loopback port.
 #include <google/protobuf/descriptor.h>
+#include <google/protobuf/descriptor.pb.h>
 #include <google/protobuf/dynamic_message.h>
 #include <grpcpp/generic/generic_stub.h>
 #include <gtest/gtest.h>
@@ -17,6 +18,7 @@
 #include <vector>
 
 #include "absl/strings/match.h"
+#include "absl/strings/str_cat.h"
 #include "grpc/health/v1/health.grpc.pb.h"
 #include "server/metrics.h"
 #include "tests/server/test_util.h"
@@ -29,10 +31,19 @@ const cv::Size kCanvas(848, 800);
 // Largest error of a detected centre on a synthetic frame, pixels.
 constexpr double kCenterTolerancePx = 3.0;
 
-// The services the server lists through reflection (grpc.reflection.v1alpha), asked with
-// the reflection messages of libgrpc++_reflection's descriptors over a generic stream.
-std::set<std::string> ReflectedServices(const std::shared_ptr<grpc::Channel>& channel) {
-  namespace pb = google::protobuf;
+namespace pb = google::protobuf;
+
+// The reflection messages (grpc.reflection.v1alpha) of libgrpc++_reflection's descriptors.
+pb::DynamicMessageFactory& ReflectionMessages() {
+  static pb::DynamicMessageFactory* factory =
+      new pb::DynamicMessageFactory(pb::DescriptorPool::generated_pool());
+  return *factory;
+}
+
+// The server's reflection answer to one ServerReflectionRequest with `field` set to `value`,
+// asked over a generic stream; null (and a test failure) when there is none.
+std::unique_ptr<pb::Message> AskReflection(const std::shared_ptr<grpc::Channel>& channel,
+                                           const std::string& field, const std::string& value) {
   const pb::DescriptorPool* pool = pb::DescriptorPool::generated_pool();
   const pb::Descriptor* request_type =
       pool->FindMessageTypeByName("grpc.reflection.v1alpha.ServerReflectionRequest");
@@ -40,11 +51,9 @@ std::set<std::string> ReflectedServices(const std::shared_ptr<grpc::Channel>& ch
       pool->FindMessageTypeByName("grpc.reflection.v1alpha.ServerReflectionResponse");
   EXPECT_NE(request_type, nullptr);
   EXPECT_NE(response_type, nullptr);
-  if (request_type == nullptr || response_type == nullptr) return {};
-  pb::DynamicMessageFactory factory(pool);
-  std::unique_ptr<pb::Message> request(factory.GetPrototype(request_type)->New());
-  request->GetReflection()->SetString(request.get(), request_type->FindFieldByName("list_services"),
-                                      "");
+  if (request_type == nullptr || response_type == nullptr) return nullptr;
+  std::unique_ptr<pb::Message> request(ReflectionMessages().GetPrototype(request_type)->New());
+  request->GetReflection()->SetString(request.get(), request_type->FindFieldByName(field), value);
   const std::string bytes = request->SerializeAsString();
 
   grpc::GenericStub stub(channel);
@@ -83,9 +92,17 @@ std::set<std::string> ReflectedServices(const std::shared_ptr<grpc::Channel>& ch
   for (const grpc::Slice& s : slices) {
     answer_bytes.append(reinterpret_cast<const char*>(s.begin()), s.size());
   }
-  std::unique_ptr<pb::Message> response(factory.GetPrototype(response_type)->New());
+  std::unique_ptr<pb::Message> response(ReflectionMessages().GetPrototype(response_type)->New());
   EXPECT_TRUE(response->ParseFromString(answer_bytes));
-  const pb::FieldDescriptor* list_field = response_type->FindFieldByName("list_services_response");
+  return response;
+}
+
+// The services the server lists through reflection.
+std::set<std::string> ReflectedServices(const std::shared_ptr<grpc::Channel>& channel) {
+  const std::unique_ptr<pb::Message> response = AskReflection(channel, "list_services", "");
+  if (response == nullptr) return {};
+  const pb::FieldDescriptor* list_field =
+      response->GetDescriptor()->FindFieldByName("list_services_response");
   const pb::Message& list = response->GetReflection()->GetMessage(*response, list_field);
   const pb::FieldDescriptor* service_field = list.GetDescriptor()->FindFieldByName("service");
   std::set<std::string> names;
@@ -95,6 +112,35 @@ std::set<std::string> ReflectedServices(const std::shared_ptr<grpc::Channel>& ch
         service, service.GetDescriptor()->FindFieldByName("name")));
   }
   return names;
+}
+
+// The methods of `service` (a full name) as reflection describes them: name -> "INPUT -> OUTPUT"
+// (full type names, "stream " before a streamed one).
+std::map<std::string, std::string> ReflectedMethods(const std::shared_ptr<grpc::Channel>& channel,
+                                                    const std::string& service) {
+  const std::unique_ptr<pb::Message> response =
+      AskReflection(channel, "file_containing_symbol", service);
+  if (response == nullptr) return {};
+  const pb::FieldDescriptor* files_field =
+      response->GetDescriptor()->FindFieldByName("file_descriptor_response");
+  const pb::Message& files = response->GetReflection()->GetMessage(*response, files_field);
+  const pb::FieldDescriptor* file_field =
+      files.GetDescriptor()->FindFieldByName("file_descriptor_proto");
+  std::map<std::string, std::string> methods;
+  for (int i = 0; i < files.GetReflection()->FieldSize(files, file_field); ++i) {
+    pb::FileDescriptorProto file;
+    EXPECT_TRUE(
+        file.ParseFromString(files.GetReflection()->GetRepeatedString(files, file_field, i)));
+    for (const pb::ServiceDescriptorProto& s : file.service()) {
+      if (absl::StrCat(file.package(), ".", s.name()) != service) continue;
+      for (const pb::MethodDescriptorProto& m : s.method()) {
+        methods[m.name()] =
+            absl::StrCat(m.client_streaming() ? "stream " : "", m.input_type(), " -> ",
+                         m.server_streaming() ? "stream " : "", m.output_type());
+      }
+    }
+  }
+  return methods;
 }
 
 class ServerApiTest : public ::testing::Test {
@@ -750,6 +796,23 @@ TEST_F(ServerApiTest, HealthReflectionAndMetrics) {
   EXPECT_EQ(services.count("iamri.v1.IdentificationService"), 1u);
   EXPECT_EQ(services.count("iamri.v1.TemplateService"), 1u);
   EXPECT_EQ(services.count("grpc.health.v1.Health"), 1u);
+  // The methods are raw in the server (it parses requests itself); reflection still describes
+  // their real message types.
+  const std::map<std::string, std::string> identification =
+      ReflectedMethods(running_.channel, "iamri.v1.IdentificationService");
+  EXPECT_EQ(identification.size(), 3u);
+  EXPECT_EQ(identification.at("Identify"),
+            ".iamri.v1.IdentifyRequest -> .iamri.v1.IdentifyResponse");
+  EXPECT_EQ(identification.at("IdentifyStream"),
+            "stream .iamri.v1.IdentifyStreamRequest -> stream .iamri.v1.FrameResult");
+  EXPECT_EQ(identification.at("BatchIdentify"),
+            "stream .iamri.v1.BatchIdentifyRequest -> stream .iamri.v1.FrameResult");
+  const std::map<std::string, std::string> templates =
+      ReflectedMethods(running_.channel, "iamri.v1.TemplateService");
+  EXPECT_EQ(templates.size(), 4u);
+  EXPECT_EQ(templates.at("RegisterTemplate"),
+            ".iamri.v1.RegisterTemplateRequest -> .iamri.v1.RegisterTemplateResponse");
+  EXPECT_EQ(templates.at("GetTemplate"), ".iamri.v1.GetTemplateRequest -> .iamri.v1.TemplateInfo");
 
   v1::IdentifyResponse response;
   ASSERT_TRUE(Identify(EncodedImage(box_), &response).ok());

@@ -10,6 +10,8 @@
 #include <string>
 #include <utility>
 
+#include <grpc/grpc_security_constants.h>
+
 #include "absl/base/thread_annotations.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
@@ -85,10 +87,26 @@ absl::string_view Authorization(const grpc::CallbackServerContext* ctx) {
   return absl::string_view(found->second.data(), found->second.size());
 }
 
+// True when the call's connection is TLS (gRPC's transport security type "ssl").
+bool ArrivedOverTls(const grpc::CallbackServerContext& ctx) {
+  const std::shared_ptr<const grpc::AuthContext> auth = ctx.auth_context();
+  if (auth == nullptr) return false;
+  for (const grpc::string_ref& type :
+       auth->FindPropertyValues(GRPC_TRANSPORT_SECURITY_TYPE_PROPERTY_NAME)) {
+    if (type == GRPC_SSL_TRANSPORT_SECURITY_TYPE) return true;
+  }
+  return false;
+}
+
 // The caller's principal (its token's name, for the log), or why it may not make the call;
 // an unnamed principal when the server needs no tokens.
 absl::StatusOr<Principal> Authorize(const ServiceContext* c, const grpc::CallbackServerContext* ctx,
                                     Role required) {
+  if (c->require_tls && !ArrivedOverTls(*ctx)) {
+    return absl::UnauthenticatedError(
+        "this port is plaintext and serves only the health service: call the API over TLS on "
+        "the server's gRPC port");
+  }
   if (c->tokens == nullptr) return Principal{};
   return c->tokens->Authorize(Authorization(ctx), required);
 }

@@ -45,6 +45,9 @@ struct ServiceContext {
   Metrics* metrics = nullptr;
   // Role tokens every call of these services needs; null: every call is allowed.
   const TokenFile* tokens = nullptr;
+  // Calls must arrive over TLS (the server has TLS and may also listen on a plaintext health
+  // port); others are refused UNAUTHENTICATED.
+  bool require_tls = false;
   // Limits of template images.
   DecodeLimits limits;
   // IdentifyStream: frames read ahead of the one being worked on (without skip_stale).

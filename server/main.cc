@@ -68,6 +68,9 @@ ABSL_FLAG(std::string, tls_cert, kDefaults.tls.cert_file,
 ABSL_FLAG(std::string, tls_key, kDefaults.tls.key_file, "TLS: PEM private key of --tls-cert.");
 ABSL_FLAG(std::string, tls_client_ca, kDefaults.tls.client_ca_file,
           "Mutual TLS: PEM CA certificate(s); clients must present a certificate it signed.");
+ABSL_FLAG(int, health_port, kDefaults.health_port,
+          "With TLS: a plaintext port (on --listen) serving only the health service, for probes "
+          "that cannot speak TLS (Kubernetes' gRPC probes); -1: none, 0 picks a free one.");
 ABSL_FLAG(std::string, auth_tokens, kDefaults.auth_tokens,
           "Role tokens file, lines `ROLE SHA256HEX [NAME]` (reader or admin, the hex SHA-256 of "
           "the bearer token); reloaded on SIGHUP. Empty: no tokens needed.");

@@ -53,6 +53,19 @@ absl::Status Server::Options::Validate() const {
     return absl::InvalidArgumentError(
         absl::StrFormat("port must be in [0, %d], got %d", kMaxPort, port));
   }
+  if (health_port < -1 || health_port > kMaxPort) {
+    return absl::InvalidArgumentError(
+        absl::StrFormat("health port must be in [-1, %d], got %d", kMaxPort, health_port));
+  }
+  if (health_port >= 0 && !tls.enabled()) {
+    return absl::InvalidArgumentError(
+        "a health port is for TLS servers (--tls-cert): without TLS the gRPC port serves the "
+        "health service in plaintext already");
+  }
+  if (health_port > 0 && health_port == port) {
+    return absl::InvalidArgumentError(
+        absl::StrFormat("the health port must differ from the gRPC port %d", port));
+  }
   if (metrics_port < -1 || metrics_port > kMaxPort) {
     return absl::InvalidArgumentError(
         absl::StrFormat("metrics port must be in [-1, %d], got %d", kMaxPort, metrics_port));
@@ -122,14 +135,16 @@ absl::StatusOr<std::unique_ptr<Server>> Server::Start(const Options& options) {
   IAMRI_RETURN_IF_ERROR(s->StartGrpc());
   IAMRI_RETURN_IF_ERROR(s->StartMetrics());
   Log(LogLevel::kInfo,
-      "listening on %s (%s, %s; metrics on %s port %d), %d workers, %d OpenCV thread(s) each, "
+      "listening on %s (%s, %s; metrics on %s port %d%s), %d workers, %d OpenCV thread(s) each, "
       "queue depth %d",
       s->target(),
       !options.tls.enabled()                ? "plaintext"
       : options.tls.client_ca_file.empty() ? "TLS"
                                             : "mutual TLS",
       options.auth_tokens.empty() ? "no tokens" : "role tokens", options.metrics_listen,
-      s->metrics_port_, workers, opencv_threads, options.queue_depth);
+      s->metrics_port_,
+      s->health_port_ > 0 ? absl::StrFormat("; plaintext health on port %d", s->health_port_) : "",
+      workers, opencv_threads, options.queue_depth);
   return s;
 }
 
@@ -180,6 +195,7 @@ absl::Status Server::StartWorkers(int workers) {
     IAMRI_ASSIGN_OR_RETURN(tokens_, TokenFile::Open(options_.auth_tokens));
   }
   context_->tokens = tokens_.get();
+  context_->require_tls = options_.tls.enabled();
   context_->batch_max_in_flight =
       options_.batch_max_in_flight > 0 ? options_.batch_max_in_flight : workers;
   template_service_ = std::make_unique<TemplateServiceImpl>(context_.get());
@@ -200,6 +216,10 @@ absl::Status Server::StartGrpc() {
   }
   grpc::ServerBuilder builder;
   builder.AddListeningPort(HostPort(options_.listen, options_.port), credentials, &port_);
+  if (options_.health_port >= 0) {
+    builder.AddListeningPort(HostPort(options_.listen, options_.health_port),
+                             grpc::InsecureServerCredentials(), &health_port_);
+  }
   builder.AddChannelArgument(GRPC_ARG_MAX_CONCURRENT_STREAMS, options_.max_concurrent_streams);
   grpc::ResourceQuota quota("iamri-server");
   quota.Resize(static_cast<size_t>(options_.memory_quota_bytes));
@@ -209,10 +229,13 @@ absl::Status Server::StartGrpc() {
   builder.RegisterService(template_service_.get());
   builder.RegisterService(identification_service_.get());
   grpc_server_ = builder.BuildAndStart();
-  if (grpc_server_ == nullptr || port_ == 0) {
+  if (grpc_server_ == nullptr || port_ == 0 || health_port_ == 0) {
     return absl::UnavailableError(
         absl::StrFormat("cannot listen on %s (in use, or not an address of this machine)",
-                        HostPort(options_.listen, options_.port)));
+                        options_.health_port >= 0
+                            ? absl::StrFormat("%s and %s", HostPort(options_.listen, options_.port),
+                                              HostPort(options_.listen, options_.health_port))
+                            : HostPort(options_.listen, options_.port)));
   }
   grpc::HealthCheckServiceInterface* health = grpc_server_->GetHealthCheckService();
   health->SetServingStatus(true);

@@ -81,6 +81,10 @@ class Server {
     int64_t memory_quota_bytes = int64_t{1} << 30;
     // TLS of the gRPC service (plaintext when not enabled); mutual TLS with a client CA.
     TlsOptions tls;
+    // With TLS: a plaintext port on `listen` for health checks that cannot speak TLS (such as
+    // Kubernetes' gRPC probes); every other call arriving on it is refused UNAUTHENTICATED.
+    // -1: none; 0 picks a free one (see health_port()).
+    int health_port = -1;
     // Role tokens file (server/auth_tokens.h); empty: every call is allowed.
     std::string auth_tokens;
     // The algorithm's options.
@@ -118,6 +122,7 @@ class Server {
   int port() const { return port_; }
   // -1 when disabled.
   int metrics_port() const { return metrics_port_; }
+  int health_port() const { return health_port_; }
   const Options& options() const { return options_; }
   // The calls counted so far; valid until the server is destroyed (also after Shutdown()).
   const Metrics& metrics() const { return *metrics_; }
@@ -135,6 +140,7 @@ class Server {
   Options options_;
   int port_ = 0;
   int metrics_port_ = -1;
+  int health_port_ = -1;
   bool shut_down_ = false;
   std::unique_ptr<TemplateStore> store_;
   std::unique_ptr<iamri::Identifier> identifier_;

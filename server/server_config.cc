@@ -260,6 +260,7 @@ absl::StatusOr<ServerSettings> ToServerSettings(const v1::ServerConfig& config) 
   if (config.has_tls_key()) o.tls.key_file = config.tls_key();
   if (config.has_tls_client_ca()) o.tls.client_ca_file = config.tls_client_ca();
   IAMRI_CONFIG_SET(config, o, auth_tokens);
+  IAMRI_CONFIG_SET(config, o, health_port);
   IAMRI_ASSIGN_OR_RETURN(o.identifier, ToIdentifierOptions(config));
   if (config.has_log_level()) {
     IAMRI_ASSIGN_OR_RETURN(settings.log_level, ParseLogLevel(config.log_level()));

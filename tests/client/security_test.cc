@@ -246,6 +246,39 @@ TEST_F(SecurityTest, SighupReloadsTheCertificateForNewConnections) {
   EXPECT_TRUE(before->ListTemplates().ok());     // The open connection keeps its own.
 }
 
+// Kubernetes' gRPC probes cannot speak TLS: --health-port adds a plaintext port that answers
+// health checks and refuses every other call.
+TEST_F(SecurityTest, PlaintextHealthPortServesOnlyHealth) {
+  const int health_port = PickFreePort();
+  std::vector<std::string> flags = TlsFlags();
+  flags.push_back(absl::StrCat("--health-port=", health_port));
+  std::unique_ptr<ServerProcess> server = StartServer(flags, Tls());
+  ASSERT_NE(server, nullptr);
+  client::ClientOptions plaintext;
+  plaintext.address = absl::StrCat("127.0.0.1:", health_port);
+  plaintext.max_attempts = 1;
+  plaintext.deadline = absl::Seconds(20);
+  absl::StatusOr<std::unique_ptr<client::Client>> probe = client::Client::Connect(plaintext);
+  ASSERT_TRUE(probe.ok()) << probe.status();
+  absl::StatusOr<client::ServingStatus> serving = (*probe)->Health();
+  ASSERT_TRUE(serving.ok()) << serving.status();
+  EXPECT_EQ(*serving, client::ServingStatus::kServing);
+  const absl::Status listed = (*probe)->ListTemplates().status();
+  EXPECT_EQ(listed.code(), absl::StatusCode::kUnauthenticated) << listed;
+  EXPECT_TRUE(absl::StrContains(listed.message(), "serves only the health service")) << listed;
+  EXPECT_EQ((*probe)->RegisterTemplate(Box()).status().code(),
+            absl::StatusCode::kUnauthenticated);
+  // The TLS port serves everything as before.
+  std::unique_ptr<client::Client> c = Connect(Tls(), *server);
+  EXPECT_TRUE(c->RegisterTemplate(Box()).ok());
+  EXPECT_TRUE(c->ListTemplates().ok());
+  // Without TLS the flag is refused: the gRPC port already serves health in plaintext.
+  const CliResult no_tls = RunServerBinary(
+      {"--data-dir=" + dir_ + "/c", "--port=0", "--metrics-port=-1", "--health-port=0"});
+  EXPECT_NE(no_tls.exit_code, 0);
+  EXPECT_TRUE(absl::StrContains(no_tls.err, "a health port is for TLS servers")) << no_tls.err;
+}
+
 TEST_F(SecurityTest, BadTlsFilesStopTheStartNamingTheFile) {
   const Certificates& c = Certificates::Get();
   const CliResult mismatched = RunServerBinary(

@@ -140,6 +140,43 @@ def check_kubernetes(c, base_docs):
                 for p in pdbs), "a PodDisruptionBudget of the pods")
 
 
+def check_tls_overlay(c, folder, base_docs):
+    """An overlay whose Deployment patch turns TLS on probes the plaintext health port and
+    mounts every file its flags name."""
+    kustomization = load_all(os.path.join(folder, "kustomization.yaml"))[0]
+    base = [d for d in base_docs if d["kind"] == "Deployment"][0]
+    base_container = base["spec"]["template"]["spec"]["containers"][0]
+    for patch in kustomization.get("patches", []):
+        for doc in load_all(os.path.join(folder, patch["path"])):
+            if doc["kind"] != "Deployment":
+                continue
+            container = doc["spec"]["template"]["spec"]["containers"][0]
+            args = container.get("args", [])
+            if not any(a.startswith("--tls-cert=") for a in args):
+                continue
+            where = f"{folder}: TLS Deployment"
+            c.check(any(a.startswith("--tls-key=") for a in args), f"{where}: --tls-key")
+            health = [a.split("=", 1)[1] for a in args if a.startswith("--health-port=")]
+            if not c.check(len(health) == 1, f"{where}: --health-port"):
+                continue
+            port = int(health[0])
+            for probe in ("readinessProbe", "livenessProbe"):
+                c.check(container.get(probe, {}).get("grpc", {}).get("port") == port,
+                        f"{where}: {probe} on the plaintext health port {port}")
+            c.check(port in {p["containerPort"] for p in container.get("ports", [])},
+                    f"{where}: container port {port}")
+            mounts = [m["mountPath"] for m in
+                      base_container.get("volumeMounts", []) + container.get("volumeMounts", [])]
+            for flag in ("--tls-cert=", "--tls-key=", "--tls-client-ca=", "--auth-tokens="):
+                for a in args:
+                    if a.startswith(flag):
+                        path = a[len(flag):]
+                        c.check(any(path.startswith(m.rstrip("/") + "/") for m in mounts),
+                                f"{where}: {path} lies in a mounted volume")
+            c.check(set(base_container.get("args", [])) <= set(args),
+                    f"{where}: keeps every flag of the base")
+
+
 def check_compose(c, deploy_dir):
     compose = load_all(os.path.join(deploy_dir, "compose.yaml"))[0]
     services = compose["services"]
@@ -185,6 +222,7 @@ def main():
     overlays = os.path.join(k8s, "overlays")
     for overlay in sorted(os.listdir(overlays)):
         check_kustomization(c, os.path.join(overlays, overlay))
+        check_tls_overlay(c, os.path.join(overlays, overlay), base)
     check_compose(c, deploy_dir)
     check_dockerfile(c, deploy_dir)
     print(f"{manifests} Kubernetes manifests parsed")

@@ -456,29 +456,83 @@ bool SegmentTest(const cv::Mat& image, int x, int y, double threshold, int arc_l
   return s > 0;
 }
 
-float HarrisResponse(const cv::Mat& image, int x, int y, int block, double k) {
+namespace {
+
+// Sums over the window of the products of the Sobel gradients (in units of 1/8 gray level per
+// pixel: the kernel's integer sums), exact integers.
+struct StructureSums {
+  int64_t xx = 0;
+  int64_t yy = 0;
+  int64_t xy = 0;
+};
+
+StructureSums ScalarStructureSums(const cv::Mat& image, int x, int y, int block) {
   const int half = block / 2;
   const size_t step = image.step[0];
-  float sxx = 0.0f;
-  float syy = 0.0f;
-  float sxy = 0.0f;
+  StructureSums s;
   for (int v = -half; v <= half; ++v) {
     const uint8_t* row = image.ptr<uint8_t>(y + v) + x;
     for (int u = -half; u <= half; ++u) {
       const uint8_t* p = row + u;
       const uint8_t* above = p - step;
       const uint8_t* below = p + step;
-      const float gx = static_cast<float>((above[1] + 2 * p[1] + below[1]) -
-                                          (above[-1] + 2 * p[-1] + below[-1])) *
-                       kSobelNorm;
-      const float gy = static_cast<float>((below[-1] + 2 * below[0] + below[1]) -
-                                          (above[-1] + 2 * above[0] + above[1])) *
-                       kSobelNorm;
-      sxx += gx * gx;
-      syy += gy * gy;
-      sxy += gx * gy;
+      const int gx = (above[1] + 2 * p[1] + below[1]) - (above[-1] + 2 * p[-1] + below[-1]);
+      const int gy = (below[-1] + 2 * below[0] + below[1]) - (above[-1] + 2 * above[0] + above[1]);
+      s.xx += gx * gx;
+      s.yy += gy * gy;
+      s.xy += gx * gy;
     }
   }
+  return s;
+}
+
+#if CV_SIMD128
+// The 7 x 7 window (the default) in 8-lane rows of 16-bit gradients, lane 7 masked off. Reads
+// x - 4 .. x + 5 on rows y - 4 .. y + 4: inside the detector's border (half the window + 2).
+constexpr int kVectorBlock = 7;
+
+StructureSums VectorStructureSums(const cv::Mat& image, int x, int y) {
+  constexpr int kHalf = kVectorBlock / 2;
+  const size_t step = image.step[0];
+  static const int16_t kLaneMask[8] = {-1, -1, -1, -1, -1, -1, -1, 0};
+  const cv::v_int16x8 mask = cv::v_load(kLaneMask);
+  auto load = [](const uint8_t* p) { return cv::v_reinterpret_as_s16(cv::v_load_expand(p)); };
+  cv::v_int32x4 xx = cv::v_setzero_s32();
+  cv::v_int32x4 yy = cv::v_setzero_s32();
+  cv::v_int32x4 xy = cv::v_setzero_s32();
+  for (int v = -kHalf; v <= kHalf; ++v) {
+    // Lane i is the pixel u = i - kHalf of row v.
+    const uint8_t* p = image.ptr<uint8_t>(y + v) + x - kHalf;
+    const uint8_t* above = p - step;
+    const uint8_t* below = p + step;
+    const cv::v_int16x8 right = load(above + 1) + load(p + 1) + load(p + 1) + load(below + 1);
+    const cv::v_int16x8 left = load(above - 1) + load(p - 1) + load(p - 1) + load(below - 1);
+    const cv::v_int16x8 down = load(below - 1) + load(below) + load(below) + load(below + 1);
+    const cv::v_int16x8 up = load(above - 1) + load(above) + load(above) + load(above + 1);
+    const cv::v_int16x8 gx = (right - left) & mask;
+    const cv::v_int16x8 gy = (down - up) & mask;
+    xx += cv::v_dotprod(gx, gx);
+    yy += cv::v_dotprod(gy, gy);
+    xy += cv::v_dotprod(gx, gy);
+  }
+  return StructureSums{cv::v_reduce_sum(xx), cv::v_reduce_sum(yy), cv::v_reduce_sum(xy)};
+}
+#endif
+
+}  // namespace
+
+float HarrisResponse(const cv::Mat& image, int x, int y, int block, double k) {
+#if CV_SIMD128
+  const StructureSums s = block == kVectorBlock ? VectorStructureSums(image, x, y)
+                                                : ScalarStructureSums(image, x, y, block);
+#else
+  const StructureSums s = ScalarStructureSums(image, x, y, block);
+#endif
+  // Gray levels per pixel: the Sobel sums / 8, so the products / 64.
+  constexpr float kProductNorm = kSobelNorm * kSobelNorm;
+  const float sxx = static_cast<float>(s.xx) * kProductNorm;
+  const float syy = static_cast<float>(s.yy) * kProductNorm;
+  const float sxy = static_cast<float>(s.xy) * kProductNorm;
   const float trace = sxx + syy;
   return sxx * syy - sxy * sxy - static_cast<float>(k) * trace * trace;
 }

@@ -312,25 +312,25 @@ float ReferenceScore(const cv::Mat& image, int x, int y, int t, int arc) {
                                             dark ? ReferenceExcess(image, x, y, t, -1) : 0));
 }
 
-// The Harris response with the arithmetic (and so the rounding) of the detector's contract.
+// The Harris response with the arithmetic (and so the rounding) of the detector's contract:
+// exact integer sums of the Sobel products, scaled by 1/64 into float at the end.
 float ReferenceHarris(const cv::Mat& image, int x, int y, int block, double k) {
-  float sxx = 0.0f;
-  float syy = 0.0f;
-  float sxy = 0.0f;
+  long xx = 0;
+  long yy = 0;
+  long xy = 0;
   for (int v = -block / 2; v <= block / 2; ++v) {
     for (int u = -block / 2; u <= block / 2; ++u) {
       auto at = [&](int du, int dv) { return static_cast<int>(image.at<uint8_t>(y + v + dv, x + u + du)); };
-      const float gx = static_cast<float>((at(1, -1) + 2 * at(1, 0) + at(1, 1)) -
-                                          (at(-1, -1) + 2 * at(-1, 0) + at(-1, 1))) /
-                       8.0f;
-      const float gy = static_cast<float>((at(-1, 1) + 2 * at(0, 1) + at(1, 1)) -
-                                          (at(-1, -1) + 2 * at(0, -1) + at(1, -1))) /
-                       8.0f;
-      sxx += gx * gx;
-      syy += gy * gy;
-      sxy += gx * gy;
+      const long gx = (at(1, -1) + 2 * at(1, 0) + at(1, 1)) - (at(-1, -1) + 2 * at(-1, 0) + at(-1, 1));
+      const long gy = (at(-1, 1) + 2 * at(0, 1) + at(1, 1)) - (at(-1, -1) + 2 * at(0, -1) + at(1, -1));
+      xx += gx * gx;
+      yy += gy * gy;
+      xy += gx * gy;
     }
   }
+  const float sxx = static_cast<float>(xx) / 64.0f;
+  const float syy = static_cast<float>(yy) / 64.0f;
+  const float sxy = static_cast<float>(xy) / 64.0f;
   const float trace = sxx + syy;
   return sxx * syy - sxy * sxy - static_cast<float>(k) * trace * trace;
 }
@@ -540,6 +540,24 @@ TEST(HarrisResponseTest, CornerBeatsEdgeBeatsFlat) {
   EXPECT_GT(corner, 0.0f);
   EXPECT_LT(edge, 0.0f);  // An edge has one large eigenvalue: det - k tr^2 < 0.
   EXPECT_EQ(flat, 0.0f);
+}
+
+// Every window size (7, the default, has a vector path; the others the scalar one) gives the
+// reference's value at every position the detector's border allows, on random pixels.
+TEST(HarrisResponseTest, SameAsTheReferenceForEveryWindow) {
+  cv::RNG rng(11);
+  cv::Mat image(40, 53, CV_8U);
+  rng.fill(image, cv::RNG::UNIFORM, 0, 256);
+  for (int block : {3, 5, 7, 9}) {
+    const int border = block / 2 + 2;
+    for (int y = border; y < image.rows - border; ++y) {
+      for (int x = border; x < image.cols - border; ++x) {
+        ASSERT_EQ(HarrisResponse(image, x, y, block, 0.04),
+                  ReferenceHarris(image, x, y, block, 0.04))
+            << "block " << block << " at " << x << "," << y;
+      }
+    }
+  }
 }
 
 TEST(AdaptiveFastOptionsTest, Validate) {

@@ -23,7 +23,7 @@ target_include_directories(iamri_core PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(iamri_core
   PUBLIC
     opencv_core opencv_imgproc opencv_features2d opencv_calib3d opencv_video
-    absl::status absl::statusor absl::span absl::strings
+    absl::status absl::statusor absl::span absl::strings absl::flat_hash_map
   PRIVATE
     Eigen3::Eigen
 )

@@ -6,8 +6,10 @@
 #include <numeric>
 #include <set>
 #include <tuple>
+#include <utility>
 #include <opencv2/imgproc.hpp>
 
+#include "absl/container/flat_hash_map.h"
 #include "absl/strings/str_cat.h"
 #include "core/cv_guard.h"
 #include "core/outline.h"
@@ -33,6 +35,13 @@ struct BinKey {
   long long y = 0;
   bool operator<(const BinKey& o) const {
     return std::tie(scale, rotation, x, y) < std::tie(o.scale, o.rotation, o.x, o.y);
+  }
+  bool operator==(const BinKey& o) const {
+    return scale == o.scale && rotation == o.rotation && x == o.x && y == o.y;
+  }
+  template <typename H>
+  friend H AbslHashValue(H h, const BinKey& k) {
+    return H::combine(std::move(h), k.scale, k.rotation, k.x, k.y);
   }
 };
 
@@ -64,21 +73,19 @@ Vote CastVote(const Correspondence& c, const cv::Point2d& reference, double temp
   return vote;
 }
 
-// True when vote `v` lies within one bin of `key` in scale and rotation (circular) and in the
-// 3 x 3 block of position bins around `key` at key's scale (neighbouring scale bins have
-// other position bins; the block is what they are compared with).
-bool IsNeighbour(const Vote& v, const BinKey& key, double template_diameter,
-                 const SecondLookOptions& options) {
-  const int bins = RotationBins(options);
+// True when vote `v` lies within one bin of `key` in scale and rotation (circular, `bins`
+// rotation bins) and in the 3 x 3 block of position bins (of side `bin`, key's scale's) around
+// `key` (neighbouring scale bins have other position bins; the block is what they are compared
+// with).
+bool IsNeighbour(const Vote& v, const BinKey& key, int bins, double bin) {
   const int turn = (v.key.rotation - key.rotation + bins) % bins;
   if (std::abs(v.key.scale - key.scale) > 1 || std::min(turn, bins - turn) > 1) return false;
-  const double bin = PositionBin(key.scale, template_diameter, options);
   return std::abs(static_cast<long long>(std::floor(v.center.x / bin)) - key.x) <= 1 &&
          std::abs(static_cast<long long>(std::floor(v.center.y / bin)) - key.y) <= 1;
 }
 
 // Votes in the neighbourhood of `key` (see IsNeighbour), from the votes' reach.
-int NeighbourhoodCount(const std::map<BinKey, int>& reach, const BinKey& key,
+int NeighbourhoodCount(const absl::flat_hash_map<BinKey, int>& reach, const BinKey& key,
                        const SecondLookOptions& options) {
   const int bins = RotationBins(options);
   int count = 0;
@@ -98,8 +105,10 @@ int NeighbourhoodCount(const std::map<BinKey, int>& reach, const BinKey& key,
 std::vector<int> Neighbourhood(const std::vector<Vote>& votes, const BinKey& key,
                                double template_diameter, const SecondLookOptions& options) {
   std::vector<int> members;
+  const int bins = RotationBins(options);
+  const double bin = PositionBin(key.scale, template_diameter, options);
   for (int i = 0; i < static_cast<int>(votes.size()); ++i) {
-    if (IsNeighbour(votes[i], key, template_diameter, options)) members.push_back(i);
+    if (IsNeighbour(votes[i], key, bins, bin)) members.push_back(i);
   }
   return members;
 }
@@ -243,7 +252,9 @@ std::optional<CandidateRegion> NextCandidate(absl::Span<const Correspondence> co
   const double frame_area = static_cast<double>(frame_size.area());
   // Every vote counted once for each key scale it neighbours, in that scale's position bins,
   // so that a neighbourhood's count is a sum of 27 bins.
-  std::map<BinKey, int> reach;
+  // Only looked up (27 bins per examined key): a hash map.
+  absl::flat_hash_map<BinKey, int> reach;
+  reach.reserve(3 * votes.size());
   for (const Vote& vote : votes) {
     for (int ds = -1; ds <= 1; ++ds) {
       const int scale = vote.key.scale + ds;

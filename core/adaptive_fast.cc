@@ -422,6 +422,68 @@ std::vector<cv::Rect> GridCells(const cv::Rect& region, int cell_size) {
   return cells;
 }
 
+namespace {
+
+// Exact sums of the gray values and of their squares over one row of `width` pixels starting at
+// `row`; `readable` pixels from `row` lie inside the image row (at least `width`).
+void AddRowSums(const uint8_t* row, int width, [[maybe_unused]] int readable, int64_t* sum,
+                int64_t* squares) {
+  int x = 0;
+  uint32_t row_sum = 0;
+  uint32_t row_squares = 0;
+#if CV_SIMD128
+  cv::v_uint32x4 sums = cv::v_setzero_u32();
+  cv::v_int32x4 products = cv::v_setzero_s32();
+  auto add_block = [&](const cv::v_uint8x16& pixels) {
+    cv::v_uint16x8 low;
+    cv::v_uint16x8 high;
+    cv::v_expand(pixels, low, high);
+    sums += cv::v_dotprod_expand(pixels, cv::v_setall_u8(1));
+    products += cv::v_dotprod(cv::v_reinterpret_as_s16(low), cv::v_reinterpret_as_s16(low)) +
+                cv::v_dotprod(cv::v_reinterpret_as_s16(high), cv::v_reinterpret_as_s16(high));
+  };
+  for (; x + kLanes <= width; x += kLanes) add_block(cv::v_load(row + x));
+  if (x < width && x + kLanes <= readable) {
+    // The tail as one block with the pixels past `width` zeroed.
+    static const uint8_t kLaneIndex[kLanes] = {0, 1, 2, 3, 4, 5, 6, 7,
+                                               8, 9, 10, 11, 12, 13, 14, 15};
+    const cv::v_uint8x16 keep =
+        cv::v_load(kLaneIndex) < cv::v_setall_u8(static_cast<uint8_t>(width - x));
+    add_block(cv::v_load(row + x) & keep);
+    x = width;
+  }
+  row_sum = cv::v_reduce_sum(sums);
+  row_squares = static_cast<uint32_t>(cv::v_reduce_sum(products));
+#endif
+  for (; x < width; ++x) {
+    row_sum += row[x];
+    row_squares += static_cast<uint32_t>(row[x]) * row[x];
+  }
+  *sum += row_sum;
+  *squares += row_squares;
+}
+
+// Appends (x0 + i, y) for every i < width with scores[i] > 0, in order; blocks of zeros (most
+// pixels are no corner) are skipped a vector at a time.
+void AppendCorners(const uint16_t* scores, int width, int x0, int y,
+                   std::vector<cv::Point>* corners) {
+  int i = 0;
+#if CV_SIMD128
+  constexpr int kWords = cv::v_uint16x8::nlanes;
+  for (; i + kWords <= width; i += kWords) {
+    if (!cv::v_check_any(cv::v_load(scores + i) != cv::v_setzero_u16())) continue;
+    for (int j = i; j < i + kWords; ++j) {
+      if (scores[j] != 0) corners->emplace_back(x0 + j, y);
+    }
+  }
+#endif
+  for (; i < width; ++i) {
+    if (scores[i] != 0) corners->emplace_back(x0 + i, y);
+  }
+}
+
+}  // namespace
+
 double AdaptiveThreshold(const cv::Mat& image, const cv::Rect& cell, double min_mean) {
   if (cell.area() <= 0) return 0.0;
   // Exact integer sums of the gray values and of their squares (a row of up to 2^16 pixels
@@ -431,15 +493,7 @@ double AdaptiveThreshold(const cv::Mat& image, const cv::Rect& cell, double min_
   int64_t sum = 0;
   int64_t squares = 0;
   for (int y = cell.y; y < cell.y + cell.height; ++y) {
-    const uint8_t* row = image.ptr<uint8_t>(y) + cell.x;
-    uint32_t row_sum = 0;
-    uint32_t row_squares = 0;
-    for (int x = 0; x < cell.width; ++x) {
-      row_sum += row[x];
-      row_squares += static_cast<uint32_t>(row[x]) * row[x];
-    }
-    sum += row_sum;
-    squares += row_squares;
+    AddRowSums(image.ptr<uint8_t>(y) + cell.x, cell.width, image.cols - cell.x, &sum, &squares);
   }
   const double scale = 1.0 / cell.area();
   const double mean = static_cast<double>(sum) * scale;
@@ -575,12 +629,11 @@ absl::StatusOr<FastResult> DetectAdaptiveFast(const cv::Mat& image, const cv::Re
         row_scores_of(image.ptr<uint8_t>(y) + cell.x, offsets.data(), cell.width,
                       image.cols - kCircleRadius - cell.x, t, options.arc_length,
                       row_scores.data());
-        uint16_t* score_row = scores.ptr<uint16_t>(y - padded.y) + (cell.x - padded.x);
-        for (int i = 0; i < cell.width; ++i) {
-          if (row_scores[i] == 0) continue;
-          score_row[i] = row_scores[i];
-          candidates.emplace_back(cell.x + i - padded.x, y - padded.y);
-        }
+        // The map's cell row held zeros: the whole row is copied, its corners listed.
+        std::copy(row_scores.begin(), row_scores.begin() + cell.width,
+                  scores.ptr<uint16_t>(y - padded.y) + (cell.x - padded.x));
+        AppendCorners(row_scores.data(), cell.width, cell.x - padded.x, y - padded.y,
+                      &candidates);
       }
       int found = 0;
       for (size_t i = cell_begin; i < candidates.size(); ++i) {

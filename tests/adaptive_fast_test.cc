@@ -169,6 +169,15 @@ TEST(AdaptiveThresholdTest, SameBitsAsMeanStdDev) {
     const double expected = deviation[0] * deviation[0] / std::max(mean[0], 1.0);
     ASSERT_EQ(AdaptiveThreshold(image, cell, 1.0), expected) << "trial " << trial;
   }
+  // Cells that end at the image's last column and row (no pixel to read past them).
+  for (int width = 1; width <= 40; ++width) {
+    const cv::Rect cell(image.cols - width, image.rows - 31, width, 31);
+    cv::Scalar mean;
+    cv::Scalar deviation;
+    cv::meanStdDev(image(cell), mean, deviation);
+    const double expected = deviation[0] * deviation[0] / std::max(mean[0], 1.0);
+    ASSERT_EQ(AdaptiveThreshold(image, cell, 1.0), expected) << "width " << width;
+  }
 }
 
 TEST(AdaptiveThresholdTest, GuardsBlackCells) {

@@ -39,6 +39,11 @@
 ABSL_FLAG(std::string, data_dir, IAMRI_DATA_DIR, "opencv-doc data folder");
 ABSL_FLAG(std::string, out_dir, ".", "where tracking.csv and tracking_frames.csv go");
 ABSL_FLAG(int, frames, 180, "frames of the sequence (30 fps)");
+ABSL_FLAG(std::vector<std::string>, modes, std::vector<std::string>({"flow", "region", "whole"}),
+          "modes to run: flow (optical flow), region (region search), whole (no tracking)");
+ABSL_FLAG(int, stride, 1,
+          "give the tracker every stride-th frame only and report the others skipped "
+          "(Tracker::Skip), as a server that skips stale frames does");
 ABSL_FLAG(std::string, write_sequence, "",
           "also write the frames (frame_NNN.png) and templates (<id>.png) there, e.g. for "
           "`iamri load` over the ordered sequence");
@@ -246,7 +251,9 @@ ModeResult RunMode(const std::string& mode, const Identifier& identifier,
     return r;
   }
   std::vector<int64_t> ids(modules.size(), 0);
-  for (size_t f = 0; f < frames.size(); ++f) {
+  const int stride = std::max(1, absl::GetFlag(FLAGS_stride));
+  for (size_t f = 0; f < frames.size(); f += stride) {
+    if (f > 0) tracker->Skip(stride - 1);
     const double begin = CpuMs();
     absl::StatusOr<TrackedFrame> answer = tracker->Track(frames[f], templates, IdentifyOptions());
     const double ms = CpuMs() - begin;
@@ -312,13 +319,21 @@ int Main() {
   std::ofstream frames_csv(out + "/tracking_frames.csv");
   frames_csv << "mode,frame,module,found,center_error_px,track_id,tracked\n";
   std::vector<std::pair<std::string, TrackerOptions>> modes;
-  modes.emplace_back("optical flow", TrackerOptions());
-  TrackerOptions region;
-  region.local_search = LocalSearch::kRegion;
-  modes.emplace_back("region search", region);
-  TrackerOptions every;
-  every.full_frame_every = 1;
-  modes.emplace_back("no tracking (every frame whole)", every);
+  const std::vector<std::string> wanted = absl::GetFlag(FLAGS_modes);
+  const auto want = [&](const char* mode) {
+    return std::find(wanted.begin(), wanted.end(), mode) != wanted.end();
+  };
+  if (want("flow")) modes.emplace_back("optical flow", TrackerOptions());
+  if (want("region")) {
+    TrackerOptions region;
+    region.local_search = LocalSearch::kRegion;
+    modes.emplace_back("region search", region);
+  }
+  if (want("whole")) {
+    TrackerOptions every;
+    every.full_frame_every = 1;
+    modes.emplace_back("no tracking (every frame whole)", every);
+  }
   std::ofstream csv(out + "/tracking.csv");
   csv << "mode,frames,visible,found,within_5px_pct,median_error_px,p95_error_px,frames_lost,"
          "reacquire_frames,same_id_after_occlusion,id_changes,false_detections,tracked_frames,"

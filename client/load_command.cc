@@ -22,10 +22,12 @@ constexpr char kLoadUsage[] =
     "                  [--no-skip-stale] [--template-id ID ...] [--json] FRAMES...\n"
     "  A bounded load generator: N concurrent IdentifyStream calls (default 1), each sending\n"
     "  the frames in turn at F frames/s (default 30) for S seconds (default 10), then it stops\n"
-    "  and reports achieved frames/s, latency percentiles, errors by status code and skipped\n"
-    "  frames. --raw sends decoded pixels instead of the files' encoded bytes. Like a real-time\n"
-    "  module controller, the streams let the server skip stale frames; --no-skip-stale makes\n"
-    "  it queue every frame instead (latency then grows without bound under overload).\n";
+    "  and reports achieved frames/s, latency percentiles, errors by status code, skipped\n"
+    "  frames, and the server's milliseconds of frames identified whole and of frames its\n"
+    "  tracks followed alone. --raw sends decoded pixels instead of the files' encoded bytes.\n"
+    "  Like a real-time module controller, the streams let the server skip stale frames;\n"
+    "  --no-skip-stale makes it queue every frame instead (latency then grows without bound\n"
+    "  under overload).\n";
 
 // Time every stream gets, after its last frame was sent, to answer the frames in flight.
 constexpr absl::Duration kDrainGrace = absl::Seconds(30);
@@ -53,6 +55,12 @@ class LoadStats {
     } else {
       ++identified_;
       latency_.Add(latency_ms);
+      // Only a whole-frame identification extracts the frame's features.
+      const IdentifyResult& r = outcome.result;
+      (r.frame_features > 0 ? whole_ms_ : followed_ms_).Add(r.timings.total_ms);
+      decode_ms_.Add(r.timings.decode_ms);
+      detections_ += r.detections.size();
+      for (const Detection& d : r.detections) tracked_detections_ += d.tracked ? 1 : 0;
     }
     last_answer_ = Clock::now();
   }
@@ -97,6 +105,13 @@ class LoadStats {
       summary["not_sent"] = not_sent_;
       summary["achieved_fps"] = achieved;
       summary["latency_ms"] = latency_.JsonObject();
+      summary["whole_frames"] = whole_ms_.count();
+      summary["whole_frame_server_ms"] = whole_ms_.JsonObject();
+      summary["followed_frames"] = followed_ms_.count();
+      summary["followed_frame_server_ms"] = followed_ms_.JsonObject();
+      summary["decode_ms"] = decode_ms_.JsonObject();
+      summary["detections"] = detections_;
+      summary["tracked_detections"] = tracked_detections_;
       summary["errors"] = std::move(errors_json);
       out << JsonLine(summary) << "\n";
     } else {
@@ -105,10 +120,13 @@ class LoadStats {
           "  sent %d, identified %d, skipped by the server %d, not sent (client behind) %d\n"
           "  achieved %.1f frames/s (offered %.1f)\n"
           "  latency (send to answer): %s\n"
+          "  server: %d frames identified whole (%s), %d followed by their tracks only (%s);\n"
+          "    decode %s; %d detections, %d of them tracked\n"
           "  errors: %s\n",
           args.clients, args.fps, args.duration_s, frame_kind, sent_, identified_, skipped_,
-          not_sent_, achieved, args.clients * args.fps, latency_.Summary(),
-          errors_text.empty() ? "none" : errors_text);
+          not_sent_, achieved, args.clients * args.fps, latency_.Summary(), whole_ms_.count(),
+          whole_ms_.Summary(), followed_ms_.count(), followed_ms_.Summary(), decode_ms_.Summary(),
+          detections_, tracked_detections_, errors_text.empty() ? "none" : errors_text);
     }
     if (!first_call_error_.ok()) {
       std::cerr << "iamri: load: " << Explain(first_call_error_, args.flags.server) << "\n";
@@ -124,6 +142,13 @@ class LoadStats {
   uint64_t skipped_ ABSL_GUARDED_BY(mu_) = 0;
   std::map<std::string, uint64_t> errors_ ABSL_GUARDED_BY(mu_);
   LatencyStats latency_ ABSL_GUARDED_BY(mu_);
+  // The server's own milliseconds (decode excluded) of the frames identified whole and of
+  // those its tracks followed alone, and its decode milliseconds.
+  LatencyStats whole_ms_ ABSL_GUARDED_BY(mu_);
+  LatencyStats followed_ms_ ABSL_GUARDED_BY(mu_);
+  LatencyStats decode_ms_ ABSL_GUARDED_BY(mu_);
+  uint64_t detections_ ABSL_GUARDED_BY(mu_) = 0;
+  uint64_t tracked_detections_ ABSL_GUARDED_BY(mu_) = 0;
   Clock::time_point last_answer_ ABSL_GUARDED_BY(mu_);
   absl::Status first_call_error_ ABSL_GUARDED_BY(mu_);
 };

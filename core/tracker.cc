@@ -22,8 +22,9 @@
 namespace iamri {
 namespace {
 
-// Lucas-Kanade stops after this many iterations or this change (pixels) per level.
-constexpr int kFlowIterations = 30;
+// Lucas-Kanade stops after this many iterations or this change (pixels) per level (10: as
+// accurate as 30 on bench/tracking.cc's sequence, where points converge in a few).
+constexpr int kFlowIterations = 10;
 constexpr double kFlowEpsilon = 0.01;
 // RANSAC of the frame-to-frame homography: iterations and confidence.
 constexpr int kFlowRansacIterations = 500;
@@ -140,6 +141,15 @@ absl::Status TrackerOptions::Validate() const {
     return absl::InvalidArgumentError(
         absl::StrCat("max_lost_frames must be >= 0, got ", max_lost_frames));
   }
+  if (verify_iterations < 1 || verify_coarse_levels < 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("verify_iterations must be >= 1 and verify_coarse_levels >= 0, got ",
+                     verify_iterations, " and ", verify_coarse_levels));
+  }
+  if (lost_full_frame_every < 1) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("lost_full_frame_every must be >= 1, got ", lost_full_frame_every));
+  }
   return absl::OkStatus();
 }
 
@@ -169,38 +179,46 @@ absl::StatusOr<TrackedFrame> Tracker::Track(const cv::Mat& frame, const Template
              [&] { return identifier_->Identify(frame, index, identify_options); });
 }
 
+void Tracker::Skip(int frames) { frame_number_ += std::max(0, frames); }
+
 absl::StatusOr<TrackedFrame> Tracker::Run(const cv::Mat& frame,
                                           absl::Span<const Template* const> templates,
                                           const IdentifyOptions& identify_options,
                                           const FullDetection& detect) {
   const Clock::time_point begin = Clock::now();
   IAMRI_ASSIGN_OR_RETURN(const cv::Mat gray, ToGray8(frame));
+  previous_frame_ = frame_number_;
   ++frame_number_;
+  ++frames_since_full_;
   PrepareTracks(templates, gray.size());
   if (options_.local_search == LocalSearch::kOpticalFlow) {
     IAMRI_RETURN_IF_ERROR(internal::GuardOpenCv("tracking", [&] {
-      std::swap(pyramid_, previous_pyramid_);
-      cv::buildOpticalFlowPyramid(gray, pyramid_,
+      auto pyramid = std::make_shared<std::vector<cv::Mat>>();
+      cv::buildOpticalFlowPyramid(gray, *pyramid,
                                   cv::Size(options_.flow_window_px, options_.flow_window_px),
                                   options_.flow_levels);
+      pyramid_ = std::move(pyramid);
       return absl::OkStatus();
     }));
   }
   TrackedFrame answer;
   std::vector<Detection> found;
-  const bool periodic =
-      tracks_.empty() || frame_number_ - last_full_frame_ >= options_.full_frame_every;
-  bool all_followed = false;
+  const bool periodic = tracks_.empty() || frames_since_full_ >= options_.full_frame_every;
+  bool identify_whole = periodic;
   if (!periodic) {
-    IAMRI_ASSIGN_OR_RETURN(all_followed,
-                           FollowTracks(templates, gray, identify_options.should_continue, &found));
+    IAMRI_ASSIGN_OR_RETURN(
+        const FollowOutcome followed,
+        FollowTracks(templates, gray, identify_options.should_continue, &found));
+    identify_whole =
+        followed.just_lost ||
+        (followed.some_failed && frames_since_full_ >= options_.lost_full_frame_every);
   }
   double tracking_ms = MillisecondsSince(begin);
-  if (!all_followed) {
+  if (identify_whole) {
     IAMRI_ASSIGN_OR_RETURN(IdentifyResult detected, detect());
     const Clock::time_point after = Clock::now();
     answer.full_detection = true;
-    last_full_frame_ = frame_number_;
+    frames_since_full_ = 0;
     answer.result.timings = detected.timings;
     answer.result.frame_features = detected.frame_features;
     answer.result.identified_templates = detected.identified_templates;
@@ -246,10 +264,9 @@ absl::StatusOr<TrackedFrame> Tracker::Run(const cv::Mat& frame,
 void Tracker::PrepareTracks(absl::Span<const Template* const> templates, cv::Size frame_size) {
   if (frame_size != frame_size_) {
     tracks_.clear();
-    pyramid_.clear();
-    previous_pyramid_.clear();
     frame_size_ = frame_size;
   }
+  const cv::Rect2d view(0.0, 0.0, frame_size.width, frame_size.height);
   std::vector<TrackState> kept;
   for (TrackState& track : tracks_) {
     const int position = TemplatePosition(templates, track.template_id);
@@ -259,24 +276,25 @@ void Tracker::PrepareTracks(absl::Span<const Template* const> templates, cv::Siz
     const Template& t = *templates[position];
     track.predicted = PredictHomography(track.history, t.image_size, frame_number_);
     track.predicted_outline = MapPoints(track.predicted, t.outline);
+    if (!view.contains(PolygonCentroid(track.predicted_outline))) continue;  // It left the view.
     track.found = false;
     kept.push_back(std::move(track));
   }
   tracks_ = std::move(kept);
 }
 
-absl::StatusOr<bool> Tracker::FollowTracks(absl::Span<const Template* const> templates,
-                                           const cv::Mat& gray,
-                                           const ContinueCheck& should_continue,
-                                           std::vector<Detection>* found) {
-  bool all = true;
+absl::StatusOr<Tracker::FollowOutcome> Tracker::FollowTracks(
+    absl::Span<const Template* const> templates, const cv::Mat& gray,
+    const ContinueCheck& should_continue, std::vector<Detection>* found) {
+  FollowOutcome outcome;
   for (TrackState& track : tracks_) {
     if (track.found) continue;
     IAMRI_RETURN_IF_ERROR(AskToContinue(should_continue));
     const Template& t = *templates[TemplatePosition(templates, track.template_id)];
     IAMRI_ASSIGN_OR_RETURN(std::optional<Detection> detection, Follow(track, t, gray));
     if (!detection) {
-      all = false;
+      outcome.some_failed = true;
+      outcome.just_lost = outcome.just_lost || track.history.back().first == previous_frame_;
       continue;
     }
     track.found = true;
@@ -284,7 +302,7 @@ absl::StatusOr<bool> Tracker::FollowTracks(absl::Span<const Template* const> tem
     detection->tracked = true;
     found->push_back(std::move(*detection));
   }
-  return all;
+  return outcome;
 }
 
 absl::StatusOr<std::optional<Detection>> Tracker::Follow(const TrackState& track, const Template& t,
@@ -305,8 +323,8 @@ absl::StatusOr<std::optional<Detection>> Tracker::Follow(const TrackState& track
 
 std::optional<Detection> Tracker::FollowByFlow(const TrackState& track, const Template& t,
                                                const cv::Mat& gray) const {
-  // The points were chosen on the previous frame: a track lost since cannot be followed.
-  if (track.history.back().first != frame_number_ - 1 || previous_pyramid_.empty() ||
+  // The points were chosen on the frame the track was last verified on.
+  if (track.pyramid == nullptr ||
       static_cast<int>(track.points.size()) < options_.flow_min_inliers) {
     return std::nullopt;
   }
@@ -320,11 +338,11 @@ std::optional<Detection> Tracker::FollowByFlow(const TrackState& track, const Te
   std::vector<cv::Point2f> forward = guessed;
   std::vector<uchar> forward_ok;
   std::vector<float> error;
-  cv::calcOpticalFlowPyrLK(previous_pyramid_, pyramid_, track.points, forward, forward_ok, error,
+  cv::calcOpticalFlowPyrLK(*track.pyramid, *pyramid_, track.points, forward, forward_ok, error,
                            window, options_.flow_levels, criteria, cv::OPTFLOW_USE_INITIAL_FLOW);
   std::vector<cv::Point2f> backward = track.points;
   std::vector<uchar> backward_ok;
-  cv::calcOpticalFlowPyrLK(pyramid_, previous_pyramid_, forward, backward, backward_ok, error,
+  cv::calcOpticalFlowPyrLK(*pyramid_, *track.pyramid, forward, backward, backward_ok, error,
                            window, options_.flow_levels, criteria, cv::OPTFLOW_USE_INITIAL_FLOW);
   std::vector<cv::Point2f> from;
   std::vector<cv::Point2f> to;
@@ -350,8 +368,10 @@ std::optional<Detection> Tracker::FollowByFlow(const TrackState& track, const Te
     return std::nullopt;
   }
   // The verification: the template's own pixels must agree with this frame's.
-  absl::StatusOr<Refinement> refined =
-      RefineHomography(t.pyramid, t.outline, gray, followed, identifier_->options().refinement);
+  RefinementOptions verify = identifier_->options().refinement;
+  verify.max_iterations = options_.verify_iterations;
+  verify.coarse_levels = options_.verify_coarse_levels;
+  absl::StatusOr<Refinement> refined = RefineHomography(t.pyramid, t.outline, gray, followed, verify);
   if (!refined.ok()) return std::nullopt;
   Detection detection;
   detection.template_id = t.id;
@@ -417,6 +437,7 @@ void Tracker::Update(const Detection& detection, const cv::Mat& gray) {
     track.last_outline = detection.outline;
     if (options_.local_search == LocalSearch::kOpticalFlow) {
       track.points = ChoosePoints(gray, detection.outline, options_);
+      track.pyramid = pyramid_;
     }
   }
 }

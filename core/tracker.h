@@ -13,8 +13,10 @@
 //      pixels (core/photometric_refinement.h) must accept it, as it must accept every detection
 //      (the region search verifies through the identifier itself). A track never survives on
 //      its prediction: a track that fails is not reported in that frame;
-//   4. identifies the whole frame (Identifier::Identify) when a track failed or is lost, when
-//      there is no track, or every full_frame_every frames (modules that entered); detections
+//   4. identifies the whole frame (Identifier::Identify) when a track fails, every
+//      lost_full_frame_every frames while one stays lost (it is also followed from the last
+//      frame it was verified on), when there is no track, or every full_frame_every frames
+//      (modules that entered); detections
 //      there continue the track they coincide with (its predicted or last centre, same template)
 //      or start a new one.
 // Every reported detection says whether its track found it (tracked) or the whole frame did
@@ -36,6 +38,7 @@
 #include <cstdint>
 #include <deque>
 #include <functional>
+#include <memory>
 #include <opencv2/core.hpp>
 #include <optional>
 #include <string>
@@ -72,7 +75,8 @@ struct TrackerOptions {
   // Optical flow: up to this many points per track, chosen on the module (inside its outline
   // shrunk by flow_border_px) by cv::goodFeaturesToTrack with this quality level and minimum
   // distance; followed over a pyramid of flow_levels levels with windows of flow_window_px.
-  int flow_points = 100;
+  // 50: on bench/tracking.cc's sequence as accurate as 100 points, at half the flow's cost.
+  int flow_points = 50;
   double flow_quality = 0.01;
   double flow_min_distance_px = 6.0;
   int flow_border_px = 3;
@@ -90,9 +94,20 @@ struct TrackerOptions {
   // within this fraction of the track's module diameter of the track's predicted (or last)
   // centre.
   double association_fraction = 0.5;
-  // A track not verified for more than this many frames is forgotten (while it is lost, every
-  // frame is identified whole, so that it is found again at once).
+  // The verification of a followed track is the identifier's photometric refinement with
+  // these many ECC iterations and coarser passes (the flow's homography is already within a
+  // pixel or two, so that neither a wider basin nor more iterations are needed; on
+  // bench/tracking.cc's sequence 5 and 0 are as accurate as the detection's 20 and 2, at half
+  // the cost).
+  int verify_iterations = 5;
+  int verify_coarse_levels = 0;
+  // A track not verified for more than this many frames is forgotten; so is a track whose
+  // predicted centre has left the frame.
   int max_lost_frames = 15;
+  // When a track fails, the whole frame is identified at once; while it stays lost, its flow is
+  // tried from the last frame it was verified on, and the whole frame is identified again
+  // every this many frames (1: every frame), so that it is found again within as many frames.
+  int lost_full_frame_every = 3;
 
   absl::Status Validate() const;
 };
@@ -110,12 +125,17 @@ class Tracker {
   // template in the given order, best score first, each with its track id and tracked flag;
   // `identify_options` as for Identifier::Identify (max_instances applies to full frames).
   // Tracks of templates not given are forgotten. Errors: those of Identifier::Identify.
+  // The frame numbers of the stream (motion model, max_lost_frames) count the frames given
+  // here and those reported by Skip.
   absl::StatusOr<TrackedFrame> Track(const cv::Mat& frame,
                                      absl::Span<const Template* const> templates,
                                      const IdentifyOptions& identify_options);
   // The same over every template of `index` (full frames identify through the index).
   absl::StatusOr<TrackedFrame> Track(const cv::Mat& frame, const TemplateIndex& index,
                                      const IdentifyOptions& identify_options);
+  // The stream dropped `frames` frames (>= 0) since the last one given (a server that skips
+  // stale frames): the motion model predicts that much further.
+  void Skip(int frames);
 
  private:
   struct TrackState {
@@ -123,8 +143,11 @@ class Tracker {
     std::string template_id;
     // Frame numbers and homographies of the last verified frames, oldest first.
     std::deque<std::pair<int64_t, cv::Matx33d>> history;
-    // Flow points on the module in the frame of history.back() (frame pixels).
+    // Flow points on the module in the frame of history.back() (frame pixels), and that
+    // frame's optical-flow pyramid (kOpticalFlow), so that the track can be followed from it
+    // after frames it was lost in.
     std::vector<cv::Point2f> points;
+    std::shared_ptr<const std::vector<cv::Mat>> pyramid;
     // The template outline under history.back() (frame pixels).
     std::vector<cv::Point2d> last_outline;
     // This frame: the predicted homography and outline, and whether a detection was assigned.
@@ -144,9 +167,14 @@ class Tracker {
   // Forgets tracks that are lost too long or whose template is not among `templates`, and
   // predicts the others.
   void PrepareTracks(absl::Span<const Template* const> templates, cv::Size frame_size);
+  // What FollowTracks saw: whether some track was not followed, and whether one of those was
+  // verified on the frame before (it was lost just now).
+  struct FollowOutcome {
+    bool some_failed = false;
+    bool just_lost = false;
+  };
   // Follows every track not found yet by its local search; adds what is verified to `found`.
-  // False when some track could not be followed.
-  absl::StatusOr<bool> FollowTracks(absl::Span<const Template* const> templates,
+  absl::StatusOr<FollowOutcome> FollowTracks(absl::Span<const Template* const> templates,
                                     const cv::Mat& gray, const ContinueCheck& should_continue,
                                     std::vector<Detection>* found);
   absl::StatusOr<std::optional<Detection>> Follow(const TrackState& track, const Template& t,
@@ -162,13 +190,17 @@ class Tracker {
   const Identifier* identifier_;
   TrackerOptions options_;
   int64_t frame_number_ = 0;
-  int64_t last_full_frame_ = 0;
+  // The frame number of the frame given before this one.
+  int64_t previous_frame_ = 0;
+  // Frames given since the last one identified whole (full_frame_every and
+  // lost_full_frame_every count given frames: a server that skips frames while it identifies a
+  // whole one would otherwise identify whole ever more often).
+  int64_t frames_since_full_ = 0;
   int64_t next_track_id_ = 1;
   cv::Size frame_size_;
   std::vector<TrackState> tracks_;
-  // The optical-flow pyramids of this frame and the previous one (kOpticalFlow).
-  std::vector<cv::Mat> pyramid_;
-  std::vector<cv::Mat> previous_pyramid_;
+  // The optical-flow pyramid of this frame (kOpticalFlow).
+  std::shared_ptr<const std::vector<cv::Mat>> pyramid_;
 };
 
 }  // namespace iamri

@@ -282,6 +282,9 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
     uint64_t frame_id = 0;
     std::shared_ptr<const Request> request;  // Null once the frame is known to be stale.
     Clock::time_point received;
+    // Frames of the stream skipped as stale just before this one (the tracker's motion model
+    // predicts over them).
+    int skipped_before = 0;
   };
   // gRPC operations decided under mu_, started after releasing it.
   struct Actions {
@@ -330,6 +333,7 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
     absl::StatusOr<iamri::IdentifyResult> identified;
     {
       absl::MutexLock lock(&tracker_mu_);
+      if (tracker_) tracker_->Skip(pending.skipped_before);
       identified = !tracking_status_.ok()
                        ? tracking_status_
                        : c_->engine->Run(ToImageInput(pending.request->frame()),
@@ -385,6 +389,7 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
       pending_.clear();
     } else {
       if (skip_stale_ && in_flight_ == 0) {
+        int skipped_now = 0;
         while (pending_.size() > 1) {
           v1::FrameResult skipped;
           skipped.set_frame_id(pending_.front().frame_id);
@@ -393,8 +398,10 @@ class FrameStreamReactor final : public grpc::ServerBidiReactor<Request, v1::Fra
           out_.push_back(std::move(skipped));
           c_->metrics->RecordSkippedFrame(log_.method());
           ++skipped_;
+          skipped_now += 1 + pending_.front().skipped_before;
           pending_.pop_front();
         }
+        if (!pending_.empty()) pending_.front().skipped_before += skipped_now;
       }
       while (in_flight_ < max_in_flight_ && !pending_.empty()) {
         Pending next = std::move(pending_.front());

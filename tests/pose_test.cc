@@ -10,6 +10,7 @@
 
 #include "core/identifier.h"
 #include "core/outline.h"
+#include "core/tracker.h"
 #include "tests/scene.h"
 
 namespace iamri {
@@ -99,6 +100,37 @@ TEST_F(PoseTest, KnownPoseRecoveredOnGeneratedScene) {
   EXPECT_FALSE(pose.ambiguous);
   RecordProperty("rotation_error_deg", std::to_string(rotation_deg));
   RecordProperty("translation_error_percent", std::to_string(100.0 * translation));
+}
+
+// A stream: the box approaching and turning, followed by a tracker given the camera. Every
+// frame's detection carries a pose; those its track found (not the whole frame) are held to the
+// same bounds as the detected ones.
+TEST_F(PoseTest, TrackedDetectionsCarryCorrectPoses) {
+  absl::StatusOr<Tracker> tracker = Tracker::Create(&*identifier_, TrackerOptions());
+  ASSERT_TRUE(tracker.ok()) << tracker.status();
+  const Template* templates[] = {&*template_};
+  IdentifyOptions options;
+  options.camera = TestCamera();
+  int tracked = 0;
+  for (int i = 0; i < 8; ++i) {
+    const cv::Matx33d r = testing::RotationXYZ(20.0 - 1.5 * i, -12.0 + i, 25.0 + 2.0 * i);
+    const cv::Vec3d t(30.0 - 3.0 * i, -20.0 + 2.0 * i, 280.0 - 4.0 * i);
+    const cv::Matx33d h = TrueHomography(TestCamera(), r, t, box_.size(), face_);
+    const cv::Mat frame = ComposeScene(background_, box_, {h});
+    absl::StatusOr<TrackedFrame> answer = tracker->Track(frame, templates, options);
+    ASSERT_TRUE(answer.ok()) << answer.status();
+    ASSERT_EQ(answer->result.detections.size(), 1u) << "frame " << i;
+    const Detection& d = answer->result.detections[0];
+    EXPECT_EQ(d.tracked, i > 0) << "frame " << i;
+    tracked += d.tracked ? 1 : 0;
+    EXPECT_TRUE(d.inlier_pairs.empty()) << "frame " << i;
+    ASSERT_TRUE(d.pose.has_value()) << "frame " << i;
+    EXPECT_LT(RotationErrorDeg(d.pose->rotation, r), kMaxRotationDeg) << "frame " << i;
+    EXPECT_LT(cv::norm(d.pose->translation_mm - t) / cv::norm(t), kMaxTranslationFraction)
+        << "frame " << i;
+    EXPECT_LT(d.pose->reprojection_px, 2.0) << "frame " << i;
+  }
+  EXPECT_EQ(tracked, 7);
 }
 
 TEST_F(PoseTest, NoPoseWithoutPhysicalSize) {

@@ -99,10 +99,13 @@ TEST_F(TrackerTest, KnownTrackKeptThroughSequence) {
 }
 
 TEST_F(TrackerTest, LostTrackFoundAgainAfterOcclusion) {
-  Tracker tracker = NewTracker();
+  const TrackerOptions options;
+  Tracker tracker = NewTracker(options);
+  constexpr int kVisibleAgain = 13;
   int64_t track_id = 0;
+  int found_again = -1;
   for (int i = 0; i < 24; ++i) {
-    const bool occluded = i >= 8 && i < 13;
+    const bool occluded = i >= 8 && i < kVisibleAgain;
     cv::Mat frame = Frame({Placement(i)}, i);
     if (occluded) {
       // An object passes in front of the whole module.
@@ -121,26 +124,37 @@ TEST_F(TrackerTest, LostTrackFoundAgainAfterOcclusion) {
     const TrackedFrame answer = Track(&tracker, frame);
     if (occluded) {
       EXPECT_TRUE(answer.result.detections.empty()) << "frame " << i;
-      EXPECT_TRUE(answer.full_detection) << "frame " << i;
+      // The whole frame once the track fails, then every lost_full_frame_every frames.
+      EXPECT_EQ(answer.full_detection, (i - 8) % options.lost_full_frame_every == 0)
+          << "frame " << i;
       continue;
+    }
+    if (i >= kVisibleAgain && found_again < 0) {
+      // Found again by its flow from the last frame it was seen on, or by the next whole
+      // frame, at most lost_full_frame_every frames later.
+      if (answer.result.detections.empty()) {
+        EXPECT_LT(i, kVisibleAgain + options.lost_full_frame_every - 1) << "frame " << i;
+        continue;
+      }
+      found_again = i;
     }
     ASSERT_EQ(answer.result.detections.size(), 1u) << "frame " << i;
     const Detection& d = answer.result.detections[0];
     if (i == 0) track_id = d.track_id;
-    // Found again at once, under the id it had: the module is where its track was going.
+    // Under the id it had: the module is where its track was going.
     EXPECT_EQ(d.track_id, track_id) << "frame " << i;
     EXPECT_LT(CenterError(d, Placement(i)), kMaxCenterErrorPx) << "frame " << i;
-    if (i == 13) {
-      EXPECT_FALSE(d.tracked);
-    }
-    if (i == 14) {
-      EXPECT_TRUE(d.tracked);
+    if (found_again >= 0 && i > found_again) {
+      EXPECT_TRUE(d.tracked) << "frame " << i;
     }
   }
+  EXPECT_GE(found_again, kVisibleAgain);
 }
 
 TEST_F(TrackerTest, WrongPredictionIsRejected) {
-  Tracker tracker = NewTracker();
+  TrackerOptions options;
+  options.lost_full_frame_every = 1;  // The whole frame while the track is lost.
+  Tracker tracker = NewTracker(options);
   for (int i = 0; i < 5; ++i) {
     ASSERT_EQ(Track(&tracker, Frame({Placement(i)}, i)).result.detections.size(), 1u);
   }
@@ -205,6 +219,12 @@ TEST(TrackerOptionsTest, RejectsBadOptions) {
   EXPECT_EQ(options.Validate().code(), absl::StatusCode::kInvalidArgument);
   options = TrackerOptions();
   options.flow_window_px = 20;
+  EXPECT_EQ(options.Validate().code(), absl::StatusCode::kInvalidArgument);
+  options = TrackerOptions();
+  options.verify_iterations = 0;
+  EXPECT_EQ(options.Validate().code(), absl::StatusCode::kInvalidArgument);
+  options = TrackerOptions();
+  options.lost_full_frame_every = 0;
   EXPECT_EQ(options.Validate().code(), absl::StatusCode::kInvalidArgument);
   EXPECT_EQ(Tracker::Create(nullptr, TrackerOptions()).status().code(),
             absl::StatusCode::kInvalidArgument);

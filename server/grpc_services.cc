@@ -10,6 +10,8 @@
 #include <string>
 #include <utility>
 
+#include <grpc/grpc_security_constants.h>
+
 #include "absl/base/thread_annotations.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
@@ -85,10 +87,26 @@ absl::string_view Authorization(const grpc::CallbackServerContext* ctx) {
   return absl::string_view(found->second.data(), found->second.size());
 }
 
+// True when the call's connection is TLS (gRPC's transport security type "ssl").
+bool ArrivedOverTls(const grpc::CallbackServerContext& ctx) {
+  const std::shared_ptr<const grpc::AuthContext> auth = ctx.auth_context();
+  if (auth == nullptr) return false;
+  for (const grpc::string_ref& type :
+       auth->FindPropertyValues(GRPC_TRANSPORT_SECURITY_TYPE_PROPERTY_NAME)) {
+    if (type == GRPC_SSL_TRANSPORT_SECURITY_TYPE) return true;
+  }
+  return false;
+}
+
 // The caller's principal (its token's name, for the log), or why it may not make the call;
 // an unnamed principal when the server needs no tokens.
 absl::StatusOr<Principal> Authorize(const ServiceContext* c, const grpc::CallbackServerContext* ctx,
                                     Role required) {
+  if (c->require_tls && !ArrivedOverTls(*ctx)) {
+    return absl::UnauthenticatedError(
+        "this port is plaintext and serves only the health service: call the API over TLS on "
+        "the server's gRPC port");
+  }
   if (c->tokens == nullptr) return Principal{};
   return c->tokens->Authorize(Authorization(ctx), required);
 }
@@ -344,6 +362,9 @@ class FrameStreamReactor final : public RawBidiReactor {
     uint64_t frame_id = 0;
     std::shared_ptr<const Request> request;  // Null once the frame is known to be stale.
     Clock::time_point received;
+    // Frames of the stream skipped as stale just before this one (the tracker's motion model
+    // predicts over them).
+    int skipped_before = 0;
   };
   // gRPC operations decided under mu_, started after releasing it.
   struct Actions {
@@ -407,6 +428,7 @@ class FrameStreamReactor final : public RawBidiReactor {
     absl::StatusOr<iamri::IdentifyResult> identified;
     {
       absl::MutexLock lock(&tracker_mu_);
+      if (tracker_) tracker_->Skip(pending.skipped_before);
       identified = !tracking_status_.ok()
                        ? tracking_status_
                        : c_->engine->Run(ToImageInput(pending.request->frame()),
@@ -462,6 +484,7 @@ class FrameStreamReactor final : public RawBidiReactor {
       pending_.clear();
     } else {
       if (skip_stale_ && in_flight_ == 0) {
+        int skipped_now = 0;
         while (pending_.size() > 1) {
           v1::FrameResult skipped;
           skipped.set_frame_id(pending_.front().frame_id);
@@ -470,8 +493,10 @@ class FrameStreamReactor final : public RawBidiReactor {
           Queue(skipped);
           c_->metrics->RecordSkippedFrame(log_.method());
           ++skipped_;
+          skipped_now += 1 + pending_.front().skipped_before;
           pending_.pop_front();
         }
+        if (!pending_.empty()) pending_.front().skipped_before += skipped_now;
       }
       while (in_flight_ < max_in_flight_ && !pending_.empty()) {
         Pending next = std::move(pending_.front());

@@ -187,8 +187,8 @@ absl::StatusOr<TrackedFrame> Tracker::Run(const cv::Mat& frame,
                                           const FullDetection& detect) {
   const Clock::time_point begin = Clock::now();
   IAMRI_ASSIGN_OR_RETURN(const cv::Mat gray, ToGray8(frame));
-  previous_frame_ = frame_number_;
   ++frame_number_;
+  ++given_frames_;
   ++frames_since_full_;
   PrepareTracks(templates, gray.size());
   if (options_.local_search == LocalSearch::kOpticalFlow) {
@@ -270,7 +270,7 @@ void Tracker::PrepareTracks(absl::Span<const Template* const> templates, cv::Siz
   std::vector<TrackState> kept;
   for (TrackState& track : tracks_) {
     const int position = TemplatePosition(templates, track.template_id);
-    if (position < 0 || frame_number_ - track.history.back().first > options_.max_lost_frames + 1) {
+    if (position < 0 || given_frames_ - track.last_given > options_.max_lost_frames + 1) {
       continue;
     }
     const Template& t = *templates[position];
@@ -294,7 +294,7 @@ absl::StatusOr<Tracker::FollowOutcome> Tracker::FollowTracks(
     IAMRI_ASSIGN_OR_RETURN(std::optional<Detection> detection, Follow(track, t, gray));
     if (!detection) {
       outcome.some_failed = true;
-      outcome.just_lost = outcome.just_lost || track.history.back().first == previous_frame_;
+      outcome.just_lost = outcome.just_lost || track.last_given == given_frames_ - 1;
       continue;
     }
     track.found = true;
@@ -435,6 +435,7 @@ void Tracker::Update(const Detection& detection, const cv::Mat& gray) {
       track.history.pop_front();
     }
     track.last_outline = detection.outline;
+    track.last_given = given_frames_;
     if (options_.local_search == LocalSearch::kOpticalFlow) {
       track.points = ChoosePoints(gray, detection.outline, options_);
       track.pyramid = pyramid_;

@@ -101,8 +101,8 @@ struct TrackerOptions {
   // the cost).
   int verify_iterations = 5;
   int verify_coarse_levels = 0;
-  // A track not verified for more than this many frames is forgotten; so is a track whose
-  // predicted centre has left the frame.
+  // A track not verified for more than this many frames (given to Track) is forgotten; so is
+  // a track whose predicted centre has left the frame.
   int max_lost_frames = 15;
   // When a track fails, the whole frame is identified at once; while it stays lost, its flow is
   // tried from the last frame it was verified on, and the whole frame is identified again
@@ -141,8 +141,10 @@ class Tracker {
   struct TrackState {
     int64_t id = 0;
     std::string template_id;
-    // Frame numbers and homographies of the last verified frames, oldest first.
+    // Frame numbers and homographies of the last verified frames, oldest first, and the
+    // given_frames_ count of the newest.
     std::deque<std::pair<int64_t, cv::Matx33d>> history;
+    int64_t last_given = 0;
     // Flow points on the module in the frame of history.back() (frame pixels), and that
     // frame's optical-flow pyramid (kOpticalFlow), so that the track can be followed from it
     // after frames it was lost in.
@@ -190,8 +192,9 @@ class Tracker {
   const Identifier* identifier_;
   TrackerOptions options_;
   int64_t frame_number_ = 0;
-  // The frame number of the frame given before this one.
-  int64_t previous_frame_ = 0;
+  // Frames given to Track so far (max_lost_frames and lost tracks count given frames: a server
+  // that skips frames while it identifies a whole one would otherwise forget its tracks).
+  int64_t given_frames_ = 0;
   // Frames given since the last one identified whole (full_frame_every and
   // lost_full_frame_every count given frames: a server that skips frames while it identifies a
   // whole one would otherwise identify whole ever more often).

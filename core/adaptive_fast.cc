@@ -422,6 +422,68 @@ std::vector<cv::Rect> GridCells(const cv::Rect& region, int cell_size) {
   return cells;
 }
 
+namespace {
+
+// Exact sums of the gray values and of their squares over one row of `width` pixels starting at
+// `row`; `readable` pixels from `row` lie inside the image row (at least `width`).
+void AddRowSums(const uint8_t* row, int width, [[maybe_unused]] int readable, int64_t* sum,
+                int64_t* squares) {
+  int x = 0;
+  uint32_t row_sum = 0;
+  uint32_t row_squares = 0;
+#if CV_SIMD128
+  cv::v_uint32x4 sums = cv::v_setzero_u32();
+  cv::v_int32x4 products = cv::v_setzero_s32();
+  auto add_block = [&](const cv::v_uint8x16& pixels) {
+    cv::v_uint16x8 low;
+    cv::v_uint16x8 high;
+    cv::v_expand(pixels, low, high);
+    sums += cv::v_dotprod_expand(pixels, cv::v_setall_u8(1));
+    products += cv::v_dotprod(cv::v_reinterpret_as_s16(low), cv::v_reinterpret_as_s16(low)) +
+                cv::v_dotprod(cv::v_reinterpret_as_s16(high), cv::v_reinterpret_as_s16(high));
+  };
+  for (; x + kLanes <= width; x += kLanes) add_block(cv::v_load(row + x));
+  if (x < width && x + kLanes <= readable) {
+    // The tail as one block with the pixels past `width` zeroed.
+    static const uint8_t kLaneIndex[kLanes] = {0, 1, 2, 3, 4, 5, 6, 7,
+                                               8, 9, 10, 11, 12, 13, 14, 15};
+    const cv::v_uint8x16 keep =
+        cv::v_load(kLaneIndex) < cv::v_setall_u8(static_cast<uint8_t>(width - x));
+    add_block(cv::v_load(row + x) & keep);
+    x = width;
+  }
+  row_sum = cv::v_reduce_sum(sums);
+  row_squares = static_cast<uint32_t>(cv::v_reduce_sum(products));
+#endif
+  for (; x < width; ++x) {
+    row_sum += row[x];
+    row_squares += static_cast<uint32_t>(row[x]) * row[x];
+  }
+  *sum += row_sum;
+  *squares += row_squares;
+}
+
+// Appends (x0 + i, y) for every i < width with scores[i] > 0, in order; blocks of zeros (most
+// pixels are no corner) are skipped a vector at a time.
+void AppendCorners(const uint16_t* scores, int width, int x0, int y,
+                   std::vector<cv::Point>* corners) {
+  int i = 0;
+#if CV_SIMD128
+  constexpr int kWords = cv::v_uint16x8::nlanes;
+  for (; i + kWords <= width; i += kWords) {
+    if (!cv::v_check_any(cv::v_load(scores + i) != cv::v_setzero_u16())) continue;
+    for (int j = i; j < i + kWords; ++j) {
+      if (scores[j] != 0) corners->emplace_back(x0 + j, y);
+    }
+  }
+#endif
+  for (; i < width; ++i) {
+    if (scores[i] != 0) corners->emplace_back(x0 + i, y);
+  }
+}
+
+}  // namespace
+
 double AdaptiveThreshold(const cv::Mat& image, const cv::Rect& cell, double min_mean) {
   if (cell.area() <= 0) return 0.0;
   // Exact integer sums of the gray values and of their squares (a row of up to 2^16 pixels
@@ -431,15 +493,7 @@ double AdaptiveThreshold(const cv::Mat& image, const cv::Rect& cell, double min_
   int64_t sum = 0;
   int64_t squares = 0;
   for (int y = cell.y; y < cell.y + cell.height; ++y) {
-    const uint8_t* row = image.ptr<uint8_t>(y) + cell.x;
-    uint32_t row_sum = 0;
-    uint32_t row_squares = 0;
-    for (int x = 0; x < cell.width; ++x) {
-      row_sum += row[x];
-      row_squares += static_cast<uint32_t>(row[x]) * row[x];
-    }
-    sum += row_sum;
-    squares += row_squares;
+    AddRowSums(image.ptr<uint8_t>(y) + cell.x, cell.width, image.cols - cell.x, &sum, &squares);
   }
   const double scale = 1.0 / cell.area();
   const double mean = static_cast<double>(sum) * scale;
@@ -456,29 +510,83 @@ bool SegmentTest(const cv::Mat& image, int x, int y, double threshold, int arc_l
   return s > 0;
 }
 
-float HarrisResponse(const cv::Mat& image, int x, int y, int block, double k) {
+namespace {
+
+// Sums over the window of the products of the Sobel gradients (in units of 1/8 gray level per
+// pixel: the kernel's integer sums), exact integers.
+struct StructureSums {
+  int64_t xx = 0;
+  int64_t yy = 0;
+  int64_t xy = 0;
+};
+
+StructureSums ScalarStructureSums(const cv::Mat& image, int x, int y, int block) {
   const int half = block / 2;
   const size_t step = image.step[0];
-  float sxx = 0.0f;
-  float syy = 0.0f;
-  float sxy = 0.0f;
+  StructureSums s;
   for (int v = -half; v <= half; ++v) {
     const uint8_t* row = image.ptr<uint8_t>(y + v) + x;
     for (int u = -half; u <= half; ++u) {
       const uint8_t* p = row + u;
       const uint8_t* above = p - step;
       const uint8_t* below = p + step;
-      const float gx = static_cast<float>((above[1] + 2 * p[1] + below[1]) -
-                                          (above[-1] + 2 * p[-1] + below[-1])) *
-                       kSobelNorm;
-      const float gy = static_cast<float>((below[-1] + 2 * below[0] + below[1]) -
-                                          (above[-1] + 2 * above[0] + above[1])) *
-                       kSobelNorm;
-      sxx += gx * gx;
-      syy += gy * gy;
-      sxy += gx * gy;
+      const int gx = (above[1] + 2 * p[1] + below[1]) - (above[-1] + 2 * p[-1] + below[-1]);
+      const int gy = (below[-1] + 2 * below[0] + below[1]) - (above[-1] + 2 * above[0] + above[1]);
+      s.xx += gx * gx;
+      s.yy += gy * gy;
+      s.xy += gx * gy;
     }
   }
+  return s;
+}
+
+#if CV_SIMD128
+// The 7 x 7 window (the default) in 8-lane rows of 16-bit gradients, lane 7 masked off. Reads
+// x - 4 .. x + 5 on rows y - 4 .. y + 4: inside the detector's border (half the window + 2).
+constexpr int kVectorBlock = 7;
+
+StructureSums VectorStructureSums(const cv::Mat& image, int x, int y) {
+  constexpr int kHalf = kVectorBlock / 2;
+  const size_t step = image.step[0];
+  static const int16_t kLaneMask[8] = {-1, -1, -1, -1, -1, -1, -1, 0};
+  const cv::v_int16x8 mask = cv::v_load(kLaneMask);
+  auto load = [](const uint8_t* p) { return cv::v_reinterpret_as_s16(cv::v_load_expand(p)); };
+  cv::v_int32x4 xx = cv::v_setzero_s32();
+  cv::v_int32x4 yy = cv::v_setzero_s32();
+  cv::v_int32x4 xy = cv::v_setzero_s32();
+  for (int v = -kHalf; v <= kHalf; ++v) {
+    // Lane i is the pixel u = i - kHalf of row v.
+    const uint8_t* p = image.ptr<uint8_t>(y + v) + x - kHalf;
+    const uint8_t* above = p - step;
+    const uint8_t* below = p + step;
+    const cv::v_int16x8 right = load(above + 1) + load(p + 1) + load(p + 1) + load(below + 1);
+    const cv::v_int16x8 left = load(above - 1) + load(p - 1) + load(p - 1) + load(below - 1);
+    const cv::v_int16x8 down = load(below - 1) + load(below) + load(below) + load(below + 1);
+    const cv::v_int16x8 up = load(above - 1) + load(above) + load(above) + load(above + 1);
+    const cv::v_int16x8 gx = (right - left) & mask;
+    const cv::v_int16x8 gy = (down - up) & mask;
+    xx += cv::v_dotprod(gx, gx);
+    yy += cv::v_dotprod(gy, gy);
+    xy += cv::v_dotprod(gx, gy);
+  }
+  return StructureSums{cv::v_reduce_sum(xx), cv::v_reduce_sum(yy), cv::v_reduce_sum(xy)};
+}
+#endif
+
+}  // namespace
+
+float HarrisResponse(const cv::Mat& image, int x, int y, int block, double k) {
+#if CV_SIMD128
+  const StructureSums s = block == kVectorBlock ? VectorStructureSums(image, x, y)
+                                                : ScalarStructureSums(image, x, y, block);
+#else
+  const StructureSums s = ScalarStructureSums(image, x, y, block);
+#endif
+  // Gray levels per pixel: the Sobel sums / 8, so the products / 64.
+  constexpr float kProductNorm = kSobelNorm * kSobelNorm;
+  const float sxx = static_cast<float>(s.xx) * kProductNorm;
+  const float syy = static_cast<float>(s.yy) * kProductNorm;
+  const float sxy = static_cast<float>(s.xy) * kProductNorm;
   const float trace = sxx + syy;
   return sxx * syy - sxy * sxy - static_cast<float>(k) * trace * trace;
 }
@@ -521,12 +629,11 @@ absl::StatusOr<FastResult> DetectAdaptiveFast(const cv::Mat& image, const cv::Re
         row_scores_of(image.ptr<uint8_t>(y) + cell.x, offsets.data(), cell.width,
                       image.cols - kCircleRadius - cell.x, t, options.arc_length,
                       row_scores.data());
-        uint16_t* score_row = scores.ptr<uint16_t>(y - padded.y) + (cell.x - padded.x);
-        for (int i = 0; i < cell.width; ++i) {
-          if (row_scores[i] == 0) continue;
-          score_row[i] = row_scores[i];
-          candidates.emplace_back(cell.x + i - padded.x, y - padded.y);
-        }
+        // The map's cell row held zeros: the whole row is copied, its corners listed.
+        std::copy(row_scores.begin(), row_scores.begin() + cell.width,
+                  scores.ptr<uint16_t>(y - padded.y) + (cell.x - padded.x));
+        AppendCorners(row_scores.data(), cell.width, cell.x - padded.x, y - padded.y,
+                      &candidates);
       }
       int found = 0;
       for (size_t i = cell_begin; i < candidates.size(); ++i) {

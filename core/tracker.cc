@@ -203,15 +203,27 @@ absl::StatusOr<TrackedFrame> Tracker::Run(const cv::Mat& frame,
   }
   TrackedFrame answer;
   std::vector<Detection> found;
-  const bool periodic = tracks_.empty() || frames_since_full_ >= options_.full_frame_every;
+  const bool periodic = !options_.defer_full_frames &&
+                        (tracks_.empty() || frames_since_full_ >= options_.full_frame_every);
   bool identify_whole = periodic;
   if (!periodic) {
     IAMRI_ASSIGN_OR_RETURN(
         const FollowOutcome followed,
         FollowTracks(templates, gray, identify_options.should_continue, &found));
-    identify_whole =
-        followed.just_lost ||
-        (followed.some_failed && frames_since_full_ >= options_.lost_full_frame_every);
+    const bool due = FullFrameDue(followed);
+    if (!options_.defer_full_frames) {
+      identify_whole = due;
+    } else if (due && !deferred_pending_) {
+      auto deferred = std::make_shared<DeferredFullFrame>();
+      // The caller may reuse its frame's pixels; the deferred frame keeps its own.
+      deferred->gray = gray.data == frame.data ? gray.clone() : gray;
+      deferred->frame_number = frame_number_;
+      deferred->given = given_frames_;
+      deferred->pyramid = pyramid_;
+      answer.deferred = std::move(deferred);
+      deferred_pending_ = true;
+      frames_since_full_ = 0;
+    }
   }
   double tracking_ms = MillisecondsSince(begin);
   if (identify_whole) {
@@ -390,6 +402,34 @@ std::optional<Detection> Tracker::FollowByFlow(const TrackState& track, const Te
   return detection;
 }
 
+bool Tracker::FullFrameDue(const FollowOutcome& followed) const {
+  return tracks_.empty() || frames_since_full_ >= options_.full_frame_every ||
+         followed.just_lost ||
+         (followed.some_failed && frames_since_full_ >= options_.lost_full_frame_every);
+}
+
+int Tracker::AssociatedTrack(const Detection& d) const {
+  int best = -1;
+  double best_distance = std::numeric_limits<double>::infinity();
+  for (size_t i = 0; i < tracks_.size(); ++i) {
+    const TrackState& track = tracks_[i];
+    if (track.found || track.template_id != d.template_id || track.last_outline.empty()) {
+      continue;
+    }
+    const double to_predicted = track.predicted_outline.empty()
+                                    ? std::numeric_limits<double>::infinity()
+                                    : cv::norm(d.center - PolygonCentroid(track.predicted_outline));
+    const double distance =
+        std::min(to_predicted, cv::norm(d.center - PolygonCentroid(track.last_outline)));
+    const double radius = options_.association_fraction * PolygonDiameter(track.last_outline);
+    if (distance <= radius && distance < best_distance) {
+      best = static_cast<int>(i);
+      best_distance = distance;
+    }
+  }
+  return best;
+}
+
 void Tracker::Associate(std::vector<Detection> detected, std::vector<Detection>* found) {
   const size_t followed = found->size();
   for (Detection& d : detected) {
@@ -399,20 +439,7 @@ void Tracker::Associate(std::vector<Detection> detected, std::vector<Detection>*
                               ConvexContains((*found)[i].outline, d.center));
     }
     if (repeated) continue;
-    int best = -1;
-    double best_distance = std::numeric_limits<double>::infinity();
-    for (size_t i = 0; i < tracks_.size(); ++i) {
-      const TrackState& track = tracks_[i];
-      if (track.found || track.template_id != d.template_id) continue;
-      const double distance =
-          std::min(cv::norm(d.center - PolygonCentroid(track.predicted_outline)),
-                   cv::norm(d.center - PolygonCentroid(track.last_outline)));
-      const double radius = options_.association_fraction * PolygonDiameter(track.last_outline);
-      if (distance <= radius && distance < best_distance) {
-        best = static_cast<int>(i);
-        best_distance = distance;
-      }
-    }
+    int best = AssociatedTrack(d);
     if (best < 0) {
       TrackState started;
       started.id = next_track_id_++;
@@ -427,20 +454,57 @@ void Tracker::Associate(std::vector<Detection> detected, std::vector<Detection>*
   }
 }
 
+void Tracker::AddDeferredFullFrame(const DeferredFullFrame& deferred,
+                                   const absl::StatusOr<IdentifyResult>& result) {
+  deferred_pending_ = false;
+  if (!result.ok() || deferred.gray.size() != frame_size_) return;
+  for (TrackState& track : tracks_) track.found = false;
+  for (const Detection& d : result->detections) {
+    int associated = AssociatedTrack(d);
+    if (associated >= 0 && tracks_[associated].last_given >= deferred.given) {
+      tracks_[associated].found = true;  // Verified on that frame or a newer one.
+      continue;
+    }
+    if (associated < 0) {
+      TrackState started;
+      started.id = next_track_id_++;
+      started.template_id = d.template_id;
+      tracks_.push_back(std::move(started));
+      associated = static_cast<int>(tracks_.size()) - 1;
+    }
+    TrackState& track = tracks_[associated];
+    track.found = true;
+    // A lost track's older motion stays only when it is older than this frame.
+    if (!track.history.empty() && track.history.back().first >= deferred.frame_number) {
+      track.history.clear();
+    }
+    Record(&track, d.homography, d.outline, deferred.gray, deferred.pyramid,
+           deferred.frame_number, deferred.given);
+  }
+}
+
 void Tracker::Update(const Detection& detection, const cv::Mat& gray) {
   for (TrackState& track : tracks_) {
     if (track.id != detection.track_id) continue;
-    track.history.emplace_back(frame_number_, detection.homography);
-    while (static_cast<int>(track.history.size()) > options_.motion_history) {
-      track.history.pop_front();
-    }
-    track.last_outline = detection.outline;
-    track.last_given = given_frames_;
-    if (options_.local_search == LocalSearch::kOpticalFlow) {
-      track.points = ChoosePoints(gray, detection.outline, options_);
-      track.pyramid = pyramid_;
-    }
+    Record(&track, detection.homography, detection.outline, gray, pyramid_, frame_number_,
+           given_frames_);
   }
+}
+
+void Tracker::Record(TrackState* track, const cv::Matx33d& homography,
+                     std::vector<cv::Point2d> outline, const cv::Mat& gray,
+                     std::shared_ptr<const std::vector<cv::Mat>> pyramid, int64_t frame_number,
+                     int64_t given) {
+  track->history.emplace_back(frame_number, homography);
+  while (static_cast<int>(track->history.size()) > options_.motion_history) {
+    track->history.pop_front();
+  }
+  track->last_given = given;
+  if (options_.local_search == LocalSearch::kOpticalFlow) {
+    track->points = ChoosePoints(gray, outline, options_);
+    track->pyramid = std::move(pyramid);
+  }
+  track->last_outline = std::move(outline);
 }
 
 }  // namespace iamri

@@ -19,6 +19,12 @@
 //      (modules that entered); detections
 //      there continue the track they coincide with (its predicted or last centre, same template)
 //      or start a new one.
+// With defer_full_frames the tracker never identifies a whole frame itself: when one is due it
+// hands the frame to its caller (TrackedFrame::deferred), who identifies it when a core is free
+// and gives the detections back (AddDeferredFullFrame). They start or revive tracks on that
+// older frame, and the next frames follow those tracks from it by optical flow, verified on each
+// frame as always; so a frame is answered in the time of its tracks alone, and a module that
+// entered is reported from the first frame after its whole frame was identified.
 // Every reported detection says whether its track found it (tracked) or the whole frame did
 // (detected), and carries its track's id, which stays the same while the module stays in view
 // (and across a loss of at most max_lost_frames frames, when it is found again where its track
@@ -108,8 +114,23 @@ struct TrackerOptions {
   // tried from the last frame it was verified on, and the whole frame is identified again
   // every this many frames (1: every frame), so that it is found again within as many frames.
   int lost_full_frame_every = 3;
+  // The whole frames are identified by the caller, at most one at a time (see above; a
+  // server's stream answers each frame by its tracks while its whole frames wait for a free
+  // core). false: Track identifies them itself, in the frame's own answer.
+  bool defer_full_frames = false;
 
   absl::Status Validate() const;
+};
+
+// A whole frame a tracker deferred: identify `gray` (Identifier::Identify over the templates
+// of the Track call that deferred it), then give the outcome to AddDeferredFullFrame.
+struct DeferredFullFrame {
+  cv::Mat gray;
+  // The tracker's own numbers of the frame (its motion model's and its given frames').
+  int64_t frame_number = 0;
+  int64_t given = 0;
+  // The frame's optical-flow pyramid, which its new tracks are followed from.
+  std::shared_ptr<const std::vector<cv::Mat>> pyramid;
 };
 
 class Tracker {
@@ -136,6 +157,14 @@ class Tracker {
   // The stream dropped `frames` frames (>= 0) since the last one given (a server that skips
   // stale frames): the motion model predicts that much further.
   void Skip(int frames);
+  // The outcome of identifying `deferred` whole (TrackedFrame::deferred of an earlier Track):
+  // each detection continues the track it coincides with, unless that track was verified on
+  // `deferred`'s frame or after it, or starts a new one; the next Track follows them from that
+  // frame. An error only lets the next whole frame be deferred. A frame of another size than
+  // the stream's is ignored. Every deferred frame must be given back, an error when it could
+  // not be identified: until then no other frame is deferred.
+  void AddDeferredFullFrame(const DeferredFullFrame& deferred,
+                            const absl::StatusOr<IdentifyResult>& result);
 
  private:
   struct TrackState {
@@ -186,8 +215,19 @@ class Tracker {
   // Gives the detections of a full frame their tracks (new ones when none continues); drops
   // those that repeat a detection in `found`; appends the others to `found`.
   void Associate(std::vector<Detection> detected, std::vector<Detection>* found);
+  // The index in tracks_ of the track of `d`'s template whose predicted or last centre lies
+  // within association_fraction of its diameter from d's centre (the nearest), or -1; tracks
+  // already found this frame are passed over.
+  int AssociatedTrack(const Detection& d) const;
+  // Whether the whole frame is due after a frame whose tracks were followed with `followed`.
+  bool FullFrameDue(const FollowOutcome& followed) const;
   // Records `detection` (verified on `gray`) as its track's newest state.
   void Update(const Detection& detection, const cv::Mat& gray);
+  // Records `homography` (verified on `gray` with its optical-flow `pyramid`, frame numbers
+  // `frame_number` and `given`) as `track`'s newest state.
+  void Record(TrackState* track, const cv::Matx33d& homography, std::vector<cv::Point2d> outline,
+              const cv::Mat& gray, std::shared_ptr<const std::vector<cv::Mat>> pyramid,
+              int64_t frame_number, int64_t given);
 
   const Identifier* identifier_;
   TrackerOptions options_;
@@ -204,6 +244,8 @@ class Tracker {
   std::vector<TrackState> tracks_;
   // The optical-flow pyramid of this frame (kOpticalFlow).
   std::shared_ptr<const std::vector<cv::Mat>> pyramid_;
+  // defer_full_frames: a deferred whole frame has not been given back yet.
+  bool deferred_pending_ = false;
 };
 
 }  // namespace iamri

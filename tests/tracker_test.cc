@@ -212,6 +212,62 @@ TEST_F(TrackerTest, TwoInstancesKeepTheirIds) {
   EXPECT_NE(first, second);
 }
 
+// Deferred whole frames: each is identified 3 frames after it was deferred (as a server's free
+// core would), and what it finds is followed onto the newest frame; every frame is then
+// answered by its tracks alone, with one stable track id.
+TEST_F(TrackerTest, DeferredFullFramesAreFollowedOntoTheNewestFrame) {
+  TrackerOptions options;
+  options.defer_full_frames = true;
+  Tracker tracker = NewTracker(options);
+  const Template* templates[] = {&*template_};
+  constexpr int kLatencyFrames = 3;
+  constexpr int kFrames = 40;
+  std::shared_ptr<const DeferredFullFrame> deferred;
+  int deferred_at = 0;
+  int deferred_frames = 0;
+  int64_t track_id = 0;
+  for (int i = 0; i < kFrames; ++i) {
+    if (deferred != nullptr && i - deferred_at == kLatencyFrames) {
+      tracker.AddDeferredFullFrame(*deferred,
+                                   identifier_->Identify(deferred->gray, templates, {}));
+      deferred = nullptr;
+    }
+    const TrackedFrame answer = Track(&tracker, Frame({Placement(i)}, i));
+    EXPECT_FALSE(answer.full_detection);
+    if (answer.deferred != nullptr) {
+      ASSERT_EQ(deferred, nullptr) << "frame " << i << ": a second frame deferred";
+      deferred = answer.deferred;
+      deferred_at = i;
+      ++deferred_frames;
+    }
+    if (i < kLatencyFrames) {
+      EXPECT_TRUE(answer.result.detections.empty()) << "frame " << i;
+      continue;
+    }
+    ASSERT_EQ(answer.result.detections.size(), 1u) << "frame " << i;
+    const Detection& d = answer.result.detections[0];
+    if (track_id == 0) track_id = d.track_id;
+    EXPECT_EQ(d.track_id, track_id) << "frame " << i;
+    EXPECT_TRUE(d.tracked) << "frame " << i;
+    EXPECT_LT(CenterError(d, Placement(i)), kMaxCenterErrorPx) << "frame " << i;
+  }
+  // The first whole frame, then one per full_frame_every frames.
+  EXPECT_EQ(deferred_frames, 1 + (kFrames - 1) / TrackerOptions().full_frame_every);
+}
+
+TEST_F(TrackerTest, FailedDeferredFrameLetsTheNextOneBeDeferred) {
+  TrackerOptions options;
+  options.defer_full_frames = true;
+  Tracker tracker = NewTracker(options);
+  const TrackedFrame first = Track(&tracker, Frame({Placement(0)}, 0));
+  ASSERT_NE(first.deferred, nullptr);
+  EXPECT_EQ(Track(&tracker, Frame({Placement(1)}, 1)).deferred, nullptr);  // One at a time.
+  tracker.AddDeferredFullFrame(*first.deferred, absl::DeadlineExceededError("too late"));
+  const TrackedFrame next = Track(&tracker, Frame({Placement(2)}, 2));
+  EXPECT_TRUE(next.result.detections.empty());
+  EXPECT_NE(next.deferred, nullptr);
+}
+
 TEST(TrackerOptionsTest, RejectsBadOptions) {
   TrackerOptions options;
   EXPECT_TRUE(options.Validate().ok());

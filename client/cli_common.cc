@@ -80,6 +80,17 @@ bool ArgReader::DoubleValue(const std::string& option, double min, double* out) 
   return true;
 }
 
+bool ArgReader::FullFramesValue(const std::string& option, bool* defer_full_frames) {
+  std::string text;
+  if (!Value(option, &text)) return false;
+  if (text != "inline" && text != "deferred") {
+    Fail(absl::StrCat(option, " needs inline or deferred, not \"", text, "\""));
+    return false;
+  }
+  *defer_full_frames = text == "deferred";
+  return true;
+}
+
 absl::StatusOr<CameraIntrinsics> ParseCamera(const std::string& text) {
   std::vector<double> values;
   for (absl::string_view part : absl::StrSplit(text, ',')) {

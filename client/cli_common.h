@@ -67,6 +67,8 @@ class ArgReader {
   // Handles --server, --deadline, --json, --tls-ca, --tls-cert, --tls-key and --token-file;
   // true when `arg` was one of them.
   bool Global(const std::string& arg, GlobalFlags* flags);
+  // --full-frames inline|deferred (client::StreamOptions::defer_full_frames).
+  bool FullFramesValue(const std::string& option, bool* defer_full_frames);
   // --camera fx,fy,cx,cy[,k1,k2,p1,p2[,k3]] (ParseCamera).
   bool CameraValue(const std::string& option, std::optional<CameraIntrinsics>* out);
   // Handles --template-id ID (repeatable), --max-instances N and --camera ...; true when `arg`

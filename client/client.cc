@@ -316,6 +316,7 @@ void SetStreamOptions(const StreamOptions& options, pb::IdentifyStreamRequest* r
   request->set_skip_stale(options.skip_stale);
   request->mutable_tracking()->set_disabled(!options.tracking);
   request->mutable_tracking()->set_full_frame_every(options.full_frame_every);
+  request->mutable_tracking()->set_defer_full_frames(options.defer_full_frames);
 }
 void SetStreamOptions(const StreamOptions& /*options*/, pb::BatchIdentifyRequest* /*request*/) {}
 

@@ -19,7 +19,8 @@ namespace {
 
 constexpr char kLoadUsage[] =
     "usage: iamri load [--server HOST:PORT] [--clients N] [--fps F] [--duration S] [--raw]\n"
-    "                  [--no-skip-stale] [--template-id ID ...] [--json] FRAMES...\n"
+    "                  [--no-skip-stale] [--full-frames inline|deferred] [--template-id ID ...]\n"
+    "                  [--json] FRAMES...\n"
     "  A bounded load generator: N concurrent IdentifyStream calls (default 1), each sending\n"
     "  the frames in turn at F frames/s (default 30) for S seconds (default 10), then it stops\n"
     "  and reports achieved frames/s, latency percentiles, errors by status code, skipped\n"
@@ -27,7 +28,10 @@ constexpr char kLoadUsage[] =
     "  tracks followed alone. --raw sends decoded pixels instead of the files' encoded bytes.\n"
     "  Like a real-time module controller, the streams let the server skip stale frames;\n"
     "  --no-skip-stale makes it queue every frame instead (latency then grows without bound\n"
-    "  under overload).\n";
+    "  under overload). For the same reason the server identifies the streams' whole frames\n"
+    "  apart, on its spare CPU, and answers every frame by its tracks (--full-frames deferred,\n"
+    "  the default here; see iamri stream); --full-frames inline identifies them in their own\n"
+    "  frame's answer.\n";
 
 // Time every stream gets, after its last frame was sent, to answer the frames in flight.
 constexpr absl::Duration kDrainGrace = absl::Seconds(30);
@@ -39,6 +43,7 @@ struct LoadArgs {
   double duration_s = 10.0;
   bool raw = false;
   bool skip_stale = true;
+  bool defer_full_frames = true;
   client::IdentifyOptions identify;
   std::vector<std::string> frames;
 };
@@ -120,7 +125,8 @@ class LoadStats {
           "  sent %d, identified %d, skipped by the server %d, not sent (client behind) %d\n"
           "  achieved %.1f frames/s (offered %.1f)\n"
           "  latency (send to answer): %s\n"
-          "  server: %d frames identified whole (%s), %d followed by their tracks only (%s);\n"
+          "  server: %d frames identified whole in their answer (%s), %d followed by their\n"
+          "    tracks only (%s);\n"
           "    decode %s; %d detections, %d of them tracked\n"
           "  errors: %s\n",
           args.clients, args.fps, args.duration_s, frame_kind, sent_, identified_, skipped_,
@@ -163,6 +169,7 @@ void RunClient(const LoadArgs& args, int index, const std::vector<client::Frame>
   const uint64_t ticks = static_cast<uint64_t>(args.duration_s * args.fps);
   client::StreamOptions options;
   options.skip_stale = args.skip_stale;
+  options.defer_full_frames = args.defer_full_frames;
   options.deadline = args.flags.deadline_given ? args.flags.deadline
                                                : absl::Seconds(args.duration_s) + kDrainGrace;
   absl::StatusOr<std::unique_ptr<client::Stream>> stream = client.OpenStream(options);
@@ -231,6 +238,8 @@ int RunLoad(const std::vector<std::string>& argv) {
       args.raw = true;
     } else if (arg == "--no-skip-stale") {
       args.skip_stale = false;
+    } else if (arg == "--full-frames") {
+      reader.FullFramesValue(arg, &args.defer_full_frames);
     } else if (arg == "--template-id") {
       std::string id;
       if (reader.Value(arg, &id)) args.identify.template_ids.push_back(id);

@@ -24,12 +24,16 @@ constexpr char kStreamUsage[] =
     "usage: iamri stream [--server HOST:PORT] [--fps F] [--max-frames N] [--skip-stale]\n"
     "                    [--annotate-video OUT.avi] [--template-id ID ...] [--max-instances N]\n"
     "                    [--camera fx,fy,cx,cy[,k1,k2,p1,p2[,k3]]] [--no-tracking]\n"
-    "                    [--full-frame-every N] [--json] VIDEO|DEVICE\n"
+    "                    [--full-frame-every N] [--full-frames inline|deferred] [--json]\n"
+    "                    VIDEO|DEVICE\n"
     "  Sends the frames of a video file (or camera number DEVICE) over IdentifyStream at the\n"
     "  source's frame rate (or --fps F; 0 sends as fast as the server takes them) and prints\n"
     "  one line per frame and a summary. The server follows each module from frame to frame\n"
     "  (track ids; the whole frame identified at least every N frames, server default 15);\n"
-    "  --no-tracking identifies every frame whole.\n";
+    "  --no-tracking identifies every frame whole. --full-frames deferred answers every frame\n"
+    "  by its tracks alone and identifies the whole frames apart, on the server's spare CPU\n"
+    "  (a live camera's choice: no answer waits for a whole frame; new modules show up that\n"
+    "  much later); inline (the default) identifies them in their own frame's answer.\n";
 
 // Frame rate used when the source does not report one (many cameras), frames per second.
 constexpr double kFallbackFps = 30.0;
@@ -43,6 +47,7 @@ struct StreamArgs {
   bool skip_stale = false;
   bool tracking = true;
   int full_frame_every = 0;    // 0: the server's default.
+  bool defer_full_frames = false;
   std::string annotate_video;  // Empty: none.
   client::IdentifyOptions identify;
   std::string source;
@@ -132,6 +137,8 @@ std::optional<int> ParseStreamArgs(const std::vector<std::string>& argv, StreamA
       args->tracking = false;
     } else if (arg == "--full-frame-every") {
       reader.IntValue(arg, 1, &args->full_frame_every);
+    } else if (arg == "--full-frames") {
+      reader.FullFramesValue(arg, &args->defer_full_frames);
     } else if (arg == "--annotate-video") {
       reader.Value(arg, &args->annotate_video);
     } else if (arg == "--help" || arg == "-h") {
@@ -266,6 +273,7 @@ std::unique_ptr<client::Stream> OpenServerStream(const StreamArgs& args,
   options.skip_stale = args.skip_stale;
   options.tracking = args.tracking;
   options.full_frame_every = args.full_frame_every;
+  options.defer_full_frames = args.defer_full_frames;
   if (args.flags.deadline_given) options.deadline = args.flags.deadline;
   absl::StatusOr<std::unique_ptr<client::Stream>> stream = (*client)->OpenStream(options);
   if (!stream.ok()) {

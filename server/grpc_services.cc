@@ -352,7 +352,7 @@ class FrameStreamReactor final : public RawBidiReactor {
     {
       absl::MutexLock lock(&mu_);
       done_ = true;
-      destroy = in_flight_ == 0;
+      destroy = in_flight_ == 0 && background_ == 0;
     }
     if (destroy) delete this;
   }
@@ -426,16 +426,27 @@ class FrameStreamReactor final : public RawBidiReactor {
     result.set_frame_id(pending.request->frame_id());
     const v1::IdentifyOptions& options = pending.request->options();
     absl::StatusOr<iamri::IdentifyResult> identified;
+    std::shared_ptr<const iamri::DeferredFullFrame> deferred;
     {
       absl::MutexLock lock(&tracker_mu_);
-      if (tracker_) tracker_->Skip(pending.skipped_before);
-      identified = !tracking_status_.ok()
-                       ? tracking_status_
-                       : c_->engine->Run(ToImageInput(pending.request->frame()),
-                                         ToTemplateIds(options), ToIdentifyOptions(options),
-                                         [this] { return CheckContinue(); },
-                                         tracker_ ? &*tracker_ : nullptr);
+      const ImageInput image = ToImageInput(pending.request->frame());
+      const auto check = [this] { return CheckContinue(); };
+      if (!tracking_status_.ok()) {
+        identified = tracking_status_;
+      } else if (!tracker_) {
+        identified = c_->engine->Run(image, ToTemplateIds(options), ToIdentifyOptions(options),
+                                     check);
+      } else {
+        tracker_->Skip(pending.skipped_before);
+        absl::StatusOr<iamri::TrackedFrame> tracked = c_->engine->RunTracked(
+            image, ToTemplateIds(options), ToIdentifyOptions(options), check, &*tracker_);
+        identified = tracked.ok() ? absl::StatusOr<iamri::IdentifyResult>(
+                                        std::move(tracked->result))
+                                  : tracked.status();
+        if (tracked.ok()) deferred = std::move(tracked->deferred);
+      }
     }
+    if (deferred != nullptr) Defer(std::move(deferred), options);
     const absl::Status status = identified.status();
     ToProto(status, result.mutable_status());
     int detections = 0;
@@ -456,6 +467,47 @@ class FrameStreamReactor final : public RawBidiReactor {
     return result;
   }
 
+  // Worker thread: the whole frame the tracker deferred is identified by a background thread
+  // of the pool (as the CPU the workers leave allows) and given back to the tracker.
+  void Defer(std::shared_ptr<const iamri::DeferredFullFrame> deferred,
+             const v1::IdentifyOptions& options) {
+    {
+      absl::MutexLock lock(&mu_);
+      ++background_;
+    }
+    auto identify = [this, deferred, ids = ToTemplateIds(options),
+                     look_for = ToIdentifyOptions(options)] {
+      const Clock::time_point start = Clock::now();
+      const absl::StatusOr<iamri::IdentifyResult> result = c_->engine->IdentifyDeferred(
+          *deferred, ids, look_for, [this] { return CheckContinue(); });
+      LogLine(LogLevel::kDebug, "deferred full frame",
+              LogFields()
+                  .Add("request_id", log_.request_id())
+                  .Add("code", absl::StatusCodeToString(result.status().code()))
+                  .Add("detections", result.ok() ? static_cast<int>(result->detections.size()) : 0)
+                  .Add("ms", MillisecondsSince(start)));
+      GiveBack(*deferred, result);
+    };
+    const absl::Status submitted =
+        c_->pool->TrySubmit(std::move(identify), WorkerPool::Priority::kBackground);
+    if (!submitted.ok()) GiveBack(*deferred, submitted);
+  }
+
+  void GiveBack(const iamri::DeferredFullFrame& deferred,
+                const absl::StatusOr<iamri::IdentifyResult>& result) {
+    {
+      absl::MutexLock lock(&tracker_mu_);
+      tracker_->AddDeferredFullFrame(deferred, result);
+    }
+    bool destroy = false;
+    {
+      absl::MutexLock lock(&mu_);
+      --background_;
+      destroy = done_ && in_flight_ == 0 && background_ == 0;
+    }
+    if (destroy) delete this;
+  }
+
   void OnFrameDone(v1::FrameResult result) {
     Actions actions;
     bool destroy = false;
@@ -467,7 +519,7 @@ class FrameStreamReactor final : public RawBidiReactor {
         Queue(result);
         actions = Pump();
       }
-      destroy = done_ && in_flight_ == 0;
+      destroy = done_ && in_flight_ == 0 && background_ == 0;
     }
     if (destroy) {
       delete this;
@@ -557,6 +609,8 @@ class FrameStreamReactor final : public RawBidiReactor {
   bool done_ ABSL_GUARDED_BY(mu_) = false;
   bool skip_stale_ ABSL_GUARDED_BY(mu_) = false;
   int in_flight_ ABSL_GUARDED_BY(mu_) = 0;
+  // Deferred whole frames not yet given back to the tracker (at most one).
+  int background_ ABSL_GUARDED_BY(mu_) = 0;
   std::deque<Pending> pending_ ABSL_GUARDED_BY(mu_);
   std::deque<grpc::ByteBuffer> out_ ABSL_GUARDED_BY(mu_);  // Serialized; front is being written.
   // Why reading ended early (a malformed message); the call's status once all is answered.

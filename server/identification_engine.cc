@@ -13,55 +13,58 @@ IdentificationEngine::IdentificationEngine(const iamri::Identifier* identifier,
                                            const DecodeLimits& limits)
     : identifier_(identifier), registry_(registry), limits_(limits) {}
 
-absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
-    const ImageInput& image, const std::vector<std::string>& template_ids,
-    const iamri::IdentifyOptions& options, const iamri::ContinueCheck& should_continue,
-    iamri::Tracker* tracker) const {
+absl::StatusOr<IdentificationEngine::Selection> IdentificationEngine::Select(
+    const std::vector<std::string>& template_ids) const {
+  // Every registered template is searched through the registry's index; templates asked for
+  // by id are identified one by one.
+  Selection selection;
+  if (template_ids.empty()) {
+    selection.index = registry_->Index();
+    return selection;
+  }
+  IAMRI_ASSIGN_OR_RETURN(selection.snapshot, registry_->Resolve(template_ids));
+  selection.templates.reserve(selection.snapshot.size());
+  for (const auto& entry : selection.snapshot) {
+    selection.templates.push_back(entry->prepared.get());
+  }
+  return selection;
+}
+
+absl::StatusOr<iamri::IdentifyOptions> IdentificationEngine::Checked(
+    const iamri::IdentifyOptions& options, const iamri::ContinueCheck& should_continue) {
   if (options.max_instances < 0) {
     return absl::InvalidArgumentError(
         absl::StrFormat("max_instances must be >= 0, got %d", options.max_instances));
   }
-  // The snapshot keeps these templates alive even if they are replaced meanwhile. Every
-  // registered template is searched through the registry's index; templates asked for by id
-  // are identified one by one.
-  std::shared_ptr<const iamri::TemplateIndex> index;
-  std::vector<std::shared_ptr<const RegisteredTemplate>> snapshot;
-  if (template_ids.empty()) {
-    index = registry_->Index();
-  } else {
-    IAMRI_ASSIGN_OR_RETURN(snapshot, registry_->Resolve(template_ids));
-  }
-  std::vector<const iamri::Template*> templates;
-  templates.reserve(snapshot.size());
-  for (const auto& entry : snapshot) templates.push_back(entry->prepared.get());
-  const bool nothing_to_find = index ? index->templates().empty() : templates.empty();
+  iamri::IdentifyOptions checked = options;
+  checked.should_continue = should_continue;
+  return checked;
+}
 
+absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
+    const ImageInput& image, const std::vector<std::string>& template_ids,
+    const iamri::IdentifyOptions& options, const iamri::ContinueCheck& should_continue) const {
+  IAMRI_ASSIGN_OR_RETURN(const iamri::IdentifyOptions checked, Checked(options, should_continue));
+  IAMRI_ASSIGN_OR_RETURN(const Selection selection, Select(template_ids));
   IAMRI_RETURN_IF_ERROR(should_continue());
   const Clock::time_point decode_start = Clock::now();
   IAMRI_ASSIGN_OR_RETURN(const cv::Mat frame, DecodeImage(image, limits_));
   const double decode_ms = MillisecondsSince(decode_start);
 
   iamri::IdentifyResult result;
-  if (nothing_to_find) {  // Nothing registered: nothing to find.
+  if (selection.empty()) {  // Nothing registered: nothing to find.
     result.timings.decode_ms = decode_ms;
     return result;
   }
   IAMRI_RETURN_IF_ERROR(should_continue());
-  iamri::IdentifyOptions checked = options;
-  checked.should_continue = should_continue;
-  if (tracker != nullptr) {
-    IAMRI_ASSIGN_OR_RETURN(iamri::TrackedFrame tracked,
-                           index ? tracker->Track(frame, *index, checked)
-                                 : tracker->Track(frame, templates, checked));
-    tracked.result.timings.decode_ms = decode_ms;
-    return std::move(tracked.result);
-  }
   const Clock::time_point start = Clock::now();
   IAMRI_ASSIGN_OR_RETURN(const iamri::Extraction extraction,
                          identifier_->ExtractFrame(frame, should_continue));
   IAMRI_ASSIGN_OR_RETURN(
-      result, index ? identifier_->IdentifyFeatures(extraction.features, *index, checked)
-                    : identifier_->IdentifyFeatures(extraction.features, templates, checked));
+      result, selection.index
+                  ? identifier_->IdentifyFeatures(extraction.features, *selection.index, checked)
+                  : identifier_->IdentifyFeatures(extraction.features, selection.templates,
+                                                  checked));
   const iamri::StageTimings& e = extraction.timings;
   result.timings.pyramid_ms = e.pyramid_ms;
   result.timings.fast_ms = e.fast_ms;
@@ -72,6 +75,38 @@ absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
   result.timings.total_ms = MillisecondsSince(start);
   result.frame_features = static_cast<int>(extraction.features.keypoints.size());
   return result;
+}
+
+absl::StatusOr<iamri::TrackedFrame> IdentificationEngine::RunTracked(
+    const ImageInput& image, const std::vector<std::string>& template_ids,
+    const iamri::IdentifyOptions& options, const iamri::ContinueCheck& should_continue,
+    iamri::Tracker* tracker) const {
+  IAMRI_ASSIGN_OR_RETURN(const iamri::IdentifyOptions checked, Checked(options, should_continue));
+  IAMRI_ASSIGN_OR_RETURN(const Selection selection, Select(template_ids));
+  IAMRI_RETURN_IF_ERROR(should_continue());
+  const Clock::time_point decode_start = Clock::now();
+  IAMRI_ASSIGN_OR_RETURN(const cv::Mat frame, DecodeImage(image, limits_));
+  const double decode_ms = MillisecondsSince(decode_start);
+
+  iamri::TrackedFrame tracked;
+  if (!selection.empty()) {
+    IAMRI_RETURN_IF_ERROR(should_continue());
+    IAMRI_ASSIGN_OR_RETURN(tracked, selection.index
+                                        ? tracker->Track(frame, *selection.index, checked)
+                                        : tracker->Track(frame, selection.templates, checked));
+  }
+  tracked.result.timings.decode_ms = decode_ms;
+  return tracked;
+}
+
+absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::IdentifyDeferred(
+    const iamri::DeferredFullFrame& deferred, const std::vector<std::string>& template_ids,
+    const iamri::IdentifyOptions& options, const iamri::ContinueCheck& should_continue) const {
+  IAMRI_ASSIGN_OR_RETURN(const iamri::IdentifyOptions checked, Checked(options, should_continue));
+  IAMRI_ASSIGN_OR_RETURN(const Selection selection, Select(template_ids));
+  if (selection.empty()) return iamri::IdentifyResult();
+  return selection.index ? identifier_->Identify(deferred.gray, *selection.index, checked)
+                         : identifier_->Identify(deferred.gray, selection.templates, checked);
 }
 
 absl::StatusOr<iamri::Tracker> IdentificationEngine::NewTracker(

@@ -6,6 +6,7 @@
 #ifndef IAMRI_SERVER_IDENTIFICATION_ENGINE_H_
 #define IAMRI_SERVER_IDENTIFICATION_ENGINE_H_
 
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -32,14 +33,26 @@ class IdentificationEngine {
   // is returned. Errors: NotFound (unknown template), InvalidArgument (bad parameters or image,
   // see DecodeImage), core errors. timings.decode_ms and timings.total_ms (decode excluded) are
   // wall-clock milliseconds.
-  // With a `tracker` (the stream's state, used by one frame at a time) the frame is the next
-  // of its stream: its modules are followed from the previous frames (core/tracker.h) and each
-  // detection carries its track id and tracked flag.
   absl::StatusOr<iamri::IdentifyResult> Run(const ImageInput& image,
                                             const std::vector<std::string>& template_ids,
                                             const iamri::IdentifyOptions& options,
-                                            const iamri::ContinueCheck& should_continue,
-                                            iamri::Tracker* tracker = nullptr) const;
+                                            const iamri::ContinueCheck& should_continue) const;
+
+  // The same for the next frame of the stream whose state is `tracker` (used by one frame at a
+  // time): its modules are followed from the previous frames (core/tracker.h) and each
+  // detection carries its track id and tracked flag. With the tracker's defer_full_frames, a
+  // whole frame that is due comes back as TrackedFrame::deferred, for IdentifyDeferred.
+  absl::StatusOr<iamri::TrackedFrame> RunTracked(const ImageInput& image,
+                                                 const std::vector<std::string>& template_ids,
+                                                 const iamri::IdentifyOptions& options,
+                                                 const iamri::ContinueCheck& should_continue,
+                                                 iamri::Tracker* tracker) const;
+
+  // Identifies a whole frame a tracker deferred, over the templates of `template_ids` as they
+  // are registered now; the outcome is for the tracker's AddDeferredFullFrame.
+  absl::StatusOr<iamri::IdentifyResult> IdentifyDeferred(
+      const iamri::DeferredFullFrame& deferred, const std::vector<std::string>& template_ids,
+      const iamri::IdentifyOptions& options, const iamri::ContinueCheck& should_continue) const;
 
   // A tracker for one stream, over this engine's identifier. InvalidArgument for bad options.
   absl::StatusOr<iamri::Tracker> NewTracker(const iamri::TrackerOptions& options) const;
@@ -47,6 +60,19 @@ class IdentificationEngine {
   const DecodeLimits& limits() const { return limits_; }
 
  private:
+  // The templates to look for: the registry's index (every registered one), or those asked
+  // for by id, kept alive by `snapshot` even if they are replaced meanwhile.
+  struct Selection {
+    std::shared_ptr<const iamri::TemplateIndex> index;
+    std::vector<std::shared_ptr<const RegisteredTemplate>> snapshot;
+    std::vector<const iamri::Template*> templates;
+    bool empty() const { return index ? index->templates().empty() : templates.empty(); }
+  };
+  absl::StatusOr<Selection> Select(const std::vector<std::string>& template_ids) const;
+  // `options` checked, with `should_continue` as its continue check.
+  static absl::StatusOr<iamri::IdentifyOptions> Checked(
+      const iamri::IdentifyOptions& options, const iamri::ContinueCheck& should_continue);
+
   const iamri::Identifier* const identifier_;
   const TemplateRegistry* const registry_;
   const DecodeLimits limits_;

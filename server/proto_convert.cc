@@ -121,6 +121,7 @@ void AddImageAndKeypoints(const iamri::Template& prepared, const std::string& im
 iamri::TrackerOptions ToTrackerOptions(const v1::StreamTracking& tracking) {
   iamri::TrackerOptions options;
   if (tracking.full_frame_every() != 0) options.full_frame_every = tracking.full_frame_every();
+  options.defer_full_frames = tracking.defer_full_frames();
   return options;
 }
 

@@ -1,5 +1,8 @@
 #include "server/worker_pool.h"
 
+#include <sys/resource.h>
+#include <unistd.h>
+
 #include <memory>
 #include <utility>
 
@@ -22,9 +25,15 @@ absl::Status WorkerPool::Options::Validate() const {
 absl::StatusOr<std::unique_ptr<WorkerPool>> WorkerPool::Create(const Options& options) {
   IAMRI_RETURN_IF_ERROR(options.Validate());
   std::unique_ptr<WorkerPool> pool(new WorkerPool(options));
-  pool->threads_.reserve(options.workers);
+  pool->threads_.reserve(2 * options.workers);
   for (int i = 0; i < options.workers; ++i) {
-    pool->threads_.emplace_back([p = pool.get()] { p->WorkerLoop(); });
+    pool->threads_.emplace_back([p = pool.get()] { p->WorkerLoop(Priority::kNormal); });
+    pool->threads_.emplace_back([p = pool.get()] {
+      // Linux gives each thread its own nice value. Lowering one's own priority is always
+      // permitted; were it refused, background jobs would only compete as equals.
+      setpriority(PRIO_PROCESS, static_cast<id_t>(gettid()), 19);
+      p->WorkerLoop(Priority::kBackground);
+    });
   }
   return pool;
 }
@@ -33,38 +42,43 @@ WorkerPool::WorkerPool(const Options& options) : options_(options) {}
 
 WorkerPool::~WorkerPool() { Shutdown(); }
 
-absl::Status WorkerPool::TrySubmit(std::function<void()> job) {
+absl::Status WorkerPool::TrySubmit(std::function<void()> job, Priority priority) {
   absl::MutexLock lock(&mu_);
   if (stopping_) return absl::UnavailableError("the server is shutting down");
-  // Every worker busy (or about to pick up a queued job) and queue_depth jobs waiting.
-  if (running_ + static_cast<int>(queue_.size()) >= options_.workers + options_.queue_depth) {
+  Lane& lane = LaneOf(priority);
+  // Every thread of the lane busy (or about to pick up a queued job) and queue_depth jobs
+  // waiting.
+  if (lane.running + static_cast<int>(lane.queue.size()) >=
+      options_.workers + options_.queue_depth) {
     return absl::ResourceExhaustedError(absl::StrFormat(
-        "work queue full: %d workers busy and %d jobs waiting (limit --queue-depth=%d); retry "
+        "%swork queue full: %d workers busy and %d jobs waiting (limit --queue-depth=%d); retry "
         "later",
-        running_, queue_.size(), options_.queue_depth));
+        priority == Priority::kNormal ? "" : "background ", lane.running, lane.queue.size(),
+        options_.queue_depth));
   }
-  queue_.push_back(std::move(job));
+  lane.queue.push_back(std::move(job));
   return absl::OkStatus();
 }
 
-void WorkerPool::WorkerLoop() {
+void WorkerPool::WorkerLoop(Priority priority) {
   for (;;) {
     std::function<void()> job;
     {
       absl::MutexLock lock(&mu_);
-      mu_.Await(absl::Condition(
-          +[](WorkerPool* p)
-               ABSL_EXCLUSIVE_LOCKS_REQUIRED(p->mu_) { return p->stopping_ || !p->queue_.empty(); },
-          this));
-      if (queue_.empty()) return;  // Stopping and drained.
-      job = std::move(queue_.front());
-      queue_.pop_front();
-      ++running_;
+      Lane& lane = LaneOf(priority);
+      const auto ready = [&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+        return stopping_ || !lane.queue.empty();
+      };
+      mu_.Await(absl::Condition(&ready));
+      if (lane.queue.empty()) return;  // Stopping and drained.
+      job = std::move(lane.queue.front());
+      lane.queue.pop_front();
+      ++lane.running;
     }
     job();
     job = nullptr;  // Destroy captures outside the lock.
     absl::MutexLock lock(&mu_);
-    --running_;
+    --LaneOf(priority).running;
   }
 }
 
@@ -82,12 +96,12 @@ void WorkerPool::Shutdown() {
 
 int WorkerPool::queued() const {
   absl::MutexLock lock(&mu_);
-  return static_cast<int>(queue_.size());
+  return static_cast<int>(normal_.queue.size());
 }
 
 int WorkerPool::running() const {
   absl::MutexLock lock(&mu_);
-  return running_;
+  return normal_.running;
 }
 
 }  // namespace iamri::server

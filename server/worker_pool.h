@@ -1,5 +1,8 @@
 // A fixed set of worker threads fed by a bounded FIFO queue. Submission never blocks: when the
 // queue is full the job is refused at once with RESOURCE_EXHAUSTED (backpressure to the caller).
+// Background jobs (a stream's deferred whole frames) have their own queue and as many threads
+// of their own, at the lowest scheduling priority of the OS (nice 19 on Linux): they use what
+// CPU the workers leave, and a worker is never taken by one.
 //
 // Thread-safety: all methods may be called from any thread, including from a job.
 #ifndef IAMRI_SERVER_WORKER_POOL_H_
@@ -39,28 +42,40 @@ class WorkerPool {
   WorkerPool(const WorkerPool&) = delete;
   WorkerPool& operator=(const WorkerPool&) = delete;
 
-  // Queues `job`. ResourceExhausted when queue_depth jobs are already waiting (the message
-  // names the limit), Unavailable after Shutdown(). A refused job is destroyed unrun.
-  absl::Status TrySubmit(std::function<void()> job);
+  enum class Priority { kNormal, kBackground };
+
+  // Queues `job` for the workers, or for the background threads. ResourceExhausted when
+  // queue_depth jobs of that priority are already waiting (the message names the limit),
+  // Unavailable after Shutdown(). A refused job is destroyed unrun.
+  absl::Status TrySubmit(std::function<void()> job, Priority priority = Priority::kNormal);
 
   // Refuses new jobs, lets the queued and running ones finish and joins the workers.
   // Idempotent.
   void Shutdown();
 
-  // Jobs waiting for a worker (a gauge for metrics).
+  // Jobs waiting for a worker (a gauge for metrics; background jobs not counted).
   int queued() const;
-  // Jobs being run right now.
+  // Jobs being run by the workers right now.
   int running() const;
   const Options& options() const { return options_; }
 
  private:
+  // The jobs of one priority.
+  struct Lane {
+    std::deque<std::function<void()>> queue;
+    int running = 0;
+  };
+
   explicit WorkerPool(const Options& options);
-  void WorkerLoop();
+  void WorkerLoop(Priority priority);
+  Lane& LaneOf(Priority priority) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    return priority == Priority::kNormal ? normal_ : background_;
+  }
 
   const Options options_;
   mutable absl::Mutex mu_;
-  std::deque<std::function<void()>> queue_ ABSL_GUARDED_BY(mu_);
-  int running_ ABSL_GUARDED_BY(mu_) = 0;
+  Lane normal_ ABSL_GUARDED_BY(mu_);
+  Lane background_ ABSL_GUARDED_BY(mu_);
   bool stopping_ ABSL_GUARDED_BY(mu_) = false;
   std::vector<std::thread> threads_;  // Written only by Create() and Shutdown().
   absl::Mutex join_mu_;               // Serialises Shutdown().

@@ -263,6 +263,51 @@ TEST_F(ClientAgainstServer, StreamFollowsTheModuleUnderOneTrackId) {
   }
 }
 
+// Deferred whole frames through the real server: the first frame's whole identification runs
+// on a background thread while the next frames are answered (without the module); once it is
+// given back, every frame reports the module, found by its track, under one track id.
+TEST_F(ClientAgainstServer, DeferredFullFramesAreReportedByTheirTracks) {
+  ASSERT_TRUE(client_->RegisterTemplate(BoxSpec()).ok());
+  client::StreamOptions options;
+  options.defer_full_frames = true;
+  options.full_frame_every = 100;
+  absl::StatusOr<std::unique_ptr<client::Stream>> stream = client_->OpenStream(options);
+  ASSERT_TRUE(stream.ok()) << stream.status();
+  // Frames are sent one at a time until the module shows up (the background identification
+  // takes what it takes), then kFollowed more.
+  constexpr int kMaxFrames = 300;
+  constexpr int kFollowed = 6;
+  int first_found = -1;
+  int64_t track_id = 0;
+  int i = 0;
+  for (; i < kMaxFrames; ++i) {
+    const Scene scene = MakeScene(Similarity(0.8, 0.1 * i, 250.0 + 0.5 * i, 300.0 + 0.2 * i));
+    ASSERT_TRUE((*stream)->Write(i, client::Frame::Pixels(scene.image), {}).ok());
+    std::optional<client::FrameOutcome> outcome = (*stream)->Read();
+    ASSERT_TRUE(outcome.has_value());
+    ASSERT_TRUE(outcome->status.ok()) << outcome->status;
+    if (outcome->result.detections.empty()) {
+      ASSERT_LT(first_found, 0) << "frame " << i << ": the track was lost";
+      continue;
+    }
+    ExpectFound(outcome->result, scene);
+    const Detection& d = outcome->result.detections[0];
+    if (first_found < 0) {
+      first_found = i;
+      track_id = d.track_id;
+    }
+    EXPECT_TRUE(d.tracked) << "frame " << i;
+    EXPECT_EQ(d.track_id, track_id) << "frame " << i;
+    if (i - first_found == kFollowed) break;
+  }
+  EXPECT_GT(first_found, 0);  // Never in the deferred frame's own answer.
+  EXPECT_EQ(i - first_found, kFollowed);
+  EXPECT_GT(track_id, 0);
+  ASSERT_TRUE((*stream)->WritesDone().ok());
+  EXPECT_FALSE((*stream)->Read().has_value());
+  EXPECT_TRUE((*stream)->Finish().ok());
+}
+
 TEST_F(ClientAgainstServer, SurvivesAServerRestartBetweenTwoCalls) {
   ASSERT_TRUE(client_->RegisterTemplate(BoxSpec()).ok());
   const Scene scene = MakeScene(Similarity(1.0, -10.0, 200.0, 300.0));

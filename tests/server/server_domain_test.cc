@@ -48,6 +48,35 @@ TEST(WorkerPoolTest, RefusesAtOnceWhenWorkersAndQueueAreFull) {
   EXPECT_EQ((*pool)->TrySubmit([] {}).code(), absl::StatusCode::kUnavailable);
 }
 
+// A background job never takes a worker: with one worker busy in the background lane, a
+// normal job still runs, and each lane refuses on its own bound.
+TEST(WorkerPoolTest, BackgroundJobsRunBesideTheWorkers) {
+  WorkerPool::Options options;
+  options.workers = 1;
+  options.queue_depth = 0;
+  auto pool = WorkerPool::Create(options);
+  ASSERT_TRUE(pool.ok());
+  absl::Notification background_started, normal_ran, release;
+  ASSERT_TRUE((*pool)
+                  ->TrySubmit(
+                      [&] {
+                        background_started.Notify();
+                        release.WaitForNotification();
+                      },
+                      WorkerPool::Priority::kBackground)
+                  .ok());
+  background_started.WaitForNotification();
+  const absl::Status second_background =
+      (*pool)->TrySubmit([] {}, WorkerPool::Priority::kBackground);
+  EXPECT_EQ(second_background.code(), absl::StatusCode::kResourceExhausted);
+  EXPECT_NE(second_background.message().find("background"), std::string::npos);
+  EXPECT_EQ((*pool)->running(), 0);
+  ASSERT_TRUE((*pool)->TrySubmit([&] { normal_ran.Notify(); }).ok());
+  normal_ran.WaitForNotification();  // Would hang were the background job holding the worker.
+  release.Notify();
+  (*pool)->Shutdown();
+}
+
 TEST(WorkerPoolTest, RejectsBadOptions) {
   WorkerPool::Options options;
   options.workers = 0;

@@ -141,6 +141,10 @@ struct StreamOptions {
   // frames (0: the server's default, 15); false identifies every frame whole.
   bool tracking = true;
   int full_frame_every = 0;
+  // IdentifyStream with tracking: the whole frames are identified apart from the answers, by
+  // the server's background threads; every answer comes in its tracks' time (core/tracker.h,
+  // TrackerOptions::defer_full_frames).
+  bool defer_full_frames = false;
 };
 
 // One IdentifyStream or BatchIdentify call. Write() and Read() may run on two threads at once;

@@ -13,12 +13,19 @@
 // diameter), re-acquisition delay of A after the occlusion (frames after the first frame it is
 // visible again), track-id changes, and CPU ms per frame split by tracked frames (every module
 // followed by its track) and detected frames (the whole frame identified), in the same run.
+// In the deferred mode (TrackerOptions::defer_full_frames) the frames are given at 30 frames/s
+// of wall time and a second thread identifies the deferred whole frames meanwhile, as a
+// server's background thread does; its CPU time per whole frame counts as a detected frame's.
+// That row depends on the machine's speed: the slower the whole frame, the later the modules
+// it finds are reported.
 // Writes tracking.csv (one row per mode) and tracking_frames.csv (per frame and module).
 #include <time.h>
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <fstream>
+#include <future>
 #include <iostream>
 #include <map>
 #include <opencv2/core/utility.hpp>
@@ -26,6 +33,7 @@
 #include <opencv2/imgproc.hpp>
 #include <optional>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "absl/flags/flag.h"
@@ -39,8 +47,11 @@
 ABSL_FLAG(std::string, data_dir, IAMRI_DATA_DIR, "opencv-doc data folder");
 ABSL_FLAG(std::string, out_dir, ".", "where tracking.csv and tracking_frames.csv go");
 ABSL_FLAG(int, frames, 180, "frames of the sequence (30 fps)");
-ABSL_FLAG(std::vector<std::string>, modes, std::vector<std::string>({"flow", "region", "whole"}),
-          "modes to run: flow (optical flow), region (region search), whole (no tracking)");
+ABSL_FLAG(std::vector<std::string>, modes,
+          std::vector<std::string>({"flow", "region", "whole", "deferred"}),
+          "modes to run: flow (optical flow), region (region search), whole (no tracking), "
+          "deferred (optical flow, frames paced at 30 fps, whole frames identified on a second "
+          "thread)");
 ABSL_FLAG(int, stride, 1,
           "give the tracker every stride-th frame only and report the others skipped "
           "(Tracker::Skip), as a server that skips stale frames does");
@@ -74,9 +85,10 @@ struct Truth {
   double diameter = 0.0;
 };
 
+// CPU milliseconds of the calling thread.
 double CpuMs() {
   timespec t{};
-  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
   return t.tv_sec * 1e3 + t.tv_nsec / 1e6;
 }
 
@@ -245,26 +257,52 @@ ModeResult RunMode(const std::string& mode, const Identifier& identifier,
                    const std::vector<std::vector<Truth>>& truths, std::ofstream* frames_csv) {
   ModeResult r;
   r.mode = mode;
-  absl::StatusOr<Tracker> tracker = Tracker::Create(&identifier, options);
+  absl::StatusOr<std::unique_ptr<Tracker>> tracker = Tracker::Create(&identifier, options);
   if (!tracker.ok()) {
     std::cerr << tracker.status() << "\n";
     return r;
   }
   std::vector<int64_t> ids(modules.size(), 0);
   const int stride = std::max(1, absl::GetFlag(FLAGS_stride));
+  // The deferred mode: the frames' wall-clock pace, and the identification running on a second
+  // thread (its CPU milliseconds).
+  const auto start = std::chrono::steady_clock::now();
+  const auto period = std::chrono::microseconds(1000000 / 30);
+  std::future<double> deferred;
+  const auto collect = [&](bool wait) {
+    if (deferred.valid() &&
+        (wait || deferred.wait_for(std::chrono::seconds(0)) == std::future_status::ready)) {
+      r.detected_ms.push_back(deferred.get());
+    }
+  };
   for (size_t f = 0; f < frames.size(); f += stride) {
-    if (f > 0) tracker->Skip(stride - 1);
+    if (f > 0) (*tracker)->Skip(stride - 1);
+    if (options.defer_full_frames) {
+      std::this_thread::sleep_until(start + period * static_cast<int64_t>(f));
+      collect(false);
+    }
     const double begin = CpuMs();
-    absl::StatusOr<TrackedFrame> answer = tracker->Track(frames[f], templates, IdentifyOptions());
+    absl::StatusOr<TrackedFrame> answer =
+        (*tracker)->Track(frames[f], templates, IdentifyOptions());
     const double ms = CpuMs() - begin;
     if (!answer.ok()) {
       std::cerr << "frame " << f << ": " << answer.status() << "\n";
       continue;
     }
     (answer->full_detection ? r.detected_ms : r.tracked_ms).push_back(ms);
+    if (answer->full_frame_deferred) {
+      collect(true);
+      deferred = std::async(std::launch::async, [&tracker, &templates] {
+        const double identify_begin = CpuMs();
+        const absl::Status identified = (*tracker)->IdentifyDeferred(templates, {});
+        if (!identified.ok()) std::cerr << "deferred: " << identified << "\n";
+        return CpuMs() - identify_begin;
+      });
+    }
     Score(static_cast<int>(f), modules, truths[f], answer->result.detections, &r, &ids,
           frames_csv);
   }
+  collect(true);
   return r;
 }
 
@@ -333,6 +371,11 @@ int Main() {
     TrackerOptions every;
     every.full_frame_every = 1;
     modes.emplace_back("no tracking (every frame whole)", every);
+  }
+  if (want("deferred")) {
+    TrackerOptions deferred;
+    deferred.defer_full_frames = true;
+    modes.emplace_back("optical flow, whole frames deferred (30 fps, second thread)", deferred);
   }
   std::ofstream csv(out + "/tracking.csv");
   csv << "mode,frames,visible,found,within_5px_pct,median_error_px,p95_error_px,frames_lost,"

@@ -153,11 +153,11 @@ absl::Status TrackerOptions::Validate() const {
   return absl::OkStatus();
 }
 
-absl::StatusOr<Tracker> Tracker::Create(const Identifier* identifier,
-                                        const TrackerOptions& options) {
+absl::StatusOr<std::unique_ptr<Tracker>> Tracker::Create(const Identifier* identifier,
+                                                         const TrackerOptions& options) {
   if (identifier == nullptr) return absl::InvalidArgumentError("tracker: null identifier");
   IAMRI_RETURN_IF_ERROR(options.Validate());
-  return Tracker(identifier, options);
+  return std::unique_ptr<Tracker>(new Tracker(identifier, options));
 }
 
 absl::StatusOr<TrackedFrame> Tracker::Track(const cv::Mat& frame,
@@ -166,6 +166,7 @@ absl::StatusOr<TrackedFrame> Tracker::Track(const cv::Mat& frame,
   for (const Template* t : templates) {
     if (t == nullptr) return absl::InvalidArgumentError("track: null template");
   }
+  absl::MutexLock lock(&mu_);
   return Run(frame, templates, identify_options,
              [&] { return identifier_->Identify(frame, templates, identify_options); });
 }
@@ -175,11 +176,74 @@ absl::StatusOr<TrackedFrame> Tracker::Track(const cv::Mat& frame, const Template
   std::vector<const Template*> templates;
   templates.reserve(index.templates().size());
   for (const auto& t : index.templates()) templates.push_back(t.get());
+  absl::MutexLock lock(&mu_);
   return Run(frame, templates, identify_options,
              [&] { return identifier_->Identify(frame, index, identify_options); });
 }
 
-void Tracker::Skip(int frames) { frame_number_ += std::max(0, frames); }
+void Tracker::Skip(int frames) {
+  absl::MutexLock lock(&mu_);
+  frame_number_ += std::max(0, frames);
+}
+
+absl::Status Tracker::IdentifyDeferred(absl::Span<const Template* const> templates,
+                                       const IdentifyOptions& identify_options) {
+  for (const Template* t : templates) {
+    if (t == nullptr) return absl::InvalidArgumentError("track: null template");
+  }
+  return RunDeferred(
+      [&](const cv::Mat& gray) { return identifier_->Identify(gray, templates, identify_options); });
+}
+
+absl::Status Tracker::IdentifyDeferred(const TemplateIndex& index,
+                                       const IdentifyOptions& identify_options) {
+  return RunDeferred(
+      [&](const cv::Mat& gray) { return identifier_->Identify(gray, index, identify_options); });
+}
+
+void Tracker::CancelDeferred() {
+  absl::MutexLock lock(&mu_);
+  if (!identifying_) deferred_pending_ = false;
+}
+
+absl::Status Tracker::RunDeferred(const FrameDetection& detect) {
+  GivenFrame identified;
+  {
+    absl::MutexLock lock(&mu_);
+    if (!deferred_pending_ || identifying_ || newest_.gray.empty()) {
+      return absl::FailedPreconditionError("track: no whole frame is deferred");
+    }
+    identified = newest_;
+    identifying_ = true;
+    later_frames_.clear();
+  }
+  const absl::StatusOr<IdentifyResult> result = detect(identified.gray);
+  // Followed through the frames given meanwhile without the lock, then through the few given
+  // while that ran with it.
+  std::vector<GivenFrame> later;
+  if (result.ok()) {
+    absl::MutexLock lock(&mu_);
+    later.assign(later_frames_.begin(), later_frames_.end());
+  }
+  std::vector<Placed> placed;
+  if (result.ok()) {
+    for (const Detection& d : result->detections) {
+      placed.push_back(CatchUp({d.homography, d.outline, identified}, later));
+    }
+  }
+  absl::MutexLock lock(&mu_);
+  if (result.ok() && identified.gray.size() == frame_size_) {
+    const std::vector<GivenFrame> rest(later_frames_.begin(), later_frames_.end());
+    for (Placed& at : placed) {
+      if (later.empty() || at.frame.given == later.back().given) at = CatchUp(at, rest);
+    }
+    Adopt(result->detections, placed, identified.given);
+  }
+  deferred_pending_ = false;
+  identifying_ = false;
+  later_frames_.clear();
+  return result.status();
+}
 
 absl::StatusOr<TrackedFrame> Tracker::Run(const cv::Mat& frame,
                                           absl::Span<const Template* const> templates,
@@ -213,16 +277,10 @@ absl::StatusOr<TrackedFrame> Tracker::Run(const cv::Mat& frame,
     const bool due = FullFrameDue(followed);
     if (!options_.defer_full_frames) {
       identify_whole = due;
-    } else if (due && !deferred_pending_) {
-      auto deferred = std::make_shared<DeferredFullFrame>();
-      // The caller may reuse its frame's pixels; the deferred frame keeps its own.
-      deferred->gray = gray.data == frame.data ? gray.clone() : gray;
-      deferred->frame_number = frame_number_;
-      deferred->given = given_frames_;
-      deferred->pyramid = pyramid_;
-      answer.deferred = std::move(deferred);
-      deferred_pending_ = true;
-      frames_since_full_ = 0;
+    } else {
+      // The caller may reuse its frame's pixels; the tracker keeps its own.
+      answer.full_frame_deferred =
+          KeepForDeferral(gray.data == frame.data ? gray.clone() : gray, due);
     }
   }
   double tracking_ms = MillisecondsSince(begin);
@@ -271,6 +329,20 @@ absl::StatusOr<TrackedFrame> Tracker::Run(const cv::Mat& frame,
   answer.result.timings.tracking_ms = tracking_ms;
   answer.result.timings.total_ms = MillisecondsSince(begin);
   return answer;
+}
+
+bool Tracker::KeepForDeferral(const cv::Mat& gray, bool due) {
+  newest_ = {frame_number_, given_frames_, gray, pyramid_};
+  if (identifying_) {
+    later_frames_.push_back(newest_);
+    if (static_cast<int>(later_frames_.size()) > options_.max_lost_frames + 1) {
+      later_frames_.pop_front();
+    }
+  }
+  if (!due || deferred_pending_) return false;
+  deferred_pending_ = true;
+  frames_since_full_ = 0;
+  return true;
 }
 
 void Tracker::PrepareTracks(absl::Span<const Template* const> templates, cv::Size frame_size) {
@@ -333,48 +405,59 @@ absl::StatusOr<std::optional<Detection>> Tracker::Follow(const TrackState& track
   return identifier_->IdentifyInRegion(t, gray, region, /*include_inlier_pairs=*/true);
 }
 
-std::optional<Detection> Tracker::FollowByFlow(const TrackState& track, const Template& t,
-                                               const cv::Mat& gray) const {
-  // The points were chosen on the frame the track was last verified on.
-  if (track.pyramid == nullptr ||
-      static_cast<int>(track.points.size()) < options_.flow_min_inliers) {
-    return std::nullopt;
-  }
-  const cv::Matx33d& last = track.history.back().second;
-  const cv::Matx33d motion = track.predicted * last.inv();
+std::optional<Tracker::FlowStep> Tracker::FlowBetween(const std::vector<cv::Mat>& from_pyramid,
+                                                      const std::vector<cv::Mat>& to_pyramid,
+                                                      const std::vector<cv::Point2f>& points,
+                                                      const cv::Matx33d& guess) const {
+  if (static_cast<int>(points.size()) < options_.flow_min_inliers) return std::nullopt;
   std::vector<cv::Point2f> guessed;
-  cv::perspectiveTransform(track.points, guessed, cv::Matx33f(motion));
+  cv::perspectiveTransform(points, guessed, cv::Matx33f(guess));
   const cv::Size window(options_.flow_window_px, options_.flow_window_px);
   const cv::TermCriteria criteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, kFlowIterations,
                                   kFlowEpsilon);
   std::vector<cv::Point2f> forward = guessed;
   std::vector<uchar> forward_ok;
   std::vector<float> error;
-  cv::calcOpticalFlowPyrLK(*track.pyramid, *pyramid_, track.points, forward, forward_ok, error,
-                           window, options_.flow_levels, criteria, cv::OPTFLOW_USE_INITIAL_FLOW);
-  std::vector<cv::Point2f> backward = track.points;
+  cv::calcOpticalFlowPyrLK(from_pyramid, to_pyramid, points, forward, forward_ok, error, window,
+                           options_.flow_levels, criteria, cv::OPTFLOW_USE_INITIAL_FLOW);
+  std::vector<cv::Point2f> backward = points;
   std::vector<uchar> backward_ok;
-  cv::calcOpticalFlowPyrLK(*pyramid_, *track.pyramid, forward, backward, backward_ok, error,
+  cv::calcOpticalFlowPyrLK(to_pyramid, from_pyramid, forward, backward, backward_ok, error,
                            window, options_.flow_levels, criteria, cv::OPTFLOW_USE_INITIAL_FLOW);
-  std::vector<cv::Point2f> from;
-  std::vector<cv::Point2f> to;
-  for (size_t i = 0; i < track.points.size(); ++i) {
+  FlowStep step;
+  for (size_t i = 0; i < points.size(); ++i) {
     if (forward_ok[i] && backward_ok[i] &&
-        cv::norm(backward[i] - track.points[i]) <= options_.flow_max_backward_error_px) {
-      from.push_back(track.points[i]);
-      to.push_back(forward[i]);
+        cv::norm(backward[i] - points[i]) <= options_.flow_max_backward_error_px) {
+      step.from.push_back(points[i]);
+      step.to.push_back(forward[i]);
     }
   }
-  if (static_cast<int>(from.size()) < options_.flow_min_inliers) return std::nullopt;
-  std::vector<uchar> inlier;
-  const cv::Mat fitted = cv::findHomography(from, to, cv::RANSAC, options_.flow_ransac_threshold_px,
-                                            inlier, kFlowRansacIterations, kFlowRansacConfidence);
-  const int inliers = static_cast<int>(std::count(inlier.begin(), inlier.end(), 1));
-  if (fitted.empty() || inliers < options_.flow_min_inliers ||
-      inliers < options_.flow_min_inlier_fraction * static_cast<double>(from.size())) {
+  if (static_cast<int>(step.from.size()) < options_.flow_min_inliers) return std::nullopt;
+  const cv::Mat fitted =
+      cv::findHomography(step.from, step.to, cv::RANSAC, options_.flow_ransac_threshold_px,
+                         step.inlier, kFlowRansacIterations, kFlowRansacConfidence);
+  step.inliers = static_cast<int>(std::count(step.inlier.begin(), step.inlier.end(), 1));
+  if (fitted.empty() || step.inliers < options_.flow_min_inliers ||
+      step.inliers < options_.flow_min_inlier_fraction * static_cast<double>(step.from.size())) {
     return std::nullopt;
   }
-  const cv::Matx33d followed = Normalized(cv::Matx33d(fitted) * last);
+  step.motion = cv::Matx33d(fitted);
+  return step;
+}
+
+std::optional<Detection> Tracker::FollowByFlow(const TrackState& track, const Template& t,
+                                               const cv::Mat& gray) const {
+  // The points were chosen on the frame the track was last verified on.
+  if (track.pyramid == nullptr) return std::nullopt;
+  const cv::Matx33d& last = track.history.back().second;
+  const std::optional<FlowStep> step =
+      FlowBetween(*track.pyramid, *pyramid_, track.points, track.predicted * last.inv());
+  if (!step) return std::nullopt;
+  const std::vector<cv::Point2f>& from = step->from;
+  const std::vector<cv::Point2f>& to = step->to;
+  const std::vector<uchar>& inlier = step->inlier;
+  const int inliers = step->inliers;
+  const cv::Matx33d followed = Normalized(step->motion * last);
   const RobustHomographyOptions& ransac = identifier_->options().ransac;
   if (!IsPlausibleHomography(followed, t.outline, ransac.min_area_px2, ransac.max_side_scale)) {
     return std::nullopt;
@@ -454,14 +537,41 @@ void Tracker::Associate(std::vector<Detection> detected, std::vector<Detection>*
   }
 }
 
-void Tracker::AddDeferredFullFrame(const DeferredFullFrame& deferred,
-                                   const absl::StatusOr<IdentifyResult>& result) {
-  deferred_pending_ = false;
-  if (!result.ok() || deferred.gray.size() != frame_size_) return;
+Tracker::Placed Tracker::CatchUp(Placed at, absl::Span<const GivenFrame> later) const {
+  if (at.frame.pyramid == nullptr) return at;
+  std::vector<cv::Point2f> points = ChoosePoints(at.frame.gray, at.outline, options_);
+  cv::Matx33d last_motion = cv::Matx33d::eye();
+  for (const GivenFrame& next : later) {
+    // Frames that dropped from the front of later_frames_ (max_lost_frames) make a longer step.
+    if (next.given <= at.frame.given || next.pyramid == nullptr) continue;
+    const std::optional<FlowStep> step =
+        internal::GuardOpenCv("tracking", [&]() -> absl::StatusOr<std::optional<FlowStep>> {
+          return FlowBetween(*at.frame.pyramid, *next.pyramid, points, last_motion);
+        }).value_or(std::nullopt);
+    if (!step) break;
+    last_motion = step->motion;
+    at.homography = Normalized(step->motion * at.homography);
+    at.outline = MapPoints(step->motion, at.outline);
+    at.frame = next;
+    points.clear();
+    for (size_t i = 0; i < step->to.size(); ++i) {
+      if (step->inlier[i] == 1) points.push_back(step->to[i]);
+    }
+  }
+  return at;
+}
+
+void Tracker::Adopt(const std::vector<Detection>& detected, const std::vector<Placed>& placed,
+                    int64_t identified) {
   for (TrackState& track : tracks_) track.found = false;
-  for (const Detection& d : result->detections) {
+  for (size_t i = 0; i < detected.size(); ++i) {
+    const Placed& at = placed[i];
+    // Met with the tracks where the module is now.
+    Detection d = detected[i];
+    d.outline = at.outline;
+    d.center = PolygonCentroid(at.outline);
     int associated = AssociatedTrack(d);
-    if (associated >= 0 && tracks_[associated].last_given >= deferred.given) {
+    if (associated >= 0 && tracks_[associated].last_given >= identified) {
       tracks_[associated].found = true;  // Verified on that frame or a newer one.
       continue;
     }
@@ -475,11 +585,11 @@ void Tracker::AddDeferredFullFrame(const DeferredFullFrame& deferred,
     TrackState& track = tracks_[associated];
     track.found = true;
     // A lost track's older motion stays only when it is older than this frame.
-    if (!track.history.empty() && track.history.back().first >= deferred.frame_number) {
+    if (!track.history.empty() && track.history.back().first >= at.frame.frame_number) {
       track.history.clear();
     }
-    Record(&track, d.homography, d.outline, deferred.gray, deferred.pyramid,
-           deferred.frame_number, deferred.given);
+    Record(&track, at.homography, at.outline, at.frame.gray, at.frame.pyramid,
+           at.frame.frame_number, at.frame.given);
   }
 }
 

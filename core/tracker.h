@@ -19,22 +19,25 @@
 //      (modules that entered); detections
 //      there continue the track they coincide with (its predicted or last centre, same template)
 //      or start a new one.
-// With defer_full_frames the tracker never identifies a whole frame itself: when one is due it
-// hands the frame to its caller (TrackedFrame::deferred), who identifies it when a core is free
-// and gives the detections back (AddDeferredFullFrame). They start or revive tracks on that
-// older frame, and the next frames follow those tracks from it by optical flow, verified on each
-// frame as always; so a frame is answered in the time of its tracks alone, and a module that
-// entered is reported from the first frame after its whole frame was identified.
+// With defer_full_frames, Track never identifies a whole frame: when one is due it says so
+// (TrackedFrame::full_frame_deferred), and the caller runs IdentifyDeferred when a core is free,
+// on another thread if it likes, while Track goes on. That identifies the newest frame given
+// whole, follows what it finds by optical flow through the frames given meanwhile, and starts
+// or revives their tracks there; the next Track verifies and reports them as always. So a frame
+// is answered in the time of its tracks alone, and a module that entered is reported a whole
+// identification's time later than without deferral.
 // Every reported detection says whether its track found it (tracked) or the whole frame did
 // (detected), and carries its track's id, which stays the same while the module stays in view
 // (and across a loss of at most max_lost_frames frames, when it is found again where its track
 // was going).
 //
-// Thread-safety: a Tracker is the state of one stream and is not thread-safe; the Identifier it
-// uses is immutable and may be shared by any number of trackers.
+// Thread-safety: a Tracker is the state of one stream. Track and Skip are called for one frame
+// at a time; IdentifyDeferred and CancelDeferred may be called from another thread at the same
+// time (the state is under a mutex, which IdentifyDeferred does not hold while it identifies).
+// The Identifier it uses is immutable and may be shared by any number of trackers.
 //
 // Example:
-//   absl::StatusOr<Tracker> tracker = Tracker::Create(&identifier, TrackerOptions());
+//   absl::StatusOr<std::unique_ptr<Tracker>> tracker = Tracker::Create(&identifier, {});
 //   for (const cv::Mat& frame : stream) {
 //     absl::StatusOr<TrackedFrame> answer = tracker->Track(frame, {&module}, {});
 //   }
@@ -51,8 +54,10 @@
 #include <utility>
 #include <vector>
 
+#include "absl/base/thread_annotations.h"
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "absl/synchronization/mutex.h"
 #include "absl/types/span.h"
 #include "core/identifier.h"
 #include "core/template_index.h"
@@ -114,7 +119,7 @@ struct TrackerOptions {
   // tried from the last frame it was verified on, and the whole frame is identified again
   // every this many frames (1: every frame), so that it is found again within as many frames.
   int lost_full_frame_every = 3;
-  // The whole frames are identified by the caller, at most one at a time (see above; a
+  // The whole frames are identified by IdentifyDeferred, at most one at a time (see above; a
   // server's stream answers each frame by its tracks while its whole frames wait for a free
   // core). false: Track identifies them itself, in the frame's own answer.
   bool defer_full_frames = false;
@@ -122,22 +127,13 @@ struct TrackerOptions {
   absl::Status Validate() const;
 };
 
-// A whole frame a tracker deferred: identify `gray` (Identifier::Identify over the templates
-// of the Track call that deferred it), then give the outcome to AddDeferredFullFrame.
-struct DeferredFullFrame {
-  cv::Mat gray;
-  // The tracker's own numbers of the frame (its motion model's and its given frames').
-  int64_t frame_number = 0;
-  int64_t given = 0;
-  // The frame's optical-flow pyramid, which its new tracks are followed from.
-  std::shared_ptr<const std::vector<cv::Mat>> pyramid;
-};
-
 class Tracker {
  public:
   // `identifier` must outlive the tracker. InvalidArgument for bad options or a null identifier.
-  static absl::StatusOr<Tracker> Create(const Identifier* identifier,
-                                        const TrackerOptions& options);
+  static absl::StatusOr<std::unique_ptr<Tracker>> Create(const Identifier* identifier,
+                                                         const TrackerOptions& options);
+  Tracker(const Tracker&) = delete;
+  Tracker& operator=(const Tracker&) = delete;
 
   const TrackerOptions& options() const { return options_; }
 
@@ -157,14 +153,19 @@ class Tracker {
   // The stream dropped `frames` frames (>= 0) since the last one given (a server that skips
   // stale frames): the motion model predicts that much further.
   void Skip(int frames);
-  // The outcome of identifying `deferred` whole (TrackedFrame::deferred of an earlier Track):
-  // each detection continues the track it coincides with, unless that track was verified on
-  // `deferred`'s frame or after it, or starts a new one; the next Track follows them from that
-  // frame. An error only lets the next whole frame be deferred. A frame of another size than
-  // the stream's is ignored. Every deferred frame must be given back, an error when it could
-  // not be identified: until then no other frame is deferred.
-  void AddDeferredFullFrame(const DeferredFullFrame& deferred,
-                            const absl::StatusOr<IdentifyResult>& result);
+  // After an answer with full_frame_deferred: identifies the newest frame given whole
+  // (Identifier::Identify over `templates`), follows each detection through the frames given
+  // since, and continues the track it then coincides with (unless that track was verified on
+  // the identified frame or after it) or starts one. Errors: FailedPrecondition when no whole
+  // frame is deferred; those of Identify (the next whole frame may be deferred then). Every
+  // deferred frame must be identified or cancelled: until then no other is deferred.
+  absl::Status IdentifyDeferred(absl::Span<const Template* const> templates,
+                                const IdentifyOptions& identify_options);
+  // The same over every template of `index`.
+  absl::Status IdentifyDeferred(const TemplateIndex& index,
+                                const IdentifyOptions& identify_options);
+  // The deferred whole frame will not be identified (its caller could not run it).
+  void CancelDeferred();
 
  private:
   struct TrackState {
@@ -187,6 +188,7 @@ class Tracker {
     bool found = false;
   };
   using FullDetection = std::function<absl::StatusOr<IdentifyResult>()>;
+  using FrameDetection = std::function<absl::StatusOr<IdentifyResult>(const cv::Mat&)>;
 
   Tracker(const Identifier* identifier, const TrackerOptions& options)
       : identifier_(identifier), options_(options) {}
@@ -194,10 +196,11 @@ class Tracker {
   absl::StatusOr<TrackedFrame> Run(const cv::Mat& frame,
                                    absl::Span<const Template* const> templates,
                                    const IdentifyOptions& identify_options,
-                                   const FullDetection& detect);
+                                   const FullDetection& detect) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  absl::Status RunDeferred(const FrameDetection& detect) ABSL_LOCKS_EXCLUDED(mu_);
   // Forgets tracks that are lost too long or whose template is not among `templates`, and
   // predicts the others.
-  void PrepareTracks(absl::Span<const Template* const> templates, cv::Size frame_size);
+  void PrepareTracks(absl::Span<const Template* const> templates, cv::Size frame_size) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // What FollowTracks saw: whether some track was not followed, and whether one of those was
   // verified on the frame before (it was lost just now).
   struct FollowOutcome {
@@ -207,45 +210,92 @@ class Tracker {
   // Follows every track not found yet by its local search; adds what is verified to `found`.
   absl::StatusOr<FollowOutcome> FollowTracks(absl::Span<const Template* const> templates,
                                     const cv::Mat& gray, const ContinueCheck& should_continue,
-                                    std::vector<Detection>* found);
+                                    std::vector<Detection>* found) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   absl::StatusOr<std::optional<Detection>> Follow(const TrackState& track, const Template& t,
-                                                  const cv::Mat& gray) const;
+                                                  const cv::Mat& gray) const
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   std::optional<Detection> FollowByFlow(const TrackState& track, const Template& t,
-                                        const cv::Mat& gray) const;
+                                        const cv::Mat& gray) const
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // One optical-flow step of `points` from one frame's pyramid to another's, started where
+  // `guess` maps them, forward-backward checked, and the robust fit of the motion.
+  struct FlowStep {
+    std::vector<cv::Point2f> from;
+    std::vector<cv::Point2f> to;
+    std::vector<uchar> inlier;
+    int inliers = 0;
+    cv::Matx33d motion;
+  };
+  std::optional<FlowStep> FlowBetween(const std::vector<cv::Mat>& from_pyramid,
+                                      const std::vector<cv::Mat>& to_pyramid,
+                                      const std::vector<cv::Point2f>& points,
+                                      const cv::Matx33d& guess) const;
+  // A frame given (defer_full_frames): its numbers (frame_number_, given_frames_), pixels and
+  // optical-flow pyramid.
+  struct GivenFrame {
+    int64_t frame_number = 0;
+    int64_t given = 0;
+    cv::Mat gray;
+    std::shared_ptr<const std::vector<cv::Mat>> pyramid;
+  };
+  // A module's homography and outline on a given frame.
+  struct Placed {
+    cv::Matx33d homography;
+    std::vector<cv::Point2d> outline;
+    GivenFrame frame;
+  };
+  // `at` followed frame by frame through those of `later` given after its frame, as far as the
+  // optical flow holds. Reads only options_: may run without mu_.
+  Placed CatchUp(Placed at, absl::Span<const GivenFrame> later) const;
+  // Starts or revives the tracks of `detected` (found on the frame given as `identified`),
+  // each placed at `placed`.
+  void Adopt(const std::vector<Detection>& detected, const std::vector<Placed>& placed,
+             int64_t identified) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Gives the detections of a full frame their tracks (new ones when none continues); drops
   // those that repeat a detection in `found`; appends the others to `found`.
-  void Associate(std::vector<Detection> detected, std::vector<Detection>* found);
+  void Associate(std::vector<Detection> detected, std::vector<Detection>* found) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // The index in tracks_ of the track of `d`'s template whose predicted or last centre lies
   // within association_fraction of its diameter from d's centre (the nearest), or -1; tracks
   // already found this frame are passed over.
-  int AssociatedTrack(const Detection& d) const;
+  int AssociatedTrack(const Detection& d) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // defer_full_frames: keeps this frame (`gray`) as the newest (and as a later frame while a
+  // whole one is identified); defers a whole frame when `due` and none is; true when it did.
+  bool KeepForDeferral(const cv::Mat& gray, bool due) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Whether the whole frame is due after a frame whose tracks were followed with `followed`.
-  bool FullFrameDue(const FollowOutcome& followed) const;
+  bool FullFrameDue(const FollowOutcome& followed) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Records `detection` (verified on `gray`) as its track's newest state.
-  void Update(const Detection& detection, const cv::Mat& gray);
+  void Update(const Detection& detection, const cv::Mat& gray) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Records `homography` (verified on `gray` with its optical-flow `pyramid`, frame numbers
   // `frame_number` and `given`) as `track`'s newest state.
   void Record(TrackState* track, const cv::Matx33d& homography, std::vector<cv::Point2d> outline,
               const cv::Mat& gray, std::shared_ptr<const std::vector<cv::Mat>> pyramid,
-              int64_t frame_number, int64_t given);
+              int64_t frame_number, int64_t given) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 
-  const Identifier* identifier_;
-  TrackerOptions options_;
-  int64_t frame_number_ = 0;
+  const Identifier* const identifier_;
+  const TrackerOptions options_;
+  // The stream's state: taken by each Track and Skip whole, and by IdentifyDeferred except
+  // while it identifies and follows.
+  absl::Mutex mu_;
+  int64_t frame_number_ ABSL_GUARDED_BY(mu_) = 0;
   // Frames given to Track so far (max_lost_frames and lost tracks count given frames: a server
   // that skips frames while it identifies a whole one would otherwise forget its tracks).
-  int64_t given_frames_ = 0;
+  int64_t given_frames_ ABSL_GUARDED_BY(mu_) = 0;
   // Frames given since the last one identified whole (full_frame_every and
   // lost_full_frame_every count given frames: a server that skips frames while it identifies a
   // whole one would otherwise identify whole ever more often).
-  int64_t frames_since_full_ = 0;
-  int64_t next_track_id_ = 1;
-  cv::Size frame_size_;
-  std::vector<TrackState> tracks_;
+  int64_t frames_since_full_ ABSL_GUARDED_BY(mu_) = 0;
+  int64_t next_track_id_ ABSL_GUARDED_BY(mu_) = 1;
+  cv::Size frame_size_ ABSL_GUARDED_BY(mu_);
+  std::vector<TrackState> tracks_ ABSL_GUARDED_BY(mu_);
   // The optical-flow pyramid of this frame (kOpticalFlow).
-  std::shared_ptr<const std::vector<cv::Mat>> pyramid_;
-  // defer_full_frames: a deferred whole frame has not been given back yet.
-  bool deferred_pending_ = false;
+  std::shared_ptr<const std::vector<cv::Mat>> pyramid_ ABSL_GUARDED_BY(mu_);
+  // defer_full_frames: the newest frame; whether a whole frame is deferred and not yet
+  // identified; while IdentifyDeferred identifies one, the frames given since (at most
+  // max_lost_frames + 1, oldest first), through which its detections are followed.
+  GivenFrame newest_ ABSL_GUARDED_BY(mu_);
+  bool deferred_pending_ ABSL_GUARDED_BY(mu_) = false;
+  bool identifying_ ABSL_GUARDED_BY(mu_) = false;
+  std::deque<GivenFrame> later_frames_ ABSL_GUARDED_BY(mu_);
 };
 
 }  // namespace iamri

@@ -10,7 +10,6 @@
 
 #include <cstdint>
 #include <functional>
-#include <memory>
 #include <opencv2/core.hpp>
 #include <optional>
 #include <string>
@@ -156,19 +155,15 @@ struct IdentifyResult {
   int identified_templates = 0;
 };
 
-// A frame of a stream whose whole identification a tracker deferred (core/tracker.h,
-// TrackerOptions::defer_full_frames); defined there.
-struct DeferredFullFrame;
-
 // The answer to one frame of a stream (Tracker::Track).
 struct TrackedFrame {
   IdentifyResult result;
   // The whole frame was identified (a periodic full frame, a lost track, a failed
   // verification, or no track yet); else every detection was found by its track.
   bool full_detection = false;
-  // With TrackerOptions::defer_full_frames, instead of the above: the whole frame is due, to
-  // be identified by the caller (at its pace) and given back to Tracker::AddDeferredFullFrame.
-  std::shared_ptr<const DeferredFullFrame> deferred;
+  // With TrackerOptions::defer_full_frames, instead of the above: a whole frame is due, for
+  // the caller's Tracker::IdentifyDeferred (when a core is free).
+  bool full_frame_deferred = false;
 };
 
 // A registered template as a template store holds it and clients see it (the server's registry,

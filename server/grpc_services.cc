@@ -410,9 +410,9 @@ class FrameStreamReactor final : public RawBidiReactor {
     const std::optional<iamri::TrackerOptions> options = Tracking(first);
     if (!options) return;
     absl::MutexLock lock(&tracker_mu_);
-    absl::StatusOr<iamri::Tracker> tracker = c_->engine->NewTracker(*options);
+    absl::StatusOr<std::unique_ptr<iamri::Tracker>> tracker = c_->engine->NewTracker(*options);
     if (tracker.ok()) {
-      tracker_.emplace(*std::move(tracker));
+      tracker_ = *std::move(tracker);
     } else {
       tracking_status_ = absl::InvalidArgumentError(
           absl::StrCat("stream tracking: ", tracker.status().message()));
@@ -426,7 +426,7 @@ class FrameStreamReactor final : public RawBidiReactor {
     result.set_frame_id(pending.request->frame_id());
     const v1::IdentifyOptions& options = pending.request->options();
     absl::StatusOr<iamri::IdentifyResult> identified;
-    std::shared_ptr<const iamri::DeferredFullFrame> deferred;
+    iamri::Tracker* deferring = nullptr;  // The tracker deferred a whole frame.
     {
       absl::MutexLock lock(&tracker_mu_);
       const ImageInput image = ToImageInput(pending.request->frame());
@@ -439,14 +439,14 @@ class FrameStreamReactor final : public RawBidiReactor {
       } else {
         tracker_->Skip(pending.skipped_before);
         absl::StatusOr<iamri::TrackedFrame> tracked = c_->engine->RunTracked(
-            image, ToTemplateIds(options), ToIdentifyOptions(options), check, &*tracker_);
+            image, ToTemplateIds(options), ToIdentifyOptions(options), check, tracker_.get());
         identified = tracked.ok() ? absl::StatusOr<iamri::IdentifyResult>(
                                         std::move(tracked->result))
                                   : tracked.status();
-        if (tracked.ok()) deferred = std::move(tracked->deferred);
+        if (tracked.ok() && tracked->full_frame_deferred) deferring = tracker_.get();
       }
     }
-    if (deferred != nullptr) Defer(std::move(deferred), options);
+    if (deferring != nullptr) Defer(deferring, options);
     const absl::Status status = identified.status();
     ToProto(status, result.mutable_status());
     int detections = 0;
@@ -467,38 +467,34 @@ class FrameStreamReactor final : public RawBidiReactor {
     return result;
   }
 
-  // Worker thread: the whole frame the tracker deferred is identified by a background thread
-  // of the pool (as the CPU the workers leave allows) and given back to the tracker.
-  void Defer(std::shared_ptr<const iamri::DeferredFullFrame> deferred,
-             const v1::IdentifyOptions& options) {
+  // Worker thread: the whole frame `tracker` deferred is identified by a background thread of
+  // the pool (as the CPU the workers leave allows) while the stream's frames go on.
+  void Defer(iamri::Tracker* tracker, const v1::IdentifyOptions& options) {
     {
       absl::MutexLock lock(&mu_);
       ++background_;
     }
-    auto identify = [this, deferred, ids = ToTemplateIds(options),
+    auto identify = [this, tracker, ids = ToTemplateIds(options),
                      look_for = ToIdentifyOptions(options)] {
       const Clock::time_point start = Clock::now();
-      const absl::StatusOr<iamri::IdentifyResult> result = c_->engine->IdentifyDeferred(
-          *deferred, ids, look_for, [this] { return CheckContinue(); });
+      const absl::Status identified = c_->engine->IdentifyDeferred(
+          ids, look_for, [this] { return CheckContinue(); }, tracker);
       LogLine(LogLevel::kDebug, "deferred full frame",
               LogFields()
                   .Add("request_id", log_.request_id())
-                  .Add("code", absl::StatusCodeToString(result.status().code()))
-                  .Add("detections", result.ok() ? static_cast<int>(result->detections.size()) : 0)
+                  .Add("code", absl::StatusCodeToString(identified.code()))
                   .Add("ms", MillisecondsSince(start)));
-      GiveBack(*deferred, result);
+      OnBackgroundDone();
     };
     const absl::Status submitted =
         c_->pool->TrySubmit(std::move(identify), WorkerPool::Priority::kBackground);
-    if (!submitted.ok()) GiveBack(*deferred, submitted);
+    if (!submitted.ok()) {
+      tracker->CancelDeferred();
+      OnBackgroundDone();
+    }
   }
 
-  void GiveBack(const iamri::DeferredFullFrame& deferred,
-                const absl::StatusOr<iamri::IdentifyResult>& result) {
-    {
-      absl::MutexLock lock(&tracker_mu_);
-      tracker_->AddDeferredFullFrame(deferred, result);
-    }
+  void OnBackgroundDone() {
     bool destroy = false;
     {
       absl::MutexLock lock(&mu_);
@@ -622,7 +618,9 @@ class FrameStreamReactor final : public RawBidiReactor {
   // The stream's tracking state; taken by the one frame being worked on (IdentifyStream works
   // on one frame at a time).
   absl::Mutex tracker_mu_;
-  std::optional<iamri::Tracker> tracker_ ABSL_GUARDED_BY(tracker_mu_);
+  // Set once, by the first request. Its deferred whole frames are identified beside the frames
+  // (the Tracker is thread-safe for that).
+  std::unique_ptr<iamri::Tracker> tracker_ ABSL_GUARDED_BY(tracker_mu_);
   absl::Status tracking_status_ ABSL_GUARDED_BY(tracker_mu_);
 };
 

@@ -99,17 +99,22 @@ absl::StatusOr<iamri::TrackedFrame> IdentificationEngine::RunTracked(
   return tracked;
 }
 
-absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::IdentifyDeferred(
-    const iamri::DeferredFullFrame& deferred, const std::vector<std::string>& template_ids,
-    const iamri::IdentifyOptions& options, const iamri::ContinueCheck& should_continue) const {
-  IAMRI_ASSIGN_OR_RETURN(const iamri::IdentifyOptions checked, Checked(options, should_continue));
-  IAMRI_ASSIGN_OR_RETURN(const Selection selection, Select(template_ids));
-  if (selection.empty()) return iamri::IdentifyResult();
-  return selection.index ? identifier_->Identify(deferred.gray, *selection.index, checked)
-                         : identifier_->Identify(deferred.gray, selection.templates, checked);
+absl::Status IdentificationEngine::IdentifyDeferred(const std::vector<std::string>& template_ids,
+                                                   const iamri::IdentifyOptions& options,
+                                                   const iamri::ContinueCheck& should_continue,
+                                                   iamri::Tracker* tracker) const {
+  absl::StatusOr<iamri::IdentifyOptions> checked = Checked(options, should_continue);
+  absl::StatusOr<Selection> selection =
+      checked.ok() ? Select(template_ids) : absl::StatusOr<Selection>(checked.status());
+  if (!selection.ok() || selection->empty()) {
+    tracker->CancelDeferred();
+    return selection.status();
+  }
+  return selection->index ? tracker->IdentifyDeferred(*selection->index, *checked)
+                          : tracker->IdentifyDeferred(selection->templates, *checked);
 }
 
-absl::StatusOr<iamri::Tracker> IdentificationEngine::NewTracker(
+absl::StatusOr<std::unique_ptr<iamri::Tracker>> IdentificationEngine::NewTracker(
     const iamri::TrackerOptions& options) const {
   return iamri::Tracker::Create(identifier_, options);
 }

@@ -41,21 +41,25 @@ class IdentificationEngine {
   // The same for the next frame of the stream whose state is `tracker` (used by one frame at a
   // time): its modules are followed from the previous frames (core/tracker.h) and each
   // detection carries its track id and tracked flag. With the tracker's defer_full_frames, a
-  // whole frame that is due comes back as TrackedFrame::deferred, for IdentifyDeferred.
+  // whole frame that is due is only flagged (TrackedFrame::full_frame_deferred), for
+  // IdentifyDeferred.
   absl::StatusOr<iamri::TrackedFrame> RunTracked(const ImageInput& image,
                                                  const std::vector<std::string>& template_ids,
                                                  const iamri::IdentifyOptions& options,
                                                  const iamri::ContinueCheck& should_continue,
                                                  iamri::Tracker* tracker) const;
 
-  // Identifies a whole frame a tracker deferred, over the templates of `template_ids` as they
-  // are registered now; the outcome is for the tracker's AddDeferredFullFrame.
-  absl::StatusOr<iamri::IdentifyResult> IdentifyDeferred(
-      const iamri::DeferredFullFrame& deferred, const std::vector<std::string>& template_ids,
-      const iamri::IdentifyOptions& options, const iamri::ContinueCheck& should_continue) const;
+  // The whole frame `tracker` deferred (iamri::Tracker::IdentifyDeferred), over the templates
+  // of `template_ids` as they are registered now. May run while the stream's next frames go
+  // through RunTracked.
+  absl::Status IdentifyDeferred(const std::vector<std::string>& template_ids,
+                                const iamri::IdentifyOptions& options,
+                                const iamri::ContinueCheck& should_continue,
+                                iamri::Tracker* tracker) const;
 
   // A tracker for one stream, over this engine's identifier. InvalidArgument for bad options.
-  absl::StatusOr<iamri::Tracker> NewTracker(const iamri::TrackerOptions& options) const;
+  absl::StatusOr<std::unique_ptr<iamri::Tracker>> NewTracker(
+      const iamri::TrackerOptions& options) const;
 
   const DecodeLimits& limits() const { return limits_; }
 

@@ -106,7 +106,8 @@ TEST_F(PoseTest, KnownPoseRecoveredOnGeneratedScene) {
 // frame's detection carries a pose; those its track found (not the whole frame) are held to the
 // same bounds as the detected ones.
 TEST_F(PoseTest, TrackedDetectionsCarryCorrectPoses) {
-  absl::StatusOr<Tracker> tracker = Tracker::Create(&*identifier_, TrackerOptions());
+  absl::StatusOr<std::unique_ptr<Tracker>> tracker =
+      Tracker::Create(&*identifier_, TrackerOptions());
   ASSERT_TRUE(tracker.ok()) << tracker.status();
   const Template* templates[] = {&*template_};
   IdentifyOptions options;
@@ -117,7 +118,7 @@ TEST_F(PoseTest, TrackedDetectionsCarryCorrectPoses) {
     const cv::Vec3d t(30.0 - 3.0 * i, -20.0 + 2.0 * i, 280.0 - 4.0 * i);
     const cv::Matx33d h = TrueHomography(TestCamera(), r, t, box_.size(), face_);
     const cv::Mat frame = ComposeScene(background_, box_, {h});
-    absl::StatusOr<TrackedFrame> answer = tracker->Track(frame, templates, options);
+    absl::StatusOr<TrackedFrame> answer = (*tracker)->Track(frame, templates, options);
     ASSERT_TRUE(answer.ok()) << answer.status();
     ASSERT_EQ(answer->result.detections.size(), 1u) << "frame " << i;
     const Detection& d = answer->result.detections[0];

@@ -5,7 +5,10 @@
 
 #include <gtest/gtest.h>
 
+#include <atomic>
 #include <cmath>
+#include <memory>
+#include <thread>
 #include <opencv2/imgproc.hpp>
 #include <vector>
 
@@ -39,10 +42,10 @@ class TrackerTest : public ::testing::Test {
     template_.emplace(std::move(*prepared));
   }
 
-  Tracker NewTracker(const TrackerOptions& options = TrackerOptions()) {
-    absl::StatusOr<Tracker> tracker = Tracker::Create(&*identifier_, options);
+  std::unique_ptr<Tracker> NewTracker(const TrackerOptions& options = TrackerOptions()) {
+    absl::StatusOr<std::unique_ptr<Tracker>> tracker = Tracker::Create(&*identifier_, options);
     EXPECT_TRUE(tracker.ok()) << tracker.status();
-    return *std::move(tracker);
+    return tracker.ok() ? *std::move(tracker) : nullptr;
   }
 
   // Frame i of a sequence: the box moving right and down, turning, approaching, under a light
@@ -77,12 +80,12 @@ class TrackerTest : public ::testing::Test {
 };
 
 TEST_F(TrackerTest, KnownTrackKeptThroughSequence) {
-  Tracker tracker = NewTracker();
+  std::unique_ptr<Tracker> tracker = NewTracker();
   constexpr int kFrames = 40;
   int tracked = 0;
   int64_t track_id = 0;
   for (int i = 0; i < kFrames; ++i) {
-    const TrackedFrame answer = Track(&tracker, Frame({Placement(i)}, i));
+    const TrackedFrame answer = Track(tracker.get(), Frame({Placement(i)}, i));
     ASSERT_EQ(answer.result.detections.size(), 1u) << "frame " << i;
     const Detection& d = answer.result.detections[0];
     if (i == 0) track_id = d.track_id;
@@ -100,7 +103,7 @@ TEST_F(TrackerTest, KnownTrackKeptThroughSequence) {
 
 TEST_F(TrackerTest, LostTrackFoundAgainAfterOcclusion) {
   const TrackerOptions options;
-  Tracker tracker = NewTracker(options);
+  std::unique_ptr<Tracker> tracker = NewTracker(options);
   constexpr int kVisibleAgain = 13;
   int64_t track_id = 0;
   int found_again = -1;
@@ -121,7 +124,7 @@ TEST_F(TrackerTest, LostTrackFoundAgainAfterOcclusion) {
                           frame.size());
       occluder.copyTo(frame, mask);
     }
-    const TrackedFrame answer = Track(&tracker, frame);
+    const TrackedFrame answer = Track(tracker.get(), frame);
     if (occluded) {
       EXPECT_TRUE(answer.result.detections.empty()) << "frame " << i;
       // The whole frame once the track fails, then every lost_full_frame_every frames.
@@ -154,9 +157,9 @@ TEST_F(TrackerTest, LostTrackFoundAgainAfterOcclusion) {
 TEST_F(TrackerTest, WrongPredictionIsRejected) {
   TrackerOptions options;
   options.lost_full_frame_every = 1;  // The whole frame while the track is lost.
-  Tracker tracker = NewTracker(options);
+  std::unique_ptr<Tracker> tracker = NewTracker(options);
   for (int i = 0; i < 5; ++i) {
-    ASSERT_EQ(Track(&tracker, Frame({Placement(i)}, i)).result.detections.size(), 1u);
+    ASSERT_EQ(Track(tracker.get(), Frame({Placement(i)}, i)).result.detections.size(), 1u);
   }
   // Where the track predicts the box another picture lies, moving as the box would have: the
   // local search cannot verify it, so nothing is reported there.
@@ -166,12 +169,12 @@ TEST_F(TrackerTest, WrongPredictionIsRejected) {
   cv::Mat impostor;
   cv::resize(other_, impostor, box_.size(), 0, 0, cv::INTER_AREA);
   frame = ComposeScene(frame, impostor, {predicted});
-  TrackedFrame answer = Track(&tracker, frame);
+  TrackedFrame answer = Track(tracker.get(), frame);
   EXPECT_TRUE(answer.result.detections.empty());
   EXPECT_TRUE(answer.full_detection);
   // The box reappears far away: detected there, as a new track.
   const cv::Matx33d elsewhere = PlaceTemplate(box_.size(), 0.9, -30.0, 0.0, {600, 560});
-  answer = Track(&tracker, Frame({elsewhere}, 6));
+  answer = Track(tracker.get(), Frame({elsewhere}, 6));
   ASSERT_EQ(answer.result.detections.size(), 1u);
   const Detection& d = answer.result.detections[0];
   EXPECT_FALSE(d.tracked);
@@ -182,9 +185,9 @@ TEST_F(TrackerTest, BothLocalSearchesFollowTheModule) {
   for (LocalSearch search : {LocalSearch::kOpticalFlow, LocalSearch::kRegion}) {
     TrackerOptions options;
     options.local_search = search;
-    Tracker tracker = NewTracker(options);
+    std::unique_ptr<Tracker> tracker = NewTracker(options);
     for (int i = 0; i < 6; ++i) {
-      const TrackedFrame answer = Track(&tracker, Frame({Placement(i)}, i));
+      const TrackedFrame answer = Track(tracker.get(), Frame({Placement(i)}, i));
       ASSERT_EQ(answer.result.detections.size(), 1u) << "frame " << i;
       EXPECT_EQ(answer.result.detections[0].tracked, i > 0) << "frame " << i;
       EXPECT_LT(CenterError(answer.result.detections[0], Placement(i)), kMaxCenterErrorPx);
@@ -193,13 +196,13 @@ TEST_F(TrackerTest, BothLocalSearchesFollowTheModule) {
 }
 
 TEST_F(TrackerTest, TwoInstancesKeepTheirIds) {
-  Tracker tracker = NewTracker();
+  std::unique_ptr<Tracker> tracker = NewTracker();
   int64_t first = 0;
   int64_t second = 0;
   for (int i = 0; i < 12; ++i) {
     const cv::Matx33d a = PlaceTemplate(box_.size(), 0.55, 10.0 + i, 0.0, {220.0 + 4 * i, 250});
     const cv::Matx33d b = PlaceTemplate(box_.size(), 0.55, -20.0 - i, 0.0, {640.0 - 4 * i, 560});
-    const TrackedFrame answer = Track(&tracker, Frame({a, b}, i));
+    const TrackedFrame answer = Track(tracker.get(), Frame({a, b}, i));
     ASSERT_EQ(answer.result.detections.size(), 2u) << "frame " << i;
     for (const Detection& d : answer.result.detections) {
       const bool is_a = CenterError(d, a) < kMaxCenterErrorPx;
@@ -213,30 +216,27 @@ TEST_F(TrackerTest, TwoInstancesKeepTheirIds) {
 }
 
 // Deferred whole frames: each is identified 3 frames after it was deferred (as a server's free
-// core would), and what it finds is followed onto the newest frame; every frame is then
-// answered by its tracks alone, with one stable track id.
-TEST_F(TrackerTest, DeferredFullFramesAreFollowedOntoTheNewestFrame) {
+// core would), on the newest frame then; every frame is answered by its tracks alone, with
+// one stable track id.
+TEST_F(TrackerTest, DeferredFullFramesAreIdentifiedOnTheNewestFrame) {
   TrackerOptions options;
   options.defer_full_frames = true;
-  Tracker tracker = NewTracker(options);
+  std::unique_ptr<Tracker> tracker = NewTracker(options);
   const Template* templates[] = {&*template_};
   constexpr int kLatencyFrames = 3;
   constexpr int kFrames = 40;
-  std::shared_ptr<const DeferredFullFrame> deferred;
-  int deferred_at = 0;
+  int deferred_at = -1;
   int deferred_frames = 0;
   int64_t track_id = 0;
   for (int i = 0; i < kFrames; ++i) {
-    if (deferred != nullptr && i - deferred_at == kLatencyFrames) {
-      tracker.AddDeferredFullFrame(*deferred,
-                                   identifier_->Identify(deferred->gray, templates, {}));
-      deferred = nullptr;
+    if (deferred_at >= 0 && i - deferred_at == kLatencyFrames) {
+      ASSERT_TRUE(tracker->IdentifyDeferred(templates, {}).ok());
+      deferred_at = -1;
     }
-    const TrackedFrame answer = Track(&tracker, Frame({Placement(i)}, i));
+    const TrackedFrame answer = Track(tracker.get(), Frame({Placement(i)}, i));
     EXPECT_FALSE(answer.full_detection);
-    if (answer.deferred != nullptr) {
-      ASSERT_EQ(deferred, nullptr) << "frame " << i << ": a second frame deferred";
-      deferred = answer.deferred;
+    if (answer.full_frame_deferred) {
+      ASSERT_LT(deferred_at, 0) << "frame " << i << ": a second frame deferred";
       deferred_at = i;
       ++deferred_frames;
     }
@@ -255,17 +255,44 @@ TEST_F(TrackerTest, DeferredFullFramesAreFollowedOntoTheNewestFrame) {
   EXPECT_EQ(deferred_frames, 1 + (kFrames - 1) / TrackerOptions().full_frame_every);
 }
 
-TEST_F(TrackerTest, FailedDeferredFrameLetsTheNextOneBeDeferred) {
+// The identification on another thread while the stream goes on: what it finds is followed
+// through the frames given meanwhile and reported on the next ones.
+TEST_F(TrackerTest, DeferredFrameIdentifiedWhileTheStreamGoesOn) {
   TrackerOptions options;
   options.defer_full_frames = true;
-  Tracker tracker = NewTracker(options);
-  const TrackedFrame first = Track(&tracker, Frame({Placement(0)}, 0));
-  ASSERT_NE(first.deferred, nullptr);
-  EXPECT_EQ(Track(&tracker, Frame({Placement(1)}, 1)).deferred, nullptr);  // One at a time.
-  tracker.AddDeferredFullFrame(*first.deferred, absl::DeadlineExceededError("too late"));
-  const TrackedFrame next = Track(&tracker, Frame({Placement(2)}, 2));
+  std::unique_ptr<Tracker> tracker = NewTracker(options);
+  const Template* templates[] = {&*template_};
+  ASSERT_TRUE(Track(tracker.get(), Frame({Placement(0)}, 0)).full_frame_deferred);
+  absl::Status identified;
+  std::atomic<bool> done{false};
+  std::thread background([&] {
+    identified = tracker->IdentifyDeferred(templates, {});
+    done = true;
+  });
+  int i = 1;
+  for (; !done.load() && i < 60; ++i) Track(tracker.get(), Frame({Placement(i)}, i));
+  background.join();
+  ASSERT_TRUE(identified.ok()) << identified;
+  for (const int end = i + 5; i < end; ++i) {
+    const TrackedFrame answer = Track(tracker.get(), Frame({Placement(i)}, i));
+    ASSERT_EQ(answer.result.detections.size(), 1u) << "frame " << i;
+    EXPECT_LT(CenterError(answer.result.detections[0], Placement(i)), kMaxCenterErrorPx);
+  }
+}
+
+TEST_F(TrackerTest, CancelledDeferredFrameLetsTheNextOneBeDeferred) {
+  TrackerOptions options;
+  options.defer_full_frames = true;
+  std::unique_ptr<Tracker> tracker = NewTracker(options);
+  const Template* templates[] = {&*template_};
+  EXPECT_EQ(tracker->IdentifyDeferred(templates, {}).code(),
+            absl::StatusCode::kFailedPrecondition);
+  EXPECT_TRUE(Track(tracker.get(), Frame({Placement(0)}, 0)).full_frame_deferred);
+  EXPECT_FALSE(Track(tracker.get(), Frame({Placement(1)}, 1)).full_frame_deferred);  // One.
+  tracker->CancelDeferred();
+  const TrackedFrame next = Track(tracker.get(), Frame({Placement(2)}, 2));
   EXPECT_TRUE(next.result.detections.empty());
-  EXPECT_NE(next.deferred, nullptr);
+  EXPECT_TRUE(next.full_frame_deferred);
 }
 
 TEST(TrackerOptionsTest, RejectsBadOptions) {

@@ -188,26 +188,18 @@ __attribute__((target("avx2"))) inline __m256i LaneCountsAvx2(__m256i x) {
   return _mm256_sad_epu8(_mm256_add_epi8(low, high), _mm256_setzero_si256());
 }
 
-__attribute__((target("avx2,popcnt"))) int Avx2CloseRows(const unsigned char* query,
-                                                         const unsigned char* first, size_t step,
-                                                         int rows, int limit, int* close_rows,
-                                                         int* distances) {
-  const __m256i q = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(query));
-  const __m256i limits = _mm256_set1_epi64x(limit);
-  int n = 0;
-  int r = 0;
-  for (; r + 4 <= rows; r += 4) {
-    const unsigned char* d = first + r * step;
-    const __m256i sums = SumLanes(
-        LaneCountsAvx2(LoadXor(q, d)), LaneCountsAvx2(LoadXor(q, d + step)),
-        LaneCountsAvx2(LoadXor(q, d + 2 * step)), LaneCountsAvx2(LoadXor(q, d + 3 * step)));
-    n = EmitClose(sums, limits, r, close_rows, distances, n);
-  }
-  return CloseTail(query, first, step, r, rows, limit, close_rows, distances, n);
+// Bits set per 64-bit lane with AVX-512's population count on 256-bit registers (VPOPCNTDQ + VL).
+__attribute__((target("avx2,avx512f,avx512vl,avx512vpopcntdq"))) inline __m256i LaneCountsAvx512(
+    __m256i x) {
+  return _mm256_popcnt_epi64(x);
 }
 
-// The same with AVX-512's 64-bit population count on 256-bit registers (VPOPCNTDQ + VL).
-__attribute__((target("avx2,popcnt,avx512f,avx512vl,avx512vpopcntdq"))) int Avx512CloseRows(
+// The loop of both kernels, counting with `kLaneCounts`. Forced inline into each kernel, so that
+// it is compiled for that kernel's target. kLaneCounts cannot be forced (GCC refuses an AVX-512
+// callee in this AVX2 body) but is inlined once the loop sits in its kernel: neither count is
+// left out of line in matching.cc.o.
+template <__m256i (*kLaneCounts)(__m256i)>
+__attribute__((target("avx2,popcnt"), always_inline)) inline int WideCloseRows(
     const unsigned char* query, const unsigned char* first, size_t step, int rows, int limit,
     int* close_rows, int* distances) {
   const __m256i q = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(query));
@@ -216,13 +208,25 @@ __attribute__((target("avx2,popcnt,avx512f,avx512vl,avx512vpopcntdq"))) int Avx5
   int r = 0;
   for (; r + 4 <= rows; r += 4) {
     const unsigned char* d = first + r * step;
-    const __m256i sums = SumLanes(
-        _mm256_popcnt_epi64(LoadXor(q, d)), _mm256_popcnt_epi64(LoadXor(q, d + step)),
-        _mm256_popcnt_epi64(LoadXor(q, d + 2 * step)),
-        _mm256_popcnt_epi64(LoadXor(q, d + 3 * step)));
+    const __m256i sums =
+        SumLanes(kLaneCounts(LoadXor(q, d)), kLaneCounts(LoadXor(q, d + step)),
+                 kLaneCounts(LoadXor(q, d + 2 * step)), kLaneCounts(LoadXor(q, d + 3 * step)));
     n = EmitClose(sums, limits, r, close_rows, distances, n);
   }
   return CloseTail(query, first, step, r, rows, limit, close_rows, distances, n);
+}
+
+__attribute__((target("avx2,popcnt"))) int Avx2CloseRows(const unsigned char* query,
+                                                         const unsigned char* first, size_t step,
+                                                         int rows, int limit, int* close_rows,
+                                                         int* distances) {
+  return WideCloseRows<LaneCountsAvx2>(query, first, step, rows, limit, close_rows, distances);
+}
+
+__attribute__((target("avx2,popcnt,avx512f,avx512vl,avx512vpopcntdq"))) int Avx512CloseRows(
+    const unsigned char* query, const unsigned char* first, size_t step, int rows, int limit,
+    int* close_rows, int* distances) {
+  return WideCloseRows<LaneCountsAvx512>(query, first, step, rows, limit, close_rows, distances);
 }
 
 std::vector<internal::DistanceKernel> DetectKernels() {

@@ -5,56 +5,35 @@ usage: test_iamri_client.py --server IAMRI_SERVER --data OPENCV_DOC_DATA_DIR
 import argparse
 import hashlib
 import os
-import re
 import subprocess
 import sys
 import tempfile
-import threading
 import unittest
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(HERE, ".."))
+sys.path.insert(0, os.path.join(HERE, "..", "..", "tests", "server"))
 
 import grpc  # noqa: E402
 import numpy  # noqa: E402
 
 from iamri_client import Camera, Client, IamriError  # noqa: E402
+from server_process import ServerProcess  # noqa: E402
 
 ARGS = None
-
-
-def start_server(folder, flags=()):
-    """An iamri-server on a free port with its data in `folder`; returns (process, port)."""
-    server = subprocess.Popen(
-        [ARGS.server, "--port=0", "--metrics-port=-1", "--workers=2",
-         "--data-dir=" + os.path.join(folder, "data"), *flags],
-        stderr=subprocess.PIPE, text=True)
-    port = None
-    for line in server.stderr:
-        match = re.search(r"listening on 127\.0\.0\.1:(\d+)", line)
-        if match:
-            port = match.group(1)
-            break
-    if port is None:
-        raise RuntimeError("iamri-server did not start")
-    # Keep reading its log so that it never blocks on a full pipe.
-    threading.Thread(target=lambda: [None for _ in server.stderr], daemon=True).start()
-    return server, port
 
 
 class ClientAgainstServer(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
-        cls.tmp = tempfile.TemporaryDirectory()
-        cls.server, port = start_server(cls.tmp.name)
-        cls.client = Client("127.0.0.1:" + port)
+        cls.server = ServerProcess(ARGS.server)
+        cls.client = Client(cls.server.address)
         cls.box = os.path.join(ARGS.data, "box.png")
 
     @classmethod
     def tearDownClass(cls):
         cls.client.close()
-        cls.server.terminate()
-        cls.server.wait(timeout=60)
-        cls.tmp.cleanup()
+        assert cls.server.stop() == 0, "the server did not stop cleanly on SIGTERM"
 
     def test_templates_identify_stream_batch(self):
         info = self.client.register_template("box", self.box, display_name="Box",
@@ -169,11 +148,10 @@ class ClientWithTlsAndToken(unittest.TestCase):
                     "-out", name + ".pem")
             with open(path("tokens"), "w") as f:
                 f.write("reader %s python\n" % hashlib.sha256(self.TOKEN.encode()).hexdigest())
-            server, port = start_server(tmp, [
-                "--tls-cert=" + path("server.pem"), "--tls-key=" + path("server.key"),
-                "--tls-client-ca=" + path("ca.pem"), "--auth-tokens=" + path("tokens")])
-            try:
-                target = "127.0.0.1:" + port
+            flags = ["--tls-cert=" + path("server.pem"), "--tls-key=" + path("server.key"),
+                     "--tls-client-ca=" + path("ca.pem"), "--auth-tokens=" + path("tokens")]
+            with ServerProcess(ARGS.server, flags) as server:
+                target = server.address
                 tls = dict(tls_ca=path("ca.pem"), tls_cert=path("client.pem"),
                            tls_key=path("client.key"))
                 with Client(target, token=self.TOKEN, **tls) as reader:
@@ -190,9 +168,6 @@ class ClientWithTlsAndToken(unittest.TestCase):
                     with self.assertRaises(IamriError) as error:
                         no_certificate.list_templates()
                     self.assertEqual(error.exception.code, grpc.StatusCode.UNAVAILABLE)
-            finally:
-                server.terminate()
-                server.wait(timeout=60)
 
 
 if __name__ == "__main__":

@@ -7,14 +7,12 @@ the stream ends INVALID_ARGUMENT (not OK). A valid request on the same channel s
 import argparse
 import json
 import os
-import re
-import subprocess
 import sys
-import tempfile
-import threading
 import time
 
 import grpc
+
+from server_process import ServerProcess
 
 MALFORMED = b"\xff\xff\xff\x0f"  # One tag of wire type 7, which does not exist: never a message.
 
@@ -31,43 +29,17 @@ STREAMS = [
 ]
 
 
-class ServerLog:
-    """The server's stderr (--log-format json), read by a thread."""
-
-    def __init__(self, stream):
-        self._lines = []
-        self._lock = threading.Lock()
-        self._stream = stream
-
-    def read_port(self):
-        for line in self._stream:
-            self._add(line)
-            match = re.search(r"listening on 127\.0\.0\.1:(\d+)", line)
-            if match:
-                threading.Thread(target=self._read_rest, daemon=True).start()
-                return int(match.group(1))
-        raise AssertionError("the server did not report its port")
-
-    def _read_rest(self):
-        for line in self._stream:
-            self._add(line)
-
-    def _add(self, line):
-        with self._lock:
-            self._lines.append(line)
-
-    def rpc_lines(self, request_id):
-        """The call log lines of `request_id`, once there is one (waits up to 10 s for the
-        reader thread; a line the server never writes fails the test)."""
-        for _ in range(100):
-            with self._lock:
-                found = [json.loads(l) for l in self._lines
-                         if l.startswith("{") and request_id in l]
-            found = [l for l in found if l.get("request_id") == request_id]
-            if found:
-                return found
-            time.sleep(0.1)
-        return []
+def rpc_lines(server, request_id):
+    """The call log lines (--log-format json) of `request_id`, once there is one (waits up to
+    10 s for the log reader; a line the server never writes fails the test)."""
+    for _ in range(100):
+        found = [json.loads(l) for l in server.log_lines()
+                 if l.startswith("{") and request_id in l]
+        found = [l for l in found if l.get("request_id") == request_id]
+        if found:
+            return found
+        time.sleep(0.1)
+    return []
 
 
 def request_id(error):
@@ -76,8 +48,8 @@ def request_id(error):
     return ids[0]
 
 
-def check_logged(log, error, method):
-    lines = log.rpc_lines(request_id(error))
+def check_logged(server, error, method):
+    lines = rpc_lines(server, request_id(error))
     assert len(lines) == 1, lines
     line = lines[0]
     assert line["message"] == "rpc" and line["method"] == method, line
@@ -85,7 +57,7 @@ def check_logged(log, error, method):
     assert line["error"] == error.details(), (line, error.details())
 
 
-def check_unary(channel, log, service, method, request_type):
+def check_unary(channel, server, service, method, request_type):
     call = channel.unary_unary("/iamri.v1.%s/%s" % (service, method))
     try:
         call(MALFORMED, timeout=30)
@@ -94,11 +66,11 @@ def check_unary(channel, log, service, method, request_type):
         assert error.code() == grpc.StatusCode.INVALID_ARGUMENT, (method, error)
         expected = "the request is not a valid iamri.v1.%s protobuf (4 bytes)" % request_type
         assert error.details() == expected, (method, error.details())
-        check_logged(log, error, method)
+        check_logged(server, error, method)
         print("%s: INVALID_ARGUMENT \"%s\", logged" % (method, error.details()))
 
 
-def check_stream(channel, log, method, request_type, pb2, frame):
+def check_stream(channel, server, method, request_type, pb2, frame):
     before = getattr(pb2, request_type)(frame_id=7, frame=frame).SerializeToString()
     after = getattr(pb2, request_type)(frame_id=9, frame=frame).SerializeToString()
     call = channel.stream_stream("/iamri.v1.IdentificationService/%s" % method)
@@ -113,7 +85,7 @@ def check_stream(channel, log, method, request_type, pb2, frame):
         expected = ("stream message 2: the request is not a valid iamri.v1.%s protobuf "
                     "(4 bytes); the stream ends there, nothing after it was read" % request_type)
         assert error.details() == expected, (method, error.details())
-        check_logged(log, error, method)
+        check_logged(server, error, method)
         assert frame_ids == [7], (method, frame_ids)
         print("%s: frame 7 answered, then INVALID_ARGUMENT \"%s\", logged" %
               (method, error.details()))
@@ -130,31 +102,21 @@ def main():
 
     with open(os.path.join(args.data, "box.png"), "rb") as f:
         frame = frame_pb2.Image(encoded=f.read())
-    with tempfile.TemporaryDirectory() as data_dir:
-        server = subprocess.Popen(
-            [args.server, "--data-dir=" + data_dir, "--port=0", "--metrics-port=-1",
-             "--workers=2", "--log-format=json"],
-            stderr=subprocess.PIPE, text=True)
-        try:
-            log = ServerLog(server.stderr)
-            port = log.read_port()
-            with grpc.insecure_channel("127.0.0.1:%d" % port) as channel:
-                grpc.channel_ready_future(channel).result(timeout=30)
-                for service, method, request_type in UNARY:
-                    check_unary(channel, log, service, method, request_type)
-                for method, request_type in STREAMS:
-                    check_stream(channel, log, method, request_type, identification_service_pb2,
-                                 frame)
-                # The typed path is unchanged: a valid request on the same channel is answered.
-                listed = channel.unary_unary(
-                    "/iamri.v1.TemplateService/ListTemplates",
-                    request_serializer=template_service_pb2.ListTemplatesRequest.SerializeToString,
-                    response_deserializer=template_service_pb2.ListTemplatesResponse.FromString)(
-                        template_service_pb2.ListTemplatesRequest(), timeout=30)
-                assert len(listed.templates) == 0, listed
-        finally:
-            server.terminate()
-            assert server.wait(timeout=30) == 0, "the server did not stop cleanly on SIGTERM"
+    with ServerProcess(args.server, ["--log-format=json"]) as server:
+        with grpc.insecure_channel(server.address) as channel:
+            grpc.channel_ready_future(channel).result(timeout=30)
+            for service, method, request_type in UNARY:
+                check_unary(channel, server, service, method, request_type)
+            for method, request_type in STREAMS:
+                check_stream(channel, server, method, request_type, identification_service_pb2,
+                             frame)
+            # The typed path is unchanged: a valid request on the same channel is answered.
+            listed = channel.unary_unary(
+                "/iamri.v1.TemplateService/ListTemplates",
+                request_serializer=template_service_pb2.ListTemplatesRequest.SerializeToString,
+                response_deserializer=template_service_pb2.ListTemplatesResponse.FromString)(
+                    template_service_pb2.ListTemplatesRequest(), timeout=30)
+            assert len(listed.templates) == 0, listed
     return 0
 
 

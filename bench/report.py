@@ -11,6 +11,7 @@ Counts are pooled over the frames of a set before precision, recall and F are fo
 import argparse
 import csv
 import datetime
+import json
 import math
 import os
 import platform
@@ -767,11 +768,49 @@ class Report:
                 "in view and not hidden; lost: no detection of it within half its diameter; "
                 "re-acquired: frames after A is visible again until it is found; CPU ms: median "
                 "per frame of one thread, tracked frames (every track followed) and detected "
-                "frames (the whole frame identified) of the same run. With tracking, a module that enters is found at the next full frame (every 15 frames by default), so its first frames in view count as lost. Targets: ≥ 97 % within "
+                "frames (the whole frame identified) of the same run. With tracking, a module that enters is found at the next full frame (every 15 frames by default), so its first frames in view count as lost. In the deferred row (TrackerOptions::defer_full_frames) the frames come at 30 frames/s of wall time and a second thread identifies the whole frames meanwhile: every frame is answered by its tracks alone (all count as tracked), the detected frames and their CPU ms are the second thread's, and a module is reported a whole identification's time after its frame was due. Targets: ≥ 97 % within "
                 "5 px, re-acquisition ≤ 3 frames, tracked frame ≤ 1/3 of a detected one.\n\n" +
                 table(["mode", "module-frames", "within 5 px", "median px", "p95 px", "lost",
                        "re-acquired after", "id changes", "false", "tracked / detected frames",
                        "tracked CPU ms", "detected CPU ms", "tracked / detected"], body))
+
+    def section_stream_load(self):
+        rows = []
+        for mode in ("deferred", "inline"):
+            path = os.path.join(self.results, f"stream_load_{mode}.json")
+            if os.path.exists(path):
+                with open(path) as f:
+                    rows.append(json.load(f))
+        if not rows:
+            return "## Streams under load\n\nNot run (bench/stream_load.sh).\n"
+        tracking = read_optional(os.path.join(self.results, "tracking.csv"))
+        per_frame = (fmt(int(tracking[0]["visible"]) / int(tracking[0]["frames"]))
+                     if tracking else "–")
+        body = []
+        for r in rows:
+            lat = r["latency_ms"]
+            identified = r["identified"]
+            body.append([r["full_frames"], f"{r['clients']} x {fmt(r['fps_per_client'], 0)}",
+                         fmt(r["achieved_fps"], 1), fmt(lat["p50"], 1), fmt(lat["p90"], 1),
+                         fmt(lat["p99"], 1), f"{identified} / {r['skipped']}",
+                         f"{r['whole_frames']} / {r['followed_frames']}",
+                         fmt(r["detections"] / identified if identified else 0.0),
+                         fmt(r["server_cpu_s"] / r["duration_s"], 2)])
+        return ("## Streams under load (bench/stream_load.sh)\n\n"
+                "`iamri load --clients 4 --fps 30` through a real iamri-server (2 workers) on "
+                "loopback, over the tracking sequence above (PNG frames, its two templates "
+                f"registered with their size), {fmt(rows[0]['duration_s'], 0)} s per row; the "
+                "client runs on the same 2 cores. Deferred (load's default): every frame is "
+                "answered by its tracks and the whole frames are identified by the server's "
+                "background threads at the lowest priority; inline: in their frame's answer. "
+                "Latency from send to answer; skipped: stale frames the server answered as "
+                "skipped; whole / followed: answers that identified the frame whole or followed "
+                "tracks only; detections per answered frame (the sequence has " + per_frame +
+                " modules wholly in view per frame); server CPU in cores. Target: >= 108 frames/s at p99 < 50 ms."
+                "\n\n" +
+                table(["full frames", "clients x fps", "frames/s", "p50 ms", "p90 ms", "p99 ms",
+                       "answered / skipped", "whole / followed", "detections per frame",
+                       "server cores"], body))
 
     def section_server_load(self):
         path = os.path.join(self.results, "server_load.md")
@@ -1070,7 +1109,8 @@ class Report:
                     self.section_ablation(), self.section_pose(), self.section_oxford(), self.section_timing(),
                     self.section_microbench(), self.section_profile(),
                     self.section_server_load(), self.section_templates(),
-                    self.section_tracking()]
+                    self.section_tracking(),
+                    self.section_stream_load()]
         oxford = self.meta.get("oxford", "not run")
         head = [
             "# Benchmark results\n",

@@ -375,7 +375,7 @@ int Main() {
   if (want("deferred")) {
     TrackerOptions deferred;
     deferred.defer_full_frames = true;
-    modes.emplace_back("optical flow, whole frames deferred (30 fps, second thread)", deferred);
+    modes.emplace_back("optical flow; whole frames deferred to a second thread at 30 fps", deferred);
   }
   std::ofstream csv(out + "/tracking.csv");
   csv << "mode,frames,visible,found,within_5px_pct,median_error_px,p95_error_px,frames_lost,"

@@ -1,0 +1,57 @@
+#!/usr/bin/env bash
+# Streams under load (issue 12's target): `iamri load --clients 4 --fps 30` through a real
+# iamri-server (2 workers) on loopback, over the tracking bench's ordered 180-frame sequence
+# (iamri_bench_tracking --write_sequence) with its two templates registered at their physical
+# size; once with the whole frames deferred (load's default) and once inline. Writes
+# OUT/stream_load_<mode>.json: the load command's JSON summary plus the server's CPU seconds.
+#
+# usage: bench/stream_load.sh BUILD_DIR SEQUENCE_DIR OUT_DIR   (IAMRI_LOAD_SECONDS, default 20)
+set -euo pipefail
+build="$1"
+sequence="$2"
+out="$3"
+seconds="${IAMRI_LOAD_SECONDS:-20}"
+
+for mode in deferred inline; do
+  data="$(mktemp -d)"
+  log="$out/stream_load_$mode.log"
+  "$build/server/iamri-server" --port=0 --metrics-port=-1 --workers=2 --data-dir="$data" \
+    >"$log" 2>&1 &
+  pid=$!
+  port=""
+  for _ in $(seq 1 100); do
+    port="$(sed -n 's/.*listening on 127\.0\.0\.1:\([0-9]*\) .*/\1/p' "$log" | head -1)"
+    [[ -n "$port" ]] && break
+    kill -0 "$pid" 2>/dev/null || { cat "$log" >&2; exit 1; }
+    sleep 0.1
+  done
+  [[ -n "$port" ]] || { echo "stream_load: the server did not start" >&2; cat "$log" >&2; exit 1; }
+  export IAMRI_SERVER="127.0.0.1:$port"
+  for t in box starry_night; do
+    "$build/client/iamri" template add "$t" "$sequence/$t.png" --size-mm 425 270 >/dev/null
+  done
+  status=0
+  "$build/client/iamri" load --clients 4 --fps 30 --duration "$seconds" --full-frames "$mode" \
+    --json "$sequence"/frame_*.png >"$out/stream_load_$mode.summary" || status=$?
+  # The server's CPU seconds (user + system) from /proc, before it stops.
+  read -r utime stime < <(awk '{print $14, $15}' "/proc/$pid/stat")
+  cpu_s="$(awk -v u="$utime" -v s="$stime" -v hz="$(getconf CLK_TCK)" \
+    'BEGIN {printf "%.1f", (u + s) / hz}')"
+  kill "$pid"
+  wait "$pid" || true
+  rm -rf "$data"
+  if [[ $status -ne 0 ]]; then
+    echo "stream_load: iamri load ($mode) failed" >&2
+    cat "$out/stream_load_$mode.summary" >&2
+    exit 1
+  fi
+  /usr/bin/python3 - "$out/stream_load_$mode.summary" "$out/stream_load_$mode.json" \
+    "$mode" "$cpu_s" <<'PY'
+import json, sys
+summary = json.loads(open(sys.argv[1]).read().strip().splitlines()[-1])
+summary["full_frames"] = sys.argv[3]
+summary["server_cpu_s"] = float(sys.argv[4])
+json.dump(summary, open(sys.argv[2], "w"), indent=1)
+PY
+  echo "stream_load ($mode): $(cat "$out/stream_load_$mode.json" | tr -d '\n' | cut -c1-300)"
+done

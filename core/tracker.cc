@@ -304,22 +304,7 @@ absl::StatusOr<TrackedFrame> Tracker::Run(const cv::Mat& frame,
   for (const Detection& d : found) {
     Update(d, gray);
   }
-  if (identify_options.camera) {
-    IAMRI_ASSIGN_OR_RETURN(
-        const PoseEstimator poses,
-        PoseEstimator::Create(identifier_->options().pose, *identify_options.camera));
-    std::vector<Detection> tracked;
-    for (Detection& d : found) {
-      if (d.tracked) tracked.push_back(std::move(d));
-    }
-    poses.AddPoses(templates, identify_options.include_inlier_pairs, &tracked);
-    size_t next = 0;
-    for (Detection& d : found) {
-      if (d.tracked) d = std::move(tracked[next++]);
-    }
-  } else if (!identify_options.include_inlier_pairs) {
-    for (Detection& d : found) d.inlier_pairs.clear();
-  }
+  IAMRI_RETURN_IF_ERROR(FinishDetections(templates, identify_options, &found));
   std::stable_sort(found.begin(), found.end(), [&](const Detection& a, const Detection& b) {
     const int pa = TemplatePosition(templates, a.template_id);
     const int pb = TemplatePosition(templates, b.template_id);
@@ -331,12 +316,40 @@ absl::StatusOr<TrackedFrame> Tracker::Run(const cv::Mat& frame,
   return answer;
 }
 
+absl::Status Tracker::FinishDetections(absl::Span<const Template* const> templates,
+                                       const IdentifyOptions& identify_options,
+                                       std::vector<Detection>* found) const {
+  if (identify_options.camera) {
+    IAMRI_ASSIGN_OR_RETURN(
+        const PoseEstimator poses,
+        PoseEstimator::Create(identifier_->options().pose, *identify_options.camera));
+    std::vector<Detection> tracked;
+    for (Detection& d : *found) {
+      if (d.tracked) tracked.push_back(std::move(d));
+    }
+    poses.AddPoses(templates, identify_options.include_inlier_pairs, &tracked);
+    size_t next = 0;
+    for (Detection& d : *found) {
+      if (d.tracked) d = std::move(tracked[next++]);
+    }
+  } else if (!identify_options.include_inlier_pairs) {
+    for (Detection& d : *found) d.inlier_pairs.clear();
+  }
+  return absl::OkStatus();
+}
+
 bool Tracker::KeepForDeferral(const cv::Mat& gray, bool due) {
   newest_ = {frame_number_, given_frames_, gray, pyramid_};
   if (identifying_) {
     later_frames_.push_back(newest_);
     if (static_cast<int>(later_frames_.size()) > options_.max_lost_frames + 1) {
-      later_frames_.pop_front();
+      // Every other frame goes (the newest stays): the same memory then spans twice as many
+      // frames, followed in steps of two.
+      std::deque<GivenFrame> kept;
+      for (size_t i = later_frames_.size() % 2 == 0 ? 1 : 0; i < later_frames_.size(); i += 2) {
+        kept.push_back(std::move(later_frames_[i]));
+      }
+      later_frames_ = std::move(kept);
     }
   }
   if (!due || deferred_pending_) return false;
@@ -542,7 +555,7 @@ Tracker::Placed Tracker::CatchUp(Placed at, absl::Span<const GivenFrame> later) 
   std::vector<cv::Point2f> points = ChoosePoints(at.frame.gray, at.outline, options_);
   cv::Matx33d last_motion = cv::Matx33d::eye();
   for (const GivenFrame& next : later) {
-    // Frames that dropped from the front of later_frames_ (max_lost_frames) make a longer step.
+    // Frames thinned out of later_frames_ make longer steps.
     if (next.given <= at.frame.given || next.pyramid == nullptr) continue;
     const std::optional<FlowStep> step =
         internal::GuardOpenCv("tracking", [&]() -> absl::StatusOr<std::optional<FlowStep>> {

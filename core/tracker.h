@@ -198,6 +198,11 @@ class Tracker {
                                    const IdentifyOptions& identify_options,
                                    const FullDetection& detect) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   absl::Status RunDeferred(const FrameDetection& detect) ABSL_LOCKS_EXCLUDED(mu_);
+  // The poses of the tracked detections in `found` (the whole frame's have theirs) with a
+  // camera; their inlier pairs dropped unless asked for.
+  absl::Status FinishDetections(absl::Span<const Template* const> templates,
+                                const IdentifyOptions& identify_options,
+                                std::vector<Detection>* found) const;
   // Forgets tracks that are lost too long or whose template is not among `templates`, and
   // predicts the others.
   void PrepareTracks(absl::Span<const Template* const> templates, cv::Size frame_size) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
@@ -290,8 +295,9 @@ class Tracker {
   // The optical-flow pyramid of this frame (kOpticalFlow).
   std::shared_ptr<const std::vector<cv::Mat>> pyramid_ ABSL_GUARDED_BY(mu_);
   // defer_full_frames: the newest frame; whether a whole frame is deferred and not yet
-  // identified; while IdentifyDeferred identifies one, the frames given since (at most
-  // max_lost_frames + 1, oldest first), through which its detections are followed.
+  // identified; while IdentifyDeferred identifies one, the frames given since (oldest first;
+  // at most max_lost_frames + 1, thinned to every other one when more come), through which its
+  // detections are followed.
   GivenFrame newest_ ABSL_GUARDED_BY(mu_);
   bool deferred_pending_ ABSL_GUARDED_BY(mu_) = false;
   bool identifying_ ABSL_GUARDED_BY(mu_) = false;

@@ -269,8 +269,10 @@ TEST_F(TrackerTest, DeferredFrameIdentifiedWhileTheStreamGoesOn) {
     identified = tracker->IdentifyDeferred(templates, {});
     done = true;
   });
+  // At most 8 frames meanwhile (however slow the identification is, e.g. under a sanitizer):
+  // the tracker keeps max_lost_frames + 1 of them to follow through.
   int i = 1;
-  for (; !done.load() && i < 60; ++i) Track(tracker.get(), Frame({Placement(i)}, i));
+  for (; !done.load() && i <= 8; ++i) Track(tracker.get(), Frame({Placement(i)}, i));
   background.join();
   ASSERT_TRUE(identified.ok()) << identified;
   for (const int end = i + 5; i < end; ++i) {

@@ -11,6 +11,13 @@ build="$1"
 sequence="$2"
 out="$3"
 seconds="${IAMRI_LOAD_SECONDS:-20}"
+# The background threads run at nice 19: a server started at nice 19 itself (bench/run_all
+# under `nice -n 19`) cannot put them below its workers, and its deferred row then measures
+# something else.
+if [[ "$(nice)" -ne 0 ]]; then
+  echo "stream_load: warning: running at nice $(nice); the server's background threads" \
+    "cannot be below its workers" >&2
+fi
 
 for mode in deferred inline; do
   data="$(mktemp -d)"

@@ -41,15 +41,28 @@ absl::StatusOr<iamri::IdentifyOptions> IdentificationEngine::Checked(
   return checked;
 }
 
+absl::StatusOr<IdentificationEngine::Decoded> IdentificationEngine::Decode(
+    const ImageInput& image, const std::vector<std::string>& template_ids,
+    const iamri::IdentifyOptions& options, const iamri::ContinueCheck& should_continue) const {
+  Decoded decoded;
+  IAMRI_ASSIGN_OR_RETURN(decoded.options, Checked(options, should_continue));
+  IAMRI_ASSIGN_OR_RETURN(decoded.selection, Select(template_ids));
+  IAMRI_RETURN_IF_ERROR(should_continue());
+  const Clock::time_point decode_start = Clock::now();
+  IAMRI_ASSIGN_OR_RETURN(decoded.frame, DecodeImage(image, limits_));
+  decoded.decode_ms = MillisecondsSince(decode_start);
+  return decoded;
+}
+
 absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
     const ImageInput& image, const std::vector<std::string>& template_ids,
     const iamri::IdentifyOptions& options, const iamri::ContinueCheck& should_continue) const {
-  IAMRI_ASSIGN_OR_RETURN(const iamri::IdentifyOptions checked, Checked(options, should_continue));
-  IAMRI_ASSIGN_OR_RETURN(const Selection selection, Select(template_ids));
-  IAMRI_RETURN_IF_ERROR(should_continue());
-  const Clock::time_point decode_start = Clock::now();
-  IAMRI_ASSIGN_OR_RETURN(const cv::Mat frame, DecodeImage(image, limits_));
-  const double decode_ms = MillisecondsSince(decode_start);
+  IAMRI_ASSIGN_OR_RETURN(const Decoded decoded,
+                         Decode(image, template_ids, options, should_continue));
+  const iamri::IdentifyOptions& checked = decoded.options;
+  const Selection& selection = decoded.selection;
+  const cv::Mat& frame = decoded.frame;
+  const double decode_ms = decoded.decode_ms;
 
   iamri::IdentifyResult result;
   if (selection.empty()) {  // Nothing registered: nothing to find.
@@ -81,12 +94,12 @@ absl::StatusOr<iamri::TrackedFrame> IdentificationEngine::RunTracked(
     const ImageInput& image, const std::vector<std::string>& template_ids,
     const iamri::IdentifyOptions& options, const iamri::ContinueCheck& should_continue,
     iamri::Tracker* tracker) const {
-  IAMRI_ASSIGN_OR_RETURN(const iamri::IdentifyOptions checked, Checked(options, should_continue));
-  IAMRI_ASSIGN_OR_RETURN(const Selection selection, Select(template_ids));
-  IAMRI_RETURN_IF_ERROR(should_continue());
-  const Clock::time_point decode_start = Clock::now();
-  IAMRI_ASSIGN_OR_RETURN(const cv::Mat frame, DecodeImage(image, limits_));
-  const double decode_ms = MillisecondsSince(decode_start);
+  IAMRI_ASSIGN_OR_RETURN(const Decoded decoded,
+                         Decode(image, template_ids, options, should_continue));
+  const iamri::IdentifyOptions& checked = decoded.options;
+  const Selection& selection = decoded.selection;
+  const cv::Mat& frame = decoded.frame;
+  const double decode_ms = decoded.decode_ms;
 
   iamri::TrackedFrame tracked;
   if (!selection.empty()) {

@@ -73,6 +73,18 @@ class IdentificationEngine {
     bool empty() const { return index ? index->templates().empty() : templates.empty(); }
   };
   absl::StatusOr<Selection> Select(const std::vector<std::string>& template_ids) const;
+  // What Run and RunTracked start with: the options checked, the templates selected, the
+  // image decoded within limits (and its wall-clock milliseconds).
+  struct Decoded {
+    iamri::IdentifyOptions options;
+    Selection selection;
+    cv::Mat frame;
+    double decode_ms = 0.0;
+  };
+  absl::StatusOr<Decoded> Decode(const ImageInput& image,
+                                 const std::vector<std::string>& template_ids,
+                                 const iamri::IdentifyOptions& options,
+                                 const iamri::ContinueCheck& should_continue) const;
   // `options` checked, with `should_continue` as its continue check.
   static absl::StatusOr<iamri::IdentifyOptions> Checked(
       const iamri::IdentifyOptions& options, const iamri::ContinueCheck& should_continue);

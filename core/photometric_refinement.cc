@@ -3,7 +3,6 @@
 #include <algorithm>
 #include <cmath>
 #include <opencv2/imgproc.hpp>
-#include <opencv2/video/tracking.hpp>
 
 #include "absl/strings/str_cat.h"
 #include "core/outline.h"
@@ -53,6 +52,10 @@ absl::Status RefinementOptions::Validate() const {
     return absl::InvalidArgumentError(
         absl::StrCat("refinement.crop_margin_px must be >= 0, got ", crop_margin_px));
   }
+  if (border_px < 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("refinement.border_px must be >= 0, got ", border_px));
+  }
   if (coarse_levels < 0) {
     return absl::InvalidArgumentError(
         absl::StrCat("refinement.coarse_levels must be >= 0, got ", coarse_levels));
@@ -74,41 +77,244 @@ absl::Status RefinementOptions::Validate() const {
 
 namespace {
 
-// One ECC run of template level `level` against `work` (the high-passed frame region;
-// `to_work` maps frame pixels to its pixels), from `start` (template -> frame pixels).
+// Inverse-compositional ECC (Evangelidis and Psarakis, 2008, with the roles of the images
+// swapped as in Baker and Matthews, 2004): the template's Jacobian and Hessian are computed once
+// per level, and each iteration warps only the frame region once. OpenCV's findTransformECC is
+// forward-additive: it warps the region and both of its gradients and rebuilds the Jacobian and
+// Hessian at every iteration, four times the warping of this loop.
+constexpr int kParams = 8;
+using Vec8 = cv::Vec<double, kParams>;
+using Mat8 = cv::Matx<double, kParams, kParams>;
+
+// The template side of one level, fixed while the warp moves: the filtered, high-passed level at
+// its pixels inside the outline, and there the template's gradient times the derivative of the
+// warp at the identity, in coordinates centred on the level (better conditioned).
+struct TemplateSide {
+  cv::Size size;
+  cv::Matx33d centred_to_level;      // x_L = x_c + centre.
+  std::vector<cv::Point2d> outline;  // Level pixels.
+  std::vector<int> offsets;          // y * cols + x of each pixel used.
+  std::vector<float> values;
+  std::vector<cv::Vec<float, kParams>> jacobians;
+};
+
+// Sums over the template pixels in use (all, or those whose warp falls inside the region).
+struct TemplateSums {
+  double count = 0.0;
+  double mean = 0.0;
+  double norm2 = 0.0;  // Sum of (t - mean)^2.
+  Vec8 jacobian_sum;
+  Vec8 projection;  // J^T (t - mean).
+  Mat8 inverse_hessian;
+};
+
+TemplateSide MakeTemplateSide(const cv::Mat& level_image, const cv::Matx33d& template_to_level,
+                              absl::Span<const cv::Point2d> outline,
+                              const RefinementOptions& options) {
+  TemplateSide side;
+  side.size = level_image.size();
+  const double cx = 0.5 * (level_image.cols - 1);
+  const double cy = 0.5 * (level_image.rows - 1);
+  side.centred_to_level = cv::Matx33d(1, 0, cx, 0, 1, cy, 0, 0, 1);
+  side.outline = MapPoints(template_to_level, outline);
+  cv::Mat value = HighPass(level_image, options.high_pass_sigma_px);
+  const cv::Size filter(options.gauss_filter_size, options.gauss_filter_size);
+  cv::GaussianBlur(value, value, filter, 0, 0);
+  cv::Mat gx;
+  cv::Mat gy;
+  cv::Sobel(value, gx, CV_32F, 1, 0, 1, 0.5);
+  cv::Sobel(value, gy, CV_32F, 0, 1, 1, 0.5);
+  cv::Mat mask(side.size, CV_8U, cv::Scalar(0));
+  std::vector<cv::Point> polygon;
+  for (const cv::Point2d& p : side.outline) polygon.emplace_back(cvRound(p.x), cvRound(p.y));
+  cv::fillConvexPoly(mask, polygon, cv::Scalar(255));
+  // Without the outline's border band: there the frame's high-pass mixes in the background
+  // and the template's its mirror image.
+  const int band = std::min(options.border_px, std::min(side.size.width, side.size.height) / 6);
+  if (band > 0) {
+    const cv::Mat square =
+        cv::getStructuringElement(cv::MORPH_RECT, cv::Size(2 * band + 1, 2 * band + 1));
+    cv::erode(mask, mask, square, cv::Point(-1, -1), 1, cv::BORDER_CONSTANT, cv::Scalar(0));
+  }
+  for (int y = 0; y < side.size.height; ++y) {
+    const uchar* inside = mask.ptr<uchar>(y);
+    const float yc = static_cast<float>(y - cy);
+    for (int x = 0; x < side.size.width; ++x) {
+      if (inside[x] == 0) continue;
+      const float xc = static_cast<float>(x - cx);
+      const float ux = gx.at<float>(y, x);
+      const float uy = gy.at<float>(y, x);
+      const float radial = -(ux * xc + uy * yc);
+      side.offsets.push_back(y * side.size.width + x);
+      side.values.push_back(value.at<float>(y, x));
+      side.jacobians.push_back(
+          {ux * xc, ux * yc, ux, uy * xc, uy * yc, uy, radial * xc, radial * yc});
+    }
+  }
+  return side;
+}
+
+// The sums over the pixels `valid` marks (all when it is empty). NotFound when they are too few
+// or carry no texture to align.
+absl::StatusOr<TemplateSums> SumTemplate(const TemplateSide& side,
+                                         const std::vector<uchar>& valid) {
+  TemplateSums sums;
+  double sum = 0.0;
+  double sum2 = 0.0;
+  Vec8 weighted;
+  Mat8 hessian;
+  // J J^T summed in float over blocks of pixels (eight lanes wide), in double across blocks.
+  constexpr int kBlock = 256;
+  cv::Matx<float, kParams, kParams> block;
+  int in_block = 0;
+  for (size_t i = 0; i < side.offsets.size(); ++i) {
+    if (!valid.empty() && valid[i] == 0) continue;
+    const double t = side.values[i];
+    const cv::Vec<float, kParams>& j = side.jacobians[i];
+    sums.count += 1.0;
+    sum += t;
+    sum2 += t * t;
+    for (int a = 0; a < kParams; ++a) {
+      sums.jacobian_sum[a] += j[a];
+      weighted[a] += j[a] * t;
+      for (int b = 0; b < kParams; ++b) block(a, b) += j[a] * j[b];
+    }
+    if (++in_block == kBlock) {
+      hessian += cv::Matx<double, kParams, kParams>(block);
+      block = cv::Matx<float, kParams, kParams>();
+      in_block = 0;
+    }
+  }
+  hessian += cv::Matx<double, kParams, kParams>(block);
+  if (sums.count < kParams) return absl::NotFoundError("refinement: too few pixels to align");
+  // The Hessian of the zero-mean Jacobian: sum of J J^T minus count times mean(J) mean(J)^T.
+  hessian -= sums.jacobian_sum * sums.jacobian_sum.t() * (1.0 / sums.count);
+  sums.mean = sum / sums.count;
+  sums.norm2 = sum2 - sums.count * sums.mean * sums.mean;
+  sums.projection = weighted - sums.mean * sums.jacobian_sum;
+  bool invertible = false;
+  sums.inverse_hessian = hessian.inv(cv::DECOMP_CHOLESKY, &invertible);
+  if (!invertible || !(sums.norm2 > 0.0)) {
+    return absl::NotFoundError("refinement: the template has no texture to align");
+  }
+  return sums;
+}
+
+// Which template pixels `level_to_region` maps inside `region` (with room for bilinear
+// interpolation); empty when all of them do, which the outline's corners decide (a homography
+// with a positive denominator there maps the convex outline onto the convex hull of the images
+// of its corners).
+std::vector<uchar> ValidPixels(const TemplateSide& side, const cv::Matx33d& level_to_region,
+                               cv::Size region) {
+  const auto inside = [&](double x, double y) {
+    const cv::Vec3d q = level_to_region * cv::Vec3d(x, y, 1.0);
+    if (!(q[2] > 0.0)) return false;
+    const double u = q[0] / q[2];
+    const double v = q[1] / q[2];
+    return u >= 0.0 && v >= 0.0 && u <= region.width - 1.0 && v <= region.height - 1.0;
+  };
+  if (std::all_of(side.outline.begin(), side.outline.end(),
+                  [&](const cv::Point2d& p) { return inside(p.x, p.y); })) {
+    return {};
+  }
+  std::vector<uchar> valid(side.offsets.size());
+  for (size_t i = 0; i < side.offsets.size(); ++i) {
+    valid[i] = inside(side.offsets[i] % side.size.width, side.offsets[i] / side.size.width);
+  }
+  return valid;
+}
+
+// One step: the correlation of the warped region with the template, and the update of the
+// warp's centred parameters (InvalidArgument-free: NotFound when ECC cannot go on).
+struct Step {
+  double correlation = 0.0;
+  Vec8 update;
+};
+
+absl::StatusOr<Step> EvaluateStep(const TemplateSide& side, const TemplateSums& sums,
+                                  const std::vector<uchar>& valid, const cv::Mat& warped) {
+  const float* image = warped.ptr<float>();
+  double sum = 0.0;
+  double sum2 = 0.0;
+  double cross = 0.0;
+  Vec8 weighted;
+  for (size_t i = 0; i < side.offsets.size(); ++i) {
+    if (!valid.empty() && valid[i] == 0) continue;
+    const double v = image[side.offsets[i]];
+    sum += v;
+    sum2 += v * v;
+    cross += v * side.values[i];
+    const cv::Vec<float, kParams>& j = side.jacobians[i];
+    for (int a = 0; a < kParams; ++a) weighted[a] += j[a] * v;
+  }
+  const double mean = sum / sums.count;
+  const double norm2 = sum2 - sums.count * mean * mean;
+  const double correlation = cross - sums.count * sums.mean * mean;
+  const Vec8 projection = weighted - mean * sums.jacobian_sum;
+  Step step;
+  step.correlation = correlation / std::sqrt(sums.norm2 * norm2);
+  if (!std::isfinite(step.correlation)) {
+    return absl::NotFoundError("refinement: ECC met a flat region");
+  }
+  const Vec8 solved = sums.inverse_hessian * sums.projection;
+  const double lambda_d = correlation - projection.dot(solved);
+  if (!(lambda_d > 0.0)) {
+    return absl::NotFoundError("refinement: ECC would lower the correlation (no overlap)");
+  }
+  const double lambda = (sums.norm2 - sums.projection.dot(solved)) / lambda_d;
+  step.update = sums.inverse_hessian * (lambda * projection - sums.projection);
+  return step;
+}
+
+// The centred warp composed with the inverse of the update: W <- W o W(update)^-1.
+cv::Matx33d Compose(const cv::Matx33d& centred, const Vec8& u) {
+  const cv::Matx33d delta(1.0 + u[0], u[1], u[2], u[3], 1.0 + u[4], u[5], u[6], u[7], 1.0);
+  cv::Matx33d next = centred * delta.inv();
+  return next * (1.0 / next(2, 2));
+}
+
+// One ECC run of template level `level` against `region` (the high-passed, Gaussian-filtered
+// frame region; `to_region` maps frame pixels to its pixels), from `start` (template -> frame
+// pixels).
 absl::StatusOr<Refinement> AlignLevel(const Pyramid& template_pyramid, int level,
-                                      const cv::Mat& work, const cv::Mat& mask,
-                                      const cv::Matx33d& to_work, const cv::Matx33d& start,
+                                      absl::Span<const cv::Point2d> outline, const cv::Mat& region,
+                                      const cv::Matx33d& to_region, const cv::Matx33d& start,
                                       const RefinementOptions& options) {
   const cv::Matx33d to_template = LevelToTemplate(template_pyramid.scales[level]);
-  const cv::Mat template_pass =
-      HighPass(template_pyramid.levels[level], options.high_pass_sigma_px);
-  cv::Matx33d level_homography = to_work * start * to_template;
-  level_homography *= 1.0 / level_homography(2, 2);
-  cv::Mat warp(3, 3, CV_32F);
-  for (int r = 0; r < 3; ++r) {
-    for (int c = 0; c < 3; ++c) warp.at<float>(r, c) = static_cast<float>(level_homography(r, c));
+  const TemplateSide side =
+      MakeTemplateSide(template_pyramid.levels[level], to_template.inv(), outline, options);
+  cv::Matx33d centred = to_region * start * to_template * side.centred_to_level;
+  centred *= 1.0 / centred(2, 2);
+  const cv::Matx33d centring = side.centred_to_level.inv();
+  std::vector<uchar> valid = ValidPixels(side, centred * centring, region.size());
+  absl::StatusOr<TemplateSums> sums = SumTemplate(side, valid);
+  if (!sums.ok()) return sums.status();
+  double last = 0.0;
+  cv::Mat warped;
+  for (int iteration = 0;; ++iteration) {
+    const cv::Matx33d level_to_region = centred * centring;
+    std::vector<uchar> now = ValidPixels(side, level_to_region, region.size());
+    if (now != valid) {
+      valid = std::move(now);
+      sums = SumTemplate(side, valid);
+      if (!sums.ok()) return sums.status();
+    }
+    cv::warpPerspective(region, warped, cv::Mat(level_to_region), side.size,
+                        cv::INTER_LINEAR | cv::WARP_INVERSE_MAP, cv::BORDER_CONSTANT);
+    absl::StatusOr<Step> step = EvaluateStep(side, *sums, valid, warped);
+    if (!step.ok()) return step.status();
+    const bool converged = iteration > 0 && std::abs(step->correlation - last) < options.epsilon;
+    if (converged || iteration == options.max_iterations) {
+      cv::Matx33d refined = to_region.inv() * level_to_region * to_template.inv();
+      if (!std::isfinite(refined(2, 2)) || std::abs(refined(2, 2)) < kMinH33) {
+        return absl::NotFoundError("refinement: degenerate result");
+      }
+      refined *= 1.0 / refined(2, 2);
+      return Refinement{refined, step->correlation};
+    }
+    last = step->correlation;
+    centred = Compose(centred, step->update);
   }
-  double correlation = 0.0;
-  try {
-    correlation =
-        cv::findTransformECC(template_pass, work, warp, cv::MOTION_HOMOGRAPHY,
-                             cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS,
-                                              options.max_iterations, options.epsilon),
-                             mask, options.gauss_filter_size);
-  } catch (const cv::Exception& e) {
-    return absl::NotFoundError(absl::StrCat("refinement: ECC did not converge: ", e.what()));
-  }
-  cv::Matx33d refined;
-  for (int r = 0; r < 3; ++r) {
-    for (int c = 0; c < 3; ++c) refined(r, c) = warp.at<float>(r, c);
-  }
-  refined = to_work.inv() * refined * to_template.inv();
-  if (!std::isfinite(refined(2, 2)) || std::abs(refined(2, 2)) < kMinH33) {
-    return absl::NotFoundError("refinement: degenerate result");
-  }
-  refined *= 1.0 / refined(2, 2);
-  return Refinement{refined, correlation};
 }
 
 }  // namespace
@@ -164,26 +370,21 @@ absl::StatusOr<Refinement> RefineHomography(const Pyramid& template_pyramid,
   const double fy = static_cast<double>(crop.height) / region.rows;
   const cv::Matx33d to_work(1.0 / fx, 0, (0.5 - crop.x) / fx - 0.5, 0, 1.0 / fy,
                             (0.5 - crop.y) / fy - 0.5, 0, 0, 1);
-  // ECC masks the frame side: the outline as the current model puts it, in work pixels.
-  cv::Mat mask(region.size(), CV_8U, cv::Scalar(0));
-  std::vector<cv::Point> polygon;
-  for (const cv::Point2d& p : MapPoints(to_work, placed)) {
-    polygon.emplace_back(cvRound(p.x), cvRound(p.y));
-  }
-  cv::fillConvexPoly(mask, polygon, cv::Scalar(255));
-  const cv::Mat work = HighPass(region, options.high_pass_sigma_px);
+  cv::Mat work = HighPass(region, options.high_pass_sigma_px);
+  const cv::Size filter(options.gauss_filter_size, options.gauss_filter_size);
+  cv::GaussianBlur(work, work, filter, 0, 0);
 
   // Coarse to fine: a coarser level first widens the basin of convergence; its failure only
-  // leaves the start where it was.
+  // leaves the start where it was. ECC reads the template's pixels inside its outline.
   cv::Matx33d current = homography;
   const int coarse = std::min(levels - 1, level + options.coarse_levels);
   if (coarse > level) {
     absl::StatusOr<Refinement> rough =
-        AlignLevel(template_pyramid, coarse, work, mask, to_work, current, options);
+        AlignLevel(template_pyramid, coarse, outline, work, to_work, current, options);
     if (rough.ok()) current = rough->homography;
   }
   absl::StatusOr<Refinement> fine =
-      AlignLevel(template_pyramid, level, work, mask, to_work, current, options);
+      AlignLevel(template_pyramid, level, outline, work, to_work, current, options);
   if (!fine.ok()) return fine.status();
   if (!(fine->correlation >= options.min_correlation)) {
     return absl::NotFoundError(absl::StrCat("refinement: correlation ", fine->correlation,

@@ -2,7 +2,9 @@
 // fits corner positions, whose localisation error (quantised to the pixels of coarse pyramid
 // levels, shifted by blur) limits the centre accuracy; aligning the template's pixels with the
 // frame's by maximising their enhanced correlation coefficient (ECC, invariant to gain and
-// offset of the light) removes most of that error.
+// offset of the light) removes most of that error. Inverse-compositional ECC (Evangelidis and
+// Psarakis, 2008; Baker and Matthews, 2004): the template's Jacobian and Hessian once per level,
+// one warp of the frame region per iteration.
 #ifndef IAMRI_CORE_PHOTOMETRIC_REFINEMENT_H_
 #define IAMRI_CORE_PHOTOMETRIC_REFINEMENT_H_
 
@@ -32,6 +34,13 @@ struct RefinementOptions {
   // coarser level leaves a module that fills the frame several frame pixels off (Oxford wall,
   // 30-60 degrees of viewpoint: 8-16 px at 30000).
   int max_template_pixels = 60000;
+  // ECC leaves out a band of this many template-level pixels inside the outline (at most a
+  // sixth of the level's smaller side): there the high-pass filter mixes the frame's background
+  // into the module and the template's mirrored border into the template. 10 (about the
+  // high-pass sigma): on the tracking sequence (bench/tracking.cc, every frame identified whole)
+  // the median centre error was 0.48 px without the band, 0.28 / 0.23 / 0.16 / 0.20 px with
+  // 3 / 8 / 10 / 14 px.
+  int border_px = 10;
   // A first ECC pass this many template levels coarser widens the basin of convergence.
   int coarse_levels = 2;
   // The refined model is kept only when the correlation reaches this value and no outline

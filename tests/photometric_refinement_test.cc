@@ -2,6 +2,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 
 #include "core/outline.h"
@@ -48,13 +49,31 @@ TEST_F(PhotometricRefinementTest, RemovesAFewPixelsOfErrorUnderLightAndBlur) {
       RefineHomography(pyramid_, outline_, frame, off, RefinementOptions());
   ASSERT_TRUE(refined.ok()) << refined.status();
   const double after = CenterError(refined->homography, truth);
-  // 3.9 px -> 1.27 px with the default cap of 60000 template pixels (template level 1 here;
-  // the coarser level 2 of a 30000 cap ends 1.1 px off, but leaves modules that fill the frame
-  // several pixels off: RefinementOptions::max_template_pixels).
-  EXPECT_LT(after, 1.5);
-  EXPECT_LT(after, before / 2.5);
+  // 3.9 px -> 0.04 px (template level 1 of the 60000-pixel cap). OpenCV's findTransformECC,
+  // masked on the frame side and without the outline's border band, ended 1.27 px off.
+  EXPECT_LT(after, 0.25);
+  EXPECT_LT(after, before / 10.0);
   EXPECT_GT(refined->correlation, 0.6);
   EXPECT_DOUBLE_EQ(refined->homography(2, 2), 1.0);
+}
+
+TEST_F(PhotometricRefinementTest, RefinesAModulePartlyOutsideTheFrame) {
+  // A corner of the module lies outside the frame: ECC then uses only the template pixels
+  // that fall inside it.
+  const cv::Mat background = testing::LoadPhoto("fruits.jpg");
+  const cv::Matx33d truth = testing::PlaceTemplate(box_.size(), 0.9, 20.0, 0.1, {70, 90});
+  const cv::Mat frame = testing::BlurAndNoise(
+      testing::ApplyLightField(testing::ComposeScene(background, box_, {truth}), 0.6, 1.3), 1.0,
+      2.0, 9);
+  const std::vector<cv::Point2d> placed = MapPoints(truth, outline_);
+  ASSERT_TRUE(std::any_of(placed.begin(), placed.end(),
+                          [](const cv::Point2d& p) { return p.x < 0.0 || p.y < 0.0; }));
+  const cv::Matx33d off = cv::Matx33d(1, 0, 2.0, 0, 1, -2.5, 0, 0, 1) * truth;
+  absl::StatusOr<Refinement> refined =
+      RefineHomography(pyramid_, outline_, frame, off, RefinementOptions());
+  ASSERT_TRUE(refined.ok()) << refined.status();
+  EXPECT_LT(CenterError(refined->homography, truth), 0.5);
+  EXPECT_GT(refined->correlation, 0.6);
 }
 
 TEST_F(PhotometricRefinementTest, RejectsAModelThatShowsNoModule) {
@@ -72,6 +91,9 @@ TEST_F(PhotometricRefinementTest, RejectsBadInput) {
             absl::StatusCode::kInvalidArgument);
   RefinementOptions options;
   options.gauss_filter_size = 4;
+  EXPECT_FALSE(options.Validate().ok());
+  options = RefinementOptions();
+  options.border_px = -1;
   EXPECT_FALSE(options.Validate().ok());
   EXPECT_TRUE(RefinementOptions().Validate().ok());
 }

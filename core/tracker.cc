@@ -191,8 +191,9 @@ absl::Status Tracker::IdentifyDeferred(absl::Span<const Template* const> templat
   for (const Template* t : templates) {
     if (t == nullptr) return absl::InvalidArgumentError("track: null template");
   }
-  return RunDeferred(
-      [&](const cv::Mat& gray) { return identifier_->Identify(gray, templates, identify_options); });
+  return RunDeferred([&](const cv::Mat& gray) {
+    return identifier_->Identify(gray, templates, identify_options);
+  });
 }
 
 absl::Status Tracker::IdentifyDeferred(const TemplateIndex& index,
@@ -217,32 +218,61 @@ absl::Status Tracker::RunDeferred(const FrameDetection& detect) {
     identifying_ = true;
     later_frames_.clear();
   }
-  const absl::StatusOr<IdentifyResult> result = detect(identified.gray);
-  // Followed through the frames given meanwhile without the lock, then through the few given
-  // while that ran with it.
-  std::vector<GivenFrame> later;
-  if (result.ok()) {
+  absl::StatusOr<IdentifyResult> result = detect(identified.gray);
+  if (!result.ok()) {
     absl::MutexLock lock(&mu_);
-    later.assign(later_frames_.begin(), later_frames_.end());
+    EndDeferral();
+    return result.status();
   }
-  std::vector<Placed> placed;
-  if (result.ok()) {
-    for (const Detection& d : result->detections) {
-      placed.push_back(CatchUp({d.homography, d.outline, identified}, later));
+  Adoption adoption;
+  adoption.identified = identified.given;
+  adoption.followed_to = identified.given;
+  adoption.frame_size = identified.gray.size();
+  for (const Detection& d : result->detections) {
+    adoption.placed.push_back({d.homography, d.outline, identified});
+  }
+  adoption.detected = std::move(result->detections);
+  // Followed through the frames given meanwhile without the lock, again while more come (this
+  // may run on a low-priority thread: Track must not wait for it).
+  for (int round = 0; round < kCatchUpRounds; ++round) {
+    std::vector<GivenFrame> later;
+    {
+      absl::MutexLock lock(&mu_);
+      later.assign(later_frames_.begin(), later_frames_.end());
     }
+    if (later.empty() || later.back().given <= adoption.followed_to) break;
+    FollowAdoption(later, &adoption);
   }
   absl::MutexLock lock(&mu_);
-  if (result.ok() && identified.gray.size() == frame_size_) {
-    const std::vector<GivenFrame> rest(later_frames_.begin(), later_frames_.end());
-    for (Placed& at : placed) {
-      if (later.empty() || at.frame.given == later.back().given) at = CatchUp(at, rest);
-    }
-    Adopt(result->detections, placed, identified.given);
+  adoption_ = std::move(adoption);
+  return absl::OkStatus();
+}
+
+void Tracker::FollowAdoption(absl::Span<const GivenFrame> later, Adoption* adoption) const {
+  // A detection the flow lost on the way stays where it was lost.
+  for (Placed& at : adoption->placed) {
+    if (at.frame.given == adoption->followed_to) at = CatchUp(at, later);
   }
+  adoption->followed_to = later.back().given;
+}
+
+void Tracker::FinishAdoption() {
+  Adoption adoption = std::move(*adoption_);
+  adoption_.reset();
+  if (!later_frames_.empty() && later_frames_.back().given > adoption.followed_to) {
+    const std::vector<GivenFrame> rest(later_frames_.begin(), later_frames_.end());
+    FollowAdoption(rest, &adoption);
+  }
+  if (adoption.frame_size == frame_size_) {
+    Adopt(adoption.detected, adoption.placed, adoption.identified);
+  }
+  EndDeferral();
+}
+
+void Tracker::EndDeferral() {
   deferred_pending_ = false;
   identifying_ = false;
   later_frames_.clear();
-  return result.status();
 }
 
 absl::StatusOr<TrackedFrame> Tracker::Run(const cv::Mat& frame,
@@ -254,6 +284,7 @@ absl::StatusOr<TrackedFrame> Tracker::Run(const cv::Mat& frame,
   ++frame_number_;
   ++given_frames_;
   ++frames_since_full_;
+  if (adoption_) FinishAdoption();
   PrepareTracks(templates, gray.size());
   if (options_.local_search == LocalSearch::kOpticalFlow) {
     IAMRI_RETURN_IF_ERROR(internal::GuardOpenCv("tracking", [&] {
@@ -271,9 +302,8 @@ absl::StatusOr<TrackedFrame> Tracker::Run(const cv::Mat& frame,
                         (tracks_.empty() || frames_since_full_ >= options_.full_frame_every);
   bool identify_whole = periodic;
   if (!periodic) {
-    IAMRI_ASSIGN_OR_RETURN(
-        const FollowOutcome followed,
-        FollowTracks(templates, gray, identify_options.should_continue, &found));
+    IAMRI_ASSIGN_OR_RETURN(const FollowOutcome followed,
+                           FollowTracks(templates, gray, identify_options.should_continue, &found));
     const bool due = FullFrameDue(followed);
     if (!options_.defer_full_frames) {
       identify_whole = due;
@@ -435,8 +465,8 @@ std::optional<Tracker::FlowStep> Tracker::FlowBetween(const std::vector<cv::Mat>
                            options_.flow_levels, criteria, cv::OPTFLOW_USE_INITIAL_FLOW);
   std::vector<cv::Point2f> backward = points;
   std::vector<uchar> backward_ok;
-  cv::calcOpticalFlowPyrLK(to_pyramid, from_pyramid, forward, backward, backward_ok, error,
-                           window, options_.flow_levels, criteria, cv::OPTFLOW_USE_INITIAL_FLOW);
+  cv::calcOpticalFlowPyrLK(to_pyramid, from_pyramid, forward, backward, backward_ok, error, window,
+                           options_.flow_levels, criteria, cv::OPTFLOW_USE_INITIAL_FLOW);
   FlowStep step;
   for (size_t i = 0; i < points.size(); ++i) {
     if (forward_ok[i] && backward_ok[i] &&
@@ -479,7 +509,8 @@ std::optional<Detection> Tracker::FollowByFlow(const TrackState& track, const Te
   RefinementOptions verify = identifier_->options().refinement;
   verify.max_iterations = options_.verify_iterations;
   verify.coarse_levels = options_.verify_coarse_levels;
-  absl::StatusOr<Refinement> refined = RefineHomography(t.pyramid, t.outline, gray, followed, verify);
+  absl::StatusOr<Refinement> refined =
+      RefineHomography(t.pyramid, t.outline, gray, followed, verify);
   if (!refined.ok()) return std::nullopt;
   Detection detection;
   detection.template_id = t.id;
@@ -499,8 +530,7 @@ std::optional<Detection> Tracker::FollowByFlow(const TrackState& track, const Te
 }
 
 bool Tracker::FullFrameDue(const FollowOutcome& followed) const {
-  return tracks_.empty() || frames_since_full_ >= options_.full_frame_every ||
-         followed.just_lost ||
+  return tracks_.empty() || frames_since_full_ >= options_.full_frame_every || followed.just_lost ||
          (followed.some_failed && frames_since_full_ >= options_.lost_full_frame_every);
 }
 
@@ -536,13 +566,7 @@ void Tracker::Associate(std::vector<Detection> detected, std::vector<Detection>*
     }
     if (repeated) continue;
     int best = AssociatedTrack(d);
-    if (best < 0) {
-      TrackState started;
-      started.id = next_track_id_++;
-      started.template_id = d.template_id;
-      tracks_.push_back(std::move(started));
-      best = static_cast<int>(tracks_.size()) - 1;
-    }
+    if (best < 0) best = StartTrack(d.template_id);
     tracks_[best].found = true;
     d.track_id = tracks_[best].id;
     d.tracked = false;
@@ -574,6 +598,14 @@ Tracker::Placed Tracker::CatchUp(Placed at, absl::Span<const GivenFrame> later) 
   return at;
 }
 
+int Tracker::StartTrack(const std::string& template_id) {
+  TrackState started;
+  started.id = next_track_id_++;
+  started.template_id = template_id;
+  tracks_.push_back(std::move(started));
+  return static_cast<int>(tracks_.size()) - 1;
+}
+
 void Tracker::Adopt(const std::vector<Detection>& detected, const std::vector<Placed>& placed,
                     int64_t identified) {
   for (TrackState& track : tracks_) track.found = false;
@@ -588,13 +620,7 @@ void Tracker::Adopt(const std::vector<Detection>& detected, const std::vector<Pl
       tracks_[associated].found = true;  // Verified on that frame or a newer one.
       continue;
     }
-    if (associated < 0) {
-      TrackState started;
-      started.id = next_track_id_++;
-      started.template_id = d.template_id;
-      tracks_.push_back(std::move(started));
-      associated = static_cast<int>(tracks_.size()) - 1;
-    }
+    if (associated < 0) associated = StartTrack(d.template_id);
     TrackState& track = tracks_[associated];
     track.found = true;
     // A lost track's older motion stays only when it is older than this frame.

@@ -22,8 +22,9 @@
 // With defer_full_frames, Track never identifies a whole frame: when one is due it says so
 // (TrackedFrame::full_frame_deferred), and the caller runs IdentifyDeferred when a core is free,
 // on another thread if it likes, while Track goes on. That identifies the newest frame given
-// whole, follows what it finds by optical flow through the frames given meanwhile, and starts
-// or revives their tracks there; the next Track verifies and reports them as always. So a frame
+// whole and follows what it finds by optical flow through the frames given meanwhile; the next
+// Track follows them through the frames given since, starts or revives their tracks there, and
+// verifies and reports them as always. So a frame
 // is answered in the time of its tracks alone, and a module that entered is reported a whole
 // identification's time later than without deferral.
 // Every reported detection says whether its track found it (tracked) or the whole frame did
@@ -33,7 +34,8 @@
 //
 // Thread-safety: a Tracker is the state of one stream. Track and Skip are called for one frame
 // at a time; IdentifyDeferred and CancelDeferred may be called from another thread at the same
-// time (the state is under a mutex, which IdentifyDeferred does not hold while it identifies).
+// time (the state is under a mutex, which IdentifyDeferred does not hold while it identifies or
+// follows: it may run at a lower priority than Track without keeping Track waiting).
 // The Identifier it uses is immutable and may be shared by any number of trackers.
 //
 // Example:
@@ -154,9 +156,10 @@ class Tracker {
   // stale frames): the motion model predicts that much further.
   void Skip(int frames);
   // After an answer with full_frame_deferred: identifies the newest frame given whole
-  // (Identifier::Identify over `templates`), follows each detection through the frames given
-  // since, and continues the track it then coincides with (unless that track was verified on
-  // the identified frame or after it) or starts one. Errors: FailedPrecondition when no whole
+  // (Identifier::Identify over `templates`) and follows each detection through the frames given
+  // since; the next Track continues the track it then coincides with (unless that track was
+  // verified on the identified frame or after it) or starts one. Errors: FailedPrecondition when
+  // no whole
   // frame is deferred; those of Identify (the next whole frame may be deferred then). Every
   // deferred frame must be identified or cancelled: until then no other is deferred.
   absl::Status IdentifyDeferred(absl::Span<const Template* const> templates,
@@ -205,7 +208,8 @@ class Tracker {
                                 std::vector<Detection>* found) const;
   // Forgets tracks that are lost too long or whose template is not among `templates`, and
   // predicts the others.
-  void PrepareTracks(absl::Span<const Template* const> templates, cv::Size frame_size) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  void PrepareTracks(absl::Span<const Template* const> templates, cv::Size frame_size)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // What FollowTracks saw: whether some track was not followed, and whether one of those was
   // verified on the frame before (it was lost just now).
   struct FollowOutcome {
@@ -214,8 +218,10 @@ class Tracker {
   };
   // Follows every track not found yet by its local search; adds what is verified to `found`.
   absl::StatusOr<FollowOutcome> FollowTracks(absl::Span<const Template* const> templates,
-                                    const cv::Mat& gray, const ContinueCheck& should_continue,
-                                    std::vector<Detection>* found) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+                                             const cv::Mat& gray,
+                                             const ContinueCheck& should_continue,
+                                             std::vector<Detection>* found)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   absl::StatusOr<std::optional<Detection>> Follow(const TrackState& track, const Template& t,
                                                   const cv::Mat& gray) const
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
@@ -252,13 +258,39 @@ class Tracker {
   // `at` followed frame by frame through those of `later` given after its frame, as far as the
   // optical flow holds. Reads only options_: may run without mu_.
   Placed CatchUp(Placed at, absl::Span<const GivenFrame> later) const;
+  // A deferred whole frame's detections (found on the frame given as `identified`, of
+  // `frame_size`), placed where IdentifyDeferred followed them, through the frames given until
+  // `followed_to`; the next Track adopts them.
+  struct Adoption {
+    std::vector<Detection> detected;
+    std::vector<Placed> placed;
+    int64_t identified = 0;
+    int64_t followed_to = 0;
+    cv::Size frame_size;
+  };
+  // IdentifyDeferred follows its detections through the frames given meanwhile in at most this
+  // many rounds (more come while it follows); Track follows the rest.
+  static constexpr int kCatchUpRounds = 3;
+  // `adoption`'s detections that reached its followed_to, followed through the frames of
+  // `later` given after it. Reads only options_: may run without mu_.
+  void FollowAdoption(absl::Span<const GivenFrame> later, Adoption* adoption) const;
+  // Track's first step when IdentifyDeferred has left an adoption: follows it through the
+  // frames given since (at the caller's priority: IdentifyDeferred may run on a low-priority
+  // thread, and would keep Track waiting if it did this under mu_), adopts it and ends the
+  // deferral.
+  void FinishAdoption() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // No whole frame deferred or identified any more; the later frames go.
+  void EndDeferral() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Appends a new track of `template_id` (the next id) to tracks_; its index.
+  int StartTrack(const std::string& template_id) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Starts or revives the tracks of `detected` (found on the frame given as `identified`),
   // each placed at `placed`.
   void Adopt(const std::vector<Detection>& detected, const std::vector<Placed>& placed,
              int64_t identified) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Gives the detections of a full frame their tracks (new ones when none continues); drops
   // those that repeat a detection in `found`; appends the others to `found`.
-  void Associate(std::vector<Detection> detected, std::vector<Detection>* found) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  void Associate(std::vector<Detection> detected, std::vector<Detection>* found)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // The index in tracks_ of the track of `d`'s template whose predicted or last centre lies
   // within association_fraction of its diameter from d's centre (the nearest), or -1; tracks
   // already found this frame are passed over.
@@ -278,8 +310,8 @@ class Tracker {
 
   const Identifier* const identifier_;
   const TrackerOptions options_;
-  // The stream's state: taken by each Track and Skip whole, and by IdentifyDeferred except
-  // while it identifies and follows.
+  // The stream's state: taken by each Track and Skip whole, and by IdentifyDeferred only to
+  // read the frames and leave its adoption.
   absl::Mutex mu_;
   int64_t frame_number_ ABSL_GUARDED_BY(mu_) = 0;
   // Frames given to Track so far (max_lost_frames and lost tracks count given frames: a server
@@ -295,13 +327,14 @@ class Tracker {
   // The optical-flow pyramid of this frame (kOpticalFlow).
   std::shared_ptr<const std::vector<cv::Mat>> pyramid_ ABSL_GUARDED_BY(mu_);
   // defer_full_frames: the newest frame; whether a whole frame is deferred and not yet
-  // identified; while IdentifyDeferred identifies one, the frames given since (oldest first;
-  // at most max_lost_frames + 1, thinned to every other one when more come), through which its
-  // detections are followed.
+  // adopted; while IdentifyDeferred identifies one and until Track adopts what it found, the
+  // frames given since (oldest first; at most max_lost_frames + 1, thinned to every other one
+  // when more come), through which its detections are followed.
   GivenFrame newest_ ABSL_GUARDED_BY(mu_);
   bool deferred_pending_ ABSL_GUARDED_BY(mu_) = false;
   bool identifying_ ABSL_GUARDED_BY(mu_) = false;
   std::deque<GivenFrame> later_frames_ ABSL_GUARDED_BY(mu_);
+  std::optional<Adoption> adoption_ ABSL_GUARDED_BY(mu_);
 };
 
 }  // namespace iamri

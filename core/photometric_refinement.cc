@@ -94,8 +94,8 @@ struct TemplateSide {
   cv::Matx33d centred_to_level;      // x_L = x_c + centre.
   std::vector<cv::Point2d> outline;  // Level pixels.
   std::vector<int> offsets;          // y * cols + x of each pixel used.
-  std::vector<float> values;
-  std::vector<cv::Vec<float, kParams>> jacobians;
+  cv::Mat values;                    // 1 x n, CV_32F.
+  cv::Mat jacobian;                  // kParams x n, CV_32F: a row per warp parameter.
 };
 
 // Sums over the template pixels in use (all, or those whose warp falls inside the region).
@@ -138,59 +138,67 @@ TemplateSide MakeTemplateSide(const cv::Mat& level_image, const cv::Matx33d& tem
   }
   for (int y = 0; y < side.size.height; ++y) {
     const uchar* inside = mask.ptr<uchar>(y);
-    const float yc = static_cast<float>(y - cy);
     for (int x = 0; x < side.size.width; ++x) {
-      if (inside[x] == 0) continue;
-      const float xc = static_cast<float>(x - cx);
-      const float ux = gx.at<float>(y, x);
-      const float uy = gy.at<float>(y, x);
-      const float radial = -(ux * xc + uy * yc);
-      side.offsets.push_back(y * side.size.width + x);
-      side.values.push_back(value.at<float>(y, x));
-      side.jacobians.push_back(
-          {ux * xc, ux * yc, ux, uy * xc, uy * yc, uy, radial * xc, radial * yc});
+      if (inside[x] != 0) side.offsets.push_back(y * side.size.width + x);
     }
+  }
+  const int n = static_cast<int>(side.offsets.size());
+  side.values.create(1, n, CV_32F);
+  side.jacobian.create(kParams, n, CV_32F);
+  for (int i = 0; i < n; ++i) {
+    const int x = side.offsets[i] % side.size.width;
+    const int y = side.offsets[i] / side.size.width;
+    const float xc = static_cast<float>(x - cx);
+    const float yc = static_cast<float>(y - cy);
+    const float ux = gx.at<float>(y, x);
+    const float uy = gy.at<float>(y, x);
+    const float radial = -(ux * xc + uy * yc);
+    const float row[kParams] = {ux * xc, ux * yc, ux,          uy * xc,
+                                uy * yc, uy,      radial * xc, radial * yc};
+    side.values.at<float>(i) = value.at<float>(y, x);
+    for (int a = 0; a < kParams; ++a) side.jacobian.at<float>(a, i) = row[a];
   }
   return side;
 }
 
-// The sums over the pixels `valid` marks (all when it is empty). NotFound when they are too few
-// or carry no texture to align.
-absl::StatusOr<TemplateSums> SumTemplate(const TemplateSide& side,
-                                         const std::vector<uchar>& valid) {
-  TemplateSums sums;
-  double sum = 0.0;
-  double sum2 = 0.0;
-  Vec8 weighted;
-  Mat8 hessian;
-  // J J^T summed in float over blocks of pixels (eight lanes wide), in double across blocks.
-  constexpr int kBlock = 256;
-  cv::Matx<float, kParams, kParams> block;
-  int in_block = 0;
-  for (size_t i = 0; i < side.offsets.size(); ++i) {
-    if (!valid.empty() && valid[i] == 0) continue;
-    const double t = side.values[i];
-    const cv::Vec<float, kParams>& j = side.jacobians[i];
-    sums.count += 1.0;
-    sum += t;
-    sum2 += t * t;
+// The pixels of `side` that `valid` marks.
+TemplateSide Subset(const TemplateSide& side, const std::vector<uchar>& valid) {
+  TemplateSide subset{side.size, side.centred_to_level, side.outline, {}, {}, {}};
+  std::vector<int> kept;
+  for (size_t i = 0; i < valid.size(); ++i) {
+    if (valid[i] != 0) kept.push_back(static_cast<int>(i));
+  }
+  const int n = static_cast<int>(kept.size());
+  subset.values.create(1, n, CV_32F);
+  subset.jacobian.create(kParams, n, CV_32F);
+  for (int k = 0; k < n; ++k) {
+    subset.offsets.push_back(side.offsets[kept[k]]);
+    subset.values.at<float>(k) = side.values.at<float>(kept[k]);
     for (int a = 0; a < kParams; ++a) {
-      sums.jacobian_sum[a] += j[a];
-      weighted[a] += j[a] * t;
-      for (int b = 0; b < kParams; ++b) block(a, b) += j[a] * j[b];
-    }
-    if (++in_block == kBlock) {
-      hessian += cv::Matx<double, kParams, kParams>(block);
-      block = cv::Matx<float, kParams, kParams>();
-      in_block = 0;
+      subset.jacobian.at<float>(a, k) = side.jacobian.at<float>(a, kept[k]);
     }
   }
-  hessian += cv::Matx<double, kParams, kParams>(block);
+  return subset;
+}
+
+// The sums over the pixels of `side` (dot products of its rows, in SIMD through OpenCV).
+// NotFound when they are too few or carry no texture to align.
+absl::StatusOr<TemplateSums> SumTemplate(const TemplateSide& side) {
+  TemplateSums sums;
+  sums.count = static_cast<double>(side.offsets.size());
   if (sums.count < kParams) return absl::NotFoundError("refinement: too few pixels to align");
+  Vec8 weighted;
+  Mat8 hessian;
+  for (int a = 0; a < kParams; ++a) {
+    const cv::Mat row = side.jacobian.row(a);
+    sums.jacobian_sum[a] = cv::sum(row)[0];
+    weighted[a] = row.dot(side.values);
+    for (int b = a; b < kParams; ++b) hessian(a, b) = hessian(b, a) = row.dot(side.jacobian.row(b));
+  }
   // The Hessian of the zero-mean Jacobian: sum of J J^T minus count times mean(J) mean(J)^T.
   hessian -= sums.jacobian_sum * sums.jacobian_sum.t() * (1.0 / sums.count);
-  sums.mean = sum / sums.count;
-  sums.norm2 = sum2 - sums.count * sums.mean * sums.mean;
+  sums.mean = cv::sum(side.values)[0] / sums.count;
+  sums.norm2 = side.values.dot(side.values) - sums.count * sums.mean * sums.mean;
   sums.projection = weighted - sums.mean * sums.jacobian_sum;
   bool invertible = false;
   sums.inverse_hessian = hessian.inv(cv::DECOMP_CHOLESKY, &invertible);
@@ -232,24 +240,16 @@ struct Step {
 };
 
 absl::StatusOr<Step> EvaluateStep(const TemplateSide& side, const TemplateSums& sums,
-                                  const std::vector<uchar>& valid, const cv::Mat& warped) {
+                                  const cv::Mat& warped) {
   const float* image = warped.ptr<float>();
-  double sum = 0.0;
-  double sum2 = 0.0;
-  double cross = 0.0;
+  cv::Mat values(1, static_cast<int>(side.offsets.size()), CV_32F);
+  float* gathered = values.ptr<float>();
+  for (size_t i = 0; i < side.offsets.size(); ++i) gathered[i] = image[side.offsets[i]];
   Vec8 weighted;
-  for (size_t i = 0; i < side.offsets.size(); ++i) {
-    if (!valid.empty() && valid[i] == 0) continue;
-    const double v = image[side.offsets[i]];
-    sum += v;
-    sum2 += v * v;
-    cross += v * side.values[i];
-    const cv::Vec<float, kParams>& j = side.jacobians[i];
-    for (int a = 0; a < kParams; ++a) weighted[a] += j[a] * v;
-  }
-  const double mean = sum / sums.count;
-  const double norm2 = sum2 - sums.count * mean * mean;
-  const double correlation = cross - sums.count * sums.mean * mean;
+  for (int a = 0; a < kParams; ++a) weighted[a] = side.jacobian.row(a).dot(values);
+  const double mean = cv::sum(values)[0] / sums.count;
+  const double norm2 = values.dot(values) - sums.count * mean * mean;
+  const double correlation = values.dot(side.values) - sums.count * sums.mean * mean;
   const Vec8 projection = weighted - mean * sums.jacobian_sum;
   Step step;
   step.correlation = correlation / std::sqrt(sums.norm2 * norm2);
@@ -281,27 +281,33 @@ absl::StatusOr<Refinement> AlignLevel(const Pyramid& template_pyramid, int level
                                       const cv::Matx33d& to_region, const cv::Matx33d& start,
                                       const RefinementOptions& options) {
   const cv::Matx33d to_template = LevelToTemplate(template_pyramid.scales[level]);
-  const TemplateSide side =
+  const TemplateSide whole =
       MakeTemplateSide(template_pyramid.levels[level], to_template.inv(), outline, options);
-  cv::Matx33d centred = to_region * start * to_template * side.centred_to_level;
+  cv::Matx33d centred = to_region * start * to_template * whole.centred_to_level;
   centred *= 1.0 / centred(2, 2);
-  const cv::Matx33d centring = side.centred_to_level.inv();
-  std::vector<uchar> valid = ValidPixels(side, centred * centring, region.size());
-  absl::StatusOr<TemplateSums> sums = SumTemplate(side, valid);
+  const cv::Matx33d centring = whole.centred_to_level.inv();
+  // The pixels in use: all of the template's, or (near the region's edges) those whose warp
+  // falls inside the region, chosen again whenever that changes.
+  std::vector<uchar> valid = ValidPixels(whole, centred * centring, region.size());
+  TemplateSide subset;
+  const TemplateSide* side = &whole;
+  if (!valid.empty()) side = &(subset = Subset(whole, valid));
+  absl::StatusOr<TemplateSums> sums = SumTemplate(*side);
   if (!sums.ok()) return sums.status();
   double last = 0.0;
   cv::Mat warped;
   for (int iteration = 0;; ++iteration) {
     const cv::Matx33d level_to_region = centred * centring;
-    std::vector<uchar> now = ValidPixels(side, level_to_region, region.size());
+    std::vector<uchar> now = ValidPixels(whole, level_to_region, region.size());
     if (now != valid) {
       valid = std::move(now);
-      sums = SumTemplate(side, valid);
+      side = valid.empty() ? &whole : &(subset = Subset(whole, valid));
+      sums = SumTemplate(*side);
       if (!sums.ok()) return sums.status();
     }
-    cv::warpPerspective(region, warped, cv::Mat(level_to_region), side.size,
+    cv::warpPerspective(region, warped, cv::Mat(level_to_region), whole.size,
                         cv::INTER_LINEAR | cv::WARP_INVERSE_MAP, cv::BORDER_CONSTANT);
-    absl::StatusOr<Step> step = EvaluateStep(side, *sums, valid, warped);
+    absl::StatusOr<Step> step = EvaluateStep(*side, *sums, warped);
     if (!step.ok()) return step.status();
     const bool converged = iteration > 0 && std::abs(step->correlation - last) < options.epsilon;
     if (converged || iteration == options.max_iterations) {

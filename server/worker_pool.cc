@@ -1,5 +1,7 @@
 #include "server/worker_pool.h"
 
+#include <pthread.h>
+#include <sched.h>
 #include <sys/resource.h>
 #include <unistd.h>
 
@@ -22,6 +24,21 @@ absl::Status WorkerPool::Options::Validate() const {
   return absl::OkStatus();
 }
 
+namespace {
+
+// Linux's SCHED_IDLE: the thread runs only on a core nothing else wants (below nice 19, which
+// still takes a share beside other threads, and below a whole server started at nice 19). Nice
+// 19 where that is refused. Lowering one's own priority is always permitted; were both
+// refused, background jobs would only compete as equals.
+void LowerThisThreadsPriority() {
+  sched_param param{};
+  param.sched_priority = 0;
+  if (pthread_setschedparam(pthread_self(), SCHED_IDLE, &param) == 0) return;
+  setpriority(PRIO_PROCESS, static_cast<id_t>(gettid()), 19);
+}
+
+}  // namespace
+
 absl::StatusOr<std::unique_ptr<WorkerPool>> WorkerPool::Create(const Options& options) {
   IAMRI_RETURN_IF_ERROR(options.Validate());
   std::unique_ptr<WorkerPool> pool(new WorkerPool(options));
@@ -29,9 +46,7 @@ absl::StatusOr<std::unique_ptr<WorkerPool>> WorkerPool::Create(const Options& op
   for (int i = 0; i < options.workers; ++i) {
     pool->threads_.emplace_back([p = pool.get()] { p->WorkerLoop(Priority::kNormal); });
     pool->threads_.emplace_back([p = pool.get()] {
-      // Linux gives each thread its own nice value. Lowering one's own priority is always
-      // permitted; were it refused, background jobs would only compete as equals.
-      setpriority(PRIO_PROCESS, static_cast<id_t>(gettid()), 19);
+      LowerThisThreadsPriority();
       p->WorkerLoop(Priority::kBackground);
     });
   }

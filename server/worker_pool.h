@@ -1,8 +1,8 @@
 // A fixed set of worker threads fed by a bounded FIFO queue. Submission never blocks: when the
 // queue is full the job is refused at once with RESOURCE_EXHAUSTED (backpressure to the caller).
 // Background jobs (a stream's deferred whole frames) have their own queue and as many threads
-// of their own, at the lowest scheduling priority of the OS (nice 19 on Linux): they use what
-// CPU the workers leave, and a worker is never taken by one.
+// of their own, at the lowest scheduling priority of the OS (SCHED_IDLE on Linux, else nice
+// 19): they use what CPU the workers leave, and a worker is never taken by one.
 //
 // Thread-safety: all methods may be called from any thread, including from a job.
 #ifndef IAMRI_SERVER_WORKER_POOL_H_

@@ -806,9 +806,9 @@ class Report:
                 "Latency from send to answer; skipped: stale frames the server answered as "
                 "skipped; whole / followed: answers that identified the frame whole or followed "
                 "tracks only; detections per answered frame (the sequence has " + per_frame +
-                " modules wholly in view per frame); server CPU in cores. The server must run at "
-                "normal priority: at nice 19 its background threads could not be below its "
-                "workers. Target: >= 108 frames/s at p99 < 50 ms."
+                " modules wholly in view per frame); server CPU in cores. The background threads "
+                "run at SCHED_IDLE, below the workers even when the whole server is niced. "
+                "Target: >= 108 frames/s at p99 < 50 ms."
                 "\n\n" +
                 table(["full frames", "clients x fps", "frames/s", "p50 ms", "p90 ms", "p99 ms",
                        "answered / skipped", "whole / followed", "detections per frame",

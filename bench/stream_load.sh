@@ -11,12 +11,11 @@ build="$1"
 sequence="$2"
 out="$3"
 seconds="${IAMRI_LOAD_SECONDS:-20}"
-# The background threads run at nice 19: a server started at nice 19 itself (bench/run_all
-# under `nice -n 19`) cannot put them below its workers, and its deferred row then measures
-# something else.
+# The server's background threads run at SCHED_IDLE (server/worker_pool.cc), below its workers
+# even when this script runs niced; the client then runs niced too, beside a normal-priority
+# load on the machine, which the latency shows.
 if [[ "$(nice)" -ne 0 ]]; then
-  echo "stream_load: warning: running at nice $(nice); the server's background threads" \
-    "cannot be below its workers" >&2
+  echo "stream_load: note: running at nice $(nice) (server and client)" >&2
 fi
 
 for mode in deferred inline; do

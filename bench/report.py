@@ -776,8 +776,8 @@ class Report:
 
     def section_stream_load(self):
         rows = []
-        for mode in ("deferred", "inline"):
-            path = os.path.join(self.results, f"stream_load_{mode}.json")
+        for name in ("deferred", "inline", "deferred_jpg"):
+            path = os.path.join(self.results, f"stream_load_{name}.json")
             if os.path.exists(path):
                 with open(path) as f:
                     rows.append(json.load(f))
@@ -790,7 +790,8 @@ class Report:
         for r in rows:
             lat = r["latency_ms"]
             identified = r["identified"]
-            body.append([r["full_frames"], f"{r['clients']} x {fmt(r['fps_per_client'], 0)}",
+            body.append([r["full_frames"], r.get("frame_format", "png").upper(),
+                         f"{r['clients']} x {fmt(r['fps_per_client'], 0)}",
                          fmt(r["achieved_fps"], 1), fmt(lat["p50"], 1), fmt(lat["p90"], 1),
                          fmt(lat["p99"], 1), f"{identified} / {r['skipped']}",
                          f"{r['whole_frames']} / {r['followed_frames']}",
@@ -798,7 +799,8 @@ class Report:
                          fmt(r["server_cpu_s"] / r["duration_s"], 2)])
         return ("## Streams under load (bench/stream_load.sh)\n\n"
                 "`iamri load --clients 4 --fps 30` through a real iamri-server (2 workers) on "
-                "loopback, over the tracking sequence above (PNG frames, its two templates "
+                "loopback, over the tracking sequence above (its PNG frames, and their JPEG copies "
+                "of quality 95 as a camera would send them; its two templates "
                 f"registered with their size), {fmt(rows[0]['duration_s'], 0)} s per row; the "
                 "client runs on the same 2 cores. Deferred (load's default): every frame is "
                 "answered by its tracks and the whole frames are identified by the server's "
@@ -810,7 +812,7 @@ class Report:
                 "run at SCHED_IDLE, below the workers even when the whole server is niced. "
                 "Target: >= 108 frames/s at p99 < 50 ms."
                 "\n\n" +
-                table(["full frames", "clients x fps", "frames/s", "p50 ms", "p90 ms", "p99 ms",
+                table(["full frames", "frames", "clients x fps", "frames/s", "p50 ms", "p90 ms", "p99 ms",
                        "answered / skipped", "whole / followed", "detections per frame",
                        "server cores"], body))
 

@@ -2,8 +2,9 @@
 # Streams under load (issue 12's target): `iamri load --clients 4 --fps 30` through a real
 # iamri-server (2 workers) on loopback, over the tracking bench's ordered 180-frame sequence
 # (iamri_bench_tracking --write_sequence) with its two templates registered at their physical
-# size; once with the whole frames deferred (load's default) and once inline. Writes
-# OUT/stream_load_<mode>.json: the load command's JSON summary plus the server's CPU seconds.
+# size: the PNG frames with the whole frames deferred (load's default) and inline, and their
+# JPEG copies (quality 95) deferred. Writes OUT/stream_load_<name>.json (deferred, inline,
+# deferred_jpg): the load command's JSON summary plus the server's CPU seconds.
 #
 # usage: bench/stream_load.sh BUILD_DIR SEQUENCE_DIR OUT_DIR   (IAMRI_LOAD_SECONDS, default 20)
 set -euo pipefail
@@ -18,9 +19,11 @@ if [[ "$(nice)" -ne 0 ]]; then
   echo "stream_load: note: running at nice $(nice) (server and client)" >&2
 fi
 
-for mode in deferred inline; do
+# name:full-frames mode:frame files (the PNG frames, and their JPEG copies as a camera sends).
+for run in deferred:deferred:png inline:inline:png deferred_jpg:deferred:jpg; do
+  IFS=: read -r name mode ext <<<"$run"
   data="$(mktemp -d)"
-  log="$out/stream_load_$mode.log"
+  log="$out/stream_load_$name.log"
   "$build/server/iamri-server" --port=0 --metrics-port=-1 --workers=2 --data-dir="$data" \
     >"$log" 2>&1 &
   pid=$!
@@ -38,7 +41,7 @@ for mode in deferred inline; do
   done
   status=0
   "$build/client/iamri" load --clients 4 --fps 30 --duration "$seconds" --full-frames "$mode" \
-    --json "$sequence"/frame_*.png >"$out/stream_load_$mode.summary" || status=$?
+    --json "$sequence"/frame_*."$ext" >"$out/stream_load_$name.summary" || status=$?
   # The server's CPU seconds (user + system) from /proc, before it stops.
   read -r utime stime < <(awk '{print $14, $15}' "/proc/$pid/stat")
   cpu_s="$(awk -v u="$utime" -v s="$stime" -v hz="$(getconf CLK_TCK)" \
@@ -47,17 +50,18 @@ for mode in deferred inline; do
   wait "$pid" || true
   rm -rf "$data"
   if [[ $status -ne 0 ]]; then
-    echo "stream_load: iamri load ($mode) failed" >&2
-    cat "$out/stream_load_$mode.summary" >&2
+    echo "stream_load: iamri load ($name) failed" >&2
+    cat "$out/stream_load_$name.summary" >&2
     exit 1
   fi
-  /usr/bin/python3 - "$out/stream_load_$mode.summary" "$out/stream_load_$mode.json" \
-    "$mode" "$cpu_s" <<'PY'
+  /usr/bin/python3 - "$out/stream_load_$name.summary" "$out/stream_load_$name.json" \
+    "$mode" "$cpu_s" "$ext" <<'PY'
 import json, sys
 summary = json.loads(open(sys.argv[1]).read().strip().splitlines()[-1])
 summary["full_frames"] = sys.argv[3]
 summary["server_cpu_s"] = float(sys.argv[4])
+summary["frame_format"] = sys.argv[5]
 json.dump(summary, open(sys.argv[2], "w"), indent=1)
 PY
-  echo "stream_load ($mode): $(cat "$out/stream_load_$mode.json" | tr -d '\n' | cut -c1-300)"
+  echo "stream_load ($name): $(cat "$out/stream_load_$name.json" | tr -d '\n' | cut -c1-300)"
 done

@@ -56,8 +56,8 @@ ABSL_FLAG(int, stride, 1,
           "give the tracker every stride-th frame only and report the others skipped "
           "(Tracker::Skip), as a server that skips stale frames does");
 ABSL_FLAG(std::string, write_sequence, "",
-          "also write the frames (frame_NNN.png) and templates (<id>.png) there, e.g. for "
-          "`iamri load` over the ordered sequence");
+          "also write the frames (frame_NNN.png and frame_NNN.jpg) and templates (<id>.png) "
+          "there, e.g. for `iamri load` over the ordered sequence");
 
 namespace iamri::bench {
 namespace {
@@ -68,18 +68,20 @@ constexpr int kOcclusionBegin = 110;
 constexpr int kOcclusionEnd = 118;  // First frame A is visible again.
 constexpr int kBEnter = 50;
 constexpr int kBLeave = 150;
+// The JPEG copies of the sequence's frames (--write_sequence).
+constexpr int kSequenceJpegQuality = 95;
 constexpr int kTemplateWidthA = 480;
 constexpr int kTemplateWidthB = 400;
 
 struct Module {
   std::string id;
-  cv::Mat face;      // The photograph's crop, rendered from.
+  cv::Mat face;  // The photograph's crop, rendered from.
   cv::Mat template_image;
 };
 
 struct Truth {
-  bool present = false;  // Some of it is in the frame (not hidden).
-  bool visible = false;  // All of it is in the frame and not hidden.
+  bool present = false;    // Some of it is in the frame (not hidden).
+  bool visible = false;    // All of it is in the frame and not hidden.
   cv::Matx33d homography;  // Template pixels -> frame pixels.
   cv::Point2d center;
   double diameter = 0.0;
@@ -191,7 +193,7 @@ struct ModeResult {
   std::string mode;
   int visible = 0, found = 0, within = 0;
   std::vector<double> errors;
-  int reacquire = -1;       // Frames after kOcclusionEnd; -1: never.
+  int reacquire = -1;  // Frames after kOcclusionEnd; -1: never.
   bool same_id_after_occlusion = false;
   int id_changes = 0;
   int false_detections = 0;
@@ -299,8 +301,7 @@ ModeResult RunMode(const std::string& mode, const Identifier& identifier,
         return CpuMs() - identify_begin;
       });
     }
-    Score(static_cast<int>(f), modules, truths[f], answer->result.detections, &r, &ids,
-          frames_csv);
+    Score(static_cast<int>(f), modules, truths[f], answer->result.detections, &r, &ids, frames_csv);
   }
   collect(true);
   return r;
@@ -315,8 +316,7 @@ int Main() {
   envelope.backgrounds = {"building.jpg", "board.jpg"};
   absl::StatusOr<std::vector<NamedImage>> backgrounds = LoadEnvelopeBackgrounds(data, envelope);
   if (!textures.ok() || !backgrounds.ok()) {
-    std::cerr << "tracking: " << (textures.ok() ? backgrounds.status() : textures.status())
-              << "\n";
+    std::cerr << "tracking: " << (textures.ok() ? backgrounds.status() : textures.status()) << "\n";
     return 1;
   }
   absl::StatusOr<Identifier> identifier = Identifier::Create(IdentifierOptions());
@@ -348,8 +348,11 @@ int Main() {
                                  envelope.camera, envelope.module, &truths[f]));
   }
   if (const std::string folder = absl::GetFlag(FLAGS_write_sequence); !folder.empty()) {
+    // PNG (lossless) and JPEG of quality kSequenceJpegQuality (what a camera streams).
     for (size_t f = 0; f < frames.size(); ++f) {
       cv::imwrite(absl::StrFormat("%s/frame_%03d.png", folder, f), frames[f]);
+      cv::imwrite(absl::StrFormat("%s/frame_%03d.jpg", folder, f), frames[f],
+                  {cv::IMWRITE_JPEG_QUALITY, kSequenceJpegQuality});
     }
     for (const Module& m : modules) cv::imwrite(folder + "/" + m.id + ".png", m.template_image);
   }
@@ -375,15 +378,16 @@ int Main() {
   if (want("deferred")) {
     TrackerOptions deferred;
     deferred.defer_full_frames = true;
-    modes.emplace_back("optical flow; whole frames deferred to a second thread at 30 fps", deferred);
+    modes.emplace_back("optical flow; whole frames deferred to a second thread at 30 fps",
+                       deferred);
   }
   std::ofstream csv(out + "/tracking.csv");
   csv << "mode,frames,visible,found,within_5px_pct,median_error_px,p95_error_px,frames_lost,"
          "reacquire_frames,same_id_after_occlusion,id_changes,false_detections,tracked_frames,"
          "detected_frames,tracked_cpu_ms,detected_cpu_ms\n";
   for (const auto& [name, options] : modes) {
-    const ModeResult r = RunMode(name, *identifier, options, modules, templates, frames, truths,
-                                 &frames_csv);
+    const ModeResult r =
+        RunMode(name, *identifier, options, modules, templates, frames, truths, &frames_csv);
     const std::string line = absl::StrFormat(
         "%s,%d,%d,%d,%.2f,%.3f,%.3f,%d,%d,%d,%d,%d,%d,%d,%.2f,%.2f", r.mode, frames.size(),
         r.visible, r.found, r.visible ? 100.0 * r.within / r.visible : 0.0, Median(r.errors),

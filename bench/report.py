@@ -776,7 +776,7 @@ class Report:
 
     def section_stream_load(self):
         rows = []
-        for name in ("deferred", "inline", "deferred_jpg"):
+        for name in ("deferred", "inline", "deferred_jpg", "deferred_aligned"):
             path = os.path.join(self.results, f"stream_load_{name}.json")
             if os.path.exists(path):
                 with open(path) as f:
@@ -791,6 +791,7 @@ class Report:
             lat = r["latency_ms"]
             identified = r["identified"]
             body.append([r["full_frames"], r.get("frame_format", "png").upper(),
+                         "same instants" if r.get("aligned") else "spread",
                          f"{r['clients']} x {fmt(r['fps_per_client'], 0)}",
                          fmt(r["achieved_fps"], 1), fmt(lat["p50"], 1), fmt(lat["p90"], 1),
                          fmt(lat["p99"], 1), f"{identified} / {r['skipped']}",
@@ -802,7 +803,9 @@ class Report:
                 "loopback, over the tracking sequence above (its PNG frames, and their JPEG copies "
                 "of quality 95 as a camera would send them; its two templates "
                 f"registered with their size), {fmt(rows[0]['duration_s'], 0)} s per row; the "
-                "client runs on the same 2 cores. Deferred (load's default): every frame is "
+                "client runs on the same 2 cores. The streams send their frames spread over "
+                "each period (stream i at i/4 of it, as independent cameras do), or all at the "
+                "same instants (`--aligned`, the worst burst). Deferred (load's default): every frame is "
                 "answered by its tracks and the whole frames are identified by the server's "
                 "background threads at the lowest priority; inline: in their frame's answer. "
                 "Latency from send to answer; skipped: stale frames the server answered as "
@@ -812,7 +815,7 @@ class Report:
                 "run at SCHED_IDLE, below the workers even when the whole server is niced. "
                 "Target: >= 108 frames/s at p99 < 50 ms."
                 "\n\n" +
-                table(["full frames", "frames", "clients x fps", "frames/s", "p50 ms", "p90 ms", "p99 ms",
+                table(["full frames", "frames", "streams send", "clients x fps", "frames/s", "p50 ms", "p90 ms", "p99 ms",
                        "answered / skipped", "whole / followed", "detections per frame",
                        "server cores"], body))
 

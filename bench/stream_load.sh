@@ -2,9 +2,11 @@
 # Streams under load (issue 12's target): `iamri load --clients 4 --fps 30` through a real
 # iamri-server (2 workers) on loopback, over the tracking bench's ordered 180-frame sequence
 # (iamri_bench_tracking --write_sequence) with its two templates registered at their physical
-# size: the PNG frames with the whole frames deferred (load's default) and inline, and their
-# JPEG copies (quality 95) deferred. Writes OUT/stream_load_<name>.json (deferred, inline,
-# deferred_jpg): the load command's JSON summary plus the server's CPU seconds.
+# size: the PNG frames with the whole frames deferred (load's default) and inline, their JPEG
+# copies (quality 95) deferred, all with the streams' frames spread over each period (load's
+# default), and the PNG frames deferred with every stream sending at the same instants
+# (--aligned). Writes OUT/stream_load_<name>.json (deferred, inline, deferred_jpg,
+# deferred_aligned): the load command's JSON summary plus the server's CPU seconds.
 #
 # usage: bench/stream_load.sh BUILD_DIR SEQUENCE_DIR OUT_DIR   (IAMRI_LOAD_SECONDS, default 20)
 set -euo pipefail
@@ -19,9 +21,11 @@ if [[ "$(nice)" -ne 0 ]]; then
   echo "stream_load: note: running at nice $(nice) (server and client)" >&2
 fi
 
-# name:full-frames mode:frame files (the PNG frames, and their JPEG copies as a camera sends).
-for run in deferred:deferred:png inline:inline:png deferred_jpg:deferred:jpg; do
-  IFS=: read -r name mode ext <<<"$run"
+# name:full-frames mode:frame files (the PNG frames, and their JPEG copies as a camera
+# sends):extra load flag.
+for run in deferred:deferred:png: inline:inline:png: deferred_jpg:deferred:jpg: \
+  deferred_aligned:deferred:png:--aligned; do
+  IFS=: read -r name mode ext extra <<<"$run"
   data="$(mktemp -d)"
   log="$out/stream_load_$name.log"
   "$build/server/iamri-server" --port=0 --metrics-port=-1 --workers=2 --data-dir="$data" \
@@ -41,7 +45,7 @@ for run in deferred:deferred:png inline:inline:png deferred_jpg:deferred:jpg; do
   done
   status=0
   "$build/client/iamri" load --clients 4 --fps 30 --duration "$seconds" --full-frames "$mode" \
-    --json "$sequence"/frame_*."$ext" >"$out/stream_load_$name.summary" || status=$?
+    ${extra:+"$extra"} --json "$sequence"/frame_*."$ext" >"$out/stream_load_$name.summary" || status=$?
   # The server's CPU seconds (user + system) from /proc, before it stops.
   read -r utime stime < <(awk '{print $14, $15}' "/proc/$pid/stat")
   cpu_s="$(awk -v u="$utime" -v s="$stime" -v hz="$(getconf CLK_TCK)" \

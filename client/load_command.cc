@@ -19,8 +19,8 @@ namespace {
 
 constexpr char kLoadUsage[] =
     "usage: iamri load [--server HOST:PORT] [--clients N] [--fps F] [--duration S] [--raw]\n"
-    "                  [--no-skip-stale] [--full-frames inline|deferred] [--template-id ID ...]\n"
-    "                  [--json] FRAMES...\n"
+    "                  [--no-skip-stale] [--full-frames inline|deferred] [--aligned]\n"
+    "                  [--template-id ID ...] [--json] FRAMES...\n"
     "  A bounded load generator: N concurrent IdentifyStream calls (default 1), each sending\n"
     "  the frames in turn at F frames/s (default 30) for S seconds (default 10), then it stops\n"
     "  and reports achieved frames/s, latency percentiles, errors by status code, skipped\n"
@@ -31,7 +31,9 @@ constexpr char kLoadUsage[] =
     "  under overload). For the same reason the server identifies the streams' whole frames\n"
     "  apart, on its spare CPU, and answers every frame by its tracks (--full-frames deferred,\n"
     "  the default here; see iamri stream); --full-frames inline identifies them in their own\n"
-    "  frame's answer.\n";
+    "  frame's answer. The streams' frames are spread evenly over each period (stream i sends\n"
+    "  i/N of a period after stream 0), as independent cameras' frames are; --aligned sends\n"
+    "  every stream's frame at the same instant (the worst case of a burst).\n";
 
 // Time every stream gets, after its last frame was sent, to answer the frames in flight.
 constexpr absl::Duration kDrainGrace = absl::Seconds(30);
@@ -44,6 +46,7 @@ struct LoadArgs {
   bool raw = false;
   bool skip_stale = true;
   bool defer_full_frames = true;
+  bool aligned = false;  // Every stream sends at the same instants (else spread over a period).
   client::IdentifyOptions identify;
   std::vector<std::string> frames;
 };
@@ -102,6 +105,7 @@ class LoadStats {
       Json summary;
       summary["clients"] = args.clients;
       summary["fps_per_client"] = args.fps;
+      summary["aligned"] = args.aligned;
       summary["duration_s"] = args.duration_s;
       summary["frames"] = frame_kind;
       summary["sent"] = sent_;
@@ -121,7 +125,7 @@ class LoadStats {
       out << JsonLine(summary) << "\n";
     } else {
       out << absl::StrFormat(
-          "load: %d client(s) x %g frames/s for %g s, %s frames\n"
+          "load: %d client(s) x %g frames/s for %g s, %s frames, %s\n"
           "  sent %d, identified %d, skipped by the server %d, not sent (client behind) %d\n"
           "  achieved %.1f frames/s (offered %.1f)\n"
           "  latency (send to answer): %s\n"
@@ -129,10 +133,12 @@ class LoadStats {
           "    tracks only (%s);\n"
           "    decode %s; %d detections, %d of them tracked\n"
           "  errors: %s\n",
-          args.clients, args.fps, args.duration_s, frame_kind, sent_, identified_, skipped_,
-          not_sent_, achieved, args.clients * args.fps, latency_.Summary(), whole_ms_.count(),
-          whole_ms_.Summary(), followed_ms_.count(), followed_ms_.Summary(), decode_ms_.Summary(),
-          detections_, tracked_detections_, errors_text.empty() ? "none" : errors_text);
+          args.clients, args.fps, args.duration_s, frame_kind,
+          args.aligned ? "sent at the same instants" : "spread over each period", sent_,
+          identified_, skipped_, not_sent_, achieved, args.clients * args.fps, latency_.Summary(),
+          whole_ms_.count(), whole_ms_.Summary(), followed_ms_.count(), followed_ms_.Summary(),
+          decode_ms_.Summary(), detections_, tracked_detections_,
+          errors_text.empty() ? "none" : errors_text);
     }
     if (!first_call_error_.ok()) {
       std::cerr << "iamri: load: " << Explain(first_call_error_, args.flags.server) << "\n";
@@ -166,6 +172,7 @@ void RunClient(const LoadArgs& args, int index, const std::vector<client::Frame>
       std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(1.0 / args.fps));
   const auto end = start + std::chrono::duration_cast<Clock::duration>(
                                std::chrono::duration<double>(args.duration_s));
+  const auto phase = args.aligned ? Clock::duration::zero() : period * index / args.clients;
   const uint64_t ticks = static_cast<uint64_t>(args.duration_s * args.fps);
   client::StreamOptions options;
   options.skip_stale = args.skip_stale;
@@ -181,7 +188,7 @@ void RunClient(const LoadArgs& args, int index, const std::vector<client::Frame>
   std::map<uint64_t, Clock::time_point> sent_at;  // Guarded by mu.
   std::thread writer([&] {
     for (uint64_t k = 0; k < ticks; ++k) {
-      const Clock::time_point due = start + period * k;
+      const Clock::time_point due = start + phase + period * k;
       if (due >= end) break;
       // A writer held up by flow control drops the ticks it missed by more than a period.
       if (Clock::now() > due + period) {
@@ -208,8 +215,7 @@ void RunClient(const LoadArgs& args, int index, const std::vector<client::Frame>
       sent = it->second;
       sent_at.erase(it);
     }
-    stats.Answered(*outcome,
-                   MillisecondsSince(sent));
+    stats.Answered(*outcome, MillisecondsSince(sent));
   }
   writer.join();
   const absl::Status finished = (*stream)->Finish();
@@ -240,6 +246,8 @@ int RunLoad(const std::vector<std::string>& argv) {
       args.skip_stale = false;
     } else if (arg == "--full-frames") {
       reader.FullFramesValue(arg, &args.defer_full_frames);
+    } else if (arg == "--aligned") {
+      args.aligned = true;
     } else if (arg == "--template-id") {
       std::string id;
       if (reader.Value(arg, &id)) args.identify.template_ids.push_back(id);

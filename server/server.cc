@@ -4,6 +4,7 @@
 #include <grpcpp/grpcpp.h>
 #include <grpcpp/health_check_service_interface.h>
 #include <grpcpp/resource_quota.h>
+#include <malloc.h>
 
 #include <chrono>
 #include <limits>
@@ -36,6 +37,9 @@ namespace {
 
 // Largest TCP port number.
 constexpr int kMaxPort = 65535;
+// glibc allocator settings (Server::Start).
+constexpr int kMmapThreshold = 32 << 20;  // The largest glibc accepts on 64-bit.
+constexpr int kTrimThreshold = 128 << 20;
 
 std::string HostPort(const std::string& host, int port) {
   const bool ipv6 = absl::StrContains(host, ':') && !absl::StartsWith(host, "[");
@@ -129,6 +133,13 @@ absl::StatusOr<std::unique_ptr<Server>> Server::Start(const Options& options) {
   // Process-wide (cv::setNumThreads is global).
   const int opencv_threads = std::max(1, cores / workers);
   cv::setNumThreads(opencv_threads);
+  // glibc serves large blocks by mmap and gives freed memory back to the OS, so a frame's
+  // buffers (its decoded pixels, optical-flow pyramids, warps: several MB) would be faulted in
+  // anew for every frame: the tracking bench's deferred mode spent 10.4 instead of 5.5 ms of
+  // CPU per tracked frame so. Blocks up to kMmapThreshold come from the heap, and up to
+  // kTrimThreshold of freed memory stays there (per allocator arena). Process-wide.
+  mallopt(M_MMAP_THRESHOLD, kMmapThreshold);
+  mallopt(M_TRIM_THRESHOLD, kTrimThreshold);
 
   IAMRI_RETURN_IF_ERROR(s->LoadTemplates());
   IAMRI_RETURN_IF_ERROR(s->StartWorkers(workers));
@@ -138,9 +149,9 @@ absl::StatusOr<std::unique_ptr<Server>> Server::Start(const Options& options) {
       "listening on %s (%s, %s; metrics on %s port %d%s), %d workers, %d OpenCV thread(s) each, "
       "queue depth %d",
       s->target(),
-      !options.tls.enabled()                ? "plaintext"
+      !options.tls.enabled()               ? "plaintext"
       : options.tls.client_ca_file.empty() ? "TLS"
-                                            : "mutual TLS",
+                                           : "mutual TLS",
       options.auth_tokens.empty() ? "no tokens" : "role tokens", options.metrics_listen,
       s->metrics_port_,
       s->health_port_ > 0 ? absl::StrFormat("; plaintext health on port %d", s->health_port_) : "",
@@ -156,15 +167,14 @@ absl::Status Server::LoadTemplates() {
   TemplateRegistry::Options registry_options;
   registry_options.max_templates = options_.max_templates;
   const Clock::time_point load_start = Clock::now();
-  IAMRI_ASSIGN_OR_RETURN(registry_,
-                         TemplateRegistry::Create(registry_options, identifier_.get(), store_.get()));
+  IAMRI_ASSIGN_OR_RETURN(
+      registry_, TemplateRegistry::Create(registry_options, identifier_.get(), store_.get()));
   Log(LogLevel::kInfo, "loaded %d templates from %s in %.0f ms", registry_->size(), store_->name(),
       MillisecondsSince(load_start));
   if (store_->shared()) {
     TemplateSync::Options sync_options;
     sync_options.resync_interval = options_.resync_interval;
-    IAMRI_ASSIGN_OR_RETURN(sync_,
-                           TemplateSync::Start(sync_options, store_.get(), registry_.get()));
+    IAMRI_ASSIGN_OR_RETURN(sync_, TemplateSync::Start(sync_options, store_.get(), registry_.get()));
   }
   return absl::OkStatus();
 }
@@ -251,10 +261,9 @@ absl::Status Server::StartMetrics() {
   MetricsHttpServer::Options http;
   http.address = options_.metrics_listen;
   http.port = options_.metrics_port;
-  IAMRI_ASSIGN_OR_RETURN(
-      metrics_http_, MetricsHttpServer::Start(http, [metrics = metrics_.get()] {
-        return metrics->RenderPrometheus();
-      }));
+  IAMRI_ASSIGN_OR_RETURN(metrics_http_, MetricsHttpServer::Start(http, [metrics = metrics_.get()] {
+                           return metrics->RenderPrometheus();
+                         }));
   metrics_port_ = metrics_http_->port();
   return absl::OkStatus();
 }
@@ -280,8 +289,8 @@ absl::Status Server::Shutdown() {
     grpc_server_->GetHealthCheckService()->SetServingStatus(false);
     // Calls still running when 80% of the grace period is over stop and answer UNAVAILABLE
     // themselves; the rest of the grace period carries the answers out.
-    context_->stop_at_unix_ns.store(
-        absl::GetCurrentTimeNanos() + absl::ToInt64Nanoseconds(options_.grace_period * 0.8));
+    context_->stop_at_unix_ns.store(absl::GetCurrentTimeNanos() +
+                                    absl::ToInt64Nanoseconds(options_.grace_period * 0.8));
     grpc_server_->Shutdown(std::chrono::system_clock::now() +
                            absl::ToChronoMilliseconds(options_.grace_period));
     grpc_server_->Wait();

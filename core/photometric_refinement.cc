@@ -208,6 +208,57 @@ absl::StatusOr<TemplateSums> SumTemplate(const TemplateSide& side) {
   return sums;
 }
 
+}  // namespace
+
+struct RefinementCache::Level {
+  // What the entry was made from (the pixels shared, so that they outlive it).
+  cv::Mat image;
+  double scale = 1.0;
+  std::vector<cv::Point2d> outline;
+  double high_pass_sigma_px = 0.0;
+  int gauss_filter_size = 0;
+  int border_px = 0;
+  // What it holds: every pixel in use, and their sums.
+  TemplateSide whole;
+  absl::StatusOr<TemplateSums> sums;
+
+  bool Matches(const Pyramid& pyramid, int level, absl::Span<const cv::Point2d> from,
+               const RefinementOptions& options) const {
+    const cv::Mat& other = pyramid.levels[level];
+    return image.data == other.data && image.size() == other.size() &&
+           image.step == other.step && scale == pyramid.scales[level] &&
+           std::equal(outline.begin(), outline.end(), from.begin(), from.end()) &&
+           high_pass_sigma_px == options.high_pass_sigma_px &&
+           gauss_filter_size == options.gauss_filter_size && border_px == options.border_px;
+  }
+};
+
+std::shared_ptr<const RefinementCache::Level> RefinementCache::Get(
+    const Pyramid& template_pyramid, int level, absl::Span<const cv::Point2d> outline,
+    const RefinementOptions& options) {
+  for (const std::shared_ptr<const Level>& entry : levels_) {
+    if (entry->Matches(template_pyramid, level, outline, options)) return entry;
+  }
+  auto made = std::make_shared<Level>();
+  made->image = template_pyramid.levels[level];
+  made->scale = template_pyramid.scales[level];
+  made->outline.assign(outline.begin(), outline.end());
+  made->high_pass_sigma_px = options.high_pass_sigma_px;
+  made->gauss_filter_size = options.gauss_filter_size;
+  made->border_px = options.border_px;
+  made->whole = MakeTemplateSide(made->image, LevelToTemplate(made->scale).inv(), outline, options);
+  made->sums = SumTemplate(made->whole);
+  // Pixels OpenCV did not allocate (made->image.u == nullptr) may be freed and their address
+  // reused by another template while the entry lives.
+  if (made->image.u != nullptr) {
+    if (levels_.size() == kMaxLevels) levels_.erase(levels_.begin());
+    levels_.push_back(made);
+  }
+  return made;
+}
+
+namespace {
+
 // Which template pixels `level_to_region` maps inside `region` (with room for bilinear
 // interpolation); empty when all of them do, which the outline's corners decide (a homography
 // with a positive denominator there maps the convex outline onto the convex hull of the images
@@ -273,16 +324,14 @@ cv::Matx33d Compose(const cv::Matx33d& centred, const Vec8& u) {
   return next * (1.0 / next(2, 2));
 }
 
-// One ECC run of template level `level` against `region` (the high-passed, Gaussian-filtered
-// frame region; `to_region` maps frame pixels to its pixels), from `start` (template -> frame
+// One ECC run of the template level `prepared` against `region` (the high-passed,
+// Gaussian-filtered frame region; `to_region` maps frame pixels to its pixels), from `start` (template -> frame
 // pixels).
-absl::StatusOr<Refinement> AlignLevel(const Pyramid& template_pyramid, int level,
-                                      absl::Span<const cv::Point2d> outline, const cv::Mat& region,
-                                      const cv::Matx33d& to_region, const cv::Matx33d& start,
-                                      const RefinementOptions& options) {
-  const cv::Matx33d to_template = LevelToTemplate(template_pyramid.scales[level]);
-  const TemplateSide whole =
-      MakeTemplateSide(template_pyramid.levels[level], to_template.inv(), outline, options);
+absl::StatusOr<Refinement> AlignLevel(const RefinementCache::Level& prepared,
+                                      const cv::Mat& region, const cv::Matx33d& to_region,
+                                      const cv::Matx33d& start, const RefinementOptions& options) {
+  const cv::Matx33d to_template = LevelToTemplate(prepared.scale);
+  const TemplateSide& whole = prepared.whole;
   cv::Matx33d centred = to_region * start * to_template * whole.centred_to_level;
   centred *= 1.0 / centred(2, 2);
   const cv::Matx33d centring = whole.centred_to_level.inv();
@@ -291,8 +340,8 @@ absl::StatusOr<Refinement> AlignLevel(const Pyramid& template_pyramid, int level
   std::vector<uchar> valid = ValidPixels(whole, centred * centring, region.size());
   TemplateSide subset;
   const TemplateSide* side = &whole;
-  if (!valid.empty()) side = &(subset = Subset(whole, valid));
-  absl::StatusOr<TemplateSums> sums = SumTemplate(*side);
+  absl::StatusOr<TemplateSums> sums = prepared.sums;
+  if (!valid.empty()) sums = SumTemplate(*(side = &(subset = Subset(whole, valid))));
   if (!sums.ok()) return sums.status();
   double last = 0.0;
   cv::Mat warped;
@@ -302,7 +351,7 @@ absl::StatusOr<Refinement> AlignLevel(const Pyramid& template_pyramid, int level
     if (now != valid) {
       valid = std::move(now);
       side = valid.empty() ? &whole : &(subset = Subset(whole, valid));
-      sums = SumTemplate(*side);
+      sums = valid.empty() ? prepared.sums : SumTemplate(*side);
       if (!sums.ok()) return sums.status();
     }
     cv::warpPerspective(region, warped, cv::Mat(level_to_region), whole.size,
@@ -328,7 +377,8 @@ absl::StatusOr<Refinement> AlignLevel(const Pyramid& template_pyramid, int level
 absl::StatusOr<Refinement> RefineHomography(const Pyramid& template_pyramid,
                                             absl::Span<const cv::Point2d> outline,
                                             const cv::Mat& frame, const cv::Matx33d& homography,
-                                            const RefinementOptions& options) {
+                                            const RefinementOptions& options,
+                                            RefinementCache* cache) {
   if (template_pyramid.levels.empty() || outline.size() < 3 || frame.empty() ||
       frame.type() != CV_8UC1) {
     return absl::InvalidArgumentError(
@@ -382,15 +432,17 @@ absl::StatusOr<Refinement> RefineHomography(const Pyramid& template_pyramid,
 
   // Coarse to fine: a coarser level first widens the basin of convergence; its failure only
   // leaves the start where it was. ECC reads the template's pixels inside its outline.
+  RefinementCache call_cache;
+  if (cache == nullptr) cache = &call_cache;
   cv::Matx33d current = homography;
   const int coarse = std::min(levels - 1, level + options.coarse_levels);
   if (coarse > level) {
-    absl::StatusOr<Refinement> rough =
-        AlignLevel(template_pyramid, coarse, outline, work, to_work, current, options);
+    absl::StatusOr<Refinement> rough = AlignLevel(
+        *cache->Get(template_pyramid, coarse, outline, options), work, to_work, current, options);
     if (rough.ok()) current = rough->homography;
   }
-  absl::StatusOr<Refinement> fine =
-      AlignLevel(template_pyramid, level, outline, work, to_work, current, options);
+  absl::StatusOr<Refinement> fine = AlignLevel(
+      *cache->Get(template_pyramid, level, outline, options), work, to_work, current, options);
   if (!fine.ok()) return fine.status();
   if (!(fine->correlation >= options.min_correlation)) {
     return absl::NotFoundError(absl::StrCat("refinement: correlation ", fine->correlation,

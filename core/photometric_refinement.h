@@ -8,6 +8,7 @@
 #ifndef IAMRI_CORE_PHOTOMETRIC_REFINEMENT_H_
 #define IAMRI_CORE_PHOTOMETRIC_REFINEMENT_H_
 
+#include <memory>
 #include <opencv2/core.hpp>
 #include <vector>
 
@@ -60,13 +61,40 @@ struct Refinement {
   double correlation = 0.0;  // Final ECC value of the high-passed images, in [-1, 1].
 };
 
+// The template side of RefineHomography at the levels it was used at: the filtered template
+// level inside the outline, its Jacobian and sums, which depend on the template, the outline and
+// the options only. A caller that aligns one template again and again (a track, frame after
+// frame) keeps one, so that they are computed once instead of on every call; the results are
+// the same. An entry holds its template level (cv::Mat shares the pixels), so a template replaced
+// meanwhile cannot be taken for the one kept: an entry is used only for the same pixels, outline
+// and options. Copies share the entries. Not thread-safe: one per track.
+class RefinementCache {
+ public:
+  struct Level;  // core/photometric_refinement.cc
+
+  // The entry of template level `level`, made (and kept, the kMaxLevels most recent) when none
+  // matches. A level whose pixels OpenCV did not allocate is never kept.
+  std::shared_ptr<const Level> Get(const Pyramid& template_pyramid, int level,
+                                   absl::Span<const cv::Point2d> outline,
+                                   const RefinementOptions& options);
+
+  // A track's module changes level as it approaches or recedes; two are in use at a time
+  // (the coarse pass and the fine one).
+  static constexpr size_t kMaxLevels = 4;
+
+ private:
+  std::vector<std::shared_ptr<const Level>> levels_;
+};
+
 // Refines `homography` (template -> frame pixels) by ECC between a level of the template's
 // pyramid, masked to `outline`, and the gray `frame`. NotFound when ECC fails or its result is
-// rejected by the checks above (the caller keeps the feature-based model). Thread-safe.
+// rejected by the checks above (the caller keeps the feature-based model). Thread-safe, given
+// no cache or a cache of the calling thread's own.
 absl::StatusOr<Refinement> RefineHomography(const Pyramid& template_pyramid,
                                             absl::Span<const cv::Point2d> outline,
                                             const cv::Mat& frame, const cv::Matx33d& homography,
-                                            const RefinementOptions& options);
+                                            const RefinementOptions& options,
+                                            RefinementCache* cache = nullptr);
 
 }  // namespace iamri
 

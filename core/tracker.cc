@@ -432,7 +432,7 @@ absl::StatusOr<Tracker::FollowOutcome> Tracker::FollowTracks(
   return outcome;
 }
 
-absl::StatusOr<std::optional<Detection>> Tracker::Follow(const TrackState& track, const Template& t,
+absl::StatusOr<std::optional<Detection>> Tracker::Follow(TrackState& track, const Template& t,
                                                          const cv::Mat& gray) const {
   // Without the template's pyramid (no photometric refinement) only the region search can
   // verify what it finds.
@@ -488,7 +488,7 @@ std::optional<Tracker::FlowStep> Tracker::FlowBetween(const std::vector<cv::Mat>
   return step;
 }
 
-std::optional<Detection> Tracker::FollowByFlow(const TrackState& track, const Template& t,
+std::optional<Detection> Tracker::FollowByFlow(TrackState& track, const Template& t,
                                                const cv::Mat& gray) const {
   // The points were chosen on the frame the track was last verified on.
   if (track.pyramid == nullptr) return std::nullopt;
@@ -510,7 +510,7 @@ std::optional<Detection> Tracker::FollowByFlow(const TrackState& track, const Te
   verify.max_iterations = options_.verify_iterations;
   verify.coarse_levels = options_.verify_coarse_levels;
   absl::StatusOr<Refinement> refined =
-      RefineHomography(t.pyramid, t.outline, gray, followed, verify);
+      RefineHomography(t.pyramid, t.outline, gray, followed, verify, &track.refinement);
   if (!refined.ok()) return std::nullopt;
   Detection detection;
   detection.template_id = t.id;

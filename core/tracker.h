@@ -62,6 +62,7 @@
 #include "absl/synchronization/mutex.h"
 #include "absl/types/span.h"
 #include "core/identifier.h"
+#include "core/photometric_refinement.h"
 #include "core/template_index.h"
 #include "core/types.h"
 
@@ -185,6 +186,8 @@ class Tracker {
     std::shared_ptr<const std::vector<cv::Mat>> pyramid;
     // The template outline under history.back() (frame pixels).
     std::vector<cv::Point2d> last_outline;
+    // The template side of the verification, kept from frame to frame.
+    RefinementCache refinement;
     // This frame: the predicted homography and outline, and whether a detection was assigned.
     cv::Matx33d predicted = cv::Matx33d::eye();
     std::vector<cv::Point2d> predicted_outline;
@@ -222,10 +225,10 @@ class Tracker {
                                              const ContinueCheck& should_continue,
                                              std::vector<Detection>* found)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
-  absl::StatusOr<std::optional<Detection>> Follow(const TrackState& track, const Template& t,
+  absl::StatusOr<std::optional<Detection>> Follow(TrackState& track, const Template& t,
                                                   const cv::Mat& gray) const
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
-  std::optional<Detection> FollowByFlow(const TrackState& track, const Template& t,
+  std::optional<Detection> FollowByFlow(TrackState& track, const Template& t,
                                         const cv::Mat& gray) const
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // One optical-flow step of `points` from one frame's pyramid to another's, started where

@@ -84,6 +84,44 @@ TEST_F(PhotometricRefinementTest, RejectsAModelThatShowsNoModule) {
       RefineHomography(pyramid_, outline_, frame, nowhere, RefinementOptions()).status()));
 }
 
+// A cache gives the results of no cache, whether its entries are new or kept, and never
+// gives the entries of one template to another: here a second pyramid of the same size, level
+// for level, whose pixels are the box's mirror image.
+TEST_F(PhotometricRefinementTest, ACacheGivesTheResultsOfNoCacheForEveryTemplate) {
+  const cv::Mat background = testing::LoadPhoto("fruits.jpg");
+  const cv::Matx33d truth = testing::PlaceTemplate(box_.size(), 0.7, 35.0, 0.1, {420, 380});
+  cv::Mat mirrored;
+  cv::flip(box_, mirrored, 1);
+  PyramidOptions pyramid_options;
+  pyramid_options.num_levels_override = 8;
+  absl::StatusOr<Pyramid> other = BuildPyramid(mirrored, pyramid_options);
+  ASSERT_TRUE(other.ok());
+  const cv::Matx33d off = cv::Matx33d(1, 0, -3.0, 0, 1, 2.5, 0, 0, 1) * truth;
+  RefinementCache cache;
+  for (const Pyramid* pyramid : {&pyramid_, &*other, &pyramid_, &*other}) {
+    const cv::Mat shown = pyramid == &pyramid_ ? box_ : mirrored;
+    const cv::Mat frame = testing::ComposeScene(background, shown, {truth});
+    absl::StatusOr<Refinement> alone =
+        RefineHomography(*pyramid, outline_, frame, off, RefinementOptions());
+    absl::StatusOr<Refinement> cached =
+        RefineHomography(*pyramid, outline_, frame, off, RefinementOptions(), &cache);
+    ASSERT_TRUE(alone.ok()) << alone.status();
+    ASSERT_TRUE(cached.ok()) << cached.status();
+    EXPECT_EQ(cached->correlation, alone->correlation);
+    EXPECT_EQ(cv::norm(cached->homography - alone->homography, cv::NORM_INF), 0.0);
+    EXPECT_LT(CenterError(cached->homography, truth), 0.25);
+  }
+  // Another border band is another template side.
+  RefinementOptions narrow;
+  narrow.border_px = 3;
+  const cv::Mat frame = testing::ComposeScene(background, box_, {truth});
+  absl::StatusOr<Refinement> alone = RefineHomography(pyramid_, outline_, frame, off, narrow);
+  absl::StatusOr<Refinement> cached =
+      RefineHomography(pyramid_, outline_, frame, off, narrow, &cache);
+  ASSERT_TRUE(alone.ok() && cached.ok());
+  EXPECT_EQ(cached->correlation, alone->correlation);
+}
+
 TEST_F(PhotometricRefinementTest, RejectsBadInput) {
   EXPECT_EQ(RefineHomography(pyramid_, outline_, cv::Mat(), cv::Matx33d::eye(), RefinementOptions())
                 .status()

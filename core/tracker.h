@@ -90,11 +90,15 @@ struct TrackerOptions {
   // shrunk by flow_border_px) by cv::goodFeaturesToTrack with this quality level and minimum
   // distance; followed over a pyramid of flow_levels levels with windows of flow_window_px.
   // 50: on bench/tracking.cc's sequence as accurate as 100 points, at half the flow's cost.
+  // Windows of 15 px: on that sequence (every frame, every 2nd, every 3rd) the same frames
+  // within 5 px and the same median error as OpenCV's default 21, at 0.81 of Follow's
+  // instructions (callgrind); 2 levels instead of 3 cost 0.85 and leave less room for motion the
+  // prediction misses.
   int flow_points = 50;
   double flow_quality = 0.01;
   double flow_min_distance_px = 6.0;
   int flow_border_px = 3;
-  int flow_window_px = 21;
+  int flow_window_px = 15;
   int flow_levels = 3;
   // A point is kept when following it back from this frame lands within this distance of
   // where it started (forward-backward check).

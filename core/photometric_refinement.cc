@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <opencv2/imgproc.hpp>
+#include <vector>
 
 #include "absl/strings/str_cat.h"
 #include "core/outline.h"
@@ -20,12 +21,41 @@ cv::Matx33d LevelToTemplate(double s) {
   return cv::Matx33d(s, 0, shift, 0, s, shift, 0, 0, 1);
 }
 
-// `image` (8-bit) minus its Gaussian blur of the given sigma, as 32-bit float.
+// The blur of HighPass is taken after this many halvings at most, each while the image keeps
+// at least kMinHalvedSide pixels a side and the blur left to do at least one pixel.
+constexpr int kMaxHalvings = 3;
+constexpr int kMinHalvedSide = 8;
+
+// `image` (8-bit) minus its Gaussian blur of the given sigma, as 32-bit float. The blur is
+// taken at a lower resolution: n halvings by cv::pyrDown and n doublings back by cv::pyrUp
+// (each a 5-tap binomial of variance 1 in the pixels of the finer image, centred alike both
+// ways) blur by a variance of 2 (4^n - 1) / 3 full-resolution pixels squared, and a Gaussian at
+// the coarsest size adds the rest. For sigma 8: 2 halvings, a Gaussian of sigma 1.84 on a
+// sixteenth of the pixels instead of a 65-tap filter on all of them.
 cv::Mat HighPass(const cv::Mat& image, double sigma) {
   cv::Mat value;
   image.convertTo(value, CV_32F);
+  const auto rest = [sigma](int halvings) {  // Sigma left to blur, in halved pixels.
+    const double done = 2.0 * ((1 << (2 * halvings)) - 1) / 3.0;
+    return sigma * sigma > done ? std::sqrt(sigma * sigma - done) / (1 << halvings) : 0.0;
+  };
+  std::vector<cv::Mat> sizes = {value};
+  while (static_cast<int>(sizes.size()) <= kMaxHalvings &&
+         std::min(sizes.back().cols, sizes.back().rows) >= 2 * kMinHalvedSide &&
+         rest(static_cast<int>(sizes.size())) >= 1.0) {
+    cv::Mat half;
+    cv::pyrDown(sizes.back(), half, cv::Size(), cv::BORDER_REFLECT_101);
+    sizes.push_back(half);
+  }
+  const int halvings = static_cast<int>(sizes.size()) - 1;
   cv::Mat low;
-  cv::GaussianBlur(value, low, cv::Size(), sigma, sigma, cv::BORDER_REFLECT_101);
+  const double left = rest(halvings);
+  cv::GaussianBlur(sizes.back(), low, cv::Size(), left, left, cv::BORDER_REFLECT_101);
+  for (int level = halvings - 1; level >= 0; --level) {
+    cv::Mat doubled;
+    cv::pyrUp(low, doubled, sizes[level].size(), cv::BORDER_REFLECT_101);
+    low = doubled;
+  }
   return value - low;
 }
 

@@ -62,6 +62,9 @@ absl::StatusOr<TemplateIndex> TemplateIndex::Build(
     return absl::ResourceExhaustedError("template index: too many template features");
   }
   index.templates_ = std::move(templates);
+  // Below min_templates Candidates answers every template without a look at the tables: none is
+  // built (16 tables of 65 537 offsets, 4 MB, on every registry rebuild otherwise).
+  if (!index.Votes()) return index;
   index.descriptors_.create(static_cast<int>(total), kDescriptorBytes, CV_8UC1);
   index.owner_.reserve(total);
   for (size_t t = 0; t < index.templates_.size(); ++t) {
@@ -124,7 +127,7 @@ std::vector<std::vector<Match>> TemplateIndex::MatchFrame(const cv::Mat& frame_d
 std::vector<int> TemplateIndex::Candidates(const Features& frame,
                                            const SecondLookOptions& bins) const {
   std::vector<int> candidates;
-  if (static_cast<int>(templates_.size()) < options_.min_templates) {
+  if (!Votes()) {
     candidates.resize(templates_.size());
     std::iota(candidates.begin(), candidates.end(), 0);
     return candidates;

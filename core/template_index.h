@@ -70,9 +70,14 @@ class TemplateIndex {
   const std::vector<std::shared_ptr<const Template>>& templates() const { return templates_; }
   const TemplateIndexOptions& options() const { return options_; }
 
+  // Whether the index votes: it holds at least min_templates templates. Only then are the
+  // tables and the descriptor copy built.
+  bool Votes() const { return static_cast<int>(templates_.size()) >= options_.min_templates; }
+
   // Per template (index order), every pair of a frame descriptor and a template descriptor
   // within max_distance that the tables find (Match::template_index is the template's own
-  // feature index), ordered by frame index, then template feature.
+  // feature index), ordered by frame index, then template feature. Empty lists when the index
+  // does not vote (it has no tables then).
   std::vector<std::vector<Match>> MatchFrame(const cv::Mat& frame_descriptors) const;
 
   // Indices (index order) of the templates whose matches with `frame` hold a cluster of
@@ -82,7 +87,8 @@ class TemplateIndex {
   // used.
   std::vector<int> Candidates(const Features& frame, const SecondLookOptions& bins) const;
 
-  // Bytes held by the tables and the descriptor copy (not the templates).
+  // Bytes held by the tables and the descriptor copy (not the templates): 0 when the index
+  // does not vote.
   size_t MemoryBytes() const;
 
  private:

@@ -60,6 +60,7 @@ TEST(TemplateIndexTest, FindsEveryPairWithinFifteenBitsAndOnlyTruePairs) {
   for (int t = 0; t < 3; ++t) templates.push_back(RandomTemplate("t" + std::to_string(t), 500, &rng));
   TemplateIndexOptions options;
   options.max_distance = 60;
+  options.min_templates = 1;  // The tables are built only when the index votes.
   absl::StatusOr<TemplateIndex> index = TemplateIndex::Build(templates, options);
   ASSERT_TRUE(index.ok()) << index.status();
   // 300 frame descriptors: copies of template features with 0..40 bits flipped, and random ones.
@@ -90,7 +91,8 @@ TEST(TemplateIndexTest, FindsEveryPairWithinFifteenBitsAndOnlyTruePairs) {
 }
 
 // Below min_templates every template is a candidate whatever the frame holds (exact
-// identification); from min_templates on the vote decides, and random descriptors win none.
+// identification) and the index holds no tables; from min_templates on the vote decides, and
+// random descriptors win none.
 TEST(TemplateIndexTest, EveryTemplateIsACandidateBelowMinTemplates) {
   std::mt19937 rng(5);
   std::vector<std::shared_ptr<const Template>> templates;
@@ -104,9 +106,17 @@ TEST(TemplateIndexTest, EveryTemplateIsACandidateBelowMinTemplates) {
   absl::StatusOr<TemplateIndex> few = TemplateIndex::Build(templates, options);
   ASSERT_TRUE(few.ok()) << few.status();
   EXPECT_EQ(few->Candidates(frame, SecondLookOptions()), (std::vector<int>{0, 1, 2}));
+  EXPECT_FALSE(few->Votes());
+  EXPECT_EQ(few->MemoryBytes(), 0u);
+  const std::vector<std::vector<Match>> unmatched = few->MatchFrame(frame.descriptors);
+  ASSERT_EQ(unmatched.size(), 3u);
+  for (const std::vector<Match>& m : unmatched) EXPECT_TRUE(m.empty());
   options.min_templates = 3;
   absl::StatusOr<TemplateIndex> voting = TemplateIndex::Build(templates, options);
   ASSERT_TRUE(voting.ok()) << voting.status();
+  EXPECT_TRUE(voting->Votes());
+  // 16 tables of 65 537 offsets and 600 entries, and the 600 descriptors.
+  EXPECT_GE(voting->MemoryBytes(), 16 * (65537 + 600) * sizeof(uint32_t) + 600 * 32);
   EXPECT_TRUE(voting->Candidates(frame, SecondLookOptions()).empty());
 }
 

@@ -161,22 +161,30 @@ TemplateSide MakeTemplateSide(const cv::Mat& level_image, const cv::Matx33d& tem
   return side;
 }
 
-// The pixels of `side` that `valid` marks.
+// The pixels of `side` that `valid` marks, copied through row pointers (Mat::at per pixel and
+// parameter was most of the refinement's time in the sanitizer builds).
 TemplateSide Subset(const TemplateSide& side, const std::vector<uchar>& valid) {
   TemplateSide subset{side.size, side.centred_to_level, side.outline, {}, {}, {}};
   std::vector<int> kept;
+  kept.reserve(valid.size());
   for (size_t i = 0; i < valid.size(); ++i) {
     if (valid[i] != 0) kept.push_back(static_cast<int>(i));
   }
   const int n = static_cast<int>(kept.size());
   subset.values.create(1, n, CV_32F);
   subset.jacobian.create(kParams, n, CV_32F);
+  if (n == 0) return subset;
+  subset.offsets.resize(n);
+  const float* values = side.values.ptr<float>();
+  float* kept_values = subset.values.ptr<float>();
   for (int k = 0; k < n; ++k) {
-    subset.offsets.push_back(side.offsets[kept[k]]);
-    subset.values.at<float>(k) = side.values.at<float>(kept[k]);
-    for (int a = 0; a < kParams; ++a) {
-      subset.jacobian.at<float>(a, k) = side.jacobian.at<float>(a, kept[k]);
-    }
+    subset.offsets[k] = side.offsets[kept[k]];
+    kept_values[k] = values[kept[k]];
+  }
+  for (int a = 0; a < kParams; ++a) {
+    const float* row = side.jacobian.ptr<float>(a);
+    float* kept_row = subset.jacobian.ptr<float>(a);
+    for (int k = 0; k < n; ++k) kept_row[k] = row[kept[k]];
   }
   return subset;
 }

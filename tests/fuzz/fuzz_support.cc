@@ -36,21 +36,21 @@ void CheckExpectedError(const absl::Status& status, const char* where) {
 
 server::DecodeLimits FuzzLimits() {
   server::DecodeLimits limits;
-  limits.max_pixels = 256 * 256;
+  limits.max_pixels = kFrameSide * kFrameSide;
   return limits;
 }
 
 cv::Mat TexturedTemplate() {
   cv::RNG rng(20261216);
-  cv::Mat image(96, 96, CV_8UC1);
+  cv::Mat image(kTemplateSide, kTemplateSide, CV_8UC1);
   for (int y = 0; y < image.rows; y += 8) {
     for (int x = 0; x < image.cols; x += 8) {
       image(cv::Rect(x, y, 8, 8)).setTo(rng.uniform(0, 256));
     }
   }
-  for (int i = 0; i < 24; ++i) {
-    cv::circle(image, {rng.uniform(0, 96), rng.uniform(0, 96)}, rng.uniform(3, 12),
-               rng.uniform(0, 256), rng.uniform(1, 3));
+  for (int i = 0; i < kTemplateSide / 4; ++i) {
+    cv::circle(image, {rng.uniform(0, kTemplateSide), rng.uniform(0, kTemplateSide)},
+               rng.uniform(3, 12), rng.uniform(0, 256), rng.uniform(1, 3));
   }
   return image;
 }

@@ -24,12 +24,19 @@ void Check(bool condition, const char* what, const absl::Status& status = absl::
 // defect), or OK with a message.
 void CheckExpectedError(const absl::Status& status, const char* where);
 
-// The server's decoder with a smaller pixel limit (256 x 256), so that an execution stays in
-// the milliseconds; the code paths are those of the default limits.
+// The side of the largest square image the targets decode (96 x 96 pixels), and of the fuzz
+// template (48 x 48, the smallest of these textures that registers with the default options:
+// 40 x 40 has too few features): an execution through the whole pipeline under ASan + UBSan
+// costs tens of milliseconds, and most executions reach it (docs/reliability.md).
+inline constexpr int kFrameSide = 96;
+inline constexpr int kTemplateSide = 48;
+
+// The server's decoder with a smaller pixel limit (kFrameSide x kFrameSide), so that an
+// execution stays in the milliseconds; the code paths are those of the default limits.
 server::DecodeLimits FuzzLimits();
 
-// A 96 x 96 gray image of random blocks and circles (fixed seed), with far more than the
-// features a template needs.
+// A kTemplateSide x kTemplateSide gray image of random blocks and circles (fixed seed), with
+// more than the features a template needs.
 cv::Mat TexturedTemplate();
 
 // The default identifier, a SQLite store in a new folder under $TMPDIR (removed at exit) and a

@@ -32,13 +32,16 @@ std::string Encode(const cv::Mat& image, const std::string& extension) {
   return std::string(bytes.begin(), bytes.end());
 }
 
-// The template rotated by 20 degrees, scaled by 1.3, on a mid-gray 200 x 200 canvas.
+// The template rotated by 20 degrees, scaled by 1.3, in the middle of a mid-gray canvas as large
+// as the targets decode.
 cv::Mat Frame(const cv::Mat& tmpl) {
+  const double middle = iamri::fuzz::kFrameSide / 2.0;
   cv::Mat affine = cv::getRotationMatrix2D(cv::Point2f(tmpl.cols / 2.0f, tmpl.rows / 2.0f), 20.0, 1.3);
-  affine.at<double>(0, 2) += 100.0 - tmpl.cols / 2.0;
-  affine.at<double>(1, 2) += 100.0 - tmpl.rows / 2.0;
+  affine.at<double>(0, 2) += middle - tmpl.cols / 2.0;
+  affine.at<double>(1, 2) += middle - tmpl.rows / 2.0;
   cv::Mat frame;
-  cv::warpAffine(tmpl, frame, affine, {200, 200}, cv::INTER_LINEAR, cv::BORDER_CONSTANT, 128);
+  cv::warpAffine(tmpl, frame, affine, {iamri::fuzz::kFrameSide, iamri::fuzz::kFrameSide},
+                 cv::INTER_LINEAR, cv::BORDER_CONSTANT, 128);
   return frame;
 }
 
@@ -67,10 +70,12 @@ void WriteRegistrationSeeds(const std::filesystem::path& dir, const cv::Mat& tmp
   request.set_display_name("CRM module, face 1");
   request.mutable_image()->set_encoded(Encode(tmpl, ".png"));
   Write(dir, "png.pb", request.SerializeAsString());
-  for (auto [x, y] : {std::pair{4.0, 4.0}, {90.0, 6.0}, {88.0, 92.0}, {5.0, 85.0}}) {
+  // A quadrilateral inside the template, its corners 4-10 % of the side from the image's.
+  const double side = iamri::fuzz::kTemplateSide;
+  for (auto [x, y] : {std::pair{0.04, 0.04}, {0.94, 0.06}, {0.92, 0.96}, {0.05, 0.89}}) {
     iamri::v1::Point* p = request.add_outline();
-    p->set_x(x);
-    p->set_y(y);
+    p->set_x(x * side);
+    p->set_y(y * side);
   }
   request.mutable_physical_size()->set_width_mm(40.0);
   request.mutable_physical_size()->set_height_mm(40.0);
@@ -94,8 +99,8 @@ void WriteIdentifySeeds(const std::filesystem::path& dir, const cv::Mat& frame) 
   iamri::v1::CameraIntrinsics* camera = options->mutable_camera();
   camera->set_fx(300.0);
   camera->set_fy(300.0);
-  camera->set_cx(100.0);
-  camera->set_cy(100.0);
+  camera->set_cx(iamri::fuzz::kFrameSide / 2.0);
+  camera->set_cy(iamri::fuzz::kFrameSide / 2.0);
   Write(dir, "png-by-id-camera.pb", request.SerializeAsString());
   SetRaw(frame, request.mutable_frame());
   Write(dir, "raw-by-id-camera.pb", request.SerializeAsString());

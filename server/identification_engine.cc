@@ -59,32 +59,28 @@ absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
     const iamri::IdentifyOptions& options, const iamri::ContinueCheck& should_continue) const {
   IAMRI_ASSIGN_OR_RETURN(const Decoded decoded,
                          Decode(image, template_ids, options, should_continue));
-  const iamri::IdentifyOptions& checked = decoded.options;
   const Selection& selection = decoded.selection;
-  const cv::Mat& frame = decoded.frame;
-  const double decode_ms = decoded.decode_ms;
-
   iamri::IdentifyResult result;
   if (selection.empty()) {  // Nothing registered: nothing to find.
-    result.timings.decode_ms = decode_ms;
+    result.timings.decode_ms = decoded.decode_ms;
     return result;
   }
   IAMRI_RETURN_IF_ERROR(should_continue());
   const Clock::time_point start = Clock::now();
   IAMRI_ASSIGN_OR_RETURN(const iamri::Extraction extraction,
-                         identifier_->ExtractFrame(frame, should_continue));
+                         identifier_->ExtractFrame(decoded.frame, should_continue));
   IAMRI_ASSIGN_OR_RETURN(
-      result, selection.index
-                  ? identifier_->IdentifyFeatures(extraction.features, *selection.index, checked)
-                  : identifier_->IdentifyFeatures(extraction.features, selection.templates,
-                                                  checked));
+      result, selection.index ? identifier_->IdentifyFeatures(extraction.features,
+                                                              *selection.index, decoded.options)
+                              : identifier_->IdentifyFeatures(extraction.features,
+                                                              selection.templates, decoded.options));
   const iamri::StageTimings& e = extraction.timings;
   result.timings.pyramid_ms = e.pyramid_ms;
   result.timings.fast_ms = e.fast_ms;
   result.timings.quadtree_ms = e.quadtree_ms;
   result.timings.enhancement_ms = e.enhancement_ms;
   result.timings.descriptor_ms = e.descriptor_ms;
-  result.timings.decode_ms = decode_ms;
+  result.timings.decode_ms = decoded.decode_ms;
   result.timings.total_ms = MillisecondsSince(start);
   result.frame_features = static_cast<int>(extraction.features.keypoints.size());
   return result;
@@ -96,19 +92,16 @@ absl::StatusOr<iamri::TrackedFrame> IdentificationEngine::RunTracked(
     iamri::Tracker* tracker) const {
   IAMRI_ASSIGN_OR_RETURN(const Decoded decoded,
                          Decode(image, template_ids, options, should_continue));
-  const iamri::IdentifyOptions& checked = decoded.options;
   const Selection& selection = decoded.selection;
-  const cv::Mat& frame = decoded.frame;
-  const double decode_ms = decoded.decode_ms;
-
   iamri::TrackedFrame tracked;
   if (!selection.empty()) {
     IAMRI_RETURN_IF_ERROR(should_continue());
-    IAMRI_ASSIGN_OR_RETURN(tracked, selection.index
-                                        ? tracker->Track(frame, *selection.index, checked)
-                                        : tracker->Track(frame, selection.templates, checked));
+    IAMRI_ASSIGN_OR_RETURN(
+        tracked, selection.index
+                     ? tracker->Track(decoded.frame, *selection.index, decoded.options)
+                     : tracker->Track(decoded.frame, selection.templates, decoded.options));
   }
-  tracked.result.timings.decode_ms = decode_ms;
+  tracked.result.timings.decode_ms = decoded.decode_ms;
   return tracked;
 }
 

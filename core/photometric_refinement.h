@@ -26,8 +26,9 @@ struct RefinementOptions {
   double epsilon = 1e-4;
   // Gaussian pre-filter of both images inside ECC (pixels, odd): tolerates blur and noise.
   int gauss_filter_size = 5;
-  // Both images are high-passed (minus their Gaussian blur of this sigma, pixels) against
-  // light gradients; the frame is cropped to the module's box grown by this margin (pixels).
+  // Both images are high-passed (minus a blur of the variance of a Gaussian of this sigma,
+  // pixels, taken at a quarter of the resolution) against light gradients; the frame is
+  // cropped to the module's box grown by this margin (pixels).
   double high_pass_sigma_px = 8.0;
   int crop_margin_px = 16;
   // The template level used has at most this many pixels (speed), and is not finer than the
@@ -40,7 +41,7 @@ struct RefinementOptions {
   // into the module and the template's mirrored border into the template. 10 (about the
   // high-pass sigma): on the tracking sequence (bench/tracking.cc, every frame identified whole)
   // the median centre error was 0.48 px without the band, 0.28 / 0.23 / 0.16 / 0.20 px with
-  // 3 / 8 / 10 / 14 px.
+  // 3 / 8 / 10 / 14 px (with a full-resolution Gaussian high-pass; 0.175 px at 10 with today's).
   int border_px = 10;
   // A first ECC pass this many template levels coarser widens the basin of convergence.
   int coarse_levels = 2;

@@ -363,8 +363,8 @@ cv::Matx33d Compose(const cv::Matx33d& centred, const Vec8& u) {
 }
 
 // One ECC run of the template level `prepared` against `region` (the high-passed,
-// Gaussian-filtered frame region; `to_region` maps frame pixels to its pixels), from `start` (template -> frame
-// pixels).
+// Gaussian-filtered frame region; `to_region` maps frame pixels to its pixels), from `start`
+// (template -> frame pixels).
 absl::StatusOr<Refinement> AlignLevel(const RefinementCache::Level& prepared,
                                       const cv::Mat& region, const cv::Matx33d& to_region,
                                       const cv::Matx33d& start, const RefinementOptions& options) {

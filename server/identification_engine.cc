@@ -69,11 +69,11 @@ absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
   const Clock::time_point start = Clock::now();
   IAMRI_ASSIGN_OR_RETURN(const iamri::Extraction extraction,
                          identifier_->ExtractFrame(decoded.frame, should_continue));
+  const iamri::Features& features = extraction.features;
   IAMRI_ASSIGN_OR_RETURN(
-      result, selection.index ? identifier_->IdentifyFeatures(extraction.features,
-                                                              *selection.index, decoded.options)
-                              : identifier_->IdentifyFeatures(extraction.features,
-                                                              selection.templates, decoded.options));
+      result, selection.index
+                  ? identifier_->IdentifyFeatures(features, *selection.index, decoded.options)
+                  : identifier_->IdentifyFeatures(features, selection.templates, decoded.options));
   const iamri::StageTimings& e = extraction.timings;
   result.timings.pyramid_ms = e.pyramid_ms;
   result.timings.fast_ms = e.fast_ms;

@@ -58,9 +58,9 @@ WorkerPool::WorkerPool(const Options& options) : options_(options) {}
 WorkerPool::~WorkerPool() { Shutdown(); }
 
 absl::Status WorkerPool::TrySubmit(std::function<void()> job, Priority priority) {
-  absl::MutexLock lock(&mu_);
-  if (stopping_) return absl::UnavailableError("the server is shutting down");
   Lane& lane = LaneOf(priority);
+  absl::MutexLock lock(&lane.mu);
+  if (lane.stopping) return absl::UnavailableError("the server is shutting down");
   // Every thread of the lane busy (or about to pick up a queued job) and queue_depth jobs
   // waiting.
   if (lane.running + static_cast<int>(lane.queue.size()) >=
@@ -76,15 +76,15 @@ absl::Status WorkerPool::TrySubmit(std::function<void()> job, Priority priority)
 }
 
 void WorkerPool::WorkerLoop(Priority priority) {
+  Lane& lane = LaneOf(priority);
   for (;;) {
     std::function<void()> job;
     {
-      absl::MutexLock lock(&mu_);
-      Lane& lane = LaneOf(priority);
-      const auto ready = [&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
-        return stopping_ || !lane.queue.empty();
+      absl::MutexLock lock(&lane.mu);
+      const auto ready = [&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(lane.mu) {
+        return lane.stopping || !lane.queue.empty();
       };
-      mu_.Await(absl::Condition(&ready));
+      lane.mu.Await(absl::Condition(&ready));
       if (lane.queue.empty()) return;  // Stopping and drained.
       job = std::move(lane.queue.front());
       lane.queue.pop_front();
@@ -92,16 +92,16 @@ void WorkerPool::WorkerLoop(Priority priority) {
     }
     job();
     job = nullptr;  // Destroy captures outside the lock.
-    absl::MutexLock lock(&mu_);
-    --LaneOf(priority).running;
+    absl::MutexLock lock(&lane.mu);
+    --lane.running;
   }
 }
 
 void WorkerPool::Shutdown() {
   absl::MutexLock join_lock(&join_mu_);
-  {
-    absl::MutexLock lock(&mu_);
-    stopping_ = true;
+  for (Lane* lane : {&normal_, &background_}) {
+    absl::MutexLock lock(&lane->mu);
+    lane->stopping = true;
   }
   for (std::thread& t : threads_) {
     if (t.joinable()) t.join();
@@ -110,12 +110,12 @@ void WorkerPool::Shutdown() {
 }
 
 int WorkerPool::queued() const {
-  absl::MutexLock lock(&mu_);
+  absl::MutexLock lock(&normal_.mu);
   return static_cast<int>(normal_.queue.size());
 }
 
 int WorkerPool::running() const {
-  absl::MutexLock lock(&mu_);
+  absl::MutexLock lock(&normal_.mu);
   return normal_.running;
 }
 

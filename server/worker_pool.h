@@ -60,23 +60,25 @@ class WorkerPool {
   const Options& options() const { return options_; }
 
  private:
-  // The jobs of one priority.
+  // The jobs of one priority, under a mutex of their own: a background thread, which may be
+  // preempted at any instant and then wait long for a core, must never hold a lock the workers
+  // and the submitters of normal jobs need (priority inversion).
   struct Lane {
-    std::deque<std::function<void()>> queue;
-    int running = 0;
+    mutable absl::Mutex mu;
+    std::deque<std::function<void()>> queue ABSL_GUARDED_BY(mu);
+    int running ABSL_GUARDED_BY(mu) = 0;
+    bool stopping ABSL_GUARDED_BY(mu) = false;
   };
 
   explicit WorkerPool(const Options& options);
   void WorkerLoop(Priority priority);
-  Lane& LaneOf(Priority priority) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+  Lane& LaneOf(Priority priority) {
     return priority == Priority::kNormal ? normal_ : background_;
   }
 
   const Options options_;
-  mutable absl::Mutex mu_;
-  Lane normal_ ABSL_GUARDED_BY(mu_);
-  Lane background_ ABSL_GUARDED_BY(mu_);
-  bool stopping_ ABSL_GUARDED_BY(mu_) = false;
+  Lane normal_;
+  Lane background_;
   std::vector<std::thread> threads_;  // Written only by Create() and Shutdown().
   absl::Mutex join_mu_;               // Serialises Shutdown().
 };

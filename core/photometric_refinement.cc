@@ -373,14 +373,12 @@ absl::StatusOr<Refinement> AlignLevel(const RefinementCache::Level& prepared,
   cv::Matx33d centred = to_region * start * to_template * whole.centred_to_level;
   centred *= 1.0 / centred(2, 2);
   const cv::Matx33d centring = whole.centred_to_level.inv();
-  // The pixels in use: all of the template's, or (near the region's edges) those whose warp
-  // falls inside the region, chosen again whenever that changes.
-  std::vector<uchar> valid = ValidPixels(whole, centred * centring, region.size());
+  // The pixels in use: all of the template's (`valid` empty), or (near the region's edges)
+  // those whose warp falls inside the region, chosen at every iteration where that changes.
+  std::vector<uchar> valid;
   TemplateSide subset;
   const TemplateSide* side = &whole;
   absl::StatusOr<TemplateSums> sums = prepared.sums;
-  if (!valid.empty()) sums = SumTemplate(*(side = &(subset = Subset(whole, valid))));
-  if (!sums.ok()) return sums.status();
   double last = 0.0;
   cv::Mat warped;
   for (int iteration = 0;; ++iteration) {
@@ -390,8 +388,8 @@ absl::StatusOr<Refinement> AlignLevel(const RefinementCache::Level& prepared,
       valid = std::move(now);
       side = valid.empty() ? &whole : &(subset = Subset(whole, valid));
       sums = valid.empty() ? prepared.sums : SumTemplate(*side);
-      if (!sums.ok()) return sums.status();
     }
+    if (!sums.ok()) return sums.status();
     cv::warpPerspective(region, warped, cv::Mat(level_to_region), whole.size,
                         cv::INTER_LINEAR | cv::WARP_INVERSE_MAP, cv::BORDER_CONSTANT);
     absl::StatusOr<Step> step = EvaluateStep(*side, *sums, warped);

@@ -287,13 +287,8 @@ absl::StatusOr<TrackedFrame> Tracker::Run(const cv::Mat& frame,
   if (adoption_) FinishAdoption();
   PrepareTracks(templates, gray.size());
   if (options_.local_search == LocalSearch::kOpticalFlow) {
-    IAMRI_RETURN_IF_ERROR(internal::GuardOpenCv("tracking", [&] {
-      auto pyramid = std::make_shared<std::vector<cv::Mat>>();
-      cv::buildOpticalFlowPyramid(gray, *pyramid,
-                                  cv::Size(options_.flow_window_px, options_.flow_window_px),
-                                  options_.flow_levels);
-      pyramid_ = std::move(pyramid);
-      return absl::OkStatus();
+    IAMRI_ASSIGN_OR_RETURN(pyramid_, internal::GuardOpenCv("tracking", [&] {
+      return absl::StatusOr<std::shared_ptr<const std::vector<cv::Mat>>>(FlowPyramid(gray));
     }));
   }
   TrackedFrame answer;
@@ -371,6 +366,10 @@ absl::Status Tracker::FinishDetections(absl::Span<const Template* const> templat
 bool Tracker::KeepForDeferral(const cv::Mat& gray, bool due) {
   newest_ = {frame_number_, given_frames_, gray, pyramid_};
   if (identifying_) {
+    // Only the newest keeps its pyramid (CatchUp builds the others' again, mostly on the
+    // thread of IdentifyDeferred): a pyramid with its derivatives takes 7 times the frame's
+    // bytes, and keeping each one would make every frame of a deferral fault in fresh memory.
+    if (!later_frames_.empty()) later_frames_.back().pyramid = nullptr;
     later_frames_.push_back(newest_);
     if (static_cast<int>(later_frames_.size()) > options_.max_lost_frames + 1) {
       // Every other frame goes (the newest stays): the same memory then spans twice as many
@@ -574,15 +573,24 @@ void Tracker::Associate(std::vector<Detection> detected, std::vector<Detection>*
   }
 }
 
+std::shared_ptr<const std::vector<cv::Mat>> Tracker::FlowPyramid(const cv::Mat& gray) const {
+  auto pyramid = std::make_shared<std::vector<cv::Mat>>();
+  cv::buildOpticalFlowPyramid(gray, *pyramid,
+                              cv::Size(options_.flow_window_px, options_.flow_window_px),
+                              options_.flow_levels);
+  return pyramid;
+}
+
 Tracker::Placed Tracker::CatchUp(Placed at, absl::Span<const GivenFrame> later) const {
   if (at.frame.pyramid == nullptr) return at;
   std::vector<cv::Point2f> points = ChoosePoints(at.frame.gray, at.outline, options_);
   cv::Matx33d last_motion = cv::Matx33d::eye();
-  for (const GivenFrame& next : later) {
+  for (GivenFrame next : later) {
     // Frames thinned out of later_frames_ make longer steps.
-    if (next.given <= at.frame.given || next.pyramid == nullptr) continue;
+    if (next.given <= at.frame.given) continue;
     const std::optional<FlowStep> step =
         internal::GuardOpenCv("tracking", [&]() -> absl::StatusOr<std::optional<FlowStep>> {
+          if (next.pyramid == nullptr) next.pyramid = FlowPyramid(next.gray);
           return FlowBetween(*at.frame.pyramid, *next.pyramid, points, last_motion);
         }).value_or(std::nullopt);
     if (!step) break;

@@ -249,7 +249,7 @@ class Tracker {
                                       const std::vector<cv::Point2f>& points,
                                       const cv::Matx33d& guess) const;
   // A frame given (defer_full_frames): its numbers (frame_number_, given_frames_), pixels and
-  // optical-flow pyramid.
+  // optical-flow pyramid (none in later_frames_ but for the newest).
   struct GivenFrame {
     int64_t frame_number = 0;
     int64_t given = 0;
@@ -262,8 +262,11 @@ class Tracker {
     std::vector<cv::Point2d> outline;
     GivenFrame frame;
   };
+  // The optical-flow pyramid of `gray` (with its derivatives; kOpticalFlow). May throw.
+  std::shared_ptr<const std::vector<cv::Mat>> FlowPyramid(const cv::Mat& gray) const;
   // `at` followed frame by frame through those of `later` given after its frame, as far as the
-  // optical flow holds. Reads only options_: may run without mu_.
+  // optical flow holds (building the pyramids of those that have none). Reads only options_:
+  // may run without mu_.
   Placed CatchUp(Placed at, absl::Span<const GivenFrame> later) const;
   // A deferred whole frame's detections (found on the frame given as `identified`, of
   // `frame_size`), placed where IdentifyDeferred followed them, through the frames given until

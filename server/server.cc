@@ -87,6 +87,11 @@ absl::Status Server::Options::Validate() const {
     return absl::InvalidArgumentError(
         absl::StrFormat("queue depth must be >= 0, got %d", queue_depth));
   }
+  if (warm_heap_bytes < 0 || warm_heap_bytes >= kMmapThreshold) {
+    return absl::InvalidArgumentError(absl::StrFormat(
+        "warm heap bytes must be in [0, %d) (a block the heap serves), got %d", kMmapThreshold,
+        warm_heap_bytes));
+  }
   if (grace_period < absl::ZeroDuration()) {
     return absl::InvalidArgumentError("grace period must be >= 0");
   }
@@ -183,6 +188,7 @@ absl::Status Server::StartWorkers(int workers) {
   WorkerPool::Options pool_options;
   pool_options.workers = workers;
   pool_options.queue_depth = options_.queue_depth;
+  pool_options.warm_heap_bytes = options_.warm_heap_bytes;
   IAMRI_ASSIGN_OR_RETURN(pool_, WorkerPool::Create(pool_options));
   const DecodeLimits limits{options_.max_frame_bytes, options_.max_frame_pixels};
   engine_ = std::make_unique<IdentificationEngine>(identifier_.get(), registry_.get(), limits);

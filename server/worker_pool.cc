@@ -21,6 +21,10 @@ absl::Status WorkerPool::Options::Validate() const {
     return absl::InvalidArgumentError(
         absl::StrFormat("queue depth must be >= 0, got %d", queue_depth));
   }
+  if (warm_heap_bytes < 0) {
+    return absl::InvalidArgumentError(
+        absl::StrFormat("warm heap bytes must be >= 0, got %d", warm_heap_bytes));
+  }
   return absl::OkStatus();
 }
 
@@ -37,6 +41,21 @@ void LowerThisThreadsPriority() {
   setpriority(PRIO_PROCESS, static_cast<id_t>(gettid()), 19);
 }
 
+// Faults in `bytes` of this thread's heap and frees them. A first touch of a page costs a page
+// fault, and on a virtual machine a dear one: 15 us per 4 KiB page on the 2-core VM of
+// docs/results.md, so the 5-10 MB a followed frame first allocates (decoded pixels, the
+// optical-flow pyramid) cost 25-60 ms in each worker's first frames, and a stream-load run's
+// p99 latency doubled. One block (below glibc's mmap threshold, so that it comes from the arena
+// and goes back to it whole: blocks of 1 MiB left one of them unmapped again), written through
+// a volatile pointer, so that no write is elided.
+void WarmHeap(int64_t bytes) {
+  if (bytes == 0) return;
+  constexpr int64_t kPage = 4096;
+  const std::unique_ptr<char[]> block(new char[bytes]);
+  volatile char* pages = block.get();
+  for (int64_t i = 0; i < bytes; i += kPage) pages[i] = 0;
+}
+
 }  // namespace
 
 absl::StatusOr<std::unique_ptr<WorkerPool>> WorkerPool::Create(const Options& options) {
@@ -44,7 +63,10 @@ absl::StatusOr<std::unique_ptr<WorkerPool>> WorkerPool::Create(const Options& op
   std::unique_ptr<WorkerPool> pool(new WorkerPool(options));
   pool->threads_.reserve(2 * options.workers);
   for (int i = 0; i < options.workers; ++i) {
-    pool->threads_.emplace_back([p = pool.get()] { p->WorkerLoop(Priority::kNormal); });
+    pool->threads_.emplace_back([p = pool.get()] {
+      WarmHeap(p->options_.warm_heap_bytes);
+      p->WorkerLoop(Priority::kNormal);
+    });
     pool->threads_.emplace_back([p = pool.get()] {
       LowerThisThreadsPriority();
       p->WorkerLoop(Priority::kBackground);

@@ -29,6 +29,12 @@ class WorkerPool {
     int workers = 1;
     // Jobs that may wait for a worker (>= 0); jobs being run do not count.
     int queue_depth = 64;
+    // Heap each worker faults in once, when it starts, and frees again (>= 0, bytes), so that
+    // the first jobs after a start find memory already mapped instead of paying a page fault
+    // per 4 KiB (see WarmHeap in worker_pool.cc). It stays with the worker's allocator arena
+    // (and resident) only when it is below glibc's mmap threshold and its trim threshold
+    // (Server::Start sets both).
+    int64_t warm_heap_bytes = 0;
 
     absl::Status Validate() const;
   };

@@ -1,8 +1,14 @@
 // The server's domain parts without gRPC: worker pool, image headers and decoding, the
 // template registry's index.
 #include <gtest/gtest.h>
+#include <malloc.h>
+#include <sys/mman.h>
+#include <sys/resource.h>
 
 #include <atomic>
+#include <cstddef>
+#include <cstdint>
+#include <memory>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <string>
@@ -81,6 +87,59 @@ TEST(WorkerPoolTest, RejectsBadOptions) {
   WorkerPool::Options options;
   options.workers = 0;
   EXPECT_EQ(WorkerPool::Create(options).status().code(), absl::StatusCode::kInvalidArgument);
+  options.workers = 1;
+  options.warm_heap_bytes = -1;
+  EXPECT_EQ(WorkerPool::Create(options).status().code(), absl::StatusCode::kInvalidArgument);
+}
+
+// Page faults of this thread while `touch` runs.
+template <typename Body>
+int64_t FaultsOf(Body&& touch) {
+  rusage before{}, after{};
+  getrusage(RUSAGE_THREAD, &before);
+  touch();
+  getrusage(RUSAGE_THREAD, &after);
+  return after.ru_minflt + after.ru_majflt - before.ru_minflt - before.ru_majflt;
+}
+
+void Touch(char* bytes, size_t size) {
+  volatile char* pages = bytes;
+  for (size_t i = 0; i < size; i += 4096) pages[i] = 1;
+}
+
+// A warmed worker's first job finds its heap mapped: 4 MiB allocated and written without a page
+// fault per 4 KiB page, while 4 MiB of fresh pages fault each (the count works). glibc set as
+// Server::Start sets it (blocks below 32 MiB from the heap, up to 128 MiB of freed memory kept).
+TEST(WorkerPoolTest, AWarmedWorkersFirstJobFaultsNoFreshPages) {
+#if defined(__SANITIZE_ADDRESS__) || defined(__SANITIZE_THREAD__)
+  GTEST_SKIP() << "the sanitizers' allocators do not follow glibc's settings";
+#endif
+  ASSERT_EQ(mallopt(M_MMAP_THRESHOLD, 32 << 20), 1);
+  ASSERT_EQ(mallopt(M_TRIM_THRESHOLD, 128 << 20), 1);
+  WorkerPool::Options options;
+  options.workers = 1;
+  options.warm_heap_bytes = int64_t{8} << 20;
+  auto pool = WorkerPool::Create(options);
+  ASSERT_TRUE(pool.ok());
+  constexpr size_t kBytes = size_t{4} << 20;
+  std::atomic<int64_t> heap_faults{-1}, fresh_faults{-1};
+  absl::Notification done;
+  ASSERT_TRUE((*pool)
+                  ->TrySubmit([&] {
+                    std::unique_ptr<char[]> block(new char[kBytes]);
+                    heap_faults = FaultsOf([&] { Touch(block.get(), kBytes); });
+                    void* fresh = mmap(nullptr, kBytes, PROT_READ | PROT_WRITE,
+                                       MAP_PRIVATE | MAP_ANONYMOUS, -1, 0);
+                    if (fresh != MAP_FAILED) {
+                      fresh_faults = FaultsOf([&] { Touch(static_cast<char*>(fresh), kBytes); });
+                      munmap(fresh, kBytes);
+                    }
+                    done.Notify();
+                  })
+                  .ok());
+  done.WaitForNotification();
+  EXPECT_LE(heap_faults, 16);
+  EXPECT_GE(fresh_faults, 900) << "1024 pages written for the first time";
 }
 
 TEST(FrameDecoderTest, ReadsTheHeaderOfEveryFormat) {

@@ -813,6 +813,9 @@ class Report:
                 "tracks only; detections per answered frame (the sequence has " + per_frame +
                 " modules wholly in view per frame); server CPU in cores. The background threads "
                 "run at SCHED_IDLE, below the workers even when the whole server is niced. "
+                "The server runs with its defaults: each worker faults in 24 MiB of its heap "
+                "when it starts (`--warm-heap-bytes`), so that the first frames of the streams "
+                "do not pay a page fault per 4 KiB page (15 µs each on this VM). "
                 "Target: >= 108 frames/s at p99 < 50 ms."
                 "\n\n" +
                 table(["full frames", "frames", "streams send", "clients x fps", "frames/s", "p50 ms", "p90 ms", "p99 ms",

@@ -3,10 +3,11 @@
 # fetches the photographs first, so it runs from a fresh clone (CI):
 #   scripts/sanitize.sh asan   ASan + UBSan (any finding fails): the core and server suites,
 #                              build/asan
-#   scripts/sanitize.sh tsan   TSan: the server suites that run no gRPC server (worker pool, frame
-#                              decoder, registry, tokens, both stores with concurrent writers and
-#                              PostgreSQL notices), build/tsan; Debian's gRPC is not built with TSan,
-#                              so calls through it are not checked (docs/reliability.md, Sanitizers).
+#   scripts/sanitize.sh tsan   TSan: the server suites (worker pool, frame decoder, registry,
+#                              tokens, both stores with concurrent writers and PostgreSQL notices,
+#                              the gRPC adapter through an in-process server) but those that start
+#                              server processes, build/tsan; Debian's gRPC is not built with TSan,
+#                              so its own accesses are ignored (docs/reliability.md, Sanitizers).
 #                              tests/sanitizers/tsan.supp says what is suppressed and why
 #   scripts/sanitize.sh        both
 # Extra arguments after the preset go to ctest (e.g. -R server_api).

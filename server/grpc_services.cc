@@ -273,6 +273,7 @@ class FrameStreamReactor final : public RawBidiReactor {
         deadline_(ctx->deadline()),
         max_in_flight_(max_in_flight),
         read_ahead_(read_ahead) {
+    constructed_.store(true, std::memory_order_release);
     if (const absl::Status allowed = log_.allowed(); !allowed.ok()) {
       {
         absl::MutexLock lock(&mu_);
@@ -290,6 +291,7 @@ class FrameStreamReactor final : public RawBidiReactor {
   }
 
   void OnReadDone(bool ok) override {
+    SeeConstruction();
     // Parsed outside mu_ (a frame may be megabytes): read_buffer_ is this reaction's until the
     // next StartRead, which only the Pump below decides.
     Request request;
@@ -326,6 +328,7 @@ class FrameStreamReactor final : public RawBidiReactor {
   }
 
   void OnWriteDone(bool ok) override {
+    SeeConstruction();
     Actions actions;
     {
       absl::MutexLock lock(&mu_);
@@ -338,6 +341,7 @@ class FrameStreamReactor final : public RawBidiReactor {
   }
 
   void OnCancel() override {
+    SeeConstruction();
     cancelled_.store(true);
     Actions actions;
     {
@@ -348,6 +352,7 @@ class FrameStreamReactor final : public RawBidiReactor {
   }
 
   void OnDone() override {
+    SeeConstruction();
     bool destroy = false;
     {
       absl::MutexLock lock(&mu_);
@@ -594,6 +599,14 @@ class FrameStreamReactor final : public RawBidiReactor {
   const int max_in_flight_;
   const int read_ahead_;
   std::atomic<bool> cancelled_{false};
+  // gRPC hands the reactor from the thread that constructed it to the threads that call it
+  // back through synchronisation inside libgrpc, which ThreadSanitizer does not see (Debian's
+  // gRPC is not built with it): every reaction first acquires what the constructor released,
+  // so that TSan sees the construction (mu_ included) ordered before it. One atomic load.
+  std::atomic<bool> constructed_{false};
+  void SeeConstruction() const {
+    static_cast<void>(constructed_.load(std::memory_order_acquire));
+  }
   grpc::ByteBuffer read_buffer_;  // Owned by gRPC while reading_.
 
   absl::Mutex mu_;

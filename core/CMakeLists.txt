@@ -27,3 +27,11 @@ target_link_libraries(iamri_core
   PRIVATE
     Eigen3::Eigen
 )
+# Fuzz builds: core keeps ASan, UBSan and libFuzzer's edge coverage but not its comparison
+# tracing. Core's hot loops (FAST scores, descriptor distances, the refinement's pixel sums)
+# compare pixels, scores and coordinates computed from the input, not bytes of it, so a traced
+# operand gives the mutator nothing to copy into an input; tracing them took a third of the
+# identify target's time (docs/reliability.md).
+if(IAMRI_FUZZ)
+  target_compile_options(iamri_core PRIVATE -fno-sanitize-coverage=trace-cmp)
+endif()

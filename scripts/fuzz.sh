@@ -4,6 +4,9 @@
 # breaks an invariant (the input is kept in build/fuzz/artifacts/).
 #   scripts/fuzz.sh                     each target for FUZZ_SECONDS (default 30) seconds
 #   FUZZ_RUNS=1000000 scripts/fuzz.sh   each target for that many executions (the long run)
+#   FUZZ_TIMEOUT=N                      seconds one input may take (default 10); libFuzzer counts
+#                                       wall time, so a run on a machine that may pause it
+#                                       (SIGSTOP, a suspended VM) needs a larger value
 #   scripts/fuzz.sh TARGET...           only these (frame_decoder template_registration
 #                                       identify_request)
 # A crash input is re-run with: build/fuzz/tests/fuzz/fuzz_TARGET build/fuzz/artifacts/FILE
@@ -31,8 +34,8 @@ for t in "${targets[@]}"; do
   cp -n "tests/fuzz/$t"/* "$corpus/"
   log="$build/$t.log"
   start=$(date +%s)
-  if "$build/tests/fuzz/fuzz_$t" "${limit[@]}" -timeout=10 -rss_limit_mb=2048 -print_final_stats=1 \
-       -artifact_prefix="$build/artifacts/$t-" "$corpus" > "$log" 2>&1; then
+  if "$build/tests/fuzz/fuzz_$t" "${limit[@]}" -timeout="${FUZZ_TIMEOUT:-10}" -rss_limit_mb=2048 \
+       -print_final_stats=1 -artifact_prefix="$build/artifacts/$t-" "$corpus" > "$log" 2>&1; then
     status=ok
   else
     status=FAILED

@@ -4,7 +4,6 @@
 #include <grpcpp/grpcpp.h>
 #include <grpcpp/health_check_service_interface.h>
 #include <grpcpp/resource_quota.h>
-#include <malloc.h>
 
 #include <chrono>
 #include <limits>
@@ -37,9 +36,15 @@ namespace {
 
 // Largest TCP port number.
 constexpr int kMaxPort = 65535;
-// glibc allocator settings (Server::Start).
-constexpr int kMmapThreshold = 32 << 20;  // The largest glibc accepts on 64-bit.
-constexpr int kTrimThreshold = 128 << 20;
+
+// The worker pool's options of `o` with `workers` workers.
+WorkerPool::Options PoolOptions(const Server::Options& o, int workers) {
+  WorkerPool::Options pool;
+  pool.workers = workers;
+  pool.queue_depth = o.queue_depth;
+  pool.warm_heap_bytes = o.warm_heap_bytes;
+  return pool;
+}
 
 std::string HostPort(const std::string& host, int port) {
   const bool ipv6 = absl::StrContains(host, ':') && !absl::StartsWith(host, "[");
@@ -83,15 +88,8 @@ absl::Status Server::Options::Validate() const {
   if (workers < 0) {
     return absl::InvalidArgumentError(absl::StrFormat("workers must be >= 0, got %d", workers));
   }
-  if (queue_depth < 0) {
-    return absl::InvalidArgumentError(
-        absl::StrFormat("queue depth must be >= 0, got %d", queue_depth));
-  }
-  if (warm_heap_bytes < 0 || warm_heap_bytes >= kMmapThreshold) {
-    return absl::InvalidArgumentError(absl::StrFormat(
-        "warm heap bytes must be in [0, %d) (a block the heap serves), got %d", kMmapThreshold,
-        warm_heap_bytes));
-  }
+  // The pool's own checks (queue depth, warm heap); a count of 0 workers means one per core.
+  IAMRI_RETURN_IF_ERROR(PoolOptions(*this, std::max(1, workers)).Validate());
   if (grace_period < absl::ZeroDuration()) {
     return absl::InvalidArgumentError("grace period must be >= 0");
   }
@@ -138,13 +136,8 @@ absl::StatusOr<std::unique_ptr<Server>> Server::Start(const Options& options) {
   // Process-wide (cv::setNumThreads is global).
   const int opencv_threads = std::max(1, cores / workers);
   cv::setNumThreads(opencv_threads);
-  // glibc serves large blocks by mmap and gives freed memory back to the OS, so a frame's
-  // buffers (its decoded pixels, optical-flow pyramids, warps: several MB) would be faulted in
-  // anew for every frame: the tracking bench's deferred mode spent 10.4 instead of 5.5 ms of
-  // CPU per tracked frame so. Blocks up to kMmapThreshold come from the heap, and up to
-  // kTrimThreshold of freed memory stays there (per allocator arena). Process-wide.
-  mallopt(M_MMAP_THRESHOLD, kMmapThreshold);
-  mallopt(M_TRIM_THRESHOLD, kTrimThreshold);
+  // Freed frame buffers stay in the heap (process-wide; see WorkerPool::KeepFreedMemory).
+  WorkerPool::KeepFreedMemory();
 
   IAMRI_RETURN_IF_ERROR(s->LoadTemplates());
   IAMRI_RETURN_IF_ERROR(s->StartWorkers(workers));
@@ -185,11 +178,7 @@ absl::Status Server::LoadTemplates() {
 }
 
 absl::Status Server::StartWorkers(int workers) {
-  WorkerPool::Options pool_options;
-  pool_options.workers = workers;
-  pool_options.queue_depth = options_.queue_depth;
-  pool_options.warm_heap_bytes = options_.warm_heap_bytes;
-  IAMRI_ASSIGN_OR_RETURN(pool_, WorkerPool::Create(pool_options));
+  IAMRI_ASSIGN_OR_RETURN(pool_, WorkerPool::Create(PoolOptions(options_, workers)));
   const DecodeLimits limits{options_.max_frame_bytes, options_.max_frame_pixels};
   engine_ = std::make_unique<IdentificationEngine>(identifier_.get(), registry_.get(), limits);
   metrics_ = std::make_unique<Metrics>([pool = pool_.get(), reg = registry_.get()] {

@@ -1,5 +1,6 @@
 #include "server/worker_pool.h"
 
+#include <malloc.h>
 #include <pthread.h>
 #include <sched.h>
 #include <sys/resource.h>
@@ -21,9 +22,10 @@ absl::Status WorkerPool::Options::Validate() const {
     return absl::InvalidArgumentError(
         absl::StrFormat("queue depth must be >= 0, got %d", queue_depth));
   }
-  if (warm_heap_bytes < 0) {
-    return absl::InvalidArgumentError(
-        absl::StrFormat("warm heap bytes must be >= 0, got %d", warm_heap_bytes));
+  if (warm_heap_bytes < 0 || warm_heap_bytes >= kMmapThreshold) {
+    return absl::InvalidArgumentError(absl::StrFormat(
+        "warm heap bytes must be in [0, %d) (a block the heap serves), got %d", kMmapThreshold,
+        warm_heap_bytes));
   }
   return absl::OkStatus();
 }
@@ -57,6 +59,11 @@ void WarmHeap(int64_t bytes) {
 }
 
 }  // namespace
+
+void WorkerPool::KeepFreedMemory() {
+  mallopt(M_MMAP_THRESHOLD, kMmapThreshold);
+  mallopt(M_TRIM_THRESHOLD, kTrimThreshold);
+}
 
 absl::StatusOr<std::unique_ptr<WorkerPool>> WorkerPool::Create(const Options& options) {
   IAMRI_RETURN_IF_ERROR(options.Validate());

@@ -1,7 +1,6 @@
 // The server's domain parts without gRPC: worker pool, image headers and decoding, the
 // template registry's index.
 #include <gtest/gtest.h>
-#include <malloc.h>
 #include <sys/mman.h>
 #include <sys/resource.h>
 
@@ -109,13 +108,12 @@ void Touch(char* bytes, size_t size) {
 
 // A warmed worker's first job finds its heap mapped: 4 MiB allocated and written without a page
 // fault per 4 KiB page, while 4 MiB of fresh pages fault each (the count works). glibc set as
-// Server::Start sets it (blocks below 32 MiB from the heap, up to 128 MiB of freed memory kept).
+// Server::Start sets it.
 TEST(WorkerPoolTest, AWarmedWorkersFirstJobFaultsNoFreshPages) {
 #if defined(__SANITIZE_ADDRESS__) || defined(__SANITIZE_THREAD__)
   GTEST_SKIP() << "the sanitizers' allocators do not follow glibc's settings";
 #endif
-  ASSERT_EQ(mallopt(M_MMAP_THRESHOLD, 32 << 20), 1);
-  ASSERT_EQ(mallopt(M_TRIM_THRESHOLD, 128 << 20), 1);
+  WorkerPool::KeepFreedMemory();
   WorkerPool::Options options;
   options.workers = 1;
   options.warm_heap_bytes = int64_t{8} << 20;

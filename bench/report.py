@@ -739,7 +739,22 @@ class Report:
                 "frames where the detections equal those of one template at a time.\n\n" +
                 table(["templates", "CPU ms", "× 1 template", "identified", "detections",
                        "RSS MB", "template kB", "index kB", "same detections"], body) +
+                self.templates_stages(rows) +
                 "\n\n![templates.png](img/templates.png)\n")
+
+    @staticmethod
+    def templates_stages(rows):
+        """Where a frame's time goes per template count (the stage columns of templates.csv)."""
+        stages = ["extraction_ms", "matching_ms", "ransac_ms", "refinement_ms", "second_look_ms"]
+        if not all(stage in rows[0] for stage in stages):
+            return ""
+        body = [[r["templates"]] + [fmt(num(r[stage]), 1) for stage in stages] for r in rows]
+        return ("\n\nWhere the time goes: wall ms per frame, mean over the frames, of the frame "
+                "extraction, the matching (the index's search and vote included), the first "
+                "look's robust fit, its confirmation (photometric refinement) and the second look "
+                "(core/second_look.h: regions looked at again).\n\n" +
+                table(["templates", "extraction", "matching", "RANSAC", "refinement",
+                       "second look"], body))
 
     def section_tracking(self):
         rows = read_optional(os.path.join(self.results, "tracking.csv"))

@@ -107,6 +107,23 @@ bool SameDetections(const std::vector<Detection>& a, const std::vector<Detection
   return true;
 }
 
+// Stage times of Identify summed over frames, ms: the frame extraction and what follows it.
+struct StageSums {
+  double extraction = 0.0;
+  double matching = 0.0;
+  double ransac = 0.0;
+  double refinement = 0.0;
+  double second_look = 0.0;
+
+  void Add(const StageTimings& t) {
+    extraction += t.pyramid_ms + t.fast_ms + t.quadtree_ms + t.enhancement_ms + t.descriptor_ms;
+    matching += t.matching_ms;
+    ransac += t.ransac_ms;
+    refinement += t.refinement_ms;
+    second_look += t.second_look_ms;
+  }
+};
+
 size_t TemplateBytes(const Template& t) {
   size_t bytes = t.features.descriptors.total() +
                  t.features.keypoints.size() * sizeof(cv::KeyPoint) + t.features.image.total();
@@ -133,7 +150,8 @@ int Run() {
   const double rss_start = ResidentMb();
   std::ofstream csv(absl::GetFlag(FLAGS_out));
   csv << "templates,median_cpu_ms,median_wall_ms,identified_templates,detections,rss_mb,"
-         "template_kb,index_kb,same_as_one_at_a_time\n";
+         "template_kb,index_kb,same_as_one_at_a_time,extraction_ms,matching_ms,ransac_ms,"
+         "refinement_ms,second_look_ms\n";
   std::printf("%9s %12s %12s %11s %10s %9s %12s %10s %6s\n", "templates", "cpu ms", "wall ms",
               "identified", "detections", "RSS MB", "template kB", "index kB", "same");
   double base_cpu = 0.0;
@@ -158,6 +176,7 @@ int Run() {
     int identified = 0;
     int detections = 0;
     int same = 0;
+    StageSums stages;
     const bool check = count <= absl::GetFlag(FLAGS_equality_max);
     for (int f = 0; f < absl::GetFlag(FLAGS_frames); ++f) {
       const cv::Mat frame = Frame(f, images);
@@ -166,6 +185,7 @@ int Run() {
       cpu.push_back(ThreadCpuMs() - start);
       if (!result.ok()) return 1;
       wall.push_back(result->timings.total_ms);
+      stages.Add(result->timings);
       identified += result->identified_templates;
       detections += static_cast<int>(result->detections.size());
       if (!check) continue;
@@ -195,7 +215,14 @@ int Run() {
         << static_cast<double>(identified) / frames << ','
         << static_cast<double>(detections) / frames << ',' << rss << ','
         << template_bytes / 1024.0 / count << ',' << index->MemoryBytes() / 1024.0 / count << ','
-        << (check ? same_text : "") << '\n';
+        << (check ? same_text : "") << ',' << stages.extraction / frames << ','
+        << stages.matching / frames << ',' << stages.ransac / frames << ','
+        << stages.refinement / frames << ',' << stages.second_look / frames << '\n';
+    std::printf("%9s per frame: extraction %.1f, matching %.1f, ransac %.1f, refinement %.1f, "
+                "second look %.1f ms (wall, mean)\n",
+                "", stages.extraction / frames, stages.matching / frames,
+                stages.ransac / frames, stages.refinement / frames,
+                stages.second_look / frames);
   }
   return 0;
 }

@@ -5,9 +5,12 @@
 #                              build/asan
 #   scripts/sanitize.sh tsan   TSan: the server suites (worker pool, frame decoder, registry,
 #                              tokens, both stores with concurrent writers and PostgreSQL notices,
-#                              the gRPC adapter through an in-process server) but those that start
-#                              server processes, build/tsan; Debian's gRPC is not built with TSan,
-#                              so its own accesses are ignored (docs/reliability.md, Sanitizers).
+#                              the gRPC adapter through an in-process server, the log and metrics,
+#                              restarts and SIGKILL) and the iamri-server child processes they and
+#                              the Python tests start, built with TSan too: a report in a child
+#                              ends it (exit 66) and fails its test; build/tsan. Debian's gRPC is
+#                              not built with TSan, so its own accesses are ignored
+#                              (docs/reliability.md, Sanitizers).
 #                              tests/sanitizers/tsan.supp says what is suppressed and why
 #   scripts/sanitize.sh        both
 # Extra arguments after the preset go to ctest (e.g. -R server_api).

@@ -56,11 +56,15 @@ ABSL_FLAG(std::string, sets,
           "light,scale,blur,oxford,box,env_near,env_far,env_tilt,env_blur,env_light,env_multi,"
           "env_mixed,env_none",
           "Comma-separated sets to run");
-ABSL_FLAG(std::string, configs, "default,paper,index,sift,orb,ablation,pose",
+ABSL_FLAG(std::string, configs, "default,paper,index,crowd,sift,orb,ablation,pose",
           "Configurations run on the envelope sets: default, paper (IAMRI presets), index (the "
-          "defaults through the template index; index-N: its vote forced, min_votes N), sift "
+          "defaults through the template index; index-N: its vote forced, min_votes N; crowd: "
+          "through the index beside --crowd_templates templates of other modules), sift "
           "(SIFT + MAGSAC), orb (ORB + RANSAC), ablation (env_light: enhancement off / paper / "
           "ours), pose (default given the camera and module size: pose.csv)");
+ABSL_FLAG(int, crowd_templates, 100,
+          "Templates of other modules (bench/synthetic.h CrowdTemplates) registered beside each "
+          "set's own in the 'crowd' configuration");
 ABSL_FLAG(int, table_images, 3,
           "Light frames of the per-image uniformity and time table (the paper's Table 2 uses 3)");
 ABSL_FLAG(int, timing_repeats, 5,
@@ -568,14 +572,15 @@ class IamriFinder : public ModuleFinder {
  public:
   // With `pose`, every template gets its physical size and every frame the camera; with
   // `through_index`, frames are identified through the template index (Identifier::BuildIndex)
-  // over the set's templates, as the server identifies.
+  // over the set's templates and `crowd` (templates of modules no frame shows, registered
+  // before the first frame), as the server identifies.
   static absl::StatusOr<std::unique_ptr<ModuleFinder>> Create(
       const IdentifierOptions& options, std::optional<PoseSetup> pose = std::nullopt,
-      bool through_index = false) {
+      bool through_index = false, std::vector<NamedImage> crowd = {}) {
     absl::StatusOr<Identifier> identifier = Identifier::Create(options);
     if (!identifier.ok()) return identifier.status();
-    return std::unique_ptr<ModuleFinder>(
-        new IamriFinder(*std::move(identifier), std::move(pose), through_index));
+    return std::unique_ptr<ModuleFinder>(new IamriFinder(*std::move(identifier), std::move(pose),
+                                                         through_index, std::move(crowd)));
   }
 
   // A template the identifier refuses (too little texture) is reported and left out: its
@@ -594,6 +599,10 @@ class IamriFinder : public ModuleFinder {
   }
 
   absl::StatusOr<std::vector<FoundModule>> Find(const cv::Mat& frame) override {
+    for (const NamedImage& t : crowd_) {
+      if (absl::Status s = AddTemplate(t.name, t.gray); !s.ok()) return s;
+    }
+    crowd_.clear();
     IdentifyOptions options;
     options.max_instances = kEnvelopeMaxInstances;
     if (pose_) options.camera = pose_->camera;
@@ -619,11 +628,16 @@ class IamriFinder : public ModuleFinder {
   }
 
  private:
-  IamriFinder(Identifier identifier, std::optional<PoseSetup> pose, bool through_index)
-      : identifier_(std::move(identifier)), pose_(std::move(pose)), through_index_(through_index) {}
+  IamriFinder(Identifier identifier, std::optional<PoseSetup> pose, bool through_index,
+              std::vector<NamedImage> crowd)
+      : identifier_(std::move(identifier)),
+        pose_(std::move(pose)),
+        through_index_(through_index),
+        crowd_(std::move(crowd)) {}
   Identifier identifier_;
   std::optional<PoseSetup> pose_;
   bool through_index_;
+  std::vector<NamedImage> crowd_;  // Not yet registered.
   std::vector<std::shared_ptr<const Template>> templates_;
   std::unique_ptr<TemplateIndex> index_;  // Built at the first frame after a template change.
 };
@@ -651,8 +665,9 @@ class AnchorFinder : public ModuleFinder {
   AnchorDetector detector_;
 };
 
-// The configuration that identifies through the template index (see MakeFinder).
+// The configurations that identify through the template index (see MakeFinder).
 constexpr const char* kIndexConfig = "index";
+constexpr const char* kCrowdConfig = "crowd";
 
 // What the "paper" configuration is, for the report (meta.csv).
 constexpr const char* kPaperPresetSource = "IdentifierOptions::Preset(\"paper\")";
@@ -686,6 +701,15 @@ absl::StatusOr<std::unique_ptr<ModuleFinder>> MakeFinder(const std::string& conf
   }
   if (config == "orb") {
     return std::unique_ptr<ModuleFinder>(new AnchorFinder(AnchorDetector::Kind::kOrbRansac));
+  }
+  // "crowd": the defaults through the template index, which holds --crowd_templates templates
+  // of other modules beside the set's own, as a server knowing many module types.
+  if (config == kCrowdConfig) {
+    absl::StatusOr<std::vector<NamedImage>> crowd = CrowdTemplates(
+        absl::GetFlag(FLAGS_data_dir), absl::GetFlag(FLAGS_crowd_templates), EnvelopeOptions());
+    if (!crowd.ok()) return crowd.status();
+    return IamriFinder::Create(IdentifierOptions(), std::nullopt, /*through_index=*/true,
+                               *std::move(crowd));
   }
   // "index": the defaults through the template index, as the server identifies (every template
   // below index.min_templates); "index-N": the index's vote forced (min_templates 1) with
@@ -1108,6 +1132,7 @@ int Main() {
   }
   EnvelopeRun envelope(out_dir);
   meta << "paper_preset," << kPaperPresetSource << "\n";
+  meta << "crowd_templates," << absl::GetFlag(FLAGS_crowd_templates) << "\n";
   const AnchorOptions anchor;
   meta << absl::StrFormat(
       "anchor_settings,cv::SIFT (defaults) and cv::ORB (%d features); frame -> template matching "

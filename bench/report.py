@@ -38,6 +38,7 @@ ENVELOPE_CONFIGS = [
     ("default", "IAMRI **default** (`IdentifierOptions{}`)"),
     ("paper", "IAMRI **paper** preset"),
     ("index", "IAMRI default through the template index (as the server)"),
+    ("crowd", "IAMRI default through the index beside the **crowd** (templates of other modules)"),
     ("sift", "SIFT + MAGSAC (anchor)"),
     ("orb", "ORB + RANSAC (anchor)"),
 ]
@@ -539,7 +540,12 @@ class Report:
                "5 px from every module of their template), duplicates (a further detection of a "
                "module already found), median identify time per frame (single thread, "
                "templates prepared beforehand). The **default** column is `IdentifierOptions{}`; "
-               f"the **paper** column is the paper preset ({paper}). The anchors run in the same "
+               f"the **paper** column is the paper preset ({paper}). The **crowd** column "
+               "identifies through the template index, which holds "
+               f"{self.meta.get('crowd_templates', '?')} templates of other modules beside the "
+               "set's own (bench/synthetic.h CrowdTemplates: crops of opencv-doc photographs "
+               "no frame shows), as a server knowing many module types; a detection of one of "
+               "them is false. The anchors run in the same "
                f"run: {self.meta.get('anchor_settings', '?')}; instances are found one after "
                "another, each dropping its inliers and the matches inside its outline "
                "(bench/pipeline.h).\n"]

@@ -1007,6 +1007,34 @@ absl::StatusOr<std::vector<ModuleTexture>> LoadModuleTextures(const std::string&
   return out;
 }
 
+absl::StatusOr<std::vector<NamedImage>> CrowdTemplates(const std::string& data_dir, int count,
+                                                       const EnvelopeOptions& options) {
+  constexpr int kMinWidthPx = 160;
+  constexpr int kMaxWidthPx = 480;
+  for (const std::string& c : options.crowd) {
+    for (const auto* shown : {&options.textures, &options.backgrounds}) {
+      if (std::find(shown->begin(), shown->end(), c) != shown->end()) {
+        return absl::InvalidArgumentError(absl::StrCat(c, " is shown in the frames"));
+      }
+    }
+  }
+  absl::StatusOr<std::vector<NamedImage>> photographs = LoadImages(data_dir, options.crowd);
+  if (!photographs.ok()) return photographs.status();
+  const double aspect = options.module.height_mm / options.module.width_mm;
+  cv::RNG rng(options.base_seed + 7);
+  std::vector<NamedImage> crowd;
+  for (int k = 0; k < count && !photographs->empty(); ++k) {
+    const cv::Mat& photo = (*photographs)[k % photographs->size()].gray;
+    const int widest = std::min(photo.cols, static_cast<int>(photo.rows / aspect));
+    const int width = std::min(widest, rng.uniform(kMinWidthPx, kMaxWidthPx + 1));
+    const int height = static_cast<int>(std::lround(width * aspect));
+    const cv::Rect crop(rng.uniform(0, photo.cols - width + 1), rng.uniform(0, photo.rows - height + 1),
+                        width, height);
+    crowd.push_back({absl::StrCat("crowd-", k), photo(crop).clone()});
+  }
+  return crowd;
+}
+
 absl::StatusOr<std::vector<NamedImage>> LoadEnvelopeBackgrounds(const std::string& data_dir,
                                                                 const EnvelopeOptions& options) {
   for (const std::string& b : options.backgrounds) {

@@ -202,6 +202,14 @@ struct EnvelopeOptions {
                                           "stuff.jpg",    "aero1.jpg",    "messi5.jpg",
                                           "baboon.jpg",   "graf1.png",    "board.jpg",
                                           "leuvenA.jpg",  "pca_test1.jpg", "squirrel_cls.jpg"};
+  // Faces of other modules, which no frame shows (CrowdTemplates): photographs that are neither
+  // textures nor backgrounds, nor another view of one (graf3, leuvenB, box_in_scene, ...).
+  std::vector<std::string> crowd = {"HappyFish.jpg", "apple.jpg",     "basketball1.png",
+                                    "blox.jpg",      "cards.png",     "chicky_512.png",
+                                    "ela_original.jpg", "orange.jpg", "rubberwhale1.png",
+                                    "smarties.png",  "sudoku.png",    "notes.png",
+                                    "text_defocus.jpg", "aloeL.jpg",  "Blender_Suzanne1.jpg",
+                                    "left01.jpg",    "licenseplate_motion.jpg", "digits.png"};
   // Template widths given to the identifier are spread over this range.
   int min_template_width_px = 200;
   int max_template_width_px = 1500;
@@ -228,6 +236,12 @@ absl::StatusOr<std::vector<ModuleTexture>> LoadModuleTextures(const std::string&
                                                               const EnvelopeOptions& options);
 absl::StatusOr<std::vector<NamedImage>> LoadEnvelopeBackgrounds(const std::string& data_dir,
                                                                 const EnvelopeOptions& options);
+
+// `count` templates of modules that no envelope frame shows, named "crowd-K": crops of the
+// module's aspect, 160-480 px wide, at seeded positions in options.crowd's photographs taken in
+// turn. A server holding many module types holds such templates beside those a frame shows.
+absl::StatusOr<std::vector<NamedImage>> CrowdTemplates(const std::string& data_dir, int count,
+                                                       const EnvelopeOptions& options);
 
 // Width of the template of texture `texture_index` in `envelope_case`, within the options'
 // range; the 8 cases x 4 textures take 32 widths spread evenly over it, in a scrambled order.

@@ -188,10 +188,10 @@ absl::Status IdentifierOptions::Validate() const {
                                                    ") must be >= ransac.min_inliers (",
                                                    ransac.min_inliers, ")"));
   }
-  if (unverified_min_inliers < ransac.min_inliers) {
+  if (unverified_min_inliers != 0 && unverified_min_inliers < ransac.min_inliers) {
     return absl::InvalidArgumentError(absl::StrCat("unverified_min_inliers (",
                                                    unverified_min_inliers,
-                                                   ") must be >= ransac.min_inliers (",
+                                                   ") must be 0 or >= ransac.min_inliers (",
                                                    ransac.min_inliers, ")"));
   }
   if (!(score_inlier_scale > 0.0)) {
@@ -521,7 +521,8 @@ std::optional<Detection> Identifier::Confirm(const Template& t, const cv::Mat& f
     if (refined.ok()) {
       detection.homography = refined->homography;
     } else if (options_.refinement.drop_unverified &&
-               static_cast<int>(estimate.inliers.size()) < options_.unverified_min_inliers) {
+               (options_.unverified_min_inliers == 0 ||
+                static_cast<int>(estimate.inliers.size()) < options_.unverified_min_inliers)) {
       return std::nullopt;
     }
   }

@@ -61,11 +61,13 @@ struct IdentifierOptions {
   // A further instance is a duplicate, and dropped, when its outline overlaps an earlier one
   // by more than this intersection-over-union, or its centre lies inside an earlier outline.
   double duplicate_iou = 0.2;
-  // A detection that the photometric refinement cannot verify (ECC fails on small, blurred
-  // or unevenly lit modules) is still reported, with its feature-based homography, when its
-  // feature evidence alone is this strong (inliers); else it is dropped
-  // (refinement.drop_unverified).
-  int unverified_min_inliers = 30;
+  // A detection that the photometric refinement cannot verify is dropped
+  // (refinement.drop_unverified), unless this is > 0 and it has at least this many inliers:
+  // then it is reported with its feature-based homography. 0 (none kept): on the envelope sets
+  // (bench/harness) no module was found through that exception at 30, while every false
+  // detection was: with 100 other modules' templates registered (the harness's crowd) 16
+  // false detections of 31-66 inliers, none without it, and the same modules found.
+  int unverified_min_inliers = 0;
   // Templates with fewer features than this are refused (FailedPrecondition): too little
   // texture to identify.
   int min_template_features = 20;

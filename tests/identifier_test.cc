@@ -238,6 +238,38 @@ TEST_F(IdentifierTest, InvalidOptionsAreRejectedAtCreation) {
   options = IdentifierOptions();
   options.ransac.max_iterations = 0;
   EXPECT_EQ(Identifier::Create(options).status().code(), absl::StatusCode::kInvalidArgument);
+  options = IdentifierOptions();
+  options.unverified_min_inliers = options.ransac.min_inliers - 1;  // Neither 0 nor enough.
+  EXPECT_EQ(Identifier::Create(options).status().code(), absl::StatusCode::kInvalidArgument);
+}
+
+// A detection the photometric refinement cannot verify is dropped, unless the caller keeps those
+// with enough inliers (unverified_min_inliers). No correlation reaches 1, so nothing verifies.
+TEST_F(IdentifierTest, UnverifiedDetectionsAreDroppedUnlessKeptByInliers) {
+  const cv::Matx33d truth = PlaceTemplate(box_.size(), 0.9, 20.0, 0.1, {420, 400});
+  const cv::Mat frame = BlurAndNoise(ComposeScene(background_, box_, {truth}), 0.0, 1.0, 4);
+  const cv::Point2d expected = TrueCenter(box_.size(), truth);
+  for (const int keep_from : {0, 30}) {
+    IdentifierOptions options;
+    options.refinement.min_correlation = 1.0;
+    options.unverified_min_inliers = keep_from;
+    absl::StatusOr<Identifier> identifier = Identifier::Create(options);
+    ASSERT_TRUE(identifier.ok()) << identifier.status();
+    absl::StatusOr<Template> box = identifier->PrepareTemplate("box", box_);
+    ASSERT_TRUE(box.ok()) << box.status();
+    const Template* templates[] = {&*box};
+    absl::StatusOr<IdentifyResult> result = identifier->Identify(frame, templates, {});
+    ASSERT_TRUE(result.ok()) << result.status();
+    if (keep_from == 0) {
+      EXPECT_TRUE(result->detections.empty()) << result->detections.size() << " detections";
+      continue;
+    }
+    ASSERT_EQ(result->detections.size(), 1u);
+    EXPECT_GE(result->detections[0].inliers, keep_from);
+    EXPECT_LT(std::hypot(result->detections[0].center.x - expected.x,
+                         result->detections[0].center.y - expected.y),
+              kMaxCenterErrorPx);
+  }
 }
 
 TEST_F(IdentifierTest, IsDeterministic) {

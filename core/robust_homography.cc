@@ -131,10 +131,8 @@ std::vector<int> OrderByLocalAgreement(absl::Span<const Correspondence> correspo
   const int best_seed = BestSimilaritySeed(correspondences, indices, rotation_degrees,
                                            template_diagonal, tolerance_fraction)
                             .first;
-  auto similarity_residual = [&](const Correspondence& seed, const Correspondence& other) {
-    return SimilarityResidual(seed, other, rotation_degrees);
-  };
   const Correspondence& seed = correspondences[indices[best_seed]];
+  const SeedSimilarity similarity(seed, rotation_degrees);
   const double seed_scale = CorrespondenceScale(seed);
   const double tolerance = tolerance_fraction * seed_scale * template_diagonal;
   // Least-squares affine map on the seed's supporters: [x' y']^T = A [x y 1]^T.
@@ -144,7 +142,7 @@ std::vector<int> OrderByLocalAgreement(absl::Span<const Correspondence> correspo
   int supporters = 0;
   for (int b = 0; b < n; ++b) {
     const Correspondence& m = correspondences[indices[b]];
-    if (similarity_residual(seed, m) >= tolerance) continue;
+    if (similarity.Residual(m) >= tolerance) continue;
     const Eigen::Vector3d p(m.template_pt.x, m.template_pt.y, 1.0);
     normal += p * p.transpose();
     rhs_x += p * m.frame_pt.x;
@@ -163,7 +161,7 @@ std::vector<int> OrderByLocalAgreement(absl::Span<const Correspondence> correspo
     }
   } else {
     for (int b = 0; b < n; ++b)
-      residual[b] = similarity_residual(seed, correspondences[indices[b]]);
+      residual[b] = similarity.Residual(correspondences[indices[b]]);
   }
   std::vector<int> order(n);
   std::iota(order.begin(), order.end(), 0);
@@ -268,16 +266,15 @@ std::vector<int> DirectionFilter(absl::Span<const Correspondence> correspondence
   return kept;
 }
 
+SeedSimilarity::SeedSimilarity(const Correspondence& seed, double rotation_degrees)
+    : seed_(seed),
+      cos_(std::cos(rotation_degrees * kDegreesToRadians)),
+      sin_(std::sin(rotation_degrees * kDegreesToRadians)),
+      scale_(CorrespondenceScale(seed)) {}
+
 double SimilarityResidual(const Correspondence& seed, const Correspondence& other,
                           double rotation_degrees) {
-  const double c = std::cos(rotation_degrees * kDegreesToRadians);
-  const double s = std::sin(rotation_degrees * kDegreesToRadians);
-  const double scale = CorrespondenceScale(seed);
-  const double dx = other.template_pt.x - seed.template_pt.x;
-  const double dy = other.template_pt.y - seed.template_pt.y;
-  const double px = seed.frame_pt.x + scale * (c * dx - s * dy);
-  const double py = seed.frame_pt.y + scale * (s * dx + c * dy);
-  return std::hypot(px - other.frame_pt.x, py - other.frame_pt.y);
+  return SeedSimilarity(seed, rotation_degrees).Residual(other);
 }
 
 double CorrespondenceRotation(const Correspondence& c) {
@@ -308,10 +305,9 @@ std::pair<int, int> BestSimilaritySeed(absl::Span<const Correspondence> correspo
   for (int a = 0; a < n; ++a) {
     const Correspondence& seed = correspondences[indices[a]];
     const double tolerance = tolerance_fraction * CorrespondenceScale(seed) * template_diameter;
+    const SeedSimilarity similarity(seed, rotation_degrees);
     int support = 0;
-    for (int b = 0; b < n; ++b) {
-      support += SimilarityResidual(seed, correspondences[indices[b]], rotation_degrees) < tolerance;
-    }
+    for (int b = 0; b < n; ++b) support += similarity.Within(correspondences[indices[b]], tolerance);
     if (support > best.second) best = {a, support};
   }
   return best;
@@ -377,10 +373,12 @@ std::vector<int> SpatialFilter(absl::Span<const Correspondence> correspondences,
   std::nth_element(xs.begin(), xs.begin() + xs.size() / 2, xs.end());
   std::nth_element(ys.begin(), ys.begin() + ys.size() / 2, ys.end());
   const cv::Point2d center(xs[xs.size() / 2], ys[ys.size() / 2]);
-  std::stable_sort(members.begin(), members.end(), [&](size_t a, size_t b) {
-    return std::hypot(predicted[a].x - center.x, predicted[a].y - center.y) <
-           std::hypot(predicted[b].x - center.x, predicted[b].y - center.y);
-  });
+  std::vector<double> distance(indices.size());
+  for (size_t i : members) {
+    distance[i] = std::hypot(predicted[i].x - center.x, predicted[i].y - center.y);
+  }
+  std::stable_sort(members.begin(), members.end(),
+                   [&distance](size_t a, size_t b) { return distance[a] < distance[b]; });
   std::vector<int> kept;
   kept.reserve(members.size());
   for (size_t i : members) kept.push_back(indices[i]);

@@ -4,6 +4,7 @@
 #ifndef IAMRI_CORE_ROBUST_HOMOGRAPHY_H_
 #define IAMRI_CORE_ROBUST_HOMOGRAPHY_H_
 
+#include <cmath>
 #include <cstdint>
 #include <opencv2/core.hpp>
 #include <utility>
@@ -98,6 +99,47 @@ double CorrespondenceScale(const Correspondence& c);
 
 // Frame minus template keypoint angle of `c`, degrees in [0, 360): its rotation.
 double CorrespondenceRotation(const Correspondence& c);
+
+// The similarity of `seed` (its own scale, the given rotation), which predicts where the frame
+// points of other correspondences lie; made once for the many compared with one seed (the
+// rotation's cosine and sine computed once).
+class SeedSimilarity {
+ public:
+  SeedSimilarity(const Correspondence& seed, double rotation_degrees);
+
+  // `other`'s frame point minus where the similarity maps its template point.
+  cv::Point2d Offset(const Correspondence& other) const {
+    const double dx = other.template_pt.x - seed_.template_pt.x;
+    const double dy = other.template_pt.y - seed_.template_pt.y;
+    const double px = seed_.frame_pt.x + scale_ * (cos_ * dx - sin_ * dy);
+    const double py = seed_.frame_pt.y + scale_ * (sin_ * dx + cos_ * dy);
+    return {px - other.frame_pt.x, py - other.frame_pt.y};
+  }
+
+  // SimilarityResidual(seed, other, rotation).
+  double Residual(const Correspondence& other) const {
+    const cv::Point2d o = Offset(other);
+    return std::hypot(o.x, o.y);
+  }
+
+  // Residual(other) < tolerance, exactly: the squared offset decides
+  // unless it lies within rounding of tolerance^2, where the square root is taken as there.
+  bool Within(const Correspondence& other, double tolerance) const {
+    const cv::Point2d o = Offset(other);
+    const double squared = o.x * o.x + o.y * o.y;
+    const double bound = tolerance * tolerance;
+    if (std::abs(squared - bound) > kRoundingMargin * bound) return squared < bound;
+    return std::hypot(o.x, o.y) < tolerance;
+  }
+
+ private:
+  // Far above the relative rounding error of the squares and of hypot (a few 1e-16).
+  static constexpr double kRoundingMargin = 1e-12;
+  Correspondence seed_;
+  double cos_;
+  double sin_;
+  double scale_;
+};
 
 // Distance (frame pixels) from `other`'s frame point to where the similarity of `seed` (its own
 // scale, the given rotation) maps `other`'s template point.

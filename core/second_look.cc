@@ -143,11 +143,12 @@ int DistinctSupporters(absl::Span<const Correspondence> correspondences,
   if (members.empty()) return 0;
   const Correspondence& s = correspondences[members[seed]];
   const double tolerance = tolerance_fraction * CorrespondenceScale(s) * template_diameter;
+  const SeedSimilarity similarity(s, rotation_degrees);
   std::vector<std::pair<float, float>> frame_points;
   std::vector<std::pair<float, float>> template_points;
   for (int i : members) {
     const Correspondence& c = correspondences[i];
-    if (SimilarityResidual(s, c, rotation_degrees) >= tolerance) continue;
+    if (similarity.Residual(c) >= tolerance) continue;
     frame_points.emplace_back(c.frame_pt.x, c.frame_pt.y);
     template_points.emplace_back(c.template_pt.x, c.template_pt.y);
   }

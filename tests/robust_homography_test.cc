@@ -149,5 +149,31 @@ TEST(IsPlausibleHomographyTest, RejectsDegenerateModels) {
   EXPECT_FALSE(IsPlausibleHomography(bow, outline, 100.0, 20.0));
 }
 
+// SeedSimilarity::Within is SimilarityResidual(...) < tolerance, also for tolerances at the
+// residual itself and one rounding step either side of it, where the squares alone could err.
+TEST(SeedSimilarityTest, WithinAgreesWithTheResidualAtEveryTolerance) {
+  const std::vector<Correspondence> all = Correspondences(60, 60, 11);
+  int compared = 0;
+  for (size_t a = 0; a < all.size(); a += 7) {
+    const double rotation = CorrespondenceRotation(all[a]);
+    const SeedSimilarity similarity(all[a], rotation);
+    for (const Correspondence& other : all) {
+      const double residual = SimilarityResidual(all[a], other, rotation);
+      const double tolerances[] = {residual, std::nextafter(residual, 0.0),
+                                   std::nextafter(residual, 1e300), 0.5 * residual,
+                                   2.0 * residual, 0.0};
+      for (double tolerance : tolerances) {
+        ASSERT_EQ(similarity.Within(other, tolerance), residual < tolerance)
+            << "residual " << residual << ", tolerance " << tolerance;
+        ++compared;
+      }
+      const cv::Point2d offset = similarity.Offset(other);
+      EXPECT_EQ(std::hypot(offset.x, offset.y), residual);
+      EXPECT_EQ(similarity.Residual(other), residual);
+    }
+  }
+  EXPECT_EQ(compared, 18 * 120 * 6);
+}
+
 }  // namespace
 }  // namespace iamri

@@ -272,11 +272,6 @@ SeedSimilarity::SeedSimilarity(const Correspondence& seed, double rotation_degre
       sin_(std::sin(rotation_degrees * kDegreesToRadians)),
       scale_(CorrespondenceScale(seed)) {}
 
-double SimilarityResidual(const Correspondence& seed, const Correspondence& other,
-                          double rotation_degrees) {
-  return SeedSimilarity(seed, rotation_degrees).Residual(other);
-}
-
 double CorrespondenceRotation(const Correspondence& c) {
   double rotation = std::fmod(c.frame_angle - c.template_angle, kFullTurnDegrees);
   if (rotation < 0.0) rotation += kFullTurnDegrees;

@@ -107,16 +107,8 @@ class SeedSimilarity {
  public:
   SeedSimilarity(const Correspondence& seed, double rotation_degrees);
 
-  // `other`'s frame point minus where the similarity maps its template point.
-  cv::Point2d Offset(const Correspondence& other) const {
-    const double dx = other.template_pt.x - seed_.template_pt.x;
-    const double dy = other.template_pt.y - seed_.template_pt.y;
-    const double px = seed_.frame_pt.x + scale_ * (cos_ * dx - sin_ * dy);
-    const double py = seed_.frame_pt.y + scale_ * (sin_ * dx + cos_ * dy);
-    return {px - other.frame_pt.x, py - other.frame_pt.y};
-  }
-
-  // SimilarityResidual(seed, other, rotation).
+  // Distance (frame pixels) from `other`'s frame point to where the similarity maps `other`'s
+  // template point.
   double Residual(const Correspondence& other) const {
     const cv::Point2d o = Offset(other);
     return std::hypot(o.x, o.y);
@@ -133,6 +125,15 @@ class SeedSimilarity {
   }
 
  private:
+  // `other`'s frame point minus where the similarity maps its template point.
+  cv::Point2d Offset(const Correspondence& other) const {
+    const double dx = other.template_pt.x - seed_.template_pt.x;
+    const double dy = other.template_pt.y - seed_.template_pt.y;
+    const double px = seed_.frame_pt.x + scale_ * (cos_ * dx - sin_ * dy);
+    const double py = seed_.frame_pt.y + scale_ * (sin_ * dx + cos_ * dy);
+    return {px - other.frame_pt.x, py - other.frame_pt.y};
+  }
+
   // Far above the relative rounding error of the squares and of hypot (a few 1e-16).
   static constexpr double kRoundingMargin = 1e-12;
   Correspondence seed_;
@@ -141,10 +142,6 @@ class SeedSimilarity {
   double scale_;
 };
 
-// Distance (frame pixels) from `other`'s frame point to where the similarity of `seed` (its own
-// scale, the given rotation) maps `other`'s template point.
-double SimilarityResidual(const Correspondence& seed, const Correspondence& other,
-                          double rotation_degrees);
 
 // The position in `indices` of the correspondence whose similarity (its own scale, the given
 // rotation) the most of `indices` agree with, within tolerance_fraction x its predicted module

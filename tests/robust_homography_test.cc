@@ -149,8 +149,23 @@ TEST(IsPlausibleHomographyTest, RejectsDegenerateModels) {
   EXPECT_FALSE(IsPlausibleHomography(bow, outline, 100.0, 20.0));
 }
 
-// SeedSimilarity::Within is SimilarityResidual(...) < tolerance, also for tolerances at the
-// residual itself and one rounding step either side of it, where the squares alone could err.
+// The residual written out once more, independently of SeedSimilarity: the reference below.
+double ReferenceResidual(const Correspondence& seed, const Correspondence& other,
+                         double rotation_degrees) {
+  constexpr double kDegreesToRadians = 3.14159265358979323846 / 180.0;
+  const double c = std::cos(rotation_degrees * kDegreesToRadians);
+  const double s = std::sin(rotation_degrees * kDegreesToRadians);
+  const double scale = CorrespondenceScale(seed);
+  const double dx = other.template_pt.x - seed.template_pt.x;
+  const double dy = other.template_pt.y - seed.template_pt.y;
+  const double px = seed.frame_pt.x + scale * (c * dx - s * dy);
+  const double py = seed.frame_pt.y + scale * (s * dx + c * dy);
+  return std::hypot(px - other.frame_pt.x, py - other.frame_pt.y);
+}
+
+// SeedSimilarity's Residual is the reference's, bit for bit, and Within is Residual < tolerance,
+// also for tolerances at the residual itself and one rounding step either side of it, where the
+// squares alone could err.
 TEST(SeedSimilarityTest, WithinAgreesWithTheResidualAtEveryTolerance) {
   const std::vector<Correspondence> all = Correspondences(60, 60, 11);
   int compared = 0;
@@ -158,7 +173,8 @@ TEST(SeedSimilarityTest, WithinAgreesWithTheResidualAtEveryTolerance) {
     const double rotation = CorrespondenceRotation(all[a]);
     const SeedSimilarity similarity(all[a], rotation);
     for (const Correspondence& other : all) {
-      const double residual = SimilarityResidual(all[a], other, rotation);
+      const double residual = ReferenceResidual(all[a], other, rotation);
+      EXPECT_EQ(similarity.Residual(other), residual);
       const double tolerances[] = {residual, std::nextafter(residual, 0.0),
                                    std::nextafter(residual, 1e300), 0.5 * residual,
                                    2.0 * residual, 0.0};
@@ -167,9 +183,6 @@ TEST(SeedSimilarityTest, WithinAgreesWithTheResidualAtEveryTolerance) {
             << "residual " << residual << ", tolerance " << tolerance;
         ++compared;
       }
-      const cv::Point2d offset = similarity.Offset(other);
-      EXPECT_EQ(std::hypot(offset.x, offset.y), residual);
-      EXPECT_EQ(similarity.Residual(other), residual);
     }
   }
   EXPECT_EQ(compared, 18 * 120 * 6);

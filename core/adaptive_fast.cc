@@ -349,8 +349,11 @@ bool IsLocalMaximum(const cv::Mat1w& scores, int x, int y) {
   const uint16_t* up = scores.ptr<uint16_t>(y - 1);
   const uint16_t* row = scores.ptr<uint16_t>(y);
   const uint16_t* down = scores.ptr<uint16_t>(y + 1);
-  return s > up[x - 1] && s > up[x] && s > up[x + 1] && s > row[x - 1] && s >= row[x + 1] &&
-         s >= down[x - 1] && s >= down[x] && s >= down[x + 1];
+  // Bitwise, not short-circuit: all eight compares always run, so a candidate costs no
+  // mispredicted branch (which way the first compare goes is a coin toss among clustered
+  // corners); the answer is the same.
+  return (s > up[x - 1]) & (s > up[x]) & (s > up[x + 1]) & (s > row[x - 1]) &
+         (s >= row[x + 1]) & (s >= down[x - 1]) & (s >= down[x]) & (s >= down[x + 1]);
 }
 
 }  // namespace
@@ -463,23 +466,19 @@ void AddRowSums(const uint8_t* row, int width, [[maybe_unused]] int readable, in
   *squares += row_squares;
 }
 
-// Appends (x0 + i, y) for every i < width with scores[i] > 0, in order; blocks of zeros (most
-// pixels are no corner) are skipped a vector at a time.
+// Appends (x0 + i, y) for every i < width with scores[i] > 0, in order. Branch-free: every
+// position is written and the count moves past the non-zero ones only, since whether a pixel
+// is a corner is too irregular for a branch to predict.
 void AppendCorners(const uint16_t* scores, int width, int x0, int y,
                    std::vector<cv::Point>* corners) {
-  int i = 0;
-#if CV_SIMD128
-  constexpr int kWords = cv::v_uint16x8::nlanes;
-  for (; i + kWords <= width; i += kWords) {
-    if (!cv::v_check_any(cv::v_load(scores + i) != cv::v_setzero_u16())) continue;
-    for (int j = i; j < i + kWords; ++j) {
-      if (scores[j] != 0) corners->emplace_back(x0 + j, y);
-    }
+  size_t n = corners->size();
+  corners->resize(n + width);
+  cv::Point* out = corners->data();
+  for (int i = 0; i < width; ++i) {
+    out[n] = cv::Point(x0 + i, y);
+    n += scores[i] != 0;
   }
-#endif
-  for (; i < width; ++i) {
-    if (scores[i] != 0) corners->emplace_back(x0 + i, y);
-  }
+  corners->resize(n);
 }
 
 }  // namespace
@@ -591,6 +590,95 @@ float HarrisResponse(const cv::Mat& image, int x, int y, int block, double k) {
   return sxx * syy - sxy * sxy - static_cast<float>(k) * trace * trace;
 }
 
+namespace {
+
+// The candidate corners of a detection: positions in the score map's coordinates, cell by cell
+// (those of cells[k] at begin[k] .. begin[k + 1]), and whether each beat its 8 neighbours
+// when its cell was scored.
+struct Candidates {
+  std::vector<cv::Point> points;
+  std::vector<uint8_t> local_maximum;
+  std::vector<size_t> begin;
+};
+
+// Scores `cell` into the map (`padded` is the map's rectangle in the image), halving its
+// threshold until it holds per_cell_target local maxima (eq. 3); appends its candidates and
+// returns how many halvings it took.
+int ScoreCell(const cv::Mat& image, const cv::Rect& cell, const cv::Rect& padded,
+              const Offsets& offsets, int per_cell_target, const AdaptiveFastOptions& options,
+              cv::Mat1w* scores, Candidates* candidates) {
+  const internal::RowScoresFn row_scores_of = RowScores();
+  std::vector<cv::Point>& points = candidates->points;
+  const size_t cell_begin = points.size();
+  candidates->begin.push_back(cell_begin);
+  double threshold =
+      std::max(options.min_threshold, AdaptiveThreshold(image, cell, options.min_mean));
+  for (int attempt = 0;; ++attempt) {
+    const int t = IntegerThreshold(threshold);
+    for (int y = cell.y; y < cell.y + cell.height; ++y) {
+      // The map's cell row held zeros: the kernel writes the whole row, its corners listed.
+      uint16_t* const cell_row = scores->ptr<uint16_t>(y - padded.y) + (cell.x - padded.x);
+      row_scores_of(image.ptr<uint8_t>(y) + cell.x, offsets.data(), cell.width,
+                    image.cols - kCircleRadius - cell.x, t, options.arc_length, cell_row);
+      AppendCorners(cell_row, cell.width, cell.x - padded.x, y - padded.y, &points);
+    }
+    candidates->local_maximum.resize(points.size());
+    int found = 0;
+    for (size_t i = cell_begin; i < points.size(); ++i) {
+      candidates->local_maximum[i] = IsLocalMaximum(*scores, points[i].x, points[i].y);
+      found += candidates->local_maximum[i];
+    }
+    const double next = std::max(options.min_threshold, threshold / 2.0);
+    if (found >= per_cell_target || attempt >= options.max_halvings ||
+        IntegerThreshold(next) >= t) {
+      return attempt;
+    }
+    for (size_t i = cell_begin; i < points.size(); ++i) (*scores)(points[i].y, points[i].x) = 0;
+    points.resize(cell_begin);
+    threshold = next;
+  }
+}
+
+// Non-maximum suppression over the whole map, then per cell the strongest corners (at most
+// `keep_at_most`) by FAST score, with their Harris responses.
+std::vector<LevelCorner> StrongestCorners(const cv::Mat& image, const std::vector<cv::Rect>& cells,
+                                          const cv::Rect& padded, const cv::Mat1w& scores,
+                                          const Candidates& candidates, size_t keep_at_most,
+                                          const AdaptiveFastOptions& options) {
+  std::vector<LevelCorner> corners;
+  std::vector<std::pair<float, cv::Point>> survivors;  // Float: the order of the sort below.
+  for (size_t k = 0; k < cells.size(); ++k) {
+    // A corner short of its cell's last row and column has its 8 neighbours in its own cell
+    // or in cells scored before it, so the test made when its cell was scored stands; the
+    // others are tested again now that the cells to the right and below are scored.
+    const int last_x = cells[k].x + cells[k].width - 1 - padded.x;
+    const int last_y = cells[k].y + cells[k].height - 1 - padded.y;
+    survivors.clear();
+    for (size_t i = candidates.begin[k]; i < candidates.begin[k + 1]; ++i) {
+      const cv::Point& c = candidates.points[i];
+      const bool settled = c.x < last_x && c.y < last_y;
+      if (settled ? candidates.local_maximum[i] != 0 : IsLocalMaximum(scores, c.x, c.y)) {
+        survivors.emplace_back(static_cast<float>(scores(c.y, c.x)), c);
+      }
+    }
+    const size_t keep = std::min(survivors.size(), keep_at_most);
+    std::partial_sort(survivors.begin(), survivors.begin() + keep, survivors.end(),
+                      [](const auto& a, const auto& b) { return a.first > b.first; });
+    for (size_t i = 0; i < keep; ++i) {
+      LevelCorner corner;
+      const int x = survivors[i].second.x + padded.x;
+      const int y = survivors[i].second.y + padded.y;
+      corner.pt = cv::Point2f(static_cast<float>(x), static_cast<float>(y));
+      corner.fast_score = survivors[i].first;
+      corner.harris = HarrisResponse(image, x, y, options.harris_block, options.harris_k);
+      corners.push_back(corner);
+    }
+  }
+  return corners;
+}
+
+}  // namespace
+
 absl::StatusOr<FastResult> DetectAdaptiveFast(const cv::Mat& image, const cv::Rect& region,
                                               int per_cell_target,
                                               const AdaptiveFastOptions& options) {
@@ -608,79 +696,18 @@ absl::StatusOr<FastResult> DetectAdaptiveFast(const cv::Mat& image, const cv::Re
   // non-maximum suppression reads zeros outside it.
   const cv::Rect padded(area.x - 1, area.y - 1, area.width + 2, area.height + 2);
   cv::Mat1w scores(padded.size(), 0);
-  std::vector<cv::Point> candidates;  // In `padded` coordinates.
-
   const std::vector<cv::Rect> cells = GridCells(area, options.cell_size);
-  int widest = 0;
-  for (const cv::Rect& cell : cells) widest = std::max(widest, cell.width);
-  std::vector<uint16_t> row_scores(widest);
-  const internal::RowScoresFn row_scores_of = RowScores();
-  // candidates[cell_candidates[k] .. cell_candidates[k + 1]) belong to cells[k].
-  std::vector<size_t> cell_candidates;
-  cell_candidates.reserve(cells.size() + 1);
+  Candidates candidates;
+  candidates.begin.reserve(cells.size() + 1);
   for (const cv::Rect& cell : cells) {
-    cell_candidates.push_back(candidates.size());
-    double threshold =
-        std::max(options.min_threshold, AdaptiveThreshold(image, cell, options.min_mean));
-    const size_t cell_begin = candidates.size();
-    for (int attempt = 0;; ++attempt) {
-      const int t = IntegerThreshold(threshold);
-      for (int y = cell.y; y < cell.y + cell.height; ++y) {
-        row_scores_of(image.ptr<uint8_t>(y) + cell.x, offsets.data(), cell.width,
-                      image.cols - kCircleRadius - cell.x, t, options.arc_length,
-                      row_scores.data());
-        // The map's cell row held zeros: the whole row is copied, its corners listed.
-        std::copy(row_scores.begin(), row_scores.begin() + cell.width,
-                  scores.ptr<uint16_t>(y - padded.y) + (cell.x - padded.x));
-        AppendCorners(row_scores.data(), cell.width, cell.x - padded.x, y - padded.y,
-                      &candidates);
-      }
-      int found = 0;
-      for (size_t i = cell_begin; i < candidates.size(); ++i) {
-        found += IsLocalMaximum(scores, candidates[i].x, candidates[i].y);
-      }
-      const double next = std::max(options.min_threshold, threshold / 2.0);
-      if (found >= per_cell_target || attempt >= options.max_halvings ||
-          IntegerThreshold(next) >= t) {
-        break;
-      }
-      for (size_t i = cell_begin; i < candidates.size(); ++i) {
-        scores(candidates[i].y, candidates[i].x) = 0;
-      }
-      candidates.resize(cell_begin);
-      threshold = next;
-      ++result.halvings;
-    }
+    result.halvings += ScoreCell(image, cell, padded, offsets, per_cell_target, options, &scores,
+                                 &candidates);
   }
-  cell_candidates.push_back(candidates.size());
-
-  // Non-maximum suppression, then per cell the strongest corners by FAST score get a Harris
-  // response and are returned.
-  std::vector<std::pair<float, cv::Point>> survivors;  // Float: the order of the sort below.
-  for (size_t k = 0; k < cells.size(); ++k) {
-    survivors.clear();
-    for (size_t i = cell_candidates[k]; i < cell_candidates[k + 1]; ++i) {
-      const cv::Point& c = candidates[i];
-      if (IsLocalMaximum(scores, c.x, c.y)) {
-        survivors.emplace_back(static_cast<float>(scores(c.y, c.x)), c);
-      }
-    }
-    const size_t keep =
-        std::min(survivors.size(),
-                 static_cast<size_t>(std::max(options.max_corners_per_cell,
-                                              kCornersPerTargetFeature * per_cell_target)));
-    std::partial_sort(survivors.begin(), survivors.begin() + keep, survivors.end(),
-                      [](const auto& a, const auto& b) { return a.first > b.first; });
-    for (size_t i = 0; i < keep; ++i) {
-      LevelCorner corner;
-      const int x = survivors[i].second.x + padded.x;
-      const int y = survivors[i].second.y + padded.y;
-      corner.pt = cv::Point2f(static_cast<float>(x), static_cast<float>(y));
-      corner.fast_score = survivors[i].first;
-      corner.harris = HarrisResponse(image, x, y, options.harris_block, options.harris_k);
-      result.corners.push_back(corner);
-    }
-  }
+  candidates.begin.push_back(candidates.points.size());
+  const size_t keep_at_most = static_cast<size_t>(
+      std::max(options.max_corners_per_cell, kCornersPerTargetFeature * per_cell_target));
+  result.corners =
+      StrongestCorners(image, cells, padded, scores, candidates, keep_at_most, options);
   return result;
 }
 

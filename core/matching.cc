@@ -1,6 +1,7 @@
 #include "core/matching.h"
 
 #include <algorithm>
+#include <array>
 #include <cstdint>
 #include <cstring>
 #include <opencv2/core/hal/intrin.hpp>
@@ -13,6 +14,19 @@
 
 namespace iamri {
 namespace {
+
+using internal::SlicedDescriptors;
+constexpr int kGroupRows = SlicedDescriptors::kGroupRows;
+constexpr int kWords = SlicedDescriptors::kWords;
+static_assert(kWords * sizeof(uint64_t) == kDescriptorBytes, "four words per descriptor");
+
+// Bits set in v, by the parallel (SWAR) sum.
+inline int PopCount64(uint64_t v) {
+  v = v - ((v >> 1) & 0x5555555555555555ULL);
+  v = (v & 0x3333333333333333ULL) + ((v >> 2) & 0x3333333333333333ULL);
+  v = (v + (v >> 4)) & 0x0F0F0F0F0F0F0F0FULL;
+  return static_cast<int>((v * 0x0101010101010101ULL) >> 56);
+}
 
 
 #if CV_SIMD128
@@ -57,14 +71,7 @@ class Query {
 };
 #else
 // Without SIMD: 64-bit words and the scalar parallel sum.
-constexpr int kWords = kDescriptorBytes / static_cast<int>(sizeof(uint64_t));
 
-inline int PopCount64(uint64_t v) {
-  v = v - ((v >> 1) & 0x5555555555555555ULL);
-  v = (v & 0x3333333333333333ULL) + ((v >> 2) & 0x3333333333333333ULL);
-  v = (v + (v >> 4)) & 0x0F0F0F0F0F0F0F0FULL;
-  return static_cast<int>((v * 0x0101010101010101ULL) >> 56);
-}
 
 class Query {
  public:
@@ -86,14 +93,30 @@ class Query {
 };
 #endif
 
-// The rows among `rows` descriptors starting at `first`, `step` bytes apart, whose distance to
-// `query` is below `limit`, with the portable count.
-int PortableCloseRows(const unsigned char* query, const unsigned char* first, size_t step,
-                      int rows, int limit, int* close_rows, int* distances) {
-  const Query q(query);
+// The four words of the descriptor at d.
+inline std::array<uint64_t, kWords> DescriptorWords(const unsigned char* d) {
+  std::array<uint64_t, kWords> words;
+  std::memcpy(words.data(), d, kDescriptorBytes);
+  return words;
+}
+
+// Where word w of row r lies in SlicedDescriptors::words().
+inline size_t SlicedIndex(int r, int w) {
+  return static_cast<size_t>((r / kGroupRows) * kWords + w) * kGroupRows + r % kGroupRows;
+}
+
+inline uint64_t RowWord(const SlicedDescriptors& rows, int r, int w) {
+  return rows.words()[SlicedIndex(r, w)];
+}
+
+// The rows of `rows` whose distance to `query` is below `limit`, with the portable count.
+int PortableCloseRows(const unsigned char* query, const SlicedDescriptors& rows, int limit,
+                      int* close_rows, int* distances) {
+  const std::array<uint64_t, kWords> q = DescriptorWords(query);
   int n = 0;
-  for (int r = 0; r < rows; ++r) {
-    const int d = q.DistanceTo(first + r * step);
+  for (int r = 0; r < rows.rows(); ++r) {
+    int d = 0;
+    for (int w = 0; w < kWords; ++w) d += PopCount64(q[w] ^ RowWord(rows, r, w));
     if (d < limit) {
       close_rows[n] = r;
       distances[n++] = d;
@@ -104,79 +127,38 @@ int PortableCloseRows(const unsigned char* query, const unsigned char* first, si
 
 #if defined(__x86_64__) && defined(__GNUC__)
 // The same with the POPCNT instruction (every x86-64 CPU since 2008 has it, but it is not in
-// the x86-64 baseline the library is compiled for): four 64-bit counts per pair.
+// the x86-64 baseline the library is compiled for).
 __attribute__((target("popcnt"))) int PopcntCloseRows(const unsigned char* query,
-                                                      const unsigned char* first, size_t step,
-                                                      int rows, int limit, int* close_rows,
-                                                      int* distances) {
-  const auto word = [](const unsigned char* p, int i) {
-    uint64_t w;
-    std::memcpy(&w, p + i * sizeof(uint64_t), sizeof(w));
-    return w;
-  };
-  const uint64_t q0 = word(query, 0);
-  const uint64_t q1 = word(query, 1);
-  const uint64_t q2 = word(query, 2);
-  const uint64_t q3 = word(query, 3);
+                                                      const SlicedDescriptors& rows, int limit,
+                                                      int* close_rows, int* distances) {
+  const std::array<uint64_t, kWords> q = DescriptorWords(query);
   int n = 0;
-  for (int r = 0; r < rows; ++r) {
-    const unsigned char* d = first + r * step;
-    const int distance =
-        __builtin_popcountll(q0 ^ word(d, 0)) + __builtin_popcountll(q1 ^ word(d, 1)) +
-        __builtin_popcountll(q2 ^ word(d, 2)) + __builtin_popcountll(q3 ^ word(d, 3));
-    if (distance < limit) {
+  for (int r = 0; r < rows.rows(); ++r) {
+    int d = 0;
+    for (int w = 0; w < kWords; ++w) d += __builtin_popcountll(q[w] ^ RowWord(rows, r, w));
+    if (d < limit) {
       close_rows[n] = r;
-      distances[n++] = distance;
+      distances[n++] = d;
     }
   }
   return n;
 }
 
-// AVX2 and AVX-512 kernels: four descriptors per step, one 256-bit register each. Their
-// per-word counts (4 x 64 bits each) are summed across words for all four at once, compared
-// with the limit together, and only the (rare) rows below it are written out.
-
-// The sums of the four 64-bit lanes of each of s0..s3, as the four lanes of the result.
-__attribute__((target("avx2"))) inline __m256i SumLanes(__m256i s0, __m256i s1, __m256i s2,
-                                                       __m256i s3) {
-  // Per 128-bit half: [s0 (lanes 0+1 | 2+3), s1 (the same)], and for s2, s3.
-  const __m256i a = _mm256_add_epi64(_mm256_unpacklo_epi64(s0, s1), _mm256_unpackhi_epi64(s0, s1));
-  const __m256i b = _mm256_add_epi64(_mm256_unpacklo_epi64(s2, s3), _mm256_unpackhi_epi64(s2, s3));
-  return _mm256_add_epi64(_mm256_permute2x128_si256(a, b, 0x20),
-                          _mm256_permute2x128_si256(a, b, 0x31));
-}
-
-// Appends rows row..row+3 whose distance (lanes of `sums`) is below `limit`; returns the count.
-__attribute__((target("avx2"))) inline int EmitClose(__m256i sums, __m256i limit, int row,
-                                                    int* close_rows, int* distances, int n) {
-  const int below =
-      _mm256_movemask_pd(_mm256_castsi256_pd(_mm256_cmpgt_epi64(limit, sums)));
-  if (below == 0) return n;
-  alignas(32) int64_t d[4];
-  _mm256_store_si256(reinterpret_cast<__m256i*>(d), sums);
-  for (int i = 0; i < 4; ++i) {
-    if ((below >> i) & 1) {
-      close_rows[n] = row + i;
-      distances[n++] = static_cast<int>(d[i]);
-    }
+// Appends the rows first + i for the bits i of `below` (rows past `rows` dropped), with their
+// distances from `sums`; returns the new count.
+inline int EmitClose(unsigned below, const int64_t* sums, int first, int rows, int* close_rows,
+                     int* distances, int n) {
+  if (rows - first < kGroupRows) below &= (1u << (rows - first)) - 1;
+  for (; below != 0; below &= below - 1) {
+    const int i = __builtin_ctz(below);
+    close_rows[n] = first + i;
+    distances[n++] = static_cast<int>(sums[i]);
   }
   return n;
 }
 
-// The rows left after the last full step of four, with POPCNT.
-inline int CloseTail(const unsigned char* query, const unsigned char* first, size_t step,
-                     int row, int rows, int limit, int* close_rows, int* distances, int n) {
-  const int added = PopcntCloseRows(query, first + row * step, step, rows - row, limit,
-                                    close_rows + n, distances + n);
-  for (int i = n; i < n + added; ++i) close_rows[i] += row;
-  return n + added;
-}
-
-__attribute__((target("avx2"))) inline __m256i LoadXor(__m256i q, const unsigned char* d) {
-  return _mm256_xor_si256(q, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(d)));
-}
-
-// Bits set per 64-bit lane with AVX2: a 16-entry table of nibble counts, summed per lane.
+// AVX2: a group of eight rows as two registers of four 64-bit lanes; bits set per lane by a
+// 16-entry table of nibble counts, summed per lane.
 __attribute__((target("avx2"))) inline __m256i LaneCountsAvx2(__m256i x) {
   const __m256i table =
       _mm256_setr_epi8(0, 1, 1, 2, 1, 2, 2, 3, 1, 2, 2, 3, 2, 3, 3, 4, 0, 1, 1, 2, 1, 2, 2, 3, 1,
@@ -188,56 +170,71 @@ __attribute__((target("avx2"))) inline __m256i LaneCountsAvx2(__m256i x) {
   return _mm256_sad_epu8(_mm256_add_epi8(low, high), _mm256_setzero_si256());
 }
 
-// Bits set per 64-bit lane with AVX-512's population count on 256-bit registers (VPOPCNTDQ + VL).
-__attribute__((target("avx2,avx512f,avx512vl,avx512vpopcntdq"))) inline __m256i LaneCountsAvx512(
-    __m256i x) {
-  return _mm256_popcnt_epi64(x);
-}
-
-// The loop of both kernels, counting with `kLaneCounts`. Forced inline into each kernel, so that
-// it is compiled for that kernel's target. kLaneCounts cannot be forced (GCC refuses an AVX-512
-// callee in this AVX2 body) but is inlined once the loop sits in its kernel: neither count is
-// left out of line in matching.cc.o.
-template <__m256i (*kLaneCounts)(__m256i)>
-__attribute__((target("avx2,popcnt"), always_inline)) inline int WideCloseRows(
-    const unsigned char* query, const unsigned char* first, size_t step, int rows, int limit,
-    int* close_rows, int* distances) {
-  const __m256i q = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(query));
+__attribute__((target("avx2"))) int Avx2CloseRows(const unsigned char* query,
+                                                  const SlicedDescriptors& rows, int limit,
+                                                  int* close_rows, int* distances) {
+  const std::array<uint64_t, kWords> words = DescriptorWords(query);
+  __m256i q[kWords];
+  for (int w = 0; w < kWords; ++w) q[w] = _mm256_set1_epi64x(static_cast<long long>(words[w]));
   const __m256i limits = _mm256_set1_epi64x(limit);
+  constexpr int kHalf = kGroupRows / 2;
   int n = 0;
-  int r = 0;
-  for (; r + 4 <= rows; r += 4) {
-    const unsigned char* d = first + r * step;
-    const __m256i sums =
-        SumLanes(kLaneCounts(LoadXor(q, d)), kLaneCounts(LoadXor(q, d + step)),
-                 kLaneCounts(LoadXor(q, d + 2 * step)), kLaneCounts(LoadXor(q, d + 3 * step)));
-    n = EmitClose(sums, limits, r, close_rows, distances, n);
+  const uint64_t* group = rows.words();
+  for (int first = 0; first < rows.rows(); first += kGroupRows, group += kWords * kGroupRows) {
+    __m256i sums[2];
+    unsigned below = 0;
+    for (int h = 0; h < 2; ++h) {
+      sums[h] = _mm256_setzero_si256();
+      for (int w = 0; w < kWords; ++w) {
+        const __m256i x = _mm256_loadu_si256(
+            reinterpret_cast<const __m256i*>(group + w * kGroupRows + h * kHalf));
+        sums[h] = _mm256_add_epi64(sums[h], LaneCountsAvx2(_mm256_xor_si256(q[w], x)));
+      }
+      below |= static_cast<unsigned>(_mm256_movemask_pd(
+                   _mm256_castsi256_pd(_mm256_cmpgt_epi64(limits, sums[h]))))
+               << (h * kHalf);
+    }
+    if (below == 0) continue;
+    alignas(32) int64_t d[kGroupRows];
+    _mm256_store_si256(reinterpret_cast<__m256i*>(d), sums[0]);
+    _mm256_store_si256(reinterpret_cast<__m256i*>(d + kHalf), sums[1]);
+    n = EmitClose(below, d, first, rows.rows(), close_rows, distances, n);
   }
-  return CloseTail(query, first, step, r, rows, limit, close_rows, distances, n);
+  return n;
 }
 
-__attribute__((target("avx2,popcnt"))) int Avx2CloseRows(const unsigned char* query,
-                                                         const unsigned char* first, size_t step,
-                                                         int rows, int limit, int* close_rows,
-                                                         int* distances) {
-  return WideCloseRows<LaneCountsAvx2>(query, first, step, rows, limit, close_rows, distances);
-}
-
-__attribute__((target("avx2,popcnt,avx512f,avx512vl,avx512vpopcntdq"))) int Avx512CloseRows(
-    const unsigned char* query, const unsigned char* first, size_t step, int rows, int limit,
-    int* close_rows, int* distances) {
-  return WideCloseRows<LaneCountsAvx512>(query, first, step, rows, limit, close_rows, distances);
+// AVX-512: a group of eight rows in one register, counted by VPOPCNTQ.
+__attribute__((target("avx512f,avx512vpopcntdq"))) int Avx512CloseRows(
+    const unsigned char* query, const SlicedDescriptors& rows, int limit, int* close_rows,
+    int* distances) {
+  const std::array<uint64_t, kWords> words = DescriptorWords(query);
+  __m512i q[kWords];
+  for (int w = 0; w < kWords; ++w) q[w] = _mm512_set1_epi64(static_cast<long long>(words[w]));
+  const __m512i limits = _mm512_set1_epi64(limit);
+  int n = 0;
+  const uint64_t* group = rows.words();
+  for (int first = 0; first < rows.rows(); first += kGroupRows, group += kWords * kGroupRows) {
+    __m512i sums = _mm512_setzero_si512();
+    for (int w = 0; w < kWords; ++w) {
+      const __m512i x = _mm512_loadu_si512(group + w * kGroupRows);
+      sums = _mm512_add_epi64(sums, _mm512_popcnt_epi64(_mm512_xor_si512(q[w], x)));
+    }
+    const unsigned below = _mm512_cmplt_epi64_mask(sums, limits);
+    if (below == 0) continue;
+    alignas(64) int64_t d[kGroupRows];
+    _mm512_store_si512(d, sums);
+    n = EmitClose(below, d, first, rows.rows(), close_rows, distances, n);
+  }
+  return n;
 }
 
 std::vector<internal::DistanceKernel> DetectKernels() {
   __builtin_cpu_init();
   std::vector<internal::DistanceKernel> kernels;
-  if (__builtin_cpu_supports("avx512vpopcntdq") && __builtin_cpu_supports("avx512vl")) {
+  if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vpopcntdq")) {
     kernels.push_back({"avx512-vpopcntdq", Avx512CloseRows});
   }
-  if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("popcnt")) {
-    kernels.push_back({"avx2", Avx2CloseRows});
-  }
+  if (__builtin_cpu_supports("avx2")) kernels.push_back({"avx2", Avx2CloseRows});
   if (__builtin_cpu_supports("popcnt")) kernels.push_back({"popcnt", PopcntCloseRows});
   kernels.push_back({"portable", PortableCloseRows});
   return kernels;
@@ -254,6 +251,19 @@ internal::CloseRowsFn CloseRows() {
 }  // namespace
 
 namespace internal {
+SlicedDescriptors::SlicedDescriptors(const cv::Mat& descriptors)
+    : rows_(descriptors.rows),
+      words_(static_cast<size_t>((descriptors.rows + kGroupRows - 1) / kGroupRows) * kWords *
+                 kGroupRows,
+             0) {
+  for (int r = 0; r < rows_; ++r) {
+    const std::array<uint64_t, kWords> row = DescriptorWords(descriptors.ptr<unsigned char>(r));
+    for (int w = 0; w < kWords; ++w) {
+      words_[SlicedIndex(r, w)] = row[w];
+    }
+  }
+}
+
 const std::vector<DistanceKernel>& DistanceKernels() {
   static const std::vector<DistanceKernel>* const kernels =
       new std::vector<DistanceKernel>(DetectKernels());
@@ -278,10 +288,7 @@ absl::Status MatchingOptions::Validate() const {
 }
 
 int HammingDistance(const unsigned char* a, const unsigned char* b) {
-  int row = 0;
-  int distance = 0;
-  CloseRows()(a, b, 0, 1, kDescriptorBits + 1, &row, &distance);
-  return distance;
+  return Query(a).DistanceTo(b);
 }
 
 std::vector<Match> MatchDescriptors(const cv::Mat& template_descriptors,
@@ -304,11 +311,10 @@ std::vector<Match> MatchDescriptors(const cv::Mat& template_descriptors,
   std::vector<int> close_rows(frame_descriptors.rows);
   std::vector<int> distances(frame_descriptors.rows);
   const internal::CloseRowsFn close = CloseRows();
+  const SlicedDescriptors frame(frame_descriptors);
   for (int t = 0; t < template_descriptors.rows; ++t) {
-    const int n = close(template_descriptors.ptr<unsigned char>(t),
-                        frame_descriptors.ptr<unsigned char>(0), frame_descriptors.step[0],
-                        frame_descriptors.rows, options.max_distance, close_rows.data(),
-                        distances.data());
+    const int n = close(template_descriptors.ptr<unsigned char>(t), frame, options.max_distance,
+                        close_rows.data(), distances.data());
     int filled = 0;
     for (int i = 0; i < n; ++i) {
       const int d = distances[i];

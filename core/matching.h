@@ -3,10 +3,12 @@
 #ifndef IAMRI_CORE_MATCHING_H_
 #define IAMRI_CORE_MATCHING_H_
 
+#include <cstdint>
 #include <opencv2/core.hpp>
 #include <vector>
 
 #include "absl/status/status.h"
+#include "core/descriptor.h"
 #include "core/types.h"
 
 namespace iamri {
@@ -36,12 +38,32 @@ std::vector<Match> MatchDescriptors(const cv::Mat& template_descriptors,
 int HammingDistance(const unsigned char* a, const unsigned char* b);
 
 namespace internal {
-// A distance kernel: the rows among `rows` 32-byte descriptors starting at `first`, `step`
-// bytes apart, whose Hamming distance to `query` is below `limit` — their indices into
-// `close_rows` and distances into `distances` (room for `rows` each), in row order; returns
-// how many.
-using CloseRowsFn = int (*)(const unsigned char* query, const unsigned char* first, size_t step,
-                            int rows, int limit, int* close_rows, int* distances);
+// Descriptors in the layout the distance kernels read: rows in groups of kGroupRows, each
+// group holding the first 64-bit word of its rows, then the second, and so on, so that one
+// vector holds the same word of several rows and their distances add up lane by lane without
+// a sum across lanes. The last group's missing rows are zero (kernels leave them out).
+class SlicedDescriptors {
+ public:
+  static constexpr int kGroupRows = 8;
+  static constexpr int kWords = kDescriptorBytes / 8;
+
+  // `descriptors`: CV_8U, kDescriptorBytes columns, any row step.
+  explicit SlicedDescriptors(const cv::Mat& descriptors);
+  int rows() const { return rows_; }
+  // Word w of rows g * kGroupRows .. g * kGroupRows + kGroupRows - 1 starts at
+  // words() + (g * kWords + w) * kGroupRows.
+  const uint64_t* words() const { return words_.data(); }
+
+ private:
+  int rows_;
+  std::vector<uint64_t> words_;
+};
+
+// A distance kernel: the rows of `rows` whose Hamming distance to the 32-byte `query` is below
+// `limit` — their indices into `close_rows` and distances into `distances` (room for
+// rows.rows() each), in row order; returns how many.
+using CloseRowsFn = int (*)(const unsigned char* query, const SlicedDescriptors& rows, int limit,
+                            int* close_rows, int* distances);
 struct DistanceKernel {
   const char* name;
   CloseRowsFn close_rows;

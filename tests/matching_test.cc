@@ -140,7 +140,7 @@ TEST(MatchDescriptorsTest, MatchesTheReference) {
 }
 
 // Every kernel this CPU runs against the bit-by-bit count: the same rows below the limit, in
-// order, for row counts around the kernels' steps of four, a row step other than 32 bytes,
+// order, for row counts around the kernels' groups of eight, a row step other than 32 bytes,
 // and limits from nothing to everything.
 TEST(DistanceKernelsTest, AgreeWithTheBitCount) {
   cv::RNG rng(21);
@@ -157,7 +157,9 @@ TEST(DistanceKernelsTest, AgreeWithTheBitCount) {
   int compared = 0;
   for (const internal::DistanceKernel& kernel : internal::DistanceKernels()) {
     for (const cv::Mat& f : {frame, frame_view}) {
-      for (int rows : {0, 1, 3, 4, 5, 8, 202, 203}) {
+      for (int rows : {0, 1, 3, 4, 5, 7, 8, 9, 16, 202, 203}) {
+        const internal::SlicedDescriptors sliced(f.rowRange(0, rows));
+        ASSERT_EQ(sliced.rows(), rows);
         for (int limit : {0, 40, 80, 128, 257}) {
           for (int q = 0; q < queries.rows; ++q) {
             std::vector<int> expected_rows;
@@ -174,8 +176,8 @@ TEST(DistanceKernelsTest, AgreeWithTheBitCount) {
             }
             std::vector<int> close_rows(rows + 1, -1);
             std::vector<int> distances(rows + 1, -1);
-            const int n = kernel.close_rows(queries.ptr<uint8_t>(q), f.ptr<uint8_t>(0), f.step[0],
-                                            rows, limit, close_rows.data(), distances.data());
+            const int n = kernel.close_rows(queries.ptr<uint8_t>(q), sliced, limit,
+                                            close_rows.data(), distances.data());
             ASSERT_EQ(n, static_cast<int>(expected_rows.size()))
                 << kernel.name << " rows " << rows << " limit " << limit;
             close_rows.resize(n);

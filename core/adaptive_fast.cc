@@ -427,17 +427,35 @@ std::vector<cv::Rect> GridCells(const cv::Rect& region, int cell_size) {
 
 namespace {
 
-// Exact sums of the gray values and of their squares over one row of `width` pixels starting at
-// `row`; `readable` pixels from `row` lie inside the image row (at least `width`).
-void AddRowSums(const uint8_t* row, int width, [[maybe_unused]] int readable, int64_t* sum,
-                int64_t* squares) {
-  int x = 0;
-  uint32_t row_sum = 0;
-  uint32_t row_squares = 0;
+// Exact sums of the gray values and of their squares over `cell`, added to *sum, *squares.
+void AddCellSums(const cv::Mat& image, const cv::Rect& cell, int64_t* sum, int64_t* squares) {
+  // Pixels from the cell's left edge to the image's right edge, which the last block may read.
+  [[maybe_unused]] const int readable = image.cols - cell.x;
+  int x_vector = 0;  // Pixels of each row the vector loop covers.
 #if CV_SIMD128
+  // A block adds at most 16 x 255^2 to the squares: 4096 blocks stay below 2^32, which the sum
+  // of the lanes (read as unsigned) holds, so the lanes are emptied into the totals by then.
+  constexpr int kMaxBlocks = 4096;
+  const int full_blocks = cell.width / kLanes;
+  const bool masked_tail = cell.width % kLanes != 0 && full_blocks * kLanes + kLanes <= readable;
+  const int blocks_per_row = full_blocks + (masked_tail ? 1 : 0);
+  x_vector = masked_tail ? cell.width : full_blocks * kLanes;
+  static const uint8_t kLaneIndex[kLanes] = {0, 1, 2, 3, 4, 5, 6, 7,
+                                             8, 9, 10, 11, 12, 13, 14, 15};
+  // The tail as one block with the pixels past the cell zeroed.
+  const cv::v_uint8x16 keep = cv::v_load(kLaneIndex) <
+                              cv::v_setall_u8(static_cast<uint8_t>(cell.width % kLanes));
   cv::v_uint32x4 sums = cv::v_setzero_u32();
   cv::v_int32x4 products = cv::v_setzero_s32();
-  auto add_block = [&](const cv::v_uint8x16& pixels) {
+  int blocks = 0;
+  const auto flush = [&]() {
+    *sum += cv::v_reduce_sum(sums);
+    *squares += static_cast<uint32_t>(cv::v_reduce_sum(products));
+    sums = cv::v_setzero_u32();
+    products = cv::v_setzero_s32();
+    blocks = 0;
+  };
+  const auto add_block = [&](const cv::v_uint8x16& pixels) {
     cv::v_uint16x8 low;
     cv::v_uint16x8 high;
     cv::v_expand(pixels, low, high);
@@ -445,25 +463,22 @@ void AddRowSums(const uint8_t* row, int width, [[maybe_unused]] int readable, in
     products += cv::v_dotprod(cv::v_reinterpret_as_s16(low), cv::v_reinterpret_as_s16(low)) +
                 cv::v_dotprod(cv::v_reinterpret_as_s16(high), cv::v_reinterpret_as_s16(high));
   };
-  for (; x + kLanes <= width; x += kLanes) add_block(cv::v_load(row + x));
-  if (x < width && x + kLanes <= readable) {
-    // The tail as one block with the pixels past `width` zeroed.
-    static const uint8_t kLaneIndex[kLanes] = {0, 1, 2, 3, 4, 5, 6, 7,
-                                               8, 9, 10, 11, 12, 13, 14, 15};
-    const cv::v_uint8x16 keep =
-        cv::v_load(kLaneIndex) < cv::v_setall_u8(static_cast<uint8_t>(width - x));
-    add_block(cv::v_load(row + x) & keep);
-    x = width;
+  for (int y = cell.y; y < cell.y + cell.height; ++y) {
+    if (blocks + blocks_per_row > kMaxBlocks) flush();
+    const uint8_t* row = image.ptr<uint8_t>(y) + cell.x;
+    for (int b = 0; b < full_blocks; ++b) add_block(cv::v_load(row + b * kLanes));
+    if (masked_tail) add_block(cv::v_load(row + full_blocks * kLanes) & keep);
+    blocks += blocks_per_row;
   }
-  row_sum = cv::v_reduce_sum(sums);
-  row_squares = static_cast<uint32_t>(cv::v_reduce_sum(products));
+  flush();
 #endif
-  for (; x < width; ++x) {
-    row_sum += row[x];
-    row_squares += static_cast<uint32_t>(row[x]) * row[x];
+  for (int y = cell.y; y < cell.y + cell.height; ++y) {
+    const uint8_t* row = image.ptr<uint8_t>(y) + cell.x;
+    for (int x = x_vector; x < cell.width; ++x) {
+      *sum += row[x];
+      *squares += static_cast<uint32_t>(row[x]) * row[x];
+    }
   }
-  *sum += row_sum;
-  *squares += row_squares;
 }
 
 // Appends (x0 + i, y) for every i < width with scores[i] > 0, in order. Branch-free: every
@@ -485,15 +500,13 @@ void AppendCorners(const uint16_t* scores, int width, int x0, int y,
 
 double AdaptiveThreshold(const cv::Mat& image, const cv::Rect& cell, double min_mean) {
   if (cell.area() <= 0) return 0.0;
-  // Exact integer sums of the gray values and of their squares (a row of up to 2^16 pixels
-  // keeps its squares below 2^32), then the population variance (1/n, as eq. 3) in the same
-  // floating-point steps as cv::meanStdDev, which this replaces: bit for bit the same T_a
-  // (tests/adaptive_fast_test.cc) without its per-call set-up, which dominated on 30 x 30 cells.
+  // Exact integer sums of the gray values and of their squares, then the population variance
+  // (1/n, as eq. 3) in the same floating-point steps as cv::meanStdDev, which this replaces:
+  // bit for bit the same T_a (tests/adaptive_fast_test.cc) without its per-call set-up, which
+  // dominated on 30 x 30 cells.
   int64_t sum = 0;
   int64_t squares = 0;
-  for (int y = cell.y; y < cell.y + cell.height; ++y) {
-    AddRowSums(image.ptr<uint8_t>(y) + cell.x, cell.width, image.cols - cell.x, &sum, &squares);
-  }
+  AddCellSums(image, cell, &sum, &squares);
   const double scale = 1.0 / cell.area();
   const double mean = static_cast<double>(sum) * scale;
   const double deviation =

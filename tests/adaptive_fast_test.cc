@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <cstdint>
 #include <opencv2/imgproc.hpp>
 #include <set>
 #include <string>
@@ -177,6 +178,31 @@ TEST(AdaptiveThresholdTest, SameBitsAsMeanStdDev) {
     cv::meanStdDev(image(cell), mean, deviation);
     const double expected = deviation[0] * deviation[0] / std::max(mean[0], 1.0);
     ASSERT_EQ(AdaptiveThreshold(image, cell, 1.0), expected) << "width " << width;
+  }
+}
+
+// Cells far larger than the grid's, bright enough that the squares of one vector lane pass
+// 2^31: the same T_a as exact 64-bit sums give, with eq. 3's steps.
+TEST(AdaptiveThresholdTest, LargeBrightCellsStayExact) {
+  cv::RNG rng(12);
+  cv::Mat image(700, 650, CV_8U);
+  rng.fill(image, cv::RNG::UNIFORM, 200, 256);
+  for (const cv::Rect& cell : {cv::Rect(0, 0, 650, 700), cv::Rect(3, 5, 641, 690),
+                               cv::Rect(17, 0, 633, 700)}) {
+    int64_t sum = 0;
+    int64_t squares = 0;
+    for (int y = cell.y; y < cell.y + cell.height; ++y) {
+      for (int x = cell.x; x < cell.x + cell.width; ++x) {
+        sum += image.at<uint8_t>(y, x);
+        squares += image.at<uint8_t>(y, x) * image.at<uint8_t>(y, x);
+      }
+    }
+    const double scale = 1.0 / cell.area();
+    const double mean = static_cast<double>(sum) * scale;
+    const double deviation =
+        std::sqrt(std::max(static_cast<double>(squares) * scale - mean * mean, 0.0));
+    EXPECT_EQ(AdaptiveThreshold(image, cell, 1.0), deviation * deviation / std::max(mean, 1.0))
+        << cell;
   }
 }
 

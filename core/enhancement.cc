@@ -1,6 +1,7 @@
 #include "core/enhancement.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstdint>
 #include <opencv2/imgproc.hpp>
@@ -103,10 +104,24 @@ NodeBrightness ClassifyBrightness(double average, const EnhancementOptions& opti
 }
 
 std::vector<unsigned char> AdaptiveGammaTable(const cv::Mat& patch) {
-  std::vector<double> histogram(kGrayLevels, 0.0);
+  // Integer counts, in kTables interleaved tables so that a run of equal pixels does not wait
+  // on its own stores (a patch of a bright node is mostly one level); exact, so P(s) is the
+  // same as from counting in doubles.
+  constexpr int kTables = 4;
+  std::array<std::array<uint32_t, kGrayLevels>, kTables> counts{};
   for (int y = 0; y < patch.rows; ++y) {
     const uint8_t* row = patch.ptr<uint8_t>(y);
-    for (int x = 0; x < patch.cols; ++x) histogram[row[x]] += 1.0;
+    int x = 0;
+    for (; x + kTables <= patch.cols; x += kTables) {
+      for (int k = 0; k < kTables; ++k) ++counts[k][row[x + k]];
+    }
+    for (; x < patch.cols; ++x) ++counts[0][row[x]];
+  }
+  std::vector<double> histogram(kGrayLevels, 0.0);
+  for (int s = 0; s < kGrayLevels; ++s) {
+    uint32_t count = 0;
+    for (int k = 0; k < kTables; ++k) count += counts[k][s];
+    histogram[s] = static_cast<double>(count);
   }
   const double total = static_cast<double>(patch.total());
   std::vector<unsigned char> table(kGrayLevels);

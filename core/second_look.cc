@@ -2,9 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
-#include <map>
 #include <numeric>
-#include <set>
 #include <tuple>
 #include <utility>
 #include <opencv2/imgproc.hpp>
@@ -115,8 +113,8 @@ std::vector<int> Neighbourhood(const std::vector<Vote>& votes, const BinKey& key
 
 // Votes the neighbourhood of `key` would hold if the votes of its scale and rotation bins fell
 // uniformly over the frame: coarse position bins gather more random votes than fine ones.
-double ExpectedRandomVotes(const std::map<std::pair<int, int>, int>& slabs, const BinKey& key,
-                           double template_diameter, double frame_area,
+double ExpectedRandomVotes(const absl::flat_hash_map<std::pair<int, int>, int>& slabs,
+                           const BinKey& key, double template_diameter, double frame_area,
                            const SecondLookOptions& options) {
   const int bins = RotationBins(options);
   double expected = 0.0;
@@ -236,19 +234,22 @@ std::optional<CandidateRegion> NextCandidate(absl::Span<const Correspondence> co
   // first look; their votes are left out.
   std::vector<Vote> votes;
   std::vector<int> voters;  // The correspondence of each vote.
-  std::set<BinKey> keys;  // The bins holding votes.
+  std::vector<BinKey> keys;  // The bins holding votes, sorted, each once (below).
   for (size_t i = 0; i < correspondences.size(); ++i) {
     const Vote vote = CastVote(correspondences[i], reference, template_diameter, options);
     if (vote.diameter > options.max_module_diameter_px) continue;
     votes.push_back(vote);
     voters.push_back(static_cast<int>(i));
-    keys.insert(vote.key);
+    keys.push_back(vote.key);
   }
   // The bins whose neighbourhoods (+-1 in every dimension, rotation circular) hold the most
   // votes are examined; random votes crowd into a neighbourhood as easily as true ones, but
   // true ones also agree on one similarity: the peak is the examined bin with the largest
   // such agreement.
-  std::map<std::pair<int, int>, int> slabs;  // Votes per (scale, rotation) bin.
+  std::sort(keys.begin(), keys.end());
+  keys.erase(std::unique(keys.begin(), keys.end()), keys.end());
+  // Votes per (scale, rotation) bin; only looked up.
+  absl::flat_hash_map<std::pair<int, int>, int> slabs;
   for (const Vote& vote : votes) ++slabs[{vote.key.scale, vote.key.rotation}];
   const double frame_area = static_cast<double>(frame_size.area());
   // Every vote counted once for each key scale it neighbours, in that scale's position bins,

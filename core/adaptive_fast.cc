@@ -364,6 +364,7 @@ const std::vector<RowScoreKernel>& RowScoreKernels() {
       new std::vector<RowScoreKernel>(DetectRowScoreKernels());
   return *kernels;
 }
+
 }  // namespace internal
 
 absl::Status AdaptiveFastOptions::Validate() const {
@@ -481,22 +482,72 @@ void AddCellSums(const cv::Mat& image, const cv::Rect& cell, int64_t* sum, int64
   }
 }
 
-// Appends (x0 + i, y) for every i < width with scores[i] > 0, in order. Branch-free: every
-// position is written and the count moves past the non-zero ones only, since whether a pixel
-// is a corner is too irregular for a branch to predict.
-void AppendCorners(const uint16_t* scores, int width, int x0, int y,
-                   std::vector<cv::Point>* corners) {
-  size_t n = corners->size();
-  corners->resize(n + width);
-  cv::Point* out = corners->data();
-  for (int i = 0; i < width; ++i) {
+// Corner listing (internal::ListCornersFn). Whether a pixel is a corner is too irregular for a
+// branch to predict, so neither kernel branches on it.
+
+// Pixels begin .. end - 1 into out[n ...]: every position is written and the count moves past
+// the non-zero scores only; returns the new count.
+inline int ListBranchFree(const uint16_t* scores, int begin, int end, int x0, int y,
+                          cv::Point* out, int n) {
+  for (int i = begin; i < end; ++i) {
     out[n] = cv::Point(x0 + i, y);
     n += scores[i] != 0;
   }
-  corners->resize(n);
+  return n;
+}
+
+int ScalarListCorners(const uint16_t* scores, int width, int x0, int y, cv::Point* out) {
+  return ListBranchFree(scores, 0, width, x0, y, out, 0);
+}
+
+#if defined(__x86_64__) && defined(__GNUC__)
+// AVX-512: the positions of 8 pixels as 8 (x, y) pairs in one register, the non-zero scores'
+// pairs packed to its low end (VPCOMPRESSQ) and the whole register stored; the count moves
+// past the packed ones, so the next store overwrites the rest (the room for `width` positions
+// holds every store). The tail's pixels go the scalar way.
+__attribute__((target("avx512f,avx512bw,avx512vl"))) int Avx512ListCorners(
+    const uint16_t* scores, int width, int x0, int y, cv::Point* out) {
+  constexpr int kPairs = 8;
+  static_assert(sizeof(cv::Point) == sizeof(int64_t), "a position is two 32-bit integers");
+  __m512i pairs = _mm512_setr_epi32(x0, y, x0 + 1, y, x0 + 2, y, x0 + 3, y, x0 + 4, y, x0 + 5,
+                                    y, x0 + 6, y, x0 + 7, y);
+  const __m512i step = _mm512_setr_epi32(kPairs, 0, kPairs, 0, kPairs, 0, kPairs, 0, kPairs, 0,
+                                         kPairs, 0, kPairs, 0, kPairs, 0);
+  int n = 0;
+  int i = 0;
+  for (; i + kPairs <= width; i += kPairs) {
+    const __m128i block = _mm_loadu_si128(reinterpret_cast<const __m128i*>(scores + i));
+    const __mmask8 corner = _mm_test_epi16_mask(block, block);
+    _mm512_storeu_si512(out + n, _mm512_maskz_compress_epi64(corner, pairs));
+    n += __builtin_popcount(corner);
+    pairs = _mm512_add_epi32(pairs, step);
+  }
+  return ListBranchFree(scores, i, width, x0, y, out, n);
+}
+#endif
+
+std::vector<internal::CornerListKernel> DetectCornerListKernels() {
+  std::vector<internal::CornerListKernel> kernels;
+#if defined(__x86_64__) && defined(__GNUC__)
+  __builtin_cpu_init();
+  if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
+      __builtin_cpu_supports("avx512vl")) {
+    kernels.push_back({"avx512", Avx512ListCorners});
+  }
+#endif
+  kernels.push_back({"scalar", ScalarListCorners});
+  return kernels;
 }
 
 }  // namespace
+
+namespace internal {
+const std::vector<CornerListKernel>& CornerListKernels() {
+  static const std::vector<CornerListKernel>* const kernels =
+      new std::vector<CornerListKernel>(DetectCornerListKernels());
+  return *kernels;
+}
+}  // namespace internal
 
 double AdaptiveThreshold(const cv::Mat& image, const cv::Rect& cell, double min_mean) {
   if (cell.area() <= 0) return 0.0;
@@ -607,9 +658,11 @@ namespace {
 
 // The candidate corners of a detection: positions in the score map's coordinates, cell by cell
 // (those of cells[k] at begin[k] .. begin[k + 1]), and whether each beat its 8 neighbours
-// when its cell was scored.
+// when its cell was scored. points[0 .. count) are in use, the rest is room the corner lists
+// are written into.
 struct Candidates {
   std::vector<cv::Point> points;
+  size_t count = 0;
   std::vector<uint8_t> local_maximum;
   std::vector<size_t> begin;
 };
@@ -621,9 +674,15 @@ int ScoreCell(const cv::Mat& image, const cv::Rect& cell, const cv::Rect& padded
               const Offsets& offsets, int per_cell_target, const AdaptiveFastOptions& options,
               cv::Mat1w* scores, Candidates* candidates) {
   const internal::RowScoresFn row_scores_of = RowScores();
+  static const internal::ListCornersFn list_corners =
+      internal::CornerListKernels().front().list_corners;
   std::vector<cv::Point>& points = candidates->points;
-  const size_t cell_begin = points.size();
+  size_t& count = candidates->count;
+  const size_t cell_begin = count;
   candidates->begin.push_back(cell_begin);
+  // Room for every pixel of the cell, grown geometrically (each growth zeroes what it adds).
+  const size_t room = cell_begin + static_cast<size_t>(cell.area());
+  if (points.size() < room) points.resize(std::max(room, 2 * points.size()));
   double threshold =
       std::max(options.min_threshold, AdaptiveThreshold(image, cell, options.min_mean));
   for (int attempt = 0;; ++attempt) {
@@ -633,11 +692,12 @@ int ScoreCell(const cv::Mat& image, const cv::Rect& cell, const cv::Rect& padded
       uint16_t* const cell_row = scores->ptr<uint16_t>(y - padded.y) + (cell.x - padded.x);
       row_scores_of(image.ptr<uint8_t>(y) + cell.x, offsets.data(), cell.width,
                     image.cols - kCircleRadius - cell.x, t, options.arc_length, cell_row);
-      AppendCorners(cell_row, cell.width, cell.x - padded.x, y - padded.y, &points);
+      count += list_corners(cell_row, cell.width, cell.x - padded.x, y - padded.y,
+                            points.data() + count);
     }
-    candidates->local_maximum.resize(points.size());
+    candidates->local_maximum.resize(count);
     int found = 0;
-    for (size_t i = cell_begin; i < points.size(); ++i) {
+    for (size_t i = cell_begin; i < count; ++i) {
       candidates->local_maximum[i] = IsLocalMaximum(*scores, points[i].x, points[i].y);
       found += candidates->local_maximum[i];
     }
@@ -646,8 +706,8 @@ int ScoreCell(const cv::Mat& image, const cv::Rect& cell, const cv::Rect& padded
         IntegerThreshold(next) >= t) {
       return attempt;
     }
-    for (size_t i = cell_begin; i < points.size(); ++i) (*scores)(points[i].y, points[i].x) = 0;
-    points.resize(cell_begin);
+    for (size_t i = cell_begin; i < count; ++i) (*scores)(points[i].y, points[i].x) = 0;
+    count = cell_begin;
     threshold = next;
   }
 }
@@ -716,7 +776,7 @@ absl::StatusOr<FastResult> DetectAdaptiveFast(const cv::Mat& image, const cv::Re
     result.halvings += ScoreCell(image, cell, padded, offsets, per_cell_target, options, &scores,
                                  &candidates);
   }
-  candidates.begin.push_back(candidates.points.size());
+  candidates.begin.push_back(candidates.count);
   const size_t keep_at_most = static_cast<size_t>(
       std::max(options.max_corners_per_cell, kCornersPerTargetFeature * per_cell_target));
   result.corners =

@@ -93,6 +93,18 @@ struct RowScoreKernel {
 // The kernels this CPU runs (chosen at run time), the one detection uses first; all give the
 // same scores (tests compare them).
 const std::vector<RowScoreKernel>& RowScoreKernels();
+
+// A corner-listing kernel: writes (x0 + i, y) for every i < width with scores[i] > 0, in
+// order of i, to out[0 ...] (room for `width` positions, all of which it may write), and
+// returns how many.
+using ListCornersFn = int (*)(const uint16_t* scores, int width, int x0, int y, cv::Point* out);
+struct CornerListKernel {
+  const char* name;
+  ListCornersFn list_corners;
+};
+// As RowScoreKernels: the kernels this CPU runs, the one detection uses first; all give the
+// same lists (tests compare them).
+const std::vector<CornerListKernel>& CornerListKernels();
 }  // namespace internal
 
 }  // namespace iamri

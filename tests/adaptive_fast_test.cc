@@ -122,6 +122,31 @@ TEST(RowScoreKernelsTest, AgreeWithTheSegmentTest) {
   EXPECT_GT(corners, 1000);
 }
 
+// Every corner-listing kernel this CPU runs against a plain loop, on rows of every width around
+// the vector kernel's 8 pixels and of every density.
+TEST(CornerListKernelsTest, AgreeWithAPlainLoop) {
+  cv::RNG rng(32);
+  ASSERT_FALSE(internal::CornerListKernels().empty());
+  int listed = 0;
+  for (const internal::CornerListKernel& kernel : internal::CornerListKernels()) {
+    for (int width : {0, 1, 7, 8, 9, 15, 16, 17, 30, 64, 101}) {
+      for (double density : {0.0, 0.1, 0.5, 0.9, 1.0}) {
+        std::vector<uint16_t> scores(width);
+        for (uint16_t& s : scores) s = rng.uniform(0.0, 1.0) < density ? rng.uniform(1, 600) : 0;
+        std::vector<cv::Point> expected;
+        for (int i = 0; i < width; ++i) {
+          if (scores[i] != 0) expected.emplace_back(40 + i, 13);
+        }
+        std::vector<cv::Point> corners(width, cv::Point(-1, -1));
+        corners.resize(kernel.list_corners(scores.data(), width, 40, 13, corners.data()));
+        EXPECT_EQ(corners, expected) << kernel.name << " width " << width << " density " << density;
+        listed += static_cast<int>(corners.size());
+      }
+    }
+  }
+  EXPECT_GT(listed, 300);
+}
+
 TEST(SegmentTestTest, TwelveIsStricterThanNine) {
   // A bright wedge covering 10 circle pixels: FAST-9 fires, FAST-12 does not.
   cv::Mat image(9, 9, CV_8U, cv::Scalar(50));

@@ -956,7 +956,11 @@ class Report:
                 "(the Google Benchmark frame, one template) and of `BM_CvOrbDetectAndCompute`, "
                 "collected only inside each benchmark body by bench/run_all. Unlike times they "
                 "repeat exactly on a shared machine; they understate the gain of vector code "
-                "(one instruction, many pixels). Lines starting with a dash are parts of the "
+                "(one instruction, many pixels) and miss what a branch mispredicted costs. "
+                "Valgrind runs no AVX-512, so where a kernel is chosen at run time (matching's "
+                "distances, FAST's corner lists) these counts are of the AVX2 or scalar one, "
+                "not of the AVX-512 one the times above come from on this machine. Lines "
+                "starting with a dash are parts of the "
                 "line above them; the extraction line counts the frame's and the second look's "
                 "regions.\n\n" +
                 table(["Stage", "Ir (M)", "Share of Identify", "× ORB's Ir"], rows) + "\n")

@@ -32,6 +32,10 @@ absl::Status TemplateIndexOptions::Validate() const {
     return absl::InvalidArgumentError(
         absl::StrCat("index.max_distance must be in [1, 256], got ", max_distance));
   }
+  if (nearest_margin < 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("index.nearest_margin must be >= 0, got ", nearest_margin));
+  }
   if (min_templates < 0) {
     return absl::InvalidArgumentError(
         absl::StrCat("index.min_templates must be >= 0, got ", min_templates));
@@ -116,7 +120,10 @@ std::vector<std::vector<Match>> TemplateIndex::MatchFrame(const cv::Mat& frame_d
     // A pair sharing several chunks is found in each of their tables.
     std::sort(hits.begin(), hits.end());
     hits.erase(std::unique(hits.begin(), hits.end()), hits.end());
+    int nearest = options_.max_distance;
+    for (const auto& hit : hits) nearest = std::min(nearest, hit.second);
     for (const auto& [g, d] : hits) {
+      if (d > nearest + options_.nearest_margin) continue;
       const uint32_t t = owner_[g];
       matches[t].push_back(Match{static_cast<int>(g - first_[t]), f, d});
     }

@@ -10,10 +10,14 @@
 // whole chunk with probability about 1 - (1 - (1 - d / 256)^16)^16: 87 % at 32 bits, 66 % at
 // 40 (exactly 1 below 16 bits).
 //
-// A template is a candidate when the frame features its index matches agree on one similarity
-// transform (the second look's Hough vote, NextCandidate, over every module size) with at least
-// min_votes distinct supporters: a template in the frame collects such a cluster, one that is
-// absent scatters its chance matches.
+// A frame feature votes only for the template features nearest to it in the whole index (within
+// nearest_margin bits of its nearest one, over every template): where a module is in view its
+// own features are nearer to the frame's than the chance matches of other modules' are, so the
+// chance matches that similar textures of many templates hold are mostly left out. A template
+// is a candidate when the frame features voting for it agree on one similarity transform (the
+// second look's Hough vote, NextCandidate, over every module size) with at least min_votes
+// distinct supporters: a template in the frame collects such a cluster, one that is absent
+// scatters its chance matches.
 //
 // Why hand-made and not cv::flann's LSH: FLANN draws its hash bits from the process-wide
 // std::rand() state (the same templates give another index, and other candidates, depending on
@@ -45,16 +49,30 @@ struct TemplateIndexOptions {
   // 256). True matches of a module in the frame lie mostly below 40; every template feature
   // holds a chance match of some frame feature from about 36 on.
   int max_distance = 40;
-  // A template is a candidate when at least this many distinct matches agree on one similarity.
-  // Templates absent from our test frames reached 7 at most (box_in_scene, 40 bits).
-  int min_votes = 8;
+  // A frame feature's matches are kept when they are within this many bits of its nearest one
+  // (over every template of the index); 0 keeps its nearest ones only (ties kept), max_distance
+  // or more every match. Measured on the envelope's sets beside 100 templates of other modules
+  // (bench/harness --configs=crowd, 199 modules in 148 frames), with min_votes below (times: two
+  // harness runs at a time on this 2-core machine):
+  //   every match, min_votes 8 (before):  131 found, identify 4.7 s summed over the sets' medians
+  //   margin 6, min_votes 6:              133 found, 2.2 s
+  //   margin 2, min_votes 4:              142 found, 1.5 s
+  //   margin 0, min_votes 4:              141 found, 0.65 s
+  //   margin 0, min_votes 3 (defaults):   148 found, 1.3 s
+  //   margin 0, min_votes 2:              159 found, 1 false detection, 6.0 s
+  // and in bench/iamri_bench_templates at 100 templates 5.75 templates go on per frame instead
+  // of 26.75, with the same detections as one template at a time.
+  int nearest_margin = 0;
+  // A template is a candidate when at least this many distinct votes agree on one similarity.
+  int min_votes = 3;
   // Below this many templates the index does not vote: every template is a candidate
-  // (Candidates), so every template is identified one by one, which is exact. The vote above needs matches
-  // within max_distance, and modules far away (64-165 px wide) rarely collect 8 of them: through
-  // the index the env_far set of the accuracy bench fell from 15/20 to 4/20 (bench/harness
-  // --configs=index), while a larger max_distance lets almost every absent template through
-  // (99 of 100 at 64 bits). A robot's few module types are therefore identified exactly, and
-  // the index pays where one-by-one identification would cost the most.
+  // (Candidates), so every template is identified one by one, which is exact. The vote needs
+  // matches within max_distance, and modules far away (64-165 px wide) rarely collect enough of
+  // them: with the vote forced on the envelope's own four templates (bench/harness
+  // --configs=index-3) 160 of its 199 modules are found, 173 one by one (env_far 9 / 15 of 20),
+  // while a larger max_distance lets almost every absent template through (99 of 100 at 64 bits,
+  // before the nearest-only vote). A robot's few module types are therefore identified exactly,
+  // and the index pays where one-by-one identification would cost the most.
   int min_templates = 32;
 
   absl::Status Validate() const;
@@ -74,15 +92,16 @@ class TemplateIndex {
   // tables and the descriptor copy built.
   bool Votes() const { return static_cast<int>(templates_.size()) >= options_.min_templates; }
 
-  // Per template (index order), every pair of a frame descriptor and a template descriptor
-  // within max_distance that the tables find (Match::template_index is the template's own
-  // feature index), ordered by frame index, then template feature. Empty lists when the index
-  // does not vote (it has no tables then).
+  // Per template (index order), the pairs of a frame descriptor and a template descriptor within
+  // max_distance that the tables find and that are within nearest_margin of the frame
+  // descriptor's nearest pair (Match::template_index is the template's own feature index),
+  // ordered by frame index, then template feature. Empty lists when the index does not vote (it
+  // has no tables then).
   std::vector<std::vector<Match>> MatchFrame(const cv::Mat& frame_descriptors) const;
 
-  // Indices (index order) of the templates whose matches with `frame` hold a cluster of
-  // min_votes distinct matches agreeing on one similarity; every template when the index holds
-  // fewer than min_templates. `bins` gives the vote's bins
+  // Indices (index order) of the templates whose matches with `frame` (MatchFrame) hold a
+  // cluster of min_votes distinct matches agreeing on one similarity; every template when the
+  // index holds fewer than min_templates. `bins` gives the vote's bins
   // (scale, rotation, position, agreement); its vote threshold and module size limit are not
   // used.
   std::vector<int> Candidates(const Features& frame, const SecondLookOptions& bins) const;

@@ -90,6 +90,49 @@ TEST(TemplateIndexTest, FindsEveryPairWithinFifteenBitsAndOnlyTruePairs) {
   EXPECT_GT(reported.size(), planted.size());
 }
 
+// A frame feature keeps only the pairs within nearest_margin bits of its nearest one, over every
+// template: the chance matches of other templates are left out where its own template is nearer.
+TEST(TemplateIndexTest, KeepsOnlyPairsNearTheNearestOne) {
+  std::mt19937 rng(11);
+  std::vector<std::shared_ptr<const Template>> templates;
+  for (int t = 0; t < 2; ++t) templates.push_back(RandomTemplate("t" + std::to_string(t), 50, &rng));
+  TemplateIndexOptions options;
+  options.min_templates = 1;
+  options.nearest_margin = 6;
+  absl::StatusOr<TemplateIndex> index = TemplateIndex::Build(templates, options);
+  ASSERT_TRUE(index.ok()) << index.status();
+  // Frame row f is feature f of t0 with near[f] bits flipped; t1's feature f is that frame row
+  // with far[f] bits flipped (so that the pair differs in exactly far[f] bits). Every pair is
+  // within 15 bits, so the tables find it for sure (one of 16 chunks is left whole).
+  const std::vector<int> near = {2, 2, 8, 0, 1};
+  const std::vector<int> far = {8, 9, 12, 6, 15};
+  cv::Mat frame(static_cast<int>(near.size()), kDescriptorBytes, CV_8UC1);
+  auto t1 = std::make_shared<Template>(*templates[1]);
+  t1->features.descriptors = templates[1]->features.descriptors.clone();
+  for (int f = 0; f < frame.rows; ++f) {
+    CopyWithFlips(templates[0]->features.descriptors, f, near[f], &rng, &frame, f);
+    CopyWithFlips(frame, f, far[f], &rng, &t1->features.descriptors, f);
+  }
+  templates[1] = t1;
+  index = TemplateIndex::Build(templates, options);
+  ASSERT_TRUE(index.ok()) << index.status();
+  const std::vector<std::vector<Match>> found = index->MatchFrame(frame);
+  ASSERT_EQ(found.size(), 2u);
+  auto rows = [](const std::vector<Match>& matches) {
+    std::vector<int> r;
+    for (const Match& m : matches) r.push_back(m.frame_index);
+    return r;
+  };
+  // t1's pair is kept where it is within 6 bits of t0's: rows 0 (2 / 8), 2 (8 / 12), 3 (0 / 6).
+  EXPECT_EQ(rows(found[0]), (std::vector<int>{0, 1, 2, 3, 4}));
+  EXPECT_EQ(rows(found[1]), (std::vector<int>{0, 2, 3}));
+  // With a margin of max_distance every pair within max_distance is kept.
+  options.nearest_margin = options.max_distance;
+  index = TemplateIndex::Build(templates, options);
+  ASSERT_TRUE(index.ok()) << index.status();
+  EXPECT_EQ(rows(index->MatchFrame(frame)[1]), (std::vector<int>{0, 1, 2, 3, 4}));
+}
+
 // Below min_templates every template is a candidate whatever the frame holds (exact
 // identification) and the index holds no tables; from min_templates on the vote decides, and
 // random descriptors win none.
@@ -127,6 +170,9 @@ TEST(TemplateIndexTest, BadInputGivesClearStatuses) {
   options.max_distance = 0;
   EXPECT_EQ(TemplateIndex::Build({}, options).status().code(), absl::StatusCode::kInvalidArgument);
   options = TemplateIndexOptions();
+  options.nearest_margin = -1;
+  EXPECT_EQ(TemplateIndex::Build({}, options).status().code(), absl::StatusCode::kInvalidArgument);
+  options = TemplateIndexOptions();
   options.min_votes = 1;
   EXPECT_EQ(TemplateIndex::Build({}, options).status().code(), absl::StatusCode::kInvalidArgument);
   absl::StatusOr<TemplateIndex> empty = TemplateIndex::Build({}, {});
@@ -139,7 +185,7 @@ TEST(TemplateIndexTest, BadInputGivesClearStatuses) {
 class ManyTemplatesTest : public ::testing::Test {
  protected:
   void SetUp() override {
-    // The index's vote even for these 10 templates (by default it is consulted from 32 on).
+    // The index's vote even for these 18 templates (by default it is consulted from 32 on).
     IdentifierOptions options;
     options.index.min_templates = 1;
     absl::StatusOr<Identifier> identifier = Identifier::Create(options);
@@ -153,11 +199,14 @@ class ManyTemplatesTest : public ::testing::Test {
     for (const char* name : {"building.jpg", "home.jpg", "baboon.jpg", "starry_night.jpg",
                              "messi5.jpg", "aero1.jpg", "butterfly.jpg", "leuvenA.jpg"}) {
       const cv::Mat photo = LoadPhoto(name);
-      // The photograph's left half, 400 px wide: another module than the whole one.
-      cv::Mat half;
-      cv::resize(photo(cv::Rect(0, 0, photo.cols / 2, photo.rows)), half,
-                 cv::Size(400, 400 * photo.rows / (photo.cols / 2)), 0, 0, cv::INTER_AREA);
-      Add(std::string(name, std::string(name).find('.')) + "-left", half);
+      // The photograph's halves, 400 px wide: other modules than the whole one.
+      for (const int side : {0, 1}) {
+        cv::Mat half;
+        cv::resize(photo(cv::Rect(side * (photo.cols / 2), 0, photo.cols / 2, photo.rows)), half,
+                   cv::Size(400, 400 * photo.rows / (photo.cols / 2)), 0, 0, cv::INTER_AREA);
+        Add(std::string(name, std::string(name).find('.')) + (side == 0 ? "-left" : "-right"),
+            half);
+      }
     }
     absl::StatusOr<TemplateIndex> index = identifier_->BuildIndex(templates_);
     ASSERT_TRUE(index.ok()) << index.status();

@@ -501,28 +501,44 @@ int ScalarListCorners(const uint16_t* scores, int width, int x0, int y, cv::Poin
 }
 
 #if defined(__x86_64__) && defined(__GNUC__)
-// AVX-512: the positions of 8 pixels as 8 (x, y) pairs in one register, the non-zero scores'
-// pairs packed to its low end (VPCOMPRESSQ) and the whole register stored; the count moves
-// past the packed ones, so the next store overwrites the rest (the room for `width` positions
-// holds every store). The tail's pixels go the scalar way.
+// AVX-512: the scores of 32 pixels in one register (a masked load at the row's end), skipped at
+// once when none is a corner (most blocks at a cell's first threshold); otherwise, 8 pixels at
+// a time, their positions as 8 (x, y) pairs in one register, the non-zero scores' pairs packed
+// to its low end (VPCOMPRESSQ) and the whole register stored; the count moves past the packed
+// ones, so the next store overwrites the rest (the room for `width` positions holds every
+// store of 8 whole pixels; a group at the row's end stores its packed pairs only).
 __attribute__((target("avx512f,avx512bw,avx512vl"))) int Avx512ListCorners(
     const uint16_t* scores, int width, int x0, int y, cv::Point* out) {
   constexpr int kPairs = 8;
+  constexpr int kBlock = 32;
   static_assert(sizeof(cv::Point) == sizeof(int64_t), "a position is two 32-bit integers");
-  __m512i pairs = _mm512_setr_epi32(x0, y, x0 + 1, y, x0 + 2, y, x0 + 3, y, x0 + 4, y, x0 + 5,
-                                    y, x0 + 6, y, x0 + 7, y);
+  const __m512i first = _mm512_setr_epi32(x0, y, x0 + 1, y, x0 + 2, y, x0 + 3, y, x0 + 4, y,
+                                          x0 + 5, y, x0 + 6, y, x0 + 7, y);
   const __m512i step = _mm512_setr_epi32(kPairs, 0, kPairs, 0, kPairs, 0, kPairs, 0, kPairs, 0,
                                          kPairs, 0, kPairs, 0, kPairs, 0);
   int n = 0;
-  int i = 0;
-  for (; i + kPairs <= width; i += kPairs) {
-    const __m128i block = _mm_loadu_si128(reinterpret_cast<const __m128i*>(scores + i));
-    const __mmask8 corner = _mm_test_epi16_mask(block, block);
-    _mm512_storeu_si512(out + n, _mm512_maskz_compress_epi64(corner, pairs));
-    n += __builtin_popcount(corner);
-    pairs = _mm512_add_epi32(pairs, step);
+  for (int i = 0; i < width; i += kBlock) {
+    const int valid = std::min(kBlock, width - i);
+    const __mmask32 in_row = valid == kBlock ? ~__mmask32{0} : (__mmask32{1} << valid) - 1;
+    const __m512i block = _mm512_maskz_loadu_epi16(in_row, scores + i);
+    const uint32_t corners = _mm512_test_epi16_mask(block, block);
+    if (corners == 0) continue;
+    __m512i pairs = _mm512_add_epi32(first, _mm512_setr_epi32(i, 0, i, 0, i, 0, i, 0, i, 0, i, 0,
+                                                              i, 0, i, 0));
+    for (int g = 0; g * kPairs < valid; ++g) {
+      const __mmask8 corner = static_cast<__mmask8>(corners >> (kPairs * g));
+      const __m512i packed = _mm512_maskz_compress_epi64(corner, pairs);
+      const int packed_count = __builtin_popcount(corner);
+      if (valid - g * kPairs >= kPairs) {
+        _mm512_storeu_si512(out + n, packed);
+      } else {
+        _mm512_mask_storeu_epi64(out + n, static_cast<__mmask8>((1u << packed_count) - 1), packed);
+      }
+      n += packed_count;
+      pairs = _mm512_add_epi32(pairs, step);
+    }
   }
-  return ListBranchFree(scores, i, width, x0, y, out, n);
+  return n;
 }
 #endif
 

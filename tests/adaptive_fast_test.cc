@@ -129,7 +129,7 @@ TEST(CornerListKernelsTest, AgreeWithAPlainLoop) {
   ASSERT_FALSE(internal::CornerListKernels().empty());
   int listed = 0;
   for (const internal::CornerListKernel& kernel : internal::CornerListKernels()) {
-    for (int width : {0, 1, 7, 8, 9, 15, 16, 17, 30, 64, 101}) {
+    for (int width : {0, 1, 7, 8, 9, 15, 16, 17, 30, 31, 32, 33, 63, 64, 65, 96, 101}) {
       for (double density : {0.0, 0.1, 0.5, 0.9, 1.0}) {
         std::vector<uint16_t> scores(width);
         for (uint16_t& s : scores) s = rng.uniform(0.0, 1.0) < density ? rng.uniform(1, 600) : 0;

@@ -8,7 +8,7 @@
 // descriptor looks up its own 16 chunk values; every template feature found is compared over
 // all 256 bits, and kept within max_distance. A pair that differs in d bits shares at least one
 // whole chunk with probability about 1 - (1 - (1 - d / 256)^16)^16: 87 % at 32 bits, 66 % at
-// 40 (exactly 1 below 16 bits).
+// 40, 45 % at 48 (exactly 1 below 16 bits).
 //
 // A frame feature votes only for the template features nearest to it in the whole index (within
 // nearest_margin bits of its nearest one, over every template): where a module is in view its
@@ -46,32 +46,41 @@ struct Template;  // core/identifier.h
 
 struct TemplateIndexOptions {
   // A frame feature is matched to a template feature of the index within this many bits (of
-  // 256). True matches of a module in the frame lie mostly below 40; every template feature
-  // holds a chance match of some frame feature from about 36 on.
-  int max_distance = 40;
+  // 256). True matches of a module in the frame lie mostly below 40, those of a far or blurred
+  // one beyond; every template feature holds a chance match of some frame feature from about 36
+  // on, which the nearest-only vote below leaves out where a true match is nearer.
+  int max_distance = 48;
   // A frame feature's matches are kept when they are within this many bits of its nearest one
   // (over every template of the index); 0 keeps its nearest ones only (ties kept), max_distance
-  // or more every match. Measured on the envelope's sets beside 100 templates of other modules
-  // (bench/harness --configs=crowd, 199 modules in 148 frames), with min_votes below (times: two
-  // harness runs at a time on this 2-core machine):
-  //   every match, min_votes 8 (before):  131 found, identify 4.7 s summed over the sets' medians
-  //   margin 6, min_votes 6:              133 found, 2.2 s
-  //   margin 2, min_votes 4:              142 found, 1.5 s
-  //   margin 0, min_votes 4:              141 found, 0.65 s
-  //   margin 0, min_votes 3 (defaults):   148 found, 1.3 s
-  //   margin 0, min_votes 2:              159 found, 1 false detection, 6.0 s
-  // and in bench/iamri_bench_templates at 100 templates 5.75 templates go on per frame instead
-  // of 26.75, with the same detections as one template at a time.
+  // or more every match.
   int nearest_margin = 0;
   // A template is a candidate when at least this many distinct votes agree on one similarity.
+  //
+  // The three defaults were chosen on the envelope's sets beside 100 templates of other modules
+  // (bench/harness --configs=crowd: 199 modules in 148 frames, of which one template at a time
+  // finds 173) and in bench/iamri_bench_templates (100 templates, 4 frames); crowd time is the
+  // sum of the sets' median identify times, two harness runs at a time on this 2-core machine:
+  //   max_distance  margin  min_votes   crowd found  crowd time  templates per frame, CPU ms
+  //        40       every       8          131         4.7 s       26.75, 1198 (before)
+  //        40         6         6          133         2.2 s
+  //        40         0         4          141         0.65 s       2.50,  149
+  //        40         0         3          148         1.3 s        5.75,  230
+  //        40         0         2          159 (1 false)  6.0 s
+  //        48         0         3          155         2.4 s        5.50,  201   (defaults)
+  //        56         0         4          150         1.2 s        3.50,  163
+  //        56         0         3          161         3.7 s        7.50,  281
+  //        64         0         3          162         4.3 s        9.00,  423
+  // Every row found the same detections as one template at a time on the templates bench's 4
+  // frames, and no row but min_votes 2 made a false detection. With few templates the vote
+  // keeps fewer out: ManyTemplatesTest's 18 photographs let 4-8 through per frame at the
+  // defaults, 9-12 at 56 bits.
   int min_votes = 3;
   // Below this many templates the index does not vote: every template is a candidate
   // (Candidates), so every template is identified one by one, which is exact. The vote needs
   // matches within max_distance, and modules far away (64-165 px wide) rarely collect enough of
   // them: with the vote forced on the envelope's own four templates (bench/harness
-  // --configs=index-3) 160 of its 199 modules are found, 173 one by one (env_far 9 / 15 of 20),
-  // while a larger max_distance lets almost every absent template through (99 of 100 at 64 bits,
-  // before the nearest-only vote). A robot's few module types are therefore identified exactly,
+  // --configs=index-3) 169 of its 199 modules are found, 173 one by one (env_far 12 / 15 of
+  // 20). A robot's few module types are therefore identified exactly,
   // and the index pays where one-by-one identification would cost the most.
   int min_templates = 32;
 

@@ -42,6 +42,16 @@ std::shared_ptr<const Template> RandomTemplate(const std::string& id, int rows,
   return t;
 }
 
+// `count` templates "t0", "t1", ... of `rows` random descriptors each.
+std::vector<std::shared_ptr<const Template>> RandomTemplates(int count, int rows,
+                                                             std::mt19937* rng) {
+  std::vector<std::shared_ptr<const Template>> templates;
+  for (int t = 0; t < count; ++t) {
+    templates.push_back(RandomTemplate("t" + std::to_string(t), rows, rng));
+  }
+  return templates;
+}
+
 // `row` of `from` with `bits` distinct bits flipped.
 void CopyWithFlips(const cv::Mat& from, int row, int bits, std::mt19937* rng, cv::Mat* to,
                    int to_row) {
@@ -56,10 +66,10 @@ void CopyWithFlips(const cv::Mat& from, int row, int bits, std::mt19937* rng, cv
 
 TEST(TemplateIndexTest, FindsEveryPairWithinFifteenBitsAndOnlyTruePairs) {
   std::mt19937 rng(7);
-  std::vector<std::shared_ptr<const Template>> templates;
-  for (int t = 0; t < 3; ++t) templates.push_back(RandomTemplate("t" + std::to_string(t), 500, &rng));
+  const std::vector<std::shared_ptr<const Template>> templates = RandomTemplates(3, 500, &rng);
   TemplateIndexOptions options;
   options.max_distance = 60;
+  options.nearest_margin = options.max_distance;  // Every pair within the radius.
   options.min_templates = 1;  // The tables are built only when the index votes.
   absl::StatusOr<TemplateIndex> index = TemplateIndex::Build(templates, options);
   ASSERT_TRUE(index.ok()) << index.status();
@@ -94,13 +104,7 @@ TEST(TemplateIndexTest, FindsEveryPairWithinFifteenBitsAndOnlyTruePairs) {
 // template: the chance matches of other templates are left out where its own template is nearer.
 TEST(TemplateIndexTest, KeepsOnlyPairsNearTheNearestOne) {
   std::mt19937 rng(11);
-  std::vector<std::shared_ptr<const Template>> templates;
-  for (int t = 0; t < 2; ++t) templates.push_back(RandomTemplate("t" + std::to_string(t), 50, &rng));
-  TemplateIndexOptions options;
-  options.min_templates = 1;
-  options.nearest_margin = 6;
-  absl::StatusOr<TemplateIndex> index = TemplateIndex::Build(templates, options);
-  ASSERT_TRUE(index.ok()) << index.status();
+  std::vector<std::shared_ptr<const Template>> templates = RandomTemplates(2, 50, &rng);
   // Frame row f is feature f of t0 with near[f] bits flipped; t1's feature f is that frame row
   // with far[f] bits flipped (so that the pair differs in exactly far[f] bits). Every pair is
   // within 15 bits, so the tables find it for sure (one of 16 chunks is left whole).
@@ -114,7 +118,10 @@ TEST(TemplateIndexTest, KeepsOnlyPairsNearTheNearestOne) {
     CopyWithFlips(frame, f, far[f], &rng, &t1->features.descriptors, f);
   }
   templates[1] = t1;
-  index = TemplateIndex::Build(templates, options);
+  TemplateIndexOptions options;
+  options.min_templates = 1;
+  options.nearest_margin = 6;
+  absl::StatusOr<TemplateIndex> index = TemplateIndex::Build(templates, options);
   ASSERT_TRUE(index.ok()) << index.status();
   const std::vector<std::vector<Match>> found = index->MatchFrame(frame);
   ASSERT_EQ(found.size(), 2u);
@@ -138,8 +145,7 @@ TEST(TemplateIndexTest, KeepsOnlyPairsNearTheNearestOne) {
 // random descriptors win none.
 TEST(TemplateIndexTest, EveryTemplateIsACandidateBelowMinTemplates) {
   std::mt19937 rng(5);
-  std::vector<std::shared_ptr<const Template>> templates;
-  for (int t = 0; t < 3; ++t) templates.push_back(RandomTemplate("t" + std::to_string(t), 200, &rng));
+  const std::vector<std::shared_ptr<const Template>> templates = RandomTemplates(3, 200, &rng);
   Features frame;
   frame.descriptors = RandomTemplate("frame", 300, &rng)->features.descriptors;
   frame.keypoints.assign(300, cv::KeyPoint(10.0f, 10.0f, 31.0f));

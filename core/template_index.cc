@@ -1,6 +1,7 @@
 #include "core/template_index.h"
 
 #include <algorithm>
+#include <array>
 #include <limits>
 #include <numeric>
 #include <utility>
@@ -19,6 +20,7 @@ namespace {
 constexpr int kChunkBytes = 2;
 constexpr int kChunks = kDescriptorBytes / kChunkBytes;
 constexpr size_t kBuckets = size_t{1} << (8 * kChunkBytes);
+constexpr uint32_t kPrefetchAhead = 16;
 
 inline uint32_t ChunkValue(const unsigned char* descriptor, int chunk) {
   return static_cast<uint32_t>(descriptor[kChunkBytes * chunk]) |
@@ -35,6 +37,10 @@ absl::Status TemplateIndexOptions::Validate() const {
   if (nearest_margin < 0) {
     return absl::InvalidArgumentError(
         absl::StrCat("index.nearest_margin must be >= 0, got ", nearest_margin));
+  }
+  if (competitor_margin < 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("index.competitor_margin must be >= 0, got ", competitor_margin));
   }
   if (min_templates < 0) {
     return absl::InvalidArgumentError(
@@ -98,35 +104,123 @@ absl::StatusOr<TemplateIndex> TemplateIndex::Build(
   return index;
 }
 
+namespace {
+
+// The few nearest template features a frame feature has met so far: (distance, feature g),
+// nearest first, each feature once (the tables find a pair once per chunk they share).
+class NearestFeatures {
+ public:
+  static constexpr int kKept = 4;
+
+  void Add(int d, uint32_t g) {
+    if (size_ == kKept && d >= hits_[kKept - 1].first) return;
+    for (int i = 0; i < size_; ++i) {
+      if (hits_[i].second == g) return;
+    }
+    int i = size_ < kKept ? size_++ : kKept - 1;
+    for (; i > 0 && hits_[i - 1].first > d; --i) hits_[i] = hits_[i - 1];
+    hits_[i] = {d, g};
+  }
+  int size() const { return size_; }
+  // Only when size() > 0.
+  int distance(int i) const { return hits_[i].first; }
+  uint32_t feature(int i) const { return hits_[i].second; }
+
+ private:
+  std::array<std::pair<int, uint32_t>, kKept> hits_;
+  int size_ = 0;
+};
+
+// Whether a frame feature's nearest template feature is nearer by at least `margin` bits than
+// every competitor: a feature of another template, unless its descriptor is the very same (one
+// module registered under two ids). Only the kept nearest features are looked at; where they
+// hold no competitor, the frame feature votes, as without the test.
+bool LeadsCompetitors(const NearestFeatures& n, int margin, const std::vector<uint32_t>& owner,
+                      const cv::Mat& descriptors) {
+  if (margin == 0) return true;
+  const uint32_t nearest = n.feature(0);
+  const unsigned char* nearest_descriptor =
+      descriptors.ptr<unsigned char>(static_cast<int>(nearest));
+  for (int i = 1; i < n.size(); ++i) {
+    const uint32_t g = n.feature(i);
+    if (owner[g] == owner[nearest] ||
+        HammingDistance(descriptors.ptr<unsigned char>(static_cast<int>(g)),
+                        nearest_descriptor) == 0) {
+      continue;
+    }
+    return n.distance(i) - n.distance(0) >= margin;
+  }
+  return true;
+}
+
+}  // namespace
+
 std::vector<std::vector<Match>> TemplateIndex::MatchFrame(const cv::Mat& frame_descriptors) const {
   std::vector<std::vector<Match>> matches(templates_.size());
   if (frame_descriptors.empty() || frame_descriptors.cols != kDescriptorBytes ||
       owner_.empty()) {
     return matches;
   }
-  std::vector<std::pair<uint32_t, int>> hits;  // (feature g, distance) of one frame feature.
-  for (int f = 0; f < frame_descriptors.rows; ++f) {
-    const unsigned char* query = frame_descriptors.ptr<unsigned char>(f);
-    hits.clear();
-    for (int c = 0; c < kChunks; ++c) {
-      const uint32_t v = ChunkValue(query, c);
-      const std::vector<uint32_t>& entries = entries_[c];
-      for (uint32_t e = offsets_[c][v]; e < offsets_[c][v + 1]; ++e) {
+  const int frames = frame_descriptors.rows;
+  std::vector<NearestFeatures> nearest(frames);
+  struct Hit {
+    int f;
+    uint32_t g;
+    int d;
+  };
+  // Pairs within nearest_margin of their frame feature's nearest one so far (that distance only
+  // falls, so a pair left out here could never be kept).
+  std::vector<Hit> hits;
+  // Bucket by bucket: the frame features sharing a chunk value are compared with that bucket's
+  // template features together, so each template descriptor is read once per bucket (chunk
+  // values are far from uniform: the common ones fill large buckets that many frame features
+  // look up).
+  std::vector<std::pair<uint32_t, int>> by_value(frames);  // (chunk value, frame feature).
+  for (int c = 0; c < kChunks; ++c) {
+    for (int f = 0; f < frames; ++f) {
+      by_value[f] = {ChunkValue(frame_descriptors.ptr<unsigned char>(f), c), f};
+    }
+    std::sort(by_value.begin(), by_value.end());
+    const std::vector<uint32_t>& offsets = offsets_[c];
+    const std::vector<uint32_t>& entries = entries_[c];
+    for (int run = 0, end = 0; run < frames; run = end) {
+      const uint32_t v = by_value[run].first;
+      while (end < frames && by_value[end].first == v) ++end;
+      for (uint32_t e = offsets[v]; e < offsets[v + 1]; ++e) {
+        // The bucket's features lie anywhere in the descriptor copy (56 MB at 1000 templates):
+        // asked for 16 entries ahead, they are mostly in cache when compared (1000 templates:
+        // 284 -> 144 ms per frame; 32 ahead 148, 8 ahead 156).
+        if (e + kPrefetchAhead < offsets[v + 1]) {
+          __builtin_prefetch(
+              descriptors_.ptr<unsigned char>(static_cast<int>(entries[e + kPrefetchAhead])));
+        }
         const uint32_t g = entries[e];
-        const int d = HammingDistance(query, descriptors_.ptr<unsigned char>(static_cast<int>(g)));
-        if (d < options_.max_distance) hits.emplace_back(g, d);
+        const unsigned char* feature = descriptors_.ptr<unsigned char>(static_cast<int>(g));
+        for (int i = run; i < end; ++i) {
+          const int f = by_value[i].second;
+          const int d = HammingDistance(frame_descriptors.ptr<unsigned char>(f), feature);
+          if (d >= options_.max_distance) continue;
+          NearestFeatures& n = nearest[f];
+          n.Add(d, g);
+          if (d - n.distance(0) <= options_.nearest_margin) hits.push_back(Hit{f, g, d});
+        }
       }
     }
-    // A pair sharing several chunks is found in each of their tables.
-    std::sort(hits.begin(), hits.end());
-    hits.erase(std::unique(hits.begin(), hits.end()), hits.end());
-    int nearest = options_.max_distance;
-    for (const auto& hit : hits) nearest = std::min(nearest, hit.second);
-    for (const auto& [g, d] : hits) {
-      if (d > nearest + options_.nearest_margin) continue;
-      const uint32_t t = owner_[g];
-      matches[t].push_back(Match{static_cast<int>(g - first_[t]), f, d});
-    }
+  }
+  std::vector<char> votes(frames);
+  for (int f = 0; f < frames; ++f) {
+    votes[f] = nearest[f].size() > 0 &&
+               LeadsCompetitors(nearest[f], options_.competitor_margin, owner_, descriptors_);
+  }
+  std::sort(hits.begin(), hits.end(),
+            [](const Hit& a, const Hit& b) { return a.f != b.f ? a.f < b.f : a.g < b.g; });
+  for (size_t i = 0; i < hits.size(); ++i) {
+    const Hit& hit = hits[i];
+    if (!votes[hit.f]) continue;
+    if (i > 0 && hits[i - 1].f == hit.f && hits[i - 1].g == hit.g) continue;
+    if (hit.d - nearest[hit.f].distance(0) > options_.nearest_margin) continue;
+    const uint32_t t = owner_[hit.g];
+    matches[t].push_back(Match{static_cast<int>(hit.g - first_[t]), hit.f, hit.d});
   }
   return matches;
 }

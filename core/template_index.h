@@ -8,12 +8,15 @@
 // descriptor looks up its own 16 chunk values; every template feature found is compared over
 // all 256 bits, and kept within max_distance. A pair that differs in d bits shares at least one
 // whole chunk with probability about 1 - (1 - (1 - d / 256)^16)^16: 87 % at 32 bits, 66 % at
-// 40, 45 % at 48 (exactly 1 below 16 bits).
+// 40, 44 % at 48, 27 % at 56, 15 % at 64 (exactly 1 below 16 bits).
 //
 // A frame feature votes only for the template features nearest to it in the whole index (within
 // nearest_margin bits of its nearest one, over every template): where a module is in view its
 // own features are nearer to the frame's than the chance matches of other modules' are, so the
-// chance matches that similar textures of many templates hold are mostly left out. A template
+// chance matches that similar textures of many templates hold are mostly left out. It votes at
+// all only when that nearest feature leads the nearest feature of every other template by
+// competitor_margin bits (Lowe's ratio test, as a difference, between templates): a chance
+// match has chance matches of other templates about as near. A template
 // is a candidate when the frame features voting for it agree on one similarity transform (the
 // second look's Hough vote, NextCandidate, over every module size) with at least min_votes
 // distinct supporters: a template in the frame collects such a cluster, one that is absent
@@ -48,32 +51,43 @@ struct TemplateIndexOptions {
   // A frame feature is matched to a template feature of the index within this many bits (of
   // 256). True matches of a module in the frame lie mostly below 40, those of a far or blurred
   // one beyond; every template feature holds a chance match of some frame feature from about 36
-  // on, which the nearest-only vote below leaves out where a true match is nearer.
-  int max_distance = 48;
+  // on, which the two tests below mostly leave out.
+  int max_distance = 64;
   // A frame feature's matches are kept when they are within this many bits of its nearest one
   // (over every template of the index); 0 keeps its nearest ones only (ties kept), max_distance
   // or more every match.
   int nearest_margin = 0;
+  // A frame feature votes only when its nearest template feature is at least this many bits
+  // nearer than the nearest feature of any other template; a feature with the very same
+  // descriptor is no competitor (one module registered under two ids: both keep their votes).
+  // 0: every frame feature votes. Where the test has no competitor among the frame feature's
+  // four nearest template features, it votes.
+  int competitor_margin = 8;
   // A template is a candidate when at least this many distinct votes agree on one similarity.
   //
-  // The three defaults were chosen on the envelope's sets beside 100 templates of other modules
+  // The defaults were chosen on the envelope's sets beside 100 templates of other modules
   // (bench/harness --configs=crowd: 199 modules in 148 frames, of which one template at a time
-  // finds 173) and in bench/iamri_bench_templates (100 templates, 4 frames); crowd time is the
-  // sum of the sets' median identify times, two harness runs at a time on this 2-core machine:
-  //   max_distance  margin  min_votes   crowd found  crowd time  templates per frame, CPU ms
-  //        40       every       8          131         4.7 s       26.75, 1198 (before)
-  //        40         6         6          133         2.2 s
-  //        40         0         4          141         0.65 s       2.50,  149
-  //        40         0         3          148         1.3 s        5.75,  230
-  //        40         0         2          159 (1 false)  6.0 s
-  //        48         0         3          155         2.4 s        5.50,  201   (defaults)
-  //        56         0         4          150         1.2 s        3.50,  163
-  //        56         0         3          161         3.7 s        7.50,  281
-  //        64         0         3          162         4.3 s        9.00,  423
-  // Every row found the same detections as one template at a time on the templates bench's 4
-  // frames, and no row but min_votes 2 made a false detection. With few templates the vote
-  // keeps fewer out: ManyTemplatesTest's 18 photographs let 4-8 through per frame at the
-  // defaults, 9-12 at 56 bits.
+  // finds 173) and in bench/iamri_bench_templates (100 templates, 4 frames holding 1.5 of them);
+  // crowd time is the sum of the sets' median identify times, two harness runs at a time on
+  // this 2-core machine:
+  //   max_distance  nearest    competitor  min_votes  crowd found  crowd time  templates per
+  //                 margin     margin                                          frame, CPU ms
+  //        40       every        -            8          131         4.7 s      26.75, 1198
+  //        48         0          0            3          155         2.4 s       5.50,  203
+  //        48         0          4            3          153         1.6 s       2.00,  141
+  //        48         0          6            3          152         1.5 s       1.75,   92
+  //        56         0          4            3          159         2.9 s       2.00,  135
+  //        56         0          6            3          158         2.2 s       1.75,   91
+  //        64         0          6            3          160         3.1 s       1.75,   96
+  //        64         0          8            3          161         2.9 s       1.50,   97  (defaults)
+  //        64         0         10            3          160         2.8 s       1.50,  102
+  //        72         0          8            3          162         3.5 s       1.50,   97
+  // (the first row is the index as it was first built, every pair within the radius voting;
+  // the second the defaults before the competitor test.) Every row found the same detections
+  // as one template at a time on the templates bench's 4 frames, and none made a false
+  // detection. Without the competitor test, lower min_votes or wider radii found more modules
+  // only by letting many more absent templates through (48 bits, min_votes 2: 159 found and a
+  // false detection, 6.0 s; 64 bits, min_votes 3: 162, 4.3 s, 9.00 templates per frame).
   int min_votes = 3;
   // Below this many templates the index does not vote: every template is a candidate
   // (Candidates), so every template is identified one by one, which is exact. The vote needs
@@ -103,8 +117,9 @@ class TemplateIndex {
 
   // Per template (index order), the pairs of a frame descriptor and a template descriptor within
   // max_distance that the tables find and that are within nearest_margin of the frame
-  // descriptor's nearest pair (Match::template_index is the template's own feature index),
-  // ordered by frame index, then template feature. Empty lists when the index does not vote (it
+  // descriptor's nearest pair, for the frame descriptors whose nearest pair leads other
+  // templates' by competitor_margin (Match::template_index is the template's own feature
+  // index), ordered by frame index, then template feature. Empty lists when the index does not vote (it
   // has no tables then).
   std::vector<std::vector<Match>> MatchFrame(const cv::Mat& frame_descriptors) const;
 

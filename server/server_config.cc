@@ -145,6 +145,7 @@ void Apply(const v1::TemplateIndexOptions& c, TemplateIndexOptions* o) {
   IAMRI_CONFIG_SET(c, *o, min_votes);
   IAMRI_CONFIG_SET(c, *o, min_templates);
   IAMRI_CONFIG_SET(c, *o, nearest_margin);
+  IAMRI_CONFIG_SET(c, *o, competitor_margin);
 }
 
 // The identifier options: the preset, then the config's fields, each block validated with its

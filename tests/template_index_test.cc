@@ -121,6 +121,7 @@ TEST(TemplateIndexTest, KeepsOnlyPairsNearTheNearestOne) {
   TemplateIndexOptions options;
   options.min_templates = 1;
   options.nearest_margin = 6;
+  options.competitor_margin = 0;  // Every frame feature votes.
   absl::StatusOr<TemplateIndex> index = TemplateIndex::Build(templates, options);
   ASSERT_TRUE(index.ok()) << index.status();
   const std::vector<std::vector<Match>> found = index->MatchFrame(frame);
@@ -138,6 +139,56 @@ TEST(TemplateIndexTest, KeepsOnlyPairsNearTheNearestOne) {
   index = TemplateIndex::Build(templates, options);
   ASSERT_TRUE(index.ok()) << index.status();
   EXPECT_EQ(rows(index->MatchFrame(frame)[1]), (std::vector<int>{0, 1, 2, 3, 4}));
+}
+
+// A frame feature votes only where its nearest template feature is nearer by competitor_margin
+// bits than every other template's; the very same descriptor in another template (one module
+// under two ids) is no competitor.
+TEST(TemplateIndexTest, VotesOnlyWhereTheNearestTemplateLeadsTheOthers) {
+  std::mt19937 rng(13);
+  std::vector<std::shared_ptr<const Template>> templates = RandomTemplates(3, 50, &rng);
+  // As above: frame row f is t0's feature f with near[f] bits flipped, and t1's feature f that
+  // row with far[f] bits flipped; t2 is a copy of t0.
+  const std::vector<int> near = {2, 2, 8, 0, 1};
+  const std::vector<int> far = {8, 9, 12, 6, 15};
+  cv::Mat frame(static_cast<int>(near.size()), kDescriptorBytes, CV_8UC1);
+  auto t1 = std::make_shared<Template>(*templates[1]);
+  t1->features.descriptors = templates[1]->features.descriptors.clone();
+  for (int f = 0; f < frame.rows; ++f) {
+    CopyWithFlips(templates[0]->features.descriptors, f, near[f], &rng, &frame, f);
+    CopyWithFlips(frame, f, far[f], &rng, &t1->features.descriptors, f);
+  }
+  templates[1] = t1;
+  auto rows = [](const std::vector<Match>& matches) {
+    std::vector<int> r;
+    for (const Match& m : matches) r.push_back(m.frame_index);
+    return r;
+  };
+  TemplateIndexOptions options;
+  options.min_templates = 1;
+  options.competitor_margin = 6;
+  absl::StatusOr<TemplateIndex> index = TemplateIndex::Build({templates[0], templates[1]}, options);
+  ASSERT_TRUE(index.ok()) << index.status();
+  std::vector<std::vector<Match>> found = index->MatchFrame(frame);
+  ASSERT_EQ(found.size(), 2u);
+  // t0 leads t1 by 6, 7, 4, 6 and 14 bits: row 2 does not vote.
+  EXPECT_EQ(rows(found[0]), (std::vector<int>{0, 1, 3, 4}));
+  EXPECT_TRUE(found[1].empty());
+  // A copy of t0 under another id: both keep every vote of t0.
+  auto copy = std::make_shared<Template>(*templates[0]);
+  copy->id = "t0-again";
+  index = TemplateIndex::Build({templates[0], templates[1], copy}, options);
+  ASSERT_TRUE(index.ok()) << index.status();
+  found = index->MatchFrame(frame);
+  ASSERT_EQ(found.size(), 3u);
+  EXPECT_EQ(rows(found[0]), (std::vector<int>{0, 1, 3, 4}));
+  EXPECT_EQ(rows(found[2]), (std::vector<int>{0, 1, 3, 4}));
+  EXPECT_TRUE(found[1].empty());
+  // Without the test every row votes for its nearest template.
+  options.competitor_margin = 0;
+  index = TemplateIndex::Build({templates[0], templates[1]}, options);
+  ASSERT_TRUE(index.ok()) << index.status();
+  EXPECT_EQ(rows(index->MatchFrame(frame)[0]), (std::vector<int>{0, 1, 2, 3, 4}));
 }
 
 // Below min_templates every template is a candidate whatever the frame holds (exact
@@ -177,6 +228,9 @@ TEST(TemplateIndexTest, BadInputGivesClearStatuses) {
   EXPECT_EQ(TemplateIndex::Build({}, options).status().code(), absl::StatusCode::kInvalidArgument);
   options = TemplateIndexOptions();
   options.nearest_margin = -1;
+  EXPECT_EQ(TemplateIndex::Build({}, options).status().code(), absl::StatusCode::kInvalidArgument);
+  options = TemplateIndexOptions();
+  options.competitor_margin = -1;
   EXPECT_EQ(TemplateIndex::Build({}, options).status().code(), absl::StatusCode::kInvalidArgument);
   options = TemplateIndexOptions();
   options.min_votes = 1;
@@ -290,6 +344,19 @@ TEST_F(ManyTemplatesTest, AFarModuleAndTwoInstances) {
 TEST_F(ManyTemplatesTest, TheRealBoxScene) {
   const std::vector<Detection> found = ExpectSameDetections(LoadPhoto("box_in_scene.png"));
   EXPECT_EQ(Count(found, "box"), 1);
+}
+
+// One module registered under two ids: through the index both are found, as one at a time.
+TEST_F(ManyTemplatesTest, OneModuleUnderTwoIds) {
+  Add("box-again", box_);
+  absl::StatusOr<TemplateIndex> index = identifier_->BuildIndex(templates_);
+  ASSERT_TRUE(index.ok()) << index.status();
+  index_.emplace(std::move(*index));
+  cv::Mat frame = ComposeScene(background_, box_, {PlaceTemplate(box_.size(), 0.9, 20.0, 0.1, {250, 300})});
+  frame = BlurAndNoise(ApplyLightField(frame, 0.5, 1.3), 1.0, 4.0, 11);
+  const std::vector<Detection> found = ExpectSameDetections(frame);
+  EXPECT_EQ(Count(found, "box"), 1);
+  EXPECT_EQ(Count(found, "box-again"), 1);
 }
 
 TEST_F(ManyTemplatesTest, AFrameWithoutModules) {

@@ -153,6 +153,60 @@ bool LeadsCompetitors(const NearestFeatures& n, int margin, const std::vector<ui
   return true;
 }
 
+// A pair of a frame feature f and a template feature g of the index, d bits apart.
+struct Hit {
+  int f;
+  uint32_t g;
+  int d;
+};
+
+// Compares each frame descriptor with the template features of the buckets its chunk values
+// select: the features within max_distance go to its NearestFeatures, and the pairs within
+// nearest_margin of its nearest one so far to `hits` (that distance only falls, so a pair left
+// out could never be kept). Bucket by bucket: the frame features sharing a chunk value are
+// compared with that bucket's template features together, so each template descriptor is read
+// once per bucket (chunk values are far from uniform: the common ones fill large buckets that
+// many frame features look up).
+void CompareBuckets(const cv::Mat& frame_descriptors,
+                    const std::vector<std::vector<uint32_t>>& offsets_by_chunk,
+                    const std::vector<std::vector<uint32_t>>& entries_by_chunk,
+                    const cv::Mat& descriptors, const TemplateIndexOptions& options,
+                    std::vector<NearestFeatures>* nearest, std::vector<Hit>* hits) {
+  const int frames = frame_descriptors.rows;
+  std::vector<std::pair<uint32_t, int>> by_value(frames);  // (chunk value, frame feature).
+  for (int c = 0; c < kChunks; ++c) {
+    for (int f = 0; f < frames; ++f) {
+      by_value[f] = {ChunkValue(frame_descriptors.ptr<unsigned char>(f), c), f};
+    }
+    std::sort(by_value.begin(), by_value.end());
+    const std::vector<uint32_t>& offsets = offsets_by_chunk[c];
+    const std::vector<uint32_t>& entries = entries_by_chunk[c];
+    for (int run = 0, end = 0; run < frames; run = end) {
+      const uint32_t v = by_value[run].first;
+      while (end < frames && by_value[end].first == v) ++end;
+      for (uint32_t e = offsets[v]; e < offsets[v + 1]; ++e) {
+        // The bucket's features lie anywhere in the descriptor copy (56 MB at 1000 templates):
+        // asked for 16 entries ahead, they are mostly in cache when compared (1000 templates:
+        // 284 -> 144 ms per frame; 32 ahead 148, 8 ahead 156).
+        if (e + kPrefetchAhead < offsets[v + 1]) {
+          __builtin_prefetch(
+              descriptors.ptr<unsigned char>(static_cast<int>(entries[e + kPrefetchAhead])));
+        }
+        const uint32_t g = entries[e];
+        const unsigned char* feature = descriptors.ptr<unsigned char>(static_cast<int>(g));
+        for (int i = run; i < end; ++i) {
+          const int f = by_value[i].second;
+          const int d = HammingDistance(frame_descriptors.ptr<unsigned char>(f), feature);
+          if (d >= options.max_distance) continue;
+          NearestFeatures& n = (*nearest)[f];
+          n.Add(d, g);
+          if (d - n.distance(0) <= options.nearest_margin) hits->push_back(Hit{f, g, d});
+        }
+      }
+    }
+  }
+}
+
 }  // namespace
 
 std::vector<std::vector<Match>> TemplateIndex::MatchFrame(const cv::Mat& frame_descriptors) const {
@@ -163,55 +217,14 @@ std::vector<std::vector<Match>> TemplateIndex::MatchFrame(const cv::Mat& frame_d
   }
   const int frames = frame_descriptors.rows;
   std::vector<NearestFeatures> nearest(frames);
-  struct Hit {
-    int f;
-    uint32_t g;
-    int d;
-  };
-  // Pairs within nearest_margin of their frame feature's nearest one so far (that distance only
-  // falls, so a pair left out here could never be kept).
   std::vector<Hit> hits;
-  // Bucket by bucket: the frame features sharing a chunk value are compared with that bucket's
-  // template features together, so each template descriptor is read once per bucket (chunk
-  // values are far from uniform: the common ones fill large buckets that many frame features
-  // look up).
-  std::vector<std::pair<uint32_t, int>> by_value(frames);  // (chunk value, frame feature).
-  for (int c = 0; c < kChunks; ++c) {
-    for (int f = 0; f < frames; ++f) {
-      by_value[f] = {ChunkValue(frame_descriptors.ptr<unsigned char>(f), c), f};
-    }
-    std::sort(by_value.begin(), by_value.end());
-    const std::vector<uint32_t>& offsets = offsets_[c];
-    const std::vector<uint32_t>& entries = entries_[c];
-    for (int run = 0, end = 0; run < frames; run = end) {
-      const uint32_t v = by_value[run].first;
-      while (end < frames && by_value[end].first == v) ++end;
-      for (uint32_t e = offsets[v]; e < offsets[v + 1]; ++e) {
-        // The bucket's features lie anywhere in the descriptor copy (56 MB at 1000 templates):
-        // asked for 16 entries ahead, they are mostly in cache when compared (1000 templates:
-        // 284 -> 144 ms per frame; 32 ahead 148, 8 ahead 156).
-        if (e + kPrefetchAhead < offsets[v + 1]) {
-          __builtin_prefetch(
-              descriptors_.ptr<unsigned char>(static_cast<int>(entries[e + kPrefetchAhead])));
-        }
-        const uint32_t g = entries[e];
-        const unsigned char* feature = descriptors_.ptr<unsigned char>(static_cast<int>(g));
-        for (int i = run; i < end; ++i) {
-          const int f = by_value[i].second;
-          const int d = HammingDistance(frame_descriptors.ptr<unsigned char>(f), feature);
-          if (d >= options_.max_distance) continue;
-          NearestFeatures& n = nearest[f];
-          n.Add(d, g);
-          if (d - n.distance(0) <= options_.nearest_margin) hits.push_back(Hit{f, g, d});
-        }
-      }
-    }
-  }
+  CompareBuckets(frame_descriptors, offsets_, entries_, descriptors_, options_, &nearest, &hits);
   std::vector<char> votes(frames);
   for (int f = 0; f < frames; ++f) {
     votes[f] = nearest[f].size() > 0 &&
                LeadsCompetitors(nearest[f], options_.competitor_margin, owner_, descriptors_);
   }
+  // A pair sharing several chunks is found in each of their tables.
   std::sort(hits.begin(), hits.end(),
             [](const Hit& a, const Hit& b) { return a.f != b.f ? a.f < b.f : a.g < b.g; });
   for (size_t i = 0; i < hits.size(); ++i) {

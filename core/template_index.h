@@ -88,14 +88,16 @@ struct TemplateIndexOptions {
   // detection. Without the competitor test, lower min_votes or wider radii found more modules
   // only by letting many more absent templates through (48 bits, min_votes 2: 159 found and a
   // false detection, 6.0 s; 64 bits, min_votes 3: 162, 4.3 s, 9.00 templates per frame).
+  // With few templates the vote keeps fewer out: ManyTemplatesTest's 18 photographs let 2-4
+  // through per frame (4-8 before the competitor test).
   int min_votes = 3;
   // Below this many templates the index does not vote: every template is a candidate
   // (Candidates), so every template is identified one by one, which is exact. The vote needs
   // matches within max_distance, and modules far away (64-165 px wide) rarely collect enough of
   // them: with the vote forced on the envelope's own four templates (bench/harness
-  // --configs=index-3) 169 of its 199 modules are found, 173 one by one (env_far 12 / 15 of
-  // 20). A robot's few module types are therefore identified exactly,
-  // and the index pays where one-by-one identification would cost the most.
+  // --configs=index-3) 171 of its 199 modules are found, 173 one by one (env_far 13 / 15 of
+  // 20). A robot's few module types are therefore identified exactly, and the index pays where
+  // one-by-one identification would cost the most.
   int min_templates = 32;
 
   absl::Status Validate() const;

@@ -346,9 +346,13 @@ std::vector<std::string> IndexIds(const iamri::TemplateIndex& index) {
 }
 
 TEST(TemplateRegistryTest, IndexFollowsRegistrationsAndOldSnapshotsStayIntact) {
-  // The index's vote even for two templates (by default it is consulted from 32 on).
+  // The index's vote even for two templates (by default it is consulted from 32 on), with a
+  // radius at which graf's chance matches on the frame below hold no cluster (at the default
+  // 64 bits, with only two templates, they do): the identified count then shows the index
+  // decided.
   iamri::IdentifierOptions options;
   options.index.min_templates = 1;
+  options.index.max_distance = 48;
   absl::StatusOr<iamri::Identifier> identifier = iamri::Identifier::Create(options);
   ASSERT_TRUE(identifier.ok()) << identifier.status();
   auto store = SqliteTemplateStore::Open(MakeTempDir("registry"));

@@ -8,7 +8,7 @@
 // descriptor looks up its own 16 chunk values; every template feature found is compared over
 // all 256 bits, and kept within max_distance. A pair that differs in d bits shares at least one
 // whole chunk with probability about 1 - (1 - (1 - d / 256)^16)^16: 87 % at 32 bits, 66 % at
-// 40, 44 % at 48, 27 % at 56, 15 % at 64 (exactly 1 below 16 bits).
+// 40, 44 % at 48, 27 % at 56, 15 % at 64, 8 % at 72 (exactly 1 below 16 bits).
 //
 // A frame feature votes only for the template features nearest to it in the whole index (within
 // nearest_margin bits of its nearest one, over every template): where a module is in view its
@@ -52,7 +52,7 @@ struct TemplateIndexOptions {
   // 256). True matches of a module in the frame lie mostly below 40, those of a far or blurred
   // one beyond; every template feature holds a chance match of some frame feature from about 36
   // on, which the two tests below mostly leave out.
-  int max_distance = 64;
+  int max_distance = 72;
   // A frame feature's matches are kept when they are within this many bits of its nearest one
   // (over every template of the index); 0 keeps its nearest ones only (ties kept), max_distance
   // or more every match.
@@ -62,40 +62,45 @@ struct TemplateIndexOptions {
   // descriptor is no competitor (one module registered under two ids: both keep their votes).
   // 0: every frame feature votes. Where the test has no competitor among the frame feature's
   // four nearest template features, it votes.
-  int competitor_margin = 8;
+  int competitor_margin = 7;
   // A template is a candidate when at least this many distinct votes agree on one similarity.
   //
   // The defaults were chosen on the envelope's sets beside 100 templates of other modules
   // (bench/harness --configs=crowd: 199 modules in 148 frames, of which one template at a time
   // finds 173) and in bench/iamri_bench_templates (100 templates, 4 frames holding 1.5 of them);
-  // crowd time is the sum of the sets' median identify times, two harness runs at a time on
-  // this 2-core machine:
+  // crowd time is the sum of the sets' median identify times, two runs at a time on this 2-core
+  // machine, x one template the templates bench's 100 templates against one in the same run:
   //   max_distance  nearest    competitor  min_votes  crowd found  crowd time  templates per
-  //                 margin     margin                                          frame, CPU ms
-  //        40       every        -            8          131         4.7 s      26.75, 1198
-  //        48         0          0            3          155         2.4 s       5.50,  203
-  //        48         0          4            3          153         1.6 s       2.00,  141
-  //        48         0          6            3          152         1.5 s       1.75,   92
-  //        56         0          4            3          159         2.9 s       2.00,  135
-  //        56         0          6            3          158         2.2 s       1.75,   91
-  //        64         0          6            3          160         3.1 s       1.75,   96
-  //        64         0          8            3          161         2.9 s       1.50,   97  (defaults)
-  //        64         0         10            3          160         2.8 s       1.50,  102
-  //        72         0          8            3          162         3.5 s       1.50,   97
+  //                 margin     margin                                          frame, x one
+  //        40       every        -            8          131         4.7 s      26.75, 22 x
+  //        48         0          0            3          155         2.4 s       5.50, 3.9 x
+  //        48         0          4            3          153         1.6 s       2.00
+  //        48         0          6            3          152         0.5 s       1.75
+  //        56         0          4            3          157         0.7 s       2.00, 2.5 x
+  //        64         0          4            3          158         0.8 s       2.25, 2.7 x
+  //        64         0          5            3          158         0.6 s       2.00, 1.7 x
+  //        64         0          6            3          157         0.6 s       1.75, 1.7 x
+  //        64         0          8            3          154         0.5 s       1.50, 1.7 x
+  //        72         0          6            3          158         0.6 s       1.75, 1.7 x
+  //        72         0          7            3          158         0.5 s       1.50, 1.7 x  (defaults)
+  //        80         0          6            3          157         0.6 s       1.75, 1.7 x
   // (the first row is the index as it was first built, every pair within the radius voting;
   // the second the defaults before the competitor test.) Every row found the same detections
   // as one template at a time on the templates bench's 4 frames, and none made a false
   // detection. Without the competitor test, lower min_votes or wider radii found more modules
   // only by letting many more absent templates through (48 bits, min_votes 2: 159 found and a
   // false detection, 6.0 s; 64 bits, min_votes 3: 162, 4.3 s, 9.00 templates per frame).
-  // With few templates the vote keeps fewer out: ManyTemplatesTest's 18 photographs let 2-4
-  // through per frame (4-8 before the competitor test).
+  // Counting a competitor within more bits of the nearest feature as the same feature (not only
+  // the very same descriptor) lets absent templates through again: 16 bits, 1.75 per frame on
+  // the templates bench at competitor margin 8; 48 bits, 4.50.
+  // With few templates the vote keeps fewer out: ManyTemplatesTest's 18 photographs let
+  // 2-6 through per frame (4-8 before the competitor test).
   int min_votes = 3;
   // Below this many templates the index does not vote: every template is a candidate
   // (Candidates), so every template is identified one by one, which is exact. The vote needs
   // matches within max_distance, and modules far away (64-165 px wide) rarely collect enough of
   // them: with the vote forced on the envelope's own four templates (bench/harness
-  // --configs=index-3) 171 of its 199 modules are found, 173 one by one (env_far 13 / 15 of
+  // --configs=index-3) 172 of its 199 modules are found, 173 one by one (env_far 14 / 15 of
   // 20). A robot's few module types are therefore identified exactly, and the index pays where
   // one-by-one identification would cost the most.
   int min_templates = 32;

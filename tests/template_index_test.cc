@@ -100,24 +100,43 @@ TEST(TemplateIndexTest, FindsEveryPairWithinFifteenBitsAndOnlyTruePairs) {
   EXPECT_GT(reported.size(), planted.size());
 }
 
+// Two templates t0, t1 of 50 random features and 5 frame rows: row f is feature f of t0 with
+// near[f] bits flipped, and t1's feature f that row with far[f] bits flipped (so that the pair
+// differs in exactly far[f] bits). Every pair is within 15 bits, so the tables find it for sure
+// (one of 16 chunks is left whole).
+struct PlantedRows {
+  std::vector<std::shared_ptr<const Template>> templates;
+  cv::Mat frame;
+};
+PlantedRows PlantRows(uint32_t seed) {
+  const std::vector<int> near = {2, 2, 8, 0, 1};
+  const std::vector<int> far = {8, 9, 12, 6, 15};
+  std::mt19937 rng(seed);
+  PlantedRows planted{RandomTemplates(2, 50, &rng),
+                      cv::Mat(static_cast<int>(near.size()), kDescriptorBytes, CV_8UC1)};
+  auto t1 = std::make_shared<Template>(*planted.templates[1]);
+  t1->features.descriptors = planted.templates[1]->features.descriptors.clone();
+  for (int f = 0; f < planted.frame.rows; ++f) {
+    CopyWithFlips(planted.templates[0]->features.descriptors, f, near[f], &rng, &planted.frame, f);
+    CopyWithFlips(planted.frame, f, far[f], &rng, &t1->features.descriptors, f);
+  }
+  planted.templates[1] = t1;
+  return planted;
+}
+
+// The frame rows of `matches`, in their order.
+std::vector<int> Rows(const std::vector<Match>& matches) {
+  std::vector<int> r;
+  for (const Match& m : matches) r.push_back(m.frame_index);
+  return r;
+}
+
 // A frame feature keeps only the pairs within nearest_margin bits of its nearest one, over every
 // template: the chance matches of other templates are left out where its own template is nearer.
 TEST(TemplateIndexTest, KeepsOnlyPairsNearTheNearestOne) {
-  std::mt19937 rng(11);
-  std::vector<std::shared_ptr<const Template>> templates = RandomTemplates(2, 50, &rng);
-  // Frame row f is feature f of t0 with near[f] bits flipped; t1's feature f is that frame row
-  // with far[f] bits flipped (so that the pair differs in exactly far[f] bits). Every pair is
-  // within 15 bits, so the tables find it for sure (one of 16 chunks is left whole).
-  const std::vector<int> near = {2, 2, 8, 0, 1};
-  const std::vector<int> far = {8, 9, 12, 6, 15};
-  cv::Mat frame(static_cast<int>(near.size()), kDescriptorBytes, CV_8UC1);
-  auto t1 = std::make_shared<Template>(*templates[1]);
-  t1->features.descriptors = templates[1]->features.descriptors.clone();
-  for (int f = 0; f < frame.rows; ++f) {
-    CopyWithFlips(templates[0]->features.descriptors, f, near[f], &rng, &frame, f);
-    CopyWithFlips(frame, f, far[f], &rng, &t1->features.descriptors, f);
-  }
-  templates[1] = t1;
+  const PlantedRows planted = PlantRows(11);
+  const std::vector<std::shared_ptr<const Template>>& templates = planted.templates;
+  const cv::Mat& frame = planted.frame;
   TemplateIndexOptions options;
   options.min_templates = 1;
   options.nearest_margin = 6;
@@ -126,44 +145,23 @@ TEST(TemplateIndexTest, KeepsOnlyPairsNearTheNearestOne) {
   ASSERT_TRUE(index.ok()) << index.status();
   const std::vector<std::vector<Match>> found = index->MatchFrame(frame);
   ASSERT_EQ(found.size(), 2u);
-  auto rows = [](const std::vector<Match>& matches) {
-    std::vector<int> r;
-    for (const Match& m : matches) r.push_back(m.frame_index);
-    return r;
-  };
   // t1's pair is kept where it is within 6 bits of t0's: rows 0 (2 / 8), 2 (8 / 12), 3 (0 / 6).
-  EXPECT_EQ(rows(found[0]), (std::vector<int>{0, 1, 2, 3, 4}));
-  EXPECT_EQ(rows(found[1]), (std::vector<int>{0, 2, 3}));
+  EXPECT_EQ(Rows(found[0]), (std::vector<int>{0, 1, 2, 3, 4}));
+  EXPECT_EQ(Rows(found[1]), (std::vector<int>{0, 2, 3}));
   // With a margin of max_distance every pair within max_distance is kept.
   options.nearest_margin = options.max_distance;
   index = TemplateIndex::Build(templates, options);
   ASSERT_TRUE(index.ok()) << index.status();
-  EXPECT_EQ(rows(index->MatchFrame(frame)[1]), (std::vector<int>{0, 1, 2, 3, 4}));
+  EXPECT_EQ(Rows(index->MatchFrame(frame)[1]), (std::vector<int>{0, 1, 2, 3, 4}));
 }
 
 // A frame feature votes only where its nearest template feature is nearer by competitor_margin
 // bits than every other template's; the very same descriptor in another template (one module
 // under two ids) is no competitor.
 TEST(TemplateIndexTest, VotesOnlyWhereTheNearestTemplateLeadsTheOthers) {
-  std::mt19937 rng(13);
-  std::vector<std::shared_ptr<const Template>> templates = RandomTemplates(3, 50, &rng);
-  // As above: frame row f is t0's feature f with near[f] bits flipped, and t1's feature f that
-  // row with far[f] bits flipped; t2 is a copy of t0.
-  const std::vector<int> near = {2, 2, 8, 0, 1};
-  const std::vector<int> far = {8, 9, 12, 6, 15};
-  cv::Mat frame(static_cast<int>(near.size()), kDescriptorBytes, CV_8UC1);
-  auto t1 = std::make_shared<Template>(*templates[1]);
-  t1->features.descriptors = templates[1]->features.descriptors.clone();
-  for (int f = 0; f < frame.rows; ++f) {
-    CopyWithFlips(templates[0]->features.descriptors, f, near[f], &rng, &frame, f);
-    CopyWithFlips(frame, f, far[f], &rng, &t1->features.descriptors, f);
-  }
-  templates[1] = t1;
-  auto rows = [](const std::vector<Match>& matches) {
-    std::vector<int> r;
-    for (const Match& m : matches) r.push_back(m.frame_index);
-    return r;
-  };
+  const PlantedRows planted = PlantRows(13);
+  const std::vector<std::shared_ptr<const Template>>& templates = planted.templates;
+  const cv::Mat& frame = planted.frame;
   TemplateIndexOptions options;
   options.min_templates = 1;
   options.competitor_margin = 6;
@@ -172,7 +170,7 @@ TEST(TemplateIndexTest, VotesOnlyWhereTheNearestTemplateLeadsTheOthers) {
   std::vector<std::vector<Match>> found = index->MatchFrame(frame);
   ASSERT_EQ(found.size(), 2u);
   // t0 leads t1 by 6, 7, 4, 6 and 14 bits: row 2 does not vote.
-  EXPECT_EQ(rows(found[0]), (std::vector<int>{0, 1, 3, 4}));
+  EXPECT_EQ(Rows(found[0]), (std::vector<int>{0, 1, 3, 4}));
   EXPECT_TRUE(found[1].empty());
   // A copy of t0 under another id: both keep every vote of t0.
   auto copy = std::make_shared<Template>(*templates[0]);
@@ -181,14 +179,14 @@ TEST(TemplateIndexTest, VotesOnlyWhereTheNearestTemplateLeadsTheOthers) {
   ASSERT_TRUE(index.ok()) << index.status();
   found = index->MatchFrame(frame);
   ASSERT_EQ(found.size(), 3u);
-  EXPECT_EQ(rows(found[0]), (std::vector<int>{0, 1, 3, 4}));
-  EXPECT_EQ(rows(found[2]), (std::vector<int>{0, 1, 3, 4}));
+  EXPECT_EQ(Rows(found[0]), (std::vector<int>{0, 1, 3, 4}));
+  EXPECT_EQ(Rows(found[2]), (std::vector<int>{0, 1, 3, 4}));
   EXPECT_TRUE(found[1].empty());
   // Without the test every row votes for its nearest template.
   options.competitor_margin = 0;
   index = TemplateIndex::Build({templates[0], templates[1]}, options);
   ASSERT_TRUE(index.ok()) << index.status();
-  EXPECT_EQ(rows(index->MatchFrame(frame)[0]), (std::vector<int>{0, 1, 2, 3, 4}));
+  EXPECT_EQ(Rows(index->MatchFrame(frame)[0]), (std::vector<int>{0, 1, 2, 3, 4}));
 }
 
 // Below min_templates every template is a candidate whatever the frame holds (exact

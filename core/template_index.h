@@ -72,10 +72,8 @@ struct TemplateIndexOptions {
   // machine, x one template the templates bench's 100 templates against one in the same run:
   //   max_distance  nearest    competitor  min_votes  crowd found  crowd time  templates per
   //                 margin     margin                                          frame, x one
-  //        40       every        -            8          131         4.7 s      26.75, 22 x
+  //        40       every        -            8          131         4.7 s      26.75, 19.5 x
   //        48         0          0            3          155         2.4 s       5.50, 3.9 x
-  //        48         0          4            3          153         1.6 s       2.00
-  //        48         0          6            3          152         0.5 s       1.75
   //        56         0          4            3          157         0.7 s       2.00, 2.5 x
   //        64         0          4            3          158         0.8 s       2.25, 2.7 x
   //        64         0          5            3          158         0.6 s       2.00, 1.7 x

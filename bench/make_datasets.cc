@@ -23,6 +23,9 @@ ABSL_FLAG(std::string, sets,
           "light,scale,blur,env_near,env_far,env_tilt,env_blur,env_light,env_multi,env_mixed,"
           "env_none",
           "Comma-separated sets to write");
+ABSL_FLAG(uint64_t, envelope_seed, iamri::bench::EnvelopeOptions().base_seed,
+          "Base seed of the envelope sets (env_*): another seed gives other frames made the "
+          "same way, e.g. a held-out set to check a change tuned on the default one");
 
 namespace iamri::bench {
 namespace {
@@ -47,7 +50,8 @@ absl::Status WriteGenerated(Condition condition, const std::string& data_dir,
 
 absl::Status WriteEnvelope(EnvelopeCase envelope_case, const std::string& data_dir,
                            const std::string& folder) {
-  const EnvelopeOptions options;
+  EnvelopeOptions options;
+  options.base_seed = absl::GetFlag(FLAGS_envelope_seed);
   absl::StatusOr<std::vector<ModuleTexture>> textures = LoadModuleTextures(data_dir, options);
   if (!textures.ok()) return textures.status();
   absl::StatusOr<std::vector<NamedImage>> backgrounds = LoadEnvelopeBackgrounds(data_dir, options);

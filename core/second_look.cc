@@ -210,6 +210,10 @@ absl::Status SecondLookOptions::Validate() const {
         "second_look.target_diameter_px must be > 0 and max_upsampling in [1, 4], got ",
         target_diameter_px, " and ", max_upsampling));
   }
+  if (!(small_module_px >= 0.0)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("second_look.small_module_px must be >= 0, got ", small_module_px));
+  }
   if (max_region_pixels < kMinRegionSidePx * kMinRegionSidePx) {
     return absl::InvalidArgumentError(absl::StrCat("second_look.max_region_pixels must be >= ",
                                                    kMinRegionSidePx * kMinRegionSidePx, ", got ",
@@ -318,7 +322,9 @@ CandidateRegion RegionAround(const cv::Point2d& center, double diameter, cv::Siz
                         static_cast<int>(std::floor(center.y - side / 2)),
                         static_cast<int>(std::ceil(side)), static_cast<int>(std::ceil(side)));
   candidate.region = wanted & cv::Rect(cv::Point(0, 0), frame_size);
-  double resize = std::min(options.max_upsampling, options.target_diameter_px / diameter);
+  double resize = diameter <= options.small_module_px
+                      ? options.max_upsampling
+                      : std::min(options.max_upsampling, options.target_diameter_px / diameter);
   const double pixels = static_cast<double>(candidate.region.area()) * resize * resize;
   if (pixels > options.max_region_pixels) resize *= std::sqrt(options.max_region_pixels / pixels);
   candidate.resize = resize;

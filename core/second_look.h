@@ -52,9 +52,19 @@ struct SecondLookOptions {
   // predicted scale).
   double region_diameters = 1.8;
   // The region is resized so that the predicted module diameter spans about this many pixels,
-  // enlarging at most max_upsampling x (beyond that there is no detail to gain) ...
-  double target_diameter_px = 320.0;
+  // enlarging at most max_upsampling x (beyond that there is no detail to gain), except that
+  // a module predicted at most small_module_px across is always enlarged max_upsampling x: a
+  // far module's predicted diameter is often too large (its few matches come from coarse
+  // template levels), and it needs every pixel of detail (EnvelopeTest, 64 px wide).
+  // Most candidates are chance clusters (1 in 25 gave a detection on the envelope sets), so
+  // the region's size is most of the second look's cost. Measured with bench/harness (default
+  // column) over the envelope sets and two more seeds of them (make_datasets --envelope_seed),
+  // 597 modules, target / small: 320 / - (before) found 500 at 116 ms per frame, 256 / - 501
+  // at 99 ms, 192 / - 508 at 88 ms, 192 / 128 507, 192 / 160 504 at 88 ms, 160 / - 502, 128 /
+  // - 492; none made a false detection.
+  double target_diameter_px = 192.0;
   double max_upsampling = 2.0;
+  double small_module_px = 160.0;
   // ... and shrunk further when the resized region would exceed this many pixels (time).
   int max_region_pixels = 360000;
   // Only template features of levels where the module's diameter is within this factor of

@@ -135,6 +135,7 @@ void Apply(const v1::SecondLookOptions& c, SecondLookOptions* o) {
   IAMRI_CONFIG_SET(c, *o, region_diameters);
   IAMRI_CONFIG_SET(c, *o, target_diameter_px);
   IAMRI_CONFIG_SET(c, *o, max_upsampling);
+  IAMRI_CONFIG_SET(c, *o, small_module_px);
   IAMRI_CONFIG_SET(c, *o, max_region_pixels);
   IAMRI_CONFIG_SET(c, *o, level_tolerance);
   Apply(c.extraction(), &o->extraction);

@@ -797,7 +797,7 @@ class Report:
 
     def section_stream_load(self):
         rows = []
-        for name in ("deferred", "inline", "deferred_jpg", "deferred_aligned"):
+        for name in ("deferred", "inline", "deferred_jpg", "deferred_aligned", "untracked_one"):
             path = os.path.join(self.results, f"stream_load_{name}.json")
             if os.path.exists(path):
                 with open(path) as f:
@@ -811,7 +811,9 @@ class Report:
         for r in rows:
             lat = r["latency_ms"]
             identified = r["identified"]
-            body.append([r["full_frames"], r.get("frame_format", "png").upper(),
+            full_frames = ("every frame, no tracking" if r["full_frames"] == "untracked"
+                           else r["full_frames"])
+            body.append([full_frames, r.get("frame_format", "png").upper(),
                          "same instants" if r.get("aligned") else "spread",
                          f"{r['clients']} x {fmt(r['fps_per_client'], 0)}",
                          fmt(r["achieved_fps"], 1), fmt(lat["p50"], 1), fmt(lat["p90"], 1),
@@ -837,7 +839,9 @@ class Report:
                 "The server runs with its defaults: each worker faults in 24 MiB of its heap "
                 "when it starts (`--warm-heap-bytes`), so that the first frames of the streams "
                 "do not pay a page fault per 4 KiB page (15 µs each on this VM). "
-                "Target: >= 108 frames/s at p99 < 50 ms."
+                "Target: >= 108 frames/s at p99 < 50 ms. The last row is one stream "
+                "(`--clients 1 --no-tracking`) whose every frame is identified whole, one frame at a "
+                "time (a stream's frames are answered in order): issue 9's one-stream target is >= 30 frames/s at p99 < 50 ms."
                 "\n\n" +
                 table(["full frames", "frames", "streams send", "clients x fps", "frames/s", "p50 ms", "p90 ms", "p99 ms",
                        "answered / skipped", "whole / followed", "detections per frame",

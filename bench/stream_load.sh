@@ -5,8 +5,10 @@
 # size: the PNG frames with the whole frames deferred (load's default) and inline, their JPEG
 # copies (quality 95) deferred, all with the streams' frames spread over each period (load's
 # default), and the PNG frames deferred with every stream sending at the same instants
-# (--aligned). Writes OUT/stream_load_<name>.json (deferred, inline, deferred_jpg,
-# deferred_aligned): the load command's JSON summary plus the server's CPU seconds.
+# (--aligned); then one stream with no tracking, every frame identified whole (issue 9's
+# one-stream target). Writes OUT/stream_load_<name>.json (deferred, inline, deferred_jpg,
+# deferred_aligned, untracked_one): the load command's JSON summary plus the server's CPU
+# seconds.
 #
 # usage: bench/stream_load.sh BUILD_DIR SEQUENCE_DIR OUT_DIR   (IAMRI_LOAD_SECONDS, default 20)
 set -euo pipefail
@@ -21,11 +23,16 @@ if [[ "$(nice)" -ne 0 ]]; then
   echo "stream_load: note: running at nice $(nice) (server and client)" >&2
 fi
 
-# name:full-frames mode:frame files (the PNG frames, and their JPEG copies as a camera
-# sends):extra load flag.
-for run in deferred:deferred:png: inline:inline:png: deferred_jpg:deferred:jpg: \
-  deferred_aligned:deferred:png:--aligned; do
-  IFS=: read -r name mode ext extra <<<"$run"
+# name:full-frames mode (untracked: no tracking, every frame identified whole):frame files
+# (the PNG frames, and their JPEG copies as a camera sends):streams:extra load flag.
+for run in deferred:deferred:png:4: inline:inline:png:4: deferred_jpg:deferred:jpg:4: \
+  deferred_aligned:deferred:png:4:--aligned untracked_one:untracked:png:1:; do
+  IFS=: read -r name mode ext clients extra <<<"$run"
+  if [[ "$mode" == untracked ]]; then
+    frames_flags=(--no-tracking)
+  else
+    frames_flags=(--full-frames "$mode")
+  fi
   data="$(mktemp -d)"
   log="$out/stream_load_$name.log"
   "$build/server/iamri-server" --port=0 --metrics-port=-1 --workers=2 --data-dir="$data" \
@@ -44,7 +51,7 @@ for run in deferred:deferred:png: inline:inline:png: deferred_jpg:deferred:jpg: 
     "$build/client/iamri" template add "$t" "$sequence/$t.png" --size-mm 425 270 >/dev/null
   done
   status=0
-  "$build/client/iamri" load --clients 4 --fps 30 --duration "$seconds" --full-frames "$mode" \
+  "$build/client/iamri" load --clients "$clients" --fps 30 --duration "$seconds" "${frames_flags[@]}" \
     ${extra:+"$extra"} --json "$sequence"/frame_*."$ext" >"$out/stream_load_$name.summary" || status=$?
   # The server's CPU seconds (user + system) from /proc, before it stops.
   read -r utime stime < <(awk '{print $14, $15}' "/proc/$pid/stat")

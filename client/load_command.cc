@@ -19,8 +19,8 @@ namespace {
 
 constexpr char kLoadUsage[] =
     "usage: iamri load [--server HOST:PORT] [--clients N] [--fps F] [--duration S] [--raw]\n"
-    "                  [--no-skip-stale] [--full-frames inline|deferred] [--aligned]\n"
-    "                  [--template-id ID ...] [--json] FRAMES...\n"
+    "                  [--no-skip-stale] [--full-frames inline|deferred] [--no-tracking]\n"
+    "                  [--aligned] [--template-id ID ...] [--json] FRAMES...\n"
     "  A bounded load generator: N concurrent IdentifyStream calls (default 1), each sending\n"
     "  the frames in turn at F frames/s (default 30) for S seconds (default 10), then it stops\n"
     "  and reports achieved frames/s, latency percentiles, errors by status code, skipped\n"
@@ -31,9 +31,10 @@ constexpr char kLoadUsage[] =
     "  under overload). For the same reason the server identifies the streams' whole frames\n"
     "  apart, on its spare CPU, and answers every frame by its tracks (--full-frames deferred,\n"
     "  the default here; see iamri stream); --full-frames inline identifies them in their own\n"
-    "  frame's answer. The streams' frames are spread evenly over each period (stream i sends\n"
-    "  i/N of a period after stream 0), as independent cameras' frames are; --aligned sends\n"
-    "  every stream's frame at the same instant (the worst case of a burst).\n";
+    "  frame's answer; --no-tracking identifies every frame whole, with no tracks (as iamri\n"
+    "  stream --no-tracking does). The streams' frames are spread evenly over each period\n"
+    "  (stream i sends i/N of a period after stream 0), as independent cameras' frames are;\n"
+    "  --aligned sends every stream's frame at the same instant (the worst case of a burst).\n";
 
 // Time every stream gets, after its last frame was sent, to answer the frames in flight.
 constexpr absl::Duration kDrainGrace = absl::Seconds(30);
@@ -46,6 +47,7 @@ struct LoadArgs {
   bool raw = false;
   bool skip_stale = true;
   bool defer_full_frames = true;
+  bool tracking = true;
   bool aligned = false;  // Every stream sends at the same instants (else spread over a period).
   client::IdentifyOptions identify;
   std::vector<std::string> frames;
@@ -106,6 +108,7 @@ class LoadStats {
       summary["clients"] = args.clients;
       summary["fps_per_client"] = args.fps;
       summary["aligned"] = args.aligned;
+      summary["tracking"] = args.tracking;
       summary["duration_s"] = args.duration_s;
       summary["frames"] = frame_kind;
       summary["sent"] = sent_;
@@ -177,6 +180,7 @@ void RunClient(const LoadArgs& args, int index, const std::vector<client::Frame>
   client::StreamOptions options;
   options.skip_stale = args.skip_stale;
   options.defer_full_frames = args.defer_full_frames;
+  options.tracking = args.tracking;
   options.deadline = args.flags.deadline_given ? args.flags.deadline
                                                : absl::Seconds(args.duration_s) + kDrainGrace;
   absl::StatusOr<std::unique_ptr<client::Stream>> stream = client.OpenStream(options);
@@ -246,6 +250,8 @@ int RunLoad(const std::vector<std::string>& argv) {
       args.skip_stale = false;
     } else if (arg == "--full-frames") {
       reader.FullFramesValue(arg, &args.defer_full_frames);
+    } else if (arg == "--no-tracking") {
+      args.tracking = false;
     } else if (arg == "--aligned") {
       args.aligned = true;
     } else if (arg == "--template-id") {

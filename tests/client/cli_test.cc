@@ -419,6 +419,30 @@ TEST_F(CliEndToEnd, PoseInEveryModeOnlyWithCameraAndSize) {
   EXPECT_TRUE(absl::StrContains(r.err, "focal")) << r.err;
 }
 
+// load's summary through a real server: with tracking (deferred, load's default) the answers
+// follow tracks; with --no-tracking every answered frame is identified whole and no detection
+// is tracked.
+TEST_F(CliEndToEnd, LoadWithoutTrackingIdentifiesEveryFrameWhole) {
+  AddBox();
+  const std::string frame = DataPath("box_in_scene.png");
+  CliResult r = Run({"load", "--json", "--fps", "10", "--duration", "1.5", frame});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const json tracked = JsonLines(r.out).back();
+  EXPECT_EQ(tracked["tracking"], true);
+  EXPECT_GT(tracked["followed_frames"].get<int>(), 0) << r.out;
+  EXPECT_GT(tracked["tracked_detections"].get<int>(), 0) << r.out;
+
+  r = Run({"load", "--json", "--fps", "10", "--duration", "1.5", "--no-tracking", frame});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const json whole = JsonLines(r.out).back();
+  EXPECT_EQ(whole["tracking"], false);
+  ASSERT_GT(whole["identified"].get<int>(), 0) << r.out;
+  EXPECT_EQ(whole["whole_frames"], whole["identified"]) << r.out;
+  EXPECT_EQ(whole["followed_frames"], 0) << r.out;
+  EXPECT_EQ(whole["tracked_detections"], 0) << r.out;
+  EXPECT_GE(whole["detections"].get<int>(), whole["identified"].get<int>()) << r.out;
+}
+
 TEST_F(CliEndToEnd, ServerFromTheEnvironmentAndHealth) {
   ASSERT_NO_FATAL_FAILURE(AddBox());
   const std::string env = "IAMRI_SERVER=" + server_->address();

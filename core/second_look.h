@@ -29,7 +29,11 @@ struct SecondLookOptions {
   bool enabled = true;
   // A candidate is a cluster of at least this many correspondences that agree on one
   // similarity transform (see below): random matches rarely do, true ones on a far module do.
-  int min_votes = 4;
+  // Distinct frame and template points count (DistinctSupporters). With the regions below,
+  // 3 instead of 4 found 512 instead of 504 of the 597 modules of the envelope sets and two more
+  // seeds of them, with no false detection there, among 100 other templates (crowd) or on the
+  // Light / Scale / Blur frames, for 10 % more time per frame (96 vs 87 ms).
+  int min_votes = 3;
   // The vote of a correspondence: the module's centre, scale and rotation under the similarity
   // of its own keypoints; binned in octaves of scale, degrees of rotation and fractions of the
   // module diameter (at the scale bin) of position; a cluster is the peak bin with its

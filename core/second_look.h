@@ -63,9 +63,9 @@ struct SecondLookOptions {
   // Most candidates are chance clusters (1 in 25 gave a detection on the envelope sets), so
   // the region's size is most of the second look's cost. Measured with bench/harness (default
   // column) over the envelope sets and two more seeds of them (make_datasets --envelope_seed),
-  // 597 modules, target / small: 320 / - (before) found 500 at 116 ms per frame, 256 / - 501
-  // at 99 ms, 192 / - 508 at 88 ms, 192 / 128 507, 192 / 160 504 at 88 ms, 160 / - 502, 128 /
-  // - 492; none made a false detection.
+  // 597 modules, at min_votes 4, target / small: 320 / - (before) found 500 at 116 ms per
+  // frame, 256 / - 501 at 99 ms, 192 / - 508 at 88 ms, 192 / 128 507, 192 / 160 504 at 88 ms,
+  // 160 / - 502, 128 / - 492; none made a false detection.
   double target_diameter_px = 192.0;
   double max_upsampling = 2.0;
   double small_module_px = 160.0;

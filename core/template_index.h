@@ -91,6 +91,8 @@ struct TemplateIndexOptions {
   // Counting a competitor within more bits of the nearest feature as the same feature (not only
   // the very same descriptor) lets absent templates through again: 16 bits, 1.75 per frame on
   // the templates bench at competitor margin 8; 48 bits, 4.50.
+  // These rows were measured with the second look of before c81b501 (regions for 320 px,
+  // min_votes 4); with today's the defaults find 161 in the crowd (docs/results.md).
   // With few templates the vote keeps fewer out: ManyTemplatesTest's 18 photographs let
   // 2-6 through per frame (4-8 before the competitor test).
   int min_votes = 3;
@@ -98,7 +100,7 @@ struct TemplateIndexOptions {
   // (Candidates), so every template is identified one by one, which is exact. The vote needs
   // matches within max_distance, and modules far away (64-165 px wide) rarely collect enough of
   // them: with the vote forced on the envelope's own four templates (bench/harness
-  // --configs=index-3) 172 of its 199 modules are found, 173 one by one (env_far 14 / 15 of
+  // --configs=index-3) 175 of its 199 modules are found, 177 one by one (env_far 13 / 15 of
   // 20). A robot's few module types are therefore identified exactly, and the index pays where
   // one-by-one identification would cost the most.
   int min_templates = 32;

@@ -5,6 +5,7 @@ add_library(iamri_core
   enhancement.cc
   extractor.cc
   identifier.cc
+  parallel.cc
   template_index.cc
   matching.cc
   orientation.cc

@@ -8,6 +8,8 @@
 #include "absl/strings/str_cat.h"
 #include "core/cv_guard.h"
 #include "core/orientation.h"
+#include "core/parallel.h"
+#include "core/status_macros.h"
 #include "core/timing.h"
 
 namespace iamri {
@@ -164,11 +166,55 @@ absl::StatusOr<std::vector<LevelCorner>> DetectOnLevel(const cv::Mat& level, int
   return kept;
 }
 
+// The keypoints of one pyramid level, and the enhanced pixels they were found on.
+struct LevelKeypoints {
+  std::vector<cv::KeyPoint> keypoints;
+  std::vector<bool> on_enhanced;  // Per keypoint (EnhancedPixels::keypoints).
+  cv::Mat enhanced_level;         // EnhancedPixels::levels.
+};
+
+// One level's keypoints (adaptive FAST, quadtree, enhancement, orientation), in image
+// coordinates; `stats`, `timings` and `all_corners` (may be null) as in DetectOnLevel.
+absl::StatusOr<LevelKeypoints> DetectLevelKeypoints(const Pyramid& pyramid, int k, int budget,
+                                                    const ExtractorOptions& options,
+                                                    const std::vector<int>& extents,
+                                                    LevelStats* stats, StageTimings* timings,
+                                                    std::vector<LevelCorner>* all_corners) {
+  LevelKeypoints level;
+  IAMRI_ASSIGN_OR_RETURN(const std::vector<LevelCorner> corners,
+                         DetectOnLevel(pyramid.levels[k], budget, options,
+                                       &level.enhanced_level, stats, timings, all_corners));
+  const Clock::time_point start = Clock::now();
+  const double scale = pyramid.scales[k];
+  level.keypoints.reserve(corners.size());
+  level.on_enhanced.reserve(corners.size());
+  for (const LevelCorner& c : corners) {
+    const int x = static_cast<int>(c.pt.x);
+    const int y = static_cast<int>(c.pt.y);
+    cv::KeyPoint kp;
+    kp.pt = LevelToImage(c.pt, scale);
+    kp.angle = IntensityCentroidAngle(c.enhanced ? level.enhanced_level : pyramid.levels[k], x, y,
+                                      extents);
+    kp.response = c.harris;
+    kp.octave = k;
+    kp.size = static_cast<float>(options.descriptor.patch_size * scale);
+    level.keypoints.push_back(kp);
+    level.on_enhanced.push_back(c.enhanced);
+  }
+  timings->fast_ms += MillisecondsSince(start);
+  return level;
+}
+
 // Appends keypoints and their descriptor rows (one to one) to `features`.
 void AppendFeatures(const std::vector<cv::KeyPoint>& keypoints, const cv::Mat& descriptors,
                     Features* features) {
   features->keypoints.insert(features->keypoints.end(), keypoints.begin(), keypoints.end());
-  if (!descriptors.empty()) cv::vconcat(features->descriptors, descriptors, features->descriptors);
+  if (descriptors.empty()) return;
+  if (features->descriptors.empty()) {
+    features->descriptors = descriptors;
+  } else {
+    cv::vconcat(features->descriptors, descriptors, features->descriptors);
+  }
 }
 
 // rBRIEF descriptors of `keypoints`: those found on enhanced pixels (§2.2) are described on
@@ -209,7 +255,7 @@ constexpr double kFineUpsampling = 2.0;
 constexpr int kFineOctave = -1;
 
 // The fine features of ExtractorOptions::fine_features, appended to `features`.
-absl::Status AddFineFeatures(const Pyramid& pyramid, const std::vector<LevelCorner>& corners,
+absl::Status AppendFineFeatures(const Pyramid& pyramid, const std::vector<LevelCorner>& corners,
                              const ExtractorOptions& options, Features* features) {
   if (corners.empty()) return absl::OkStatus();
   return internal::GuardOpenCv("fine features", [&]() -> absl::Status {
@@ -325,48 +371,42 @@ absl::StatusOr<FeatureExtractor> FeatureExtractor::Create(const ExtractorOptions
 absl::StatusOr<std::vector<cv::KeyPoint>> FeatureExtractor::DetectKeypoints(
     const Pyramid& pyramid, std::vector<LevelStats>* stats, StageTimings* timings,
     EnhancedPixels* enhanced, std::vector<LevelCorner>* level0_corners,
-    const ContinueCheck& should_continue) const {
-  return internal::GuardOpenCv(
-      "keypoint detection", [&]() -> absl::StatusOr<std::vector<cv::KeyPoint>> {
-        const int levels = static_cast<int>(pyramid.levels.size());
-        const std::vector<int> budgets =
-            LevelBudgets(options_.num_features, levels, options_.pyramid.scale_factor);
-        stats->assign(levels, LevelStats());
-        const std::vector<int> extents = CircularPatchExtents(options_.fast.orientation_radius);
-        std::vector<cv::KeyPoint> keypoints;
-        keypoints.reserve(options_.num_features);
-        if (enhanced != nullptr) *enhanced = EnhancedPixels();
-        for (int k = 0; k < levels; ++k) {
-          if (absl::Status status = AskToContinue(should_continue); !status.ok()) return status;
-          cv::Mat enhanced_level;
-          absl::StatusOr<std::vector<LevelCorner>> corners =
-              DetectOnLevel(pyramid.levels[k], budgets[k], options_, &enhanced_level,
-                            &(*stats)[k], timings, k == 0 ? level0_corners : nullptr);
-          if (!corners.ok()) return corners.status();
-          const Clock::time_point start = Clock::now();
-          const double scale = pyramid.scales[k];
-          for (const LevelCorner& c : *corners) {
-            const int x = static_cast<int>(c.pt.x);
-            const int y = static_cast<int>(c.pt.y);
-            cv::KeyPoint kp;
-            kp.pt = LevelToImage(c.pt, scale);
-            kp.angle = IntensityCentroidAngle(c.enhanced ? enhanced_level : pyramid.levels[k], x,
-                                              y, extents);
-            if (enhanced != nullptr) enhanced->keypoints.push_back(c.enhanced);
-            kp.response = c.harris;
-            kp.octave = k;
-            kp.size = static_cast<float>(options_.descriptor.patch_size * scale);
-            keypoints.push_back(kp);
-          }
-          timings->fast_ms += MillisecondsSince(start);
-          if (enhanced != nullptr) enhanced->levels.push_back(std::move(enhanced_level));
-        }
-        return keypoints;
-      });
+    const ContinueCheck& should_continue, const ParallelFor& parallel_for) const {
+  const int levels = static_cast<int>(pyramid.levels.size());
+  const std::vector<int> budgets =
+      LevelBudgets(options_.num_features, levels, options_.pyramid.scale_factor);
+  stats->assign(levels, LevelStats());
+  // Each level on its own (a task of `parallel_for`), joined in level order below.
+  const std::vector<int> extents = CircularPatchExtents(options_.fast.orientation_radius);
+  std::vector<LevelKeypoints> found(levels);
+  std::vector<StageTimings> level_timings(levels);
+  IAMRI_RETURN_IF_ERROR(RunTasks(parallel_for, levels, [&](int k) {
+    return internal::GuardOpenCv("keypoint detection", [&]() -> absl::Status {
+      IAMRI_RETURN_IF_ERROR(AskToContinue(should_continue));
+      IAMRI_ASSIGN_OR_RETURN(found[k], DetectLevelKeypoints(pyramid, k, budgets[k], options_,
+                                                            extents, &(*stats)[k],
+                                                            &level_timings[k],
+                                                            k == 0 ? level0_corners : nullptr));
+      return absl::OkStatus();
+    });
+  }));
+  std::vector<cv::KeyPoint> keypoints;
+  keypoints.reserve(options_.num_features);
+  if (enhanced != nullptr) *enhanced = EnhancedPixels();
+  for (int k = 0; k < levels; ++k) {
+    timings->Add(level_timings[k]);
+    keypoints.insert(keypoints.end(), found[k].keypoints.begin(), found[k].keypoints.end());
+    if (enhanced == nullptr) continue;
+    enhanced->keypoints.insert(enhanced->keypoints.end(), found[k].on_enhanced.begin(),
+                               found[k].on_enhanced.end());
+    enhanced->levels.push_back(std::move(found[k].enhanced_level));
+  }
+  return keypoints;
 }
 
 absl::StatusOr<Extraction> FeatureExtractor::Extract(const cv::Mat& image,
-                                                     const ContinueCheck& should_continue) const {
+                                                     const ContinueCheck& should_continue,
+                                                     const ParallelFor& parallel_for) const {
   const Clock::time_point begin = Clock::now();
   absl::StatusOr<cv::Mat> gray = ToGray8(image);
   if (!gray.ok()) return gray.status();
@@ -379,26 +419,28 @@ absl::StatusOr<Extraction> FeatureExtractor::Extract(const cv::Mat& image,
 
   EnhancedPixels enhanced;
   std::vector<LevelCorner> level0_corners;
-  absl::StatusOr<std::vector<cv::KeyPoint>> keypoints =
-      DetectKeypoints(*pyramid, &extraction.levels, &extraction.timings, &enhanced,
-                      options_.fine_features > 0 ? &level0_corners : nullptr, should_continue);
+  absl::StatusOr<std::vector<cv::KeyPoint>> keypoints = DetectKeypoints(
+      *pyramid, &extraction.levels, &extraction.timings, &enhanced,
+      options_.fine_features > 0 ? &level0_corners : nullptr, should_continue, parallel_for);
   if (!keypoints.ok()) return keypoints.status();
   if (absl::Status status = AskToContinue(should_continue); !status.ok()) return status;
 
+  // Two independent tasks: the keypoints' descriptors, and the fine features (on their own
+  // upsampled level), appended after them.
   start = Clock::now();
-  if (absl::Status status = DescribeKeypoints(*pyramid, enhanced, options_.descriptor,
-                                              std::move(*keypoints), &extraction.features);
-      !status.ok()) {
-    return status;
-  }
-  if (absl::Status status = AskToContinue(should_continue); !status.ok()) return status;
-  if (options_.fine_features > 0) {
-    if (absl::Status status = AddFineFeatures(*pyramid, level0_corners, options_,
-                                              &extraction.features);
-        !status.ok()) {
-      return status;
-    }
-  }
+  Features fine;
+  IAMRI_RETURN_IF_ERROR(RunTasks(parallel_for, options_.fine_features > 0 ? 2 : 1, [&](int task) {
+    if (task == 1) return AppendFineFeatures(*pyramid, level0_corners, options_, &fine);
+    return internal::GuardOpenCv("descriptors", [&]() {
+      return DescribeKeypoints(*pyramid, enhanced, options_.descriptor, std::move(*keypoints),
+                               &extraction.features);
+    });
+  }));
+  IAMRI_RETURN_IF_ERROR(internal::GuardOpenCv("fine features", [&]() {
+    AppendFeatures(fine.keypoints, fine.descriptors, &extraction.features);
+    return absl::OkStatus();
+  }));
+  IAMRI_RETURN_IF_ERROR(AskToContinue(should_continue));
   extraction.timings.descriptor_ms = MillisecondsSince(start);
   extraction.features.image = *gray;
   extraction.pyramid = std::move(*pyramid);

@@ -67,19 +67,24 @@ class FeatureExtractor {
   // Extracts features of an 8-bit gray or BGR image. Errors: InvalidArgument for empty,
   // non-8-bit or too small images. OpenCV failures become Internal statuses. `should_continue`
   // is asked between the stages and the pyramid levels; its non-OK answer is returned.
+  // `parallel_for` (may be empty) runs the pyramid levels' detection as tasks, then the
+  // keypoints' descriptors beside the fine features; the features are the same, in the same
+  // order, as without it.
   absl::StatusOr<Extraction> Extract(const cv::Mat& image,
-                                     const ContinueCheck& should_continue = {}) const;
+                                     const ContinueCheck& should_continue = {},
+                                     const ParallelFor& parallel_for = {}) const;
 
   // Keypoints only (no descriptors), in image coordinates, from a prebuilt pyramid; used by the
   // benchmark to swap extractors while sharing the descriptor, matching and RANSAC stages.
   // `stats` (resized to one entry per level) and `timings` (added to) must not be null;
   // `enhanced` (optional) receives the enhanced pixels and which keypoints lie on them.
   // `level0_corners` (optional) receives every corner adaptive FAST found on level 0.
-  // `should_continue` is asked before each level.
+  // `should_continue` is asked before each level. `parallel_for` (may be empty) runs each
+  // level as a task; the keypoints are the same, in the same order, as without it.
   absl::StatusOr<std::vector<cv::KeyPoint>> DetectKeypoints(
       const Pyramid& pyramid, std::vector<LevelStats>* stats, StageTimings* timings,
       EnhancedPixels* enhanced = nullptr, std::vector<LevelCorner>* level0_corners = nullptr,
-      const ContinueCheck& should_continue = {}) const;
+      const ContinueCheck& should_continue = {}, const ParallelFor& parallel_for = {}) const;
 
   // The per-level feature budget n_k described above; sums to num_features.
   static std::vector<int> LevelBudgets(int num_features, int num_levels, double scale_factor);

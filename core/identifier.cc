@@ -9,6 +9,7 @@
 #include "absl/strings/str_join.h"
 #include "core/cv_guard.h"
 #include "core/outline.h"
+#include "core/parallel.h"
 #include "core/status_macros.h"
 #include "core/template_id.h"
 #include "core/timing.h"
@@ -91,33 +92,20 @@ Features SelectFeatures(const Features& features, const std::vector<int>& indice
   return subset;
 }
 
-void AddTimings(const StageTimings& from, StageTimings* to) {
-  to->decode_ms += from.decode_ms;
-  to->pyramid_ms += from.pyramid_ms;
-  to->fast_ms += from.fast_ms;
-  to->quadtree_ms += from.quadtree_ms;
-  to->enhancement_ms += from.enhancement_ms;
-  to->descriptor_ms += from.descriptor_ms;
-  to->matching_ms += from.matching_ms;
-  to->ransac_ms += from.ransac_ms;
-  to->refinement_ms += from.refinement_ms;
-  to->second_look_ms += from.second_look_ms;
-  to->total_ms += from.total_ms;
-}
-
 // Extracts `frame`'s features and identifies them with `identify`; the extraction's stage
 // timings are added to the result's and total_ms covers both.
 absl::StatusOr<IdentifyResult> ExtractAndIdentify(
-    const FeatureExtractor& extractor, const cv::Mat& frame, const ContinueCheck& should_continue,
+    const FeatureExtractor& extractor, const cv::Mat& frame, const IdentifyOptions& options,
     const std::function<absl::StatusOr<IdentifyResult>(const Features&)>& identify) {
   const Clock::time_point begin = Clock::now();
-  absl::StatusOr<Extraction> extraction = extractor.Extract(frame, should_continue);
+  absl::StatusOr<Extraction> extraction =
+      extractor.Extract(frame, options.should_continue, options.parallel_for);
   if (!extraction.ok()) return extraction.status();
   absl::StatusOr<IdentifyResult> result = identify(extraction->features);
   if (!result.ok()) return result.status();
   StageTimings extraction_timings = extraction->timings;
   extraction_timings.total_ms = 0.0;
-  AddTimings(extraction_timings, &result->timings);
+  result->timings.Add(extraction_timings);
   result->timings.total_ms = MillisecondsSince(begin);
   return result;
 }
@@ -296,14 +284,15 @@ absl::StatusOr<Template> Identifier::PrepareTemplate(const std::string& id, cons
 }
 
 absl::StatusOr<Extraction> Identifier::ExtractFrame(const cv::Mat& frame,
-                                                    const ContinueCheck& should_continue) const {
-  return frame_extractor_.Extract(frame, should_continue);
+                                                    const ContinueCheck& should_continue,
+                                                    const ParallelFor& parallel_for) const {
+  return frame_extractor_.Extract(frame, should_continue, parallel_for);
 }
 
 absl::StatusOr<IdentifyResult> Identifier::Identify(const cv::Mat& frame,
                                                     absl::Span<const Template* const> templates,
                                                     const IdentifyOptions& identify_options) const {
-  return ExtractAndIdentify(frame_extractor_, frame, identify_options.should_continue, [&](const Features& features) {
+  return ExtractAndIdentify(frame_extractor_, frame, identify_options, [&](const Features& features) {
     return IdentifyFeatures(features, templates, identify_options);
   });
 }
@@ -311,7 +300,7 @@ absl::StatusOr<IdentifyResult> Identifier::Identify(const cv::Mat& frame,
 absl::StatusOr<IdentifyResult> Identifier::Identify(const cv::Mat& frame,
                                                     const TemplateIndex& index,
                                                     const IdentifyOptions& identify_options) const {
-  return ExtractAndIdentify(frame_extractor_, frame, identify_options.should_continue, [&](const Features& features) {
+  return ExtractAndIdentify(frame_extractor_, frame, identify_options, [&](const Features& features) {
     return IdentifyFeatures(features, index, identify_options);
   });
 }
@@ -359,24 +348,34 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyFeatures(
     if (!estimator.ok()) return estimator.status();
     poses.emplace(*std::move(estimator));
   }
-  return internal::GuardOpenCv("identify", [&]() -> absl::StatusOr<IdentifyResult> {
-    const Clock::time_point begin = Clock::now();
-    IdentifyResult result;
-    result.frame_features = static_cast<int>(frame_features.keypoints.size());
-    result.identified_templates = static_cast<int>(templates.size());
-    for (const Template* t : templates) {
-      if (t == nullptr) return absl::InvalidArgumentError("identify: null template");
-      if (absl::Status status = AskToContinue(identify_options.should_continue); !status.ok()) {
-        return status;
-      }
+  for (const Template* t : templates) {
+    if (t == nullptr) return absl::InvalidArgumentError("identify: null template");
+  }
+  const Clock::time_point begin = Clock::now();
+  const int count = static_cast<int>(templates.size());
+  // Each template on its own (identify_options.parallel_for's tasks): its detections and its
+  // stage timings, added up in the templates' order below.
+  std::vector<std::vector<Detection>> found(count);
+  std::vector<StageTimings> timings(count);
+  IAMRI_RETURN_IF_ERROR(RunTasks(identify_options.parallel_for, count, [&](int i) {
+    return internal::GuardOpenCv("identify", [&]() -> absl::Status {
+      IAMRI_RETURN_IF_ERROR(AskToContinue(identify_options.should_continue));
       // Poses are fitted to the inliers.
-      absl::StatusOr<std::vector<Detection>> found = IdentifyTemplate(
-          *t, frame_features, max_instances,
-          identify_options.include_inlier_pairs || poses.has_value(),
-          identify_options.should_continue, &result.timings);
-      if (!found.ok()) return found.status();
-      for (Detection& d : *found) result.detections.push_back(std::move(d));
-    }
+      IAMRI_ASSIGN_OR_RETURN(
+          found[i], IdentifyTemplate(*templates[i], frame_features, max_instances,
+                                     identify_options.include_inlier_pairs || poses.has_value(),
+                                     identify_options.should_continue, &timings[i]));
+      return absl::OkStatus();
+    });
+  }));
+  IdentifyResult result;
+  result.frame_features = static_cast<int>(frame_features.keypoints.size());
+  result.identified_templates = count;
+  for (int i = 0; i < count; ++i) {
+    result.timings.Add(timings[i]);
+    for (Detection& d : found[i]) result.detections.push_back(std::move(d));
+  }
+  return internal::GuardOpenCv("identify", [&]() -> absl::StatusOr<IdentifyResult> {
     if (poses) poses->AddPoses(templates, identify_options.include_inlier_pairs, &result.detections);
     result.timings.total_ms = MillisecondsSince(begin);
     return result;

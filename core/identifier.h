@@ -162,9 +162,11 @@ class Identifier {
   // IdentifierOptions::score_inlier_scale); 0 without matches.
   double Score(int inliers, int matches) const;
 
-  // Frame extraction with the frame options; `should_continue` as in IdentifyOptions.
+  // Frame extraction with the frame options; `should_continue` and `parallel_for` as in
+  // IdentifyOptions.
   absl::StatusOr<Extraction> ExtractFrame(const cv::Mat& frame,
-                                          const ContinueCheck& should_continue = {}) const;
+                                          const ContinueCheck& should_continue = {},
+                                          const ParallelFor& parallel_for = {}) const;
 
  private:
   Identifier(const IdentifierOptions& options, FeatureExtractor frame_extractor,

@@ -43,9 +43,14 @@ struct Features {
 
 // Asked between the expensive steps of a call (pyramid levels, templates, RANSAC rounds): OK to
 // go on, or the status the call stops with and returns (Cancelled, DeadlineExceeded). An empty
-// check never stops. It is asked from the calling thread only and must be cheap (it may be asked
-// hundreds of times per call).
+// check never stops. It is asked from the calling thread, and from the threads of the call's
+// ParallelFor when it has one, and must be cheap (it may be asked hundreds of times per call).
 using ContinueCheck = std::function<absl::Status()>;
+
+// Runs task(0), ..., task(count - 1), each exactly once, some of them at the same time on other
+// threads if it can, and returns when every one has returned. The tasks never throw and never
+// call it again. A caller's thread pool lends its idle threads so (server/worker_pool.h).
+using ParallelFor = std::function<void(int count, const std::function<void(int)>& task)>;
 
 // OK when `check` is empty, else its answer.
 inline absl::Status AskToContinue(const ContinueCheck& check) {
@@ -76,6 +81,19 @@ struct StageTimings {
   double second_look_ms = 0.0;  // Everything done in candidate regions (core/second_look.h).
   double tracking_ms = 0.0;  // Following the tracks of a stream (core/tracker.h).
   double total_ms = 0.0;
+
+  // Adds every field of `other` to this one (the parts of a call that ran apart).
+  void Add(const StageTimings& other) {
+    for (auto field : {&StageTimings::queue_ms, &StageTimings::decode_ms,
+                       &StageTimings::pyramid_ms, &StageTimings::fast_ms,
+                       &StageTimings::quadtree_ms, &StageTimings::enhancement_ms,
+                       &StageTimings::descriptor_ms, &StageTimings::matching_ms,
+                       &StageTimings::ransac_ms, &StageTimings::refinement_ms,
+                       &StageTimings::second_look_ms, &StageTimings::tracking_ms,
+                       &StageTimings::total_ms}) {
+      this->*field += other.*field;
+    }
+  }
 };
 
 // Physical size of a module face (what a template image shows edge to edge), millimetres.
@@ -143,6 +161,11 @@ struct IdentifyOptions {
   // Asked before each template and each RANSAC round (and between the frame's pyramid levels
   // in Identify); its non-OK answer is returned. Empty: the call runs to its end.
   ContinueCheck should_continue;
+  // Runs the independent parts of a call at once: in Identify the frame's descriptors beside its
+  // fine features (FeatureExtractor::Extract), then each template (when there are several) as a
+  // task. The detections are the same, in the same order, as one after another; the stage
+  // timings then add up the tasks' times, and may exceed total_ms. Empty: one after another.
+  ParallelFor parallel_for;
 };
 
 // The answer to one frame (Identifier::Identify, the server, the client library).

@@ -1,6 +1,7 @@
 #include "server/identification_engine.h"
 
 #include <memory>
+#include <utility>
 
 #include "absl/strings/str_format.h"
 #include "core/status_macros.h"
@@ -10,8 +11,12 @@ namespace iamri::server {
 
 IdentificationEngine::IdentificationEngine(const iamri::Identifier* identifier,
                                            const TemplateRegistry* registry,
-                                           const DecodeLimits& limits)
-    : identifier_(identifier), registry_(registry), limits_(limits) {}
+                                           const DecodeLimits& limits,
+                                           iamri::ParallelFor parallel_for)
+    : identifier_(identifier),
+      registry_(registry),
+      limits_(limits),
+      parallel_for_(std::move(parallel_for)) {}
 
 absl::StatusOr<IdentificationEngine::Selection> IdentificationEngine::Select(
     const std::vector<std::string>& template_ids) const {
@@ -46,6 +51,7 @@ absl::StatusOr<IdentificationEngine::Decoded> IdentificationEngine::Decode(
     const iamri::IdentifyOptions& options, const iamri::ContinueCheck& should_continue) const {
   Decoded decoded;
   IAMRI_ASSIGN_OR_RETURN(decoded.options, Checked(options, should_continue));
+  decoded.options.parallel_for = parallel_for_;
   IAMRI_ASSIGN_OR_RETURN(decoded.selection, Select(template_ids));
   IAMRI_RETURN_IF_ERROR(should_continue());
   const Clock::time_point decode_start = Clock::now();
@@ -68,7 +74,8 @@ absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
   IAMRI_RETURN_IF_ERROR(should_continue());
   const Clock::time_point start = Clock::now();
   IAMRI_ASSIGN_OR_RETURN(const iamri::Extraction extraction,
-                         identifier_->ExtractFrame(decoded.frame, should_continue));
+                         identifier_->ExtractFrame(decoded.frame, should_continue,
+                                                   decoded.options.parallel_for));
   const iamri::Features& features = extraction.features;
   IAMRI_ASSIGN_OR_RETURN(
       result, selection.index
@@ -110,6 +117,7 @@ absl::Status IdentificationEngine::IdentifyDeferred(const std::vector<std::strin
                                                    const iamri::ContinueCheck& should_continue,
                                                    iamri::Tracker* tracker) const {
   absl::StatusOr<iamri::IdentifyOptions> checked = Checked(options, should_continue);
+  if (checked.ok()) checked->parallel_for = nullptr;  // Background work: one thread.
   absl::StatusOr<Selection> selection =
       checked.ok() ? Select(template_ids) : absl::StatusOr<Selection>(checked.status());
   if (!selection.ok() || selection->empty()) {

@@ -22,9 +22,11 @@ namespace iamri::server {
 
 class IdentificationEngine {
  public:
-  // `identifier` and `registry` must outlive the engine.
+  // `identifier` and `registry` must outlive the engine. `parallel_for` (may be empty) is how
+  // Run and RunTracked split one frame's templates over threads (iamri::IdentifyOptions); never
+  // IdentifyDeferred, whose background work must not take the workers.
   IdentificationEngine(const iamri::Identifier* identifier, const TemplateRegistry* registry,
-                       const DecodeLimits& limits);
+                       const DecodeLimits& limits, iamri::ParallelFor parallel_for = {});
 
   // Identifies the templates of `template_ids` (every registered one when empty) in `image`
   // (`options.max_instances` 0: the identifier's default, which also caps it).
@@ -73,8 +75,8 @@ class IdentificationEngine {
     bool empty() const { return index ? index->templates().empty() : templates.empty(); }
   };
   absl::StatusOr<Selection> Select(const std::vector<std::string>& template_ids) const;
-  // What Run and RunTracked start with: the options checked, the templates selected, the
-  // image decoded within limits (and its wall-clock milliseconds).
+  // What Run and RunTracked start with: the options checked (with parallel_for_), the
+  // templates selected, the image decoded within limits (and its wall-clock milliseconds).
   struct Decoded {
     iamri::IdentifyOptions options;
     Selection selection;
@@ -92,6 +94,7 @@ class IdentificationEngine {
   const iamri::Identifier* const identifier_;
   const TemplateRegistry* const registry_;
   const DecodeLimits limits_;
+  const iamri::ParallelFor parallel_for_;
 };
 
 }  // namespace iamri::server

@@ -144,8 +144,8 @@ absl::StatusOr<std::unique_ptr<Server>> Server::Start(const Options& options) {
   IAMRI_RETURN_IF_ERROR(s->StartGrpc());
   IAMRI_RETURN_IF_ERROR(s->StartMetrics());
   Log(LogLevel::kInfo,
-      "listening on %s (%s, %s; metrics on %s port %d%s), %d workers, %d OpenCV thread(s) each, "
-      "queue depth %d",
+      "listening on %s (%s, %s; metrics on %s port %d%s), %d workers (%s), %d OpenCV thread(s) "
+      "each, queue depth %d",
       s->target(),
       !options.tls.enabled()               ? "plaintext"
       : options.tls.client_ca_file.empty() ? "TLS"
@@ -153,7 +153,9 @@ absl::StatusOr<std::unique_ptr<Server>> Server::Start(const Options& options) {
       options.auth_tokens.empty() ? "no tokens" : "role tokens", options.metrics_listen,
       s->metrics_port_,
       s->health_port_ > 0 ? absl::StrFormat("; plaintext health on port %d", s->health_port_) : "",
-      workers, opencv_threads, options.queue_depth);
+      workers,
+      options.split_frames ? "frames split over the idle ones" : "one frame per worker",
+      opencv_threads, options.queue_depth);
   return s;
 }
 
@@ -180,7 +182,14 @@ absl::Status Server::LoadTemplates() {
 absl::Status Server::StartWorkers(int workers) {
   IAMRI_ASSIGN_OR_RETURN(pool_, WorkerPool::Create(PoolOptions(options_, workers)));
   const DecodeLimits limits{options_.max_frame_bytes, options_.max_frame_pixels};
-  engine_ = std::make_unique<IdentificationEngine>(identifier_.get(), registry_.get(), limits);
+  iamri::ParallelFor split;
+  if (options_.split_frames) {
+    split = [pool = pool_.get()](int count, const std::function<void(int)>& task) {
+      pool->ParallelFor(count, task);
+    };
+  }
+  engine_ = std::make_unique<IdentificationEngine>(identifier_.get(), registry_.get(), limits,
+                                                   std::move(split));
   metrics_ = std::make_unique<Metrics>([pool = pool_.get(), reg = registry_.get()] {
     Metrics::Gauges g;
     g.queue_depth = pool->queued();

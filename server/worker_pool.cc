@@ -6,6 +6,8 @@
 #include <sys/resource.h>
 #include <unistd.h>
 
+#include <algorithm>
+#include <atomic>
 #include <memory>
 #include <utility>
 
@@ -58,6 +60,39 @@ void WarmHeap(int64_t bytes) {
   for (int64_t i = 0; i < bytes; i += kPage) pages[i] = 0;
 }
 
+// The tasks of one ParallelFor call, shared by its caller and the workers it lent. The tasks
+// are claimed in order through an atomic counter; a worker that starts after every task was
+// claimed (even after the call returned) finds none and never reads `task`.
+class TaskBatch {
+ public:
+  TaskBatch(int count, const std::function<void(int)>* task) : count_(count), task_(task) {}
+
+  // Runs unclaimed tasks until there is none left.
+  void Help() {
+    for (;;) {
+      const int i = next_.fetch_add(1, std::memory_order_relaxed);
+      if (i >= count_) return;
+      (*task_)(i);
+      absl::MutexLock lock(&mu_);
+      ++done_;
+    }
+  }
+
+  // Returns when every task has returned (their writes are then visible to the caller).
+  void AwaitAll() {
+    absl::MutexLock lock(&mu_);
+    const auto all_done = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return done_ == count_; };
+    mu_.Await(absl::Condition(&all_done));
+  }
+
+ private:
+  const int count_;
+  const std::function<void(int)>* const task_;  // Read only for claimed tasks (i < count_).
+  std::atomic<int> next_{0};
+  absl::Mutex mu_;
+  int done_ ABSL_GUARDED_BY(mu_) = 0;
+};
+
 }  // namespace
 
 void WorkerPool::KeepFreedMemory() {
@@ -102,6 +137,24 @@ absl::Status WorkerPool::TrySubmit(std::function<void()> job, Priority priority)
   }
   lane.queue.push_back(std::move(job));
   return absl::OkStatus();
+}
+
+int WorkerPool::LendIdleWorkers(int most, const std::function<void()>& job) {
+  absl::MutexLock lock(&normal_.mu);
+  if (normal_.stopping) return 0;
+  const int idle =
+      options_.workers - normal_.running - static_cast<int>(normal_.queue.size());
+  const int lent = std::max(0, std::min(most, idle));
+  for (int i = 0; i < lent; ++i) normal_.queue.push_back(job);
+  return lent;
+}
+
+void WorkerPool::ParallelFor(int count, const std::function<void(int)>& task) {
+  if (count <= 0) return;
+  const auto batch = std::make_shared<TaskBatch>(count, &task);
+  LendIdleWorkers(count - 1, [batch] { batch->Help(); });
+  batch->Help();
+  batch->AwaitAll();
 }
 
 void WorkerPool::WorkerLoop(Priority priority) {

@@ -64,6 +64,17 @@ class WorkerPool {
   // Unavailable after Shutdown(). A refused job is destroyed unrun.
   absl::Status TrySubmit(std::function<void()> job, Priority priority = Priority::kNormal);
 
+  // iamri::ParallelFor over the idle workers: runs task(0), ..., task(count - 1) on the calling
+  // thread (a job's, usually) and on as many workers as are idle now (at most count - 1), and
+  // returns when every task has returned. Lent workers take unclaimed tasks until none is left,
+  // then go back to the queue; a worker is lent only when no job waits, so no job waits for a
+  // lent one longer than one task, and the cores are never asked for more threads than there
+  // are workers. Never blocks on a task no thread runs (the caller runs what nobody took): so
+  // it may be called from a job, from any thread, and after Shutdown (then the caller runs
+  // all). Tasks must not throw. Background jobs should not call it: their work would take the
+  // workers' priority.
+  void ParallelFor(int count, const std::function<void(int)>& task);
+
   // Refuses new jobs, lets the queued and running ones finish and joins the workers.
   // Idempotent.
   void Shutdown();
@@ -86,6 +97,8 @@ class WorkerPool {
   };
 
   explicit WorkerPool(const Options& options);
+  // Queues `job` for up to `most` of the normal workers that are idle now; returns how many.
+  int LendIdleWorkers(int most, const std::function<void()>& job);
   void WorkerLoop(Priority priority);
   Lane& LaneOf(Priority priority) {
     return priority == Priority::kNormal ? normal_ : background_;

@@ -32,6 +32,8 @@ iamri_add_test(second_look_test second_look_test.cc)
 iamri_add_test(template_index_test template_index_test.cc)
 iamri_add_test(pose_test pose_test.cc)
 iamri_add_test(tracker_test tracker_test.cc)
+iamri_add_test(parallel_test parallel_test.cc)
+target_link_libraries(parallel_test PRIVATE absl::synchronization)  # absl::Barrier.
 add_subdirectory(bench)
 add_subdirectory(server)
 add_subdirectory(client)

@@ -73,6 +73,35 @@ TEST(ServerConfig, IdentifierOptionsTakeEffectAndFlagsOverrideTheFile) {
             absl::StatusCode::kFailedPrecondition);
 }
 
+// split_frames from the file, and --split-frames over it; the start log says which, and both
+// identify.
+TEST(ServerConfig, SplitFramesFromTheFileAndTheFlag) {
+  const std::string dir = MakeTempDir();
+  const std::string config = WriteConfig(dir, "split_frames: false\n");
+  const Scene scene = MakeScene(Similarity(0.8, 15.0, 300.0, 250.0));
+  const struct {
+    const char* flag;
+    const char* logged;
+  } cases[] = {{"", "one frame per worker"}, {"--split-frames", "frames split over the idle ones"}};
+  for (const auto& c : cases) {
+    const std::string data = MakeTempDir() + "/data";
+    std::vector<std::string> flags = {"--config=" + config, "--log-level=info", "--workers=2"};
+    if (*c.flag != '\0') flags.push_back(c.flag);
+    absl::StatusOr<std::unique_ptr<ServerProcess>> server = ServerProcess::Start(data, 0, flags);
+    ASSERT_TRUE(server.ok()) << server.status();
+    std::unique_ptr<client::Client> client = ClientOf(**server);
+    ASSERT_NE(client, nullptr);
+    ASSERT_TRUE(client->RegisterTemplate(Box()).ok());
+    absl::StatusOr<IdentifyResult> result =
+        client->Identify(client::Frame::Pixels(scene.image), client::IdentifyOptions());
+    ASSERT_TRUE(result.ok()) << result.status();
+    EXPECT_EQ(result->detections.size(), 1u) << c.logged;
+    (*server)->Stop();
+    const std::string log = ReadWhole(ServerProcess::LogPath(data));
+    EXPECT_NE(log.find(c.logged), std::string::npos) << log;
+  }
+}
+
 TEST(ServerConfig, BadFilesStopTheStartNamingTheField) {
   const std::string dir = MakeTempDir();
   const struct {

@@ -48,13 +48,6 @@ constexpr std::chrono::milliseconds kExitPoll(20);
 constexpr double kBackgroundGray = 110.0;
 constexpr double kBackgroundShading = 30.0;
 
-std::string ReadWhole(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  std::ostringstream text;
-  text << in.rdbuf();
-  return text.str();
-}
-
 // Spawns `argv` with stdout and stderr to the given files; -1 on failure.
 pid_t Spawn(const std::vector<std::string>& argv, const std::vector<std::string>& env,
             const std::string& out_path, const std::string& err_path) {
@@ -95,6 +88,13 @@ std::vector<std::string> ChildEnvironment(const std::vector<std::string>& extra)
 bool Exited(pid_t pid, int* status) { return waitpid(pid, status, WNOHANG) == pid; }
 
 }  // namespace
+
+std::string ReadWhole(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  std::ostringstream text;
+  text << in.rdbuf();
+  return text.str();
+}
 
 std::string DataPath(const std::string& name) {
   return (std::filesystem::path(IAMRI_DATA_DIR) / name).string();

@@ -24,6 +24,9 @@ std::string DataPath(const std::string& name);
 // A fresh folder under the test's temporary directory.
 std::string MakeTempDir();
 
+// The whole content of the file at `path` (empty when it cannot be read).
+std::string ReadWhole(const std::string& path);
+
 // A TCP port that was free on 127.0.0.1 a moment ago (bound to port 0, then closed).
 int PickFreePort();
 

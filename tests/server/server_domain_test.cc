@@ -10,7 +10,9 @@
 #include <memory>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <functional>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "absl/synchronization/notification.h"
@@ -80,6 +82,116 @@ TEST(WorkerPoolTest, BackgroundJobsRunBesideTheWorkers) {
   normal_ran.WaitForNotification();  // Would hang were the background job holding the worker.
   release.Notify();
   (*pool)->Shutdown();
+}
+
+// Runs `body` as a job of `pool` and waits for it.
+void RunAsJob(WorkerPool* pool, const std::function<void()>& body) {
+  absl::Notification done;
+  ASSERT_TRUE(pool->TrySubmit([&] {
+                    body();
+                    done.Notify();
+                  })
+                  .ok());
+  done.WaitForNotification();
+}
+
+// From a job, with the other worker idle: the two tasks run at the same time (each waits for
+// the other to start), on two threads, each exactly once.
+TEST(WorkerPoolTest, ParallelForLendsAnIdleWorkerToAJob) {
+  WorkerPool::Options options;
+  options.workers = 2;
+  auto pool = WorkerPool::Create(options);
+  ASSERT_TRUE(pool.ok());
+  absl::Notification started[2];
+  std::atomic<int> runs[2] = {0, 0};
+  std::atomic<bool> met[2] = {false, false};
+  std::thread::id threads[2];
+  RunAsJob(pool->get(), [&] {
+    (*pool)->ParallelFor(2, [&](int i) {
+      ++runs[i];
+      threads[i] = std::this_thread::get_id();
+      started[i].Notify();
+      met[i] = started[1 - i].WaitForNotificationWithTimeout(absl::Seconds(30));
+    });
+  });
+  EXPECT_EQ(runs[0].load(), 1);
+  EXPECT_EQ(runs[1].load(), 1);
+  EXPECT_TRUE(met[0] && met[1]) << "the tasks did not run at the same time";
+  EXPECT_NE(threads[0], threads[1]);
+  (*pool)->Shutdown();
+}
+
+// No idle worker: every task runs on the calling job's thread, none is queued, and a job
+// submitted meanwhile is not delayed by a lent worker. After Shutdown the caller runs all.
+TEST(WorkerPoolTest, ParallelForRunsOnTheCallerWhenNoWorkerIsIdle) {
+  WorkerPool::Options options;
+  options.workers = 2;
+  auto pool = WorkerPool::Create(options);
+  ASSERT_TRUE(pool.ok());
+  absl::Notification other_started, release;
+  ASSERT_TRUE((*pool)
+                  ->TrySubmit([&] {
+                    other_started.Notify();
+                    release.WaitForNotification();
+                  })
+                  .ok());
+  other_started.WaitForNotification();
+  constexpr int kTasks = 50;
+  std::vector<int> runs(kTasks, 0);
+  std::vector<std::thread::id> threads(kTasks);
+  std::thread::id caller;
+  int queued_during = -1;
+  RunAsJob(pool->get(), [&] {
+    caller = std::this_thread::get_id();
+    (*pool)->ParallelFor(kTasks, [&](int i) {
+      ++runs[i];
+      threads[i] = std::this_thread::get_id();
+      if (i == 0) queued_during = (*pool)->queued();
+    });
+  });
+  release.Notify();
+  EXPECT_EQ(queued_during, 0);
+  for (int i = 0; i < kTasks; ++i) {
+    EXPECT_EQ(runs[i], 1) << i;
+    EXPECT_EQ(threads[i], caller) << i;
+  }
+  (*pool)->Shutdown();
+  std::atomic<int> after_shutdown{0};
+  (*pool)->ParallelFor(kTasks, [&](int) { ++after_shutdown; });
+  EXPECT_EQ(after_shutdown.load(), kTasks);
+}
+
+// Many calls at once from every worker and from outside threads: each task of each call runs
+// exactly once, and every call returns (no thread waits for a task nobody runs).
+TEST(WorkerPoolTest, ParallelForCallsAtOnceEachRunEveryTaskOnce) {
+  WorkerPool::Options options;
+  options.workers = 3;
+  auto pool = WorkerPool::Create(options);
+  ASSERT_TRUE(pool.ok());
+  constexpr int kCalls = 60;
+  constexpr int kTasks = 7;
+  std::vector<std::vector<std::atomic<int>>> runs(kCalls);
+  for (auto& call : runs) call = std::vector<std::atomic<int>>(kTasks);
+  std::atomic<int> calls_done{0};
+  absl::Notification all_done;
+  const auto call = [&](int c) {
+    (*pool)->ParallelFor(kTasks, [&, c](int i) { ++runs[c][i]; });
+    if (++calls_done == kCalls) all_done.Notify();
+  };
+  std::vector<std::thread> outside;
+  for (int c = 0; c < kCalls; ++c) {
+    if (c % 3 == 0) {
+      outside.emplace_back(call, c);
+    } else {
+      while (!(*pool)->TrySubmit([&call, c] { call(c); }).ok()) std::this_thread::yield();
+    }
+  }
+  EXPECT_TRUE(all_done.WaitForNotificationWithTimeout(absl::Seconds(60)));
+  for (std::thread& t : outside) t.join();
+  (*pool)->Shutdown();
+  for (int c = 0; c < kCalls; ++c) {
+    for (int i = 0; i < kTasks; ++i) EXPECT_EQ(runs[c][i].load(), 1) << c << " " << i;
+  }
 }
 
 TEST(WorkerPoolTest, RejectsBadOptions) {
@@ -405,6 +517,56 @@ TEST(TemplateRegistryTest, IndexFollowsRegistrationsAndOldSnapshotsStayIntact) {
   auto reloaded = TemplateRegistry::Create({}, &*identifier, store->get());
   ASSERT_TRUE(reloaded.ok()) << reloaded.status();
   EXPECT_EQ(IndexIds(*(*reloaded)->Index()), (std::vector<std::string>{"box"}));
+}
+
+// An engine that splits frames over a pool's idle workers (Server::Options::split_frames)
+// answers a frame from a job exactly as one without: same detections, same homographies.
+TEST(IdentificationEngineTest, FramesSplitOverIdleWorkersGetTheSameAnswer) {
+  absl::StatusOr<iamri::Identifier> identifier = iamri::Identifier::Create({});
+  ASSERT_TRUE(identifier.ok()) << identifier.status();
+  auto store = SqliteTemplateStore::Open(MakeTempDir("split"));
+  ASSERT_TRUE(store.ok()) << store.status();
+  auto registry = TemplateRegistry::Create({}, &*identifier, store->get());
+  ASSERT_TRUE(registry.ok()) << registry.status();
+  const cv::Mat box = LoadGray("box.png");
+  cv::Mat graf;
+  cv::resize(LoadGray("graf1.png"), graf, cv::Size(400, 320));
+  for (const auto& [id, image] : {std::pair<std::string, cv::Mat>{"box", box},
+                                  std::pair<std::string, cv::Mat>{"graf", graf}}) {
+    TemplateSpec params;
+    params.id = id;
+    params.image = image;
+    ASSERT_TRUE((*registry)->Register(params).ok());
+  }
+  WorkerPool::Options pool_options;
+  pool_options.workers = 2;
+  auto pool = WorkerPool::Create(pool_options);
+  ASSERT_TRUE(pool.ok());
+  const IdentificationEngine whole(&*identifier, registry->get(), DecodeLimits());
+  const IdentificationEngine split(
+      &*identifier, registry->get(), DecodeLimits(),
+      [p = pool->get()](int count, const std::function<void(int)>& task) {
+        p->ParallelFor(count, task);
+      });
+  const SyntheticFrame frame = WarpIntoCanvas(box, cv::Size(848, 800), 20.0, 1.0, {400, 380});
+  const std::string png = EncodePng(frame.image);
+  std::vector<absl::StatusOr<iamri::IdentifyResult>> answers;
+  for (const IdentificationEngine* engine : {&whole, &split}) {
+    RunAsJob(pool->get(), [&] {
+      answers.push_back(engine->Run(EncodedImageView{png}, {}, iamri::IdentifyOptions(),
+                                    [] { return absl::OkStatus(); }));
+    });
+  }
+  ASSERT_TRUE(answers[0].ok() && answers[1].ok());
+  ASSERT_EQ(answers[0]->detections.size(), 1u);
+  ASSERT_EQ(answers[1]->detections.size(), 1u);
+  EXPECT_EQ(answers[1]->detections[0].template_id, "box");
+  EXPECT_EQ(cv::norm(answers[0]->detections[0].homography, answers[1]->detections[0].homography,
+                     cv::NORM_INF),
+            0.0);
+  EXPECT_EQ(answers[0]->identified_templates, 2);
+  EXPECT_EQ(answers[1]->identified_templates, 2);
+  (*pool)->Shutdown();
 }
 
 }  // namespace

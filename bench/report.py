@@ -797,7 +797,8 @@ class Report:
 
     def section_stream_load(self):
         rows = []
-        for name in ("deferred", "inline", "deferred_jpg", "deferred_aligned", "untracked_one"):
+        for name in ("deferred", "inline", "deferred_jpg", "deferred_aligned", "untracked_one",
+                     "untracked_one_unsplit"):
             path = os.path.join(self.results, f"stream_load_{name}.json")
             if os.path.exists(path):
                 with open(path) as f:
@@ -811,8 +812,10 @@ class Report:
         for r in rows:
             lat = r["latency_ms"]
             identified = r["identified"]
-            full_frames = ("every frame, no tracking" if r["full_frames"] == "untracked"
-                           else r["full_frames"])
+            full_frames = r["full_frames"]
+            if full_frames == "untracked":
+                full_frames = ("every frame, no tracking" if r.get("split_frames", True)
+                               else "every frame, no tracking, frames not split")
             body.append([full_frames, r.get("frame_format", "png").upper(),
                          "same instants" if r.get("aligned") else "spread",
                          f"{r['clients']} x {fmt(r['fps_per_client'], 0)}",
@@ -839,9 +842,13 @@ class Report:
                 "The server runs with its defaults: each worker faults in 24 MiB of its heap "
                 "when it starts (`--warm-heap-bytes`), so that the first frames of the streams "
                 "do not pay a page fault per 4 KiB page (15 µs each on this VM). "
-                "Target: >= 108 frames/s at p99 < 50 ms. The last row is one stream "
+                "Target: >= 108 frames/s at p99 < 50 ms. The last two rows are one stream "
                 "(`--clients 1 --no-tracking`) whose every frame is identified whole, one frame at a "
-                "time (a stream's frames are answered in order): issue 9's one-stream target is >= 30 frames/s at p99 < 50 ms."
+                "time (a stream's frames are answered in order): issue 9's one-stream target is >= 30 frames/s at p99 < 50 ms. "
+                "By default the server splits a frame over the idle worker (`--split-frames`: its "
+                "pyramid levels, its descriptors beside its fine features, its two templates and "
+                "their second-look regions run as tasks on both workers); the last row is the same stream with "
+                "`--nosplit-frames`, one worker per frame."
                 "\n\n" +
                 table(["full frames", "frames", "streams send", "clients x fps", "frames/s", "p50 ms", "p90 ms", "p99 ms",
                        "answered / skipped", "whole / followed", "detections per frame",

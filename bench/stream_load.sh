@@ -6,9 +6,10 @@
 # copies (quality 95) deferred, all with the streams' frames spread over each period (load's
 # default), and the PNG frames deferred with every stream sending at the same instants
 # (--aligned); then one stream with no tracking, every frame identified whole (issue 9's
-# one-stream target). Writes OUT/stream_load_<name>.json (deferred, inline, deferred_jpg,
-# deferred_aligned, untracked_one): the load command's JSON summary plus the server's CPU
-# seconds.
+# one-stream target), with each frame split over the idle worker (the server's default) and
+# with --nosplit-frames. Writes OUT/stream_load_<name>.json (deferred, inline, deferred_jpg,
+# deferred_aligned, untracked_one, untracked_one_unsplit): the load command's JSON summary plus
+# the server's CPU seconds and whether frames were split.
 #
 # usage: bench/stream_load.sh BUILD_DIR SEQUENCE_DIR OUT_DIR   (IAMRI_LOAD_SECONDS, default 20)
 set -euo pipefail
@@ -24,10 +25,12 @@ if [[ "$(nice)" -ne 0 ]]; then
 fi
 
 # name:full-frames mode (untracked: no tracking, every frame identified whole):frame files
-# (the PNG frames, and their JPEG copies as a camera sends):streams:extra load flag.
-for run in deferred:deferred:png:4: inline:inline:png:4: deferred_jpg:deferred:jpg:4: \
-  deferred_aligned:deferred:png:4:--aligned untracked_one:untracked:png:1:; do
-  IFS=: read -r name mode ext clients extra <<<"$run"
+# (the PNG frames, and their JPEG copies as a camera sends):streams:extra load flag:extra
+# server flag.
+for run in deferred:deferred:png:4:: inline:inline:png:4:: deferred_jpg:deferred:jpg:4:: \
+  deferred_aligned:deferred:png:4:--aligned: untracked_one:untracked:png:1:: \
+  untracked_one_unsplit:untracked:png:1::--nosplit-frames; do
+  IFS=: read -r name mode ext clients extra server_extra <<<"$run"
   if [[ "$mode" == untracked ]]; then
     frames_flags=(--no-tracking)
   else
@@ -36,7 +39,7 @@ for run in deferred:deferred:png:4: inline:inline:png:4: deferred_jpg:deferred:j
   data="$(mktemp -d)"
   log="$out/stream_load_$name.log"
   "$build/server/iamri-server" --port=0 --metrics-port=-1 --workers=2 --data-dir="$data" \
-    >"$log" 2>&1 &
+    ${server_extra:+"$server_extra"} >"$log" 2>&1 &
   pid=$!
   port=""
   for _ in $(seq 1 100); do
@@ -66,12 +69,13 @@ for run in deferred:deferred:png:4: inline:inline:png:4: deferred_jpg:deferred:j
     exit 1
   fi
   /usr/bin/python3 - "$out/stream_load_$name.summary" "$out/stream_load_$name.json" \
-    "$mode" "$cpu_s" "$ext" <<'PY'
+    "$mode" "$cpu_s" "$ext" "${server_extra:-}" <<'PY'
 import json, sys
 summary = json.loads(open(sys.argv[1]).read().strip().splitlines()[-1])
 summary["full_frames"] = sys.argv[3]
 summary["server_cpu_s"] = float(sys.argv[4])
 summary["frame_format"] = sys.argv[5]
+summary["split_frames"] = sys.argv[6] != "--nosplit-frames"
 json.dump(summary, open(sys.argv[2], "w"), indent=1)
 PY
   echo "stream_load ($name): $(cat "$out/stream_load_$name.json" | tr -d '\n' | cut -c1-300)"

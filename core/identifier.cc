@@ -364,7 +364,8 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyFeatures(
       IAMRI_ASSIGN_OR_RETURN(
           found[i], IdentifyTemplate(*templates[i], frame_features, max_instances,
                                      identify_options.include_inlier_pairs || poses.has_value(),
-                                     identify_options.should_continue, &timings[i]));
+                                     identify_options.should_continue,
+                                     identify_options.parallel_for, &timings[i]));
       return absl::OkStatus();
     });
   }));
@@ -384,7 +385,8 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyFeatures(
 
 absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
     const Template& t, const Features& frame_features, int max_instances,
-    bool include_inlier_pairs, const ContinueCheck& should_continue, StageTimings* timings) const {
+    bool include_inlier_pairs, const ContinueCheck& should_continue,
+    const ParallelFor& parallel_for, StageTimings* timings) const {
   Clock::time_point start = Clock::now();
   const std::vector<Match> matches = MatchDescriptors(
       t.features.descriptors, frame_features.descriptors, max_instances, options_.matching);
@@ -424,8 +426,9 @@ absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
   timings->refinement_ms += refinement_ms;
   if (options_.second_look.enabled && !frame_features.image.empty()) {
     start = Clock::now();
-    if (absl::Status status = SecondLook(t, frame_features.image, max_instances,
-                                         include_inlier_pairs, should_continue, &remaining, &found);
+    if (absl::Status status =
+            SecondLook(t, frame_features.image, max_instances, include_inlier_pairs,
+                       should_continue, parallel_for, &remaining, &found);
         !status.ok()) {
       return status;
     }
@@ -439,35 +442,101 @@ absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
 absl::Status Identifier::SecondLook(const Template& t, const cv::Mat& frame_image,
                                     int max_instances, bool include_inlier_pairs,
                                     const ContinueCheck& should_continue,
+                                    const ParallelFor& parallel_for,
                                     std::vector<Correspondence>* remaining,
                                     std::vector<Detection>* found) const {
   const SecondLookOptions& look = options_.second_look;
+  // The loop's candidates, estimated ahead: they are its own while no estimate sets
+  // correspondences aside (NextCandidate depends on `remaining` alone); after that, its
+  // candidates' estimates are taken from them where they have the same region.
+  std::vector<RegionEstimate> ahead;
+  if (parallel_for) ahead = EstimateAhead(t, frame_image, *remaining, *found, parallel_for);
+  bool replaying = static_cast<bool>(parallel_for);
+  const auto set_aside = [&](absl::Span<const cv::Point2d> outline) {
+    const size_t before = remaining->size();
+    SetAside({}, outline, remaining);
+    if (remaining->size() != before) replaying = false;
+  };
   for (int c = 0; c < look.max_candidates && static_cast<int>(found->size()) < max_instances;
        ++c) {
     if (absl::Status status = AskToContinue(should_continue); !status.ok()) return status;
-    const std::optional<CandidateRegion> candidate =
-        NextCandidate(*remaining, t.outline, frame_image.size(), look);
-    if (!candidate) break;
+    const RegionEstimate* made = nullptr;
+    std::optional<CandidateRegion> candidate;
+    if (replaying) {
+      if (c >= static_cast<int>(ahead.size())) break;  // NextCandidate found none there.
+      made = &ahead[c];
+      candidate = made->candidate;
+    } else {
+      candidate = NextCandidate(*remaining, t.outline, frame_image.size(), look);
+      if (!candidate) break;
+      made = WithSameRegion(ahead, *candidate);
+    }
     SetAside(candidate->members, {}, remaining);
     if (IsDuplicate(*found, {}, candidate->module_center, options_.duplicate_iou)) continue;
     std::vector<Correspondence> correspondences;
-    absl::StatusOr<HomographyEstimate> estimate =
-        EstimateInRegion(t, frame_image, *candidate, &correspondences);
+    absl::StatusOr<HomographyEstimate> estimate = absl::UnknownError("not estimated");
+    if (made != nullptr && made->estimated) {
+      estimate = made->estimate;
+      correspondences = made->correspondences;
+    } else {
+      estimate = EstimateInRegion(t, frame_image, *candidate, &correspondences);
+    }
     if (absl::IsNotFound(estimate.status())) continue;
     if (!estimate.ok()) return estimate.status();
     // An instance found already (its model before refinement says so) is not verified again.
     const std::vector<cv::Point2d> outline = MapPoints(estimate->homography, t.outline);
-    SetAside({}, outline, remaining);
+    set_aside(outline);
     if (IsDuplicate(*found, outline, PolygonCentroid(outline), options_.duplicate_iou)) continue;
     std::optional<Detection> detection =
         Confirm(t, frame_image, *estimate, correspondences, include_inlier_pairs);
     if (!detection) continue;
-    SetAside({}, detection->outline, remaining);
+    set_aside(detection->outline);
     if (!IsDuplicate(*found, detection->outline, detection->center, options_.duplicate_iou)) {
       found->push_back(std::move(*detection));
     }
   }
   return absl::OkStatus();
+}
+
+const Identifier::RegionEstimate* Identifier::WithSameRegion(
+    const std::vector<RegionEstimate>& ahead, const CandidateRegion& candidate) {
+  for (const RegionEstimate& r : ahead) {
+    const CandidateRegion& a = r.candidate;
+    if (a.region == candidate.region && a.resize == candidate.resize &&
+        a.module_diameter_px == candidate.module_diameter_px &&
+        a.module_center == candidate.module_center) {
+      return &r;
+    }
+  }
+  return nullptr;
+}
+
+std::vector<Identifier::RegionEstimate> Identifier::EstimateAhead(
+    const Template& t, const cv::Mat& frame_image, std::vector<Correspondence> remaining,
+    const std::vector<Detection>& found, const ParallelFor& parallel_for) const {
+  std::vector<RegionEstimate> ahead;
+  std::vector<int> estimated;  // Those not duplicates of `found` now (nor later, then).
+  const SecondLookOptions& look = options_.second_look;
+  for (int c = 0; c < look.max_candidates; ++c) {
+    std::optional<CandidateRegion> candidate =
+        NextCandidate(remaining, t.outline, frame_image.size(), look);
+    if (!candidate) break;
+    SetAside(candidate->members, {}, &remaining);
+    if (!IsDuplicate(found, {}, candidate->module_center, options_.duplicate_iou)) {
+      estimated.push_back(c);
+    }
+    ahead.push_back({*std::move(candidate)});
+  }
+  // Each task keeps its own answer (NotFound is one); none stops the others.
+  RunTasks(parallel_for, static_cast<int>(estimated.size()), [&](int i) {
+    RegionEstimate& r = ahead[estimated[i]];
+    r.estimate = internal::GuardOpenCv("second look", [&]() {
+      return EstimateInRegion(t, frame_image, r.candidate, &r.correspondences);
+    });
+    r.estimated = true;
+    return absl::OkStatus();
+  }).IgnoreError();
+  return ahead;
 }
 
 absl::StatusOr<HomographyEstimate> Identifier::EstimateInRegion(

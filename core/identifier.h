@@ -173,17 +173,37 @@ class Identifier {
              FeatureExtractor template_extractor, FeatureExtractor region_extractor);
 
   // The instances of one template in the frame, best score first.
-  absl::StatusOr<std::vector<Detection>> IdentifyTemplate(const Template& t,
-                                                          const Features& frame_features,
-                                                          int max_instances,
-                                                          bool include_inlier_pairs,
-                                                          const ContinueCheck& should_continue,
-                                                          StageTimings* timings) const;
+  // `should_continue` and `parallel_for` as in IdentifyOptions.
+  absl::StatusOr<std::vector<Detection>> IdentifyTemplate(
+      const Template& t, const Features& frame_features, int max_instances,
+      bool include_inlier_pairs, const ContinueCheck& should_continue,
+      const ParallelFor& parallel_for, StageTimings* timings) const;
   // Looks again at the candidate regions left among `remaining`; adds to `found`.
   absl::Status SecondLook(const Template& t, const cv::Mat& frame_image, int max_instances,
                           bool include_inlier_pairs, const ContinueCheck& should_continue,
+                          const ParallelFor& parallel_for,
                           std::vector<Correspondence>* remaining,
                           std::vector<Detection>* found) const;
+  // A candidate of SecondLook's loop and, unless it is a duplicate of a detection, its
+  // estimate (EstimateInRegion), made ahead of the loop.
+  struct RegionEstimate {
+    CandidateRegion candidate;
+    bool estimated = false;
+    absl::StatusOr<HomographyEstimate> estimate = absl::UnknownError("not estimated");
+    std::vector<Correspondence> correspondences;
+  };
+  // The entry of `ahead` whose candidate has `candidate`'s region and predicted module (so
+  // that EstimateInRegion gives both the same estimate), or null.
+  static const RegionEstimate* WithSameRegion(const std::vector<RegionEstimate>& ahead,
+                                              const CandidateRegion& candidate);
+  // The candidates SecondLook's loop takes from `remaining` while no estimate sets
+  // correspondences aside (each one taking its members), up to max_candidates, with the
+  // estimates of those that are no duplicates of `found` made at once as `parallel_for`'s
+  // tasks.
+  std::vector<RegionEstimate> EstimateAhead(const Template& t, const cv::Mat& frame_image,
+                                            std::vector<Correspondence> remaining,
+                                            const std::vector<Detection>& found,
+                                            const ParallelFor& parallel_for) const;
   // The estimate of `t` in `candidate`'s region of `frame_image` (NotFound when none);
   // `correspondences` receives those it was fitted to.
   absl::StatusOr<HomographyEstimate> EstimateInRegion(

@@ -48,8 +48,9 @@ struct Features {
 using ContinueCheck = std::function<absl::Status()>;
 
 // Runs task(0), ..., task(count - 1), each exactly once, some of them at the same time on other
-// threads if it can, and returns when every one has returned. The tasks never throw and never
-// call it again. A caller's thread pool lends its idle threads so (server/worker_pool.h).
+// threads if it can, and returns when every one has returned. The tasks never throw; a task may
+// call it again (a template's task splits its second look). A caller's thread pool lends its
+// idle threads so (server/worker_pool.h).
 using ParallelFor = std::function<void(int count, const std::function<void(int)>& task)>;
 
 // OK when `check` is empty, else its answer.
@@ -161,10 +162,12 @@ struct IdentifyOptions {
   // Asked before each template and each RANSAC round (and between the frame's pyramid levels
   // in Identify); its non-OK answer is returned. Empty: the call runs to its end.
   ContinueCheck should_continue;
-  // Runs the independent parts of a call at once: in Identify the frame's descriptors beside its
-  // fine features (FeatureExtractor::Extract), then each template (when there are several) as a
-  // task. The detections are the same, in the same order, as one after another; the stage
-  // timings then add up the tasks' times, and may exceed total_ms. Empty: one after another.
+  // Runs the independent parts of a call at once: in Identify the frame's pyramid levels, then
+  // its descriptors beside its fine features (FeatureExtractor::Extract); each template (when
+  // there are several); in each template's second look its candidate regions
+  // (Identifier::EstimateAhead). The detections are the same, in the same order, as one after
+  // another; the stage timings then add up the tasks' times, and may exceed total_ms. Empty:
+  // one after another.
   ParallelFor parallel_for;
 };
 

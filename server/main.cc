@@ -45,8 +45,9 @@ ABSL_FLAG(int, workers, kDefaults.workers, "Worker threads; 0 means one per core
 ABSL_FLAG(int, queue_depth, kDefaults.queue_depth,
           "Jobs that may wait for a worker; beyond, calls get RESOURCE_EXHAUSTED.");
 ABSL_FLAG(bool, split_frames, kDefaults.split_frames,
-          "Identify a frame's templates on the idle workers too, when there are any (lower "
-          "latency with fewer frames in flight than workers); --nosplit-frames: one worker each.");
+          "Run a frame's parts (pyramid levels, templates, second-look regions) on the idle "
+          "workers too, when there are any (lower latency with fewer frames in flight than "
+          "workers); --nosplit-frames: one worker per frame.");
 ABSL_FLAG(int64_t, warm_heap_bytes, kDefaults.warm_heap_bytes,
           "Heap each worker faults in at start, so that the first frames pay no page faults; "
           "bytes, 0: none. Stays resident.");

@@ -55,10 +55,10 @@ class Server {
     int workers = 0;
     // Jobs that may wait for a worker; beyond, calls get RESOURCE_EXHAUSTED at once.
     int queue_depth = 64;
-    // A frame's templates are identified on the idle workers too, when there are any
-    // (WorkerPool::ParallelFor): fewer frames in flight than workers (one stream, one caller)
-    // then get their answer sooner. It changes no answer, and under full load no worker is
-    // idle to lend.
+    // A frame's parts (iamri::IdentifyOptions::parallel_for) run on the idle workers too, when
+    // there are any (WorkerPool::ParallelFor): fewer frames in flight than workers (one stream,
+    // one caller) then get their answer sooner. It changes no answer, and under full load no
+    // worker is idle to lend.
     bool split_frames = true;
     // Heap each worker faults in when it starts (WorkerPool::Options::warm_heap_bytes), bytes;
     // it stays resident. 0: none. With 4 streams of 848 x 800 frames (bench/stream_load.sh)

@@ -70,9 +70,10 @@ class WorkerPool {
   // then go back to the queue; a worker is lent only when no job waits, so no job waits for a
   // lent one longer than one task, and the cores are never asked for more threads than there
   // are workers. Never blocks on a task no thread runs (the caller runs what nobody took): so
-  // it may be called from a job, from any thread, and after Shutdown (then the caller runs
-  // all). Tasks must not throw. Background jobs should not call it: their work would take the
-  // workers' priority.
+  // it may be called from a job, from any thread, from a task (nested: a thread waits only
+  // for tasks other threads are running, so no cycle forms) and after Shutdown (then the caller
+  // runs all). Tasks must not throw. Background jobs should not call it: their work would take
+  // the workers' priority.
   void ParallelFor(int count, const std::function<void(int)>& task);
 
   // Refuses new jobs, lets the queued and running ones finish and joins the workers.

@@ -121,23 +121,68 @@ TEST_F(ParallelIdentifyTest, SameFeaturesAndDetectionsAsOneAfterAnother) {
   }
   EXPECT_EQ(cv::norm(alone->features.descriptors, split->features.descriptors, cv::NORM_L1), 0.0);
 
-  const std::vector<const Template*> templates = {&templates_[0], &templates_[1]};
-  IdentifyOptions options;
-  absl::StatusOr<IdentifyResult> one_after_another =
-      identifier_->Identify(frame, templates, options);
-  options.parallel_for = ThreadPerTask;
-  absl::StatusOr<IdentifyResult> on_threads = identifier_->Identify(frame, templates, options);
-  ASSERT_TRUE(one_after_another.ok() && on_threads.ok());
-  const std::vector<Detection>& a = one_after_another->detections;
-  const std::vector<Detection>& b = on_threads->detections;
-  EXPECT_GE(a.size(), 2u);  // The scene is not empty for the identifier.
-  ASSERT_EQ(a.size(), b.size());
-  for (size_t i = 0; i < a.size(); ++i) {
-    EXPECT_EQ(a[i].template_id, b[i].template_id) << i;
-    EXPECT_EQ(cv::norm(a[i].homography, b[i].homography, cv::NORM_INF), 0.0) << i;
-    EXPECT_EQ(a[i].inliers, b[i].inliers) << i;
+  // The box alone (its second look's regions as tasks), and both (each template a task, whose
+  // second look splits again).
+  for (const std::vector<const Template*>& templates :
+       {std::vector<const Template*>{&templates_[0]},
+        std::vector<const Template*>{&templates_[0], &templates_[1]}}) {
+    IdentifyOptions options;
+    absl::StatusOr<IdentifyResult> one_after_another =
+        identifier_->Identify(frame, templates, options);
+    options.parallel_for = ThreadPerTask;
+    absl::StatusOr<IdentifyResult> on_threads = identifier_->Identify(frame, templates, options);
+    ASSERT_TRUE(one_after_another.ok() && on_threads.ok());
+    const std::vector<Detection>& a = one_after_another->detections;
+    const std::vector<Detection>& b = on_threads->detections;
+    EXPECT_GE(a.size(), templates.size() + 1);  // Both boxes, and the graffiti.
+    ASSERT_EQ(a.size(), b.size());
+    for (size_t i = 0; i < a.size(); ++i) {
+      EXPECT_EQ(a[i].template_id, b[i].template_id) << i;
+      EXPECT_EQ(cv::norm(a[i].homography, b[i].homography, cv::NORM_INF), 0.0) << i;
+      EXPECT_EQ(a[i].inliers, b[i].inliers) << i;
+    }
+    EXPECT_EQ(one_after_another->frame_features, on_threads->frame_features);
   }
-  EXPECT_EQ(one_after_another->frame_features, on_threads->frame_features);
+}
+
+// Detections equal, field by field.
+void ExpectSameDetections(const std::vector<Detection>& a, const std::vector<Detection>& b,
+                          int frame) {
+  ASSERT_EQ(a.size(), b.size()) << "frame " << frame;
+  for (size_t i = 0; i < a.size(); ++i) {
+    EXPECT_EQ(a[i].template_id, b[i].template_id) << frame << " " << i;
+    EXPECT_EQ(cv::norm(a[i].homography, b[i].homography, cv::NORM_INF), 0.0) << frame << " " << i;
+    EXPECT_EQ(a[i].inliers, b[i].inliers) << frame << " " << i;
+    EXPECT_EQ(a[i].matches, b[i].matches) << frame << " " << i;
+  }
+}
+
+// Three boxes per frame, 90-230 px wide, most of them left to the second look (whose regions'
+// estimates are made ahead on threads, some then set aside by an earlier region's estimate):
+// the same detections with a ParallelFor as without, frame by frame.
+TEST_F(ParallelIdentifyTest, SameDetectionsOnFramesOfSeveralSmallModules) {
+  const std::vector<const Template*> templates = {&templates_[0]};
+  const cv::Point2d centers[] = {{200, 220}, {620, 260}, {420, 600}};
+  int detections = 0;
+  for (int frame_index = 0; frame_index < 6; ++frame_index) {
+    std::vector<cv::Matx33d> placed;
+    for (int k = 0; k < 3; ++k) {
+      const double scale = 0.28 + 0.07 * ((frame_index + 2 * k) % 6);
+      placed.push_back(testing::PlaceTemplate(box_.size(), scale, 40.0 * k - 25.0 * frame_index,
+                                              0.1 * (k % 2), centers[k]));
+    }
+    const cv::Mat frame = testing::ComposeScene(background_, box_, placed);
+    IdentifyOptions options;
+    absl::StatusOr<IdentifyResult> one_after_another =
+        identifier_->Identify(frame, templates, options);
+    options.parallel_for = ThreadPerTask;
+    absl::StatusOr<IdentifyResult> on_threads = identifier_->Identify(frame, templates, options);
+    ASSERT_TRUE(one_after_another.ok() && on_threads.ok());
+    ExpectSameDetections(one_after_another->detections, on_threads->detections, frame_index);
+    detections += static_cast<int>(one_after_another->detections.size());
+  }
+  // Of 18 modules, 17 found today; the first look alone finds 12: the second look is at work.
+  EXPECT_GE(detections, 15);
 }
 
 // A non-OK continue check stops a split call too, with its answer.

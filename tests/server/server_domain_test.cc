@@ -194,6 +194,37 @@ TEST(WorkerPoolTest, ParallelForCallsAtOnceEachRunEveryTaskOnce) {
   }
 }
 
+// A task that calls ParallelFor again (a template's task splitting its second look): every
+// inner task runs once and every call returns, from a job and from two jobs at once.
+TEST(WorkerPoolTest, ParallelForNestedInATaskReturns) {
+  WorkerPool::Options options;
+  options.workers = 2;
+  auto pool = WorkerPool::Create(options);
+  ASSERT_TRUE(pool.ok());
+  constexpr int kOuter = 3;
+  constexpr int kInner = 4;
+  for (int jobs : {1, 2}) {
+    std::vector<std::atomic<int>> runs(jobs * kOuter * kInner);
+    std::atomic<int> finished{0};
+    absl::Notification all_finished;
+    for (int j = 0; j < jobs; ++j) {
+      ASSERT_TRUE((*pool)
+                      ->TrySubmit([&, j] {
+                        (*pool)->ParallelFor(kOuter, [&, j](int outer) {
+                          (*pool)->ParallelFor(kInner, [&, j, outer](int inner) {
+                            ++runs[(j * kOuter + outer) * kInner + inner];
+                          });
+                        });
+                        if (++finished == jobs) all_finished.Notify();
+                      })
+                      .ok());
+    }
+    ASSERT_TRUE(all_finished.WaitForNotificationWithTimeout(absl::Seconds(60))) << jobs;
+    for (size_t i = 0; i < runs.size(); ++i) EXPECT_EQ(runs[i].load(), 1) << jobs << " " << i;
+  }
+  (*pool)->Shutdown();
+}
+
 TEST(WorkerPoolTest, RejectsBadOptions) {
   WorkerPool::Options options;
   options.workers = 0;

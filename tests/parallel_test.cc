@@ -77,6 +77,18 @@ TEST(RunTasksTest, TasksNotStartedWhenOneFailedAreNotRun) {
   EXPECT_EQ(ran, (std::vector<int>{0, 1}));
 }
 
+// Detections equal, field by field.
+void ExpectSameDetections(const std::vector<Detection>& a, const std::vector<Detection>& b,
+                          int frame) {
+  ASSERT_EQ(a.size(), b.size()) << "frame " << frame;
+  for (size_t i = 0; i < a.size(); ++i) {
+    EXPECT_EQ(a[i].template_id, b[i].template_id) << frame << " " << i;
+    EXPECT_EQ(cv::norm(a[i].homography, b[i].homography, cv::NORM_INF), 0.0) << frame << " " << i;
+    EXPECT_EQ(a[i].inliers, b[i].inliers) << frame << " " << i;
+    EXPECT_EQ(a[i].matches, b[i].matches) << frame << " " << i;
+  }
+}
+
 class ParallelIdentifyTest : public ::testing::Test {
  protected:
   void SetUp() override {
@@ -93,6 +105,23 @@ class ParallelIdentifyTest : public ::testing::Test {
       ASSERT_TRUE(prepared.ok()) << prepared.status();
       templates_.push_back(std::move(*prepared));
     }
+  }
+
+  // The detections of `templates` in `frame`, identified one after another and with a
+  // ParallelFor; checks that both give the same.
+  std::vector<Detection> IdentifyBothWays(const cv::Mat& frame,
+                                          const std::vector<const Template*>& templates,
+                                          int frame_index) {
+    IdentifyOptions options;
+    absl::StatusOr<IdentifyResult> one_after_another =
+        identifier_->Identify(frame, templates, options);
+    options.parallel_for = ThreadPerTask;
+    absl::StatusOr<IdentifyResult> on_threads = identifier_->Identify(frame, templates, options);
+    EXPECT_TRUE(one_after_another.ok() && on_threads.ok()) << frame_index;
+    if (!one_after_another.ok() || !on_threads.ok()) return {};
+    ExpectSameDetections(one_after_another->detections, on_threads->detections, frame_index);
+    EXPECT_EQ(one_after_another->frame_features, on_threads->frame_features) << frame_index;
+    return one_after_another->detections;
   }
 
   cv::Mat box_, graf_, background_;
@@ -126,34 +155,8 @@ TEST_F(ParallelIdentifyTest, SameFeaturesAndDetectionsAsOneAfterAnother) {
   for (const std::vector<const Template*>& templates :
        {std::vector<const Template*>{&templates_[0]},
         std::vector<const Template*>{&templates_[0], &templates_[1]}}) {
-    IdentifyOptions options;
-    absl::StatusOr<IdentifyResult> one_after_another =
-        identifier_->Identify(frame, templates, options);
-    options.parallel_for = ThreadPerTask;
-    absl::StatusOr<IdentifyResult> on_threads = identifier_->Identify(frame, templates, options);
-    ASSERT_TRUE(one_after_another.ok() && on_threads.ok());
-    const std::vector<Detection>& a = one_after_another->detections;
-    const std::vector<Detection>& b = on_threads->detections;
-    EXPECT_GE(a.size(), templates.size() + 1);  // Both boxes, and the graffiti.
-    ASSERT_EQ(a.size(), b.size());
-    for (size_t i = 0; i < a.size(); ++i) {
-      EXPECT_EQ(a[i].template_id, b[i].template_id) << i;
-      EXPECT_EQ(cv::norm(a[i].homography, b[i].homography, cv::NORM_INF), 0.0) << i;
-      EXPECT_EQ(a[i].inliers, b[i].inliers) << i;
-    }
-    EXPECT_EQ(one_after_another->frame_features, on_threads->frame_features);
-  }
-}
-
-// Detections equal, field by field.
-void ExpectSameDetections(const std::vector<Detection>& a, const std::vector<Detection>& b,
-                          int frame) {
-  ASSERT_EQ(a.size(), b.size()) << "frame " << frame;
-  for (size_t i = 0; i < a.size(); ++i) {
-    EXPECT_EQ(a[i].template_id, b[i].template_id) << frame << " " << i;
-    EXPECT_EQ(cv::norm(a[i].homography, b[i].homography, cv::NORM_INF), 0.0) << frame << " " << i;
-    EXPECT_EQ(a[i].inliers, b[i].inliers) << frame << " " << i;
-    EXPECT_EQ(a[i].matches, b[i].matches) << frame << " " << i;
+    // Both boxes, and the graffiti.
+    EXPECT_GE(IdentifyBothWays(frame, templates, 0).size(), templates.size() + 1);
   }
 }
 
@@ -172,14 +175,7 @@ TEST_F(ParallelIdentifyTest, SameDetectionsOnFramesOfSeveralSmallModules) {
                                               0.1 * (k % 2), centers[k]));
     }
     const cv::Mat frame = testing::ComposeScene(background_, box_, placed);
-    IdentifyOptions options;
-    absl::StatusOr<IdentifyResult> one_after_another =
-        identifier_->Identify(frame, templates, options);
-    options.parallel_for = ThreadPerTask;
-    absl::StatusOr<IdentifyResult> on_threads = identifier_->Identify(frame, templates, options);
-    ASSERT_TRUE(one_after_another.ok() && on_threads.ok());
-    ExpectSameDetections(one_after_another->detections, on_threads->detections, frame_index);
-    detections += static_cast<int>(one_after_another->detections.size());
+    detections += static_cast<int>(IdentifyBothWays(frame, templates, frame_index).size());
   }
   // Of 18 modules, 17 found today; the first look alone finds 12: the second look is at work.
   EXPECT_GE(detections, 15);

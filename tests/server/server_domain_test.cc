@@ -84,6 +84,13 @@ TEST(WorkerPoolTest, BackgroundJobsRunBesideTheWorkers) {
   (*pool)->Shutdown();
 }
 
+// A pool of `workers` workers and the default queue.
+absl::StatusOr<std::unique_ptr<WorkerPool>> StartPool(int workers) {
+  WorkerPool::Options options;
+  options.workers = workers;
+  return WorkerPool::Create(options);
+}
+
 // Runs `body` as a job of `pool` and waits for it.
 void RunAsJob(WorkerPool* pool, const std::function<void()>& body) {
   absl::Notification done;
@@ -98,9 +105,7 @@ void RunAsJob(WorkerPool* pool, const std::function<void()>& body) {
 // From a job, with the other worker idle: the two tasks run at the same time (each waits for
 // the other to start), on two threads, each exactly once.
 TEST(WorkerPoolTest, ParallelForLendsAnIdleWorkerToAJob) {
-  WorkerPool::Options options;
-  options.workers = 2;
-  auto pool = WorkerPool::Create(options);
+  auto pool = StartPool(2);
   ASSERT_TRUE(pool.ok());
   absl::Notification started[2];
   std::atomic<int> runs[2] = {0, 0};
@@ -124,9 +129,7 @@ TEST(WorkerPoolTest, ParallelForLendsAnIdleWorkerToAJob) {
 // No idle worker: every task runs on the calling job's thread, none is queued, and a job
 // submitted meanwhile is not delayed by a lent worker. After Shutdown the caller runs all.
 TEST(WorkerPoolTest, ParallelForRunsOnTheCallerWhenNoWorkerIsIdle) {
-  WorkerPool::Options options;
-  options.workers = 2;
-  auto pool = WorkerPool::Create(options);
+  auto pool = StartPool(2);
   ASSERT_TRUE(pool.ok());
   absl::Notification other_started, release;
   ASSERT_TRUE((*pool)
@@ -164,9 +167,7 @@ TEST(WorkerPoolTest, ParallelForRunsOnTheCallerWhenNoWorkerIsIdle) {
 // Many calls at once from every worker and from outside threads: each task of each call runs
 // exactly once, and every call returns (no thread waits for a task nobody runs).
 TEST(WorkerPoolTest, ParallelForCallsAtOnceEachRunEveryTaskOnce) {
-  WorkerPool::Options options;
-  options.workers = 3;
-  auto pool = WorkerPool::Create(options);
+  auto pool = StartPool(3);
   ASSERT_TRUE(pool.ok());
   constexpr int kCalls = 60;
   constexpr int kTasks = 7;
@@ -197,9 +198,7 @@ TEST(WorkerPoolTest, ParallelForCallsAtOnceEachRunEveryTaskOnce) {
 // A task that calls ParallelFor again (a template's task splitting its second look): every
 // inner task runs once and every call returns, from a job and from two jobs at once.
 TEST(WorkerPoolTest, ParallelForNestedInATaskReturns) {
-  WorkerPool::Options options;
-  options.workers = 2;
-  auto pool = WorkerPool::Create(options);
+  auto pool = StartPool(2);
   ASSERT_TRUE(pool.ok());
   constexpr int kOuter = 3;
   constexpr int kInner = 4;
@@ -569,9 +568,7 @@ TEST(IdentificationEngineTest, FramesSplitOverIdleWorkersGetTheSameAnswer) {
     params.image = image;
     ASSERT_TRUE((*registry)->Register(params).ok());
   }
-  WorkerPool::Options pool_options;
-  pool_options.workers = 2;
-  auto pool = WorkerPool::Create(pool_options);
+  auto pool = StartPool(2);
   ASSERT_TRUE(pool.ok());
   const IdentificationEngine whole(&*identifier, registry->get(), DecodeLimits());
   const IdentificationEngine split(

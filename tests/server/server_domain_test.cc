@@ -91,15 +91,35 @@ absl::StatusOr<std::unique_ptr<WorkerPool>> StartPool(int workers) {
   return WorkerPool::Create(options);
 }
 
+// absl::Notification through our own absl::Mutex calls, which TSan builds see
+// (tests/sanitizers/tsan_absl_annotations.cc; Notification's are inside Debian's Abseil): what
+// a thread wrote before Set() is visible to the one that waited.
+class Flag {
+ public:
+  void Set() {
+    absl::MutexLock lock(&mu_);
+    set_ = true;
+  }
+  // False when `timeout` passed first.
+  bool WaitFor(absl::Duration timeout) {
+    absl::MutexLock lock(&mu_);
+    return mu_.AwaitWithTimeout(absl::Condition(&set_), timeout);
+  }
+
+ private:
+  absl::Mutex mu_;
+  bool set_ ABSL_GUARDED_BY(mu_) = false;
+};
+
 // Runs `body` as a job of `pool` and waits for it.
 void RunAsJob(WorkerPool* pool, const std::function<void()>& body) {
-  absl::Notification done;
+  Flag done;
   ASSERT_TRUE(pool->TrySubmit([&] {
                     body();
-                    done.Notify();
+                    done.Set();
                   })
                   .ok());
-  done.WaitForNotification();
+  ASSERT_TRUE(done.WaitFor(absl::Minutes(2)));
 }
 
 // From a job, with the other worker idle: the two tasks run at the same time (each waits for
@@ -205,7 +225,7 @@ TEST(WorkerPoolTest, ParallelForNestedInATaskReturns) {
   for (int jobs : {1, 2}) {
     std::vector<std::atomic<int>> runs(jobs * kOuter * kInner);
     std::atomic<int> finished{0};
-    absl::Notification all_finished;
+    Flag all_finished;
     for (int j = 0; j < jobs; ++j) {
       ASSERT_TRUE((*pool)
                       ->TrySubmit([&, j] {
@@ -214,11 +234,11 @@ TEST(WorkerPoolTest, ParallelForNestedInATaskReturns) {
                             ++runs[(j * kOuter + outer) * kInner + inner];
                           });
                         });
-                        if (++finished == jobs) all_finished.Notify();
+                        if (++finished == jobs) all_finished.Set();
                       })
                       .ok());
     }
-    ASSERT_TRUE(all_finished.WaitForNotificationWithTimeout(absl::Seconds(60))) << jobs;
+    ASSERT_TRUE(all_finished.WaitFor(absl::Seconds(60))) << jobs;
     for (size_t i = 0; i < runs.size(); ++i) EXPECT_EQ(runs[i].load(), 1) << jobs << " " << i;
   }
   (*pool)->Shutdown();

@@ -443,7 +443,9 @@ class Report:
                "Generated 848 × 800 frames, single thread (cv::setNumThreads(1)); per-frame "
                "medians over all generated frames, ms. cv::ORB detectAndCompute: 1000 features, "
                "8 levels, 1.2, Harris score. Identify includes the frame extraction. CPU time is "
-               "that of the single thread; wall-clock time also counts waits for a busy core.\n"]
+               "that of the single thread; wall-clock time also counts waits for a busy core. "
+               "The harness keeps freed heap as the server does (WorkerPool::KeepFreedMemory), "
+               "so that a frame's buffers are not faulted in afresh each time.\n"]
         frames = [r for r in self.timing if r["dataset"] in GENERATED]
         by_method = defaultdict(list)
         for r in frames:

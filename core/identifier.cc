@@ -525,7 +525,8 @@ std::vector<Identifier::RegionEstimate> Identifier::EstimateAhead(
     if (!IsDuplicate(found, {}, candidate->module_center, options_.duplicate_iou)) {
       estimated.push_back(c);
     }
-    ahead.push_back({*std::move(candidate)});
+    RegionEstimate& r = ahead.emplace_back();
+    r.candidate = *std::move(candidate);
   }
   // Each task keeps its own answer (NotFound is one); none stops the others.
   RunTasks(parallel_for, static_cast<int>(estimated.size()), [&](int i) {

@@ -475,8 +475,8 @@ absl::Status Identifier::SecondLook(const Template& t, const cv::Mat& frame_imag
     if (IsDuplicate(*found, {}, candidate->module_center, options_.duplicate_iou)) continue;
     std::vector<Correspondence> correspondences;
     absl::StatusOr<HomographyEstimate> estimate = absl::UnknownError("not estimated");
-    if (made != nullptr && made->estimated) {
-      estimate = made->estimate;
+    if (made != nullptr && made->estimate) {
+      estimate = *made->estimate;
       correspondences = made->correspondences;
     } else {
       estimate = EstimateInRegion(t, frame_image, *candidate, &correspondences);
@@ -534,7 +534,6 @@ std::vector<Identifier::RegionEstimate> Identifier::EstimateAhead(
     r.estimate = internal::GuardOpenCv("second look", [&]() {
       return EstimateInRegion(t, frame_image, r.candidate, &r.correspondences);
     });
-    r.estimated = true;
     return absl::OkStatus();
   }).IgnoreError();
   return ahead;

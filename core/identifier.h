@@ -188,8 +188,8 @@ class Identifier {
   // estimate (EstimateInRegion), made ahead of the loop.
   struct RegionEstimate {
     CandidateRegion candidate;
-    bool estimated = false;
-    absl::StatusOr<HomographyEstimate> estimate = absl::UnknownError("not estimated");
+    // Empty for a duplicate (not estimated).
+    std::optional<absl::StatusOr<HomographyEstimate>> estimate;
     std::vector<Correspondence> correspondences;
   };
   // The entry of `ahead` whose candidate has `candidate`'s region and predicted module (so

@@ -23,7 +23,7 @@ namespace iamri::server {
 class IdentificationEngine {
  public:
   // `identifier` and `registry` must outlive the engine. `parallel_for` (may be empty) is how
-  // Run and RunTracked split one frame's templates over threads (iamri::IdentifyOptions); never
+  // Run and RunTracked split one frame's parts over threads (iamri::IdentifyOptions); never
   // IdentifyDeferred, whose background work must not take the workers.
   IdentificationEngine(const iamri::Identifier* identifier, const TemplateRegistry* registry,
                        const DecodeLimits& limits, iamri::ParallelFor parallel_for = {});

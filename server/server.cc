@@ -182,14 +182,9 @@ absl::Status Server::LoadTemplates() {
 absl::Status Server::StartWorkers(int workers) {
   IAMRI_ASSIGN_OR_RETURN(pool_, WorkerPool::Create(PoolOptions(options_, workers)));
   const DecodeLimits limits{options_.max_frame_bytes, options_.max_frame_pixels};
-  iamri::ParallelFor split;
-  if (options_.split_frames) {
-    split = [pool = pool_.get()](int count, const std::function<void(int)>& task) {
-      pool->ParallelFor(count, task);
-    };
-  }
-  engine_ = std::make_unique<IdentificationEngine>(identifier_.get(), registry_.get(), limits,
-                                                   std::move(split));
+  engine_ = std::make_unique<IdentificationEngine>(
+      identifier_.get(), registry_.get(), limits,
+      options_.split_frames ? pool_->AsParallelFor() : iamri::ParallelFor());
   metrics_ = std::make_unique<Metrics>([pool = pool_.get(), reg = registry_.get()] {
     Metrics::Gauges g;
     g.queue_depth = pool->queued();

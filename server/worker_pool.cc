@@ -157,6 +157,10 @@ void WorkerPool::ParallelFor(int count, const std::function<void(int)>& task) {
   batch->AwaitAll();
 }
 
+iamri::ParallelFor WorkerPool::AsParallelFor() {
+  return [this](int count, const std::function<void(int)>& task) { ParallelFor(count, task); };
+}
+
 void WorkerPool::WorkerLoop(Priority priority) {
   Lane& lane = LaneOf(priority);
   for (;;) {

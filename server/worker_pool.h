@@ -19,6 +19,7 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "absl/synchronization/mutex.h"
+#include "core/types.h"
 
 namespace iamri::server {
 
@@ -75,6 +76,9 @@ class WorkerPool {
   // runs all). Tasks must not throw. Background jobs should not call it: their work would take
   // the workers' priority.
   void ParallelFor(int count, const std::function<void(int)>& task);
+  // ParallelFor as an iamri::ParallelFor (IdentifyOptions::parallel_for); the pool must
+  // outlive it.
+  iamri::ParallelFor AsParallelFor();
 
   // Refuses new jobs, lets the queued and running ones finish and joins the workers.
   // Idempotent.

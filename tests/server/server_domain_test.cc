@@ -591,11 +591,8 @@ TEST(IdentificationEngineTest, FramesSplitOverIdleWorkersGetTheSameAnswer) {
   auto pool = StartPool(2);
   ASSERT_TRUE(pool.ok());
   const IdentificationEngine whole(&*identifier, registry->get(), DecodeLimits());
-  const IdentificationEngine split(
-      &*identifier, registry->get(), DecodeLimits(),
-      [p = pool->get()](int count, const std::function<void(int)>& task) {
-        p->ParallelFor(count, task);
-      });
+  const IdentificationEngine split(&*identifier, registry->get(), DecodeLimits(),
+                                   (*pool)->AsParallelFor());
   const SyntheticFrame frame = WarpIntoCanvas(box, cv::Size(848, 800), 20.0, 1.0, {400, 380});
   const std::string png = EncodePng(frame.image);
   std::vector<absl::StatusOr<iamri::IdentifyResult>> answers;

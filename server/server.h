@@ -58,7 +58,7 @@ class Server {
     // A frame's parts (iamri::IdentifyOptions::parallel_for) run on the idle workers too, when
     // there are any (WorkerPool::ParallelFor): fewer frames in flight than workers (one stream,
     // one caller) then get their answer sooner. It changes no answer, and under full load no
-    // worker is idle to lend.
+    // worker is idle to help.
     bool split_frames = true;
     // Heap each worker faults in when it starts (WorkerPool::Options::warm_heap_bytes), bytes;
     // it stays resident. 0: none. With 4 streams of 848 x 800 frames (bench/stream_load.sh)

@@ -60,23 +60,27 @@ void WarmHeap(int64_t bytes) {
   for (int64_t i = 0; i < bytes; i += kPage) pages[i] = 0;
 }
 
-// The tasks of one ParallelFor call, shared by its caller and the workers it lent. The tasks
-// are claimed in order through an atomic counter; a worker that starts after every task was
-// claimed (even after the call returned) finds none and never reads `task`.
-class TaskBatch {
+}  // namespace
+
+// The tasks of one ParallelFor call, shared by its caller and the idle workers that help. The
+// tasks are claimed in order through an atomic counter; a worker that claims after every task
+// was claimed (even after the call returned) gets none and never reads `task`.
+class WorkerPool::TaskBatch {
  public:
   TaskBatch(int count, const std::function<void(int)>* task) : count_(count), task_(task) {}
 
-  // Runs unclaimed tasks until there is none left.
-  void Help() {
-    for (;;) {
-      const int i = next_.fetch_add(1, std::memory_order_relaxed);
-      if (i >= count_) return;
-      (*task_)(i);
-      absl::MutexLock lock(&mu_);
-      ++done_;
-    }
+  // Runs one unclaimed task; false when none was left.
+  bool RunOne() {
+    const int i = next_.fetch_add(1, std::memory_order_relaxed);
+    if (i >= count_) return false;
+    (*task_)(i);
+    absl::MutexLock lock(&mu_);
+    ++done_;
+    return true;
   }
+
+  // Whether a task is left to claim (it may be claimed before the caller claims it).
+  bool HasUnclaimed() const { return next_.load(std::memory_order_relaxed) < count_; }
 
   // Returns when every task has returned (their writes are then visible to the caller).
   void AwaitAll() {
@@ -92,8 +96,6 @@ class TaskBatch {
   absl::Mutex mu_;
   int done_ ABSL_GUARDED_BY(mu_) = 0;
 };
-
-}  // namespace
 
 void WorkerPool::KeepFreedMemory() {
   mallopt(M_MMAP_THRESHOLD, kMmapThreshold);
@@ -139,22 +141,28 @@ absl::Status WorkerPool::TrySubmit(std::function<void()> job, Priority priority)
   return absl::OkStatus();
 }
 
-int WorkerPool::LendIdleWorkers(int most, const std::function<void()>& job) {
-  absl::MutexLock lock(&normal_.mu);
-  if (normal_.stopping) return 0;
-  const int idle =
-      options_.workers - normal_.running - static_cast<int>(normal_.queue.size());
-  const int lent = std::max(0, std::min(most, idle));
-  for (int i = 0; i < lent; ++i) normal_.queue.push_back(job);
-  return lent;
-}
-
 void WorkerPool::ParallelFor(int count, const std::function<void(int)>& task) {
   if (count <= 0) return;
   const auto batch = std::make_shared<TaskBatch>(count, &task);
-  LendIdleWorkers(count - 1, [batch] { batch->Help(); });
-  batch->Help();
+  const bool shared = count > 1;
+  if (shared) {
+    absl::MutexLock lock(&normal_.mu);
+    open_batches_.push_back(batch);  // Wakes the idle workers (WorkerLoop's condition).
+  }
+  while (batch->RunOne()) {
+  }
+  if (shared) {
+    absl::MutexLock lock(&normal_.mu);
+    open_batches_.erase(std::find(open_batches_.begin(), open_batches_.end(), batch));
+  }
   batch->AwaitAll();
+}
+
+std::shared_ptr<WorkerPool::TaskBatch> WorkerPool::OpenBatch() const {
+  for (const std::shared_ptr<TaskBatch>& batch : open_batches_) {
+    if (batch->HasUnclaimed()) return batch;
+  }
+  return nullptr;
 }
 
 iamri::ParallelFor WorkerPool::AsParallelFor() {
@@ -163,21 +171,37 @@ iamri::ParallelFor WorkerPool::AsParallelFor() {
 
 void WorkerPool::WorkerLoop(Priority priority) {
   Lane& lane = LaneOf(priority);
+  // Only the normal workers help ParallelFor calls: a background thread's help would run at
+  // the lowest priority of the OS while the caller waits for it.
+  const bool helps = priority == Priority::kNormal;  // Then lane is normal_.
   for (;;) {
     std::function<void()> job;
+    std::shared_ptr<TaskBatch> batch;
     {
       absl::MutexLock lock(&lane.mu);
       const auto ready = [&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(lane.mu) {
-        return lane.stopping || !lane.queue.empty();
+        return lane.stopping || !lane.queue.empty() || (helps && OpenBatch() != nullptr);
       };
       lane.mu.Await(absl::Condition(&ready));
-      if (lane.queue.empty()) return;  // Stopping and drained.
-      job = std::move(lane.queue.front());
-      lane.queue.pop_front();
+      if (!lane.queue.empty()) {
+        job = std::move(lane.queue.front());
+        lane.queue.pop_front();
+      } else if (lane.stopping) {
+        return;  // Stopping and drained.
+      } else {
+        batch = OpenBatch();
+        if (batch == nullptr) continue;  // Claimed by others meanwhile.
+      }
       ++lane.running;
     }
-    job();
+    // One task at a time, so that a job queued meanwhile waits for at most one task.
+    if (job) {
+      job();
+    } else {
+      batch->RunOne();
+    }
     job = nullptr;  // Destroy captures outside the lock.
+    batch = nullptr;
     absl::MutexLock lock(&lane.mu);
     --lane.running;
   }

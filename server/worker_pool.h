@@ -66,15 +66,16 @@ class WorkerPool {
   absl::Status TrySubmit(std::function<void()> job, Priority priority = Priority::kNormal);
 
   // iamri::ParallelFor over the idle workers: runs task(0), ..., task(count - 1) on the calling
-  // thread (a job's, usually) and on as many workers as are idle now (at most count - 1), and
-  // returns when every task has returned. Lent workers take unclaimed tasks until none is left,
-  // then go back to the queue; a worker is lent only when no job waits, so no job waits for a
-  // lent one longer than one task, and the cores are never asked for more threads than there
-  // are workers. Never blocks on a task no thread runs (the caller runs what nobody took): so
-  // it may be called from a job, from any thread, from a task (nested: a thread waits only
-  // for tasks other threads are running, so no cycle forms) and after Shutdown (then the caller
-  // runs all). Tasks must not throw. Background jobs should not call it: their work would take
-  // the workers' priority.
+  // thread (a job's, usually) and on the workers that are idle while it runs, and returns when
+  // every task has returned. An idle worker takes the unclaimed tasks of any call in progress,
+  // one at a time, and only while no job waits: so no job waits for a helping worker longer
+  // than one task, and the cores are never asked for more threads than there are workers. A
+  // worker that finishes its own part of a frame early thus helps with the rest of it. Never
+  // blocks on a task no thread runs (the caller runs what nobody took): so it may be called
+  // from a job, from any thread, from a task (nested: a thread waits only for tasks other
+  // threads are running, so no cycle forms) and after Shutdown (then the caller runs all).
+  // Tasks must not throw. Background jobs should not call it: their work would take the
+  // workers' priority.
   void ParallelFor(int count, const std::function<void(int)>& task);
   // ParallelFor as an iamri::ParallelFor (IdentifyOptions::parallel_for); the pool must
   // outlive it.
@@ -101,9 +102,11 @@ class WorkerPool {
     bool stopping ABSL_GUARDED_BY(mu) = false;
   };
 
+  class TaskBatch;
+
   explicit WorkerPool(const Options& options);
-  // Queues `job` for up to `most` of the normal workers that are idle now; returns how many.
-  int LendIdleWorkers(int most, const std::function<void()>& job);
+  // The first call in progress with a task left to claim, or null.
+  std::shared_ptr<TaskBatch> OpenBatch() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(normal_.mu);
   void WorkerLoop(Priority priority);
   Lane& LaneOf(Priority priority) {
     return priority == Priority::kNormal ? normal_ : background_;
@@ -112,6 +115,8 @@ class WorkerPool {
   const Options options_;
   Lane normal_;
   Lane background_;
+  // The ParallelFor calls whose callers are still claiming tasks.
+  std::vector<std::shared_ptr<TaskBatch>> open_batches_ ABSL_GUARDED_BY(normal_.mu);
   std::vector<std::thread> threads_;  // Written only by Create() and Shutdown().
   absl::Mutex join_mu_;               // Serialises Shutdown().
 };

@@ -146,8 +146,39 @@ TEST(WorkerPoolTest, ParallelForLendsAnIdleWorkerToAJob) {
   (*pool)->Shutdown();
 }
 
+// A worker busy when the call starts helps once it is free: task 0 (the caller's) frees the
+// other worker and waits for task 1 to start, which only that worker can run meanwhile.
+TEST(WorkerPoolTest, ParallelForIsHelpedByAWorkerThatBecomesIdle) {
+  auto pool = StartPool(2);
+  ASSERT_TRUE(pool.ok());
+  Flag busy_started, release, second_started;
+  ASSERT_TRUE((*pool)
+                  ->TrySubmit([&] {
+                    busy_started.Set();
+                    release.WaitFor(absl::Minutes(2));
+                  })
+                  .ok());
+  ASSERT_TRUE(busy_started.WaitFor(absl::Minutes(2)));
+  bool met = false;
+  std::thread::id threads[2];
+  RunAsJob(pool->get(), [&] {
+    (*pool)->ParallelFor(2, [&](int i) {
+      threads[i] = std::this_thread::get_id();
+      if (i == 1) {
+        second_started.Set();
+        return;
+      }
+      release.Set();
+      met = second_started.WaitFor(absl::Seconds(30));
+    });
+  });
+  EXPECT_TRUE(met) << "the freed worker did not take the open task";
+  EXPECT_NE(threads[0], threads[1]);
+  (*pool)->Shutdown();
+}
+
 // No idle worker: every task runs on the calling job's thread, none is queued, and a job
-// submitted meanwhile is not delayed by a lent worker. After Shutdown the caller runs all.
+// submitted meanwhile is not delayed by a helping worker. After Shutdown the caller runs all.
 TEST(WorkerPoolTest, ParallelForRunsOnTheCallerWhenNoWorkerIsIdle) {
   auto pool = StartPool(2);
   ASSERT_TRUE(pool.ok());

@@ -17,7 +17,9 @@ namespace {
 
 // Region extraction: features in the region, and pyramid levels. The region is already resized
 // to the predicted module scale, so a few levels cover the error of that prediction; the
-// template pyramid covers the rest.
+// template pyramid covers the rest. Measured as for SecondLookOptions::max_candidates: 700
+// features found 6 fewer of the 512 modules found for 5 % less time per frame, 500 15 fewer
+// for 9 %.
 constexpr int kRegionFeatures = 1000;
 constexpr int kRegionLevels = 3;
 // Regions smaller than this (either side, pixels after resizing) cannot hold a detection.
@@ -359,6 +361,8 @@ absl::StatusOr<Features> ExtractRegion(const FeatureExtractor& extractor, const 
   if (std::min(size.width, size.height) < kMinRegionSidePx) return features;
   absl::StatusOr<cv::Mat> resized = internal::GuardOpenCv("second look", [&]() {
     cv::Mat out;
+    // Shrinking by area: linear interpolation down to half size (cheaper) found 5 fewer of the
+    // 512 envelope modules found for 5 % less time per frame (as for max_candidates).
     cv::resize(frame(candidate.region), out, size, 0, 0,
                candidate.resize > 1.0 ? cv::INTER_LINEAR : cv::INTER_AREA);
     return absl::StatusOr<cv::Mat>(out);

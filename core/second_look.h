@@ -49,7 +49,16 @@ struct SecondLookOptions {
   // agree on one similarity transform.
   int examined_bins = 8;
   double agreement_fraction = 0.1;
-  // Candidates looked at per template and frame, strongest cluster first.
+  // Candidates looked at per template and frame, strongest cluster first. Most regions looked
+  // at give nothing (see target_diameter_px), and they are most of the second look's cost; yet
+  // the candidates that do give a detection are hard to tell apart beforehand: their cluster's
+  // support and score overlap the chance clusters', and some come only after two or three that
+  // gave nothing. Measured with bench/harness (default column) on the envelope sets and five
+  // more seeds of them (1194 modules, 1025 found): stopping after three candidates in a row
+  // that gave nothing found 1022 for 12 % less time per frame; on the first three seeds (597
+  // modules, 512 found), stopping after two found 507 for 25 % less time, and with that stop
+  // 6 candidates instead of 4 found no more; ranking candidates by support instead of score
+  // found 1022 of the 1194 at equal time.
   int max_candidates = 4;
   // The region is a square around the predicted centre, this many predicted module diameters
   // wide (any rotation of the module fits in one diameter; the rest is margin for errors of the

@@ -428,7 +428,7 @@ absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
     start = Clock::now();
     if (absl::Status status =
             SecondLook(t, frame_features.image, max_instances, include_inlier_pairs,
-                       should_continue, parallel_for, &remaining, &found);
+                       should_continue, parallel_for, remaining, &found);
         !status.ok()) {
       return status;
     }
@@ -443,19 +443,18 @@ absl::Status Identifier::SecondLook(const Template& t, const cv::Mat& frame_imag
                                     int max_instances, bool include_inlier_pairs,
                                     const ContinueCheck& should_continue,
                                     const ParallelFor& parallel_for,
-                                    std::vector<Correspondence>* remaining,
+                                    absl::Span<const Correspondence> remaining,
                                     std::vector<Detection>* found) const {
   const SecondLookOptions& look = options_.second_look;
+  CandidateFinder finder(remaining, t.outline, frame_image.size(), look);
   // The loop's candidates, estimated ahead: they are its own while no estimate sets
-  // correspondences aside (NextCandidate depends on `remaining` alone); after that, its
-  // candidates' estimates are taken from them where they have the same region.
+  // correspondences aside (the finder's next candidate depends on those left alone); after
+  // that, its candidates' estimates are taken from them where they have the same region.
   std::vector<RegionEstimate> ahead;
-  if (parallel_for) ahead = EstimateAhead(t, frame_image, *remaining, *found, parallel_for);
+  if (parallel_for) ahead = EstimateAhead(t, frame_image, finder, *found, parallel_for);
   bool replaying = static_cast<bool>(parallel_for);
   const auto set_aside = [&](absl::Span<const cv::Point2d> outline) {
-    const size_t before = remaining->size();
-    SetAside({}, outline, remaining);
-    if (remaining->size() != before) replaying = false;
+    if (finder.SetAside({}, outline) > 0) replaying = false;
   };
   for (int c = 0; c < look.max_candidates && static_cast<int>(found->size()) < max_instances;
        ++c) {
@@ -463,15 +462,15 @@ absl::Status Identifier::SecondLook(const Template& t, const cv::Mat& frame_imag
     const RegionEstimate* made = nullptr;
     std::optional<CandidateRegion> candidate;
     if (replaying) {
-      if (c >= static_cast<int>(ahead.size())) break;  // NextCandidate found none there.
+      if (c >= static_cast<int>(ahead.size())) break;  // The finder found none there.
       made = &ahead[c];
       candidate = made->candidate;
+      finder.SetAside(candidate->members, {});
     } else {
-      candidate = NextCandidate(*remaining, t.outline, frame_image.size(), look);
+      candidate = finder.Next();
       if (!candidate) break;
       made = WithSameRegion(ahead, *candidate);
     }
-    SetAside(candidate->members, {}, remaining);
     if (IsDuplicate(*found, {}, candidate->module_center, options_.duplicate_iou)) continue;
     std::vector<Correspondence> correspondences;
     absl::StatusOr<HomographyEstimate> estimate = absl::UnknownError("not estimated");
@@ -512,16 +511,14 @@ const Identifier::RegionEstimate* Identifier::WithSameRegion(
 }
 
 std::vector<Identifier::RegionEstimate> Identifier::EstimateAhead(
-    const Template& t, const cv::Mat& frame_image, std::vector<Correspondence> remaining,
+    const Template& t, const cv::Mat& frame_image, CandidateFinder finder,
     const std::vector<Detection>& found, const ParallelFor& parallel_for) const {
   std::vector<RegionEstimate> ahead;
   std::vector<int> estimated;  // Those not duplicates of `found` now (nor later, then).
   const SecondLookOptions& look = options_.second_look;
   for (int c = 0; c < look.max_candidates; ++c) {
-    std::optional<CandidateRegion> candidate =
-        NextCandidate(remaining, t.outline, frame_image.size(), look);
+    std::optional<CandidateRegion> candidate = finder.Next();
     if (!candidate) break;
-    SetAside(candidate->members, {}, &remaining);
     if (!IsDuplicate(found, {}, candidate->module_center, options_.duplicate_iou)) {
       estimated.push_back(c);
     }

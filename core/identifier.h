@@ -182,7 +182,7 @@ class Identifier {
   absl::Status SecondLook(const Template& t, const cv::Mat& frame_image, int max_instances,
                           bool include_inlier_pairs, const ContinueCheck& should_continue,
                           const ParallelFor& parallel_for,
-                          std::vector<Correspondence>* remaining,
+                          absl::Span<const Correspondence> remaining,
                           std::vector<Detection>* found) const;
   // A candidate of SecondLook's loop and, unless it is a duplicate of a detection, its
   // estimate (EstimateInRegion), made ahead of the loop.
@@ -196,12 +196,12 @@ class Identifier {
   // that EstimateInRegion gives both the same estimate), or null.
   static const RegionEstimate* WithSameRegion(const std::vector<RegionEstimate>& ahead,
                                               const CandidateRegion& candidate);
-  // The candidates SecondLook's loop takes from `remaining` while no estimate sets
+  // The candidates SecondLook's loop takes from its `finder` while no estimate sets
   // correspondences aside (each one taking its members), up to max_candidates, with the
   // estimates of those that are no duplicates of `found` made at once as `parallel_for`'s
   // tasks.
   std::vector<RegionEstimate> EstimateAhead(const Template& t, const cv::Mat& frame_image,
-                                            std::vector<Correspondence> remaining,
+                                            CandidateFinder finder,
                                             const std::vector<Detection>& found,
                                             const ParallelFor& parallel_for) const;
   // The estimate of `t` in `candidate`'s region of `frame_image` (NotFound when none);

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <numeric>
 #include <tuple>
 #include <utility>
@@ -39,11 +40,22 @@ struct BinKey {
   bool operator==(const BinKey& o) const {
     return scale == o.scale && rotation == o.rotation && x == o.x && y == o.y;
   }
-  template <typename H>
-  friend H AbslHashValue(H h, const BinKey& k) {
-    return H::combine(std::move(h), k.scale, k.rotation, k.x, k.y);
+};
+
+// The hash of a bin: one multiply per field and a final mix (cheaper than absl::Hash's mixing
+// of four fields; looking bins up is most of the cost of counting votes).
+struct BinKeyHash {
+  size_t operator()(const BinKey& k) const {
+    uint64_t h = static_cast<uint64_t>(k.x) * 0x9E3779B97F4A7C15ull +
+                 static_cast<uint64_t>(k.y) * 0xC2B2AE3D27D4EB4Full +
+                 static_cast<uint64_t>(static_cast<int64_t>(k.scale)) * 0x165667B19E3779F9ull +
+                 static_cast<uint64_t>(static_cast<int64_t>(k.rotation)) * 0x27D4EB2F165667C5ull;
+    h ^= h >> 31;
+    h *= 0xBF58476D1CE4E5B9ull;
+    return static_cast<size_t>(h ^ (h >> 29));
   }
 };
+using BinCounts = absl::flat_hash_map<BinKey, int, BinKeyHash>;
 
 struct Vote {
   BinKey key;
@@ -85,7 +97,7 @@ bool IsNeighbour(const Vote& v, const BinKey& key, int bins, double bin) {
 }
 
 // Votes in the neighbourhood of `key` (see IsNeighbour), from the votes' reach.
-int NeighbourhoodCount(const absl::flat_hash_map<BinKey, int>& reach, const BinKey& key,
+int NeighbourhoodCount(const BinCounts& reach, const BinKey& key,
                        const SecondLookOptions& options) {
   const int bins = RotationBins(options);
   int count = 0;
@@ -99,18 +111,6 @@ int NeighbourhoodCount(const absl::flat_hash_map<BinKey, int>& reach, const BinK
     }
   }
   return count;
-}
-
-// The votes within one bin of `key` in every dimension (rotation circular).
-std::vector<int> Neighbourhood(const std::vector<Vote>& votes, const BinKey& key,
-                               double template_diameter, const SecondLookOptions& options) {
-  std::vector<int> members;
-  const int bins = RotationBins(options);
-  const double bin = PositionBin(key.scale, template_diameter, options);
-  for (int i = 0; i < static_cast<int>(votes.size()); ++i) {
-    if (IsNeighbour(votes[i], key, bins, bin)) members.push_back(i);
-  }
-  return members;
 }
 
 // Votes the neighbourhood of `key` would hold if the votes of its scale and rotation bins fell
@@ -224,96 +224,221 @@ absl::Status SecondLookOptions::Validate() const {
   return extraction.Validate();
 }
 
-std::optional<CandidateRegion> NextCandidate(absl::Span<const Correspondence> correspondences,
-                                             absl::Span<const cv::Point2d> outline,
-                                             cv::Size frame_size,
-                                             const SecondLookOptions& options) {
-  if (static_cast<int>(correspondences.size()) < options.min_votes || outline.size() < 3) {
-    return std::nullopt;
+// The finder's votes and their counts. A vote leaves the counts when its correspondence is
+// taken or set aside, so that the counts are always those of the correspondences left (as if
+// they were counted again).
+struct CandidateFinder::Counts {
+  bool usable = false;  // The outline has >= 3 points.
+  std::vector<char> left;   // Per correspondence: neither taken nor set aside.
+  int left_count = 0;
+  std::vector<int> vote_of;  // Per correspondence: its vote, or -1 (a module too large).
+  std::vector<Vote> votes;
+  std::vector<int> voters;     // The correspondence of each vote.
+  std::vector<int> vote_keys;  // The index in `keys` of each vote's bin.
+  // The bins holding votes, sorted, each once; the votes left in each one's own bin and in
+  // its neighbourhood (+-1 in every dimension, rotation circular).
+  std::vector<BinKey> keys;
+  absl::flat_hash_map<BinKey, int, BinKeyHash> key_index;
+  std::vector<int> own_votes;
+  std::vector<int> neighbourhood_votes;
+  // Votes left per (scale, rotation) bin; only looked up.
+  absl::flat_hash_map<std::pair<int, int>, int> slabs;
+  // Position bin side of each scale, computed once.
+  absl::flat_hash_map<int, double> bin_sides;
+
+  double BinSide(int scale, double template_diameter, const SecondLookOptions& options) {
+    const auto [it, inserted] = bin_sides.try_emplace(scale, 0.0);
+    if (inserted) it->second = PositionBin(scale, template_diameter, options);
+    return it->second;
   }
+  // The bin of scale `scale` holding `vote`'s centre, at `vote`'s rotation.
+  BinKey ReachBin(const Vote& vote, int scale, double template_diameter,
+                  const SecondLookOptions& options) {
+    const double bin = BinSide(scale, template_diameter, options);
+    return {scale, vote.key.rotation, static_cast<long long>(std::floor(vote.center.x / bin)),
+            static_cast<long long>(std::floor(vote.center.y / bin))};
+  }
+};
+
+CandidateFinder::CandidateFinder(absl::Span<const Correspondence> correspondences,
+                                 absl::Span<const cv::Point2d> outline, cv::Size frame_size,
+                                 const SecondLookOptions& options)
+    : correspondences_(correspondences),
+      frame_size_(frame_size),
+      options_(&options),
+      counts_(std::make_unique<Counts>()) {
+  Counts& c = *counts_;
+  c.left.assign(correspondences.size(), 1);
+  c.left_count = static_cast<int>(correspondences.size());
+  c.vote_of.assign(correspondences.size(), -1);
+  c.usable = outline.size() >= 3;
+  if (!c.usable) return;
   const cv::Point2d reference = PolygonCentroid(outline);
-  const double template_diameter = PolygonDiameter(outline);
+  template_diameter_ = PolygonDiameter(outline);
   // Each correspondence votes, with its own rotation and scale, for the module's centre, scale
   // and rotation (a Hough transform over similarity transforms); the position bins are a
   // fraction of the module diameter at the vote's scale bin.
   // Modules predicted larger than max_module_diameter_px hold enough frame features for the
   // first look; their votes are left out.
-  std::vector<Vote> votes;
-  std::vector<int> voters;  // The correspondence of each vote.
-  std::vector<BinKey> keys;  // The bins holding votes, sorted, each once (below).
   for (size_t i = 0; i < correspondences.size(); ++i) {
-    const Vote vote = CastVote(correspondences[i], reference, template_diameter, options);
+    const Vote vote = CastVote(correspondences[i], reference, template_diameter_, options);
     if (vote.diameter > options.max_module_diameter_px) continue;
-    votes.push_back(vote);
-    voters.push_back(static_cast<int>(i));
-    keys.push_back(vote.key);
+    c.vote_of[i] = static_cast<int>(c.votes.size());
+    c.votes.push_back(vote);
+    c.voters.push_back(static_cast<int>(i));
+    c.keys.push_back(vote.key);
   }
-  // The bins whose neighbourhoods (+-1 in every dimension, rotation circular) hold the most
-  // votes are examined; random votes crowd into a neighbourhood as easily as true ones, but
-  // true ones also agree on one similarity: the peak is the examined bin with the largest
-  // such agreement.
-  std::sort(keys.begin(), keys.end());
-  keys.erase(std::unique(keys.begin(), keys.end()), keys.end());
-  // Votes per (scale, rotation) bin; only looked up.
-  absl::flat_hash_map<std::pair<int, int>, int> slabs;
-  for (const Vote& vote : votes) ++slabs[{vote.key.scale, vote.key.rotation}];
-  const double frame_area = static_cast<double>(frame_size.area());
+  std::sort(c.keys.begin(), c.keys.end());
+  c.keys.erase(std::unique(c.keys.begin(), c.keys.end()), c.keys.end());
+  c.key_index.reserve(c.keys.size());
+  for (int k = 0; k < static_cast<int>(c.keys.size()); ++k) c.key_index[c.keys[k]] = k;
+  c.own_votes.assign(c.keys.size(), 0);
+  for (const Vote& vote : c.votes) {
+    const int k = c.key_index.at(vote.key);
+    c.vote_keys.push_back(k);
+    ++c.own_votes[k];
+    ++c.slabs[{vote.key.scale, vote.key.rotation}];
+  }
   // Every vote counted once for each key scale it neighbours, in that scale's position bins,
   // so that a neighbourhood's count is a sum of 27 bins.
-  // Only looked up (27 bins per examined key): a hash map.
-  absl::flat_hash_map<BinKey, int> reach;
-  reach.reserve(3 * votes.size());
-  for (const Vote& vote : votes) {
+  BinCounts reach;
+  reach.reserve(3 * c.votes.size());
+  for (const Vote& vote : c.votes) {
     for (int ds = -1; ds <= 1; ++ds) {
-      const int scale = vote.key.scale + ds;
-      const double bin = PositionBin(scale, template_diameter, options);
-      ++reach[{scale, vote.key.rotation, static_cast<long long>(std::floor(vote.center.x / bin)),
-               static_cast<long long>(std::floor(vote.center.y / bin))}];
+      ++reach[c.ReachBin(vote, vote.key.scale + ds, template_diameter_, options)];
     }
   }
+  c.neighbourhood_votes.reserve(c.keys.size());
+  for (const BinKey& key : c.keys) {
+    c.neighbourhood_votes.push_back(NeighbourhoodCount(reach, key, options));
+  }
+}
+
+CandidateFinder::~CandidateFinder() = default;
+
+CandidateFinder::CandidateFinder(const CandidateFinder& o)
+    : correspondences_(o.correspondences_),
+      frame_size_(o.frame_size_),
+      options_(o.options_),
+      template_diameter_(o.template_diameter_),
+      counts_(std::make_unique<Counts>(*o.counts_)) {}
+
+void CandidateFinder::Remove(int correspondence) {
+  Counts& c = *counts_;
+  c.left[correspondence] = 0;
+  --c.left_count;
+  const int v = c.vote_of[correspondence];
+  if (v < 0) return;
+  const Vote& vote = c.votes[v];
+  --c.own_votes[c.vote_keys[v]];
+  --c.slabs[{vote.key.scale, vote.key.rotation}];
+  // The keys whose neighbourhood sums one of the vote's reach bins, as often as it does.
+  const int bins = RotationBins(*options_);
+  for (int ds = -1; ds <= 1; ++ds) {
+    const BinKey reached = c.ReachBin(vote, vote.key.scale + ds, template_diameter_, *options_);
+    for (int dr = -1; dr <= 1; ++dr) {
+      for (long long dx = -1; dx <= 1; ++dx) {
+        for (long long dy = -1; dy <= 1; ++dy) {
+          const auto it = c.key_index.find({reached.scale, (reached.rotation + dr + bins) % bins,
+                                            reached.x + dx, reached.y + dy});
+          if (it != c.key_index.end()) --c.neighbourhood_votes[it->second];
+        }
+      }
+    }
+  }
+}
+
+int CandidateFinder::SetAside(absl::Span<const int> indices,
+                              absl::Span<const cv::Point2d> outline) {
+  Counts& c = *counts_;
+  int removed = 0;
+  for (int i : indices) {
+    if (!c.left[i]) continue;
+    Remove(i);
+    ++removed;
+  }
+  if (outline.size() < 3) return removed;
+  for (int i = 0; i < static_cast<int>(correspondences_.size()); ++i) {
+    const cv::Point2d p(correspondences_[i].frame_pt.x, correspondences_[i].frame_pt.y);
+    if (c.left[i] && ConvexContains(outline, p)) {
+      Remove(i);
+      ++removed;
+    }
+  }
+  return removed;
+}
+
+std::optional<CandidateRegion> CandidateFinder::Next() {
+  const Counts& c = *counts_;
+  const SecondLookOptions& options = *options_;
+  if (!c.usable || c.left_count < options.min_votes) return std::nullopt;
+  // The bins whose neighbourhoods hold the most votes, beyond what random votes would put
+  // there, are examined; random votes crowd into a neighbourhood as easily as true ones, but
+  // true ones also agree on one similarity: the peak is the examined bin with the largest
+  // such agreement. The votes random votes would give depend on a bin's scale and rotation
+  // alone (and the keys are sorted): once per slab.
+  const double frame_area = static_cast<double>(frame_size_.area());
   std::vector<std::pair<double, BinKey>> ranked;
-  for (const BinKey& key : keys) {
-    const double count = NeighbourhoodCount(reach, key, options);
-    const double expected =
-        ExpectedRandomVotes(slabs, key, template_diameter, frame_area, options);
-    ranked.emplace_back((count - expected) / std::sqrt(expected + 1.0), key);
+  ranked.reserve(c.keys.size());
+  double expected = 0.0;
+  const BinKey* slab = nullptr;
+  for (size_t k = 0; k < c.keys.size(); ++k) {
+    if (c.own_votes[k] == 0) continue;
+    const BinKey& key = c.keys[k];
+    if (slab == nullptr || key.scale != slab->scale || key.rotation != slab->rotation) {
+      expected = ExpectedRandomVotes(c.slabs, key, template_diameter_, frame_area, options);
+      slab = &key;
+    }
+    ranked.emplace_back((c.neighbourhood_votes[k] - expected) / std::sqrt(expected + 1.0), key);
   }
   const size_t examined = std::min(ranked.size(), static_cast<size_t>(options.examined_bins));
   std::partial_sort(ranked.begin(), ranked.begin() + examined, ranked.end(),
                     [](const auto& a, const auto& b) { return a.first > b.first; });
-  BinKey best{};
-  int best_support = 0;
-  for (size_t r = 0; r < examined; ++r) {
+  // The votes left within one bin of a key in every dimension (rotation circular).
+  const int bins = RotationBins(options);
+  const auto neighbourhood = [&](const BinKey& key) {
+    std::vector<int> votes;
+    const double bin = PositionBin(key.scale, template_diameter_, options);
+    for (int i = 0; i < static_cast<int>(c.votes.size()); ++i) {
+      if (c.left[c.voters[i]] && IsNeighbour(c.votes[i], key, bins, bin)) votes.push_back(i);
+    }
+    return votes;
+  };
+  const BinKey* best = nullptr;
+  for (size_t r = 0; r < examined && best == nullptr; ++r) {
     std::vector<int> members;
-    for (int i : Neighbourhood(votes, ranked[r].second, template_diameter, options)) members.push_back(voters[i]);
+    for (int i : neighbourhood(ranked[r].second)) members.push_back(c.voters[i]);
     const double rotation = (ranked[r].second.rotation + 0.5) * options.rotation_bin_degrees;
-    const int seed = BestSimilaritySeed(correspondences, members, rotation, template_diameter,
+    const int seed = BestSimilaritySeed(correspondences_, members, rotation, template_diameter_,
                                         options.agreement_fraction)
                          .first;
-    const int support = DistinctSupporters(correspondences, members, seed, rotation,
-                                           template_diameter, options.agreement_fraction);
-    if (support >= options.min_votes) {
-      best_support = support;
-      best = ranked[r].second;
-      break;
-    }
+    const int support = DistinctSupporters(correspondences_, members, seed, rotation,
+                                           template_diameter_, options.agreement_fraction);
+    if (support >= options.min_votes) best = &ranked[r].second;
   }
-  if (best_support < options.min_votes) return std::nullopt;
-  CandidateRegion candidate;
+  if (best == nullptr) return std::nullopt;
+  std::vector<int> members;
   std::vector<double> xs;
   std::vector<double> ys;
   std::vector<double> diameters;
-  for (int i : Neighbourhood(votes, best, template_diameter, options)) {
-    candidate.members.push_back(voters[i]);
-    xs.push_back(votes[i].center.x);
-    ys.push_back(votes[i].center.y);
-    diameters.push_back(votes[i].diameter);
+  for (int i : neighbourhood(*best)) {
+    members.push_back(c.voters[i]);
+    xs.push_back(c.votes[i].center.x);
+    ys.push_back(c.votes[i].center.y);
+    diameters.push_back(c.votes[i].diameter);
   }
-  std::vector<int> members = std::move(candidate.members);
-  candidate = RegionAround(cv::Point2d(Median(xs), Median(ys)), Median(diameters), frame_size,
-                           options);
+  CandidateRegion candidate = RegionAround(cv::Point2d(Median(xs), Median(ys)),
+                                           Median(diameters), frame_size_, options);
   candidate.members = std::move(members);
+  SetAside(candidate.members, {});
   return candidate;
+}
+
+std::optional<CandidateRegion> NextCandidate(absl::Span<const Correspondence> correspondences,
+                                             absl::Span<const cv::Point2d> outline,
+                                             cv::Size frame_size,
+                                             const SecondLookOptions& options) {
+  return CandidateFinder(correspondences, outline, frame_size, options).Next();
 }
 
 CandidateRegion RegionAround(const cv::Point2d& center, double diameter, cv::Size frame_size,

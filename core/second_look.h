@@ -13,6 +13,7 @@
 #define IAMRI_CORE_SECOND_LOOK_H_
 
 #include <opencv2/core.hpp>
+#include <memory>
 #include <optional>
 #include <vector>
 
@@ -99,9 +100,43 @@ struct CandidateRegion {
   std::vector<int> members;  // The correspondences of the cluster (indices into the input).
 };
 
-// The strongest cluster among `correspondences` (template -> frame) as a candidate region, or
-// nullopt when no cluster has min_votes members. `outline` is the template outline (template
-// pixels), `frame_size` the frame's.
+// The candidates among `correspondences` (template -> frame), strongest cluster first, each
+// found among the correspondences that no earlier candidate took and none set aside.
+// `outline` is the template outline (template pixels), `frame_size` the frame's. The votes are
+// cast and counted once; taking or setting correspondences aside only takes their votes out
+// of the counts, so a sequence of candidates costs little more than the first. Copyable; the
+// correspondences and options must outlive every copy.
+class CandidateFinder {
+ public:
+  CandidateFinder(absl::Span<const Correspondence> correspondences,
+                  absl::Span<const cv::Point2d> outline, cv::Size frame_size,
+                  const SecondLookOptions& options);
+  ~CandidateFinder();
+  CandidateFinder(const CandidateFinder&);
+  CandidateFinder& operator=(const CandidateFinder&) = delete;
+
+  // The strongest cluster among the correspondences left, as a candidate region whose
+  // members (indices into the constructor's correspondences) are then taken; nullopt when no
+  // cluster has min_votes members.
+  std::optional<CandidateRegion> Next();
+  // Sets aside the correspondences at `indices` (into the constructor's), and, when
+  // `outline` (frame pixels, convex) has at least 3 points, those whose frame point it
+  // contains. Returns how many of those left were set aside.
+  int SetAside(absl::Span<const int> indices, absl::Span<const cv::Point2d> outline);
+
+ private:
+  struct Counts;
+  void Remove(int correspondence);
+
+  absl::Span<const Correspondence> correspondences_;
+  cv::Size frame_size_;
+  const SecondLookOptions* options_;
+  double template_diameter_ = 0.0;
+  std::unique_ptr<Counts> counts_;
+};
+
+// The strongest cluster among `correspondences` as a candidate region (CandidateFinder's
+// first), or nullopt.
 std::optional<CandidateRegion> NextCandidate(absl::Span<const Correspondence> correspondences,
                                              absl::Span<const cv::Point2d> outline,
                                              cv::Size frame_size,

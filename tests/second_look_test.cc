@@ -8,6 +8,8 @@
 #include <random>
 #include <vector>
 
+#include "core/outline.h"
+
 namespace iamri {
 namespace {
 
@@ -108,6 +110,87 @@ TEST(SecondLookCandidateTest, NoCandidateFromFewerThanMinVotes) {
   const std::vector<Correspondence> few =
       PlantModule({600, 400}, 0.25, 0.0, {300, 500}, options.min_votes - 1, &rng);
   EXPECT_FALSE(NextCandidate(few, {{0, 0}, {600, 0}, {600, 400}, {0, 400}}, kFrame, options));
+}
+
+// Planted modules among random matches crowded into one corner of the frame (so that chance
+// clusters overlap the modules' votes and each other): the finder's candidates, one after
+// another and after a set-aside outline, are those NextCandidate finds when it recounts the
+// correspondences left each time; and a copy goes on from where its original was.
+TEST(SecondLookCandidateTest, FinderGivesWhatARecountOfTheCorrespondencesLeftGives) {
+  const cv::Size template_size(600, 400);
+  const std::vector<cv::Point2d> outline = {{0, 0}, {600, 0}, {600, 400}, {0, 400}};
+  // An outline set aside after the first candidate (frame pixels).
+  const std::vector<cv::Point2d> module = {{100, 100}, {260, 100}, {260, 260}, {100, 260}};
+  int candidates = 0;
+  for (int scene = 0; scene < 12; ++scene) {
+    std::mt19937 rng(100 + scene);
+    std::vector<Correspondence> all =
+        PlantModule(template_size, 0.25, 30.0, {200, 200}, 12, &rng);
+    for (const Correspondence& c : PlantModule(template_size, 0.25, 30.0, {240, 230}, 8, &rng)) {
+      all.push_back(c);
+    }
+    for (const Correspondence& c : PlantModule(template_size, 0.2, 95.0, {120, 300}, 6, &rng)) {
+      all.push_back(c);
+    }
+    std::uniform_real_distribution<float> u(0.0f, 1.0f);
+    for (int i = 0; i < 500; ++i) {
+      Correspondence c;
+      c.template_pt = cv::Point2f(600 * u(rng), 400 * u(rng));
+      c.frame_pt = cv::Point2f(350 * u(rng), 350 * u(rng));
+      c.template_angle = 360 * u(rng);
+      c.frame_angle = c.template_angle + 60 * u(rng);
+      c.template_size = 62.0f;
+      c.frame_size = 62.0f * (0.2f + 0.1f * u(rng));
+      all.push_back(c);
+    }
+    // With one bin examined, a count that kept votes taken would examine a bin left empty.
+    SecondLookOptions options;
+    options.examined_bins = scene % 2 == 0 ? 1 : 8;
+    CandidateFinder finder(all, outline, kFrame, options);
+    std::vector<int> left(all.size());  // Indices into `all` of the correspondences left.
+    for (int i = 0; i < static_cast<int>(all.size()); ++i) left[i] = i;
+    std::optional<CandidateFinder> copy;
+    for (int round = 0; round < 6; ++round) {
+      std::vector<Correspondence> rest;
+      for (int i : left) rest.push_back(all[i]);
+      const std::optional<CandidateRegion> recounted =
+          NextCandidate(rest, outline, kFrame, options);
+      if (round == 2) copy.emplace(finder);
+      const std::optional<CandidateRegion> next = finder.Next();
+      ASSERT_EQ(next.has_value(), recounted.has_value()) << scene << " " << round;
+      if (!next) break;
+      ++candidates;
+      EXPECT_EQ(next->region, recounted->region) << scene << " " << round;
+      EXPECT_EQ(next->module_center, recounted->module_center) << scene << " " << round;
+      std::vector<int> members;
+      for (int i : recounted->members) members.push_back(left[i]);
+      EXPECT_EQ(next->members, members) << scene << " " << round;
+      std::vector<char> drop(all.size(), 0);
+      for (int i : members) drop[i] = 1;
+      if (round == 0) {
+        int inside = 0;
+        for (int i : left) {
+          const bool in = ConvexContains(module, cv::Point2d(all[i].frame_pt.x, all[i].frame_pt.y));
+          inside += in && !drop[i];
+          drop[i] |= in;
+        }
+        EXPECT_EQ(finder.SetAside({}, module), inside);
+      }
+      std::vector<int> kept;
+      for (int i : left) {
+        if (!drop[i]) kept.push_back(i);
+      }
+      left = std::move(kept);
+      if (round == 2) {
+        const std::optional<CandidateRegion> again = copy->Next();
+        ASSERT_TRUE(again.has_value());
+        EXPECT_EQ(again->members, next->members);
+      }
+    }
+    // Taken correspondences are not set aside again.
+    EXPECT_EQ(finder.SetAside({0, 1, 2}, {}), 0) << scene;
+  }
+  EXPECT_GE(candidates, 24);
 }
 
 TEST(SecondLookOptionsTest, ValidateNamesTheBadField) {

@@ -55,7 +55,8 @@ struct BinKeyHash {
     return static_cast<size_t>(h ^ (h >> 29));
   }
 };
-using BinCounts = absl::flat_hash_map<BinKey, int, BinKeyHash>;
+// An int per bin: a count, or an index.
+using BinMap = absl::flat_hash_map<BinKey, int, BinKeyHash>;
 
 struct Vote {
   BinKey key;
@@ -96,20 +97,28 @@ bool IsNeighbour(const Vote& v, const BinKey& key, int bins, double bin) {
          std::abs(static_cast<long long>(std::floor(v.center.y / bin)) - key.y) <= 1;
 }
 
-// Votes in the neighbourhood of `key` (see IsNeighbour), from the votes' reach.
-int NeighbourhoodCount(const BinCounts& reach, const BinKey& key,
-                       const SecondLookOptions& options) {
-  const int bins = RotationBins(options);
-  int count = 0;
+// Calls `visit` with each bin of `key`'s scale within one bin of `key` in rotation (circular,
+// `bins` rotation bins) and in position: 27 offsets, so that with fewer than three rotation
+// bins one bin is visited once per offset that reaches it.
+template <typename Visit>
+void ForEachNeighbourBin(const BinKey& key, int bins, Visit visit) {
   for (int dr = -1; dr <= 1; ++dr) {
     for (long long dx = -1; dx <= 1; ++dx) {
       for (long long dy = -1; dy <= 1; ++dy) {
-        const auto it =
-            reach.find({key.scale, (key.rotation + dr + bins) % bins, key.x + dx, key.y + dy});
-        if (it != reach.end()) count += it->second;
+        visit(BinKey{key.scale, (key.rotation + dr + bins) % bins, key.x + dx, key.y + dy});
       }
     }
   }
+}
+
+// Votes in the neighbourhood of `key` (see IsNeighbour), from the votes' reach.
+int NeighbourhoodCount(const BinMap& reach, const BinKey& key,
+                       const SecondLookOptions& options) {
+  int count = 0;
+  ForEachNeighbourBin(key, RotationBins(options), [&](const BinKey& bin) {
+    const auto it = reach.find(bin);
+    if (it != reach.end()) count += it->second;
+  });
   return count;
 }
 
@@ -238,7 +247,7 @@ struct CandidateFinder::Counts {
   // The bins holding votes, sorted, each once; the votes left in each one's own bin and in
   // its neighbourhood (+-1 in every dimension, rotation circular).
   std::vector<BinKey> keys;
-  absl::flat_hash_map<BinKey, int, BinKeyHash> key_index;
+  BinMap key_index;  // Each key's index in `keys`.
   std::vector<int> own_votes;
   std::vector<int> neighbourhood_votes;
   // Votes left per (scale, rotation) bin; only looked up.
@@ -301,7 +310,7 @@ CandidateFinder::CandidateFinder(absl::Span<const Correspondence> correspondence
   }
   // Every vote counted once for each key scale it neighbours, in that scale's position bins,
   // so that a neighbourhood's count is a sum of 27 bins.
-  BinCounts reach;
+  BinMap reach;
   reach.reserve(3 * c.votes.size());
   for (const Vote& vote : c.votes) {
     for (int ds = -1; ds <= 1; ++ds) {
@@ -336,15 +345,10 @@ void CandidateFinder::Remove(int correspondence) {
   const int bins = RotationBins(*options_);
   for (int ds = -1; ds <= 1; ++ds) {
     const BinKey reached = c.ReachBin(vote, vote.key.scale + ds, template_diameter_, *options_);
-    for (int dr = -1; dr <= 1; ++dr) {
-      for (long long dx = -1; dx <= 1; ++dx) {
-        for (long long dy = -1; dy <= 1; ++dy) {
-          const auto it = c.key_index.find({reached.scale, (reached.rotation + dr + bins) % bins,
-                                            reached.x + dx, reached.y + dy});
-          if (it != c.key_index.end()) --c.neighbourhood_votes[it->second];
-        }
-      }
-    }
+    ForEachNeighbourBin(reached, bins, [&](const BinKey& key) {
+      const auto it = c.key_index.find(key);
+      if (it != c.key_index.end()) --c.neighbourhood_votes[it->second];
+    });
   }
 }
 

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <numeric>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
@@ -48,6 +49,28 @@ int RootIndex(int count, const cv::Rect2f& region, const cv::Point2f& pt) {
   return std::clamp(index, 0, count - 1);
 }
 
+// Reorders members[begin, end) by group, keeping the members' order within each group:
+// group(member) is in [0, groups). On return ends[g] is where group g's range ends; it begins
+// where group g - 1's ends, group 0 at `begin`. `group_of` and `held` are scratch the size of
+// `members`.
+template <typename Group>
+void GroupStably(int begin, int end, int groups, Group group, int* ends, std::vector<int>* members,
+                 std::vector<int>* group_of, std::vector<int>* held) {
+  std::fill(ends, ends + groups, 0);
+  for (int m = begin; m < end; ++m) {
+    (*group_of)[m] = group((*members)[m]);
+    ++ends[(*group_of)[m]];
+  }
+  // Each group's start; advanced past each member placed, it ends at the group's end.
+  for (int g = 0, at = begin; g < groups; ++g) {
+    const int count = ends[g];
+    ends[g] = at;
+    at += count;
+  }
+  std::copy(members->begin() + begin, members->begin() + end, held->begin() + begin);
+  for (int m = begin; m < end; ++m) (*members)[ends[(*group_of)[m]]++] = (*held)[m];
+}
+
 }  // namespace
 
 absl::Status QuadtreeOptions::Validate() const {
@@ -66,18 +89,19 @@ QuadtreeResult DistributeQuadtree(absl::Span<const LevelCorner> candidates,
 
   std::vector<Node> nodes = RootNodes(region);
   const int root_count = static_cast<int>(nodes.size());
-  // The candidates grouped by root, each group in the candidates' order (a counting sort).
-  std::vector<int> root_of(candidates.size());
-  std::vector<int> starts(root_count + 1, 0);
-  for (int i = 0; i < static_cast<int>(candidates.size()); ++i) {
-    root_of[i] = RootIndex(root_count, region, candidates[i].pt);
-    ++starts[root_of[i] + 1];
-  }
-  for (int r = 0; r < root_count; ++r) starts[r + 1] += starts[r];
+  // The candidates grouped by root, each group in the candidates' order.
   std::vector<int> members(candidates.size());
-  for (int r = 0; r < root_count; ++r) nodes[r].begin = nodes[r].end = starts[r];
-  for (int i = 0; i < static_cast<int>(candidates.size()); ++i) {
-    members[nodes[root_of[i]].end++] = i;
+  std::iota(members.begin(), members.end(), 0);
+  std::vector<int> group_of(candidates.size());
+  std::vector<int> held(candidates.size());
+  std::vector<int> root_ends(root_count);
+  GroupStably(
+      0, static_cast<int>(members.size()), root_count,
+      [&](int i) { return RootIndex(root_count, region, candidates[i].pt); }, root_ends.data(),
+      &members, &group_of, &held);
+  for (int r = 0; r < root_count; ++r) {
+    nodes[r].begin = r == 0 ? 0 : root_ends[r - 1];
+    nodes[r].end = root_ends[r];
   }
   int non_empty = 0;
   for (const Node& node : nodes) non_empty += node.size() > 0;
@@ -85,8 +109,6 @@ QuadtreeResult DistributeQuadtree(absl::Span<const LevelCorner> candidates,
   // Split generation by generation, the most populated nodes first, until every node holds at
   // most one corner, the depth limit is met or the non-empty nodes reach the budget.
   bool budget_reached = non_empty >= budget;
-  std::vector<int> child_of(candidates.size());  // Per position in `members`, while splitting.
-  std::vector<int> held(candidates.size());      // A copy of the range being split.
   while (!budget_reached) {
     std::vector<int> expandable;
     for (int i = 0; i < static_cast<int>(nodes.size()); ++i) {
@@ -96,36 +118,32 @@ QuadtreeResult DistributeQuadtree(absl::Span<const LevelCorner> candidates,
       }
     }
     if (expandable.empty()) break;
-    std::stable_sort(expandable.begin(), expandable.end(), [&nodes](int a, int b) {
-      return nodes[a].size() > nodes[b].size();
-    });
+    std::stable_sort(expandable.begin(), expandable.end(),
+                     [&nodes](int a, int b) { return nodes[a].size() > nodes[b].size(); });
     for (int index : expandable) {
       const Node parent = nodes[index];
       const float half_w = parent.region.width / 2.0f;
       const float half_h = parent.region.height / 2.0f;
       const cv::Point2f mid(parent.region.x + half_w, parent.region.y + half_h);
-      // The parent's range partitioned by child, keeping the candidates' order in each.
-      std::array<int, kChildren> counts{};
-      for (int m = parent.begin; m < parent.end; ++m) {
-        const cv::Point2f& pt = candidates[members[m]].pt;
-        child_of[m] = (pt.x >= mid.x ? 1 : 0) | (pt.y >= mid.y ? 2 : 0);
-        ++counts[child_of[m]];
-      }
+      // The parent's range grouped by child, keeping the candidates' order in each.
+      std::array<int, kChildren> child_ends;
+      GroupStably(
+          parent.begin, parent.end, kChildren,
+          [&](int i) {
+            const cv::Point2f& pt = candidates[i].pt;
+            return (pt.x >= mid.x ? 1 : 0) | (pt.y >= mid.y ? 2 : 0);
+          },
+          child_ends.data(), &members, &group_of, &held);
       std::array<Node, kChildren> children;
-      std::array<int, kChildren> next{};
-      for (int c = 0, at = parent.begin; c < kChildren; at += counts[c], ++c) {
+      for (int c = 0; c < kChildren; ++c) {
         const bool right = (c & 1) != 0;
         const bool bottom = (c & 2) != 0;
         children[c].region = cv::Rect2f(right ? mid.x : parent.region.x,
                                         bottom ? mid.y : parent.region.y, half_w, half_h);
         children[c].depth = parent.depth + 1;
-        children[c].begin = at;
-        children[c].end = at + counts[c];
-        next[c] = at;
+        children[c].begin = c == 0 ? parent.begin : child_ends[c - 1];
+        children[c].end = child_ends[c];
       }
-      std::copy(members.begin() + parent.begin, members.begin() + parent.end,
-                held.begin() + parent.begin);
-      for (int m = parent.begin; m < parent.end; ++m) members[next[child_of[m]]++] = held[m];
       nodes[index].split = true;
       --non_empty;
       for (const Node& child : children) {

@@ -109,52 +109,74 @@ inline uint64_t RowWord(const SlicedDescriptors& rows, int r, int w) {
   return rows.words()[SlicedIndex(r, w)];
 }
 
-// The rows of `rows` whose distance to `query` is below `limit`, with the portable count.
-int PortableCloseRows(const unsigned char* query, const SlicedDescriptors& rows, int limit,
-                      int* close_rows, int* distances) {
+// The k nearest rows offered so far, nearest first (of equal distances, the one offered
+// first), in the caller's arrays. A row enters only below limit(): the kernel's limit, then,
+// once k rows are held, the k-th distance.
+class NearestList {
+ public:
+  NearestList(int limit, int k, int* rows, int* distances)
+      : limit_(k > 0 ? limit : 0), k_(k), rows_(rows), distances_(distances) {}
+  int limit() const { return limit_; }
+  int size() const { return size_; }
+
+  void Offer(int row, int distance) {
+    if (distance >= limit_) return;
+    int pos = size_ < k_ ? size_++ : k_ - 1;
+    for (; pos > 0 && distances_[pos - 1] > distance; --pos) {
+      distances_[pos] = distances_[pos - 1];
+      rows_[pos] = rows_[pos - 1];
+    }
+    distances_[pos] = distance;
+    rows_[pos] = row;
+    if (size_ == k_) limit_ = distances_[k_ - 1];
+  }
+
+ private:
+  int limit_;
+  int k_;
+  int* rows_;
+  int* distances_;
+  int size_ = 0;
+};
+
+// The k nearest rows below `limit`, with the portable count.
+int PortableNearestRows(const unsigned char* query, const SlicedDescriptors& rows, int limit,
+                        int k, int* nearest, int* distances) {
   const std::array<uint64_t, kWords> q = DescriptorWords(query);
-  int n = 0;
+  NearestList list(limit, k, nearest, distances);
   for (int r = 0; r < rows.rows(); ++r) {
     int d = 0;
     for (int w = 0; w < kWords; ++w) d += PopCount64(q[w] ^ RowWord(rows, r, w));
-    if (d < limit) {
-      close_rows[n] = r;
-      distances[n++] = d;
-    }
+    list.Offer(r, d);
   }
-  return n;
+  return list.size();
 }
 
 #if defined(__x86_64__) && defined(__GNUC__)
 // The same with the POPCNT instruction (every x86-64 CPU since 2008 has it, but it is not in
 // the x86-64 baseline the library is compiled for).
-__attribute__((target("popcnt"))) int PopcntCloseRows(const unsigned char* query,
-                                                      const SlicedDescriptors& rows, int limit,
-                                                      int* close_rows, int* distances) {
+__attribute__((target("popcnt"))) int PopcntNearestRows(const unsigned char* query,
+                                                        const SlicedDescriptors& rows, int limit,
+                                                        int k, int* nearest, int* distances) {
   const std::array<uint64_t, kWords> q = DescriptorWords(query);
-  int n = 0;
+  NearestList list(limit, k, nearest, distances);
   for (int r = 0; r < rows.rows(); ++r) {
     int d = 0;
     for (int w = 0; w < kWords; ++w) d += __builtin_popcountll(q[w] ^ RowWord(rows, r, w));
-    if (d < limit) {
-      close_rows[n] = r;
-      distances[n++] = d;
-    }
+    list.Offer(r, d);
   }
-  return n;
+  return list.size();
 }
 
-// Appends the rows first + i for the bits i of `below` (rows past `rows` dropped), with their
-// distances from `sums`; returns the new count.
-inline int EmitClose(unsigned below, const int64_t* sums, int first, int rows, int* close_rows,
-                     int* distances, int n) {
+// Offers the rows first + i for the bits i of `below` (rows past `rows` dropped), with their
+// distances from `sums`, in row order.
+inline void OfferBelow(unsigned below, const int64_t* sums, int first, int rows,
+                       NearestList* list) {
   if (rows - first < kGroupRows) below &= (1u << (rows - first)) - 1;
   for (; below != 0; below &= below - 1) {
     const int i = __builtin_ctz(below);
-    close_rows[n] = first + i;
-    distances[n++] = static_cast<int>(sums[i]);
+    list->Offer(first + i, static_cast<int>(sums[i]));
   }
-  return n;
 }
 
 // AVX2: a group of eight rows as two registers of four 64-bit lanes; bits set per lane by a
@@ -170,15 +192,15 @@ __attribute__((target("avx2"))) inline __m256i LaneCountsAvx2(__m256i x) {
   return _mm256_sad_epu8(_mm256_add_epi8(low, high), _mm256_setzero_si256());
 }
 
-__attribute__((target("avx2"))) int Avx2CloseRows(const unsigned char* query,
-                                                  const SlicedDescriptors& rows, int limit,
-                                                  int* close_rows, int* distances) {
+__attribute__((target("avx2"))) int Avx2NearestRows(const unsigned char* query,
+                                                    const SlicedDescriptors& rows, int limit,
+                                                    int k, int* nearest, int* distances) {
   const std::array<uint64_t, kWords> words = DescriptorWords(query);
   __m256i q[kWords];
   for (int w = 0; w < kWords; ++w) q[w] = _mm256_set1_epi64x(static_cast<long long>(words[w]));
-  const __m256i limits = _mm256_set1_epi64x(limit);
+  NearestList list(limit, k, nearest, distances);
+  __m256i limits = _mm256_set1_epi64x(list.limit());
   constexpr int kHalf = kGroupRows / 2;
-  int n = 0;
   const uint64_t* group = rows.words();
   for (int first = 0; first < rows.rows(); first += kGroupRows, group += kWords * kGroupRows) {
     __m256i sums[2];
@@ -198,20 +220,21 @@ __attribute__((target("avx2"))) int Avx2CloseRows(const unsigned char* query,
     alignas(32) int64_t d[kGroupRows];
     _mm256_store_si256(reinterpret_cast<__m256i*>(d), sums[0]);
     _mm256_store_si256(reinterpret_cast<__m256i*>(d + kHalf), sums[1]);
-    n = EmitClose(below, d, first, rows.rows(), close_rows, distances, n);
+    OfferBelow(below, d, first, rows.rows(), &list);
+    limits = _mm256_set1_epi64x(list.limit());
   }
-  return n;
+  return list.size();
 }
 
 // AVX-512: a group of eight rows in one register, counted by VPOPCNTQ.
-__attribute__((target("avx512f,avx512vpopcntdq"))) int Avx512CloseRows(
-    const unsigned char* query, const SlicedDescriptors& rows, int limit, int* close_rows,
+__attribute__((target("avx512f,avx512vpopcntdq"))) int Avx512NearestRows(
+    const unsigned char* query, const SlicedDescriptors& rows, int limit, int k, int* nearest,
     int* distances) {
   const std::array<uint64_t, kWords> words = DescriptorWords(query);
   __m512i q[kWords];
   for (int w = 0; w < kWords; ++w) q[w] = _mm512_set1_epi64(static_cast<long long>(words[w]));
-  const __m512i limits = _mm512_set1_epi64(limit);
-  int n = 0;
+  NearestList list(limit, k, nearest, distances);
+  __m512i limits = _mm512_set1_epi64(list.limit());
   const uint64_t* group = rows.words();
   for (int first = 0; first < rows.rows(); first += kGroupRows, group += kWords * kGroupRows) {
     __m512i sums = _mm512_setzero_si512();
@@ -223,29 +246,48 @@ __attribute__((target("avx512f,avx512vpopcntdq"))) int Avx512CloseRows(
     if (below == 0) continue;
     alignas(64) int64_t d[kGroupRows];
     _mm512_store_si512(d, sums);
-    n = EmitClose(below, d, first, rows.rows(), close_rows, distances, n);
+    OfferBelow(below, d, first, rows.rows(), &list);
+    limits = _mm512_set1_epi64(list.limit());
   }
-  return n;
+  return list.size();
 }
 
 std::vector<internal::DistanceKernel> DetectKernels() {
   __builtin_cpu_init();
   std::vector<internal::DistanceKernel> kernels;
   if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vpopcntdq")) {
-    kernels.push_back({"avx512-vpopcntdq", Avx512CloseRows});
+    kernels.push_back({"avx512-vpopcntdq", Avx512NearestRows});
   }
-  if (__builtin_cpu_supports("avx2")) kernels.push_back({"avx2", Avx2CloseRows});
-  if (__builtin_cpu_supports("popcnt")) kernels.push_back({"popcnt", PopcntCloseRows});
-  kernels.push_back({"portable", PortableCloseRows});
+  if (__builtin_cpu_supports("avx2")) kernels.push_back({"avx2", Avx2NearestRows});
+  if (__builtin_cpu_supports("popcnt")) kernels.push_back({"popcnt", PopcntNearestRows});
+  kernels.push_back({"portable", PortableNearestRows});
   return kernels;
 }
 #else
-std::vector<internal::DistanceKernel> DetectKernels() { return {{"portable", PortableCloseRows}}; }
+std::vector<internal::DistanceKernel> DetectKernels() { return {{"portable", PortableNearestRows}}; }
 #endif
 
-internal::CloseRowsFn CloseRows() {
-  static const internal::CloseRowsFn chosen = internal::DistanceKernels().front().close_rows;
+internal::NearestRowsFn NearestRows() {
+  static const internal::NearestRowsFn chosen = internal::DistanceKernels().front().nearest_rows;
   return chosen;
+}
+
+// Appends, for every template row, its k nearest frame rows below `limit` (ordered by
+// template row, then distance); returns the smallest of their distances (kDescriptorBits + 1
+// when there is none).
+int NearestCandidates(const cv::Mat& template_descriptors, const SlicedDescriptors& frame, int k,
+                      int limit, std::vector<Match>* candidates) {
+  const internal::NearestRowsFn nearest_rows = NearestRows();
+  std::vector<int> rows(k);
+  std::vector<int> distances(k);
+  int global_min = kDescriptorBits + 1;
+  for (int t = 0; t < template_descriptors.rows; ++t) {
+    const int n = nearest_rows(template_descriptors.ptr<unsigned char>(t), frame, limit, k,
+                               rows.data(), distances.data());
+    for (int i = 0; i < n; ++i) candidates->push_back(Match{t, rows[i], distances[i]});
+    if (n > 0) global_min = std::min(global_min, distances[0]);
+  }
+  return global_min;
 }
 
 }  // namespace
@@ -300,40 +342,29 @@ std::vector<Match> MatchDescriptors(const cv::Mat& template_descriptors,
     return matches;
   }
   const int k = std::min(candidates_per_feature, frame_descriptors.rows);
-  std::vector<Match> best(k);
-  std::vector<Match> candidates;
-  candidates.reserve(static_cast<size_t>(template_descriptors.rows) * k);
-  int global_min = kDescriptorBits + 1;
-  // Only frame rows closer than max_distance can pass the acceptance rule below (its limit is
-  // at most max_distance), so the kernel hands over only those; the k best among them, and the
-  // minimum, are those of all rows whenever any row is that close (and nothing passes
-  // otherwise): the same matches as comparing every row.
-  std::vector<int> close_rows(frame_descriptors.rows);
-  std::vector<int> distances(frame_descriptors.rows);
-  const internal::CloseRowsFn close = CloseRows();
   const SlicedDescriptors frame(frame_descriptors);
-  for (int t = 0; t < template_descriptors.rows; ++t) {
-    const int n = close(template_descriptors.ptr<unsigned char>(t), frame, options.max_distance,
-                        close_rows.data(), distances.data());
-    int filled = 0;
-    for (int i = 0; i < n; ++i) {
-      const int d = distances[i];
-      if (filled == k && d >= best[k - 1].distance) continue;
-      // Insertion into the sorted list of the k best.
-      int pos = filled < k ? filled++ : k - 1;
-      while (pos > 0 && best[pos - 1].distance > d) {
-        best[pos] = best[pos - 1];
-        --pos;
-      }
-      best[pos] = Match{t, close_rows[i], d};
-    }
-    for (int i = 0; i < filled; ++i) candidates.push_back(best[i]);
-    if (filled > 0) global_min = std::min(global_min, best[0].distance);
+  // §2.3: a match is kept when its distance is below twice the minimum, with the floor; that
+  // limit is never above max_distance nor below `lowest`.
+  const auto acceptance = [&](int global_min) {
+    return std::min<double>(
+        options.max_distance,
+        std::max<double>(options.min_distance_factor * global_min, options.distance_floor));
+  };
+  const int lowest = std::min(options.max_distance, options.distance_floor);
+  // The k nearest frame rows of each template row below `lowest` are those below any higher
+  // limit that are below `lowest`, and their minimum is the minimum of all rows whenever any
+  // row is that close: when that minimum keeps the limit at `lowest`, they are the matches.
+  // Only otherwise is the search repeated below max_distance. Searching below the lower limit
+  // first makes the kernels hand over fewer rows before they hold k (the same matches as
+  // comparing every row).
+  std::vector<Match> candidates;
+  int global_min = NearestCandidates(template_descriptors, frame, k, lowest, &candidates);
+  if (acceptance(global_min) > lowest) {
+    candidates.clear();
+    global_min =
+        NearestCandidates(template_descriptors, frame, k, options.max_distance, &candidates);
   }
-  // §2.3: keep a match when its distance is below twice the minimum, with the floor.
-  const double limit = std::min<double>(
-      options.max_distance,
-      std::max<double>(options.min_distance_factor * global_min, options.distance_floor));
+  const double limit = acceptance(global_min);
   for (const Match& m : candidates) {
     if (m.distance < limit) matches.push_back(m);
   }

@@ -59,14 +59,16 @@ class SlicedDescriptors {
   std::vector<uint64_t> words_;
 };
 
-// A distance kernel: the rows of `rows` whose Hamming distance to the 32-byte `query` is below
-// `limit` — their indices into `close_rows` and distances into `distances` (room for
-// rows.rows() each), in row order; returns how many.
-using CloseRowsFn = int (*)(const unsigned char* query, const SlicedDescriptors& rows, int limit,
-                            int* close_rows, int* distances);
+// A distance kernel: the `k` rows of `rows` nearest to the 32-byte `query` among those whose
+// Hamming distance to it is below `limit`, nearest first (of equal distances, the earlier
+// row) — their indices into `nearest` and distances into `distances` (room for k each);
+// returns how many. Once k rows are held, only a nearer row can enter, so the kernel compares
+// the rest against that distance: few rows pass it, however many lie below `limit`.
+using NearestRowsFn = int (*)(const unsigned char* query, const SlicedDescriptors& rows, int limit,
+                              int k, int* nearest, int* distances);
 struct DistanceKernel {
   const char* name;
-  CloseRowsFn close_rows;
+  NearestRowsFn nearest_rows;
 };
 // The kernels this CPU runs (chosen at run time), the one matching uses first; every kernel
 // gives the same rows and distances (tests compare them).

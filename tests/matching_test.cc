@@ -139,9 +139,42 @@ TEST(MatchDescriptorsTest, MatchesTheReference) {
   EXPECT_GT(total, 1000);
 }
 
-// Every kernel this CPU runs against the bit-by-bit count: the same rows below the limit, in
-// order, for row counts around the kernels' groups of eight, a row step other than 32 bytes,
-// and limits from nothing to everything.
+// Matching first searches below the lowest limit the acceptance rule can set; when the minimum
+// distance raises the limit above it (no close pair, or none closer than half the floor), it
+// searches again below max_distance. Both cases against the reference.
+TEST(MatchDescriptorsTest, SearchesAgainWhenTheMinimumRaisesTheLimit) {
+  const cv::Mat frame = RandomDescriptors(200, 31);
+  MatchingOptions options;  // Floor 64, twice the minimum, below 80.
+  for (int fewest_flips : {40, 66}) {
+    cv::RNG rng(32);
+    cv::Mat templ = RandomDescriptors(40, 33);
+    for (int r = 0; r < templ.rows; ++r) {
+      frame.row(rng.uniform(0, frame.rows)).copyTo(templ.row(r));
+      FlipBits(&templ, r, rng.uniform(fewest_flips, 80));
+    }
+    for (int k : {1, 3}) {
+      const std::vector<Match> expected = ReferenceMatches(templ, frame, k, options);
+      const std::vector<Match> actual = MatchDescriptors(templ, frame, k, options);
+      ASSERT_FALSE(expected.empty()) << fewest_flips;
+      ASSERT_EQ(actual.size(), expected.size()) << fewest_flips << " k=" << k;
+      for (size_t i = 0; i < expected.size(); ++i) {
+        EXPECT_EQ(actual[i].template_index, expected[i].template_index) << i;
+        EXPECT_EQ(actual[i].frame_index, expected[i].frame_index) << i;
+        EXPECT_EQ(actual[i].distance, expected[i].distance) << i;
+      }
+      // Some match lies at or above the floor: only the second search finds it.
+      const auto farthest = std::max_element(
+          expected.begin(), expected.end(),
+          [](const Match& a, const Match& b) { return a.distance < b.distance; });
+      EXPECT_GE(farthest->distance, options.distance_floor) << fewest_flips;
+    }
+  }
+}
+
+// Every kernel this CPU runs against the bit-by-bit count: the same k nearest rows below the
+// limit (of equal distances, the earlier row), nearest first, for row counts around the
+// kernels' groups of eight, a row step other than 32 bytes, limits from nothing to everything,
+// and k from one row to more than there are.
 TEST(DistanceKernelsTest, AgreeWithTheBitCount) {
   cv::RNG rng(21);
   const cv::Mat queries = RandomDescriptors(20, 22);
@@ -150,6 +183,8 @@ TEST(DistanceKernelsTest, AgreeWithTheBitCount) {
     queries.row(rng.uniform(0, queries.rows)).copyTo(frame.row(r));
     FlipBits(&frame, r, rng.uniform(0, 120));
   }
+  // Equal distances: copies of earlier rows.
+  for (int r = 10; r < frame.rows; r += 17) frame.row(r - 7).copyTo(frame.row(r));
   cv::Mat wide(frame.rows, 2 * kDescriptorBytes, CV_8U, cv::Scalar(0));
   frame.copyTo(wide.colRange(kDescriptorBytes / 2, kDescriptorBytes / 2 + kDescriptorBytes));
   const cv::Mat frame_view = wide.colRange(kDescriptorBytes / 2, kDescriptorBytes / 2 + kDescriptorBytes);
@@ -161,30 +196,36 @@ TEST(DistanceKernelsTest, AgreeWithTheBitCount) {
         const internal::SlicedDescriptors sliced(f.rowRange(0, rows));
         ASSERT_EQ(sliced.rows(), rows);
         for (int limit : {0, 40, 80, 128, 257}) {
-          for (int q = 0; q < queries.rows; ++q) {
-            std::vector<int> expected_rows;
-            std::vector<int> expected_distances;
-            for (int r = 0; r < rows; ++r) {
-              int d = 0;
-              for (int b = 0; b < kDescriptorBits; ++b) {
-                d += ((queries.at<uint8_t>(q, b / 8) ^ f.at<uint8_t>(r, b / 8)) >> (b % 8)) & 1;
+          for (int k : {1, 2, 4, 300}) {
+            for (int q = 0; q < queries.rows; ++q) {
+              std::vector<std::pair<int, int>> below;  // (distance, row)
+              for (int r = 0; r < rows; ++r) {
+                int d = 0;
+                for (int b = 0; b < kDescriptorBits; ++b) {
+                  d += ((queries.at<uint8_t>(q, b / 8) ^ f.at<uint8_t>(r, b / 8)) >> (b % 8)) & 1;
+                }
+                if (d < limit) below.emplace_back(d, r);
               }
-              if (d < limit) {
+              std::sort(below.begin(), below.end());
+              below.resize(std::min<size_t>(below.size(), k));
+              std::vector<int> expected_rows;
+              std::vector<int> expected_distances;
+              for (const auto& [d, r] : below) {
                 expected_rows.push_back(r);
                 expected_distances.push_back(d);
               }
+              std::vector<int> nearest(k, -1);
+              std::vector<int> distances(k, -1);
+              const int n = kernel.nearest_rows(queries.ptr<uint8_t>(q), sliced, limit, k,
+                                                nearest.data(), distances.data());
+              ASSERT_EQ(n, static_cast<int>(expected_rows.size()))
+                  << kernel.name << " rows " << rows << " limit " << limit << " k " << k;
+              nearest.resize(n);
+              distances.resize(n);
+              EXPECT_EQ(nearest, expected_rows) << kernel.name;
+              EXPECT_EQ(distances, expected_distances) << kernel.name;
+              compared += n;
             }
-            std::vector<int> close_rows(rows + 1, -1);
-            std::vector<int> distances(rows + 1, -1);
-            const int n = kernel.close_rows(queries.ptr<uint8_t>(q), sliced, limit,
-                                            close_rows.data(), distances.data());
-            ASSERT_EQ(n, static_cast<int>(expected_rows.size()))
-                << kernel.name << " rows " << rows << " limit " << limit;
-            close_rows.resize(n);
-            distances.resize(n);
-            EXPECT_EQ(close_rows, expected_rows) << kernel.name;
-            EXPECT_EQ(distances, expected_distances) << kernel.name;
-            compared += n;
           }
         }
       }

@@ -471,7 +471,10 @@ absl::Status Identifier::SecondLook(const Template& t, const cv::Mat& frame_imag
       if (!candidate) break;
       made = WithSameRegion(ahead, *candidate);
     }
-    if (IsDuplicate(*found, {}, candidate->module_center, options_.duplicate_iou)) continue;
+    if (IsDuplicate(*found, {}, candidate->module_center, options_.duplicate_iou) ||
+        !WorthLookingAt(*candidate, look)) {
+      continue;
+    }
     std::vector<Correspondence> correspondences;
     absl::StatusOr<HomographyEstimate> estimate = absl::UnknownError("not estimated");
     if (made != nullptr && made->estimate) {
@@ -519,7 +522,8 @@ std::vector<Identifier::RegionEstimate> Identifier::EstimateAhead(
   for (int c = 0; c < look.max_candidates; ++c) {
     std::optional<CandidateRegion> candidate = finder.Next();
     if (!candidate) break;
-    if (!IsDuplicate(found, {}, candidate->module_center, options_.duplicate_iou)) {
+    if (!IsDuplicate(found, {}, candidate->module_center, options_.duplicate_iou) &&
+        WorthLookingAt(*candidate, look)) {
       estimated.push_back(c);
     }
     RegionEstimate& r = ahead.emplace_back();

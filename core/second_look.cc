@@ -221,6 +221,11 @@ absl::Status SecondLookOptions::Validate() const {
         "second_look.target_diameter_px must be > 0 and max_upsampling in [1, 4], got ",
         target_diameter_px, " and ", max_upsampling));
   }
+  if (!(large_module_px >= 0.0) || !(large_module_min_score >= 0.0)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "second_look.large_module_px and large_module_min_score must be >= 0, got ",
+        large_module_px, " and ", large_module_min_score));
+  }
   if (!(small_module_px >= 0.0)) {
     return absl::InvalidArgumentError(
         absl::StrCat("second_look.small_module_px must be >= 0, got ", small_module_px));
@@ -409,6 +414,7 @@ std::optional<CandidateRegion> CandidateFinder::Next() {
     return votes;
   };
   const BinKey* best = nullptr;
+  double score = 0.0;
   for (size_t r = 0; r < examined && best == nullptr; ++r) {
     std::vector<int> members;
     for (int i : neighbourhood(ranked[r].second)) members.push_back(c.voters[i]);
@@ -418,7 +424,10 @@ std::optional<CandidateRegion> CandidateFinder::Next() {
                          .first;
     const int support = DistinctSupporters(correspondences_, members, seed, rotation,
                                            template_diameter_, options.agreement_fraction);
-    if (support >= options.min_votes) best = &ranked[r].second;
+    if (support >= options.min_votes) {
+      best = &ranked[r].second;
+      score = ranked[r].first;
+    }
   }
   if (best == nullptr) return std::nullopt;
   std::vector<int> members;
@@ -434,6 +443,7 @@ std::optional<CandidateRegion> CandidateFinder::Next() {
   CandidateRegion candidate = RegionAround(cv::Point2d(Median(xs), Median(ys)),
                                            Median(diameters), frame_size_, options);
   candidate.members = std::move(members);
+  candidate.score = score;
   SetAside(candidate.members, {});
   return candidate;
 }
@@ -443,6 +453,11 @@ std::optional<CandidateRegion> NextCandidate(absl::Span<const Correspondence> co
                                              cv::Size frame_size,
                                              const SecondLookOptions& options) {
   return CandidateFinder(correspondences, outline, frame_size, options).Next();
+}
+
+bool WorthLookingAt(const CandidateRegion& candidate, const SecondLookOptions& options) {
+  return candidate.module_diameter_px <= options.large_module_px ||
+         candidate.score >= options.large_module_min_score;
 }
 
 CandidateRegion RegionAround(const cv::Point2d& center, double diameter, cv::Size frame_size,

@@ -61,6 +61,16 @@ struct SecondLookOptions {
   // 6 candidates instead of 4 found no more; ranking candidates by support instead of score
   // found 1022 of the 1194 at equal time.
   int max_candidates = 4;
+  // A candidate whose module is predicted wider than large_module_px (frame pixels) is looked
+  // at only when its cluster scores at least large_module_min_score (CandidateRegion::score);
+  // otherwise it is passed over (it still counts as one of max_candidates). Such a module
+  // holds many of the frame's features, so where one is in view its cluster stands far above
+  // chance; a weak cluster that predicts one is chance. Traced with bench/harness (default
+  // column) on the envelope sets and five more seeds of them (11 490 candidates looked at, 374
+  // gave a detection): predicted wider than 240 px with a score below 8 were 2 811 candidates,
+  // 22 % of the region pixels looked at, of which 1 gave a detection.
+  double large_module_px = 240.0;
+  double large_module_min_score = 8.0;
   // The region is a square around the predicted centre, this many predicted module diameters
   // wide (any rotation of the module fits in one diameter; the rest is margin for errors of the
   // predicted scale).
@@ -97,6 +107,9 @@ struct CandidateRegion {
   double resize = 1.0;       // Region pixels are resized by this factor before extraction.
   double module_diameter_px = 0.0;  // Predicted module diameter, frame pixels.
   cv::Point2d module_center;        // Predicted module centre, frame pixels.
+  // The cluster's votes beyond what random votes would put there, in standard deviations:
+  // (count - expected) / sqrt(expected + 1).
+  double score = 0.0;
   std::vector<int> members;  // The correspondences of the cluster (indices into the input).
 };
 
@@ -141,6 +154,9 @@ std::optional<CandidateRegion> NextCandidate(absl::Span<const Correspondence> co
                                              absl::Span<const cv::Point2d> outline,
                                              cv::Size frame_size,
                                              const SecondLookOptions& options);
+
+// Whether `candidate` is worth looking at (see SecondLookOptions::large_module_px).
+bool WorthLookingAt(const CandidateRegion& candidate, const SecondLookOptions& options);
 
 // The region of a module predicted at `center` with `diameter` (frame pixels): a square of
 // region_diameters x diameter inside the frame, resized as above; no members.

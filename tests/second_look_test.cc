@@ -112,6 +112,45 @@ TEST(SecondLookCandidateTest, NoCandidateFromFewerThanMinVotes) {
   EXPECT_FALSE(NextCandidate(few, {{0, 0}, {600, 0}, {600, 400}, {0, 400}}, kFrame, options));
 }
 
+// Random matches over the whole frame, as a frame's chance matches fall.
+void AddRandomMatches(int count, std::mt19937* rng, std::vector<Correspondence>* out) {
+  std::uniform_real_distribution<float> u(0.0f, 1.0f);
+  for (int i = 0; i < count; ++i) {
+    Correspondence c;
+    c.template_pt = cv::Point2f(600 * u(*rng), 400 * u(*rng));
+    c.frame_pt = cv::Point2f(848 * u(*rng), 800 * u(*rng));
+    c.template_angle = 360 * u(*rng);
+    c.frame_angle = 360 * u(*rng);
+    c.template_size = 31.0f * (1 + 3 * u(*rng));
+    c.frame_size = 31.0f * (1 + 3 * u(*rng));
+    out->push_back(c);
+  }
+}
+
+// A large module (half its template size, 360 px across) is looked at when many matches agree
+// on it, and passed over when only a few do, as chance clusters; a far module is looked at
+// however few agree on it.
+TEST(SecondLookCandidateTest, LargeModulesAreLookedAtOnlyWhenTheirClusterIsStrong) {
+  const std::vector<cv::Point2d> outline = {{0, 0}, {600, 0}, {600, 400}, {0, 400}};
+  const SecondLookOptions options;
+  for (const auto& [scale, planted, worth] :
+       {std::tuple{0.5, 60, true}, std::tuple{0.5, 4, false}, std::tuple{0.25, 4, true}}) {
+    std::mt19937 rng(11);
+    std::vector<Correspondence> correspondences =
+        PlantModule({600, 400}, scale, 20.0, {420, 400}, planted, &rng);
+    AddRandomMatches(200, &rng, &correspondences);
+    const std::optional<CandidateRegion> candidate =
+        NextCandidate(correspondences, outline, kFrame, options);
+    ASSERT_TRUE(candidate.has_value()) << scale << " " << planted;
+    EXPECT_LT(cv::norm(candidate->module_center - cv::Point2d(420, 400)), 20.0)
+        << scale << " " << planted;
+    EXPECT_EQ(candidate->module_diameter_px > options.large_module_px, scale == 0.5);
+    EXPECT_EQ(candidate->score >= options.large_module_min_score, planted == 60)
+        << scale << " " << planted << " score " << candidate->score;
+    EXPECT_EQ(WorthLookingAt(*candidate, options), worth) << scale << " " << planted;
+  }
+}
+
 // Planted modules among random matches crowded into one corner of the frame (so that chance
 // clusters overlap the modules' votes and each other): the finder's candidates, one after
 // another and after a set-aside outline, are those NextCandidate finds when it recounts the
@@ -204,6 +243,9 @@ TEST(SecondLookOptionsTest, ValidateNamesTheBadField) {
   options = SecondLookOptions();
   options.region_diameters = 0.5;
   EXPECT_NE(options.Validate().message().find("region_diameters"), std::string::npos);
+  options = SecondLookOptions();
+  options.large_module_min_score = -1.0;
+  EXPECT_NE(options.Validate().message().find("large_module_min_score"), std::string::npos);
 }
 
 }  // namespace

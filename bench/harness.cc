@@ -9,7 +9,7 @@
 //     the pose error of the default configuration given the sets' camera and module size, beside
 //     cv::solvePnP (SOLVEPNP_IPPE) on the true corners (pose.csv),
 // and writes CSV files into --out_dir for bench/report.py. Single-threaded (cv::setNumThreads(1)),
-// with the heap settings the server runs with (WorkerPool::KeepFreedMemory): by glibc's defaults
+// with the heap settings the server runs with (core/heap.h, KeepFreedMemory): by glibc's defaults
 // each frame's large buffers would be faulted in afresh, at 15 us per 4 KiB page on this VM (on
 // the Scale set IAMRI's Extract then took 17.8 instead of 9.8 ms of CPU per frame).
 //
@@ -45,10 +45,10 @@
 #include "bench/metrics.h"
 #include "bench/pipeline.h"
 #include "bench/synthetic.h"
+#include "core/heap.h"
 #include "core/identifier.h"
 #include "core/outline.h"
 #include "core/pose.h"
-#include "server/worker_pool.h"
 
 ABSL_FLAG(std::string, datasets_dir, ".cache/datasets",
           "Folder of the generated light/scale/blur sets");
@@ -1118,7 +1118,7 @@ absl::StatusOr<std::vector<std::string>> ParseConfigs(const std::string& flag) {
 
 int Main() {
   cv::setNumThreads(1);
-  iamri::server::WorkerPool::KeepFreedMemory();
+  iamri::KeepFreedMemory();
   const std::string out_dir = absl::GetFlag(FLAGS_out_dir);
   std::filesystem::create_directories(out_dir);
   absl::StatusOr<std::unique_ptr<Harness>> harness = Harness::Create(out_dir);

@@ -8,6 +8,7 @@
 #include "absl/strings/str_format.h"
 #include "client/annotate.h"
 #include "client/json.h"
+#include "core/heap.h"
 #include "core/identifier.h"
 #include "core/timing.h"
 
@@ -50,7 +51,9 @@ int RunOfflineIdentify(const OfflineIdentifyArgs& args, std::ostream& out, std::
   // Threads: frames are identified one at a time on this thread and no worker pool competes for
   // the cores, so OpenCV deliberately keeps its default thread pool (one thread per core) for
   // the calls that use it. The server, which runs one worker per core, sets it to 1 instead
-  // (server/server.cc, Server::Start).
+  // (server/server.cc, Server::Start). Frames are identified one after another in this process:
+  // their freed buffers stay in the heap (core/heap.h).
+  KeepFreedMemory();
   absl::StatusOr<IdentifierOptions> preset = IdentifierOptions::Preset(args.preset);
   if (!preset.ok()) {
     err << "iamri: " << preset.status().message() << "\n";

@@ -4,6 +4,7 @@ add_library(iamri_core
   descriptor.cc
   enhancement.cc
   extractor.cc
+  heap.cc
   identifier.cc
   parallel.cc
   template_index.cc

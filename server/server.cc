@@ -15,6 +15,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_format.h"
 #include "absl/time/clock.h"
+#include "core/heap.h"
 #include "core/status_macros.h"
 #include "core/timing.h"
 #include "iamri/v1/identification_service.grpc.pb.h"
@@ -136,8 +137,9 @@ absl::StatusOr<std::unique_ptr<Server>> Server::Start(const Options& options) {
   // Process-wide (cv::setNumThreads is global).
   const int opencv_threads = std::max(1, cores / workers);
   cv::setNumThreads(opencv_threads);
-  // Freed frame buffers stay in the heap (process-wide; see WorkerPool::KeepFreedMemory).
-  WorkerPool::KeepFreedMemory();
+  // Freed frame buffers stay in the heap (process-wide; see core/heap.h), before the workers
+  // start.
+  KeepFreedMemory();
 
   IAMRI_RETURN_IF_ERROR(s->LoadTemplates());
   IAMRI_RETURN_IF_ERROR(s->StartWorkers(workers));

@@ -62,7 +62,7 @@ class Server {
     bool split_frames = true;
     // Heap each worker faults in when it starts (WorkerPool::Options::warm_heap_bytes), bytes;
     // it stays resident. 0: none. With 4 streams of 848 x 800 frames (bench/stream_load.sh)
-    // 24 MiB spared the first frames their page faults. Below WorkerPool::kMmapThreshold.
+    // 24 MiB spared the first frames their page faults. Below kMmapThreshold (core/heap.h).
     int64_t warm_heap_bytes = int64_t{24} << 20;
     // Largest encoded frame or raw pixel buffer, bytes (16 MiB). gRPC messages may be up to
     // kMessageOverheadBytes larger.

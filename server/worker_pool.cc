@@ -1,6 +1,5 @@
 #include "server/worker_pool.h"
 
-#include <malloc.h>
 #include <pthread.h>
 #include <sched.h>
 #include <sys/resource.h>
@@ -12,6 +11,7 @@
 #include <utility>
 
 #include "absl/strings/str_format.h"
+#include "core/heap.h"
 #include "core/status_macros.h"
 
 namespace iamri::server {
@@ -96,11 +96,6 @@ class WorkerPool::TaskBatch {
   absl::Mutex mu_;
   int done_ ABSL_GUARDED_BY(mu_) = 0;
 };
-
-void WorkerPool::KeepFreedMemory() {
-  mallopt(M_MMAP_THRESHOLD, kMmapThreshold);
-  mallopt(M_TRIM_THRESHOLD, kTrimThreshold);
-}
 
 absl::StatusOr<std::unique_ptr<WorkerPool>> WorkerPool::Create(const Options& options) {
   IAMRI_RETURN_IF_ERROR(options.Validate());

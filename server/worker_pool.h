@@ -31,23 +31,14 @@ class WorkerPool {
     // Jobs that may wait for a worker (>= 0); jobs being run do not count.
     int queue_depth = 64;
     // Heap each worker faults in once, when it starts, and frees again (bytes, in
-    // [0, kMmapThreshold)), so that the first jobs after a start find memory already mapped
-    // instead of paying a page fault per 4 KiB (see WarmHeap in worker_pool.cc). It stays with
-    // the worker's allocator arena (and resident) once KeepFreedMemory() has run.
+    // [0, kMmapThreshold of core/heap.h)), so that the first jobs after a start find memory
+    // already mapped instead of paying a page fault per 4 KiB (see WarmHeap in worker_pool.cc).
+    // It stays with the worker's allocator arena (and resident) once KeepFreedMemory()
+    // (core/heap.h) has run.
     int64_t warm_heap_bytes = 0;
 
     absl::Status Validate() const;
   };
-
-  // glibc's allocator, process-wide: blocks up to kMmapThreshold come from the heap, and up to
-  // kTrimThreshold of freed memory stays there (per allocator arena). By default glibc serves
-  // large blocks by mmap and gives freed memory back to the OS, so a frame's buffers (decoded
-  // pixels, optical-flow pyramids, warps: several MB) would be faulted in anew for every frame:
-  // the tracking bench's deferred mode spent 10.4 instead of 5.5 ms of CPU per tracked frame
-  // so. Call once, before the workers start (Server::Start).
-  static constexpr int kMmapThreshold = 32 << 20;  // The largest glibc accepts on 64-bit.
-  static constexpr int kTrimThreshold = 128 << 20;
-  static void KeepFreedMemory();
 
   // Starts the workers. `options` must be valid (Create checks it).
   static absl::StatusOr<std::unique_ptr<WorkerPool>> Create(const Options& options);

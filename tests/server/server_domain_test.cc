@@ -16,6 +16,7 @@
 #include <vector>
 
 #include "absl/synchronization/notification.h"
+#include "core/heap.h"
 #include "server/frame_decoder.h"
 #include "server/identification_engine.h"
 #include "server/sqlite_template_store.h"
@@ -301,12 +302,12 @@ void Touch(char* bytes, size_t size) {
 
 // A warmed worker's first job finds its heap mapped: 4 MiB allocated and written without a page
 // fault per 4 KiB page, while 4 MiB of fresh pages fault each (the count works). glibc set as
-// Server::Start sets it.
+// Server::Start sets it (core/heap.h).
 TEST(WorkerPoolTest, AWarmedWorkersFirstJobFaultsNoFreshPages) {
 #if defined(__SANITIZE_ADDRESS__) || defined(__SANITIZE_THREAD__)
   GTEST_SKIP() << "the sanitizers' allocators do not follow glibc's settings";
 #endif
-  WorkerPool::KeepFreedMemory();
+  KeepFreedMemory();
   WorkerPool::Options options;
   options.workers = 1;
   options.warm_heap_bytes = int64_t{8} << 20;

@@ -444,7 +444,7 @@ class Report:
                "medians over all generated frames, ms. cv::ORB detectAndCompute: 1000 features, "
                "8 levels, 1.2, Harris score. Identify includes the frame extraction. CPU time is "
                "that of the single thread; wall-clock time also counts waits for a busy core. "
-               "The harness keeps freed heap as the server does (WorkerPool::KeepFreedMemory), "
+               "The harness keeps freed heap as the server does (KeepFreedMemory, core/heap.h), "
                "so that a frame's buffers are not faulted in afresh each time.\n"]
         frames = [r for r in self.timing if r["dataset"] in GENERATED]
         by_method = defaultdict(list)

@@ -20,7 +20,7 @@ target_link_libraries(iamri_make_datasets PRIVATE iamri_bench_lib absl::flags ab
 target_compile_definitions(iamri_make_datasets PRIVATE IAMRI_DATA_DIR="${IAMRI_DATA_DIR}")
 
 # Runs every extractor and estimator over the datasets and writes CSV; with the server's heap
-# settings (server/worker_pool.h).
+# settings (core/heap.h).
 add_executable(iamri_bench_harness harness.cc)
 target_link_libraries(iamri_bench_harness PRIVATE iamri_bench_lib absl::flags absl::flags_parse)
 target_compile_definitions(iamri_bench_harness PRIVATE IAMRI_DATA_DIR="${IAMRI_DATA_DIR}"

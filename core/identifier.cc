@@ -61,6 +61,14 @@ bool IsDuplicate(const std::vector<Detection>& accepted, absl::Span<const cv::Po
   return false;
 }
 
+// Whether the second look estimates `candidate`: its predicted centre lies in no instance found
+// already, and it is worth looking at (WorthLookingAt).
+bool ToEstimate(const std::vector<Detection>& found, const CandidateRegion& candidate,
+                const IdentifierOptions& options) {
+  return !IsDuplicate(found, {}, candidate.module_center, options.duplicate_iou) &&
+         WorthLookingAt(candidate, options.second_look);
+}
+
 // Removes from `remaining` the correspondences at `indices` and those landing inside `outline`
 // (frame pixels; may be empty).
 void SetAside(absl::Span<const int> indices, absl::Span<const cv::Point2d> outline,
@@ -471,10 +479,7 @@ absl::Status Identifier::SecondLook(const Template& t, const cv::Mat& frame_imag
       if (!candidate) break;
       made = WithSameRegion(ahead, *candidate);
     }
-    if (IsDuplicate(*found, {}, candidate->module_center, options_.duplicate_iou) ||
-        !WorthLookingAt(*candidate, look)) {
-      continue;
-    }
+    if (!ToEstimate(*found, *candidate, options_)) continue;
     std::vector<Correspondence> correspondences;
     absl::StatusOr<HomographyEstimate> estimate = absl::UnknownError("not estimated");
     if (made != nullptr && made->estimate) {
@@ -522,10 +527,7 @@ std::vector<Identifier::RegionEstimate> Identifier::EstimateAhead(
   for (int c = 0; c < look.max_candidates; ++c) {
     std::optional<CandidateRegion> candidate = finder.Next();
     if (!candidate) break;
-    if (!IsDuplicate(found, {}, candidate->module_center, options_.duplicate_iou) &&
-        WorthLookingAt(*candidate, look)) {
-      estimated.push_back(c);
-    }
+    if (ToEstimate(found, *candidate, options_)) estimated.push_back(c);
     RegionEstimate& r = ahead.emplace_back();
     r.candidate = *std::move(candidate);
   }

@@ -413,8 +413,8 @@ std::optional<CandidateRegion> CandidateFinder::Next() {
     }
     return votes;
   };
-  const BinKey* best = nullptr;
-  double score = 0.0;
+  // The peak: its score and bin.
+  const std::pair<double, BinKey>* best = nullptr;
   for (size_t r = 0; r < examined && best == nullptr; ++r) {
     std::vector<int> members;
     for (int i : neighbourhood(ranked[r].second)) members.push_back(c.voters[i]);
@@ -424,17 +424,14 @@ std::optional<CandidateRegion> CandidateFinder::Next() {
                          .first;
     const int support = DistinctSupporters(correspondences_, members, seed, rotation,
                                            template_diameter_, options.agreement_fraction);
-    if (support >= options.min_votes) {
-      best = &ranked[r].second;
-      score = ranked[r].first;
-    }
+    if (support >= options.min_votes) best = &ranked[r];
   }
   if (best == nullptr) return std::nullopt;
   std::vector<int> members;
   std::vector<double> xs;
   std::vector<double> ys;
   std::vector<double> diameters;
-  for (int i : neighbourhood(*best)) {
+  for (int i : neighbourhood(best->second)) {
     members.push_back(c.voters[i]);
     xs.push_back(c.votes[i].center.x);
     ys.push_back(c.votes[i].center.y);
@@ -443,7 +440,7 @@ std::optional<CandidateRegion> CandidateFinder::Next() {
   CandidateRegion candidate = RegionAround(cv::Point2d(Median(xs), Median(ys)),
                                            Median(diameters), frame_size_, options);
   candidate.members = std::move(members);
-  candidate.score = score;
+  candidate.score = best->first;
   SetAside(candidate.members, {});
   return candidate;
 }

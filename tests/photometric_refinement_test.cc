@@ -80,8 +80,12 @@ TEST_F(PhotometricRefinementTest, RejectsAModelThatShowsNoModule) {
   const cv::Mat background = testing::LoadPhoto("fruits.jpg");
   const cv::Mat frame = testing::ComposeScene(background, box_, {});
   const cv::Matx33d nowhere = testing::PlaceTemplate(box_.size(), 0.8, 10.0, 0.0, {400, 400});
-  EXPECT_TRUE(absl::IsNotFound(
-      RefineHomography(pyramid_, outline_, frame, nowhere, RefinementOptions()).status()));
+  const absl::Status status =
+      RefineHomography(pyramid_, outline_, frame, nowhere, RefinementOptions()).status();
+  EXPECT_TRUE(absl::IsNotFound(status)) << status;
+  // Its final pass gives up early: the correlation of a model over the background stays far
+  // below the one it needs.
+  EXPECT_NE(status.message().find("cannot reach"), absl::string_view::npos) << status;
 }
 
 // A cache gives the results of no cache, whether its entries are new or kept, and never

@@ -46,7 +46,7 @@ struct RefinementOptions {
   // A first ECC pass this many template levels coarser widens the basin of convergence.
   int coarse_levels = 2;
   // The refined model is kept only when the correlation reaches this value and no outline
-  // corner moves more than this fraction of the outline's diagonal. A final pass that is far
+  // corner moves more than this fraction of the outline's diagonal. An ECC pass that is far
   // below min_correlation after a few iterations, and not rising fast enough to reach it, stops
   // there (core/photometric_refinement.cc, kUpdatesBeforeGivingUp).
   double min_correlation = 0.6;

@@ -64,17 +64,19 @@ void WarmHeap(int64_t bytes) {
 
 // The tasks of one ParallelFor call, shared by its caller and the idle workers that help. The
 // tasks are claimed in order through an atomic counter; a worker that claims after every task
-// was claimed (even after the call returned) gets none and never reads `task`.
+// was claimed (even after the call returned) gets none and never reads `task`. Returned tasks
+// are counted under the pool's mutex of normal jobs (`mu`), which its caller waits on.
 class WorkerPool::TaskBatch {
  public:
-  TaskBatch(int count, const std::function<void(int)>* task) : count_(count), task_(task) {}
+  TaskBatch(int count, const std::function<void(int)>* task, absl::Mutex* mu)
+      : count_(count), task_(task), mu_(mu) {}
 
   // Runs one unclaimed task; false when none was left.
   bool RunOne() {
     const int i = next_.fetch_add(1, std::memory_order_relaxed);
     if (i >= count_) return false;
     (*task_)(i);
-    absl::MutexLock lock(&mu_);
+    absl::MutexLock lock(mu_);
     ++done_;
     return true;
   }
@@ -82,18 +84,14 @@ class WorkerPool::TaskBatch {
   // Whether a task is left to claim (it may be claimed before the caller claims it).
   bool HasUnclaimed() const { return next_.load(std::memory_order_relaxed) < count_; }
 
-  // Returns when every task has returned (their writes are then visible to the caller).
-  void AwaitAll() {
-    absl::MutexLock lock(&mu_);
-    const auto all_done = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return done_ == count_; };
-    mu_.Await(absl::Condition(&all_done));
-  }
+  // Whether every task has returned (their writes are then visible to the caller).
+  bool AllDone() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return done_ == count_; }
 
  private:
   const int count_;
   const std::function<void(int)>* const task_;  // Read only for claimed tasks (i < count_).
   std::atomic<int> next_{0};
-  absl::Mutex mu_;
+  absl::Mutex* const mu_;
   int done_ ABSL_GUARDED_BY(mu_) = 0;
 };
 
@@ -138,7 +136,7 @@ absl::Status WorkerPool::TrySubmit(std::function<void()> job, Priority priority)
 
 void WorkerPool::ParallelFor(int count, const std::function<void(int)>& task) {
   if (count <= 0) return;
-  const auto batch = std::make_shared<TaskBatch>(count, &task);
+  const auto batch = std::make_shared<TaskBatch>(count, &task, &normal_.mu);
   const bool shared = count > 1;
   if (shared) {
     absl::MutexLock lock(&normal_.mu);
@@ -150,7 +148,19 @@ void WorkerPool::ParallelFor(int count, const std::function<void(int)>& task) {
     absl::MutexLock lock(&normal_.mu);
     open_batches_.erase(std::find(open_batches_.begin(), open_batches_.end(), batch));
   }
-  batch->AwaitAll();
+  // While the helpers finish the tasks they took, this thread helps the other calls in
+  // progress, one task at a time (one template's second look while the other template's task
+  // is left to finish).
+  while (const std::shared_ptr<TaskBatch> other = NextToHelp(*batch)) other->RunOne();
+}
+
+std::shared_ptr<WorkerPool::TaskBatch> WorkerPool::NextToHelp(const TaskBatch& batch) const {
+  absl::MutexLock lock(&normal_.mu);
+  const auto ready = [&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(normal_.mu) {
+    return batch.AllDone() || OpenBatch() != nullptr;
+  };
+  normal_.mu.Await(absl::Condition(&ready));
+  return batch.AllDone() ? nullptr : OpenBatch();
 }
 
 std::shared_ptr<WorkerPool::TaskBatch> WorkerPool::OpenBatch() const {

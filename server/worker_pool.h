@@ -61,7 +61,8 @@ class WorkerPool {
   // every task has returned. An idle worker takes the unclaimed tasks of any call in progress,
   // one at a time, and only while no job waits: so no job waits for a helping worker longer
   // than one task, and the cores are never asked for more threads than there are workers. A
-  // worker that finishes its own part of a frame early thus helps with the rest of it. Never
+  // worker that finishes its own part of a frame early thus helps with the rest of it; so does
+  // a caller whose own tasks are all claimed while it waits for the helpers to return them. Never
   // blocks on a task no thread runs (the caller runs what nobody took): so it may be called
   // from a job, from any thread, from a task (nested: a thread waits only for tasks other
   // threads are running, so no cycle forms) and after Shutdown (then the caller runs all).
@@ -98,6 +99,9 @@ class WorkerPool {
   explicit WorkerPool(const Options& options);
   // The first call in progress with a task left to claim, or null.
   std::shared_ptr<TaskBatch> OpenBatch() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(normal_.mu);
+  // Waits until every task of `batch` has returned (then null; their writes are visible to the
+  // caller) or another call has a task left to claim (then that call).
+  std::shared_ptr<TaskBatch> NextToHelp(const TaskBatch& batch) const;
   void WorkerLoop(Priority priority);
   Lane& LaneOf(Priority priority) {
     return priority == Priority::kNormal ? normal_ : background_;

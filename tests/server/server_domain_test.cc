@@ -178,6 +178,52 @@ TEST(WorkerPoolTest, ParallelForIsHelpedByAWorkerThatBecomesIdle) {
   (*pool)->Shutdown();
 }
 
+// A caller whose own tasks are all claimed helps another call while it waits: the job's call
+// has its second task taken by the other worker, which holds it; an outside thread's call then
+// waits in its first task for its second to start, which only the waiting job can run.
+TEST(WorkerPoolTest, ParallelForCallerHelpsAnotherCallWhileItWaits) {
+  auto pool = StartPool(2);
+  ASSERT_TRUE(pool.ok());
+  Flag held, release, job_done, helped;
+  std::thread::id job_thread;
+  bool job_met = false;
+  ASSERT_TRUE((*pool)
+                  ->TrySubmit([&] {
+                    job_thread = std::this_thread::get_id();
+                    (*pool)->ParallelFor(2, [&](int) {
+                      if (std::this_thread::get_id() == job_thread) {
+                        job_met = held.WaitFor(absl::Seconds(30));
+                        return;
+                      }
+                      held.Set();
+                      release.WaitFor(absl::Minutes(2));
+                    });
+                    job_done.Set();
+                  })
+                  .ok());
+  ASSERT_TRUE(held.WaitFor(absl::Minutes(2)));
+  bool outside_met = false;
+  std::thread::id helper;
+  std::thread outside([&] {
+    const std::thread::id self = std::this_thread::get_id();
+    (*pool)->ParallelFor(2, [&](int) {
+      if (std::this_thread::get_id() == self) {
+        outside_met = helped.WaitFor(absl::Seconds(30));
+        return;
+      }
+      helper = std::this_thread::get_id();
+      helped.Set();
+    });
+  });
+  outside.join();
+  release.Set();
+  ASSERT_TRUE(job_done.WaitFor(absl::Minutes(2)));
+  EXPECT_TRUE(job_met);
+  EXPECT_TRUE(outside_met) << "the waiting job did not take the other call's open task";
+  EXPECT_EQ(helper, job_thread);
+  (*pool)->Shutdown();
+}
+
 // No idle worker: every task runs on the calling job's thread, none is queued, and a job
 // submitted meanwhile is not delayed by a helping worker. After Shutdown the caller runs all.
 TEST(WorkerPoolTest, ParallelForRunsOnTheCallerWhenNoWorkerIsIdle) {

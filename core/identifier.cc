@@ -455,29 +455,35 @@ absl::Status Identifier::SecondLook(const Template& t, const cv::Mat& frame_imag
                                     std::vector<Detection>* found) const {
   const SecondLookOptions& look = options_.second_look;
   CandidateFinder finder(remaining, t.outline, frame_image.size(), look);
-  // The loop's candidates, estimated ahead: they are its own while no estimate sets
-  // correspondences aside (the finder's next candidate depends on those left alone); after
-  // that, its candidates' estimates are taken from them where they have the same region.
+  // With parallel_for, the loop's next candidates and their estimates are made ahead, at once:
+  // they are its own while no estimate sets correspondences aside (the finder's next candidate
+  // depends on those left alone); once one does, the rest are made ahead again (the estimates
+  // of regions made already are kept).
   std::vector<RegionEstimate> ahead;
-  if (parallel_for) ahead = EstimateAhead(t, frame_image, finder, *found, parallel_for);
-  bool replaying = static_cast<bool>(parallel_for);
+  size_t next = 0;       // The loop's next candidate in `ahead`.
+  bool current = false;  // Whether `ahead` holds the loop's candidates.
   const auto set_aside = [&](absl::Span<const cv::Point2d> outline) {
-    if (finder.SetAside({}, outline) > 0) replaying = false;
+    if (finder.SetAside({}, outline) > 0) current = false;
   };
   for (int c = 0; c < look.max_candidates && static_cast<int>(found->size()) < max_instances;
        ++c) {
     if (absl::Status status = AskToContinue(should_continue); !status.ok()) return status;
+    if (parallel_for && !current) {
+      ahead = EstimateAhead(t, frame_image, finder, *found, look.max_candidates - c, ahead,
+                            parallel_for);
+      next = 0;
+      current = true;
+    }
     const RegionEstimate* made = nullptr;
     std::optional<CandidateRegion> candidate;
-    if (replaying) {
-      if (c >= static_cast<int>(ahead.size())) break;  // The finder found none there.
-      made = &ahead[c];
+    if (parallel_for) {
+      if (next == ahead.size()) break;  // The finder found none there.
+      made = &ahead[next++];
       candidate = made->candidate;
       finder.SetAside(candidate->members, {});
     } else {
       candidate = finder.Next();
       if (!candidate) break;
-      made = WithSameRegion(ahead, *candidate);
     }
     if (!ToEstimate(*found, *candidate, options_)) continue;
     std::vector<Correspondence> correspondences;
@@ -506,10 +512,10 @@ absl::Status Identifier::SecondLook(const Template& t, const cv::Mat& frame_imag
 }
 
 const Identifier::RegionEstimate* Identifier::WithSameRegion(
-    const std::vector<RegionEstimate>& ahead, const CandidateRegion& candidate) {
-  for (const RegionEstimate& r : ahead) {
+    const std::vector<RegionEstimate>& made, const CandidateRegion& candidate) {
+  for (const RegionEstimate& r : made) {
     const CandidateRegion& a = r.candidate;
-    if (a.region == candidate.region && a.resize == candidate.resize &&
+    if (r.estimate && a.region == candidate.region && a.resize == candidate.resize &&
         a.module_diameter_px == candidate.module_diameter_px &&
         a.module_center == candidate.module_center) {
       return &r;
@@ -520,15 +526,21 @@ const Identifier::RegionEstimate* Identifier::WithSameRegion(
 
 std::vector<Identifier::RegionEstimate> Identifier::EstimateAhead(
     const Template& t, const cv::Mat& frame_image, CandidateFinder finder,
-    const std::vector<Detection>& found, const ParallelFor& parallel_for) const {
+    const std::vector<Detection>& found, int count, const std::vector<RegionEstimate>& made,
+    const ParallelFor& parallel_for) const {
   std::vector<RegionEstimate> ahead;
   std::vector<int> estimated;  // Those not duplicates of `found` now (nor later, then).
-  const SecondLookOptions& look = options_.second_look;
-  for (int c = 0; c < look.max_candidates; ++c) {
+  for (int c = 0; c < count; ++c) {
     std::optional<CandidateRegion> candidate = finder.Next();
     if (!candidate) break;
-    if (ToEstimate(found, *candidate, options_)) estimated.push_back(c);
     RegionEstimate& r = ahead.emplace_back();
+    if (ToEstimate(found, *candidate, options_)) {
+      if (const RegionEstimate* same = WithSameRegion(made, *candidate)) {
+        r = *same;
+      } else {
+        estimated.push_back(c);
+      }
+    }
     r.candidate = *std::move(candidate);
   }
   // Each task keeps its own answer (NotFound is one); none stops the others.

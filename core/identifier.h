@@ -192,17 +192,18 @@ class Identifier {
     std::optional<absl::StatusOr<HomographyEstimate>> estimate;
     std::vector<Correspondence> correspondences;
   };
-  // The entry of `ahead` whose candidate has `candidate`'s region and predicted module (so
-  // that EstimateInRegion gives both the same estimate), or null.
-  static const RegionEstimate* WithSameRegion(const std::vector<RegionEstimate>& ahead,
+  // The entry of `made` with an estimate whose candidate has `candidate`'s region and predicted
+  // module (so that EstimateInRegion gives both the same estimate), or null.
+  static const RegionEstimate* WithSameRegion(const std::vector<RegionEstimate>& made,
                                               const CandidateRegion& candidate);
-  // The candidates SecondLook's loop takes from its `finder` while no estimate sets
-  // correspondences aside (each one taking its members), up to max_candidates, with the
-  // estimates of those that are no duplicates of `found` made at once as `parallel_for`'s
-  // tasks.
+  // The next `count` (at most) candidates SecondLook's loop takes from its `finder` while no
+  // estimate sets correspondences aside (each one taking its members), with the estimates of
+  // those that are no duplicates of `found`: taken from `made` where it has their region, the
+  // others made at once as `parallel_for`'s tasks.
   std::vector<RegionEstimate> EstimateAhead(const Template& t, const cv::Mat& frame_image,
                                             CandidateFinder finder,
-                                            const std::vector<Detection>& found,
+                                            const std::vector<Detection>& found, int count,
+                                            const std::vector<RegionEstimate>& made,
                                             const ParallelFor& parallel_for) const;
   // The estimate of `t` in `candidate`'s region of `frame_image` (NotFound when none);
   // `correspondences` receives those it was fitted to.

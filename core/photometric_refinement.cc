@@ -363,25 +363,28 @@ cv::Matx33d Compose(const cv::Matx33d& centred, const Vec8& u) {
 }
 
 // A run gives up (NotFound) after this many updates when its correlation is still below
-// kHopelessFraction of options.min_correlation and its steepest rise so far, kept up to the
-// last iteration, would leave it short of min_correlation. Traced with bench/harness (default
-// column) over the envelope sets and seven more seeds of them: the 1 359 final passes that
-// passed were all at 0.38 or more after 3 updates (one climbed from a plateau at 0.50 to 0.99
-// in its last 8 iterations), while 91 of the 243 that failed ran all 20 iterations, at 0.16
-// typically; the rule gives up 178 of the 243, 21 % of the final passes' iterations. The
-// coarse pass gives up by the same rule, which leaves the start where it was (as its failure
-// does): there, the same harness columns found one module more of the 1 592, and changed no
-// other.
+// kHopelessFraction of options.min_correlation and a rise kept up to the last iteration would
+// leave it short of min_correlation: the final pass's last rise (its correlation decides the
+// detection), the coarse pass's steepest so far (its result is only a start, which a slow
+// climb still improves; giving up leaves the start where it was, as its failure does). Traced
+// with bench/harness (default column) over the envelope sets and seven more seeds of them:
+// the 1 359 final passes that passed were all at 0.38 or more after 3 updates (one climbed
+// from a plateau at 0.50 to 0.99 in its last 8 iterations), while 91 of the 243 that failed
+// ran all 20 iterations, at 0.16 typically; the rule gives up 181 of the 243, 24 % of the
+// final passes' iterations. Over those sets and seeds (1 592 modules, default and crowd
+// columns) it found one module more than running every pass out, and changed no other; the
+// coarse pass on its last rise lost one module there instead.
 constexpr int kUpdatesBeforeGivingUp = 3;
 constexpr double kHopelessFraction = 0.5;
 
 // One ECC run of the template level `prepared` against `region` (the high-passed,
 // Gaussian-filtered frame region; `to_region` maps frame pixels to its pixels), from `start`
 // (template -> frame pixels); a run that cannot reach options.min_correlation stops early (see
-// kUpdatesBeforeGivingUp).
+// kUpdatesBeforeGivingUp), as the final pass when `final_pass`.
 absl::StatusOr<Refinement> AlignLevel(const RefinementCache::Level& prepared,
                                       const cv::Mat& region, const cv::Matx33d& to_region,
-                                      const cv::Matx33d& start, const RefinementOptions& options) {
+                                      const cv::Matx33d& start, const RefinementOptions& options,
+                                      bool final_pass) {
   const cv::Matx33d to_template = LevelToTemplate(prepared.scale);
   const TemplateSide& whole = prepared.whole;
   cv::Matx33d centred = to_region * start * to_template * whole.centred_to_level;
@@ -418,10 +421,13 @@ absl::StatusOr<Refinement> AlignLevel(const RefinementCache::Level& prepared,
       refined *= 1.0 / refined(2, 2);
       return Refinement{refined, step->correlation};
     }
-    if (iteration > 0) steepest_rise = std::max(steepest_rise, step->correlation - last);
+    const double rise = step->correlation - last;
+    if (iteration > 0) steepest_rise = std::max(steepest_rise, rise);
     if (iteration >= kUpdatesBeforeGivingUp &&
         step->correlation < kHopelessFraction * options.min_correlation &&
-        step->correlation + (options.max_iterations - iteration) * steepest_rise <
+        step->correlation +
+                (options.max_iterations - iteration) *
+                    (final_pass ? std::max(0.0, rise) : steepest_rise) <
             options.min_correlation) {
       return absl::NotFoundError(absl::StrCat("refinement: correlation ", step->correlation,
                                               " cannot reach ", options.min_correlation));
@@ -497,11 +503,13 @@ absl::StatusOr<Refinement> RefineHomography(const Pyramid& template_pyramid,
   const int coarse = std::min(levels - 1, level + options.coarse_levels);
   if (coarse > level) {
     absl::StatusOr<Refinement> rough = AlignLevel(
-        *cache->Get(template_pyramid, coarse, outline, options), work, to_work, current, options);
+        *cache->Get(template_pyramid, coarse, outline, options), work, to_work, current, options,
+        /*final_pass=*/false);
     if (rough.ok()) current = rough->homography;
   }
   absl::StatusOr<Refinement> fine = AlignLevel(
-      *cache->Get(template_pyramid, level, outline, options), work, to_work, current, options);
+      *cache->Get(template_pyramid, level, outline, options), work, to_work, current, options,
+      /*final_pass=*/true);
   if (!fine.ok()) return fine.status();
   if (!(fine->correlation >= options.min_correlation)) {
     return absl::NotFoundError(absl::StrCat("refinement: correlation ", fine->correlation,

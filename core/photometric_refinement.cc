@@ -363,17 +363,17 @@ cv::Matx33d Compose(const cv::Matx33d& centred, const Vec8& u) {
 }
 
 // A run gives up (NotFound) after this many updates when its correlation is still below
-// kHopelessFraction of options.min_correlation and a rise kept up to the last iteration would
-// leave it short of min_correlation: the final pass's last rise (its correlation decides the
-// detection), the coarse pass's steepest so far (its result is only a start, which a slow
-// climb still improves; giving up leaves the start where it was, as its failure does). Traced
-// with bench/harness (default column) over the envelope sets and seven more seeds of them:
-// of the 1 359 final passes that passed, the 448 still running after 3 updates were all at
-// 0.40 or more (one climbed from a plateau at 0.50 to 0.99 in its last 8 iterations), while 91 of the 243 that failed
-// ran all 20 iterations, at 0.16 typically; the rule gives up 181 of the 243, 24 % of the
-// final passes' iterations. Over those sets and seeds (1 592 modules, default and crowd
-// columns) it found one module more than running every pass out, and changed no other; the
-// coarse pass on its last rise lost one module there instead.
+// kHopelessFraction of options.min_correlation and a rise kept up to the last iteration would leave
+// it short of min_correlation: the final pass's last rise (its correlation decides the detection),
+// the coarse pass's steepest so far (its result is only a start, which a slow climb still improves;
+// giving up leaves the start where it was, as its failure does). Traced with bench/harness (default
+// column) over the envelope sets and seven more seeds of them: of the 1 359 final passes that
+// passed, the 448 still running after 3 updates were all at 0.40 or more (one climbed from a
+// plateau at 0.50 to 0.99 in its last 8 iterations), while 91 of the 243 that failed ran all 20
+// iterations, at 0.16 typically; the rule gives up 181 of the 243, 24 % of the final passes'
+// iterations. Over those sets and seeds (1 592 modules, default and crowd columns) it found one
+// module more than running every pass out, and changed no other; the coarse pass on its last rise
+// lost one module there instead.
 constexpr int kUpdatesBeforeGivingUp = 3;
 constexpr double kHopelessFraction = 0.5;
 

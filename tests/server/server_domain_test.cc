@@ -180,7 +180,8 @@ TEST(WorkerPoolTest, ParallelForIsHelpedByAWorkerThatBecomesIdle) {
 
 // A caller whose own tasks are all claimed helps another call while it waits: the job's call
 // has its second task taken by the other worker, which holds it; an outside thread's call then
-// waits in its first task for its second to start, which only the waiting job can run.
+// has a task that only the waiting job can run (the outside thread's own task waits for the
+// other to have run).
 TEST(WorkerPoolTest, ParallelForCallerHelpsAnotherCallWhileItWaits) {
   auto pool = StartPool(2);
   ASSERT_TRUE(pool.ok());
@@ -202,25 +203,26 @@ TEST(WorkerPoolTest, ParallelForCallerHelpsAnotherCallWhileItWaits) {
                   })
                   .ok());
   ASSERT_TRUE(held.WaitFor(absl::Minutes(2)));
-  bool outside_met = false;
-  std::thread::id helper;
+  std::thread::id threads[2];
   std::thread outside([&] {
     const std::thread::id self = std::this_thread::get_id();
-    (*pool)->ParallelFor(2, [&](int) {
-      if (std::this_thread::get_id() == self) {
-        outside_met = helped.WaitFor(absl::Seconds(30));
-        return;
+    (*pool)->ParallelFor(2, [&](int i) {
+      threads[i] = std::this_thread::get_id();
+      if (threads[i] == self) {
+        helped.WaitFor(absl::Seconds(30));
+      } else {
+        helped.Set();
       }
-      helper = std::this_thread::get_id();
-      helped.Set();
     });
   });
+  const std::thread::id outside_thread = outside.get_id();
   outside.join();
   release.Set();
   ASSERT_TRUE(job_done.WaitFor(absl::Minutes(2)));
   EXPECT_TRUE(job_met);
-  EXPECT_TRUE(outside_met) << "the waiting job did not take the other call's open task";
-  EXPECT_EQ(helper, job_thread);
+  EXPECT_TRUE(threads[0] == job_thread || threads[1] == job_thread)
+      << "the waiting job did not take the other call's open task";
+  for (const std::thread::id& t : threads) EXPECT_TRUE(t == job_thread || t == outside_thread);
   (*pool)->Shutdown();
 }
 

@@ -10,8 +10,8 @@ namespace iamri {
 // (decoded pixels, the pyramid, the fine features' enlarged level, OpenCV's copies of them:
 // several MB) are faulted in anew, a page fault per 4 KiB (15 us each on a virtual machine).
 // Measured on this project's 2-core machine: the tracking bench's deferred mode spent 10.4
-// instead of 5.5 ms of CPU per tracked frame so, and the offline `iamri identify` 52 instead of
-// 43 ms per frame of the tracking sequence. Call once, at the start of such a process (the
+// instead of 5.5 ms of CPU per tracked frame so, and the offline `iamri identify` 50 instead of
+// 41 ms per frame of the tracking sequence. Call once, at the start of such a process (the
 // server, the command line's in-process identify, the harness); a library does not call it on
 // its own, since it changes the whole process's allocator.
 inline constexpr int kMmapThreshold = 32 << 20;  // The largest glibc accepts on 64-bit.

@@ -49,6 +49,29 @@ T Check(const std::string& what, absl::StatusOr<T> value) {
   return *std::move(value);
 }
 
+// The configurations the whole Identify is timed in: the defaults; the defaults without the
+// second look (core/second_look.h), which shows what that look costs; the paper preset
+// (IdentifierOptions::Preset("paper"): its 1000 features, no second look, no refinement, one
+// instance), the configuration the paper times against ORB.
+enum class IdentifyVariant { kDefault, kNoSecondLook, kPaper };
+constexpr IdentifyVariant kIdentifyVariants[] = {
+    IdentifyVariant::kDefault, IdentifyVariant::kNoSecondLook, IdentifyVariant::kPaper};
+
+IdentifierOptions IdentifyVariantOptions(IdentifyVariant variant) {
+  IdentifierOptions options;
+  switch (variant) {
+    case IdentifyVariant::kDefault:
+      break;
+    case IdentifyVariant::kNoSecondLook:
+      options.second_look.enabled = false;
+      break;
+    case IdentifyVariant::kPaper:
+      options = Check("paper preset", IdentifierOptions::Preset("paper"));
+      break;
+  }
+  return options;
+}
+
 // Everything the benchmarks share, built once.
 struct Scene {
   cv::Mat frame;  // 848 x 800, CV_8UC1.
@@ -66,8 +89,12 @@ struct Scene {
   Features template_features;
   std::vector<Correspondence> correspondences;
   std::vector<cv::Point2d> outline;
-  std::unique_ptr<Identifier> identifier;
-  std::unique_ptr<Template> prepared;
+  // The default Identifier's frame extraction (IdentifierOptions::frame: 2000 features and
+  // 1000 fine ones), beside `extractor`'s ExtractorOptions{} (1000, as cv::ORB(1000)).
+  std::unique_ptr<FeatureExtractor> identify_frame_extractor;
+  // Identify's variants (IdentifyVariant), each with the template prepared by its own options.
+  std::vector<std::unique_ptr<Identifier>> identifiers;
+  std::vector<std::unique_ptr<Template>> prepared;
   std::vector<std::unique_ptr<KeypointExtractor>> extractors;
 };
 
@@ -118,10 +145,14 @@ const Scene& GetScene() {
     s->template_features = Check("template", s->extractor->Extract(s->template_gray)).features;
     s->correspondences = MatchFeatures(s->template_features, s->frame_features);
     s->outline = RectangleOutline(s->template_gray.size());
-    s->identifier =
-        std::make_unique<Identifier>(Check("identifier", Identifier::Create(IdentifierOptions())));
-    s->prepared = std::make_unique<Template>(
-        Check("prepare", s->identifier->PrepareTemplate("module", s->template_gray)));
+    s->identify_frame_extractor = std::make_unique<FeatureExtractor>(
+        Check("frame extractor", FeatureExtractor::Create(IdentifierOptions().frame)));
+    for (IdentifyVariant variant : kIdentifyVariants) {
+      s->identifiers.push_back(std::make_unique<Identifier>(
+          Check("identifier", Identifier::Create(IdentifyVariantOptions(variant)))));
+      s->prepared.push_back(std::make_unique<Template>(
+          Check("prepare", s->identifiers.back()->PrepareTemplate("module", s->template_gray))));
+    }
     s->extractors = Check("extractors", MakeAllExtractors());
     return s.release();
   }();
@@ -202,11 +233,17 @@ void BM_IamriExtract(benchmark::State& state) {
   for (auto _ : state) benchmark::DoNotOptimize(s.extractor->Extract(s.frame));
 }
 
-void BM_IamriIdentify(benchmark::State& state) {
+void BM_IamriExtractIdentifyFrame(benchmark::State& state) {
   const Scene& s = GetScene();
-  const Template* templates[] = {s.prepared.get()};
+  for (auto _ : state) benchmark::DoNotOptimize(s.identify_frame_extractor->Extract(s.frame));
+}
+
+void BM_IamriIdentify(benchmark::State& state, IdentifyVariant variant) {
+  const Scene& s = GetScene();
+  const int i = static_cast<int>(variant);
+  const Template* templates[] = {s.prepared[i].get()};
   for (auto _ : state) {
-    benchmark::DoNotOptimize(s.identifier->Identify(s.frame, templates, IdentifyOptions()));
+    benchmark::DoNotOptimize(s.identifiers[i]->Identify(s.frame, templates, IdentifyOptions()));
   }
 }
 
@@ -288,13 +325,22 @@ void RegisterAll() {
   }
   benchmark::RegisterBenchmark("BM_CvOrbDetectAndCompute", BM_CvOrbDetectAndCompute)->Unit(ms);
   benchmark::RegisterBenchmark("BM_ExtractIamri", BM_IamriExtract)->Unit(ms);
+  benchmark::RegisterBenchmark("BM_ExtractIamri/identify-frame", BM_IamriExtractIdentifyFrame)
+      ->Unit(ms);
   const Scene& scene = GetScene();
   for (int i = 0; i < static_cast<int>(scene.extractors.size()); ++i) {
     benchmark::RegisterBenchmark(("BM_ExtractWith/" + scene.extractors[i]->name()).c_str(),
                                  BM_ExtractWith, i)
         ->Unit(ms);
   }
-  benchmark::RegisterBenchmark("BM_IamriIdentify", BM_IamriIdentify)->Unit(ms);
+  benchmark::RegisterBenchmark("BM_IamriIdentify", BM_IamriIdentify, IdentifyVariant::kDefault)
+      ->Unit(ms);
+  benchmark::RegisterBenchmark("BM_IamriIdentify/no-second-look", BM_IamriIdentify,
+                               IdentifyVariant::kNoSecondLook)
+      ->Unit(ms);
+  benchmark::RegisterBenchmark("BM_IamriIdentify/paper", BM_IamriIdentify,
+                               IdentifyVariant::kPaper)
+      ->Unit(ms);
 }
 
 }  // namespace

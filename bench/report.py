@@ -895,8 +895,14 @@ class Report:
                "and is the steadier measure of the work done. Stages: pyramid; adaptive FAST and quadtree on level 0; one enhanced node; "
                "all-level keypoints (FAST + quadtree + enhancement + orientation); descriptors; "
                "matching against the template; the three estimators on the same matches. "
-               "`BM_ExtractIamri` is FeatureExtractor::Extract, `BM_ExtractWith/*` the shared "
-               "pipeline per extractor, `BM_IamriIdentify` the whole identification.\n",
+               "`BM_ExtractIamri` is FeatureExtractor::Extract with ExtractorOptions{} (1000 "
+               "features, as cv::ORB(1000)), `BM_ExtractIamri/identify-frame` the same with the "
+               "frame extraction Identify uses (IdentifierOptions::frame: 2000 features and 1000 "
+               "fine ones), `BM_ExtractWith/*` the shared pipeline per extractor, "
+               "`BM_IamriIdentify` the whole identification (defaults), "
+               "`BM_IamriIdentify/no-second-look` the same without the second look "
+               "(core/second_look.h) and `BM_IamriIdentify/paper` with the paper preset "
+               "(1000 features, no second look, no photometric refinement, one instance).\n",
                table(["Benchmark", "real ms", "× cv::ORB", "CPU ms", "× cv::ORB"], body)]
         if ref in cpu and "BM_ExtractIamri" in cpu:
             ratio_cpu = cpu["BM_ExtractIamri"] / cpu[ref]
@@ -912,6 +918,13 @@ class Report:
                                  f"({fmt(cpu['BM_IamriIdentify'])} vs {fmt(cpu[ref])} ms)",
                                  "yes" if ratio_identify <= TARGET_TIME_RATIO else "no"])
             out.append(self.ratio_history(cpu["BM_ExtractIamri"] / cpu[ref], ratio_identify))
+        paper = "BM_IamriIdentify/paper"
+        if ref in cpu and paper in cpu:
+            ratio_paper = cpu[paper] / cpu[ref]
+            self.targets.append(["Identify time, one template, paper preset, Google Benchmark "
+                                 "(same frame, same run, CPU time)", f"{ratio_paper:.2f} × "
+                                 f"cv::ORB ({fmt(cpu[paper])} vs {fmt(cpu[ref])} ms)",
+                                 "yes" if ratio_paper <= TARGET_TIME_RATIO else "no"])
         return "\n".join(out)
 
     # Stages of the per-stage profile: (label, function name prefix in callgrind_annotate).

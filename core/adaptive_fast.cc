@@ -10,6 +10,7 @@
 #include <immintrin.h>
 #endif
 
+#include "absl/base/attributes.h"
 #include "absl/strings/str_cat.h"
 #include "core/cv_guard.h"
 
@@ -344,7 +345,7 @@ int IntegerThreshold(double threshold) { return static_cast<int>(std::floor(thre
 // True when the score at (x, y) beats its 8 neighbours. A pixel must exceed its neighbours
 // earlier in raster order strictly and equal or exceed the later ones, so that exactly one
 // pixel of a plateau survives.
-bool IsLocalMaximum(const cv::Mat1w& scores, int x, int y) {
+ABSL_ATTRIBUTE_ALWAYS_INLINE inline bool IsLocalMaximum(const cv::Mat1w& scores, int x, int y) {
   const uint16_t s = scores(y, x);
   const uint16_t* up = scores.ptr<uint16_t>(y - 1);
   const uint16_t* row = scores.ptr<uint16_t>(y);
@@ -673,15 +674,34 @@ float HarrisResponse(const cv::Mat& image, int x, int y, int block, double k) {
 namespace {
 
 // The candidate corners of a detection: positions in the score map's coordinates, cell by cell
-// (those of cells[k] at begin[k] .. begin[k + 1]), and whether each beat its 8 neighbours
-// when its cell was scored. points[0 .. count) are in use, the rest is room the corner lists
-// are written into.
+// (those of cells[k] at begin[k] .. begin[k + 1]), with their scores. While a cell is scored,
+// points[begin .. count) are all its corners and local_maximum says which beat their 8
+// neighbours; once it is done, only those are kept. A corner that does not beat its neighbours
+// then never does: the cells scored before it are final and those after it still hold zeros,
+// which scoring can only raise. points[0 .. count) are in use, the rest is room the corner
+// lists are written into.
 struct Candidates {
   std::vector<cv::Point> points;
+  std::vector<uint16_t> scores;  // Of points[0 .. count).
   size_t count = 0;
   std::vector<uint8_t> local_maximum;
   std::vector<size_t> begin;
 };
+
+// Keeps, of the cell's corners [cell_begin, count), those that beat their neighbours, in
+// order. Branch-free, as the corner lists: every corner is copied, and the count moves past
+// the local maxima only.
+void KeepLocalMaxima(size_t cell_begin, Candidates* candidates) {
+  std::vector<cv::Point>& points = candidates->points;
+  std::vector<uint16_t>& scores = candidates->scores;
+  size_t kept = cell_begin;
+  for (size_t i = cell_begin; i < candidates->count; ++i) {
+    points[kept] = points[i];
+    scores[kept] = scores[i];
+    kept += candidates->local_maximum[i];
+  }
+  candidates->count = kept;
+}
 
 // Scores `cell` into the map (`padded` is the map's rectangle in the image), halving its
 // threshold until it holds per_cell_target local maxima (eq. 3); appends its candidates and
@@ -712,14 +732,17 @@ int ScoreCell(const cv::Mat& image, const cv::Rect& cell, const cv::Rect& padded
                             points.data() + count);
     }
     candidates->local_maximum.resize(count);
+    candidates->scores.resize(count);
     int found = 0;
     for (size_t i = cell_begin; i < count; ++i) {
+      candidates->scores[i] = (*scores)(points[i].y, points[i].x);
       candidates->local_maximum[i] = IsLocalMaximum(*scores, points[i].x, points[i].y);
       found += candidates->local_maximum[i];
     }
     const double next = std::max(options.min_threshold, threshold / 2.0);
     if (found >= per_cell_target || attempt >= options.max_halvings ||
         IntegerThreshold(next) >= t) {
+      KeepLocalMaxima(cell_begin, candidates);
       return attempt;
     }
     for (size_t i = cell_begin; i < count; ++i) (*scores)(points[i].y, points[i].x) = 0;
@@ -746,8 +769,8 @@ std::vector<LevelCorner> StrongestCorners(const cv::Mat& image, const std::vecto
     for (size_t i = candidates.begin[k]; i < candidates.begin[k + 1]; ++i) {
       const cv::Point& c = candidates.points[i];
       const bool settled = c.x < last_x && c.y < last_y;
-      if (settled ? candidates.local_maximum[i] != 0 : IsLocalMaximum(scores, c.x, c.y)) {
-        survivors.emplace_back(static_cast<float>(scores(c.y, c.x)), c);
+      if (settled || IsLocalMaximum(scores, c.x, c.y)) {
+        survivors.emplace_back(static_cast<float>(candidates.scores[i]), c);
       }
     }
     const size_t keep = std::min(survivors.size(), keep_at_most);

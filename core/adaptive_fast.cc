@@ -320,12 +320,87 @@ __attribute__((target("avx2"))) void Avx2RowScores(const uint8_t* row, const int
     }
   }
 }
+// AVX-512 (BW): the 32 pixels of a block as 16-bit lanes of one register, widened on load, so
+// that the thresholds, the circle masks, the arc test and the excess sums all run on one
+// register instead of four, and whether a circle pixel is brighter (darker) is a mask register
+// that sets its bit of the circle mask in one masked add. Sums stay exact in 16 bits (at most
+// 16 x 255); c + t is not clamped to 255 as in the 8-bit kernels, which changes no answer: no
+// pixel exceeds 255, and a pixel's excess over a threshold above it is 0 either way. Loads and
+// the store are masked to the block's `width` pixels, so no pixel past them is read.
+constexpr int kWordLanes = 32;
+
+__attribute__((target("avx512f,avx512bw"))) inline __m512i RotateWords(__m512i mask, int n) {
+  return _mm512_or_si512(_mm512_srl_epi16(mask, _mm_cvtsi32_si128(n)),
+                         _mm512_sll_epi16(mask, _mm_cvtsi32_si128(kCirclePixels - n)));
+}
+
+// Lanes whose circle mask holds `arc` contiguous set bits (ArcLanes on 32 pixels).
+__attribute__((target("avx512f,avx512bw"))) inline __mmask32 ArcWords(__m512i mask, int arc) {
+  const __m512i run2 = _mm512_and_si512(mask, RotateWords(mask, 1));
+  const __m512i run4 = _mm512_and_si512(run2, RotateWords(run2, 2));
+  const __m512i run8 = _mm512_and_si512(run4, RotateWords(run4, 4));
+  const __m512i arcs = _mm512_and_si512(run8, RotateWords(run8, arc - kLongRun));
+  return _mm512_test_epi16_mask(arcs, arcs);
+}
+
+__attribute__((target("avx512f,avx512bw,avx512vl"))) inline __m512i LoadWords(const uint8_t* p,
+                                                                   __mmask32 lanes) {
+  return _mm512_cvtepu8_epi16(_mm256_maskz_loadu_epi8(lanes, p));
+}
+
+__attribute__((target("avx512f,avx512bw,avx512vl"))) void BlockScoresWords(
+    const uint8_t* p, const int* offsets, __m512i threshold, int arc, __mmask32 lanes,
+    uint16_t* out) {
+  const __m512i center = LoadWords(p, lanes);
+  const __m512i high = _mm512_add_epi16(center, threshold);
+  const __m512i low = _mm512_subs_epu16(center, threshold);
+  __m512i bright = _mm512_setzero_si512();
+  __m512i dark = _mm512_setzero_si512();
+  for (int k = 0; k < kCirclePixels; ++k) {
+    const __m512i v = LoadWords(p + offsets[k], lanes);
+    const __m512i bit = _mm512_set1_epi16(static_cast<int16_t>(1u << k));
+    bright = _mm512_mask_add_epi16(bright, _mm512_cmpgt_epu16_mask(v, high), bright, bit);
+    dark = _mm512_mask_add_epi16(dark, _mm512_cmplt_epu16_mask(v, low), dark, bit);
+  }
+  const __mmask32 is_bright = ArcWords(bright, arc);
+  const __mmask32 is_dark = ArcWords(dark, arc);
+  __m512i bright_sum = _mm512_setzero_si512();
+  __m512i dark_sum = _mm512_setzero_si512();
+  if (is_bright != 0 || is_dark != 0) {
+    for (int k = 0; k < kCirclePixels; ++k) {
+      const __m512i v = LoadWords(p + offsets[k], lanes);
+      bright_sum = _mm512_add_epi16(bright_sum, _mm512_subs_epu16(v, high));
+      dark_sum = _mm512_add_epi16(dark_sum, _mm512_subs_epu16(low, v));
+    }
+  }
+  const __m512i best = _mm512_max_epu16(_mm512_maskz_mov_epi16(is_bright, bright_sum),
+                                        _mm512_maskz_mov_epi16(is_dark, dark_sum));
+  const __m512i scores =
+      _mm512_maskz_add_epi16(is_bright | is_dark, best, _mm512_set1_epi16(1));
+  _mm512_mask_storeu_epi16(out, lanes, scores);
+}
+
+__attribute__((target("avx512f,avx512bw,avx512vl"))) void Avx512RowScores(
+    const uint8_t* row, const int* offsets, int width, int /*readable*/, int t, int arc,
+    uint16_t* out) {
+  const __m512i threshold = _mm512_set1_epi16(static_cast<int16_t>(std::min(t, kMaxGray)));
+  for (int i = 0; i < width; i += kWordLanes) {
+    const int valid = std::min(kWordLanes, width - i);
+    const __mmask32 lanes =
+        valid == kWordLanes ? ~__mmask32{0} : (__mmask32{1} << valid) - 1;
+    BlockScoresWords(row + i, offsets, threshold, arc, lanes, out + i);
+  }
+}
 #endif
 
 std::vector<internal::RowScoreKernel> DetectRowScoreKernels() {
   std::vector<internal::RowScoreKernel> kernels;
 #if defined(__x86_64__) && defined(__GNUC__)
   __builtin_cpu_init();
+  if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
+      __builtin_cpu_supports("avx512vl")) {
+    kernels.push_back({"avx512", Avx512RowScores});
+  }
   if (__builtin_cpu_supports("avx2")) kernels.push_back({"avx2", Avx2RowScores});
 #endif
 #if CV_SIMD128

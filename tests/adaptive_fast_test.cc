@@ -98,7 +98,7 @@ TEST(RowScoreKernelsTest, AgreeWithTheSegmentTest) {
         for (int t : {0, 5, 20, 60, 255}) {
           for (int y = 3; y < img.rows - 3; y += 5) {
             for (int x : {3, 4, 17, 40, 81}) {
-              for (int width : {1, 15, 16, 17, 30, 31, 32, 33, 36}) {
+              for (int width : {1, 15, 16, 17, 30, 31, 32, 33, 36, 63, 64, 65}) {
                 if (x + width > img.cols - 3) continue;
                 const int readable = img.cols - 3 - x;
                 std::vector<uint16_t> out(width, 9999);

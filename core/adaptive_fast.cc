@@ -558,85 +558,81 @@ void AddCellSums(const cv::Mat& image, const cv::Rect& cell, int64_t* sum, int64
   }
 }
 
-// Corner listing (internal::ListCornersFn). Whether a pixel is a corner is too irregular for a
-// branch to predict, so neither kernel branches on it.
+// Local-maximum listing (internal::LocalMaximaFn).
 
-// Pixels begin .. end - 1 into out[n ...]: every position is written and the count moves past
-// the non-zero scores only; returns the new count.
-inline int ListBranchFree(const uint16_t* scores, int begin, int end, int x0, int y,
-                          cv::Point* out, int n) {
-  for (int i = begin; i < end; ++i) {
-    out[n] = cv::Point(x0 + i, y);
-    n += scores[i] != 0;
+// One pixel at a time, branch-free: every position is written and the count moves past the
+// local maxima only (whether a corner survives is too irregular for a branch to predict).
+int ScalarLocalMaxima(const uint16_t* up, const uint16_t* row, const uint16_t* down, int width,
+                      int x0, int y, cv::Point* points, uint16_t* scores) {
+  int n = 0;
+  for (int i = 0; i < width; ++i) {
+    const uint16_t s = row[i];
+    points[n] = cv::Point(x0 + i, y);
+    scores[n] = s;
+    n += (s > up[i - 1]) & (s > up[i]) & (s > up[i + 1]) & (s > row[i - 1]) &
+         (s >= row[i + 1]) & (s >= down[i - 1]) & (s >= down[i]) & (s >= down[i + 1]);
   }
   return n;
 }
 
-int ScalarListCorners(const uint16_t* scores, int width, int x0, int y, cv::Point* out) {
-  return ListBranchFree(scores, 0, width, x0, y, out, 0);
+#if defined(__x86_64__) && defined(__GNUC__)
+// AVX-512: the 8 comparisons of 32 pixels at once, on masked loads of the three rows; the few
+// local maxima are then listed from the mask.
+__attribute__((target("avx512f,avx512bw"))) inline __m512i LoadScores(const uint16_t* p,
+                                                                    __mmask32 lanes) {
+  return _mm512_maskz_loadu_epi16(lanes, p);
 }
 
-#if defined(__x86_64__) && defined(__GNUC__)
-// AVX-512: the scores of 32 pixels in one register (a masked load at the row's end), skipped at
-// once when none is a corner (most blocks at a cell's first threshold); otherwise, 8 pixels at
-// a time, their positions as 8 (x, y) pairs in one register, the non-zero scores' pairs packed
-// to its low end (VPCOMPRESSQ) and the whole register stored; the count moves past the packed
-// ones, so the next store overwrites the rest (the room for `width` positions holds every
-// store of 8 whole pixels; a group at the row's end stores its packed pairs only).
-__attribute__((target("avx512f,avx512bw,avx512vl"))) int Avx512ListCorners(
-    const uint16_t* scores, int width, int x0, int y, cv::Point* out) {
-  constexpr int kPairs = 8;
+__attribute__((target("avx512f,avx512bw"))) int Avx512LocalMaxima(
+    const uint16_t* up, const uint16_t* row, const uint16_t* down, int width, int x0, int y,
+    cv::Point* points, uint16_t* scores) {
   constexpr int kBlock = 32;
-  static_assert(sizeof(cv::Point) == sizeof(int64_t), "a position is two 32-bit integers");
-  const __m512i first = _mm512_setr_epi32(x0, y, x0 + 1, y, x0 + 2, y, x0 + 3, y, x0 + 4, y,
-                                          x0 + 5, y, x0 + 6, y, x0 + 7, y);
-  const __m512i step = _mm512_setr_epi32(kPairs, 0, kPairs, 0, kPairs, 0, kPairs, 0, kPairs, 0,
-                                         kPairs, 0, kPairs, 0, kPairs, 0);
   int n = 0;
   for (int i = 0; i < width; i += kBlock) {
     const int valid = std::min(kBlock, width - i);
-    const __mmask32 in_row = valid == kBlock ? ~__mmask32{0} : (__mmask32{1} << valid) - 1;
-    const __m512i block = _mm512_maskz_loadu_epi16(in_row, scores + i);
-    const uint32_t corners = _mm512_test_epi16_mask(block, block);
-    if (corners == 0) continue;
-    __m512i pairs = _mm512_add_epi32(first, _mm512_setr_epi32(i, 0, i, 0, i, 0, i, 0, i, 0, i, 0,
-                                                              i, 0, i, 0));
-    for (int g = 0; g * kPairs < valid; ++g) {
-      const __mmask8 corner = static_cast<__mmask8>(corners >> (kPairs * g));
-      const __m512i packed = _mm512_maskz_compress_epi64(corner, pairs);
-      const int packed_count = __builtin_popcount(corner);
-      if (valid - g * kPairs >= kPairs) {
-        _mm512_storeu_si512(out + n, packed);
-      } else {
-        _mm512_mask_storeu_epi64(out + n, static_cast<__mmask8>((1u << packed_count) - 1), packed);
-      }
-      n += packed_count;
-      pairs = _mm512_add_epi32(pairs, step);
+    const __mmask32 lanes = valid == kBlock ? ~__mmask32{0} : (__mmask32{1} << valid) - 1;
+    const uint16_t* u = up + i;
+    const uint16_t* r = row + i;
+    const uint16_t* d = down + i;
+    const __m512i s = LoadScores(r, lanes);
+    uint32_t maxima = _mm512_mask_cmpgt_epu16_mask(lanes, s, LoadScores(u - 1, lanes)) &
+                      _mm512_cmpgt_epu16_mask(s, LoadScores(u, lanes)) &
+                      _mm512_cmpgt_epu16_mask(s, LoadScores(u + 1, lanes)) &
+                      _mm512_cmpgt_epu16_mask(s, LoadScores(r - 1, lanes)) &
+                      _mm512_cmpge_epu16_mask(s, LoadScores(r + 1, lanes)) &
+                      _mm512_cmpge_epu16_mask(s, LoadScores(d - 1, lanes)) &
+                      _mm512_cmpge_epu16_mask(s, LoadScores(d, lanes)) &
+                      _mm512_cmpge_epu16_mask(s, LoadScores(d + 1, lanes));
+    while (maxima != 0) {
+      const int j = i + __builtin_ctz(maxima);
+      points[n] = cv::Point(x0 + j, y);
+      scores[n] = row[j];
+      ++n;
+      maxima &= maxima - 1;
     }
   }
   return n;
 }
 #endif
 
-std::vector<internal::CornerListKernel> DetectCornerListKernels() {
-  std::vector<internal::CornerListKernel> kernels;
+std::vector<internal::LocalMaximaKernel> DetectLocalMaximaKernels() {
+  std::vector<internal::LocalMaximaKernel> kernels;
 #if defined(__x86_64__) && defined(__GNUC__)
   __builtin_cpu_init();
-  if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
-      __builtin_cpu_supports("avx512vl")) {
-    kernels.push_back({"avx512", Avx512ListCorners});
+  if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw")) {
+    kernels.push_back({"avx512", Avx512LocalMaxima});
   }
 #endif
-  kernels.push_back({"scalar", ScalarListCorners});
+  kernels.push_back({"scalar", ScalarLocalMaxima});
   return kernels;
 }
 
 }  // namespace
 
 namespace internal {
-const std::vector<CornerListKernel>& CornerListKernels() {
-  static const std::vector<CornerListKernel>* const kernels =
-      new std::vector<CornerListKernel>(DetectCornerListKernels());
+const std::vector<LocalMaximaKernel>& LocalMaximaKernels() {
+  static const std::vector<LocalMaximaKernel>* const kernels =
+      new std::vector<LocalMaximaKernel>(DetectLocalMaximaKernels());
   return *kernels;
 }
 }  // namespace internal
@@ -748,80 +744,61 @@ float HarrisResponse(const cv::Mat& image, int x, int y, int block, double k) {
 
 namespace {
 
-// The candidate corners of a detection: positions in the score map's coordinates, cell by cell
-// (those of cells[k] at begin[k] .. begin[k + 1]), with their scores. While a cell is scored,
-// points[begin .. count) are all its corners and local_maximum says which beat their 8
-// neighbours; once it is done, only those are kept. A corner that does not beat its neighbours
-// then never does: the cells scored before it are final and those after it still hold zeros,
-// which scoring can only raise. points[0 .. count) are in use, the rest is room the corner
-// lists are written into.
+// The candidate corners of a detection: positions in the score map's coordinates and scores,
+// cell by cell (those of cells[k] at begin[k] .. begin[k + 1]), of the corners that beat their
+// 8 neighbours when their cell was scored. A corner that does not then never does: the cells
+// scored before it are final and those after it still hold zeros, which scoring can only
+// raise. [0, count) are in use, the rest is room the lists are written into.
 struct Candidates {
   std::vector<cv::Point> points;
-  std::vector<uint16_t> scores;  // Of points[0 .. count).
+  std::vector<uint16_t> scores;
   size_t count = 0;
-  std::vector<uint8_t> local_maximum;
   std::vector<size_t> begin;
 };
 
-// Keeps, of the cell's corners [cell_begin, count), those that beat their neighbours, in
-// order. Branch-free, as the corner lists: every corner is copied, and the count moves past
-// the local maxima only.
-void KeepLocalMaxima(size_t cell_begin, Candidates* candidates) {
-  std::vector<cv::Point>& points = candidates->points;
-  std::vector<uint16_t>& scores = candidates->scores;
-  size_t kept = cell_begin;
-  for (size_t i = cell_begin; i < candidates->count; ++i) {
-    points[kept] = points[i];
-    scores[kept] = scores[i];
-    kept += candidates->local_maximum[i];
-  }
-  candidates->count = kept;
-}
-
 // Scores `cell` into the map (`padded` is the map's rectangle in the image), halving its
-// threshold until it holds per_cell_target local maxima (eq. 3); appends its candidates and
-// returns how many halvings it took.
+// threshold until it holds per_cell_target local maxima (eq. 3); appends them to the
+// candidates and returns how many halvings it took.
 int ScoreCell(const cv::Mat& image, const cv::Rect& cell, const cv::Rect& padded,
               const Offsets& offsets, int per_cell_target, const AdaptiveFastOptions& options,
               cv::Mat1w* scores, Candidates* candidates) {
   const internal::RowScoresFn row_scores_of = RowScores();
-  static const internal::ListCornersFn list_corners =
-      internal::CornerListKernels().front().list_corners;
-  std::vector<cv::Point>& points = candidates->points;
-  size_t& count = candidates->count;
-  const size_t cell_begin = count;
+  static const internal::LocalMaximaFn local_maxima =
+      internal::LocalMaximaKernels().front().local_maxima;
+  const size_t cell_begin = candidates->count;
   candidates->begin.push_back(cell_begin);
   // Room for every pixel of the cell, grown geometrically (each growth zeroes what it adds).
   const size_t room = cell_begin + static_cast<size_t>(cell.area());
-  if (points.size() < room) points.resize(std::max(room, 2 * points.size()));
+  if (candidates->points.size() < room) {
+    const size_t grown = std::max(room, 2 * candidates->points.size());
+    candidates->points.resize(grown);
+    candidates->scores.resize(grown);
+  }
+  const int x0 = cell.x - padded.x;
   double threshold =
       std::max(options.min_threshold, AdaptiveThreshold(image, cell, options.min_mean));
   for (int attempt = 0;; ++attempt) {
     const int t = IntegerThreshold(threshold);
+    // The kernel writes the cell's whole row of the map: a second attempt leaves nothing of
+    // the first.
     for (int y = cell.y; y < cell.y + cell.height; ++y) {
-      // The map's cell row held zeros: the kernel writes the whole row, its corners listed.
-      uint16_t* const cell_row = scores->ptr<uint16_t>(y - padded.y) + (cell.x - padded.x);
       row_scores_of(image.ptr<uint8_t>(y) + cell.x, offsets.data(), cell.width,
-                    image.cols - kCircleRadius - cell.x, t, options.arc_length, cell_row);
-      count += list_corners(cell_row, cell.width, cell.x - padded.x, y - padded.y,
-                            points.data() + count);
+                    image.cols - kCircleRadius - cell.x, t, options.arc_length,
+                    scores->ptr<uint16_t>(y - padded.y) + x0);
     }
-    candidates->local_maximum.resize(count);
-    candidates->scores.resize(count);
-    int found = 0;
-    for (size_t i = cell_begin; i < count; ++i) {
-      candidates->scores[i] = (*scores)(points[i].y, points[i].x);
-      candidates->local_maximum[i] = IsLocalMaximum(*scores, points[i].x, points[i].y);
-      found += candidates->local_maximum[i];
+    size_t& count = candidates->count;
+    count = cell_begin;
+    for (int y = cell.y - padded.y; y < cell.y + cell.height - padded.y; ++y) {
+      count += local_maxima(scores->ptr<uint16_t>(y - 1) + x0, scores->ptr<uint16_t>(y) + x0,
+                            scores->ptr<uint16_t>(y + 1) + x0, cell.width, x0, y,
+                            candidates->points.data() + count, candidates->scores.data() + count);
     }
+    const int found = static_cast<int>(count - cell_begin);
     const double next = std::max(options.min_threshold, threshold / 2.0);
     if (found >= per_cell_target || attempt >= options.max_halvings ||
         IntegerThreshold(next) >= t) {
-      KeepLocalMaxima(cell_begin, candidates);
       return attempt;
     }
-    for (size_t i = cell_begin; i < count; ++i) (*scores)(points[i].y, points[i].x) = 0;
-    count = cell_begin;
     threshold = next;
   }
 }

@@ -94,17 +94,20 @@ struct RowScoreKernel {
 // same scores (tests compare them).
 const std::vector<RowScoreKernel>& RowScoreKernels();
 
-// A corner-listing kernel: writes (x0 + i, y) for every i < width with scores[i] > 0, in
-// order of i, to out[0 ...] (room for `width` positions, all of which it may write), and
-// returns how many.
-using ListCornersFn = int (*)(const uint16_t* scores, int width, int x0, int y, cv::Point* out);
-struct CornerListKernel {
+// A local-maximum kernel: for every i < width whose score row[i] beats its 8 neighbours in
+// rows up[], row[] and down[] (which hold i - 1 and i + width; strictly those earlier in raster
+// order, equal or more the later ones, so that one pixel of a plateau survives, and a zero
+// never does), in order of i, writes (x0 + i, y) to points[] and row[i] to scores[] (room for
+// `width` each, all of which it may write); returns how many.
+using LocalMaximaFn = int (*)(const uint16_t* up, const uint16_t* row, const uint16_t* down,
+                              int width, int x0, int y, cv::Point* points, uint16_t* scores);
+struct LocalMaximaKernel {
   const char* name;
-  ListCornersFn list_corners;
+  LocalMaximaFn local_maxima;
 };
 // As RowScoreKernels: the kernels this CPU runs, the one detection uses first; all give the
 // same lists (tests compare them).
-const std::vector<CornerListKernel>& CornerListKernels();
+const std::vector<LocalMaximaKernel>& LocalMaximaKernels();
 }  // namespace internal
 
 }  // namespace iamri

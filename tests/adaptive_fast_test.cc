@@ -122,25 +122,47 @@ TEST(RowScoreKernelsTest, AgreeWithTheSegmentTest) {
   EXPECT_GT(corners, 1000);
 }
 
-// Every corner-listing kernel this CPU runs against a plain loop, on rows of every width around
-// the vector kernel's 8 pixels and of every density.
-TEST(CornerListKernelsTest, AgreeWithAPlainLoop) {
+// Every local-maximum kernel this CPU runs against a plain loop, on rows of every width around
+// the vector kernel's 32 pixels, with few and many distinct scores (plateaus) and zeros.
+TEST(LocalMaximaKernelsTest, AgreeWithAPlainLoop) {
   cv::RNG rng(32);
-  ASSERT_FALSE(internal::CornerListKernels().empty());
+  ASSERT_FALSE(internal::LocalMaximaKernels().empty());
   int listed = 0;
-  for (const internal::CornerListKernel& kernel : internal::CornerListKernels()) {
-    for (int width : {0, 1, 7, 8, 9, 15, 16, 17, 30, 31, 32, 33, 63, 64, 65, 96, 101}) {
-      for (double density : {0.0, 0.1, 0.5, 0.9, 1.0}) {
-        std::vector<uint16_t> scores(width);
-        for (uint16_t& s : scores) s = rng.uniform(0.0, 1.0) < density ? rng.uniform(1, 600) : 0;
-        std::vector<cv::Point> expected;
-        for (int i = 0; i < width; ++i) {
-          if (scores[i] != 0) expected.emplace_back(40 + i, 13);
+  for (const internal::LocalMaximaKernel& kernel : internal::LocalMaximaKernels()) {
+    for (int width : {1, 7, 8, 15, 16, 17, 30, 31, 32, 33, 63, 64, 65, 96, 101}) {
+      for (int levels : {2, 4, 600}) {
+        for (double density : {0.1, 0.5, 1.0}) {
+          // Three rows of width + 2 (one more on each side).
+          std::vector<uint16_t> map(3 * (width + 2));
+          for (uint16_t& s : map) {
+            s = rng.uniform(0.0, 1.0) < density ? static_cast<uint16_t>(rng.uniform(1, levels))
+                                                : 0;
+          }
+          const uint16_t* up = map.data() + 1;
+          const uint16_t* row = up + width + 2;
+          const uint16_t* down = row + width + 2;
+          std::vector<cv::Point> expected_points;
+          std::vector<uint16_t> expected_scores;
+          for (int i = 0; i < width; ++i) {
+            const uint16_t s = row[i];
+            if (s > up[i - 1] && s > up[i] && s > up[i + 1] && s > row[i - 1] &&
+                s >= row[i + 1] && s >= down[i - 1] && s >= down[i] && s >= down[i + 1]) {
+              expected_points.emplace_back(40 + i, 13);
+              expected_scores.push_back(s);
+            }
+          }
+          std::vector<cv::Point> points(width, cv::Point(-1, -1));
+          std::vector<uint16_t> scores(width, 9999);
+          const int n =
+              kernel.local_maxima(up, row, down, width, 40, 13, points.data(), scores.data());
+          points.resize(n);
+          scores.resize(n);
+          EXPECT_EQ(points, expected_points)
+              << kernel.name << " width " << width << " levels " << levels << " density "
+              << density;
+          EXPECT_EQ(scores, expected_scores) << kernel.name << " width " << width;
+          listed += n;
         }
-        std::vector<cv::Point> corners(width, cv::Point(-1, -1));
-        corners.resize(kernel.list_corners(scores.data(), width, 40, 13, corners.data()));
-        EXPECT_EQ(corners, expected) << kernel.name << " width " << width << " density " << density;
-        listed += static_cast<int>(corners.size());
       }
     }
   }

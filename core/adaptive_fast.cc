@@ -810,30 +810,36 @@ std::vector<LevelCorner> StrongestCorners(const cv::Mat& image, const std::vecto
                                           const Candidates& candidates, size_t keep_at_most,
                                           const AdaptiveFastOptions& options) {
   std::vector<LevelCorner> corners;
-  std::vector<std::pair<float, cv::Point>> survivors;  // Float: the order of the sort below.
+  // A survivor as its score (high half) and its index among the cell's candidates (low half):
+  // the sort compares the scores only, so its permutation is what it would be on the scores
+  // themselves, and it moves one integer instead of a score and a position.
+  constexpr int kIndexBits = 32;
+  std::vector<uint64_t> survivors;
   for (size_t k = 0; k < cells.size(); ++k) {
     // A corner short of its cell's last row and column has its 8 neighbours in its own cell
     // or in cells scored before it, so the test made when its cell was scored stands; the
     // others are tested again now that the cells to the right and below are scored.
     const int last_x = cells[k].x + cells[k].width - 1 - padded.x;
     const int last_y = cells[k].y + cells[k].height - 1 - padded.y;
+    const size_t begin = candidates.begin[k];
     survivors.clear();
-    for (size_t i = candidates.begin[k]; i < candidates.begin[k + 1]; ++i) {
+    for (size_t i = begin; i < candidates.begin[k + 1]; ++i) {
       const cv::Point& c = candidates.points[i];
       const bool settled = c.x < last_x && c.y < last_y;
       if (settled || IsLocalMaximum(scores, c.x, c.y)) {
-        survivors.emplace_back(static_cast<float>(candidates.scores[i]), c);
+        survivors.push_back((uint64_t{candidates.scores[i]} << kIndexBits) | (i - begin));
       }
     }
     const size_t keep = std::min(survivors.size(), keep_at_most);
     std::partial_sort(survivors.begin(), survivors.begin() + keep, survivors.end(),
-                      [](const auto& a, const auto& b) { return a.first > b.first; });
+                      [](uint64_t a, uint64_t b) { return (a >> kIndexBits) > (b >> kIndexBits); });
     for (size_t i = 0; i < keep; ++i) {
+      const size_t candidate = begin + (survivors[i] & ((uint64_t{1} << kIndexBits) - 1));
       LevelCorner corner;
-      const int x = survivors[i].second.x + padded.x;
-      const int y = survivors[i].second.y + padded.y;
+      const int x = candidates.points[candidate].x + padded.x;
+      const int y = candidates.points[candidate].y + padded.y;
       corner.pt = cv::Point2f(static_cast<float>(x), static_cast<float>(y));
-      corner.fast_score = survivors[i].first;
+      corner.fast_score = static_cast<float>(candidates.scores[candidate]);
       corner.harris = HarrisResponse(image, x, y, options.harris_block, options.harris_k);
       corners.push_back(corner);
     }

@@ -560,12 +560,21 @@ void AddCellSums(const cv::Mat& image, const cv::Rect& cell, int64_t* sum, int64
 
 // Local-maximum listing (internal::LocalMaximaFn).
 
-// One pixel at a time, branch-free: every position is written and the count moves past the
-// local maxima only (whether a corner survives is too irregular for a branch to predict).
+// Without wide vectors, the 8 comparisons cost more than most pixels need: the corners (a few
+// percent of the pixels) are listed first, then tested. Both loops are branch-free (whether a
+// pixel is a corner or survives is too irregular for a branch to predict): every position is
+// written and the count moves past the listed ones only. points[] holds the corners' offsets
+// in between.
 int ScalarLocalMaxima(const uint16_t* up, const uint16_t* row, const uint16_t* down, int width,
                       int x0, int y, cv::Point* points, uint16_t* scores) {
-  int n = 0;
+  int corners = 0;
   for (int i = 0; i < width; ++i) {
+    points[corners].x = i;
+    corners += row[i] != 0;
+  }
+  int n = 0;
+  for (int c = 0; c < corners; ++c) {
+    const int i = points[c].x;
     const uint16_t s = row[i];
     points[n] = cv::Point(x0 + i, y);
     scores[n] = s;

@@ -60,8 +60,10 @@ ABSL_FLAG(std::string, sets,
           "light,scale,blur,oxford,box,env_near,env_far,env_tilt,env_blur,env_light,env_multi,"
           "env_mixed,env_none",
           "Comma-separated sets to run");
-ABSL_FLAG(std::string, configs, "default,paper,index,crowd,sift,orb,ablation,pose",
-          "Configurations run on the envelope sets: default, paper (IAMRI presets), index (the "
+ABSL_FLAG(std::string, configs,
+          "default,paper,no-second-look,index,crowd,sift,orb,ablation,pose",
+          "Configurations run on the envelope sets: default, paper (IAMRI presets), "
+          "no-second-look (the defaults without core/second_look.h), index (the "
           "defaults through the template index; index-N: its vote forced, min_votes N; crowd: "
           "through the index beside --crowd_templates templates of other modules), sift "
           "(SIFT + MAGSAC), orb (ORB + RANSAC), ablation (env_light: enhancement off / paper / "
@@ -672,6 +674,9 @@ class AnchorFinder : public ModuleFinder {
 // The configurations that identify through the template index (see MakeFinder).
 constexpr const char* kIndexConfig = "index";
 constexpr const char* kCrowdConfig = "crowd";
+// The defaults without the second look (core/second_look.h): what that look finds, beside what
+// it costs (bench/microbench.cc, BM_IamriIdentify/no-second-look).
+constexpr const char* kNoSecondLookConfig = "no-second-look";
 
 // What the "paper" configuration is, for the report (meta.csv).
 constexpr const char* kPaperPresetSource = "IdentifierOptions::Preset(\"paper\")";
@@ -705,6 +710,11 @@ absl::StatusOr<std::unique_ptr<ModuleFinder>> MakeFinder(const std::string& conf
   }
   if (config == "orb") {
     return std::unique_ptr<ModuleFinder>(new AnchorFinder(AnchorDetector::Kind::kOrbRansac));
+  }
+  if (config == kNoSecondLookConfig) {
+    IdentifierOptions options;
+    options.second_look.enabled = false;
+    return IamriFinder::Create(options);
   }
   // "crowd": the defaults through the template index, which holds --crowd_templates templates
   // of other modules beside the set's own, as a server knowing many module types.

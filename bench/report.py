@@ -37,6 +37,7 @@ ENVELOPE = ["env_near", "env_far", "env_tilt", "env_blur", "env_light", "env_mul
 ENVELOPE_CONFIGS = [
     ("default", "IAMRI **default** (`IdentifierOptions{}`)"),
     ("paper", "IAMRI **paper** preset"),
+    ("no-second-look", "IAMRI default **without the second look**"),
     ("index", "IAMRI default through the template index (as the server)"),
     ("crowd", "IAMRI default through the index beside the **crowd** (templates of other modules)"),
     ("sift", "SIFT + MAGSAC (anchor)"),
@@ -542,7 +543,9 @@ class Report:
                "5 px from every module of their template), duplicates (a further detection of a "
                "module already found), median identify time per frame (single thread, "
                "templates prepared beforehand). The **default** column is `IdentifierOptions{}`; "
-               f"the **paper** column is the paper preset ({paper}). The **crowd** column "
+               f"the **paper** column is the paper preset ({paper}); the column **without the "
+               "second look** is the defaults with `second_look.enabled = false` "
+               "(core/second_look.h), what that look adds. The **crowd** column "
                "identifies through the template index, which holds "
                f"{self.meta.get('crowd_templates', '?')} templates of other modules beside the "
                "set's own (bench/synthetic.h CrowdTemplates: crops of opencv-doc photographs "

@@ -622,6 +622,56 @@ __attribute__((target("avx512f,avx512bw"))) int Avx512LocalMaxima(
   }
   return n;
 }
+// AVX2: the same on 16 pixels at once. Scores stay below 2^15 (at most 1 + 16 x 255), so the
+// signed 16-bit comparisons order them as unsigned ones; s >= a is "not a > s". A row is
+// covered by blocks of 16, the last one ending at the row's end (its pixels already covered
+// are masked off), so that nothing past the row's neighbour column is read; a row shorter
+// than a block goes to the scalar kernel.
+constexpr int kAvx2ScoreLanes = 16;
+
+__attribute__((target("avx2"))) inline __m256i LoadScores16(const uint16_t* p) {
+  return _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p));
+}
+
+__attribute__((target("avx2,bmi2"))) int Avx2LocalMaxima(const uint16_t* up, const uint16_t* row,
+                                                          const uint16_t* down, int width, int x0,
+                                                          int y, cv::Point* points,
+                                                          uint16_t* scores) {
+  if (width < kAvx2ScoreLanes) {
+    return ScalarLocalMaxima(up, row, down, width, x0, y, points, scores);
+  }
+  constexpr uint32_t kEvenBits = 0x55555555u;  // One bit of each 16-bit lane's two.
+  int n = 0;
+  for (int i = 0; i < width; i += kAvx2ScoreLanes) {
+    const int start = std::min(i, width - kAvx2ScoreLanes);
+    const uint16_t* u = up + start;
+    const uint16_t* r = row + start;
+    const uint16_t* d = down + start;
+    const __m256i s = LoadScores16(r);
+    const __m256i above = _mm256_and_si256(
+        _mm256_and_si256(_mm256_cmpgt_epi16(s, LoadScores16(u - 1)),
+                         _mm256_cmpgt_epi16(s, LoadScores16(u))),
+        _mm256_and_si256(_mm256_cmpgt_epi16(s, LoadScores16(u + 1)),
+                         _mm256_cmpgt_epi16(s, LoadScores16(r - 1))));
+    const __m256i beaten = _mm256_or_si256(
+        _mm256_or_si256(_mm256_cmpgt_epi16(LoadScores16(r + 1), s),
+                        _mm256_cmpgt_epi16(LoadScores16(d - 1), s)),
+        _mm256_or_si256(_mm256_cmpgt_epi16(LoadScores16(d), s),
+                        _mm256_cmpgt_epi16(LoadScores16(d + 1), s)));
+    uint32_t maxima = _pext_u32(
+        static_cast<uint32_t>(_mm256_movemask_epi8(_mm256_andnot_si256(beaten, above))),
+        kEvenBits);
+    maxima &= ~0u << (i - start);  // Pixels the previous block covered.
+    while (maxima != 0) {
+      const int j = start + __builtin_ctz(maxima);
+      points[n] = cv::Point(x0 + j, y);
+      scores[n] = row[j];
+      ++n;
+      maxima &= maxima - 1;
+    }
+  }
+  return n;
+}
 #endif
 
 std::vector<internal::LocalMaximaKernel> DetectLocalMaximaKernels() {
@@ -630,6 +680,9 @@ std::vector<internal::LocalMaximaKernel> DetectLocalMaximaKernels() {
   __builtin_cpu_init();
   if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw")) {
     kernels.push_back({"avx512", Avx512LocalMaxima});
+  }
+  if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("bmi2")) {
+    kernels.push_back({"avx2", Avx2LocalMaxima});
   }
 #endif
   kernels.push_back({"scalar", ScalarLocalMaxima});

@@ -417,19 +417,23 @@ internal::RowScoresFn RowScores() {
 
 int IntegerThreshold(double threshold) { return static_cast<int>(std::floor(threshold)); }
 
-// True when the score at (x, y) beats its 8 neighbours. A pixel must exceed its neighbours
-// earlier in raster order strictly and equal or exceed the later ones, so that exactly one
-// pixel of a plateau survives.
-ABSL_ATTRIBUTE_ALWAYS_INLINE inline bool IsLocalMaximum(const cv::Mat1w& scores, int x, int y) {
-  const uint16_t s = scores(y, x);
-  const uint16_t* up = scores.ptr<uint16_t>(y - 1);
-  const uint16_t* row = scores.ptr<uint16_t>(y);
-  const uint16_t* down = scores.ptr<uint16_t>(y + 1);
+// True when the score row[i] beats its 8 neighbours in rows up[], row[] and down[]. A pixel
+// must exceed its neighbours earlier in raster order strictly and equal or exceed the later
+// ones, so that exactly one pixel of a plateau survives.
+ABSL_ATTRIBUTE_ALWAYS_INLINE inline bool BeatsNeighbours(const uint16_t* up, const uint16_t* row,
+                                                         const uint16_t* down, int i) {
+  const uint16_t s = row[i];
   // Bitwise, not short-circuit: all eight compares always run, so a candidate costs no
   // mispredicted branch (which way the first compare goes is a coin toss among clustered
   // corners); the answer is the same.
-  return (s > up[x - 1]) & (s > up[x]) & (s > up[x + 1]) & (s > row[x - 1]) &
-         (s >= row[x + 1]) & (s >= down[x - 1]) & (s >= down[x]) & (s >= down[x + 1]);
+  return (s > up[i - 1]) & (s > up[i]) & (s > up[i + 1]) & (s > row[i - 1]) &
+         (s >= row[i + 1]) & (s >= down[i - 1]) & (s >= down[i]) & (s >= down[i + 1]);
+}
+
+// BeatsNeighbours at (x, y) of the score map.
+ABSL_ATTRIBUTE_ALWAYS_INLINE inline bool IsLocalMaximum(const cv::Mat1w& scores, int x, int y) {
+  return BeatsNeighbours(scores.ptr<uint16_t>(y - 1), scores.ptr<uint16_t>(y),
+                         scores.ptr<uint16_t>(y + 1), x);
 }
 
 }  // namespace
@@ -575,11 +579,9 @@ int ScalarLocalMaxima(const uint16_t* up, const uint16_t* row, const uint16_t* d
   int n = 0;
   for (int c = 0; c < corners; ++c) {
     const int i = points[c].x;
-    const uint16_t s = row[i];
     points[n] = cv::Point(x0 + i, y);
-    scores[n] = s;
-    n += (s > up[i - 1]) & (s > up[i]) & (s > up[i + 1]) & (s > row[i - 1]) &
-         (s >= row[i + 1]) & (s >= down[i - 1]) & (s >= down[i]) & (s >= down[i + 1]);
+    scores[n] = row[i];
+    n += BeatsNeighbours(up, row, down, i);
   }
   return n;
 }

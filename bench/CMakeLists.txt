@@ -52,3 +52,9 @@ add_executable(iamri_bench_tracking tracking.cc)
 target_link_libraries(iamri_bench_tracking PRIVATE iamri_bench_lib absl::flags absl::flags_parse
                       absl::str_format)
 target_compile_definitions(iamri_bench_tracking PRIVATE IAMRI_DATA_DIR="${IAMRI_DATA_DIR}")
+
+# Server load benchmark (not a test): iamri-server-loadbench --photos=.cache/opencv-doc/data.
+# Latency percentiles from the command line's LatencyStats (client/cli_common.h).
+add_executable(iamri-server-loadbench server_load_benchmark.cc)
+target_link_libraries(iamri-server-loadbench PRIVATE iamri_server iamri_cli_common absl::flags
+                      absl::flags_parse)

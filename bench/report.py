@@ -862,10 +862,10 @@ class Report:
     def section_server_load(self):
         path = os.path.join(self.results, "server_load.md")
         if not os.path.exists(path):
-            return "## Service throughput\n\nNot run (server/iamri-server-loadbench was not built).\n"
+            return "## Service throughput\n\nNot run (bench/iamri-server-loadbench was not built).\n"
         with open(path) as f:
             measured = f.read().strip()
-        return ("## Service throughput (server/iamri-server-loadbench)\n\n"
+        return ("## Service throughput (bench/iamri-server-loadbench)\n\n"
                 "`Identify` through a real iamri-server on loopback against the in-process "
                 "Identifier on the same frames, in the same run; the goal is gRPC throughput "
                 ">= 90 % of in-process at the same worker count (one client keeps only one of "

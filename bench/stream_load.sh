@@ -17,7 +17,7 @@ build="$1"
 sequence="$2"
 out="$3"
 seconds="${IAMRI_LOAD_SECONDS:-20}"
-# The server's background threads run at SCHED_IDLE (server/worker_pool.cc), below its workers
+# The server's background threads run at SCHED_IDLE (server/identification/worker_pool.cc), below its workers
 # even when this script runs niced; the client then runs niced too, beside a normal-priority
 # load on the machine, which the latency shows.
 if [[ "$(nice)" -ne 0 ]]; then

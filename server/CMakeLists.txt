@@ -1,5 +1,8 @@
-# The identification server: domain code without gRPC types (iamri_server_domain), the gRPC
-# callback-API adapter and server assembly (iamri_server), and the iamri-server binary.
+# The identification server, in rooms: identification/ (engine, decoding, worker pool), store/
+# (template stores, synchronisation, registry), security/ (tokens, TLS files), observability/
+# (metrics, logs) make iamri_server_domain, which knows no gRPC; api/ (the gRPC adapter) with
+# security/'s gRPC credentials and the assembly here (server.cc, server_config.cc) make
+# iamri_server; main.cc the iamri-server binary.
 find_package(SQLite3 REQUIRED)
 find_package(ZLIB REQUIRED)
 find_package(gRPC REQUIRED)
@@ -21,20 +24,20 @@ find_package(TIFF REQUIRED)
 pkg_check_modules(WEBP REQUIRED IMPORTED_TARGET libwebp)
 
 add_library(iamri_server_domain
-  auth_tokens.cc
-  frame_decoder.cc
-  identification_engine.cc
-  image_formats.cc
-  log.cc
-  metrics.cc
-  metrics_http_server.cc
-  postgres_template_store.cc
-  sqlite_template_store.cc
-  template_registry.cc
-  template_store.cc
-  template_sync.cc
-  tls_certificates.cc
-  worker_pool.cc
+  identification/frame_decoder.cc
+  identification/identification_engine.cc
+  identification/image_formats.cc
+  identification/worker_pool.cc
+  store/postgres_template_store.cc
+  store/sqlite_template_store.cc
+  store/template_registry.cc
+  store/template_store.cc
+  store/template_sync.cc
+  security/auth_tokens.cc
+  security/tls_certificates.cc
+  observability/log.cc
+  observability/metrics.cc
+  observability/metrics_http_server.cc
 )
 target_include_directories(iamri_server_domain PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(iamri_server_domain
@@ -48,12 +51,12 @@ target_link_libraries(iamri_server_domain
 )
 
 add_library(iamri_server
-  grpc_services.cc
-  grpc_status.cc
-  proto_convert.cc
+  api/grpc_services.cc
+  api/grpc_status.cc
+  api/proto_convert.cc
   server.cc
   server_config.cc
-  tls_server_credentials.cc
+  security/tls_server_credentials.cc
 )
 target_link_libraries(iamri_server
   PUBLIC iamri_server_domain iamri::proto gRPC::grpc++
@@ -63,9 +66,3 @@ target_link_libraries(iamri_server
 add_executable(iamri-server main.cc)
 target_link_libraries(iamri-server PRIVATE iamri_server absl::flags absl::flags_parse
                       absl::flags_usage absl::flags_reflection absl::flat_hash_set)
-
-# Load benchmark (not a test): iamri-server-loadbench --photos=.cache/opencv-doc/data
-add_executable(iamri-server-loadbench load_benchmark.cc)
-# Latency percentiles from the command line's LatencyStats (client/cli_common.h).
-target_link_libraries(iamri-server-loadbench PRIVATE iamri_server iamri_cli_common absl::flags
-                      absl::flags_parse)

@@ -19,7 +19,7 @@
 #include "absl/strings/match.h"
 #include "absl/time/time.h"
 #include "core/status_macros.h"
-#include "server/log.h"
+#include "server/observability/log.h"
 #include "server/server.h"
 #include "server/server_config.h"
 

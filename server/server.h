@@ -13,8 +13,8 @@
 #include "absl/status/statusor.h"
 #include "absl/time/time.h"
 #include "core/identifier.h"
-#include "server/frame_decoder.h"
-#include "server/tls_certificates.h"
+#include "server/identification/frame_decoder.h"
+#include "server/security/tls_certificates.h"
 
 namespace grpc {
 class Server;
@@ -94,7 +94,7 @@ class Server {
     // Kubernetes' gRPC probes); every other call arriving on it is refused UNAUTHENTICATED.
     // -1: none; 0 picks a free one (see health_port()).
     int health_port = -1;
-    // Role tokens file (server/auth_tokens.h); empty: every call is allowed.
+    // Role tokens file (server/security/auth_tokens.h); empty: every call is allowed.
     std::string auth_tokens;
     // The algorithm's options.
     iamri::IdentifierOptions identifier;

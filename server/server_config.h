@@ -12,7 +12,7 @@
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
 #include "iamri/v1/server_config.pb.h"
-#include "server/log.h"
+#include "server/observability/log.h"
 #include "server/server.h"
 
 namespace iamri::server {

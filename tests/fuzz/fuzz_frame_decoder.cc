@@ -4,8 +4,8 @@
 #include <cstddef>
 #include <cstdint>
 
-#include "server/frame_decoder.h"
-#include "server/image_formats.h"
+#include "server/identification/frame_decoder.h"
+#include "server/identification/image_formats.h"
 #include "tests/fuzz/fuzz_support.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {

@@ -9,8 +9,8 @@
 #include <memory>
 
 #include "iamri/v1/identification_service.pb.h"
-#include "server/identification_engine.h"
-#include "server/proto_convert.h"
+#include "server/identification/identification_engine.h"
+#include "server/api/proto_convert.h"
 #include "tests/fuzz/fuzz_support.h"
 
 namespace {

@@ -10,9 +10,9 @@
 
 #include "absl/status/status.h"
 #include "core/identifier.h"
-#include "server/frame_decoder.h"
-#include "server/sqlite_template_store.h"
-#include "server/template_registry.h"
+#include "server/identification/frame_decoder.h"
+#include "server/store/sqlite_template_store.h"
+#include "server/store/template_registry.h"
 
 namespace iamri::fuzz {
 

@@ -7,7 +7,7 @@
 #include <cstdint>
 
 #include "iamri/v1/template_service.pb.h"
-#include "server/proto_convert.h"
+#include "server/api/proto_convert.h"
 #include "tests/fuzz/fuzz_support.h"
 
 namespace {

@@ -13,7 +13,7 @@
 
 #include "iamri/v1/identification_service.pb.h"
 #include "iamri/v1/template_service.pb.h"
-#include "server/identification_engine.h"
+#include "server/identification/identification_engine.h"
 #include "tests/fuzz/fuzz_support.h"
 
 namespace {

@@ -20,7 +20,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "grpc/health/v1/health.grpc.pb.h"
-#include "server/metrics.h"
+#include "server/observability/metrics.h"
 #include "tests/server/test_util.h"
 
 namespace iamri::server::testing {

@@ -17,11 +17,11 @@
 
 #include "absl/synchronization/notification.h"
 #include "core/heap.h"
-#include "server/frame_decoder.h"
-#include "server/identification_engine.h"
-#include "server/sqlite_template_store.h"
-#include "server/template_registry.h"
-#include "server/worker_pool.h"
+#include "server/identification/frame_decoder.h"
+#include "server/identification/identification_engine.h"
+#include "server/store/sqlite_template_store.h"
+#include "server/store/template_registry.h"
+#include "server/identification/worker_pool.h"
 #include "tests/server/test_util.h"
 
 namespace iamri::server::testing {

@@ -13,8 +13,8 @@
 
 #include "absl/strings/match.h"
 #include "absl/strings/str_split.h"
-#include "server/grpc_services.h"
-#include "server/log.h"
+#include "server/api/grpc_services.h"
+#include "server/observability/log.h"
 #include "tests/server/test_util.h"
 
 namespace iamri::server::testing {

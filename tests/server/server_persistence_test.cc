@@ -18,7 +18,7 @@
 #include <thread>
 #include <vector>
 
-#include "server/sqlite_template_store.h"
+#include "server/store/sqlite_template_store.h"
 #include "tests/server/test_util.h"
 
 extern char** environ;

@@ -1,4 +1,4 @@
-#include "server/postgres_template_store.h"
+#include "server/store/postgres_template_store.h"
 
 #include <pqxx/pqxx>
 #include <utility>

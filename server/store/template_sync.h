@@ -15,8 +15,8 @@
 #include "absl/status/statusor.h"
 #include "absl/synchronization/notification.h"
 #include "absl/time/time.h"
-#include "server/template_registry.h"
-#include "server/template_store.h"
+#include "server/store/template_registry.h"
+#include "server/store/template_store.h"
 
 namespace iamri::server {
 

@@ -1,4 +1,4 @@
-#include "server/identification_engine.h"
+#include "server/identification/identification_engine.h"
 
 #include <memory>
 #include <utility>

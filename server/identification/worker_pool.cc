@@ -1,4 +1,4 @@
-#include "server/worker_pool.h"
+#include "server/identification/worker_pool.h"
 
 #include <pthread.h>
 #include <sched.h>

@@ -16,7 +16,7 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
-#include "server/image_formats.h"
+#include "server/identification/image_formats.h"
 
 namespace iamri::server {
 

@@ -1,4 +1,4 @@
-#include "server/template_registry.h"
+#include "server/store/template_registry.h"
 
 #include <algorithm>
 #include <cmath>

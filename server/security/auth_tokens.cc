@@ -1,4 +1,4 @@
-#include "server/auth_tokens.h"
+#include "server/security/auth_tokens.h"
 
 #include <openssl/crypto.h>
 #include <openssl/evp.h>

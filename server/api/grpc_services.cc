@@ -1,4 +1,4 @@
-#include "server/grpc_services.h"
+#include "server/api/grpc_services.h"
 
 #include <atomic>
 #include <chrono>
@@ -18,9 +18,9 @@
 #include "absl/synchronization/mutex.h"
 #include "core/status_macros.h"
 #include "core/timing.h"
-#include "server/grpc_status.h"
-#include "server/log.h"
-#include "server/proto_convert.h"
+#include "server/api/grpc_status.h"
+#include "server/observability/log.h"
+#include "server/api/proto_convert.h"
 
 namespace iamri::server {
 namespace {

@@ -1,4 +1,4 @@
-#include "server/image_formats.h"
+#include "server/identification/image_formats.h"
 
 // clang-format off
 #include <cstdio>  // jpeglib.h needs FILE and size_t declared first.

@@ -1,4 +1,4 @@
-#include "server/tls_server_credentials.h"
+#include "server/security/tls_server_credentials.h"
 
 #include <grpc/grpc.h>
 #include <grpc/grpc_security.h>
@@ -17,7 +17,7 @@ class ReloadableTlsCredentials::Credentials final : public grpc::ServerCredentia
   explicit Credentials(grpc_server_credentials* c_credentials) : c_(c_credentials) {}
   ~Credentials() override { grpc_server_credentials_release(c_); }
 
-  // Authorization happens in the services (server/auth_tokens.h), not in gRPC's processor.
+  // Authorization happens in the services (server/security/auth_tokens.h), not in gRPC's processor.
   void SetAuthMetadataProcessor(const std::shared_ptr<grpc::AuthMetadataProcessor>&) override {}
 
  private:

@@ -20,7 +20,7 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "absl/synchronization/mutex.h"
-#include "server/tls_certificates.h"
+#include "server/security/tls_certificates.h"
 
 struct grpc_ssl_server_certificate_config;
 

@@ -24,7 +24,7 @@
 
 #include "absl/base/thread_annotations.h"
 #include "absl/synchronization/mutex.h"
-#include "server/template_store.h"
+#include "server/store/template_store.h"
 
 namespace iamri::server {
 

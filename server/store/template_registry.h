@@ -29,7 +29,7 @@
 #include "absl/strings/string_view.h"
 #include "absl/synchronization/mutex.h"
 #include "core/identifier.h"
-#include "server/template_store.h"
+#include "server/store/template_store.h"
 
 namespace iamri::server {
 

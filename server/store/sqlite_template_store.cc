@@ -1,4 +1,4 @@
-#include "server/sqlite_template_store.h"
+#include "server/store/sqlite_template_store.h"
 
 #include <sqlite3.h>
 

@@ -14,9 +14,9 @@
 #include "iamri/v1/frame.pb.h"
 #include "iamri/v1/identification_service.pb.h"
 #include "iamri/v1/template_service.pb.h"
-#include "server/frame_decoder.h"
-#include "server/identification_engine.h"
-#include "server/template_registry.h"
+#include "server/identification/frame_decoder.h"
+#include "server/identification/identification_engine.h"
+#include "server/store/template_registry.h"
 
 namespace iamri::server {
 

@@ -1,4 +1,4 @@
-#include "server/template_store.h"
+#include "server/store/template_store.h"
 
 #include <zlib.h>
 
@@ -7,8 +7,8 @@
 
 #include "absl/strings/match.h"
 #include "absl/strings/str_format.h"
-#include "server/postgres_template_store.h"
-#include "server/sqlite_template_store.h"
+#include "server/store/postgres_template_store.h"
+#include "server/store/sqlite_template_store.h"
 
 namespace iamri::server {
 namespace {

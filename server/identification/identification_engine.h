@@ -14,8 +14,8 @@
 #include "absl/status/statusor.h"
 #include "core/identifier.h"
 #include "core/tracker.h"
-#include "server/frame_decoder.h"
-#include "server/template_registry.h"
+#include "server/identification/frame_decoder.h"
+#include "server/store/template_registry.h"
 
 namespace iamri::server {
 

@@ -1,4 +1,4 @@
-#include "server/frame_decoder.h"
+#include "server/identification/frame_decoder.h"
 
 #include <opencv2/imgcodecs.hpp>
 #include <utility>

@@ -1,11 +1,11 @@
-#include "server/template_sync.h"
+#include "server/store/template_sync.h"
 
 #include <string>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
 #include "absl/time/clock.h"
-#include "server/log.h"
+#include "server/observability/log.h"
 
 namespace iamri::server {
 

@@ -26,7 +26,7 @@
 #include "core/timing.h"
 #include "iamri/v1/identification_service.grpc.pb.h"
 #include "iamri/v1/template_service.grpc.pb.h"
-#include "server/log.h"
+#include "server/observability/log.h"
 #include "server/server.h"
 
 ABSL_FLAG(std::string, photos, "", "Folder holding box.png (scripts/fetch-data.sh).");

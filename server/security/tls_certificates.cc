@@ -1,4 +1,4 @@
-#include "server/tls_certificates.h"
+#include "server/security/tls_certificates.h"
 
 #include <openssl/bio.h>
 #include <openssl/err.h>

@@ -24,12 +24,12 @@
 
 #include "iamri/v1/identification_service.grpc.pb.h"
 #include "iamri/v1/template_service.grpc.pb.h"
-#include "server/auth_tokens.h"
-#include "server/frame_decoder.h"
-#include "server/identification_engine.h"
-#include "server/metrics.h"
-#include "server/template_registry.h"
-#include "server/worker_pool.h"
+#include "server/security/auth_tokens.h"
+#include "server/identification/frame_decoder.h"
+#include "server/identification/identification_engine.h"
+#include "server/observability/metrics.h"
+#include "server/store/template_registry.h"
+#include "server/identification/worker_pool.h"
 
 namespace iamri::server {
 

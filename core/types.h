@@ -125,6 +125,31 @@ struct Pose {
   bool ambiguous = false;
 };
 
+// A rigid motion between two frames, millimetres: x_to = rotation * x_from + translation_mm.
+// A module face's placement on the module's body (face frame -> module frame) and a camera's
+// mounting on its observer's body (camera frame -> observer frame) are such motions.
+struct RigidTransform {
+  cv::Matx33d rotation = cv::Matx33d::eye();
+  cv::Vec3d translation_mm;
+};
+
+// One face of a module: a registered template (with its physical size) placed on the body. The
+// face frame is the template's pose frame (origin at the image centre, x along its columns, y
+// along its rows, z = x cross y pointing into the body).
+struct ModuleFace {
+  std::string id;           // Unique within its module.
+  std::string template_id;  // The template that holds the face's image and physical size.
+  RigidTransform placement;  // Face frame -> module frame.
+};
+
+// A robot module as a body with one or more faces. Module frame: the body's own, millimetres.
+struct Module {
+  std::string id;  // Validated like a template id (core/template_id.h).
+  std::string display_name;
+  int64_t version = 0;  // 1 at registration, +1 per overwrite; 0 where no store holds it.
+  std::vector<ModuleFace> faces;
+};
+
 // A template (robot module) found in a frame.
 struct Detection {
   std::string template_id;

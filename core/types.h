@@ -10,6 +10,7 @@
 
 #include <cstdint>
 #include <functional>
+#include <memory>
 #include <opencv2/core.hpp>
 #include <optional>
 #include <string>
@@ -114,9 +115,11 @@ struct CameraIntrinsics {
   std::vector<double> distortion;
 };
 
-// Where a module is in space: x_camera = rotation * x_module + translation_mm. Camera frame:
-// OpenCV's (x right, y down, z forward). Module frame: origin at the centre of the template
-// image, x along its columns, y along its rows, z = x cross y (into the face), millimetres.
+// Where a body is in space: x_camera = rotation * x_body + translation_mm. Camera frame:
+// OpenCV's (x right, y down, z forward). The body frame of a detection's pose is its face's
+// (Detection::pose): origin at the centre of the template image, x along its columns, y along
+// its rows, z = x cross y (into the face), millimetres; that of a module detection's pose is the
+// module's own (ModuleDetection::module_pose).
 struct Pose {
   cv::Matx33d rotation = cv::Matx33d::eye();
   cv::Vec3d translation_mm;
@@ -174,6 +177,39 @@ struct Detection {
   bool tracked = false;
 };
 
+// What a docking controller steers by: where a module's origin is, and how its body is turned,
+// seen from the observer (the body that carries the camera). Observer frame: x forward, y left,
+// z up, millimetres (core/guidance.h).
+struct Guidance {
+  double distance_mm = 0.0;    // From the observer's origin to the module's origin.
+  double bearing_deg = 0.0;    // Of the module's origin about observer z from observer x,
+                               // positive to the left; (-180, 180].
+  double elevation_deg = 0.0;  // Of the module's origin above the observer's x-y plane,
+                               // positive up; [-90, 90].
+  double yaw_deg = 0.0;        // Of the module's x axis about observer z from observer x,
+                               // positive to the left; (-180, 180].
+};
+
+// A module found in a frame: the detections of the faces seen, fitted together as one body
+// (core/module_pose.h).
+struct ModuleDetection {
+  std::string module_id;
+  int64_t module_version = 0;  // Module::version of the module that matched.
+  std::vector<std::string> faces;  // Ids of the faces seen (ModuleFace::id), most inliers first.
+  // face_detections[i] is the detection of faces[i]'s template (outline, homography, face pose).
+  std::vector<Detection> face_detections;
+  // The module frame in the camera frame, fitted jointly to the inliers of every face seen,
+  // with its reprojection error and whether it is ambiguous; set when the camera is known.
+  std::optional<Pose> module_pose;
+  // With IdentifyOptions::camera_mount and a module_pose: the module frame in the observer's
+  // frame (x_observer = rotation * x_module + translation_mm) and the guidance to the module.
+  std::optional<RigidTransform> observer_pose;
+  std::optional<Guidance> guidance;
+  // In a stream (core/tracker.h): the module's track (> 0, the same while it stays in view);
+  // 0 elsewhere.
+  int64_t track_id = 0;
+};
+
 // What to look for in a frame (Identifier::Identify). The server and the clients extend it with
 // the template ids to look for (client::IdentifyOptions, iamri.v1.IdentifyOptions).
 struct IdentifyOptions {
@@ -184,6 +220,13 @@ struct IdentifyOptions {
   // The camera that took the frame: detections of templates with a physical size get a pose
   // (core/pose.h). InvalidArgument when its values are out of range.
   std::optional<CameraIntrinsics> camera;
+  // Modules to find: the detections of their faces' templates (which must be among the
+  // templates identified) become module detections (IdentifyResult::modules), with a module
+  // pose when the camera is known (core/module_pose.h).
+  std::vector<std::shared_ptr<const Module>> modules;
+  // The camera frame in the observer's frame (the camera's mounting on the body that carries
+  // it): module detections with a pose then also get observer_pose and guidance.
+  std::optional<RigidTransform> camera_mount;
   // Asked before each template and each RANSAC round (and between the frame's pyramid levels
   // in Identify); its non-OK answer is returned. Empty: the call runs to its end.
   ContinueCheck should_continue;
@@ -200,6 +243,9 @@ struct IdentifyOptions {
 struct IdentifyResult {
   // Per template in the given (or index) order, best score first.
   std::vector<Detection> detections;
+  // Per module in IdentifyOptions::modules' order, best first; the detections of their faces
+  // are there (ModuleDetection::face_detections), not in `detections`.
+  std::vector<ModuleDetection> modules;
   StageTimings timings;
   int frame_features = 0;  // Features extracted from the frame.
   // Templates identified one by one: all given, or the candidates of a template index.

@@ -4,6 +4,8 @@
 # `iamri` executable.
 find_package(gRPC REQUIRED)
 find_package(nlohmann_json 3 REQUIRED)  # The CLI's JSON Lines (client/json.h).
+# The module file (client/module_file.h): Debian's libyaml-cpp-dev (0.7: the target yaml-cpp).
+find_package(yaml-cpp REQUIRED)
 # The TLS probe (client/tls_probe.h): libssl-dev.
 find_package(OpenSSL REQUIRED)
 include(GNUInstallDirs)
@@ -28,6 +30,7 @@ add_library(iamri_cli_common
   cli_common.cc
   json.cc
   load_command.cc
+  module_file.cc
   offline_identify.cc
   server_commands.cc
   stream_command.cc
@@ -36,7 +39,8 @@ target_include_directories(iamri_cli_common PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(iamri_cli_common PUBLIC iamri::core iamri_client opencv_imgcodecs
                       opencv_imgproc opencv_videoio absl::status absl::statusor absl::strings
                       absl::str_format absl::synchronization Threads::Threads
-                      nlohmann_json::nlohmann_json)
+                      nlohmann_json::nlohmann_json
+                      PRIVATE yaml-cpp)
 
 add_executable(iamri main.cc)
 target_link_libraries(iamri PRIVATE iamri_cli_common)

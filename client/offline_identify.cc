@@ -13,9 +13,7 @@
 #include "core/timing.h"
 
 namespace iamri::cli {
-namespace {
 
-// Reads an image as 8-bit BGR (color) or gray; an empty Mat when it cannot be decoded.
 cv::Mat ReadImage(const std::string& path, int flags) {
   try {
     return cv::imread(path, flags);
@@ -23,8 +21,6 @@ cv::Mat ReadImage(const std::string& path, int flags) {
     return cv::Mat();
   }
 }
-
-}  // namespace
 
 std::string DescribeUnreadable(const std::string& path) {
   std::error_code error;

@@ -9,6 +9,7 @@ add_library(iamri_core
   parallel.cc
   template_index.cc
   matching.cc
+  module.cc
   orientation.cc
   outline.cc
   photometric_refinement.cc

@@ -8,7 +8,7 @@ packages=(
   libopencv-dev libabsl-dev libeigen3-dev
   libgrpc++-dev libprotobuf-dev protobuf-compiler protobuf-compiler-grpc
   libsqlite3-dev zlib1g-dev libpqxx-dev postgresql-15 python3-grpcio python3-protobuf python3-yaml
-  libcivetweb-dev python3-grpc-tools
+  libcivetweb-dev python3-grpc-tools libyaml-cpp-dev
   libgtest-dev libgmock-dev libbenchmark-dev nlohmann-json3-dev
   python3 python3-matplotlib python3-numpy valgrind
   libpng-dev libjpeg-dev libtiff-dev libwebp-dev openssl libssl-dev clang-14 libclang-rt-14-dev

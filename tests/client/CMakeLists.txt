@@ -31,6 +31,12 @@ iamri_client_test(client_cli_test cli_test.cc)
 target_link_libraries(client_cli_test PRIVATE nlohmann_json::nlohmann_json opencv_videoio
                       iamri_test_scene)
 
+# The module file parser (client/module_file.h): no server.
+add_executable(client_module_file_test module_file_test.cc)
+target_link_libraries(client_module_file_test PRIVATE iamri_cli_common GTest::gtest_main)
+gtest_discover_tests(client_module_file_test DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 60
+                     LABELS client)
+
 # Three iamri-server processes on one throwaway PostgreSQL cluster; run alone, since it loads
 # the machine for 30 s and times how fast changes propagate.
 add_executable(client_replicas_test replicas_test.cc)

@@ -1,7 +1,9 @@
 // iamri-server-loadbench: frames per second and p50 / p99 latency of Identify through a real
 // gRPC server on loopback with 1, 2, 4 and 8 concurrent clients, on 848 x 800 frames sent raw
 // and as JPEG, beside the in-process Identifier's throughput on the same frames with the same
-// number of threads. Prints a Markdown table. Not a test: figures depend on the machine.
+// number of threads; then one BatchIdentify call of --batch_frames frames on a server of 1 and
+// of 2 workers (frames not split over idle workers, so that only the batch's own parallelism
+// counts), and the speed-up. Prints Markdown tables. Not a test: figures depend on the machine.
 #include <grpcpp/grpcpp.h>
 #include <unistd.h>
 
@@ -33,6 +35,8 @@ ABSL_FLAG(std::string, photos, "", "Folder holding box.png (scripts/fetch-data.s
 ABSL_FLAG(int, workers, 2, "Server workers, and threads of the in-process run.");
 ABSL_FLAG(int, frames, 120, "Frames identified per configuration.");
 ABSL_FLAG(int, jpeg_quality, 90, "JPEG quality of the encoded frames.");
+ABSL_FLAG(int, batch_frames, 48, "Frames of the BatchIdentify call.");
+ABSL_FLAG(int, batch_repeats, 3, "BatchIdentify calls per server; the fastest counts.");
 
 namespace {
 
@@ -155,6 +159,89 @@ std::vector<std::pair<std::string, Run>> MeasureGrpc(
   return rows;
 }
 
+// Starts a server of `workers` workers (frames split over idle workers or not) with the box
+// registered; null when it does not start.
+std::unique_ptr<Server> StartServer(int workers, bool split_frames, const cv::Mat& box,
+                                    const std::string& data_dir) {
+  Server::Options options;
+  options.port = 0;
+  options.metrics_port = -1;
+  options.workers = workers;
+  options.split_frames = split_frames;
+  options.queue_depth = 64;
+  options.data_dir = data_dir;
+  absl::StatusOr<std::unique_ptr<Server>> server = Server::Start(options);
+  if (!server.ok()) {
+    std::fprintf(stderr, "%s\n", server.status().ToString().c_str());
+    return nullptr;
+  }
+  if (!RegisterBox(**server, box)) return nullptr;
+  return *std::move(server);
+}
+
+// Wall-clock seconds of one BatchIdentify call of `count` frames (from the first write to the
+// last answer); negative when a frame was not answered with its one detection.
+double BatchSeconds(const Server& server, const std::vector<v1::IdentifyRequest>& frames,
+                    int count) {
+  auto stub = v1::IdentificationService::NewStub(
+      grpc::CreateChannel(server.target(), grpc::InsecureChannelCredentials()));
+  grpc::ClientContext context;
+  const Clock::time_point start = Clock::now();
+  auto stream = stub->BatchIdentify(&context);
+  std::thread writer([&] {
+    for (int i = 0; i < count; ++i) {
+      v1::BatchIdentifyRequest request;
+      request.set_frame_id(i);
+      *request.mutable_frame() = frames[i % frames.size()].frame();
+      if (!stream->Write(request)) break;
+    }
+    stream->WritesDone();
+  });
+  int found = 0;
+  v1::FrameResult result;
+  while (stream->Read(&result)) {
+    found += result.status().code() == 0 && result.result().detections_size() == 1 ? 1 : 0;
+  }
+  writer.join();
+  const double seconds = MillisecondsSince(start) / 1000.0;
+  return stream->Finish().ok() && found == count ? seconds : -1.0;
+}
+
+// The BatchIdentify table: seconds of one call on 1 and 2 workers, and the speed-up.
+bool MeasureBatch(const cv::Mat& box, const std::vector<v1::IdentifyRequest>& frames,
+                  const std::string& data_dir) {
+  const int count = absl::GetFlag(FLAGS_batch_frames);
+  double seconds[2] = {0.0, 0.0};
+  for (int workers = 1; workers <= 2; ++workers) {
+    const std::string dir = absl::StrFormat("%s-batch%d", data_dir, workers);
+    std::unique_ptr<Server> server = StartServer(workers, /*split_frames=*/false, box, dir);
+    if (server == nullptr) return false;
+    double best = -1.0;
+    for (int r = 0; r < absl::GetFlag(FLAGS_batch_repeats); ++r) {
+      const double s = BatchSeconds(*server, frames, count);
+      if (s < 0.0) {
+        std::fprintf(stderr, "BatchIdentify on %d workers failed\n", workers);
+        return false;
+      }
+      best = best < 0.0 ? s : std::min(best, s);
+    }
+    seconds[workers - 1] = best;
+    server->Shutdown().IgnoreError();
+    std::error_code ec;
+    std::filesystem::remove_all(dir, ec);
+  }
+  std::printf(
+      "\nBatchIdentify: one call of %d raw %d x %d frames, frames not split over idle workers, "
+      "fastest of %d calls.\n\n",
+      count, kFrameSize.width, kFrameSize.height, absl::GetFlag(FLAGS_batch_repeats));
+  std::printf("| workers | seconds | frames/s |\n|---|---|---|\n");
+  for (int w = 0; w < 2; ++w) {
+    std::printf("| %d | %.3f | %.1f |\n", w + 1, seconds[w], count / seconds[w]);
+  }
+  std::printf("\nBatchIdentify speed-up, 2 workers over 1: %.2f x\n", seconds[0] / seconds[1]);
+  return true;
+}
+
 void PrintTable(int workers, int frames_per_run, const Run& before, const Run& after,
                 const std::vector<std::pair<std::string, Run>>& rows) {
   const double in_process_fps = (before.fps + after.fps) / 2.0;
@@ -200,24 +287,15 @@ int main(int argc, char** argv) {
   // Measured before and after the gRPC rows: the machine's load may change meanwhile.
   const Run before = run_in_process();
 
-  Server::Options options;
-  options.port = 0;
-  options.metrics_port = -1;
-  options.workers = workers;
-  options.queue_depth = 64;
-  options.data_dir = "/tmp/iamri-loadbench-" + std::to_string(getpid());
-  absl::StatusOr<std::unique_ptr<Server>> server = Server::Start(options);
-  if (!server.ok()) {
-    std::fprintf(stderr, "%s\n", server.status().ToString().c_str());
-    return 1;
-  }
-  if (!RegisterBox(**server, box)) return 1;
+  const std::string data_dir = "/tmp/iamri-loadbench-" + std::to_string(getpid());
+  std::unique_ptr<Server> server = StartServer(workers, /*split_frames=*/true, box, data_dir);
+  if (server == nullptr) return 1;
   const std::vector<std::pair<std::string, Run>> rows =
-      MeasureGrpc(**server, frames_per_run, raw, jpeg);
+      MeasureGrpc(*server, frames_per_run, raw, jpeg);
   const Run after = run_in_process();
   PrintTable(workers, frames_per_run, before, after, rows);
-  (*server)->Shutdown().IgnoreError();
+  server->Shutdown().IgnoreError();
   std::error_code ec;
-  std::filesystem::remove_all(options.data_dir, ec);
-  return 0;
+  std::filesystem::remove_all(data_dir, ec);
+  return MeasureBatch(box, raw, data_dir) ? 0 : 1;
 }

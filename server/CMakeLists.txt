@@ -27,6 +27,7 @@ add_library(iamri_server_domain
   identification/frame_decoder.cc
   identification/identification_engine.cc
   identification/image_formats.cc
+  identification/stream_session.cc
   identification/worker_pool.cc
   store/postgres_template_store.cc
   store/sqlite_template_store.cc

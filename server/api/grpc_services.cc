@@ -21,6 +21,7 @@
 #include "server/api/grpc_status.h"
 #include "server/observability/log.h"
 #include "server/api/proto_convert.h"
+#include "server/identification/stream_session.h"
 
 namespace iamri::server {
 namespace {
@@ -240,403 +241,128 @@ grpc::ServerUnaryReactor* ServeUnary(const ServiceContext* c, grpc::CallbackServ
   return reactor;
 }
 
-bool SkipStale(const v1::IdentifyStreamRequest& request) { return request.skip_stale(); }
-bool SkipStale(const v1::BatchIdentifyRequest&) { return false; }
-
-// How the stream's modules are followed (from its first request); nullopt: not at all (batches
-// are not ordered).
-std::optional<iamri::TrackerOptions> Tracking(const v1::IdentifyStreamRequest& request) {
-  if (request.tracking().disabled()) return std::nullopt;
-  return ToTrackerOptions(request.tracking());
+// How the stream is worked on, from its first request: batches are not ordered, so neither
+// skipped as stale nor tracked.
+StreamSettings Settings(const v1::IdentifyStreamRequest& request) {
+  StreamSettings settings;
+  settings.skip_stale = request.skip_stale();
+  if (!request.tracking().disabled()) settings.tracking = ToTrackerOptions(request.tracking());
+  return settings;
 }
-std::optional<iamri::TrackerOptions> Tracking(const v1::BatchIdentifyRequest&) {
-  return std::nullopt;
-}
+StreamSettings Settings(const v1::BatchIdentifyRequest&) { return StreamSettings(); }
 
-// Both streaming methods: reads frames, works on up to max_in_flight of them at once on the
-// pool and writes the answers in the order they finish. With max_in_flight == 1 that is request
-// order. With skip_stale (read from the first request) the stream reads on while a frame is
-// worked on, and when the worker gets free only the newest waiting frame is worked on; the
-// older ones are answered as skipped. A message that is not a Request ends the stream: nothing
-// after it is read, every frame read before it is answered, and the call finishes with
-// INVALID_ARGUMENT.
-//
-// All gRPC operations are started outside mu_ (gRPC may run reactions inline). The reactor
-// deletes itself once gRPC is done with it (OnDone) and no job of it is left in the pool.
+// The frame of a stream request; the frame owns the request its image views.
 template <typename Request>
-class FrameStreamReactor final : public RawBidiReactor {
+StreamFrame ToStreamFrame(Request request) {
+  auto owner = std::make_shared<const Request>(std::move(request));
+  StreamFrame frame;
+  frame.frame_id = owner->frame_id();
+  frame.image = ToImageInput(owner->frame());
+  frame.template_ids = ToTemplateIds(owner->options());
+  frame.options = ToIdentifyOptions(owner->options());
+  frame.owner = std::move(owner);
+  return frame;
+}
+
+// Both streaming methods: the stream's gRPC reads, writes and finish, for a StreamSession
+// (server/identification/stream_session.h), which schedules the frames. Every message is parsed
+// here: one that is not a Request ends the stream (the session answers what was read before it
+// and finishes with INVALID_ARGUMENT).
+//
+// The reactor deletes itself when the session releases it: gRPC is done with the call
+// (OnDone) and no job of the session is left in the pool.
+template <typename Request>
+class FrameStreamReactor final : public RawBidiReactor, private StreamTransport {
  public:
   FrameStreamReactor(const ServiceContext* c, grpc::CallbackServerContext* ctx, const char* method,
                      int max_in_flight, int read_ahead)
-      : c_(c),
-        log_(c, method, ctx, Role::kReader),
-        deadline_(ctx->deadline()),
-        max_in_flight_(max_in_flight),
-        read_ahead_(read_ahead) {
+      : log_(c, method, ctx, Role::kReader),
+        session_(c->engine, c->pool, c->metrics,
+                 StreamSession::Options{method, log_.request_id(), max_in_flight, read_ahead,
+                                        kMaxQueuedAnswers},
+                 [c, deadline = ctx->deadline()] { return CheckCall(c, false, deadline); },
+                 this) {
     constructed_.store(true, std::memory_order_release);
     if (const absl::Status allowed = log_.allowed(); !allowed.ok()) {
-      {
-        absl::MutexLock lock(&mu_);
-        finish_called_ = true;
-      }
-      log_.Finish(allowed, LogFields());
-      this->Finish(ToGrpcStatus(allowed));
+      session_.Refuse(allowed);
       return;
     }
-    {
-      absl::MutexLock lock(&mu_);
-      reading_ = true;
-    }
-    this->StartRead(&read_buffer_);
+    session_.Start();
   }
 
   void OnReadDone(bool ok) override {
     SeeConstruction();
-    // Parsed outside mu_ (a frame may be megabytes): read_buffer_ is this reaction's until the
-    // next StartRead, which only the Pump below decides.
-    Request request;
-    const absl::Status parsed = ok ? ParseRequest(read_buffer_, &request) : absl::OkStatus();
-    read_buffer_.Clear();
-    Actions actions;
-    {
-      absl::MutexLock lock(&mu_);
-      reading_ = false;
-      if (!ok) {
-        read_closed_ = true;
-      } else if (!parsed.ok()) {
-        EndReading(absl::InvalidArgumentError(
-            absl::StrCat("stream message ", frames_ + 1, ": ", parsed.message(),
-                         "; the stream ends there, nothing after it was read")));
-      } else {
-        if (frames_ == 0) {
-          skip_stale_ = SkipStale(request);
-          StartTracking(request);
-        }
-        ++frames_;
-        KeepCamera(&request);
-        if (skip_stale_) {
-          // Every waiting frame is stale now: keep its id for the answer, free its pixels.
-          for (Pending& older : pending_) older.request.reset();
-        }
-        const uint64_t frame_id = request.frame_id();
-        pending_.push_back(
-            Pending{frame_id, std::make_shared<const Request>(std::move(request)), Clock::now()});
-      }
-      actions = Pump();
+    if (!ok) {
+      session_.OnReadEnd();
+      return;
     }
-    Run(actions);
+    // read_buffer_ is this reaction's until the next ReadNext, which the session starts only
+    // after one of the calls below.
+    Request request;
+    const absl::Status parsed = ParseRequest(read_buffer_, &request);
+    read_buffer_.Clear();
+    if (!parsed.ok()) {
+      session_.OnUnreadable(parsed);
+      return;
+    }
+    const StreamSettings settings = Settings(request);
+    session_.OnFrame(ToStreamFrame(std::move(request)), settings);
   }
 
   void OnWriteDone(bool ok) override {
     SeeConstruction();
-    Actions actions;
-    {
-      absl::MutexLock lock(&mu_);
-      writing_ = false;
-      out_.pop_front();
-      if (!ok) client_gone_ = true;
-      actions = Pump();
-    }
-    Run(actions);
+    session_.OnWriteDone(ok);
   }
 
   void OnCancel() override {
     SeeConstruction();
-    cancelled_.store(true);
-    Actions actions;
-    {
-      absl::MutexLock lock(&mu_);
-      actions = Pump();
-    }
-    Run(actions);
+    session_.OnCancel();
   }
 
   void OnDone() override {
     SeeConstruction();
-    bool destroy = false;
-    {
-      absl::MutexLock lock(&mu_);
-      done_ = true;
-      destroy = in_flight_ == 0 && background_ == 0;
-    }
-    if (destroy) delete this;
+    session_.OnClosed();
   }
 
  private:
-  struct Pending {
-    uint64_t frame_id = 0;
-    std::shared_ptr<const Request> request;  // Null once the frame is known to be stale.
-    Clock::time_point received;
-    // Frames of the stream skipped as stale just before this one (the tracker's motion model
-    // predicts over them).
-    int skipped_before = 0;
-  };
-  // gRPC operations decided under mu_, started after releasing it.
-  struct Actions {
-    bool read = false;
-    const grpc::ByteBuffer* write = nullptr;
-    std::optional<grpc::Status> finish;
-  };
+  void ReadNext() override { this->StartRead(&read_buffer_); }
 
-  void Run(const Actions& actions) {
-    if (actions.read) this->StartRead(&read_buffer_);
-    if (actions.write != nullptr) this->StartWrite(actions.write);
-    if (actions.finish) this->Finish(*actions.finish);  // Last: `this` may be deleted after.
-  }
-
-  absl::Status CheckContinue() const { return CheckCall(c_, cancelled_.load(), deadline_); }
-
-  // Reads no further message; the call finishes with `error` once every frame read is answered.
-  void EndReading(absl::Status error) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
-    read_closed_ = true;
-    if (stream_error_.ok()) stream_error_ = std::move(error);
-  }
-
-  // `result` serialized at the end of the answers to write.
-  void Queue(const v1::FrameResult& result) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
-    out_.emplace_back();
-    const absl::Status serialized = SerializeResponse(result, &out_.back());
-    if (serialized.ok()) return;
-    out_.pop_back();
-    EndReading(serialized);
-  }
-
-  // A frame without a camera uses the last one the stream gave.
-  void KeepCamera(Request* request) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
-    if (request->options().has_camera()) {
-      camera_ = request->options().camera();
-    } else if (camera_) {
-      *request->mutable_options()->mutable_camera() = *camera_;
-    }
-  }
-
-  // The stream's tracker, when its first request asks for tracking (no identification here).
-  void StartTracking(const Request& first) {
-    const std::optional<iamri::TrackerOptions> options = Tracking(first);
-    if (!options) return;
-    absl::MutexLock lock(&tracker_mu_);
-    absl::StatusOr<std::unique_ptr<iamri::Tracker>> tracker = c_->engine->NewTracker(*options);
-    if (tracker.ok()) {
-      tracker_ = *std::move(tracker);
-    } else {
-      tracking_status_ = absl::InvalidArgumentError(
-          absl::StrCat("stream tracking: ", tracker.status().message()));
-    }
-  }
-
-  // Worker thread: identify one frame (with the stream's tracker, one frame at a time).
-  v1::FrameResult Process(const Pending& pending) {
-    const double queue_ms = MillisecondsSince(pending.received);
+  absl::Status Send(const StreamAnswer& answer) override {
     v1::FrameResult result;
-    result.set_frame_id(pending.request->frame_id());
-    const v1::IdentifyOptions& options = pending.request->options();
-    absl::StatusOr<iamri::IdentifyResult> identified;
-    iamri::Tracker* deferring = nullptr;  // The tracker deferred a whole frame.
-    {
-      absl::MutexLock lock(&tracker_mu_);
-      const ImageInput image = ToImageInput(pending.request->frame());
-      const auto check = [this] { return CheckContinue(); };
-      if (!tracking_status_.ok()) {
-        identified = tracking_status_;
-      } else if (!tracker_) {
-        identified = c_->engine->Run(image, ToTemplateIds(options), ToIdentifyOptions(options),
-                                     check);
-      } else {
-        tracker_->Skip(pending.skipped_before);
-        absl::StatusOr<iamri::TrackedFrame> tracked = c_->engine->RunTracked(
-            image, ToTemplateIds(options), ToIdentifyOptions(options), check, tracker_.get());
-        identified = tracked.ok() ? absl::StatusOr<iamri::IdentifyResult>(
-                                        std::move(tracked->result))
-                                  : tracked.status();
-        if (tracked.ok() && tracked->full_frame_deferred) deferring = tracker_.get();
-      }
-    }
-    if (deferring != nullptr) Defer(deferring, options);
-    const absl::Status status = identified.status();
-    ToProto(status, result.mutable_status());
-    int detections = 0;
-    if (identified.ok()) {
-      identified->timings.queue_ms = queue_ms;
-      ToProto(*identified, result.mutable_result());
-      detections = static_cast<int>(identified->detections.size());
-    }
-    c_->metrics->RecordFrame(log_.method(), status.code(),
-                             MillisecondsSince(pending.received) / 1000.0, detections);
-    LogLine(LogLevel::kDebug, "frame",
-            LogFields()
-                .Add("request_id", log_.request_id())
-                .Add("method", log_.method())
-                .Add("frame_id", static_cast<int64_t>(pending.request->frame_id()))
-                .Add("code", absl::StatusCodeToString(status.code()))
-                .Add("detections", detections));
-    return result;
+    result.set_frame_id(answer.frame_id);
+    result.set_skipped(answer.skipped);
+    ToProto(answer.result.status(), result.mutable_status());
+    if (answer.result.ok() && !answer.skipped) ToProto(*answer.result, result.mutable_result());
+    write_buffer_.Clear();
+    IAMRI_RETURN_IF_ERROR(SerializeResponse(result, &write_buffer_));
+    this->StartWrite(&write_buffer_);
+    return absl::OkStatus();
   }
 
-  // Worker thread: the whole frame `tracker` deferred is identified by a background thread of
-  // the pool (as the CPU the workers leave allows) while the stream's frames go on.
-  void Defer(iamri::Tracker* tracker, const v1::IdentifyOptions& options) {
-    {
-      absl::MutexLock lock(&mu_);
-      ++background_;
-    }
-    auto identify = [this, tracker, ids = ToTemplateIds(options),
-                     look_for = ToIdentifyOptions(options)] {
-      const Clock::time_point start = Clock::now();
-      const absl::Status identified = c_->engine->IdentifyDeferred(
-          ids, look_for, [this] { return CheckContinue(); }, tracker);
-      LogLine(LogLevel::kDebug, "deferred full frame",
-              LogFields()
-                  .Add("request_id", log_.request_id())
-                  .Add("code", absl::StatusCodeToString(identified.code()))
-                  .Add("ms", MillisecondsSince(start)));
-      OnBackgroundDone();
-    };
-    const absl::Status submitted =
-        c_->pool->TrySubmit(std::move(identify), WorkerPool::Priority::kBackground);
-    if (!submitted.ok()) {
-      tracker->CancelDeferred();
-      OnBackgroundDone();
-    }
+  void Close(const absl::Status& status, const StreamSummary& summary) override {
+    log_.Finish(status, LogFields()
+                            .Add("frames", summary.frames)
+                            .Add("skipped", summary.skipped)
+                            .Add("errors", summary.errors));
+    this->Finish(ToGrpcStatus(status));
   }
 
-  void OnBackgroundDone() {
-    bool destroy = false;
-    {
-      absl::MutexLock lock(&mu_);
-      --background_;
-      destroy = done_ && in_flight_ == 0 && background_ == 0;
-    }
-    if (destroy) delete this;
-  }
+  void Release() override { delete this; }
 
-  void OnFrameDone(v1::FrameResult result) {
-    Actions actions;
-    bool destroy = false;
-    {
-      absl::MutexLock lock(&mu_);
-      --in_flight_;
-      if (!finish_called_) {
-        if (result.status().code() != 0) ++errors_;
-        Queue(result);
-        actions = Pump();
-      }
-      destroy = done_ && in_flight_ == 0 && background_ == 0;
-    }
-    if (destroy) {
-      delete this;
-      return;
-    }
-    Run(actions);
-  }
-
-  Actions Pump() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
-    Actions actions;
-    if (finish_called_) return actions;
-    const bool stopping = cancelled_.load() || client_gone_;
-    if (stopping) {
-      pending_.clear();
-    } else {
-      if (skip_stale_ && in_flight_ == 0) {
-        int skipped_now = 0;
-        while (pending_.size() > 1) {
-          v1::FrameResult skipped;
-          skipped.set_frame_id(pending_.front().frame_id);
-          skipped.set_skipped(true);
-          skipped.mutable_status()->set_code(0);
-          Queue(skipped);
-          c_->metrics->RecordSkippedFrame(log_.method());
-          ++skipped_;
-          skipped_now += 1 + pending_.front().skipped_before;
-          pending_.pop_front();
-        }
-        if (!pending_.empty()) pending_.front().skipped_before += skipped_now;
-      }
-      while (in_flight_ < max_in_flight_ && !pending_.empty()) {
-        Pending next = std::move(pending_.front());
-        pending_.pop_front();
-        const uint64_t frame_id = next.frame_id;
-        absl::Status submitted = c_->pool->TrySubmit([this, next] { OnFrameDone(Process(next)); });
-        if (submitted.ok()) {
-          ++in_flight_;
-        } else {
-          v1::FrameResult refused;
-          refused.set_frame_id(frame_id);
-          ToProto(submitted, refused.mutable_status());
-          c_->metrics->RecordFrame(log_.method(), submitted.code(), 0.0, 0);
-          ++errors_;
-          Queue(refused);
-        }
-      }
-      const size_t window = static_cast<size_t>(max_in_flight_ + read_ahead_);
-      if (!reading_ && !read_closed_ && pending_.size() + out_.size() < kMaxQueuedAnswers &&
-          (skip_stale_ || in_flight_ + pending_.size() < window)) {
-        reading_ = true;
-        actions.read = true;
-      }
-      if (!writing_ && !out_.empty()) {
-        writing_ = true;
-        actions.write = &out_.front();
-      }
-    }
-    const bool drained = read_closed_ && pending_.empty() && in_flight_ == 0 && out_.empty();
-    if (!writing_ && (stopping || drained)) {
-      finish_called_ = true;
-      absl::Status status = stream_error_;
-      if (stopping) {
-        status = CheckContinue();
-        if (status.ok()) status = absl::CancelledError("the client went away");
-      }
-      log_.Finish(status,
-                  LogFields().Add("frames", frames_).Add("skipped", skipped_).Add("errors", errors_));
-      actions.finish = ToGrpcStatus(status);
-    }
-    return actions;
-  }
-
-  const ServiceContext* const c_;
   const CallLog log_;
-  const SystemTime deadline_;
-  const int max_in_flight_;
-  const int read_ahead_;
-  std::atomic<bool> cancelled_{false};
   // gRPC hands the reactor from the thread that constructed it to the threads that call it
   // back through synchronisation inside libgrpc, which ThreadSanitizer does not see (Debian's
   // gRPC is not built with it): every reaction first acquires what the constructor released,
-  // so that TSan sees the construction (mu_ included) ordered before it. One atomic load.
+  // so that TSan sees the construction (the session's included) ordered before it. One atomic
+  // load.
   std::atomic<bool> constructed_{false};
   void SeeConstruction() const {
     static_cast<void>(constructed_.load(std::memory_order_acquire));
   }
-  grpc::ByteBuffer read_buffer_;  // Owned by gRPC while reading_.
-
-  absl::Mutex mu_;
-  bool reading_ ABSL_GUARDED_BY(mu_) = false;
-  bool read_closed_ ABSL_GUARDED_BY(mu_) = false;
-  bool writing_ ABSL_GUARDED_BY(mu_) = false;
-  bool client_gone_ ABSL_GUARDED_BY(mu_) = false;
-  bool finish_called_ ABSL_GUARDED_BY(mu_) = false;
-  bool done_ ABSL_GUARDED_BY(mu_) = false;
-  bool skip_stale_ ABSL_GUARDED_BY(mu_) = false;
-  int in_flight_ ABSL_GUARDED_BY(mu_) = 0;
-  // Deferred whole frames not yet given back to the tracker (at most one).
-  int background_ ABSL_GUARDED_BY(mu_) = 0;
-  std::deque<Pending> pending_ ABSL_GUARDED_BY(mu_);
-  std::deque<grpc::ByteBuffer> out_ ABSL_GUARDED_BY(mu_);  // Serialized; front is being written.
-  // Why reading ended early (a malformed message); the call's status once all is answered.
-  absl::Status stream_error_ ABSL_GUARDED_BY(mu_);
-  int frames_ ABSL_GUARDED_BY(mu_) = 0;
-  int skipped_ ABSL_GUARDED_BY(mu_) = 0;
-  int errors_ ABSL_GUARDED_BY(mu_) = 0;
-  std::optional<v1::CameraIntrinsics> camera_ ABSL_GUARDED_BY(mu_);
-  // The stream's tracking state; taken by the one frame being worked on (IdentifyStream works
-  // on one frame at a time).
-  absl::Mutex tracker_mu_;
-  // Set once, by the first request. Its deferred whole frames are identified beside the frames
-  // (the Tracker is thread-safe for that).
-  std::unique_ptr<iamri::Tracker> tracker_ ABSL_GUARDED_BY(tracker_mu_);
-  absl::Status tracking_status_ ABSL_GUARDED_BY(tracker_mu_);
+  grpc::ByteBuffer read_buffer_;   // Owned by gRPC while a read is started.
+  grpc::ByteBuffer write_buffer_;  // Owned by gRPC while a write is started.
+  StreamSession session_;
 };
-
 }  // namespace
 
 grpc::ServerUnaryReactor* TemplateServiceImpl::RegisterTemplate(grpc::CallbackServerContext* ctx,

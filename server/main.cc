@@ -41,7 +41,9 @@ ABSL_FLAG(std::string, store, kDefaults.store,
           "empty for the SQLite store in --data-dir.");
 ABSL_FLAG(absl::Duration, resync_interval, kDefaults.resync_interval,
           "Shared store: full comparison with the database besides its change notices, e.g. 30s.");
-ABSL_FLAG(int, workers, kDefaults.workers, "Worker threads; 0 means one per core.");
+ABSL_FLAG(int, workers, kDefaults.workers,
+          "Worker threads; 0 means one per CPU the process may use (its cores within its "
+          "cgroup's CPU quota, e.g. a container's CPU limit).");
 ABSL_FLAG(int, queue_depth, kDefaults.queue_depth,
           "Jobs that may wait for a worker; beyond, calls get RESOURCE_EXHAUSTED.");
 ABSL_FLAG(bool, split_frames, kDefaults.split_frames,

@@ -9,7 +9,6 @@
 #include <limits>
 #include <mutex>
 #include <opencv2/core/utility.hpp>
-#include <thread>
 #include <utility>
 
 #include "absl/strings/match.h"
@@ -22,6 +21,7 @@
 #include "iamri/v1/template_service.grpc.pb.h"
 #include "server/security/auth_tokens.h"
 #include "server/api/grpc_services.h"
+#include "server/identification/cpu_quota.h"
 #include "server/identification/identification_engine.h"
 #include "server/observability/log.h"
 #include "server/observability/metrics.h"
@@ -128,7 +128,8 @@ std::string Server::target() const { return HostPort(options_.listen, port_); }
 absl::StatusOr<std::unique_ptr<Server>> Server::Start(const Options& options) {
   IAMRI_RETURN_IF_ERROR(options.Validate());
   std::unique_ptr<Server> s(new Server(options));
-  const int cores = std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
+  // The cores this process may use: a container's CPU limit counts, not the node's cores.
+  const int cores = AvailableCpus();
   const int workers = options.workers > 0 ? options.workers : cores;
   // OpenCV's own thread pool, set here, once, before anything calls OpenCV: each worker runs
   // one frame on one core, so with one worker per core (the default) OpenCV runs sequentially

@@ -51,7 +51,8 @@ class Server {
     // Shared stores: full comparison of the templates held with the store's, besides the
     // change notices that arrive within a second (see TemplateSync).
     absl::Duration resync_interval = absl::Seconds(30);
-    // Worker threads; 0 means one per core.
+    // Worker threads; 0 means one per CPU the process may use (its cores within its cgroup's
+    // CPU quota: server/identification/cpu_quota.h).
     int workers = 0;
     // Jobs that may wait for a worker; beyond, calls get RESOURCE_EXHAUSTED at once.
     int queue_depth = 64;

@@ -7,16 +7,20 @@
 #include <atomic>
 #include <cstddef>
 #include <cstdint>
+#include <filesystem>
+#include <fstream>
+#include <functional>
 #include <memory>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
-#include <functional>
+#include <optional>
 #include <string>
 #include <thread>
 #include <vector>
 
 #include "absl/synchronization/notification.h"
 #include "core/heap.h"
+#include "server/identification/cpu_quota.h"
 #include "server/identification/frame_decoder.h"
 #include "server/identification/identification_engine.h"
 #include "server/store/sqlite_template_store.h"
@@ -579,6 +583,61 @@ TEST(FrameDecoderTest, WrapsRawPixelsWithStride) {
   EXPECT_EQ(DecodeImage(short_by_one, DecodeLimits()).status().code(),
             absl::StatusCode::kInvalidArgument);
 }
+
+// `text` written to `path`, its folders made.
+void WriteFileAt(const std::string& path, const std::string& text) {
+  std::filesystem::create_directories(std::filesystem::path(path).parent_path());
+  std::ofstream(path) << text;
+}
+
+// --workers 0 under a CPU limit (issue 36 row 2): cgroup v2's cpu.max, the smallest quota on
+// the way up; "max" is none.
+TEST(CpuQuotaTest, ReadsCgroupV2CpuMax) {
+  const std::string root = MakeTempDir("cgroup2");
+  WriteFileAt(root + "/kubepods/pod1/cpu.max", "max 100000\n");
+  WriteFileAt(root + "/kubepods/pod1/app/cpu.max", "200000 100000\n");
+  const std::optional<double> two = CgroupCpuQuota(root, "0::/kubepods/pod1/app\n");
+  ASSERT_TRUE(two.has_value());
+  EXPECT_DOUBLE_EQ(*two, 2.0);
+  EXPECT_EQ(CpusWithin(64, two), 2);
+  // An ancestor's smaller quota counts; a fraction of a CPU rounds up.
+  WriteFileAt(root + "/kubepods/pod1/cpu.max", "150000 100000\n");
+  EXPECT_EQ(CpusWithin(64, CgroupCpuQuota(root, "0::/kubepods/pod1/app\n")), 2);
+  WriteFileAt(root + "/kubepods/pod1/cpu.max", "50000 100000\n");
+  EXPECT_EQ(CpusWithin(64, CgroupCpuQuota(root, "0::/kubepods/pod1/app\n")), 1);
+  // No quota anywhere: every core.
+  WriteFileAt(root + "/kubepods/pod1/cpu.max", "max 100000\n");
+  WriteFileAt(root + "/kubepods/pod1/app/cpu.max", "max 100000\n");
+  EXPECT_FALSE(CgroupCpuQuota(root, "0::/kubepods/pod1/app\n").has_value());
+  EXPECT_EQ(CpusWithin(8, std::nullopt), 8);
+  // Inside a container (cgroup namespace): /proc shows "/" and the mount's root is the
+  // container's cgroup.
+  WriteFileAt(root + "/cpu.max", "300000 100000\n");
+  EXPECT_EQ(CpusWithin(64, CgroupCpuQuota(root, "0::/\n")), 3);
+  // A quota above the cores leaves the cores.
+  EXPECT_EQ(CpusWithin(2, CgroupCpuQuota(root, "0::/\n")), 2);
+}
+
+// cgroup v1: cpu.cfs_quota_us over cpu.cfs_period_us of the cpu controller's hierarchy
+// (mounted as "cpu,cpuacct"); -1 is none.
+TEST(CpuQuotaTest, ReadsCgroupV1CfsQuota) {
+  const std::string root = MakeTempDir("cgroup1");
+  const std::string self =
+      "12:memory:/docker/abc\n4:cpu,cpuacct:/docker/abc\n1:name=systemd:/docker/abc\n";
+  WriteFileAt(root + "/cpu,cpuacct/docker/abc/cpu.cfs_quota_us", "-1\n");
+  WriteFileAt(root + "/cpu,cpuacct/docker/abc/cpu.cfs_period_us", "100000\n");
+  EXPECT_FALSE(CgroupCpuQuota(root, self).has_value());
+  WriteFileAt(root + "/cpu,cpuacct/docker/abc/cpu.cfs_quota_us", "250000\n");
+  const std::optional<double> quota = CgroupCpuQuota(root, self);
+  ASSERT_TRUE(quota.has_value());
+  EXPECT_DOUBLE_EQ(*quota, 2.5);
+  EXPECT_EQ(CpusWithin(16, quota), 3);
+  // The memory line's files do not count; malformed files are no quota.
+  WriteFileAt(root + "/cpu,cpuacct/docker/abc/cpu.cfs_quota_us", "lots\n");
+  EXPECT_FALSE(CgroupCpuQuota(root, self).has_value());
+  EXPECT_FALSE(CgroupCpuQuota(root, "").has_value());
+}
+
 
 // Ids of the templates an index snapshot holds, in its order.
 std::vector<std::string> IndexIds(const iamri::TemplateIndex& index) {

@@ -42,8 +42,7 @@ std::vector<std::string> SelfAndAncestors(absl::string_view path) {
 
 // CPUs of a v2 cpu.max line: "QUOTA PERIOD" or "max PERIOD".
 std::optional<double> ParseCpuMax(absl::string_view line) {
-  const std::vector<absl::string_view> parts =
-      absl::StrSplit(line, ' ', absl::SkipWhitespace());
+  const std::vector<absl::string_view> parts = absl::StrSplit(line, ' ', absl::SkipWhitespace());
   int64_t quota = 0;
   int64_t period = 0;
   if (parts.size() != 2 || !absl::SimpleAtoi(parts[0], &quota) ||

@@ -7,8 +7,8 @@
 
 namespace iamri::server {
 
-StreamSession::StreamSession(const IdentificationEngine* engine, WorkerPool* pool,
-                             Metrics* metrics, Options options, iamri::ContinueCheck call_check,
+StreamSession::StreamSession(const IdentificationEngine* engine, WorkerPool* pool, Metrics* metrics,
+                             Options options, iamri::ContinueCheck call_check,
                              StreamTransport* transport)
     : engine_(engine),
       pool_(pool),
@@ -77,10 +77,10 @@ void StreamSession::OnUnreadable(const absl::Status& why) {
   {
     absl::MutexLock lock(&mu_);
     reading_ = false;
-    EndReading(absl::Status(why.code(), absl::StrCat("stream message ", summary_.frames + 1, ": ",
-                                                     why.message(),
-                                                     "; the stream ends there, nothing after it "
-                                                     "was read")));
+    EndReading(absl::Status(
+        why.code(), absl::StrCat("stream message ", summary_.frames + 1, ": ", why.message(),
+                                 "; the stream ends there, nothing after it "
+                                 "was read")));
     actions = Pump();
   }
   Run(std::move(actions));
@@ -143,13 +143,12 @@ void StreamSession::Answer(StreamAnswer answer) {
 
 void StreamSession::StartTracking(const StreamSettings& settings) {
   if (!settings.tracking) return;
-  absl::StatusOr<std::unique_ptr<iamri::Tracker>> tracker =
-      engine_->NewTracker(*settings.tracking);
+  absl::StatusOr<std::unique_ptr<iamri::Tracker>> tracker = engine_->NewTracker(*settings.tracking);
   if (tracker.ok()) {
     tracker_ = *std::move(tracker);
   } else {
-    tracking_status_ = absl::InvalidArgumentError(
-        absl::StrCat("stream tracking: ", tracker.status().message()));
+    tracking_status_ =
+        absl::InvalidArgumentError(absl::StrCat("stream tracking: ", tracker.status().message()));
   }
 }
 
@@ -172,8 +171,7 @@ void StreamSession::SubmitFrames() {
   while (in_flight_ < options_.max_in_flight && !pending_.empty()) {
     auto next = std::make_shared<const Pending>(std::move(pending_.front()));
     pending_.pop_front();
-    const absl::Status submitted =
-        pool_->TrySubmit([this, next] { OnJobDone(Identify(*next)); });
+    const absl::Status submitted = pool_->TrySubmit([this, next] { OnJobDone(Identify(*next)); });
     if (submitted.ok()) {
       ++in_flight_;
       continue;
@@ -262,8 +260,8 @@ StreamAnswer StreamSession::Identify(const Pending& pending) {
   } else {
     absl::MutexLock lock(&tracker_mu_);
     tracker_->Skip(pending.skipped_before);
-    absl::StatusOr<iamri::TrackedFrame> tracked = engine_->RunTracked(
-        frame.image, frame.template_ids, frame.options, check, tracker_.get());
+    absl::StatusOr<iamri::TrackedFrame> tracked =
+        engine_->RunTracked(frame.image, frame.template_ids, frame.options, check, tracker_.get());
     if (tracked.ok()) {
       answer.result = std::move(tracked->result);
       deferred = tracked->full_frame_deferred;

@@ -172,8 +172,8 @@ class StreamSessionTest : public ::testing::Test {
     spec.id = "box";
     spec.image = box_;
     ASSERT_TRUE(registry_->Register(spec).ok());
-    engine_ = std::make_unique<IdentificationEngine>(identifier_.get(), registry_.get(),
-                                                     DecodeLimits());
+    engine_ =
+        std::make_unique<IdentificationEngine>(identifier_.get(), registry_.get(), DecodeLimits());
   }
 
   void StartPool(int workers) {
@@ -364,8 +364,7 @@ TEST_F(StreamSessionTest, UnreadableMessageEndsTheStreamAfterTheFramesBeforeIt) 
   EXPECT_EQ(answers[0].frame_id, 1u);
   EXPECT_EQ(answers[1].frame_id, 2u);
   EXPECT_EQ(transport.status().code(), absl::StatusCode::kInvalidArgument);
-  EXPECT_NE(transport.status().message().find("stream message 3: not a frame"),
-            std::string::npos)
+  EXPECT_NE(transport.status().message().find("stream message 3: not a frame"), std::string::npos)
       << transport.status();
 }
 

@@ -34,9 +34,7 @@ void StreamSession::Refuse(const absl::Status& status) {
 }
 
 void StreamSession::OnFrame(StreamFrame frame, const StreamSettings& settings) {
-  Actions actions;
-  {
-    absl::MutexLock lock(&mu_);
+  Update([&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
     reading_ = false;
     if (summary_.frames == 0) {
       skip_stale_ = settings.skip_stale;
@@ -56,63 +54,48 @@ void StreamSession::OnFrame(StreamFrame frame, const StreamSettings& settings) {
       }
     }
     pending_.push_back(Pending{std::move(frame), Clock::now()});
-    actions = Pump();
-  }
-  Run(std::move(actions));
+  });
 }
 
 void StreamSession::OnReadEnd() {
-  Actions actions;
-  {
-    absl::MutexLock lock(&mu_);
+  Update([&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
     reading_ = false;
     read_closed_ = true;
-    actions = Pump();
-  }
-  Run(std::move(actions));
+  });
 }
 
 void StreamSession::OnUnreadable(const absl::Status& why) {
-  Actions actions;
-  {
-    absl::MutexLock lock(&mu_);
+  Update([&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
     reading_ = false;
     EndReading(absl::Status(
         why.code(), absl::StrCat("stream message ", summary_.frames + 1, ": ", why.message(),
                                  "; the stream ends there, nothing after it "
                                  "was read")));
-    actions = Pump();
-  }
-  Run(std::move(actions));
+  });
 }
 
 void StreamSession::OnWriteDone(bool ok) {
-  Actions actions;
-  {
-    absl::MutexLock lock(&mu_);
+  Update([&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
     sending_ = false;
     answers_.pop_front();
     if (!ok) client_gone_ = true;
-    actions = Pump();
-  }
-  Run(std::move(actions));
+  });
 }
 
 void StreamSession::OnCancel() {
   cancelled_.store(true);
-  Actions actions;
-  {
-    absl::MutexLock lock(&mu_);
-    actions = Pump();
-  }
-  Run(std::move(actions));
+  Update([] {});
 }
 
 void StreamSession::OnClosed() {
+  Update([&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { closed_ = true; });
+}
+
+void StreamSession::Update(const std::function<void()>& change) {
   Actions actions;
   {
     absl::MutexLock lock(&mu_);
-    closed_ = true;
+    change();
     actions = Pump();
   }
   Run(std::move(actions));
@@ -314,18 +297,14 @@ void StreamSession::Defer(const iamri::IdentifyOptions& options,
 }
 
 void StreamSession::OnJobDone(std::optional<StreamAnswer> answer) {
-  Actions actions;
-  {
-    absl::MutexLock lock(&mu_);
+  Update([&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
     if (answer) {
       --in_flight_;
       if (!close_called_) Answer(*std::move(answer));
     } else {
       --background_;
     }
-    actions = Pump();
-  }
-  Run(std::move(actions));
+  });
 }
 
 }  // namespace iamri::server

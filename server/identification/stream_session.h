@@ -22,6 +22,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <deque>
+#include <functional>
 #include <memory>
 #include <optional>
 #include <string>
@@ -152,6 +153,8 @@ class StreamSession {
     bool release = false;
   };
 
+  // Applies `change` (under mu_), then starts what the new state calls for.
+  void Update(const std::function<void()>& change);
   absl::Status CheckContinue() const;
   void EndReading(absl::Status error) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void Answer(StreamAnswer answer) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);

@@ -191,6 +191,13 @@ class StreamSessionTest : public ::testing::Test {
     return std::make_shared<const std::string>(EncodePng(frame.image));
   }
 
+  // `count` frames, ids from 0, the box moving right by 3 pixels a frame.
+  std::vector<Message> MovingBox(uint64_t count) const {
+    std::vector<Message> script;
+    for (uint64_t id = 0; id < count; ++id) script.push_back({id, Frame(3.0 * id)});
+    return script;
+  }
+
   // Runs the session over `script` to its end; the transport holds what it answered.
   void RunStream(LoopbackTransport* transport, StreamSession::Options options,
                  iamri::ContinueCheck call_check) {
@@ -308,12 +315,10 @@ TEST_F(StreamSessionTest, StaleFramesAreSkippedAndTheNewestIdentified) {
 // frames follow it (same track id, tracked).
 TEST_F(StreamSessionTest, TrackedStreamFollowsTheModule) {
   StartPool(1);
-  std::vector<Message> script;
-  for (uint64_t id = 0; id < 6; ++id) script.push_back({id, Frame(3.0 * id)});
   StreamSettings settings;
   settings.tracking = iamri::TrackerOptions();
   settings.tracking->full_frame_every = 10;
-  LoopbackTransport transport(script, settings);
+  LoopbackTransport transport(MovingBox(6), settings);
   RunStream(&transport, SessionOptions(1, 1), {});
   const std::vector<StreamAnswer> answers = transport.answers();
   ASSERT_EQ(answers.size(), 6u);
@@ -333,13 +338,11 @@ TEST_F(StreamSessionTest, TrackedStreamFollowsTheModule) {
 // released (its transport freed) only after its deferred frames are done.
 TEST_F(StreamSessionTest, DeferredWholeFramesRunBesideTheStream) {
   StartPool(1);
-  std::vector<Message> script;
-  for (uint64_t id = 0; id < 8; ++id) script.push_back({id, Frame(3.0 * id)});
   StreamSettings settings;
   settings.tracking = iamri::TrackerOptions();
   settings.tracking->full_frame_every = 3;
   settings.tracking->defer_full_frames = true;
-  LoopbackTransport transport(script, settings);
+  LoopbackTransport transport(MovingBox(8), settings);
   RunStream(&transport, SessionOptions(1, 1), {});
   const std::vector<StreamAnswer> answers = transport.answers();
   ASSERT_EQ(answers.size(), 8u);

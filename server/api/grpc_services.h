@@ -13,7 +13,8 @@
 // generated descriptors.
 //
 // Thread-safety: the services are stateless besides the shared ServiceContext; each stream
-// reactor guards its own state with a mutex.
+// reactor's state is its StreamSession's (server/identification/stream_session.h), which guards
+// it with a mutex.
 #ifndef IAMRI_SERVER_GRPC_SERVICES_H_
 #define IAMRI_SERVER_GRPC_SERVICES_H_
 

@@ -1186,4 +1186,122 @@ absl::Status WriteEnvelopeDataset(EnvelopeCase envelope_case, const std::string&
   return absl::OkStatus();
 }
 
+namespace {
+
+// Bisection steps inverting the fisheye's theta_d (2^-50 of 90 degrees).
+constexpr int kRayBisections = 50;
+// Outline points per edge that bound the region a face is rendered in.
+constexpr int kBoundingOutlinePoints = 32;
+// Where a sub-pixel ray misses the face: a texture coordinate far outside it.
+constexpr float kMissed = -1.0e6f;
+
+double FisheyeRadius(const cv::Vec4d& k, double theta) {
+  const double t2 = theta * theta;
+  return theta * (1.0 + t2 * (k[0] + t2 * (k[1] + t2 * (k[2] + t2 * k[3]))));
+}
+
+}  // namespace
+
+cv::Point2d FisheyeCamera::Project(const cv::Vec3d& point) const {
+  const double r = std::hypot(point[0], point[1]);
+  if (r == 0.0) return {cx, cy};
+  const double theta_d = FisheyeRadius(k, std::atan2(r, point[2]));
+  return {fx * theta_d * point[0] / r + cx, fy * theta_d * point[1] / r + cy};
+}
+
+std::optional<cv::Vec3d> FisheyeCamera::Ray(const cv::Point2d& p) const {
+  const double x = (p.x - cx) / fx;
+  const double y = (p.y - cy) / fy;
+  const double theta_d = std::hypot(x, y);
+  if (theta_d == 0.0) return cv::Vec3d(0.0, 0.0, 1.0);
+  double lo = 0.0;
+  double hi = kPi / 2.0;
+  if (FisheyeRadius(k, hi) < theta_d) return std::nullopt;
+  for (int i = 0; i < kRayBisections; ++i) {
+    const double mid = 0.5 * (lo + hi);
+    (FisheyeRadius(k, mid) < theta_d ? lo : hi) = mid;
+  }
+  const double theta = 0.5 * (lo + hi);
+  return cv::Vec3d(std::sin(theta) * x / theta_d, std::sin(theta) * y / theta_d, std::cos(theta));
+}
+
+double FisheyeCamera::AngleDeg(const cv::Vec3d& ray) {
+  return std::atan2(std::hypot(ray[0], ray[1]), ray[2]) * kDegreesPerRadian;
+}
+
+std::vector<cv::Point2d> OutlineThroughLens(const FisheyeCamera& lens, const ModuleGeometry& module,
+                                            const cv::Matx33d& rotation,
+                                            const cv::Vec3d& translation_mm, int per_edge) {
+  const double w = module.width_mm / 2.0;
+  const double h = module.height_mm / 2.0;
+  const cv::Vec3d corners[4] = {{-w, -h, 0.0}, {w, -h, 0.0}, {w, h, 0.0}, {-w, h, 0.0}};
+  std::vector<cv::Point2d> outline;
+  for (int e = 0; e < 4; ++e) {
+    for (int s = 0; s < per_edge; ++s) {
+      const cv::Vec3d m = corners[e] + (corners[(e + 1) % 4] - corners[e]) *
+                                           (static_cast<double>(s) / per_edge);
+      outline.push_back(lens.Project(rotation * m + translation_mm));
+    }
+  }
+  return outline;
+}
+
+void CompositeFaceThroughLens(const cv::Mat& face, const FisheyeCamera& lens,
+                              const ModuleGeometry& module, const cv::Matx33d& rotation,
+                              const cv::Vec3d& translation_mm, cv::Mat* frame) {
+  const std::vector<cv::Point2d> outline =
+      OutlineThroughLens(lens, module, rotation, translation_mm, kBoundingOutlinePoints);
+  const cv::Rect2d box = cv::boundingRect(std::vector<cv::Point2f>(outline.begin(), outline.end()));
+  const int x0 = std::max(0, static_cast<int>(std::floor(box.x)) - 2);
+  const int y0 = std::max(0, static_cast<int>(std::floor(box.y)) - 2);
+  const int x1 = std::min(frame->cols, static_cast<int>(std::ceil(box.br().x)) + 3);
+  const int y1 = std::min(frame->rows, static_cast<int>(std::ceil(box.br().y)) + 3);
+  if (x1 <= x0 || y1 <= y0) return;
+  const cv::Rect roi(x0, y0, x1 - x0, y1 - y0);
+  // Reduce the face first where it has far more pixels than the sub-pixel rays that see it.
+  cv::Mat texture;
+  face.convertTo(texture, CV_32F);
+  const double ratio =
+      face.cols / (0.5 * (cv::norm(outline[kBoundingOutlinePoints] - outline[0]) +
+                          cv::norm(outline[2 * kBoundingOutlinePoints] -
+                                   outline[3 * kBoundingOutlinePoints])) *
+                   kSupersample);
+  if (ratio > kMaxTextureOversampling) {
+    const cv::Size reduced(std::max(2, cvRound(face.cols * kMaxTextureOversampling / ratio)),
+                           std::max(2, cvRound(face.rows * kMaxTextureOversampling / ratio)));
+    cv::resize(texture, texture, reduced, 0, 0, cv::INTER_AREA);
+  }
+  const cv::Vec3d normal(rotation(0, 2), rotation(1, 2), rotation(2, 2));
+  const double offset = normal.dot(translation_mm);
+  const cv::Size canvas = roi.size() * kSupersample;
+  cv::Mat map_x(canvas, CV_32F), map_y(canvas, CV_32F);
+  for (int row = 0; row < canvas.height; ++row) {
+    for (int col = 0; col < canvas.width; ++col) {
+      // Sub-pixel centres: frame pixel u spans [u - 0.5, u + 0.5].
+      const cv::Point2d p(x0 - 0.5 + (col + 0.5) / kSupersample,
+                          y0 - 0.5 + (row + 0.5) / kSupersample);
+      float u = kMissed, v = kMissed;
+      if (const std::optional<cv::Vec3d> ray = lens.Ray(p); ray && normal.dot(*ray) != 0.0) {
+        const double along = offset / normal.dot(*ray);
+        if (along > 0.0) {
+          const cv::Vec3d m = rotation.t() * (*ray * along - translation_mm);
+          u = static_cast<float>((m[0] / module.width_mm + 0.5) * texture.cols - 0.5);
+          v = static_cast<float>((m[1] / module.height_mm + 0.5) * texture.rows - 0.5);
+        }
+      }
+      map_x.at<float>(row, col) = u;
+      map_y.at<float>(row, col) = v;
+    }
+  }
+  cv::Mat warped, mask;
+  cv::remap(texture, warped, map_x, map_y, cv::INTER_LINEAR, cv::BORDER_CONSTANT, 0);
+  cv::remap(cv::Mat::ones(texture.size(), CV_32F), mask, map_x, map_y, cv::INTER_LINEAR,
+            cv::BORDER_CONSTANT, 0);
+  cv::resize(warped, warped, roi.size(), 0, 0, cv::INTER_AREA);
+  cv::resize(mask, mask, roi.size(), 0, 0, cv::INTER_AREA);
+  cv::Mat target = (*frame)(roi);
+  cv::Mat blended = target.mul(1.0 - mask) + warped;
+  blended.copyTo(target);
+}
+
 }  // namespace iamri::bench

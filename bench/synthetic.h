@@ -28,6 +28,7 @@
 #include <cstdint>
 #include <limits>
 #include <opencv2/core.hpp>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -269,6 +270,44 @@ absl::Status WriteEnvelopeDataset(EnvelopeCase envelope_case, const std::string&
                                   const std::vector<ModuleTexture>& textures,
                                   const std::vector<NamedImage>& backgrounds,
                                   const EnvelopeOptions& options);
+
+// ------------------------------------------------------------------ the fisheye lens (issue 34)
+//
+// The seed's camera, a RealSense T265: an equidistant fisheye (Kannala-Brandt, cv::fisheye's
+// model), stated here apart from core and OpenCV. A ray at angle theta from the optical axis and
+// azimuth phi lands at normalised radius theta_d = theta (1 + k1 theta^2 + k2 theta^4 +
+// k3 theta^6 + k4 theta^8), pixel (fx theta_d cos phi + cx, fy theta_d sin phi + cy).
+struct FisheyeCamera {
+  double fx = 284.9;
+  double fy = 286.1;
+  double cx = 425.2;
+  double cy = 398.2;
+  cv::Vec4d k = {-0.00659, 0.04348, -0.04098, 0.00768};
+  cv::Size frame = {848, 800};
+
+  // The frame pixel of a camera-frame point (z > 0).
+  cv::Point2d Project(const cv::Vec3d& point) const;
+  // The unit ray seen at frame pixel `p` (theta_d inverted by bisection), or nullopt outside
+  // the lens's image (theta_d beyond the model's value at 90 degrees).
+  std::optional<cv::Vec3d> Ray(const cv::Point2d& p) const;
+  // The angle of `ray` from the optical axis, degrees.
+  static double AngleDeg(const cv::Vec3d& ray);
+};
+
+// Composites the module face (`face` spans the module's width_mm x height_mm edge to edge) at
+// pose x_camera = rotation * x_module + translation_mm onto `frame` (CV_32F, the lens's frame
+// size), rendered through the lens per pixel: each frame pixel's 2 x 2 sub-pixel rays meet the
+// module's plane, and the face is sampled there (bilinear, from a reduced face where the
+// module is small), with the fraction of rays that hit it as coverage.
+void CompositeFaceThroughLens(const cv::Mat& face, const FisheyeCamera& lens,
+                              const ModuleGeometry& module, const cv::Matx33d& rotation,
+                              const cv::Vec3d& translation_mm, cv::Mat* frame);
+
+// The module's outline in the frame as the lens bends it: `per_edge` points on each edge of
+// the face (top, right, bottom, left from the top-left corner), frame pixels.
+std::vector<cv::Point2d> OutlineThroughLens(const FisheyeCamera& lens, const ModuleGeometry& module,
+                                            const cv::Matx33d& rotation,
+                                            const cv::Vec3d& translation_mm, int per_edge);
 
 }  // namespace iamri::bench
 

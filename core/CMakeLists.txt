@@ -6,6 +6,7 @@ add_library(iamri_core
   extractor.cc
   heap.cc
   identifier.cc
+  lens.cc
   parallel.cc
   template_index.cc
   matching.cc
@@ -27,6 +28,7 @@ target_link_libraries(iamri_core
   PUBLIC
     opencv_core opencv_imgproc opencv_features2d opencv_calib3d opencv_video
     absl::status absl::statusor absl::span absl::strings absl::flat_hash_map
+    absl::synchronization
   PRIVATE
     Eigen3::Eigen
 )

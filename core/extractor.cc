@@ -448,4 +448,17 @@ absl::StatusOr<Extraction> FeatureExtractor::Extract(const cv::Mat& image,
   return extraction;
 }
 
+Features SelectFeatures(const Features& features, const std::vector<int>& indices) {
+  Features subset;
+  subset.image_size = features.image_size;
+  subset.descriptors = cv::Mat(static_cast<int>(indices.size()), features.descriptors.cols,
+                               features.descriptors.type());
+  subset.keypoints.reserve(indices.size());
+  for (int row = 0; row < static_cast<int>(indices.size()); ++row) {
+    subset.keypoints.push_back(features.keypoints[indices[row]]);
+    features.descriptors.row(indices[row]).copyTo(subset.descriptors.row(row));
+  }
+  return subset;
+}
+
 }  // namespace iamri

@@ -98,6 +98,10 @@ class FeatureExtractor {
 // Converts an 8-bit gray or BGR/BGRA image to CV_8UC1; InvalidArgument otherwise.
 absl::StatusOr<cv::Mat> ToGray8(const cv::Mat& image);
 
+// The keypoints and descriptor rows of `features` at `indices`, in that order (the image size
+// kept, the image not).
+Features SelectFeatures(const Features& features, const std::vector<int>& indices);
+
 }  // namespace iamri
 
 #endif  // IAMRI_CORE_EXTRACTOR_H_

@@ -86,20 +86,6 @@ void SetAside(absl::Span<const int> indices, absl::Span<const cv::Point2d> outli
   *remaining = std::move(rest);
 }
 
-// The keypoints and descriptor rows of `features` at `indices`.
-Features SelectFeatures(const Features& features, const std::vector<int>& indices) {
-  Features subset;
-  subset.image_size = features.image_size;
-  subset.descriptors = cv::Mat(static_cast<int>(indices.size()), features.descriptors.cols,
-                               features.descriptors.type());
-  subset.keypoints.reserve(indices.size());
-  for (int row = 0; row < static_cast<int>(indices.size()); ++row) {
-    subset.keypoints.push_back(features.keypoints[indices[row]]);
-    features.descriptors.row(indices[row]).copyTo(subset.descriptors.row(row));
-  }
-  return subset;
-}
-
 // Extracts `frame`'s features and identifies them with `identify`; the extraction's stage
 // timings are added to the result's and total_ms covers both.
 absl::StatusOr<IdentifyResult> ExtractAndIdentify(
@@ -168,7 +154,7 @@ absl::Status IdentifierOptions::Validate() const {
   for (const absl::Status& status : {frame.Validate(), templates.Validate(), matching.Validate(),
                                      ransac.Validate(), refinement.Validate(),
                                      second_look.Validate(), index.Validate(),
-                                     pose.Validate()}) {
+                                     pose.Validate(), lens.Validate()}) {
     if (!status.ok()) return status;
   }
   if (max_instances < 1) {
@@ -206,7 +192,8 @@ Identifier::Identifier(const IdentifierOptions& options, FeatureExtractor frame_
     : options_(options),
       frame_extractor_(std::move(frame_extractor)),
       template_extractor_(std::move(template_extractor)),
-      region_extractor_(std::move(region_extractor)) {}
+      region_extractor_(std::move(region_extractor)),
+      lenses_(std::make_shared<LensCache>(options.lens)) {}
 
 absl::StatusOr<Identifier> Identifier::Create(const IdentifierOptions& options) {
   if (absl::Status status = options.Validate(); !status.ok()) return status;
@@ -346,6 +333,11 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyFeatures(
     return absl::InvalidArgumentError(
         absl::StrCat("max_instances must be >= 0, got ", identify_options.max_instances));
   }
+  if (identify_options.camera && HasLens(*identify_options.camera)) {
+    IAMRI_ASSIGN_OR_RETURN(const std::shared_ptr<const Lens> lens,
+                           LensFor(*identify_options.camera, frame_features.image_size));
+    return IdentifyThroughLens(*lens, frame_features, templates, identify_options);
+  }
   const int max_instances = identify_options.max_instances == 0
                                 ? options_.max_instances
                                 : std::min(identify_options.max_instances, options_.max_instances);
@@ -389,6 +381,40 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyFeatures(
     result.timings.total_ms = MillisecondsSince(begin);
     return result;
   });
+}
+
+absl::StatusOr<std::shared_ptr<const Lens>> Identifier::LensFor(const CameraIntrinsics& camera,
+                                                                cv::Size frame_size) const {
+  if (!HasLens(camera)) return nullptr;
+  return lenses_->Get(camera, frame_size);
+}
+
+absl::StatusOr<IdentifyResult> Identifier::IdentifyThroughLens(
+    const Lens& lens, const Features& frame_features, absl::Span<const Template* const> templates,
+    const IdentifyOptions& identify_options) const {
+  const Clock::time_point begin = Clock::now();
+  IAMRI_ASSIGN_OR_RETURN(const Features rectified,
+                         internal::GuardOpenCv("lens", [&]() -> absl::StatusOr<Features> {
+                           return lens.RectifyFeatures(frame_features);
+                         }));
+  const double lens_ms = MillisecondsSince(begin);
+  IdentifyOptions on_canvas = identify_options;
+  on_canvas.camera = lens.canvas_camera();
+  IAMRI_ASSIGN_OR_RETURN(IdentifyResult result,
+                         IdentifyFeatures(rectified, templates, on_canvas));
+  result.frame_features = static_cast<int>(frame_features.keypoints.size());
+  IAMRI_RETURN_IF_ERROR(internal::GuardOpenCv("lens", [&]() -> absl::Status {
+    for (Detection& d : result.detections) {
+      const auto t = std::find_if(templates.begin(), templates.end(), [&](const Template* t) {
+        return t->id == d.template_id;
+      });
+      lens.ToFrame((*t)->outline, &d);
+    }
+    return absl::OkStatus();
+  }));
+  result.timings.lens_ms += lens_ms;
+  result.timings.total_ms = MillisecondsSince(begin);
+  return result;
 }
 
 absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(

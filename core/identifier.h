@@ -23,6 +23,7 @@
 #include "absl/strings/string_view.h"
 #include "absl/types/span.h"
 #include "core/extractor.h"
+#include "core/lens.h"
 #include "core/matching.h"
 #include "core/photometric_refinement.h"
 #include "core/pose.h"
@@ -56,6 +57,8 @@ struct IdentifierOptions {
   TemplateIndexOptions index;
   // Poses of detections when IdentifyOptions::camera is given (core/pose.h).
   PoseOptions pose;
+  // The rectified image of a camera with a lens (core/lens.h).
+  LensOptions lens;
   // Upper bound of instances of one template reported per frame (modules are identical).
   int max_instances = 4;
   // A further instance is a duplicate, and dropped, when its outline overlaps an earlier one
@@ -158,6 +161,11 @@ class Identifier {
                                                             const CandidateRegion& region,
                                                             bool include_inlier_pairs) const;
 
+  // The lens of `camera` for frames of `frame_size` (made once, then shared; core/lens.h);
+  // null for a camera without one (HasLens). Errors: Lens::Create's.
+  absl::StatusOr<std::shared_ptr<const Lens>> LensFor(const CameraIntrinsics& camera,
+                                                      cv::Size frame_size) const;
+
   // The score of a detection with `inliers` of `matches` putative matches (see
   // IdentifierOptions::score_inlier_scale); 0 without matches.
   double Score(int inliers, int matches) const;
@@ -172,6 +180,12 @@ class Identifier {
   Identifier(const IdentifierOptions& options, FeatureExtractor frame_extractor,
              FeatureExtractor template_extractor, FeatureExtractor region_extractor);
 
+  // IdentifyFeatures through the lens of identify_options.camera: on the rectified image, the
+  // detections reported in the frame (Lens::ToFrame).
+  absl::StatusOr<IdentifyResult> IdentifyThroughLens(const Lens& lens,
+                                                     const Features& frame_features,
+                                                     absl::Span<const Template* const> templates,
+                                                     const IdentifyOptions& identify_options) const;
   // The instances of one template in the frame, best score first.
   // `should_continue` and `parallel_for` as in IdentifyOptions.
   absl::StatusOr<std::vector<Detection>> IdentifyTemplate(
@@ -221,6 +235,8 @@ class Identifier {
   FeatureExtractor frame_extractor_;
   FeatureExtractor template_extractor_;
   FeatureExtractor region_extractor_;
+  // Shared by the identifier's copies.
+  std::shared_ptr<LensCache> lenses_;
 };
 
 }  // namespace iamri

@@ -17,8 +17,6 @@ namespace {
 // Planar PnP needs at least this many points (IPPE's minimum).
 constexpr size_t kMinPoints = 4;
 
-bool Finite(double v) { return std::isfinite(v); }
-
 // One candidate: a refined IPPE solution, its RMS reprojection error on the points it was fitted
 // to and on the measured points.
 struct Solution {
@@ -123,35 +121,11 @@ absl::Status ValidatePhysicalSize(const PhysicalSize& size) {
   return absl::OkStatus();
 }
 
-absl::Status ValidateCameraIntrinsics(const CameraIntrinsics& camera) {
-  if (!(Finite(camera.fx) && camera.fx > 0.0 && Finite(camera.fy) && camera.fy > 0.0)) {
-    return absl::InvalidArgumentError(absl::StrFormat(
-        "camera focal lengths must be finite and > 0 px, got fx %g, fy %g", camera.fx, camera.fy));
-  }
-  if (!(Finite(camera.cx) && Finite(camera.cy))) {
-    return absl::InvalidArgumentError(absl::StrFormat(
-        "camera principal point must be finite, got (%g, %g)", camera.cx, camera.cy));
-  }
-  const size_t n = camera.distortion.size();
-  if (n != 0 && n != 4 && n != 5) {
-    return absl::InvalidArgumentError(absl::StrFormat(
-        "camera distortion takes 0, 4 (k1,k2,p1,p2) or 5 (k1,k2,p1,p2,k3) values, got %d", n));
-  }
-  if (!std::all_of(camera.distortion.begin(), camera.distortion.end(), Finite)) {
-    return absl::InvalidArgumentError("camera distortion values must be finite");
-  }
-  return absl::OkStatus();
-}
-
 cv::Point3d ModulePoint(const cv::Point2d& p, cv::Size template_size, const PhysicalSize& size) {
   const double sx = size.width_mm / template_size.width;
   const double sy = size.height_mm / template_size.height;
   return {(p.x - (template_size.width - 1) / 2.0) * sx,
           (p.y - (template_size.height - 1) / 2.0) * sy, 0.0};
-}
-
-cv::Matx33d CameraMatrix(const CameraIntrinsics& camera) {
-  return cv::Matx33d(camera.fx, 0.0, camera.cx, 0.0, camera.fy, camera.cy, 0.0, 0.0, 1.0);
 }
 
 absl::StatusOr<std::vector<cv::Point2d>> ProjectModulePoints(const CameraIntrinsics& camera,
@@ -160,12 +134,12 @@ absl::StatusOr<std::vector<cv::Point2d>> ProjectModulePoints(const CameraIntrins
   return internal::GuardOpenCv("pose projection", [&]() -> absl::StatusOr<std::vector<cv::Point2d>> {
     std::vector<cv::Point2d> projected;
     if (points.empty()) return projected;
-    cv::Mat rvec;
-    cv::Rodrigues(cv::Mat(pose.rotation), rvec);
-    const std::vector<cv::Point3d> object(points.begin(), points.end());
-    cv::projectPoints(object, rvec, cv::Mat(pose.translation_mm), CameraMatrix(camera),
-                      camera.distortion, projected);
-    return projected;
+    std::vector<cv::Point3d> in_camera;
+    in_camera.reserve(points.size());
+    for (const cv::Point3d& p : points) {
+      in_camera.push_back(cv::Point3d(pose.rotation * cv::Vec3d(p) + pose.translation_mm));
+    }
+    return ProjectCameraPoints(camera, in_camera);
   });
 }
 
@@ -173,6 +147,11 @@ absl::StatusOr<PoseEstimator> PoseEstimator::Create(const PoseOptions& options,
                                                     const CameraIntrinsics& camera) {
   if (absl::Status status = options.Validate(); !status.ok()) return status;
   if (absl::Status status = ValidateCameraIntrinsics(camera); !status.ok()) return status;
+  if (camera.lens != LensModel::kPinhole) {
+    // solvePnP knows the pinhole's distortion only; the identifier fits a fisheye camera's
+    // poses on the rectified image's pinhole (core/lens.h).
+    return absl::InvalidArgumentError("poses are fitted on a pinhole camera's frames");
+  }
   return PoseEstimator(options, camera);
 }
 

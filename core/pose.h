@@ -21,6 +21,7 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "absl/types/span.h"
+#include "core/lens.h"
 #include "core/types.h"
 
 namespace iamri {
@@ -41,24 +42,20 @@ struct PoseOptions {
 
 // InvalidArgument unless both sides are finite and > 0 mm.
 absl::Status ValidatePhysicalSize(const PhysicalSize& size);
-// InvalidArgument unless fx, fy > 0, cx, cy finite and 0, 4 or 5 finite distortion values.
-absl::Status ValidateCameraIntrinsics(const CameraIntrinsics& camera);
 
 // The module-frame point (millimetres, z = 0) of template pixel `p` (see the header comment).
 cv::Point3d ModulePoint(const cv::Point2d& p, cv::Size template_size, const PhysicalSize& size);
 
-// The 3 x 3 camera matrix of `camera`, as OpenCV's calib3d takes it.
-cv::Matx33d CameraMatrix(const CameraIntrinsics& camera);
-
-// Frame pixels of module-frame points (millimetres) seen by `camera` in `pose`, distortion
-// included (e.g. to draw the module's axes). Internal when OpenCV refuses the input.
+// Frame pixels of module-frame points (millimetres) seen by `camera` in `pose`, through its
+// lens (e.g. to draw the module's axes). Internal when OpenCV refuses the input.
 absl::StatusOr<std::vector<cv::Point2d>> ProjectModulePoints(const CameraIntrinsics& camera,
                                                              const Pose& pose,
                                                              absl::Span<const cv::Point3d> points);
 
 class PoseEstimator {
  public:
-  // InvalidArgument for bad options or intrinsics.
+  // InvalidArgument for bad options or intrinsics, or a fisheye camera (Identifier fits those
+  // on the rectified image, core/lens.h).
   static absl::StatusOr<PoseEstimator> Create(const PoseOptions& options,
                                               const CameraIntrinsics& camera);
 

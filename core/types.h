@@ -82,6 +82,9 @@ struct StageTimings {
   double refinement_ms = 0.0;
   double second_look_ms = 0.0;  // Everything done in candidate regions (core/second_look.h).
   double tracking_ms = 0.0;  // Following the tracks of a stream (core/tracker.h).
+  // With a lens (core/lens.h): undistorting the frame's keypoints and resampling the frame into
+  // the rectified image.
+  double lens_ms = 0.0;
   double total_ms = 0.0;
 
   // Adds every field of `other` to this one (the parts of a call that ran apart).
@@ -92,7 +95,7 @@ struct StageTimings {
                        &StageTimings::descriptor_ms, &StageTimings::matching_ms,
                        &StageTimings::ransac_ms, &StageTimings::refinement_ms,
                        &StageTimings::second_look_ms, &StageTimings::tracking_ms,
-                       &StageTimings::total_ms}) {
+                       &StageTimings::lens_ms, &StageTimings::total_ms}) {
       this->*field += other.*field;
     }
   }
@@ -104,14 +107,24 @@ struct PhysicalSize {
   double height_mm = 0.0;
 };
 
-// A pinhole camera with OpenCV's distortion model: frame pixels x = fx * u' + cx,
-// y = fy * v' + cy, where (u', v') is the distorted normalised point.
+// The lens between the scene and the frame's pixels (core/lens.h).
+enum class LensModel {
+  // A pinhole with OpenCV's radial-tangential distortion (cv::projectPoints): ROS camera_info's
+  // plumb_bob (k1, k2, p1, p2[, k3]) and rational_polynomial (k1, k2, p1, p2, k3, k4, k5, k6).
+  kPinhole,
+  // The equidistant fisheye (Kannala-Brandt, k1..k4) of cv::fisheye: ROS's equidistant.
+  kFisheye,
+};
+
+// A camera: frame pixels x = fx * u' + cx, y = fy * v' + cy, where (u', v') is the normalised
+// point as the lens bends it (`lens`, `distortion`).
 struct CameraIntrinsics {
   double fx = 0.0;
   double fy = 0.0;
   double cx = 0.0;
   double cy = 0.0;
-  // k1, k2, p1, p2[, k3]: none (no distortion), 4 or 5 values.
+  LensModel lens = LensModel::kPinhole;
+  // Pinhole: none (no distortion), 4, 5 or 8 values as above. Fisheye: k1, k2, k3, k4.
   std::vector<double> distortion;
 };
 
@@ -218,7 +231,8 @@ struct IdentifyOptions {
   // Fill Detection::inlier_pairs.
   bool include_inlier_pairs = false;
   // The camera that took the frame: detections of templates with a physical size get a pose
-  // (core/pose.h). InvalidArgument when its values are out of range.
+  // (core/pose.h); with a lens (core/lens.h) the frame is identified in the rectified image.
+  // InvalidArgument when its values are out of range.
   std::optional<CameraIntrinsics> camera;
   // Modules to find: the detections of their faces' templates (which must be among the
   // templates identified) become module detections (IdentifyResult::modules), with a module

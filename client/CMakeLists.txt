@@ -4,7 +4,8 @@
 # `iamri` executable.
 find_package(gRPC REQUIRED)
 find_package(nlohmann_json 3 REQUIRED)  # The CLI's JSON Lines (client/json.h).
-# The module file (client/module_file.h): Debian's libyaml-cpp-dev (0.7: the target yaml-cpp).
+# The module file (client/module_file.h) and ROS camera_info files (client/camera_options.h):
+# Debian's libyaml-cpp-dev (0.7: the target yaml-cpp).
 find_package(yaml-cpp REQUIRED)
 # The TLS probe (client/tls_probe.h): libssl-dev.
 find_package(OpenSSL REQUIRED)
@@ -27,6 +28,7 @@ target_link_libraries(iamri_client
 add_library(iamri_cli_common
   annotate.cc
   batch_command.cc
+  camera_options.cc
   cli_common.cc
   json.cc
   load_command.cc

@@ -32,7 +32,8 @@ namespace {
 constexpr char kBatchUsage[] =
     "usage: iamri batch [--server HOST:PORT] [--jobs N] [--out results.jsonl] [--annotate DIR]\n"
     "                   [--template-id ID ...] [--max-instances N] [--deadline SECONDS]\n"
-    "                   [--camera fx,fy,cx,cy[,k1,k2,p1,p2[,k3]]] DIR|FILES...\n"
+    "                   [--camera [fisheye:]fx,fy,cx,cy[,k...] | --camera-file YAML]\n"
+    "                   DIR|FILES...\n"
     "  Every image file of each folder (recursively) and every named file, through the server's\n"
     "  BatchIdentify. One JSON line per frame (completion order) on --out or stdout; progress\n"
     "  and the summary on stderr. --jobs N: frames in flight at once (default 4; the server\n"

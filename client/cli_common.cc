@@ -91,35 +91,20 @@ bool ArgReader::FullFramesValue(const std::string& option, bool* defer_full_fram
   return true;
 }
 
-absl::StatusOr<CameraIntrinsics> ParseCamera(const std::string& text) {
-  std::vector<double> values;
-  for (absl::string_view part : absl::StrSplit(text, ',')) {
-    double v = 0.0;
-    if (!absl::SimpleAtod(part, &v)) {
-      return absl::InvalidArgumentError(absl::StrCat("--camera: \"", part, "\" is not a number"));
-    }
-    values.push_back(v);
+absl::StatusOr<CameraIntrinsics> CameraOption(const std::string& option,
+                                              const std::string& value) {
+  if (option == "--camera-file") {
+    absl::StatusOr<CameraFile> file = ReadCameraFile(value);
+    if (!file.ok()) return file.status();
+    return file->camera;
   }
-  if (values.size() != 4 && values.size() != 8 && values.size() != 9) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "--camera takes fx,fy,cx,cy[,k1,k2,p1,p2[,k3]] (4, 8 or 9 numbers), got ", values.size()));
-  }
-  CameraIntrinsics camera;
-  camera.fx = values[0];
-  camera.fy = values[1];
-  camera.cx = values[2];
-  camera.cy = values[3];
-  camera.distortion.assign(values.begin() + 4, values.end());
-  if (absl::Status valid = ValidateCameraIntrinsics(camera); !valid.ok()) {
-    return absl::InvalidArgumentError(absl::StrCat("--camera: ", valid.message()));
-  }
-  return camera;
+  return ParseCamera(value);
 }
 
 bool ArgReader::CameraValue(const std::string& option, std::optional<CameraIntrinsics>* out) {
   std::string text;
   if (!Value(option, &text)) return false;
-  absl::StatusOr<CameraIntrinsics> camera = ParseCamera(text);
+  absl::StatusOr<CameraIntrinsics> camera = CameraOption(option, text);
   if (!camera.ok()) {
     Fail(std::string(camera.status().message()));
     return false;
@@ -129,7 +114,7 @@ bool ArgReader::CameraValue(const std::string& option, std::optional<CameraIntri
 }
 
 bool ArgReader::IdentifyOption(const std::string& arg, client::IdentifyOptions* options) {
-  if (arg == "--camera") {
+  if (arg == "--camera" || arg == "--camera-file") {
     CameraValue(arg, &options->camera);
     return true;
   }

@@ -14,6 +14,7 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "absl/time/time.h"
+#include "client/camera_options.h"
 #include "client/json.h"
 #include "core/identifier.h"
 #include "iamri/client.h"
@@ -69,10 +70,10 @@ class ArgReader {
   bool Global(const std::string& arg, GlobalFlags* flags);
   // --full-frames inline|deferred (client::StreamOptions::defer_full_frames).
   bool FullFramesValue(const std::string& option, bool* defer_full_frames);
-  // --camera fx,fy,cx,cy[,k1,k2,p1,p2[,k3]] (ParseCamera).
+  // --camera TEXT or --camera-file FILE (CameraOption).
   bool CameraValue(const std::string& option, std::optional<CameraIntrinsics>* out);
-  // Handles --template-id ID (repeatable), --max-instances N and --camera ...; true when `arg`
-  // was one.
+  // Handles --template-id ID (repeatable), --max-instances N and --camera ... or
+  // --camera-file ...; true when `arg` was one.
   bool IdentifyOption(const std::string& arg, client::IdentifyOptions* options);
 
   // Empty while no usage error happened.
@@ -87,8 +88,9 @@ class ArgReader {
   std::string error_;
 };
 
-// The camera of `--camera fx,fy,cx,cy[,k1,k2,p1,p2[,k3]]`; InvalidArgument naming the problem.
-absl::StatusOr<CameraIntrinsics> ParseCamera(const std::string& text);
+// The camera of `--camera TEXT` (ParseCamera) or `--camera-file FILE` (ReadCameraFile),
+// `option` being one of the two; the error names the problem.
+absl::StatusOr<CameraIntrinsics> CameraOption(const std::string& option, const std::string& value);
 
 // True for "-x" and "--x" (but not "-", which some tools read as stdin).
 bool IsOption(const std::string& arg);

@@ -231,6 +231,8 @@ void FillOptions(const IdentifyOptions& options, pb::IdentifyOptions* out) {
     camera->set_cx(options.camera->cx);
     camera->set_cy(options.camera->cy);
     for (double k : options.camera->distortion) camera->add_distortion(k);
+    camera->set_lens(options.camera->lens == LensModel::kFisheye ? pb::LENS_MODEL_FISHEYE
+                                                                 : pb::LENS_MODEL_PINHOLE);
   }
 }
 
@@ -281,6 +283,7 @@ IdentifyResult ToResult(const pb::IdentifyResponse& response) {
   out.timings.refinement_ms = t.refinement_ms();
   out.timings.second_look_ms = t.second_look_ms();
   out.timings.tracking_ms = t.tracking_ms();
+  out.timings.lens_ms = t.lens_ms();
   out.timings.total_ms = t.total_ms();
   out.timings.queue_ms = t.queue_ms();
   out.frame_features = response.frame_features();

@@ -60,6 +60,7 @@ Json TimingsObject(const StageTimings& t) {
   out["refinement"] = t.refinement_ms;
   out["second_look"] = t.second_look_ms;
   out["tracking"] = t.tracking_ms;
+  out["lens"] = t.lens_ms;
   out["total"] = t.total_ms;
   return out;
 }

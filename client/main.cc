@@ -18,13 +18,20 @@ constexpr int kUsageError = iamri::cli::kExitUsage;
 constexpr char kUsage[] =
     "usage: iamri identify --template T.png [--template-id ID] [--max-instances N] [--json]\n"
     "                      [--annotate DIR] [--preset default|paper] [--size-mm W H]\n"
-    "                      [--camera fx,fy,cx,cy[,k1,k2,p1,p2[,k3]]] FRAME...\n"
+    "                      [--camera [fisheye:]fx,fy,cx,cy[,k...] | --camera-file YAML]\n"
+    "                      FRAME...\n"
     "  Identifies the template in each frame with the IAMRI library, in-process.\n"
     "  --preset        the identifier's configuration (default: default; paper: as published)\n"
     "  --json          one JSON object per frame and line, in input order\n"
     "  --annotate DIR  writes each frame as PNG with outline, centre, inliers (and axes) drawn\n"
-    "  --size-mm W H   the template face's physical size; with --camera (pixels, OpenCV's\n"
-    "                  distortion model) every detection gets its pose in millimetres\n"
+    "  --size-mm W H   the template face's physical size; with a camera every detection gets\n"
+    "                  its pose in millimetres\n"
+    "  --camera        the frames' camera in pixels: fx,fy,cx,cy with OpenCV's pinhole\n"
+    "                  distortion (k1,k2,p1,p2[,k3[,k4,k5,k6]]), or fisheye:fx,fy,cx,cy,k1,k2,k3,k4\n"
+    "                  (equidistant, cv::fisheye); with a lens, frames are identified in its\n"
+    "                  rectified image and outlines drawn as the lens bends them\n"
+    "  --camera-file   the same from a ROS camera_info YAML file (distortion_model plumb_bob,\n"
+    "                  rational_polynomial or equidistant)\n"
     "\n"
     "Against an iamri-server (--server HOST:PORT, default $IAMRI_SERVER or localhost:50051;\n"
     "replicas as HOST1:PORT,HOST2:PORT, balanced round-robin, idempotent calls retried on\n"
@@ -32,7 +39,7 @@ constexpr char kUsage[] =
     "TLS with --tls-ca CA.pem or $IAMRI_TLS_CA, mutual TLS adding --tls-cert C.pem --tls-key\n"
     "K.pem; a role token from --token-file FILE or $IAMRI_TOKEN):\n"
     "  iamri identify --server HOST:PORT [--template-id ID ...] [--max-instances N]\n"
-    "                 [--camera fx,fy,cx,cy[,...]] [--annotate DIR] FRAME...\n"
+    "                 [--camera ... | --camera-file YAML] [--annotate DIR] FRAME...\n"
     "  iamri template add ID IMAGE [--name NAME] [--size-mm W H] [--outline x1,y1,...]\n"
     "                 [--overwrite]\n"
     "  iamri template list | show ID | rm ID\n"
@@ -87,9 +94,12 @@ int Identify(const std::vector<std::string>& args) {
       }
     } else if (arg == "--annotate") {
       if (!value(&parsed.annotate_dir)) return Usage("--annotate needs a folder");
-    } else if (arg == "--camera") {
-      if (!value(&text)) return Usage("--camera needs fx,fy,cx,cy[,k1,k2,p1,p2[,k3]]");
-      absl::StatusOr<iamri::CameraIntrinsics> camera = iamri::cli::ParseCamera(text);
+    } else if (arg == "--camera" || arg == "--camera-file") {
+      if (!value(&text)) {
+        return Usage(arg == "--camera" ? "--camera needs [fisheye:]fx,fy,cx,cy[,k...]"
+                                       : "--camera-file needs a camera_info YAML file");
+      }
+      absl::StatusOr<iamri::CameraIntrinsics> camera = iamri::cli::CameraOption(arg, text);
       if (!camera.ok()) return Usage(std::string(camera.status().message()));
       parsed.camera = *std::move(camera);
     } else if (arg == "--size-mm") {

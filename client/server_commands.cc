@@ -25,11 +25,14 @@ constexpr char kTemplateUsage[] =
 
 constexpr char kIdentifyUsage[] =
     "usage: iamri identify [--server HOST:PORT] [--template-id ID ...] [--max-instances N]\n"
-    "                      [--camera fx,fy,cx,cy[,k1,k2,p1,p2[,k3]]] [--annotate DIR] [--json]\n"
+    "                      [--camera [fisheye:]fx,fy,cx,cy[,k...] | --camera-file YAML]\n"
+    "                      [--annotate DIR] [--json]\n"
     "                      [--deadline SECONDS] FRAME...\n"
     "  Identifies registered templates (all of them without --template-id) on the server.\n"
-    "  --camera  the frames' camera (pixels, OpenCV's distortion model): detections of\n"
-    "            templates registered with --size-mm get their pose in millimetres.\n";
+    "  --camera  the frames' camera (pixels; OpenCV's pinhole distortion, or fisheye: and\n"
+    "            k1..k4 as cv::fisheye), or --camera-file a ROS camera_info YAML file:\n"
+    "            detections of templates registered with --size-mm get their pose in\n"
+    "            millimetres; with a lens, frames are identified in its rectified image.\n";
 
 constexpr char kHealthUsage[] =
     "usage: iamri health [--server HOST:PORT] [--deadline SECONDS] [--json]\n"

@@ -23,7 +23,8 @@ namespace {
 constexpr char kStreamUsage[] =
     "usage: iamri stream [--server HOST:PORT] [--fps F] [--max-frames N] [--skip-stale]\n"
     "                    [--annotate-video OUT.avi] [--template-id ID ...] [--max-instances N]\n"
-    "                    [--camera fx,fy,cx,cy[,k1,k2,p1,p2[,k3]]] [--no-tracking]\n"
+    "                    [--camera [fisheye:]fx,fy,cx,cy[,k...] | --camera-file YAML]\n"
+    "                    [--no-tracking]\n"
     "                    [--full-frame-every N] [--full-frames inline|deferred] [--json]\n"
     "                    VIDEO|DEVICE\n"
     "  Sends the frames of a video file (or camera number DEVICE) over IdentifyStream at the\n"

@@ -191,15 +191,16 @@ absl::Status Tracker::IdentifyDeferred(absl::Span<const Template* const> templat
   for (const Template* t : templates) {
     if (t == nullptr) return absl::InvalidArgumentError("track: null template");
   }
-  return RunDeferred([&](const cv::Mat& gray) {
-    return identifier_->Identify(gray, templates, identify_options);
+  return RunDeferred(identify_options, [&](const cv::Mat& gray, const IdentifyOptions& options) {
+    return identifier_->Identify(gray, templates, options);
   });
 }
 
 absl::Status Tracker::IdentifyDeferred(const TemplateIndex& index,
                                        const IdentifyOptions& identify_options) {
-  return RunDeferred(
-      [&](const cv::Mat& gray) { return identifier_->Identify(gray, index, identify_options); });
+  return RunDeferred(identify_options, [&](const cv::Mat& gray, const IdentifyOptions& options) {
+    return identifier_->Identify(gray, index, options);
+  });
 }
 
 void Tracker::CancelDeferred() {
@@ -207,7 +208,8 @@ void Tracker::CancelDeferred() {
   if (!identifying_) deferred_pending_ = false;
 }
 
-absl::Status Tracker::RunDeferred(const FrameDetection& detect) {
+absl::Status Tracker::RunDeferred(const IdentifyOptions& identify_options,
+                                  const FrameDetection& detect) {
   GivenFrame identified;
   {
     absl::MutexLock lock(&mu_);
@@ -218,7 +220,9 @@ absl::Status Tracker::RunDeferred(const FrameDetection& detect) {
     identifying_ = true;
     later_frames_.clear();
   }
-  absl::StatusOr<IdentifyResult> result = detect(identified.gray);
+  IdentifyOptions options = identify_options;
+  if (identified.lens) options.camera = identified.lens->canvas_camera();
+  absl::StatusOr<IdentifyResult> result = detect(identified.gray, options);
   if (!result.ok()) {
     absl::MutexLock lock(&mu_);
     EndDeferral();
@@ -280,7 +284,17 @@ absl::StatusOr<TrackedFrame> Tracker::Run(const cv::Mat& frame,
                                           const IdentifyOptions& identify_options,
                                           const FullDetection& detect) {
   const Clock::time_point begin = Clock::now();
-  IAMRI_ASSIGN_OR_RETURN(const cv::Mat gray, ToGray8(frame));
+  IAMRI_ASSIGN_OR_RETURN(const cv::Mat raw, ToGray8(frame));
+  // With a lens the stream is followed on its rectified image (core/lens.h), and the answer
+  // reported in the frame at the end.
+  std::shared_ptr<const Lens> lens;
+  if (identify_options.camera) {
+    IAMRI_ASSIGN_OR_RETURN(lens, identifier_->LensFor(*identify_options.camera, raw.size()));
+  }
+  IAMRI_ASSIGN_OR_RETURN(const cv::Mat gray,
+                         internal::GuardOpenCv("tracking", [&]() -> absl::StatusOr<cv::Mat> {
+                           return lens ? lens->Rectify(raw) : raw;
+                         }));
   ++frame_number_;
   ++given_frames_;
   ++frames_since_full_;
@@ -305,13 +319,18 @@ absl::StatusOr<TrackedFrame> Tracker::Run(const cv::Mat& frame,
     } else {
       // The caller may reuse its frame's pixels; the tracker keeps its own.
       answer.full_frame_deferred =
-          KeepForDeferral(gray.data == frame.data ? gray.clone() : gray, due);
+          KeepForDeferral(gray.data == frame.data ? gray.clone() : gray, lens, due);
     }
   }
   double tracking_ms = MillisecondsSince(begin);
   if (identify_whole) {
     IAMRI_ASSIGN_OR_RETURN(IdentifyResult detected, detect());
     const Clock::time_point after = Clock::now();
+    if (lens) {
+      for (Detection& d : detected.detections) {
+        lens->ToCanvas(templates[TemplatePosition(templates, d.template_id)]->outline, &d);
+      }
+    }
     answer.full_detection = true;
     frames_since_full_ = 0;
     answer.result.timings = detected.timings;
@@ -329,7 +348,7 @@ absl::StatusOr<TrackedFrame> Tracker::Run(const cv::Mat& frame,
   for (const Detection& d : found) {
     Update(d, gray);
   }
-  IAMRI_RETURN_IF_ERROR(FinishDetections(templates, identify_options, &found));
+  IAMRI_RETURN_IF_ERROR(FinishDetections(templates, identify_options, lens.get(), &found));
   std::stable_sort(found.begin(), found.end(), [&](const Detection& a, const Detection& b) {
     const int pa = TemplatePosition(templates, a.template_id);
     const int pb = TemplatePosition(templates, b.template_id);
@@ -342,12 +361,13 @@ absl::StatusOr<TrackedFrame> Tracker::Run(const cv::Mat& frame,
 }
 
 absl::Status Tracker::FinishDetections(absl::Span<const Template* const> templates,
-                                       const IdentifyOptions& identify_options,
+                                       const IdentifyOptions& identify_options, const Lens* lens,
                                        std::vector<Detection>* found) const {
   if (identify_options.camera) {
     IAMRI_ASSIGN_OR_RETURN(
         const PoseEstimator poses,
-        PoseEstimator::Create(identifier_->options().pose, *identify_options.camera));
+        PoseEstimator::Create(identifier_->options().pose,
+                              lens != nullptr ? lens->canvas_camera() : *identify_options.camera));
     std::vector<Detection> tracked;
     for (Detection& d : *found) {
       if (d.tracked) tracked.push_back(std::move(d));
@@ -360,11 +380,17 @@ absl::Status Tracker::FinishDetections(absl::Span<const Template* const> templat
   } else if (!identify_options.include_inlier_pairs) {
     for (Detection& d : *found) d.inlier_pairs.clear();
   }
-  return absl::OkStatus();
+  if (lens == nullptr) return absl::OkStatus();
+  return internal::GuardOpenCv("tracking", [&]() -> absl::Status {
+    for (Detection& d : *found) {
+      lens->ToFrame(templates[TemplatePosition(templates, d.template_id)]->outline, &d);
+    }
+    return absl::OkStatus();
+  });
 }
 
-bool Tracker::KeepForDeferral(const cv::Mat& gray, bool due) {
-  newest_ = {frame_number_, given_frames_, gray, pyramid_};
+bool Tracker::KeepForDeferral(const cv::Mat& gray, std::shared_ptr<const Lens> lens, bool due) {
+  newest_ = {frame_number_, given_frames_, gray, pyramid_, std::move(lens)};
   if (identifying_) {
     // Only the newest keeps its pyramid (CatchUp builds the others' again, mostly on the
     // thread of IdentifyDeferred): a pyramid with its derivatives takes 7 times the frame's

@@ -43,6 +43,10 @@
 //   for (const cv::Mat& frame : stream) {
 //     absl::StatusOr<TrackedFrame> answer = tracker->Track(frame, {&module}, {});
 //   }
+//
+// With a camera that has a lens (core/lens.h) the stream is followed on its rectified image:
+// each frame is resampled into it, the tracks' homographies, flow and verification live there,
+// and the answer is reported in the frame like Identify's.
 #ifndef IAMRI_CORE_TRACKER_H_
 #define IAMRI_CORE_TRACKER_H_
 
@@ -198,7 +202,8 @@ class Tracker {
     bool found = false;
   };
   using FullDetection = std::function<absl::StatusOr<IdentifyResult>()>;
-  using FrameDetection = std::function<absl::StatusOr<IdentifyResult>(const cv::Mat&)>;
+  using FrameDetection =
+      std::function<absl::StatusOr<IdentifyResult>(const cv::Mat&, const IdentifyOptions&)>;
 
   Tracker(const Identifier* identifier, const TrackerOptions& options)
       : identifier_(identifier), options_(options) {}
@@ -207,11 +212,15 @@ class Tracker {
                                    absl::Span<const Template* const> templates,
                                    const IdentifyOptions& identify_options,
                                    const FullDetection& detect) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
-  absl::Status RunDeferred(const FrameDetection& detect) ABSL_LOCKS_EXCLUDED(mu_);
+  // Identifies the deferred frame with `detect`, given `identify_options` (with the canvas's
+  // camera when the frame was rectified: its pixels are the lens's rectified image already).
+  absl::Status RunDeferred(const IdentifyOptions& identify_options, const FrameDetection& detect)
+      ABSL_LOCKS_EXCLUDED(mu_);
   // The poses of the tracked detections in `found` (the whole frame's have theirs) with a
-  // camera; their inlier pairs dropped unless asked for.
+  // camera; their inlier pairs dropped unless asked for. With a `lens` (may be null) `found`
+  // is on its canvas and is then reported in the frame (Lens::ToFrame).
   absl::Status FinishDetections(absl::Span<const Template* const> templates,
-                                const IdentifyOptions& identify_options,
+                                const IdentifyOptions& identify_options, const Lens* lens,
                                 std::vector<Detection>* found) const;
   // Forgets tracks that are lost too long or whose template is not among `templates`, and
   // predicts the others.
@@ -255,6 +264,8 @@ class Tracker {
     int64_t given = 0;
     cv::Mat gray;
     std::shared_ptr<const std::vector<cv::Mat>> pyramid;
+    // The lens whose rectified image `gray` is (null without one).
+    std::shared_ptr<const Lens> lens;
   };
   // A module's homography and outline on a given frame.
   struct Placed {
@@ -307,7 +318,8 @@ class Tracker {
   int AssociatedTrack(const Detection& d) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // defer_full_frames: keeps this frame (`gray`) as the newest (and as a later frame while a
   // whole one is identified); defers a whole frame when `due` and none is; true when it did.
-  bool KeepForDeferral(const cv::Mat& gray, bool due) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  bool KeepForDeferral(const cv::Mat& gray, std::shared_ptr<const Lens> lens, bool due)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Whether the whole frame is due after a frame whose tracks were followed with `followed`.
   bool FullFrameDue(const FollowOutcome& followed) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Records `detection` (verified on `gray`) as its track's newest state.

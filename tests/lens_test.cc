@@ -12,6 +12,7 @@
 #include "bench/synthetic.h"
 #include "core/identifier.h"
 #include "core/outline.h"
+#include "core/tracker.h"
 #include "tests/scene.h"
 
 namespace iamri {
@@ -217,6 +218,36 @@ TEST_F(FisheyeIdentifyTest, WithoutALensNothingChanges) {
     EXPECT_EQ(a->detections[i].inliers, b->detections[i].inliers);
   }
   EXPECT_EQ(a->timings.lens_ms, 0.0);
+}
+
+// A stream through the fisheye: the frames after the first are followed by their track on the
+// rectified image, and reported in the frame with their poses.
+TEST_F(FisheyeIdentifyTest, TracksThroughTheLens) {
+  const cv::Mat background = testing::LoadPhoto("building.jpg");
+  absl::StatusOr<std::unique_ptr<Tracker>> tracker =
+      Tracker::Create(&*identifier_, TrackerOptions());
+  ASSERT_TRUE(tracker.ok());
+  IdentifyOptions options;
+  options.camera = T265();
+  const Template* templates[] = {&*template_};
+  for (int i = 0; i < 3; ++i) {
+    const cv::Vec3d t = translation_ + cv::Vec3d(12.0 * i, -6.0 * i, 0.0);
+    cv::Mat frame;
+    cv::resize(background, frame, model_.frame);
+    frame.convertTo(frame, CV_32F);
+    bench::CompositeFaceThroughLens(face_, model_, module_, rotation_, t, &frame);
+    frame.convertTo(frame, CV_8U);
+    absl::StatusOr<TrackedFrame> tracked = (*tracker)->Track(frame, templates, options);
+    ASSERT_TRUE(tracked.ok()) << tracked.status();
+    ASSERT_EQ(tracked->result.detections.size(), 1u) << i;
+    const Detection& d = tracked->result.detections[0];
+    EXPECT_EQ(d.tracked, i > 0) << i;
+    ASSERT_TRUE(d.pose.has_value()) << i;
+    EXPECT_LT(RotationErrorDeg(d.pose->rotation, rotation_), 2.0) << i;
+    EXPECT_LT(cv::norm(d.pose->translation_mm - t) / cv::norm(t), 0.02) << i;
+    EXPECT_LT(cv::norm(d.center - model_.Project(t)), 15.0) << i;
+    EXPECT_GT(d.outline.size(), 40u) << i;
+  }
 }
 
 }  // namespace

@@ -44,12 +44,50 @@ class IamriError(Exception):
 
 @dataclasses.dataclass
 class Camera:
-    """Pinhole intrinsics (pixels) and OpenCV distortion k1, k2, p1, p2[, k3] (none, 4 or 5)."""
+    """Intrinsics (pixels) and the lens: "pinhole" with OpenCV's distortion k1, k2, p1, p2[, k3[,
+    k4, k5, k6]] (none, 4, 5 or 8 values), or "fisheye" with k1..k4 (cv::fisheye's equidistant
+    model). With a lens, frames are identified in its rectified image (Camera.from_camera_info
+    reads a ROS camera_info YAML file)."""
     fx: float
     fy: float
     cx: float
     cy: float
     distortion: Sequence[float] = ()
+    lens: str = "pinhole"
+
+    # ROS distortion_model -> (lens, number of coefficients).
+    _ROS_MODELS = {"plumb_bob": ("pinhole", 5), "rational_polynomial": ("pinhole", 8),
+                   "equidistant": ("fisheye", 4)}
+
+    @classmethod
+    def from_camera_info(cls, path: Union[str, os.PathLike]) -> "Camera":
+        """The camera of a ROS camera_info YAML file (camera_matrix.data, distortion_model,
+        distortion_coefficients.data). ValueError naming the file and the problem."""
+        import yaml  # Debian's python3-yaml; only this reader needs it.
+        try:
+            with open(path, encoding="utf-8") as f:
+                info = yaml.safe_load(f)
+        except yaml.YAMLError as e:
+            mark = getattr(e, "problem_mark", None)
+            where = f", line {mark.line + 1}" if mark is not None else ""
+            raise ValueError(f"camera file {path}{where}: {e}") from e
+        try:
+            k = [float(v) for v in info["camera_matrix"]["data"]]
+            model = info["distortion_model"]
+            coefficients = [float(v) for v in info["distortion_coefficients"]["data"] or []]
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"camera file {path}: missing or malformed {e}") from e
+        if len(k) != 9 or k[1] != 0 or k[3] != 0 or k[6:] != [0, 0, 1]:
+            raise ValueError(f"camera file {path}: camera_matrix.data must be fx, 0, cx, 0, fy, "
+                             "cy, 0, 0, 1")
+        if model not in cls._ROS_MODELS:
+            raise ValueError(f"camera file {path}: distortion_model {model!r} is none of "
+                             + ", ".join(cls._ROS_MODELS))
+        lens, count = cls._ROS_MODELS[model]
+        if len(coefficients) != count and not (model == "plumb_bob" and not coefficients):
+            raise ValueError(f"camera file {path}: {model} takes {count} distortion "
+                             f"coefficients, got {len(coefficients)}")
+        return cls(fx=k[0], fy=k[4], cx=k[2], cy=k[5], distortion=tuple(coefficients), lens=lens)
 
 
 @dataclasses.dataclass
@@ -182,7 +220,9 @@ def _options(template_ids: Sequence[str], max_instances: int, camera: Optional[C
     if camera is not None:
         options.camera.CopyFrom(frame_pb2.CameraIntrinsics(
             fx=camera.fx, fy=camera.fy, cx=camera.cx, cy=camera.cy,
-            distortion=list(camera.distortion)))
+            distortion=list(camera.distortion),
+            lens=frame_pb2.LENS_MODEL_FISHEYE if camera.lens == "fisheye"
+            else frame_pb2.LENS_MODEL_PINHOLE))
     return options
 
 

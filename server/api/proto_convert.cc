@@ -46,6 +46,8 @@ iamri::CameraIntrinsics ToCameraIntrinsics(const v1::CameraIntrinsics& camera) {
   out.cx = camera.cx();
   out.cy = camera.cy();
   out.distortion.assign(camera.distortion().begin(), camera.distortion().end());
+  out.lens = camera.lens() == v1::LENS_MODEL_FISHEYE ? iamri::LensModel::kFisheye
+                                                     : iamri::LensModel::kPinhole;
   return out;
 }
 
@@ -160,6 +162,7 @@ void ToProto(const iamri::IdentifyResult& result, v1::IdentifyResponse* out) {
   timings->set_refinement_ms(t.refinement_ms);
   timings->set_second_look_ms(t.second_look_ms);
   timings->set_tracking_ms(t.tracking_ms);
+  timings->set_lens_ms(t.lens_ms);
   timings->set_total_ms(t.total_ms);
   timings->set_queue_ms(t.queue_ms);
   out->set_frame_features(result.frame_features);

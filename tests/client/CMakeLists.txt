@@ -29,7 +29,7 @@ find_package(OpenSSL REQUIRED)
 target_link_libraries(client_security_test PRIVATE OpenSSL::Crypto)
 iamri_client_test(client_cli_test cli_test.cc)
 target_link_libraries(client_cli_test PRIVATE nlohmann_json::nlohmann_json opencv_videoio
-                      iamri_test_scene)
+                      iamri_test_scene iamri_bench_lib)  # The bench's fisheye renderer.
 
 # The module file parser (client/module_file.h): no server.
 add_executable(client_module_file_test module_file_test.cc)

@@ -20,6 +20,8 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
+#include "absl/strings/str_format.h"
+#include "bench/synthetic.h"
 #include "tests/client/test_support.h"
 #include "tests/scene.h"
 
@@ -320,7 +322,9 @@ TEST_F(CliEndToEnd, AnnotatedPicturesShowTheOutline) {
 
 // The pose contract of issue 12, the same in every mode: "pose" holds exactly rotation (9),
 // translation_mm (3), reprojection_px and ambiguous, and is there only with a camera and a size.
-void ExpectPose(const json& detection, const cv::Matx33d& rotation, const cv::Vec3d& t) {
+void ExpectPose(const json& detection, const cv::Matx33d& rotation, const cv::Vec3d& t,
+                double max_rotation_deg = kMaxPoseRotationDeg,
+                double max_translation_fraction = kMaxPoseTranslationFraction) {
   ASSERT_TRUE(detection.contains("pose")) << detection.dump();
   const json& pose = detection["pose"];
   std::vector<std::string> keys;
@@ -336,8 +340,8 @@ void ExpectPose(const json& detection, const cv::Matx33d& rotation, const cv::Ve
   cv::Vec3d found;
   for (int i = 0; i < 3; ++i) found[i] = pose["translation_mm"][i].get<double>();
   const double cos_angle = std::clamp((cv::trace(r.t() * rotation) - 1.0) / 2.0, -1.0, 1.0);
-  EXPECT_LT(std::acos(cos_angle) * 180.0 / CV_PI, kMaxPoseRotationDeg) << pose.dump();
-  EXPECT_LT(cv::norm(found - t) / cv::norm(t), kMaxPoseTranslationFraction) << pose.dump();
+  EXPECT_LT(std::acos(cos_angle) * 180.0 / CV_PI, max_rotation_deg) << pose.dump();
+  EXPECT_LT(cv::norm(found - t) / cv::norm(t), max_translation_fraction) << pose.dump();
 }
 
 TEST_F(CliEndToEnd, PoseInEveryModeOnlyWithCameraAndSize) {
@@ -417,6 +421,92 @@ TEST_F(CliEndToEnd, PoseInEveryModeOnlyWithCameraAndSize) {
   r = Run({"identify", "--camera", "0,600,400,400", scene_path});
   EXPECT_EQ(r.exit_code, 2);
   EXPECT_TRUE(absl::StrContains(r.err, "focal")) << r.err;
+}
+
+// Issue 34: a frame of the T265's fisheye (rendered through the lens per pixel) is posed within
+// 2 degrees and 2 % of the distance from a ROS camera_info file, offline, on the server, in a
+// batch and in a stream, and the annotated outline follows the face's bent edges; an inline
+// fisheye camera does the same, and a malformed file is a usage error naming its line.
+TEST_F(CliEndToEnd, FisheyeFramePosedFromACameraInfoFile) {
+  const bench::FisheyeCamera lens;
+  const bench::ModuleGeometry module;
+  const cv::Matx33d rotation = RotationXYZ(-15.0, 25.0, 30.0);
+  const cv::Vec3d t(-450.0, 330.0, 700.0);  // 40 degrees off axis.
+  cv::Mat frame;
+  cv::resize(LoadPhoto("building.jpg"), frame, lens.frame);
+  frame.convertTo(frame, CV_32F);
+  bench::CompositeFaceThroughLens(LoadPhoto("box.png"), lens, module, rotation, t, &frame);
+  frame.convertTo(frame, CV_8U);
+  const std::string frame_path = dir_ + "/fisheye.png";
+  WriteImage(frame_path, frame);
+  const std::string camera_file = dir_ + "/t265.yaml";
+  {
+    std::ofstream yaml(camera_file);
+    yaml << "image_width: 848\nimage_height: 800\ncamera_name: t265_fisheye1\n"
+         << "camera_matrix:\n  rows: 3\n  cols: 3\n"
+         << absl::StrFormat("  data: [%g, 0, %g, 0, %g, %g, 0, 0, 1]\n", lens.fx, lens.cx,
+                            lens.fy, lens.cy)
+         << "distortion_model: equidistant\ndistortion_coefficients:\n  rows: 1\n  cols: 4\n"
+         << absl::StrFormat("  data: [%g, %g, %g, %g]\n", lens.k[0], lens.k[1], lens.k[2],
+                            lens.k[3])
+         << "rectification_matrix:\n  rows: 3\n  cols: 3\n  data: [1, 0, 0, 0, 1, 0, 0, 0, 1]\n";
+  }
+  const std::string size_w = absl::StrCat(module.width_mm), size_h = absl::StrCat(module.height_mm);
+  const std::string inline_camera =
+      absl::StrFormat("fisheye:%g,%g,%g,%g,%g,%g,%g,%g", lens.fx, lens.fy, lens.cx, lens.cy,
+                      lens.k[0], lens.k[1], lens.k[2], lens.k[3]);
+  const auto expect_posed = [&](const CliResult& r, size_t frames_expected) {
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+    const std::vector<json> frames = JsonLines(r.out);
+    ASSERT_EQ(frames.size(), frames_expected) << r.out;
+    for (const json& f : frames) {
+      ASSERT_EQ(f["detections"].size(), 1u) << r.out;
+      ExpectPose(f["detections"][0], rotation, t, 2.0, 0.02);
+    }
+  };
+  // Offline, from the file (with the annotated picture) and inline.
+  expect_posed(RunCli({"identify", "--template", DataPath("box.png"), "--size-mm", size_w, size_h,
+                       "--camera-file", camera_file, "--json", "--annotate", dir_ + "/bent",
+                       frame_path}),
+               1);
+  expect_posed(RunCli({"identify", "--template", DataPath("box.png"), "--size-mm", size_w, size_h,
+                       "--camera", inline_camera, "--json", frame_path}),
+               1);
+  const cv::Mat annotated = cv::imread(dir_ + "/bent/0-fisheye.png", cv::IMREAD_COLOR);
+  ASSERT_FALSE(annotated.empty());
+  cv::Mat original;
+  cv::cvtColor(frame, original, cv::COLOR_GRAY2BGR);
+  EXPECT_GT(DrawnShare(original, annotated,
+                       bench::OutlineThroughLens(lens, module, rotation, t, 100)),
+            kMinDrawnShare);
+  // Against the server: identify, batch and stream.
+  CliResult r = Run({"template", "add", "box", DataPath("box.png"), "--size-mm", size_w, size_h});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  expect_posed(Run({"identify", "--json", "--camera-file", camera_file, frame_path}), 1);
+  expect_posed(Run({"batch", "--camera-file", camera_file, frame_path}), 1);
+  const std::string video_path = dir_ + "/fisheye.avi";
+  {
+    cv::VideoWriter video(video_path, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), kVideoFps,
+                          lens.frame);
+    ASSERT_TRUE(video.isOpened());
+    for (int i = 0; i < 3; ++i) video.write(original);
+  }
+  expect_posed(Run({"stream", "--json", "--fps", "0", "--camera-file", camera_file, video_path}),
+               3);
+  // A malformed file names its line.
+  const std::string bad_file = dir_ + "/bad.yaml";
+  {
+    std::ofstream yaml(bad_file);
+    yaml << "image_width: 848\nimage_height: 800\ncamera_matrix:\n  data: [1, 0, 1, 0, 1, 1, 0, 0, 1]\n"
+         << "distortion_model: fishy\ndistortion_coefficients:\n  data: [0, 0, 0, 0]\n";
+  }
+  r = RunCli({"identify", "--template", DataPath("box.png"), "--camera-file", bad_file, frame_path});
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_TRUE(absl::StrContains(r.err, "line 5")) << r.err;
+  EXPECT_TRUE(absl::StrContains(r.err, "fishy")) << r.err;
+  r = Run({"identify", "--camera-file", dir_ + "/none.yaml", frame_path});
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_TRUE(absl::StrContains(r.err, "none.yaml")) << r.err;
 }
 
 // load's summary through a real server: with tracking (deferred, load's default) the answers

@@ -20,7 +20,7 @@ DESCRIPTOR = _descriptor.FileDescriptor(
   name='iamri/v1/frame.proto',
   package='iamri.v1',
   syntax='proto3',
-  serialized_pb=_b('\n\x14iamri/v1/frame.proto\x12\x08iamri.v1\"n\n\x08RawImage\x12\r\n\x05width\x18\x01 \x01(\x05\x12\x0e\n\x06height\x18\x02 \x01(\x05\x12\x0e\n\x06stride\x18\x03 \x01(\x05\x12%\n\x06\x66ormat\x18\x04 \x01(\x0e\x32\x15.iamri.v1.PixelFormat\x12\x0c\n\x04\x64\x61ta\x18\x05 \x01(\x0c\"G\n\x05Image\x12\x11\n\x07\x65ncoded\x18\x01 \x01(\x0cH\x00\x12!\n\x03raw\x18\x02 \x01(\x0b\x32\x12.iamri.v1.RawImageH\x00\x42\x08\n\x06source\"\x1d\n\x05Point\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\"3\n\x0cPhysicalSize\x12\x10\n\x08width_mm\x18\x01 \x01(\x01\x12\x11\n\theight_mm\x18\x02 \x01(\x01\"V\n\x10\x43\x61meraIntrinsics\x12\n\n\x02\x66x\x18\x01 \x01(\x01\x12\n\n\x02\x66y\x18\x02 \x01(\x01\x12\n\n\x02\x63x\x18\x03 \x01(\x01\x12\n\n\x02\x63y\x18\x04 \x01(\x01\x12\x12\n\ndistortion\x18\x05 \x03(\x01\"\\\n\x04Pose\x12\x10\n\x08rotation\x18\x01 \x03(\x01\x12\x16\n\x0etranslation_mm\x18\x02 \x03(\x01\x12\x17\n\x0freprojection_px\x18\x03 \x01(\x01\x12\x11\n\tambiguous\x18\x04 \x01(\x08\"\xae\x02\n\tDetection\x12\x13\n\x0btemplate_id\x18\x01 \x01(\t\x12\x12\n\nhomography\x18\x02 \x03(\x01\x12 \n\x07outline\x18\x03 \x03(\x0b\x32\x0f.iamri.v1.Point\x12\x1f\n\x06\x63\x65nter\x18\x04 \x01(\x0b\x32\x0f.iamri.v1.Point\x12\x0f\n\x07matches\x18\x05 \x01(\x05\x12\x0f\n\x07inliers\x18\x06 \x01(\x05\x12\r\n\x05score\x18\x07 \x01(\x01\x12)\n\x0cinlier_pairs\x18\x08 \x03(\x0b\x32\x13.iamri.v1.MatchPair\x12\x1c\n\x04pose\x18\t \x01(\x0b\x32\x0e.iamri.v1.Pose\x12\x18\n\x10template_version\x18\n \x01(\x03\x12\x0f\n\x07tracked\x18\x0b \x01(\x08\x12\x10\n\x08track_id\x18\x0c \x01(\x03\"Z\n\tMatchPair\x12\'\n\x0etemplate_point\x18\x01 \x01(\x0b\x32\x0f.iamri.v1.Point\x12$\n\x0b\x66rame_point\x18\x02 \x01(\x0b\x32\x0f.iamri.v1.Point\"\x9a\x02\n\x0cStageTimings\x12\x11\n\tdecode_ms\x18\x01 \x01(\x01\x12\x12\n\npyramid_ms\x18\x02 \x01(\x01\x12\x0f\n\x07\x66\x61st_ms\x18\x03 \x01(\x01\x12\x13\n\x0bquadtree_ms\x18\x04 \x01(\x01\x12\x16\n\x0e\x65nhancement_ms\x18\x05 \x01(\x01\x12\x15\n\rdescriptor_ms\x18\x06 \x01(\x01\x12\x13\n\x0bmatching_ms\x18\x07 \x01(\x01\x12\x11\n\transac_ms\x18\x08 \x01(\x01\x12\x10\n\x08total_ms\x18\t \x01(\x01\x12\x10\n\x08queue_ms\x18\n \x01(\x01\x12\x16\n\x0esecond_look_ms\x18\x0b \x01(\x01\x12\x13\n\x0btracking_ms\x18\x0c \x01(\x01\x12\x15\n\rrefinement_ms\x18\r \x01(\x01\",\n\x0b\x46rameStatus\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x0f\n\x07message\x18\x02 \x01(\t*Z\n\x0bPixelFormat\x12\x1c\n\x18PIXEL_FORMAT_UNSPECIFIED\x10\x00\x12\x16\n\x12PIXEL_FORMAT_GRAY8\x10\x01\x12\x15\n\x11PIXEL_FORMAT_BGR8\x10\x02\x42\x03\xf8\x01\x01\x62\x06proto3')
+  serialized_pb=_b('\n\x14iamri/v1/frame.proto\x12\x08iamri.v1\"n\n\x08RawImage\x12\r\n\x05width\x18\x01 \x01(\x05\x12\x0e\n\x06height\x18\x02 \x01(\x05\x12\x0e\n\x06stride\x18\x03 \x01(\x05\x12%\n\x06\x66ormat\x18\x04 \x01(\x0e\x32\x15.iamri.v1.PixelFormat\x12\x0c\n\x04\x64\x61ta\x18\x05 \x01(\x0c\"G\n\x05Image\x12\x11\n\x07\x65ncoded\x18\x01 \x01(\x0cH\x00\x12!\n\x03raw\x18\x02 \x01(\x0b\x32\x12.iamri.v1.RawImageH\x00\x42\x08\n\x06source\"\x1d\n\x05Point\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\"3\n\x0cPhysicalSize\x12\x10\n\x08width_mm\x18\x01 \x01(\x01\x12\x11\n\theight_mm\x18\x02 \x01(\x01\"y\n\x10\x43\x61meraIntrinsics\x12\n\n\x02\x66x\x18\x01 \x01(\x01\x12\n\n\x02\x66y\x18\x02 \x01(\x01\x12\n\n\x02\x63x\x18\x03 \x01(\x01\x12\n\n\x02\x63y\x18\x04 \x01(\x01\x12\x12\n\ndistortion\x18\x05 \x03(\x01\x12!\n\x04lens\x18\x06 \x01(\x0e\x32\x13.iamri.v1.LensModel\"\\\n\x04Pose\x12\x10\n\x08rotation\x18\x01 \x03(\x01\x12\x16\n\x0etranslation_mm\x18\x02 \x03(\x01\x12\x17\n\x0freprojection_px\x18\x03 \x01(\x01\x12\x11\n\tambiguous\x18\x04 \x01(\x08\"\xae\x02\n\tDetection\x12\x13\n\x0btemplate_id\x18\x01 \x01(\t\x12\x12\n\nhomography\x18\x02 \x03(\x01\x12 \n\x07outline\x18\x03 \x03(\x0b\x32\x0f.iamri.v1.Point\x12\x1f\n\x06\x63\x65nter\x18\x04 \x01(\x0b\x32\x0f.iamri.v1.Point\x12\x0f\n\x07matches\x18\x05 \x01(\x05\x12\x0f\n\x07inliers\x18\x06 \x01(\x05\x12\r\n\x05score\x18\x07 \x01(\x01\x12)\n\x0cinlier_pairs\x18\x08 \x03(\x0b\x32\x13.iamri.v1.MatchPair\x12\x1c\n\x04pose\x18\t \x01(\x0b\x32\x0e.iamri.v1.Pose\x12\x18\n\x10template_version\x18\n \x01(\x03\x12\x0f\n\x07tracked\x18\x0b \x01(\x08\x12\x10\n\x08track_id\x18\x0c \x01(\x03\"Z\n\tMatchPair\x12\'\n\x0etemplate_point\x18\x01 \x01(\x0b\x32\x0f.iamri.v1.Point\x12$\n\x0b\x66rame_point\x18\x02 \x01(\x0b\x32\x0f.iamri.v1.Point\"\xab\x02\n\x0cStageTimings\x12\x11\n\tdecode_ms\x18\x01 \x01(\x01\x12\x12\n\npyramid_ms\x18\x02 \x01(\x01\x12\x0f\n\x07\x66\x61st_ms\x18\x03 \x01(\x01\x12\x13\n\x0bquadtree_ms\x18\x04 \x01(\x01\x12\x16\n\x0e\x65nhancement_ms\x18\x05 \x01(\x01\x12\x15\n\rdescriptor_ms\x18\x06 \x01(\x01\x12\x13\n\x0bmatching_ms\x18\x07 \x01(\x01\x12\x11\n\transac_ms\x18\x08 \x01(\x01\x12\x10\n\x08total_ms\x18\t \x01(\x01\x12\x10\n\x08queue_ms\x18\n \x01(\x01\x12\x16\n\x0esecond_look_ms\x18\x0b \x01(\x01\x12\x13\n\x0btracking_ms\x18\x0c \x01(\x01\x12\x15\n\rrefinement_ms\x18\r \x01(\x01\x12\x0f\n\x07lens_ms\x18\x0e \x01(\x01\",\n\x0b\x46rameStatus\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x0f\n\x07message\x18\x02 \x01(\t*Z\n\x0bPixelFormat\x12\x1c\n\x18PIXEL_FORMAT_UNSPECIFIED\x10\x00\x12\x16\n\x12PIXEL_FORMAT_GRAY8\x10\x01\x12\x15\n\x11PIXEL_FORMAT_BGR8\x10\x02*;\n\tLensModel\x12\x16\n\x12LENS_MODEL_PINHOLE\x10\x00\x12\x16\n\x12LENS_MODEL_FISHEYE\x10\x01\x42\x03\xf8\x01\x01\x62\x06proto3')
 )
 
 _PIXELFORMAT = _descriptor.EnumDescriptor(
@@ -44,15 +44,40 @@ _PIXELFORMAT = _descriptor.EnumDescriptor(
   ],
   containing_type=None,
   options=None,
-  serialized_start=1213,
-  serialized_end=1303,
+  serialized_start=1265,
+  serialized_end=1355,
 )
 _sym_db.RegisterEnumDescriptor(_PIXELFORMAT)
 
 PixelFormat = enum_type_wrapper.EnumTypeWrapper(_PIXELFORMAT)
+_LENSMODEL = _descriptor.EnumDescriptor(
+  name='LensModel',
+  full_name='iamri.v1.LensModel',
+  filename=None,
+  file=DESCRIPTOR,
+  values=[
+    _descriptor.EnumValueDescriptor(
+      name='LENS_MODEL_PINHOLE', index=0, number=0,
+      options=None,
+      type=None),
+    _descriptor.EnumValueDescriptor(
+      name='LENS_MODEL_FISHEYE', index=1, number=1,
+      options=None,
+      type=None),
+  ],
+  containing_type=None,
+  options=None,
+  serialized_start=1357,
+  serialized_end=1416,
+)
+_sym_db.RegisterEnumDescriptor(_LENSMODEL)
+
+LensModel = enum_type_wrapper.EnumTypeWrapper(_LENSMODEL)
 PIXEL_FORMAT_UNSPECIFIED = 0
 PIXEL_FORMAT_GRAY8 = 1
 PIXEL_FORMAT_BGR8 = 2
+LENS_MODEL_PINHOLE = 0
+LENS_MODEL_FISHEYE = 1
 
 
 
@@ -274,6 +299,13 @@ _CAMERAINTRINSICS = _descriptor.Descriptor(
       message_type=None, enum_type=None, containing_type=None,
       is_extension=False, extension_scope=None,
       options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='lens', full_name='iamri.v1.CameraIntrinsics.lens', index=5,
+      number=6, type=14, cpp_type=8, label=1,
+      has_default_value=False, default_value=0,
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
   ],
   extensions=[
   ],
@@ -287,7 +319,7 @@ _CAMERAINTRINSICS = _descriptor.Descriptor(
   oneofs=[
   ],
   serialized_start=303,
-  serialized_end=389,
+  serialized_end=424,
 )
 
 
@@ -338,8 +370,8 @@ _POSE = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=391,
-  serialized_end=483,
+  serialized_start=426,
+  serialized_end=518,
 )
 
 
@@ -446,8 +478,8 @@ _DETECTION = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=486,
-  serialized_end=788,
+  serialized_start=521,
+  serialized_end=823,
 )
 
 
@@ -484,8 +516,8 @@ _MATCHPAIR = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=790,
-  serialized_end=880,
+  serialized_start=825,
+  serialized_end=915,
 )
 
 
@@ -587,6 +619,13 @@ _STAGETIMINGS = _descriptor.Descriptor(
       message_type=None, enum_type=None, containing_type=None,
       is_extension=False, extension_scope=None,
       options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='lens_ms', full_name='iamri.v1.StageTimings.lens_ms', index=13,
+      number=14, type=1, cpp_type=5, label=1,
+      has_default_value=False, default_value=float(0),
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
   ],
   extensions=[
   ],
@@ -599,8 +638,8 @@ _STAGETIMINGS = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=883,
-  serialized_end=1165,
+  serialized_start=918,
+  serialized_end=1217,
 )
 
 
@@ -637,8 +676,8 @@ _FRAMESTATUS = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=1167,
-  serialized_end=1211,
+  serialized_start=1219,
+  serialized_end=1263,
 )
 
 _RAWIMAGE.fields_by_name['format'].enum_type = _PIXELFORMAT
@@ -649,6 +688,7 @@ _IMAGE.fields_by_name['encoded'].containing_oneof = _IMAGE.oneofs_by_name['sourc
 _IMAGE.oneofs_by_name['source'].fields.append(
   _IMAGE.fields_by_name['raw'])
 _IMAGE.fields_by_name['raw'].containing_oneof = _IMAGE.oneofs_by_name['source']
+_CAMERAINTRINSICS.fields_by_name['lens'].enum_type = _LENSMODEL
 _DETECTION.fields_by_name['outline'].message_type = _POINT
 _DETECTION.fields_by_name['center'].message_type = _POINT
 _DETECTION.fields_by_name['inlier_pairs'].message_type = _MATCHPAIR
@@ -666,6 +706,7 @@ DESCRIPTOR.message_types_by_name['MatchPair'] = _MATCHPAIR
 DESCRIPTOR.message_types_by_name['StageTimings'] = _STAGETIMINGS
 DESCRIPTOR.message_types_by_name['FrameStatus'] = _FRAMESTATUS
 DESCRIPTOR.enum_types_by_name['PixelFormat'] = _PIXELFORMAT
+DESCRIPTOR.enum_types_by_name['LensModel'] = _LENSMODEL
 _sym_db.RegisterFileDescriptor(DESCRIPTOR)
 
 RawImage = _reflection.GeneratedProtocolMessageType('RawImage', (_message.Message,), dict(

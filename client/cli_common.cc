@@ -214,6 +214,28 @@ std::unique_ptr<client::Client> ConnectOrReport(const GlobalFlags& flags, std::o
   return *std::move(connected);
 }
 
+std::string TerminalSafe(std::string_view text) {
+  std::string out;
+  out.reserve(text.size());
+  for (const char ch : text) {
+    const auto byte = static_cast<unsigned char>(ch);
+    if (byte == '\\') {
+      out += "\\\\";
+    } else if (byte == '\n') {
+      out += "\\n";
+    } else if (byte == '\t') {
+      out += "\\t";
+    } else if (byte == '\r') {
+      out += "\\r";
+    } else if (byte < 0x20 || byte == 0x7f) {
+      absl::StrAppendFormat(&out, "\\x%02x", byte);
+    } else {
+      out += ch;
+    }
+  }
+  return out;
+}
+
 std::string Explain(const absl::Status& status, const std::string& server) {
   const std::string message(status.message());
   switch (status.code()) {

@@ -101,6 +101,11 @@ int UsageError(std::string_view problem, std::string_view usage);
 // A client for flags.server with flags.deadline; an error line on `err` (and nullptr) otherwise.
 std::unique_ptr<client::Client> ConnectOrReport(const GlobalFlags& flags, std::ostream& err);
 
+// `text` from a server (a template's display name, its id) made safe for a terminal: control
+// bytes (below 0x20, 0x7f) and backslashes written as C escapes (\x1b, \n, \\), so that it
+// can neither move the cursor, clear the screen nor start a line of its own. UTF-8 stays.
+std::string TerminalSafe(std::string_view text);
+
 // One line (no trailing newline) for a failed call: what went wrong, where, what to do.
 std::string Explain(const absl::Status& status, const std::string& server);
 

@@ -73,7 +73,8 @@ std::string InfoJson(const TemplateInfo& info) {
 std::string InfoText(const TemplateInfo& info) {
   std::string out = absl::StrFormat(
       "%s\n  name:       %s\n  version:    %d\n  features:   %d\n  size:       %d x %d px\n",
-      info.id, info.display_name.empty() ? "-" : info.display_name, info.version,
+      TerminalSafe(info.id), info.display_name.empty() ? "-" : TerminalSafe(info.display_name),
+      info.version,
       info.feature_count, info.image_size.width, info.image_size.height);
   absl::StrAppendFormat(&out, "  outline:    %s\n", OutlineText(info.outline));
   if (info.physical_size) {
@@ -195,8 +196,9 @@ int TemplateQuery(const std::string& verb, ArgReader& reader, GlobalFlags flags)
                                    "SIZE (px)", "NAME");
       for (const TemplateInfo& info : *all) {
         std::cout << absl::StrFormat(
-            "%-24s %7d %8d %11s  %s\n", info.id, info.version, info.feature_count,
-            absl::StrCat(info.image_size.width, "x", info.image_size.height), info.display_name);
+            "%-24s %7d %8d %11s  %s\n", TerminalSafe(info.id), info.version, info.feature_count,
+            absl::StrCat(info.image_size.width, "x", info.image_size.height),
+            TerminalSafe(info.display_name));
       }
     }
     return kExitOk;

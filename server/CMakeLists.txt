@@ -36,6 +36,7 @@ add_library(iamri_server_domain
   store/template_store.cc
   store/template_sync.cc
   security/auth_tokens.cc
+  security/connection_guard.cc
   security/tls_certificates.cc
   observability/log.cc
   observability/metrics.cc
@@ -46,7 +47,7 @@ target_link_libraries(iamri_server_domain
   PUBLIC
     iamri::core opencv_core opencv_imgcodecs
     absl::status absl::statusor absl::strings absl::str_format absl::synchronization
-    absl::time absl::base absl::flat_hash_set Threads::Threads PkgConfig::PQXX
+    absl::time absl::base absl::flat_hash_set absl::flat_hash_map Threads::Threads PkgConfig::PQXX
   PRIVATE
     SQLite::SQLite3 ${CIVETWEB_LIBRARY} nlohmann_json::nlohmann_json ZLIB::ZLIB PNG::PNG JPEG::JPEG
     TIFF::TIFF PkgConfig::WEBP OpenSSL::Crypto

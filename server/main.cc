@@ -72,6 +72,17 @@ ABSL_FLAG(int, max_concurrent_streams, kDefaults.max_concurrent_streams,
           "Calls (HTTP/2 streams) one client connection may have open at once; more wait.");
 ABSL_FLAG(int64_t, memory_quota_bytes, kDefaults.memory_quota_bytes,
           "Memory gRPC may use for connection buffers and messages (a resource quota), bytes.");
+ABSL_FLAG(int, max_connections, kDefaults.max_connections,
+          "Client connections held at once (gRPC and health ports); beyond, new ones are closed "
+          "at once. 0: three quarters of the file descriptor limit (ulimit -n, raised to the "
+          "hard limit at start).");
+ABSL_FLAG(int, max_connections_per_peer, kDefaults.max_connections_per_peer,
+          "Connections held at once from one peer address; 0: a quarter of --max-connections. "
+          "Behind a proxy that gives every client its own address this may be raised.");
+ABSL_FLAG(absl::Duration, handshake_timeout, kDefaults.handshake_timeout,
+          "Time a new connection has to finish its TLS handshake and HTTP/2 settings, e.g. 10s.");
+ABSL_FLAG(bool, reflection, kDefaults.reflection,
+          "Serve gRPC server reflection (grpcurl); --noreflection or --reflection=false: not.");
 ABSL_FLAG(std::string, tls_cert, kDefaults.tls.cert_file,
           "TLS: PEM certificate chain of the server (with --tls-key); reloaded on SIGHUP.");
 ABSL_FLAG(std::string, tls_key, kDefaults.tls.key_file, "TLS: PEM private key of --tls-cert.");
@@ -184,7 +195,7 @@ int main(int argc, char** argv) {
   while (sigwait(&signals, &signal) == 0 && signal == SIGHUP) {
     iamri::server::Log(iamri::server::LogLevel::kInfo, "received SIGHUP");
     if (absl::Status status = (*server)->Reload(); !status.ok()) {
-      iamri::server::Log(iamri::server::LogLevel::kError, "reload refused, kept what was in use: %s",
+      iamri::server::Log(iamri::server::LogLevel::kError, "reload: %s",
                          status.ToString());
     }
   }

@@ -3,8 +3,11 @@
 #include <grpcpp/ext/proto_server_reflection_plugin.h>
 #include <grpcpp/grpcpp.h>
 #include <grpcpp/health_check_service_interface.h>
+#include <grpcpp/impl/server_builder_option.h>
+#include <grpcpp/impl/server_builder_plugin.h>
 #include <grpcpp/resource_quota.h>
 
+#include <algorithm>
 #include <chrono>
 #include <limits>
 #include <mutex>
@@ -12,7 +15,9 @@
 #include <utility>
 
 #include "absl/strings/match.h"
+#include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
 #include "absl/time/clock.h"
 #include "core/heap.h"
 #include "core/status_macros.h"
@@ -20,6 +25,7 @@
 #include "iamri/v1/identification_service.grpc.pb.h"
 #include "iamri/v1/template_service.grpc.pb.h"
 #include "server/security/auth_tokens.h"
+#include "server/security/connection_guard.h"
 #include "server/api/grpc_services.h"
 #include "server/identification/cpu_quota.h"
 #include "server/identification/identification_engine.h"
@@ -45,6 +51,50 @@ WorkerPool::Options PoolOptions(const Server::Options& o, int workers) {
   pool.queue_depth = o.queue_depth;
   pool.warm_heap_bytes = o.warm_heap_bytes;
   return pool;
+}
+
+// Leaves the reflection service out of one server (its plugin is registered process-wide).
+class WithoutReflection final : public grpc::ServerBuilderOption {
+ public:
+  void UpdateArguments(grpc::ChannelArguments*) override {}
+  void UpdatePlugins(std::vector<std::unique_ptr<grpc::ServerBuilderPlugin>>* plugins) override {
+    const std::string reflection = grpc::reflection::ProtoServerReflectionPlugin().name();
+    plugins->erase(std::remove_if(plugins->begin(), plugins->end(),
+                                  [&](const std::unique_ptr<grpc::ServerBuilderPlugin>& plugin) {
+                                    return plugin->name() == reflection;
+                                  }),
+                   plugins->end());
+  }
+};
+
+// True for 127.0.0.0/8 and ::1, whose traffic never leaves the machine.
+bool IsLoopback(const std::string& host) {
+  return absl::StartsWith(host, "127.") || host == "::1" || host == "localhost";
+}
+
+// The connection guard's limits for a process that may open `descriptors` files.
+absl::StatusOr<ConnectionGuard::Options> GuardOptions(const Server::Options& o, int descriptors) {
+  ConnectionGuard::Options guard;
+  const int usable = descriptors - Server::kReservedDescriptors;
+  if (o.max_connections > usable) {
+    return absl::InvalidArgumentError(absl::StrFormat(
+        "max connections %d leaves too few of the %d file descriptors this process may open "
+        "(at most %d; or raise the limit: ulimit -n, LimitNOFILE=)",
+        o.max_connections, descriptors, usable));
+  }
+  guard.max_connections =
+      o.max_connections > 0 ? o.max_connections : std::max(1, descriptors * 3 / 4);
+  guard.max_connections_per_peer = o.max_connections_per_peer > 0
+                                       ? o.max_connections_per_peer
+                                       : std::max(1, guard.max_connections / 4);
+  IAMRI_RETURN_IF_ERROR(guard.Validate());
+  return guard;
+}
+
+// Logs what CheckTokenFilePermissions has to say about a tokens file it accepted.
+void WarnAboutTokenFile(const std::string& path) {
+  const absl::StatusOr<std::string> warning = CheckTokenFilePermissions(path);
+  if (warning.ok() && !warning->empty()) Log(LogLevel::kWarning, "%s", *warning);
 }
 
 std::string HostPort(const std::string& host, int port) {
@@ -97,6 +147,19 @@ absl::Status Server::Options::Validate() const {
   if (stream_read_ahead < 0 || batch_max_in_flight < 0) {
     return absl::InvalidArgumentError("stream read-ahead and batch in-flight must be >= 0");
   }
+  if (max_connections < 0 || max_connections_per_peer < 0) {
+    return absl::InvalidArgumentError(
+        absl::StrFormat("max connections (%d) and per peer (%d) must be >= 0 (0: automatic)",
+                        max_connections, max_connections_per_peer));
+  }
+  if (max_connections > 0 && max_connections_per_peer > max_connections) {
+    return absl::InvalidArgumentError(
+        absl::StrFormat("max connections per peer %d is above max connections %d",
+                        max_connections_per_peer, max_connections));
+  }
+  if (handshake_timeout <= absl::ZeroDuration()) {
+    return absl::InvalidArgumentError("handshake timeout must be > 0");
+  }
   if (max_concurrent_streams < 1) {
     return absl::InvalidArgumentError(
         absl::StrFormat("max concurrent streams must be >= 1, got %d", max_concurrent_streams));
@@ -145,10 +208,16 @@ absl::StatusOr<std::unique_ptr<Server>> Server::Start(const Options& options) {
   IAMRI_RETURN_IF_ERROR(s->LoadTemplates());
   IAMRI_RETURN_IF_ERROR(s->StartWorkers(workers));
   IAMRI_RETURN_IF_ERROR(s->StartGrpc());
+  IAMRI_RETURN_IF_ERROR(s->StartConnectionGuard());
   IAMRI_RETURN_IF_ERROR(s->StartMetrics());
+  if (!options.auth_tokens.empty() && !options.tls.enabled() && !IsLoopback(options.listen)) {
+    Log(LogLevel::kWarning,
+        "role tokens over plaintext: every token crosses the network readable by anyone on the "
+        "path, who can then call as its owner; give the server --tls-cert and --tls-key");
+  }
   Log(LogLevel::kInfo,
       "listening on %s (%s, %s; metrics on %s port %d%s), %d workers (%s), %d OpenCV thread(s) "
-      "each, queue depth %d",
+      "each, queue depth %d, connections at most %d (%d per peer address)",
       s->target(),
       !options.tls.enabled()               ? "plaintext"
       : options.tls.client_ca_file.empty() ? "TLS"
@@ -158,7 +227,8 @@ absl::StatusOr<std::unique_ptr<Server>> Server::Start(const Options& options) {
       s->health_port_ > 0 ? absl::StrFormat("; plaintext health on port %d", s->health_port_) : "",
       workers,
       options.split_frames ? "frames split over the idle ones" : "one frame per worker",
-      opencv_threads, options.queue_depth);
+      opencv_threads, options.queue_depth, s->guard_->options().max_connections,
+      s->guard_->options().max_connections_per_peer);
   return s;
 }
 
@@ -188,12 +258,15 @@ absl::Status Server::StartWorkers(int workers) {
   engine_ = std::make_unique<IdentificationEngine>(
       identifier_.get(), registry_.get(), limits,
       options_.split_frames ? pool_->AsParallelFor() : iamri::ParallelFor());
-  metrics_ = std::make_unique<Metrics>([pool = pool_.get(), reg = registry_.get()] {
+  rejection_log_ = std::make_unique<LogRateLimiter>();
+  metrics_ = std::make_unique<Metrics>([this, pool = pool_.get(), reg = registry_.get()] {
     Metrics::Gauges g;
     g.queue_depth = pool->queued();
     g.workers_busy = pool->running();
     g.workers = pool->options().workers;
     g.templates = reg->size();
+    g.connections_open = connections();
+    g.log_lines_suppressed = rejection_log_->suppressed_total();
     return g;
   });
   context_ = std::make_unique<ServiceContext>();
@@ -201,10 +274,12 @@ absl::Status Server::StartWorkers(int workers) {
   context_->engine = engine_.get();
   context_->pool = pool_.get();
   context_->metrics = metrics_.get();
+  context_->rejection_log = rejection_log_.get();
   context_->limits = limits;
   context_->stream_read_ahead = options_.stream_read_ahead;
   if (!options_.auth_tokens.empty()) {
     IAMRI_ASSIGN_OR_RETURN(tokens_, TokenFile::Open(options_.auth_tokens));
+    WarnAboutTokenFile(options_.auth_tokens);
   }
   context_->tokens = tokens_.get();
   context_->require_tls = options_.tls.enabled();
@@ -226,12 +301,18 @@ absl::Status Server::StartGrpc() {
     IAMRI_ASSIGN_OR_RETURN(tls_, ReloadableTlsCredentials::Create(options_.tls));
     credentials = tls_->credentials();
   }
+  // The ports are the connection guard's (StartConnectionGuard); gRPC serves what it hands over.
   grpc::ServerBuilder builder;
-  builder.AddListeningPort(HostPort(options_.listen, options_.port), credentials, &port_);
+  using ConnectionType = grpc::ServerBuilder::experimental_type::ExternalConnectionType;
+  acceptors_.push_back(
+      builder.experimental().AddExternalConnectionAcceptor(ConnectionType::FROM_FD, credentials));
   if (options_.health_port >= 0) {
-    builder.AddListeningPort(HostPort(options_.listen, options_.health_port),
-                             grpc::InsecureServerCredentials(), &health_port_);
+    acceptors_.push_back(builder.experimental().AddExternalConnectionAcceptor(
+        ConnectionType::FROM_FD, grpc::InsecureServerCredentials()));
   }
+  if (!options_.reflection) builder.SetOption(std::make_unique<WithoutReflection>());
+  builder.AddChannelArgument(GRPC_ARG_SERVER_HANDSHAKE_TIMEOUT_MS,
+                             static_cast<int>(absl::ToInt64Milliseconds(options_.handshake_timeout)));
   builder.AddChannelArgument(GRPC_ARG_MAX_CONCURRENT_STREAMS, options_.max_concurrent_streams);
   grpc::ResourceQuota quota("iamri-server");
   quota.Resize(static_cast<size_t>(options_.memory_quota_bytes));
@@ -241,14 +322,7 @@ absl::Status Server::StartGrpc() {
   builder.RegisterService(template_service_.get());
   builder.RegisterService(identification_service_.get());
   grpc_server_ = builder.BuildAndStart();
-  if (grpc_server_ == nullptr || port_ == 0 || health_port_ == 0) {
-    return absl::UnavailableError(
-        absl::StrFormat("cannot listen on %s (in use, or not an address of this machine)",
-                        options_.health_port >= 0
-                            ? absl::StrFormat("%s and %s", HostPort(options_.listen, options_.port),
-                                              HostPort(options_.listen, options_.health_port))
-                            : HostPort(options_.listen, options_.port)));
-  }
+  if (grpc_server_ == nullptr) return absl::InternalError("gRPC could not start its server");
   grpc::HealthCheckServiceInterface* health = grpc_server_->GetHealthCheckService();
   health->SetServingStatus(true);
   for (const char* service :
@@ -257,6 +331,43 @@ absl::Status Server::StartGrpc() {
   }
   return absl::OkStatus();
 }
+
+absl::Status Server::StartConnectionGuard() {
+  const int descriptors = RaiseDescriptorLimit();
+  IAMRI_ASSIGN_OR_RETURN(const ConnectionGuard::Options guard, GuardOptions(options_, descriptors));
+  std::vector<ConnectionGuard::Port> ports;
+  for (size_t i = 0; i < acceptors_.size(); ++i) {
+    ConnectionGuard::Port port;
+    port.address = options_.listen;
+    port.port = i == 0 ? options_.port : options_.health_port;
+    port.hand_over = [acceptor = acceptors_[i].get()](int fd, int listener_fd) {
+      grpc::experimental::ExternalConnectionAcceptor::NewConnectionParameters connection;
+      connection.fd = fd;
+      connection.listener_fd = listener_fd;
+      acceptor->HandleNewConnection(&connection);
+    };
+    ports.push_back(std::move(port));
+  }
+  auto on_refused = [metrics = metrics_.get(), log = rejection_log_.get()](
+                        ConnectionRefusal refusal, const std::string& peer) {
+    metrics->RecordRefusedConnection(ConnectionRefusalName(refusal));
+    int64_t suppressed = 0;
+    if (!log->Admit(absl::StrCat(peer, " connection ", ConnectionRefusalName(refusal)),
+                    &suppressed)) {
+      return;
+    }
+    LogFields fields;
+    fields.Add("peer", peer).Add("reason", ConnectionRefusalName(refusal));
+    if (suppressed > 0) fields.Add("suppressed", suppressed);
+    LogLine(LogLevel::kWarning, "connection refused", fields);
+  };
+  IAMRI_ASSIGN_OR_RETURN(guard_, ConnectionGuard::Start(guard, std::move(ports), on_refused));
+  port_ = guard_->port(0);
+  if (acceptors_.size() > 1) health_port_ = guard_->port(1);
+  return absl::OkStatus();
+}
+
+int Server::connections() const { return guard_ == nullptr ? 0 : guard_->open(); }
 
 absl::Status Server::StartMetrics() {
   if (options_.metrics_port < 0) return absl::OkStatus();
@@ -271,15 +382,26 @@ absl::Status Server::StartMetrics() {
 }
 
 absl::Status Server::Reload() {
+  // Each part is read whole and replaced whole, or kept whole; one part's error never keeps
+  // another from being reloaded (a revoked token must go, whatever the TLS files hold).
+  std::vector<std::string> kept;
   if (tls_ != nullptr) {
-    IAMRI_RETURN_IF_ERROR(tls_->Reload());
-    Log(LogLevel::kInfo, "reloaded the TLS certificate %s", options_.tls.cert_file);
+    if (absl::Status status = tls_->Reload(); status.ok()) {
+      Log(LogLevel::kInfo, "reloaded the TLS certificate %s", options_.tls.cert_file);
+    } else {
+      kept.push_back(absl::StrCat("TLS files kept as they were: ", status.message()));
+    }
   }
   if (tokens_ != nullptr) {
-    IAMRI_ASSIGN_OR_RETURN(const size_t tokens, tokens_->Reload());
-    Log(LogLevel::kInfo, "reloaded %d tokens from %s", tokens, options_.auth_tokens);
+    if (absl::StatusOr<size_t> tokens = tokens_->Reload(); tokens.ok()) {
+      Log(LogLevel::kInfo, "reloaded %d tokens from %s", *tokens, options_.auth_tokens);
+      WarnAboutTokenFile(options_.auth_tokens);
+    } else {
+      kept.push_back(absl::StrCat("tokens kept as they were: ", tokens.status().message()));
+    }
   }
-  return absl::OkStatus();
+  if (kept.empty()) return absl::OkStatus();
+  return absl::InvalidArgumentError(absl::StrJoin(kept, "; "));
 }
 
 absl::Status Server::Shutdown() {
@@ -289,6 +411,8 @@ absl::Status Server::Shutdown() {
     Log(LogLevel::kInfo, "shutting down: NOT_SERVING, %s grace for in-flight calls",
         absl::FormatDuration(options_.grace_period));
     grpc_server_->GetHealthCheckService()->SetServingStatus(false);
+    // New connections are refused by the kernel from now on; gRPC ends the open ones.
+    if (guard_ != nullptr) guard_->Stop();
     // Calls still running when 80% of the grace period is over stop and answer UNAVAILABLE
     // themselves; the rest of the grace period carries the answers out.
     context_->stop_at_unix_ns.store(absl::GetCurrentTimeNanos() +

@@ -8,6 +8,7 @@
 #include <cstdint>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
@@ -18,11 +19,16 @@
 
 namespace grpc {
 class Server;
+namespace experimental {
+class ExternalConnectionAcceptor;
+}  // namespace experimental
 }  // namespace grpc
 
 namespace iamri::server {
 
+class ConnectionGuard;
 class IdentificationEngine;
+class LogRateLimiter;
 class IdentificationServiceImpl;
 class Metrics;
 class MetricsHttpServer;
@@ -89,6 +95,19 @@ class Server {
     // bytes; 1 GiB holds 64 frames of the largest size. Under pressure gRPC shrinks its read
     // buffers and refuses new calls.
     int64_t memory_quota_bytes = int64_t{1} << 30;
+    // Client connections held at once over the gRPC and health ports; beyond, new ones are
+    // closed at once (server/security/connection_guard.h). 0: three quarters of the file
+    // descriptors the process may open (read at start, after raising the soft limit to the hard
+    // one); a given value must leave kReservedDescriptors of them.
+    int max_connections = 0;
+    // Connections held at once from one peer address; 0: a quarter of max_connections. Behind
+    // a proxy or a NAT that gives every client one address, raise it to max_connections.
+    int max_connections_per_peer = 0;
+    // Time a new connection has to finish its TLS handshake and send its HTTP/2 settings, or it
+    // is closed (gRPC's default is 120 s: idle connections would hold their places that long).
+    absl::Duration handshake_timeout = absl::Seconds(10);
+    // gRPC server reflection (grpcurl, grpc_cli); false: not served.
+    bool reflection = true;
     // TLS of the gRPC service (plaintext when not enabled); mutual TLS with a client CA.
     TlsOptions tls;
     // With TLS: a plaintext port on `listen` for health checks that cannot speak TLS (such as
@@ -102,6 +121,10 @@ class Server {
 
     absl::Status Validate() const;
   };
+
+  // File descriptors max_connections must leave to the rest of the server (store, metrics
+  // endpoint, logs, gRPC's own).
+  static constexpr int kReservedDescriptors = 64;
 
   // Bytes a gRPC message may carry beyond max_frame_bytes (ids, parameters, framing).
   static constexpr int64_t kMessageOverheadBytes = 64 << 10;
@@ -125,14 +148,17 @@ class Server {
   absl::Status Shutdown();
 
   // SIGHUP: reads the TLS files and the tokens file again (what is configured); new
-  // connections get the new certificates, new calls the new tokens. On an error (named) what
-  // was in use stays.
+  // connections get the new certificates, new calls the new tokens. Each is replaced whole or
+  // kept whole: on an error (naming the file) that one stays as it was, and the other is still
+  // reloaded. The error lists what was kept.
   absl::Status Reload();
 
   int port() const { return port_; }
   // -1 when disabled.
   int metrics_port() const { return metrics_port_; }
   int health_port() const { return health_port_; }
+  // Client connections held now (within a second).
+  int connections() const;
   const Options& options() const { return options_; }
   // The calls counted so far; valid until the server is destroyed (also after Shutdown()).
   const Metrics& metrics() const { return *metrics_; }
@@ -145,6 +171,8 @@ class Server {
   absl::Status LoadTemplates();  // Identifier, store, registry.
   absl::Status StartWorkers(int workers);  // Pool, engine, metrics, services.
   absl::Status StartGrpc();
+  // The accept loop of the gRPC (and health) port, handing connections to `acceptors_`.
+  absl::Status StartConnectionGuard();
   absl::Status StartMetrics();
 
   Options options_;
@@ -164,7 +192,11 @@ class Server {
   std::unique_ptr<IdentificationServiceImpl> identification_service_;
   std::unique_ptr<TokenFile> tokens_;
   std::unique_ptr<ReloadableTlsCredentials> tls_;  // Outlives grpc_server_.
+  std::unique_ptr<LogRateLimiter> rejection_log_;
   std::unique_ptr<grpc::Server> grpc_server_;
+  // gRPC port, then the health port (if any); they outlive guard_.
+  std::vector<std::unique_ptr<grpc::experimental::ExternalConnectionAcceptor>> acceptors_;
+  std::unique_ptr<ConnectionGuard> guard_;
   std::unique_ptr<MetricsHttpServer> metrics_http_;
 };
 

@@ -261,6 +261,10 @@ absl::StatusOr<ServerSettings> ToServerSettings(const v1::ServerConfig& config) 
   IAMRI_CONFIG_SET(config, o, batch_max_in_flight);
   IAMRI_CONFIG_SET(config, o, max_concurrent_streams);
   IAMRI_CONFIG_SET(config, o, memory_quota_bytes);
+  IAMRI_CONFIG_SET(config, o, max_connections);
+  IAMRI_CONFIG_SET(config, o, max_connections_per_peer);
+  IAMRI_RETURN_IF_ERROR(SetDuration(config, "handshake_timeout", &o.handshake_timeout));
+  IAMRI_CONFIG_SET(config, o, reflection);
   if (config.has_tls_cert()) o.tls.cert_file = config.tls_cert();
   if (config.has_tls_key()) o.tls.key_file = config.tls_key();
   if (config.has_tls_client_ca()) o.tls.client_ca_file = config.tls_client_ca();

@@ -148,6 +148,7 @@ class ClientWithTlsAndToken(unittest.TestCase):
                     "-out", name + ".pem")
             with open(path("tokens"), "w") as f:
                 f.write("reader %s python\n" % hashlib.sha256(self.TOKEN.encode()).hexdigest())
+            os.chmod(path("tokens"), 0o600)  # the server refuses a group-writable one
             flags = ["--tls-cert=" + path("server.pem"), "--tls-key=" + path("server.key"),
                      "--tls-client-ca=" + path("ca.pem"), "--auth-tokens=" + path("tokens")]
             with ServerProcess(ARGS.server, flags) as server:

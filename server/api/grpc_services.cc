@@ -13,8 +13,11 @@
 #include <grpc/grpc_security_constants.h>
 
 #include "absl/base/thread_annotations.h"
+#include "absl/strings/match.h"
+#include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
+#include "absl/strings/strip.h"
 #include "absl/synchronization/mutex.h"
 #include "core/status_macros.h"
 #include "core/timing.h"
@@ -99,6 +102,17 @@ bool ArrivedOverTls(const grpc::CallbackServerContext& ctx) {
   return false;
 }
 
+// gRPC's peer text without the scheme and the port: "ipv4:10.0.0.7:5123" -> "10.0.0.7",
+// "ipv6:[::1]:5123" -> "::1".
+absl::string_view PeerAddress(absl::string_view peer) {
+  if (const size_t colon = peer.find(':'); colon != absl::string_view::npos) {
+    peer.remove_prefix(colon + 1);
+  }
+  if (absl::ConsumePrefix(&peer, "[")) return peer.substr(0, peer.find(']'));
+  const size_t port = peer.rfind(':');
+  return port == absl::string_view::npos ? peer : peer.substr(0, port);
+}
+
 // The caller's principal (its token's name, for the log), or why it may not make the call;
 // an unnamed principal when the server needs no tokens.
 absl::StatusOr<Principal> Authorize(const ServiceContext* c, const grpc::CallbackServerContext* ctx,
@@ -135,6 +149,14 @@ class CallLog {
   void Finish(const absl::Status& status, const LogFields& details) const {
     const double ms = MillisecondsSince(start_);
     c_->metrics->RecordCall(method_, status.code(), ms / 1000.0);
+    int64_t suppressed = 0;
+    if (!status.ok() && c_->rejection_log != nullptr &&
+        !c_->rejection_log->Admit(
+            absl::StrCat(PeerAddress(peer_), " ", method_, " ",
+                         absl::StatusCodeToString(status.code())),
+            &suppressed)) {
+      return;
+    }
     LogFields fields;
     fields.Add("request_id", request_id_)
         .Add("method", method_)
@@ -146,6 +168,7 @@ class CallLog {
       std::visit([&, k = key](const auto& v) { fields.Add(k, v); }, value);
     }
     if (!status.ok()) fields.Add("error", status.message());
+    if (suppressed > 0) fields.Add("suppressed", suppressed);
     LogLine(LevelFor(status.code()), "rpc", fields);
   }
 

@@ -28,6 +28,7 @@
 #include "server/security/auth_tokens.h"
 #include "server/identification/frame_decoder.h"
 #include "server/identification/identification_engine.h"
+#include "server/observability/log.h"
 #include "server/observability/metrics.h"
 #include "server/store/template_registry.h"
 #include "server/identification/worker_pool.h"
@@ -44,6 +45,9 @@ struct ServiceContext {
   const IdentificationEngine* engine = nullptr;
   WorkerPool* pool = nullptr;
   Metrics* metrics = nullptr;
+  // The log lines of calls that did not end OK, per peer address, method and status code;
+  // null: every call's line is written.
+  LogRateLimiter* rejection_log = nullptr;
   // Role tokens every call of these services needs; null: every call is allowed.
   const TokenFile* tokens = nullptr;
   // Calls must arrive over TLS (the server has TLS and may also listen on a plaintext health

@@ -137,4 +137,40 @@ void LogLine(LogLevel level, absl::string_view message, const LogFields& fields)
   std::fflush(stderr);
 }
 
+bool LogRateLimiter::Admit(absl::string_view key, int64_t* suppressed) {
+  const int64_t now = absl::ToUnixSeconds(absl::Now());
+  absl::MutexLock lock(&mu_);
+  if (now != second_) {
+    second_ = now;
+    written_ = 0;
+    if (static_cast<int>(keys_.size()) > options_.max_keys) {
+      absl::erase_if(keys_, [now](const auto& entry) { return entry.second.second < now - 1; });
+    }
+  }
+  if (static_cast<int>(keys_.size()) >= options_.max_keys && !keys_.contains(key)) {
+    ++suppressed_total_;
+    return false;
+  }
+  KeyState& state = keys_[key];
+  if (state.second != now) {
+    state.second = now;
+    state.written = 0;
+  }
+  if (state.written >= options_.per_key_per_second || written_ >= options_.total_per_second) {
+    ++state.suppressed;
+    ++suppressed_total_;
+    return false;
+  }
+  ++state.written;
+  ++written_;
+  *suppressed = state.suppressed;
+  state.suppressed = 0;
+  return true;
+}
+
+int64_t LogRateLimiter::suppressed_total() const {
+  absl::MutexLock lock(&mu_);
+  return suppressed_total_;
+}
+
 }  // namespace iamri::server

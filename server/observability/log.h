@@ -15,9 +15,12 @@
 #include <variant>
 #include <vector>
 
+#include "absl/base/thread_annotations.h"
+#include "absl/container/flat_hash_map.h"
 #include "absl/status/statusor.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/string_view.h"
+#include "absl/synchronization/mutex.h"
 
 namespace iamri::server {
 
@@ -62,6 +65,42 @@ class LogFields {
 
 // Writes one line: `message` (from the server's own code, escaped too) and `fields`.
 void LogLine(LogLevel level, absl::string_view message, const LogFields& fields = LogFields());
+
+// Which lines of a flood get written: at most `per_key_per_second` a second for one key (a peer
+// and a reason) and `total_per_second` a second over all keys. The lines left out are counted;
+// the key's next line written says how many were (so a flood shows in the log as one line a
+// second with its count). A client cannot grow the log faster than total_per_second lines.
+class LogRateLimiter {
+ public:
+  struct Options {
+    int per_key_per_second = 2;
+    int total_per_second = 50;
+    // Keys remembered at most; beyond, the quiet ones are forgotten (their counts stay in
+    // suppressed_total()).
+    int max_keys = 4096;
+  };
+  LogRateLimiter() : LogRateLimiter(Options()) {}
+  explicit LogRateLimiter(const Options& options) : options_(options) {}
+
+  // True when a line for `key` may be written now; then *suppressed is the number of its lines
+  // left out since its last written one.
+  bool Admit(absl::string_view key, int64_t* suppressed);
+  // Lines left out so far.
+  int64_t suppressed_total() const;
+
+ private:
+  struct KeyState {
+    int64_t second = 0;  // Unix second of `written`.
+    int written = 0;
+    int64_t suppressed = 0;
+  };
+  const Options options_;
+  mutable absl::Mutex mu_;
+  absl::flat_hash_map<std::string, KeyState> keys_ ABSL_GUARDED_BY(mu_);
+  int64_t second_ ABSL_GUARDED_BY(mu_) = 0;
+  int written_ ABSL_GUARDED_BY(mu_) = 0;
+  int64_t suppressed_total_ ABSL_GUARDED_BY(mu_) = 0;
+};
 
 template <typename... Args>
 void Log(LogLevel level, const absl::FormatSpec<Args...>& format, const Args&... args) {

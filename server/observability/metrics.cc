@@ -42,6 +42,11 @@ void Metrics::RecordSkippedFrame(absl::string_view method) {
   ++frames_[{std::string(method), kSkipped}];
 }
 
+void Metrics::RecordRefusedConnection(absl::string_view reason) {
+  absl::MutexLock lock(&mu_);
+  ++refused_connections_[std::string(reason)];
+}
+
 std::string Metrics::RenderPrometheus() const {
   const Gauges g = gauges_();
   std::string out;
@@ -92,6 +97,21 @@ std::string Metrics::RenderPrometheus() const {
   gauge("iamri_workers_busy", "Workers running a job.", g.workers_busy);
   gauge("iamri_workers", "Worker threads.", g.workers);
   gauge("iamri_templates", "Templates held in memory.", g.templates);
+  gauge("iamri_connections_open", "Client connections held (gRPC and health ports).",
+        g.connections_open);
+  absl::StrAppend(&out,
+                  "# HELP iamri_connections_refused_total Client connections closed at once by "
+                  "the connection limits, by reason (total, per_peer, descriptors).\n"
+                  "# TYPE iamri_connections_refused_total counter\n");
+  for (const auto& [reason, count] : refused_connections_) {
+    absl::StrAppendFormat(&out, "iamri_connections_refused_total{reason=\"%s\"} %d\n", reason,
+                          count);
+  }
+  absl::StrAppend(&out,
+                  "# HELP iamri_log_lines_suppressed_total Log lines of rejected calls left out "
+                  "by the log's rate limit (each call is still counted in iamri_rpc_calls_total).\n"
+                  "# TYPE iamri_log_lines_suppressed_total counter\niamri_log_lines_suppressed_total ",
+                  g.log_lines_suppressed, "\n");
   return out;
 }
 

@@ -32,6 +32,8 @@ class Metrics {
     int workers_busy = 0;  // Jobs being run.
     int workers = 0;
     int templates = 0;
+    int connections_open = 0;       // Client connections the server holds.
+    int64_t log_lines_suppressed = 0;  // Rejected calls' log lines left out (rate limit).
   };
 
   // `gauges` is called at every scrape; it must be thread-safe and outlive this object.
@@ -44,6 +46,9 @@ class Metrics {
   void RecordFrame(absl::string_view method, absl::StatusCode code, double seconds, int detections);
   // One frame answered as skipped (stale).
   void RecordSkippedFrame(absl::string_view method);
+  // One client connection closed at once by the connection limits, for `reason`
+  // (ConnectionRefusalName).
+  void RecordRefusedConnection(absl::string_view reason);
 
   std::string RenderPrometheus() const;
 
@@ -62,6 +67,7 @@ class Metrics {
   std::map<std::pair<std::string, std::string>, uint64_t> frames_ ABSL_GUARDED_BY(mu_);
   std::map<std::string, Histogram> frame_latency_ ABSL_GUARDED_BY(mu_);
   uint64_t detections_ ABSL_GUARDED_BY(mu_) = 0;
+  std::map<std::string, uint64_t> refused_connections_ ABSL_GUARDED_BY(mu_);
 };
 
 }  // namespace iamri::server

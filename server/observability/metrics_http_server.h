@@ -26,7 +26,9 @@ class MetricsHttpServer {
     std::string address = "127.0.0.1";
     int port = 0;
     // Connections served at once (civetweb worker threads).
-    int threads = 4;
+    // A connection that sends nothing holds its thread until request_timeout: with 64 threads,
+    // 50 idle connections leave a scrape its thread at once.
+    int threads = 64;
     // A client that has not sent its whole request, or not taken the answer, within this is
     // dropped.
     absl::Duration request_timeout = absl::Seconds(5);

@@ -2,11 +2,14 @@
 
 #include <openssl/crypto.h>
 #include <openssl/evp.h>
+#include <sys/stat.h>
+#include <unistd.h>
 
 #include <fstream>
 #include <sstream>
 #include <utility>
 
+#include "absl/container/flat_hash_map.h"
 #include "absl/strings/ascii.h"
 #include "absl/strings/escaping.h"
 #include "absl/strings/match.h"
@@ -73,6 +76,8 @@ Sha256 Sha256Of(absl::string_view data) {
 
 absl::StatusOr<TokenTable> TokenTable::Parse(absl::string_view text, absl::string_view source) {
   TokenTable table;
+  // Digest -> the line that lists it.
+  absl::flat_hash_map<std::string, int> lines;
   int number = 0;
   for (absl::string_view line : absl::StrSplit(text, '\n')) {
     ++number;
@@ -83,11 +88,12 @@ absl::StatusOr<TokenTable> TokenTable::Parse(absl::string_view text, absl::strin
       return absl::InvalidArgumentError(
           absl::StrFormat("tokens file %s line %d: %s", source, number, entry.status().message()));
     }
-    for (const Entry& other : table.entries_) {
-      if (other.digest == entry->digest) {
-        return absl::InvalidArgumentError(absl::StrFormat(
-            "tokens file %s line %d: the same token is listed twice", source, number));
-      }
+    const auto [first, added] = lines.emplace(
+        std::string(entry->digest.begin(), entry->digest.end()), number);
+    if (!added) {
+      return absl::InvalidArgumentError(
+          absl::StrFormat("tokens file %s line %d: the same token as line %d", source, number,
+                          first->second));
     }
     table.entries_.push_back(*std::move(entry));
   }
@@ -97,7 +103,34 @@ absl::StatusOr<TokenTable> TokenTable::Parse(absl::string_view text, absl::strin
   return table;
 }
 
+absl::StatusOr<std::string> CheckTokenFilePermissions(const std::string& path) {
+  struct stat st;
+  if (stat(path.c_str(), &st) != 0) {
+    return absl::NotFoundError(absl::StrCat("cannot read the tokens file ", path));
+  }
+  if ((st.st_mode & (S_IWGRP | S_IWOTH)) != 0) {
+    return absl::PermissionDeniedError(absl::StrFormat(
+        "the tokens file %s may be written by its group or by others (mode %04o): anyone who "
+        "can write it can give themselves the admin role; chmod go-w %s",
+        path, st.st_mode & 07777, path));
+  }
+  if (st.st_uid != geteuid() && st.st_uid != 0) {
+    return absl::PermissionDeniedError(absl::StrFormat(
+        "the tokens file %s belongs to user %d, neither this server's user (%d) nor root: its "
+        "owner can change who may call; chown it",
+        path, st.st_uid, geteuid()));
+  }
+  if ((st.st_mode & S_IROTH) != 0) {
+    return absl::StrFormat(
+        "the tokens file %s may be read by every user (mode %04o); it holds only digests, but "
+        "chmod o-r %s keeps them to the server",
+        path, st.st_mode & 07777, path);
+  }
+  return std::string();
+}
+
 absl::StatusOr<TokenTable> TokenTable::Read(const std::string& path) {
+  IAMRI_RETURN_IF_ERROR(CheckTokenFilePermissions(path).status());
   std::ifstream in(path, std::ios::binary);
   if (!in) return absl::NotFoundError(absl::StrCat("cannot read the tokens file ", path));
   std::ostringstream text;

@@ -39,6 +39,12 @@ struct Principal {
 using Sha256 = std::array<unsigned char, 32>;
 Sha256 Sha256Of(absl::string_view data);
 
+// The tokens file's owner and mode: PermissionDenied when its group or others may write it, or
+// when it belongs to neither this process's user nor root (whoever can change it can make
+// themselves admin); NotFound when it is missing. Otherwise a warning to log when every user
+// may read it, or "".
+absl::StatusOr<std::string> CheckTokenFilePermissions(const std::string& path);
+
 // The entries of one tokens file.
 class TokenTable {
  public:
@@ -50,7 +56,7 @@ class TokenTable {
   // InvalidArgument naming `source` and the line number: an unknown role, a digest that is not
   // 64 hex digits, a digest listed twice, extra words; also for a file without any token.
   static absl::StatusOr<TokenTable> Parse(absl::string_view text, absl::string_view source);
-  // NotFound when the file cannot be read; Parse's errors.
+  // NotFound when the file cannot be read; CheckTokenFilePermissions' and Parse's errors.
   static absl::StatusOr<TokenTable> Read(const std::string& path);
 
   // `authorization`: the call's authorization value ("Bearer TOKEN"; empty when it sent none).

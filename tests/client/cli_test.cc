@@ -140,6 +140,23 @@ class CliEndToEnd : public ::testing::Test {
   std::unique_ptr<ServerProcess> server_;
 };
 
+// A display name with escape sequences and a newline reaches the terminal escaped: it can
+// neither clear the screen nor forge a row of the table (--json escapes it its own way).
+TEST_F(CliEndToEnd, TemplateListAndShowEscapeControlBytes) {
+  CliResult r = Run({"template", "add", "box", DataPath("box.png"), "--name",
+                     "evil\x1b[2J\nbox 1 9999 fake"});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  for (const std::vector<std::string>& args :
+       {std::vector<std::string>{"template", "list"}, {"template", "show", "box"}}) {
+    r = Run(args);
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+    EXPECT_FALSE(absl::StrContains(r.out, "\x1b")) << r.out;
+    EXPECT_TRUE(absl::StrContains(r.out, "evil\\x1b[2J\\nbox 1 9999 fake")) << r.out;
+  }
+  r = Run({"template", "list"});
+  EXPECT_EQ(std::count(r.out.begin(), r.out.end(), '\n'), 2) << r.out;  // Header and one row.
+}
+
 TEST_F(CliEndToEnd, TemplateIdentifyBatchStreamRemove) {
   // template add, a second time without --overwrite, list, show.
   CliResult r = Run({"template", "add", "box", DataPath("box.png"), "--name", "Cardboard box",

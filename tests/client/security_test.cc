@@ -302,6 +302,9 @@ class TokenTest : public SecurityTest {
     std::ofstream(tokens_) << "# role sha256 name\n"
                            << "reader " << HexSha256(kReaderToken) << " camera-7\n\n"
                            << "admin " << HexSha256(kAdminToken) << " operator\n";
+    // The server refuses a tokens file its group or others may write, whatever the umask.
+    std::filesystem::permissions(tokens_, std::filesystem::perms::owner_read |
+                                              std::filesystem::perms::owner_write);
   }
 
   client::ClientOptions As(const std::string& token) {
@@ -421,6 +424,58 @@ TEST_F(TokenTest, SighupReloadsTheTokens) {
     std::this_thread::sleep_for(std::chrono::milliseconds(50));
   }
   EXPECT_EQ(c->ListTemplates().status().code(), absl::StatusCode::kUnauthenticated);
+}
+
+// A SIGHUP whose TLS files fail their check still reloads the tokens: a revoked token is
+// refused; the log names the failing file and says the TLS files were kept.
+TEST_F(TokenTest, SighupRevokesATokenWhenTheTlsFilesFail) {
+  const Certificates& c = Certificates::Get();
+  const std::string cert = dir_ + "/server.pem";
+  const std::string key = dir_ + "/server.key";
+  std::filesystem::copy_file(c.Path("server.pem"), cert);
+  std::filesystem::copy_file(c.Path("server.key"), key);
+  std::unique_ptr<ServerProcess> server =
+      StartServer({"--tls-cert=" + cert, "--tls-key=" + key, "--auth-tokens=" + tokens_}, Tls());
+  ASSERT_NE(server, nullptr);
+  ASSERT_TRUE(Connect(As(kReaderToken), *server)->ListTemplates().ok());
+  // The reader's line removed, and a key of another certificate.
+  std::ofstream(tokens_) << "admin " << HexSha256(kAdminToken) << " operator\n";
+  std::filesystem::copy_file(c.Path("other-server.key"), key,
+                             std::filesystem::copy_options::overwrite_existing);
+  server->Signal(SIGHUP);
+  const auto give_up = std::chrono::steady_clock::now() + kReloadTimeout;
+  std::unique_ptr<client::Client> reader = Connect(As(kReaderToken), *server);
+  while (reader->ListTemplates().ok() && std::chrono::steady_clock::now() < give_up) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  EXPECT_EQ(reader->ListTemplates().status().code(), absl::StatusCode::kUnauthenticated);
+  // The old certificate still serves new connections; the admin's token still works.
+  EXPECT_TRUE(Connect(As(kAdminToken), *server)->ListTemplates().ok());
+  server->Stop();
+  const std::string log = FileBytes(ServerProcess::LogPath(dir_ + "/data"));
+  EXPECT_TRUE(absl::StrContains(log, "reloaded 1 tokens")) << log;
+  EXPECT_TRUE(absl::StrContains(log, "TLS files kept as they were")) << log;
+  EXPECT_TRUE(absl::StrContains(log, key + " does not belong")) << log;
+}
+
+// A tokens file others may write is refused at start (anyone could make themselves admin); one
+// others may read gets a warning.
+TEST_F(TokenTest, TokensFileOthersMayWriteIsRefused) {
+  std::filesystem::permissions(tokens_, std::filesystem::perms::others_write,
+                               std::filesystem::perm_options::add);
+  const CliResult refused = RunServerBinary({"--data-dir=" + dir_ + "/a", "--port=0",
+                                             "--metrics-port=-1", "--auth-tokens=" + tokens_});
+  EXPECT_EQ(refused.exit_code, 1);
+  EXPECT_TRUE(absl::StrContains(refused.err, "chmod go-w " + tokens_)) << refused.err;
+
+  std::filesystem::permissions(tokens_, std::filesystem::perms::owner_read |
+                                            std::filesystem::perms::owner_write |
+                                            std::filesystem::perms::others_read);
+  std::unique_ptr<ServerProcess> server = StartServer({"--auth-tokens=" + tokens_});
+  ASSERT_NE(server, nullptr);
+  server->Stop();
+  const std::string log = FileBytes(ServerProcess::LogPath(dir_ + "/data"));
+  EXPECT_TRUE(absl::StrContains(log, "may be read by every user")) << log;
 }
 
 }  // namespace

@@ -73,3 +73,10 @@ add_test(NAME server_malformed_requests
   COMMAND ${IAMRI_SYSTEM_PYTHON} "${CMAKE_CURRENT_SOURCE_DIR}/malformed_requests_test.py"
     --server $<TARGET_FILE:iamri-server> --stubs "${python_out}" --data "${IAMRI_DATA_DIR}")
 set_tests_properties(server_malformed_requests PROPERTIES TIMEOUT 120 LABELS server)
+
+# Hostile peers (issue 38): descriptor exhaustion under a descriptor limit, floods of rejected
+# calls, idle connections to the metrics endpoint, reflection off; real iamri-server processes.
+add_test(NAME server_hostile_peers
+  COMMAND ${IAMRI_SYSTEM_PYTHON} "${CMAKE_CURRENT_SOURCE_DIR}/hostile_peers_test.py"
+    --server $<TARGET_FILE:iamri-server>)
+set_tests_properties(server_hostile_peers PROPERTIES TIMEOUT 180 LABELS server)

@@ -9,6 +9,7 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
+#include <filesystem>
 #include <fstream>
 #include <map>
 #include <opencv2/imgproc.hpp>
@@ -763,6 +764,9 @@ TEST_F(ServerApiTest, HealthAndReflectionNeedNoToken) {
   const std::string tokens = MakeTempDir("tokens") + "/tokens";
   // The SHA-256 of "abc".
   std::ofstream(tokens) << "admin ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad\n";
+  // Kept from the group and others whatever the umask (the server refuses a writable one).
+  std::filesystem::permissions(tokens, std::filesystem::perms::owner_read |
+                                           std::filesystem::perms::owner_write);
   options_.auth_tokens = tokens;
   ASSERT_NO_FATAL_FAILURE(Start());
   auto health = grpc::health::v1::Health::NewStub(running_.channel);

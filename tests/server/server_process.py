@@ -11,26 +11,31 @@ temporary folder. Leaving the `with` block stops it with SIGTERM, requires exit 
 the block raised) and, if the block raised, prints the server's log to stderr.
 """
 import re
+import resource
 import subprocess
 import sys
 import tempfile
 import threading
 
-_LISTENING = re.compile(r"listening on 127\.0\.0\.1:(\d+)")
+_LISTENING = re.compile(r"listening on (?:127\.0\.0\.1|0\.0\.0\.0):(\d+)")
 
 
 class ServerProcess:
     """iamri-server with --port=0 --metrics-port=-1 --workers=2 --data-dir=<temporary folder>,
-    then `flags` (a later flag overrides an earlier one)."""
+    then `flags` (a later flag overrides an earlier one). `nofile`: its file descriptor limit
+    (soft and hard, as `prlimit --nofile=N` sets it); None: this process's."""
 
-    def __init__(self, binary, flags=()):
+    def __init__(self, binary, flags=(), nofile=None):
         self._data = tempfile.TemporaryDirectory()
         self._lines = []
         self._lock = threading.Lock()
         self._process = subprocess.Popen(
             [binary, "--port=0", "--metrics-port=-1", "--workers=2",
              "--data-dir=" + self._data.name, *flags],
-            stderr=subprocess.PIPE, text=True, errors="replace")
+            stderr=subprocess.PIPE, text=True, errors="replace",
+            preexec_fn=None if nofile is None else
+            (lambda: resource.setrlimit(resource.RLIMIT_NOFILE, (nofile, nofile))))
+        self.pid = self._process.pid
         self.port = None
         for line in self._process.stderr:
             self._add(line)

@@ -1,0 +1,261 @@
+#!/usr/bin/env python3
+"""Hostile peers against real iamri-server processes (issue 38; docs/reliability.md):
+
+- descriptor exhaustion: under `prlimit --nofile=1024`, 1 100 idle TCP connections from one
+  address, then from eleven, never take the server to its descriptor limit; a client of another
+  address is served during the first, and every client within a second after the attacker
+  leaves (gRPC 1.51 alone never accepted again);
+- clients without a token: the log stays bounded (a rate limit per peer and reason, with the
+  count of lines left out), and the metrics count every rejected call;
+- the metrics endpoint answers a scrape while 50 idle connections are open to it;
+- --reflection=false serves no reflection; tokens over plaintext on a non-loopback address are
+  warned about.
+
+Each check prints its figure. Run by ctest (tests/server/CMakeLists.txt)."""
+import argparse
+import os
+import re
+import resource
+import socket
+import shutil
+import sys
+import tempfile
+import threading
+import time
+import urllib.request
+
+import grpc
+
+from server_process import ServerProcess
+
+HEALTH = "/grpc.health.v1.Health/Check"
+SERVING = b"\x08\x01"  # HealthCheckResponse{status: SERVING}
+LIST_TEMPLATES = "/iamri.v1.TemplateService/ListTemplates"
+REFLECTION = "/grpc.reflection.v1alpha.ServerReflection/ServerReflectionInfo"
+# grpc.reflection.v1alpha.ServerReflectionRequest{list_services: ""}
+LIST_SERVICES = b"\x3a\x00"
+_METRICS_PORT = re.compile(r"metrics on \S+ port (\d+)")
+
+
+def raw(channel, method):
+    return channel.unary_unary(method, request_serializer=None, response_deserializer=None)
+
+
+def channel_to(address):
+    # Its own connection: Python's gRPC shares subchannels between channels unless told not to.
+    return grpc.insecure_channel(address, options=[("grpc.use_local_subchannel_pool", 1)])
+
+
+def served(address, timeout=1.0):
+    """True when a new connection to `address` gets SERVING within `timeout` seconds."""
+    channel = channel_to(address)
+    try:
+        return raw(channel, HEALTH)(b"", timeout=timeout, wait_for_ready=True) == SERVING
+    except grpc.RpcError:
+        return False
+    finally:
+        channel.close()
+
+
+def open_descriptors(pid):
+    return len(os.listdir("/proc/%d/fd" % pid))
+
+
+def idle_connections(port, count, sources):
+    """`count` TCP connections to 127.0.0.1:port, bound in turn to the addresses `sources`;
+    each is opened and left silent. Connections the server closes at once are kept too."""
+    held = []
+    for i in range(count):
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        s.bind((sources[i % len(sources)], 0))
+        s.settimeout(5)
+        try:
+            s.connect(("127.0.0.1", port))
+        except OSError:
+            s.close()
+            continue
+        held.append(s)
+    return held
+
+
+def metrics_port(server):
+    for line in server.log_lines():
+        match = _METRICS_PORT.search(line)
+        if match:
+            return int(match.group(1))
+    raise AssertionError("no metrics port in the log")
+
+
+def scrape(port, timeout=10):
+    with urllib.request.urlopen("http://127.0.0.1:%d/metrics" % port, timeout=timeout) as r:
+        return r.read().decode()
+
+
+def metric(text, name, labels=""):
+    pattern = re.compile(r"^%s%s (\S+)$" % (re.escape(name), re.escape(labels)), re.M)
+    found = pattern.search(text)
+    return float(found.group(1)) if found else 0.0
+
+
+def check_descriptor_exhaustion(binary):
+    nofile = 1024
+    with ServerProcess(binary, ["--metrics-port=0"], nofile=nofile) as server:
+        assert served(server.address), "not served before the attack"
+        most = 0
+        # 1 100 idle connections from one address: the per-peer limit holds them; another
+        # address is served meanwhile.
+        held = idle_connections(server.port, 1100, ["127.0.0.2"])
+        time.sleep(0.5)
+        most = max(most, open_descriptors(server.pid))
+        during = served(server.address, timeout=2.0)
+        for s in held:
+            s.close()
+        # Then from eleven addresses: the total limit holds them.
+        held = idle_connections(server.port, 1100, ["127.0.0.%d" % i for i in range(2, 13)])
+        time.sleep(0.5)
+        most = max(most, open_descriptors(server.pid))
+        text = scrape(metrics_port(server))
+        for s in held:
+            s.close()
+        left = time.monotonic()
+        recovered = None
+        while time.monotonic() - left < 10:
+            if served(server.address, timeout=1.0):
+                recovered = time.monotonic() - left
+                break
+        print("descriptor exhaustion (nofile %d, 1 100 idle connections from 1 then 11 "
+              "addresses): most descriptors open %d; another address served during the first: "
+              "%s; served again %s after the attacker left; refused per peer %d, total %d"
+              % (nofile, most, during,
+                 "never (10 s)" if recovered is None else "%.0f ms" % (recovered * 1000),
+                 metric(text, "iamri_connections_refused_total", '{reason="per_peer"}'),
+                 metric(text, "iamri_connections_refused_total", '{reason="total"}')))
+        assert most < nofile, most
+        assert during, "a client of another address was not served during the attack"
+        assert recovered is not None and recovered < 1.0, recovered
+        assert metric(text, "iamri_connections_refused_total", '{reason="per_peer"}') > 0
+        assert metric(text, "iamri_connections_refused_total", '{reason="total"}') > 0
+
+
+def check_rejections_bounded(binary, data):
+    tokens = os.path.join(data, "hostile-tokens")
+    with open(tokens, "w") as f:
+        f.write("admin " + "ab" * 32 + "\n")
+    os.chmod(tokens, 0o600)
+    clients, seconds = 4, 3.0
+    with ServerProcess(binary, ["--metrics-port=0", "--auth-tokens=" + tokens]) as server:
+        before = len(server.log_lines())
+        calls = [0] * clients
+        stop = time.monotonic() + seconds
+
+        def flood(i):
+            channel = channel_to(server.address)
+            call = raw(channel, LIST_TEMPLATES)
+            while time.monotonic() < stop:
+                try:
+                    call(b"", timeout=5)
+                except grpc.RpcError as error:
+                    assert error.code() == grpc.StatusCode.UNAUTHENTICATED, error
+                calls[i] += 1
+            channel.close()
+
+        threads = [threading.Thread(target=flood, args=(i,)) for i in range(clients)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        time.sleep(0.5)
+        lines = server.log_lines()[before:]
+        text = scrape(metrics_port(server))
+        counted = metric(text, "iamri_rpc_calls_total",
+                         '{method="ListTemplates",code="UNAUTHENTICATED"}')
+        suppressed = metric(text, "iamri_log_lines_suppressed_total")
+        print("%d clients without a token, %.0f s: %d calls, %d log lines (%d bytes), %d left out "
+              "and counted; metrics count %d rejected calls"
+              % (clients, seconds, sum(calls), len(lines), sum(len(l) for l in lines), suppressed,
+                 counted))
+        assert counted == sum(calls), (counted, sum(calls))
+        # At most 50 lines a second in all (LogRateLimiter), over the flood's seconds.
+        assert len(lines) <= 50 * (seconds + 2), len(lines)
+        assert any("suppressed=" in l for l in lines), lines[:5]
+        assert suppressed + len(lines) >= sum(calls) - clients, (suppressed, len(lines))
+
+
+def check_metrics_with_idle_connections(binary):
+    with ServerProcess(binary, ["--metrics-port=0"]) as server:
+        port = metrics_port(server)
+        held = idle_connections(port, 50, ["127.0.0.1"])
+        time.sleep(0.3)
+        start = time.monotonic()
+        try:
+            text = scrape(port, timeout=4)
+        except OSError as error:
+            text, ms = "", None
+            print("metrics scrape with 50 idle connections open: failed (%s)" % error)
+        else:
+            ms = (time.monotonic() - start) * 1000
+            print("metrics scrape with 50 idle connections open: %.0f ms" % ms)
+        for s in held:
+            s.close()
+        assert "iamri_connections_open" in text
+        # A scrape that waits for idle connections to time out takes seconds.
+        assert ms is not None and ms < 2000, ms
+
+
+def check_reflection_and_plaintext_tokens(binary, data):
+    request = iter([LIST_SERVICES])
+    with ServerProcess(binary, []) as server:
+        channel = channel_to(server.address)
+        answers = list(channel.stream_stream(REFLECTION)(request, timeout=5))
+        assert answers, "reflection served nothing"
+        channel.close()
+    with ServerProcess(binary, ["--reflection=false"]) as server:
+        channel = channel_to(server.address)
+        try:
+            list(channel.stream_stream(REFLECTION)(iter([LIST_SERVICES]), timeout=5))
+            raise AssertionError("reflection answered with --reflection=false")
+        except grpc.RpcError as error:
+            assert error.code() == grpc.StatusCode.UNIMPLEMENTED, error
+        channel.close()
+    tokens = os.path.join(data, "plaintext-tokens")
+    with open(tokens, "w") as f:
+        f.write("admin " + "cd" * 32 + "\n")
+    os.chmod(tokens, 0o600)
+    with ServerProcess(binary, ["--listen=0.0.0.0", "--auth-tokens=" + tokens]) as server:
+        assert any("role tokens over plaintext" in l for l in server.log_lines())
+    print("--reflection=false: UNIMPLEMENTED; tokens over plaintext on 0.0.0.0: warned")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--server", required=True)
+    parser.add_argument("--stubs")
+    parser.add_argument("--data")
+    parser.add_argument("--only", help="run only the checks whose name holds this")
+    args = parser.parse_args()
+    # The attacker's own descriptors.
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))
+    work = tempfile.mkdtemp(prefix="iamri-hostile-")
+    checks = [
+        ("descriptor_exhaustion", lambda: check_descriptor_exhaustion(args.server)),
+        ("rejections_bounded", lambda: check_rejections_bounded(args.server, work)),
+        ("metrics_idle", lambda: check_metrics_with_idle_connections(args.server)),
+        ("reflection_plaintext", lambda: check_reflection_and_plaintext_tokens(args.server, work)),
+    ]
+    failed = 0
+    for name, check in checks:
+        if args.only and args.only not in name:
+            continue
+        try:
+            check()
+            print("PASS", name)
+        except (AssertionError, RuntimeError, grpc.RpcError, OSError) as error:
+            failed += 1
+            print("FAIL", name, error)
+    shutil.rmtree(work, ignore_errors=True)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

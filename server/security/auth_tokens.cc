@@ -92,8 +92,9 @@ absl::StatusOr<TokenTable> TokenTable::Parse(absl::string_view text, absl::strin
         std::string(entry->digest.begin(), entry->digest.end()), number);
     if (!added) {
       return absl::InvalidArgumentError(
-          absl::StrFormat("tokens file %s line %d: the same token as line %d", source, number,
-                          first->second));
+          absl::StrFormat("tokens file %s line %d: the same token is listed twice (first on line "
+                          "%d)",
+                          source, number, first->second));
     }
     table.entries_.push_back(*std::move(entry));
   }
@@ -110,21 +111,21 @@ absl::StatusOr<std::string> CheckTokenFilePermissions(const std::string& path) {
   }
   if ((st.st_mode & (S_IWGRP | S_IWOTH)) != 0) {
     return absl::PermissionDeniedError(absl::StrFormat(
-        "the tokens file %s may be written by its group or by others (mode %04o): anyone who "
-        "can write it can give themselves the admin role; chmod go-w %s",
-        path, st.st_mode & 07777, path));
+        "chmod go-w the tokens file %s (mode %04o): whoever may write it can make themselves "
+        "admin",
+        path, st.st_mode & 07777));
   }
   if (st.st_uid != geteuid() && st.st_uid != 0) {
     return absl::PermissionDeniedError(absl::StrFormat(
-        "the tokens file %s belongs to user %d, neither this server's user (%d) nor root: its "
-        "owner can change who may call; chown it",
+        "chown the tokens file %s (owner %d, neither this server's user %d nor root): its "
+        "owner can make themselves admin",
         path, st.st_uid, geteuid()));
   }
   if ((st.st_mode & S_IROTH) != 0) {
     return absl::StrFormat(
-        "the tokens file %s may be read by every user (mode %04o); it holds only digests, but "
-        "chmod o-r %s keeps them to the server",
-        path, st.st_mode & 07777, path);
+        "the tokens file %s may be read by every user (mode %04o; chmod o-r it): it holds "
+        "digests only, but they name every client",
+        path, st.st_mode & 07777);
   }
   return std::string();
 }

@@ -435,7 +435,9 @@ TEST_F(TokenTest, SighupRevokesATokenWhenTheTlsFilesFail) {
   std::filesystem::copy_file(c.Path("server.pem"), cert);
   std::filesystem::copy_file(c.Path("server.key"), key);
   std::unique_ptr<ServerProcess> server =
-      StartServer({"--tls-cert=" + cert, "--tls-key=" + key, "--auth-tokens=" + tokens_}, Tls());
+      StartServer({"--tls-cert=" + cert, "--tls-key=" + key, "--auth-tokens=" + tokens_,
+                   "--log-level=info"},
+                  Tls());
   ASSERT_NE(server, nullptr);
   ASSERT_TRUE(Connect(As(kReaderToken), *server)->ListTemplates().ok());
   // The reader's line removed, and a key of another certificate.
@@ -466,12 +468,14 @@ TEST_F(TokenTest, TokensFileOthersMayWriteIsRefused) {
   const CliResult refused = RunServerBinary({"--data-dir=" + dir_ + "/a", "--port=0",
                                              "--metrics-port=-1", "--auth-tokens=" + tokens_});
   EXPECT_EQ(refused.exit_code, 1);
-  EXPECT_TRUE(absl::StrContains(refused.err, "chmod go-w " + tokens_)) << refused.err;
+  EXPECT_TRUE(absl::StrContains(refused.err, "chmod go-w the tokens file " + tokens_))
+      << refused.err;
 
   std::filesystem::permissions(tokens_, std::filesystem::perms::owner_read |
                                             std::filesystem::perms::owner_write |
                                             std::filesystem::perms::others_read);
-  std::unique_ptr<ServerProcess> server = StartServer({"--auth-tokens=" + tokens_});
+  std::unique_ptr<ServerProcess> server =
+      StartServer({"--auth-tokens=" + tokens_, "--log-level=info"});
   ASSERT_NE(server, nullptr);
   server->Stop();
   const std::string log = FileBytes(ServerProcess::LogPath(dir_ + "/data"));

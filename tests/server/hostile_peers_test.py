@@ -97,6 +97,18 @@ def metric(text, name, labels=""):
     return float(found.group(1)) if found else 0.0
 
 
+def settle(port, reason, refused, seconds=20):
+    """The metrics once the server has refused `refused` connections for `reason` (it takes
+    the waiting connections off the kernel's queue one by one), or after `seconds`."""
+    give_up = time.monotonic() + seconds
+    while True:
+        text = scrape(port)
+        done = metric(text, "iamri_connections_refused_total", '{reason="%s"}' % reason)
+        if done >= refused or time.monotonic() > give_up:
+            return text
+        time.sleep(0.1)
+
+
 def check_descriptor_exhaustion(binary):
     nofile = 1024
     with ServerProcess(binary, ["--metrics-port=0"], nofile=nofile) as server:
@@ -104,17 +116,19 @@ def check_descriptor_exhaustion(binary):
         most = 0
         # 1 100 idle connections from one address: the per-peer limit holds them; another
         # address is served meanwhile.
+        port = metrics_port(server)
         held = idle_connections(server.port, 1100, ["127.0.0.2"])
-        time.sleep(0.5)
+        settle(port, "per_peer", 1100 - 192)
         most = max(most, open_descriptors(server.pid))
         during = served(server.address, timeout=2.0)
         for s in held:
             s.close()
         # Then from eleven addresses: the total limit holds them.
         held = idle_connections(server.port, 1100, ["127.0.0.%d" % i for i in range(2, 13)])
-        time.sleep(0.5)
+        text = settle(port, "total", 1100 - 768)
         most = max(most, open_descriptors(server.pid))
-        text = scrape(metrics_port(server))
+        print("attacker holds %d connections (server side: %d open)"
+              % (len(held), metric(text, "iamri_connections_open")))
         for s in held:
             s.close()
         left = time.monotonic()

@@ -79,4 +79,6 @@ set_tests_properties(server_malformed_requests PROPERTIES TIMEOUT 120 LABELS ser
 add_test(NAME server_hostile_peers
   COMMAND ${IAMRI_SYSTEM_PYTHON} "${CMAKE_CURRENT_SOURCE_DIR}/hostile_peers_test.py"
     --server $<TARGET_FILE:iamri-server>)
-set_tests_properties(server_hostile_peers PROPERTIES TIMEOUT 180 LABELS server)
+# Its own label: it asserts recovery within a second, which the sanitizer builds (label server)
+# need not keep; the guard itself runs under them in every server suite.
+set_tests_properties(server_hostile_peers PROPERTIES TIMEOUT 180 LABELS hostile)

@@ -58,7 +58,7 @@ ABSL_FLAG(std::string, data_dir, IAMRI_DATA_DIR, "Folder of the opencv-doc photo
 ABSL_FLAG(std::string, out_dir, "build/bench-results", "Folder the CSV files are written to");
 ABSL_FLAG(std::string, sets,
           "light,scale,blur,oxford,box,env_near,env_far,env_tilt,env_blur,env_light,env_multi,"
-          "env_mixed,env_none",
+          "env_mixed,env_none,env_fisheye",
           "Comma-separated sets to run");
 ABSL_FLAG(std::string, configs,
           "default,paper,no-second-look,index,crowd,sift,orb,ablation,pose",
@@ -571,7 +571,17 @@ class ModuleFinder {
   virtual ~ModuleFinder() = default;
   virtual absl::Status AddTemplate(const std::string& name, const cv::Mat& gray) = 0;
   virtual absl::StatusOr<std::vector<FoundModule>> Find(const cv::Mat& frame) = 0;
+  // The frames come through `lens` (env_fisheye): found in its geometry, reported in the frame.
+  virtual void SetLens(const CameraIntrinsics& lens) = 0;
 };
+
+// The lens of a set's camera when its truth has one (env_fisheye), else nullopt.
+std::optional<CameraIntrinsics> LensOf(const FrameTruth& truth) {
+  if (std::isnan(truth.fisheye_k[0])) return std::nullopt;
+  const cv::Vec4d& k = truth.fisheye_k;
+  return CameraIntrinsics{truth.camera[0], truth.camera[1], truth.camera[2], truth.camera[3],
+                          LensModel::kFisheye, {k[0], k[1], k[2], k[3]}};
+}
 
 // IAMRI: one Identify call per frame with every template of the set.
 class IamriFinder : public ModuleFinder {
@@ -611,7 +621,11 @@ class IamriFinder : public ModuleFinder {
     crowd_.clear();
     IdentifyOptions options;
     options.max_instances = kEnvelopeMaxInstances;
-    if (pose_) options.camera = pose_->camera;
+    if (pose_) {
+      options.camera = pose_->camera;
+    } else {
+      options.camera = lens_;
+    }
     absl::StatusOr<IdentifyResult> result;
     if (through_index_) {
       if (!index_) {
@@ -633,6 +647,8 @@ class IamriFinder : public ModuleFinder {
     return found;
   }
 
+  void SetLens(const CameraIntrinsics& lens) override { lens_ = lens; }
+
  private:
   IamriFinder(Identifier identifier, std::optional<PoseSetup> pose, bool through_index,
               std::vector<NamedImage> crowd)
@@ -646,29 +662,59 @@ class IamriFinder : public ModuleFinder {
   std::vector<NamedImage> crowd_;  // Not yet registered.
   std::vector<std::shared_ptr<const Template>> templates_;
   std::unique_ptr<TemplateIndex> index_;  // Built at the first frame after a template change.
+  std::optional<CameraIntrinsics> lens_;
 };
 
 
-// SIFT + MAGSAC or ORB + RANSAC (bench/pipeline.h).
+// SIFT + MAGSAC or ORB + RANSAC (bench/pipeline.h). With `pose`, each detection's pose is
+// cv::solvePnP (SOLVEPNP_IPPE) on its inliers (template pixels on the module's face, frame
+// points as fitted: rectified through a lens) with the setup's camera matrix.
 class AnchorFinder : public ModuleFinder {
  public:
-  explicit AnchorFinder(AnchorDetector::Kind kind) : detector_(kind) {}
+  explicit AnchorFinder(AnchorDetector::Kind kind, std::optional<PoseSetup> pose = std::nullopt)
+      : detector_(kind), pose_(std::move(pose)) {}
 
   absl::Status AddTemplate(const std::string& name, const cv::Mat& gray) override {
     detector_.AddTemplate(name, gray);
+    sizes_[name] = gray.size();
     return absl::OkStatus();
   }
 
   absl::StatusOr<std::vector<FoundModule>> Find(const cv::Mat& frame) override {
     std::vector<FoundModule> found;
     for (const AnchorDetection& d : detector_.Detect(frame)) {
-      found.push_back({d.template_name, d.center, std::nullopt});
+      found.push_back({d.template_name, d.center, pose_ ? PoseOf(d) : std::nullopt});
     }
     return found;
   }
 
+  void SetLens(const CameraIntrinsics& lens) override {
+    if (lens.lens != LensModel::kFisheye) return;
+    detector_.SetFisheye(CameraMatrix(lens), cv::Vec4d(lens.distortion.data()));
+  }
+
  private:
+  std::optional<Pose> PoseOf(const AnchorDetection& d) const {
+    std::vector<cv::Point3d> object;
+    std::vector<cv::Point2d> image;
+    for (const auto& [t, f] : d.inlier_pairs) {
+      object.push_back(ModulePoint(cv::Point2d(t), sizes_.at(d.template_name), pose_->size));
+      image.emplace_back(f);
+    }
+    cv::Vec3d rvec, tvec;
+    if (!cv::solvePnP(object, image, CameraMatrix(pose_->camera), cv::noArray(), rvec, tvec, false,
+                      cv::SOLVEPNP_IPPE)) {
+      return std::nullopt;
+    }
+    Pose pose;
+    cv::Rodrigues(rvec, pose.rotation);
+    pose.translation_mm = tvec;
+    return pose;
+  }
+
   AnchorDetector detector_;
+  std::optional<PoseSetup> pose_;
+  std::map<std::string, cv::Size> sizes_;
 };
 
 // The configurations that identify through the template index (see MakeFinder).
@@ -775,8 +821,15 @@ absl::StatusOr<std::vector<EnvelopeFrame>> ReadEnvelopeFrames(const Dataset& dat
       return absl::DataLossError(absl::StrCat(dataset.name, ": no template ", truth.template_name));
     }
     frames.back().modules.push_back(truth);
-    frames.back().centres.push_back(
-        PolygonCentroid(MapPoints(truth.homography, RectangleOutline(size->second))));
+    cv::Point2d centre =
+        PolygonCentroid(MapPoints(truth.homography, RectangleOutline(size->second)));
+    if (const std::optional<CameraIntrinsics> lens = LensOf(truth)) {
+      // The homography is the rectified image's: the centre as the lens shows it.
+      centre = ProjectCameraPoints(*lens, {cv::Point3d((centre.x - lens->cx) / lens->fx,
+                                                        (centre.y - lens->cy) / lens->fy, 1.0)})
+                   .front();
+    }
+    frames.back().centres.push_back(centre);
     frames.back().template_sizes.push_back(size->second);
   }
   return frames;
@@ -886,6 +939,15 @@ absl::StatusOr<Pose> PoseFromTrueCorners(const FrameTruth& truth, cv::Size templ
   return pose;
 }
 
+// Issue 34's pose bound: within this rotation error and translation error (% of the distance).
+constexpr double kPoseBoundDeg = 2.0;
+constexpr double kPoseBoundPct = 2.0;
+
+bool WithinPoseBound(const Pose& pose, const FrameTruth& truth) {
+  return RotationErrorDeg(pose.rotation, truth.rotation) <= kPoseBoundDeg &&
+         TranslationErrorPercent(pose.translation_mm, truth.translation_mm) <= kPoseBoundPct;
+}
+
 // Rotation (degrees) and translation (% of distance) errors of poses against the truth.
 struct PoseErrors {
   std::vector<double> rotation_deg;
@@ -930,7 +992,8 @@ class EnvelopeRun {
               {"set", "instances", "found", "with_pose", "ambiguous", "median_rotation_deg",
                "max_rotation_deg", "median_translation_pct", "max_translation_pct",
                "ceiling_median_rotation_deg", "ceiling_max_rotation_deg",
-               "ceiling_median_translation_pct", "ceiling_max_translation_pct"}) {}
+               "ceiling_median_translation_pct", "ceiling_max_translation_pct", "within_bound",
+               "sift_found", "sift_within", "orb_found", "orb_within"}) {}
 
   bool ok() const {
     return envelope_.ok() && ablation_.ok() && instances_.ok() && frames_.ok() && pose_.ok();
@@ -954,6 +1017,11 @@ class EnvelopeRun {
       }
       absl::StatusOr<std::unique_ptr<ModuleFinder>> finder = MakeFinder(config);
       if (!finder.ok()) return finder.status();
+      if (!dataset->frames.empty()) {
+        if (const std::optional<CameraIntrinsics> lens = LensOf(dataset->frames.front())) {
+          (*finder)->SetLens(*lens);
+        }
+      }
       absl::StatusOr<std::vector<FrameScore>> scores = Evaluate(**finder, *dataset, *frames, config);
       if (!scores.ok()) return scores.status();
       Tally tally;
@@ -1029,7 +1097,10 @@ class EnvelopeRun {
           dataset.name, ": truth.csv has no camera or pose columns; run iamri_make_datasets"));
     }
     PoseSetup setup;
-    setup.camera = {any->camera[0], any->camera[1], any->camera[2], any->camera[3], {}};
+    const std::optional<CameraIntrinsics> lens = LensOf(*any);
+    setup.camera = lens.value_or(
+        CameraIntrinsics{any->camera[0], any->camera[1], any->camera[2], any->camera[3],
+                         LensModel::kPinhole, {}});
     setup.size = {any->module_width_mm, any->module_height_mm};
     absl::StatusOr<std::unique_ptr<ModuleFinder>> finder =
         IamriFinder::Create(IdentifierOptions(), setup);
@@ -1037,7 +1108,7 @@ class EnvelopeRun {
     for (const NamedImage& t : dataset.templates) {
       if (absl::Status s = (*finder)->AddTemplate(t.name, t.gray); !s.ok()) return s;
     }
-    int instances = 0, found = 0, with_pose = 0, ambiguous = 0;
+    int instances = 0, found = 0, with_pose = 0, ambiguous = 0, within = 0;
     PoseErrors iamri, ceiling;
     for (const EnvelopeFrame& frame : frames) {
       absl::StatusOr<std::vector<FoundModule>> detections = (*finder)->Find(frame.gray.clone());
@@ -1056,12 +1127,45 @@ class EnvelopeRun {
         ++with_pose;
         ambiguous += pose->ambiguous ? 1 : 0;
         iamri.Add(*pose, frame.modules[i]);
+        within += WithinPoseBound(*pose, frame.modules[i]) ? 1 : 0;
       }
     }
     std::vector<std::string> row = {dataset.name, absl::StrCat(instances), absl::StrCat(found),
                                     absl::StrCat(with_pose), absl::StrCat(ambiguous)};
     for (std::string& field : iamri.Fields()) row.push_back(std::move(field));
     for (std::string& field : ceiling.Fields()) row.push_back(std::move(field));
+    row.push_back(absl::StrCat(within));
+    // Through a lens (env_fisheye), the anchors' poses beside (IPPE on their inliers).
+    for (AnchorDetector::Kind kind :
+         {AnchorDetector::Kind::kSiftMagsac, AnchorDetector::Kind::kOrbRansac}) {
+      if (!lens) {
+        row.insert(row.end(), {"", ""});
+        continue;
+      }
+      AnchorFinder anchor(kind, setup);
+      anchor.SetLens(*lens);
+      for (const NamedImage& t : dataset.templates) {
+        if (absl::Status s = anchor.AddTemplate(t.name, t.gray); !s.ok()) return s;
+      }
+      int anchor_found = 0, anchor_within = 0;
+      for (const EnvelopeFrame& frame : frames) {
+        absl::StatusOr<std::vector<FoundModule>> detections = anchor.Find(frame.gray.clone());
+        if (!detections.ok()) return detections.status();
+        const FrameScore score = ScoreFrame(frame, *detections);
+        for (size_t i = 0; i < frame.modules.size(); ++i) {
+          if (score.matched[i] < 0) continue;
+          ++anchor_found;
+          const std::optional<Pose>& pose = (*detections)[score.matched[i]].pose;
+          anchor_within += pose && WithinPoseBound(*pose, frame.modules[i]) ? 1 : 0;
+        }
+      }
+      row.insert(row.end(), {absl::StrCat(anchor_found), absl::StrCat(anchor_within)});
+      std::cout << absl::StrFormat("%s pose, %s: %d found, %d posed within %.0f deg and %.0f %%\n",
+                                   dataset.name,
+                                   kind == AnchorDetector::Kind::kSiftMagsac ? "SIFT + MAGSAC"
+                                                                             : "ORB + RANSAC",
+                                   anchor_found, anchor_within, kPoseBoundDeg, kPoseBoundPct);
+    }
     pose_.Row(row);
     std::cout << absl::StrFormat(
         "%s pose: %d/%d found, %d with a pose (%d ambiguous); median rotation %s deg, "

@@ -21,7 +21,7 @@ ABSL_FLAG(int, negatives, iamri::bench::DatasetOptions().negatives,
           "Frames without a template per Light / Scale / Blur set");
 ABSL_FLAG(std::string, sets,
           "light,scale,blur,env_near,env_far,env_tilt,env_blur,env_light,env_multi,env_mixed,"
-          "env_none",
+          "env_none,env_fisheye",
           "Comma-separated sets to write");
 ABSL_FLAG(uint64_t, envelope_seed, iamri::bench::EnvelopeOptions().base_seed,
           "Base seed of the envelope sets (env_*): another seed gives other frames made the "

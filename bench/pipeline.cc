@@ -177,6 +177,21 @@ void RatioTestMatches(const std::vector<cv::KeyPoint>& query_keypoints,
   }
 }
 
+void AnchorDetector::SetFisheye(const cv::Matx33d& k, const cv::Vec4d& d) {
+  fisheye_ = std::make_pair(k, d);
+}
+
+std::vector<cv::Point2d> AnchorDetector::Distort(const std::vector<cv::Point2d>& rectified) const {
+  const auto& [k, d] = *fisheye_;
+  std::vector<cv::Point2d> normalized;
+  for (const cv::Point2d& p : rectified) {
+    normalized.emplace_back((p.x - k(0, 2)) / k(0, 0), (p.y - k(1, 2)) / k(1, 1));
+  }
+  std::vector<cv::Point2d> out;
+  if (!normalized.empty()) cv::fisheye::distortPoints(normalized, out, k, d);
+  return out;
+}
+
 std::vector<AnchorDetection> AnchorDetector::Detect(const cv::Mat& frame) const {
   std::vector<cv::KeyPoint> keypoints;
   cv::Mat descriptors;
@@ -190,7 +205,19 @@ std::vector<AnchorDetection> AnchorDetector::Detect(const cv::Mat& frame) const 
     RatioTestMatches(keypoints, descriptors, t.keypoints, t.descriptors, norm, options_.ratio,
                      &frame_pts, &template_pts);
     if (frame_pts.empty()) continue;
+    const size_t first = out.size();
+    if (fisheye_) {
+      std::vector<cv::Point2f> rectified;
+      cv::fisheye::undistortPoints(frame_pts, rectified, fisheye_->first, fisheye_->second,
+                                   cv::noArray(), fisheye_->first);
+      frame_pts = std::move(rectified);
+    }
     DetectInstances(t, std::move(template_pts), std::move(frame_pts), &out);
+    if (!fisheye_) continue;
+    for (size_t i = first; i < out.size(); ++i) {
+      out[i].center = Distort({out[i].center}).front();
+      out[i].outline = Distort(out[i].outline);
+    }
   }
   return out;
 }
@@ -223,6 +250,11 @@ void AnchorDetector::DetectInstances(const Prepared& t, std::vector<cv::Point2f>
     d.outline = MapPoints(d.homography, t.outline);
     d.center = PolygonCentroid(d.outline);
     d.inliers = cv::countNonZero(mask);
+    for (size_t i = 0; i < frame_pts.size(); ++i) {
+      if (mask.at<unsigned char>(static_cast<int>(i)) != 0) {
+        d.inlier_pairs.emplace_back(template_pts[i], frame_pts[i]);
+      }
+    }
     // Keep only the matches outside this instance that were not its inliers.
     size_t kept = 0;
     for (size_t i = 0; i < frame_pts.size(); ++i) {

@@ -8,7 +8,9 @@
 #include <cstdint>
 #include <opencv2/core.hpp>
 #include <opencv2/features2d.hpp>
+#include <optional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "absl/status/statusor.h"
@@ -134,10 +136,15 @@ struct AnchorOptions {
 
 struct AnchorDetection {
   std::string template_name;
-  cv::Matx33d homography = cv::Matx33d::eye();  // Template -> frame.
-  std::vector<cv::Point2d> outline;             // Frame pixels.
-  cv::Point2d center;                           // PolygonCentroid of the outline.
+  // Template -> frame (through a fisheye: -> the rectified image, SetFisheye).
+  cv::Matx33d homography = cv::Matx33d::eye();
+  std::vector<cv::Point2d> outline;  // Frame pixels.
+  // PolygonCentroid of the outline (through a fisheye: of the rectified outline, then
+  // distorted into the frame).
+  cv::Point2d center;
   int inliers = 0;
+  // The inliers: template pixel, frame point as fitted (rectified through a fisheye).
+  std::vector<std::pair<cv::Point2f, cv::Point2f>> inlier_pairs;
 };
 
 class AnchorDetector {
@@ -149,6 +156,11 @@ class AnchorDetector {
   // Extracts a template's features once (8-bit gray).
   void AddTemplate(const std::string& name, const cv::Mat& gray);
 
+  // The frames come through an equidistant fisheye (cv::fisheye's model, camera matrix `k`,
+  // coefficients `d`): the matched frame points are undistorted with cv::fisheye before the
+  // fit, which is made in the rectified image (the pinhole of the same `k`); outlines and
+  // centres are distorted back into the frame.
+  void SetFisheye(const cv::Matx33d& k, const cv::Vec4d& d);
   // Every instance of every template in `frame` (8-bit gray).
   std::vector<AnchorDetection> Detect(const cv::Mat& frame) const;
 
@@ -164,8 +176,12 @@ class AnchorDetector {
                        std::vector<cv::Point2f> frame_pts,
                        std::vector<AnchorDetection>* out) const;
 
+  // Frame pixels of rectified points (SetFisheye).
+  std::vector<cv::Point2d> Distort(const std::vector<cv::Point2d>& rectified) const;
+
   Kind kind_;
   AnchorOptions options_;
+  std::optional<std::pair<cv::Matx33d, cv::Vec4d>> fisheye_;
   cv::Ptr<cv::Feature2D> features_;
   std::vector<Prepared> templates_;
 };

@@ -32,7 +32,7 @@ GENERATED = ["light", "scale", "blur"]
 # The envelope sets of issue 8 (bench/synthetic.h), in table order; what each varies is read
 # from its truth.csv (describe_envelope).
 ENVELOPE = ["env_near", "env_far", "env_tilt", "env_blur", "env_light", "env_multi", "env_mixed",
-            "env_none"]
+            "env_none", "env_fisheye"]
 # Envelope columns: harness configuration -> heading.
 ENVELOPE_CONFIGS = [
     ("default", "IAMRI **default** (`IdentifierOptions{}`)"),
@@ -67,6 +67,10 @@ TARGET_LIGHT_SUCCESS_PCT = 90.0
 # Issue 12: median pose error on every envelope row where the module is found.
 TARGET_POSE_ROTATION_DEG = 1.0
 TARGET_POSE_TRANSLATION_PCT = 1.0
+# Issue 34: through the fisheye, modules posed within 2° and 2 % of the distance.
+POSE_BOUND_DEG = 2.0
+POSE_BOUND_PCT = 2.0
+TARGET_FISHEYE_POSED_PCT = 90.0
 PLOT_DPI = 72
 # Inlier matches drawn per frame in the identification plot (the rest are subsampled away).
 MAX_DRAWN_MATCHES = 60
@@ -686,10 +690,21 @@ class Report:
                "rotation error (the angle of R_est^T R_true) and translation error (|t_est − "
                "t_true| in % of the true distance), median and largest. The ceiling is "
                "`cv::solvePnP` with SOLVEPNP_IPPE on the module's four true corners (the truth "
-               "homography's, without noise).\n"]
+               "homography's, without noise). **env_fisheye** is seen through the T265's "
+               "equidistant fisheye (fx 284.9, fy 286.1, cx 425.2, cy 398.2, k1..k4 −0.00659, "
+               "0.04348, −0.04098, 0.00768; 848 × 800), rendered per pixel through the lens, the "
+               "module's centre 0–55° off the axis; IAMRI is given that camera (core/lens.h: "
+               "keypoints undistorted, fit, verification and pose in the rectified image). "
+               f"\"Within {POSE_BOUND_DEG:.0f}° and {POSE_BOUND_PCT:.0f} %\" counts the modules "
+               "(of all in the set) whose pose is that close to the truth.\n"]
         body = []
+
+        def within(r):
+            return f"{r['within_bound']}/{r['instances']}" if r.get("within_bound") else "–"
+
         for r in rows:
             body.append([f"**{r['set']}**", f"{r['found']}/{r['instances']}",
+                         within(r),
                          f"{r['with_pose']} ({r['ambiguous']} ambiguous)",
                          f"{fmt(num(r['median_rotation_deg']))}° / "
                          f"{fmt(num(r['max_rotation_deg']))}°",
@@ -697,10 +712,39 @@ class Report:
                          f"{fmt(num(r['max_translation_pct']))} %",
                          f"{num(r['ceiling_median_rotation_deg']):.1e}° / "
                          f"{num(r['ceiling_median_translation_pct']):.1e} %"])
-        out.append(table(["Case", "Found within 5 px", "With a pose", "Rotation median / max",
+        out.append(table(["Case", "Found within 5 px",
+                          f"Within {POSE_BOUND_DEG:.0f}° and {POSE_BOUND_PCT:.0f} %",
+                          "With a pose", "Rotation median / max",
                           "Translation median / max", "Ceiling (IPPE, true corners) medians"],
                          body))
-        posed = [r for r in rows if int(r["with_pose"]) > 0]
+        for r in rows:
+            if not r.get("sift_found"):
+                continue
+            n = int(r["instances"])
+            pct = {k: 100.0 * int(r[k]) / n if n else math.nan
+                   for k in ("within_bound", "sift_within", "orb_within")}
+            out.append(f"\n**{r['set']}** against the anchors in the same run, each given the "
+                       "lens (their ratio-test matches undistorted with `cv::fisheye` before "
+                       "their fit; pose by `cv::solvePnP` IPPE on their inliers), posed within "
+                       f"{POSE_BOUND_DEG:.0f}° and {POSE_BOUND_PCT:.0f} %:\n")
+            out.append(table(["", "IAMRI default", "SIFT + MAGSAC", "ORB + RANSAC"], [
+                ["found within 5 px", f"{r['found']}/{n}", f"{r['sift_found']}/{n}",
+                 f"{r['orb_found']}/{n}"],
+                [f"posed within {POSE_BOUND_DEG:.0f}° and {POSE_BOUND_PCT:.0f} %",
+                 f"{r['within_bound']}/{n} ({pct['within_bound']:.0f} %)",
+                 f"{r['sift_within']}/{n} ({pct['sift_within']:.0f} %)",
+                 f"{r['orb_within']}/{n} ({pct['orb_within']:.0f} %)"]]))
+            self.targets.append([
+                f"Fisheye: ≥ {TARGET_FISHEYE_POSED_PCT:.0f} % of {r['set']}'s modules posed "
+                f"within {POSE_BOUND_DEG:.0f}° and {POSE_BOUND_PCT:.0f} % (IAMRI default)",
+                f"{pct['within_bound']:.0f} %",
+                "yes" if pct["within_bound"] >= TARGET_FISHEYE_POSED_PCT else "no"])
+            self.targets.append([
+                f"Fisheye: {r['set']} posed not below SIFT + MAGSAC",
+                f"{r['within_bound']} vs {r['sift_within']}",
+                "yes" if int(r["within_bound"]) >= int(r["sift_within"]) else "no"])
+        # Issue 12's targets hold for the pinhole rows; the fisheye row has issue 34's above.
+        posed = [r for r in rows if int(r["with_pose"]) > 0 and not r.get("sift_found")]
         if posed:
             worst_r = max(posed, key=lambda r: num(r["median_rotation_deg"]))
             worst_t = max(posed, key=lambda r: num(r["median_translation_pct"]))

@@ -335,6 +335,8 @@ constexpr const char* kCameraColumns[4] = {"fx", "fy", "cx", "cy"};
 constexpr const char* kRotationColumns[9] = {"r11", "r12", "r13", "r21", "r22",
                                              "r23", "r31", "r32", "r33"};
 constexpr const char* kTranslationColumns[3] = {"tx_mm", "ty_mm", "tz_mm"};
+constexpr const char* kFisheyeColumns[4] = {"fisheye_k1", "fisheye_k2", "fisheye_k3",
+                                            "fisheye_k4"};
 
 void WriteTruthHeader(std::ostream& csv) {
   csv << "frame,clean,template,has_template";
@@ -345,6 +347,7 @@ void WriteTruthHeader(std::ostream& csv) {
   csv << ",module_width_mm,module_height_mm";
   for (const char* column : kRotationColumns) csv << ',' << column;
   for (const char* column : kTranslationColumns) csv << ',' << column;
+  for (const char* column : kFisheyeColumns) csv << ',' << column;
   csv << ",degradation\n";
 }
 
@@ -363,6 +366,7 @@ void WriteTruthLine(const FrameTruth& t, std::ostream& csv) {
   csv << absl::StrFormat(",%.10g,%.10g", t.module_width_mm, t.module_height_mm);
   for (int k = 0; k < 9; ++k) csv << ',' << absl::StrFormat("%.12g", t.rotation.val[k]);
   for (int k = 0; k < 3; ++k) csv << ',' << absl::StrFormat("%.12g", t.translation_mm[k]);
+  for (int k = 0; k < 4; ++k) csv << ',' << absl::StrFormat("%.10g", t.fisheye_k[k]);
   csv << ",\"" << t.degradation << "\"\n";
 }
 
@@ -428,6 +432,7 @@ absl::StatusOr<FrameTruth> ParseTruthLine(const std::vector<std::string>& header
        f.Number("module_height_mm", &t.module_height_mm);
   for (int k = 0; k < 9; ++k) ok = ok && f.Number(kRotationColumns[k], &t.rotation.val[k]);
   for (int k = 0; k < 3; ++k) ok = ok && f.Number(kTranslationColumns[k], &t.translation_mm[k]);
+  for (int k = 0; k < 4; ++k) ok = ok && f.Number(kFisheyeColumns[k], &t.fisheye_k[k]);
   if (!ok) return absl::DataLossError("a number does not parse");
   t.degradation = std::string(absl::StripSuffix(absl::StripPrefix(f.Text("degradation"), "\""), "\""));
   return t;
@@ -627,6 +632,8 @@ constexpr Range kMildGain = {0.85, 1.15};
 // Tilt of the cases that do not vary it.
 constexpr double kModerateTiltDeg = 20.0;
 constexpr double kFullTiltDeg = 45.0;
+// env_fisheye's tilt about each axis, either sign.
+constexpr double kFisheyeTiltDeg = 30.0;
 constexpr Range kNoLight = {0.0, 0.0};
 
 CaseSpec SpecOf(EnvelopeCase c) {
@@ -653,6 +660,9 @@ CaseSpec SpecOf(EnvelopeCase c) {
     case EnvelopeCase::kMixed:
       return {{100, 220}, false, kModerateTiltDeg, 2, 1, 2, false, false, kNoLight,
               kModerateNoise, kModerateJpeg};
+    case EnvelopeCase::kFisheye:  // Widths in raw frame pixels, as the lens shows the module.
+      return {{120, 300}, false, kFisheyeTiltDeg, 1, 1, 1, false, false, kNoLight, kModerateNoise,
+              kModerateJpeg};
     case EnvelopeCase::kNone:
     default:
       return {{0, 0}, false, 0.0, 0, 0, 0, false, false, {0.0, 0.8}, kModerateNoise,
@@ -944,6 +954,8 @@ std::string EnvelopeCaseName(EnvelopeCase envelope_case) {
       return "env_mixed";
     case EnvelopeCase::kNone:
       return "env_none";
+    case EnvelopeCase::kFisheye:
+      return "env_fisheye";
   }
   return "unknown";
 }
@@ -976,19 +988,22 @@ cv::Vec3d ModuleTranslation(const CameraModel& camera, const ModulePose& pose) {
   return ray * (pose.distance_mm / ray[2]);
 }
 
-cv::Matx33d ModuleHomography(const CameraModel& camera, const ModuleGeometry& module,
-                             const ModulePose& pose, cv::Size template_size) {
+cv::Matx33d PlaneHomography(const cv::Matx33d& k, const ModuleGeometry& module,
+                            const cv::Matx33d& r, const cv::Vec3d& t, cv::Size template_size) {
   // Template pixel centres -> module millimetres: the pixels tile the face edge to edge.
   const double sx = module.width_mm / template_size.width;
   const double sy = module.height_mm / template_size.height;
   const cv::Matx33d to_module(sx, 0, 0.5 * sx - module.width_mm / 2.0, 0, sy,
                               0.5 * sy - module.height_mm / 2.0, 0, 0, 1);
-  const cv::Matx33d r = ModuleRotation(pose);
-  const cv::Vec3d t = ModuleTranslation(camera, pose);
-  const cv::Matx33d k = camera.Intrinsics();
   const cv::Matx33d plane(r(0, 0), r(0, 1), t[0], r(1, 0), r(1, 1), t[1], r(2, 0), r(2, 1), t[2]);
   cv::Matx33d h = k * plane * to_module;
   return h * (1.0 / h(2, 2));
+}
+
+cv::Matx33d ModuleHomography(const CameraModel& camera, const ModuleGeometry& module,
+                             const ModulePose& pose, cv::Size template_size) {
+  return PlaneHomography(camera.Intrinsics(), module, ModuleRotation(pose),
+                         ModuleTranslation(camera, pose), template_size);
 }
 
 double ModuleWidthPx(const cv::Matx33d& homography, cv::Size template_size) {
@@ -1088,11 +1103,176 @@ int EnvelopeFrameCount(EnvelopeCase envelope_case, const EnvelopeOptions& option
   }
 }
 
+namespace {
+
+// env_fisheye's outline samples per edge when a placement is checked and its width measured.
+constexpr int kFisheyePlacementSamples = 16;
+// Off-axis jitter of the module's centre around its spread angle, degrees.
+constexpr double kFisheyeCenterJitterDeg = 4.0;
+// The lens shows the background up to this far off its axis.
+constexpr double kBackgroundMaxAngleDeg = 85.0;
+
+struct FisheyePlacement {
+  ModulePose pose;  // center_px unused: the centre's direction is in `translation_mm`.
+  cv::Matx33d rotation;
+  cv::Vec3d translation_mm;
+  double width_px = 0.0;  // Mean of the top and bottom edges' chords in the frame.
+};
+
+// The module's width in the frame (as FisheyePlacement::width_px).
+double FisheyeWidthPx(const FisheyeCamera& lens, const ModuleGeometry& module,
+                      const cv::Matx33d& rotation, const cv::Vec3d& translation_mm) {
+  const std::vector<cv::Point2d> o =
+      OutlineThroughLens(lens, module, rotation, translation_mm, kFisheyePlacementSamples);
+  const int n = kFisheyePlacementSamples;
+  return 0.5 * (cv::norm(o[n] - o[0]) + cv::norm(o[2 * n] - o[3 * n]));
+}
+
+// Whether every point of the face is seen within `max_angle_deg` of the axis and its outline
+// lies inside the frame, kEnvMarginPx from its edge.
+bool FisheyeFits(const EnvelopeOptions& o, const cv::Matx33d& rotation,
+                 const cv::Vec3d& translation_mm) {
+  const double w = o.module.width_mm / 2.0, h = o.module.height_mm / 2.0;
+  for (const cv::Vec3d& corner : {cv::Vec3d(-w, -h, 0), cv::Vec3d(w, -h, 0), cv::Vec3d(w, h, 0),
+                                  cv::Vec3d(-w, h, 0)}) {
+    if (FisheyeCamera::AngleDeg(rotation * corner + translation_mm) >
+        o.fisheye_max_face_angle_deg) {
+      return false;
+    }
+  }
+  return InsideFrame(OutlineThroughLens(o.fisheye, o.module, rotation, translation_mm,
+                                        kFisheyePlacementSamples),
+                     o.fisheye.frame);
+}
+
+// A pose seen `width_px` wide (narrower when none fits) with its centre about `center_deg` off
+// the axis, at a random azimuth, tilt and roll.
+FisheyePlacement PlaceThroughLens(const EnvelopeOptions& o, double width_px, double center_deg,
+                                  double max_tilt_deg, cv::RNG& rng) {
+  FisheyePlacement p;
+  for (;; width_px *= kPlacementShrink) {
+    for (int attempt = 0; attempt < kPlacementTries; ++attempt) {
+      p.pose.tilt_x_deg = rng.uniform(-max_tilt_deg, max_tilt_deg);
+      p.pose.tilt_y_deg = rng.uniform(-max_tilt_deg, max_tilt_deg);
+      p.pose.roll_deg = rng.uniform(-180.0, 180.0);
+      const double theta =
+          std::max(0.0, center_deg + rng.uniform(-kFisheyeCenterJitterDeg, kFisheyeCenterJitterDeg)) /
+          kDegreesPerRadian;
+      const double phi = rng.uniform(0.0, 2.0 * kPi);
+      const cv::Vec3d ray(std::sin(theta) * std::cos(phi), std::sin(theta) * std::sin(phi),
+                          std::cos(theta));
+      p.rotation = ModuleRotation(p.pose);
+      // The distance along the ray at which the module is width_px wide.
+      double distance = o.fisheye.fx * o.module.width_mm / width_px;
+      for (int k = 0; k < kDistanceIterations; ++k) {
+        distance *= FisheyeWidthPx(o.fisheye, o.module, p.rotation, ray * distance) / width_px;
+      }
+      p.translation_mm = ray * distance;
+      p.pose.distance_mm = p.translation_mm[2];
+      p.width_px = FisheyeWidthPx(o.fisheye, o.module, p.rotation, p.translation_mm);
+      if (FisheyeFits(o, p.rotation, p.translation_mm)) return p;
+    }
+  }
+}
+
+// `photo` (CV_8UC1, the frame's size) as the scene around the camera, seen through the lens:
+// the photograph is laid over the directions up to kBackgroundMaxAngleDeg off the axis by
+// angle (its centre on the axis, its sides at that angle: no plane's pinhole view, whose edge
+// the lens would shrink to aliasing), and the frame is black where the lens forms no image (its
+// corners). CV_32F.
+cv::Mat BackgroundThroughLens(const cv::Mat& photo, const FisheyeCamera& lens) {
+  cv::Mat map_x(lens.frame, CV_32F), map_y(lens.frame, CV_32F);
+  cv::Mat seen(lens.frame, CV_32F, cv::Scalar(0));
+  for (int row = 0; row < lens.frame.height; ++row) {
+    for (int col = 0; col < lens.frame.width; ++col) {
+      const std::optional<cv::Vec3d> ray = lens.Ray(cv::Point2d(col, row));
+      const double angle = ray ? FisheyeCamera::AngleDeg(*ray) : 0.0;
+      const double sideways = ray ? std::hypot((*ray)[0], (*ray)[1]) : 0.0;
+      const bool hit = ray && angle < kBackgroundMaxAngleDeg;
+      const double x = hit && sideways > 0 ? (*ray)[0] / sideways * angle / kBackgroundMaxAngleDeg : 0.0;
+      const double y = hit && sideways > 0 ? (*ray)[1] / sideways * angle / kBackgroundMaxAngleDeg : 0.0;
+      map_x.at<float>(row, col) = static_cast<float>((x + 1.0) * 0.5 * photo.cols - 0.5);
+      map_y.at<float>(row, col) = static_cast<float>((y + 1.0) * 0.5 * photo.rows - 0.5);
+      seen.at<float>(row, col) = hit ? 1.0f : 0.0f;
+    }
+  }
+  cv::Mat source, frame;
+  photo.convertTo(source, CV_32F);
+  cv::remap(source, frame, map_x, map_y, cv::INTER_LINEAR, cv::BORDER_REFLECT_101);
+  return frame.mul(seen);
+}
+
+// env_fisheye's frame `index`: one module, rendered through the lens per pixel on a
+// background photograph taken as the lens's image, then the moderate photometry of the other
+// single-module cases.
+cv::Mat RenderFisheyeFrame(int index, const std::vector<ModuleTexture>& textures,
+                           const std::vector<NamedImage>& backgrounds,
+                           const EnvelopeOptions& options, std::vector<FrameTruth>* truths,
+                           cv::Mat* clean) {
+  const EnvelopeCase c = EnvelopeCase::kFisheye;
+  const CaseSpec spec = SpecOf(c);
+  const int frames = EnvelopeFrameCount(c, options);
+  const FisheyeCamera& lens = options.fisheye;
+  cv::RNG rng(options.base_seed + kSeedStride * static_cast<int>(c) + index);
+  const int background = rng.uniform(0, static_cast<int>(backgrounds.size()));
+  cv::Mat frame = BackgroundThroughLens(
+      BackgroundCrop(backgrounds[background].gray, lens.frame, rng), lens);
+  std::vector<std::string> steps = {absl::StrCat("background ", backgrounds[background].name)};
+  const int texture = index % static_cast<int>(textures.size());
+  const int width = EnvelopeTemplateWidth(c, texture, options);
+  const cv::Size template_size = TemplateSize(textures[texture].face, width);
+  const double center_deg =
+      Spread({0.0, options.fisheye_max_center_angle_deg}, index, frames);
+  const FisheyePlacement p = PlaceThroughLens(options, Draw(rng, spec.width_px), center_deg,
+                                              spec.max_tilt_deg, rng);
+  CompositeFaceThroughLens(textures[texture].face, lens, options.module, p.rotation,
+                           p.translation_mm, &frame);
+  FrameTruth t;
+  t.template_name = textures[texture].name;
+  t.has_template = true;
+  const cv::Matx33d k(lens.fx, 0, lens.cx, 0, lens.fy, lens.cy, 0, 0, 1);
+  t.homography = PlaneHomography(k, options.module, p.rotation, p.translation_mm, template_size);
+  t.template_width_px = width;
+  t.module_width_px = p.width_px;
+  t.pose = p.pose;
+  t.camera = {lens.fx, lens.fy, lens.cx, lens.cy};
+  t.fisheye_k = lens.k;
+  t.module_width_mm = options.module.width_mm;
+  t.module_height_mm = options.module.height_mm;
+  t.rotation = p.rotation;
+  t.translation_mm = p.translation_mm;
+  steps.push_back(absl::StrFormat(
+      "%s %.0f px wide at %.0f mm, %.0f deg off axis, tilt %.0f / %.0f deg, roll %.0f deg "
+      "(through the fisheye)",
+      t.template_name, t.module_width_px, cv::norm(p.translation_mm),
+      FisheyeCamera::AngleDeg(p.translation_mm), p.pose.tilt_x_deg, p.pose.tilt_y_deg,
+      p.pose.roll_deg));
+  if (clean != nullptr) *clean = Quantize(frame);
+  Photometry photometry;
+  for (std::string& step : Degrade(spec, index, frames, rng, &frame, &photometry)) {
+    steps.push_back(std::move(step));
+  }
+  cv::Mat gray = Quantize(frame);
+  JpegEncodeDecode(photometry.jpeg_quality, &gray);
+  steps.push_back(absl::StrFormat("jpeg quality %d", photometry.jpeg_quality));
+  t.frame = absl::StrFormat("frame_%03d.png", index);
+  t.clean = absl::StrFormat("clean_%03d.png", index);
+  t.photometry = photometry;
+  t.degradation = absl::StrJoin(steps, "; ");
+  *truths = {t};
+  return gray;
+}
+
+}  // namespace
+
 cv::Mat RenderEnvelopeFrame(EnvelopeCase envelope_case, int index,
                             const std::vector<ModuleTexture>& textures,
                             const std::vector<NamedImage>& backgrounds,
                             const EnvelopeOptions& options, std::vector<FrameTruth>* truths,
                             cv::Mat* clean) {
+  if (envelope_case == EnvelopeCase::kFisheye) {
+    return RenderFisheyeFrame(index, textures, backgrounds, options, truths, clean);
+  }
   const CaseSpec spec = SpecOf(envelope_case);
   const int frames = EnvelopeFrameCount(envelope_case, options);
   cv::RNG rng(options.base_seed + kSeedStride * static_cast<int>(envelope_case) + index);

@@ -106,6 +106,8 @@ struct FrameTruth {
   double module_height_mm = std::numeric_limits<double>::quiet_NaN();
   cv::Matx33d rotation = cv::Matx33d::all(std::numeric_limits<double>::quiet_NaN());
   cv::Vec3d translation_mm = cv::Vec3d::all(std::numeric_limits<double>::quiet_NaN());
+  // The camera's equidistant fisheye k1..k4 (env_fisheye; NaN for a pinhole camera).
+  cv::Vec4d fisheye_k = cv::Vec4d::all(std::numeric_limits<double>::quiet_NaN());
 };
 
 struct Dataset {
@@ -150,14 +152,18 @@ absl::StatusOr<Dataset> ReadDataset(const std::string& folder, const std::string
 // own resolution, not from the (possibly up- or down-sampled) template, anti-aliased by a 2 x 2
 // supersampled warp. Pixel coordinates are pixel centres throughout (template and frame).
 
-enum class EnvelopeCase { kNear, kFar, kTilt, kBlur, kLight, kMulti, kMixed, kNone };
+// env_fisheye (issue 34) is rendered apart: through the T265's fisheye lens (FisheyeCamera
+// below) per pixel, not warped by a homography; its truth adds the lens's k1..k4, and its
+// homography is the rectified image's (the pinhole of the same fx, fy, cx, cy).
+enum class EnvelopeCase { kNear, kFar, kTilt, kBlur, kLight, kMulti, kMixed, kNone, kFisheye };
 
 inline constexpr EnvelopeCase kAllEnvelopeCases[] = {
     EnvelopeCase::kNear,  EnvelopeCase::kFar,   EnvelopeCase::kTilt,  EnvelopeCase::kBlur,
-    EnvelopeCase::kLight, EnvelopeCase::kMulti, EnvelopeCase::kMixed, EnvelopeCase::kNone};
+    EnvelopeCase::kLight, EnvelopeCase::kMulti, EnvelopeCase::kMixed, EnvelopeCase::kNone,
+    EnvelopeCase::kFisheye};
 
 // "env_near", "env_far", "env_tilt", "env_blur", "env_light", "env_multi", "env_mixed",
-// "env_none".
+// "env_none", "env_fisheye".
 std::string EnvelopeCaseName(EnvelopeCase envelope_case);
 // The inverse; InvalidArgument for any other name.
 absl::StatusOr<EnvelopeCase> ParseEnvelopeCase(absl::string_view name);
@@ -179,6 +185,14 @@ cv::Matx33d ModuleRotation(const ModulePose& pose);
 // The module centre in the camera frame: distance_mm along the ray through center_px.
 cv::Vec3d ModuleTranslation(const CameraModel& camera, const ModulePose& pose);
 
+// Template pixels -> image pixels of the pinhole camera `k` for a template of `template_size`
+// that shows the whole module face at pose (rotation, translation_mm): H = K [r1 r2 t] M, with M
+// mapping template pixels onto the module plane (millimetres, origin at the module centre, the
+// template's pixels spanning the face edge to edge).
+cv::Matx33d PlaneHomography(const cv::Matx33d& k, const ModuleGeometry& module,
+                            const cv::Matx33d& rotation, const cv::Vec3d& translation_mm,
+                            cv::Size template_size);
+
 // Template pixels -> frame pixels for a template of `template_size` that shows the whole module
 // face: H = K [r1 r2 t] M, with M mapping template pixels onto the module plane (millimetres,
 // origin at the module centre, the template's pixels spanning the face edge to edge), R =
@@ -190,8 +204,33 @@ cv::Matx33d ModuleHomography(const CameraModel& camera, const ModuleGeometry& mo
 // sides of the template) mapped by `homography`, frame pixels.
 double ModuleWidthPx(const cv::Matx33d& homography, cv::Size template_size);
 
+// ------------------------------------------------------------------ the fisheye lens (issue 34)
+//
+// The seed's camera, a RealSense T265: an equidistant fisheye (Kannala-Brandt, cv::fisheye's
+// model), stated here apart from core and OpenCV. A ray at angle theta from the optical axis and
+// azimuth phi lands at normalised radius theta_d = theta (1 + k1 theta^2 + k2 theta^4 +
+// k3 theta^6 + k4 theta^8), pixel (fx theta_d cos phi + cx, fy theta_d sin phi + cy).
+struct FisheyeCamera {
+  double fx = 284.9;
+  double fy = 286.1;
+  double cx = 425.2;
+  double cy = 398.2;
+  cv::Vec4d k = {-0.00659, 0.04348, -0.04098, 0.00768};
+  cv::Size frame = {848, 800};
+
+  // The frame pixel of a camera-frame point (z > 0).
+  cv::Point2d Project(const cv::Vec3d& point) const;
+  // The unit ray seen at frame pixel `p` (theta_d inverted by bisection), or nullopt outside
+  // the lens's image (theta_d beyond the model's value at 90 degrees).
+  std::optional<cv::Vec3d> Ray(const cv::Point2d& p) const;
+  // The angle of `ray` from the optical axis, degrees.
+  static double AngleDeg(const cv::Vec3d& ray);
+};
+
 struct EnvelopeOptions {
   CameraModel camera;
+  // env_fisheye's camera.
+  FisheyeCamera fisheye;
   ModuleGeometry module;
   // Case c, frame i draws from base_seed + 1000 * c + i.
   uint64_t base_seed = 20240801;
@@ -220,6 +259,11 @@ struct EnvelopeOptions {
   int light_frames = 24;
   int multi_frames = 16;
   int none_frames = 12;
+  // env_fisheye: the module's centre is seen up to this far off the lens's axis (spread over
+  // the frames), and no point of its face farther than max_face_angle_deg (the identifier's
+  // rectified image reaches 70 degrees, core/lens.h).
+  double fisheye_max_center_angle_deg = 55.0;
+  double fisheye_max_face_angle_deg = 66.0;
 };
 
 // The light-strength bins of env_light: frames are spread evenly over each bin in turn (so that
@@ -270,29 +314,6 @@ absl::Status WriteEnvelopeDataset(EnvelopeCase envelope_case, const std::string&
                                   const std::vector<ModuleTexture>& textures,
                                   const std::vector<NamedImage>& backgrounds,
                                   const EnvelopeOptions& options);
-
-// ------------------------------------------------------------------ the fisheye lens (issue 34)
-//
-// The seed's camera, a RealSense T265: an equidistant fisheye (Kannala-Brandt, cv::fisheye's
-// model), stated here apart from core and OpenCV. A ray at angle theta from the optical axis and
-// azimuth phi lands at normalised radius theta_d = theta (1 + k1 theta^2 + k2 theta^4 +
-// k3 theta^6 + k4 theta^8), pixel (fx theta_d cos phi + cx, fy theta_d sin phi + cy).
-struct FisheyeCamera {
-  double fx = 284.9;
-  double fy = 286.1;
-  double cx = 425.2;
-  double cy = 398.2;
-  cv::Vec4d k = {-0.00659, 0.04348, -0.04098, 0.00768};
-  cv::Size frame = {848, 800};
-
-  // The frame pixel of a camera-frame point (z > 0).
-  cv::Point2d Project(const cv::Vec3d& point) const;
-  // The unit ray seen at frame pixel `p` (theta_d inverted by bisection), or nullopt outside
-  // the lens's image (theta_d beyond the model's value at 90 degrees).
-  std::optional<cv::Vec3d> Ray(const cv::Point2d& p) const;
-  // The angle of `ray` from the optical axis, degrees.
-  static double AngleDeg(const cv::Vec3d& ray);
-};
 
 // Composites the module face (`face` spans the module's width_mm x height_mm edge to edge) at
 // pose x_camera = rotation * x_module + translation_mm onto `frame` (CV_32F, the lens's frame

@@ -191,6 +191,36 @@ TEST_F(EnvelopeTest, TruthPoseExplainsTheHomography) {
   }
 }
 
+// env_fisheye: the truth's homography is the rectified image's (the pinhole of the lens's fx,
+// fy, cx, cy), and the frame shows the face where the lens puts it: the face's bright half at
+// the lens's image of a point on it.
+TEST_F(EnvelopeTest, FisheyeFramesShowTheFaceThroughTheLens) {
+  const FisheyeCamera& lens = options_.fisheye;
+  for (int index = 0; index < options_.single_frames; ++index) {
+    cv::Mat frame;
+    const std::vector<FrameTruth> truths = Render(EnvelopeCase::kFisheye, index, nullptr, &frame);
+    ASSERT_EQ(truths.size(), 1u);
+    const FrameTruth& t = truths[0];
+    EXPECT_EQ(t.fisheye_k, lens.k);
+    EXPECT_EQ(frame.size(), lens.frame);
+    const cv::Size size = TemplateSizeOf(EnvelopeCase::kFisheye, t);
+    const PhysicalSize face{t.module_width_mm, t.module_height_mm};
+    const cv::Matx33d k(lens.fx, 0, lens.cx, 0, lens.fy, lens.cy, 0, 0, 1);
+    // A point on the bright half (a quarter of the width in from the left edge).
+    const cv::Point2d p(size.width * 0.25, size.height * 0.5);
+    const cv::Point3d m = ModulePoint(p, size, face);
+    const cv::Vec3d in_camera = t.rotation * cv::Vec3d(m.x, m.y, m.z) + t.translation_mm;
+    const cv::Vec3d rectified = k * in_camera;
+    const cv::Point2d mapped = MapPoints(t.homography, {p})[0];
+    EXPECT_NEAR(rectified[0] / rectified[2], mapped.x, 1e-6) << index;
+    EXPECT_NEAR(rectified[1] / rectified[2], mapped.y, 1e-6) << index;
+    EXPECT_LE(FisheyeCamera::AngleDeg(t.translation_mm), options_.fisheye_max_center_angle_deg + 5)
+        << index;
+    const cv::Point2d seen = lens.Project(in_camera);
+    EXPECT_GT(frame.at<uchar>(cvRound(seen.y), cvRound(seen.x)), (kBright + kDark) / 2) << index;
+  }
+}
+
 TEST_F(EnvelopeTest, FramesAreDeterministicAndDistinct) {
   cv::Mat first;
   cv::Mat again;

@@ -589,6 +589,10 @@ class Report:
 
             tilt = max(max(abs(num(r["tilt_x_deg"])), abs(num(r["tilt_y_deg"]))) for r in modules)
             parts.append(f"{span('module_width_px')} px wide, tilt ≤ {tilt:.0f}°")
+            if not math.isnan(num(modules[0].get("fisheye_k1", "nan"))):
+                off_axis = max(math.degrees(math.atan2(math.hypot(num(r["tx_mm"]), num(r["ty_mm"])),
+                                                       num(r["tz_mm"]))) for r in modules)
+                parts.append(f"through the T265's fisheye, centre ≤ {off_axis:.0f}° off axis")
             per_frame = [len([r for r in rs if r["has_template"] == "1"]) for rs in frames.values()]
             kinds = max(len({r["template"] for r in rs}) for rs in frames.values())
             if max(per_frame) > 1:

@@ -7,6 +7,13 @@
            content must be OK) and the rest registered, until all REGISTRATIONS are held.
   probes   issue 10's probes that a client can send, against a fresh server: one line each with
            the answer (status, time, log lines and bytes the probe added).
+  floods   issue 38's floods, each by 4 clients for SECONDS beside a 5th, well-behaved client
+           identifying one frame after another over TLS with a reader's token: its p50 / p99
+           unloaded and under each flood (no token, a new TLS handshake per call, junk frames,
+           malformed protobuf, a 4K PNG cut short by one byte, unknown template ids), the ratio
+           to the unloaded p99, the flood's calls and the server's RSS after.
+  burst    BURST concurrent Identify calls with raw 3840 x 2160 gray frames (8.3 MB): the
+           server's RSS idle, its peak, and SETTLE seconds after the burst.
   soak     CLIENTS `iamri load` streams for SECONDS while a churn client registers, replaces
            and deletes templates; reports calls, errors by code, p50 / p99 and the server's RSS
            at the start and the end.
@@ -15,6 +22,10 @@ usage: /usr/bin/python3 bench/reliability.py sigkill --server BUILD/server/iamri
            [--rounds 5] [--registrations 1000] [--writers 4] [--seed 1]
        /usr/bin/python3 bench/reliability.py probes --server BUILD/server/iamri-server
            --data .cache/opencv-doc/data
+       /usr/bin/python3 bench/reliability.py floods --server BUILD/server/iamri-server
+           --data .cache/opencv-doc/data [--seconds 8]
+       /usr/bin/python3 bench/reliability.py burst --server BUILD/server/iamri-server
+           [--burst 400] [--settle 60]
        /usr/bin/python3 bench/reliability.py soak --server BUILD/server/iamri-server
            --cli BUILD/client/iamri --data .cache/opencv-doc/data [--clients 8] [--seconds 600]
 Debian's python3-grpcio, python3-protobuf and python3-numpy (scripts/install-deps.sh).
@@ -43,12 +54,13 @@ from iamri_client import Client, IamriError  # noqa: E402
 class ServerProcess:
     """iamri-server on a free loopback port; its log goes to `log_path`."""
 
-    def __init__(self, binary, data_dir, log_path, workers=2, metrics_port=-1):
+    def __init__(self, binary, data_dir, log_path, workers=2, metrics_port=-1, extra=()):
         self.log_path = log_path
         self.log = open(log_path, "a", buffering=1)
         self.proc = subprocess.Popen(
             [binary, "--port=0", f"--metrics-port={metrics_port}", f"--workers={workers}",
-             "--data-dir=" + data_dir], stderr=subprocess.PIPE, text=True, errors="replace")
+             "--data-dir=" + data_dir, *extra], stderr=subprocess.PIPE, text=True,
+            errors="replace")
         self.port = None
         for line in self.proc.stderr:
             self.log.write(line)
@@ -69,6 +81,13 @@ class ServerProcess:
         with open(f"/proc/{self.proc.pid}/status") as f:
             for line in f:
                 if line.startswith("VmRSS:"):
+                    return int(line.split()[1])
+        return 0
+
+    def peak_rss_kib(self):
+        with open(f"/proc/{self.proc.pid}/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
                     return int(line.split()[1])
         return 0
 
@@ -247,6 +266,20 @@ def png_of_zeros(width, height):
             + chunk(b"IDAT", raw) + chunk(b"IEND", b""))
 
 
+def png_of_gray(pixels):
+    """A gray PNG of `pixels` (rows of bytes), zlib level 1."""
+    import struct
+    import zlib
+
+    def chunk(kind, body):
+        return (struct.pack(">I", len(body)) + kind + body +
+                struct.pack(">I", zlib.crc32(kind + body) & 0xFFFFFFFF))
+    height, width = pixels.shape
+    rows = numpy.hstack([numpy.zeros((height, 1), numpy.uint8), pixels]).tobytes()
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(rows, 1)) + chunk(b"IEND", b""))
+
+
 def run_probes(args):
     from iamri.v1 import frame_pb2
     from iamri.v1 import identification_service_pb2 as ident_pb2
@@ -350,6 +383,181 @@ def run_probes(args):
     return 0
 
 
+def percentile(values, q):
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(q * len(ordered)))] if ordered else float("nan")
+
+
+def make_certificates(tmp):
+    """A CA and a server certificate for 127.0.0.1, by openssl; returns (ca, cert, key)."""
+    def run(*command):
+        subprocess.run(command, cwd=tmp, check=True, capture_output=True)
+    run("openssl", "req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256",
+        "-nodes", "-keyout", "ca.key", "-out", "ca.pem", "-days", "2", "-subj", "/CN=ca")
+    run("openssl", "req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes",
+        "-keyout", "server.key", "-out", "server.csr", "-subj", "/CN=server")
+    with open(os.path.join(tmp, "server.ext"), "w") as f:
+        f.write("subjectAltName=IP:127.0.0.1\n")
+    run("openssl", "x509", "-req", "-in", "server.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
+        "-CAcreateserial", "-days", "2", "-extfile", "server.ext", "-out", "server.pem")
+    return [os.path.join(tmp, n) for n in ("ca.pem", "server.pem", "server.key")]
+
+
+def run_floods(args):
+    import hashlib
+    from iamri.v1 import frame_pb2
+    from iamri.v1 import identification_service_pb2 as ident_pb2
+    from iamri.v1 import template_service_pb2 as tmpl_pb2
+
+    token = "reader-token-of-the-floods"
+    with tempfile.TemporaryDirectory() as tmp:
+        ca, cert, key = make_certificates(tmp)
+        tokens = os.path.join(tmp, "tokens")
+        with open(tokens, "w") as f:
+            f.write("admin %s bench\n" % hashlib.sha256(token.encode()).hexdigest())
+        os.chmod(tokens, 0o600)
+        server = ServerProcess(args.server, os.path.join(tmp, "data"), os.path.join(tmp, "log"),
+                               workers=args.workers,
+                               extra=["--tls-cert=" + cert, "--tls-key=" + key,
+                                      "--auth-tokens=" + tokens])
+        target = f"127.0.0.1:{server.port}"
+        roots = open(ca, "rb").read()
+
+        def channel(with_token=True):
+            creds = grpc.ssl_channel_credentials(roots)
+            if with_token:
+                creds = grpc.composite_channel_credentials(
+                    creds, grpc.access_token_call_credentials(token))
+            return grpc.secure_channel(target, creds, options=[
+                ("grpc.use_local_subchannel_pool", 1), ("grpc.max_send_message_length", -1)])
+
+        def method(ch, name):
+            service = "TemplateService" if name == "RegisterTemplate" else "IdentificationService"
+            return ch.unary_unary(f"/iamri.v1.{service}/{name}")
+
+        def identify_bytes(image, ids=()):
+            return ident_pb2.IdentifyRequest(
+                frame=image, options=ident_pb2.IdentifyOptions(template_ids=list(ids))
+            ).SerializeToString()
+
+        box = open(os.path.join(args.data, "box.png"), "rb").read()
+        scene = open(os.path.join(args.data, "box_in_scene.png"), "rb").read()
+        good_channel = channel()
+        method(good_channel, "RegisterTemplate")(tmpl_pb2.RegisterTemplateRequest(
+            id="box", image=frame_pb2.Image(encoded=box)).SerializeToString(), timeout=60)
+        good_request = identify_bytes(frame_pb2.Image(encoded=scene))
+        rng = numpy.random.default_rng(1)
+        # Built once: the flood clients share the server's cores, so they spend none of it on
+        # building requests.
+        png = png_of_gray(rng.integers(0, 256, (2160, 3840), dtype=numpy.uint8))
+        truncated_png = identify_bytes(frame_pb2.Image(encoded=png[:-1]))
+        junk = [identify_bytes(frame_pb2.Image(encoded=rng.bytes(100_000))) for _ in range(16)]
+        unknown = identify_bytes(frame_pb2.Image(encoded=scene),
+                                 [f"unknown-{i}" for i in range(100)])
+        handshake = identify_bytes(frame_pb2.Image(encoded=b"x"))
+        floods = [
+            ("no token", False, lambda ch: method(ch, "Identify")(good_request, timeout=10)),
+            ("new TLS handshake per call", None,
+             lambda ch: method(channel(), "Identify")(handshake, timeout=10)),
+            ("junk frames (100 KB of noise)", True,
+             lambda ch: method(ch, "Identify")(junk[random.randrange(len(junk))], timeout=10)),
+            ("malformed protobuf", True,
+             lambda ch: method(ch, "Identify")(b"\x0a\xff\xff\xff\xff\x0f", timeout=10)),
+            ("4K PNG cut short by one byte", True,
+             lambda ch: method(ch, "Identify")(truncated_png, timeout=30)),
+            ("unknown template ids", True,
+             lambda ch: method(ch, "Identify")(unknown, timeout=10)),
+        ]
+
+        def good_client(seconds):
+            call = method(good_channel, "Identify")
+            latencies = []
+            stop = time.monotonic() + seconds
+            while time.monotonic() < stop:
+                start = time.monotonic()
+                call(good_request, timeout=60)
+                latencies.append((time.monotonic() - start) * 1000)
+            return latencies
+
+        unloaded = good_client(args.seconds)
+        base99 = percentile(unloaded, 0.99)
+        print(f"| flood (4 clients) | good client p50 / p99 ms | p99 / unloaded p99 | flood calls |"
+              f" server RSS after MB |")
+        print("|---|---|---|---|---|")
+        print(f"| none | {percentile(unloaded, 0.5):.0f} / {base99:.0f} | 1.0 | 0 |"
+              f" {server.rss_kib() / 1024:.0f} |")
+        for name, with_token, call in floods:
+            if args.only and args.only not in name:
+                continue
+            stop = threading.Event()
+            counts = [0] * 4
+
+            def flood(i, with_token=with_token, call=call):
+                ch = channel(with_token) if with_token is not None else None
+                while not stop.is_set():
+                    try:
+                        call(ch)
+                    except grpc.RpcError:
+                        pass
+                    counts[i] += 1
+                if ch is not None:
+                    ch.close()
+
+            threads = [threading.Thread(target=flood, args=(i,)) for i in range(4)]
+            for t in threads:
+                t.start()
+            time.sleep(0.5)
+            loaded = good_client(args.seconds)
+            stop.set()
+            for t in threads:
+                t.join()
+            p99 = percentile(loaded, 0.99)
+            print(f"| {name} | {percentile(loaded, 0.5):.0f} / {p99:.0f} | {p99 / base99:.1f} |"
+                  f" {sum(counts)} | {server.rss_kib() / 1024:.0f} |")
+        server.stop()
+    return 0
+
+
+def run_burst(args):
+    from iamri.v1 import frame_pb2
+    from iamri.v1 import identification_service_pb2 as ident_pb2
+    from concurrent.futures import ThreadPoolExecutor
+
+    with tempfile.TemporaryDirectory() as tmp:
+        server = ServerProcess(args.server, os.path.join(tmp, "data"), os.path.join(tmp, "log"),
+                               workers=args.workers)
+        channel = grpc.insecure_channel(f"127.0.0.1:{server.port}",
+                                        options=[("grpc.max_send_message_length", -1)])
+        pixels = numpy.random.default_rng(1).integers(0, 256, 3840 * 2160, dtype=numpy.uint8)
+        request = ident_pb2.IdentifyRequest(frame=frame_pb2.Image(raw=frame_pb2.RawImage(
+            width=3840, height=2160, format=frame_pb2.PIXEL_FORMAT_GRAY8,
+            data=pixels.tobytes()))).SerializeToString()
+        call = channel.unary_unary("/iamri.v1.IdentificationService/Identify")
+        time.sleep(2)
+        idle = server.rss_kib()
+        codes = collections.Counter()
+
+        def one(_):
+            try:
+                call(request, timeout=120)
+                return "OK"
+            except grpc.RpcError as e:
+                return e.code().name
+        with ThreadPoolExecutor(max_workers=args.burst) as pool:
+            for code in pool.map(one, range(args.burst)):
+                codes[code] += 1
+        peak = server.peak_rss_kib()
+        after_burst = server.rss_kib()
+        time.sleep(args.settle)
+        settled = server.rss_kib()
+        print(f"burst of {args.burst} raw 3840 x 2160 frames (8.3 MB each), {args.workers} workers: "
+              f"answers {dict(codes)}; RSS idle {idle / 1024:.0f} MB, peak {peak / 1024:.0f} MB, "
+              f"right after {after_burst / 1024:.0f} MB, {args.settle:.0f} s later "
+              f"{settled / 1024:.0f} MB")
+        server.stop()
+    return 0
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -370,8 +578,20 @@ def main():
     soak.add_argument("--fps", type=float, default=5.0)
     soak.add_argument("--seconds", type=float, default=600.0)
     soak.add_argument("--workers", type=int, default=2)
+    floods = sub.add_parser("floods")
+    floods.add_argument("--server", required=True)
+    floods.add_argument("--data", required=True)
+    floods.add_argument("--seconds", type=float, default=8.0)
+    floods.add_argument("--workers", type=int, default=2)
+    floods.add_argument("--only", help="only the floods whose name holds this")
+    burst = sub.add_parser("burst")
+    burst.add_argument("--server", required=True)
+    burst.add_argument("--burst", type=int, default=400)
+    burst.add_argument("--settle", type=float, default=60.0)
+    burst.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
-    return {"sigkill": run_sigkill, "probes": run_probes, "soak": run_soak}[args.command](args)
+    return {"sigkill": run_sigkill, "probes": run_probes, "soak": run_soak,
+            "floods": run_floods, "burst": run_burst}[args.command](args)
 
 
 if __name__ == "__main__":

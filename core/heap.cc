@@ -9,4 +9,8 @@ void KeepFreedMemory() {
   mallopt(M_TRIM_THRESHOLD, kTrimThreshold);
 }
 
+int64_t FreedHeapBytes() { return static_cast<int64_t>(mallinfo2().fordblks); }
+
+void ReleaseFreedMemory() { malloc_trim(0); }
+
 }  // namespace iamri

@@ -2,6 +2,8 @@
 #ifndef IAMRI_CORE_HEAP_H_
 #define IAMRI_CORE_HEAP_H_
 
+#include <cstdint>
+
 namespace iamri {
 
 // glibc's allocator, process-wide: blocks up to kMmapThreshold come from the heap, and up to
@@ -17,6 +19,12 @@ namespace iamri {
 inline constexpr int kMmapThreshold = 32 << 20;  // The largest glibc accepts on 64-bit.
 inline constexpr int kTrimThreshold = 128 << 20;
 void KeepFreedMemory();
+
+// Freed memory the allocator holds (every arena), bytes; and giving it back to the OS
+// (malloc_trim). A server calls the second when it is idle after a burst, so that what a burst
+// of large frames left in the heap does not stay resident.
+int64_t FreedHeapBytes();
+void ReleaseFreedMemory();
 
 }  // namespace iamri
 

@@ -210,6 +210,7 @@ absl::StatusOr<std::unique_ptr<Server>> Server::Start(const Options& options) {
   IAMRI_RETURN_IF_ERROR(s->StartGrpc());
   IAMRI_RETURN_IF_ERROR(s->StartConnectionGuard());
   IAMRI_RETURN_IF_ERROR(s->StartMetrics());
+  s->StartTrimmer();
   if (!options.auth_tokens.empty() && !options.tls.enabled() && !IsLoopback(options.listen)) {
     Log(LogLevel::kWarning,
         "role tokens over plaintext: every token crosses the network readable by anyone on the "
@@ -367,6 +368,23 @@ absl::Status Server::StartConnectionGuard() {
   return absl::OkStatus();
 }
 
+void Server::StartTrimmer() {
+  // Freed heap beyond what the workers keep warm plus this much is given back once the pool
+  // has been idle for a check interval: a burst of large frames leaves up to kTrimThreshold per
+  // allocator arena in the heap otherwise.
+  constexpr int64_t kKeptFreedBytes = int64_t{64} << 20;
+  constexpr absl::Duration kInterval = absl::Seconds(1);
+  const int64_t keep = kKeptFreedBytes + options_.warm_heap_bytes * pool_->options().workers;
+  trimmer_ = std::thread([this, keep] {
+    bool idle_before = false;
+    while (!stop_trimmer_.WaitForNotificationWithTimeout(kInterval)) {
+      const bool idle = pool_->running() == 0 && pool_->queued() == 0;
+      if (idle && idle_before && FreedHeapBytes() > keep) ReleaseFreedMemory();
+      idle_before = idle;
+    }
+  });
+}
+
 int Server::connections() const { return guard_ == nullptr ? 0 : guard_->open(); }
 
 absl::Status Server::StartMetrics() {
@@ -420,6 +438,10 @@ absl::Status Server::Shutdown() {
     grpc_server_->Shutdown(std::chrono::system_clock::now() +
                            absl::ToChronoMilliseconds(options_.grace_period));
     grpc_server_->Wait();
+  }
+  if (trimmer_.joinable()) {
+    stop_trimmer_.Notify();
+    trimmer_.join();
   }
   if (pool_ != nullptr) pool_->Shutdown();
   if (sync_ != nullptr) sync_->Stop();

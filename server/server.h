@@ -8,10 +8,12 @@
 #include <cstdint>
 #include <memory>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "absl/synchronization/notification.h"
 #include "absl/time/time.h"
 #include "core/identifier.h"
 #include "server/identification/frame_decoder.h"
@@ -174,6 +176,7 @@ class Server {
   // The accept loop of the gRPC (and health) port, handing connections to `acceptors_`.
   absl::Status StartConnectionGuard();
   absl::Status StartMetrics();
+  void StartTrimmer();
 
   Options options_;
   int port_ = 0;
@@ -197,6 +200,9 @@ class Server {
   // gRPC port, then the health port (if any); they outlive guard_.
   std::vector<std::unique_ptr<grpc::experimental::ExternalConnectionAcceptor>> acceptors_;
   std::unique_ptr<ConnectionGuard> guard_;
+  // Gives freed heap back to the OS when the workers are idle (ReleaseFreedMemory).
+  std::thread trimmer_;
+  absl::Notification stop_trimmer_;
   std::unique_ptr<MetricsHttpServer> metrics_http_;
 };
 

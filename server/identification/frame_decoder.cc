@@ -40,6 +40,7 @@ absl::StatusOr<cv::Mat> DecodeEncoded(absl::string_view bytes, const DecodeLimit
   absl::StatusOr<ImageHeader> header = ReadImageHeader(bytes);
   if (!header.ok()) return header.status();
   IAMRI_RETURN_IF_ERROR(CheckPixels(header->width, header->height, limits));
+  IAMRI_RETURN_IF_ERROR(CheckImageEnd(bytes, *header));
   if (header->block_pixels > limits.max_pixels) {
     return absl::InvalidArgumentError(absl::StrFormat(
         "the %s image's strips or tiles of %d pixels exceed the limit of %d pixels "

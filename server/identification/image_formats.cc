@@ -335,4 +335,24 @@ absl::StatusOr<cv::Mat> DecodeJpegGray(absl::string_view bytes) {
   return gray;
 }
 
+absl::Status CheckImageEnd(absl::string_view bytes, const ImageHeader& header) {
+  // Encoders may leave a little padding after the last chunk or marker.
+  constexpr size_t kTail = 64;
+  const absl::string_view tail = bytes.substr(bytes.size() > kTail ? bytes.size() - kTail : 0);
+  if (header.format == "PNG") {
+    constexpr size_t kCrcBytes = 4;
+    const size_t iend = tail.rfind("IEND");
+    if (iend == absl::string_view::npos || tail.size() - iend - 4 < kCrcBytes) {
+      return absl::InvalidArgumentError(
+          "the PNG image is truncated: it does not end with its IEND chunk");
+    }
+  } else if (header.format == "JPEG") {
+    if (tail.rfind("\xff\xd9") == absl::string_view::npos) {
+      return absl::InvalidArgumentError(
+          "the JPEG image is truncated: it does not end with its end-of-image marker (FF D9)");
+    }
+  }
+  return absl::OkStatus();
+}
+
 }  // namespace iamri::server

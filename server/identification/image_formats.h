@@ -34,6 +34,12 @@ struct ImageHeader {
 // InvalidArgument for an unrecognised format or a truncated or corrupt header.
 absl::StatusOr<ImageHeader> ReadImageHeader(absl::string_view bytes);
 
+// A PNG or JPEG cut short, refused before any pixel is decoded (a truncated file is otherwise
+// decoded whole and only then found wanting): a PNG must hold its IEND chunk, CRC included,
+// within its last 64 bytes, a JPEG its end-of-image marker (FF D9). InvalidArgument naming the
+// format; OK for the other formats (their decoders stop at the first missing byte).
+absl::Status CheckImageEnd(absl::string_view bytes, const ImageHeader& header);
+
 // Decodes a JPEG into 8-bit gray with libjpeg, ignoring EXIF orientation (the caller checks the
 // header's size first). InvalidArgument for a corrupt or truncated stream (even one libjpeg
 // would pad with gray), or one libjpeg cannot convert to gray (CMYK).

@@ -18,6 +18,7 @@
 #include <thread>
 #include <vector>
 
+#include "absl/strings/match.h"
 #include "absl/synchronization/notification.h"
 #include "core/heap.h"
 #include "server/identification/cpu_quota.h"
@@ -456,6 +457,21 @@ TEST(FrameDecoderTest, RefusesTruncatedImagesOfEveryFormat) {
     const std::string bytes = Encode(ext, box);
     const absl::StatusOr<cv::Mat> half = Decode(bytes.substr(0, bytes.size() / 2));
     EXPECT_EQ(half.status().code(), absl::StatusCode::kInvalidArgument) << ext;
+  }
+}
+
+// Issue 38: a 4K PNG cut short by one byte was decoded whole, then refused. A PNG or JPEG that
+// does not end with its last chunk or marker is refused from its last bytes, before decoding;
+// a little padding after it is accepted.
+TEST(FrameDecoderTest, RefusesAPngOrJpegCutByOneByteBeforeDecoding) {
+  const cv::Mat box = LoadGray("box.png");
+  for (const std::string ext : {".png", ".jpg"}) {
+    const std::string bytes = Encode(ext, box);
+    const absl::StatusOr<cv::Mat> cut = Decode(bytes.substr(0, bytes.size() - 1));
+    EXPECT_EQ(cut.status().code(), absl::StatusCode::kInvalidArgument) << ext;
+    EXPECT_TRUE(absl::StrContains(cut.status().message(), "does not end with")) << cut.status();
+    const absl::StatusOr<cv::Mat> padded = Decode(bytes + std::string(16, '\0'));
+    EXPECT_TRUE(padded.ok()) << ext << ": " << padded.status();
   }
 }
 

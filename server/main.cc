@@ -174,6 +174,10 @@ int main(int argc, char** argv) {
   }
   iamri::server::SetLogLevel(settings->log_level);
   iamri::server::SetLogFormat(settings->log_format);
+  if (absl::Status captured = iamri::server::CaptureLibraryOutput(); !captured.ok()) {
+    iamri::server::Log(iamri::server::LogLevel::kWarning,
+                       "library messages stay on stderr as they are: %s", captured.ToString());
+  }
 
   // Block the stop and reload signals in every thread (the server's threads inherit this mask)
   // and take them synchronously below.

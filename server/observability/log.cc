@@ -1,7 +1,13 @@
 #include "server/observability/log.h"
 
+#include <fcntl.h>
+#include <unistd.h>
+
 #include <atomic>
+#include <cerrno>
 #include <cstdio>
+#include <cstring>
+#include <thread>
 #include <nlohmann/json.hpp>
 
 #include "absl/status/status.h"
@@ -17,6 +23,8 @@ namespace {
 
 std::atomic<int> g_level{static_cast<int>(LogLevel::kInfo)};
 std::atomic<int> g_format{static_cast<int>(LogFormat::kText)};
+// Where log lines go: stderr, or the descriptor stderr had before CaptureLibraryOutput().
+std::atomic<int> g_output_fd{STDERR_FILENO};
 
 absl::Mutex& OutputMutex() {
   static absl::Mutex* mu = new absl::Mutex();
@@ -133,8 +141,57 @@ void LogLine(LogLevel level, absl::string_view message, const LogFields& fields)
                        : TextLine(time, level, message, fields),
                    "\n");
   absl::MutexLock lock(&OutputMutex());
-  std::fwrite(line.data(), 1, line.size(), stderr);
+  const int fd = g_output_fd.load();
+  for (size_t written = 0; written < line.size();) {
+    const ssize_t n = write(fd, line.data() + written, line.size() - written);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) break;
+    written += static_cast<size_t>(n);
+  }
+}
+
+absl::Status CaptureLibraryOutput() {
+  int pipe_fds[2];
+  if (pipe2(pipe_fds, O_CLOEXEC) != 0) {
+    return absl::InternalError(absl::StrCat("pipe: ", std::strerror(errno)));
+  }
+  const int log_fd = fcntl(STDERR_FILENO, F_DUPFD_CLOEXEC, 3);
+  if (log_fd < 0 || dup2(pipe_fds[1], STDERR_FILENO) < 0) {
+    const int error = errno;
+    close(pipe_fds[0]);
+    close(pipe_fds[1]);
+    if (log_fd >= 0) close(log_fd);
+    return absl::InternalError(absl::StrCat("cannot redirect stderr: ", std::strerror(error)));
+  }
+  close(pipe_fds[1]);
   std::fflush(stderr);
+  g_output_fd.store(log_fd);
+  // Reads what libraries write to stderr, one log line per non-blank line, for the life of the
+  // process.
+  std::thread([read_fd = pipe_fds[0]] {
+    std::string pending;
+    char buffer[4096];
+    for (;;) {
+      const ssize_t n = read(read_fd, buffer, sizeof(buffer));
+      if (n < 0 && errno == EINTR) continue;
+      if (n <= 0) return;
+      pending.append(buffer, static_cast<size_t>(n));
+      for (size_t end; (end = pending.find('\n')) != std::string::npos;) {
+        const absl::string_view text = absl::StripAsciiWhitespace(
+            absl::string_view(pending).substr(0, end));
+        if (!text.empty()) {
+          LogLine(LogLevel::kWarning, "library output", LogFields().Add("text", text));
+        }
+        pending.erase(0, end + 1);
+      }
+      // A line longer than the log keeps is written in parts.
+      if (pending.size() > kMaxLogValueBytes) {
+        LogLine(LogLevel::kWarning, "library output", LogFields().Add("text", pending));
+        pending.clear();
+      }
+    }
+  }).detach();
+  return absl::OkStatus();
 }
 
 bool LogRateLimiter::Admit(absl::string_view key, int64_t* suppressed) {

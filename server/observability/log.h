@@ -63,6 +63,12 @@ class LogFields {
   std::vector<std::pair<std::string, Value>> fields_;
 };
 
+// What libraries (libpng, libjpeg, OpenCV, protobuf, gRPC) write to stderr, taken into the log:
+// stderr becomes a pipe whose every non-blank line is logged as a WARNING "library output" with
+// the line as `text` (escaped and cut like any value); log lines go to the descriptor stderr had.
+// Once, at the start of a process, before its threads.
+absl::Status CaptureLibraryOutput();
+
 // Writes one line: `message` (from the server's own code, escaped too) and `fields`.
 void LogLine(LogLevel level, absl::string_view message, const LogFields& fields = LogFields());
 

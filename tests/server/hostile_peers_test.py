@@ -9,7 +9,8 @@
   count of lines left out), and the metrics count every rejected call;
 - the metrics endpoint answers a scrape while 50 idle connections are open to it;
 - --reflection=false serves no reflection; tokens over plaintext on a non-loopback address are
-  warned about.
+  warned about;
+- what libraries write to stderr (gRPC at debug verbosity here) is in the log's format.
 
 Each check prints its figure. Run by ctest (tests/server/CMakeLists.txt)."""
 import argparse
@@ -240,6 +241,24 @@ def check_reflection_and_plaintext_tokens(binary, data):
     print("--reflection=false: UNIMPLEMENTED; tokens over plaintext on 0.0.0.0: warned")
 
 
+_LOG_LINE = re.compile(r"^\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{3}Z (DEBUG|INFO|WARNING|ERROR) ")
+
+
+def check_library_output_in_log_format(binary):
+    """gRPC told to log verbosely writes to stderr itself: every line must still be the log's."""
+    env = dict(os.environ, GRPC_VERBOSITY="debug", GRPC_TRACE="server_channel")
+    with ServerProcess(binary, [], env=env) as server:
+        assert served(server.address)
+        time.sleep(0.5)
+        lines = [l.rstrip("\n") for l in server.log_lines()]
+    foreign = [l for l in lines if not _LOG_LINE.match(l)]
+    library = [l for l in lines if "library output" in l]
+    print("gRPC at debug verbosity: %d stderr lines, %d of them library output in the log "
+          "format, %d outside it" % (len(lines), len(library), len(foreign)))
+    assert library, "gRPC wrote nothing (GRPC_VERBOSITY=debug)"
+    assert not foreign, foreign[:5]
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--server", required=True)
@@ -256,6 +275,7 @@ def main():
         ("rejections_bounded", lambda: check_rejections_bounded(args.server, work)),
         ("metrics_idle", lambda: check_metrics_with_idle_connections(args.server)),
         ("reflection_plaintext", lambda: check_reflection_and_plaintext_tokens(args.server, work)),
+        ("library_output", lambda: check_library_output_in_log_format(args.server)),
     ]
     failed = 0
     for name, check in checks:

@@ -23,16 +23,17 @@ _LISTENING = re.compile(r"listening on (?:127\.0\.0\.1|0\.0\.0\.0):(\d+)")
 class ServerProcess:
     """iamri-server with --port=0 --metrics-port=-1 --workers=2 --data-dir=<temporary folder>,
     then `flags` (a later flag overrides an earlier one). `nofile`: its file descriptor limit
-    (soft and hard, as `prlimit --nofile=N` sets it); None: this process's."""
+    (soft and hard, as `prlimit --nofile=N` sets it); None: this process's. `env`: its
+    environment (None: this process's)."""
 
-    def __init__(self, binary, flags=(), nofile=None):
+    def __init__(self, binary, flags=(), nofile=None, env=None):
         self._data = tempfile.TemporaryDirectory()
         self._lines = []
         self._lock = threading.Lock()
         self._process = subprocess.Popen(
             [binary, "--port=0", "--metrics-port=-1", "--workers=2",
              "--data-dir=" + self._data.name, *flags],
-            stderr=subprocess.PIPE, text=True, errors="replace",
+            stderr=subprocess.PIPE, text=True, errors="replace", env=env,
             preexec_fn=None if nofile is None else
             (lambda: resource.setrlimit(resource.RLIMIT_NOFILE, (nofile, nofile))))
         self.pid = self._process.pid

@@ -111,6 +111,39 @@ class ClientAgainstServer(unittest.TestCase):
         self.assertEqual(again[0].template_version, 2)
         self.assertAlmostEqual(again[0].pose.translation_mm[2] / z, 2.0, places=3)
 
+    def test_fisheye_camera_from_camera_info(self):
+        with tempfile.TemporaryDirectory() as folder:
+            good = os.path.join(folder, "t265.yaml")
+            with open(good, "w", encoding="utf-8") as f:
+                f.write("image_width: 848\nimage_height: 800\ncamera_matrix:\n  rows: 3\n"
+                        "  cols: 3\n  data: [284.9, 0, 425.2, 0, 286.1, 398.2, 0, 0, 1]\n"
+                        "distortion_model: equidistant\ndistortion_coefficients:\n"
+                        "  rows: 1\n  cols: 4\n  data: [-0.00659, 0.04348, -0.04098, 0.00768]\n")
+            camera = Camera.from_camera_info(good)
+            self.assertEqual(camera.lens, "fisheye")
+            self.assertEqual((camera.fx, camera.fy, camera.cx, camera.cy),
+                             (284.9, 286.1, 425.2, 398.2))
+            self.assertEqual(camera.distortion, (-0.00659, 0.04348, -0.04098, 0.00768))
+            bad = os.path.join(folder, "bad.yaml")
+            with open(bad, "w", encoding="utf-8") as f:
+                f.write("image_width: 848\ncamera_matrix:\n  data: [1, 0, 1\n")
+            with self.assertRaises(ValueError) as error:
+                Camera.from_camera_info(bad)
+            self.assertIn("line", str(error.exception))
+        # The lens reaches the server: a fisheye takes exactly k1..k4.
+        self.client.register_template("lensed", self.box)
+        self.addCleanup(self.client.delete_template, "lensed")
+        scene = os.path.join(ARGS.data, "box_in_scene.png")
+        self.client.identify(scene, template_ids=["lensed"],
+                             camera=Camera(fx=600.0, fy=600.0, cx=255.5, cy=191.5,
+                                           distortion=(0.0, 0.0, 0.0, 0.0), lens="fisheye"))
+        with self.assertRaises(IamriError) as refused:
+            self.client.identify(scene, template_ids=["lensed"],
+                                 camera=Camera(fx=600.0, fy=600.0, cx=255.5, cy=191.5,
+                                               distortion=(0.0, 0.0, 0.0, 0.0, 0.0),
+                                               lens="fisheye"))
+        self.assertEqual(refused.exception.code, grpc.StatusCode.INVALID_ARGUMENT)
+
     def test_errors_carry_the_status_code(self):
         with self.assertRaises(IamriError) as error:
             self.client.register_template("bad id!", self.box)

@@ -41,8 +41,8 @@ absl::StatusOr<std::vector<double>> Numbers(const std::string& path, const YAML:
   for (const YAML::Node& item : node) {
     double v = 0.0;
     if (!item.IsScalar() || !absl::SimpleAtod(item.Scalar(), &v)) {
-      return Malformed(path, item.Mark(), absl::StrCat(named, ": \"", item.Scalar(),
-                                                       "\" is not a number"));
+      return Malformed(path, item.Mark(),
+                       absl::StrCat(named, ": \"", item.Scalar(), "\" is not a number"));
     }
     values.push_back(v);
   }
@@ -108,9 +108,9 @@ absl::StatusOr<CameraFile> ParseCameraFile(const std::string& path, const YAML::
   if (!d.ok()) return d.status();
   // plumb_bob's all-zero coefficients are often written as none.
   if (d->size() != count && !(model == "plumb_bob" && d->empty())) {
-    return Malformed(path, node->Mark(),
-                     absl::StrCat(model, " takes ", count, " distortion coefficients, got ",
-                                  d->size()));
+    return Malformed(
+        path, node->Mark(),
+        absl::StrCat(model, " takes ", count, " distortion coefficients, got ", d->size()));
   }
   file.camera.distortion = *std::move(d);
   if (absl::Status valid = ValidateCameraIntrinsics(file.camera); !valid.ok()) {

@@ -91,8 +91,7 @@ bool ArgReader::FullFramesValue(const std::string& option, bool* defer_full_fram
   return true;
 }
 
-absl::StatusOr<CameraIntrinsics> CameraOption(const std::string& option,
-                                              const std::string& value) {
+absl::StatusOr<CameraIntrinsics> CameraOption(const std::string& option, const std::string& value) {
   if (option == "--camera-file") {
     absl::StatusOr<CameraFile> file = ReadCameraFile(value);
     if (!file.ok()) return file.status();

@@ -59,8 +59,8 @@ std::vector<cv::Point2d> UndistortPixels(const CameraIntrinsics& camera,
     cv::fisheye::undistortPoints(in, out, CameraMatrix(camera), camera.distortion, cv::noArray(),
                                  rectified, criteria);
   } else {
-    cv::undistortPoints(in, out, CameraMatrix(camera), camera.distortion, cv::noArray(),
-                        rectified, criteria);
+    cv::undistortPoints(in, out, CameraMatrix(camera), camera.distortion, cv::noArray(), rectified,
+                        criteria);
   }
   return out;
 }
@@ -69,8 +69,8 @@ std::vector<cv::Point2d> UndistortPixels(const CameraIntrinsics& camera,
 
 absl::Status LensOptions::Validate() const {
   if (!(max_field_angle_deg > 0.0 && max_field_angle_deg < 89.0)) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "lens.max_field_angle_deg must be in (0, 89), got ", max_field_angle_deg));
+    return absl::InvalidArgumentError(
+        absl::StrCat("lens.max_field_angle_deg must be in (0, 89), got ", max_field_angle_deg));
   }
   if (!(outline_step_px > 0.0)) {
     return absl::InvalidArgumentError(
@@ -95,14 +95,14 @@ absl::Status ValidateCameraIntrinsics(const CameraIntrinsics& camera) {
   const size_t n = camera.distortion.size();
   if (camera.lens == LensModel::kFisheye) {
     if (n != 4) {
-      return absl::InvalidArgumentError(absl::StrFormat(
-          "a fisheye camera takes 4 distortion values (k1,k2,k3,k4), got %d", n));
+      return absl::InvalidArgumentError(
+          absl::StrFormat("a fisheye camera takes 4 distortion values (k1,k2,k3,k4), got %d", n));
     }
   } else if (n != 0 && n != 4 && n != 5 && n != 8) {
-    return absl::InvalidArgumentError(absl::StrFormat(
-        "camera distortion takes 0, 4 (k1,k2,p1,p2), 5 (k1,k2,p1,p2,k3) or 8 "
-        "(k1,k2,p1,p2,k3,k4,k5,k6) values, got %d",
-        n));
+    return absl::InvalidArgumentError(
+        absl::StrFormat("camera distortion takes 0, 4 (k1,k2,p1,p2), 5 (k1,k2,p1,p2,k3) or 8 "
+                        "(k1,k2,p1,p2,k3,k4,k5,k6) values, got %d",
+                        n));
   }
   if (!std::all_of(camera.distortion.begin(), camera.distortion.end(), Finite)) {
     return absl::InvalidArgumentError("camera distortion values must be finite");
@@ -141,8 +141,8 @@ absl::StatusOr<Lens> Lens::Create(const CameraIntrinsics& camera, cv::Size frame
   IAMRI_RETURN_IF_ERROR(ValidateCameraIntrinsics(camera));
   if (!HasLens(camera)) return absl::InvalidArgumentError("the camera has no lens to model");
   if (frame_size.width <= 0 || frame_size.height <= 0) {
-    return absl::InvalidArgumentError(absl::StrCat("lens: bad frame size ", frame_size.width,
-                                                   " x ", frame_size.height));
+    return absl::InvalidArgumentError(
+        absl::StrCat("lens: bad frame size ", frame_size.width, " x ", frame_size.height));
   }
   return internal::GuardOpenCv("lens", [&]() -> absl::StatusOr<Lens> {
     Lens lens;
@@ -168,7 +168,8 @@ absl::StatusOr<Lens> Lens::Create(const CameraIntrinsics& camera, cv::Size frame
     for (size_t i = 0; i < grid.size(); ++i) {
       const cv::Point2d rectified(camera.fx * grid[i].x + camera.cx,
                                   camera.fy * grid[i].y + camera.cy);
-      if (!frame_rect.contains(in_frame[i]) || cv::norm(back[i] - rectified) > kFieldRoundTripPx) continue;
+      if (!frame_rect.contains(in_frame[i]) || cv::norm(back[i] - rectified) > kFieldRoundTripPx)
+        continue;
       min_x = std::min(min_x, rectified.x);
       max_x = std::max(max_x, rectified.x);
       min_y = std::min(min_y, rectified.y);
@@ -264,10 +265,10 @@ void Lens::ToFrame(absl::Span<const cv::Point2d> template_outline, Detection* de
     const cv::Point2d& a = template_outline[i];
     const cv::Point2d& b = template_outline[(i + 1) % n];
     const double length = cv::norm(corners[(i + 1) % n] - corners[i]);
-    const int pieces =
-        std::clamp(static_cast<int>(std::ceil(length / options_.outline_step_px)), 1,
-                   kMaxSamplesPerEdge);
-    for (int s = 0; s < pieces; ++s) samples.push_back(a + (b - a) * (static_cast<double>(s) / pieces));
+    const int pieces = std::clamp(static_cast<int>(std::ceil(length / options_.outline_step_px)), 1,
+                                  kMaxSamplesPerEdge);
+    for (int s = 0; s < pieces; ++s)
+      samples.push_back(a + (b - a) * (static_cast<double>(s) / pieces));
   }
   detection->outline = Distort(MapPoints(on_canvas, samples));
   detection->center = Distort({PolygonCentroid(corners)}).front();

@@ -22,7 +22,11 @@ using bench::FisheyeCamera;
 
 CameraIntrinsics T265() {
   const FisheyeCamera lens;
-  CameraIntrinsics camera{lens.fx, lens.fy, lens.cx, lens.cy, LensModel::kFisheye,
+  CameraIntrinsics camera{lens.fx,
+                          lens.fy,
+                          lens.cx,
+                          lens.cy,
+                          LensModel::kFisheye,
                           {lens.k[0], lens.k[1], lens.k[2], lens.k[3]}};
   return camera;
 }
@@ -111,8 +115,8 @@ TEST(LensTest, RectifiedImageIsThePinholeView) {
   ASSERT_EQ(rectified.size(), lens->canvas_size());
   // The same face through the canvas's pinhole.
   const CameraIntrinsics& c = lens->canvas_camera();
-  const cv::Matx33d h = testing::PoseHomography(CameraMatrix(c), rotation, translation,
-                                                face.size(), {module.width_mm, module.height_mm});
+  const cv::Matx33d h = testing::PoseHomography(CameraMatrix(c), rotation, translation, face.size(),
+                                                {module.width_mm, module.height_mm});
   cv::Mat pinhole;
   cv::warpPerspective(face, pinhole, cv::Mat(h), lens->canvas_size(), cv::INTER_AREA);
   // Compared inside the face, away from its edge.
@@ -173,9 +177,9 @@ TEST_F(FisheyeIdentifyTest, PosesAndOutlinesInTheLensGeometry) {
   EXPECT_LT(RotationErrorDeg(d.pose->rotation, rotation_), 2.0);
   EXPECT_LT(cv::norm(d.pose->translation_mm - translation_) / cv::norm(translation_), 0.02);
   // The homography is the rectified image's (the camera's own fx, fy, cx, cy).
-  const cv::Matx33d truth = testing::PoseHomography(
-      CameraMatrix(T265()), rotation_, translation_, face_.size(),
-      {module_.width_mm, module_.height_mm});
+  const cv::Matx33d truth =
+      testing::PoseHomography(CameraMatrix(T265()), rotation_, translation_, face_.size(),
+                              {module_.width_mm, module_.height_mm});
   const std::vector<cv::Point2d> found = MapPoints(d.homography, RectangleOutline(face_.size()));
   const std::vector<cv::Point2d> expected = testing::TrueOutline(face_.size(), truth);
   for (size_t i = 0; i < 4; ++i) EXPECT_LT(cv::norm(found[i] - expected[i]), 4.0) << i;
@@ -205,8 +209,8 @@ TEST_F(FisheyeIdentifyTest, PosesAndOutlinesInTheLensGeometry) {
 TEST_F(FisheyeIdentifyTest, WithoutALensNothingChanges) {
   const Template* templates[] = {&*template_};
   IdentifyOptions pinhole;
-  pinhole.camera = CameraIntrinsics{model_.fx, model_.fy, model_.cx, model_.cy,
-                                    LensModel::kPinhole, {}};
+  pinhole.camera =
+      CameraIntrinsics{model_.fx, model_.fy, model_.cx, model_.cy, LensModel::kPinhole, {}};
   IdentifyOptions zeros = pinhole;
   zeros.camera->distortion = {0.0, 0.0, 0.0, 0.0, 0.0};
   absl::StatusOr<IdentifyResult> a = identifier_->Identify(frame_, templates, pinhole);

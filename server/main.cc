@@ -25,6 +25,18 @@
 
 namespace {
 const iamri::server::Server::Options kDefaults;
+
+#if defined(__SANITIZE_ADDRESS__) || defined(__SANITIZE_THREAD__)
+constexpr bool kSanitized = true;
+#elif defined(__has_feature)
+#if __has_feature(address_sanitizer) || __has_feature(thread_sanitizer)
+constexpr bool kSanitized = true;
+#else
+constexpr bool kSanitized = false;
+#endif
+#else
+constexpr bool kSanitized = false;
+#endif
 }  // namespace
 
 ABSL_FLAG(std::string, config, "",
@@ -174,9 +186,13 @@ int main(int argc, char** argv) {
   }
   iamri::server::SetLogLevel(settings->log_level);
   iamri::server::SetLogFormat(settings->log_format);
-  if (absl::Status captured = iamri::server::CaptureLibraryOutput(); !captured.ok()) {
-    iamri::server::Log(iamri::server::LogLevel::kWarning,
-                       "library messages stay on stderr as they are: %s", captured.ToString());
+  // Sanitizer builds keep stderr as it is: their reports, written there at any moment up to the
+  // process's exit, must reach it whole.
+  if (!kSanitized) {
+    if (absl::Status captured = iamri::server::CaptureLibraryOutput(); !captured.ok()) {
+      iamri::server::Log(iamri::server::LogLevel::kWarning,
+                         "library messages stay on stderr as they are: %s", captured.ToString());
+    }
   }
 
   // Block the stop and reload signals in every thread (the server's threads inherit this mask)

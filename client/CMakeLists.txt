@@ -47,6 +47,12 @@ target_link_libraries(iamri_cli_common PUBLIC iamri::core iamri_client opencv_im
 add_executable(iamri main.cc)
 target_link_libraries(iamri PRIVATE iamri_cli_common)
 
+# `iamri health` alone, for deploy/Dockerfile's HEALTHCHECK: --as-needed keeps out the libraries
+# its code never calls (videoio and what it loads), so the server image need not carry them.
+add_executable(iamri-health health_main.cc)
+target_link_libraries(iamri-health PRIVATE iamri_cli_common)
+target_link_options(iamri-health PRIVATE LINKER:--as-needed)
+
 # `cmake --install`: the client library (static, with the generated messages it uses), its header
 # and core/types.h, and a CMake package: find_package(iamri CONFIG) and iamri::client.
 include(GNUInstallDirs)

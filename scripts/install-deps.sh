@@ -1,19 +1,32 @@
 #!/usr/bin/env bash
 # Installs the Debian 12 packages iamri builds, tests and benchmarks with; packages already
 # present are skipped, so a provisioned machine runs no apt-get at all.
+#   --build  only what compiling iamri-server and the iamri command line needs (the image's
+#            build stage, deploy/Dockerfile): no database server, test, benchmark, sanitizer or
+#            image tools.
 set -euo pipefail
 
-packages=(
-  build-essential cmake pkg-config git ca-certificates
+build_packages=(
+  build-essential cmake pkg-config ca-certificates
   libopencv-dev libabsl-dev libeigen3-dev
   libgrpc++-dev libprotobuf-dev protobuf-compiler protobuf-compiler-grpc
-  libsqlite3-dev zlib1g-dev libpqxx-dev postgresql-15 python3-grpcio python3-protobuf python3-yaml
-  libcivetweb-dev python3-grpc-tools libyaml-cpp-dev
-  libgtest-dev libgmock-dev libbenchmark-dev nlohmann-json3-dev
-  python3 python3-matplotlib python3-numpy valgrind
-  libpng-dev libjpeg-dev libtiff-dev libwebp-dev openssl libssl-dev clang-14 libclang-rt-14-dev
-  ninja-build
+  libsqlite3-dev zlib1g-dev libpqxx-dev libcivetweb-dev nlohmann-json3-dev libyaml-cpp-dev
+  libpng-dev libjpeg-dev libtiff-dev libwebp-dev libssl-dev
 )
+# Tests, benchmarks, sanitizers, fuzzing, and deploy/test-image.sh (buildah, mmdebstrap).
+more_packages=(
+  git postgresql-15 python3-grpcio python3-protobuf python3-yaml python3-grpc-tools
+  libgtest-dev libgmock-dev libbenchmark-dev
+  python3 python3-matplotlib python3-numpy valgrind
+  openssl clang-14 libclang-rt-14-dev
+  ninja-build buildah mmdebstrap
+)
+
+case "${1:-}" in
+  --build) packages=("${build_packages[@]}") ;;
+  "") packages=("${build_packages[@]}" "${more_packages[@]}") ;;
+  *) echo "usage: install-deps.sh [--build]" >&2; exit 2 ;;
+esac
 
 missing=()
 for p in "${packages[@]}"; do

@@ -22,7 +22,9 @@ services:
       context: ..
       dockerfile: deploy/Dockerfile
     image: iamri:0.1.0
-    command: ["--store=postgresql://iamri:iamri@postgres:5432/iamri", "--grace-period=10s"]
+    # Every interface, as the image's entrypoint already says: Prometheus scrapes iamri-a:9464.
+    command: ["--listen=0.0.0.0", "--metrics-listen=0.0.0.0", "--metrics-port=9464",
+              "--store=postgresql://iamri:iamri@postgres:5432/iamri", "--grace-period=10s"]
     depends_on:
       postgres:
         condition: service_healthy

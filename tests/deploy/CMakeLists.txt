@@ -1,11 +1,17 @@
-# deploy/ without a Docker engine or a cluster: the image's runtime packages against ldd of the
-# built binaries, and every manifest parsed and checked (python3-yaml).
+# deploy/ without a container engine: every manifest parsed and checked (python3-yaml), the
+# Kubernetes objects rendered by `kubectl kustomize` and checked, and the health binary of the
+# image loading nothing the server does not. deploy/test-image.sh builds and runs the image.
 find_program(IAMRI_SYSTEM_PYTHON python3 PATHS /usr/bin NO_DEFAULT_PATH REQUIRED)
-add_test(NAME deploy_runtime_packages
-  COMMAND ${IAMRI_SYSTEM_PYTHON} "${CMAKE_CURRENT_SOURCE_DIR}/check_runtime_packages.py"
-    --dockerfile "${PROJECT_SOURCE_DIR}/deploy/Dockerfile"
-    $<TARGET_FILE:iamri-server> $<TARGET_FILE:iamri>)
 add_test(NAME deploy_manifests
   COMMAND ${IAMRI_SYSTEM_PYTHON} "${CMAKE_CURRENT_SOURCE_DIR}/check_manifests.py"
     "${PROJECT_SOURCE_DIR}/deploy")
-set_tests_properties(deploy_runtime_packages deploy_manifests PROPERTIES TIMEOUT 120 LABELS deploy)
+add_test(NAME deploy_kustomize
+  COMMAND ${IAMRI_SYSTEM_PYTHON} "${CMAKE_CURRENT_SOURCE_DIR}/check_kustomize.py"
+    "${PROJECT_SOURCE_DIR}/deploy")
+add_test(NAME deploy_health_libraries
+  COMMAND ${IAMRI_SYSTEM_PYTHON} "${CMAKE_CURRENT_SOURCE_DIR}/check_health_libraries.py"
+    $<TARGET_FILE:iamri-server> $<TARGET_FILE:iamri-health>)
+set_tests_properties(deploy_manifests deploy_kustomize deploy_health_libraries PROPERTIES
+  TIMEOUT 120 LABELS deploy)
+# No kubectl with kustomize v4+ here: skipped, not passed.
+set_tests_properties(deploy_kustomize PROPERTIES SKIP_RETURN_CODE 77)

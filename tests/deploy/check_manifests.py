@@ -4,12 +4,14 @@
 Kubernetes (deploy/k8s, kustomize base and overlays): native gRPC readiness and liveness probes
 on 50051, resource requests and limits, a read-only root filesystem, non-root; a Service and a
 headless one; a CPU HorizontalPodAutoscaler; a PodDisruptionBudget; a ConfigMap whose every key
-reaches a flag; a Secret for the database URI and the TLS material; a termination grace period
+reaches a flag; a Secret for the database URI; a termination grace period
 longer than the server's drain. Compose: two replicas on PostgreSQL, Prometheus scraping both.
-Dockerfile: two stages on Debian 12, non-root, volume, ports, HEALTHCHECK through iamri health.
+Dockerfile: two stages on Debian 12, non-root, volume, ports, HEALTHCHECK through iamri-health,
+an entrypoint listening on every interface. The rendered objects: check_kustomize.py.
 
 Usage: check_manifests.py DEPLOY_DIR
 """
+import json
 import os
 import re
 import sys
@@ -46,11 +48,14 @@ def duration_seconds(text):
     return float(match.group(1)) * scale
 
 
-def check_kustomization(c, folder):
-    """Every resource and patch a kustomization names exists; returns its documents."""
+def check_kustomization(c, folder, documents=None):
+    """Every resource, component and patch a kustomization names exists, and every patch and
+    merging generator targets a resource; returns its documents. A component (kind Component)
+    is checked against the documents it is applied to."""
     kustomization = load_all(os.path.join(folder, "kustomization.yaml"))[0]
-    c.check(kustomization.get("kind") == "Kustomization", f"{folder}: kind Kustomization")
-    documents = []
+    kind = "Kustomization" if documents is None else "Component"
+    c.check(kustomization.get("kind") == kind, f"{folder}: kind {kind}")
+    documents = [] if documents is None else documents
     for resource in kustomization.get("resources", []):
         path = os.path.join(folder, resource)
         if not c.check(os.path.exists(path), f"{folder}: resource {resource} exists"):
@@ -59,13 +64,21 @@ def check_kustomization(c, folder):
             documents += check_kustomization(c, path)
         else:
             documents += load_all(path)
+    for component in kustomization.get("components", []):
+        path = os.path.join(folder, component)
+        if c.check(os.path.isdir(path), f"{folder}: component {component} exists"):
+            check_kustomization(c, path, documents)
     for patch in kustomization.get("patches", []):
         path = os.path.join(folder, patch["path"])
-        if c.check(os.path.exists(path), f"{folder}: patch {patch['path']} exists"):
-            for doc in load_all(path):
-                c.check(any(d["kind"] == doc["kind"] and
-                            d["metadata"]["name"] == doc["metadata"]["name"] for d in documents),
-                        f"{folder}: patch {patch['path']} targets a base resource")
+        if not c.check(os.path.exists(path), f"{folder}: patch {patch['path']} exists"):
+            continue
+        # A JSON patch (a list of operations) names its target; a strategic-merge patch is one.
+        targets = [patch["target"]] if "target" in patch else [
+            {"kind": doc["kind"], "name": doc["metadata"]["name"]} for doc in load_all(path)]
+        for target in targets:
+            c.check(any(d["kind"] == target["kind"] and d["metadata"]["name"] == target["name"]
+                        for d in documents),
+                    f"{folder}: patch {patch['path']} targets a base resource")
     for generator in ("configMapGenerator", "secretGenerator"):
         for entry in kustomization.get(generator, []):
             if entry.get("behavior") in ("merge", "replace"):
@@ -115,10 +128,6 @@ def check_kubernetes(c, base_docs):
     c.check(bool(store_env) and "secretKeyRef" in store_env[0].get("valueFrom", {}) and
             store_env[0]["valueFrom"]["secretKeyRef"]["name"] in secrets and
             "--store=$(IAMRI_STORE)" in args, "database URI from a Secret into --store")
-    tls = [v for v in pod.get("volumes", []) if "secret" in v and
-           v["secret"]["secretName"] in secrets and
-           {"tls.crt", "tls.key"} <= {i["key"] for i in v["secret"].get("items", [])}]
-    c.check(bool(tls), "TLS material mounted from a Secret")
     grace = duration_seconds(flags.get("IAMRI_GRACE_PERIOD", ""))
     c.check(grace is not None and pod.get("terminationGracePeriodSeconds", 30) > grace,
             "terminationGracePeriodSeconds exceeds the server's --grace-period")
@@ -140,49 +149,17 @@ def check_kubernetes(c, base_docs):
                 for p in pdbs), "a PodDisruptionBudget of the pods")
 
 
-def check_tls_overlay(c, folder, base_docs):
-    """An overlay whose Deployment patch turns TLS on probes the plaintext health port and
-    mounts every file its flags name."""
-    kustomization = load_all(os.path.join(folder, "kustomization.yaml"))[0]
-    base = [d for d in base_docs if d["kind"] == "Deployment"][0]
-    base_container = base["spec"]["template"]["spec"]["containers"][0]
-    for patch in kustomization.get("patches", []):
-        for doc in load_all(os.path.join(folder, patch["path"])):
-            if doc["kind"] != "Deployment":
-                continue
-            container = doc["spec"]["template"]["spec"]["containers"][0]
-            args = container.get("args", [])
-            if not any(a.startswith("--tls-cert=") for a in args):
-                continue
-            where = f"{folder}: TLS Deployment"
-            c.check(any(a.startswith("--tls-key=") for a in args), f"{where}: --tls-key")
-            health = [a.split("=", 1)[1] for a in args if a.startswith("--health-port=")]
-            if not c.check(len(health) == 1, f"{where}: --health-port"):
-                continue
-            port = int(health[0])
-            for probe in ("readinessProbe", "livenessProbe"):
-                c.check(container.get(probe, {}).get("grpc", {}).get("port") == port,
-                        f"{where}: {probe} on the plaintext health port {port}")
-            c.check(port in {p["containerPort"] for p in container.get("ports", [])},
-                    f"{where}: container port {port}")
-            mounts = [m["mountPath"] for m in
-                      base_container.get("volumeMounts", []) + container.get("volumeMounts", [])]
-            for flag in ("--tls-cert=", "--tls-key=", "--tls-client-ca=", "--auth-tokens="):
-                for a in args:
-                    if a.startswith(flag):
-                        path = a[len(flag):]
-                        c.check(any(path.startswith(m.rstrip("/") + "/") for m in mounts),
-                                f"{where}: {path} lies in a mounted volume")
-            c.check(set(base_container.get("args", [])) <= set(args),
-                    f"{where}: keeps every flag of the base")
-
-
 def check_compose(c, deploy_dir):
     compose = load_all(os.path.join(deploy_dir, "compose.yaml"))[0]
     services = compose["services"]
     replicas = [name for name, s in services.items()
                 if any(str(a).startswith("--store=postgresql://") for a in s.get("command", []))]
     c.check(len(replicas) == 2, "compose: two replicas on PostgreSQL")
+    for name in replicas:
+        command = [str(a) for a in services[name]["command"]]
+        c.check({"--listen=0.0.0.0", "--metrics-listen=0.0.0.0",
+                 f"--metrics-port={METRICS_PORT}"} <= set(command),
+                f"compose: {name} serves gRPC and /metrics on every interface")
     c.check(any(str(s.get("image", "")).startswith("postgres:15") for s in services.values()),
             "compose: a PostgreSQL 15 service")
     prometheus = [s for s in services.values() if "prometheus" in str(s.get("image", ""))]
@@ -203,8 +180,12 @@ def check_dockerfile(c, deploy_dir):
     c.check(re.search(r"^VOLUME ", text, re.MULTILINE) is not None, "Dockerfile: a volume")
     exposed = set(re.findall(r"^EXPOSE (.*)$", text, re.MULTILINE)[0].split())
     c.check({str(GRPC_PORT), str(METRICS_PORT)} <= exposed, "Dockerfile: ports")
-    c.check(re.search(r"^HEALTHCHECK .*\n?.*\"iamri\", \"health\"", text, re.MULTILINE)
-            is not None, "Dockerfile: HEALTHCHECK through iamri health")
+    c.check(re.search(r"^HEALTHCHECK .*\n?.*\"iamri-health\"", text, re.MULTILINE)
+            is not None, "Dockerfile: HEALTHCHECK through iamri-health")
+    entrypoint = re.search(r"^ENTRYPOINT (\[[^]]*\])", text, re.MULTILINE)
+    words = json.loads(entrypoint.group(1).replace("\\\n", "")) if entrypoint else []
+    for flag in ("--listen=0.0.0.0", "--metrics-listen=0.0.0.0"):
+        c.check(flag in words, f"Dockerfile: the entrypoint passes {flag}")
 
 
 def main():
@@ -222,7 +203,6 @@ def main():
     overlays = os.path.join(k8s, "overlays")
     for overlay in sorted(os.listdir(overlays)):
         check_kustomization(c, os.path.join(overlays, overlay))
-        check_tls_overlay(c, os.path.join(overlays, overlay), base)
     check_compose(c, deploy_dir)
     check_dockerfile(c, deploy_dir)
     print(f"{manifests} Kubernetes manifests parsed")

@@ -33,7 +33,13 @@ spec:
       containers:
         - name: iamri-server
           image: iamri:0.1.0
+          # The image's entrypoint listens on every interface already; said again here, where
+          # the probes, ports and annotations name the same ports.
           args:
+            - --listen=0.0.0.0
+            - --port=50051
+            - --metrics-listen=0.0.0.0
+            - --metrics-port=9464
             - --store=$(IAMRI_STORE)
             - --workers=$(IAMRI_WORKERS)
             - --queue-depth=$(IAMRI_QUEUE_DEPTH)
@@ -82,18 +88,7 @@ spec:
           volumeMounts:
             - name: data
               mountPath: /var/lib/iamri
-            - name: tls
-              mountPath: /etc/iamri/tls
-              readOnly: true
       volumes:
         # The image's volume; unused with a PostgreSQL store, but writable for the SQLite default.
         - name: data
           emptyDir: {}
-        - name: tls
-          secret:
-            secretName: iamri-secrets
-            items:
-              - key: tls.crt
-                path: tls.crt
-              - key: tls.key
-                path: tls.key

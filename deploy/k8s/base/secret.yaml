@@ -1,5 +1,5 @@
-# The database URI and TLS material (mounted at /etc/iamri/tls). Placeholders: an overlay
-# merges the real values in (secretGenerator, behavior: merge), or a secret manager writes them.
+# The database URI. A placeholder: an overlay merges the real value in (secretGenerator,
+# behavior: merge), or a secret manager writes it.
 apiVersion: v1
 kind: Secret
 metadata:
@@ -7,5 +7,3 @@ metadata:
 type: Opaque
 stringData:
   store-uri: "postgresql://iamri:CHANGE-ME@postgres:5432/iamri"
-  tls.crt: ""
-  tls.key: ""

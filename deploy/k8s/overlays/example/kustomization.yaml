@@ -1,10 +1,14 @@
 # An example deployment: namespace robots, the image from a registry, more replicas, the real
-# database URI. kubectl apply -k deploy/k8s/overlays/example
+# database URI, and TLS with the certificate of Secret iamri-tls (type kubernetes.io/tls), which
+# the cluster's certificate manager writes (for cert-manager: a Certificate with
+# secretName: iamri-tls). kubectl apply -k deploy/k8s/overlays/example
 apiVersion: kustomize.config.k8s.io/v1beta1
 kind: Kustomization
 namespace: robots
 resources:
   - ../../base
+components:
+  - ../../components/tls
 images:
   - name: iamri
     newName: registry.example.com/iamri
@@ -16,7 +20,6 @@ configMapGenerator:
       - IAMRI_LOG_LEVEL=info
       - IAMRI_RESYNC_INTERVAL=30s
 secretGenerator:
-  # The TLS keys stay those of the base until the cluster's certificate manager writes them.
   - name: iamri-secrets
     behavior: merge
     literals:

@@ -1,19 +1,27 @@
-# TLS and role tokens on top of the base: the server presents the certificate of Secret
-# iamri-secrets (tls.crt / tls.key), every call needs a bearer token of the tokens file
-# (auth-tokens, lines `ROLE SHA256HEX [NAME]`), and the probes use the plaintext health port
-# (Kubernetes' gRPC probes cannot speak TLS; that port answers nothing but health).
+# TLS and role tokens on top of the base: the server presents the certificate of tls.crt /
+# tls.key (Secret iamri-tls, through ../../components/tls, which also moves the probes to the
+# plaintext health port), and every call needs a bearer token of the tokens file (auth-tokens,
+# lines `ROLE SHA256HEX [NAME]`, merged into Secret iamri-secrets).
 # Put the three files beside this one (never commit them), then
 #   kubectl apply -k deploy/k8s/overlays/tls
 apiVersion: kustomize.config.k8s.io/v1beta1
 kind: Kustomization
 resources:
   - ../../base
+components:
+  - ../../components/tls
 secretGenerator:
-  - name: iamri-secrets
-    behavior: merge
+  - name: iamri-tls
+    type: kubernetes.io/tls
     files:
       - tls.crt
       - tls.key
+  - name: iamri-secrets
+    behavior: merge
+    files:
       - auth-tokens
 patches:
-  - path: tls.yaml
+  - path: tokens.yaml
+    target:
+      kind: Deployment
+      name: iamri

@@ -25,8 +25,8 @@ RUN j="$BUILD_JOBS"; [ "$j" -gt 0 ] || j="$(nproc)"; \
 FROM debian:12-slim
 COPY --from=build /out/ /
 RUN ldconfig \
- && groupadd --system --gid 10001 iamri \
- && useradd --system --uid 10001 --gid 10001 --home-dir /var/lib/iamri --no-create-home \
+ && groupadd --gid 10001 iamri \
+ && useradd --uid 10001 --gid 10001 --home-dir /var/lib/iamri --no-create-home \
       --shell /usr/sbin/nologin iamri \
  && install -d -o iamri -g iamri -m 0750 /var/lib/iamri
 USER 10001:10001

@@ -25,6 +25,8 @@ cache="${IAMRI_CACHE_DIR:-$root/.cache}/image"
 photos="${IAMRI_CACHE_DIR:-$root/.cache}/opencv-doc/data"
 cli="$root/build/ci/client/iamri"
 pg_bin=/usr/lib/postgresql/15/bin
+# Debian's, with python3-grpcio for the Python client (not a python3 of its own earlier on PATH).
+python=/usr/bin/python3
 if [ "$(id -u)" -ne 0 ]; then
   echo "test-image: needs root (buildah's chroot isolation, as on CI)" >&2
   exit 1
@@ -69,10 +71,10 @@ check() {  # check WHAT COMMAND...: COMMAND must succeed.
 }
 
 free_port() {
-  python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'
+  "$python" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'
 }
 port_free() {
-  python3 -c 'import socket, sys; s = socket.socket(); s.bind(("0.0.0.0", int(sys.argv[1])))' "$1" \
+  "$python" -c 'import socket, sys; s = socket.socket(); s.bind(("0.0.0.0", int(sys.argv[1])))' "$1" \
     2>/dev/null
 }
 
@@ -132,12 +134,17 @@ base_images() {
 
 build_image() {
   git -C "$root" archive --format=tar HEAD | tar -x -C "$work/src"
+  # The docker format: the OCI one has no HEALTHCHECK.
   buildah bud --isolation chroot --pull=never --layers --quiet --build-arg "BUILD_JOBS=$jobs" \
-    -f deploy/Dockerfile -t "$image" "$work/src"
+    --format docker -f deploy/Dockerfile -t "$image" "$work/src"
 }
 
-image_config() {  # image_config GO-TEMPLATE
-  buildah inspect --type image --format "$1" "$image"
+image_config() {  # image_config KEY...: a field of the image's configuration, a list one a line
+  buildah inspect --type image "$image" | "$python" -c 'import json, sys
+value = json.load(sys.stdin)["Docker"]["config"]
+for key in sys.argv[1:]:
+    value = (value or {}).get(key)
+print("\n".join(value if isinstance(value, list) else [] if value is None else [str(value)]))' "$@"
 }
 
 check_contents() {
@@ -151,7 +158,7 @@ check_contents() {
   echo "test-image: image size $size_mb MB (budget $max_mb MB)"
   check "image size $size_mb MB <= $max_mb MB" test "$size_mb" -le "$max_mb"
   local user
-  user="$(image_config '{{.OCIv1.Config.User}}')"
+  user="$(image_config User)"
   check "image user $user is not root" test "${user%%:*}" != 0 -a "${user%%:*}" != root
   check "no compiler in the image" \
     buildah run --isolation chroot "$c" -- sh -c \
@@ -165,31 +172,21 @@ check_contents() {
       'touch /var/lib/iamri/.probe && rm /var/lib/iamri/.probe'
 }
 
-# The image's entrypoint and command as a JSON list; the host's network is shared, so the
-# ports are replaced by free ones when those of the image are taken on this machine.
-entrypoint_words() {
-  image_config '{{json .OCIv1.Config.Entrypoint}}{{json .OCIv1.Config.Cmd}}' |
-    python3 -c 'import json, sys
-text = sys.stdin.read().replace("null", "[]").replace("][", "],[")
-for word in sum(json.loads("[" + text + "]"), []):
-    print(word)'
-}
-
 start_server() {  # start_server NAME LOG EXTRA-ARG...: starts it in the background
   local name="$1" log="$2" c
   shift 2
   c="$(buildah from --pull=never --name "iamri-test-$name-$$" "$image")"
   containers+=("$c")
   local user
-  user="$(image_config '{{.OCIv1.Config.User}}')"
-  mapfile -t words < <(entrypoint_words)
+  user="$(image_config User)"
+  mapfile -t words < <(image_config Entrypoint; image_config Cmd)
   buildah run --isolation chroot --user "$user" "$c" -- "${words[@]}" "$@" > "$log" 2>&1 &
   server_pids+=("$!")
 }
 
 wait_serving() {  # wait_serving ADDRESS PID
   for _ in $(seq 1 240); do
-    if "$cli" health --server "$1" --deadline 1 2>/dev/null | grep -q SERVING; then return 0; fi
+    if "$cli" health --server "$1" --deadline 1 >/dev/null 2>&1; then return 0; fi
     kill -0 "$2" 2>/dev/null || return 1
     sleep 0.5
   done
@@ -233,6 +230,8 @@ stop_server() {  # stop_server BUILDAH-PID GRACE-SECONDS: SIGTERM, stopped withi
   check "stopped on SIGTERM within the grace period ($ms ms)" test "$ms" -le $(($2 * 1000))
 }
 
+# buildah run shares the host's network: the image's ports are used when they are free on this
+# machine, free ones otherwise (added to the entrypoint's flags and put in the HEALTHCHECK's).
 serve_and_check() {
   local port=50051 metrics=9464
   if ! port_free "$port" || ! port_free "$metrics"; then
@@ -246,19 +245,19 @@ serve_and_check() {
   start_server one "$log" "${extra[@]}"
   local pid="${server_pids[-1]}" c="${containers[-1]}" address="127.0.0.1:$port"
   wait_serving "$address" "$pid" || { cat "$log" >&2; fail "health SERVING at $address"; }
-  check "iamri health: SERVING" sh -c "'$cli' health --server $address | grep -qx SERVING"
+  check "iamri health: SERVING" sh -c "'$cli' health --server $address | grep -qx '$address: SERVING'"
   # The image's own HEALTHCHECK command, run in the container as the image's user.
   local user
-  user="$(image_config '{{.OCIv1.Config.User}}')"
-  mapfile -t health < <(image_config '{{json .Docker.Config.Healthcheck.Test}}' |
-    python3 -c 'import json, sys; t = json.load(sys.stdin); assert t[0] == "CMD"
-print("\n".join(t[1:]))' | sed "s/127.0.0.1:50051/$address/")
+  user="$(image_config User)"
+  mapfile -t health < <(image_config Healthcheck Test | sed "s/^127.0.0.1:50051\$/$address/")
+  check "the image has a HEALTHCHECK command" test "${health[0]:-}" = CMD
+  health=("${health[@]:1}")
   check "HEALTHCHECK ${health[*]}" buildah run --isolation chroot --user "$user" "$c" -- "${health[@]}"
   check "template box registered" \
     "$cli" template add box "$photos/box.png" --server "$address"
   "$cli" identify --server "$address" --json "$photos/box_in_scene.png" > "$work/identify.json" ||
     true
-  check "box_in_scene.png identified as box" python3 -c 'import json, sys
+  check "box_in_scene.png identified as box" "$python" -c 'import json, sys
 frame = json.loads(open(sys.argv[1]).readline())
 assert frame["ok"] and [d["template_id"] for d in frame["detections"]] == ["box"], frame' \
     "$work/identify.json"
@@ -296,22 +295,37 @@ replicas_share() {
   local pid_b="${server_pids[-1]}"
   wait_serving "127.0.0.1:$a" "$pid_a" || { cat "$work/a.log" >&2; fail "replica A serving"; }
   wait_serving "127.0.0.1:$b" "$pid_b" || { cat "$work/b.log" >&2; fail "replica B serving"; }
-  check "template box registered through replica A" \
-    "$cli" template add box "$photos/box.png" --server "127.0.0.1:$a"
-  local start ms=-1
-  start=$(date +%s%N)
-  for _ in $(seq 1 100); do
-    if "$cli" template show box --server "127.0.0.1:$b" >/dev/null 2>&1; then
-      ms=$(( ($(date +%s%N) - start) / 1000000 ))
-      break
-    fi
-    sleep 0.01
-  done
+  # The project's Python client, both connections made before the clock starts: the delay from
+  # replica A's answer to replica B serving the template, not a process start.
+  local ms
+  ms="$(PYTHONPATH="$root/python" "$python" - "127.0.0.1:$a" "127.0.0.1:$b" "$photos/box.png" <<'EOF'
+import sys
+import time
+
+from iamri_client import Client, IamriError
+
+with Client(sys.argv[1]) as a, Client(sys.argv[2]) as b:
+    a.list_templates()
+    b.list_templates()
+    a.register_template("box", sys.argv[3])
+    start = time.monotonic()
+    while time.monotonic() - start < 5:
+        try:
+            b.get_template("box")
+            print(round((time.monotonic() - start) * 1000))
+            break
+        except IamriError:
+            time.sleep(0.002)
+    else:
+        print(-1)
+EOF
+)"
   echo "test-image: replica B served the template $ms ms after replica A answered"
-  check "replica B serves it within 1 s ($ms ms)" test "$ms" -ge 0 -a "$ms" -le 1000
+  check "template box registered through replica A, served by replica B within 1 s ($ms ms)" \
+    test "$ms" -ge 0 -a "$ms" -le 1000
   "$cli" identify --server "127.0.0.1:$b" --json "$photos/box_in_scene.png" > "$work/b.json" ||
     true
-  check "replica B identifies box_in_scene.png as box" python3 -c 'import json, sys
+  check "replica B identifies box_in_scene.png as box" "$python" -c 'import json, sys
 frame = json.loads(open(sys.argv[1]).readline())
 assert frame["ok"] and [d["template_id"] for d in frame["detections"]] == ["box"], frame' \
     "$work/b.json"

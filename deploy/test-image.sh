@@ -113,6 +113,11 @@ import_base() {  # import_base TARBALL NAME
   buildah commit --quiet --rm "$c" "$2" >/dev/null
 }
 base_images() {
+  if buildah inspect --type image localhost/debian:12 >/dev/null 2>&1 &&
+     buildah inspect --type image localhost/debian:12-slim >/dev/null 2>&1; then
+    echo "test-image: localhost/debian:12 and localhost/debian:12-slim in buildah's store"
+    return 0
+  fi
   mkdir -p "$cache"
   if [ ! -f "$cache/debian-12.tar" ] || [ ! -f "$cache/debian-12-slim.tar" ]; then
     local rootfs="$work/rootfs"
@@ -125,6 +130,7 @@ base_images() {
     mv "$cache/debian-12-slim.tar.part" "$cache/debian-12-slim.tar"
   fi
   # The Dockerfile's FROM names, found in the local store (localhost/) when builds never pull.
+  local name
   for name in debian:12 debian:12-slim; do
     if ! buildah inspect --type image "localhost/$name" >/dev/null 2>&1; then
       import_base "$cache/${name/:/-}.tar" "localhost/$name"

@@ -8,7 +8,7 @@ target_link_libraries(iamri_bench_metrics PUBLIC iamri::core opencv_core absl::s
 
 # The extractors compared (ORB, MA, Y-ORB, S-ORB, IAMRI), the shared pipeline stages and the
 # synthetic datasets.
-add_library(iamri_bench_lib extractors.cc pipeline.cc synthetic.cc)
+add_library(iamri_bench_lib extractors.cc module_scene.cc pipeline.cc synthetic.cc)
 target_include_directories(iamri_bench_lib PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(iamri_bench_lib
   PUBLIC iamri::core iamri_bench_metrics opencv_core opencv_imgproc opencv_imgcodecs
@@ -58,3 +58,9 @@ target_compile_definitions(iamri_bench_tracking PRIVATE IAMRI_DATA_DIR="${IAMRI_
 add_executable(iamri-server-loadbench server_load_benchmark.cc)
 target_link_libraries(iamri-server-loadbench PRIVATE iamri_server iamri_cli_common absl::flags
                       absl::flags_parse)
+
+# Modules as bodies (issue 35): a generated box module seen all around, and a stream of it far.
+add_executable(iamri_bench_modules modules.cc)
+target_link_libraries(iamri_bench_modules PRIVATE iamri_bench_lib absl::flags absl::flags_parse
+                      absl::str_format)
+target_compile_definitions(iamri_bench_modules PRIVATE IAMRI_DATA_DIR="${IAMRI_DATA_DIR}")

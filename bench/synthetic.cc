@@ -709,18 +709,6 @@ cv::Size TemplateSize(const cv::Mat& face, int width) {
                                          static_cast<double>(width) * face.rows / face.cols))));
 }
 
-// The centred crop of `photo` with the aspect width_mm : height_mm.
-cv::Mat CropToAspect(const cv::Mat& photo, const ModuleGeometry& module) {
-  const double aspect = module.width_mm / module.height_mm;
-  int w = photo.cols;
-  int h = static_cast<int>(std::lround(w / aspect));
-  if (h > photo.rows) {
-    h = photo.rows;
-    w = static_cast<int>(std::lround(h * aspect));
-  }
-  return photo(cv::Rect((photo.cols - w) / 2, (photo.rows - h) / 2, w, h)).clone();
-}
-
 bool InsideFrame(absl::Span<const cv::Point2d> outline, cv::Size frame) {
   for (const cv::Point2d& p : outline) {
     if (p.x < kEnvMarginPx || p.y < kEnvMarginPx || p.x > frame.width - 1 - kEnvMarginPx ||
@@ -786,49 +774,6 @@ Placement PlaceModule(const EnvelopeOptions& o, cv::Size template_size, double w
       if (InsideFrame(p.outline, frame) && ClearOf(p.outline, taken)) return p;
     }
   }
-}
-
-// Composites the face, seen through `homography` (template pixels -> frame pixels, for a template
-// of `template_size`), onto `frame` (CV_32F): warped onto a kSupersample-times finer canvas
-// around the module, with an anti-aliased coverage mask, then area-averaged to frame pixels.
-void CompositeFace(const cv::Mat& face, cv::Size template_size, const cv::Matx33d& homography,
-                   cv::Mat* frame) {
-  const cv::Matx33d to_canvas = ResizeMap(frame->size(), frame->size() * kSupersample);
-  cv::Matx33d face_to_canvas =
-      to_canvas * homography * ResizeMap(face.size(), template_size);
-  const std::vector<cv::Point2d> outline = MapPoints(face_to_canvas, RectangleOutline(face.size()));
-  // Reduce the face first where it has far more pixels than the canvas area it covers.
-  const double ratio = PolygonDiameter(RectangleOutline(face.size())) / PolygonDiameter(outline);
-  cv::Mat texture;
-  face.convertTo(texture, CV_32F);
-  if (ratio > kMaxTextureOversampling) {
-    const cv::Size reduced(std::max(2, cvRound(face.cols * kMaxTextureOversampling / ratio)),
-                           std::max(2, cvRound(face.rows * kMaxTextureOversampling / ratio)));
-    cv::resize(texture, texture, reduced, 0, 0, cv::INTER_AREA);
-    face_to_canvas = face_to_canvas * ResizeMap(reduced, face.size());
-  }
-  // The canvas region of the module, on whole frame pixels.
-  cv::Rect2d box = cv::boundingRect(std::vector<cv::Point2f>(outline.begin(), outline.end()));
-  const int x0 = std::max(0, static_cast<int>(std::floor(box.x / kSupersample)) - 1);
-  const int y0 = std::max(0, static_cast<int>(std::floor(box.y / kSupersample)) - 1);
-  const int x1 = std::min(frame->cols, static_cast<int>(std::ceil(box.br().x / kSupersample)) + 2);
-  const int y1 = std::min(frame->rows, static_cast<int>(std::ceil(box.br().y / kSupersample)) + 2);
-  if (x1 <= x0 || y1 <= y0) return;
-  const cv::Rect roi(x0, y0, x1 - x0, y1 - y0);
-  const cv::Matx33d to_roi =
-      Translation(-x0 * kSupersample, -y0 * kSupersample) * face_to_canvas;
-  const cv::Size canvas = roi.size() * kSupersample;
-  cv::Mat warped;
-  cv::Mat mask;
-  cv::warpPerspective(texture, warped, cv::Mat(to_roi), canvas, cv::INTER_LINEAR,
-                      cv::BORDER_CONSTANT, 0);
-  cv::warpPerspective(cv::Mat::ones(texture.size(), CV_32F), mask, cv::Mat(to_roi), canvas,
-                      cv::INTER_LINEAR, cv::BORDER_CONSTANT, 0);
-  cv::resize(warped, warped, roi.size(), 0, 0, cv::INTER_AREA);
-  cv::resize(mask, mask, roi.size(), 0, 0, cv::INTER_AREA);
-  cv::Mat target = (*frame)(roi);
-  cv::Mat blended = target.mul(1.0 - mask) + warped;
-  blended.copyTo(target);
 }
 
 // Gradient + spotlight + shadow band of strength s: gain = (1 - s max(ramp, band)) (1 + s spot),
@@ -935,6 +880,57 @@ std::vector<std::pair<int, int>> FrameContent(const CaseSpec& spec, int index, i
 }
 
 }  // namespace
+
+cv::Mat CropToAspect(const cv::Mat& photo, const ModuleGeometry& module) {
+  const double aspect = module.width_mm / module.height_mm;
+  int w = photo.cols;
+  int h = static_cast<int>(std::lround(w / aspect));
+  if (h > photo.rows) {
+    h = photo.rows;
+    w = static_cast<int>(std::lround(h * aspect));
+  }
+  return photo(cv::Rect((photo.cols - w) / 2, (photo.rows - h) / 2, w, h)).clone();
+}
+
+void CompositeFace(const cv::Mat& face, cv::Size template_size, const cv::Matx33d& homography,
+                   cv::Mat* frame) {
+  const cv::Matx33d to_canvas = ResizeMap(frame->size(), frame->size() * kSupersample);
+  cv::Matx33d face_to_canvas =
+      to_canvas * homography * ResizeMap(face.size(), template_size);
+  const std::vector<cv::Point2d> outline = MapPoints(face_to_canvas, RectangleOutline(face.size()));
+  // Reduce the face first where it has far more pixels than the canvas area it covers.
+  const double ratio = PolygonDiameter(RectangleOutline(face.size())) / PolygonDiameter(outline);
+  cv::Mat texture;
+  face.convertTo(texture, CV_32F);
+  if (ratio > kMaxTextureOversampling) {
+    const cv::Size reduced(std::max(2, cvRound(face.cols * kMaxTextureOversampling / ratio)),
+                           std::max(2, cvRound(face.rows * kMaxTextureOversampling / ratio)));
+    cv::resize(texture, texture, reduced, 0, 0, cv::INTER_AREA);
+    face_to_canvas = face_to_canvas * ResizeMap(reduced, face.size());
+  }
+  // The canvas region of the module, on whole frame pixels.
+  cv::Rect2d box = cv::boundingRect(std::vector<cv::Point2f>(outline.begin(), outline.end()));
+  const int x0 = std::max(0, static_cast<int>(std::floor(box.x / kSupersample)) - 1);
+  const int y0 = std::max(0, static_cast<int>(std::floor(box.y / kSupersample)) - 1);
+  const int x1 = std::min(frame->cols, static_cast<int>(std::ceil(box.br().x / kSupersample)) + 2);
+  const int y1 = std::min(frame->rows, static_cast<int>(std::ceil(box.br().y / kSupersample)) + 2);
+  if (x1 <= x0 || y1 <= y0) return;
+  const cv::Rect roi(x0, y0, x1 - x0, y1 - y0);
+  const cv::Matx33d to_roi =
+      Translation(-x0 * kSupersample, -y0 * kSupersample) * face_to_canvas;
+  const cv::Size canvas = roi.size() * kSupersample;
+  cv::Mat warped;
+  cv::Mat mask;
+  cv::warpPerspective(texture, warped, cv::Mat(to_roi), canvas, cv::INTER_LINEAR,
+                      cv::BORDER_CONSTANT, 0);
+  cv::warpPerspective(cv::Mat::ones(texture.size(), CV_32F), mask, cv::Mat(to_roi), canvas,
+                      cv::INTER_LINEAR, cv::BORDER_CONSTANT, 0);
+  cv::resize(warped, warped, roi.size(), 0, 0, cv::INTER_AREA);
+  cv::resize(mask, mask, roi.size(), 0, 0, cv::INTER_AREA);
+  cv::Mat target = (*frame)(roi);
+  cv::Mat blended = target.mul(1.0 - mask) + warped;
+  blended.copyTo(target);
+}
 
 std::string EnvelopeCaseName(EnvelopeCase envelope_case) {
   switch (envelope_case) {

@@ -277,6 +277,15 @@ struct ModuleTexture {
   cv::Mat face;      // CV_8UC1.
 };
 
+// The centred crop of `photo` with the aspect width_mm : height_mm.
+cv::Mat CropToAspect(const cv::Mat& photo, const ModuleGeometry& module);
+
+// Composites the face, seen through `homography` (template pixels -> frame pixels, for a template
+// of `template_size`), onto `frame` (CV_32F): warped onto a 2 x 2 supersampled canvas around the
+// face, with an anti-aliased coverage mask, then area-averaged to frame pixels.
+void CompositeFace(const cv::Mat& face, cv::Size template_size, const cv::Matx33d& homography,
+                   cv::Mat* frame);
+
 absl::StatusOr<std::vector<ModuleTexture>> LoadModuleTextures(const std::string& data_dir,
                                                               const EnvelopeOptions& options);
 absl::StatusOr<std::vector<NamedImage>> LoadEnvelopeBackgrounds(const std::string& data_dir,

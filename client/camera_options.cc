@@ -11,6 +11,7 @@
 #include "absl/strings/str_split.h"
 #include "absl/strings/strip.h"
 #include "core/lens.h"
+#include "core/module.h"
 
 namespace iamri::cli {
 namespace {
@@ -165,6 +166,29 @@ absl::StatusOr<CameraFile> ReadCameraFile(const std::string& path) {
   } catch (const YAML::Exception& e) {
     return Malformed(path, e.mark, e.msg);
   }
+}
+
+absl::StatusOr<RigidTransform> ParseCameraMount(const std::string& text) {
+  constexpr char kForm[] = "--camera-mount takes r11,r12,r13,r21,r22,r23,r31,r32,r33,tx,ty,tz";
+  std::vector<double> values;
+  for (absl::string_view part : absl::StrSplit(text, ',')) {
+    double v = 0.0;
+    if (!absl::SimpleAtod(part, &v)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("--camera-mount: \"", part, "\" is not a number"));
+    }
+    values.push_back(v);
+  }
+  if (values.size() != 12) {
+    return absl::InvalidArgumentError(absl::StrCat(kForm, " (12 numbers), got ", values.size()));
+  }
+  RigidTransform mount;
+  for (int i = 0; i < 9; ++i) mount.rotation.val[i] = values[i];
+  for (int i = 0; i < 3; ++i) mount.translation_mm[i] = values[9 + i];
+  if (absl::Status valid = ValidateRigidTransform(mount, "--camera-mount"); !valid.ok()) {
+    return valid;
+  }
+  return Orthonormalized(mount);
 }
 
 }  // namespace iamri::cli

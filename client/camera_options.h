@@ -30,6 +30,11 @@ struct CameraFile {
 // file, the line and the problem when it is malformed.
 absl::StatusOr<CameraFile> ReadCameraFile(const std::string& path);
 
+// `--camera-mount`'s value, r11,r12,r13,r21,r22,r23,r31,r32,r33,tx,ty,tz: the camera frame in
+// the observer's frame (x forward, y left, z up; millimetres), its rotation made exactly
+// orthonormal (core/module.h). InvalidArgument naming the problem.
+absl::StatusOr<RigidTransform> ParseCameraMount(const std::string& text);
+
 }  // namespace iamri::cli
 
 #endif  // IAMRI_CLIENT_CAMERA_OPTIONS_H_

@@ -20,6 +20,22 @@ Json PoseObject(const Pose& pose) {
   return out;
 }
 
+Json RigidTransformObject(const RigidTransform& transform) {
+  Json out;
+  out["rotation"] = Numbers(transform.rotation.val, 9);
+  out["translation_mm"] = Numbers(transform.translation_mm.val, 3);
+  return out;
+}
+
+Json GuidanceObject(const Guidance& guidance) {
+  Json out;
+  out["distance_mm"] = guidance.distance_mm;
+  out["bearing_deg"] = guidance.bearing_deg;
+  out["elevation_deg"] = guidance.elevation_deg;
+  out["yaw_deg"] = guidance.yaw_deg;
+  return out;
+}
+
 }  // namespace
 
 std::string JsonLine(const Json& value) {
@@ -44,6 +60,21 @@ Json DetectionObject(const Detection& detection) {
     out["track_id"] = detection.track_id;
     out["tracked"] = detection.tracked;
   }
+  return out;
+}
+
+Json ModuleObject(const ModuleDetection& module) {
+  Json out;
+  out["module_id"] = module.module_id;
+  out["module_version"] = module.module_version;
+  out["faces"] = module.faces;
+  Json faces = Json::array();
+  for (const Detection& d : module.face_detections) faces.push_back(DetectionObject(d));
+  out["face_detections"] = std::move(faces);
+  if (module.module_pose) out["module_pose"] = PoseObject(*module.module_pose);
+  if (module.observer_pose) out["observer_pose"] = RigidTransformObject(*module.observer_pose);
+  if (module.guidance) out["guidance"] = GuidanceObject(*module.guidance);
+  if (module.track_id > 0) out["track_id"] = module.track_id;
   return out;
 }
 
@@ -72,6 +103,11 @@ std::string FrameResultJson(std::string_view frame, const IdentifyResult& result
   Json detections = Json::array();
   for (const Detection& d : result.detections) detections.push_back(DetectionObject(d));
   out["detections"] = std::move(detections);
+  if (!result.modules.empty()) {
+    Json modules = Json::array();
+    for (const ModuleDetection& m : result.modules) modules.push_back(ModuleObject(m));
+    out["modules"] = std::move(modules);
+  }
   out["timing_ms"] = TimingsObject(result.timings);
   return JsonLine(out);
 }

@@ -23,11 +23,19 @@ std::string JsonLine(const Json& value);
 //  "ambiguous": b}]}; no "pose" key when the detection has none (no camera or no physical size).
 Json DetectionObject(const Detection& detection);
 
+// {"module_id": ..., "module_version": v, "faces": [face ids], "face_detections": [detection
+//  objects, faces' order][, "module_pose": {"rotation": [9], "translation_mm": [3],
+//  "reprojection_px": e, "ambiguous": b}][, "observer_pose": {"rotation": [9],
+//  "translation_mm": [3]}, "guidance": {"distance_mm": d, "bearing_deg": b, "elevation_deg": e,
+//  "yaw_deg": y}][, "track_id": n]}: the keys of issue 35's interface, each when it is known.
+Json ModuleObject(const ModuleDetection& module);
+
 // {"decode": ms, "pyramid": ms, ...}: every stage of StageTimings, milliseconds.
 Json TimingsObject(const StageTimings& timings);
 
 // One line of the `identify --json` output for a frame that was identified:
-// {"frame": ..., "ok": true, "detections": [...], "timing_ms": {...}}.
+// {"frame": ..., "ok": true, "detections": [...], "timing_ms": {...}}, with "modules": [...]
+// (ModuleObject) after the detections when modules were looked for.
 std::string FrameResultJson(std::string_view frame, const IdentifyResult& result);
 
 // One line for a frame that failed: {"frame": ..., "ok": false, "error": ...}.

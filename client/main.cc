@@ -20,7 +20,11 @@ constexpr char kUsage[] =
     "                      [--annotate DIR] [--preset default|paper] [--size-mm W H]\n"
     "                      [--camera [fisheye:]fx,fy,cx,cy[,k...] | --camera-file YAML]\n"
     "                      FRAME...\n"
-    "  Identifies the template in each frame with the IAMRI library, in-process.\n"
+    "       iamri identify --module M.yaml [--camera ... | --camera-file YAML]\n"
+    "                      [--camera-mount r11,...,r33,tx,ty,tz] [--max-instances N] [--json]\n"
+    "                      [--annotate DIR] [--preset ...] FRAME...\n"
+    "  Identifies the template, or the module's faces, in each frame with the IAMRI library,\n"
+    "  in-process.\n"
     "  --preset        the identifier's configuration (default: default; paper: as published)\n"
     "  --json          one JSON object per frame and line, in input order\n"
     "  --annotate DIR  writes each frame as PNG with outline, centre, inliers (and axes) drawn\n"
@@ -32,6 +36,10 @@ constexpr char kUsage[] =
     "                  rectified image and outlines drawn as the lens bends them\n"
     "  --camera-file   the same from a ROS camera_info YAML file (distortion_model plumb_bob,\n"
     "                  rational_polynomial or equidistant)\n"
+    "  --module M.yaml a module file (README.md): its faces, their sizes and placements; with\n"
+    "                  a camera each module detection gets its module pose, and with\n"
+    "                  --camera-mount (the camera frame in the observer's: x forward, y left,\n"
+    "                  z up, mm) its observer pose and docking guidance\n"
     "\n"
     "Against an iamri-server (--server HOST:PORT, default $IAMRI_SERVER or localhost:50051;\n"
     "replicas as HOST1:PORT,HOST2:PORT, balanced round-robin, idempotent calls retried on\n"
@@ -56,7 +64,7 @@ constexpr char kUsage[] =
 bool GoesToServer(const std::vector<std::string>& args) {
   bool server_named = std::getenv(iamri::cli::kServerEnv) != nullptr;
   for (const std::string& arg : args) {
-    if (arg == "--template") return false;
+    if (arg == "--template" || arg == "--module") return false;
     if (arg == "--server" || arg == "--template-id") server_named = true;
   }
   return server_named;
@@ -79,6 +87,14 @@ int Identify(const std::vector<std::string>& args) {
     std::string text;
     if (arg == "--template") {
       if (!value(&parsed.template_path)) return Usage("--template needs a file");
+    } else if (arg == "--module") {
+      if (!value(&parsed.module_path)) return Usage("--module needs a module file");
+    } else if (arg == "--camera-mount") {
+      if (!value(&text))
+        return Usage("--camera-mount needs r11,r12,r13,r21,r22,r23,r31,r32,r33,tx,ty,tz");
+      absl::StatusOr<iamri::RigidTransform> mount = iamri::cli::ParseCameraMount(text);
+      if (!mount.ok()) return Usage(std::string(mount.status().message()));
+      parsed.camera_mount = *std::move(mount);
     } else if (arg == "--template-id") {
       if (!value(&parsed.template_id)) return Usage("--template-id needs an id");
     } else if (arg == "--max-instances") {
@@ -119,10 +135,16 @@ int Identify(const std::vector<std::string>& args) {
       parsed.frames.push_back(arg);
     }
   }
-  if (parsed.template_path.empty()) {
+  if (parsed.template_path.empty() == parsed.module_path.empty()) {
     return Usage(
-        "identify needs --template T.png (offline), or --server HOST:PORT, IAMRI_SERVER or "
-        "--template-id ID (server)");
+        "identify needs one of --template T.png and --module M.yaml (offline), or --server "
+        "HOST:PORT, IAMRI_SERVER or --template-id ID (server)");
+  }
+  if (!parsed.module_path.empty() && parsed.size) {
+    return Usage("--size-mm is for --template: a module file gives each face's size");
+  }
+  if (parsed.camera_mount && (parsed.module_path.empty() || !parsed.camera)) {
+    return Usage("--camera-mount needs --module and --camera");
   }
   if (parsed.frames.empty()) return Usage("identify needs at least one frame");
   return iamri::cli::RunOfflineIdentify(parsed, std::cout, std::cerr);

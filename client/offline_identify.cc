@@ -2,12 +2,15 @@
 
 #include <chrono>
 #include <filesystem>
+#include <memory>
 #include <opencv2/imgcodecs.hpp>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
 #include "client/annotate.h"
 #include "client/json.h"
+#include "client/module_file.h"
 #include "core/heap.h"
 #include "core/identifier.h"
 #include "core/timing.h"
@@ -28,17 +31,73 @@ std::string DescribeUnreadable(const std::string& path) {
   return absl::StrCat("cannot decode ", path, " as an image");
 }
 
-std::string HumanSummary(const std::string& frame, const IdentifyResult& result) {
-  std::string line = absl::StrFormat("%s: %d detection(s) in %.1f ms", frame,
-                                     result.detections.size(), result.timings.total_ms);
-  for (const Detection& d : result.detections) {
-    absl::StrAppendFormat(&line, "\n  %s at (%.1f, %.1f): %d/%d inliers, score %.2f", d.template_id,
-                          d.center.x, d.center.y, d.inliers, d.matches, d.score);
-    if (d.pose) {
-      const cv::Vec3d& t = d.pose->translation_mm;
-      absl::StrAppendFormat(&line, ", at (%.1f, %.1f, %.1f) mm%s", t[0], t[1], t[2],
-                            d.pose->ambiguous ? " (tilt ambiguous)" : "");
+namespace {
+
+// ", at (x, y, z) mm[ (tilt ambiguous)]".
+std::string PoseText(const Pose& pose) {
+  const cv::Vec3d& t = pose.translation_mm;
+  return absl::StrFormat(", at (%.1f, %.1f, %.1f) mm%s", t[0], t[1], t[2],
+                         pose.ambiguous ? " (tilt ambiguous)" : "");
+}
+
+void AppendDetection(const Detection& d, std::string* line) {
+  absl::StrAppendFormat(line, "\n  %s at (%.1f, %.1f): %d/%d inliers, score %.2f", d.template_id,
+                        d.center.x, d.center.y, d.inliers, d.matches, d.score);
+  if (d.pose) absl::StrAppend(line, PoseText(*d.pose));
+}
+
+// The templates of the module file at `path`, prepared (face ids as FaceTemplateId, sizes from
+// the file), and the module.
+struct PreparedModule {
+  std::shared_ptr<const Module> module;
+  std::vector<Template> templates;
+};
+
+absl::StatusOr<PreparedModule> PrepareModule(const Identifier& identifier,
+                                             const std::string& path) {
+  absl::StatusOr<ModuleFile> file = ReadModuleFile(path);
+  if (!file.ok()) return file.status();
+  absl::StatusOr<std::vector<cv::Mat>> images = ReadFaceImages(*file);
+  if (!images.ok()) return images.status();
+  PreparedModule prepared;
+  for (size_t f = 0; f < file->faces.size(); ++f) {
+    const ModuleFace& face = file->module.faces[f];
+    absl::StatusOr<Template> t = identifier.PrepareTemplate(face.template_id, (*images)[f]);
+    if (!t.ok()) {
+      return absl::Status(t.status().code(),
+                          absl::StrCat("module ", file->module.id, ": face ", face.id, " (",
+                                       file->faces[f].image_path, "): ", t.status().message()));
     }
+    t->physical_size = file->faces[f].size;
+    prepared.templates.push_back(*std::move(t));
+  }
+  prepared.module = std::make_shared<const Module>(std::move(file->module));
+  return prepared;
+}
+
+}  // namespace
+
+std::string HumanSummary(const std::string& frame, const IdentifyResult& result) {
+  std::string line = absl::StrFormat("%s: %d detection(s)", frame, result.detections.size());
+  if (!result.modules.empty())
+    absl::StrAppendFormat(&line, ", %d module(s)", result.modules.size());
+  absl::StrAppendFormat(&line, " in %.1f ms", result.timings.total_ms);
+  for (const Detection& d : result.detections) AppendDetection(d, &line);
+  for (const ModuleDetection& m : result.modules) {
+    absl::StrAppendFormat(&line, "\n  module %s, faces %s", m.module_id,
+                          absl::StrJoin(m.faces, ", "));
+    if (m.module_pose) {
+      absl::StrAppend(&line, PoseText(*m.module_pose));
+      absl::StrAppendFormat(&line, ", %.2f px", m.module_pose->reprojection_px);
+    }
+    if (m.guidance) {
+      absl::StrAppendFormat(&line,
+                            "; guidance: distance %.0f mm, bearing %.2f deg, elevation %.2f deg, "
+                            "yaw %.2f deg",
+                            m.guidance->distance_mm, m.guidance->bearing_deg,
+                            m.guidance->elevation_deg, m.guidance->yaw_deg);
+    }
+    for (const Detection& d : m.face_detections) AppendDetection(d, &line);
   }
   return line;
 }
@@ -60,25 +119,39 @@ int RunOfflineIdentify(const OfflineIdentifyArgs& args, std::ostream& out, std::
     err << "iamri: " << identifier.status().message() << "\n";
     return 1;
   }
-  const cv::Mat template_image = ReadImage(args.template_path, cv::IMREAD_GRAYSCALE);
-  if (template_image.empty()) {
-    err << "iamri: template: " << DescribeUnreadable(args.template_path) << "\n";
-    return 1;
-  }
-  const std::string id = args.template_id.empty()
-                             ? std::filesystem::path(args.template_path).stem().string()
-                             : args.template_id;
-  absl::StatusOr<Template> prepared = identifier->PrepareTemplate(id, template_image);
-  if (!prepared.ok()) {
-    err << "iamri: template " << args.template_path << ": " << prepared.status().message() << "\n";
-    return 1;
-  }
-  prepared->physical_size = args.size;
   IdentifyOptions options;
+  std::vector<Template> prepared;
+  if (!args.module_path.empty()) {
+    absl::StatusOr<PreparedModule> module = PrepareModule(*identifier, args.module_path);
+    if (!module.ok()) {
+      err << "iamri: " << module.status().message() << "\n";
+      return 1;
+    }
+    prepared = std::move(module->templates);
+    options.modules = {module->module};
+    options.camera_mount = args.camera_mount;
+  } else {
+    const cv::Mat template_image = ReadImage(args.template_path, cv::IMREAD_GRAYSCALE);
+    if (template_image.empty()) {
+      err << "iamri: template: " << DescribeUnreadable(args.template_path) << "\n";
+      return 1;
+    }
+    const std::string id = args.template_id.empty()
+                               ? std::filesystem::path(args.template_path).stem().string()
+                               : args.template_id;
+    absl::StatusOr<Template> t = identifier->PrepareTemplate(id, template_image);
+    if (!t.ok()) {
+      err << "iamri: template " << args.template_path << ": " << t.status().message() << "\n";
+      return 1;
+    }
+    t->physical_size = args.size;
+    prepared.push_back(*std::move(t));
+  }
   options.max_instances = args.max_instances;
   options.include_inlier_pairs = !args.annotate_dir.empty();
   options.camera = args.camera;
-  const Template* templates[] = {&*prepared};
+  std::vector<const Template*> templates;
+  for (const Template& t : prepared) templates.push_back(&t);
 
   int failures = 0;
   for (int index = 0; index < static_cast<int>(args.frames.size()); ++index) {
@@ -104,8 +177,12 @@ int RunOfflineIdentify(const OfflineIdentifyArgs& args, std::ostream& out, std::
     result->timings.total_ms += decode_ms;
     out << (args.json ? FrameResultJson(path, *result) : HumanSummary(path, *result)) << "\n";
     if (!args.annotate_dir.empty()) {
+      std::vector<Detection> drawn = result->detections;
+      for (const ModuleDetection& m : result->modules) {
+        drawn.insert(drawn.end(), m.face_detections.begin(), m.face_detections.end());
+      }
       const absl::Status written = WritePng(AnnotationPath(args.annotate_dir, path, index),
-                                            AnnotateFrame(frame, result->detections, args.camera));
+                                            AnnotateFrame(frame, drawn, args.camera));
       if (!written.ok()) {
         ++failures;
         err << "iamri: " << written.message() << "\n";

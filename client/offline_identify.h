@@ -12,7 +12,10 @@
 namespace iamri::cli {
 
 struct OfflineIdentifyArgs {
+  // One of the two: a template image, or a module file (client/module_file.h) whose faces are
+  // registered in-process as templates (FaceTemplateId) with their sizes.
   std::string template_path;
+  std::string module_path;
   // Id reported in the detections; the template file's stem when empty.
   std::string template_id;
   int max_instances = 0;  // 0: the identifier's default.
@@ -22,6 +25,8 @@ struct OfflineIdentifyArgs {
   // Both known: detections get a pose.
   std::optional<PhysicalSize> size;
   std::optional<CameraIntrinsics> camera;
+  // With a module and a camera: module detections get observer_pose and guidance.
+  std::optional<RigidTransform> camera_mount;
   std::vector<std::string> frames;
 };
 

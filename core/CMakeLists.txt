@@ -4,6 +4,7 @@ add_library(iamri_core
   descriptor.cc
   enhancement.cc
   extractor.cc
+  guidance.cc
   heap.cc
   identifier.cc
   lens.cc
@@ -11,6 +12,7 @@ add_library(iamri_core
   template_index.cc
   matching.cc
   module.cc
+  module_pose.cc
   orientation.cc
   outline.cc
   photometric_refinement.cc

@@ -154,7 +154,7 @@ absl::Status IdentifierOptions::Validate() const {
   for (const absl::Status& status : {frame.Validate(), templates.Validate(), matching.Validate(),
                                      ransac.Validate(), refinement.Validate(),
                                      second_look.Validate(), index.Validate(),
-                                     pose.Validate(), lens.Validate()}) {
+                                     pose.Validate(), lens.Validate(), module_pose.Validate()}) {
     if (!status.ok()) return status;
   }
   if (max_instances < 1) {
@@ -351,6 +351,7 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyFeatures(
   for (const Template* t : templates) {
     if (t == nullptr) return absl::InvalidArgumentError("identify: null template");
   }
+  IAMRI_RETURN_IF_ERROR(ValidateModuleOptions(identify_options));
   const Clock::time_point begin = Clock::now();
   const int count = static_cast<int>(templates.size());
   // Each template on its own (identify_options.parallel_for's tasks): its detections and its
@@ -377,7 +378,12 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyFeatures(
     for (Detection& d : found[i]) result.detections.push_back(std::move(d));
   }
   return internal::GuardOpenCv("identify", [&]() -> absl::StatusOr<IdentifyResult> {
-    if (poses) poses->AddPoses(templates, identify_options.include_inlier_pairs, &result.detections);
+    // Module poses are fitted to the faces' inliers.
+    if (poses) poses->AddPoses(templates, true, &result.detections);
+    IAMRI_RETURN_IF_ERROR(AddModules(identify_options, options_.module_pose, options_.pose,
+                                     max_instances, frame_features.image, options_.refinement,
+                                     templates, &result));
+    if (!identify_options.include_inlier_pairs) ClearInlierPairs(&result);
     result.timings.total_ms = MillisecondsSince(begin);
     return result;
   });
@@ -404,11 +410,16 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyThroughLens(
                          IdentifyFeatures(rectified, templates, on_canvas));
   result.frame_features = static_cast<int>(frame_features.keypoints.size());
   IAMRI_RETURN_IF_ERROR(internal::GuardOpenCv("lens", [&]() -> absl::Status {
-    for (Detection& d : result.detections) {
+    const auto to_frame = [&](Detection& d) {
       const auto t = std::find_if(templates.begin(), templates.end(), [&](const Template* t) {
         return t->id == d.template_id;
       });
       lens.ToFrame((*t)->outline, &d);
+    };
+    for (Detection& d : result.detections) to_frame(d);
+    // Module poses were fitted on the canvas; their faces are reported in the frame too.
+    for (ModuleDetection& m : result.modules) {
+      for (Detection& d : m.face_detections) to_frame(d);
     }
     return absl::OkStatus();
   }));

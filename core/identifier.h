@@ -25,6 +25,7 @@
 #include "core/extractor.h"
 #include "core/lens.h"
 #include "core/matching.h"
+#include "core/module_pose.h"
 #include "core/photometric_refinement.h"
 #include "core/pose.h"
 #include "core/robust_homography.h"
@@ -59,6 +60,8 @@ struct IdentifierOptions {
   PoseOptions pose;
   // The rectified image of a camera with a lens (core/lens.h).
   LensOptions lens;
+  // Module poses of IdentifyOptions::modules, fitted to all faces seen (core/module_pose.h).
+  ModulePoseOptions module_pose;
   // Upper bound of instances of one template reported per frame (modules are identical).
   int max_instances = 4;
   // A further instance is a duplicate, and dropped, when its outline overlaps an earlier one

@@ -26,13 +26,37 @@ struct Solution {
   double rms = 0.0;
 };
 
-// Module-frame points and their frame pixels: those the pose is fitted to, and those measured.
-struct Correspondences {
-  std::vector<cv::Point3d> fit_object;
-  std::vector<cv::Point2d> fit_image;
-  std::vector<cv::Point3d> measured_object;
-  std::vector<cv::Point2d> measured_image;
-};
+double RmsError(const std::vector<cv::Point3d>& object, const std::vector<cv::Point2d>& image,
+                const cv::Matx33d& k, const std::vector<double>& distortion,
+                const Solution& solution) {
+  std::vector<cv::Point2d> projected;
+  cv::projectPoints(object, solution.rvec, solution.tvec, k, distortion, projected);
+  double sum = 0.0;
+  for (size_t i = 0; i < image.size(); ++i) {
+    const cv::Point2d d = projected[i] - image[i];
+    sum += d.dot(d);
+  }
+  return std::sqrt(sum / static_cast<double>(image.size()));
+}
+
+Pose ToPose(const Solution& s) {
+  Pose pose;
+  cv::Mat rotation;
+  cv::Rodrigues(s.rvec, rotation);
+  for (int r = 0; r < 3; ++r) {
+    for (int c = 0; c < 3; ++c) pose.rotation(r, c) = rotation.at<double>(r, c);
+    pose.translation_mm[r] = s.tvec.at<double>(r);
+  }
+  pose.reprojection_px = s.rms;  // On the measured points.
+  return pose;
+}
+
+}  // namespace
+
+double RotationAngleDeg(const cv::Matx33d& a, const cv::Matx33d& b) {
+  const double c = std::clamp((cv::trace(a.t() * b) - 1.0) / 2.0, -1.0, 1.0);
+  return std::acos(c) * 180.0 / CV_PI;
+}
 
 // The pose is fitted to the template's outline corners and its inliers' template points where
 // the detection's homography puts them: that homography was refined on every pixel of the face
@@ -40,8 +64,8 @@ struct Correspondences {
 // positions do (feature positions from coarse pyramid levels are off by a pixel or two). The
 // inliers as found in the frame are the measurements the reprojection error and the ambiguity
 // are judged on (the outline where there are no inliers).
-Correspondences PosePoints(const Detection& detection, const Template& t) {
-  Correspondences c;
+PoseCorrespondences PosePoints(const Detection& detection, const Template& t) {
+  PoseCorrespondences c;
   std::vector<cv::Point2d> template_points = t.outline;
   for (const auto& [template_pt, frame_pt] : detection.inlier_pairs) {
     template_points.emplace_back(template_pt.x, template_pt.y);
@@ -59,39 +83,6 @@ Correspondences PosePoints(const Detection& detection, const Template& t) {
   }
   return c;
 }
-
-double RmsError(const std::vector<cv::Point3d>& object, const std::vector<cv::Point2d>& image,
-                const cv::Matx33d& k, const std::vector<double>& distortion,
-                const Solution& solution) {
-  std::vector<cv::Point2d> projected;
-  cv::projectPoints(object, solution.rvec, solution.tvec, k, distortion, projected);
-  double sum = 0.0;
-  for (size_t i = 0; i < image.size(); ++i) {
-    const cv::Point2d d = projected[i] - image[i];
-    sum += d.dot(d);
-  }
-  return std::sqrt(sum / static_cast<double>(image.size()));
-}
-
-// Angle of the rotation from `a` to `b`, degrees.
-double RotationAngleDeg(const cv::Matx33d& a, const cv::Matx33d& b) {
-  const double c = std::clamp((cv::trace(a.t() * b) - 1.0) / 2.0, -1.0, 1.0);
-  return std::acos(c) * 180.0 / CV_PI;
-}
-
-Pose ToPose(const Solution& s) {
-  Pose pose;
-  cv::Mat rotation;
-  cv::Rodrigues(s.rvec, rotation);
-  for (int r = 0; r < 3; ++r) {
-    for (int c = 0; c < 3; ++c) pose.rotation(r, c) = rotation.at<double>(r, c);
-    pose.translation_mm[r] = s.tvec.at<double>(r);
-  }
-  pose.reprojection_px = s.rms;  // On the measured points.
-  return pose;
-}
-
-}  // namespace
 
 absl::Status PoseOptions::Validate() const {
   if (!(ambiguity_ratio >= 1.0)) {
@@ -160,7 +151,7 @@ absl::StatusOr<Pose> PoseEstimator::Estimate(const Detection& detection, const T
     return absl::InvalidArgumentError(
         absl::StrCat("template ", t.id, " has no physical size: no pose"));
   }
-  Correspondences points = PosePoints(detection, t);
+  PoseCorrespondences points = PosePoints(detection, t);
   if (points.fit_object.size() < kMinPoints) {
     return absl::InvalidArgumentError(absl::StrFormat(
         "a pose needs at least %d points, the detection has %d", kMinPoints,

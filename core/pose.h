@@ -46,11 +46,28 @@ absl::Status ValidatePhysicalSize(const PhysicalSize& size);
 // The module-frame point (millimetres, z = 0) of template pixel `p` (see the header comment).
 cv::Point3d ModulePoint(const cv::Point2d& p, cv::Size template_size, const PhysicalSize& size);
 
+// Angle of the rotation from `a` to `b`, degrees.
+double RotationAngleDeg(const cv::Matx33d& a, const cv::Matx33d& b);
+
 // Frame pixels of module-frame points (millimetres) seen by `camera` in `pose`, through its
 // lens (e.g. to draw the module's axes). Internal when OpenCV refuses the input.
 absl::StatusOr<std::vector<cv::Point2d>> ProjectModulePoints(const CameraIntrinsics& camera,
                                                              const Pose& pose,
                                                              absl::Span<const cv::Point3d> points);
+
+// What a face's pose is fitted to and judged on (PoseEstimator::Estimate): the template's
+// outline corners and its inliers' template points in the face frame (millimetres, z = 0) with
+// where the detection's homography puts them (fit), and the inliers with their frame pixels as
+// found (measured; the fitted ones where there are no inliers).
+struct PoseCorrespondences {
+  std::vector<cv::Point3d> fit_object;
+  std::vector<cv::Point2d> fit_image;
+  std::vector<cv::Point3d> measured_object;
+  std::vector<cv::Point2d> measured_image;
+};
+
+// The correspondences of `detection` of template `t`, whose physical_size must be set.
+PoseCorrespondences PosePoints(const Detection& detection, const Template& t);
 
 class PoseEstimator {
  public:

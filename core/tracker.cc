@@ -11,6 +11,7 @@
 #include "absl/strings/str_cat.h"
 #include "core/cv_guard.h"
 #include "core/extractor.h"
+#include "core/module_pose.h"
 #include "core/outline.h"
 #include "core/photometric_refinement.h"
 #include "core/pose.h"
@@ -160,15 +161,32 @@ absl::StatusOr<std::unique_ptr<Tracker>> Tracker::Create(const Identifier* ident
   return std::unique_ptr<Tracker>(new Tracker(identifier, options));
 }
 
+namespace {
+
+// What a whole frame is identified with in a stream: the faces of the modules are tracked as
+// templates (with the inlier pairs their module poses are fitted to), and their detections
+// become module detections once the frame's are all known.
+IdentifyOptions FacesOnly(const IdentifyOptions& identify_options) {
+  IdentifyOptions faces = identify_options;
+  if (!faces.modules.empty()) {
+    faces.include_inlier_pairs = faces.include_inlier_pairs || faces.camera.has_value();
+    faces.modules.clear();
+  }
+  return faces;
+}
+
+}  // namespace
+
 absl::StatusOr<TrackedFrame> Tracker::Track(const cv::Mat& frame,
                                             absl::Span<const Template* const> templates,
                                             const IdentifyOptions& identify_options) {
   for (const Template* t : templates) {
     if (t == nullptr) return absl::InvalidArgumentError("track: null template");
   }
+  const IdentifyOptions faces = FacesOnly(identify_options);
   absl::MutexLock lock(&mu_);
   return Run(frame, templates, identify_options,
-             [&] { return identifier_->Identify(frame, templates, identify_options); });
+             [&] { return identifier_->Identify(frame, templates, faces); });
 }
 
 absl::StatusOr<TrackedFrame> Tracker::Track(const cv::Mat& frame, const TemplateIndex& index,
@@ -176,9 +194,10 @@ absl::StatusOr<TrackedFrame> Tracker::Track(const cv::Mat& frame, const Template
   std::vector<const Template*> templates;
   templates.reserve(index.templates().size());
   for (const auto& t : index.templates()) templates.push_back(t.get());
+  const IdentifyOptions faces = FacesOnly(identify_options);
   absl::MutexLock lock(&mu_);
   return Run(frame, templates, identify_options,
-             [&] { return identifier_->Identify(frame, index, identify_options); });
+             [&] { return identifier_->Identify(frame, index, faces); });
 }
 
 void Tracker::Skip(int frames) {
@@ -191,16 +210,18 @@ absl::Status Tracker::IdentifyDeferred(absl::Span<const Template* const> templat
   for (const Template* t : templates) {
     if (t == nullptr) return absl::InvalidArgumentError("track: null template");
   }
-  return RunDeferred(identify_options, [&](const cv::Mat& gray, const IdentifyOptions& options) {
-    return identifier_->Identify(gray, templates, options);
-  });
+  return RunDeferred(FacesOnly(identify_options),
+                     [&](const cv::Mat& gray, const IdentifyOptions& options) {
+                       return identifier_->Identify(gray, templates, options);
+                     });
 }
 
 absl::Status Tracker::IdentifyDeferred(const TemplateIndex& index,
                                        const IdentifyOptions& identify_options) {
-  return RunDeferred(identify_options, [&](const cv::Mat& gray, const IdentifyOptions& options) {
-    return identifier_->Identify(gray, index, options);
-  });
+  return RunDeferred(FacesOnly(identify_options),
+                     [&](const cv::Mat& gray, const IdentifyOptions& options) {
+                       return identifier_->Identify(gray, index, options);
+                     });
 }
 
 void Tracker::CancelDeferred() {
@@ -355,6 +376,26 @@ absl::StatusOr<TrackedFrame> Tracker::Run(const cv::Mat& frame,
     return pa != pb ? pa < pb : a.score > b.score;
   });
   answer.result.detections = std::move(found);
+  if (!identify_options.modules.empty()) {
+    const Clock::time_point modules_begin = Clock::now();
+    // Fitted where the tracks are followed: on the rectified image with a lens.
+    IdentifyOptions on_canvas = identify_options;
+    if (lens) on_canvas.camera = lens->canvas_camera();
+    IAMRI_RETURN_IF_ERROR(FinishModules(gray, templates, on_canvas, &answer.result));
+    tracking_ms += MillisecondsSince(modules_begin);
+  }
+  if (lens) {
+    IAMRI_RETURN_IF_ERROR(internal::GuardOpenCv("tracking", [&]() -> absl::Status {
+      const auto to_frame = [&](Detection& d) {
+        lens->ToFrame(templates[TemplatePosition(templates, d.template_id)]->outline, &d);
+      };
+      for (Detection& d : answer.result.detections) to_frame(d);
+      for (ModuleDetection& m : answer.result.modules) {
+        for (Detection& d : m.face_detections) to_frame(d);
+      }
+      return absl::OkStatus();
+    }));
+  }
   answer.result.timings.tracking_ms = tracking_ms;
   answer.result.timings.total_ms = MillisecondsSince(begin);
   return answer;
@@ -372,7 +413,10 @@ absl::Status Tracker::FinishDetections(absl::Span<const Template* const> templat
     for (Detection& d : *found) {
       if (d.tracked) tracked.push_back(std::move(d));
     }
-    poses.AddPoses(templates, identify_options.include_inlier_pairs, &tracked);
+    // Module poses are fitted to the faces' inliers (FinishModules clears them).
+    poses.AddPoses(templates,
+                   identify_options.include_inlier_pairs || !identify_options.modules.empty(),
+                   &tracked);
     size_t next = 0;
     for (Detection& d : *found) {
       if (d.tracked) d = std::move(tracked[next++]);
@@ -380,13 +424,118 @@ absl::Status Tracker::FinishDetections(absl::Span<const Template* const> templat
   } else if (!identify_options.include_inlier_pairs) {
     for (Detection& d : *found) d.inlier_pairs.clear();
   }
-  if (lens == nullptr) return absl::OkStatus();
-  return internal::GuardOpenCv("tracking", [&]() -> absl::Status {
-    for (Detection& d : *found) {
-      lens->ToFrame(templates[TemplatePosition(templates, d.template_id)]->outline, &d);
+  return absl::OkStatus();
+}
+
+absl::Status Tracker::FinishModules(const cv::Mat& gray,
+                                    absl::Span<const Template* const> templates,
+                                    const IdentifyOptions& identify_options,
+                                    IdentifyResult* result) {
+  const IdentifierOptions& options = identifier_->options();
+  std::vector<std::optional<Pose>> others;
+  IAMRI_RETURN_IF_ERROR(AddModules(identify_options, options.module_pose, options.pose,
+                                   options.max_instances, gray, options.refinement, templates,
+                                   result, &others));
+  const double threshold = 2.0 * std::log(options.pose.ambiguity_ratio);
+  std::vector<bool> continued(module_tracks_.size(), false);
+  for (size_t i = 0; i < result->modules.size(); ++i) {
+    ModuleDetection& m = result->modules[i];
+    const int track = ModuleTrackOf(m, continued);
+    continued.resize(module_tracks_.size(), false);
+    ModuleTrack& t = module_tracks_[track];
+    continued[track] = true;
+    t.last_given = given_frames_;
+    t.face_tracks.clear();
+    for (const Detection& d : m.face_detections) {
+      if (d.track_id > 0) t.face_tracks.push_back(d.track_id);
     }
-    return absl::OkStatus();
-  });
+    m.track_id = t.id;
+    if (m.module_pose) Settle(threshold, others[i], &t, &*m.module_pose);
+  }
+  // Module tracks unseen for longer than a face track may stay lost are forgotten.
+  std::vector<ModuleTrack> kept;
+  for (ModuleTrack& t : module_tracks_) {
+    if (given_frames_ - t.last_given <= options_.max_lost_frames + 1) kept.push_back(std::move(t));
+  }
+  module_tracks_ = std::move(kept);
+  if (!identify_options.include_inlier_pairs) ClearInlierPairs(result);
+  return absl::OkStatus();
+}
+
+int Tracker::ModuleTrackOf(const ModuleDetection& m, const std::vector<bool>& continued) {
+  for (size_t i = 0; i < module_tracks_.size(); ++i) {
+    const ModuleTrack& t = module_tracks_[i];
+    if (continued[i] || t.module_id != m.module_id) continue;
+    for (const Detection& d : m.face_detections) {
+      if (d.track_id > 0 && std::find(t.face_tracks.begin(), t.face_tracks.end(), d.track_id) !=
+                                t.face_tracks.end()) {
+        return static_cast<int>(i);
+      }
+    }
+  }
+  ModuleTrack t;
+  t.id = next_track_id_++;
+  t.module_id = m.module_id;
+  module_tracks_.push_back(std::move(t));
+  return static_cast<int>(module_tracks_.size()) - 1;
+}
+
+namespace {
+
+// `branch` (newest rotation first) continued one frame at its last angular velocity.
+cv::Matx33d PredictRotation(const std::vector<cv::Matx33d>& branch) {
+  if (branch.size() < 2) return branch.front();
+  return branch[0] * branch[1].t() * branch[0];
+}
+
+// `branch` with `rotation` as its newest.
+void Extend(const cv::Matx33d& rotation, std::vector<cv::Matx33d>* branch) {
+  branch->insert(branch->begin(), rotation);
+  if (branch->size() > 2) branch->pop_back();
+}
+
+}  // namespace
+
+void Tracker::Settle(double threshold, const std::optional<Pose>& other, ModuleTrack* track,
+                     Pose* pose) {
+  if (!other) {
+    // Both solutions are one pose (a face seen straight on, or joined by refinement): nothing to
+    // weigh, nothing ambiguous; both branches pass through it.
+    Extend(pose->rotation, &track->chosen);
+    Extend(pose->rotation, &track->alternative);
+    pose->ambiguous = false;
+    return;
+  }
+  // This frame's evidence for `pose` over `other`: the log of the ratio of their mean squared
+  // errors (the single-frame rule's ratio, squared).
+  const double evidence = 2.0 * std::log(std::max(other->reprojection_px, 1e-9) /
+                                         std::max(pose->reprojection_px, 1e-9));
+  bool on_chosen = true;
+  if (track->chosen.empty()) {
+    track->evidence = 0.0;
+  } else {
+    // Which branch this frame's pose continues: the one whose prediction is nearer.
+    const cv::Matx33d chosen = PredictRotation(track->chosen);
+    const cv::Matx33d alternative =
+        track->alternative.empty() ? chosen : PredictRotation(track->alternative);
+    on_chosen = RotationAngleDeg(pose->rotation, chosen) +
+                    RotationAngleDeg(other->rotation, alternative) <=
+                RotationAngleDeg(pose->rotation, alternative) +
+                    RotationAngleDeg(other->rotation, chosen);
+  }
+  track->evidence += on_chosen ? evidence : -evidence;
+  Extend(on_chosen ? pose->rotation : other->rotation, &track->chosen);
+  Extend(on_chosen ? other->rotation : pose->rotation, &track->alternative);
+  const double cap = kMaxModuleEvidence * threshold;
+  track->evidence = std::clamp(track->evidence, -cap, cap);
+  if (track->evidence < 0.0) {
+    // The history prefers the other branch.
+    track->evidence = -track->evidence;
+    std::swap(track->chosen, track->alternative);
+    on_chosen = !on_chosen;
+  }
+  if (!on_chosen) *pose = *other;
+  pose->ambiguous = track->evidence < threshold;
 }
 
 bool Tracker::KeepForDeferral(const cv::Mat& gray, std::shared_ptr<const Lens> lens, bool due) {

@@ -217,11 +217,45 @@ class Tracker {
   absl::Status RunDeferred(const IdentifyOptions& identify_options, const FrameDetection& detect)
       ABSL_LOCKS_EXCLUDED(mu_);
   // The poses of the tracked detections in `found` (the whole frame's have theirs) with a
-  // camera; their inlier pairs dropped unless asked for. With a `lens` (may be null) `found`
-  // is on its canvas and is then reported in the frame (Lens::ToFrame).
+  // camera; their inlier pairs dropped unless asked for (kept for the modules' poses). With a
+  // `lens` (may be null) `found` is on its canvas (Run reports the answer in the frame at the
+  // end, Lens::ToFrame).
   absl::Status FinishDetections(absl::Span<const Template* const> templates,
                                 const IdentifyOptions& identify_options, const Lens* lens,
                                 std::vector<Detection>* found) const;
+  // A module seen in the stream (issue 35): the face tracks it was last seen with, and its two
+  // planar solutions followed as branches with the evidence for the chosen one.
+  struct ModuleTrack {
+    int64_t id = 0;
+    std::string module_id;
+    std::vector<int64_t> face_tracks;
+    int64_t last_given = 0;
+    // The last two rotations of each branch (the chosen and the other planar solution), the
+    // newest first: each is predicted at constant angular velocity, so that the branches keep
+    // their identities where they cross (a face seen straight on, where both solutions meet).
+    std::vector<cv::Matx33d> chosen;
+    std::vector<cv::Matx33d> alternative;
+    // Sum over the frames of 2 log(other's RMS error / chosen's), capped at
+    // kMaxModuleEvidence times the single-frame threshold 2 log(PoseOptions::ambiguity_ratio);
+    // the pose is ambiguous while it is below that threshold.
+    double evidence = 0.0;
+  };
+  static constexpr double kMaxModuleEvidence = 4.0;
+  // The module detections of IdentifyOptions::modules among result's detections (AddModules,
+  // on `gray`), each continuing its module track (or a new one), its planar ambiguity settled
+  // by the track's history (Settle); the inlier pairs dropped unless asked for.
+  absl::Status FinishModules(const cv::Mat& gray, absl::Span<const Template* const> templates,
+                             const IdentifyOptions& identify_options, IdentifyResult* result)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // The index in module_tracks_ of the track `m` continues (one of its face tracks; not one
+  // `continued` already), or of a new one.
+  int ModuleTrackOf(const ModuleDetection& m, const std::vector<bool>& continued)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Adds this frame's evidence (pose against its other planar solution) to `track`'s branches,
+  // and makes `pose` the chosen branch's solution, ambiguous while the evidence is short of
+  // `threshold`.
+  static void Settle(double threshold, const std::optional<Pose>& other, ModuleTrack* track,
+                     Pose* pose);
   // Forgets tracks that are lost too long or whose template is not among `templates`, and
   // predicts the others.
   void PrepareTracks(absl::Span<const Template* const> templates, cv::Size frame_size)
@@ -346,6 +380,7 @@ class Tracker {
   int64_t next_track_id_ ABSL_GUARDED_BY(mu_) = 1;
   cv::Size frame_size_ ABSL_GUARDED_BY(mu_);
   std::vector<TrackState> tracks_ ABSL_GUARDED_BY(mu_);
+  std::vector<ModuleTrack> module_tracks_ ABSL_GUARDED_BY(mu_);
   // The optical-flow pyramid of this frame (kOpticalFlow).
   std::shared_ptr<const std::vector<cv::Mat>> pyramid_ ABSL_GUARDED_BY(mu_);
   // defer_full_frames: the newest frame; whether a whole frame is deferred and not yet

@@ -33,6 +33,8 @@ iamri_add_test(template_index_test template_index_test.cc)
 iamri_add_test(pose_test pose_test.cc)
 iamri_add_test(lens_test lens_test.cc)
 target_link_libraries(lens_test PRIVATE iamri_bench_lib)  # The bench's fisheye renderer.
+iamri_add_test(module_pose_test module_pose_test.cc)
+target_link_libraries(module_pose_test PRIVATE iamri_bench_lib)  # The generated box module.
 iamri_add_test(tracker_test tracker_test.cc)
 iamri_add_test(parallel_test parallel_test.cc)
 target_link_libraries(parallel_test PRIVATE absl::synchronization)  # absl::Barrier.

@@ -1,0 +1,151 @@
+// Module pose (issue 35): a module is a body with several faces (types.h Module), each a
+// template placed on it. The detections of its faces in one frame become one module detection
+// whose pose (the module frame in the camera frame) is fitted jointly to the points of every face
+// seen, each face's points carried through its placement into the module frame:
+//   1. starts: both planar solutions (IPPE, cv::solvePnPGeneric) of each face alone, carried
+//      through the face's placement;
+//   2. each start refined by Levenberg-Marquardt (cv::solvePnPRefineLM) on all the faces' points
+//      at once: with two faces or more the points are not coplanar, and the wrong planar
+//      solution of one face does not explain the other;
+//   3. the refined start with the lowest RMS error on the fitted points is the pose; it is
+//      ambiguous when another, rotated by more than PoseOptions::same_solution_deg, explains the
+//      measured points about as well (PoseOptions::ambiguity_ratio, the rule of core/pose.h).
+// The points are those core/pose.h fits one face to (PosePoints): each face's outline corners
+// and inliers where its photometrically refined homography puts them, judged on the inliers as
+// found. Several instances of one module (identical modules in view) are told apart by the fit
+// itself: a face joins the instance whose joint pose explains it (FindModules).
+//
+// Thread-safety: a ModulePoseEstimator is immutable; its methods may be called from any thread.
+#ifndef IAMRI_CORE_MODULE_POSE_H_
+#define IAMRI_CORE_MODULE_POSE_H_
+
+#include <memory>
+#include <opencv2/core.hpp>
+#include <optional>
+#include <utility>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/types/span.h"
+#include "core/photometric_refinement.h"
+#include "core/pose.h"
+#include "core/types.h"
+
+namespace iamri {
+
+struct Template;  // core/identifier.h
+
+struct ModulePoseOptions {
+  // A face detection joins a module instance when the joint pose of the instance with it
+  // reprojects each of its faces' fitted points within this RMS error (pixels). The fitted
+  // points follow refined homographies, which one pose explains to a small fraction of a pixel
+  // when they belong to one body; a face of another instance (or a false detection) misses by
+  // tens of pixels.
+  double max_face_reprojection_px = 2.0;
+  // Levenberg-Marquardt iterations of the joint refinement of each start.
+  int refine_iterations = 30;
+  // The module look: a face of a posed module that no detection found (seen edge-on, or too
+  // small for the frame's features) is looked for where the module pose puts it, by the
+  // photometric refinement from that prediction (core/photometric_refinement.h, which verifies
+  // it as it verifies every detection), when it faces the camera within look_max_incidence_deg
+  // and is at least look_min_width_px wide. Each planar solution of an ambiguous pose is looked
+  // from: the wrong one puts the other faces where they are not.
+  bool look_for_faces = true;
+  double look_max_incidence_deg = 80.0;
+  double look_min_width_px = 32.0;
+
+  absl::Status Validate() const;
+};
+
+// A face seen in a frame: its placement on the module and the points of its detection.
+struct FaceView {
+  RigidTransform placement;    // Face frame -> module frame.
+  PoseCorrespondences points;  // Face frame (PosePoints).
+};
+
+// A joint fit: the pose, and the best other solution that is a different pose (rotated by more
+// than PoseOptions::same_solution_deg), when there is one, with its own reprojection error (a
+// stream weighs the two over its frames, core/tracker.h).
+struct ModuleFit {
+  Pose pose;
+  std::optional<Pose> other;
+  // RMS error of each face's fitted points under `pose`, in the order of the faces given.
+  std::vector<double> face_fit_rms;
+};
+
+class ModulePoseEstimator {
+ public:
+  // InvalidArgument for bad options or intrinsics.
+  static absl::StatusOr<ModulePoseEstimator> Create(const ModulePoseOptions& options,
+                                                    const PoseOptions& pose_options,
+                                                    const CameraIntrinsics& camera);
+
+  // The module pose fitted to `faces` (at least one). Internal when OpenCV finds no solution.
+  absl::StatusOr<ModuleFit> Fit(absl::Span<const FaceView> faces) const;
+
+  const ModulePoseOptions& options() const { return options_; }
+  const CameraIntrinsics& camera() const { return camera_; }
+  // One face's own pose (core/pose.h).
+  const PoseEstimator& face_poses() const { return face_poses_; }
+
+ private:
+  ModulePoseEstimator(const ModulePoseOptions& options, const PoseOptions& pose_options,
+                      const CameraIntrinsics& camera, PoseEstimator face_poses)
+      : options_(options),
+        pose_options_(pose_options),
+        camera_(camera),
+        face_poses_(std::move(face_poses)) {}
+
+  ModulePoseOptions options_;
+  PoseOptions pose_options_;
+  CameraIntrinsics camera_;
+  PoseEstimator face_poses_;
+};
+
+// What FindModules works with beside the detections.
+struct ModuleSearch {
+  // With a camera: the instances are told apart and posed. Null: no poses.
+  const ModulePoseEstimator* estimator = nullptr;
+  int max_instances = 1;
+  // The frame (8-bit gray) and the refinement options of the module look; an empty frame or a
+  // disabled refinement looks for no face.
+  cv::Mat frame;
+  RefinementOptions refinement;
+};
+
+// Moves the detections of the faces of `modules` (templates found by id among `templates`)
+// out of `detections` into module detections, per module in the given order, most inliers
+// first. With an estimator the face detections are grouped into at most max_instances
+// instances by their joint fit, each instance gets the faces its module look finds and its
+// module_pose (a face detection that joins no instance and finds no room for its own stays in
+// `detections`); without, each module seen gets one detection of the best detection of each
+// face, without a pose. The face detections need their inlier pairs (the points of the fit). A
+// face found by the module look has no matches and no inliers, and its ECC correlation as score.
+// `others` (optional) as in AddModules.
+std::vector<ModuleDetection> FindModules(absl::Span<const std::shared_ptr<const Module>> modules,
+                                         absl::Span<const Template* const> templates,
+                                         const ModuleSearch& search,
+                                         std::vector<Detection>* detections,
+                                         std::vector<std::optional<Pose>>* others = nullptr);
+
+// IdentifyOptions::modules found among `result`'s detections (FindModules, with a pose when
+// IdentifyOptions::camera is set and with guidance when camera_mount is too, core/guidance.h),
+// into result->modules. InvalidArgument for an invalid module or mount, or bad options.
+// `frame` and `refinement` as in ModuleSearch. `others` (optional) receives per module
+// detection its pose's other planar solution (ModuleFit::other), when it has one.
+absl::Status AddModules(const IdentifyOptions& identify_options, const ModulePoseOptions& options,
+                        const PoseOptions& pose_options, int max_instances, const cv::Mat& frame,
+                        const RefinementOptions& refinement,
+                        absl::Span<const Template* const> templates, IdentifyResult* result,
+                        std::vector<std::optional<Pose>>* others = nullptr);
+
+// Validates IdentifyOptions::modules (ValidateModule) and camera_mount.
+absl::Status ValidateModuleOptions(const IdentifyOptions& identify_options);
+
+// Clears the inlier pairs of every detection of `result`, module faces' included.
+void ClearInlierPairs(IdentifyResult* result);
+
+}  // namespace iamri
+
+#endif  // IAMRI_CORE_MODULE_POSE_H_

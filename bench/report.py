@@ -71,6 +71,17 @@ TARGET_POSE_TRANSLATION_PCT = 1.0
 POSE_BOUND_DEG = 2.0
 POSE_BOUND_PCT = 2.0
 TARGET_FISHEYE_POSED_PCT = 90.0
+# Issue 35: module poses and guidance.
+TARGET_MODULE_POSED_SHARE = 0.95
+TARGET_MODULE_ROTATION_DEG = 1.0
+TARGET_MODULE_TRANSLATION_PCT = 1.0
+TARGET_MODULE_TWO_FACE_ROTATION_DEG = 0.15
+TARGET_MODULE_AMBIGUOUS_SHARE = 0.05
+TARGET_GUIDANCE_ANGLE_DEG = 0.3
+TARGET_GUIDANCE_DISTANCE_PCT = 0.5
+MODULE_RANGE_MM = (700.0, 3400.0)
+MODULE_FAR_PX = 120.0
+MODULE_SETTLE_FRAMES = 10
 PLOT_DPI = 72
 # Inlier matches drawn per frame in the identification plot (the rest are subsampled away).
 MAX_DRAWN_MATCHES = 60
@@ -764,6 +775,124 @@ class Report:
                 else "no"])
         return "\n".join(out)
 
+    def section_modules(self):
+        rows = read_optional(os.path.join(self.results, "modules_frames.csv"))
+        stream = read_optional(os.path.join(self.results, "modules_stream.csv"))
+        if not rows:
+            return "## Modules as bodies (issue 35)\n\nNot run (bench/iamri_bench_modules).\n"
+
+        def median(values):
+            values = sorted(v for v in values if not math.isnan(v))
+            if not values:
+                return math.nan
+            mid = len(values) // 2
+            return values[mid] if len(values) % 2 else 0.5 * (values[mid - 1] + values[mid])
+
+        def within(r, rot, tr):
+            return num(r[rot]) <= TARGET_MODULE_ROTATION_DEG and \
+                num(r[tr]) <= TARGET_MODULE_TRANSLATION_PCT
+
+        def row(label, sel):
+            posed = [r for r in sel if r["found"] == "1"]
+            good = sum(within(r, "rotation_deg", "translation_pct") for r in posed)
+            base = [r for r in sel if r["baseline_found"] == "1"]
+            base_good = sum(within(r, "baseline_rotation_deg", "baseline_translation_pct")
+                            for r in base)
+            amb = sum(r["ambiguous"] == "1" for r in posed)
+            faces = sum(int(r["faces_used"]) for r in posed)
+            return [f"**{label}**", str(len(sel)), str(len(posed)),
+                    f"{good} ({fmt(100 * ratio(good, len(sel)), 0)} %)",
+                    f"{fmt(median([num(r['rotation_deg']) for r in posed]), 3)}° / "
+                    f"{fmt(max([num(r['rotation_deg']) for r in posed], default=math.nan), 1)}°",
+                    f"{fmt(median([num(r['translation_pct']) for r in posed]), 3)} %",
+                    f"{amb} ({fmt(100 * ratio(amb, len(posed)), 0)} %)",
+                    fmt(ratio(faces, len(posed)), 2),
+                    f"{base_good} ({fmt(100 * ratio(base_good, len(sel)), 0)} %), "
+                    f"{fmt(median([num(r['baseline_rotation_deg']) for r in base]), 3)}°"]
+
+        one = [r for r in rows if r["faces_in_view"] == "1"]
+        two = [r for r in rows if int(r["faces_in_view"]) >= 2]
+        far = [r for r in rows if num(r["largest_face_px"]) <= MODULE_FAR_PX]
+        body = [row("One face in view", one), row("Two faces in view", two),
+                row(f"Far (≤ {MODULE_FAR_PX:.0f} px)", far), row("All views", rows)]
+        out = ["## Modules as bodies (issue 35, bench/iamri_bench_modules)\n",
+               f"A generated box module (bench/module_scene.h: 425 × 270 × 180 mm, 5 faces "
+               f"textured with opencv-doc photographs, rendered far to near so that faces hide "
+               f"one another as a solid box's do) seen from {len(rows)} viewpoints all around it "
+               f"(in turn: straight at one face ±20°, at a vertical edge ±12°, at a side and the "
+               f"top 35–50° up), 0.5–3.4 m away, through the envelope camera (848 × 800, f = 620 "
+               f"px) mounted on an observer (100 mm forward, 300 mm up, 10° down), with a slight "
+               f"blur and noise. A face is in view when it faces the camera within 75°; far rows "
+               f"are those whose largest face in view is at most {MODULE_FAR_PX:.0f} px wide. "
+               f"Each frame is identified with the module (IdentifyOptions::modules, camera and "
+               f"mount): the module pose is fitted to every face seen (core/module_pose.h, with "
+               f"the module look for undetected faces). Scored against the true module pose: "
+               f"rotation error (angle of R_est^T R_true), translation error (% of the true "
+               f"distance). Posed within: 1° and 1 %, of all the row's frames. The last column "
+               f"is a user scripting the single-face command line: the face with most inliers, "
+               f"its own pose carried through its placement.\n",
+               table(["Row", "Frames", "Posed", "Within 1° and 1 %", "Rotation median / max",
+                      "Translation median", "Ambiguous", "Faces per pose",
+                      "Face by face: within, median"], body)]
+        ranged = [r for r in rows if MODULE_RANGE_MM[0] <= num(r["distance_mm"])
+                  <= MODULE_RANGE_MM[1]]
+        ranged_good = sum(r["found"] == "1" and within(r, "rotation_deg", "translation_pct")
+                          for r in ranged)
+        multi = [r for r in rows if r["found"] == "1" and int(r["faces_used"]) >= 2]
+        multi_rot = median([num(r["rotation_deg"]) for r in multi])
+        guided = [r for r in rows if r["guidance_distance_pct"] != ""]
+        g = {k: median([num(r[k]) for r in guided]) for k in
+             ("guidance_distance_pct", "guidance_bearing_deg", "guidance_elevation_deg",
+              "guidance_yaw_deg")}
+        out.append(table(["Guidance (posed frames)", "Distance", "Bearing", "Elevation", "Yaw"],
+                         [[f"median error over {len(guided)} frames",
+                           f"{fmt(g['guidance_distance_pct'], 3)} %",
+                           f"{fmt(g['guidance_bearing_deg'], 3)}°",
+                           f"{fmt(g['guidance_elevation_deg'], 3)}°",
+                           f"{fmt(g['guidance_yaw_deg'], 3)}°"]]))
+        self.targets.append([
+            "Modules: ≥ 95 % of frames at 0.7–3.4 m posed within 1° and 1 % of the distance",
+            f"{ranged_good} of {len(ranged)} ({fmt(100 * ratio(ranged_good, len(ranged)), 0)} %)",
+            "yes" if ratio(ranged_good, len(ranged)) >= TARGET_MODULE_POSED_SHARE else "no"])
+        self.targets.append([
+            "Modules: median rotation error ≤ 0.15° where two or more faces are seen",
+            f"{fmt(multi_rot, 3)}° ({len(multi)} frames)",
+            "yes" if multi_rot <= TARGET_MODULE_TWO_FACE_ROTATION_DEG else "no"])
+        self.targets.append([
+            "Guidance: bearing and elevation within 0.3°, distance within 0.5 % (median)",
+            f"bearing {fmt(g['guidance_bearing_deg'], 3)}°, elevation "
+            f"{fmt(g['guidance_elevation_deg'], 3)}°, distance "
+            f"{fmt(g['guidance_distance_pct'], 3)} %",
+            "yes" if max(g["guidance_bearing_deg"], g["guidance_elevation_deg"])
+            <= TARGET_GUIDANCE_ANGLE_DEG and g["guidance_distance_pct"]
+            <= TARGET_GUIDANCE_DISTANCE_PCT else "no"])
+        if stream:
+            after = [r for r in stream if int(r["frame"]) >= MODULE_SETTLE_FRAMES]
+            posed = [r for r in after if r["found"] == "1"]
+            amb = sum(r["ambiguous"] == "1" for r in posed)
+            single = sum(r["single_ambiguous"] == "1" for r in posed)
+            wrong = sum(num(r["rotation_deg"]) > TARGET_MODULE_ROTATION_DEG for r in posed)
+            widths = [num(r["largest_face_px"]) for r in stream]
+            out.append(
+                f"Stream: {len(stream)} frames (30 fps) through core/tracker.h of the far module "
+                f"(its side {fmt(min(widths), 0)}–{fmt(max(widths), 0)} px wide) while the "
+                f"observer circles it, one face in view. After frame {MODULE_SETTLE_FRAMES}:\n")
+            out.append(table(["Stream", "Frames posed", "Ambiguous (history)",
+                              "Ambiguous (each frame alone, where found)", "Rotation median",
+                              "Rotation error > 1°"],
+                             [[f"frames {MODULE_SETTLE_FRAMES}–{len(stream) - 1}",
+                               f"{len(posed)} of {len(after)}",
+                               f"{amb} ({fmt(100 * ratio(amb, len(posed)), 1)} %)",
+                               f"{single}",
+                               f"{fmt(median([num(r['rotation_deg']) for r in posed]), 2)}°",
+                               f"{wrong} ({fmt(100 * ratio(wrong, len(posed)), 0)} %)"]]))
+            self.targets.append([
+                "Modules: ambiguous share ≤ 5 % after frame 10 of a far module's stream",
+                f"{fmt(100 * ratio(amb, len(posed)), 1)} % ({wrong} of {len(posed)} posed frames "
+                f"off by more than 1°)",
+                "yes" if ratio(amb, len(posed)) <= TARGET_MODULE_AMBIGUOUS_SHARE else "no"])
+        return "\n".join(out)
+
     def section_templates(self):
         rows = read_optional(os.path.join(self.results, "templates.csv"))
         if not rows:
@@ -1223,7 +1352,7 @@ class Report:
                     self.section_microbench(), self.section_profile(),
                     self.section_server_load(), self.section_templates(),
                     self.section_tracking(),
-                    self.section_stream_load()]
+                    self.section_stream_load(), self.section_modules()]
         oxford = self.meta.get("oxford", "not run")
         head = [
             "# Benchmark results\n",

@@ -21,6 +21,7 @@
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "absl/strings/str_format.h"
+#include "bench/module_scene.h"
 #include "bench/synthetic.h"
 #include "tests/client/test_support.h"
 #include "tests/scene.h"
@@ -641,6 +642,80 @@ TEST_F(CliEndToEnd, BatchEndsWithTheCallAndResendsRefusedFrames) {
   for (const json& a : answers) EXPECT_EQ(a["ok"], true) << a.dump();
 }
 
+// `identify --module`: the generated box module (bench/module_scene.h) from a module file, a
+// frame of it at a known pose through a mounted camera; the module pose and guidance in the
+// JSON against truth; a malformed module file refused with its line.
+TEST(CliModules, ModuleFileOfflineWithPoseAndGuidance) {
+  absl::StatusOr<bench::BoxModule> box =
+      bench::MakeBoxModule(std::filesystem::path(DataPath("box.png")).parent_path().string(), 3);
+  ASSERT_TRUE(box.ok()) << box.status();
+  const std::string dir = MakeTempDir();
+  std::string yaml = "id: crm-box\nname: generated box\nfaces:\n";
+  for (size_t f = 0; f < box->module.faces.size(); ++f) {
+    const ModuleFace& face = box->module.faces[f];
+    const std::string image = absl::StrCat("faces/", face.id, ".png");
+    std::filesystem::create_directories(dir + "/faces");
+    ASSERT_TRUE(cv::imwrite(dir + "/" + image, box->images[f]));
+    absl::StrAppendFormat(&yaml,
+                          "  - id: %s\n    image: %s\n    size_mm: [%g, %g]\n    rotation: [%s]\n"
+                          "    translation_mm: [%g, %g, %g]\n",
+                          face.id, image, box->sizes[f].width_mm, box->sizes[f].height_mm,
+                          absl::StrJoin(face.placement.rotation.val, ", "),
+                          face.placement.translation_mm[0], face.placement.translation_mm[1],
+                          face.placement.translation_mm[2]);
+  }
+  std::ofstream(dir + "/crm.yaml") << yaml;
+  // Between the front and the left face, 1.3 m away, slightly above.
+  const double a = 40.0 * CV_PI / 180.0, e = 10.0 * CV_PI / 180.0;
+  const cv::Vec3d eye =
+      1300.0 * cv::Vec3d(std::cos(e) * std::cos(a), std::cos(e) * std::sin(a), std::sin(e));
+  const RigidTransform truth = bench::LookAt(eye, {0, 0, 0}, 0.0);
+  const bench::CameraModel camera;
+  std::vector<bench::FaceInView> seen;
+  const cv::Mat frame = bench::RenderModule(*box, camera, truth, LoadPhoto("building.jpg"), &seen);
+  const std::string frame_path = dir + "/frame.png";
+  ASSERT_TRUE(cv::imwrite(frame_path, frame));
+  const RigidTransform mount = bench::ForwardCameraMount(10.0, {100.0, 0.0, 300.0});
+  std::vector<std::string> mount_values;
+  for (double v : mount.rotation.val) mount_values.push_back(absl::StrCat(v));
+  for (double v : mount.translation_mm.val) mount_values.push_back(absl::StrCat(v));
+  const std::string intrinsics =
+      absl::StrCat(camera.focal_px, ",", camera.focal_px, ",", (camera.frame.width - 1) / 2.0, ",",
+                   (camera.frame.height - 1) / 2.0);
+  CliResult r = RunCli({"identify", "--module", dir + "/crm.yaml", "--camera", intrinsics,
+                        "--camera-mount", absl::StrJoin(mount_values, ","), "--json", frame_path});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const json line = json::parse(r.out);
+  ASSERT_EQ(line["modules"].size(), 1u) << r.out;
+  const json& m = line["modules"][0];
+  EXPECT_EQ(m["module_id"], "crm-box");
+  ASSERT_GE(m["faces"].size(), 1u);
+  EXPECT_EQ(m["faces"].size(), m["face_detections"].size());
+  cv::Matx33d rotation;
+  cv::Vec3d translation;
+  for (int i = 0; i < 9; ++i) rotation.val[i] = m["module_pose"]["rotation"][i];
+  for (int i = 0; i < 3; ++i) translation[i] = m["module_pose"]["translation_mm"][i];
+  const double cosine =
+      std::clamp((cv::trace(rotation.t() * truth.rotation) - 1.0) / 2.0, -1.0, 1.0);
+  EXPECT_LT(std::acos(cosine) * 180.0 / CV_PI, 1.0) << m.dump();
+  EXPECT_LT(cv::norm(translation - truth.translation_mm) / cv::norm(truth.translation_mm), 0.01);
+  // The guidance, from the true module pose in the observer frame.
+  const cv::Vec3d t = mount.rotation * truth.translation_mm + mount.translation_mm;
+  EXPECT_NEAR(m["guidance"]["distance_mm"].get<double>(), cv::norm(t), 0.005 * cv::norm(t));
+  EXPECT_NEAR(m["guidance"]["bearing_deg"].get<double>(), std::atan2(t[1], t[0]) * 180.0 / CV_PI,
+              0.3);
+  EXPECT_NEAR(m["guidance"]["elevation_deg"].get<double>(),
+              std::atan2(t[2], std::hypot(t[0], t[1])) * 180.0 / CV_PI, 0.3);
+  EXPECT_TRUE(m.contains("observer_pose"));
+  // A malformed file: refused, its line named.
+  std::ofstream(dir + "/bad.yaml") << "id: crm-box\nfaces:\n  - id: top\n    image: x.png\n"
+                                      "    size_mm: [425]\n";
+  r = RunCli({"identify", "--module", dir + "/bad.yaml", frame_path});
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_TRUE(absl::StrContains(r.err, "bad.yaml:5: ")) << r.err;
+  std::filesystem::remove_all(dir);
+}
+
 TEST(CliUsage, UsageErrorsExitTwo) {
   const std::vector<std::vector<std::string>> cases = {
       {},
@@ -654,6 +729,10 @@ TEST(CliUsage, UsageErrorsExitTwo) {
       {"identify", "frame.png"},  // Neither --template nor a server.
       {"identify", "--server", "localhost:1"},
       {"identify", "--template-id"},
+      {"identify", "--template", "t.png", "--module", "m.yaml", "f.png"},  // Not both.
+      {"identify", "--module", "m.yaml", "--camera-mount", "1,0,0,0,1,0,0,0,1,0,0,0", "f.png"},
+      {"identify", "--module", "m.yaml", "--camera", "600,600,400,400", "--camera-mount",
+       "1,0,0,0,1,0", "f.png"},
       {"identify", "--server", "localhost:1", "--max-instances", "0", "f.png"},
       {"identify", "--server", "localhost:1", "--deadline", "soon", "f.png"},
       {"batch"},

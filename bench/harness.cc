@@ -58,12 +58,13 @@ ABSL_FLAG(std::string, data_dir, IAMRI_DATA_DIR, "Folder of the opencv-doc photo
 ABSL_FLAG(std::string, out_dir, "build/bench-results", "Folder the CSV files are written to");
 ABSL_FLAG(std::string, sets,
           "light,scale,blur,oxford,box,env_near,env_far,env_tilt,env_blur,env_light,env_multi,"
-          "env_mixed,env_none,env_fisheye",
+          "env_mixed,env_none,env_fisheye,env_occluded,env_edge,env_steep,env_plain",
           "Comma-separated sets to run");
 ABSL_FLAG(std::string, configs,
           "default,paper,no-second-look,index,crowd,sift,orb,ablation,pose",
           "Configurations run on the envelope sets: default, paper (IAMRI presets), "
-          "no-second-look (the defaults without core/second_look.h), index (the "
+          "no-second-look (the defaults without core/second_look.h), no-template-views (the "
+          "defaults without core/template_views.h), index (the "
           "defaults through the template index; index-N: its vote forced, min_votes N; crowd: "
           "through the index beside --crowd_templates templates of other modules), sift "
           "(SIFT + MAGSAC), orb (ORB + RANSAC), ablation (env_light: enhancement off / paper / "
@@ -723,6 +724,9 @@ constexpr const char* kCrowdConfig = "crowd";
 // The defaults without the second look (core/second_look.h): what that look finds, beside what
 // it costs (bench/microbench.cc, BM_IamriIdentify/no-second-look).
 constexpr const char* kNoSecondLookConfig = "no-second-look";
+// The defaults without the template views (core/template_views.h): what they find on steep
+// faces and elsewhere, beside what they cost (BM_IamriIdentify/no-template-views).
+constexpr const char* kNoTemplateViewsConfig = "no-template-views";
 
 // What the "paper" configuration is, for the report (meta.csv).
 constexpr const char* kPaperPresetSource = "IdentifierOptions::Preset(\"paper\")";
@@ -760,6 +764,11 @@ absl::StatusOr<std::unique_ptr<ModuleFinder>> MakeFinder(const std::string& conf
   if (config == kNoSecondLookConfig) {
     IdentifierOptions options;
     options.second_look.enabled = false;
+    return IamriFinder::Create(options);
+  }
+  if (config == kNoTemplateViewsConfig) {
+    IdentifierOptions options;
+    options.template_views.enabled = false;
     return IamriFinder::Create(options);
   }
   // "crowd": the defaults through the template index, which holds --crowd_templates templates

@@ -21,7 +21,7 @@ ABSL_FLAG(int, negatives, iamri::bench::DatasetOptions().negatives,
           "Frames without a template per Light / Scale / Blur set");
 ABSL_FLAG(std::string, sets,
           "light,scale,blur,env_near,env_far,env_tilt,env_blur,env_light,env_multi,env_mixed,"
-          "env_none,env_fisheye",
+          "env_none,env_fisheye,env_occluded,env_edge,env_steep,env_plain",
           "Comma-separated sets to write");
 ABSL_FLAG(uint64_t, envelope_seed, iamri::bench::EnvelopeOptions().base_seed,
           "Base seed of the envelope sets (env_*): another seed gives other frames made the "
@@ -52,7 +52,8 @@ absl::Status WriteEnvelope(EnvelopeCase envelope_case, const std::string& data_d
                            const std::string& folder) {
   EnvelopeOptions options;
   options.base_seed = absl::GetFlag(FLAGS_envelope_seed);
-  absl::StatusOr<std::vector<ModuleTexture>> textures = LoadModuleTextures(data_dir, options);
+  absl::StatusOr<std::vector<ModuleTexture>> textures =
+      LoadEnvelopeFaces(envelope_case, data_dir, options);
   if (!textures.ok()) return textures.status();
   absl::StatusOr<std::vector<NamedImage>> backgrounds = LoadEnvelopeBackgrounds(data_dir, options);
   if (!backgrounds.ok()) return backgrounds.status();

@@ -52,10 +52,12 @@ T Check(const std::string& what, absl::StatusOr<T> value) {
 // The configurations the whole Identify is timed in: the defaults; the defaults without the
 // second look (core/second_look.h), which shows what that look costs; the paper preset
 // (IdentifierOptions::Preset("paper"): its 1000 features, no second look, no refinement, one
-// instance), the configuration the paper times against ORB.
-enum class IdentifyVariant { kDefault, kNoSecondLook, kPaper };
+// instance), the configuration the paper times against ORB; the defaults without the template
+// views (core/template_views.h), which shows what matching their features costs a frame.
+enum class IdentifyVariant { kDefault, kNoSecondLook, kPaper, kNoTemplateViews };
 constexpr IdentifyVariant kIdentifyVariants[] = {
-    IdentifyVariant::kDefault, IdentifyVariant::kNoSecondLook, IdentifyVariant::kPaper};
+    IdentifyVariant::kDefault, IdentifyVariant::kNoSecondLook, IdentifyVariant::kPaper,
+    IdentifyVariant::kNoTemplateViews};
 
 IdentifierOptions IdentifyVariantOptions(IdentifyVariant variant) {
   IdentifierOptions options;
@@ -67,6 +69,9 @@ IdentifierOptions IdentifyVariantOptions(IdentifyVariant variant) {
       break;
     case IdentifyVariant::kPaper:
       options = Check("paper preset", IdentifierOptions::Preset("paper"));
+      break;
+    case IdentifyVariant::kNoTemplateViews:
+      options.template_views.enabled = false;
       break;
   }
   return options;
@@ -340,6 +345,9 @@ void RegisterAll() {
       ->Unit(ms);
   benchmark::RegisterBenchmark("BM_IamriIdentify/paper", BM_IamriIdentify,
                                IdentifyVariant::kPaper)
+      ->Unit(ms);
+  benchmark::RegisterBenchmark("BM_IamriIdentify/no-template-views", BM_IamriIdentify,
+                               IdentifyVariant::kNoTemplateViews)
       ->Unit(ms);
 }
 

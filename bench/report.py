@@ -32,7 +32,10 @@ GENERATED = ["light", "scale", "blur"]
 # The envelope sets of issue 8 (bench/synthetic.h), in table order; what each varies is read
 # from its truth.csv (describe_envelope).
 ENVELOPE = ["env_near", "env_far", "env_tilt", "env_blur", "env_light", "env_multi", "env_mixed",
-            "env_none", "env_fisheye"]
+            "env_none", "env_fisheye", "env_occluded", "env_edge", "env_steep", "env_plain"]
+# The real views of issue 34 (the last four above): what their frames' degradation lists.
+REAL_VIEW_SHARES = [(re.compile(r"(\d+) % of the face hidden"), "hidden"),
+                    (re.compile(r"(\d+) % of the face in view"), "in view")]
 # Envelope columns: harness configuration -> heading.
 ENVELOPE_CONFIGS = [
     ("default", "IAMRI **default** (`IdentifierOptions{}`)"),
@@ -598,8 +601,17 @@ class Report:
                 values = [num(r[key]) for r in modules]
                 return f"{min(values):.{digits}f}–{max(values):.{digits}f}"
 
-            tilt = max(max(abs(num(r["tilt_x_deg"])), abs(num(r["tilt_y_deg"]))) for r in modules)
-            parts.append(f"{span('module_width_px')} px wide, tilt ≤ {tilt:.0f}°")
+            tilts = [max(abs(num(r["tilt_x_deg"])), abs(num(r["tilt_y_deg"]))) for r in modules]
+            tilt = (f"tilt {min(tilts):.0f}–{max(tilts):.0f}°" if min(tilts) >= 45
+                    else f"tilt ≤ {max(tilts):.0f}°")
+            parts.append(f"{span('module_width_px')} px wide, {tilt}")
+            if name == "env_plain":
+                parts.append("low-texture plates (rim, four bolts, a logo, a label)")
+            for pattern, label in REAL_VIEW_SHARES:
+                shares = [int(m.group(1)) for r in modules for m in [pattern.search(r["degradation"])]
+                          if m]
+                if shares:
+                    parts.append(f"{min(shares)}–{max(shares)} % of the face {label}")
             if not math.isnan(num(modules[0].get("fisheye_k1", "nan"))):
                 off_axis = max(math.degrees(math.atan2(math.hypot(num(r["tx_mm"]), num(r["ty_mm"])),
                                                        num(r["tz_mm"]))) for r in modules)
@@ -1081,8 +1093,10 @@ class Report:
                "fine ones), `BM_ExtractWith/*` the shared pipeline per extractor, "
                "`BM_IamriIdentify` the whole identification (defaults), "
                "`BM_IamriIdentify/no-second-look` the same without the second look "
-               "(core/second_look.h) and `BM_IamriIdentify/paper` with the paper preset "
-               "(1000 features, no second look, no photometric refinement, one instance).\n",
+               "(core/second_look.h), `BM_IamriIdentify/paper` with the paper preset "
+               "(1000 features, no second look, no photometric refinement, one instance) and "
+               "`BM_IamriIdentify/no-template-views` the defaults without the template views "
+               "(core/template_views.h: what matching their features costs a frame).\n",
                table(["Benchmark", "real ms", "× cv::ORB", "CPU ms", "× cv::ORB"], body)]
         if ref in cpu and "BM_ExtractIamri" in cpu:
             ratio_cpu = cpu["BM_ExtractIamri"] / cpu[ref]

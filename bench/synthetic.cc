@@ -613,6 +613,10 @@ struct CaseSpec {
   Range light_strength;     // Else drawn at random from this range (0: a mild global gain).
   Range noise_sigma;
   Range jpeg_quality;
+  // Real views (issue 34), spread evenly over the frames; 0 where the case does not vary them.
+  Range steep_tilt_deg = {0.0, 0.0};  // About one axis (alternately x and y), either sign.
+  Range occluded = {0.0, 0.0};        // Fraction of the face an occluder covers.
+  Range in_view = {0.0, 0.0};         // Fraction of the face inside the frame (cut by its edge).
 };
 
 // Moderate photometry that every frame gets: sensor noise and a light JPEG.
@@ -635,6 +639,13 @@ constexpr double kFullTiltDeg = 45.0;
 // env_fisheye's tilt about each axis, either sign.
 constexpr double kFisheyeTiltDeg = 30.0;
 constexpr Range kNoLight = {0.0, 0.0};
+// The real views of issue 34: the steep tilt (the other axis stays within a few degrees), the
+// share of the face an occluder hides, the share of a face cut by the frame's edge in view.
+constexpr Range kNoTilt = {0.0, 0.0};
+constexpr Range kEnvSteepTilt = {50.0, 75.0};
+constexpr double kSteepOtherAxisDeg = 5.0;
+constexpr Range kEnvOccluded = {0.30, 0.60};
+constexpr Range kEnvInView = {0.35, 0.70};
 
 CaseSpec SpecOf(EnvelopeCase c) {
   // width, spread, tilt, templates, instances, blur, binned light, light, noise, jpeg
@@ -663,6 +674,18 @@ CaseSpec SpecOf(EnvelopeCase c) {
     case EnvelopeCase::kFisheye:  // Widths in raw frame pixels, as the lens shows the module.
       return {{120, 300}, false, kFisheyeTiltDeg, 1, 1, 1, false, false, kNoLight, kModerateNoise,
               kModerateJpeg};
+    case EnvelopeCase::kOccluded:
+      return {{150, 300}, false, kModerateTiltDeg, 1, 1, 1, false, false, kNoLight,
+              kModerateNoise, kModerateJpeg, kNoTilt, kEnvOccluded, kNoLight};
+    case EnvelopeCase::kEdge:
+      return {{200, 400}, false, kModerateTiltDeg, 1, 1, 1, false, false, kNoLight,
+              kModerateNoise, kModerateJpeg, kNoTilt, kNoLight, kEnvInView};
+    case EnvelopeCase::kSteep:
+      return {{180, 320}, false, kSteepOtherAxisDeg, 1, 1, 1, false, false, kNoLight,
+              kModerateNoise, kModerateJpeg, kEnvSteepTilt, kNoLight, kNoLight};
+    case EnvelopeCase::kPlain:
+      return {{150, 300}, false, kModerateTiltDeg, 1, 1, 1, false, false, kNoLight,
+              kModerateNoise, kModerateJpeg};
     case EnvelopeCase::kNone:
     default:
       return {{0, 0}, false, 0.0, 0, 0, 0, false, false, {0.0, 0.8}, kModerateNoise,
@@ -755,25 +778,137 @@ struct Placement {
   std::vector<cv::Point2d> outline;  // Frame pixels.
 };
 
+// How a module is placed: its tilt (at random up to max_tilt_deg about each axis, or
+// steep_tilt_deg about one axis), and either inside the frame or with in_view_fraction of its
+// face in view (within kInViewTolerance).
+struct PlacementSpec {
+  double width_px = 0.0;
+  double max_tilt_deg = 0.0;
+  double steep_tilt_deg = 0.0;  // 0: none.
+  bool steep_about_x = false;
+  double in_view_fraction = 0.0;  // 0: inside the frame.
+};
+constexpr double kInViewTolerance = 0.02;
+// Bisection steps moving a module across the frame's edge to its in-view fraction.
+constexpr int kInViewSteps = 30;
+
+// Moves the module of `p` (centre, pose otherwise as drawn) along a random direction out of the
+// frame until `fraction` of its face stays in view; false when none does.
+bool CutByEdge(const EnvelopeOptions& o, cv::Size template_size, double fraction, cv::RNG& rng,
+               Placement* p) {
+  const cv::Size frame = o.camera.frame;
+  const double theta = rng.uniform(0.0, 2.0 * kPi);
+  const cv::Point2d start = p->pose.center_px;
+  const cv::Point2d direction(std::cos(theta), std::sin(theta));
+  const auto place = [&](double t) {
+    p->pose.center_px = start + direction * t;
+    p->homography = ModuleHomography(o.camera, o.module, p->pose, template_size);
+    p->outline = MapPoints(p->homography, RectangleOutline(template_size));
+    return InFrameFraction(p->outline, frame);
+  };
+  double lo = 0.0;
+  double hi = std::hypot(frame.width, frame.height);
+  if (place(lo) < fraction || place(hi) > fraction) return false;
+  for (int step = 0; step < kInViewSteps; ++step) {
+    const double mid = 0.5 * (lo + hi);
+    (place(mid) > fraction ? lo : hi) = mid;
+  }
+  return std::abs(place(0.5 * (lo + hi)) - fraction) < kInViewTolerance;
+}
+
 // A pose showing the module about `width_px` wide (narrower when it does not fit), inside the
-// frame and clear of the `taken` outlines.
-Placement PlaceModule(const EnvelopeOptions& o, cv::Size template_size, double width_px,
-                      double max_tilt_deg, const std::vector<std::vector<cv::Point2d>>& taken,
-                      cv::RNG& rng) {
+// frame (or cut by its edge as asked) and clear of the `taken` outlines.
+Placement PlaceModule(const EnvelopeOptions& o, cv::Size template_size, PlacementSpec spec,
+                      const std::vector<std::vector<cv::Point2d>>& taken, cv::RNG& rng) {
   const cv::Size frame = o.camera.frame;
   Placement p;
-  for (;; width_px *= kPlacementShrink) {
+  for (;; spec.width_px *= kPlacementShrink) {
     for (int attempt = 0; attempt < kPlacementTries; ++attempt) {
-      p.pose.tilt_x_deg = rng.uniform(-max_tilt_deg, max_tilt_deg);
-      p.pose.tilt_y_deg = rng.uniform(-max_tilt_deg, max_tilt_deg);
+      p.pose.tilt_x_deg = rng.uniform(-spec.max_tilt_deg, spec.max_tilt_deg);
+      p.pose.tilt_y_deg = rng.uniform(-spec.max_tilt_deg, spec.max_tilt_deg);
+      if (spec.steep_tilt_deg > 0.0) {
+        const double steep = rng.uniform(0, 2) == 0 ? spec.steep_tilt_deg : -spec.steep_tilt_deg;
+        (spec.steep_about_x ? p.pose.tilt_x_deg : p.pose.tilt_y_deg) = steep;
+      }
       p.pose.roll_deg = rng.uniform(-180.0, 180.0);
       p.pose.center_px = {rng.uniform(0.0, frame.width - 1.0), rng.uniform(0.0, frame.height - 1.0)};
-      p.pose.distance_mm = DistanceForWidth(o, p.pose, template_size, width_px);
+      // A steep module is as far as it would be that wide without its steep tilt (its width
+      // tilted about y would be foreshortened).
+      ModulePose sized = p.pose;
+      if (spec.steep_tilt_deg > 0.0) {
+        (spec.steep_about_x ? sized.tilt_x_deg : sized.tilt_y_deg) = 0.0;
+      }
+      p.pose.distance_mm = DistanceForWidth(o, sized, template_size, spec.width_px);
       p.homography = ModuleHomography(o.camera, o.module, p.pose, template_size);
       p.outline = MapPoints(p.homography, RectangleOutline(template_size));
-      if (InsideFrame(p.outline, frame) && ClearOf(p.outline, taken)) return p;
+      if (!InsideFrame(p.outline, frame) || !ClearOf(p.outline, taken)) continue;
+      if (spec.in_view_fraction > 0.0 &&
+          !CutByEdge(o, template_size, spec.in_view_fraction, rng, &p)) {
+        continue;
+      }
+      return p;
     }
   }
+}
+
+// An object in front of the module hiding `fraction` of its face (frame pixels): a rectangle
+// of a random orientation, 0.6-1.5 times the module's diameter long and wide, slid along its
+// short axis until it covers that share of `outline`.
+std::vector<cv::Point2d> PlaceOccluder(absl::Span<const cv::Point2d> outline, double fraction,
+                                       cv::RNG& rng) {
+  constexpr Range kOccluderSize = {0.6, 1.5};
+  const double diameter = PolygonDiameter(outline);
+  const double area = std::abs(SignedArea(outline));
+  const cv::Point2d centre = PolygonCentroid(outline);
+  const double theta = rng.uniform(0.0, 2.0 * kPi);
+  const cv::Point2d across(std::cos(theta), std::sin(theta));
+  const cv::Point2d along(-across.y, across.x);
+  const double half_length = 0.5 * diameter * Draw(rng, kOccluderSize) + 0.5 * diameter;
+  const double half_width = 0.5 * diameter * Draw(rng, kOccluderSize);
+  const double shift_along = rng.uniform(-0.2, 0.2) * diameter;
+  std::vector<cv::Point2d> occluder;
+  const auto place = [&](double t) {
+    const cv::Point2d c = centre + across * t + along * shift_along;
+    occluder = {c - across * half_width - along * half_length,
+                c + across * half_width - along * half_length,
+                c + across * half_width + along * half_length,
+                c - across * half_width + along * half_length};
+    return ConvexIntersectionArea(outline, occluder) / area;
+  };
+  double lo = 0.0;  // Covers the most here (or all), and nothing at hi.
+  double hi = half_width + diameter;
+  for (int step = 0; step < kInViewSteps; ++step) {
+    const double mid = 0.5 * (lo + hi);
+    (place(mid) > fraction ? lo : hi) = mid;
+  }
+  place(0.5 * (lo + hi));
+  return occluder;
+}
+
+// Paints `occluder` (frame pixels, anti-aliased edges) onto `frame` (CV_32F): every second one
+// shows a crop of the photograph `texture`, the others a flat coat with a soft shading.
+void PaintOccluder(absl::Span<const cv::Point2d> occluder, const cv::Mat& texture, bool textured,
+                   cv::RNG& rng, cv::Mat* frame) {
+  cv::Mat paint;
+  if (textured) {
+    BackgroundCrop(texture, frame->size(), rng).convertTo(paint, CV_32F);
+  } else {
+    cv::Mat ramp = Projection(frame->size(), rng.uniform(0.0, 2.0 * kPi));
+    cv::normalize(ramp, ramp, 0.0, 1.0, cv::NORM_MINMAX);
+    const double level = rng.uniform(40.0, 215.0);
+    paint = level + (ramp - 0.5) * rng.uniform(10.0, 40.0);
+  }
+  cv::Mat mask = cv::Mat::zeros(frame->size() * kSupersample, CV_8U);
+  std::vector<cv::Point> polygon;
+  for (const cv::Point2d& p : occluder) {
+    polygon.emplace_back(cvRound((p.x + 0.5) * kSupersample - 0.5),
+                         cvRound((p.y + 0.5) * kSupersample - 0.5));
+  }
+  cv::fillConvexPoly(mask, polygon, cv::Scalar(255), cv::LINE_AA);
+  cv::Mat coverage;
+  mask.convertTo(coverage, CV_32F, 1.0 / 255.0);
+  cv::resize(coverage, coverage, frame->size(), 0, 0, cv::INTER_AREA);
+  *frame = frame->mul(1.0 - coverage) + paint.mul(coverage);
 }
 
 // Gradient + spotlight + shadow band of strength s: gain = (1 - s max(ramp, band)) (1 + s spot),
@@ -952,6 +1087,14 @@ std::string EnvelopeCaseName(EnvelopeCase envelope_case) {
       return "env_none";
     case EnvelopeCase::kFisheye:
       return "env_fisheye";
+    case EnvelopeCase::kOccluded:
+      return "env_occluded";
+    case EnvelopeCase::kEdge:
+      return "env_edge";
+    case EnvelopeCase::kSteep:
+      return "env_steep";
+    case EnvelopeCase::kPlain:
+      return "env_plain";
   }
   return "unknown";
 }
@@ -1016,6 +1159,103 @@ absl::StatusOr<std::vector<ModuleTexture>> LoadModuleTextures(const std::string&
     out.push_back({photo.name, CropToAspect(photo.gray, options.module)});
   }
   return out;
+}
+
+namespace {
+
+// The plates of env_plain, millimetres on a face of the module's size drawn at this many pixels
+// per millimetre: the rim's width, the bolts' inset and radius, the logo's and the label's
+// widths.
+constexpr double kPlatePxPerMm = 3.0;
+constexpr double kPlateRimMm = 12.0;
+constexpr double kPlateBoltInsetMm = 28.0;
+constexpr double kPlateBoltRadiusMm = 9.0;
+constexpr double kPlateLogoMm = 90.0;
+constexpr double kPlateLabelWidthMm = 150.0;
+constexpr double kPlateLabelHeightMm = 45.0;
+
+// `image` resized to `width` px wide (its aspect kept) and pasted with its top-left at `at`.
+void Paste(const cv::Mat& image, int width, cv::Point at, cv::Mat* plate) {
+  const int height = std::max(1, cvRound(static_cast<double>(width) * image.rows / image.cols));
+  cv::Mat resized;
+  cv::resize(image, resized, cv::Size(width, height), 0, 0, cv::INTER_AREA);
+  const cv::Rect box = cv::Rect(at, resized.size()) & cv::Rect(0, 0, plate->cols, plate->rows);
+  resized(cv::Rect(0, 0, box.width, box.height)).copyTo((*plate)(box));
+}
+
+// Plate `k`: its coat, rim and bolts, the logo and the label (a strip of `text`).
+cv::Mat DrawPlate(int k, const cv::Mat& logo, const cv::Mat& text,
+                  const ModuleGeometry& module) {
+  const auto px = [](double mm) { return static_cast<int>(std::lround(mm * kPlatePxPerMm)); };
+  const cv::Size size(px(module.width_mm), px(module.height_mm));
+  const double coat = 95.0 + 30.0 * k;  // Each plate its own coat.
+  cv::Mat shade = Projection(size, 0.7 + 1.3 * k);
+  cv::normalize(shade, shade, -12.0, 12.0, cv::NORM_MINMAX);
+  cv::Mat plate32 = coat + shade;
+  cv::Mat plate;
+  plate32.convertTo(plate, CV_8U);
+  const cv::Scalar rim(k % 2 == 0 ? coat - 55.0 : coat + 55.0);
+  const int rim_px = px(kPlateRimMm);
+  cv::rectangle(plate, cv::Rect(0, 0, size.width, size.height), rim, 2 * rim_px);
+  cv::rectangle(plate, cv::Rect(rim_px, rim_px, size.width - 2 * rim_px, size.height - 2 * rim_px),
+                cv::Scalar(coat - 25.0), 2, cv::LINE_AA);
+  const int inset = px(kPlateBoltInsetMm);
+  for (const cv::Point c : {cv::Point(inset, inset), cv::Point(size.width - inset, inset),
+                            cv::Point(size.width - inset, size.height - inset),
+                            cv::Point(inset, size.height - inset)}) {
+    cv::circle(plate, c, px(kPlateBoltRadiusMm), cv::Scalar(60), cv::FILLED, cv::LINE_AA);
+    cv::circle(plate, c, px(kPlateBoltRadiusMm * 0.6), cv::Scalar(200), cv::FILLED, cv::LINE_AA);
+    // A hex socket, turned per plate and bolt.
+    const double turn = 0.4 * k + 0.01 * c.x;
+    std::vector<cv::Point> hex;
+    for (int v = 0; v < 6; ++v) {
+      const double a = turn + v * kPi / 3.0;
+      hex.emplace_back(c.x + cvRound(px(kPlateBoltRadiusMm * 0.35) * std::cos(a)),
+                       c.y + cvRound(px(kPlateBoltRadiusMm * 0.35) * std::sin(a)));
+    }
+    cv::fillConvexPoly(plate, hex, cv::Scalar(40), cv::LINE_AA);
+  }
+  // Logo and label on either side, which side and how high per plate.
+  const int logo_x = k % 2 == 0 ? px(45.0) : size.width - px(45.0 + kPlateLogoMm);
+  const int label_x = k % 2 == 0 ? size.width - px(45.0 + kPlateLabelWidthMm) : px(45.0);
+  Paste(logo, px(kPlateLogoMm), cv::Point(logo_x, px(60.0 + 25.0 * (k % 3))), &plate);
+  const int label_y = px(150.0 - 40.0 * (k % 3));
+  const cv::Rect label(label_x, label_y, px(kPlateLabelWidthMm), px(kPlateLabelHeightMm));
+  cv::rectangle(plate, label, cv::Scalar(235), cv::FILLED);
+  // The label's print: a strip of the page, a different one per plate.
+  const int strip_h = text.cols * label.height / label.width;
+  const int strip_y = std::min(text.rows - strip_h, (k + 1) * text.rows / 6);
+  cv::Mat strip = text(cv::Rect(0, std::max(0, strip_y), text.cols, strip_h));
+  cv::Mat printed;
+  cv::resize(strip, printed, label.size() - cv::Size(px(8.0), px(8.0)), 0, 0, cv::INTER_AREA);
+  // Dark print on the light label, whatever the page's polarity.
+  if (cv::mean(printed)[0] < 128.0) printed = 255 - printed;
+  cv::Mat print_area = plate(cv::Rect(label.tl() + cv::Point(px(4.0), px(4.0)), printed.size()));
+  cv::min(print_area, printed, print_area);
+  return plate;
+}
+
+}  // namespace
+
+absl::StatusOr<std::vector<ModuleTexture>> LoadPlainPlates(const std::string& data_dir,
+                                                           const EnvelopeOptions& options) {
+  absl::StatusOr<std::vector<NamedImage>> logos = LoadImages(data_dir, options.logos);
+  if (!logos.ok()) return logos.status();
+  absl::StatusOr<std::vector<NamedImage>> text = LoadImages(data_dir, {options.label_text});
+  if (!text.ok()) return text.status();
+  std::vector<ModuleTexture> out;
+  for (int k = 0; k < static_cast<int>(logos->size()); ++k) {
+    out.push_back({absl::StrCat("plate-", (*logos)[k].name),
+                   DrawPlate(k, (*logos)[k].gray, text->front().gray, options.module)});
+  }
+  return out;
+}
+
+absl::StatusOr<std::vector<ModuleTexture>> LoadEnvelopeFaces(EnvelopeCase envelope_case,
+                                                             const std::string& data_dir,
+                                                             const EnvelopeOptions& options) {
+  return envelope_case == EnvelopeCase::kPlain ? LoadPlainPlates(data_dir, options)
+                                               : LoadModuleTextures(data_dir, options);
 }
 
 absl::StatusOr<std::vector<NamedImage>> CrowdTemplates(const std::string& data_dir, int count,
@@ -1284,11 +1524,33 @@ cv::Mat RenderEnvelopeFrame(EnvelopeCase envelope_case, int index,
     const int width = EnvelopeTemplateWidth(envelope_case, texture, options);
     const cv::Size template_size = TemplateSize(textures[texture].face, width);
     for (int k = 0; k < instances; ++k) {
-      const double target = spec.spread_widths ? Spread(spec.width_px, index, frames)
-                                               : Draw(rng, spec.width_px);
-      const Placement p = PlaceModule(options, template_size, target, spec.max_tilt_deg, taken, rng);
+      PlacementSpec placement;
+      placement.width_px = spec.spread_widths ? Spread(spec.width_px, index, frames)
+                                              : Draw(rng, spec.width_px);
+      placement.max_tilt_deg = spec.max_tilt_deg;
+      placement.steep_tilt_deg = Spread(spec.steep_tilt_deg, index, frames);
+      placement.steep_about_x = index % 2 == 0;
+      placement.in_view_fraction = Spread(spec.in_view, index, frames);
+      const Placement p = PlaceModule(options, template_size, placement, taken, rng);
       taken.push_back(p.outline);
       CompositeFace(textures[texture].face, template_size, p.homography, &frame);
+      if (placement.in_view_fraction > 0.0) {
+        steps.push_back(absl::StrFormat("%.0f %% of the face in view",
+                                        100.0 * InFrameFraction(p.outline, frame.size())));
+      }
+      if (const double hidden = Spread(spec.occluded, index, frames); hidden > 0.0) {
+        // Never the frame's own background: the occluder stands out as an object.
+        const int photo = (background + 1 + rng.uniform(0, std::max(1, static_cast<int>(
+                                                              backgrounds.size()) - 1))) %
+                          static_cast<int>(backgrounds.size());
+        const std::vector<cv::Point2d> occluder = PlaceOccluder(p.outline, hidden, rng);
+        PaintOccluder(occluder, backgrounds[photo].gray, index % 2 == 0, rng, &frame);
+        const double covered = ConvexIntersectionArea(p.outline, occluder) /
+                               std::abs(SignedArea(p.outline));
+        steps.push_back(absl::StrFormat(
+            "%.0f %% of the face hidden by a %s occluder", 100.0 * covered,
+            index % 2 == 0 ? absl::StrCat(backgrounds[photo].name, " textured") : "flat"));
+      }
       FrameTruth t;
       t.template_name = textures[texture].name;
       t.has_template = true;

@@ -154,16 +154,23 @@ absl::StatusOr<Dataset> ReadDataset(const std::string& folder, const std::string
 
 // env_fisheye (issue 34) is rendered apart: through the T265's fisheye lens (FisheyeCamera
 // below) per pixel, not warped by a homography; its truth adds the lens's k1..k4, and its
-// homography is the rectified image's (the pinhole of the same fx, fy, cx, cy).
-enum class EnvelopeCase { kNear, kFar, kTilt, kBlur, kLight, kMulti, kMixed, kNone, kFisheye };
+// homography is the rectified image's (the pinhole of the same fx, fy, cx, cy). The other real
+// views of issue 34 follow the envelope of issue 8: kOccluded (30-60 % of the face hidden by
+// another object), kEdge (the module cut by the frame's edge, 35-70 % of its face in view),
+// kSteep (the face tilted 50-75 degrees), kPlain (low-texture plates, LoadPlainPlates).
+enum class EnvelopeCase {
+  kNear, kFar, kTilt, kBlur, kLight, kMulti, kMixed, kNone, kFisheye, kOccluded, kEdge, kSteep,
+  kPlain
+};
 
 inline constexpr EnvelopeCase kAllEnvelopeCases[] = {
-    EnvelopeCase::kNear,  EnvelopeCase::kFar,   EnvelopeCase::kTilt,  EnvelopeCase::kBlur,
-    EnvelopeCase::kLight, EnvelopeCase::kMulti, EnvelopeCase::kMixed, EnvelopeCase::kNone,
-    EnvelopeCase::kFisheye};
+    EnvelopeCase::kNear,     EnvelopeCase::kFar,   EnvelopeCase::kTilt,  EnvelopeCase::kBlur,
+    EnvelopeCase::kLight,    EnvelopeCase::kMulti, EnvelopeCase::kMixed, EnvelopeCase::kNone,
+    EnvelopeCase::kFisheye,  EnvelopeCase::kOccluded, EnvelopeCase::kEdge, EnvelopeCase::kSteep,
+    EnvelopeCase::kPlain};
 
 // "env_near", "env_far", "env_tilt", "env_blur", "env_light", "env_multi", "env_mixed",
-// "env_none", "env_fisheye".
+// "env_none", "env_fisheye", "env_occluded", "env_edge", "env_steep", "env_plain".
 std::string EnvelopeCaseName(EnvelopeCase envelope_case);
 // The inverse; InvalidArgument for any other name.
 absl::StatusOr<EnvelopeCase> ParseEnvelopeCase(absl::string_view name);
@@ -250,6 +257,10 @@ struct EnvelopeOptions {
                                     "smarties.png",  "sudoku.png",    "notes.png",
                                     "text_defocus.jpg", "aloeL.jpg",  "Blender_Suzanne1.jpg",
                                     "left01.jpg",    "licenseplate_motion.jpg", "digits.png"};
+  // The plates of env_plain: their logos and the page their labels are cut from (opencv-doc).
+  std::vector<std::string> logos = {"opencv-logo.png", "LinuxLogo.jpg", "WindowsLogo.jpg",
+                                    "opencv-logo-white.png"};
+  std::string label_text = "imageTextR.png";
   // Template widths given to the identifier are spread over this range.
   int min_template_width_px = 200;
   int max_template_width_px = 1500;
@@ -288,6 +299,15 @@ void CompositeFace(const cv::Mat& face, cv::Size template_size, const cv::Matx33
 
 absl::StatusOr<std::vector<ModuleTexture>> LoadModuleTextures(const std::string& data_dir,
                                                               const EnvelopeOptions& options);
+// The faces of env_plain: plates of the module's aspect with little texture, each a flat
+// coat with a slight shading, a rim, four bolts, one logo (options.logos) and one printed
+// label (a strip of options.label_text), laid out differently per plate.
+absl::StatusOr<std::vector<ModuleTexture>> LoadPlainPlates(const std::string& data_dir,
+                                                           const EnvelopeOptions& options);
+// The faces `envelope_case` shows: the plates for kPlain, else the textures.
+absl::StatusOr<std::vector<ModuleTexture>> LoadEnvelopeFaces(EnvelopeCase envelope_case,
+                                                             const std::string& data_dir,
+                                                             const EnvelopeOptions& options);
 absl::StatusOr<std::vector<NamedImage>> LoadEnvelopeBackgrounds(const std::string& data_dir,
                                                                 const EnvelopeOptions& options);
 

@@ -18,6 +18,9 @@ const cv::Scalar kCenterColor(0, 0, 255);
 const cv::Scalar kInlierColor(0, 220, 255);
 const cv::Scalar kTextColor(255, 255, 255);
 const cv::Scalar kFeatureColor(0, 200, 0);
+// Rejected candidates (IdentifyOptions::explain): orange, dashed.
+const cv::Scalar kRejectedColor(0, 140, 255);
+constexpr double kDashPx = 8.0;
 constexpr int kOutlineThickness = 2;
 constexpr int kCenterMarkerPx = 16;
 constexpr int kInlierRadiusPx = 2;
@@ -47,8 +50,27 @@ void DrawAxes(const Detection& d, const CameraIntrinsics& camera, cv::Mat* canva
 
 }  // namespace
 
+namespace {
+
+// `polygon` drawn closed with dashes of kDashPx, kDashPx apart.
+void DrawDashed(const std::vector<cv::Point2d>& polygon, const cv::Scalar& color, cv::Mat* canvas) {
+  for (size_t i = 0; i < polygon.size(); ++i) {
+    const cv::Point2d a = polygon[i];
+    const cv::Point2d b = polygon[(i + 1) % polygon.size()];
+    const double length = cv::norm(b - a);
+    for (double s = 0.0; s < length; s += 2.0 * kDashPx) {
+      const double e = std::min(length, s + kDashPx);
+      cv::line(*canvas, Rounded(a + (b - a) * (s / length)), Rounded(a + (b - a) * (e / length)),
+               color, kOutlineThickness, cv::LINE_AA);
+    }
+  }
+}
+
+}  // namespace
+
 cv::Mat AnnotateFrame(const cv::Mat& frame, const std::vector<Detection>& detections,
-                      const std::optional<CameraIntrinsics>& camera) {
+                      const std::optional<CameraIntrinsics>& camera,
+                      const std::vector<TemplateExplanation>& explanations) {
   cv::Mat canvas;
   if (frame.channels() == 1) {
     cv::cvtColor(frame, canvas, cv::COLOR_GRAY2BGR);
@@ -70,6 +92,15 @@ cv::Mat AnnotateFrame(const cv::Mat& frame, const std::vector<Detection>& detect
     cv::putText(canvas, d.template_id, Rounded(d.center) + cv::Point(kTextOffsetPx, -kTextOffsetPx),
                 cv::FONT_HERSHEY_SIMPLEX, kFontScale, kTextColor, 1, cv::LINE_AA);
     if (camera && d.pose) DrawAxes(d, *camera, &canvas);
+  }
+  for (const TemplateExplanation& e : explanations) {
+    for (const RejectedCandidate& c : e.rejected) {
+      if (c.outline.size() < 3) continue;
+      DrawDashed(c.outline, kRejectedColor, &canvas);
+      cv::putText(canvas, absl::StrCat(e.template_id, ": ", RejectionStageName(c.stage)),
+                  Rounded(c.center) + cv::Point(kTextOffsetPx, kTextOffsetPx),
+                  cv::FONT_HERSHEY_SIMPLEX, kFontScale, kRejectedColor, 1, cv::LINE_AA);
+    }
   }
   return canvas;
 }

@@ -15,9 +15,12 @@ namespace iamri::cli {
 // A BGR copy of `frame` (gray or BGR, 8-bit) with the detections drawn: outline in green,
 // centre as a red cross, the template id beside it, inlier frame points as yellow dots, and,
 // for a detection with a pose seen by `camera`, the module's axes from its origin (x red,
-// y green, z blue; each a third of the face's diagonal long).
+// y green, z blue; each a third of the face's diagonal long). The rejected candidates of
+// `explanations` (IdentifyOptions::explain) that have a model are drawn dashed in orange, with
+// the template id and the stage that rejected them.
 cv::Mat AnnotateFrame(const cv::Mat& frame, const std::vector<Detection>& detections,
-                      const std::optional<CameraIntrinsics>& camera = std::nullopt);
+                      const std::optional<CameraIntrinsics>& camera = std::nullopt,
+                      const std::vector<TemplateExplanation>& explanations = {});
 
 // A BGR copy of a gray template with its features drawn: a circle of each feature's patch
 // (diameter cv::KeyPoint::size) and a radius along its orientation.

@@ -126,6 +126,10 @@ bool ArgReader::IdentifyOption(const std::string& arg, client::IdentifyOptions* 
     IntValue(arg, 1, &options->max_instances);
     return true;
   }
+  if (arg == "--explain") {
+    options->explain = true;
+    return true;
+  }
   return false;
 }
 

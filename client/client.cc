@@ -224,6 +224,7 @@ void FillOptions(const IdentifyOptions& options, pb::IdentifyOptions* out) {
   for (const std::string& id : options.template_ids) out->add_template_ids(id);
   out->set_max_instances(options.max_instances);
   out->set_include_inlier_pairs(options.include_inlier_pairs);
+  out->set_explain(options.explain);
   if (options.camera) {
     pb::CameraIntrinsics* camera = out->mutable_camera();
     camera->set_fx(options.camera->fx);
@@ -250,6 +251,7 @@ Detection ToDetection(const pb::Detection& d) {
   out.matches = d.matches();
   out.inliers = d.inliers();
   out.score = d.score();
+  out.visible_fraction = d.visible_fraction();
   for (const pb::MatchPair& pair : d.inlier_pairs()) {
     out.inlier_pairs.emplace_back(cv::Point2f(pair.template_point().x(), pair.template_point().y()),
                                   cv::Point2f(pair.frame_point().x(), pair.frame_point().y()));
@@ -287,6 +289,22 @@ IdentifyResult ToResult(const pb::IdentifyResponse& response) {
   out.timings.total_ms = t.total_ms();
   out.timings.queue_ms = t.queue_ms();
   out.frame_features = response.frame_features();
+  for (const pb::TemplateExplanation& e : response.explanations()) {
+    TemplateExplanation& explanation = out.explanations.emplace_back();
+    explanation.template_id = e.template_id();
+    for (const pb::RejectedCandidate& c : e.rejected()) {
+      RejectedCandidate& candidate = explanation.rejected.emplace_back();
+      // The proto's stages follow RejectionStage's order after UNSPECIFIED.
+      candidate.stage = static_cast<RejectionStage>(std::max(0, static_cast<int>(c.stage()) - 1));
+      candidate.reason = c.reason();
+      candidate.matches = c.matches();
+      candidate.inliers = c.inliers();
+      candidate.score = c.score();
+      candidate.visible_fraction = c.visible_fraction();
+      for (const pb::Point& p : c.outline()) candidate.outline.push_back(ToPoint(p));
+      candidate.center = ToPoint(c.center());
+    }
+  }
   return out;
 }
 

@@ -55,6 +55,7 @@ Json DetectionObject(const Detection& detection) {
   out["matches"] = detection.matches;
   out["inliers"] = detection.inliers;
   out["score"] = detection.score;
+  out["visible_fraction"] = detection.visible_fraction;
   if (detection.pose) out["pose"] = PoseObject(*detection.pose);
   if (detection.track_id > 0) {
     out["track_id"] = detection.track_id;
@@ -96,6 +97,31 @@ Json TimingsObject(const StageTimings& t) {
   return out;
 }
 
+Json ExplanationsArray(const std::vector<TemplateExplanation>& explanations) {
+  Json out = Json::array();
+  for (const TemplateExplanation& e : explanations) {
+    Json rejected = Json::array();
+    for (const RejectedCandidate& c : e.rejected) {
+      Json candidate;
+      candidate["stage"] = RejectionStageName(c.stage);
+      candidate["reason"] = c.reason;
+      candidate["matches"] = c.matches;
+      candidate["inliers"] = c.inliers;
+      candidate["score"] = c.score;
+      candidate["visible_fraction"] = c.visible_fraction;
+      if (!c.outline.empty()) {
+        Json corners = Json::array();
+        for (const cv::Point2d& p : c.outline) corners.push_back(PointArray(p));
+        candidate["corners"] = std::move(corners);
+        candidate["center"] = PointArray(c.center);
+      }
+      rejected.push_back(std::move(candidate));
+    }
+    out.push_back(Json{{"template_id", e.template_id}, {"rejected", std::move(rejected)}});
+  }
+  return out;
+}
+
 std::string FrameResultJson(std::string_view frame, const IdentifyResult& result) {
   Json out;
   out["frame"] = frame;
@@ -108,6 +134,7 @@ std::string FrameResultJson(std::string_view frame, const IdentifyResult& result
     for (const ModuleDetection& m : result.modules) modules.push_back(ModuleObject(m));
     out["modules"] = std::move(modules);
   }
+  if (!result.explanations.empty()) out["explanations"] = ExplanationsArray(result.explanations);
   out["timing_ms"] = TimingsObject(result.timings);
   return JsonLine(out);
 }

@@ -18,7 +18,8 @@ using Json = nlohmann::ordered_json;
 std::string JsonLine(const Json& value);
 
 // {"template_id": ..., "template_version": v, "found": true, "homography": [...],
-//  "corners": [[x,y],...], "center": [x,y], "matches": n, "inliers": n, "score": s[, "pose":
+//  "corners": [[x,y],...], "center": [x,y], "matches": n, "inliers": n, "score": s,
+//  "visible_fraction": v[, "pose":
 //  {"rotation": [9 numbers, row-major], "translation_mm": [x,y,z], "reprojection_px": e,
 //  "ambiguous": b}]}; no "pose" key when the detection has none (no camera or no physical size).
 Json DetectionObject(const Detection& detection);
@@ -30,12 +31,19 @@ Json DetectionObject(const Detection& detection);
 //  "yaw_deg": y}][, "track_id": n]}: the keys of issue 35's interface, each when it is known.
 Json ModuleObject(const ModuleDetection& module);
 
+// [{"template_id": ..., "rejected": [{"stage": "too_few_matches" | "robust_fit" |
+//   "outline_implausible" | "verification" | "duplicate", "reason": ..., "matches": n,
+//   "inliers": n, "score": s, "visible_fraction": v[, "corners": [[x,y],...], "center": [x,y]]},
+//   ...]}, ...]: IdentifyResult::explanations (IdentifyOptions::explain).
+Json ExplanationsArray(const std::vector<TemplateExplanation>& explanations);
+
 // {"decode": ms, "pyramid": ms, ...}: every stage of StageTimings, milliseconds.
 Json TimingsObject(const StageTimings& timings);
 
 // One line of the `identify --json` output for a frame that was identified:
 // {"frame": ..., "ok": true, "detections": [...], "timing_ms": {...}}, with "modules": [...]
 // (ModuleObject) after the detections when modules were looked for.
+// With "explanations": [...] (ExplanationsArray) before "timing_ms" when the result has them.
 std::string FrameResultJson(std::string_view frame, const IdentifyResult& result);
 
 // One line for a frame that failed: {"frame": ..., "ok": false, "error": ...}.

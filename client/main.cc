@@ -17,7 +17,7 @@ constexpr int kUsageError = iamri::cli::kExitUsage;
 
 constexpr char kUsage[] =
     "usage: iamri identify --template T.png [--template-id ID] [--max-instances N] [--json]\n"
-    "                      [--annotate DIR] [--preset default|paper] [--size-mm W H]\n"
+    "                      [--explain] [--annotate DIR] [--preset default|paper] [--size-mm W H]\n"
     "                      [--camera [fisheye:]fx,fy,cx,cy[,k...] | --camera-file YAML]\n"
     "                      FRAME...\n"
     "       iamri identify --module M.yaml [--camera ... | --camera-file YAML]\n"
@@ -28,6 +28,8 @@ constexpr char kUsage[] =
     "  --preset        the identifier's configuration (default: default; paper: as published)\n"
     "  --json          one JSON object per frame and line, in input order\n"
     "  --annotate DIR  writes each frame as PNG with outline, centre, inliers (and axes) drawn\n"
+    "  --explain       also lists per template the best rejected candidates and the stage that\n"
+    "                  rejected each (drawn dashed by --annotate)\n"
     "  --size-mm W H   the template face's physical size; with a camera every detection gets\n"
     "                  its pose in millimetres\n"
     "  --camera        the frames' camera in pixels: fx,fy,cx,cy with OpenCV's pinhole\n"
@@ -47,7 +49,7 @@ constexpr char kUsage[] =
     "TLS with --tls-ca CA.pem or $IAMRI_TLS_CA, mutual TLS adding --tls-cert C.pem --tls-key\n"
     "K.pem; a role token from --token-file FILE or $IAMRI_TOKEN):\n"
     "  iamri identify --server HOST:PORT [--template-id ID ...] [--max-instances N]\n"
-    "                 [--camera ... | --camera-file YAML] [--annotate DIR] FRAME...\n"
+    "                 [--camera ... | --camera-file YAML] [--explain] [--annotate DIR] FRAME...\n"
     "  iamri template add ID IMAGE [--name NAME] [--size-mm W H] [--outline x1,y1,...]\n"
     "                 [--overwrite]\n"
     "  iamri template list | show ID | rm ID\n"
@@ -104,6 +106,8 @@ int Identify(const std::vector<std::string>& args) {
       }
     } else if (arg == "--json") {
       parsed.json = true;
+    } else if (arg == "--explain") {
+      parsed.explain = true;
     } else if (arg == "--preset") {
       if (!value(&parsed.preset) || !iamri::IdentifierOptions::Preset(parsed.preset).ok()) {
         return Usage("--preset needs a name: default or paper");

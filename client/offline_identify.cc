@@ -44,6 +44,9 @@ void AppendDetection(const Detection& d, std::string* line) {
   absl::StrAppendFormat(line, "\n  %s at (%.1f, %.1f): %d/%d inliers, score %.2f", d.template_id,
                         d.center.x, d.center.y, d.inliers, d.matches, d.score);
   if (d.pose) absl::StrAppend(line, PoseText(*d.pose));
+  if (d.visible_fraction < 1.0) {
+    absl::StrAppendFormat(line, ", %.0f %% of the face seen", 100.0 * d.visible_fraction);
+  }
 }
 
 // The templates of the module file at `path`, prepared (face ids as FaceTemplateId, sizes from
@@ -99,6 +102,16 @@ std::string HumanSummary(const std::string& frame, const IdentifyResult& result)
     }
     for (const Detection& d : m.face_detections) AppendDetection(d, &line);
   }
+  for (const TemplateExplanation& e : result.explanations) {
+    for (const RejectedCandidate& c : e.rejected) {
+      absl::StrAppendFormat(&line, "\n  rejected %s (%s): %s; %d/%d inliers, score %.2f",
+                            e.template_id, RejectionStageName(c.stage), c.reason, c.inliers,
+                            c.matches, c.score);
+      if (!c.outline.empty()) {
+        absl::StrAppendFormat(&line, ", at (%.1f, %.1f)", c.center.x, c.center.y);
+      }
+    }
+  }
   return line;
 }
 
@@ -150,6 +163,7 @@ int RunOfflineIdentify(const OfflineIdentifyArgs& args, std::ostream& out, std::
   options.max_instances = args.max_instances;
   options.include_inlier_pairs = !args.annotate_dir.empty();
   options.camera = args.camera;
+  options.explain = args.explain;
   std::vector<const Template*> templates;
   for (const Template& t : prepared) templates.push_back(&t);
 
@@ -182,7 +196,8 @@ int RunOfflineIdentify(const OfflineIdentifyArgs& args, std::ostream& out, std::
         drawn.insert(drawn.end(), m.face_detections.begin(), m.face_detections.end());
       }
       const absl::Status written = WritePng(AnnotationPath(args.annotate_dir, path, index),
-                                            AnnotateFrame(frame, drawn, args.camera));
+                                            AnnotateFrame(frame, drawn, args.camera,
+                                                          result->explanations));
       if (!written.ok()) {
         ++failures;
         err << "iamri: " << written.message() << "\n";

@@ -19,6 +19,7 @@ struct OfflineIdentifyArgs {
   // Id reported in the detections; the template file's stem when empty.
   std::string template_id;
   int max_instances = 0;  // 0: the identifier's default.
+  bool explain = false;   // IdentifyOptions::explain.
   std::string preset = "default";  // IdentifierOptions::Preset.
   bool json = false;
   std::string annotate_dir;  // Empty: no pictures.

@@ -27,12 +27,14 @@ constexpr char kIdentifyUsage[] =
     "usage: iamri identify [--server HOST:PORT] [--template-id ID ...] [--max-instances N]\n"
     "                      [--camera [fisheye:]fx,fy,cx,cy[,k...] | --camera-file YAML]\n"
     "                      [--annotate DIR] [--json]\n"
-    "                      [--deadline SECONDS] FRAME...\n"
+    "                      [--explain] [--deadline SECONDS] FRAME...\n"
     "  Identifies registered templates (all of them without --template-id) on the server.\n"
     "  --camera  the frames' camera (pixels; OpenCV's pinhole distortion, or fisheye: and\n"
     "            k1..k4 as cv::fisheye), or --camera-file a ROS camera_info YAML file:\n"
     "            detections of templates registered with --size-mm get their pose in\n"
-    "            millimetres; with a lens, frames are identified in its rectified image.\n";
+    "            millimetres; with a lens, frames are identified in its rectified image.\n"
+    "  --explain  also lists per template the best rejected candidates and the stage that\n"
+    "             rejected each (drawn dashed by --annotate).\n";
 
 constexpr char kHealthUsage[] =
     "usage: iamri health [--server HOST:PORT] [--deadline SECONDS] [--json]\n"
@@ -305,7 +307,9 @@ int RunServerIdentify(const std::vector<std::string>& args) {
       const absl::Status written = frame.empty()
                                        ? absl::InvalidArgumentError(DescribeUnreadable(path))
                                        : WritePng(AnnotationPath(annotate_dir, path, index),
-                                                  AnnotateFrame(frame, result->detections, options.camera));
+                                                  AnnotateFrame(frame, result->detections,
+                                                                options.camera,
+                                                                result->explanations));
       if (!written.ok()) {
         ++failures;
         std::cerr << "iamri: " << written.message() << "\n";

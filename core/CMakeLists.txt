@@ -21,6 +21,7 @@ add_library(iamri_core
   pyramid.cc
   quadtree.cc
   template_id.cc
+  template_views.cc
   tracker.cc
   robust_homography.cc
 )

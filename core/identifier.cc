@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <functional>
+#include <opencv2/imgproc.hpp>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
@@ -38,6 +39,17 @@ constexpr double kOutlineTolerancePx = 0.5;
 // Vertices of an outline at most: each detection maps it and tests points against it, so its
 // length multiplies the cost of every identification (32 make a smooth circle).
 constexpr size_t kMaxOutlinePoints = 32;
+// A detection that saw less than kPartialView of its face (a part hidden or out of the frame)
+// predicts the rest of its outline from the part seen: its inliers must span at least
+// kMinInlierSpread of the face's area (their convex hull, template pixels). A model fitted to
+// one small patch (a label alike on another module's plate) and verified on it and on plain
+// coat is no such prediction.
+// And the model ECC aligned on the part seen must still carry at least kMinInlierAgreement of
+// the inliers it was fitted from (within ransac.inlier_threshold_px): a model straddling two
+// modules, or a module and its background, aligns on one part and leaves the rest.
+constexpr double kPartialView = 0.7;
+constexpr double kMinInlierSpread = 0.1;
+constexpr double kMinInlierAgreement = 0.5;
 // Names of IdentifierOptions::Preset.
 constexpr absl::string_view kDefaultPreset = "default";
 constexpr absl::string_view kPaperPreset = "paper";
@@ -60,6 +72,61 @@ bool IsDuplicate(const std::vector<Detection>& accepted, absl::Span<const cv::Po
   }
   return false;
 }
+
+// The best kMaxExplainedCandidates of `rejected`: most inliers, then most matches, first.
+std::vector<RejectedCandidate> BestRejected(std::vector<RejectedCandidate> rejected) {
+  std::stable_sort(rejected.begin(), rejected.end(),
+                   [](const RejectedCandidate& a, const RejectedCandidate& b) {
+                     return a.inliers != b.inliers ? a.inliers > b.inliers
+                                                   : a.matches > b.matches;
+                   });
+  if (rejected.size() > static_cast<size_t>(kMaxExplainedCandidates)) {
+    rejected.resize(kMaxExplainedCandidates);
+  }
+  return rejected;
+}
+
+// The area of the convex hull of the template points of `correspondences` at `indices` over
+// the area of `outline` (template pixels).
+double InlierSpread(absl::Span<const Correspondence> correspondences,
+                    absl::Span<const int> indices, absl::Span<const cv::Point2d> outline) {
+  std::vector<cv::Point2f> points;
+  for (int i : indices) points.push_back(correspondences[i].template_pt);
+  if (points.size() < 3) return 0.0;
+  std::vector<cv::Point2f> hull;
+  cv::convexHull(points, hull);
+  const double face = std::abs(SignedArea(outline));
+  return face > 0.0 ? cv::contourArea(hull) / face : 0.0;
+}
+
+// The share of the correspondences at `indices` that `homography` maps within `threshold_px`
+// of their frame points.
+double InlierAgreement(absl::Span<const Correspondence> correspondences,
+                       absl::Span<const int> indices, const cv::Matx33d& homography,
+                       double threshold_px) {
+  if (indices.empty()) return 0.0;
+  int agreeing = 0;
+  for (int i : indices) {
+    const Correspondence& c = correspondences[i];
+    const cv::Point2d p = MapPoints(homography, {cv::Point2d(c.template_pt.x, c.template_pt.y)})
+                              .front();
+    agreeing += std::hypot(p.x - c.frame_pt.x, p.y - c.frame_pt.y) <= threshold_px;
+  }
+  return static_cast<double>(agreeing) / indices.size();
+}
+
+// How many of `correspondences` land inside `outline` (frame pixels).
+int CountInside(absl::Span<const Correspondence> correspondences,
+                absl::Span<const cv::Point2d> outline) {
+  int inside = 0;
+  for (const Correspondence& c : correspondences) {
+    inside += ConvexContains(outline, cv::Point2d(c.frame_pt.x, c.frame_pt.y));
+  }
+  return inside;
+}
+
+// What the reason of a duplicate says.
+constexpr absl::string_view kDuplicateReason = "an instance found already";
 
 // Whether the second look estimates `candidate`: its predicted centre lies in no instance found
 // already, and it is worth looking at (WorthLookingAt).
@@ -116,6 +183,7 @@ IdentifierOptions PaperOptions() {
   options.matching.max_distance = kDescriptorBits + 1;
   options.refinement.enabled = false;
   options.second_look.enabled = false;
+  options.template_views.enabled = false;
   options.max_instances = 1;
   return options;
 }
@@ -153,6 +221,7 @@ std::vector<std::string> IdentifierOptions::PresetNames() {
 absl::Status IdentifierOptions::Validate() const {
   for (const absl::Status& status : {frame.Validate(), templates.Validate(), matching.Validate(),
                                      ransac.Validate(), refinement.Validate(),
+                                     template_views.Validate(),
                                      second_look.Validate(), index.Validate(),
                                      pose.Validate(), lens.Validate(), module_pose.Validate()}) {
     if (!status.ok()) return status;
@@ -188,11 +257,13 @@ absl::Status IdentifierOptions::Validate() const {
 }
 
 Identifier::Identifier(const IdentifierOptions& options, FeatureExtractor frame_extractor,
-                       FeatureExtractor template_extractor, FeatureExtractor region_extractor)
+                       FeatureExtractor template_extractor, FeatureExtractor region_extractor,
+                       FeatureExtractor view_extractor)
     : options_(options),
       frame_extractor_(std::move(frame_extractor)),
       template_extractor_(std::move(template_extractor)),
       region_extractor_(std::move(region_extractor)),
+      view_extractor_(std::move(view_extractor)),
       lenses_(std::make_shared<LensCache>(options.lens)) {}
 
 absl::StatusOr<Identifier> Identifier::Create(const IdentifierOptions& options) {
@@ -204,7 +275,13 @@ absl::StatusOr<Identifier> Identifier::Create(const IdentifierOptions& options) 
   absl::StatusOr<FeatureExtractor> regions =
       FeatureExtractor::Create(options.second_look.extraction);
   if (!regions.ok()) return regions.status();
-  return Identifier(options, std::move(*frame), std::move(*templates), std::move(*regions));
+  ExtractorOptions view_options = options.templates;
+  view_options.num_features = options.template_views.features_per_view;
+  view_options.pyramid.max_base_side_px = options.template_views.max_view_side_px;
+  absl::StatusOr<FeatureExtractor> views = FeatureExtractor::Create(view_options);
+  if (!views.ok()) return views.status();
+  return Identifier(options, std::move(*frame), std::move(*templates), std::move(*regions),
+                    std::move(*views));
 }
 
 absl::StatusOr<Template> Identifier::PrepareTemplate(const std::string& id, const cv::Mat& image,
@@ -275,7 +352,35 @@ absl::StatusOr<Template> Identifier::PrepareTemplate(const std::string& id, cons
         " features inside its outline, at least ", options_.min_template_features, " needed"));
   }
   prepared.features = SelectFeatures(all, inside);
+  IAMRI_RETURN_IF_ERROR(AddViewFeatures(image, &prepared));
   return prepared;
+}
+
+absl::Status Identifier::AddViewFeatures(const cv::Mat& image, Template* t) const {
+  const std::vector<TemplateView> views = TemplateViews(image.size(), options_.template_views);
+  if (views.empty()) return absl::OkStatus();
+  IAMRI_ASSIGN_OR_RETURN(const cv::Mat gray, ToGray8(image));
+  std::vector<Features> parts = {t->features};
+  for (const TemplateView& view : views) {
+    absl::StatusOr<Features> seen = internal::GuardOpenCv("template views", [&]() {
+      return ExtractViewFeatures(view_extractor_, gray, t->outline, view);
+    });
+    if (!seen.ok()) {
+      return absl::Status(seen.status().code(),
+                          absl::StrCat("template '", t->id, "': ", seen.status().message()));
+    }
+    if (!seen->keypoints.empty()) parts.push_back(*std::move(seen));
+  }
+  if (parts.size() == 1) return absl::OkStatus();
+  Features& all = t->features;
+  std::vector<cv::Mat> descriptors;
+  all.keypoints.clear();
+  for (const Features& part : parts) {
+    all.keypoints.insert(all.keypoints.end(), part.keypoints.begin(), part.keypoints.end());
+    descriptors.push_back(part.descriptors);
+  }
+  cv::vconcat(descriptors, all.descriptors);
+  return absl::OkStatus();
 }
 
 absl::StatusOr<Extraction> Identifier::ExtractFrame(const cv::Mat& frame,
@@ -321,6 +426,17 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyFeatures(
   absl::StatusOr<IdentifyResult> result =
       IdentifyFeatures(frame_features, selected, identify_options);
   if (!result.ok()) return result.status();
+  if (identify_options.explain) {
+    // The templates the index did not pick, after those it did.
+    std::vector<bool> picked(index.templates().size(), false);
+    for (int t : *candidates) picked[t] = true;
+    for (size_t t = 0; t < picked.size(); ++t) {
+      if (picked[t]) continue;
+      RejectedCandidate none;
+      none.reason = "the template index found too few of its features in the frame";
+      result->explanations.push_back({index.templates()[t]->id, {none}});
+    }
+  }
   result->timings.matching_ms += index_ms;
   result->timings.total_ms = MillisecondsSince(begin);
   return result;
@@ -358,6 +474,7 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyFeatures(
   // stage timings, added up in the templates' order below.
   std::vector<std::vector<Detection>> found(count);
   std::vector<StageTimings> timings(count);
+  std::vector<std::vector<RejectedCandidate>> rejected(identify_options.explain ? count : 0);
   IAMRI_RETURN_IF_ERROR(RunTasks(identify_options.parallel_for, count, [&](int i) {
     return internal::GuardOpenCv("identify", [&]() -> absl::Status {
       IAMRI_RETURN_IF_ERROR(AskToContinue(identify_options.should_continue));
@@ -366,7 +483,8 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyFeatures(
           found[i], IdentifyTemplate(*templates[i], frame_features, max_instances,
                                      identify_options.include_inlier_pairs || poses.has_value(),
                                      identify_options.should_continue,
-                                     identify_options.parallel_for, &timings[i]));
+                                     identify_options.parallel_for, &timings[i],
+                                     identify_options.explain ? &rejected[i] : nullptr));
       return absl::OkStatus();
     });
   }));
@@ -376,6 +494,11 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyFeatures(
   for (int i = 0; i < count; ++i) {
     result.timings.Add(timings[i]);
     for (Detection& d : found[i]) result.detections.push_back(std::move(d));
+  }
+  if (identify_options.explain) {
+    for (int i = 0; i < count; ++i) {
+      result.explanations.push_back({templates[i]->id, BestRejected(std::move(rejected[i]))});
+    }
   }
   return internal::GuardOpenCv("identify", [&]() -> absl::StatusOr<IdentifyResult> {
     // Module poses are fitted to the faces' inliers.
@@ -421,6 +544,14 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyThroughLens(
     for (ModuleDetection& m : result.modules) {
       for (Detection& d : m.face_detections) to_frame(d);
     }
+    // Rejected candidates' outlines (corners only) from the canvas to raw frame pixels.
+    for (TemplateExplanation& e : result.explanations) {
+      for (RejectedCandidate& c : e.rejected) {
+        if (c.outline.empty()) continue;
+        c.outline = lens.Distort(c.outline);
+        c.center = lens.Distort(std::vector<cv::Point2d>{c.center}).front();
+      }
+    }
     return absl::OkStatus();
   }));
   result.timings.lens_ms += lens_ms;
@@ -431,7 +562,8 @@ absl::StatusOr<IdentifyResult> Identifier::IdentifyThroughLens(
 absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
     const Template& t, const Features& frame_features, int max_instances,
     bool include_inlier_pairs, const ContinueCheck& should_continue,
-    const ParallelFor& parallel_for, StageTimings* timings) const {
+    const ParallelFor& parallel_for, StageTimings* timings,
+    std::vector<RejectedCandidate>* rejected) const {
   Clock::time_point start = Clock::now();
   const std::vector<Match> matches = MatchDescriptors(
       t.features.descriptors, frame_features.descriptors, max_instances, options_.matching);
@@ -440,6 +572,14 @@ absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
   std::vector<Correspondence> remaining =
       MakeCorrespondences(t.features.keypoints, frame_features.keypoints, matches);
   std::vector<Detection> found;
+  const cv::Size frame_size = frame_features.image_size;
+  if (rejected != nullptr && static_cast<int>(remaining.size()) < options_.ransac.min_inliers) {
+    rejected->push_back(Rejected(
+        t, RejectionStage::kTooFewMatches,
+        absl::StrCat(remaining.size(), " putative matches, a model needs ",
+                     options_.ransac.min_inliers),
+        std::nullopt, static_cast<int>(remaining.size()), 0, frame_size));
+  }
   double refinement_ms = 0.0;  // Inside the first look; the rest of it is RANSAC.
   // First look: the frame's own features, one instance at a time; the correspondences of each
   // estimate (its inliers and every putative match inside its outline) are set aside.
@@ -448,22 +588,44 @@ absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
                         static_cast<int>(remaining.size()) >= options_.ransac.min_inliers;
        ++attempt) {
     if (absl::Status status = AskToContinue(should_continue); !status.ok()) return status;
-    absl::StatusOr<HomographyEstimate> estimate =
-        EstimateHomography(remaining, t.outline, options_.ransac);
-    if (absl::IsNotFound(estimate.status())) break;
+    RejectedFit why;
+    absl::StatusOr<HomographyEstimate> estimate = EstimateHomography(
+        remaining, t.outline, options_.ransac, rejected != nullptr ? &why : nullptr);
+    if (absl::IsNotFound(estimate.status())) {
+      if (rejected != nullptr) {
+        rejected->push_back(Rejected(
+            t, why.outline_implausible ? RejectionStage::kOutlineImplausible
+                                       : RejectionStage::kRobustFit,
+            estimate.status().message(), why.homography, static_cast<int>(remaining.size()),
+            why.inliers, frame_size));
+      }
+      break;
+    }
     if (!estimate.ok()) return estimate.status();
+    const int estimate_inliers = static_cast<int>(estimate->inliers.size());
     const std::vector<cv::Point2d> estimated = MapPoints(estimate->homography, t.outline);
     if (IsDuplicate(found, estimated, PolygonCentroid(estimated), options_.duplicate_iou)) {
+      if (rejected != nullptr) {
+        rejected->push_back(Rejected(t, RejectionStage::kDuplicate, kDuplicateReason,
+                                     estimate->homography, static_cast<int>(remaining.size()),
+                                     estimate_inliers, frame_size));
+      }
       SetAside(estimate->inliers, estimated, &remaining);
       continue;
     }
     const Clock::time_point confirm_start = Clock::now();
     std::optional<Detection> detection =
-        Confirm(t, frame_features.image, *estimate, remaining, include_inlier_pairs);
+        Confirm(t, frame_features.image, *estimate, remaining, include_inlier_pairs, rejected);
     refinement_ms += MillisecondsSince(confirm_start);
     SetAside(estimate->inliers, detection ? detection->outline : estimated, &remaining);
-    if (detection && !IsDuplicate(found, detection->outline, detection->center,
-                                  options_.duplicate_iou)) {
+    if (detection && IsDuplicate(found, detection->outline, detection->center,
+                                 options_.duplicate_iou)) {
+      if (rejected != nullptr) {
+        rejected->push_back(Rejected(t, RejectionStage::kDuplicate, kDuplicateReason,
+                                     detection->homography, detection->matches,
+                                     detection->inliers, frame_size));
+      }
+    } else if (detection) {
       found.push_back(std::move(*detection));
     }
   }
@@ -473,7 +635,7 @@ absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
     start = Clock::now();
     if (absl::Status status =
             SecondLook(t, frame_features.image, max_instances, include_inlier_pairs,
-                       should_continue, parallel_for, remaining, &found);
+                       should_continue, parallel_for, remaining, &found, rejected);
         !status.ok()) {
       return status;
     }
@@ -489,7 +651,8 @@ absl::Status Identifier::SecondLook(const Template& t, const cv::Mat& frame_imag
                                     const ContinueCheck& should_continue,
                                     const ParallelFor& parallel_for,
                                     absl::Span<const Correspondence> remaining,
-                                    std::vector<Detection>* found) const {
+                                    std::vector<Detection>* found,
+                                    std::vector<RejectedCandidate>* rejected) const {
   const SecondLookOptions& look = options_.second_look;
   CandidateFinder finder(remaining, t.outline, frame_image.size(), look);
   // With parallel_for, the loop's next candidates and their estimates are made ahead, at once:
@@ -531,18 +694,38 @@ absl::Status Identifier::SecondLook(const Template& t, const cv::Mat& frame_imag
     } else {
       estimate = EstimateInRegion(t, frame_image, *candidate, &correspondences);
     }
-    if (absl::IsNotFound(estimate.status())) continue;
+    const int matches = static_cast<int>(correspondences.size());
+    if (absl::IsNotFound(estimate.status())) {
+      if (rejected != nullptr) {
+        rejected->push_back(Rejected(t, RejectionStage::kRobustFit,
+                                     absl::StrCat("second look: ", estimate.status().message()),
+                                     std::nullopt, matches, 0, frame_image.size()));
+      }
+      continue;
+    }
     if (!estimate.ok()) return estimate.status();
     // An instance found already (its model before refinement says so) is not verified again.
     const std::vector<cv::Point2d> outline = MapPoints(estimate->homography, t.outline);
     set_aside(outline);
-    if (IsDuplicate(*found, outline, PolygonCentroid(outline), options_.duplicate_iou)) continue;
+    const int inliers = static_cast<int>(estimate->inliers.size());
+    if (IsDuplicate(*found, outline, PolygonCentroid(outline), options_.duplicate_iou)) {
+      if (rejected != nullptr) {
+        rejected->push_back(Rejected(t, RejectionStage::kDuplicate, kDuplicateReason,
+                                     estimate->homography, matches, inliers,
+                                     frame_image.size()));
+      }
+      continue;
+    }
     std::optional<Detection> detection =
-        Confirm(t, frame_image, *estimate, correspondences, include_inlier_pairs);
+        Confirm(t, frame_image, *estimate, correspondences, include_inlier_pairs, rejected);
     if (!detection) continue;
     set_aside(detection->outline);
     if (!IsDuplicate(*found, detection->outline, detection->center, options_.duplicate_iou)) {
       found->push_back(std::move(*detection));
+    } else if (rejected != nullptr) {
+      rejected->push_back(Rejected(t, RejectionStage::kDuplicate, kDuplicateReason,
+                                   detection->homography, detection->matches, detection->inliers,
+                                   frame_image.size()));
     }
   }
   return absl::OkStatus();
@@ -627,33 +810,74 @@ double Identifier::Score(int inliers, int matches) const {
   return ratio * (1.0 - std::exp(-inliers / options_.score_inlier_scale));
 }
 
+RejectedCandidate Identifier::Rejected(const Template& t, RejectionStage stage,
+                                       absl::string_view reason,
+                                       const std::optional<cv::Matx33d>& homography, int matches,
+                                       int inliers, cv::Size frame_size) const {
+  RejectedCandidate c;
+  c.stage = stage;
+  c.reason = std::string(reason);
+  c.matches = matches;
+  c.inliers = inliers;
+  c.score = Score(inliers, std::max(matches, inliers));
+  if (homography) {
+    c.outline = MapPoints(*homography, t.outline);
+    c.center = PolygonCentroid(c.outline);
+    c.visible_fraction = InFrameFraction(c.outline, frame_size);
+  }
+  return c;
+}
+
 std::optional<Detection> Identifier::Confirm(const Template& t, const cv::Mat& frame_image,
                                              const HomographyEstimate& estimate,
                                              absl::Span<const Correspondence> correspondences,
-                                             bool include_inlier_pairs) const {
+                                             bool include_inlier_pairs,
+                                             std::vector<RejectedCandidate>* rejected) const {
   Detection detection;
   detection.template_id = t.id;
   detection.template_version = t.version;
   detection.homography = estimate.homography;
+  bool verified = false;
   if (options_.refinement.enabled && !frame_image.empty()) {
     absl::StatusOr<Refinement> refined = RefineHomography(
         t.pyramid, t.outline, frame_image, estimate.homography, options_.refinement);
+    if (refined.ok() && refined->visible_fraction < kPartialView) {
+      if (InlierSpread(correspondences, estimate.inliers, t.outline) < kMinInlierSpread) {
+        refined = absl::NotFoundError(absl::StrCat(
+            "the inliers span less than ", kMinInlierSpread, " of the face, too little to "
+            "predict the ", 1.0 - refined->visible_fraction, " of it not seen"));
+      } else if (InlierAgreement(correspondences, estimate.inliers, refined->homography,
+                                 options_.ransac.inlier_threshold_px) < kMinInlierAgreement) {
+        refined = absl::NotFoundError(absl::StrCat(
+            "the model aligned on the part seen keeps less than ", kMinInlierAgreement,
+            " of the inliers it was fitted from"));
+      }
+    }
     if (refined.ok()) {
       detection.homography = refined->homography;
+      detection.visible_fraction = refined->visible_fraction;
+      verified = true;
     } else if (options_.refinement.drop_unverified &&
                (options_.unverified_min_inliers == 0 ||
                 static_cast<int>(estimate.inliers.size()) < options_.unverified_min_inliers)) {
+      if (rejected != nullptr) {
+        const int inliers = static_cast<int>(estimate.inliers.size());
+        rejected->push_back(Rejected(t, RejectionStage::kVerification, refined.status().message(),
+                                     estimate.homography,
+                                     std::max(inliers, CountInside(correspondences, MapPoints(
+                                                           estimate.homography, t.outline))),
+                                     inliers, frame_image.size()));
+      }
       return std::nullopt;
     }
   }
   detection.outline = MapPoints(detection.homography, t.outline);
   detection.center = PolygonCentroid(detection.outline);
-  detection.inliers = static_cast<int>(estimate.inliers.size());
-  int inside = 0;
-  for (const Correspondence& c : correspondences) {
-    inside += ConvexContains(detection.outline, cv::Point2d(c.frame_pt.x, c.frame_pt.y));
+  if (!verified && !frame_image.empty()) {
+    detection.visible_fraction = InFrameFraction(detection.outline, frame_image.size());
   }
-  detection.matches = std::max(inside, detection.inliers);
+  detection.inliers = static_cast<int>(estimate.inliers.size());
+  detection.matches = std::max(CountInside(correspondences, detection.outline), detection.inliers);
   detection.score = Score(detection.inliers, detection.matches);
   if (include_inlier_pairs) {
     for (int i : estimate.inliers) {

@@ -31,6 +31,7 @@
 #include "core/robust_homography.h"
 #include "core/second_look.h"
 #include "core/template_index.h"
+#include "core/template_views.h"
 #include "core/types.h"
 
 namespace iamri {
@@ -47,6 +48,9 @@ struct IdentifierOptions {
   // 48 px, so that a module meets features of its own scale whether it fills the frame or is
   // 64 px wide, whatever the template's resolution (200-1500 px).
   ExtractorOptions templates = DefaultTemplateExtraction();
+  // Affine-tilted views of each template, synthesised at registration, whose features join
+  // the template's: faces tilted 50-75 degrees (core/template_views.h; off by default).
+  TemplateViewsOptions template_views;
   MatchingOptions matching;
   RobustHomographyOptions ransac;
   RefinementOptions refinement;
@@ -89,7 +93,7 @@ struct IdentifierOptions {
   //              templates extracted the same way, the §2.3 matching rule (below twice the
   //              minimum distance, with the customary floor of 30 bits against a zero
   //              minimum), the improved RANSAC, no photometric refinement, no second look,
-  //              one instance.
+  //              no template views, one instance.
   // InvalidArgument for any other name.
   static absl::StatusOr<IdentifierOptions> Preset(absl::string_view name);
   static std::vector<std::string> PresetNames();
@@ -119,8 +123,8 @@ class Identifier {
 
   const IdentifierOptions& options() const { return options_; }
 
-  // Extracts the template's features once. `outline` (template pixels, convex, 3 to 32 points)
-  // defaults to the image rectangle. Errors: InvalidArgument (empty, non-8-bit, too small
+  // Extracts the template's features once, and those of its views (template_views).
+  // `outline` (template pixels, convex, 3 to 32 points) defaults to the image rectangle. Errors: InvalidArgument (empty, non-8-bit, too small
   // image, bad id or outline), FailedPrecondition (too little texture).
   absl::StatusOr<Template> PrepareTemplate(const std::string& id, const cv::Mat& image,
                                            std::vector<cv::Point2d> outline = {}) const;
@@ -181,7 +185,8 @@ class Identifier {
 
  private:
   Identifier(const IdentifierOptions& options, FeatureExtractor frame_extractor,
-             FeatureExtractor template_extractor, FeatureExtractor region_extractor);
+             FeatureExtractor template_extractor, FeatureExtractor region_extractor,
+             FeatureExtractor view_extractor);
 
   // IdentifyFeatures through the lens of identify_options.camera: on the rectified image, the
   // detections reported in the frame (Lens::ToFrame).
@@ -189,18 +194,23 @@ class Identifier {
                                                      const Features& frame_features,
                                                      absl::Span<const Template* const> templates,
                                                      const IdentifyOptions& identify_options) const;
+  // Appends the features of the template views of `image` to t->features.
+  absl::Status AddViewFeatures(const cv::Mat& image, Template* t) const;
   // The instances of one template in the frame, best score first.
   // `should_continue` and `parallel_for` as in IdentifyOptions.
+  // `rejected` (null unless IdentifyOptions::explain) receives the candidates not reported.
   absl::StatusOr<std::vector<Detection>> IdentifyTemplate(
       const Template& t, const Features& frame_features, int max_instances,
       bool include_inlier_pairs, const ContinueCheck& should_continue,
-      const ParallelFor& parallel_for, StageTimings* timings) const;
+      const ParallelFor& parallel_for, StageTimings* timings,
+      std::vector<RejectedCandidate>* rejected) const;
   // Looks again at the candidate regions left among `remaining`; adds to `found`.
   absl::Status SecondLook(const Template& t, const cv::Mat& frame_image, int max_instances,
                           bool include_inlier_pairs, const ContinueCheck& should_continue,
                           const ParallelFor& parallel_for,
                           absl::Span<const Correspondence> remaining,
-                          std::vector<Detection>* found) const;
+                          std::vector<Detection>* found,
+                          std::vector<RejectedCandidate>* rejected) const;
   // A candidate of SecondLook's loop and, unless it is a duplicate of a detection, its
   // estimate (EstimateInRegion), made ahead of the loop.
   struct RegionEstimate {
@@ -228,16 +238,24 @@ class Identifier {
       const Template& t, const cv::Mat& frame_image, const CandidateRegion& candidate,
       std::vector<Correspondence>* correspondences) const;
   // The detection of `estimate` (refined and verified on the frame image when there is one),
-  // or nullopt when the verification rejects it. `correspondences` are those it was fitted to.
+  // or nullopt when the verification rejects it (then added to `rejected`, when not null).
+  // `correspondences` are those it was fitted to.
   std::optional<Detection> Confirm(const Template& t, const cv::Mat& frame_image,
                                    const HomographyEstimate& estimate,
                                    absl::Span<const Correspondence> correspondences,
-                                   bool include_inlier_pairs) const;
+                                   bool include_inlier_pairs,
+                                   std::vector<RejectedCandidate>* rejected = nullptr) const;
+  // A rejected candidate of `t` at `stage`, with the model `homography` (none: no outline)
+  // of `inliers` of `matches`, on a frame of `frame_size`.
+  RejectedCandidate Rejected(const Template& t, RejectionStage stage, absl::string_view reason,
+                             const std::optional<cv::Matx33d>& homography, int matches,
+                             int inliers, cv::Size frame_size) const;
 
   IdentifierOptions options_;
   FeatureExtractor frame_extractor_;
   FeatureExtractor template_extractor_;
   FeatureExtractor region_extractor_;
+  FeatureExtractor view_extractor_;  // The template views (TemplateViewsOptions).
   // Shared by the identifier's copies.
   std::shared_ptr<LensCache> lenses_;
 };

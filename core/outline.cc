@@ -110,13 +110,39 @@ bool IsConvexPolygon(absl::Span<const cv::Point2d> polygon) {
   return std::abs(std::abs(turning) - kFullTurn) < kTurnTolerance * static_cast<double>(n) + 1e-3;
 }
 
-double ConvexIoU(absl::Span<const cv::Point2d> a, absl::Span<const cv::Point2d> b) {
+namespace {
+
+// The intersection of `a` and `b` by OpenCV, and its area (<= 0 when none).
+double IntersectConvex(absl::Span<const cv::Point2d> a, absl::Span<const cv::Point2d> b,
+                       std::vector<cv::Point2f>* intersection) {
   std::vector<cv::Point2f> pa(a.begin(), a.end());
   std::vector<cv::Point2f> pb(b.begin(), b.end());
   if (SignedArea(a) < 0) std::reverse(pa.begin(), pa.end());
   if (SignedArea(b) < 0) std::reverse(pb.begin(), pb.end());
+  return cv::intersectConvexConvex(pa, pb, *intersection, true);
+}
+
+}  // namespace
+
+std::vector<cv::Point2d> ConvexIntersection(absl::Span<const cv::Point2d> a,
+                                            absl::Span<const cv::Point2d> b) {
   std::vector<cv::Point2f> intersection;
-  const double inter = cv::intersectConvexConvex(pa, pb, intersection, true);
+  if (!(IntersectConvex(a, b, &intersection) > 0.0)) return {};
+  return std::vector<cv::Point2d>(intersection.begin(), intersection.end());
+}
+
+double ConvexIntersectionArea(absl::Span<const cv::Point2d> a, absl::Span<const cv::Point2d> b) {
+  std::vector<cv::Point2f> intersection;
+  return std::max(0.0, IntersectConvex(a, b, &intersection));
+}
+
+double InFrameFraction(absl::Span<const cv::Point2d> polygon, cv::Size frame) {
+  const double area = std::abs(SignedArea(polygon));
+  return area > 0.0 ? ConvexIntersectionArea(polygon, RectangleOutline(frame)) / area : 0.0;
+}
+
+double ConvexIoU(absl::Span<const cv::Point2d> a, absl::Span<const cv::Point2d> b) {
+  const double inter = ConvexIntersectionArea(a, b);
   const double uni = std::abs(SignedArea(a)) + std::abs(SignedArea(b)) - std::max(0.0, inter);
   return uni > 0.0 ? std::max(0.0, inter) / uni : 0.0;
 }

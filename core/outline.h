@@ -33,6 +33,18 @@ double LocalScale(const cv::Matx33d& homography, const cv::Point2d& point);
 // True for a simple (non-self-intersecting) strictly convex polygon of >= 3 vertices.
 bool IsConvexPolygon(absl::Span<const cv::Point2d> polygon);
 
+// The intersection of two convex polygons (either winding), counter-clockwise in a y-up frame;
+// empty when they do not overlap.
+std::vector<cv::Point2d> ConvexIntersection(absl::Span<const cv::Point2d> a,
+                                            absl::Span<const cv::Point2d> b);
+
+// Area of the intersection of two convex polygons (either winding), pixels squared.
+double ConvexIntersectionArea(absl::Span<const cv::Point2d> a, absl::Span<const cv::Point2d> b);
+
+// The share of the convex polygon's area inside a frame of `frame` pixels (its pixel-centre
+// rectangle (0,0)-(w,h), as RectangleOutline); 0 for a degenerate polygon.
+double InFrameFraction(absl::Span<const cv::Point2d> polygon, cv::Size frame);
+
 // Area of the intersection of two convex polygons divided by the area of their union.
 double ConvexIoU(absl::Span<const cv::Point2d> a, absl::Span<const cv::Point2d> b);
 

@@ -98,6 +98,21 @@ absl::Status RefinementOptions::Validate() const {
     return absl::InvalidArgumentError(
         absl::StrCat("refinement.min_correlation must be in [-1, 1], got ", min_correlation));
   }
+  if (occlusion_grid < 1 || occlusion_rounds < 1) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "refinement.occlusion_grid and occlusion_rounds must be >= 1, got ", occlusion_grid,
+        " and ", occlusion_rounds));
+  }
+  for (const auto& [name, value] : {std::pair{"max_cell_disagreement", max_cell_disagreement},
+                                    std::pair{"max_enclosed_disagreement",
+                                              max_enclosed_disagreement},
+                                    std::pair{"min_visible_fraction", min_visible_fraction},
+                                    std::pair{"min_visible_texture", min_visible_texture}}) {
+    if (!(value >= 0.0 && value <= 1.0)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("refinement.", name, " must be in [0, 1], got ", value));
+    }
+  }
   if (!(max_corner_shift_fraction > 0.0)) {
     return absl::InvalidArgumentError(absl::StrCat(
         "refinement.max_corner_shift_fraction must be > 0, got ", max_corner_shift_fraction));
@@ -384,7 +399,7 @@ constexpr double kHopelessFraction = 0.5;
 absl::StatusOr<Refinement> AlignLevel(const RefinementCache::Level& prepared,
                                       const cv::Mat& region, const cv::Matx33d& to_region,
                                       const cv::Matx33d& start, const RefinementOptions& options,
-                                      bool final_pass) {
+                                      bool final_pass, const std::vector<uchar>& keep = {}) {
   const cv::Matx33d to_template = LevelToTemplate(prepared.scale);
   const TemplateSide& whole = prepared.whole;
   cv::Matx33d centred = to_region * start * to_template * whole.centred_to_level;
@@ -402,6 +417,10 @@ absl::StatusOr<Refinement> AlignLevel(const RefinementCache::Level& prepared,
   for (int iteration = 0;; ++iteration) {
     const cv::Matx33d level_to_region = centred * centring;
     std::vector<uchar> now = ValidPixels(whole, level_to_region, region.size());
+    if (!keep.empty()) {
+      if (now.empty()) now.assign(keep.size(), 1);
+      for (size_t i = 0; i < now.size(); ++i) now[i] &= keep[i];
+    }
     if (now != valid) {
       valid = std::move(now);
       side = valid.empty() ? &whole : &(subset = Subset(whole, valid));
@@ -435,6 +454,193 @@ absl::StatusOr<Refinement> AlignLevel(const RefinementCache::Level& prepared,
     last = step->correlation;
     centred = Compose(centred, step->update);
   }
+}
+
+// Which pixels of the face are seen (inside the region and agreeing with the template, in
+// cells; see RefinementOptions) under `homography`, judged with the pixels `in_use` marks (all
+// inside the region when empty) as the part the values are normalised over.
+struct Visibility {
+  std::vector<uchar> keep;  // Per pixel of the face: in an agreeing cell, inside the region.
+  double fraction = 0.0;    // Of the face's pixels.
+  double texture = 0.0;     // Share of the template's energy inside the region that is kept.
+  // Share of that energy in disagreeing cells that no path of disagreeing cells links to the
+  // face's edge (or the frame's).
+  double enclosed = 0.0;
+};
+
+// A module whose outline spans fewer frame pixels than this is verified on its whole face only:
+// too few pixels to judge which part is seen (on env_far, 64-165 px wide, judging the part seen
+// gave a false detection and found no module more).
+constexpr double kMinPartialDiameterPx = 150.0;
+
+// The normalised disagreement a cell holding no texture on either side still has (the n * 0.5
+// of RefinementOptions).
+constexpr double kFlatCellAllowance = 0.5;
+
+Visibility JudgeVisibility(const TemplateSide& whole, const cv::Mat& region,
+                           const cv::Matx33d& level_to_region, const std::vector<uchar>& in_use,
+                           const RefinementOptions& options) {
+  const size_t n = whole.offsets.size();
+  Visibility v;
+  std::vector<uchar> inside = ValidPixels(whole, level_to_region, region.size());
+  if (inside.empty()) inside.assign(n, 1);
+  cv::Mat warped;
+  cv::warpPerspective(region, warped, cv::Mat(level_to_region), whole.size,
+                      cv::INTER_LINEAR | cv::WARP_INVERSE_MAP, cv::BORDER_CONSTANT);
+  const float* image = warped.ptr<float>();
+  const float* t = whole.values.ptr<float>();
+  // Means and deviations over the part in use.
+  double st = 0, stt = 0, sf = 0, sff = 0, count = 0;
+  for (size_t i = 0; i < n; ++i) {
+    if (!inside[i] || (!in_use.empty() && !in_use[i])) continue;
+    const double f = image[whole.offsets[i]];
+    st += t[i];
+    stt += t[i] * t[i];
+    sf += f;
+    sff += f * f;
+    ++count;
+  }
+  v.keep.assign(n, 0);
+  if (count < kParams) return v;
+  const double mt = st / count;
+  const double mf = sf / count;
+  const double dt = std::sqrt(std::max(1e-12, stt / count - mt * mt));
+  const double df = std::sqrt(std::max(1e-12, sff / count - mf * mf));
+  const int cell = std::max(
+      1, static_cast<int>(std::lround(std::sqrt(static_cast<double>(n)) / options.occlusion_grid)));
+  const int cols = (whole.size.width + cell - 1) / cell;
+  const int rows = (whole.size.height + cell - 1) / cell;
+  struct Cell {
+    double diff = 0, energy = 0, template_energy = 0, pixels = 0;
+  };
+  std::vector<Cell> cells(static_cast<size_t>(cols) * rows);
+  std::vector<int> cell_of(n);
+  double template_energy = 0.0;
+  for (size_t i = 0; i < n; ++i) {
+    const int x = whole.offsets[i] % whole.size.width;
+    const int y = whole.offsets[i] / whole.size.width;
+    cell_of[i] = (y / cell) * cols + x / cell;
+    if (!inside[i]) continue;
+    const double a = (t[i] - mt) / dt;
+    const double b = (image[whole.offsets[i]] - mf) / df;
+    Cell& c = cells[cell_of[i]];
+    c.diff += (a - b) * (a - b);
+    c.energy += a * a + b * b;
+    c.template_energy += a * a;
+    c.pixels += 1;
+    template_energy += a * a;
+  }
+  double kept = 0.0;
+  double kept_energy = 0.0;
+  std::vector<uchar> agrees(cells.size());
+  for (size_t c = 0; c < cells.size(); ++c) {
+    const Cell& k = cells[c];
+    agrees[c] = k.pixels > 0 && k.diff <= options.max_cell_disagreement *
+                                              (k.energy + kFlatCellAllowance * k.pixels);
+    if (agrees[c]) kept_energy += k.template_energy;
+  }
+  for (size_t i = 0; i < n; ++i) {
+    v.keep[i] = inside[i] && agrees[cell_of[i]];
+    kept += v.keep[i];
+  }
+  v.fraction = kept / static_cast<double>(n);
+  v.texture = template_energy > 0.0 ? kept_energy / template_energy : 0.0;
+  // Disagreeing cells reached from the face's edge: flood fill from those beside a cell with
+  // no face pixel in the frame (or the grid's edge), through disagreeing cells.
+  const auto disagrees = [&](int c) { return cells[c].pixels > 0 && !agrees[c]; };
+  std::vector<uchar> reached(cells.size(), 0);
+  std::vector<int> stack;
+  const int steps[4][2] = {{1, 0}, {-1, 0}, {0, 1}, {0, -1}};
+  for (int c = 0; c < static_cast<int>(cells.size()); ++c) {
+    if (!disagrees(c)) continue;
+    const int x = c % cols;
+    const int y = c / cols;
+    for (const auto& s : steps) {
+      const int nx = x + s[0];
+      const int ny = y + s[1];
+      if (nx < 0 || ny < 0 || nx >= cols || ny >= rows || cells[ny * cols + nx].pixels == 0) {
+        reached[c] = 1;
+        stack.push_back(c);
+        break;
+      }
+    }
+  }
+  while (!stack.empty()) {
+    const int c = stack.back();
+    stack.pop_back();
+    for (const auto& s : steps) {
+      const int nx = c % cols + s[0];
+      const int ny = c / cols + s[1];
+      if (nx < 0 || ny < 0 || nx >= cols || ny >= rows) continue;
+      const int next = ny * cols + nx;
+      if (!reached[next] && disagrees(next)) {
+        reached[next] = 1;
+        stack.push_back(next);
+      }
+    }
+  }
+  double enclosed_energy = 0.0;
+  for (int c = 0; c < static_cast<int>(cells.size()); ++c) {
+    if (disagrees(c) && !reached[c]) enclosed_energy += cells[c].template_energy;
+  }
+  v.enclosed = template_energy > 0.0 ? enclosed_energy / template_energy : 0.0;
+  return v;
+}
+
+// The part of the face seen under `refined`'s model, as its visible fraction.
+void SetVisibleFraction(const RefinementCache::Level& prepared, const cv::Mat& region,
+                        const cv::Matx33d& to_region, const RefinementOptions& options,
+                        Refinement* refined) {
+  const cv::Matx33d level_to_region =
+      to_region * refined->homography * LevelToTemplate(prepared.scale);
+  refined->visible_fraction =
+      JudgeVisibility(prepared.whole, region, level_to_region, {}, options).fraction;
+}
+
+// ECC on the agreeing cells of the face only, from `start`, judged again after each round
+// (RefinementOptions::occlusion_rounds); NotFound when the part seen is too small or too
+// plain, or fails ECC.
+absl::StatusOr<Refinement> AlignVisiblePart(const RefinementCache::Level& prepared,
+                                            const cv::Mat& region, const cv::Matx33d& to_region,
+                                            const cv::Matx33d& start,
+                                            const RefinementOptions& options) {
+  const cv::Matx33d to_template = LevelToTemplate(prepared.scale);
+  Refinement refined{start, 0.0, 0.0};
+  std::vector<uchar> in_use;
+  for (int round = 0; round <= options.occlusion_rounds; ++round) {
+    const Visibility seen = JudgeVisibility(prepared.whole, region,
+                                            to_region * refined.homography * to_template, in_use,
+                                            options);
+    if (seen.fraction < options.min_visible_fraction) {
+      return absl::NotFoundError(absl::StrCat("refinement: ", seen.fraction,
+                                              " of the face seen, below ",
+                                              options.min_visible_fraction));
+    }
+    if (seen.texture < options.min_visible_texture) {
+      return absl::NotFoundError(absl::StrCat("refinement: the part seen holds ", seen.texture,
+                                              " of the face's texture, below ",
+                                              options.min_visible_texture));
+    }
+    if (seen.enclosed > options.max_enclosed_disagreement) {
+      return absl::NotFoundError(absl::StrCat(
+          "refinement: ", seen.enclosed,
+          " of the face's texture disagrees inside the face, away from its edges (another face, "
+          "not a hidden part of this one); at most ",
+          options.max_enclosed_disagreement));
+    }
+    if (round == options.occlusion_rounds) {
+      refined.visible_fraction = seen.fraction;
+      return refined;
+    }
+    in_use = seen.keep;
+    absl::StatusOr<Refinement> aligned = AlignLevel(prepared, region, to_region,
+                                                    refined.homography, options,
+                                                    /*final_pass=*/true, in_use);
+    if (!aligned.ok()) return aligned.status();
+    refined.homography = aligned->homography;
+    refined.correlation = aligned->correlation;
+  }
+  return refined;
 }
 
 }  // namespace
@@ -507,18 +713,32 @@ absl::StatusOr<Refinement> RefineHomography(const Pyramid& template_pyramid,
         /*final_pass=*/false);
     if (rough.ok()) current = rough->homography;
   }
-  absl::StatusOr<Refinement> fine = AlignLevel(
-      *cache->Get(template_pyramid, level, outline, options), work, to_work, current, options,
-      /*final_pass=*/true);
+  const RefinementCache::Level& prepared = *cache->Get(template_pyramid, level, outline, options);
+  absl::StatusOr<Refinement> fine =
+      AlignLevel(prepared, work, to_work, current, options, /*final_pass=*/true);
+  const bool whole_face = fine.ok() && fine->correlation >= options.min_correlation;
+  if (whole_face && options.judge_visible_part) {
+    SetVisibleFraction(prepared, work, to_work, options, &*fine);
+  } else if (!whole_face && options.judge_visible_part &&
+             PolygonDiameter(placed) >= kMinPartialDiameterPx) {
+    // Part of the face may be hidden: ECC again on the part that agrees, from where the
+    // coarse pass left the model (the whole-face pass may have drifted away from it).
+    fine = AlignVisiblePart(prepared, work, to_work, current, options);
+  }
   if (!fine.ok()) return fine.status();
   if (!(fine->correlation >= options.min_correlation)) {
     return absl::NotFoundError(absl::StrCat("refinement: correlation ", fine->correlation,
                                             " below ", options.min_correlation));
   }
-  const std::vector<cv::Point2d> after = MapPoints(fine->homography, outline);
+  // The shift of the part of the outline inside the frame: corners far outside it swing with
+  // any change of perspective the part in view leaves open.
+  std::vector<cv::Point2d> in_view = ConvexIntersection(placed, RectangleOutline(frame.size()));
+  if (in_view.empty()) in_view = placed;
+  const std::vector<cv::Point2d> after =
+      MapPoints(fine->homography, MapPoints(homography.inv(), in_view));
   double shift = 0.0;
-  for (size_t i = 0; i < placed.size(); ++i) {
-    shift = std::max(shift, std::hypot(after[i].x - placed[i].x, after[i].y - placed[i].y));
+  for (size_t i = 0; i < in_view.size(); ++i) {
+    shift = std::max(shift, std::hypot(after[i].x - in_view[i].x, after[i].y - in_view[i].y));
   }
   if (!(shift <= options.max_corner_shift_fraction * PolygonDiameter(placed))) {
     return absl::NotFoundError(

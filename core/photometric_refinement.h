@@ -45,8 +45,9 @@ struct RefinementOptions {
   int border_px = 10;
   // A first ECC pass this many template levels coarser widens the basin of convergence.
   int coarse_levels = 2;
-  // The refined model is kept only when the correlation reaches this value and no outline
-  // corner moves more than this fraction of the outline's diagonal. An ECC pass that is far
+  // The refined model is kept only when the correlation reaches this value and no corner of
+  // the outline's part inside the frame moves more than this fraction of the outline's
+  // diagonal. An ECC pass that is far
   // below min_correlation after a few iterations, and not rising fast enough to reach it, stops
   // there (core/photometric_refinement.cc, kUpdatesBeforeGivingUp).
   double min_correlation = 0.6;
@@ -56,12 +57,40 @@ struct RefinementOptions {
   bool drop_unverified = true;
   double max_corner_shift_fraction = 0.15;
 
+  // The visible part (issue 34): a module partly hidden by another object, or cut by the
+  // frame's edge, is verified on the part of its face that is seen. Pixels outside the frame
+  // never count (the ECC runs on those inside). The face (the template level inside the
+  // outline) is divided into cells of about 1 / occlusion_grid of its side; after ECC a cell
+  // agrees when its normalised disagreement sum (t - f)^2 / (sum t^2 + sum f^2 + n * 0.5), of
+  // the high-passed template and frame values each scaled to unit variance over the part in
+  // use, is at most max_cell_disagreement (about 0.2-0.3 for a cell that matches, 0.7-0.8 for
+  // one another object covers, whether that object is textured or flat; flat against flat
+  // agrees). `visible_fraction` is the share of the face's pixels in agreeing cells inside the
+  // frame. When the whole face fails min_correlation, ECC runs again on the agreeing cells only
+  // (occlusion_rounds times, the cells judged again after each) and the model is kept when that
+  // part reaches min_correlation, is at least min_visible_fraction of the face and holds at
+  // least min_visible_texture of the texture (high-passed energy) of the face in the frame:
+  // a false estimate agrees, if at all, in flat cells or a few scattered ones. And what hides
+  // part of a face (another object, the frame's edge) reaches the face's edge: disagreeing
+  // cells that no path of disagreeing cells links to it may hold at most
+  // max_enclosed_disagreement of the texture (else a face alike but for its logo or label,
+  // another module's, would pass as this one with its logo hidden).
+  bool judge_visible_part = true;
+  int occlusion_grid = 12;
+  double max_cell_disagreement = 0.5;
+  int occlusion_rounds = 2;
+  double min_visible_fraction = 0.3;
+  double min_visible_texture = 0.3;
+  double max_enclosed_disagreement = 0.1;
+
   absl::Status Validate() const;
 };
 
 struct Refinement {
   cv::Matx33d homography;    // Template -> frame pixels, h33 = 1.
   double correlation = 0.0;  // Final ECC value of the high-passed images, in [-1, 1].
+  // The share of the face seen and agreeing with the template (RefinementOptions), in [0, 1].
+  double visible_fraction = 1.0;
 };
 
 // The template side of RefineHomography at the levels it was used at: the filtered template

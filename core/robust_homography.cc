@@ -501,7 +501,9 @@ std::vector<int> RefitOnAllInliers(absl::Span<const Correspondence> corresponden
 
 absl::StatusOr<HomographyEstimate> EstimateHomography(
     absl::Span<const Correspondence> correspondences, absl::Span<const cv::Point2d> outline,
-    const RobustHomographyOptions& options) {
+    const RobustHomographyOptions& options, RejectedFit* rejected) {
+  RejectedFit ignored;
+  RejectedFit& why = rejected != nullptr ? *rejected : ignored;
   if (outline.size() < 3) {
     return absl::InvalidArgumentError("homography: the outline needs at least 3 points");
   }
@@ -515,6 +517,7 @@ absl::StatusOr<HomographyEstimate> EstimateHomography(
     std::vector<int> filtered = SpatialFilter(correspondences, directed, rotation, outline,
                                               options.vote_bin_fraction, options.min_vote_bin_px);
     const int n = static_cast<int>(filtered.size());
+    why.filtered = n;
     if (n < kMinimalSample) {
       return absl::NotFoundError(
           absl::StrCat("homography: only ", n, " correspondences survive the filters"));
@@ -558,15 +561,19 @@ absl::StatusOr<HomographyEstimate> EstimateHomography(
       have_model = true;
     }
     if (!have_model) {
+      why.outline_implausible = true;
       return absl::NotFoundError("homography: no plausible model in the RANSAC iterations");
     }
     std::vector<int> inliers = RefitOnAllInliers(correspondences, outline, options, &best);
+    why.homography = best;
+    why.inliers = static_cast<int>(inliers.size());
     if (static_cast<int>(inliers.size()) < options.min_inliers) {
       return absl::NotFoundError(absl::StrCat("homography: ", inliers.size(),
                                               " inliers, fewer than the ", options.min_inliers,
                                               " required"));
     }
     if (!IsPlausibleHomography(best, outline, options.min_area_px2, options.max_side_scale)) {
+      why.outline_implausible = true;
       return absl::NotFoundError("homography: the refined model is degenerate");
     }
     estimate.homography = best;

@@ -7,6 +7,7 @@
 #include <cmath>
 #include <cstdint>
 #include <opencv2/core.hpp>
+#include <optional>
 #include <utility>
 #include <vector>
 
@@ -78,11 +79,22 @@ struct HomographyEstimate {
   std::vector<int> inliers;                     // Indices into the correspondences.
 };
 
+// What EstimateHomography's NotFound came of (IdentifyOptions::explain).
+struct RejectedFit {
+  // No sampled model, or the refined one, mapped the outline plausibly (IsPlausibleHomography);
+  // else too few correspondences survived the filters or too few inliers the refit.
+  bool outline_implausible = false;
+  int filtered = 0;  // Correspondences that survived the direction and spatial filters.
+  std::optional<cv::Matx33d> homography;  // The refined model, when there was one.
+  int inliers = 0;                        // Its inliers.
+};
+
 // Estimates the template -> frame homography. `outline` (template pixels, >= 3 points) is used
-// to reject degenerate models. NotFound when no model with min_inliers survives.
+// to reject degenerate models. NotFound when no model with min_inliers survives; `rejected`
+// (optional) then says why.
 absl::StatusOr<HomographyEstimate> EstimateHomography(
     absl::Span<const Correspondence> correspondences, absl::Span<const cv::Point2d> outline,
-    const RobustHomographyOptions& options);
+    const RobustHomographyOptions& options, RejectedFit* rejected = nullptr);
 
 // Direction filter alone: indices of the correspondences in the peak rotation bin and its two
 // neighbours; `dominant_degrees` (optional) receives their circular mean rotation.

@@ -691,6 +691,7 @@ std::optional<Detection> Tracker::FollowByFlow(TrackState& track, const Template
   detection.homography = refined->homography;
   detection.outline = MapPoints(detection.homography, t.outline);
   detection.center = PolygonCentroid(detection.outline);
+  detection.visible_fraction = refined->visible_fraction;
   detection.matches = static_cast<int>(from.size());
   detection.inliers = inliers;
   detection.score = identifier_->Score(inliers, detection.matches);

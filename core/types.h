@@ -179,6 +179,12 @@ struct Detection {
   int matches = 0;                   // Putative matches considered for this template.
   int inliers = 0;                   // Matches consistent with `homography`.
   double score = 0.0;                // Confidence in [0, 1]; see IdentifierOptions.
+  // The share of the module's face that was seen, in [0, 1]: inside the frame and agreeing with
+  // the template (photometric verification, RefinementOptions::judge_visible_part); without
+  // the verification, the share of the outline's area inside the frame. Below 1 for a module
+  // partly hidden by another object or cut by the frame's edge, whose outline and centre are
+  // still the whole face's.
+  double visible_fraction = 1.0;
   // Inlier correspondences (template pixel, frame pixel); filled when requested.
   std::vector<std::pair<cv::Point2f, cv::Point2f>> inlier_pairs;
   // Set when the camera and the template's physical size are known (core/pose.h).
@@ -223,6 +229,55 @@ struct ModuleDetection {
   int64_t track_id = 0;
 };
 
+// The stage that rejected a candidate instance of a template (IdentifyOptions::explain).
+enum class RejectionStage {
+  kTooFewMatches,       // Fewer putative matches than a model needs (ransac.min_inliers).
+  kRobustFit,           // The robust fit found no model with enough inliers.
+  kOutlineImplausible,  // The models fitted map the outline implausibly (IsPlausibleHomography).
+  kVerification,        // The photometric verification rejected the model (RefinementOptions).
+  kDuplicate,           // The model is an instance found already (IdentifierOptions).
+};
+
+// A candidate instance of a template that was not reported, and why.
+struct RejectedCandidate {
+  RejectionStage stage = RejectionStage::kTooFewMatches;
+  std::string reason;  // What the stage said.
+  // Detection's meanings, for the candidate's model; 0 where the stage had none.
+  int matches = 0;
+  int inliers = 0;
+  double score = 0.0;
+  double visible_fraction = 0.0;
+  // The candidate model's outline and centre in the frame; empty outline without a model.
+  std::vector<cv::Point2d> outline;
+  cv::Point2d center;
+};
+
+// Why a template was not found, or not found more often (IdentifyOptions::explain).
+struct TemplateExplanation {
+  std::string template_id;
+  // The best rejected candidates (most inliers, then most matches, first), at most
+  // kMaxExplainedCandidates.
+  std::vector<RejectedCandidate> rejected;
+};
+inline constexpr int kMaxExplainedCandidates = 3;
+
+// "too_few_matches", "robust_fit", "outline_implausible", "verification", "duplicate".
+inline const char* RejectionStageName(RejectionStage stage) {
+  switch (stage) {
+    case RejectionStage::kTooFewMatches:
+      return "too_few_matches";
+    case RejectionStage::kRobustFit:
+      return "robust_fit";
+    case RejectionStage::kOutlineImplausible:
+      return "outline_implausible";
+    case RejectionStage::kVerification:
+      return "verification";
+    case RejectionStage::kDuplicate:
+      return "duplicate";
+  }
+  return "unknown";
+}
+
 // What to look for in a frame (Identifier::Identify). The server and the clients extend it with
 // the template ids to look for (client::IdentifyOptions, iamri.v1.IdentifyOptions).
 struct IdentifyOptions {
@@ -251,6 +306,9 @@ struct IdentifyOptions {
   // another; the stage timings then add up the tasks' times, and may exceed total_ms. Empty:
   // one after another.
   ParallelFor parallel_for;
+  // Fill IdentifyResult::explanations: why templates were not found. Off: nothing is
+  // recorded.
+  bool explain = false;
 };
 
 // The answer to one frame (Identifier::Identify, the server, the client library).
@@ -264,6 +322,8 @@ struct IdentifyResult {
   int frame_features = 0;  // Features extracted from the frame.
   // Templates identified one by one: all given, or the candidates of a template index.
   int identified_templates = 0;
+  // With IdentifyOptions::explain: per template identified, in the order of `detections`.
+  std::vector<TemplateExplanation> explanations;
 };
 
 // The answer to one frame of a stream (Tracker::Track).

@@ -28,6 +28,8 @@ iamri_add_test(photometric_refinement_test photometric_refinement_test.cc)
 iamri_add_test(identifier_test identifier_test.cc)
 target_link_libraries(identifier_test PRIVATE iamri_bench_lib)  # The SIFT reference's ratio test.
 iamri_add_test(envelope_test envelope_test.cc)
+iamri_add_test(real_views_test real_views_test.cc)
+target_link_libraries(real_views_test PRIVATE iamri_bench_lib)  # The plain plates.
 iamri_add_test(second_look_test second_look_test.cc)
 iamri_add_test(template_index_test template_index_test.cc)
 iamri_add_test(pose_test pose_test.cc)

@@ -110,6 +110,8 @@ class Detection:
     matches: int
     inliers: int
     score: float
+    # The share of the face seen (inside the frame, agreeing with the template), in [0, 1].
+    visible_fraction: float = 1.0
     # With a camera in the call and a template with a physical size.
     pose: Optional[Pose] = None
     # In a stream with tracking: the module's track (> 0, stable while it stays in view) and
@@ -119,10 +121,31 @@ class Detection:
 
 
 @dataclasses.dataclass
+class RejectedCandidate:
+    # "too_few_matches", "robust_fit", "outline_implausible", "verification", "duplicate".
+    stage: str
+    reason: str  # What the stage said.
+    matches: int
+    inliers: int
+    score: float
+    visible_fraction: float
+    outline: List[Point]  # The candidate model's outline, frame pixels; empty without a model.
+    center: Optional[Point]
+
+
+@dataclasses.dataclass
+class TemplateExplanation:
+    template_id: str
+    rejected: List[RejectedCandidate]  # The best rejected candidates, most inliers first.
+
+
+@dataclasses.dataclass
 class IdentifyResult:
     detections: List[Detection]
     timings_ms: dict  # Stage name (decode, pyramid, ..., queue) -> milliseconds.
     frame_features: int
+    # With identify(..., explain=True): why templates were not found, per template.
+    explanations: List[TemplateExplanation] = dataclasses.field(default_factory=list)
 
 
 @dataclasses.dataclass
@@ -188,14 +211,31 @@ def _detection(d) -> Detection:
                      homography=_rows3(d.homography),
                      outline=[_point(p) for p in d.outline], center=_point(d.center),
                      matches=d.matches, inliers=d.inliers, score=d.score,
+                     visible_fraction=d.visible_fraction,
                      pose=_pose(d.pose) if d.HasField("pose") else None,
                      track_id=d.track_id, tracked=d.tracked)
 
 
+_STAGE_PREFIX = "REJECTION_STAGE_"
+
+
+def _rejected(c) -> RejectedCandidate:
+    stage = frame_pb2.RejectionStage.Name(c.stage)
+    return RejectedCandidate(stage=stage[len(_STAGE_PREFIX):].lower(), reason=c.reason,
+                             matches=c.matches, inliers=c.inliers, score=c.score,
+                             visible_fraction=c.visible_fraction,
+                             outline=[_point(p) for p in c.outline],
+                             center=_point(c.center) if c.HasField("center") else None)
+
+
 def _result(response) -> IdentifyResult:
     timings = {field.name[:-len("_ms")]: value for field, value in response.timings.ListFields()}
+    explanations = [TemplateExplanation(template_id=e.template_id,
+                                        rejected=[_rejected(c) for c in e.rejected])
+                    for e in response.explanations]
     return IdentifyResult(detections=[_detection(d) for d in response.detections],
-                          timings_ms=timings, frame_features=response.frame_features)
+                          timings_ms=timings, frame_features=response.frame_features,
+                          explanations=explanations)
 
 
 def _frame_result(r) -> FrameResult:
@@ -214,9 +254,10 @@ def _info(info) -> TemplateInfo:
                         registered_unix_ms=info.registered_unix_ms)
 
 
-def _options(template_ids: Sequence[str], max_instances: int, camera: Optional[Camera]):
+def _options(template_ids: Sequence[str], max_instances: int, camera: Optional[Camera],
+             explain: bool = False):
     options = identification_pb2.IdentifyOptions(template_ids=list(template_ids),
-                                                 max_instances=max_instances)
+                                                 max_instances=max_instances, explain=explain)
     if camera is not None:
         options.camera.CopyFrom(frame_pb2.CameraIntrinsics(
             fx=camera.fx, fy=camera.fy, cx=camera.cx, cy=camera.cy,
@@ -301,31 +342,35 @@ class Client:
                    template_pb2.DeleteTemplateRequest(id=template_id))
 
     def identify(self, frame: Image, template_ids: Sequence[str] = (), max_instances: int = 0,
-                 camera: Optional[Camera] = None) -> IdentifyResult:
-        """With `camera`, detections of templates with a physical size carry a pose."""
+                 camera: Optional[Camera] = None, explain: bool = False) -> IdentifyResult:
+        """With `camera`, detections of templates with a physical size carry a pose; with
+        `explain`, the result's explanations say why templates were not found."""
         request = identification_pb2.IdentifyRequest(
-            frame=_image(frame), options=_options(template_ids, max_instances, camera))
+            frame=_image(frame), options=_options(template_ids, max_instances, camera, explain))
         return _result(self._call(self._identification.Identify, request))
 
     def identify_stream(self, frames: Iterable[Image], template_ids: Sequence[str] = (),
                         max_instances: int = 0, skip_stale: bool = False,
-                        camera: Optional[Camera] = None) -> Iterator[FrameResult]:
+                        camera: Optional[Camera] = None,
+                        explain: bool = False) -> Iterator[FrameResult]:
         """IdentifyStream: one FrameResult per frame, in order (frame_id = its index)."""
         def requests():
             for i, frame in enumerate(frames):
                 yield identification_pb2.IdentifyStreamRequest(
                     frame_id=i, frame=_image(frame),
-                    options=_options(template_ids, max_instances, camera), skip_stale=skip_stale)
+                    options=_options(template_ids, max_instances, camera, explain),
+                    skip_stale=skip_stale)
         return self._stream(self._identification.IdentifyStream, requests())
 
     def batch(self, frames: Iterable[Image], template_ids: Sequence[str] = (),
-              max_instances: int = 0, camera: Optional[Camera] = None) -> Iterator[FrameResult]:
+              max_instances: int = 0, camera: Optional[Camera] = None,
+              explain: bool = False) -> Iterator[FrameResult]:
         """BatchIdentify: one FrameResult per frame as they finish (frame_id = its index)."""
         def requests():
             for i, frame in enumerate(frames):
                 yield identification_pb2.BatchIdentifyRequest(
                     frame_id=i, frame=_image(frame),
-                    options=_options(template_ids, max_instances, camera))
+                    options=_options(template_ids, max_instances, camera, explain))
         return self._stream(self._identification.BatchIdentify, requests())
 
     def _stream(self, method, requests) -> Iterator[FrameResult]:

@@ -54,10 +54,20 @@ class ClientAgainstServer(unittest.TestCase):
             self.assertGreater(d.inliers, 10)
             self.assertGreater(result.frame_features, 0)
             self.assertIn("total", result.timings_ms)
+            self.assertGreater(d.visible_fraction, 0.5)
+            self.assertEqual(result.explanations, [])
         # numpy arrays go as raw GRAY8 / BGR8 pixels: a flat frame holds no module.
         for pixels in (numpy.full((240, 320), 128, numpy.uint8),
                        numpy.full((240, 320, 3), 128, numpy.uint8)):
             self.assertEqual(self.client.identify(pixels).detections, [])
+        # explain: why the box is not in a flat frame.
+        explained = self.client.identify(numpy.full((240, 320), 128, numpy.uint8),
+                                         template_ids=["box"], explain=True)
+        self.assertEqual([e.template_id for e in explained.explanations], ["box"])
+        rejected = explained.explanations[0].rejected
+        self.assertGreater(len(rejected), 0)
+        self.assertEqual(rejected[0].stage, "too_few_matches")
+        self.assertEqual(rejected[0].outline, [])
 
         frames = [scene, self.box, b"not an image"]
         streamed = list(self.client.identify_stream(frames))

@@ -74,6 +74,7 @@ iamri::IdentifyOptions ToIdentifyOptions(const v1::IdentifyOptions& options) {
   iamri::IdentifyOptions out;
   out.max_instances = options.max_instances();
   out.include_inlier_pairs = options.include_inlier_pairs();
+  out.explain = options.explain();
   if (options.has_camera()) out.camera = ToCameraIntrinsics(options.camera());
   return out;
 }
@@ -140,6 +141,7 @@ void ToProto(const iamri::IdentifyResult& result, v1::IdentifyResponse* out) {
     detection->set_matches(d.matches);
     detection->set_inliers(d.inliers);
     detection->set_score(d.score);
+    detection->set_visible_fraction(d.visible_fraction);
     for (const auto& [template_pt, frame_pt] : d.inlier_pairs) {
       v1::MatchPair* pair = detection->add_inlier_pairs();
       ToProto(template_pt, pair->mutable_template_point());
@@ -148,6 +150,22 @@ void ToProto(const iamri::IdentifyResult& result, v1::IdentifyResponse* out) {
     if (d.pose) ToProto(*d.pose, detection->mutable_pose());
     detection->set_tracked(d.tracked);
     detection->set_track_id(d.track_id);
+  }
+  for (const iamri::TemplateExplanation& e : result.explanations) {
+    v1::TemplateExplanation* explanation = out->add_explanations();
+    explanation->set_template_id(e.template_id);
+    for (const iamri::RejectedCandidate& c : e.rejected) {
+      v1::RejectedCandidate* candidate = explanation->add_rejected();
+      // RejectionStage's order, after the proto's UNSPECIFIED.
+      candidate->set_stage(static_cast<v1::RejectionStage>(static_cast<int>(c.stage) + 1));
+      candidate->set_reason(c.reason);
+      candidate->set_matches(c.matches);
+      candidate->set_inliers(c.inliers);
+      candidate->set_score(c.score);
+      candidate->set_visible_fraction(c.visible_fraction);
+      for (const cv::Point2d& p : c.outline) ToProto(p, candidate->add_outline());
+      if (!c.outline.empty()) ToProto(c.center, candidate->mutable_center());
+    }
   }
   const iamri::StageTimings& t = result.timings;
   v1::StageTimings* timings = out->mutable_timings();

@@ -362,6 +362,53 @@ void ExpectPose(const json& detection, const cv::Matx33d& rotation, const cv::Ve
   EXPECT_LT(cv::norm(found - t) / cv::norm(t), max_translation_fraction) << pose.dump();
 }
 
+TEST_F(CliEndToEnd, ExplainSaysWhyNothingWasFound) {
+  // A frame without the box: with --explain every mode lists the box's rejected candidates,
+  // each with its stage; without, the key is absent. Detections carry their visible fraction.
+  cv::Mat empty;
+  cv::resize(cv::imread(DataPath("fruits.jpg"), cv::IMREAD_GRAYSCALE), empty, kSceneSize);
+  const std::string empty_path = dir_ + "/no-box.png";
+  WriteImage(empty_path, empty);
+  CliResult r = Run({"template", "add", "box", DataPath("box.png")});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const auto expect_explained = [](const json& frame) {
+    EXPECT_TRUE(frame["detections"].empty()) << frame.dump();
+    ASSERT_TRUE(frame.contains("explanations")) << frame.dump();
+    ASSERT_EQ(frame["explanations"].size(), 1u) << frame.dump();
+    const json& e = frame["explanations"][0];
+    EXPECT_EQ(e["template_id"], "box");
+    ASSERT_FALSE(e["rejected"].empty()) << frame.dump();
+    for (const json& c : e["rejected"]) {
+      EXPECT_TRUE(c["stage"] == "too_few_matches" || c["stage"] == "robust_fit" ||
+                  c["stage"] == "outline_implausible" || c["stage"] == "verification" ||
+                  c["stage"] == "duplicate")
+          << c.dump();
+      EXPECT_FALSE(c["reason"].get<std::string>().empty());
+    }
+  };
+  r = Run({"identify", "--json", "--explain", "--annotate", dir_ + "/explained", empty_path});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  std::vector<json> frames = JsonLines(r.out);
+  ASSERT_EQ(frames.size(), 1u);
+  expect_explained(frames[0]);
+  EXPECT_FALSE(cv::imread(dir_ + "/explained/0-no-box.png").empty());
+  r = RunCli({"identify", "--template", DataPath("box.png"), "--json", "--explain", empty_path});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  frames = JsonLines(r.out);
+  ASSERT_EQ(frames.size(), 1u);
+  expect_explained(frames[0]);
+  r = Run({"identify", "--json", empty_path});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  frames = JsonLines(r.out);
+  ASSERT_EQ(frames.size(), 1u);
+  EXPECT_FALSE(frames[0].contains("explanations")) << r.out;
+  r = Run({"identify", "--json", DataPath("box_in_scene.png")});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  frames = JsonLines(r.out);
+  ASSERT_EQ(frames[0]["detections"].size(), 1u) << r.out;
+  EXPECT_GT(frames[0]["detections"][0]["visible_fraction"].get<double>(), 0.5) << r.out;
+}
+
 TEST_F(CliEndToEnd, PoseInEveryModeOnlyWithCameraAndSize) {
   const cv::Matx33d rotation = RotationXYZ(20.0, -12.0, 15.0);
   const cv::Vec3d t(30.0, -20.0, 420.0);

@@ -1,0 +1,77 @@
+// Beyond the paper (issue 34): views of a template synthesised at registration, tilted as a
+// steep camera sees the face. A face tilted 50-75 degrees away from the camera is compressed
+// about 1.6-3.9 times along one direction of the image; rBRIEF patches, invariant to rotation
+// and scale but not to such a squash, then no longer match those of the frontal template.
+// As ASIFT (Morel and Yu, 2009) does, affine tilts t of the template image along several
+// directions simulate those views; unlike ASIFT, on the template side only: each view's
+// features, described where the view shows them and placed back at their template pixels, join
+// the template's own features, so that a frame is extracted once and pays only in matching
+// (the template's descriptors grow by features_per_view per view), and a template index holds
+// them as any template features. Registration extracts every view once.
+#ifndef IAMRI_CORE_TEMPLATE_VIEWS_H_
+#define IAMRI_CORE_TEMPLATE_VIEWS_H_
+
+#include <opencv2/core.hpp>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/types/span.h"
+#include "core/extractor.h"
+#include "core/types.h"
+
+namespace iamri {
+
+struct TemplateViewsOptions {
+  // Off by default: on the envelope sets (bench/harness, configs default and
+  // no-template-views) the views' features found 2 more of the 20 steep modules (50-75
+  // degrees) but cost 7 of the 47 env_multi modules, 2 of the 20 env_far ones and 1 of env_near
+  // (and gave false detections there): their extra putative matches mislead the improved
+  // RANSAC's 10 iterations and the second look's votes. The views' own features need their own
+  // correspondence filters before they can be on.
+  bool enabled = false;
+  // The tilts t = 1 / cos(theta) simulated: 2.2 (63 degrees) and 3.4 (73 degrees). Faces up
+  // to about 45 degrees (t 1.4) match the frontal template; between the tilts, a view's
+  // patches still match over about a factor sqrt(2) of squash either way, as ASIFT's
+  // sampling of t in powers of sqrt(2) relies on.
+  std::vector<double> tilts = {2.2, 3.4};
+  // The directions of the squash per tilt: every azimuth_step_deg / t degrees over 180 (ASIFT:
+  // 72 / t).
+  double azimuth_step_deg = 72.0;
+  // Features kept per view: each view adds as many descriptors for every frame to match.
+  int features_per_view = 100;
+  // Views are extracted on a pyramid whose base is at most this long side: their budget goes
+  // to the scales steep modules are seen at (150-600 px), not to a large template's finest.
+  int max_view_side_px = 640;
+
+  absl::Status Validate() const;
+};
+
+// One simulated view: view pixels = affine * template pixels (2 x 3).
+struct TemplateView {
+  double tilt = 1.0;
+  double azimuth_deg = 0.0;
+  cv::Matx23d affine;
+  cv::Size size;  // Of the view image.
+};
+
+// The views `options` simulate for a template of `template_size`, tilts in order, then
+// azimuths.
+std::vector<TemplateView> TemplateViews(cv::Size template_size,
+                                        const TemplateViewsOptions& options);
+
+// The template image seen in `view`: anti-aliased across the squash (a Gaussian of
+// 0.8 sqrt(t^2 - 1) px, as ASIFT), then warped.
+cv::Mat RenderView(const cv::Mat& image, const TemplateView& view);
+
+// The features of `view` of `image` (8-bit gray) whose template pixels lie inside `outline`,
+// extracted by `extractor`, their points moved back to template pixels (angle, size and
+// descriptor as the view shows them).
+absl::StatusOr<Features> ExtractViewFeatures(const FeatureExtractor& extractor,
+                                             const cv::Mat& image,
+                                             absl::Span<const cv::Point2d> outline,
+                                             const TemplateView& view);
+
+}  // namespace iamri
+
+#endif  // IAMRI_CORE_TEMPLATE_VIEWS_H_

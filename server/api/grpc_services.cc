@@ -19,6 +19,8 @@
 #include "absl/strings/str_join.h"
 #include "absl/strings/strip.h"
 #include "absl/synchronization/mutex.h"
+#include "absl/time/clock.h"
+#include "absl/time/time.h"
 #include "core/status_macros.h"
 #include "core/timing.h"
 #include "server/api/grpc_status.h"
@@ -34,6 +36,11 @@ using SystemTime = std::chrono::system_clock::time_point;
 // Answers of one stream waiting to be written; no further frame is read beyond this, so a
 // client that does not read its answers cannot make the server buffer without bound.
 constexpr size_t kMaxQueuedAnswers = 64;
+
+// GetTemplate with its image: reads of a template that was overwritten between resolving it
+// and reading its image, at most, a little further apart each time, before the call answers
+// ABORTED.
+constexpr int kTemplateReadAttempts = 3;
 
 absl::Status CheckCall(const ServiceContext* c, bool cancelled, SystemTime deadline) {
   const int64_t stop_at = c->stop_at_unix_ns.load(std::memory_order_relaxed);
@@ -65,6 +72,7 @@ LogLevel LevelFor(absl::StatusCode code) {
     case absl::StatusCode::kPermissionDenied:
     case absl::StatusCode::kDeadlineExceeded:
     case absl::StatusCode::kUnavailable:
+    case absl::StatusCode::kAborted:
       return LogLevel::kWarning;
     default:
       return LogLevel::kError;
@@ -232,7 +240,8 @@ enum class RunOn { kReactionThread, kPool };
 // serialized response.
 template <typename Request, typename Response>
 grpc::ServerUnaryReactor* ServeUnary(const ServiceContext* c, grpc::CallbackServerContext* ctx,
-                                     const char* method, Role required, RunOn run_on,
+                                     const char* method, Role required,
+                                     const std::function<RunOn(const Request&)>& run_on_for,
                                      const grpc::ByteBuffer* request_bytes,
                                      grpc::ByteBuffer* response_bytes,
                                      UnaryWork<Request, Response> work) {
@@ -247,6 +256,7 @@ grpc::ServerUnaryReactor* ServeUnary(const ServiceContext* c, grpc::CallbackServ
     FinishUnary(reactor, *log, parsed, LogFields());
     return reactor;
   }
+  const RunOn run_on = run_on_for(*request);
   auto run = [c, ctx, reactor, log, request, response_bytes, work = std::move(work)] {
     absl::Status status = CheckCall(c, ctx->IsCancelled(), ctx->deadline());
     LogFields details;
@@ -262,6 +272,18 @@ grpc::ServerUnaryReactor* ServeUnary(const ServiceContext* c, grpc::CallbackServ
   const absl::Status submitted = c->pool->TrySubmit(std::move(run));
   if (!submitted.ok()) FinishUnary(reactor, *log, submitted, LogFields());
   return reactor;
+}
+
+// The same, every request run on `run_on`.
+template <typename Request, typename Response>
+grpc::ServerUnaryReactor* ServeUnary(const ServiceContext* c, grpc::CallbackServerContext* ctx,
+                                     const char* method, Role required, RunOn run_on,
+                                     const grpc::ByteBuffer* request_bytes,
+                                     grpc::ByteBuffer* response_bytes,
+                                     UnaryWork<Request, Response> work) {
+  return ServeUnary<Request, Response>(
+      c, ctx, method, required, [run_on](const Request&) { return run_on; }, request_bytes,
+      response_bytes, std::move(work));
 }
 
 // How the stream is worked on, from its first request: batches are not ordered, so neither
@@ -415,18 +437,40 @@ grpc::ServerUnaryReactor* TemplateServiceImpl::GetTemplate(grpc::CallbackServerC
                                                            const grpc::ByteBuffer* request,
                                                            grpc::ByteBuffer* response) {
   const ServiceContext* c = c_;
+  // The info alone is in memory; the image is read from the store, on the pool.
   return ServeUnary<v1::GetTemplateRequest, v1::TemplateInfo>(
-      c_, ctx, "GetTemplate", Role::kReader, RunOn::kReactionThread, request, response,
+      c_, ctx, "GetTemplate", Role::kReader,
+      [](const v1::GetTemplateRequest& request) {
+        return request.include_image() ? RunOn::kPool : RunOn::kReactionThread;
+      },
+      request, response,
       [c](const v1::GetTemplateRequest& request, v1::TemplateInfo* response, LogFields* details) {
         details->Add("template", request.id());
-        IAMRI_ASSIGN_OR_RETURN(const TemplateInfo info, c->registry->Get(request.id()));
-        ToProto(info, response);
-        if (!request.include_image()) return absl::OkStatus();
-        IAMRI_ASSIGN_OR_RETURN(const std::vector<std::shared_ptr<const RegisteredTemplate>> found,
-                               c->registry->Resolve({request.id()}));
-        IAMRI_ASSIGN_OR_RETURN(const std::string png, c->registry->StoredImagePng(*found.front()));
-        AddImageAndKeypoints(*found.front()->prepared, png, response);
-        return absl::OkStatus();
+        if (!request.include_image()) {
+          IAMRI_ASSIGN_OR_RETURN(const TemplateInfo info, c->registry->Get(request.id()));
+          ToProto(info, response);
+          return absl::OkStatus();
+        }
+        // Info, image and features of one version: the one held when resolved, whose image the
+        // store still holds (an overwrite in between is read again).
+        absl::Status read;
+        for (int attempt = 0; attempt < kTemplateReadAttempts; ++attempt) {
+          IAMRI_ASSIGN_OR_RETURN(
+              const std::vector<std::shared_ptr<const RegisteredTemplate>> found,
+              c->registry->Resolve({request.id()}));
+          const RegisteredTemplate& held = *found.front();
+          absl::StatusOr<std::string> png = c->registry->StoredImagePng(held);
+          if (png.ok()) {
+            ToProto(held.info, response);
+            AddImageAndKeypoints(*held.prepared, *png, response);
+            return absl::OkStatus();
+          }
+          read = png.status();
+          if (!absl::IsAborted(read)) break;
+          // The registration that wrote the store commits its version in a moment.
+          absl::SleepFor(absl::Milliseconds(10 * (attempt + 1)));
+        }
+        return read;
       });
 }
 

@@ -12,6 +12,7 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <set>
 #include <string>
@@ -240,6 +241,42 @@ TEST_F(ServerApiTest, RegisterGetListDelete) {
     EXPECT_EQ(status.error_code(), grpc::StatusCode::NOT_FOUND) << method;
     EXPECT_NE(status.error_message().find("box-b"), std::string::npos) << status.error_message();
   }
+}
+
+// GetTemplate with include_image while the template is overwritten again and again by images of
+// two sizes: every answer is one version, its info the image's (issue 36 row 4), or ABORTED.
+TEST_F(ServerApiTest, GetTemplateWithImageAnswersOneVersion) {
+  ASSERT_NO_FATAL_FAILURE(StartWithBox());
+  cv::Mat smaller;
+  cv::resize(box_, smaller, cv::Size(), 0.8, 0.8, cv::INTER_AREA);
+  std::atomic<bool> writing{true};
+  std::thread writer([&] {
+    for (int i = 0; i < 12; ++i) {
+      EXPECT_TRUE(
+          Register(running_.templates.get(), "box", i % 2 == 0 ? smaller : box_, true).ok());
+    }
+    writing = false;
+  });
+  int answers = 0;
+  while (writing || answers == 0) {
+    grpc::ClientContext context;
+    v1::GetTemplateRequest request;
+    request.set_id("box");
+    request.set_include_image(true);
+    v1::TemplateInfo info;
+    const grpc::Status status = running_.templates->GetTemplate(&context, request, &info);
+    if (status.error_code() == grpc::StatusCode::ABORTED) continue;
+    ASSERT_TRUE(status.ok()) << status.error_message();
+    const cv::Mat image =
+        cv::imdecode(std::vector<unsigned char>(info.image_png().begin(), info.image_png().end()),
+                     cv::IMREAD_GRAYSCALE);
+    ASSERT_FALSE(image.empty());
+    EXPECT_EQ(image.cols, info.width()) << "version " << info.version();
+    EXPECT_EQ(image.rows, info.height()) << "version " << info.version();
+    ++answers;
+  }
+  writer.join();
+  EXPECT_GT(answers, 0);
 }
 
 // Probe: a registration whose caller's deadline passed was stored anyway, and the retry got
@@ -897,8 +934,9 @@ TEST_F(ServerApiTest, ShutdownStopsCallsThatOutlastTheGracePeriod) {
     done = true;
   });
   // Until the call is on the worker (a state read from the metrics, not a time).
-  while (!done && HttpGet(running_.server->metrics_port(), "/metrics")
-                          .find("iamri_workers_busy 1\n") == std::string::npos) {
+  while (!done &&
+         HttpGet(running_.server->metrics_port(), "/metrics").find("iamri_workers_busy 1\n") ==
+             std::string::npos) {
   }
   ASSERT_FALSE(done) << in_flight.error_message();
   EXPECT_TRUE(running_.server->Shutdown().ok());

@@ -395,7 +395,7 @@ int RunBatch(const std::vector<std::string>& argv) {
   // Fail early with one line when nobody is listening, before any progress is drawn.
   if (absl::StatusOr<client::ServingStatus> health = client->Health(); !health.ok()) {
     std::cerr << "iamri: batch: " << Explain(health.status(), args.flags.server) << "\n";
-    return kExitFailed;
+    return ExitCodeFor(health.status());
   }
 
   BatchState state(*std::move(files), args.out_path.empty() ? &std::cout : &out_file);

@@ -239,11 +239,23 @@ std::string TerminalSafe(std::string_view text) {
   return out;
 }
 
-std::string Explain(const absl::Status& status, const std::string& server) {
+bool IsUnreachable(const absl::Status& status) {
+  return absl::IsUnavailable(status) && absl::StartsWith(status.message(), "cannot reach");
+}
+
+int ExitCodeFor(const absl::Status& status) {
+  if (status.ok()) return kExitOk;
+  return IsUnreachable(status) ? kExitUnreachable : kExitFailed;
+}
+
+namespace {
+
+// Explain's line without the code's name.
+std::string ExplainMessage(const absl::Status& status, const std::string& server) {
   const std::string message(status.message());
   switch (status.code()) {
     case absl::StatusCode::kUnavailable:
-      if (!absl::StartsWith(message, "cannot reach")) return message;  // E.g. a TLS mismatch.
+      if (!IsUnreachable(status)) return message;  // E.g. a TLS mismatch.
       return absl::StrCat(message,
                           " Start it (iamri-server --data-dir DIR) or point --server HOST:PORT "
                           "or IAMRI_SERVER at it.");
@@ -264,6 +276,13 @@ std::string Explain(const absl::Status& status, const std::string& server) {
     default:
       return message;
   }
+}
+
+}  // namespace
+
+std::string Explain(const absl::Status& status, const std::string& server) {
+  return absl::StrCat(absl::StatusCodeToString(status.code()), ": ",
+                      ExplainMessage(status, server));
 }
 
 absl::StatusOr<std::string> ReadFileBytes(const std::string& path) {

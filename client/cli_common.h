@@ -21,9 +21,13 @@
 
 namespace iamri::cli {
 
+// Exit codes of the `iamri` command: 0 done; 1 a call the server refused or that failed (its
+// status code name is printed beside the message), a frame or file that could not be used;
+// 2 a usage error; 3 the server could not be reached (nothing listens at the address).
 inline constexpr int kExitOk = 0;
 inline constexpr int kExitFailed = 1;
 inline constexpr int kExitUsage = 2;
+inline constexpr int kExitUnreachable = 3;
 
 // Server address when neither --server nor IAMRI_SERVER is given.
 inline constexpr char kDefaultServer[] = "localhost:50051";
@@ -106,8 +110,17 @@ std::unique_ptr<client::Client> ConnectOrReport(const GlobalFlags& flags, std::o
 // can neither move the cursor, clear the screen nor start a line of its own. UTF-8 stays.
 std::string TerminalSafe(std::string_view text);
 
-// One line (no trailing newline) for a failed call: what went wrong, where, what to do.
+// One line (no trailing newline) for a failed call: the status code's name (as gRPC names it,
+// "UNAUTHENTICATED"), what went wrong, where, what to do.
 std::string Explain(const absl::Status& status, const std::string& server);
+
+// True when `status` says nobody answered at the server's address (the client library's
+// "cannot reach" UNAVAILABLE), not that the server refused or failed the call.
+bool IsUnreachable(const absl::Status& status);
+
+// The exit code of a command ended by the failed call `status`: kExitUnreachable or
+// kExitFailed.
+int ExitCodeFor(const absl::Status& status);
 
 // The whole file; NotFound ("no such file: PATH") or Unavailable when it cannot be read.
 absl::StatusOr<std::string> ReadFileBytes(const std::string& path);

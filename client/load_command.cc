@@ -295,7 +295,7 @@ int RunLoad(const std::vector<std::string>& argv) {
   if (client == nullptr) return kExitFailed;
   if (absl::StatusOr<client::ServingStatus> health = client->Health(); !health.ok()) {
     std::cerr << "iamri: load: " << Explain(health.status(), args.flags.server) << "\n";
-    return kExitFailed;
+    return ExitCodeFor(health.status());
   }
 
   LoadStats stats;

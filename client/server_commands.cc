@@ -143,7 +143,7 @@ int TemplateAdd(ArgReader& reader, GlobalFlags flags) {
   if (!info.ok()) {
     std::cerr << "iamri: template add " << spec.id << ": " << Explain(info.status(), flags.server)
               << "\n";
-    return kExitFailed;
+    return ExitCodeFor(info.status());
   }
   if (flags.json) {
     std::cout << InfoJson(*info) << "\n";
@@ -187,7 +187,7 @@ int TemplateQuery(const std::string& verb, ArgReader& reader, GlobalFlags flags)
     absl::StatusOr<std::vector<TemplateInfo>> all = client->ListTemplates();
     if (!all.ok()) {
       std::cerr << "iamri: template list: " << Explain(all.status(), flags.server) << "\n";
-      return kExitFailed;
+      return ExitCodeFor(all.status());
     }
     if (flags.json) {
       for (const TemplateInfo& info : *all) std::cout << InfoJson(info) << "\n";
@@ -210,7 +210,7 @@ int TemplateQuery(const std::string& verb, ArgReader& reader, GlobalFlags flags)
     absl::StatusOr<TemplateInfo> info = client->GetTemplate(id, !save_path.empty());
     if (!info.ok()) {
       std::cerr << "iamri: template show: " << Explain(info.status(), flags.server) << "\n";
-      return kExitFailed;
+      return ExitCodeFor(info.status());
     }
     std::cout << (flags.json ? InfoJson(*info) : InfoText(*info)) << "\n";
     if (!save_path.empty()) {
@@ -226,7 +226,7 @@ int TemplateQuery(const std::string& verb, ArgReader& reader, GlobalFlags flags)
   }
   if (absl::Status deleted = client->DeleteTemplate(id); !deleted.ok()) {
     std::cerr << "iamri: template rm: " << Explain(deleted, flags.server) << "\n";
-    return kExitFailed;
+    return ExitCodeFor(deleted);
   }
   if (!flags.json) std::cout << "removed " << id << "\n";
   return kExitOk;
@@ -295,7 +295,7 @@ int RunServerIdentify(const std::vector<std::string>& args) {
         continue;
       }
       std::cerr << "iamri: identify " << path << ": " << Explain(status, flags.server) << "\n";
-      return kExitFailed;
+      return ExitCodeFor(status);
     }
     const IdentifyResult core = WithDecodeInTotal(*result);
     std::cout << (flags.json ? FrameResultJson(path, core) : HumanSummary(path, core)) << "\n";
@@ -337,7 +337,7 @@ int RunHealth(const std::vector<std::string>& args) {
   absl::StatusOr<client::ServingStatus> status = client->Health();
   if (!status.ok()) {
     std::cerr << "iamri: health: " << Explain(status.status(), flags.server) << "\n";
-    return kExitFailed;
+    return ExitCodeFor(status.status());
   }
   const char* name = "UNKNOWN";
   switch (*status) {

@@ -261,13 +261,17 @@ class AnswerReport {
   bool annotate_failed_ = false;
 };
 
-// Connects, checks the server's health and opens the stream; null (reported) on failure.
+// Connects, checks the server's health and opens the stream; null (reported, the exit code in
+// `exit_code`) on failure.
 std::unique_ptr<client::Stream> OpenServerStream(const StreamArgs& args,
-                                                 std::unique_ptr<client::Client>* client) {
+                                                 std::unique_ptr<client::Client>* client,
+                                                 int* exit_code) {
+  *exit_code = kExitFailed;
   *client = ConnectOrReport(args.flags, std::cerr);
   if (*client == nullptr) return nullptr;
   if (absl::StatusOr<client::ServingStatus> health = (*client)->Health(); !health.ok()) {
     std::cerr << "iamri: stream: " << Explain(health.status(), args.flags.server) << "\n";
+    *exit_code = ExitCodeFor(health.status());
     return nullptr;
   }
   client::StreamOptions options;
@@ -313,8 +317,9 @@ int RunStream(const std::vector<std::string>& argv) {
   const double source_fps = capture.get(cv::CAP_PROP_FPS);
   const double fps = args.fps >= 0.0 ? args.fps : (source_fps > 0.0 ? source_fps : kFallbackFps);
   std::unique_ptr<client::Client> client;
-  std::unique_ptr<client::Stream> stream = OpenServerStream(args, &client);
-  if (stream == nullptr) return kExitFailed;
+  int exit_code = kExitFailed;
+  std::unique_ptr<client::Stream> stream = OpenServerStream(args, &client, &exit_code);
+  if (stream == nullptr) return exit_code;
 
   InstallInterruptHandler();
   Pending pending;

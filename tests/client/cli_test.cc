@@ -71,8 +71,7 @@ int LineCount(const std::string& text) {
 void ExpectOneCleanLine(const CliResult& r) {
   EXPECT_EQ(LineCount(r.err), 1) << r.err;
   EXPECT_TRUE(absl::StartsWith(r.err, "iamri: ")) << r.err;
-  for (const char* internal :
-       {"ipv4:", "ipv6:", "UNAVAILABLE", "grpc_status", "failed to connect"}) {
+  for (const char* internal : {"ipv4:", "ipv6:", "grpc_status", "failed to connect"}) {
     EXPECT_FALSE(absl::StrContains(r.err, internal)) << r.err;
   }
 }
@@ -811,6 +810,7 @@ TEST(CliUsage, MissingFilesSayWhich) {
   EXPECT_TRUE(absl::StrContains(r.err, "/no/such/folder")) << r.err;
 }
 
+// Nobody listens at the address: exit code 3 (kExitUnreachable), not 1 (a refused or failed call).
 TEST(CliUnreachable, EveryCommandSaysWhereAndWhatToDo) {
   const std::string address = absl::StrCat("127.0.0.1:", PickFreePort());
   const std::string frame = DataPath("box_in_scene.png");
@@ -833,9 +833,10 @@ TEST(CliUnreachable, EveryCommandSaysWhereAndWhatToDo) {
   for (size_t i = 0; i < cases.size(); ++i) {
     const std::vector<std::string>& args = cases[i];
     const CliResult& r = results[i];
-    EXPECT_EQ(r.exit_code, 1) << absl::StrJoin(args, " ") << "\n" << r.err;
+    EXPECT_EQ(r.exit_code, 3) << absl::StrJoin(args, " ") << "\n" << r.err;
     ExpectOneCleanLine(r);
-    EXPECT_TRUE(absl::StrContains(r.err, "cannot reach the iamri server at " + address)) << r.err;
+    EXPECT_TRUE(absl::StrContains(r.err, "UNAVAILABLE: cannot reach the iamri server at " + address))
+        << r.err;
     EXPECT_TRUE(absl::StrContains(r.err, "--server")) << r.err;
   }
 }

@@ -385,11 +385,14 @@ TEST_F(TokenTest, CommandLineTakesTheTokenFromFileOrEnvironment) {
   const CliResult none = RunCli({"template", "list", "--server", server->address()});
   EXPECT_EQ(none.exit_code, 1);
   EXPECT_TRUE(absl::StrContains(none.err, "IAMRI_TOKEN")) << none.err;
+  // The status code's name beside the message (issue 36 item 4).
+  EXPECT_TRUE(absl::StrContains(none.err, "template list: UNAUTHENTICATED: ")) << none.err;
   const CliResult reader_add =
       RunCli({"template", "add", "box", box, "--server", server->address()},
              {absl::StrCat("IAMRI_TOKEN=", kReaderToken)});
   EXPECT_EQ(reader_add.exit_code, 1);
   EXPECT_TRUE(absl::StrContains(reader_add.err, "needs admin")) << reader_add.err;
+  EXPECT_TRUE(absl::StrContains(reader_add.err, ": PERMISSION_DENIED: ")) << reader_add.err;
   const CliResult admin_add = RunCli(
       {"template", "add", "box", box, "--server", server->address(), "--token-file", token_file});
   EXPECT_EQ(admin_add.exit_code, 0) << admin_add.err;

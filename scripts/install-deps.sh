@@ -19,7 +19,7 @@ more_packages=(
   libgtest-dev libgmock-dev libbenchmark-dev
   python3 python3-matplotlib python3-numpy valgrind
   openssl clang-14 libclang-rt-14-dev
-  ninja-build buildah mmdebstrap
+  ninja-build buildah mmdebstrap clang-format-14
 )
 
 case "${1:-}" in

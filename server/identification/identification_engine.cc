@@ -53,7 +53,7 @@ absl::StatusOr<IdentificationEngine::Decoded> IdentificationEngine::Decode(
   IAMRI_ASSIGN_OR_RETURN(decoded.options, Checked(options, should_continue));
   decoded.options.parallel_for = parallel_for_;
   IAMRI_ASSIGN_OR_RETURN(decoded.selection, Select(template_ids));
-  IAMRI_RETURN_IF_ERROR(should_continue());
+  IAMRI_RETURN_IF_ERROR(iamri::AskToContinue(should_continue));
   const Clock::time_point decode_start = Clock::now();
   IAMRI_ASSIGN_OR_RETURN(decoded.frame, DecodeImage(image, limits_));
   decoded.decode_ms = MillisecondsSince(decode_start);
@@ -71,25 +71,14 @@ absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
     result.timings.decode_ms = decoded.decode_ms;
     return result;
   }
-  IAMRI_RETURN_IF_ERROR(should_continue());
-  const Clock::time_point start = Clock::now();
-  IAMRI_ASSIGN_OR_RETURN(const iamri::Extraction extraction,
-                         identifier_->ExtractFrame(decoded.frame, should_continue,
-                                                   decoded.options.parallel_for));
-  const iamri::Features& features = extraction.features;
+  IAMRI_RETURN_IF_ERROR(iamri::AskToContinue(should_continue));
+  // The identifier's own Identify: extraction (with the options' check and parallel_for) and
+  // matching, its timings and total_ms (decode excluded).
   IAMRI_ASSIGN_OR_RETURN(
       result, selection.index
-                  ? identifier_->IdentifyFeatures(features, *selection.index, decoded.options)
-                  : identifier_->IdentifyFeatures(features, selection.templates, decoded.options));
-  const iamri::StageTimings& e = extraction.timings;
-  result.timings.pyramid_ms = e.pyramid_ms;
-  result.timings.fast_ms = e.fast_ms;
-  result.timings.quadtree_ms = e.quadtree_ms;
-  result.timings.enhancement_ms = e.enhancement_ms;
-  result.timings.descriptor_ms = e.descriptor_ms;
+                  ? identifier_->Identify(decoded.frame, *selection.index, decoded.options)
+                  : identifier_->Identify(decoded.frame, selection.templates, decoded.options));
   result.timings.decode_ms = decoded.decode_ms;
-  result.timings.total_ms = MillisecondsSince(start);
-  result.frame_features = static_cast<int>(extraction.features.keypoints.size());
   return result;
 }
 
@@ -102,7 +91,7 @@ absl::StatusOr<iamri::TrackedFrame> IdentificationEngine::RunTracked(
   const Selection& selection = decoded.selection;
   iamri::TrackedFrame tracked;
   if (!selection.empty()) {
-    IAMRI_RETURN_IF_ERROR(should_continue());
+    IAMRI_RETURN_IF_ERROR(iamri::AskToContinue(should_continue));
     IAMRI_ASSIGN_OR_RETURN(
         tracked, selection.index
                      ? tracker->Track(decoded.frame, *selection.index, decoded.options)

@@ -724,6 +724,50 @@ TEST(TemplateRegistryTest, IndexFollowsRegistrationsAndOldSnapshotsStayIntact) {
   EXPECT_EQ(IndexIds(*(*reloaded)->Index()), (std::vector<std::string>{"box"}));
 }
 
+// An empty continue check (types.h: never stops) is safe in every engine call (issue 36 row 11),
+// and the engine answers what the identifier's own Identify answers on the decoded frame
+// (row 12: one implementation of a frame's identification).
+TEST(IdentificationEngineTest, EmptyContinueCheckAndTheIdentifiersAnswer) {
+  absl::StatusOr<iamri::Identifier> identifier = iamri::Identifier::Create({});
+  ASSERT_TRUE(identifier.ok()) << identifier.status();
+  auto store = SqliteTemplateStore::Open(MakeTempDir("empty_check"));
+  ASSERT_TRUE(store.ok()) << store.status();
+  auto registry = TemplateRegistry::Create({}, &*identifier, store->get());
+  ASSERT_TRUE(registry.ok()) << registry.status();
+  const cv::Mat box = LoadGray("box.png");
+  TemplateSpec spec;
+  spec.id = "box";
+  spec.image = box;
+  ASSERT_TRUE((*registry)->Register(spec).ok());
+  const IdentificationEngine engine(&*identifier, registry->get(), DecodeLimits());
+  const SyntheticFrame frame = WarpIntoCanvas(box, cv::Size(640, 480), 15.0, 0.9, {320, 240});
+  const std::string png = EncodePng(frame.image);
+  const absl::StatusOr<iamri::IdentifyResult> found =
+      engine.Run(EncodedImageView{png}, {"box"}, iamri::IdentifyOptions(), iamri::ContinueCheck());
+  ASSERT_TRUE(found.ok()) << found.status();
+  ASSERT_EQ(found->detections.size(), 1u);
+  EXPECT_GT(found->timings.decode_ms, 0.0);
+  auto held = (*registry)->Resolve({"box"});
+  ASSERT_TRUE(held.ok());
+  const iamri::Template* templates[] = {held->front()->prepared.get()};
+  const absl::StatusOr<iamri::IdentifyResult> direct =
+      identifier->Identify(frame.image, templates, iamri::IdentifyOptions());
+  ASSERT_TRUE(direct.ok()) << direct.status();
+  ASSERT_EQ(direct->detections.size(), 1u);
+  EXPECT_EQ(cv::norm(found->detections[0].homography, direct->detections[0].homography,
+                     cv::NORM_INF),
+            0.0);
+  EXPECT_EQ(found->frame_features, direct->frame_features);
+  // Tracked, and with every registered template (the index).
+  auto tracker = engine.NewTracker(iamri::TrackerOptions());
+  ASSERT_TRUE(tracker.ok()) << tracker.status();
+  const absl::StatusOr<iamri::TrackedFrame> tracked =
+      engine.RunTracked(EncodedImageView{png}, {}, iamri::IdentifyOptions(),
+                        iamri::ContinueCheck(), tracker->get());
+  ASSERT_TRUE(tracked.ok()) << tracked.status();
+  EXPECT_EQ(tracked->result.detections.size(), 1u);
+}
+
 // An engine that splits frames over a pool's idle workers (Server::Options::split_frames)
 // answers a frame from a job exactly as one without: same detections, same homographies.
 TEST(IdentificationEngineTest, FramesSplitOverIdleWorkersGetTheSameAnswer) {

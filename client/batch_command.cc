@@ -81,7 +81,7 @@ class BatchState {
         ++frames_with_[id];
         detections_[id] += n;
       }
-      *out_ << FrameResultJson(path, WithDecodeInTotal(*result)) << "\n";
+      *out_ << FrameResultJson(path, *result) << "\n";
     } else {
       errors_.push_back(absl::StrCat(path, ": ", status.message()));
       *out_ << FrameErrorJson(path, std::string(status.message())) << "\n";

@@ -330,11 +330,6 @@ absl::StatusOr<std::vector<std::string>> CollectImages(const std::vector<std::st
   return files;
 }
 
-IdentifyResult WithDecodeInTotal(IdentifyResult result) {
-  result.timings.total_ms += result.timings.decode_ms;
-  return result;
-}
-
 void InstallInterruptHandler() {
   interrupts.store(0);
   struct sigaction action = {};

@@ -129,8 +129,6 @@ absl::StatusOr<std::string> ReadFileBytes(const std::string& path);
 // file as it is; sorted within each folder. NotFound for an argument that does not exist.
 absl::StatusOr<std::vector<std::string>> CollectImages(const std::vector<std::string>& inputs);
 
-// A server answer with its decode time added to total_ms, as the offline mode reports it.
-IdentifyResult WithDecodeInTotal(IdentifyResult result);
 
 // Ctrl-C: after InstallInterruptHandler(), each SIGINT adds one to Interrupts() instead of
 // ending the process; RestoreInterruptHandler() gives SIGINT its default action back.

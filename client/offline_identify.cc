@@ -188,7 +188,6 @@ int RunOfflineIdentify(const OfflineIdentifyArgs& args, std::ostream& out, std::
       continue;
     }
     result->timings.decode_ms = decode_ms;
-    result->timings.total_ms += decode_ms;
     out << (args.json ? FrameResultJson(path, *result) : HumanSummary(path, *result)) << "\n";
     if (!args.annotate_dir.empty()) {
       std::vector<Detection> drawn = result->detections;

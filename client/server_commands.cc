@@ -297,8 +297,8 @@ int RunServerIdentify(const std::vector<std::string>& args) {
       std::cerr << "iamri: identify " << path << ": " << Explain(status, flags.server) << "\n";
       return ExitCodeFor(status);
     }
-    const IdentifyResult core = WithDecodeInTotal(*result);
-    std::cout << (flags.json ? FrameResultJson(path, core) : HumanSummary(path, core)) << "\n";
+    std::cout << (flags.json ? FrameResultJson(path, *result) : HumanSummary(path, *result))
+              << "\n";
     std::cout.flush();
     if (!annotate_dir.empty()) {
       const cv::Mat frame = cv::imdecode(

@@ -81,7 +81,7 @@ std::string OutcomeJson(const client::FrameOutcome& o, double latency_ms) {
   return absl::StrCat("{\"frame_id\":", o.frame_id,
                       ",\"ok\":true,\"skipped\":", o.skipped ? "true" : "false",
                       ",\"detections\":[", detections, "],\"latency_ms\":", JsonNumber(latency_ms),
-                      ",\"timing_ms\":", TimingsJson(WithDecodeInTotal(o.result).timings), "}");
+                      ",\"timing_ms\":", TimingsJson(o.result.timings), "}");
 }
 
 // Frames sent and not yet answered: send time, and the picture when a video is annotated.

@@ -85,6 +85,9 @@ struct StageTimings {
   // With a lens (core/lens.h): undistorting the frame's keypoints and resampling the frame into
   // the rectified image.
   double lens_ms = 0.0;
+  // Wall-clock time of the identification itself, from the frame's pixels to the answer:
+  // decode_ms and queue_ms excluded. Not the sum of the stages: split frames run stages at
+  // once (their times then add up to more), and work between stages is in no stage.
   double total_ms = 0.0;
 
   // Adds every field of `other` to this one (the parts of a call that ran apart).

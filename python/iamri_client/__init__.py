@@ -142,7 +142,7 @@ class TemplateExplanation:
 @dataclasses.dataclass
 class IdentifyResult:
     detections: List[Detection]
-    timings_ms: dict  # Stage name (decode, pyramid, ..., queue) -> milliseconds.
+    timings_ms: dict  # Every stage name (decode, pyramid, ..., queue) -> milliseconds, 0 included.
     frame_features: int
     # With identify(..., explain=True): why templates were not found, per template.
     explanations: List[TemplateExplanation] = dataclasses.field(default_factory=list)
@@ -229,7 +229,9 @@ def _rejected(c) -> RejectedCandidate:
 
 
 def _result(response) -> IdentifyResult:
-    timings = {field.name[:-len("_ms")]: value for field, value in response.timings.ListFields()}
+    # Every stage of StageTimings, 0 ms included (proto3 leaves zeros out of ListFields).
+    timings = {field.name[:-len("_ms")]: getattr(response.timings, field.name)
+               for field in response.timings.DESCRIPTOR.fields}
     explanations = [TemplateExplanation(template_id=e.template_id,
                                         rejected=[_rejected(c) for c in e.rejected])
                     for e in response.explanations]

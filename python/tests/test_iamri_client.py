@@ -17,6 +17,7 @@ sys.path.insert(0, os.path.join(HERE, "..", "..", "tests", "server"))
 import grpc  # noqa: E402
 import numpy  # noqa: E402
 
+from iamri.v1 import frame_pb2  # noqa: E402
 from iamri_client import Camera, Client, IamriError  # noqa: E402
 from server_process import ServerProcess  # noqa: E402
 
@@ -56,6 +57,12 @@ class ClientAgainstServer(unittest.TestCase):
             self.assertIn("total", result.timings_ms)
             self.assertGreater(d.visible_fraction, 0.5)
             self.assertEqual(result.explanations, [])
+            # Every stage, 0 ms included: an untracked frame without a lens spent none in
+            # tracking or lens.
+            self.assertEqual(set(result.timings_ms),
+                             {f.name[:-len("_ms")] for f in
+                              frame_pb2.StageTimings.DESCRIPTOR.fields})
+            self.assertEqual(result.timings_ms["tracking"], 0.0)
         # numpy arrays go as raw GRAY8 / BGR8 pixels: a flat frame holds no module.
         for pixels in (numpy.full((240, 320), 128, numpy.uint8),
                        numpy.full((240, 320, 3), 128, numpy.uint8)):

@@ -1031,7 +1031,8 @@ class EnvelopeRun {
           (*finder)->SetLens(*lens);
         }
       }
-      absl::StatusOr<std::vector<FrameScore>> scores = Evaluate(**finder, *dataset, *frames, config);
+      absl::StatusOr<std::vector<FrameScore>> scores =
+          Evaluate(**finder, *dataset, *frames, config);
       if (!scores.ok()) return scores.status();
       Tally tally;
       for (const FrameScore& s : *scores) tally.Add(s);

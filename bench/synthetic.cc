@@ -1391,9 +1391,9 @@ FisheyePlacement PlaceThroughLens(const EnvelopeOptions& o, double width_px, dou
       p.pose.tilt_x_deg = rng.uniform(-max_tilt_deg, max_tilt_deg);
       p.pose.tilt_y_deg = rng.uniform(-max_tilt_deg, max_tilt_deg);
       p.pose.roll_deg = rng.uniform(-180.0, 180.0);
-      const double theta =
-          std::max(0.0, center_deg + rng.uniform(-kFisheyeCenterJitterDeg, kFisheyeCenterJitterDeg)) /
-          kDegreesPerRadian;
+      const double theta = std::max(0.0, center_deg + rng.uniform(-kFisheyeCenterJitterDeg,
+                                                                  kFisheyeCenterJitterDeg)) /
+                           kDegreesPerRadian;
       const double phi = rng.uniform(0.0, 2.0 * kPi);
       const cv::Vec3d ray(std::sin(theta) * std::cos(phi), std::sin(theta) * std::sin(phi),
                           std::cos(theta));
@@ -1425,8 +1425,10 @@ cv::Mat BackgroundThroughLens(const cv::Mat& photo, const FisheyeCamera& lens) {
       const double angle = ray ? FisheyeCamera::AngleDeg(*ray) : 0.0;
       const double sideways = ray ? std::hypot((*ray)[0], (*ray)[1]) : 0.0;
       const bool hit = ray && angle < kBackgroundMaxAngleDeg;
-      const double x = hit && sideways > 0 ? (*ray)[0] / sideways * angle / kBackgroundMaxAngleDeg : 0.0;
-      const double y = hit && sideways > 0 ? (*ray)[1] / sideways * angle / kBackgroundMaxAngleDeg : 0.0;
+      const double x =
+          hit && sideways > 0 ? (*ray)[0] / sideways * angle / kBackgroundMaxAngleDeg : 0.0;
+      const double y =
+          hit && sideways > 0 ? (*ray)[1] / sideways * angle / kBackgroundMaxAngleDeg : 0.0;
       map_x.at<float>(row, col) = static_cast<float>((x + 1.0) * 0.5 * photo.cols - 0.5);
       map_y.at<float>(row, col) = static_cast<float>((y + 1.0) * 0.5 * photo.rows - 0.5);
       seen.at<float>(row, col) = hit ? 1.0f : 0.0f;

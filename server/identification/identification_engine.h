@@ -32,9 +32,9 @@ class IdentificationEngine {
   // (`options.max_instances` 0: the identifier's default, which also caps it).
   // `should_continue` (may be empty: never stops) is asked before decoding and then inside the
   // pipeline (pyramid levels, templates, RANSAC rounds; see iamri::IdentifyOptions); a non-OK
-  // answer stops the work and is returned. Errors: NotFound (unknown template), InvalidArgument (bad parameters or image,
-  // see DecodeImage), core errors. timings.decode_ms and timings.total_ms (decode excluded) are
-  // wall-clock milliseconds.
+  // answer stops the work and is returned. Errors: NotFound (unknown template), InvalidArgument
+  // (bad parameters or image, see DecodeImage), core errors. timings.decode_ms and
+  // timings.total_ms (decode excluded) are wall-clock milliseconds.
   absl::StatusOr<iamri::IdentifyResult> Run(const ImageInput& image,
                                             const std::vector<std::string>& template_ids,
                                             const iamri::IdentifyOptions& options,

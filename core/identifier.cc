@@ -392,17 +392,19 @@ absl::StatusOr<Extraction> Identifier::ExtractFrame(const cv::Mat& frame,
 absl::StatusOr<IdentifyResult> Identifier::Identify(const cv::Mat& frame,
                                                     absl::Span<const Template* const> templates,
                                                     const IdentifyOptions& identify_options) const {
-  return ExtractAndIdentify(frame_extractor_, frame, identify_options, [&](const Features& features) {
-    return IdentifyFeatures(features, templates, identify_options);
-  });
+  return ExtractAndIdentify(frame_extractor_, frame, identify_options,
+                            [&](const Features& features) {
+                              return IdentifyFeatures(features, templates, identify_options);
+                            });
 }
 
 absl::StatusOr<IdentifyResult> Identifier::Identify(const cv::Mat& frame,
                                                     const TemplateIndex& index,
                                                     const IdentifyOptions& identify_options) const {
-  return ExtractAndIdentify(frame_extractor_, frame, identify_options, [&](const Features& features) {
-    return IdentifyFeatures(features, index, identify_options);
-  });
+  return ExtractAndIdentify(frame_extractor_, frame, identify_options,
+                            [&](const Features& features) {
+                              return IdentifyFeatures(features, index, identify_options);
+                            });
 }
 
 absl::StatusOr<TemplateIndex> Identifier::BuildIndex(

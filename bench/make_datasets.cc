@@ -1,5 +1,5 @@
-// Writes the generated Light, Scale and Blur datasets and the envelope sets env_* (bench/synthetic.h)
-// into --out_dir.
+// Writes the generated Light, Scale and Blur datasets and the envelope sets env_*
+// (bench/synthetic.h) into --out_dir.
 //
 //   iamri_make_datasets --data_dir=.cache/opencv-doc/data --out_dir=.cache/datasets [--sets=...]
 #include <iostream>

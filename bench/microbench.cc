@@ -293,9 +293,10 @@ class RatioReporter : public benchmark::ConsoleReporter {
     for (const auto& [name, times] : medians_) times_[name] = times;
     const auto orb = times_.find(kReference);
     if (orb == times_.end() || orb->second.real <= 0.0 || orb->second.cpu <= 0.0) return;
-    std::printf("\nTime relative to %s (same run, same 848 x 800 frame%s).\n"
-                "CPU is the figure to compare; a stage is one call (one level, node or template):\n",
-                kReference, medians_.empty() ? "" : ", medians of the repetitions");
+    std::printf(
+        "\nTime relative to %s (same run, same 848 x 800 frame%s).\n"
+        "CPU is the figure to compare; a stage is one call (one level, node or template):\n",
+        kReference, medians_.empty() ? "" : ", medians of the repetitions");
     std::printf("  %-36s %9s %9s\n", "", "CPU", "real");
     for (const auto& [name, times] : times_) {
       if (name == kReference) continue;

@@ -112,7 +112,8 @@ void MakeRequests(const std::vector<cv::Mat>& frames, std::vector<v1::IdentifyRe
     r->set_format(v1::PIXEL_FORMAT_GRAY8);
     r->set_data(frame.data, frame.total());
     std::vector<unsigned char> bytes;
-    cv::imencode(".jpg", frame, bytes, {cv::IMWRITE_JPEG_QUALITY, absl::GetFlag(FLAGS_jpeg_quality)});
+    cv::imencode(".jpg", frame, bytes,
+                 {cv::IMWRITE_JPEG_QUALITY, absl::GetFlag(FLAGS_jpeg_quality)});
     jpeg->emplace_back().mutable_frame()->set_encoded(bytes.data(), bytes.size());
   }
 }

@@ -416,7 +416,8 @@ absl::StatusOr<FrameTruth> ParseTruthLine(const std::vector<std::string>& header
   t.has_template = f.Text("has_template") == "1";
   bool ok = true;
   for (int k = 0; k < kHomographyEntries; ++k) {
-    ok = ok && f.Has(kHomographyColumns[k]) && f.Number(kHomographyColumns[k], &t.homography.val[k]);
+    ok =
+        ok && f.Has(kHomographyColumns[k]) && f.Number(kHomographyColumns[k], &t.homography.val[k]);
   }
   Photometry& p = t.photometry;
   ok = ok && f.Integer("instance", &t.instance) &&
@@ -434,7 +435,8 @@ absl::StatusOr<FrameTruth> ParseTruthLine(const std::vector<std::string>& header
   for (int k = 0; k < 3; ++k) ok = ok && f.Number(kTranslationColumns[k], &t.translation_mm[k]);
   for (int k = 0; k < 4; ++k) ok = ok && f.Number(kFisheyeColumns[k], &t.fisheye_k[k]);
   if (!ok) return absl::DataLossError("a number does not parse");
-  t.degradation = std::string(absl::StripSuffix(absl::StripPrefix(f.Text("degradation"), "\""), "\""));
+  t.degradation =
+      std::string(absl::StripSuffix(absl::StripPrefix(f.Text("degradation"), "\""), "\""));
   return t;
 }
 
@@ -831,7 +833,8 @@ Placement PlaceModule(const EnvelopeOptions& o, cv::Size template_size, Placemen
         (spec.steep_about_x ? p.pose.tilt_x_deg : p.pose.tilt_y_deg) = steep;
       }
       p.pose.roll_deg = rng.uniform(-180.0, 180.0);
-      p.pose.center_px = {rng.uniform(0.0, frame.width - 1.0), rng.uniform(0.0, frame.height - 1.0)};
+      p.pose.center_px = {rng.uniform(0.0, frame.width - 1.0),
+                          rng.uniform(0.0, frame.height - 1.0)};
       // A steep module is as far as it would be that wide without its steep tilt (its width
       // tilted about y would be foreshortened).
       ModulePose sized = p.pose;
@@ -1279,8 +1282,8 @@ absl::StatusOr<std::vector<NamedImage>> CrowdTemplates(const std::string& data_d
     const int widest = std::min(photo.cols, static_cast<int>(photo.rows / aspect));
     const int width = std::min(widest, rng.uniform(kMinWidthPx, kMaxWidthPx + 1));
     const int height = static_cast<int>(std::lround(width * aspect));
-    const cv::Rect crop(rng.uniform(0, photo.cols - width + 1), rng.uniform(0, photo.rows - height + 1),
-                        width, height);
+    const cv::Rect crop(rng.uniform(0, photo.cols - width + 1),
+                        rng.uniform(0, photo.rows - height + 1), width, height);
     crowd.push_back({absl::StrCat("crowd-", k), photo(crop).clone()});
   }
   return crowd;

@@ -57,7 +57,8 @@ cv::Mat Texture(int seed, cv::Size size) {
         cv::circle(image, p, rng.uniform(4, 40), gray, -1, cv::LINE_AA);
         break;
       case 1:
-        cv::rectangle(image, p, p + cv::Point(rng.uniform(-50, 50), rng.uniform(-50, 50)), gray, -1);
+        cv::rectangle(image, p, p + cv::Point(rng.uniform(-50, 50), rng.uniform(-50, 50)), gray,
+                      -1);
         break;
       case 2:
         cv::line(image, p, cv::Point(rng.uniform(0, size.width), rng.uniform(0, size.height)), gray,
@@ -65,9 +66,10 @@ cv::Mat Texture(int seed, cv::Size size) {
         break;
       default: {
         std::string word;
-        for (int c = rng.uniform(2, 7); c > 0; --c) word += static_cast<char>('A' + rng.uniform(0, 26));
-        cv::putText(image, word, p, rng.uniform(0, 8), rng.uniform(0.6, 2.0), gray, rng.uniform(1, 4),
-                    cv::LINE_AA);
+        for (int c = rng.uniform(2, 7); c > 0; --c)
+          word += static_cast<char>('A' + rng.uniform(0, 26));
+        cv::putText(image, word, p, rng.uniform(0, 8), rng.uniform(0.6, 2.0), gray,
+                    rng.uniform(1, 4), cv::LINE_AA);
       }
     }
   }

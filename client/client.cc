@@ -317,7 +317,8 @@ TemplateInfo ToInfo(const pb::TemplateInfo& info) {
   out.image_size = cv::Size(info.width(), info.height());
   for (const pb::Point& p : info.outline()) out.outline.push_back(ToPoint(p));
   if (info.has_physical_size()) {
-    out.physical_size = PhysicalSize{info.physical_size().width_mm(), info.physical_size().height_mm()};
+    out.physical_size =
+        PhysicalSize{info.physical_size().width_mm(), info.physical_size().height_mm()};
   }
   out.registered_unix_ms = info.registered_unix_ms();
   return out;
@@ -376,7 +377,8 @@ absl::Status ClientOptions::Validate() const {
     return absl::InvalidArgumentError("a TLS client certificate needs its key, and the reverse");
   }
   if (!tls_cert_file.empty() && tls_ca_file.empty()) {
-    return absl::InvalidArgumentError("a TLS client certificate needs the server's CA (tls_ca_file)");
+    return absl::InvalidArgumentError(
+        "a TLS client certificate needs the server's CA (tls_ca_file)");
   }
   if (token.find_first_of("\r\n") != std::string::npos) {
     return absl::InvalidArgumentError("the token holds a line break");

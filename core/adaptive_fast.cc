@@ -259,8 +259,10 @@ __attribute__((target("avx2"))) void BlockScoresWide(const uint8_t* p, const int
     const __m256i bit = _mm256_set1_epi8(static_cast<char>(1u << (k % kBitsPerByte)));
     __m256i& b = not_bright[k / kBitsPerByte];
     __m256i& d = not_dark[k / kBitsPerByte];
-    b = _mm256_or_si256(b, _mm256_and_si256(_mm256_cmpeq_epi8(_mm256_subs_epu8(v, high), zero), bit));
-    d = _mm256_or_si256(d, _mm256_and_si256(_mm256_cmpeq_epi8(_mm256_subs_epu8(low, v), zero), bit));
+    b = _mm256_or_si256(b,
+                        _mm256_and_si256(_mm256_cmpeq_epi8(_mm256_subs_epu8(v, high), zero), bit));
+    d = _mm256_or_si256(d,
+                        _mm256_and_si256(_mm256_cmpeq_epi8(_mm256_subs_epu8(low, v), zero), bit));
   }
   const __m256i full = _mm256_set1_epi16(-1);
   const __m256i bright_mask[2] = {
@@ -269,7 +271,8 @@ __attribute__((target("avx2"))) void BlockScoresWide(const uint8_t* p, const int
   const __m256i dark_mask[2] = {
       _mm256_xor_si256(_mm256_unpacklo_epi8(not_dark[0], not_dark[1]), full),
       _mm256_xor_si256(_mm256_unpackhi_epi8(not_dark[0], not_dark[1]), full)};
-  const __m256i is_bright[2] = {ArcLanesWide(bright_mask[0], arc), ArcLanesWide(bright_mask[1], arc)};
+  const __m256i is_bright[2] = {ArcLanesWide(bright_mask[0], arc),
+                                ArcLanesWide(bright_mask[1], arc)};
   const __m256i is_dark[2] = {ArcLanesWide(dark_mask[0], arc), ArcLanesWide(dark_mask[1], arc)};
   const __m256i any_bright = _mm256_or_si256(is_bright[0], is_bright[1]);
   const __m256i any_dark = _mm256_or_si256(is_dark[0], is_dark[1]);

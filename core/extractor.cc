@@ -58,7 +58,8 @@ absl::Status EnhanceSparseNodes(const cv::Mat& level, const cv::Rect& inner, int
   std::vector<int> sparse;
   for (int i = 0; i < static_cast<int>(tree.leaves.size()); ++i) {
     const QuadtreeLeaf& leaf = tree.leaves[i];
-    if (leaf.depth < options.quadtree.max_depth && leaf.candidates <= enhancement.max_sparse_corners) {
+    if (leaf.depth < options.quadtree.max_depth &&
+        leaf.candidates <= enhancement.max_sparse_corners) {
       sparse.push_back(i);
     }
   }
@@ -82,7 +83,8 @@ absl::Status EnhanceSparseNodes(const cv::Mat& level, const cv::Rect& inner, int
     // side that is not the level edge, so the segment test may run on the whole node.
     AdaptiveFastOptions patch_options = fast_options;
     patch_options.border_px = 0;
-    absl::StatusOr<FastResult> again = DetectAdaptiveFast(*patch, local_node, target, patch_options);
+    absl::StatusOr<FastResult> again =
+        DetectAdaptiveFast(*patch, local_node, target, patch_options);
     if (!again.ok()) return again.status();
     std::vector<LevelCorner>& corners = (*leaf_corners)[leaf_index];
     if (static_cast<int>(again->corners.size()) <= static_cast<int>(corners.size())) continue;
@@ -285,7 +287,8 @@ absl::Status AppendFineFeatures(const Pyramid& pyramid, const std::vector<LevelC
       keypoints.push_back(kp);
     }
     cv::Mat descriptors;
-    if (absl::Status status = ComputeDescriptors(fine, options.descriptor, &keypoints, &descriptors);
+    if (absl::Status status =
+            ComputeDescriptors(fine, options.descriptor, &keypoints, &descriptors);
         !status.ok()) {
       return status;
     }

@@ -124,8 +124,9 @@ class Identifier {
   const IdentifierOptions& options() const { return options_; }
 
   // Extracts the template's features once, and those of its views (template_views).
-  // `outline` (template pixels, convex, 3 to 32 points) defaults to the image rectangle. Errors: InvalidArgument (empty, non-8-bit, too small
-  // image, bad id or outline), FailedPrecondition (too little texture).
+  // `outline` (template pixels, convex, 3 to 32 points) defaults to the image rectangle. Errors:
+  // InvalidArgument (empty, non-8-bit, too small image, bad id or outline), FailedPrecondition (too
+  // little texture).
   absl::StatusOr<Template> PrepareTemplate(const std::string& id, const cv::Mat& image,
                                            std::vector<cv::Point2d> outline = {}) const;
 

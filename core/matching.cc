@@ -264,7 +264,9 @@ std::vector<internal::DistanceKernel> DetectKernels() {
   return kernels;
 }
 #else
-std::vector<internal::DistanceKernel> DetectKernels() { return {{"portable", PortableNearestRows}}; }
+std::vector<internal::DistanceKernel> DetectKernels() {
+  return {{"portable", PortableNearestRows}};
+}
 #endif
 
 internal::NearestRowsFn NearestRows() {

@@ -122,16 +122,17 @@ cv::Point3d ModulePoint(const cv::Point2d& p, cv::Size template_size, const Phys
 absl::StatusOr<std::vector<cv::Point2d>> ProjectModulePoints(const CameraIntrinsics& camera,
                                                              const Pose& pose,
                                                              absl::Span<const cv::Point3d> points) {
-  return internal::GuardOpenCv("pose projection", [&]() -> absl::StatusOr<std::vector<cv::Point2d>> {
-    std::vector<cv::Point2d> projected;
-    if (points.empty()) return projected;
-    std::vector<cv::Point3d> in_camera;
-    in_camera.reserve(points.size());
-    for (const cv::Point3d& p : points) {
-      in_camera.push_back(cv::Point3d(pose.rotation * cv::Vec3d(p) + pose.translation_mm));
-    }
-    return ProjectCameraPoints(camera, in_camera);
-  });
+  return internal::GuardOpenCv(
+      "pose projection", [&]() -> absl::StatusOr<std::vector<cv::Point2d>> {
+        std::vector<cv::Point2d> projected;
+        if (points.empty()) return projected;
+        std::vector<cv::Point3d> in_camera;
+        in_camera.reserve(points.size());
+        for (const cv::Point3d& p : points) {
+          in_camera.push_back(cv::Point3d(pose.rotation * cv::Vec3d(p) + pose.translation_mm));
+        }
+        return ProjectCameraPoints(camera, in_camera);
+      });
 }
 
 absl::StatusOr<PoseEstimator> PoseEstimator::Create(const PoseOptions& options,

@@ -302,7 +302,8 @@ std::pair<int, int> BestSimilaritySeed(absl::Span<const Correspondence> correspo
     const double tolerance = tolerance_fraction * CorrespondenceScale(seed) * template_diameter;
     const SeedSimilarity similarity(seed, rotation_degrees);
     int support = 0;
-    for (int b = 0; b < n; ++b) support += similarity.Within(correspondences[indices[b]], tolerance);
+    for (int b = 0; b < n; ++b)
+      support += similarity.Within(correspondences[indices[b]], tolerance);
     if (support > best.second) best = {a, support};
   }
   return best;

@@ -161,7 +161,8 @@ int DistinctSupporters(absl::Span<const Correspondence> correspondences,
     frame_points.emplace_back(c.frame_pt.x, c.frame_pt.y);
     template_points.emplace_back(c.template_pt.x, c.template_pt.y);
   }
-  return std::min(CountDistinct(std::move(frame_points)), CountDistinct(std::move(template_points)));
+  return std::min(CountDistinct(std::move(frame_points)),
+                  CountDistinct(std::move(template_points)));
 }
 
 double Median(std::vector<double> values) {
@@ -173,7 +174,8 @@ double Median(std::vector<double> values) {
 }  // namespace
 
 int RotationBins(const SecondLookOptions& options) {
-  return std::max(1, static_cast<int>(std::lround(kFullTurnDegrees / options.rotation_bin_degrees)));
+  return std::max(1,
+                  static_cast<int>(std::lround(kFullTurnDegrees / options.rotation_bin_degrees)));
 }
 
 ExtractorOptions SecondLookOptions::DefaultRegionExtraction() {
@@ -192,7 +194,8 @@ absl::Status SecondLookOptions::Validate() const {
     return absl::InvalidArgumentError(
         absl::StrCat("second_look.max_candidates must be >= 0, got ", max_candidates));
   }
-  if (!(scale_bin_octaves > 0.0) || !(rotation_bin_degrees > 0.0 && rotation_bin_degrees <= 180.0) ||
+  if (!(scale_bin_octaves > 0.0) ||
+      !(rotation_bin_degrees > 0.0 && rotation_bin_degrees <= 180.0) ||
       !(position_bin_fraction > 0.0)) {
     return absl::InvalidArgumentError(absl::StrCat(
         "second_look bins must be > 0 (rotation at most 180 degrees), got scale ",

@@ -80,8 +80,9 @@ struct TemplateIndexOptions {
   //        64         0          6            3          157         0.6 s       1.75, 1.7 x
   //        64         0          8            3          154         0.5 s       1.50, 1.7 x
   //        72         0          6            3          158         0.6 s       1.75, 1.7 x
-  //        72         0          7            3          158         0.5 s       1.50, 1.7 x  (defaults)
-  //        80         0          6            3          157         0.6 s       1.75, 1.7 x
+  //        72         0          7            3          158         0.5 s       1.50, 1.7 x
+  //        (defaults) 80         0          6            3          157         0.6
+  //        s       1.75, 1.7 x
   // (the first row is the index as it was first built, every pair within the radius voting;
   // the second the defaults before the competitor test.) Every row found the same detections
   // as one template at a time on the templates bench's 4 frames, and none made a false
@@ -126,8 +127,8 @@ class TemplateIndex {
   // max_distance that the tables find and that are within nearest_margin of the frame
   // descriptor's nearest pair, for the frame descriptors whose nearest pair leads other
   // templates' by competitor_margin (Match::template_index is the template's own feature
-  // index), ordered by frame index, then template feature. Empty lists when the index does not vote (it
-  // has no tables then).
+  // index), ordered by frame index, then template feature. Empty lists when the index does not vote
+  // (it has no tables then).
   std::vector<std::vector<Match>> MatchFrame(const cv::Mat& frame_descriptors) const;
 
   // Indices (index order) of the templates whose matches with `frame` (MatchFrame) hold a

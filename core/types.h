@@ -51,7 +51,8 @@ using ContinueCheck = std::function<absl::Status()>;
 // Runs task(0), ..., task(count - 1), each exactly once, some of them at the same time on other
 // threads if it can, and returns when every one has returned. The tasks never throw; a task may
 // call it again (a template's task splits its second look). The server's worker pool runs the
-// tasks on its idle workers, and on workers that become idle meanwhile (server/identification/worker_pool.h).
+// tasks on its idle workers, and on workers that become idle meanwhile
+// (server/identification/worker_pool.h).
 using ParallelFor = std::function<void(int count, const std::function<void(int)>& task)>;
 
 // OK when `check` is empty, else its answer.

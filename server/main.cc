@@ -170,7 +170,8 @@ int main(int argc, char** argv) {
   absl::SetFlagsUsageConfig(usage);
   absl::SetProgramUsageMessage(
       "Serves IAMRI robot-module identification over gRPC.\n"
-      "Usage: iamri-server [--config=FILE] [--data-dir=DIR | --store=postgresql://USER@HOST:PORT/DB]\n"
+      "Usage: iamri-server [--config=FILE] [--data-dir=DIR | "
+      "--store=postgresql://USER@HOST:PORT/DB]\n"
       "                    [--port=50051] [--listen=127.0.0.1] ...");
   std::vector<std::string> args = Underscored(argc, argv);
   std::vector<char*> arg_pointers;

@@ -312,8 +312,9 @@ absl::Status Server::StartGrpc() {
         ConnectionType::FROM_FD, grpc::InsecureServerCredentials()));
   }
   if (!options_.reflection) builder.SetOption(std::make_unique<WithoutReflection>());
-  builder.AddChannelArgument(GRPC_ARG_SERVER_HANDSHAKE_TIMEOUT_MS,
-                             static_cast<int>(absl::ToInt64Milliseconds(options_.handshake_timeout)));
+  builder.AddChannelArgument(
+      GRPC_ARG_SERVER_HANDSHAKE_TIMEOUT_MS,
+      static_cast<int>(absl::ToInt64Milliseconds(options_.handshake_timeout)));
   builder.AddChannelArgument(GRPC_ARG_MAX_CONCURRENT_STREAMS, options_.max_concurrent_streams);
   grpc::ResourceQuota quota("iamri-server");
   quota.Resize(static_cast<size_t>(options_.memory_quota_bytes));

@@ -154,7 +154,8 @@ void Apply(const v1::TemplateIndexOptions& c, TemplateIndexOptions* o) {
 absl::StatusOr<IdentifierOptions> ToIdentifierOptions(const v1::ServerConfig& config) {
   absl::StatusOr<IdentifierOptions> preset =
       IdentifierOptions::Preset(config.has_preset() ? config.preset() : "default");
-  if (!preset.ok()) return absl::InvalidArgumentError(absl::StrCat("preset: ", preset.status().message()));
+  if (!preset.ok())
+    return absl::InvalidArgumentError(absl::StrCat("preset: ", preset.status().message()));
   IdentifierOptions o = *std::move(preset);
   const v1::IdentifierOptions& c = config.identifier();
   Apply(c.frame(), &o.frame);

@@ -402,9 +402,13 @@ float ReferenceHarris(const cv::Mat& image, int x, int y, int block, double k) {
   long xy = 0;
   for (int v = -block / 2; v <= block / 2; ++v) {
     for (int u = -block / 2; u <= block / 2; ++u) {
-      auto at = [&](int du, int dv) { return static_cast<int>(image.at<uint8_t>(y + v + dv, x + u + du)); };
-      const long gx = (at(1, -1) + 2 * at(1, 0) + at(1, 1)) - (at(-1, -1) + 2 * at(-1, 0) + at(-1, 1));
-      const long gy = (at(-1, 1) + 2 * at(0, 1) + at(1, 1)) - (at(-1, -1) + 2 * at(0, -1) + at(1, -1));
+      auto at = [&](int du, int dv) {
+        return static_cast<int>(image.at<uint8_t>(y + v + dv, x + u + du));
+      };
+      const long gx =
+          (at(1, -1) + 2 * at(1, 0) + at(1, 1)) - (at(-1, -1) + 2 * at(-1, 0) + at(-1, 1));
+      const long gy =
+          (at(-1, 1) + 2 * at(0, 1) + at(1, 1)) - (at(-1, -1) + 2 * at(0, -1) + at(1, -1));
       xx += gx * gx;
       yy += gy * gy;
       xy += gx * gy;
@@ -505,7 +509,8 @@ std::vector<std::pair<std::string, cv::Mat>> ReferenceImages() {
   images.emplace_back("faint noise", faint);
   cv::Mat gradient(120, 160, CV_8U);
   for (int y = 0; y < gradient.rows; ++y) {
-    for (int x = 0; x < gradient.cols; ++x) gradient.at<uint8_t>(y, x) = cv::saturate_cast<uint8_t>(x + y / 2);
+    for (int x = 0; x < gradient.cols; ++x)
+      gradient.at<uint8_t>(y, x) = cv::saturate_cast<uint8_t>(x + y / 2);
   }
   images.emplace_back("gradient", gradient);
   cv::Mat checker(140, 150, CV_8U);

@@ -187,7 +187,8 @@ TEST(DistanceKernelsTest, AgreeWithTheBitCount) {
   for (int r = 10; r < frame.rows; r += 17) frame.row(r - 7).copyTo(frame.row(r));
   cv::Mat wide(frame.rows, 2 * kDescriptorBytes, CV_8U, cv::Scalar(0));
   frame.copyTo(wide.colRange(kDescriptorBytes / 2, kDescriptorBytes / 2 + kDescriptorBytes));
-  const cv::Mat frame_view = wide.colRange(kDescriptorBytes / 2, kDescriptorBytes / 2 + kDescriptorBytes);
+  const cv::Mat frame_view =
+      wide.colRange(kDescriptorBytes / 2, kDescriptorBytes / 2 + kDescriptorBytes);
   ASSERT_FALSE(internal::DistanceKernels().empty());
   int compared = 0;
   for (const internal::DistanceKernel& kernel : internal::DistanceKernels()) {

@@ -188,7 +188,8 @@ TEST_F(PoseTest, AmbiguityFlag) {
   ASSERT_TRUE(far.ok()) << far.status();
   EXPECT_TRUE(far->ambiguous);
   absl::StatusOr<Pose> near = estimator_->Estimate(
-      SyntheticDetection(*template_, testing::RotationXYZ(40, 20, 0), {0, 0, 250}, 0.5), *template_);
+      SyntheticDetection(*template_, testing::RotationXYZ(40, 20, 0), {0, 0, 250}, 0.5),
+      *template_);
   ASSERT_TRUE(near.ok()) << near.status();
   EXPECT_FALSE(near->ambiguous);
   EXPECT_LT(RotationErrorDeg(near->rotation, testing::RotationXYZ(40, 20, 0)), kMaxRotationDeg);

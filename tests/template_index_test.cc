@@ -60,7 +60,8 @@ void CopyWithFlips(const cv::Mat& from, int row, int bits, std::mt19937* rng, cv
   for (int i = 0; i < kDescriptorBits; ++i) positions[i] = i;
   std::shuffle(positions.begin(), positions.end(), *rng);
   for (int i = 0; i < bits; ++i) {
-    to->at<unsigned char>(to_row, positions[i] / 8) ^= static_cast<unsigned char>(1 << (positions[i] % 8));
+    to->at<unsigned char>(to_row, positions[i] / 8) ^=
+        static_cast<unsigned char>(1 << (positions[i] % 8));
   }
 }
 
@@ -88,8 +89,9 @@ TEST(TemplateIndexTest, FindsEveryPairWithinFifteenBitsAndOnlyTruePairs) {
   std::set<std::tuple<int, int, int>> reported;
   for (int t = 0; t < 3; ++t) {
     for (const Match& m : found[t]) {
-      const int d = HammingDistance(templates[t]->features.descriptors.ptr<unsigned char>(m.template_index),
-                                    frame.ptr<unsigned char>(m.frame_index));
+      const int d =
+          HammingDistance(templates[t]->features.descriptors.ptr<unsigned char>(m.template_index),
+                          frame.ptr<unsigned char>(m.frame_index));
       EXPECT_EQ(m.distance, d);
       EXPECT_LT(d, options.max_distance);
       EXPECT_TRUE(reported.insert({t, m.template_index, m.frame_index}).second) << "reported twice";
@@ -321,7 +323,8 @@ class ManyTemplatesTest : public ::testing::Test {
 };
 
 TEST_F(ManyTemplatesTest, TwoModulesUnderLightAndNoise) {
-  cv::Mat frame = ComposeScene(background_, box_, {PlaceTemplate(box_.size(), 0.9, 20.0, 0.1, {250, 300})});
+  cv::Mat frame =
+      ComposeScene(background_, box_, {PlaceTemplate(box_.size(), 0.9, 20.0, 0.1, {250, 300})});
   frame = ComposeScene(frame, graf_, {PlaceTemplate(graf_.size(), 0.7, -35.0, -0.1, {600, 560})});
   frame = BlurAndNoise(ApplyLightField(frame, 0.5, 1.3), 1.0, 4.0, 11);
   const std::vector<Detection> found = ExpectSameDetections(frame);
@@ -350,7 +353,8 @@ TEST_F(ManyTemplatesTest, OneModuleUnderTwoIds) {
   absl::StatusOr<TemplateIndex> index = identifier_->BuildIndex(templates_);
   ASSERT_TRUE(index.ok()) << index.status();
   index_.emplace(std::move(*index));
-  cv::Mat frame = ComposeScene(background_, box_, {PlaceTemplate(box_.size(), 0.9, 20.0, 0.1, {250, 300})});
+  cv::Mat frame =
+      ComposeScene(background_, box_, {PlaceTemplate(box_.size(), 0.9, 20.0, 0.1, {250, 300})});
   frame = BlurAndNoise(ApplyLightField(frame, 0.5, 1.3), 1.0, 4.0, 11);
   const std::vector<Detection> found = ExpectSameDetections(frame);
   EXPECT_EQ(Count(found, "box"), 1);

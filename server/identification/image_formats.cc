@@ -193,7 +193,8 @@ struct TiffSource {
 tmsize_t TiffRead(thandle_t handle, void* out, tmsize_t n) {
   auto* source = static_cast<TiffSource*>(handle);
   if (n <= 0 || source->at >= source->bytes.size()) return 0;
-  const size_t count = std::min<uint64_t>(static_cast<uint64_t>(n), source->bytes.size() - source->at);
+  const size_t count =
+      std::min<uint64_t>(static_cast<uint64_t>(n), source->bytes.size() - source->at);
   std::memcpy(out, source->bytes.data() + source->at, count);
   source->at += count;
   return static_cast<tmsize_t>(count);

@@ -107,11 +107,12 @@ std::string Metrics::RenderPrometheus() const {
     absl::StrAppendFormat(&out, "iamri_connections_refused_total{reason=\"%s\"} %d\n", reason,
                           count);
   }
-  absl::StrAppend(&out,
-                  "# HELP iamri_log_lines_suppressed_total Log lines of rejected calls left out "
-                  "by the log's rate limit (each call is still counted in iamri_rpc_calls_total).\n"
-                  "# TYPE iamri_log_lines_suppressed_total counter\niamri_log_lines_suppressed_total ",
-                  g.log_lines_suppressed, "\n");
+  absl::StrAppend(
+      &out,
+      "# HELP iamri_log_lines_suppressed_total Log lines of rejected calls left out "
+      "by the log's rate limit (each call is still counted in iamri_rpc_calls_total).\n"
+      "# TYPE iamri_log_lines_suppressed_total counter\niamri_log_lines_suppressed_total ",
+      g.log_lines_suppressed, "\n");
   return out;
 }
 

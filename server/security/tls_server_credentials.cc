@@ -66,7 +66,8 @@ grpc_ssl_certificate_config_reload_status ReloadableTlsCredentials::Fetch(
     void* self, grpc_ssl_server_certificate_config** config) {
   auto* tls = static_cast<ReloadableTlsCredentials*>(self);
   absl::MutexLock lock(&tls->mu_);
-  if (tls->fetched_generation_ == tls->generation_) return GRPC_SSL_CERTIFICATE_CONFIG_RELOAD_UNCHANGED;
+  if (tls->fetched_generation_ == tls->generation_)
+    return GRPC_SSL_CERTIFICATE_CONFIG_RELOAD_UNCHANGED;
   const TlsCertificates& c = tls->certificates_;
   grpc_ssl_pem_key_cert_pair pair = {c.private_key.c_str(), c.cert_chain.c_str()};
   // gRPC's fetcher path asserts that root certificates are given even when no client

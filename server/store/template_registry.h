@@ -76,8 +76,8 @@ class TemplateRegistry {
 
   // Prepares and stores a template. Errors: InvalidArgument (id, display name, image,
   // outline, physical size), AlreadyExists (id taken without overwrite, by other
-  // content: the same content again answers the template held, so a retry is safe), ResourceExhausted
-  // (max_templates), FailedPrecondition (too little texture), store errors.
+  // content: the same content again answers the template held, so a retry is safe),
+  // ResourceExhausted (max_templates), FailedPrecondition (too little texture), store errors.
   absl::StatusOr<TemplateInfo> Register(const TemplateSpec& spec);
 
   // NotFound for an unknown id; InvalidArgument for a malformed one.

@@ -561,10 +561,12 @@ TEST_F(CliEndToEnd, FisheyeFramePosedFromACameraInfoFile) {
   const std::string bad_file = dir_ + "/bad.yaml";
   {
     std::ofstream yaml(bad_file);
-    yaml << "image_width: 848\nimage_height: 800\ncamera_matrix:\n  data: [1, 0, 1, 0, 1, 1, 0, 0, 1]\n"
+    yaml << "image_width: 848\nimage_height: 800\ncamera_matrix:\n  data: [1, 0, 1, 0, 1, 1, 0, 0, "
+            "1]\n"
          << "distortion_model: fishy\ndistortion_coefficients:\n  data: [0, 0, 0, 0]\n";
   }
-  r = RunCli({"identify", "--template", DataPath("box.png"), "--camera-file", bad_file, frame_path});
+  r = RunCli(
+      {"identify", "--template", DataPath("box.png"), "--camera-file", bad_file, frame_path});
   EXPECT_EQ(r.exit_code, 2);
   EXPECT_TRUE(absl::StrContains(r.err, "line 5")) << r.err;
   EXPECT_TRUE(absl::StrContains(r.err, "fishy")) << r.err;
@@ -835,7 +837,8 @@ TEST(CliUnreachable, EveryCommandSaysWhereAndWhatToDo) {
     const CliResult& r = results[i];
     EXPECT_EQ(r.exit_code, 3) << absl::StrJoin(args, " ") << "\n" << r.err;
     ExpectOneCleanLine(r);
-    EXPECT_TRUE(absl::StrContains(r.err, "UNAVAILABLE: cannot reach the iamri server at " + address))
+    EXPECT_TRUE(
+        absl::StrContains(r.err, "UNAVAILABLE: cannot reach the iamri server at " + address))
         << r.err;
     EXPECT_TRUE(absl::StrContains(r.err, "--server")) << r.err;
   }

@@ -36,7 +36,8 @@ std::string Encode(const cv::Mat& image, const std::string& extension) {
 // as the targets decode.
 cv::Mat Frame(const cv::Mat& tmpl) {
   const double middle = iamri::fuzz::kFrameSide / 2.0;
-  cv::Mat affine = cv::getRotationMatrix2D(cv::Point2f(tmpl.cols / 2.0f, tmpl.rows / 2.0f), 20.0, 1.3);
+  cv::Mat affine =
+      cv::getRotationMatrix2D(cv::Point2f(tmpl.cols / 2.0f, tmpl.rows / 2.0f), 20.0, 1.3);
   affine.at<double>(0, 2) += middle - tmpl.cols / 2.0;
   affine.at<double>(1, 2) += middle - tmpl.rows / 2.0;
   cv::Mat frame;

@@ -1,5 +1,5 @@
-// Role tokens alone (server/security/auth_tokens.h): the file format and its errors, and what each role
-// may do. End to end through a real server: tests/client/security_test.cc.
+// Role tokens alone (server/security/auth_tokens.h): the file format and its errors, and what each
+// role may do. End to end through a real server: tests/client/security_test.cc.
 #include "server/security/auth_tokens.h"
 
 #include <gtest/gtest.h>

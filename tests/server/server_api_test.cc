@@ -800,7 +800,8 @@ TEST_F(ServerApiTest, ConcurrentStreamsArePerConnectionAndLimited) {
 TEST_F(ServerApiTest, HealthAndReflectionNeedNoToken) {
   const std::string tokens = MakeTempDir("tokens") + "/tokens";
   // The SHA-256 of "abc".
-  std::ofstream(tokens) << "admin ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad\n";
+  std::ofstream(tokens)
+      << "admin ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad\n";
   // Kept from the group and others whatever the umask (the server refuses a writable one).
   std::filesystem::permissions(tokens, std::filesystem::perms::owner_read |
                                            std::filesystem::perms::owner_write);

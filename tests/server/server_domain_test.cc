@@ -530,7 +530,9 @@ std::string Tiff(const std::vector<std::pair<uint16_t, uint32_t>>& entries, uint
            {258, 8}, {259, 1}, {262, 1}, {273, pixels_at}, {278, height}, {279, width * height}}) {
     all.push_back(entry);
   }
-  auto u16 = [](uint32_t v) { return std::string{static_cast<char>(v), static_cast<char>(v >> 8)}; };
+  auto u16 = [](uint32_t v) {
+    return std::string{static_cast<char>(v), static_cast<char>(v >> 8)};
+  };
   auto u32 = [&](uint32_t v) { return u16(v & 0xffff) + u16(v >> 16); };
   std::string out = std::string("II*\0", 4) + u32(8) + u16(count);
   for (const auto& [tag, value] : all) out += u16(tag) + u16(4) + u32(1) + u32(value);

@@ -83,9 +83,9 @@ TEST_F(PhotometricRefinementTest, RejectsAModelThatShowsNoModule) {
   const absl::Status status =
       RefineHomography(pyramid_, outline_, frame, nowhere, RefinementOptions()).status();
   EXPECT_TRUE(absl::IsNotFound(status)) << status;
-  // Its final pass gives up early: the correlation of a model over the background stays far
-  // below the one it needs.
-  EXPECT_NE(status.message().find("cannot reach"), absl::string_view::npos) << status;
+  // The whole face fails; then the search for a visible part of it finds too little of the face
+  // agreeing with the template to be a module partly hidden.
+  EXPECT_NE(status.message().find("of the face seen, below"), absl::string_view::npos) << status;
 }
 
 // A cache gives the results of no cache, whether its entries are new or kept, and never

@@ -168,6 +168,7 @@ struct Module {
   std::string display_name;
   int64_t version = 0;  // 1 at registration, +1 per overwrite; 0 where no store holds it.
   std::vector<ModuleFace> faces;
+  int64_t registered_unix_ms = 0;  // Registration of this version; 0 where no store holds it.
 };
 
 // A template (robot module) found in a frame.

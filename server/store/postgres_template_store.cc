@@ -1,5 +1,6 @@
 #include "server/store/postgres_template_store.h"
 
+#include <map>
 #include <pqxx/pqxx>
 #include <utility>
 
@@ -12,7 +13,7 @@ namespace iamri::server {
 namespace {
 
 // Version of the schema below; schema_version holds the database's.
-constexpr int kSchemaVersion = 1;
+constexpr int kSchemaVersion = 2;
 // kMigrations[v] takes the schema from version v to v + 1.
 constexpr const char* kMigrations[kSchemaVersion] = {
     "CREATE SEQUENCE template_revision;"
@@ -28,6 +29,22 @@ constexpr const char* kMigrations[kSchemaVersion] = {
     "  height_mm DOUBLE PRECISION,"
     "  registered_unix_ms BIGINT NOT NULL,"
     "  CHECK ((width_mm IS NULL) = (height_mm IS NULL)))",
+    // 1 -> 2: modules, their faces in order; a template a face names cannot be deleted.
+    "CREATE TABLE modules ("
+    "  id TEXT PRIMARY KEY,"
+    "  display_name TEXT NOT NULL,"
+    "  version BIGINT NOT NULL CHECK (version >= 1),"
+    "  revision BIGINT NOT NULL,"  // nextval('template_revision'), one counter for both.
+    "  registered_unix_ms BIGINT NOT NULL);"
+    "CREATE TABLE module_faces ("
+    "  module_id TEXT NOT NULL REFERENCES modules(id) ON DELETE CASCADE,"
+    "  position INTEGER NOT NULL,"
+    "  face_id TEXT NOT NULL,"
+    "  template_id TEXT NOT NULL REFERENCES templates(id) ON DELETE RESTRICT,"
+    "  placement BYTEA NOT NULL,"  // EncodePlacement.
+    "  PRIMARY KEY (module_id, position),"
+    "  UNIQUE (module_id, face_id));"
+    "CREATE INDEX module_faces_template ON module_faces (template_id)",
 };
 // Key of the advisory lock that serialises schema changes among replicas.
 constexpr int64_t kSchemaLockKey = 0x69616d7269;  // "iamri"
@@ -41,6 +58,10 @@ constexpr const char* kDefaultParameters[][2] = {{"connect_timeout", "5"},
 constexpr char kSelectColumns[] =
     "SELECT id, display_name, version, revision, image_png, image_crc32, outline, width_mm, "
     "height_mm, registered_unix_ms FROM templates";
+constexpr char kSelectModuleColumns[] =
+    "SELECT id, display_name, version, revision, registered_unix_ms FROM modules";
+constexpr char kSelectFaceColumns[] =
+    "SELECT module_id, face_id, template_id, placement FROM module_faces";
 
 std::string WithDefaultParameters(std::string uri) {
   for (const auto& [key, value] : kDefaultParameters) {
@@ -103,12 +124,54 @@ absl::StatusOr<std::vector<StoredTemplate>> ReadRows(const pqxx::result& rows,
   return out;
 }
 
+// The modules of `modules` (kSelectModuleColumns) with their faces from `faces`
+// (kSelectFaceColumns, ordered by module and position).
+absl::StatusOr<std::vector<StoredModule>> ReadModules(const pqxx::result& modules,
+                                                      const pqxx::result& faces,
+                                                      const std::string& store) {
+  std::vector<StoredModule> out;
+  std::map<std::string, size_t> at;  // Module id -> index in `out`.
+  for (const pqxx::row& r : modules) {
+    StoredModule m;
+    m.module.id = r[0].as<std::string>();
+    m.module.display_name = r[1].as<std::string>();
+    m.module.version = r[2].as<int64_t>();
+    m.revision = r[3].as<int64_t>();
+    m.module.registered_unix_ms = r[4].as<int64_t>();
+    at[m.module.id] = out.size();
+    out.push_back(std::move(m));
+  }
+  for (const pqxx::row& r : faces) {
+    const std::string module_id = r[0].as<std::string>();
+    ModuleFace face;
+    face.id = r[1].as<std::string>();
+    face.template_id = r[2].as<std::string>();
+    absl::StatusOr<RigidTransform> placement = DecodePlacement(Bytes(r[3]));
+    auto found = at.find(module_id);
+    if (found == at.end()) continue;  // Its module row is not among those read.
+    if (!placement.ok()) {
+      return absl::DataLossError(absl::StrFormat(
+          "template store %s, module_faces row (module \"%s\", face \"%s\"): %s", store,
+          module_id, face.id, placement.status().message()));
+    }
+    face.placement = *placement;
+    out[found->second].module.faces.push_back(std::move(face));
+  }
+  for (const StoredModule& m : out) {
+    if (m.module.faces.empty()) {
+      return absl::DataLossError(absl::StrFormat("template store %s, module \"%s\": no faces",
+                                                 store, m.module.id));
+    }
+  }
+  return out;
+}
+
 }  // namespace
 
 class PostgresTemplateStore::Listener : public pqxx::notification_receiver {
  public:
-  Listener(pqxx::connection& connection, std::vector<std::string>* ids)
-      : pqxx::notification_receiver(connection, kChannel), ids_(ids) {}
+  Listener(pqxx::connection& connection, const char* channel, std::vector<std::string>* ids)
+      : pqxx::notification_receiver(connection, channel), ids_(ids) {}
   void operator()(const std::string& payload, int /*backend_pid*/) override {
     ids_->push_back(payload);
   }
@@ -167,6 +230,12 @@ absl::Status PostgresTemplateStore::Transact(const char* what, const Body& body)
       }
       tx.commit();
       return absl::OkStatus();
+    } catch (const pqxx::foreign_key_violation& e) {
+      // A template deleted while a module took it as a face on another replica (or the
+      // reverse): the row locks make one wait for the other, and the second fails here.
+      return absl::FailedPreconditionError(absl::StrFormat(
+          "template store %s: %s: a module face and its template changed at once: %s", name_,
+          what, e.what()));
     } catch (const pqxx::broken_connection& e) {
       connection_.reset();
       if (!began && attempt == 0) continue;
@@ -254,10 +323,103 @@ absl::StatusOr<StoredVersion> PostgresTemplateStore::Put(const StoredTemplate& t
 
 absl::Status PostgresTemplateStore::Delete(const std::string& id) {
   return Transact("deleting the template", [&](pqxx::dbtransaction& tx) {
+    const pqxx::result users = tx.exec_params(
+        "SELECT module_id FROM module_faces WHERE template_id = $1 ORDER BY module_id LIMIT 1",
+        id);
+    if (!users.empty()) return TemplateInUseError(id, users[0][0].as<std::string>());
     if (tx.exec_params("DELETE FROM templates WHERE id = $1", id).affected_rows() == 0) {
       return TemplateNotFoundError(id);
     }
     tx.exec_params("SELECT pg_notify($1, $2)", kChannel, id);
+    return absl::OkStatus();
+  });
+}
+
+absl::StatusOr<std::vector<StoredModule>> PostgresTemplateStore::LoadModules() {
+  absl::StatusOr<std::vector<StoredModule>> out;
+  absl::Status status = Transact("reading the modules", [&](pqxx::dbtransaction& tx) {
+    out = ReadModules(tx.exec(absl::StrCat(kSelectModuleColumns, " ORDER BY id")),
+                      tx.exec(absl::StrCat(kSelectFaceColumns, " ORDER BY module_id, position")),
+                      name_);
+    return out.status();
+  });
+  if (!status.ok()) return status;
+  return out;
+}
+
+absl::StatusOr<StoredModule> PostgresTemplateStore::GetModule(const std::string& id) {
+  absl::StatusOr<std::vector<StoredModule>> rows;
+  absl::Status status = Transact("reading a module", [&](pqxx::dbtransaction& tx) {
+    rows = ReadModules(
+        tx.exec_params(absl::StrCat(kSelectModuleColumns, " WHERE id = $1"), id),
+        tx.exec_params(absl::StrCat(kSelectFaceColumns, " WHERE module_id = $1 ORDER BY position"),
+                       id),
+        name_);
+    return rows.status();
+  });
+  if (!status.ok()) return status;
+  if (rows->empty()) return ModuleNotFoundError(id);
+  return std::move(rows->front());
+}
+
+absl::StatusOr<std::vector<StoredRevision>> PostgresTemplateStore::ListModuleRevisions() {
+  std::vector<StoredRevision> out;
+  absl::Status status = Transact("listing the modules", [&](pqxx::dbtransaction& tx) {
+    for (const pqxx::row& r : tx.exec("SELECT id, revision FROM modules ORDER BY id")) {
+      out.push_back({r[0].as<std::string>(), r[1].as<int64_t>()});
+    }
+    return absl::OkStatus();
+  });
+  if (!status.ok()) return status;
+  return out;
+}
+
+absl::StatusOr<StoredVersion> PostgresTemplateStore::PutModule(const Module& m, bool overwrite) {
+  StoredVersion assigned;
+  absl::Status status = Transact("storing the module", [&](pqxx::dbtransaction& tx) {
+    // FOR KEY SHARE: no replica deletes a face's template before this commits.
+    for (const ModuleFace& face : m.faces) {
+      if (tx.exec_params("SELECT 1 FROM templates WHERE id = $1 FOR KEY SHARE", face.template_id)
+              .empty()) {
+        return FaceTemplateMissingError(m.id, face.id, face.template_id);
+      }
+    }
+    const pqxx::result rows = tx.exec_params(
+        "INSERT INTO modules AS m (id, display_name, version, revision, registered_unix_ms) "
+        "VALUES ($1, $2, 1, nextval('template_revision'), $3) "
+        "ON CONFLICT (id) DO UPDATE SET display_name = EXCLUDED.display_name, "
+        "version = m.version + 1, revision = EXCLUDED.revision, "
+        "registered_unix_ms = EXCLUDED.registered_unix_ms WHERE $4::boolean "
+        "RETURNING version, revision",
+        m.id, m.display_name, m.registered_unix_ms, overwrite);
+    if (rows.empty()) {  // Taken, and no overwrite.
+      const pqxx::row version = tx.exec_params1("SELECT version FROM modules WHERE id = $1", m.id);
+      return ModuleExistsError(m.id, version[0].as<int64_t>());
+    }
+    assigned.version = rows[0][0].as<int64_t>();
+    assigned.revision = rows[0][1].as<int64_t>();
+    tx.exec_params("DELETE FROM module_faces WHERE module_id = $1", m.id);
+    for (size_t i = 0; i < m.faces.size(); ++i) {
+      const std::string placement = EncodePlacement(m.faces[i].placement);
+      tx.exec_params(
+          "INSERT INTO module_faces (module_id, position, face_id, template_id, placement) "
+          "VALUES ($1, $2, $3, $4, $5)",
+          m.id, static_cast<int>(i), m.faces[i].id, m.faces[i].template_id,
+          pqxx::binarystring(placement.data(), placement.size()));
+    }
+    tx.exec_params("SELECT pg_notify($1, $2)", kModuleChannel, m.id);
+    return absl::OkStatus();
+  });
+  if (!status.ok()) return status;
+  return assigned;
+}
+
+absl::Status PostgresTemplateStore::DeleteModule(const std::string& id) {
+  return Transact("deleting the module", [&](pqxx::dbtransaction& tx) {
+    if (tx.exec_params("DELETE FROM modules WHERE id = $1", id).affected_rows() == 0) {
+      return ModuleNotFoundError(id);
+    }
+    tx.exec_params("SELECT pg_notify($1, $2)", kModuleChannel, id);
     return absl::OkStatus();
   });
 }
@@ -270,12 +432,15 @@ absl::Status PostgresTemplateStore::ListenLocked() {
   if (listen_connection_ != nullptr) return absl::OkStatus();
   try {
     auto connection = std::make_unique<pqxx::connection>(uri_);
-    listener_ = std::make_unique<Listener>(*connection, &pending_);
+    listener_ = std::make_unique<Listener>(*connection, kChannel, &pending_);
+    module_listener_ =
+        std::make_unique<Listener>(*connection, kModuleChannel, &pending_modules_);
     listen_backend_pid_ = connection->backendpid();
     listen_connection_ = std::move(connection);
     return absl::OkStatus();
   } catch (const std::exception& e) {
     listener_.reset();
+    module_listener_.reset();
     return absl::UnavailableError(absl::StrFormat(
         "template store %s: cannot listen for changes: %s", name_, e.what()));
   }
@@ -301,6 +466,7 @@ absl::StatusOr<StoreChanges> PostgresTemplateStore::WaitForChanges(absl::Duratio
         listen_backend_pid_ = listen_connection_->backendpid();
       } catch (const std::exception& e) {
         listener_.reset();
+        module_listener_.reset();
         listen_connection_.reset();
         resync_pending_ = true;
         status = absl::UnavailableError(absl::StrFormat(
@@ -310,6 +476,7 @@ absl::StatusOr<StoreChanges> PostgresTemplateStore::WaitForChanges(absl::Duratio
     if (status.ok()) {
       StoreChanges changes;
       changes.ids.swap(pending_);
+      changes.module_ids.swap(pending_modules_);
       changes.resync = std::exchange(resync_pending_, false);
       return changes;
     }
@@ -324,6 +491,7 @@ absl::Status PostgresTemplateStore::Close() {
   {
     absl::MutexLock lock(&listen_mu_);
     listener_.reset();  // Before its connection.
+    module_listener_.reset();
     listen_connection_.reset();
   }
   absl::MutexLock lock(&mu_);

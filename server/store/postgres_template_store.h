@@ -1,7 +1,7 @@
 // A TemplateStore on PostgreSQL that several iamri-server replicas share. One row per
-// template; each Put or Delete is one transaction that also sends a NOTIFY with the template's
-// id on kChannel, which every replica's WaitForChanges receives (LISTEN on a second
-// connection). The schema is created and migrated at Open (table schema_version, under an
+// template (and per module, with a row per face); each Put or Delete is one transaction that
+// also sends a NOTIFY with the template's id on kChannel (a module's on kModuleChannel), which
+// every replica's WaitForChanges receives (LISTEN on a second connection). The schema is created and migrated at Open (table schema_version, under an
 // advisory lock, so replicas starting together migrate once).
 //
 // A lost connection (the database restarted, the network broke) is re-established on the next
@@ -32,6 +32,8 @@ class PostgresTemplateStore : public TemplateStore {
  public:
   // NOTIFY channel of template changes; the payload is the template id.
   static constexpr char kChannel[] = "iamri_templates";
+  // NOTIFY channel of module changes; the payload is the module id.
+  static constexpr char kModuleChannel[] = "iamri_modules";
 
   // Connects to `uri` (a libpq URI such as postgresql://USER@HOST:PORT/DB; connect_timeout and
   // TCP keepalive parameters are added when absent) and creates or migrates the schema.
@@ -46,6 +48,11 @@ class PostgresTemplateStore : public TemplateStore {
   absl::StatusOr<std::vector<StoredRevision>> ListRevisions() override;
   absl::StatusOr<StoredVersion> Put(const StoredTemplate& t, bool overwrite) override;
   absl::Status Delete(const std::string& id) override;
+  absl::StatusOr<std::vector<StoredModule>> LoadModules() override;
+  absl::StatusOr<StoredModule> GetModule(const std::string& id) override;
+  absl::StatusOr<std::vector<StoredRevision>> ListModuleRevisions() override;
+  absl::StatusOr<StoredVersion> PutModule(const Module& m, bool overwrite) override;
+  absl::Status DeleteModule(const std::string& id) override;
   StoreLocation Locate(const std::string& id) const override;
   std::string name() const override { return name_; }
   bool shared() const override { return true; }
@@ -72,8 +79,10 @@ class PostgresTemplateStore : public TemplateStore {
   absl::Mutex listen_mu_;
   std::unique_ptr<pqxx::connection> listen_connection_ ABSL_GUARDED_BY(listen_mu_);
   std::unique_ptr<Listener> listener_ ABSL_GUARDED_BY(listen_mu_);
+  std::unique_ptr<Listener> module_listener_ ABSL_GUARDED_BY(listen_mu_);
   int listen_backend_pid_ ABSL_GUARDED_BY(listen_mu_) = 0;
   std::vector<std::string> pending_ ABSL_GUARDED_BY(listen_mu_);
+  std::vector<std::string> pending_modules_ ABSL_GUARDED_BY(listen_mu_);
   bool resync_pending_ ABSL_GUARDED_BY(listen_mu_) = false;
 };
 

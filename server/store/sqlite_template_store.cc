@@ -5,17 +5,19 @@
 #include <cerrno>
 #include <cstring>
 #include <filesystem>
+#include <map>
 #include <system_error>
 #include <utility>
 
+#include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 
 namespace iamri::server {
 namespace {
 
 // Schema version kept in PRAGMA user_version. 1: templates; 2: + revision, image_crc32 and the
-// store_meta counter of revisions.
-constexpr int kSchemaVersion = 2;
+// store_meta counter of revisions; 3: + modules and module_faces.
+constexpr int kSchemaVersion = 3;
 // How long a statement waits for a lock held by another connection, milliseconds.
 constexpr int kBusyTimeoutMs = 5000;
 
@@ -32,7 +34,23 @@ constexpr char kCreateTables[] =
     "  revision INTEGER NOT NULL DEFAULT 0,"
     "  image_crc32 INTEGER);"  // ImageChecksum(image_png).
     "CREATE TABLE IF NOT EXISTS store_meta (last_revision INTEGER NOT NULL);"
-    "INSERT INTO store_meta SELECT 0 WHERE NOT EXISTS (SELECT 1 FROM store_meta);";
+    "INSERT INTO store_meta SELECT 0 WHERE NOT EXISTS (SELECT 1 FROM store_meta);"
+    "CREATE TABLE IF NOT EXISTS modules ("
+    "  id TEXT PRIMARY KEY NOT NULL,"
+    "  display_name TEXT NOT NULL,"
+    "  version INTEGER NOT NULL,"
+    "  registered_unix_ms INTEGER NOT NULL,"
+    "  revision INTEGER NOT NULL);"  // From store_meta's counter, as a template's.
+    // A module's faces in their order. A template a face names cannot be deleted.
+    "CREATE TABLE IF NOT EXISTS module_faces ("
+    "  module_id TEXT NOT NULL REFERENCES modules(id) ON DELETE CASCADE,"
+    "  position INTEGER NOT NULL,"
+    "  face_id TEXT NOT NULL,"
+    "  template_id TEXT NOT NULL REFERENCES templates(id),"
+    "  placement BLOB NOT NULL,"  // EncodePlacement.
+    "  PRIMARY KEY (module_id, position),"
+    "  UNIQUE (module_id, face_id));"
+    "CREATE INDEX IF NOT EXISTS module_faces_template ON module_faces (template_id);";
 // Version 1 -> 2: the new columns, filled in per row by Migrate.
 constexpr char kMigrate1To2[] =
     "ALTER TABLE templates ADD COLUMN revision INTEGER NOT NULL DEFAULT 0;"
@@ -41,6 +59,10 @@ constexpr char kMigrate1To2[] =
 constexpr char kSelectColumns[] =
     "SELECT rowid, id, display_name, version, image_png, outline, width_mm, height_mm, "
     "registered_unix_ms, revision, image_crc32 FROM templates";
+constexpr char kSelectModuleColumns[] =
+    "SELECT rowid, id, display_name, version, registered_unix_ms, revision FROM modules";
+constexpr char kSelectFaceColumns[] =
+    "SELECT module_id, face_id, template_id, placement FROM module_faces";
 
 // Finalises a statement when it goes out of scope.
 struct Statement {
@@ -55,6 +77,13 @@ std::string RowName(int64_t rowid, const std::string& id) {
 std::string ColumnBytes(sqlite3_stmt* s, int column) {
   const void* data = sqlite3_column_blob(s, column);
   return data ? std::string(static_cast<const char*>(data), sqlite3_column_bytes(s, column))
+              : std::string();
+}
+
+// The text of `column`, byte for byte; empty for NULL or another type.
+std::string ColumnText(sqlite3_stmt* s, int column) {
+  const unsigned char* text = sqlite3_column_text(s, column);
+  return text ? std::string(reinterpret_cast<const char*>(text), sqlite3_column_bytes(s, column))
               : std::string();
 }
 
@@ -134,7 +163,10 @@ absl::StatusOr<std::unique_ptr<SqliteTemplateStore>> SqliteTemplateStore::OpenFi
         absl::StrFormat("the template store %s has schema version %d; this server reads up to %d",
                         path, user_version, kSchemaVersion));
   }
-  for (const char* sql : {"PRAGMA journal_mode=WAL", "PRAGMA synchronous=FULL"}) {
+  // foreign_keys: a module face's template cannot be deleted, even by a server of an older
+  // schema's code path.
+  for (const char* sql :
+       {"PRAGMA journal_mode=WAL", "PRAGMA synchronous=FULL", "PRAGMA foreign_keys=ON"}) {
     if (absl::Status status = store->Exec(sql); !status.ok()) return status;
   }
   if (user_version < kSchemaVersion) {
@@ -395,16 +427,253 @@ absl::StatusOr<StoredVersion> SqliteTemplateStore::PutLocked(const StoredTemplat
 absl::Status SqliteTemplateStore::Delete(const std::string& id) {
   absl::MutexLock lock(&mu_);
   if (db_ == nullptr) return absl::FailedPreconditionError("the template store is closed");
+  if (absl::Status status = Exec("BEGIN IMMEDIATE"); !status.ok()) return status;
+  absl::Status status = DeleteLocked(id);
+  if (!status.ok()) {
+    Exec("ROLLBACK").IgnoreError();
+    return status;
+  }
+  return Commit();
+}
+
+absl::Status SqliteTemplateStore::DeleteLocked(const std::string& id) {
+  {
+    Statement user;
+    if (sqlite3_prepare_v2(db_,
+                           "SELECT module_id FROM module_faces WHERE template_id = ? "
+                           "ORDER BY module_id LIMIT 1",
+                           -1, &user.stmt, nullptr) != SQLITE_OK ||
+        !BindText(user.stmt, 1, id)) {
+      return Error("deleting the template");
+    }
+    const int rc = sqlite3_step(user.stmt);
+    if (rc == SQLITE_ROW) {
+      return TemplateInUseError(
+          id, reinterpret_cast<const char*>(sqlite3_column_text(user.stmt, 0)));
+    }
+    if (rc != SQLITE_DONE) return Error("deleting the template");
+  }
   Statement del;
   if (sqlite3_prepare_v2(db_, "DELETE FROM templates WHERE id = ?", -1, &del.stmt, nullptr) !=
           SQLITE_OK ||
       !BindText(del.stmt, 1, id) || sqlite3_step(del.stmt) != SQLITE_DONE) {
     return Error("deleting the template");
   }
-  if (sqlite3_changes(db_) == 0) {
-    return TemplateNotFoundError(id);
-  }
+  if (sqlite3_changes(db_) == 0) return TemplateNotFoundError(id);
   return absl::OkStatus();
+}
+
+absl::StatusOr<std::vector<StoredModule>> SqliteTemplateStore::ReadModules(
+    const std::string* id) {
+  Statement modules;
+  Statement faces;
+  const char* const where = id ? " WHERE id = ?" : " ORDER BY id";
+  const char* const face_where =
+      id ? " WHERE module_id = ? ORDER BY position" : " ORDER BY module_id, position";
+  if (sqlite3_prepare_v2(db_, absl::StrCat(kSelectModuleColumns, where).c_str(), -1,
+                         &modules.stmt, nullptr) != SQLITE_OK ||
+      sqlite3_prepare_v2(db_, absl::StrCat(kSelectFaceColumns, face_where).c_str(), -1,
+                         &faces.stmt, nullptr) != SQLITE_OK ||
+      (id && (!BindText(modules.stmt, 1, *id) || !BindText(faces.stmt, 1, *id)))) {
+    return Error("reading the modules");
+  }
+  std::vector<StoredModule> out;
+  std::map<std::string, size_t> at;  // Module id -> index in `out`.
+  int rc = SQLITE_OK;
+  while ((rc = sqlite3_step(modules.stmt)) == SQLITE_ROW) {
+    absl::StatusOr<StoredModule> m = ReadModuleRow(modules.stmt);
+    if (!m.ok()) return m.status();
+    at[m->module.id] = out.size();
+    out.push_back(*std::move(m));
+  }
+  if (rc != SQLITE_DONE) return Error("reading the modules");
+  while ((rc = sqlite3_step(faces.stmt)) == SQLITE_ROW) {
+    const std::string module_id = ColumnText(faces.stmt, 0);
+    ModuleFace face;
+    face.id = ColumnText(faces.stmt, 1);
+    face.template_id = ColumnText(faces.stmt, 2);
+    absl::StatusOr<RigidTransform> placement = DecodePlacement(ColumnBytes(faces.stmt, 3));
+    auto found = at.find(module_id);
+    if (!placement.ok() || found == at.end()) {
+      return absl::DataLossError(absl::StrFormat(
+          "template store %s, module_faces row (module \"%s\", face \"%s\"): %s", path_,
+          module_id, face.id,
+          placement.ok() ? "no such module" : placement.status().message()));
+    }
+    face.placement = *placement;
+    out[found->second].module.faces.push_back(std::move(face));
+  }
+  if (rc != SQLITE_DONE) return Error("reading the module faces");
+  for (const StoredModule& m : out) {
+    if (m.module.faces.empty()) {
+      return absl::DataLossError(absl::StrFormat("template store %s, module \"%s\": no faces",
+                                                 path_, m.module.id));
+    }
+  }
+  return out;
+}
+
+absl::StatusOr<StoredModule> SqliteTemplateStore::ReadModuleRow(sqlite3_stmt* s) const {
+  StoredModule m;
+  m.module.id = ColumnText(s, 1);
+  auto corrupt = [&](absl::string_view what) {
+    return absl::DataLossError(absl::StrFormat("template store %s, modules %s: %s", path_,
+                                               RowName(sqlite3_column_int64(s, 0), m.module.id),
+                                               what));
+  };
+  if (m.module.id.empty()) return corrupt("id is not a non-empty text");
+  if (sqlite3_column_type(s, 2) != SQLITE_TEXT) return corrupt("display_name is not text");
+  m.module.display_name = ColumnText(s, 2);
+  if (sqlite3_column_type(s, 3) != SQLITE_INTEGER || sqlite3_column_int64(s, 3) < 1) {
+    return corrupt("version is not a positive integer");
+  }
+  m.module.version = sqlite3_column_int64(s, 3);
+  if (sqlite3_column_type(s, 4) != SQLITE_INTEGER) {
+    return corrupt("registered_unix_ms is not an integer");
+  }
+  m.module.registered_unix_ms = sqlite3_column_int64(s, 4);
+  m.revision = sqlite3_column_int64(s, 5);
+  return m;
+}
+
+absl::StatusOr<std::vector<StoredModule>> SqliteTemplateStore::LoadModules() {
+  absl::MutexLock lock(&mu_);
+  if (db_ == nullptr) return absl::FailedPreconditionError("the template store is closed");
+  return ReadModules(nullptr);
+}
+
+absl::StatusOr<StoredModule> SqliteTemplateStore::GetModule(const std::string& id) {
+  absl::MutexLock lock(&mu_);
+  if (db_ == nullptr) return absl::FailedPreconditionError("the template store is closed");
+  // One read transaction: the module row and its faces of one commit.
+  if (absl::Status status = Exec("BEGIN"); !status.ok()) return status;
+  absl::StatusOr<std::vector<StoredModule>> rows = ReadModules(&id);
+  Exec("COMMIT").IgnoreError();
+  if (!rows.ok()) return rows.status();
+  if (rows->empty()) return ModuleNotFoundError(id);
+  return std::move(rows->front());
+}
+
+absl::StatusOr<std::vector<StoredRevision>> SqliteTemplateStore::ListModuleRevisions() {
+  absl::MutexLock lock(&mu_);
+  if (db_ == nullptr) return absl::FailedPreconditionError("the template store is closed");
+  Statement select;
+  if (sqlite3_prepare_v2(db_, "SELECT id, revision FROM modules ORDER BY id", -1, &select.stmt,
+                         nullptr) != SQLITE_OK) {
+    return Error("listing the modules");
+  }
+  std::vector<StoredRevision> out;
+  int rc = SQLITE_OK;
+  while ((rc = sqlite3_step(select.stmt)) == SQLITE_ROW) {
+    out.push_back({ColumnText(select.stmt, 0), sqlite3_column_int64(select.stmt, 1)});
+  }
+  if (rc != SQLITE_DONE) return Error("listing the modules");
+  return out;
+}
+
+absl::StatusOr<StoredVersion> SqliteTemplateStore::PutModule(const Module& m, bool overwrite) {
+  absl::MutexLock lock(&mu_);
+  if (db_ == nullptr) return absl::FailedPreconditionError("the template store is closed");
+  if (absl::Status status = Exec("BEGIN IMMEDIATE"); !status.ok()) return status;
+  absl::StatusOr<StoredVersion> assigned = PutModuleLocked(m, overwrite);
+  if (!assigned.ok()) {
+    Exec("ROLLBACK").IgnoreError();
+    return assigned.status();
+  }
+  if (absl::Status status = Commit(); !status.ok()) return status;
+  return assigned;
+}
+
+absl::StatusOr<StoredVersion> SqliteTemplateStore::PutModuleLocked(const Module& m,
+                                                                   bool overwrite) {
+  StoredVersion assigned;
+  {
+    Statement select;
+    if (sqlite3_prepare_v2(db_,
+                           "SELECT (SELECT version FROM modules WHERE id = ?), "
+                           "last_revision FROM store_meta",
+                           -1, &select.stmt, nullptr) != SQLITE_OK ||
+        !BindText(select.stmt, 1, m.id) || sqlite3_step(select.stmt) != SQLITE_ROW) {
+      return Error("reading the stored module version");
+    }
+    const bool exists = sqlite3_column_type(select.stmt, 0) != SQLITE_NULL;
+    if (exists && !overwrite) return ModuleExistsError(m.id, sqlite3_column_int64(select.stmt, 0));
+    assigned.version = exists ? sqlite3_column_int64(select.stmt, 0) + 1 : 1;
+    assigned.revision = sqlite3_column_int64(select.stmt, 1) + 1;
+  }
+  for (const ModuleFace& face : m.faces) {
+    Statement held;
+    if (sqlite3_prepare_v2(db_, "SELECT 1 FROM templates WHERE id = ?", -1, &held.stmt,
+                           nullptr) != SQLITE_OK ||
+        !BindText(held.stmt, 1, face.template_id)) {
+      return Error("reading the face templates");
+    }
+    const int rc = sqlite3_step(held.stmt);
+    if (rc == SQLITE_DONE) return FaceTemplateMissingError(m.id, face.id, face.template_id);
+    if (rc != SQLITE_ROW) return Error("reading the face templates");
+  }
+  Statement upsert;
+  Statement clear;
+  Statement insert;
+  bool ok =
+      sqlite3_prepare_v2(db_,
+                         "INSERT INTO modules (id, display_name, version, registered_unix_ms, "
+                         "revision) VALUES (?, ?, ?, ?, ?) "
+                         "ON CONFLICT(id) DO UPDATE SET display_name = excluded.display_name, "
+                         "version = excluded.version, "
+                         "registered_unix_ms = excluded.registered_unix_ms, "
+                         "revision = excluded.revision",
+                         -1, &upsert.stmt, nullptr) == SQLITE_OK &&
+      sqlite3_prepare_v2(db_, "DELETE FROM module_faces WHERE module_id = ?", -1, &clear.stmt,
+                         nullptr) == SQLITE_OK &&
+      sqlite3_prepare_v2(db_,
+                         "INSERT INTO module_faces (module_id, position, face_id, template_id, "
+                         "placement) VALUES (?, ?, ?, ?, ?)",
+                         -1, &insert.stmt, nullptr) == SQLITE_OK;
+  ok = ok && BindText(upsert.stmt, 1, m.id) && BindText(upsert.stmt, 2, m.display_name) &&
+       sqlite3_bind_int64(upsert.stmt, 3, assigned.version) == SQLITE_OK &&
+       sqlite3_bind_int64(upsert.stmt, 4, m.registered_unix_ms) == SQLITE_OK &&
+       sqlite3_bind_int64(upsert.stmt, 5, assigned.revision) == SQLITE_OK &&
+       sqlite3_step(upsert.stmt) == SQLITE_DONE && BindText(clear.stmt, 1, m.id) &&
+       sqlite3_step(clear.stmt) == SQLITE_DONE;
+  for (size_t i = 0; ok && i < m.faces.size(); ++i) {
+    const ModuleFace& face = m.faces[i];
+    ok = BindText(insert.stmt, 1, m.id) &&
+         sqlite3_bind_int64(insert.stmt, 2, static_cast<int64_t>(i)) == SQLITE_OK &&
+         BindText(insert.stmt, 3, face.id) && BindText(insert.stmt, 4, face.template_id) &&
+         BindBlob(insert.stmt, 5, EncodePlacement(face.placement)) &&
+         sqlite3_step(insert.stmt) == SQLITE_DONE && sqlite3_reset(insert.stmt) == SQLITE_OK;
+  }
+  if (!ok) return Error("storing the module");
+  if (absl::Status status =
+          Exec(absl::StrFormat("UPDATE store_meta SET last_revision = %d", assigned.revision)
+                   .c_str());
+      !status.ok()) {
+    return status;
+  }
+  return assigned;
+}
+
+absl::Status SqliteTemplateStore::DeleteModule(const std::string& id) {
+  absl::MutexLock lock(&mu_);
+  if (db_ == nullptr) return absl::FailedPreconditionError("the template store is closed");
+  if (absl::Status status = Exec("BEGIN IMMEDIATE"); !status.ok()) return status;
+  Statement faces;
+  Statement del;
+  const bool ok =
+      sqlite3_prepare_v2(db_, "DELETE FROM module_faces WHERE module_id = ?", -1, &faces.stmt,
+                         nullptr) == SQLITE_OK &&
+      sqlite3_prepare_v2(db_, "DELETE FROM modules WHERE id = ?", -1, &del.stmt, nullptr) ==
+          SQLITE_OK &&
+      BindText(faces.stmt, 1, id) && sqlite3_step(faces.stmt) == SQLITE_DONE &&
+      BindText(del.stmt, 1, id) && sqlite3_step(del.stmt) == SQLITE_DONE;
+  absl::Status status = ok ? absl::OkStatus() : Error("deleting the module");
+  if (status.ok() && sqlite3_changes(db_) == 0) status = ModuleNotFoundError(id);
+  if (!status.ok()) {
+    Exec("ROLLBACK").IgnoreError();
+    return status;
+  }
+  return Commit();
 }
 
 StoreLocation SqliteTemplateStore::Locate(const std::string& id) const {

@@ -1,5 +1,5 @@
-// The default TemplateStore: one SQLite database file in WAL mode, one row per template, each
-// Put or Delete one transaction (synchronous=FULL, so a committed registration survives a
+// The default TemplateStore: one SQLite database file in WAL mode, one row per template (and per
+// module, with a row per face), each Put or Delete one transaction (synchronous=FULL, so a committed registration survives a
 // crash or power loss). Schema version in PRAGMA user_version, migrated at open.
 //
 // Thread-safety: all methods may be called from any thread; calls are serialised on one
@@ -39,6 +39,11 @@ class SqliteTemplateStore : public TemplateStore {
   absl::StatusOr<std::vector<StoredRevision>> ListRevisions() override;
   absl::StatusOr<StoredVersion> Put(const StoredTemplate& t, bool overwrite) override;
   absl::Status Delete(const std::string& id) override;
+  absl::StatusOr<std::vector<StoredModule>> LoadModules() override;
+  absl::StatusOr<StoredModule> GetModule(const std::string& id) override;
+  absl::StatusOr<std::vector<StoredRevision>> ListModuleRevisions() override;
+  absl::StatusOr<StoredVersion> PutModule(const Module& m, bool overwrite) override;
+  absl::Status DeleteModule(const std::string& id) override;
   StoreLocation Locate(const std::string& id) const override;
   std::string name() const override { return path_; }
   absl::Status Close() override;
@@ -60,6 +65,15 @@ class SqliteTemplateStore : public TemplateStore {
   absl::StatusOr<std::vector<StoredTemplate>> ReadRows(sqlite3_stmt* select)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   absl::StatusOr<StoredVersion> PutLocked(const StoredTemplate& t, bool overwrite)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Inside Delete's transaction: refuses a template a module has as a face.
+  absl::Status DeleteLocked(const std::string& id) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Every module with its faces (ordered by id), or the one of `*id` (none when unknown).
+  absl::StatusOr<std::vector<StoredModule>> ReadModules(const std::string* id)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // The module row `select` stands on (columns as in kSelectModuleColumns), without faces.
+  absl::StatusOr<StoredModule> ReadModuleRow(sqlite3_stmt* select) const;
+  absl::StatusOr<StoredVersion> PutModuleLocked(const Module& m, bool overwrite)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 
   const std::string path_;

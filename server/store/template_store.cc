@@ -17,6 +17,8 @@ namespace {
 constexpr size_t kPointBytes = 16;
 constexpr int kBitsPerByte = 8;
 constexpr char kSqlitePrefix[] = "sqlite:";
+// Doubles of a stored placement: 9 of the rotation, 3 of the translation.
+constexpr size_t kPlacementValues = 12;
 
 void AppendDouble(double value, std::string* out) {
   uint64_t bits = 0;
@@ -69,6 +71,30 @@ absl::Status TemplateNotFoundError(absl::string_view id) {
   return absl::NotFoundError(absl::StrFormat("no template with id \"%s\"", id));
 }
 
+absl::Status ModuleExistsError(absl::string_view id, int64_t version) {
+  return absl::AlreadyExistsError(absl::StrFormat(
+      "module \"%s\" exists (version %d); set overwrite to replace it", id, version));
+}
+
+absl::Status ModuleNotFoundError(absl::string_view id) {
+  return absl::NotFoundError(absl::StrFormat("no module with id \"%s\"", id));
+}
+
+absl::Status TemplateInUseError(absl::string_view id, absl::string_view module_id) {
+  return absl::FailedPreconditionError(absl::StrFormat(
+      "template \"%s\" is a face of module \"%s\"; delete the module (or register it again "
+      "without that face) first",
+      id, module_id));
+}
+
+absl::Status FaceTemplateMissingError(absl::string_view module_id, absl::string_view face_id,
+                                      absl::string_view template_id) {
+  return absl::FailedPreconditionError(absl::StrFormat(
+      "module \"%s\", face \"%s\": no template with id \"%s\"; register the face's template "
+      "first",
+      module_id, face_id, template_id));
+}
+
 uint32_t ImageChecksum(absl::string_view bytes) {
   uLong crc = crc32(0L, Z_NULL, 0);
   // zlib takes lengths as uInt: feed large images in pieces.
@@ -98,6 +124,27 @@ absl::StatusOr<std::vector<cv::Point2d>> DecodeOutline(absl::string_view bytes) 
   std::vector<cv::Point2d> out;
   for (size_t i = 0; i < bytes.size(); i += kPointBytes) {
     out.emplace_back(ReadDouble(bytes.data() + i), ReadDouble(bytes.data() + i + sizeof(double)));
+  }
+  return out;
+}
+
+std::string EncodePlacement(const RigidTransform& placement) {
+  std::string out;
+  out.reserve(kPlacementValues * sizeof(double));
+  for (const double v : placement.rotation.val) AppendDouble(v, &out);
+  for (int i = 0; i < 3; ++i) AppendDouble(placement.translation_mm[i], &out);
+  return out;
+}
+
+absl::StatusOr<RigidTransform> DecodePlacement(absl::string_view bytes) {
+  if (bytes.size() != kPlacementValues * sizeof(double)) {
+    return absl::InvalidArgumentError(absl::StrFormat(
+        "placement of %d bytes is not 12 doubles (rotation, translation)", bytes.size()));
+  }
+  RigidTransform out;
+  for (int i = 0; i < 9; ++i) out.rotation.val[i] = ReadDouble(bytes.data() + i * sizeof(double));
+  for (int i = 0; i < 3; ++i) {
+    out.translation_mm[i] = ReadDouble(bytes.data() + (9 + i) * sizeof(double));
   }
   return out;
 }

@@ -38,6 +38,16 @@ struct StoredTemplate {
   int64_t registered_unix_ms = 0;
 };
 
+// One stored module version. Its faces name templates of the same store: a store refuses a
+// module whose templates it does not hold, and the deletion of a template a module has as a face.
+struct StoredModule {
+  // module.version (1 at registration, +1 per overwrite) and module.registered_unix_ms as
+  // stored; PutModule assigns the version.
+  Module module;
+  // Store-wide change counter of the row, as StoredTemplate::revision (one counter for both).
+  int64_t revision = 0;
+};
+
 // What Put assigned.
 struct StoredVersion {
   int64_t version = 0;
@@ -54,8 +64,10 @@ struct StoredRevision {
 struct StoreChanges {
   // Templates put or deleted by any server on the store (this one included) since the last call.
   std::vector<std::string> ids;
+  // Modules put or deleted likewise.
+  std::vector<std::string> module_ids;
   // Notices may have been lost (the connection to the database was re-established): the
-  // caller compares everything (LoadAll / ListRevisions).
+  // caller compares everything (LoadAll / ListRevisions, LoadModules / ListModuleRevisions).
   bool resync = false;
 };
 
@@ -85,8 +97,24 @@ class TemplateStore {
   // AlreadyExists when the id is taken and !overwrite.
   virtual absl::StatusOr<StoredVersion> Put(const StoredTemplate& t, bool overwrite) = 0;
 
-  // Removes the template; NotFound when there is none.
+  // Removes the template; NotFound when there is none, FailedPrecondition while a module has
+  // it as a face (TemplateInUseError).
   virtual absl::Status Delete(const std::string& id) = 0;
+
+  // Every stored module, ordered by id, its faces in their order.
+  virtual absl::StatusOr<std::vector<StoredModule>> LoadModules() = 0;
+  // One module; NotFound when there is none.
+  virtual absl::StatusOr<StoredModule> GetModule(const std::string& id) = 0;
+  // Every module id with its revision, ordered by id.
+  virtual absl::StatusOr<std::vector<StoredRevision>> ListModuleRevisions() = 0;
+  // Inserts the module of `m.id`, or replaces it when `overwrite`, in one transaction;
+  // m.version and the revision are assigned (version 1, or the stored one + 1) and
+  // m.registered_unix_ms is stored as given. AlreadyExists when the id is taken and
+  // !overwrite; FailedPrecondition when a face's template is not stored (TemplateNotFoundError's
+  // message). The caller validates the module (ids, placements).
+  virtual absl::StatusOr<StoredVersion> PutModule(const Module& m, bool overwrite) = 0;
+  // Removes the module (its templates stay); NotFound when there is none.
+  virtual absl::Status DeleteModule(const std::string& id) = 0;
 
   // Where the row of `id` lives, for error messages.
   virtual StoreLocation Locate(const std::string& id) const = 0;
@@ -116,6 +144,14 @@ absl::StatusOr<std::unique_ptr<TemplateStore>> OpenTemplateStore(absl::string_vi
 // The errors of a taken id (registration without overwrite) and of an unknown id.
 absl::Status TemplateExistsError(absl::string_view id, int64_t version);
 absl::Status TemplateNotFoundError(absl::string_view id);
+// The same for modules, and the refusal to delete template `id` while module `module_id` has it
+// as a face (FailedPrecondition).
+absl::Status ModuleExistsError(absl::string_view id, int64_t version);
+absl::Status ModuleNotFoundError(absl::string_view id);
+absl::Status TemplateInUseError(absl::string_view id, absl::string_view module_id);
+// A face's template the store does not hold (FailedPrecondition).
+absl::Status FaceTemplateMissingError(absl::string_view module_id, absl::string_view face_id,
+                                      absl::string_view template_id);
 
 // CRC-32 (zlib's) of `bytes`: the check stored beside each image.
 uint32_t ImageChecksum(absl::string_view bytes);
@@ -124,6 +160,12 @@ uint32_t ImageChecksum(absl::string_view bytes);
 std::string EncodeOutline(const std::vector<cv::Point2d>& outline);
 // InvalidArgument when `bytes` is not a whole number of points.
 absl::StatusOr<std::vector<cv::Point2d>> DecodeOutline(absl::string_view bytes);
+
+// A face's placement as stored: its 9 rotation values (row-major) and 3 translation values as
+// IEEE-754 doubles, little-endian.
+std::string EncodePlacement(const RigidTransform& placement);
+// InvalidArgument when `bytes` is not 12 doubles.
+absl::StatusOr<RigidTransform> DecodePlacement(absl::string_view bytes);
 
 }  // namespace iamri::server
 

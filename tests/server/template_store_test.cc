@@ -303,6 +303,126 @@ TEST_P(StoreConformanceTest, OnlySharedStoresReportChanges) {
   EXPECT_EQ(seen, (std::vector<std::string>{"crm-1", "crm-1"}));
 }
 
+// A module of two faces on templates "m.front" and "m.top" (stored by the caller).
+Module SampleModule(const std::string& id) {
+  Module m;
+  m.id = id;
+  m.display_name = "CRM module " + id;
+  m.registered_unix_ms = 7654321;
+  ModuleFace front;
+  front.id = "front";
+  front.template_id = "m.front";
+  front.placement.rotation = cv::Matx33d(1, 0, 0, 0, 0, -1, 0, 1, 0);
+  front.placement.translation_mm = cv::Vec3d(0, -135, 0.25);
+  ModuleFace top;
+  top.id = "top";
+  top.template_id = "m.top";
+  top.placement.rotation = cv::Matx33d(1, 0, 0, 0, -1, 0, 0, 0, -1);
+  top.placement.translation_mm = cv::Vec3d(0, 0, 90);
+  m.faces = {front, top};
+  return m;
+}
+
+TEST_P(StoreConformanceTest, ModulesKeepEveryFieldAndTheirFacesOrder) {
+  ASSERT_TRUE(store_->Put(Sample("m.front"), false).ok());
+  ASSERT_TRUE(store_->Put(Sample("m.top"), false).ok());
+  Module m = SampleModule("crm-7");
+  m.version = 9;  // Ignored.
+  absl::StatusOr<StoredVersion> first = store_->PutModule(m, false);
+  ASSERT_TRUE(first.ok()) << first.status();
+  EXPECT_EQ(first->version, 1);
+  std::swap(m.faces[0], m.faces[1]);
+  ASSERT_TRUE(store_->PutModule(SampleModule("crm-1"), false).ok());
+  absl::StatusOr<StoredVersion> taken = store_->PutModule(m, false);
+  EXPECT_EQ(taken.status().code(), absl::StatusCode::kAlreadyExists) << taken.status();
+  EXPECT_NE(taken.status().message().find("version 1"), std::string::npos) << taken.status();
+  absl::StatusOr<StoredVersion> second = store_->PutModule(m, true);
+  ASSERT_TRUE(second.ok()) << second.status();
+  EXPECT_EQ(second->version, 2);
+  EXPECT_GT(second->revision, first->revision);
+
+  absl::StatusOr<StoredModule> back = store_->GetModule("crm-7");
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ(back->module.display_name, m.display_name);
+  EXPECT_EQ(back->module.version, 2);
+  EXPECT_EQ(back->module.registered_unix_ms, 7654321);
+  EXPECT_EQ(back->revision, second->revision);
+  ASSERT_EQ(back->module.faces.size(), 2u);
+  for (size_t i = 0; i < 2; ++i) {
+    EXPECT_EQ(back->module.faces[i].id, m.faces[i].id);
+    EXPECT_EQ(back->module.faces[i].template_id, m.faces[i].template_id);
+    EXPECT_EQ(back->module.faces[i].placement.rotation, m.faces[i].placement.rotation);
+    EXPECT_EQ(back->module.faces[i].placement.translation_mm,
+              m.faces[i].placement.translation_mm);
+  }
+  absl::StatusOr<std::vector<StoredModule>> all = store_->LoadModules();
+  ASSERT_TRUE(all.ok()) << all.status();
+  ASSERT_EQ(all->size(), 2u);
+  EXPECT_EQ((*all)[0].module.id, "crm-1");  // Ordered by id.
+  EXPECT_EQ((*all)[0].module.faces.front().id, "front");
+  EXPECT_EQ((*all)[1].module.faces.front().id, "top");
+  absl::StatusOr<std::vector<StoredRevision>> revisions = store_->ListModuleRevisions();
+  ASSERT_TRUE(revisions.ok()) << revisions.status();
+  ASSERT_EQ(revisions->size(), 2u);
+  EXPECT_EQ((*revisions)[1].id, "crm-7");
+  EXPECT_EQ((*revisions)[1].revision, second->revision);
+  EXPECT_EQ(store_->GetModule("crm-9").status().code(), absl::StatusCode::kNotFound);
+
+  // Persisted.
+  ASSERT_TRUE(store_->Close().ok());
+  absl::StatusOr<std::unique_ptr<TemplateStore>> reopened = backend_->Open();
+  ASSERT_TRUE(reopened.ok()) << reopened.status();
+  EXPECT_EQ((*reopened)->GetModule("crm-7")->module.faces.size(), 2u);
+}
+
+TEST_P(StoreConformanceTest, ModuleFacesNeedStoredTemplatesWhichStayWhileUsed) {
+  ASSERT_TRUE(store_->Put(Sample("m.front"), false).ok());
+  // "m.top" is not stored: the module is refused, nothing of it kept.
+  absl::StatusOr<StoredVersion> refused = store_->PutModule(SampleModule("crm-7"), false);
+  EXPECT_EQ(refused.status().code(), absl::StatusCode::kFailedPrecondition) << refused.status();
+  EXPECT_NE(refused.status().message().find("m.top"), std::string::npos) << refused.status();
+  EXPECT_TRUE(store_->LoadModules()->empty());
+  ASSERT_TRUE(store_->Put(Sample("m.top"), false).ok());
+  ASSERT_TRUE(store_->PutModule(SampleModule("crm-7"), false).ok());
+  // A face's template can be replaced, not deleted.
+  EXPECT_TRUE(store_->Put(Sample("m.top"), true).ok());
+  const absl::Status in_use = store_->Delete("m.top");
+  EXPECT_EQ(in_use.code(), absl::StatusCode::kFailedPrecondition) << in_use;
+  EXPECT_NE(in_use.message().find("crm-7"), std::string::npos) << in_use;
+  EXPECT_TRUE(store_->Get("m.top").ok());
+  // Deleting the module frees its templates and keeps them.
+  ASSERT_TRUE(store_->DeleteModule("crm-7").ok());
+  EXPECT_EQ(store_->DeleteModule("crm-7").code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(store_->GetModule("crm-7").status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(store_->LoadAll()->size(), 2u);
+  EXPECT_TRUE(store_->Delete("m.top").ok());
+  // Registered again: version 1.
+  ASSERT_TRUE(store_->Put(Sample("m.top"), false).ok());
+  absl::StatusOr<StoredVersion> again = store_->PutModule(SampleModule("crm-7"), false);
+  ASSERT_TRUE(again.ok()) << again.status();
+  EXPECT_EQ(again->version, 1);
+}
+
+TEST_P(StoreConformanceTest, SharedStoresReportModuleChangesApartFromTemplates) {
+  if (!store_->shared()) return;
+  absl::StatusOr<std::unique_ptr<TemplateStore>> other = backend_->Open();
+  ASSERT_TRUE(other.ok()) << other.status();
+  ASSERT_TRUE(store_->Put(Sample("m.front"), false).ok());
+  ASSERT_TRUE(store_->Put(Sample("m.top"), false).ok());
+  ASSERT_TRUE(store_->PutModule(SampleModule("crm-7"), false).ok());
+  ASSERT_TRUE(store_->DeleteModule("crm-7").ok());
+  std::vector<std::string> templates;
+  std::vector<std::string> modules;
+  for (int i = 0; i < 10 && (templates.size() < 2 || modules.size() < 2); ++i) {
+    absl::StatusOr<StoreChanges> changes = (*other)->WaitForChanges(absl::Milliseconds(500));
+    ASSERT_TRUE(changes.ok()) << changes.status();
+    templates.insert(templates.end(), changes->ids.begin(), changes->ids.end());
+    modules.insert(modules.end(), changes->module_ids.begin(), changes->module_ids.end());
+  }
+  EXPECT_EQ(templates, (std::vector<std::string>{"m.front", "m.top"}));
+  EXPECT_EQ(modules, (std::vector<std::string>{"crm-7", "crm-7"}));
+}
+
 INSTANTIATE_TEST_SUITE_P(Stores, StoreConformanceTest, ::testing::Values("sqlite", "postgresql"),
                          [](const ::testing::TestParamInfo<std::string>& info) {
                            return info.param;
@@ -332,6 +452,37 @@ TEST(SqliteTemplateStoreTest, MigratesVersion1Files) {
   absl::StatusOr<StoredVersion> next = (*store)->Put(Sample("new"), false);
   ASSERT_TRUE(next.ok()) << next.status();
   EXPECT_GT(next->revision, old->revision);
+}
+
+// A version 2 file (templates only) gains the module tables and keeps its templates.
+TEST(SqliteTemplateStoreTest, MigratesVersion2FilesToModules) {
+  const std::string dir = MakeTempDir("migrate2");
+  const std::string png = EncodePng(LoadGray("box.png"));
+  {
+    sqlite3* db = nullptr;
+    ASSERT_EQ(sqlite3_open((dir + "/" + SqliteTemplateStore::kFileName).c_str(), &db), SQLITE_OK);
+    const std::string sql = absl::StrCat(
+        "CREATE TABLE templates (id TEXT PRIMARY KEY NOT NULL, display_name TEXT NOT NULL, "
+        "version INTEGER NOT NULL, image_png BLOB NOT NULL, outline BLOB NOT NULL, width_mm "
+        "REAL, height_mm REAL, registered_unix_ms INTEGER NOT NULL, revision INTEGER NOT NULL "
+        "DEFAULT 0, image_crc32 INTEGER);"
+        "CREATE TABLE store_meta (last_revision INTEGER NOT NULL);"
+        "INSERT INTO store_meta VALUES (5);"
+        "INSERT INTO templates VALUES ('m.front', 'v2', 2, X'",
+        Hex(png), "', X'', 10, 20, 42, 4, ", ImageChecksum(png),
+        "); INSERT INTO templates VALUES ('m.top', 'v2', 1, X'", Hex(png), "', X'', 10, 20, 42, 5, ",
+        ImageChecksum(png), "); PRAGMA user_version = 2;");
+    ASSERT_EQ(sqlite3_exec(db, sql.c_str(), nullptr, nullptr, nullptr), SQLITE_OK);
+    sqlite3_close(db);
+  }
+  absl::StatusOr<std::unique_ptr<TemplateStore>> store = OpenTemplateStore("", dir);
+  ASSERT_TRUE(store.ok()) << store.status();
+  EXPECT_EQ((*store)->LoadAll()->size(), 2u);
+  EXPECT_TRUE((*store)->LoadModules()->empty());
+  absl::StatusOr<StoredVersion> put = (*store)->PutModule(SampleModule("crm-7"), false);
+  ASSERT_TRUE(put.ok()) << put.status();
+  EXPECT_EQ(put->revision, 6);  // The one counter goes on.
+  EXPECT_EQ((*store)->Delete("m.top").code(), absl::StatusCode::kFailedPrecondition);
 }
 
 // Probe: a failed SQLite COMMIT was never rolled back, so every later registration failed until

@@ -20,7 +20,7 @@ DESCRIPTOR = _descriptor.FileDescriptor(
   name='iamri/v1/frame.proto',
   package='iamri.v1',
   syntax='proto3',
-  serialized_pb=_b('\n\x14iamri/v1/frame.proto\x12\x08iamri.v1\"n\n\x08RawImage\x12\r\n\x05width\x18\x01 \x01(\x05\x12\x0e\n\x06height\x18\x02 \x01(\x05\x12\x0e\n\x06stride\x18\x03 \x01(\x05\x12%\n\x06\x66ormat\x18\x04 \x01(\x0e\x32\x15.iamri.v1.PixelFormat\x12\x0c\n\x04\x64\x61ta\x18\x05 \x01(\x0c\"G\n\x05Image\x12\x11\n\x07\x65ncoded\x18\x01 \x01(\x0cH\x00\x12!\n\x03raw\x18\x02 \x01(\x0b\x32\x12.iamri.v1.RawImageH\x00\x42\x08\n\x06source\"\x1d\n\x05Point\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\"3\n\x0cPhysicalSize\x12\x10\n\x08width_mm\x18\x01 \x01(\x01\x12\x11\n\theight_mm\x18\x02 \x01(\x01\"y\n\x10\x43\x61meraIntrinsics\x12\n\n\x02\x66x\x18\x01 \x01(\x01\x12\n\n\x02\x66y\x18\x02 \x01(\x01\x12\n\n\x02\x63x\x18\x03 \x01(\x01\x12\n\n\x02\x63y\x18\x04 \x01(\x01\x12\x12\n\ndistortion\x18\x05 \x03(\x01\x12!\n\x04lens\x18\x06 \x01(\x0e\x32\x13.iamri.v1.LensModel\"\\\n\x04Pose\x12\x10\n\x08rotation\x18\x01 \x03(\x01\x12\x16\n\x0etranslation_mm\x18\x02 \x03(\x01\x12\x17\n\x0freprojection_px\x18\x03 \x01(\x01\x12\x11\n\tambiguous\x18\x04 \x01(\x08\"\xc8\x02\n\tDetection\x12\x13\n\x0btemplate_id\x18\x01 \x01(\t\x12\x12\n\nhomography\x18\x02 \x03(\x01\x12 \n\x07outline\x18\x03 \x03(\x0b\x32\x0f.iamri.v1.Point\x12\x1f\n\x06\x63\x65nter\x18\x04 \x01(\x0b\x32\x0f.iamri.v1.Point\x12\x0f\n\x07matches\x18\x05 \x01(\x05\x12\x0f\n\x07inliers\x18\x06 \x01(\x05\x12\r\n\x05score\x18\x07 \x01(\x01\x12)\n\x0cinlier_pairs\x18\x08 \x03(\x0b\x32\x13.iamri.v1.MatchPair\x12\x1c\n\x04pose\x18\t \x01(\x0b\x32\x0e.iamri.v1.Pose\x12\x18\n\x10template_version\x18\n \x01(\x03\x12\x0f\n\x07tracked\x18\x0b \x01(\x08\x12\x10\n\x08track_id\x18\x0c \x01(\x03\x12\x18\n\x10visible_fraction\x18\r \x01(\x01\"\xda\x01\n\x11RejectedCandidate\x12\'\n\x05stage\x18\x01 \x01(\x0e\x32\x18.iamri.v1.RejectionStage\x12\x0e\n\x06reason\x18\x02 \x01(\t\x12\x0f\n\x07matches\x18\x03 \x01(\x05\x12\x0f\n\x07inliers\x18\x04 \x01(\x05\x12\r\n\x05score\x18\x05 \x01(\x01\x12\x18\n\x10visible_fraction\x18\x06 \x01(\x01\x12 \n\x07outline\x18\x07 \x03(\x0b\x32\x0f.iamri.v1.Point\x12\x1f\n\x06\x63\x65nter\x18\x08 \x01(\x0b\x32\x0f.iamri.v1.Point\"Y\n\x13TemplateExplanation\x12\x13\n\x0btemplate_id\x18\x01 \x01(\t\x12-\n\x08rejected\x18\x02 \x03(\x0b\x32\x1b.iamri.v1.RejectedCandidate\"Z\n\tMatchPair\x12\'\n\x0etemplate_point\x18\x01 \x01(\x0b\x32\x0f.iamri.v1.Point\x12$\n\x0b\x66rame_point\x18\x02 \x01(\x0b\x32\x0f.iamri.v1.Point\"\xab\x02\n\x0cStageTimings\x12\x11\n\tdecode_ms\x18\x01 \x01(\x01\x12\x12\n\npyramid_ms\x18\x02 \x01(\x01\x12\x0f\n\x07\x66\x61st_ms\x18\x03 \x01(\x01\x12\x13\n\x0bquadtree_ms\x18\x04 \x01(\x01\x12\x16\n\x0e\x65nhancement_ms\x18\x05 \x01(\x01\x12\x15\n\rdescriptor_ms\x18\x06 \x01(\x01\x12\x13\n\x0bmatching_ms\x18\x07 \x01(\x01\x12\x11\n\transac_ms\x18\x08 \x01(\x01\x12\x10\n\x08total_ms\x18\t \x01(\x01\x12\x10\n\x08queue_ms\x18\n \x01(\x01\x12\x16\n\x0esecond_look_ms\x18\x0b \x01(\x01\x12\x13\n\x0btracking_ms\x18\x0c \x01(\x01\x12\x15\n\rrefinement_ms\x18\r \x01(\x01\x12\x0f\n\x07lens_ms\x18\x0e \x01(\x01\",\n\x0b\x46rameStatus\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x0f\n\x07message\x18\x02 \x01(\t*Z\n\x0bPixelFormat\x12\x1c\n\x18PIXEL_FORMAT_UNSPECIFIED\x10\x00\x12\x16\n\x12PIXEL_FORMAT_GRAY8\x10\x01\x12\x15\n\x11PIXEL_FORMAT_BGR8\x10\x02*;\n\tLensModel\x12\x16\n\x12LENS_MODEL_PINHOLE\x10\x00\x12\x16\n\x12LENS_MODEL_FISHEYE\x10\x01*\xe0\x01\n\x0eRejectionStage\x12\x1f\n\x1bREJECTION_STAGE_UNSPECIFIED\x10\x00\x12#\n\x1fREJECTION_STAGE_TOO_FEW_MATCHES\x10\x01\x12\x1e\n\x1aREJECTION_STAGE_ROBUST_FIT\x10\x02\x12\'\n#REJECTION_STAGE_OUTLINE_IMPLAUSIBLE\x10\x03\x12 \n\x1cREJECTION_STAGE_VERIFICATION\x10\x04\x12\x1d\n\x19REJECTION_STAGE_DUPLICATE\x10\x05\x42\x03\xf8\x01\x01\x62\x06proto3')
+  serialized_pb=_b('\n\x14iamri/v1/frame.proto\x12\x08iamri.v1\"n\n\x08RawImage\x12\r\n\x05width\x18\x01 \x01(\x05\x12\x0e\n\x06height\x18\x02 \x01(\x05\x12\x0e\n\x06stride\x18\x03 \x01(\x05\x12%\n\x06\x66ormat\x18\x04 \x01(\x0e\x32\x15.iamri.v1.PixelFormat\x12\x0c\n\x04\x64\x61ta\x18\x05 \x01(\x0c\"G\n\x05Image\x12\x11\n\x07\x65ncoded\x18\x01 \x01(\x0cH\x00\x12!\n\x03raw\x18\x02 \x01(\x0b\x32\x12.iamri.v1.RawImageH\x00\x42\x08\n\x06source\"\x1d\n\x05Point\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\"3\n\x0cPhysicalSize\x12\x10\n\x08width_mm\x18\x01 \x01(\x01\x12\x11\n\theight_mm\x18\x02 \x01(\x01\"y\n\x10\x43\x61meraIntrinsics\x12\n\n\x02\x66x\x18\x01 \x01(\x01\x12\n\n\x02\x66y\x18\x02 \x01(\x01\x12\n\n\x02\x63x\x18\x03 \x01(\x01\x12\n\n\x02\x63y\x18\x04 \x01(\x01\x12\x12\n\ndistortion\x18\x05 \x03(\x01\x12!\n\x04lens\x18\x06 \x01(\x0e\x32\x13.iamri.v1.LensModel\"\\\n\x04Pose\x12\x10\n\x08rotation\x18\x01 \x03(\x01\x12\x16\n\x0etranslation_mm\x18\x02 \x03(\x01\x12\x17\n\x0freprojection_px\x18\x03 \x01(\x01\x12\x11\n\tambiguous\x18\x04 \x01(\x08\":\n\x0eRigidTransform\x12\x10\n\x08rotation\x18\x01 \x03(\x01\x12\x16\n\x0etranslation_mm\x18\x02 \x03(\x01\"\xc8\x02\n\tDetection\x12\x13\n\x0btemplate_id\x18\x01 \x01(\t\x12\x12\n\nhomography\x18\x02 \x03(\x01\x12 \n\x07outline\x18\x03 \x03(\x0b\x32\x0f.iamri.v1.Point\x12\x1f\n\x06\x63\x65nter\x18\x04 \x01(\x0b\x32\x0f.iamri.v1.Point\x12\x0f\n\x07matches\x18\x05 \x01(\x05\x12\x0f\n\x07inliers\x18\x06 \x01(\x05\x12\r\n\x05score\x18\x07 \x01(\x01\x12)\n\x0cinlier_pairs\x18\x08 \x03(\x0b\x32\x13.iamri.v1.MatchPair\x12\x1c\n\x04pose\x18\t \x01(\x0b\x32\x0e.iamri.v1.Pose\x12\x18\n\x10template_version\x18\n \x01(\x03\x12\x0f\n\x07tracked\x18\x0b \x01(\x08\x12\x10\n\x08track_id\x18\x0c \x01(\x03\x12\x18\n\x10visible_fraction\x18\r \x01(\x01\"\xda\x01\n\x11RejectedCandidate\x12\'\n\x05stage\x18\x01 \x01(\x0e\x32\x18.iamri.v1.RejectionStage\x12\x0e\n\x06reason\x18\x02 \x01(\t\x12\x0f\n\x07matches\x18\x03 \x01(\x05\x12\x0f\n\x07inliers\x18\x04 \x01(\x05\x12\r\n\x05score\x18\x05 \x01(\x01\x12\x18\n\x10visible_fraction\x18\x06 \x01(\x01\x12 \n\x07outline\x18\x07 \x03(\x0b\x32\x0f.iamri.v1.Point\x12\x1f\n\x06\x63\x65nter\x18\x08 \x01(\x0b\x32\x0f.iamri.v1.Point\"Y\n\x13TemplateExplanation\x12\x13\n\x0btemplate_id\x18\x01 \x01(\t\x12-\n\x08rejected\x18\x02 \x03(\x0b\x32\x1b.iamri.v1.RejectedCandidate\"\\\n\x08Guidance\x12\x13\n\x0b\x64istance_mm\x18\x01 \x01(\x01\x12\x13\n\x0b\x62\x65\x61ring_deg\x18\x02 \x01(\x01\x12\x15\n\relevation_deg\x18\x03 \x01(\x01\x12\x0f\n\x07yaw_deg\x18\x04 \x01(\x01\"\x87\x02\n\x0fModuleDetection\x12\x11\n\tmodule_id\x18\x01 \x01(\t\x12\x16\n\x0emodule_version\x18\x02 \x01(\x03\x12\r\n\x05\x66\x61\x63\x65s\x18\x03 \x03(\t\x12,\n\x0f\x66\x61\x63\x65_detections\x18\x04 \x03(\x0b\x32\x13.iamri.v1.Detection\x12#\n\x0bmodule_pose\x18\x05 \x01(\x0b\x32\x0e.iamri.v1.Pose\x12/\n\robserver_pose\x18\x06 \x01(\x0b\x32\x18.iamri.v1.RigidTransform\x12$\n\x08guidance\x18\x07 \x01(\x0b\x32\x12.iamri.v1.Guidance\x12\x10\n\x08track_id\x18\x08 \x01(\x03\"Z\n\tMatchPair\x12\'\n\x0etemplate_point\x18\x01 \x01(\x0b\x32\x0f.iamri.v1.Point\x12$\n\x0b\x66rame_point\x18\x02 \x01(\x0b\x32\x0f.iamri.v1.Point\"\xab\x02\n\x0cStageTimings\x12\x11\n\tdecode_ms\x18\x01 \x01(\x01\x12\x12\n\npyramid_ms\x18\x02 \x01(\x01\x12\x0f\n\x07\x66\x61st_ms\x18\x03 \x01(\x01\x12\x13\n\x0bquadtree_ms\x18\x04 \x01(\x01\x12\x16\n\x0e\x65nhancement_ms\x18\x05 \x01(\x01\x12\x15\n\rdescriptor_ms\x18\x06 \x01(\x01\x12\x13\n\x0bmatching_ms\x18\x07 \x01(\x01\x12\x11\n\transac_ms\x18\x08 \x01(\x01\x12\x10\n\x08total_ms\x18\t \x01(\x01\x12\x10\n\x08queue_ms\x18\n \x01(\x01\x12\x16\n\x0esecond_look_ms\x18\x0b \x01(\x01\x12\x13\n\x0btracking_ms\x18\x0c \x01(\x01\x12\x15\n\rrefinement_ms\x18\r \x01(\x01\x12\x0f\n\x07lens_ms\x18\x0e \x01(\x01\",\n\x0b\x46rameStatus\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x0f\n\x07message\x18\x02 \x01(\t*Z\n\x0bPixelFormat\x12\x1c\n\x18PIXEL_FORMAT_UNSPECIFIED\x10\x00\x12\x16\n\x12PIXEL_FORMAT_GRAY8\x10\x01\x12\x15\n\x11PIXEL_FORMAT_BGR8\x10\x02*;\n\tLensModel\x12\x16\n\x12LENS_MODEL_PINHOLE\x10\x00\x12\x16\n\x12LENS_MODEL_FISHEYE\x10\x01*\xe0\x01\n\x0eRejectionStage\x12\x1f\n\x1bREJECTION_STAGE_UNSPECIFIED\x10\x00\x12#\n\x1fREJECTION_STAGE_TOO_FEW_MATCHES\x10\x01\x12\x1e\n\x1aREJECTION_STAGE_ROBUST_FIT\x10\x02\x12\'\n#REJECTION_STAGE_OUTLINE_IMPLAUSIBLE\x10\x03\x12 \n\x1cREJECTION_STAGE_VERIFICATION\x10\x04\x12\x1d\n\x19REJECTION_STAGE_DUPLICATE\x10\x05\x42\x03\xf8\x01\x01\x62\x06proto3')
 )
 
 _PIXELFORMAT = _descriptor.EnumDescriptor(
@@ -44,8 +44,8 @@ _PIXELFORMAT = _descriptor.EnumDescriptor(
   ],
   containing_type=None,
   options=None,
-  serialized_start=1603,
-  serialized_end=1693,
+  serialized_start=2023,
+  serialized_end=2113,
 )
 _sym_db.RegisterEnumDescriptor(_PIXELFORMAT)
 
@@ -67,8 +67,8 @@ _LENSMODEL = _descriptor.EnumDescriptor(
   ],
   containing_type=None,
   options=None,
-  serialized_start=1695,
-  serialized_end=1754,
+  serialized_start=2115,
+  serialized_end=2174,
 )
 _sym_db.RegisterEnumDescriptor(_LENSMODEL)
 
@@ -106,8 +106,8 @@ _REJECTIONSTAGE = _descriptor.EnumDescriptor(
   ],
   containing_type=None,
   options=None,
-  serialized_start=1757,
-  serialized_end=1981,
+  serialized_start=2177,
+  serialized_end=2401,
 )
 _sym_db.RegisterEnumDescriptor(_REJECTIONSTAGE)
 
@@ -420,6 +420,44 @@ _POSE = _descriptor.Descriptor(
 )
 
 
+_RIGIDTRANSFORM = _descriptor.Descriptor(
+  name='RigidTransform',
+  full_name='iamri.v1.RigidTransform',
+  filename=None,
+  file=DESCRIPTOR,
+  containing_type=None,
+  fields=[
+    _descriptor.FieldDescriptor(
+      name='rotation', full_name='iamri.v1.RigidTransform.rotation', index=0,
+      number=1, type=1, cpp_type=5, label=3,
+      has_default_value=False, default_value=[],
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='translation_mm', full_name='iamri.v1.RigidTransform.translation_mm', index=1,
+      number=2, type=1, cpp_type=5, label=3,
+      has_default_value=False, default_value=[],
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+  ],
+  extensions=[
+  ],
+  nested_types=[],
+  enum_types=[
+  ],
+  options=None,
+  is_extendable=False,
+  syntax='proto3',
+  extension_ranges=[],
+  oneofs=[
+  ],
+  serialized_start=520,
+  serialized_end=578,
+)
+
+
 _DETECTION = _descriptor.Descriptor(
   name='Detection',
   full_name='iamri.v1.Detection',
@@ -530,8 +568,8 @@ _DETECTION = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=521,
-  serialized_end=849,
+  serialized_start=581,
+  serialized_end=909,
 )
 
 
@@ -610,8 +648,8 @@ _REJECTEDCANDIDATE = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=852,
-  serialized_end=1070,
+  serialized_start=912,
+  serialized_end=1130,
 )
 
 
@@ -648,8 +686,140 @@ _TEMPLATEEXPLANATION = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=1072,
-  serialized_end=1161,
+  serialized_start=1132,
+  serialized_end=1221,
+)
+
+
+_GUIDANCE = _descriptor.Descriptor(
+  name='Guidance',
+  full_name='iamri.v1.Guidance',
+  filename=None,
+  file=DESCRIPTOR,
+  containing_type=None,
+  fields=[
+    _descriptor.FieldDescriptor(
+      name='distance_mm', full_name='iamri.v1.Guidance.distance_mm', index=0,
+      number=1, type=1, cpp_type=5, label=1,
+      has_default_value=False, default_value=float(0),
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='bearing_deg', full_name='iamri.v1.Guidance.bearing_deg', index=1,
+      number=2, type=1, cpp_type=5, label=1,
+      has_default_value=False, default_value=float(0),
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='elevation_deg', full_name='iamri.v1.Guidance.elevation_deg', index=2,
+      number=3, type=1, cpp_type=5, label=1,
+      has_default_value=False, default_value=float(0),
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='yaw_deg', full_name='iamri.v1.Guidance.yaw_deg', index=3,
+      number=4, type=1, cpp_type=5, label=1,
+      has_default_value=False, default_value=float(0),
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+  ],
+  extensions=[
+  ],
+  nested_types=[],
+  enum_types=[
+  ],
+  options=None,
+  is_extendable=False,
+  syntax='proto3',
+  extension_ranges=[],
+  oneofs=[
+  ],
+  serialized_start=1223,
+  serialized_end=1315,
+)
+
+
+_MODULEDETECTION = _descriptor.Descriptor(
+  name='ModuleDetection',
+  full_name='iamri.v1.ModuleDetection',
+  filename=None,
+  file=DESCRIPTOR,
+  containing_type=None,
+  fields=[
+    _descriptor.FieldDescriptor(
+      name='module_id', full_name='iamri.v1.ModuleDetection.module_id', index=0,
+      number=1, type=9, cpp_type=9, label=1,
+      has_default_value=False, default_value=_b("").decode('utf-8'),
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='module_version', full_name='iamri.v1.ModuleDetection.module_version', index=1,
+      number=2, type=3, cpp_type=2, label=1,
+      has_default_value=False, default_value=0,
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='faces', full_name='iamri.v1.ModuleDetection.faces', index=2,
+      number=3, type=9, cpp_type=9, label=3,
+      has_default_value=False, default_value=[],
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='face_detections', full_name='iamri.v1.ModuleDetection.face_detections', index=3,
+      number=4, type=11, cpp_type=10, label=3,
+      has_default_value=False, default_value=[],
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='module_pose', full_name='iamri.v1.ModuleDetection.module_pose', index=4,
+      number=5, type=11, cpp_type=10, label=1,
+      has_default_value=False, default_value=None,
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='observer_pose', full_name='iamri.v1.ModuleDetection.observer_pose', index=5,
+      number=6, type=11, cpp_type=10, label=1,
+      has_default_value=False, default_value=None,
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='guidance', full_name='iamri.v1.ModuleDetection.guidance', index=6,
+      number=7, type=11, cpp_type=10, label=1,
+      has_default_value=False, default_value=None,
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='track_id', full_name='iamri.v1.ModuleDetection.track_id', index=7,
+      number=8, type=3, cpp_type=2, label=1,
+      has_default_value=False, default_value=0,
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+  ],
+  extensions=[
+  ],
+  nested_types=[],
+  enum_types=[
+  ],
+  options=None,
+  is_extendable=False,
+  syntax='proto3',
+  extension_ranges=[],
+  oneofs=[
+  ],
+  serialized_start=1318,
+  serialized_end=1581,
 )
 
 
@@ -686,8 +856,8 @@ _MATCHPAIR = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=1163,
-  serialized_end=1253,
+  serialized_start=1583,
+  serialized_end=1673,
 )
 
 
@@ -808,8 +978,8 @@ _STAGETIMINGS = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=1256,
-  serialized_end=1555,
+  serialized_start=1676,
+  serialized_end=1975,
 )
 
 
@@ -846,8 +1016,8 @@ _FRAMESTATUS = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=1557,
-  serialized_end=1601,
+  serialized_start=1977,
+  serialized_end=2021,
 )
 
 _RAWIMAGE.fields_by_name['format'].enum_type = _PIXELFORMAT
@@ -867,6 +1037,10 @@ _REJECTEDCANDIDATE.fields_by_name['stage'].enum_type = _REJECTIONSTAGE
 _REJECTEDCANDIDATE.fields_by_name['outline'].message_type = _POINT
 _REJECTEDCANDIDATE.fields_by_name['center'].message_type = _POINT
 _TEMPLATEEXPLANATION.fields_by_name['rejected'].message_type = _REJECTEDCANDIDATE
+_MODULEDETECTION.fields_by_name['face_detections'].message_type = _DETECTION
+_MODULEDETECTION.fields_by_name['module_pose'].message_type = _POSE
+_MODULEDETECTION.fields_by_name['observer_pose'].message_type = _RIGIDTRANSFORM
+_MODULEDETECTION.fields_by_name['guidance'].message_type = _GUIDANCE
 _MATCHPAIR.fields_by_name['template_point'].message_type = _POINT
 _MATCHPAIR.fields_by_name['frame_point'].message_type = _POINT
 DESCRIPTOR.message_types_by_name['RawImage'] = _RAWIMAGE
@@ -875,9 +1049,12 @@ DESCRIPTOR.message_types_by_name['Point'] = _POINT
 DESCRIPTOR.message_types_by_name['PhysicalSize'] = _PHYSICALSIZE
 DESCRIPTOR.message_types_by_name['CameraIntrinsics'] = _CAMERAINTRINSICS
 DESCRIPTOR.message_types_by_name['Pose'] = _POSE
+DESCRIPTOR.message_types_by_name['RigidTransform'] = _RIGIDTRANSFORM
 DESCRIPTOR.message_types_by_name['Detection'] = _DETECTION
 DESCRIPTOR.message_types_by_name['RejectedCandidate'] = _REJECTEDCANDIDATE
 DESCRIPTOR.message_types_by_name['TemplateExplanation'] = _TEMPLATEEXPLANATION
+DESCRIPTOR.message_types_by_name['Guidance'] = _GUIDANCE
+DESCRIPTOR.message_types_by_name['ModuleDetection'] = _MODULEDETECTION
 DESCRIPTOR.message_types_by_name['MatchPair'] = _MATCHPAIR
 DESCRIPTOR.message_types_by_name['StageTimings'] = _STAGETIMINGS
 DESCRIPTOR.message_types_by_name['FrameStatus'] = _FRAMESTATUS
@@ -928,6 +1105,13 @@ Pose = _reflection.GeneratedProtocolMessageType('Pose', (_message.Message,), dic
   ))
 _sym_db.RegisterMessage(Pose)
 
+RigidTransform = _reflection.GeneratedProtocolMessageType('RigidTransform', (_message.Message,), dict(
+  DESCRIPTOR = _RIGIDTRANSFORM,
+  __module__ = 'iamri.v1.frame_pb2'
+  # @@protoc_insertion_point(class_scope:iamri.v1.RigidTransform)
+  ))
+_sym_db.RegisterMessage(RigidTransform)
+
 Detection = _reflection.GeneratedProtocolMessageType('Detection', (_message.Message,), dict(
   DESCRIPTOR = _DETECTION,
   __module__ = 'iamri.v1.frame_pb2'
@@ -948,6 +1132,20 @@ TemplateExplanation = _reflection.GeneratedProtocolMessageType('TemplateExplanat
   # @@protoc_insertion_point(class_scope:iamri.v1.TemplateExplanation)
   ))
 _sym_db.RegisterMessage(TemplateExplanation)
+
+Guidance = _reflection.GeneratedProtocolMessageType('Guidance', (_message.Message,), dict(
+  DESCRIPTOR = _GUIDANCE,
+  __module__ = 'iamri.v1.frame_pb2'
+  # @@protoc_insertion_point(class_scope:iamri.v1.Guidance)
+  ))
+_sym_db.RegisterMessage(Guidance)
+
+ModuleDetection = _reflection.GeneratedProtocolMessageType('ModuleDetection', (_message.Message,), dict(
+  DESCRIPTOR = _MODULEDETECTION,
+  __module__ = 'iamri.v1.frame_pb2'
+  # @@protoc_insertion_point(class_scope:iamri.v1.ModuleDetection)
+  ))
+_sym_db.RegisterMessage(ModuleDetection)
 
 MatchPair = _reflection.GeneratedProtocolMessageType('MatchPair', (_message.Message,), dict(
   DESCRIPTOR = _MATCHPAIR,

@@ -20,7 +20,7 @@ DESCRIPTOR = _descriptor.FileDescriptor(
   name='iamri/v1/identification_service.proto',
   package='iamri.v1',
   syntax='proto3',
-  serialized_pb=_b('\n%iamri/v1/identification_service.proto\x12\x08iamri.v1\x1a\x14iamri/v1/frame.proto\"\x99\x01\n\x0fIdentifyOptions\x12\x14\n\x0ctemplate_ids\x18\x01 \x03(\t\x12\x15\n\rmax_instances\x18\x02 \x01(\x05\x12\x1c\n\x14include_inlier_pairs\x18\x03 \x01(\x08\x12*\n\x06\x63\x61mera\x18\x04 \x01(\x0b\x32\x1a.iamri.v1.CameraIntrinsics\x12\x0f\n\x07\x65xplain\x18\x07 \x01(\x08\"]\n\x0fIdentifyRequest\x12\x1e\n\x05\x66rame\x18\x01 \x01(\x0b\x32\x0f.iamri.v1.Image\x12*\n\x07options\x18\x02 \x01(\x0b\x32\x19.iamri.v1.IdentifyOptions\"\xb1\x01\n\x10IdentifyResponse\x12\'\n\ndetections\x18\x01 \x03(\x0b\x32\x13.iamri.v1.Detection\x12\'\n\x07timings\x18\x02 \x01(\x0b\x32\x16.iamri.v1.StageTimings\x12\x16\n\x0e\x66rame_features\x18\x03 \x01(\x05\x12\x33\n\x0c\x65xplanations\x18\x05 \x03(\x0b\x32\x1d.iamri.v1.TemplateExplanation\"\xb5\x01\n\x15IdentifyStreamRequest\x12\x10\n\x08\x66rame_id\x18\x01 \x01(\x04\x12\x1e\n\x05\x66rame\x18\x02 \x01(\x0b\x32\x0f.iamri.v1.Image\x12*\n\x07options\x18\x03 \x01(\x0b\x32\x19.iamri.v1.IdentifyOptions\x12\x12\n\nskip_stale\x18\x04 \x01(\x08\x12*\n\x08tracking\x18\x05 \x01(\x0b\x32\x18.iamri.v1.StreamTracking\"W\n\x0eStreamTracking\x12\x10\n\x08\x64isabled\x18\x01 \x01(\x08\x12\x18\n\x10\x66ull_frame_every\x18\x02 \x01(\x05\x12\x19\n\x11\x64\x65\x66\x65r_full_frames\x18\x03 \x01(\x08\"t\n\x14\x42\x61tchIdentifyRequest\x12\x10\n\x08\x66rame_id\x18\x01 \x01(\x04\x12\x1e\n\x05\x66rame\x18\x02 \x01(\x0b\x32\x0f.iamri.v1.Image\x12*\n\x07options\x18\x03 \x01(\x0b\x32\x19.iamri.v1.IdentifyOptions\"\x83\x01\n\x0b\x46rameResult\x12\x10\n\x08\x66rame_id\x18\x01 \x01(\x04\x12%\n\x06status\x18\x02 \x01(\x0b\x32\x15.iamri.v1.FrameStatus\x12\x0f\n\x07skipped\x18\x03 \x01(\x08\x12*\n\x06result\x18\x04 \x01(\x0b\x32\x1a.iamri.v1.IdentifyResponse2\xf4\x01\n\x15IdentificationService\x12\x41\n\x08Identify\x12\x19.iamri.v1.IdentifyRequest\x1a\x1a.iamri.v1.IdentifyResponse\x12L\n\x0eIdentifyStream\x12\x1f.iamri.v1.IdentifyStreamRequest\x1a\x15.iamri.v1.FrameResult(\x01\x30\x01\x12J\n\rBatchIdentify\x12\x1e.iamri.v1.BatchIdentifyRequest\x1a\x15.iamri.v1.FrameResult(\x01\x30\x01\x42\x03\xf8\x01\x01\x62\x06proto3')
+  serialized_pb=_b('\n%iamri/v1/identification_service.proto\x12\x08iamri.v1\x1a\x14iamri/v1/frame.proto\"\xdd\x01\n\x0fIdentifyOptions\x12\x14\n\x0ctemplate_ids\x18\x01 \x03(\t\x12\x15\n\rmax_instances\x18\x02 \x01(\x05\x12\x1c\n\x14include_inlier_pairs\x18\x03 \x01(\x08\x12*\n\x06\x63\x61mera\x18\x04 \x01(\x0b\x32\x1a.iamri.v1.CameraIntrinsics\x12.\n\x0c\x63\x61mera_mount\x18\x05 \x01(\x0b\x32\x18.iamri.v1.RigidTransform\x12\x12\n\nmodule_ids\x18\x06 \x03(\t\x12\x0f\n\x07\x65xplain\x18\x07 \x01(\x08\"]\n\x0fIdentifyRequest\x12\x1e\n\x05\x66rame\x18\x01 \x01(\x0b\x32\x0f.iamri.v1.Image\x12*\n\x07options\x18\x02 \x01(\x0b\x32\x19.iamri.v1.IdentifyOptions\"\xdd\x01\n\x10IdentifyResponse\x12\'\n\ndetections\x18\x01 \x03(\x0b\x32\x13.iamri.v1.Detection\x12\'\n\x07timings\x18\x02 \x01(\x0b\x32\x16.iamri.v1.StageTimings\x12\x16\n\x0e\x66rame_features\x18\x03 \x01(\x05\x12*\n\x07modules\x18\x04 \x03(\x0b\x32\x19.iamri.v1.ModuleDetection\x12\x33\n\x0c\x65xplanations\x18\x05 \x03(\x0b\x32\x1d.iamri.v1.TemplateExplanation\"\xb5\x01\n\x15IdentifyStreamRequest\x12\x10\n\x08\x66rame_id\x18\x01 \x01(\x04\x12\x1e\n\x05\x66rame\x18\x02 \x01(\x0b\x32\x0f.iamri.v1.Image\x12*\n\x07options\x18\x03 \x01(\x0b\x32\x19.iamri.v1.IdentifyOptions\x12\x12\n\nskip_stale\x18\x04 \x01(\x08\x12*\n\x08tracking\x18\x05 \x01(\x0b\x32\x18.iamri.v1.StreamTracking\"W\n\x0eStreamTracking\x12\x10\n\x08\x64isabled\x18\x01 \x01(\x08\x12\x18\n\x10\x66ull_frame_every\x18\x02 \x01(\x05\x12\x19\n\x11\x64\x65\x66\x65r_full_frames\x18\x03 \x01(\x08\"t\n\x14\x42\x61tchIdentifyRequest\x12\x10\n\x08\x66rame_id\x18\x01 \x01(\x04\x12\x1e\n\x05\x66rame\x18\x02 \x01(\x0b\x32\x0f.iamri.v1.Image\x12*\n\x07options\x18\x03 \x01(\x0b\x32\x19.iamri.v1.IdentifyOptions\"\x83\x01\n\x0b\x46rameResult\x12\x10\n\x08\x66rame_id\x18\x01 \x01(\x04\x12%\n\x06status\x18\x02 \x01(\x0b\x32\x15.iamri.v1.FrameStatus\x12\x0f\n\x07skipped\x18\x03 \x01(\x08\x12*\n\x06result\x18\x04 \x01(\x0b\x32\x1a.iamri.v1.IdentifyResponse2\xf4\x01\n\x15IdentificationService\x12\x41\n\x08Identify\x12\x19.iamri.v1.IdentifyRequest\x1a\x1a.iamri.v1.IdentifyResponse\x12L\n\x0eIdentifyStream\x12\x1f.iamri.v1.IdentifyStreamRequest\x1a\x15.iamri.v1.FrameResult(\x01\x30\x01\x12J\n\rBatchIdentify\x12\x1e.iamri.v1.BatchIdentifyRequest\x1a\x15.iamri.v1.FrameResult(\x01\x30\x01\x42\x03\xf8\x01\x01\x62\x06proto3')
   ,
   dependencies=[iamri_dot_v1_dot_frame__pb2.DESCRIPTOR,])
 
@@ -63,7 +63,21 @@ _IDENTIFYOPTIONS = _descriptor.Descriptor(
       is_extension=False, extension_scope=None,
       options=None, file=DESCRIPTOR),
     _descriptor.FieldDescriptor(
-      name='explain', full_name='iamri.v1.IdentifyOptions.explain', index=4,
+      name='camera_mount', full_name='iamri.v1.IdentifyOptions.camera_mount', index=4,
+      number=5, type=11, cpp_type=10, label=1,
+      has_default_value=False, default_value=None,
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='module_ids', full_name='iamri.v1.IdentifyOptions.module_ids', index=5,
+      number=6, type=9, cpp_type=9, label=3,
+      has_default_value=False, default_value=[],
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='explain', full_name='iamri.v1.IdentifyOptions.explain', index=6,
       number=7, type=8, cpp_type=7, label=1,
       has_default_value=False, default_value=False,
       message_type=None, enum_type=None, containing_type=None,
@@ -82,7 +96,7 @@ _IDENTIFYOPTIONS = _descriptor.Descriptor(
   oneofs=[
   ],
   serialized_start=74,
-  serialized_end=227,
+  serialized_end=295,
 )
 
 
@@ -119,8 +133,8 @@ _IDENTIFYREQUEST = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=229,
-  serialized_end=322,
+  serialized_start=297,
+  serialized_end=390,
 )
 
 
@@ -153,7 +167,14 @@ _IDENTIFYRESPONSE = _descriptor.Descriptor(
       is_extension=False, extension_scope=None,
       options=None, file=DESCRIPTOR),
     _descriptor.FieldDescriptor(
-      name='explanations', full_name='iamri.v1.IdentifyResponse.explanations', index=3,
+      name='modules', full_name='iamri.v1.IdentifyResponse.modules', index=3,
+      number=4, type=11, cpp_type=10, label=3,
+      has_default_value=False, default_value=[],
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='explanations', full_name='iamri.v1.IdentifyResponse.explanations', index=4,
       number=5, type=11, cpp_type=10, label=3,
       has_default_value=False, default_value=[],
       message_type=None, enum_type=None, containing_type=None,
@@ -171,8 +192,8 @@ _IDENTIFYRESPONSE = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=325,
-  serialized_end=502,
+  serialized_start=393,
+  serialized_end=614,
 )
 
 
@@ -230,8 +251,8 @@ _IDENTIFYSTREAMREQUEST = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=505,
-  serialized_end=686,
+  serialized_start=617,
+  serialized_end=798,
 )
 
 
@@ -275,8 +296,8 @@ _STREAMTRACKING = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=688,
-  serialized_end=775,
+  serialized_start=800,
+  serialized_end=887,
 )
 
 
@@ -320,8 +341,8 @@ _BATCHIDENTIFYREQUEST = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=777,
-  serialized_end=893,
+  serialized_start=889,
+  serialized_end=1005,
 )
 
 
@@ -372,15 +393,17 @@ _FRAMERESULT = _descriptor.Descriptor(
   extension_ranges=[],
   oneofs=[
   ],
-  serialized_start=896,
-  serialized_end=1027,
+  serialized_start=1008,
+  serialized_end=1139,
 )
 
 _IDENTIFYOPTIONS.fields_by_name['camera'].message_type = iamri_dot_v1_dot_frame__pb2._CAMERAINTRINSICS
+_IDENTIFYOPTIONS.fields_by_name['camera_mount'].message_type = iamri_dot_v1_dot_frame__pb2._RIGIDTRANSFORM
 _IDENTIFYREQUEST.fields_by_name['frame'].message_type = iamri_dot_v1_dot_frame__pb2._IMAGE
 _IDENTIFYREQUEST.fields_by_name['options'].message_type = _IDENTIFYOPTIONS
 _IDENTIFYRESPONSE.fields_by_name['detections'].message_type = iamri_dot_v1_dot_frame__pb2._DETECTION
 _IDENTIFYRESPONSE.fields_by_name['timings'].message_type = iamri_dot_v1_dot_frame__pb2._STAGETIMINGS
+_IDENTIFYRESPONSE.fields_by_name['modules'].message_type = iamri_dot_v1_dot_frame__pb2._MODULEDETECTION
 _IDENTIFYRESPONSE.fields_by_name['explanations'].message_type = iamri_dot_v1_dot_frame__pb2._TEMPLATEEXPLANATION
 _IDENTIFYSTREAMREQUEST.fields_by_name['frame'].message_type = iamri_dot_v1_dot_frame__pb2._IMAGE
 _IDENTIFYSTREAMREQUEST.fields_by_name['options'].message_type = _IDENTIFYOPTIONS
@@ -457,8 +480,8 @@ _IDENTIFICATIONSERVICE = _descriptor.ServiceDescriptor(
   file=DESCRIPTOR,
   index=0,
   options=None,
-  serialized_start=1030,
-  serialized_end=1274,
+  serialized_start=1142,
+  serialized_end=1386,
   methods=[
   _descriptor.MethodDescriptor(
     name='Identify',

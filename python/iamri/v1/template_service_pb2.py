@@ -20,7 +20,7 @@ DESCRIPTOR = _descriptor.FileDescriptor(
   name='iamri/v1/template_service.proto',
   package='iamri.v1',
   syntax='proto3',
-  serialized_pb=_b('\n\x1fiamri/v1/template_service.proto\x12\x08iamri.v1\x1a\x14iamri/v1/frame.proto\"\xbf\x01\n\x17RegisterTemplateRequest\x12\n\n\x02id\x18\x01 \x01(\t\x12\x14\n\x0c\x64isplay_name\x18\x02 \x01(\t\x12\x1e\n\x05image\x18\x03 \x01(\x0b\x32\x0f.iamri.v1.Image\x12 \n\x07outline\x18\x04 \x03(\x0b\x32\x0f.iamri.v1.Point\x12-\n\rphysical_size\x18\x05 \x01(\x0b\x32\x16.iamri.v1.PhysicalSize\x12\x11\n\toverwrite\x18\x06 \x01(\x08\"\xa6\x02\n\x0cTemplateInfo\x12\n\n\x02id\x18\x01 \x01(\t\x12\x14\n\x0c\x64isplay_name\x18\x02 \x01(\t\x12\x0f\n\x07version\x18\x03 \x01(\x03\x12\x15\n\rfeature_count\x18\x04 \x01(\x05\x12\r\n\x05width\x18\x05 \x01(\x05\x12\x0e\n\x06height\x18\x06 \x01(\x05\x12 \n\x07outline\x18\x07 \x03(\x0b\x32\x0f.iamri.v1.Point\x12-\n\rphysical_size\x18\x08 \x01(\x0b\x32\x16.iamri.v1.PhysicalSize\x12\x1a\n\x12registered_unix_ms\x18\t \x01(\x03\x12\x11\n\timage_png\x18\n \x01(\x0c\x12-\n\tkeypoints\x18\x0b \x03(\x0b\x32\x1a.iamri.v1.TemplateKeypoint\"I\n\x18RegisterTemplateResponse\x12-\n\rtemplate_info\x18\x01 \x01(\x0b\x32\x16.iamri.v1.TemplateInfo\"7\n\x12GetTemplateRequest\x12\n\n\x02id\x18\x01 \x01(\t\x12\x15\n\rinclude_image\x18\x02 \x01(\x08\"f\n\x10TemplateKeypoint\x12\t\n\x01x\x18\x01 \x01(\x02\x12\t\n\x01y\x18\x02 \x01(\x02\x12\x0c\n\x04size\x18\x03 \x01(\x02\x12\r\n\x05\x61ngle\x18\x04 \x01(\x02\x12\r\n\x05level\x18\x05 \x01(\x05\x12\x10\n\x08response\x18\x06 \x01(\x02\"=\n\x14ListTemplatesRequest\x12\x11\n\tpage_size\x18\x01 \x01(\x05\x12\x12\n\npage_token\x18\x02 \x01(\t\"[\n\x15ListTemplatesResponse\x12)\n\ttemplates\x18\x01 \x03(\x0b\x32\x16.iamri.v1.TemplateInfo\x12\x17\n\x0fnext_page_token\x18\x02 \x01(\t\"#\n\x15\x44\x65leteTemplateRequest\x12\n\n\x02id\x18\x01 \x01(\t\"\x18\n\x16\x44\x65leteTemplateResponse2\xd8\x02\n\x0fTemplateService\x12Y\n\x10RegisterTemplate\x12!.iamri.v1.RegisterTemplateRequest\x1a\".iamri.v1.RegisterTemplateResponse\x12\x43\n\x0bGetTemplate\x12\x1c.iamri.v1.GetTemplateRequest\x1a\x16.iamri.v1.TemplateInfo\x12P\n\rListTemplates\x12\x1e.iamri.v1.ListTemplatesRequest\x1a\x1f.iamri.v1.ListTemplatesResponse\x12S\n\x0e\x44\x65leteTemplate\x12\x1f.iamri.v1.DeleteTemplateRequest\x1a .iamri.v1.DeleteTemplateResponseB\x03\xf8\x01\x01\x62\x06proto3')
+  serialized_pb=_b('\n\x1fiamri/v1/template_service.proto\x12\x08iamri.v1\x1a\x14iamri/v1/frame.proto\"\xbf\x01\n\x17RegisterTemplateRequest\x12\n\n\x02id\x18\x01 \x01(\t\x12\x14\n\x0c\x64isplay_name\x18\x02 \x01(\t\x12\x1e\n\x05image\x18\x03 \x01(\x0b\x32\x0f.iamri.v1.Image\x12 \n\x07outline\x18\x04 \x03(\x0b\x32\x0f.iamri.v1.Point\x12-\n\rphysical_size\x18\x05 \x01(\x0b\x32\x16.iamri.v1.PhysicalSize\x12\x11\n\toverwrite\x18\x06 \x01(\x08\"\xa6\x02\n\x0cTemplateInfo\x12\n\n\x02id\x18\x01 \x01(\t\x12\x14\n\x0c\x64isplay_name\x18\x02 \x01(\t\x12\x0f\n\x07version\x18\x03 \x01(\x03\x12\x15\n\rfeature_count\x18\x04 \x01(\x05\x12\r\n\x05width\x18\x05 \x01(\x05\x12\x0e\n\x06height\x18\x06 \x01(\x05\x12 \n\x07outline\x18\x07 \x03(\x0b\x32\x0f.iamri.v1.Point\x12-\n\rphysical_size\x18\x08 \x01(\x0b\x32\x16.iamri.v1.PhysicalSize\x12\x1a\n\x12registered_unix_ms\x18\t \x01(\x03\x12\x11\n\timage_png\x18\n \x01(\x0c\x12-\n\tkeypoints\x18\x0b \x03(\x0b\x32\x1a.iamri.v1.TemplateKeypoint\"I\n\x18RegisterTemplateResponse\x12-\n\rtemplate_info\x18\x01 \x01(\x0b\x32\x16.iamri.v1.TemplateInfo\"7\n\x12GetTemplateRequest\x12\n\n\x02id\x18\x01 \x01(\t\x12\x15\n\rinclude_image\x18\x02 \x01(\x08\"f\n\x10TemplateKeypoint\x12\t\n\x01x\x18\x01 \x01(\x02\x12\t\n\x01y\x18\x02 \x01(\x02\x12\x0c\n\x04size\x18\x03 \x01(\x02\x12\r\n\x05\x61ngle\x18\x04 \x01(\x02\x12\r\n\x05level\x18\x05 \x01(\x05\x12\x10\n\x08response\x18\x06 \x01(\x02\"=\n\x14ListTemplatesRequest\x12\x11\n\tpage_size\x18\x01 \x01(\x05\x12\x12\n\npage_token\x18\x02 \x01(\t\"[\n\x15ListTemplatesResponse\x12)\n\ttemplates\x18\x01 \x03(\x0b\x32\x16.iamri.v1.TemplateInfo\x12\x17\n\x0fnext_page_token\x18\x02 \x01(\t\"#\n\x15\x44\x65leteTemplateRequest\x12\n\n\x02id\x18\x01 \x01(\t\"\x18\n\x16\x44\x65leteTemplateResponse\"Z\n\nModuleFace\x12\n\n\x02id\x18\x01 \x01(\t\x12\x13\n\x0btemplate_id\x18\x02 \x01(\t\x12+\n\tplacement\x18\x03 \x01(\x0b\x32\x18.iamri.v1.RigidTransform\"|\n\x06Module\x12\n\n\x02id\x18\x01 \x01(\t\x12\x14\n\x0c\x64isplay_name\x18\x02 \x01(\t\x12\x0f\n\x07version\x18\x03 \x01(\x03\x12#\n\x05\x66\x61\x63\x65s\x18\x04 \x03(\x0b\x32\x14.iamri.v1.ModuleFace\x12\x1a\n\x12registered_unix_ms\x18\x05 \x01(\x03\"L\n\x15RegisterModuleRequest\x12 \n\x06module\x18\x01 \x01(\x0b\x32\x10.iamri.v1.Module\x12\x11\n\toverwrite\x18\x02 \x01(\x08\":\n\x16RegisterModuleResponse\x12 \n\x06module\x18\x01 \x01(\x0b\x32\x10.iamri.v1.Module\"\x1e\n\x10GetModuleRequest\x12\n\n\x02id\x18\x01 \x01(\t\";\n\x12ListModulesRequest\x12\x11\n\tpage_size\x18\x01 \x01(\x05\x12\x12\n\npage_token\x18\x02 \x01(\t\"Q\n\x13ListModulesResponse\x12!\n\x07modules\x18\x01 \x03(\x0b\x32\x10.iamri.v1.Module\x12\x17\n\x0fnext_page_token\x18\x02 \x01(\t\"!\n\x13\x44\x65leteModuleRequest\x12\n\n\x02id\x18\x01 \x01(\t\"\x16\n\x14\x44\x65leteModuleResponse2\x83\x05\n\x0fTemplateService\x12Y\n\x10RegisterTemplate\x12!.iamri.v1.RegisterTemplateRequest\x1a\".iamri.v1.RegisterTemplateResponse\x12\x43\n\x0bGetTemplate\x12\x1c.iamri.v1.GetTemplateRequest\x1a\x16.iamri.v1.TemplateInfo\x12P\n\rListTemplates\x12\x1e.iamri.v1.ListTemplatesRequest\x1a\x1f.iamri.v1.ListTemplatesResponse\x12S\n\x0e\x44\x65leteTemplate\x12\x1f.iamri.v1.DeleteTemplateRequest\x1a .iamri.v1.DeleteTemplateResponse\x12S\n\x0eRegisterModule\x12\x1f.iamri.v1.RegisterModuleRequest\x1a .iamri.v1.RegisterModuleResponse\x12\x39\n\tGetModule\x12\x1a.iamri.v1.GetModuleRequest\x1a\x10.iamri.v1.Module\x12J\n\x0bListModules\x12\x1c.iamri.v1.ListModulesRequest\x1a\x1d.iamri.v1.ListModulesResponse\x12M\n\x0c\x44\x65leteModule\x12\x1d.iamri.v1.DeleteModuleRequest\x1a\x1e.iamri.v1.DeleteModuleResponseB\x03\xf8\x01\x01\x62\x06proto3')
   ,
   dependencies=[iamri_dot_v1_dot_frame__pb2.DESCRIPTOR,])
 
@@ -459,6 +459,341 @@ _DELETETEMPLATERESPONSE = _descriptor.Descriptor(
   serialized_end=1011,
 )
 
+
+_MODULEFACE = _descriptor.Descriptor(
+  name='ModuleFace',
+  full_name='iamri.v1.ModuleFace',
+  filename=None,
+  file=DESCRIPTOR,
+  containing_type=None,
+  fields=[
+    _descriptor.FieldDescriptor(
+      name='id', full_name='iamri.v1.ModuleFace.id', index=0,
+      number=1, type=9, cpp_type=9, label=1,
+      has_default_value=False, default_value=_b("").decode('utf-8'),
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='template_id', full_name='iamri.v1.ModuleFace.template_id', index=1,
+      number=2, type=9, cpp_type=9, label=1,
+      has_default_value=False, default_value=_b("").decode('utf-8'),
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='placement', full_name='iamri.v1.ModuleFace.placement', index=2,
+      number=3, type=11, cpp_type=10, label=1,
+      has_default_value=False, default_value=None,
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+  ],
+  extensions=[
+  ],
+  nested_types=[],
+  enum_types=[
+  ],
+  options=None,
+  is_extendable=False,
+  syntax='proto3',
+  extension_ranges=[],
+  oneofs=[
+  ],
+  serialized_start=1013,
+  serialized_end=1103,
+)
+
+
+_MODULE = _descriptor.Descriptor(
+  name='Module',
+  full_name='iamri.v1.Module',
+  filename=None,
+  file=DESCRIPTOR,
+  containing_type=None,
+  fields=[
+    _descriptor.FieldDescriptor(
+      name='id', full_name='iamri.v1.Module.id', index=0,
+      number=1, type=9, cpp_type=9, label=1,
+      has_default_value=False, default_value=_b("").decode('utf-8'),
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='display_name', full_name='iamri.v1.Module.display_name', index=1,
+      number=2, type=9, cpp_type=9, label=1,
+      has_default_value=False, default_value=_b("").decode('utf-8'),
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='version', full_name='iamri.v1.Module.version', index=2,
+      number=3, type=3, cpp_type=2, label=1,
+      has_default_value=False, default_value=0,
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='faces', full_name='iamri.v1.Module.faces', index=3,
+      number=4, type=11, cpp_type=10, label=3,
+      has_default_value=False, default_value=[],
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='registered_unix_ms', full_name='iamri.v1.Module.registered_unix_ms', index=4,
+      number=5, type=3, cpp_type=2, label=1,
+      has_default_value=False, default_value=0,
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+  ],
+  extensions=[
+  ],
+  nested_types=[],
+  enum_types=[
+  ],
+  options=None,
+  is_extendable=False,
+  syntax='proto3',
+  extension_ranges=[],
+  oneofs=[
+  ],
+  serialized_start=1105,
+  serialized_end=1229,
+)
+
+
+_REGISTERMODULEREQUEST = _descriptor.Descriptor(
+  name='RegisterModuleRequest',
+  full_name='iamri.v1.RegisterModuleRequest',
+  filename=None,
+  file=DESCRIPTOR,
+  containing_type=None,
+  fields=[
+    _descriptor.FieldDescriptor(
+      name='module', full_name='iamri.v1.RegisterModuleRequest.module', index=0,
+      number=1, type=11, cpp_type=10, label=1,
+      has_default_value=False, default_value=None,
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='overwrite', full_name='iamri.v1.RegisterModuleRequest.overwrite', index=1,
+      number=2, type=8, cpp_type=7, label=1,
+      has_default_value=False, default_value=False,
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+  ],
+  extensions=[
+  ],
+  nested_types=[],
+  enum_types=[
+  ],
+  options=None,
+  is_extendable=False,
+  syntax='proto3',
+  extension_ranges=[],
+  oneofs=[
+  ],
+  serialized_start=1231,
+  serialized_end=1307,
+)
+
+
+_REGISTERMODULERESPONSE = _descriptor.Descriptor(
+  name='RegisterModuleResponse',
+  full_name='iamri.v1.RegisterModuleResponse',
+  filename=None,
+  file=DESCRIPTOR,
+  containing_type=None,
+  fields=[
+    _descriptor.FieldDescriptor(
+      name='module', full_name='iamri.v1.RegisterModuleResponse.module', index=0,
+      number=1, type=11, cpp_type=10, label=1,
+      has_default_value=False, default_value=None,
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+  ],
+  extensions=[
+  ],
+  nested_types=[],
+  enum_types=[
+  ],
+  options=None,
+  is_extendable=False,
+  syntax='proto3',
+  extension_ranges=[],
+  oneofs=[
+  ],
+  serialized_start=1309,
+  serialized_end=1367,
+)
+
+
+_GETMODULEREQUEST = _descriptor.Descriptor(
+  name='GetModuleRequest',
+  full_name='iamri.v1.GetModuleRequest',
+  filename=None,
+  file=DESCRIPTOR,
+  containing_type=None,
+  fields=[
+    _descriptor.FieldDescriptor(
+      name='id', full_name='iamri.v1.GetModuleRequest.id', index=0,
+      number=1, type=9, cpp_type=9, label=1,
+      has_default_value=False, default_value=_b("").decode('utf-8'),
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+  ],
+  extensions=[
+  ],
+  nested_types=[],
+  enum_types=[
+  ],
+  options=None,
+  is_extendable=False,
+  syntax='proto3',
+  extension_ranges=[],
+  oneofs=[
+  ],
+  serialized_start=1369,
+  serialized_end=1399,
+)
+
+
+_LISTMODULESREQUEST = _descriptor.Descriptor(
+  name='ListModulesRequest',
+  full_name='iamri.v1.ListModulesRequest',
+  filename=None,
+  file=DESCRIPTOR,
+  containing_type=None,
+  fields=[
+    _descriptor.FieldDescriptor(
+      name='page_size', full_name='iamri.v1.ListModulesRequest.page_size', index=0,
+      number=1, type=5, cpp_type=1, label=1,
+      has_default_value=False, default_value=0,
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='page_token', full_name='iamri.v1.ListModulesRequest.page_token', index=1,
+      number=2, type=9, cpp_type=9, label=1,
+      has_default_value=False, default_value=_b("").decode('utf-8'),
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+  ],
+  extensions=[
+  ],
+  nested_types=[],
+  enum_types=[
+  ],
+  options=None,
+  is_extendable=False,
+  syntax='proto3',
+  extension_ranges=[],
+  oneofs=[
+  ],
+  serialized_start=1401,
+  serialized_end=1460,
+)
+
+
+_LISTMODULESRESPONSE = _descriptor.Descriptor(
+  name='ListModulesResponse',
+  full_name='iamri.v1.ListModulesResponse',
+  filename=None,
+  file=DESCRIPTOR,
+  containing_type=None,
+  fields=[
+    _descriptor.FieldDescriptor(
+      name='modules', full_name='iamri.v1.ListModulesResponse.modules', index=0,
+      number=1, type=11, cpp_type=10, label=3,
+      has_default_value=False, default_value=[],
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+    _descriptor.FieldDescriptor(
+      name='next_page_token', full_name='iamri.v1.ListModulesResponse.next_page_token', index=1,
+      number=2, type=9, cpp_type=9, label=1,
+      has_default_value=False, default_value=_b("").decode('utf-8'),
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+  ],
+  extensions=[
+  ],
+  nested_types=[],
+  enum_types=[
+  ],
+  options=None,
+  is_extendable=False,
+  syntax='proto3',
+  extension_ranges=[],
+  oneofs=[
+  ],
+  serialized_start=1462,
+  serialized_end=1543,
+)
+
+
+_DELETEMODULEREQUEST = _descriptor.Descriptor(
+  name='DeleteModuleRequest',
+  full_name='iamri.v1.DeleteModuleRequest',
+  filename=None,
+  file=DESCRIPTOR,
+  containing_type=None,
+  fields=[
+    _descriptor.FieldDescriptor(
+      name='id', full_name='iamri.v1.DeleteModuleRequest.id', index=0,
+      number=1, type=9, cpp_type=9, label=1,
+      has_default_value=False, default_value=_b("").decode('utf-8'),
+      message_type=None, enum_type=None, containing_type=None,
+      is_extension=False, extension_scope=None,
+      options=None, file=DESCRIPTOR),
+  ],
+  extensions=[
+  ],
+  nested_types=[],
+  enum_types=[
+  ],
+  options=None,
+  is_extendable=False,
+  syntax='proto3',
+  extension_ranges=[],
+  oneofs=[
+  ],
+  serialized_start=1545,
+  serialized_end=1578,
+)
+
+
+_DELETEMODULERESPONSE = _descriptor.Descriptor(
+  name='DeleteModuleResponse',
+  full_name='iamri.v1.DeleteModuleResponse',
+  filename=None,
+  file=DESCRIPTOR,
+  containing_type=None,
+  fields=[
+  ],
+  extensions=[
+  ],
+  nested_types=[],
+  enum_types=[
+  ],
+  options=None,
+  is_extendable=False,
+  syntax='proto3',
+  extension_ranges=[],
+  oneofs=[
+  ],
+  serialized_start=1580,
+  serialized_end=1602,
+)
+
 _REGISTERTEMPLATEREQUEST.fields_by_name['image'].message_type = iamri_dot_v1_dot_frame__pb2._IMAGE
 _REGISTERTEMPLATEREQUEST.fields_by_name['outline'].message_type = iamri_dot_v1_dot_frame__pb2._POINT
 _REGISTERTEMPLATEREQUEST.fields_by_name['physical_size'].message_type = iamri_dot_v1_dot_frame__pb2._PHYSICALSIZE
@@ -467,6 +802,11 @@ _TEMPLATEINFO.fields_by_name['physical_size'].message_type = iamri_dot_v1_dot_fr
 _TEMPLATEINFO.fields_by_name['keypoints'].message_type = _TEMPLATEKEYPOINT
 _REGISTERTEMPLATERESPONSE.fields_by_name['template_info'].message_type = _TEMPLATEINFO
 _LISTTEMPLATESRESPONSE.fields_by_name['templates'].message_type = _TEMPLATEINFO
+_MODULEFACE.fields_by_name['placement'].message_type = iamri_dot_v1_dot_frame__pb2._RIGIDTRANSFORM
+_MODULE.fields_by_name['faces'].message_type = _MODULEFACE
+_REGISTERMODULEREQUEST.fields_by_name['module'].message_type = _MODULE
+_REGISTERMODULERESPONSE.fields_by_name['module'].message_type = _MODULE
+_LISTMODULESRESPONSE.fields_by_name['modules'].message_type = _MODULE
 DESCRIPTOR.message_types_by_name['RegisterTemplateRequest'] = _REGISTERTEMPLATEREQUEST
 DESCRIPTOR.message_types_by_name['TemplateInfo'] = _TEMPLATEINFO
 DESCRIPTOR.message_types_by_name['RegisterTemplateResponse'] = _REGISTERTEMPLATERESPONSE
@@ -476,6 +816,15 @@ DESCRIPTOR.message_types_by_name['ListTemplatesRequest'] = _LISTTEMPLATESREQUEST
 DESCRIPTOR.message_types_by_name['ListTemplatesResponse'] = _LISTTEMPLATESRESPONSE
 DESCRIPTOR.message_types_by_name['DeleteTemplateRequest'] = _DELETETEMPLATEREQUEST
 DESCRIPTOR.message_types_by_name['DeleteTemplateResponse'] = _DELETETEMPLATERESPONSE
+DESCRIPTOR.message_types_by_name['ModuleFace'] = _MODULEFACE
+DESCRIPTOR.message_types_by_name['Module'] = _MODULE
+DESCRIPTOR.message_types_by_name['RegisterModuleRequest'] = _REGISTERMODULEREQUEST
+DESCRIPTOR.message_types_by_name['RegisterModuleResponse'] = _REGISTERMODULERESPONSE
+DESCRIPTOR.message_types_by_name['GetModuleRequest'] = _GETMODULEREQUEST
+DESCRIPTOR.message_types_by_name['ListModulesRequest'] = _LISTMODULESREQUEST
+DESCRIPTOR.message_types_by_name['ListModulesResponse'] = _LISTMODULESRESPONSE
+DESCRIPTOR.message_types_by_name['DeleteModuleRequest'] = _DELETEMODULEREQUEST
+DESCRIPTOR.message_types_by_name['DeleteModuleResponse'] = _DELETEMODULERESPONSE
 _sym_db.RegisterFileDescriptor(DESCRIPTOR)
 
 RegisterTemplateRequest = _reflection.GeneratedProtocolMessageType('RegisterTemplateRequest', (_message.Message,), dict(
@@ -541,6 +890,69 @@ DeleteTemplateResponse = _reflection.GeneratedProtocolMessageType('DeleteTemplat
   ))
 _sym_db.RegisterMessage(DeleteTemplateResponse)
 
+ModuleFace = _reflection.GeneratedProtocolMessageType('ModuleFace', (_message.Message,), dict(
+  DESCRIPTOR = _MODULEFACE,
+  __module__ = 'iamri.v1.template_service_pb2'
+  # @@protoc_insertion_point(class_scope:iamri.v1.ModuleFace)
+  ))
+_sym_db.RegisterMessage(ModuleFace)
+
+Module = _reflection.GeneratedProtocolMessageType('Module', (_message.Message,), dict(
+  DESCRIPTOR = _MODULE,
+  __module__ = 'iamri.v1.template_service_pb2'
+  # @@protoc_insertion_point(class_scope:iamri.v1.Module)
+  ))
+_sym_db.RegisterMessage(Module)
+
+RegisterModuleRequest = _reflection.GeneratedProtocolMessageType('RegisterModuleRequest', (_message.Message,), dict(
+  DESCRIPTOR = _REGISTERMODULEREQUEST,
+  __module__ = 'iamri.v1.template_service_pb2'
+  # @@protoc_insertion_point(class_scope:iamri.v1.RegisterModuleRequest)
+  ))
+_sym_db.RegisterMessage(RegisterModuleRequest)
+
+RegisterModuleResponse = _reflection.GeneratedProtocolMessageType('RegisterModuleResponse', (_message.Message,), dict(
+  DESCRIPTOR = _REGISTERMODULERESPONSE,
+  __module__ = 'iamri.v1.template_service_pb2'
+  # @@protoc_insertion_point(class_scope:iamri.v1.RegisterModuleResponse)
+  ))
+_sym_db.RegisterMessage(RegisterModuleResponse)
+
+GetModuleRequest = _reflection.GeneratedProtocolMessageType('GetModuleRequest', (_message.Message,), dict(
+  DESCRIPTOR = _GETMODULEREQUEST,
+  __module__ = 'iamri.v1.template_service_pb2'
+  # @@protoc_insertion_point(class_scope:iamri.v1.GetModuleRequest)
+  ))
+_sym_db.RegisterMessage(GetModuleRequest)
+
+ListModulesRequest = _reflection.GeneratedProtocolMessageType('ListModulesRequest', (_message.Message,), dict(
+  DESCRIPTOR = _LISTMODULESREQUEST,
+  __module__ = 'iamri.v1.template_service_pb2'
+  # @@protoc_insertion_point(class_scope:iamri.v1.ListModulesRequest)
+  ))
+_sym_db.RegisterMessage(ListModulesRequest)
+
+ListModulesResponse = _reflection.GeneratedProtocolMessageType('ListModulesResponse', (_message.Message,), dict(
+  DESCRIPTOR = _LISTMODULESRESPONSE,
+  __module__ = 'iamri.v1.template_service_pb2'
+  # @@protoc_insertion_point(class_scope:iamri.v1.ListModulesResponse)
+  ))
+_sym_db.RegisterMessage(ListModulesResponse)
+
+DeleteModuleRequest = _reflection.GeneratedProtocolMessageType('DeleteModuleRequest', (_message.Message,), dict(
+  DESCRIPTOR = _DELETEMODULEREQUEST,
+  __module__ = 'iamri.v1.template_service_pb2'
+  # @@protoc_insertion_point(class_scope:iamri.v1.DeleteModuleRequest)
+  ))
+_sym_db.RegisterMessage(DeleteModuleRequest)
+
+DeleteModuleResponse = _reflection.GeneratedProtocolMessageType('DeleteModuleResponse', (_message.Message,), dict(
+  DESCRIPTOR = _DELETEMODULERESPONSE,
+  __module__ = 'iamri.v1.template_service_pb2'
+  # @@protoc_insertion_point(class_scope:iamri.v1.DeleteModuleResponse)
+  ))
+_sym_db.RegisterMessage(DeleteModuleResponse)
+
 
 DESCRIPTOR.has_options = True
 DESCRIPTOR._options = _descriptor._ParseOptions(descriptor_pb2.FileOptions(), _b('\370\001\001'))
@@ -551,8 +963,8 @@ _TEMPLATESERVICE = _descriptor.ServiceDescriptor(
   file=DESCRIPTOR,
   index=0,
   options=None,
-  serialized_start=1014,
-  serialized_end=1358,
+  serialized_start=1605,
+  serialized_end=2248,
   methods=[
   _descriptor.MethodDescriptor(
     name='RegisterTemplate',
@@ -588,6 +1000,42 @@ _TEMPLATESERVICE = _descriptor.ServiceDescriptor(
     containing_service=None,
     input_type=_DELETETEMPLATEREQUEST,
     output_type=_DELETETEMPLATERESPONSE,
+    options=None,
+  ),
+  _descriptor.MethodDescriptor(
+    name='RegisterModule',
+    full_name='iamri.v1.TemplateService.RegisterModule',
+    index=4,
+    containing_service=None,
+    input_type=_REGISTERMODULEREQUEST,
+    output_type=_REGISTERMODULERESPONSE,
+    options=None,
+  ),
+  _descriptor.MethodDescriptor(
+    name='GetModule',
+    full_name='iamri.v1.TemplateService.GetModule',
+    index=5,
+    containing_service=None,
+    input_type=_GETMODULEREQUEST,
+    output_type=_MODULE,
+    options=None,
+  ),
+  _descriptor.MethodDescriptor(
+    name='ListModules',
+    full_name='iamri.v1.TemplateService.ListModules',
+    index=6,
+    containing_service=None,
+    input_type=_LISTMODULESREQUEST,
+    output_type=_LISTMODULESRESPONSE,
+    options=None,
+  ),
+  _descriptor.MethodDescriptor(
+    name='DeleteModule',
+    full_name='iamri.v1.TemplateService.DeleteModule',
+    index=7,
+    containing_service=None,
+    input_type=_DELETEMODULEREQUEST,
+    output_type=_DELETEMODULERESPONSE,
     options=None,
   ),
 ])

@@ -34,6 +34,26 @@ class TemplateServiceStub(object):
         request_serializer=iamri_dot_v1_dot_template__service__pb2.DeleteTemplateRequest.SerializeToString,
         response_deserializer=iamri_dot_v1_dot_template__service__pb2.DeleteTemplateResponse.FromString,
         )
+    self.RegisterModule = channel.unary_unary(
+        '/iamri.v1.TemplateService/RegisterModule',
+        request_serializer=iamri_dot_v1_dot_template__service__pb2.RegisterModuleRequest.SerializeToString,
+        response_deserializer=iamri_dot_v1_dot_template__service__pb2.RegisterModuleResponse.FromString,
+        )
+    self.GetModule = channel.unary_unary(
+        '/iamri.v1.TemplateService/GetModule',
+        request_serializer=iamri_dot_v1_dot_template__service__pb2.GetModuleRequest.SerializeToString,
+        response_deserializer=iamri_dot_v1_dot_template__service__pb2.Module.FromString,
+        )
+    self.ListModules = channel.unary_unary(
+        '/iamri.v1.TemplateService/ListModules',
+        request_serializer=iamri_dot_v1_dot_template__service__pb2.ListModulesRequest.SerializeToString,
+        response_deserializer=iamri_dot_v1_dot_template__service__pb2.ListModulesResponse.FromString,
+        )
+    self.DeleteModule = channel.unary_unary(
+        '/iamri.v1.TemplateService/DeleteModule',
+        request_serializer=iamri_dot_v1_dot_template__service__pb2.DeleteModuleRequest.SerializeToString,
+        response_deserializer=iamri_dot_v1_dot_template__service__pb2.DeleteModuleResponse.FromString,
+        )
 
 
 class TemplateServiceServicer(object):
@@ -65,6 +85,39 @@ class TemplateServiceServicer(object):
 
   def DeleteTemplate(self, request, context):
     """NOT_FOUND for an unknown id.
+    NOT_FOUND for an unknown id; FAILED_PRECONDITION while a module has the template as a
+    face (delete or overwrite the module first).
+    """
+    context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+    context.set_details('Method not implemented!')
+    raise NotImplementedError('Method not implemented!')
+
+  def RegisterModule(self, request, context):
+    """Stores a module: a body whose faces are registered templates placed on it. Errors:
+    INVALID_ARGUMENT (bad id, name, face id or placement), ALREADY_EXISTS (id taken and
+    overwrite unset), FAILED_PRECONDITION (a face's template is not registered, or has no
+    physical size), RESOURCE_EXHAUSTED (module limit).
+    """
+    context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+    context.set_details('Method not implemented!')
+    raise NotImplementedError('Method not implemented!')
+
+  def GetModule(self, request, context):
+    """NOT_FOUND for an unknown id.
+    """
+    context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+    context.set_details('Method not implemented!')
+    raise NotImplementedError('Method not implemented!')
+
+  def ListModules(self, request, context):
+    """Modules ordered by id, a page at a time.
+    """
+    context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+    context.set_details('Method not implemented!')
+    raise NotImplementedError('Method not implemented!')
+
+  def DeleteModule(self, request, context):
+    """NOT_FOUND for an unknown id. Its faces' templates stay registered.
     """
     context.set_code(grpc.StatusCode.UNIMPLEMENTED)
     context.set_details('Method not implemented!')
@@ -92,6 +145,26 @@ def add_TemplateServiceServicer_to_server(servicer, server):
           servicer.DeleteTemplate,
           request_deserializer=iamri_dot_v1_dot_template__service__pb2.DeleteTemplateRequest.FromString,
           response_serializer=iamri_dot_v1_dot_template__service__pb2.DeleteTemplateResponse.SerializeToString,
+      ),
+      'RegisterModule': grpc.unary_unary_rpc_method_handler(
+          servicer.RegisterModule,
+          request_deserializer=iamri_dot_v1_dot_template__service__pb2.RegisterModuleRequest.FromString,
+          response_serializer=iamri_dot_v1_dot_template__service__pb2.RegisterModuleResponse.SerializeToString,
+      ),
+      'GetModule': grpc.unary_unary_rpc_method_handler(
+          servicer.GetModule,
+          request_deserializer=iamri_dot_v1_dot_template__service__pb2.GetModuleRequest.FromString,
+          response_serializer=iamri_dot_v1_dot_template__service__pb2.Module.SerializeToString,
+      ),
+      'ListModules': grpc.unary_unary_rpc_method_handler(
+          servicer.ListModules,
+          request_deserializer=iamri_dot_v1_dot_template__service__pb2.ListModulesRequest.FromString,
+          response_serializer=iamri_dot_v1_dot_template__service__pb2.ListModulesResponse.SerializeToString,
+      ),
+      'DeleteModule': grpc.unary_unary_rpc_method_handler(
+          servicer.DeleteModule,
+          request_deserializer=iamri_dot_v1_dot_template__service__pb2.DeleteModuleRequest.FromString,
+          response_serializer=iamri_dot_v1_dot_template__service__pb2.DeleteModuleResponse.SerializeToString,
       ),
   }
   generic_handler = grpc.method_handlers_generic_handler(

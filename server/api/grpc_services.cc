@@ -303,8 +303,13 @@ StreamFrame ToStreamFrame(Request request) {
   StreamFrame frame;
   frame.frame_id = owner->frame_id();
   frame.image = ToImageInput(owner->frame());
-  frame.template_ids = ToTemplateIds(owner->options());
-  frame.options = ToIdentifyOptions(owner->options());
+  frame.targets = ToTargets(owner->options());
+  absl::StatusOr<iamri::IdentifyOptions> options = ToIdentifyOptions(owner->options());
+  if (options.ok()) {
+    frame.options = *std::move(options);
+  } else {
+    frame.options_error = options.status();
+  }
   frame.owner = std::move(owner);
   return frame;
 }
@@ -505,6 +510,69 @@ grpc::ServerUnaryReactor* TemplateServiceImpl::DeleteTemplate(grpc::CallbackServ
       });
 }
 
+grpc::ServerUnaryReactor* TemplateServiceImpl::RegisterModule(grpc::CallbackServerContext* ctx,
+                                                              const grpc::ByteBuffer* request,
+                                                              grpc::ByteBuffer* response) {
+  const ServiceContext* c = c_;
+  // On the pool: the store write waits for the disk.
+  return ServeUnary<v1::RegisterModuleRequest, v1::RegisterModuleResponse>(
+      c_, ctx, "RegisterModule", Role::kAdmin, RunOn::kPool, request, response,
+      [c](const v1::RegisterModuleRequest& request, v1::RegisterModuleResponse* response,
+          LogFields* details) {
+        details->Add("module", request.module().id());
+        IAMRI_ASSIGN_OR_RETURN(const Module module, ToModule(request.module()));
+        IAMRI_ASSIGN_OR_RETURN(const Module held,
+                               c->registry->RegisterModule(module, request.overwrite()));
+        ToProto(held, response->mutable_module());
+        details->Add("version", held.version).Add("faces", static_cast<int64_t>(held.faces.size()));
+        return absl::OkStatus();
+      });
+}
+
+grpc::ServerUnaryReactor* TemplateServiceImpl::GetModule(grpc::CallbackServerContext* ctx,
+                                                         const grpc::ByteBuffer* request,
+                                                         grpc::ByteBuffer* response) {
+  const ServiceContext* c = c_;
+  return ServeUnary<v1::GetModuleRequest, v1::Module>(
+      c_, ctx, "GetModule", Role::kReader, RunOn::kReactionThread, request, response,
+      [c](const v1::GetModuleRequest& request, v1::Module* response, LogFields* details) {
+        details->Add("module", request.id());
+        IAMRI_ASSIGN_OR_RETURN(const Module module, c->registry->GetModule(request.id()));
+        ToProto(module, response);
+        return absl::OkStatus();
+      });
+}
+
+grpc::ServerUnaryReactor* TemplateServiceImpl::ListModules(grpc::CallbackServerContext* ctx,
+                                                           const grpc::ByteBuffer* request,
+                                                           grpc::ByteBuffer* response) {
+  const ServiceContext* c = c_;
+  return ServeUnary<v1::ListModulesRequest, v1::ListModulesResponse>(
+      c_, ctx, "ListModules", Role::kReader, RunOn::kReactionThread, request, response,
+      [c](const v1::ListModulesRequest& request, v1::ListModulesResponse* response,
+          LogFields* details) {
+        IAMRI_ASSIGN_OR_RETURN(const ModulePage page,
+                               c->registry->ListModules(request.page_size(), request.page_token()));
+        for (const Module& module : page.modules) ToProto(module, response->add_modules());
+        response->set_next_page_token(page.next_page_token);
+        details->Add("modules", static_cast<int64_t>(page.modules.size()));
+        return absl::OkStatus();
+      });
+}
+
+grpc::ServerUnaryReactor* TemplateServiceImpl::DeleteModule(grpc::CallbackServerContext* ctx,
+                                                            const grpc::ByteBuffer* request,
+                                                            grpc::ByteBuffer* response) {
+  const ServiceContext* c = c_;
+  // On the pool: the store write waits for the disk.
+  return ServeUnary<v1::DeleteModuleRequest, v1::DeleteModuleResponse>(
+      c_, ctx, "DeleteModule", Role::kAdmin, RunOn::kPool, request, response,
+      [c](const v1::DeleteModuleRequest& request, v1::DeleteModuleResponse*, LogFields* details) {
+        details->Add("module", request.id());
+        return c->registry->DeleteModule(request.id());
+      });
+}
+
 grpc::ServerUnaryReactor* IdentificationServiceImpl::Identify(grpc::CallbackServerContext* ctx,
                                                               const grpc::ByteBuffer* request,
                                                               grpc::ByteBuffer* response) {
@@ -517,16 +585,22 @@ grpc::ServerUnaryReactor* IdentificationServiceImpl::Identify(grpc::CallbackServ
         const double queue_ms = MillisecondsSince(received);
         const v1::IdentifyOptions& options = request.options();
         AddTemplates(options.template_ids(), details);
-        absl::StatusOr<iamri::IdentifyResult> result = c->engine->Run(
-            ToImageInput(request.frame()), ToTemplateIds(options), ToIdentifyOptions(options),
-            [c, ctx] { return CheckCall(c, ctx->IsCancelled(), ctx->deadline()); });
+        const absl::StatusOr<iamri::IdentifyOptions> look_for = ToIdentifyOptions(options);
+        absl::StatusOr<iamri::IdentifyResult> result =
+            look_for.ok()
+                ? c->engine->Run(
+                      ToImageInput(request.frame()), ToTargets(options), *look_for,
+                      [c, ctx] { return CheckCall(c, ctx->IsCancelled(), ctx->deadline()); })
+                : absl::StatusOr<iamri::IdentifyResult>(look_for.status());
         const int detections = result.ok() ? static_cast<int>(result->detections.size()) : 0;
         c->metrics->RecordFrame("Identify", result.status().code(),
                                 MillisecondsSince(received) / 1000.0, detections);
         if (!result.ok()) return result.status();
         result->timings.queue_ms = queue_ms;
         ToProto(*result, response);
-        details->Add("detections", detections).Add("features", result->frame_features);
+        details->Add("detections", detections)
+            .Add("modules", static_cast<int64_t>(result->modules.size()))
+            .Add("features", result->frame_features);
         return absl::OkStatus();
       });
 }

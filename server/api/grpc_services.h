@@ -25,13 +25,13 @@
 
 #include "iamri/v1/identification_service.grpc.pb.h"
 #include "iamri/v1/template_service.grpc.pb.h"
-#include "server/security/auth_tokens.h"
 #include "server/identification/frame_decoder.h"
 #include "server/identification/identification_engine.h"
+#include "server/identification/worker_pool.h"
 #include "server/observability/log.h"
 #include "server/observability/metrics.h"
+#include "server/security/auth_tokens.h"
 #include "server/store/template_registry.h"
-#include "server/identification/worker_pool.h"
 
 namespace iamri::server {
 
@@ -69,7 +69,11 @@ using RawTemplateService = v1::TemplateService::WithRawCallbackMethod_RegisterTe
     v1::TemplateService::WithRawCallbackMethod_GetTemplate<
         v1::TemplateService::WithRawCallbackMethod_ListTemplates<
             v1::TemplateService::WithRawCallbackMethod_DeleteTemplate<
-                v1::TemplateService::Service>>>>;
+                v1::TemplateService::WithRawCallbackMethod_RegisterModule<
+                    v1::TemplateService::WithRawCallbackMethod_GetModule<
+                        v1::TemplateService::WithRawCallbackMethod_ListModules<
+                            v1::TemplateService::WithRawCallbackMethod_DeleteModule<
+                                v1::TemplateService::Service>>>>>>>>;
 
 // IdentificationService with every method raw.
 using RawIdentificationService = v1::IdentificationService::WithRawCallbackMethod_Identify<
@@ -98,6 +102,20 @@ class TemplateServiceImpl final : public RawTemplateService {
   grpc::ServerUnaryReactor* DeleteTemplate(grpc::CallbackServerContext* ctx,
                                            const grpc::ByteBuffer* request,
                                            grpc::ByteBuffer* response) override;
+  // Modules: v1::RegisterModuleRequest -> v1::RegisterModuleResponse, and so on; the roles of
+  // the template methods (admin registers and deletes, reader reads).
+  grpc::ServerUnaryReactor* RegisterModule(grpc::CallbackServerContext* ctx,
+                                           const grpc::ByteBuffer* request,
+                                           grpc::ByteBuffer* response) override;
+  grpc::ServerUnaryReactor* GetModule(grpc::CallbackServerContext* ctx,
+                                      const grpc::ByteBuffer* request,
+                                      grpc::ByteBuffer* response) override;
+  grpc::ServerUnaryReactor* ListModules(grpc::CallbackServerContext* ctx,
+                                        const grpc::ByteBuffer* request,
+                                        grpc::ByteBuffer* response) override;
+  grpc::ServerUnaryReactor* DeleteModule(grpc::CallbackServerContext* ctx,
+                                         const grpc::ByteBuffer* request,
+                                         grpc::ByteBuffer* response) override;
 
  private:
   const ServiceContext* const c_;

@@ -9,6 +9,8 @@
 #include <vector>
 
 #include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
 #include "core/identifier.h"
 #include "core/tracker.h"
 #include "iamri/v1/frame.pb.h"
@@ -26,8 +28,15 @@ ImageInput ToImageInput(const v1::Image& image);
 // Unchecked: the identifier validates the camera (core/pose.h).
 iamri::CameraIntrinsics ToCameraIntrinsics(const v1::CameraIntrinsics& camera);
 
-std::vector<std::string> ToTemplateIds(const v1::IdentifyOptions& options);
-iamri::IdentifyOptions ToIdentifyOptions(const v1::IdentifyOptions& options);
+// A rigid motion; InvalidArgument (naming `what`) unless it has 9 rotation and 3 translation
+// values. Their ranges are checked by ValidateRigidTransform (core/module.h).
+absl::StatusOr<RigidTransform> ToRigidTransform(const v1::RigidTransform& transform,
+                                                absl::string_view what);
+
+Targets ToTargets(const v1::IdentifyOptions& options);
+// InvalidArgument for a camera mount without 9 + 3 values; the rest unchecked (the identifier
+// validates the camera and the mount).
+absl::StatusOr<iamri::IdentifyOptions> ToIdentifyOptions(const v1::IdentifyOptions& options);
 // Unchecked: the tracker validates them (core/tracker.h); full_frame_every 0 keeps the default.
 iamri::TrackerOptions ToTrackerOptions(const v1::StreamTracking& tracking);
 
@@ -35,6 +44,10 @@ iamri::TrackerOptions ToTrackerOptions(const v1::StreamTracking& tracking);
 TemplateSpec ToTemplateSpec(const v1::RegisterTemplateRequest& request);
 
 void ToProto(const TemplateInfo& info, v1::TemplateInfo* out);
+// A module of a registration: InvalidArgument for a face placement without 9 + 3 values; the
+// rest is checked by the registry (ValidateModule).
+absl::StatusOr<Module> ToModule(const v1::Module& module);
+void ToProto(const Module& module, v1::Module* out);
 // The template image (PNG, as stored) and its features, for GetTemplate with include_image.
 void AddImageAndKeypoints(const iamri::Template& prepared, const std::string& image_png,
                           v1::TemplateInfo* out);

@@ -1,8 +1,10 @@
 #include "server/identification/identification_engine.h"
 
+#include <algorithm>
 #include <memory>
 #include <utility>
 
+#include "absl/container/flat_hash_set.h"
 #include "absl/strings/str_format.h"
 #include "core/status_macros.h"
 #include "core/timing.h"
@@ -19,13 +21,22 @@ IdentificationEngine::IdentificationEngine(const iamri::Identifier* identifier,
       parallel_for_(std::move(parallel_for)) {}
 
 absl::StatusOr<IdentificationEngine::Selection> IdentificationEngine::Select(
-    const std::vector<std::string>& template_ids) const {
+    const Targets& targets) const {
   // Every registered template is searched through the registry's index; templates asked for
   // by id are identified one by one.
   Selection selection;
-  if (template_ids.empty()) {
+  if (targets.template_ids.empty() && targets.module_ids.empty()) {
     selection.index = registry_->Index();
+    IAMRI_ASSIGN_OR_RETURN(selection.modules, registry_->ResolveModules({}));
+    KeepModulesOf(selection.index->templates(), &selection.modules);
     return selection;
+  }
+  std::vector<std::string> template_ids = targets.template_ids;
+  if (!targets.module_ids.empty()) {
+    IAMRI_ASSIGN_OR_RETURN(selection.modules, registry_->ResolveModules(targets.module_ids));
+    for (const auto& module : selection.modules) {
+      for (const ModuleFace& face : module->faces) template_ids.push_back(face.template_id);
+    }
   }
   IAMRI_ASSIGN_OR_RETURN(selection.snapshot, registry_->Resolve(template_ids));
   selection.templates.reserve(selection.snapshot.size());
@@ -33,6 +44,21 @@ absl::StatusOr<IdentificationEngine::Selection> IdentificationEngine::Select(
     selection.templates.push_back(entry->prepared.get());
   }
   return selection;
+}
+
+void IdentificationEngine::KeepModulesOf(
+    const std::vector<std::shared_ptr<const iamri::Template>>& templates,
+    std::vector<std::shared_ptr<const Module>>* modules) {
+  absl::flat_hash_set<absl::string_view> held;
+  for (const auto& t : templates) held.insert(t->id);
+  modules->erase(std::remove_if(modules->begin(), modules->end(),
+                                [&](const std::shared_ptr<const Module>& module) {
+                                  for (const ModuleFace& face : module->faces) {
+                                    if (!held.contains(face.template_id)) return true;
+                                  }
+                                  return false;
+                                }),
+                 modules->end());
 }
 
 absl::StatusOr<iamri::IdentifyOptions> IdentificationEngine::Checked(
@@ -47,12 +73,13 @@ absl::StatusOr<iamri::IdentifyOptions> IdentificationEngine::Checked(
 }
 
 absl::StatusOr<IdentificationEngine::Decoded> IdentificationEngine::Decode(
-    const ImageInput& image, const std::vector<std::string>& template_ids,
-    const iamri::IdentifyOptions& options, const iamri::ContinueCheck& should_continue) const {
+    const ImageInput& image, const Targets& targets, const iamri::IdentifyOptions& options,
+    const iamri::ContinueCheck& should_continue) const {
   Decoded decoded;
   IAMRI_ASSIGN_OR_RETURN(decoded.options, Checked(options, should_continue));
   decoded.options.parallel_for = parallel_for_;
-  IAMRI_ASSIGN_OR_RETURN(decoded.selection, Select(template_ids));
+  IAMRI_ASSIGN_OR_RETURN(decoded.selection, Select(targets));
+  decoded.options.modules = decoded.selection.modules;
   IAMRI_RETURN_IF_ERROR(iamri::AskToContinue(should_continue));
   const Clock::time_point decode_start = Clock::now();
   IAMRI_ASSIGN_OR_RETURN(decoded.frame, DecodeImage(image, limits_));
@@ -61,10 +88,9 @@ absl::StatusOr<IdentificationEngine::Decoded> IdentificationEngine::Decode(
 }
 
 absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
-    const ImageInput& image, const std::vector<std::string>& template_ids,
-    const iamri::IdentifyOptions& options, const iamri::ContinueCheck& should_continue) const {
-  IAMRI_ASSIGN_OR_RETURN(const Decoded decoded,
-                         Decode(image, template_ids, options, should_continue));
+    const ImageInput& image, const Targets& targets, const iamri::IdentifyOptions& options,
+    const iamri::ContinueCheck& should_continue) const {
+  IAMRI_ASSIGN_OR_RETURN(const Decoded decoded, Decode(image, targets, options, should_continue));
   const Selection& selection = decoded.selection;
   iamri::IdentifyResult result;
   if (selection.empty()) {  // Nothing registered: nothing to find.
@@ -83,11 +109,9 @@ absl::StatusOr<iamri::IdentifyResult> IdentificationEngine::Run(
 }
 
 absl::StatusOr<iamri::TrackedFrame> IdentificationEngine::RunTracked(
-    const ImageInput& image, const std::vector<std::string>& template_ids,
-    const iamri::IdentifyOptions& options, const iamri::ContinueCheck& should_continue,
-    iamri::Tracker* tracker) const {
-  IAMRI_ASSIGN_OR_RETURN(const Decoded decoded,
-                         Decode(image, template_ids, options, should_continue));
+    const ImageInput& image, const Targets& targets, const iamri::IdentifyOptions& options,
+    const iamri::ContinueCheck& should_continue, iamri::Tracker* tracker) const {
+  IAMRI_ASSIGN_OR_RETURN(const Decoded decoded, Decode(image, targets, options, should_continue));
   const Selection& selection = decoded.selection;
   iamri::TrackedFrame tracked;
   if (!selection.empty()) {
@@ -101,18 +125,19 @@ absl::StatusOr<iamri::TrackedFrame> IdentificationEngine::RunTracked(
   return tracked;
 }
 
-absl::Status IdentificationEngine::IdentifyDeferred(const std::vector<std::string>& template_ids,
-                                                   const iamri::IdentifyOptions& options,
-                                                   const iamri::ContinueCheck& should_continue,
-                                                   iamri::Tracker* tracker) const {
+absl::Status IdentificationEngine::IdentifyDeferred(const Targets& targets,
+                                                    const iamri::IdentifyOptions& options,
+                                                    const iamri::ContinueCheck& should_continue,
+                                                    iamri::Tracker* tracker) const {
   absl::StatusOr<iamri::IdentifyOptions> checked = Checked(options, should_continue);
   if (checked.ok()) checked->parallel_for = nullptr;  // Background work: one thread.
   absl::StatusOr<Selection> selection =
-      checked.ok() ? Select(template_ids) : absl::StatusOr<Selection>(checked.status());
+      checked.ok() ? Select(targets) : absl::StatusOr<Selection>(checked.status());
   if (!selection.ok() || selection->empty()) {
     tracker->CancelDeferred();
     return selection.status();
   }
+  checked->modules = selection->modules;
   return selection->index ? tracker->IdentifyDeferred(*selection->index, *checked)
                           : tracker->IdentifyDeferred(selection->templates, *checked);
 }

@@ -19,6 +19,13 @@
 
 namespace iamri::server {
 
+// What to look for in a frame (iamri.v1.IdentifyOptions' ids): the templates of template_ids and
+// the modules of module_ids with their faces' templates; every template and every module when
+// both are empty.
+struct Targets {
+  std::vector<std::string> template_ids;
+  std::vector<std::string> module_ids;
+};
 
 class IdentificationEngine {
  public:
@@ -28,15 +35,14 @@ class IdentificationEngine {
   IdentificationEngine(const iamri::Identifier* identifier, const TemplateRegistry* registry,
                        const DecodeLimits& limits, iamri::ParallelFor parallel_for = {});
 
-  // Identifies the templates of `template_ids` (every registered one when empty) in `image`
-  // (`options.max_instances` 0: the identifier's default, which also caps it).
+  // Identifies the templates and modules of `targets` in `image` (`options.max_instances` 0:
+  // the identifier's default, which also caps it; options.modules is set from `targets`).
   // `should_continue` (may be empty: never stops) is asked before decoding and then inside the
   // pipeline (pyramid levels, templates, RANSAC rounds; see iamri::IdentifyOptions); a non-OK
-  // answer stops the work and is returned. Errors: NotFound (unknown template), InvalidArgument
-  // (bad parameters or image, see DecodeImage), core errors. timings.decode_ms and
-  // timings.total_ms (decode excluded) are wall-clock milliseconds.
-  absl::StatusOr<iamri::IdentifyResult> Run(const ImageInput& image,
-                                            const std::vector<std::string>& template_ids,
+  // answer stops the work and is returned. Errors: NotFound (unknown template or module),
+  // InvalidArgument (bad parameters or image, see DecodeImage), core errors. timings.decode_ms
+  // and timings.total_ms (decode excluded) are wall-clock milliseconds.
+  absl::StatusOr<iamri::IdentifyResult> Run(const ImageInput& image, const Targets& targets,
                                             const iamri::IdentifyOptions& options,
                                             const iamri::ContinueCheck& should_continue) const;
 
@@ -45,17 +51,15 @@ class IdentificationEngine {
   // detection carries its track id and tracked flag. With the tracker's defer_full_frames, a
   // whole frame that is due is only flagged (TrackedFrame::full_frame_deferred), for
   // IdentifyDeferred.
-  absl::StatusOr<iamri::TrackedFrame> RunTracked(const ImageInput& image,
-                                                 const std::vector<std::string>& template_ids,
+  absl::StatusOr<iamri::TrackedFrame> RunTracked(const ImageInput& image, const Targets& targets,
                                                  const iamri::IdentifyOptions& options,
                                                  const iamri::ContinueCheck& should_continue,
                                                  iamri::Tracker* tracker) const;
 
   // The whole frame `tracker` deferred (iamri::Tracker::IdentifyDeferred), over the templates
-  // of `template_ids` as they are registered now. May run while the stream's next frames go
+  // and modules of `targets` as they are registered now. May run while the stream's next frames go
   // through RunTracked.
-  absl::Status IdentifyDeferred(const std::vector<std::string>& template_ids,
-                                const iamri::IdentifyOptions& options,
+  absl::Status IdentifyDeferred(const Targets& targets, const iamri::IdentifyOptions& options,
                                 const iamri::ContinueCheck& should_continue,
                                 iamri::Tracker* tracker) const;
 
@@ -67,14 +71,19 @@ class IdentificationEngine {
 
  private:
   // The templates to look for: the registry's index (every registered one), or those asked
-  // for by id, kept alive by `snapshot` even if they are replaced meanwhile.
+  // for by id, kept alive by `snapshot` even if they are replaced meanwhile; and the modules.
   struct Selection {
     std::shared_ptr<const iamri::TemplateIndex> index;
     std::vector<std::shared_ptr<const RegisteredTemplate>> snapshot;
     std::vector<const iamri::Template*> templates;
+    std::vector<std::shared_ptr<const Module>> modules;
     bool empty() const { return index ? index->templates().empty() : templates.empty(); }
   };
-  absl::StatusOr<Selection> Select(const std::vector<std::string>& template_ids) const;
+  absl::StatusOr<Selection> Select(const Targets& targets) const;
+  // Keeps the modules whose every face's template is among `templates` (a module registered
+  // after the index was taken waits for the next frame).
+  static void KeepModulesOf(const std::vector<std::shared_ptr<const iamri::Template>>& templates,
+                            std::vector<std::shared_ptr<const Module>>* modules);
   // What Run and RunTracked start with: the options checked (with parallel_for_), the
   // templates selected, the image decoded within limits (and its wall-clock milliseconds).
   struct Decoded {
@@ -83,8 +92,7 @@ class IdentificationEngine {
     cv::Mat frame;
     double decode_ms = 0.0;
   };
-  absl::StatusOr<Decoded> Decode(const ImageInput& image,
-                                 const std::vector<std::string>& template_ids,
+  absl::StatusOr<Decoded> Decode(const ImageInput& image, const Targets& targets,
                                  const iamri::IdentifyOptions& options,
                                  const iamri::ContinueCheck& should_continue) const;
   // `options` checked, with `should_continue` as its continue check.

@@ -46,6 +46,11 @@ void StreamSession::OnFrame(StreamFrame frame, const StreamSettings& settings) {
     } else {
       frame.options.camera = camera_;
     }
+    if (frame.options.camera_mount) {
+      camera_mount_ = frame.options.camera_mount;
+    } else {
+      frame.options.camera_mount = camera_mount_;
+    }
     if (skip_stale_) {
       // Every waiting frame is stale now: keep its id for the answer, free its pixels.
       for (Pending& older : pending_) {
@@ -238,13 +243,15 @@ StreamAnswer StreamSession::Identify(const Pending& pending) {
   const auto check = [this] { return CheckContinue(); };
   if (!tracking_status_.ok()) {
     answer.result = tracking_status_;
+  } else if (!frame.options_error.ok()) {
+    answer.result = frame.options_error;
   } else if (tracker_ == nullptr) {
-    answer.result = engine_->Run(frame.image, frame.template_ids, frame.options, check);
+    answer.result = engine_->Run(frame.image, frame.targets, frame.options, check);
   } else {
     absl::MutexLock lock(&tracker_mu_);
     tracker_->Skip(pending.skipped_before);
     absl::StatusOr<iamri::TrackedFrame> tracked =
-        engine_->RunTracked(frame.image, frame.template_ids, frame.options, check, tracker_.get());
+        engine_->RunTracked(frame.image, frame.targets, frame.options, check, tracker_.get());
     if (tracked.ok()) {
       answer.result = std::move(tracked->result);
       deferred = tracked->full_frame_deferred;
@@ -252,7 +259,7 @@ StreamAnswer StreamSession::Identify(const Pending& pending) {
       answer.result = tracked.status();
     }
   }
-  if (deferred) Defer(frame.options, frame.template_ids);
+  if (deferred) Defer(frame.options, frame.targets);
   const absl::Status status = answer.result.status();
   int detections = 0;
   if (answer.result.ok()) {
@@ -271,16 +278,15 @@ StreamAnswer StreamSession::Identify(const Pending& pending) {
   return answer;
 }
 
-void StreamSession::Defer(const iamri::IdentifyOptions& options,
-                          const std::vector<std::string>& template_ids) {
+void StreamSession::Defer(const iamri::IdentifyOptions& options, const Targets& targets) {
   {
     absl::MutexLock lock(&mu_);
     ++background_;
   }
-  auto identify = [this, template_ids, options] {
+  auto identify = [this, targets, options] {
     const Clock::time_point start = Clock::now();
     const absl::Status identified = engine_->IdentifyDeferred(
-        template_ids, options, [this] { return CheckContinue(); }, tracker_.get());
+        targets, options, [this] { return CheckContinue(); }, tracker_.get());
     LogLine(LogLevel::kDebug, "deferred full frame",
             LogFields()
                 .Add("request_id", options_.request_id)

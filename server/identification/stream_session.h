@@ -48,10 +48,13 @@ struct StreamFrame {
   // Owns the bytes `image` views (the request message); dropped once the frame is stale.
   std::shared_ptr<const void> owner;
   ImageInput image;
-  // Empty: every registered template.
-  std::vector<std::string> template_ids;
-  // A frame without a camera uses the last camera the stream gave.
+  // What to look for; empty: every registered template and module.
+  Targets targets;
+  // A frame without a camera (or camera mount) uses the last one the stream gave.
   iamri::IdentifyOptions options;
+  // Why `options` could not be read from the request (a malformed camera mount): the frame's
+  // answer. OK otherwise.
+  absl::Status options_error;
 };
 
 // How the stream is worked on; only its first frame's count.
@@ -167,7 +170,7 @@ class StreamSession {
   void Run(Actions actions);
   // The pool's jobs.
   StreamAnswer Identify(const Pending& pending);
-  void Defer(const iamri::IdentifyOptions& options, const std::vector<std::string>& template_ids);
+  void Defer(const iamri::IdentifyOptions& options, const Targets& targets);
   void OnJobDone(std::optional<StreamAnswer> answer);
 
   const IdentificationEngine* const engine_;
@@ -196,6 +199,7 @@ class StreamSession {
   absl::Status stream_error_ ABSL_GUARDED_BY(mu_);
   StreamSummary summary_ ABSL_GUARDED_BY(mu_);
   std::optional<iamri::CameraIntrinsics> camera_ ABSL_GUARDED_BY(mu_);
+  std::optional<RigidTransform> camera_mount_ ABSL_GUARDED_BY(mu_);
 
   // The stream's tracking state: written once, by the first frame, before any job is submitted
   // (the pool's queue orders it before every job); then only read. Null: not tracked.

@@ -11,6 +11,7 @@
 #include "absl/time/clock.h"
 #include "absl/time/time.h"
 #include "core/extractor.h"
+#include "core/module.h"
 #include "core/status_macros.h"
 #include "core/template_id.h"
 
@@ -43,6 +44,36 @@ bool SameContent(const StoredTemplate& a, const StoredTemplate& b) {
          same_size(a.physical_size, b.physical_size) && a.image_png == b.image_png;
 }
 
+// True when both modules hold the same name and faces (ids, templates, placements).
+bool SameModule(const Module& a, const Module& b) {
+  if (a.display_name != b.display_name || a.faces.size() != b.faces.size()) return false;
+  for (size_t i = 0; i < a.faces.size(); ++i) {
+    const ModuleFace& f = a.faces[i];
+    const ModuleFace& g = b.faces[i];
+    if (f.id != g.id || f.template_id != g.template_id ||
+        f.placement.rotation != g.placement.rotation ||
+        f.placement.translation_mm != g.placement.translation_mm) {
+      return false;
+    }
+  }
+  return true;
+}
+
+// Page sizes and tokens of List and ListModules: the size to use, or InvalidArgument.
+absl::StatusOr<int> PageLimit(int page_size, const std::string& page_token, int default_size,
+                              int max_size) {
+  if (page_size < 0 || page_size > max_size) {
+    return absl::InvalidArgumentError(
+        absl::StrFormat("page size must be in [0, %d], got %d", max_size, page_size));
+  }
+  if (!page_token.empty()) {
+    if (absl::Status status = ValidateTemplateId(page_token); !status.ok()) {
+      return absl::InvalidArgumentError("bad page token: pass next_page_token unchanged");
+    }
+  }
+  return page_size == 0 ? default_size : page_size;
+}
+
 // Prefixes `status` with the store file and row, keeping its code.
 absl::Status AtRow(const StoreLocation& where, const absl::Status& status) {
   return absl::Status(status.code(), absl::StrFormat("template store %s, %s: %s", where.store,
@@ -58,6 +89,10 @@ absl::Status TemplateRegistry::Options::Validate() const {
   }
   if (max_display_name_bytes <= 0) {
     return absl::InvalidArgumentError("max display name bytes must be > 0");
+  }
+  if (max_modules <= 0) {
+    return absl::InvalidArgumentError(
+        absl::StrFormat("max modules must be > 0, got %d", max_modules));
   }
   if (default_page_size <= 0 || max_page_size < default_page_size) {
     return absl::InvalidArgumentError(absl::StrFormat(
@@ -78,8 +113,7 @@ absl::StatusOr<std::unique_ptr<TemplateRegistry>> TemplateRegistry::Create(
   if (!stored.ok()) return stored.status();
   absl::MutexLock lock(&registry->mu_);
   for (const StoredTemplate& t : *stored) {
-    absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> prepared =
-        registry->PrepareStored(t);
+    absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> prepared = registry->PrepareStored(t);
     if (!prepared.ok()) return prepared.status();
     registry->templates_[t.id] = *std::move(prepared);
   }
@@ -87,6 +121,11 @@ absl::StatusOr<std::unique_ptr<TemplateRegistry>> TemplateRegistry::Create(
     return absl::FailedPreconditionError(absl::StrFormat(
         "the template store holds %d templates, more than the limit of %d (--max-templates)",
         registry->templates_.size(), options.max_templates));
+  }
+  absl::StatusOr<std::vector<StoredModule>> modules = store->LoadModules();
+  if (!modules.ok()) return modules.status();
+  for (const StoredModule& m : *modules) {
+    IAMRI_RETURN_IF_ERROR(registry->HoldStoredModule(m));
   }
   std::vector<std::shared_ptr<const iamri::Template>> prepared;
   for (const auto& [id, entry] : registry->templates_) prepared.push_back(entry->prepared);
@@ -260,16 +299,9 @@ void TemplateRegistry::Commit(const std::string& id,
 
 absl::StatusOr<TemplatePage> TemplateRegistry::List(int page_size,
                                                     const std::string& page_token) const {
-  if (page_size < 0 || page_size > options_.max_page_size) {
-    return absl::InvalidArgumentError(
-        absl::StrFormat("page size must be in [0, %d], got %d", options_.max_page_size, page_size));
-  }
-  if (!page_token.empty()) {
-    if (absl::Status status = ValidateTemplateId(page_token); !status.ok()) {
-      return absl::InvalidArgumentError("bad page token: pass next_page_token unchanged");
-    }
-  }
-  const int limit = page_size == 0 ? options_.default_page_size : page_size;
+  IAMRI_ASSIGN_OR_RETURN(
+      const int limit,
+      PageLimit(page_size, page_token, options_.default_page_size, options_.max_page_size));
   TemplatePage page;
   absl::ReaderMutexLock lock(&mu_);
   auto it = page_token.empty() ? templates_.begin() : templates_.upper_bound(page_token);
@@ -291,8 +323,8 @@ absl::StatusOr<std::vector<std::shared_ptr<const RegisteredTemplate>>> TemplateR
   }
   if (static_cast<int>(ids.size()) > options_.max_templates) {
     return absl::InvalidArgumentError(
-        absl::StrFormat("%d template ids in one request; at most %d (--max-templates)",
-                        ids.size(), options_.max_templates));
+        absl::StrFormat("%d template ids in one request; at most %d (--max-templates)", ids.size(),
+                        options_.max_templates));
   }
   out.reserve(ids.size());
   absl::flat_hash_set<absl::string_view> seen;
@@ -313,12 +345,11 @@ std::shared_ptr<const iamri::TemplateIndex> TemplateRegistry::Index() const {
   return index_;
 }
 
-absl::StatusOr<std::string> TemplateRegistry::StoredImagePng(
-    const RegisteredTemplate& held) const {
+absl::StatusOr<std::string> TemplateRegistry::StoredImagePng(const RegisteredTemplate& held) const {
   IAMRI_ASSIGN_OR_RETURN(StoredTemplate stored, store_->Get(held.info.id));
   if (stored.revision != held.revision) {
-    return absl::AbortedError(absl::StrFormat(
-        "template \"%s\" changed while it was read; ask again", held.info.id));
+    return absl::AbortedError(
+        absl::StrFormat("template \"%s\" changed while it was read; ask again", held.info.id));
   }
   return std::move(stored.image_png);
 }
@@ -357,27 +388,193 @@ absl::Status TemplateRegistry::Refresh(const std::string& id) {
   return absl::OkStatus();
 }
 
+namespace {
+
+// The ids of `stored` whose revision differs from `held`'s, and those `held` has and `stored`
+// has not.
+std::vector<std::string> Differing(const std::vector<StoredRevision>& stored,
+                                   std::map<std::string, int64_t> held) {
+  std::vector<std::string> differ;
+  for (const StoredRevision& r : stored) {
+    auto it = held.find(r.id);
+    if (it == held.end() || it->second != r.revision) differ.push_back(r.id);
+    if (it != held.end()) held.erase(it);
+  }
+  for (const auto& [id, revision] : held) differ.push_back(id);  // Gone from the store.
+  return differ;
+}
+
+}  // namespace
+
 absl::Status TemplateRegistry::Resync() {
   absl::StatusOr<std::vector<StoredRevision>> revisions = store_->ListRevisions();
   if (!revisions.ok()) return revisions.status();
+  absl::StatusOr<std::vector<StoredRevision>> module_revisions = store_->ListModuleRevisions();
+  if (!module_revisions.ok()) return module_revisions.status();
   std::vector<std::string> differ;
+  std::vector<std::string> modules_differ;
   {
     absl::ReaderMutexLock lock(&mu_);
     std::map<std::string, int64_t> held;
     for (const auto& [id, entry] : templates_) held[id] = entry->revision;
-    for (const StoredRevision& r : *revisions) {
-      auto it = held.find(r.id);
-      if (it == held.end() || it->second != r.revision) differ.push_back(r.id);
-      if (it != held.end()) held.erase(it);
-    }
-    for (const auto& [id, revision] : held) differ.push_back(id);  // Gone from the store.
+    differ = Differing(*revisions, std::move(held));
+    std::map<std::string, int64_t> held_modules;
+    for (const auto& [id, entry] : modules_) held_modules[id] = entry.revision;
+    modules_differ = Differing(*module_revisions, std::move(held_modules));
   }
   absl::Status first = absl::OkStatus();
+  // Templates first: a new module's faces are then held.
   for (const std::string& id : differ) {
     absl::Status status = Refresh(id);
     if (first.ok()) first = status;
   }
+  for (const std::string& id : modules_differ) {
+    absl::Status status = RefreshModule(id);
+    if (first.ok()) first = status;
+  }
   return first;
+}
+
+absl::Status TemplateRegistry::HoldStoredModule(const StoredModule& stored) {
+  if (absl::Status status = ValidateModule(stored.module); !status.ok()) {
+    return absl::DataLossError(absl::StrFormat("template store %s, module \"%s\": %s",
+                                               store_->name(), stored.module.id, status.message()));
+  }
+  modules_[stored.module.id] =
+      RegisteredModule{std::make_shared<const Module>(stored.module), stored.revision};
+  return absl::OkStatus();
+}
+
+absl::Status TemplateRegistry::CheckFaceTemplates(const Module& module) const {
+  absl::ReaderMutexLock lock(&mu_);
+  for (const ModuleFace& face : module.faces) {
+    auto it = templates_.find(face.template_id);
+    if (it == templates_.end()) {
+      return FaceTemplateMissingError(module.id, face.id, face.template_id);
+    }
+    if (!it->second->info.physical_size) {
+      return absl::FailedPreconditionError(absl::StrFormat(
+          "module \"%s\", face \"%s\": template \"%s\" has no physical size, which a module "
+          "pose needs; register it again with one",
+          module.id, face.id, face.template_id));
+    }
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<Module> TemplateRegistry::RegisterModule(const Module& module, bool overwrite) {
+  IAMRI_RETURN_IF_ERROR(ValidateModule(module));
+  IAMRI_RETURN_IF_ERROR(ValidateDisplayName(module.display_name, options_.max_display_name_bytes));
+  Module held = module;
+  for (ModuleFace& face : held.faces) face.placement = iamri::Orthonormalized(face.placement);
+  absl::MutexLock write_lock(&write_mu_);
+  IAMRI_RETURN_IF_ERROR(CheckFaceTemplates(held));
+  {
+    absl::ReaderMutexLock lock(&mu_);
+    if (modules_.count(held.id) == 0 && static_cast<int>(modules_.size()) >= options_.max_modules) {
+      return absl::ResourceExhaustedError(absl::StrFormat(
+          "the server holds the limit of %d modules; delete one first", options_.max_modules));
+    }
+  }
+  held.registered_unix_ms = absl::ToUnixMillis(absl::Now());
+  // The store decides whether the id is taken and its templates there (other replicas).
+  absl::StatusOr<StoredVersion> assigned = store_->PutModule(held, overwrite);
+  if (absl::IsAlreadyExists(assigned.status())) {
+    absl::StatusOr<StoredModule> stored = store_->GetModule(held.id);
+    if (stored.ok() && SameModule(stored->module, held)) {
+      absl::ReaderMutexLock lock(&mu_);
+      auto it = modules_.find(held.id);
+      if (it != modules_.end() && it->second.revision == stored->revision) {
+        return *it->second.module;
+      }
+    }
+  }
+  if (!assigned.ok()) return assigned.status();
+  held.version = assigned->version;
+  absl::MutexLock lock(&mu_);
+  modules_[held.id] = RegisteredModule{std::make_shared<const Module>(held), assigned->revision};
+  return held;
+}
+
+absl::StatusOr<Module> TemplateRegistry::GetModule(const std::string& id) const {
+  IAMRI_RETURN_IF_ERROR(ValidateTemplateId(id));
+  absl::ReaderMutexLock lock(&mu_);
+  auto it = modules_.find(id);
+  if (it == modules_.end()) return ModuleNotFoundError(id);
+  return *it->second.module;
+}
+
+absl::Status TemplateRegistry::DeleteModule(const std::string& id) {
+  IAMRI_RETURN_IF_ERROR(ValidateTemplateId(id));
+  absl::MutexLock write_lock(&write_mu_);
+  // The store decides whether the id is known (another replica may have deleted it already).
+  absl::Status status = store_->DeleteModule(id);
+  if (status.ok() || absl::IsNotFound(status)) {
+    absl::MutexLock lock(&mu_);
+    modules_.erase(id);
+  }
+  return status;
+}
+
+absl::StatusOr<ModulePage> TemplateRegistry::ListModules(int page_size,
+                                                         const std::string& page_token) const {
+  IAMRI_ASSIGN_OR_RETURN(
+      const int limit,
+      PageLimit(page_size, page_token, options_.default_page_size, options_.max_page_size));
+  ModulePage page;
+  absl::ReaderMutexLock lock(&mu_);
+  auto it = page_token.empty() ? modules_.begin() : modules_.upper_bound(page_token);
+  for (; it != modules_.end() && static_cast<int>(page.modules.size()) < limit; ++it) {
+    page.modules.push_back(*it->second.module);
+  }
+  if (it != modules_.end()) page.next_page_token = page.modules.back().id;
+  return page;
+}
+
+absl::StatusOr<std::vector<std::shared_ptr<const Module>>> TemplateRegistry::ResolveModules(
+    const std::vector<std::string>& ids) const {
+  std::vector<std::shared_ptr<const Module>> out;
+  absl::ReaderMutexLock lock(&mu_);
+  if (ids.empty()) {
+    out.reserve(modules_.size());
+    for (const auto& [id, entry] : modules_) out.push_back(entry.module);
+    return out;
+  }
+  if (static_cast<int>(ids.size()) > options_.max_modules) {
+    return absl::InvalidArgumentError(absl::StrFormat("%d module ids in one request; at most %d",
+                                                      ids.size(), options_.max_modules));
+  }
+  absl::flat_hash_set<absl::string_view> seen;
+  for (const std::string& id : ids) {
+    if (!seen.insert(id).second) continue;
+    auto it = modules_.find(id);
+    if (it == modules_.end()) {
+      IAMRI_RETURN_IF_ERROR(ValidateTemplateId(id));
+      return ModuleNotFoundError(id);
+    }
+    out.push_back(it->second.module);
+  }
+  return out;
+}
+
+int TemplateRegistry::module_count() const {
+  absl::ReaderMutexLock lock(&mu_);
+  return static_cast<int>(modules_.size());
+}
+
+absl::Status TemplateRegistry::RefreshModule(const std::string& id) {
+  absl::MutexLock write_lock(&write_mu_);
+  absl::StatusOr<StoredModule> stored = store_->GetModule(id);
+  if (absl::IsNotFound(stored.status())) {
+    absl::MutexLock lock(&mu_);
+    modules_.erase(id);
+    return absl::OkStatus();
+  }
+  if (!stored.ok()) return stored.status();
+  absl::MutexLock lock(&mu_);
+  auto it = modules_.find(id);
+  if (it != modules_.end() && it->second.revision == stored->revision) return absl::OkStatus();
+  return HoldStoredModule(*stored);
 }
 
 }  // namespace iamri::server

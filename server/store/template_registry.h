@@ -55,6 +55,17 @@ struct TemplatePage {
   std::string next_page_token;  // Empty on the last page.
 };
 
+// A module as held; immutable.
+struct RegisteredModule {
+  std::shared_ptr<const Module> module;
+  int64_t revision = 0;  // StoredModule::revision of the version held.
+};
+
+struct ModulePage {
+  std::vector<Module> modules;
+  std::string next_page_token;  // Empty on the last page.
+};
+
 class TemplateRegistry {
  public:
   struct Options {
@@ -65,12 +76,14 @@ class TemplateRegistry {
     // ListTemplates page size when the request gives none, and the largest allowed.
     int default_page_size = 100;
     int max_page_size = 1000;
+    // Modules held at most; registering one more is ResourceExhausted.
+    int max_modules = 1000;
 
     absl::Status Validate() const;
   };
 
-  // Loads and prepares every template of `store`. A row that cannot be used is an error naming
-  // the store file and the row. `identifier` and `store` must outlive the registry.
+  // Loads and prepares every template and module of `store`. A row that cannot be used is an error
+  // naming the store file and the row. `identifier` and `store` must outlive the registry.
   static absl::StatusOr<std::unique_ptr<TemplateRegistry>> Create(
       const Options& options, const iamri::Identifier* identifier, TemplateStore* store);
 
@@ -105,12 +118,31 @@ class TemplateRegistry {
   // no image (memory). Aborted when the store holds another version meanwhile; store errors.
   absl::StatusOr<std::string> StoredImagePng(const RegisteredTemplate& held) const;
 
+  // Validates and stores a module (its placements made exactly orthonormal). Errors:
+  // InvalidArgument (ValidateModule, display name), AlreadyExists (id taken without overwrite,
+  // by other content: the same module again answers the one held), FailedPrecondition (a face's
+  // template is not registered or has no physical size), ResourceExhausted (max_modules), store
+  // errors.
+  absl::StatusOr<Module> RegisterModule(const Module& module, bool overwrite);
+  // NotFound for an unknown id; InvalidArgument for a malformed one.
+  absl::StatusOr<Module> GetModule(const std::string& id) const;
+  absl::Status DeleteModule(const std::string& id);
+  // Modules ordered by id after `page_token`, as List.
+  absl::StatusOr<ModulePage> ListModules(int page_size, const std::string& page_token) const;
+  // The modules of `ids` in that order, each once, or all in id order when `ids` is empty.
+  // NotFound names the first unknown id.
+  absl::StatusOr<std::vector<std::shared_ptr<const Module>>> ResolveModules(
+      const std::vector<std::string>& ids) const;
+  int module_count() const;
+
   // Reads template `id` from the store and holds what it holds: the stored version when its
   // revision differs from the one held (prepared first), nothing when the store has none.
   // Store errors and rows that cannot be prepared leave the registry as it was.
   absl::Status Refresh(const std::string& id);
-  // Compares every id and revision with the store's and refreshes those that differ; returns
-  // the first error (the other ids are refreshed all the same).
+  // The same for module `id`.
+  absl::Status RefreshModule(const std::string& id);
+  // Compares every template's and module's id and revision with the store's and refreshes
+  // those that differ; returns the first error (the other ids are refreshed all the same).
   absl::Status Resync();
 
  private:
@@ -133,6 +165,12 @@ class TemplateRegistry {
   void Commit(const std::string& id, std::shared_ptr<const RegisteredTemplate> entry,
               std::shared_ptr<const iamri::TemplateIndex> index)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(write_mu_) ABSL_LOCKS_EXCLUDED(mu_);
+  // Holds `stored` for its id after checking it (a store row that ValidateModule refuses is
+  // DataLoss naming the store).
+  absl::Status HoldStoredModule(const StoredModule& stored) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // FailedPrecondition unless every face of `module` names a held template with a physical
+  // size (what its pose needs).
+  absl::Status CheckFaceTemplates(const Module& module) const ABSL_LOCKS_EXCLUDED(mu_);
 
   const Options options_;
   const iamri::Identifier* const identifier_;
@@ -143,6 +181,7 @@ class TemplateRegistry {
   mutable absl::Mutex mu_ ABSL_ACQUIRED_AFTER(write_mu_);
   std::map<std::string, std::shared_ptr<const RegisteredTemplate>> templates_ ABSL_GUARDED_BY(mu_);
   std::shared_ptr<const iamri::TemplateIndex> index_ ABSL_GUARDED_BY(mu_);
+  std::map<std::string, RegisteredModule> modules_ ABSL_GUARDED_BY(mu_);
 };
 
 }  // namespace iamri::server

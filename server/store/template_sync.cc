@@ -29,8 +29,7 @@ absl::StatusOr<std::unique_ptr<TemplateSync>> TemplateSync::Start(const Options&
   return sync;
 }
 
-TemplateSync::TemplateSync(const Options& options, TemplateStore* store,
-                           TemplateRegistry* registry)
+TemplateSync::TemplateSync(const Options& options, TemplateStore* store, TemplateRegistry* registry)
     : options_(options), store_(store), registry_(registry) {}
 
 TemplateSync::~TemplateSync() { Stop(); }
@@ -61,8 +60,9 @@ void TemplateSync::Run() {
       const absl::Time start = absl::Now();
       absl::Status status = registry_->Resync();
       if (status.ok()) {
-        Log(LogLevel::kDebug, "template sync: resynced %d templates in %.0f ms",
-            registry_->size(), absl::ToDoubleMilliseconds(absl::Now() - start));
+        Log(LogLevel::kDebug, "template sync: resynced %d templates and %d modules in %.0f ms",
+            registry_->size(), registry_->module_count(),
+            absl::ToDoubleMilliseconds(absl::Now() - start));
         next_resync = absl::Now() + options_.resync_interval;
         resync = false;
       } else {
@@ -73,6 +73,14 @@ void TemplateSync::Run() {
     for (const std::string& id : changes->ids) {
       if (absl::Status status = registry_->Refresh(id); !status.ok()) {
         Log(LogLevel::kWarning, "template sync: %s not refreshed (a resync follows): %s", id,
+            status.ToString());
+        resync = true;
+      }
+    }
+    // After the templates: a module's faces were stored before it.
+    for (const std::string& id : changes->module_ids) {
+      if (absl::Status status = registry_->RefreshModule(id); !status.ok()) {
+        Log(LogLevel::kWarning, "template sync: module %s not refreshed (a resync follows): %s", id,
             status.ToString());
         resync = true;
       }

@@ -1,8 +1,8 @@
-// Keeps a registry up to date with a shared store (several replicas on one database): applies
-// the store's change notices as they arrive, compares everything with the store every
-// resync_interval and after the connection to the database was re-established (notices may
-// have been lost), and keeps trying while the database is unreachable. Identification reads
-// the registry only, so it goes on meanwhile with the templates last seen.
+// Keeps a registry's templates and modules up to date with a shared store (several replicas on
+// one database): applies the store's change notices as they arrive, compares everything with
+// the store every resync_interval and after the connection to the database was re-established
+// (notices may have been lost), and keeps trying while the database is unreachable.
+// Identification reads the registry only, so it goes on meanwhile with what it last saw.
 //
 // Thread-safety: one background thread; Start() and Stop() from one thread.
 #ifndef IAMRI_SERVER_TEMPLATE_SYNC_H_

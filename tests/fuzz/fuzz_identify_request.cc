@@ -9,8 +9,8 @@
 #include <memory>
 
 #include "iamri/v1/identification_service.pb.h"
-#include "server/identification/identification_engine.h"
 #include "server/api/proto_convert.h"
+#include "server/identification/identification_engine.h"
 #include "tests/fuzz/fuzz_support.h"
 
 namespace {
@@ -55,9 +55,12 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   iamri::v1::IdentifyRequest request;
   if (!request.ParseFromArray(data, static_cast<int>(size))) return 0;
   const iamri::v1::IdentifyOptions& options = request.options();
-  const absl::StatusOr<iamri::IdentifyResult> result = setup->engine->Run(
-      iamri::server::ToImageInput(request.frame()), iamri::server::ToTemplateIds(options),
-      iamri::server::ToIdentifyOptions(options), [] { return absl::OkStatus(); });
+  const absl::StatusOr<iamri::IdentifyOptions> look_for = iamri::server::ToIdentifyOptions(options);
+  const absl::StatusOr<iamri::IdentifyResult> result =
+      look_for.ok() ? setup->engine->Run(iamri::server::ToImageInput(request.frame()),
+                                         iamri::server::ToTargets(options), *look_for,
+                                         [] { return absl::OkStatus(); })
+                    : absl::StatusOr<iamri::IdentifyResult>(look_for.status());
   if (!result.ok()) {
     iamri::fuzz::CheckExpectedError(result.status(), "Identify refuses with an expected code");
     return 0;

@@ -21,6 +21,10 @@ UNARY = [
     ("TemplateService", "GetTemplate", "GetTemplateRequest"),
     ("TemplateService", "ListTemplates", "ListTemplatesRequest"),
     ("TemplateService", "DeleteTemplate", "DeleteTemplateRequest"),
+    ("TemplateService", "RegisterModule", "RegisterModuleRequest"),
+    ("TemplateService", "GetModule", "GetModuleRequest"),
+    ("TemplateService", "ListModules", "ListModulesRequest"),
+    ("TemplateService", "DeleteModule", "DeleteModuleRequest"),
     ("IdentificationService", "Identify", "IdentifyRequest"),
 ]
 STREAMS = [

@@ -277,6 +277,157 @@ TEST_F(ServerApiTest, GetTemplateWithImageAnswersOneVersion) {
   }
   writer.join();
   EXPECT_GT(answers, 0);
+
+// Registers `image` as template `id` with a physical size (what a module face needs).
+grpc::Status RegisterFace(v1::TemplateService::Stub* stub, const std::string& id,
+                          const cv::Mat& image, bool overwrite = false) {
+  v1::RegisterTemplateRequest request;
+  request.set_id(id);
+  request.set_overwrite(overwrite);
+  *request.mutable_image() = EncodedImage(image);
+  request.mutable_physical_size()->set_width_mm(160);
+  request.mutable_physical_size()->set_height_mm(120);
+  v1::RegisterTemplateResponse response;
+  grpc::ClientContext context;
+  return stub->RegisterTemplate(&context, request, &response);
+}
+
+// A module of the faces "crm.front" (the box's image) and "crm.top".
+v1::RegisterModuleRequest ModuleRequest() {
+  v1::RegisterModuleRequest request;
+  request.mutable_module()->set_id("crm");
+  request.mutable_module()->set_display_name("CRM module");
+  const auto add_face = [&](const std::string& id, std::vector<double> rotation,
+                            std::vector<double> translation) {
+    v1::ModuleFace* face = request.mutable_module()->add_faces();
+    face->set_id(id);
+    face->set_template_id("crm." + id);
+    for (double v : rotation) face->mutable_placement()->add_rotation(v);
+    for (double v : translation) face->mutable_placement()->add_translation_mm(v);
+  };
+  // 4-decimal rotation values, as a person writes them: the server makes them orthonormal.
+  add_face("front", {1, 0, 0, 0, 0, -1, 0, 1, 0}, {0, -135, 0});
+  add_face("top", {0.7071, -0.7071, 0, -0.7071, -0.7071, 0, 0, 0, -1}, {0, 0, 90});
+  return request;
+}
+
+grpc::Status RegisterModule(v1::TemplateService::Stub* stub,
+                            const v1::RegisterModuleRequest& request,
+                            v1::RegisterModuleResponse* response) {
+  grpc::ClientContext context;
+  return stub->RegisterModule(&context, request, response);
+}
+
+TEST_F(ServerApiTest, ModulesAreRegisteredVersionedListedAndDeleted) {
+  ASSERT_NO_FATAL_FAILURE(Start());
+  v1::TemplateService::Stub* stub = running_.templates.get();
+  v1::RegisterModuleResponse response;
+  // A face's template must be registered first, with a physical size.
+  grpc::Status status = RegisterModule(stub, ModuleRequest(), &response);
+  EXPECT_EQ(status.error_code(), grpc::StatusCode::FAILED_PRECONDITION);
+  EXPECT_NE(status.error_message().find("crm.front"), std::string::npos) << status.error_message();
+  ASSERT_TRUE(Register(stub, "crm.front", box_).ok());  // No physical size.
+  ASSERT_TRUE(RegisterFace(stub, "crm.top", box_).ok());
+  status = RegisterModule(stub, ModuleRequest(), &response);
+  EXPECT_EQ(status.error_code(), grpc::StatusCode::FAILED_PRECONDITION);
+  EXPECT_NE(status.error_message().find("physical size"), std::string::npos)
+      << status.error_message();
+  ASSERT_TRUE(RegisterFace(stub, "crm.front", box_, /*overwrite=*/true).ok());
+
+  ASSERT_TRUE(RegisterModule(stub, ModuleRequest(), &response).ok());
+  EXPECT_EQ(response.module().version(), 1);
+  EXPECT_GT(response.module().registered_unix_ms(), 0);
+  ASSERT_EQ(response.module().faces_size(), 2);
+  const v1::RigidTransform& top = response.module().faces(1).placement();
+  EXPECT_NEAR(top.rotation(0), std::sqrt(0.5), 1e-12);  // Orthonormalised.
+  EXPECT_EQ(top.translation_mm(2), 90);
+  // The same module again is answered with the one held; other content needs overwrite.
+  v1::RegisterModuleResponse again;
+  ASSERT_TRUE(RegisterModule(stub, ModuleRequest(), &again).ok());
+  EXPECT_EQ(again.module().version(), 1);
+  v1::RegisterModuleRequest renamed = ModuleRequest();
+  renamed.mutable_module()->set_display_name("renamed");
+  EXPECT_EQ(RegisterModule(stub, renamed, &again).error_code(), grpc::StatusCode::ALREADY_EXISTS);
+  renamed.set_overwrite(true);
+  ASSERT_TRUE(RegisterModule(stub, renamed, &again).ok());
+  EXPECT_EQ(again.module().version(), 2);
+  {
+    grpc::ClientContext context;
+    v1::GetModuleRequest request;
+    request.set_id("crm");
+    v1::Module module;
+    ASSERT_TRUE(stub->GetModule(&context, request, &module).ok());
+    EXPECT_EQ(module.display_name(), "renamed");
+    EXPECT_EQ(module.faces(0).template_id(), "crm.front");
+  }
+  {
+    grpc::ClientContext context;
+    v1::ListModulesResponse page;
+    ASSERT_TRUE(stub->ListModules(&context, v1::ListModulesRequest(), &page).ok());
+    ASSERT_EQ(page.modules_size(), 1);
+    EXPECT_EQ(page.modules(0).id(), "crm");
+  }
+  // A face's template stays while the module has it.
+  {
+    grpc::ClientContext context;
+    v1::DeleteTemplateRequest request;
+    request.set_id("crm.top");
+    v1::DeleteTemplateResponse deleted;
+    status = stub->DeleteTemplate(&context, request, &deleted);
+    EXPECT_EQ(status.error_code(), grpc::StatusCode::FAILED_PRECONDITION);
+    EXPECT_NE(status.error_message().find("crm"), std::string::npos) << status.error_message();
+  }
+  for (grpc::StatusCode want : {grpc::StatusCode::OK, grpc::StatusCode::NOT_FOUND}) {
+    grpc::ClientContext context;
+    v1::DeleteModuleRequest request;
+    request.set_id("crm");
+    v1::DeleteModuleResponse deleted;
+    EXPECT_EQ(stub->DeleteModule(&context, request, &deleted).error_code(), want);
+  }
+  grpc::ClientContext context;
+  v1::DeleteTemplateRequest request;
+  request.set_id("crm.top");
+  v1::DeleteTemplateResponse deleted;
+  EXPECT_TRUE(stub->DeleteTemplate(&context, request, &deleted).ok());
+}
+
+TEST_F(ServerApiTest, MalformedModulesAreInvalidArgument) {
+  ASSERT_NO_FATAL_FAILURE(Start());
+  v1::TemplateService::Stub* stub = running_.templates.get();
+  ASSERT_TRUE(RegisterFace(stub, "crm.front", box_).ok());
+  ASSERT_TRUE(RegisterFace(stub, "crm.top", box_).ok());
+  std::vector<std::pair<std::string, v1::RegisterModuleRequest>> cases;
+  v1::RegisterModuleRequest request = ModuleRequest();
+  request.mutable_module()->set_id("bad id");
+  cases.emplace_back("module id", request);
+  request = ModuleRequest();
+  request.mutable_module()->mutable_faces(1)->set_id("front");
+  cases.emplace_back("given twice", request);
+  request = ModuleRequest();
+  request.mutable_module()->mutable_faces(0)->mutable_placement()->mutable_rotation()->RemoveLast();
+  cases.emplace_back("9 rotation values", request);
+  request = ModuleRequest();
+  request.mutable_module()->mutable_faces(0)->mutable_placement()->set_rotation(0, 2.0);
+  cases.emplace_back("not a rotation", request);
+  request = ModuleRequest();
+  request.mutable_module()->clear_faces();
+  cases.emplace_back("faces", request);
+  for (const auto& [want, bad] : cases) {
+    v1::RegisterModuleResponse response;
+    const grpc::Status status = RegisterModule(stub, bad, &response);
+    EXPECT_EQ(status.error_code(), grpc::StatusCode::INVALID_ARGUMENT) << want;
+    EXPECT_NE(status.error_message().find(want), std::string::npos) << status.error_message();
+  }
+  // A camera mount needs 9 + 3 values.
+  v1::IdentifyRequest identify;
+  *identify.mutable_frame() = EncodedImage(box_);
+  identify.mutable_options()->mutable_camera_mount()->add_rotation(1);
+  v1::IdentifyResponse answer;
+  grpc::ClientContext context;
+  const grpc::Status status = running_.identification->Identify(&context, identify, &answer);
+  EXPECT_EQ(status.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_NE(status.error_message().find("camera_mount"), std::string::npos)
+      << status.error_message();
 }
 
 // Probe: a registration whose caller's deadline passed was stored anyway, and the retry got

@@ -32,6 +32,7 @@ add_library(iamri_cli_common
   cli_common.cc
   json.cc
   load_command.cc
+  module_commands.cc
   module_file.cc
   offline_identify.cc
   server_commands.cc

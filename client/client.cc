@@ -220,8 +220,53 @@ absl::Status FillImage(const Frame& frame, pb::Image* image) {
   return absl::OkStatus();
 }
 
+void FillTransform(const RigidTransform& transform, pb::RigidTransform* out) {
+  for (int i = 0; i < kRotationSize; ++i) out->add_rotation(transform.rotation.val[i]);
+  for (int i = 0; i < kTranslationSize; ++i) out->add_translation_mm(transform.translation_mm[i]);
+}
+
+// Empty when the message has not 9 + 3 values (a server of another version).
+std::optional<RigidTransform> ToTransform(const pb::RigidTransform& t) {
+  if (t.rotation_size() != kRotationSize || t.translation_mm_size() != kTranslationSize) {
+    return std::nullopt;
+  }
+  RigidTransform out;
+  for (int i = 0; i < kRotationSize; ++i) out.rotation.val[i] = t.rotation(i);
+  for (int i = 0; i < kTranslationSize; ++i) out.translation_mm[i] = t.translation_mm(i);
+  return out;
+}
+
+void FillModule(const Module& module, pb::Module* out) {
+  out->set_id(module.id);
+  out->set_display_name(module.display_name);
+  for (const ModuleFace& face : module.faces) {
+    pb::ModuleFace* f = out->add_faces();
+    f->set_id(face.id);
+    f->set_template_id(face.template_id);
+    FillTransform(face.placement, f->mutable_placement());
+  }
+}
+
+Module ToModule(const pb::Module& module) {
+  Module out;
+  out.id = module.id();
+  out.display_name = module.display_name();
+  out.version = module.version();
+  out.registered_unix_ms = module.registered_unix_ms();
+  for (const pb::ModuleFace& face : module.faces()) {
+    ModuleFace f;
+    f.id = face.id();
+    f.template_id = face.template_id();
+    f.placement = ToTransform(face.placement()).value_or(RigidTransform{});
+    out.faces.push_back(std::move(f));
+  }
+  return out;
+}
+
 void FillOptions(const IdentifyOptions& options, pb::IdentifyOptions* out) {
   for (const std::string& id : options.template_ids) out->add_template_ids(id);
+  for (const std::string& id : options.module_ids) out->add_module_ids(id);
+  if (options.camera_mount) FillTransform(*options.camera_mount, out->mutable_camera_mount());
   out->set_max_instances(options.max_instances);
   out->set_include_inlier_pairs(options.include_inlier_pairs);
   out->set_explain(options.explain);
@@ -238,6 +283,19 @@ void FillOptions(const IdentifyOptions& options, pb::IdentifyOptions* out) {
 }
 
 cv::Point2d ToPoint(const pb::Point& p) { return {p.x(), p.y()}; }
+
+// Empty when the message has not 9 + 3 values (a server of another version).
+std::optional<Pose> ToPose(const pb::Pose& p) {
+  if (p.rotation_size() != kRotationSize || p.translation_mm_size() != kTranslationSize) {
+    return std::nullopt;
+  }
+  Pose pose;
+  for (int i = 0; i < kRotationSize; ++i) pose.rotation.val[i] = p.rotation(i);
+  for (int i = 0; i < kTranslationSize; ++i) pose.translation_mm[i] = p.translation_mm(i);
+  pose.reprojection_px = p.reprojection_px();
+  pose.ambiguous = p.ambiguous();
+  return pose;
+}
 
 Detection ToDetection(const pb::Detection& d) {
   Detection out;
@@ -256,23 +314,34 @@ Detection ToDetection(const pb::Detection& d) {
     out.inlier_pairs.emplace_back(cv::Point2f(pair.template_point().x(), pair.template_point().y()),
                                   cv::Point2f(pair.frame_point().x(), pair.frame_point().y()));
   }
-  if (d.has_pose() && d.pose().rotation_size() == kRotationSize &&
-      d.pose().translation_mm_size() == kTranslationSize) {
-    Pose pose;
-    for (int i = 0; i < kRotationSize; ++i) pose.rotation.val[i] = d.pose().rotation(i);
-    for (int i = 0; i < kTranslationSize; ++i) pose.translation_mm[i] = d.pose().translation_mm(i);
-    pose.reprojection_px = d.pose().reprojection_px();
-    pose.ambiguous = d.pose().ambiguous();
-    out.pose = pose;
-  }
+  if (d.has_pose()) out.pose = ToPose(d.pose());
   out.tracked = d.tracked();
   out.track_id = d.track_id();
+  return out;
+}
+
+ModuleDetection ToModuleDetection(const pb::ModuleDetection& m) {
+  ModuleDetection out;
+  out.module_id = m.module_id();
+  out.module_version = m.module_version();
+  out.faces.assign(m.faces().begin(), m.faces().end());
+  for (const pb::Detection& d : m.face_detections()) out.face_detections.push_back(ToDetection(d));
+  if (m.has_module_pose()) out.module_pose = ToPose(m.module_pose());
+  if (m.has_observer_pose()) out.observer_pose = ToTransform(m.observer_pose());
+  if (m.has_guidance()) {
+    out.guidance = Guidance{m.guidance().distance_mm(), m.guidance().bearing_deg(),
+                            m.guidance().elevation_deg(), m.guidance().yaw_deg()};
+  }
+  out.track_id = m.track_id();
   return out;
 }
 
 IdentifyResult ToResult(const pb::IdentifyResponse& response) {
   IdentifyResult out;
   for (const pb::Detection& d : response.detections()) out.detections.push_back(ToDetection(d));
+  for (const pb::ModuleDetection& m : response.modules()) {
+    out.modules.push_back(ToModuleDetection(m));
+  }
   const pb::StageTimings& t = response.timings();
   out.timings.decode_ms = t.decode_ms();
   out.timings.pyramid_ms = t.pyramid_ms();
@@ -682,6 +751,50 @@ absl::Status Client::DeleteTemplate(const std::string& id) {
   pb::DeleteTemplateResponse response;
   return impl_->Run(false, [&](grpc::ClientContext* context) {
     return impl_->templates().DeleteTemplate(context, request, &response);
+  });
+}
+
+absl::StatusOr<Module> Client::RegisterModule(const Module& module, bool overwrite) {
+  pb::RegisterModuleRequest request;
+  FillModule(module, request.mutable_module());
+  request.set_overwrite(overwrite);
+  pb::RegisterModuleResponse response;
+  IAMRI_RETURN_IF_ERROR(impl_->Run(false, [&](grpc::ClientContext* context) {
+    return impl_->templates().RegisterModule(context, request, &response);
+  }));
+  return ToModule(response.module());
+}
+
+absl::StatusOr<Module> Client::GetModule(const std::string& id) {
+  pb::GetModuleRequest request;
+  request.set_id(id);
+  pb::Module response;
+  IAMRI_RETURN_IF_ERROR(impl_->Run(true, [&](grpc::ClientContext* context) {
+    return impl_->templates().GetModule(context, request, &response);
+  }));
+  return ToModule(response);
+}
+
+absl::StatusOr<std::vector<Module>> Client::ListModules() {
+  std::vector<Module> all;
+  pb::ListModulesRequest request;
+  do {
+    pb::ListModulesResponse response;
+    IAMRI_RETURN_IF_ERROR(impl_->Run(true, [&](grpc::ClientContext* context) {
+      return impl_->templates().ListModules(context, request, &response);
+    }));
+    for (const pb::Module& module : response.modules()) all.push_back(ToModule(module));
+    request.set_page_token(response.next_page_token());
+  } while (!request.page_token().empty());
+  return all;
+}
+
+absl::Status Client::DeleteModule(const std::string& id) {
+  pb::DeleteModuleRequest request;
+  request.set_id(id);
+  pb::DeleteModuleResponse response;
+  return impl_->Run(false, [&](grpc::ClientContext* context) {
+    return impl_->templates().DeleteModule(context, request, &response);
   });
 }
 

@@ -11,6 +11,8 @@ namespace iamri::cli {
 
 // `iamri template add|list|show|rm ...`
 int RunTemplateCommand(const std::vector<std::string>& args);
+// `iamri module add|list|show|rm ...`
+int RunModuleCommand(const std::vector<std::string>& args);
 // `iamri identify --server ... FRAME...` (the options already split off by main).
 int RunServerIdentify(const std::vector<std::string>& args);
 // `iamri health`

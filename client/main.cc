@@ -54,6 +54,8 @@ constexpr char kUsage[] =
     "  iamri template add ID IMAGE [--name NAME] [--size-mm W H] [--outline x1,y1,...]\n"
     "                 [--overwrite]\n"
     "  iamri template list | show ID | rm ID\n"
+    "  iamri module add MODULE.yaml [--overwrite]   (faces as templates MODULE.FACE, then the\n"
+    "                 module) | list | show ID | rm ID [--keep-templates]\n"
     "  iamri batch [--jobs N] [--out results.jsonl] [--annotate DIR] [--camera ...]\n"
     "              DIR|FILES...\n"
     "  iamri stream [--fps F] [--max-frames N] [--skip-stale] [--annotate-video OUT.avi]\n"
@@ -166,6 +168,7 @@ int main(int argc, char** argv) {
     return GoesToServer(args) ? iamri::cli::RunServerIdentify(args) : Identify(args);
   }
   if (command == "template") return iamri::cli::RunTemplateCommand(args);
+  if (command == "module") return iamri::cli::RunModuleCommand(args);
   if (command == "batch") return iamri::cli::RunBatch(args);
   if (command == "stream") return iamri::cli::RunStream(args);
   if (command == "load") return iamri::cli::RunLoad(args);

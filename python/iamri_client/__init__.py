@@ -9,6 +9,17 @@ by python3-grpc-tools and committed; tests/python regenerates them and fails on 
     client.register_template("crm-1", "module.png", display_name="CRM module")
     for d in client.identify("frame.png").detections:
         print(d.template_id, d.center, d.score)
+
+Modules (a body whose faces are registered templates placed on it):
+
+    client.register_template("crm-07.top", "top.png", physical_size_mm=(425, 270))
+    client.register_module(Module("crm-07", [ModuleFace("top", "crm-07.top",
+        Transform([[1, 0, 0], [0, -1, 0], [0, 0, -1]], (0, 0, 90)))], display_name="CRM 7"))
+    result = client.identify("frame.png", camera=Camera(600, 600, 424, 400),
+                             camera_mount=Transform([[0, 0, 1], [-1, 0, 0], [0, -1, 0]],
+                                                    (100, 0, 50)))
+    for m in result.modules:
+        print(m.module_id, m.faces, m.module_pose, m.guidance)
 """
 from __future__ import annotations
 
@@ -24,8 +35,9 @@ from iamri.v1 import identification_service_pb2_grpc as identification_grpc
 from iamri.v1 import template_service_pb2 as template_pb2
 from iamri.v1 import template_service_pb2_grpc as template_grpc
 
-__all__ = ["Camera", "Client", "Detection", "FrameResult", "IamriError", "IdentifyResult", "Pose",
-           "TemplateInfo"]
+__all__ = ["Camera", "Client", "Detection", "FrameResult", "Guidance", "IamriError",
+           "IdentifyResult", "Module", "ModuleDetection", "ModuleFace", "Pose", "TemplateInfo",
+           "Transform"]
 
 # A frame or template image: encoded file bytes, a path to an image file, or a numpy array of
 # 8-bit gray (H x W) or BGR (H x W x 3) pixels.
@@ -140,12 +152,62 @@ class TemplateExplanation:
 
 
 @dataclasses.dataclass
+class Transform:
+    """A rigid motion, millimetres: x_to = rotation x_from + translation_mm. A face's placement
+    (face frame -> module frame) and a camera mount (camera frame -> observer frame: x forward,
+    y left, z up)."""
+    rotation: List[List[float]]  # 3 x 3, a rotation.
+    translation_mm: Tuple[float, float, float]
+
+
+@dataclasses.dataclass
+class ModuleFace:
+    id: str  # Unique within the module.
+    template_id: str  # The registered template (with a physical size) that shows the face.
+    placement: Transform  # Face frame -> module frame.
+
+
+@dataclasses.dataclass
+class Module:
+    id: str  # Validated like a template id.
+    faces: List[ModuleFace]
+    display_name: str = ""
+    version: int = 0  # Set by the server: 1 at registration, +1 per overwrite.
+    registered_unix_ms: int = 0
+
+
+@dataclasses.dataclass
+class Guidance:
+    """Seen from the observer (x forward, y left, z up)."""
+    distance_mm: float  # To the module's origin.
+    bearing_deg: float  # Positive to the left of the observer's x.
+    elevation_deg: float  # Positive up.
+    yaw_deg: float  # Of the module's x axis about the observer's z from its x.
+
+
+@dataclasses.dataclass
+class ModuleDetection:
+    module_id: str
+    module_version: int
+    faces: List[str]  # Face ids seen, most inliers first.
+    face_detections: List[Detection]  # face_detections[i] is faces[i]'s.
+    # Module frame in the camera frame, with a camera in the call.
+    module_pose: Optional[Pose] = None
+    # Module frame in the observer's frame and the docking guidance, with a camera mount.
+    observer_pose: Optional[Transform] = None
+    guidance: Optional[Guidance] = None
+    track_id: int = 0
+
+
+@dataclasses.dataclass
 class IdentifyResult:
     detections: List[Detection]
     timings_ms: dict  # Every stage name (decode, pyramid, ..., queue) -> milliseconds, 0 included.
     frame_features: int
     # With identify(..., explain=True): why templates were not found, per template.
     explanations: List[TemplateExplanation] = dataclasses.field(default_factory=list)
+    # Registered modules found; their faces' detections are there, not in `detections`.
+    modules: List[ModuleDetection] = dataclasses.field(default_factory=list)
 
 
 @dataclasses.dataclass
@@ -228,6 +290,36 @@ def _rejected(c) -> RejectedCandidate:
                              center=_point(c.center) if c.HasField("center") else None)
 
 
+def _transform(t) -> Optional[Transform]:
+    if len(t.rotation) != 9 or len(t.translation_mm) != 3:
+        return None
+    return Transform(rotation=_rows3(t.rotation), translation_mm=tuple(t.translation_mm))
+
+
+def _transform_pb(t: Transform) -> frame_pb2.RigidTransform:
+    return frame_pb2.RigidTransform(rotation=[v for row in t.rotation for v in row],
+                                    translation_mm=list(t.translation_mm))
+
+
+def _module_detection(m) -> ModuleDetection:
+    g = m.guidance
+    return ModuleDetection(
+        module_id=m.module_id, module_version=m.module_version, faces=list(m.faces),
+        face_detections=[_detection(d) for d in m.face_detections],
+        module_pose=_pose(m.module_pose) if m.HasField("module_pose") else None,
+        observer_pose=_transform(m.observer_pose) if m.HasField("observer_pose") else None,
+        guidance=(Guidance(g.distance_mm, g.bearing_deg, g.elevation_deg, g.yaw_deg)
+                  if m.HasField("guidance") else None),
+        track_id=m.track_id)
+
+
+def _module(m) -> Module:
+    return Module(id=m.id, display_name=m.display_name, version=m.version,
+                  registered_unix_ms=m.registered_unix_ms,
+                  faces=[ModuleFace(f.id, f.template_id, _transform(f.placement))
+                         for f in m.faces])
+
+
 def _result(response) -> IdentifyResult:
     # Every stage of StageTimings, 0 ms included (proto3 leaves zeros out of ListFields).
     timings = {field.name[:-len("_ms")]: getattr(response.timings, field.name)
@@ -237,7 +329,8 @@ def _result(response) -> IdentifyResult:
                     for e in response.explanations]
     return IdentifyResult(detections=[_detection(d) for d in response.detections],
                           timings_ms=timings, frame_features=response.frame_features,
-                          explanations=explanations)
+                          explanations=explanations,
+                          modules=[_module_detection(m) for m in response.modules])
 
 
 def _frame_result(r) -> FrameResult:
@@ -257,15 +350,19 @@ def _info(info) -> TemplateInfo:
 
 
 def _options(template_ids: Sequence[str], max_instances: int, camera: Optional[Camera],
-             explain: bool = False):
+             explain: bool = False, module_ids: Sequence[str] = (),
+             camera_mount: Optional[Transform] = None):
     options = identification_pb2.IdentifyOptions(template_ids=list(template_ids),
-                                                 max_instances=max_instances, explain=explain)
+                                                 max_instances=max_instances, explain=explain,
+                                                 module_ids=list(module_ids))
     if camera is not None:
         options.camera.CopyFrom(frame_pb2.CameraIntrinsics(
             fx=camera.fx, fy=camera.fy, cx=camera.cx, cy=camera.cy,
             distortion=list(camera.distortion),
             lens=frame_pb2.LENS_MODEL_FISHEYE if camera.lens == "fisheye"
             else frame_pb2.LENS_MODEL_PINHOLE))
+    if camera_mount is not None:
+        options.camera_mount.CopyFrom(_transform_pb(camera_mount))
     return options
 
 
@@ -343,36 +440,74 @@ class Client:
         self._call(self._templates.DeleteTemplate,
                    template_pb2.DeleteTemplateRequest(id=template_id))
 
+    def register_module(self, module: Module, overwrite: bool = False) -> Module:
+        """The module as the server holds it (version set, placements made orthonormal). Its
+        faces' templates must be registered first, with a physical size."""
+        request = template_pb2.RegisterModuleRequest(overwrite=overwrite, module=template_pb2.Module(
+            id=module.id, display_name=module.display_name,
+            faces=[template_pb2.ModuleFace(id=f.id, template_id=f.template_id,
+                                           placement=_transform_pb(f.placement))
+                   for f in module.faces]))
+        return _module(self._call(self._templates.RegisterModule, request).module)
+
+    def get_module(self, module_id: str) -> Module:
+        return _module(self._call(self._templates.GetModule,
+                                  template_pb2.GetModuleRequest(id=module_id)))
+
+    def list_modules(self) -> List[Module]:
+        out, token = [], ""
+        while True:
+            page = self._call(self._templates.ListModules,
+                              template_pb2.ListModulesRequest(page_token=token))
+            out.extend(_module(m) for m in page.modules)
+            token = page.next_page_token
+            if not token:
+                return out
+
+    def delete_module(self, module_id: str) -> None:
+        """Its faces' templates stay registered."""
+        self._call(self._templates.DeleteModule, template_pb2.DeleteModuleRequest(id=module_id))
+
     def identify(self, frame: Image, template_ids: Sequence[str] = (), max_instances: int = 0,
-                 camera: Optional[Camera] = None, explain: bool = False) -> IdentifyResult:
-        """With `camera`, detections of templates with a physical size carry a pose; with
-        `explain`, the result's explanations say why templates were not found."""
+                 camera: Optional[Camera] = None, explain: bool = False,
+                 module_ids: Sequence[str] = (),
+                 camera_mount: Optional[Transform] = None) -> IdentifyResult:
+        """With `camera`, detections of templates with a physical size carry a pose, and module
+        detections a module pose; with `camera_mount` too, their observer pose and guidance.
+        Without ids every template and every module is looked for. With `explain`, the
+        result's explanations say why templates were not found."""
         request = identification_pb2.IdentifyRequest(
-            frame=_image(frame), options=_options(template_ids, max_instances, camera, explain))
+            frame=_image(frame),
+            options=_options(template_ids, max_instances, camera, explain, module_ids,
+                             camera_mount))
         return _result(self._call(self._identification.Identify, request))
 
     def identify_stream(self, frames: Iterable[Image], template_ids: Sequence[str] = (),
                         max_instances: int = 0, skip_stale: bool = False,
-                        camera: Optional[Camera] = None,
-                        explain: bool = False) -> Iterator[FrameResult]:
+                        camera: Optional[Camera] = None, explain: bool = False,
+                        module_ids: Sequence[str] = (),
+                        camera_mount: Optional[Transform] = None) -> Iterator[FrameResult]:
         """IdentifyStream: one FrameResult per frame, in order (frame_id = its index)."""
         def requests():
             for i, frame in enumerate(frames):
                 yield identification_pb2.IdentifyStreamRequest(
                     frame_id=i, frame=_image(frame),
-                    options=_options(template_ids, max_instances, camera, explain),
+                    options=_options(template_ids, max_instances, camera, explain, module_ids,
+                                     camera_mount),
                     skip_stale=skip_stale)
         return self._stream(self._identification.IdentifyStream, requests())
 
     def batch(self, frames: Iterable[Image], template_ids: Sequence[str] = (),
               max_instances: int = 0, camera: Optional[Camera] = None,
-              explain: bool = False) -> Iterator[FrameResult]:
+              explain: bool = False, module_ids: Sequence[str] = (),
+              camera_mount: Optional[Transform] = None) -> Iterator[FrameResult]:
         """BatchIdentify: one FrameResult per frame as they finish (frame_id = its index)."""
         def requests():
             for i, frame in enumerate(frames):
                 yield identification_pb2.BatchIdentifyRequest(
                     frame_id=i, frame=_image(frame),
-                    options=_options(template_ids, max_instances, camera, explain))
+                    options=_options(template_ids, max_instances, camera, explain, module_ids,
+                                     camera_mount))
         return self._stream(self._identification.BatchIdentify, requests())
 
     def _stream(self, method, requests) -> Iterator[FrameResult]:

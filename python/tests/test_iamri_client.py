@@ -18,7 +18,7 @@ import grpc  # noqa: E402
 import numpy  # noqa: E402
 
 from iamri.v1 import frame_pb2  # noqa: E402
-from iamri_client import Camera, Client, IamriError  # noqa: E402
+from iamri_client import Camera, Client, IamriError, Module, ModuleFace, Transform  # noqa: E402
 from server_process import ServerProcess  # noqa: E402
 
 ARGS = None
@@ -160,6 +160,31 @@ class ClientAgainstServer(unittest.TestCase):
                                                distortion=(0.0, 0.0, 0.0, 0.0, 0.0),
                                                lens="fisheye"))
         self.assertEqual(refused.exception.code, grpc.StatusCode.INVALID_ARGUMENT)
+
+    def test_modules_registered_listed_and_deleted(self):
+        self.client.register_template("crm.front", self.box, physical_size_mm=(120.0, 80.0))
+        self.addCleanup(self.client.delete_template, "crm.front")
+        front = Transform([[1, 0, 0], [0, 0, -1], [0, 1, 0]], (0.0, -40.0, 0.0))
+        module = Module("crm", [ModuleFace("front", "crm.front", front)], display_name="CRM")
+        held = self.client.register_module(module)
+        self.assertEqual((held.id, held.version, held.display_name), ("crm", 1, "CRM"))
+        self.assertGreater(held.registered_unix_ms, 0)
+        self.assertEqual(held.faces[0].placement, front)
+        self.assertEqual([m.id for m in self.client.list_modules()], ["crm"])
+        self.assertEqual(self.client.get_module("crm").faces[0].template_id, "crm.front")
+        module.display_name = "renamed"
+        self.assertEqual(self.client.register_module(module, overwrite=True).version, 2)
+        # A face's template stays while the module has it.
+        with self.assertRaises(IamriError) as error:
+            self.client.delete_template("crm.front")
+        self.assertEqual(error.exception.code, grpc.StatusCode.FAILED_PRECONDITION)
+        self.client.delete_module("crm")
+        with self.assertRaises(IamriError) as error:
+            self.client.get_module("crm")
+        self.assertEqual(error.exception.code, grpc.StatusCode.NOT_FOUND)
+        with self.assertRaises(IamriError) as error:
+            self.client.register_module(Module("bad id!", module.faces))
+        self.assertEqual(error.exception.code, grpc.StatusCode.INVALID_ARGUMENT)
 
     def test_errors_carry_the_status_code(self):
         with self.assertRaises(IamriError) as error:

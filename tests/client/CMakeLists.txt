@@ -31,6 +31,13 @@ iamri_client_test(client_cli_test cli_test.cc)
 target_link_libraries(client_cli_test PRIVATE nlohmann_json::nlohmann_json opencv_videoio
                       iamri_test_scene iamri_bench_lib)  # The bench's fisheye renderer.
 
+# Modules through a real server on SQLite and on PostgreSQL: one process, one throwaway cluster.
+add_executable(client_modules_test modules_test.cc)
+target_link_libraries(client_modules_test PRIVATE iamri_client_test_support GTest::gtest_main
+                      nlohmann_json::nlohmann_json)
+add_test(NAME client_modules_test COMMAND client_modules_test)
+set_tests_properties(client_modules_test PROPERTIES TIMEOUT 300 LABELS client)
+
 # The module file parser (client/module_file.h): no server.
 add_executable(client_module_file_test module_file_test.cc)
 target_link_libraries(client_module_file_test PRIVATE iamri_cli_common GTest::gtest_main)

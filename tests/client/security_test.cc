@@ -328,8 +328,8 @@ TEST_F(TokenTest, RolesDecideEveryRpc) {
 
   struct Caller {
     std::string token;
-    absl::StatusCode read;   // Identify, streams, GetTemplate, ListTemplates.
-    absl::StatusCode write;  // RegisterTemplate, DeleteTemplate.
+    absl::StatusCode read;   // Identify, streams, GetTemplate, ListTemplates, GetModule, ...
+    absl::StatusCode write;  // RegisterTemplate, DeleteTemplate, RegisterModule, DeleteModule.
   };
   const Caller callers[] = {
       {"", absl::StatusCode::kUnauthenticated, absl::StatusCode::kUnauthenticated},
@@ -339,6 +339,13 @@ TEST_F(TokenTest, RolesDecideEveryRpc) {
       {kAdminToken, absl::StatusCode::kOk, absl::StatusCode::kOk},
   };
   ASSERT_TRUE(Connect(As(kAdminToken), *server)->RegisterTemplate(Box()).ok());
+  client::TemplateSpec face = Box("face");
+  face.physical_size = PhysicalSize{120.0, 80.0};
+  ASSERT_TRUE(Connect(As(kAdminToken), *server)->RegisterTemplate(face).ok());
+  Module module;
+  module.id = "m";
+  module.faces = {ModuleFace{"front", "face", RigidTransform{}}};
+  ASSERT_TRUE(Connect(As(kAdminToken), *server)->RegisterModule(module).ok());
   for (const Caller& caller : callers) {
     SCOPED_TRACE(caller.token.empty() ? "no token" : caller.token);
     std::unique_ptr<client::Client> c = Connect(As(caller.token), *server);
@@ -361,6 +368,12 @@ TEST_F(TokenTest, RolesDecideEveryRpc) {
     }
     EXPECT_EQ(c->RegisterTemplate(Box("box-2")).status().code(), caller.write);
     EXPECT_EQ(c->DeleteTemplate("box-2").code(), caller.write);
+    EXPECT_EQ(c->GetModule("m").status().code(), caller.read);
+    EXPECT_EQ(c->ListModules().status().code(), caller.read);
+    Module other = module;
+    other.id = "m-2";
+    EXPECT_EQ(c->RegisterModule(other).status().code(), caller.write);
+    EXPECT_EQ(c->DeleteModule("m-2").code(), caller.write);
     // Health stays open to everyone.
     EXPECT_TRUE(HealthOf(As(caller.token), *server).ok());
   }

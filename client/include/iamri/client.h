@@ -5,10 +5,11 @@
 // one HTTP/2 channel). A Stream is used by at most one writing and one reading thread at a time.
 //
 // Failure behaviour: every call has a deadline (ClientOptions::deadline, all attempts
-// included). Idempotent calls (Identify, GetTemplate, ListTemplates, Health) are retried on
+// included). Idempotent calls (Identify, GetTemplate, ListTemplates, GetModule, ListModules,
+// Health) are retried on
 // UNAVAILABLE with bounded exponential backoff, on another replica when several are given;
 // nothing is retried after a deadline, and
-// RegisterTemplate, DeleteTemplate and streams are never retried. Errors are absl::Status
+// RegisterTemplate, DeleteTemplate, RegisterModule, DeleteModule and streams are never retried. Errors are absl::Status
 // values with the server's canonical code; an unreachable server is kUnavailable with a
 // message naming the address, and a TLS mismatch (a plaintext client at a TLS server, or the
 // reverse, a refused certificate) kUnavailable saying so.
@@ -90,13 +91,17 @@ struct Frame {
   std::string encoded;  // Used when non-empty; `pixels` otherwise.
 };
 
-// What to look for in a frame: the server's templates of `template_ids` (all when empty), with
-// the core's options (max_instances: 0 uses the server's default, which also caps it;
-// include_inlier_pairs fills Detection::inlier_pairs with template pixel, frame pixel; camera:
-// detections of templates registered with a physical size get Detection::pose, and in a stream
-// or batch frames without a camera use the last one written).
+// What to look for in a frame: the server's templates of `template_ids` and modules of
+// `module_ids` (with their faces' templates); every template and every module when both are
+// empty. With the core's options (max_instances: 0 uses the server's default, which also caps
+// it; include_inlier_pairs fills Detection::inlier_pairs with template pixel, frame pixel;
+// camera: detections of templates registered with a physical size get Detection::pose, module
+// detections get ModuleDetection::module_pose; camera_mount: module detections with a pose also
+// get observer_pose and guidance; in a stream or batch frames without a camera or mount use the
+// last one written). `modules` is not sent: the server's registered modules are used.
 struct IdentifyOptions : iamri::IdentifyOptions {
   std::vector<std::string> template_ids;
+  std::vector<std::string> module_ids;
 };
 
 // The answer to a frame is an iamri::IdentifyResult (core/types.h): the detections, the
@@ -116,7 +121,9 @@ struct TemplateSpec {
   bool overwrite = false;
 };
 
-// A registered template as the server holds it: iamri::TemplateInfo (core/types.h).
+// A registered template as the server holds it: iamri::TemplateInfo (core/types.h). A module
+// (its faces placed on registered templates) is an iamri::Module (core/types.h), its version
+// and registration time set by the server.
 
 enum class ServingStatus { kUnknown, kServing, kNotServing, kServiceUnknown };
 
@@ -202,8 +209,21 @@ class Client {
   absl::StatusOr<TemplateInfo> GetTemplate(const std::string& id, bool include_image = false);
   // Every template ordered by id, all pages (each page retried on UNAVAILABLE).
   absl::StatusOr<std::vector<TemplateInfo>> ListTemplates();
-  // Not retried. NotFound for an unknown id.
+  // Not retried. NotFound for an unknown id; FailedPrecondition while a module has the
+  // template as a face.
   absl::Status DeleteTemplate(const std::string& id);
+
+  // Not retried. The module as the server holds it (version, registration time, placements
+  // made exactly orthonormal). AlreadyExists when the id is taken and !overwrite (unless the
+  // same module is held), FailedPrecondition when a face's template is not registered or has
+  // no physical size, InvalidArgument for a bad module (ValidateModule, core/module.h).
+  absl::StatusOr<Module> RegisterModule(const Module& module, bool overwrite = false);
+  // NotFound for an unknown id (retried on UNAVAILABLE).
+  absl::StatusOr<Module> GetModule(const std::string& id);
+  // Every module ordered by id, all pages (each page retried on UNAVAILABLE).
+  absl::StatusOr<std::vector<Module>> ListModules();
+  // Not retried. NotFound for an unknown id; the module's templates stay registered.
+  absl::Status DeleteModule(const std::string& id);
 
   // The standard grpc.health.v1 check of the whole server (retried on UNAVAILABLE).
   absl::StatusOr<ServingStatus> Health();

@@ -173,6 +173,99 @@ TEST_F(ReplicasTest, ChangesThroughOneReplicaReachTheOthersWithinOneSecond) {
               Ms(*resynced), kResyncInterval);
 }
 
+// A module of one face, template "box.front" (box.png, 160 x 120 mm), upright before the module's
+// origin.
+iamri::Module BoxModule(const std::string& name) {
+  iamri::Module module;
+  module.id = "box";
+  module.display_name = name;
+  iamri::ModuleFace face;
+  face.id = "front";
+  face.template_id = "box.front";
+  face.placement.translation_mm = cv::Vec3d(0, 0, -45);
+  module.faces = {face};
+  return module;
+}
+
+TEST_F(ReplicasTest, ModuleRegisteredOnOneReplicaIsIdentifiedAsAModuleOnAnotherWithinOneSecond) {
+  ASSERT_EQ(replicas_.size(), static_cast<size_t>(kReplicas));
+  std::unique_ptr<client::Client> a = ClientOf(0);
+  std::unique_ptr<client::Client> b = ClientOf(1);
+  client::TemplateSpec face = BoxSpec("box.front");
+  face.physical_size = PhysicalSize{160.0, 120.0};
+  ASSERT_TRUE(a->RegisterTemplate(face).ok());
+  ASSERT_TRUE(WaitForVersion(*b, "box.front", 1, kPropagationBound).has_value());
+  const Scene scene = MakeScene(Similarity(0.9, 20.0, 420.0, 400.0));
+  client::IdentifyOptions look_for;
+  CameraIntrinsics camera;
+  camera.fx = camera.fy = 800.0;
+  camera.cx = 424.0;
+  camera.cy = 400.0;
+  look_for.camera = camera;
+
+  // Registered through A; B answers a frame with the module: the time from A's answer to the
+  // first such answer of B (each Identify takes a frame's identification).
+  absl::StatusOr<iamri::Module> registered = a->RegisterModule(BoxModule("v1"));
+  ASSERT_TRUE(registered.ok()) << registered.status();
+  const Clock::time_point start = Clock::now();
+  std::optional<Clock::duration> identified;
+  while (!identified && Clock::now() - start < std::chrono::seconds(10)) {
+    absl::StatusOr<iamri::IdentifyResult> result =
+        b->Identify(client::Frame::Pixels(scene.image), look_for);
+    ASSERT_TRUE(result.ok()) << result.status();
+    if (!result->modules.empty()) {
+      identified = Clock::now() - start;
+      const iamri::ModuleDetection& m = result->modules.front();
+      EXPECT_EQ(m.module_id, "box");
+      EXPECT_EQ(m.module_version, 1);
+      EXPECT_EQ(m.faces, std::vector<std::string>{"front"});
+      EXPECT_TRUE(m.module_pose.has_value());
+      EXPECT_TRUE(result->detections.empty());  // The face's detection is the module's.
+    }
+  }
+  ASSERT_TRUE(identified.has_value()) << "replica B never identified the module";
+  std::printf("module registered through A identified as a module by B after %.0f ms\n",
+              Ms(*identified));
+  EXPECT_LT(Ms(*identified), absl::ToDoubleMilliseconds(kPropagationBound));
+
+  // The delay of module changes over many of them (overwrites and deletions through A, seen
+  // by B), and the template its face uses cannot be deleted through any replica meanwhile.
+  std::vector<double> delays_ms;
+  int64_t version = 1;
+  for (int i = 0; i < kMeasuredChanges / 2; ++i) {
+    const bool remove = version > 0 && i % 3 == 2;
+    if (remove) {
+      ASSERT_TRUE(a->DeleteModule("box").ok());
+      version = 0;
+    } else {
+      absl::StatusOr<iamri::Module> held =
+          a->RegisterModule(BoxModule(absl::StrCat("v", i)), version > 0);
+      ASSERT_TRUE(held.ok()) << held.status();
+      version = held->version;
+    }
+    const Clock::time_point changed = Clock::now();
+    std::optional<Clock::duration> delay;
+    while (!delay && Clock::now() - changed < std::chrono::seconds(5)) {
+      absl::StatusOr<iamri::Module> seen = b->GetModule("box");
+      if (version == 0 ? absl::IsNotFound(seen.status()) : seen.ok() && seen->version == version) {
+        delay = Clock::now() - changed;
+      } else {
+        std::this_thread::sleep_for(std::chrono::milliseconds(2));
+      }
+    }
+    ASSERT_TRUE(delay.has_value()) << "module change " << i << " never reached replica B";
+    delays_ms.push_back(Ms(*delay));
+    if (version > 0) {
+      EXPECT_EQ(b->DeleteTemplate("box.front").code(), absl::StatusCode::kFailedPrecondition);
+    }
+  }
+  std::sort(delays_ms.begin(), delays_ms.end());
+  std::printf("module propagation A -> B over %zu changes (register / overwrite / delete): "
+              "median %.1f ms, max %.1f ms\n",
+              delays_ms.size(), delays_ms[delays_ms.size() / 2], delays_ms.back());
+  EXPECT_LT(delays_ms.back(), absl::ToDoubleMilliseconds(kPropagationBound));
+}
+
 // What the load clients saw.
 struct LoadCounts {
   int answered = 0;

@@ -33,6 +33,7 @@ constexpr char kBatchUsage[] =
     "usage: iamri batch [--server HOST:PORT] [--jobs N] [--out results.jsonl] [--annotate DIR]\n"
     "                   [--template-id ID ...] [--max-instances N] [--deadline SECONDS]\n"
     "                   [--camera [fisheye:]fx,fy,cx,cy[,k...] | --camera-file YAML]\n"
+    "                   [--module-id ID ...] [--camera-mount r11,...,r33,tx,ty,tz]\n"
     "                   DIR|FILES...\n"
     "  Every image file of each folder (recursively) and every named file, through the server's\n"
     "  BatchIdentify. One JSON line per frame (completion order) on --out or stdout; progress\n"

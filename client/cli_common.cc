@@ -122,6 +122,22 @@ bool ArgReader::IdentifyOption(const std::string& arg, client::IdentifyOptions* 
     if (Value(arg, &id)) options->template_ids.push_back(id);
     return true;
   }
+  if (arg == "--module-id") {
+    std::string id;
+    if (Value(arg, &id)) options->module_ids.push_back(id);
+    return true;
+  }
+  if (arg == "--camera-mount") {
+    std::string text;
+    if (!Value(arg, &text)) return true;
+    absl::StatusOr<RigidTransform> mount = ParseCameraMount(text);
+    if (mount.ok()) {
+      options->camera_mount = *mount;
+    } else {
+      Fail(std::string(mount.status().message()));
+    }
+    return true;
+  }
   if (arg == "--max-instances") {
     IntValue(arg, 1, &options->max_instances);
     return true;

@@ -76,8 +76,8 @@ class ArgReader {
   bool FullFramesValue(const std::string& option, bool* defer_full_frames);
   // --camera TEXT or --camera-file FILE (CameraOption).
   bool CameraValue(const std::string& option, std::optional<CameraIntrinsics>* out);
-  // Handles --template-id ID (repeatable), --max-instances N and --camera ... or
-  // --camera-file ...; true when `arg` was one.
+  // Handles --template-id ID and --module-id ID (repeatable), --max-instances N, --camera ...
+  // or --camera-file ..., and --camera-mount r11,...,r33,tx,ty,tz; true when `arg` was one.
   bool IdentifyOption(const std::string& arg, client::IdentifyOptions* options);
 
   // Empty while no usage error happened.

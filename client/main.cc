@@ -70,7 +70,7 @@ bool GoesToServer(const std::vector<std::string>& args) {
   bool server_named = std::getenv(iamri::cli::kServerEnv) != nullptr;
   for (const std::string& arg : args) {
     if (arg == "--template" || arg == "--module") return false;
-    if (arg == "--server" || arg == "--template-id") server_named = true;
+    if (arg == "--server" || arg == "--template-id" || arg == "--module-id") server_named = true;
   }
   return server_named;
 }

@@ -24,11 +24,16 @@ constexpr char kTemplateUsage[] =
     "  common: [--server HOST:PORT] [--deadline SECONDS] [--json]\n";
 
 constexpr char kIdentifyUsage[] =
-    "usage: iamri identify [--server HOST:PORT] [--template-id ID ...] [--max-instances N]\n"
+    "usage: iamri identify [--server HOST:PORT] [--template-id ID ...] [--module-id ID ...]\n"
+    "                      [--max-instances N]\n"
     "                      [--camera [fisheye:]fx,fy,cx,cy[,k...] | --camera-file YAML]\n"
+    "                      [--camera-mount r11,r12,r13,r21,r22,r23,r31,r32,r33,tx,ty,tz]\n"
     "                      [--annotate DIR] [--json]\n"
     "                      [--explain] [--deadline SECONDS] FRAME...\n"
-    "  Identifies registered templates (all of them without --template-id) on the server.\n"
+    "  Identifies registered templates and modules (all of them without --template-id and\n"
+    "  --module-id) on the server.\n"
+    "  --camera-mount  the camera frame in the observer's (x forward, y left, z up; mm):\n"
+    "            module detections with a pose get their observer pose and guidance.\n"
     "  --camera  the frames' camera (pixels; OpenCV's pinhole distortion, or fisheye: and\n"
     "            k1..k4 as cv::fisheye), or --camera-file a ROS camera_info YAML file:\n"
     "            detections of templates registered with --size-mm get their pose in\n"

@@ -24,6 +24,7 @@ constexpr char kStreamUsage[] =
     "usage: iamri stream [--server HOST:PORT] [--fps F] [--max-frames N] [--skip-stale]\n"
     "                    [--annotate-video OUT.avi] [--template-id ID ...] [--max-instances N]\n"
     "                    [--camera [fisheye:]fx,fy,cx,cy[,k...] | --camera-file YAML]\n"
+    "                    [--module-id ID ...] [--camera-mount r11,...,r33,tx,ty,tz]\n"
     "                    [--no-tracking]\n"
     "                    [--full-frame-every N] [--full-frames inline|deferred] [--json]\n"
     "                    VIDEO|DEVICE\n"

@@ -147,6 +147,25 @@ TEST_P(ModulesTest, ModuleFileAddedListedShownVersionedKeptAndRemoved) {
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_TRUE(absl::StrContains(r.out, "module crm-07 version 2")) << r.out;
 
+  // Identify against the server: the module, its pose and, with the mount, the guidance.
+  const Scene scene = MakeScene(Similarity(0.9, 15.0, 424.0, 400.0));
+  WriteImage(dir_ + "/scene.png", scene.image);
+  r = Run({"identify", "--camera", "800,800,424,400", "--camera-mount",
+           "0,0,1,-1,0,0,0,-1,0,100,0,50", "--json", dir_ + "/scene.png"});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  std::vector<json> frames = JsonLines(r.out);
+  ASSERT_EQ(frames.size(), 1u) << r.out;
+  ASSERT_EQ(frames[0]["modules"].size(), 1u) << r.out;
+  const json& found = frames[0]["modules"][0];
+  EXPECT_EQ(found["module_id"], "crm-07");
+  EXPECT_EQ(found["faces"], json::array({"front"}));
+  EXPECT_TRUE(found.contains("module_pose")) << found;
+  ASSERT_TRUE(found.contains("guidance")) << found;
+  EXPECT_GT(found["guidance"]["distance_mm"].get<double>(), 100.0);
+  r = Run({"identify", "--camera-mount", "1,0,0", dir_ + "/scene.png"});
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_TRUE(absl::StrContains(r.err, "--camera-mount")) << r.err;
+
   // A face's template stays while the module has it.
   r = Run({"template", "rm", "crm-07.top"});
   EXPECT_EQ(r.exit_code, 1);

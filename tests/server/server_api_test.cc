@@ -1002,10 +1002,13 @@ TEST_F(ServerApiTest, HealthReflectionAndMetrics) {
             "stream .iamri.v1.BatchIdentifyRequest -> stream .iamri.v1.FrameResult");
   const std::map<std::string, std::string> templates =
       ReflectedMethods(running_.channel, "iamri.v1.TemplateService");
-  EXPECT_EQ(templates.size(), 4u);
+  EXPECT_EQ(templates.size(), 8u);
   EXPECT_EQ(templates.at("RegisterTemplate"),
             ".iamri.v1.RegisterTemplateRequest -> .iamri.v1.RegisterTemplateResponse");
   EXPECT_EQ(templates.at("GetTemplate"), ".iamri.v1.GetTemplateRequest -> .iamri.v1.TemplateInfo");
+  EXPECT_EQ(templates.at("RegisterModule"),
+            ".iamri.v1.RegisterModuleRequest -> .iamri.v1.RegisterModuleResponse");
+  EXPECT_EQ(templates.at("GetModule"), ".iamri.v1.GetModuleRequest -> .iamri.v1.Module");
 
   v1::IdentifyResponse response;
   ASSERT_TRUE(Identify(EncodedImage(box_), &response).ok());

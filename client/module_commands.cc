@@ -69,11 +69,12 @@ std::string ModuleText(const Module& module) {
   for (const ModuleFace& face : module.faces) {
     const cv::Matx33d& r = face.placement.rotation;
     const cv::Vec3d& t = face.placement.translation_mm;
-    absl::StrAppendFormat(&out,
-                          "    %s (template %s)\n      rotation:    [%g %g %g; %g %g %g; %g %g %g]\n"
-                          "      translation: [%g %g %g] mm\n",
-                          face.id, face.template_id, r(0, 0), r(0, 1), r(0, 2), r(1, 0), r(1, 1),
-                          r(1, 2), r(2, 0), r(2, 1), r(2, 2), t[0], t[1], t[2]);
+    absl::StrAppendFormat(
+        &out,
+        "    %s (template %s)\n      rotation:    [%g %g %g; %g %g %g; %g %g %g]\n"
+        "      translation: [%g %g %g] mm\n",
+        face.id, face.template_id, r(0, 0), r(0, 1), r(0, 2), r(1, 0), r(1, 1), r(1, 2), r(2, 0),
+        r(2, 1), r(2, 2), t[0], t[1], t[2]);
   }
   out.pop_back();  // The caller ends the line.
   return out;

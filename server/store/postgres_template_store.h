@@ -1,8 +1,9 @@
 // A TemplateStore on PostgreSQL that several iamri-server replicas share. One row per
 // template (and per module, with a row per face); each Put or Delete is one transaction that
 // also sends a NOTIFY with the template's id on kChannel (a module's on kModuleChannel), which
-// every replica's WaitForChanges receives (LISTEN on a second connection). The schema is created and migrated at Open (table schema_version, under an
-// advisory lock, so replicas starting together migrate once).
+// every replica's WaitForChanges receives (LISTEN on a second connection). The schema is created
+// and migrated at Open (table schema_version, under an advisory lock, so replicas starting together
+// migrate once).
 //
 // A lost connection (the database restarted, the network broke) is re-established on the next
 // call; calls meanwhile answer Unavailable. After the listening connection was re-established,

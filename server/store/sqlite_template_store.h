@@ -1,6 +1,7 @@
 // The default TemplateStore: one SQLite database file in WAL mode, one row per template (and per
-// module, with a row per face), each Put or Delete one transaction (synchronous=FULL, so a committed registration survives a
-// crash or power loss). Schema version in PRAGMA user_version, migrated at open.
+// module, with a row per face), each Put or Delete one transaction (synchronous=FULL, so a
+// committed registration survives a crash or power loss). Schema version in PRAGMA user_version,
+// migrated at open.
 //
 // Thread-safety: all methods may be called from any thread; calls are serialised on one
 // connection under a mutex.

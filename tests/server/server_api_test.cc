@@ -277,6 +277,7 @@ TEST_F(ServerApiTest, GetTemplateWithImageAnswersOneVersion) {
   }
   writer.join();
   EXPECT_GT(answers, 0);
+}
 
 // Registers `image` as template `id` with a physical size (what a module face needs).
 grpc::Status RegisterFace(v1::TemplateService::Stub* stub, const std::string& id,

@@ -745,7 +745,8 @@ TEST(IdentificationEngineTest, EmptyContinueCheckAndTheIdentifiersAnswer) {
   const SyntheticFrame frame = WarpIntoCanvas(box, cv::Size(640, 480), 15.0, 0.9, {320, 240});
   const std::string png = EncodePng(frame.image);
   const absl::StatusOr<iamri::IdentifyResult> found =
-      engine.Run(EncodedImageView{png}, {"box"}, iamri::IdentifyOptions(), iamri::ContinueCheck());
+      engine.Run(EncodedImageView{png}, Targets{{"box"}, {}}, iamri::IdentifyOptions(),
+                 iamri::ContinueCheck());
   ASSERT_TRUE(found.ok()) << found.status();
   ASSERT_EQ(found->detections.size(), 1u);
   EXPECT_GT(found->timings.decode_ms, 0.0);

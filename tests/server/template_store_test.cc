@@ -470,8 +470,8 @@ TEST(SqliteTemplateStoreTest, MigratesVersion2FilesToModules) {
         "INSERT INTO store_meta VALUES (5);"
         "INSERT INTO templates VALUES ('m.front', 'v2', 2, X'",
         Hex(png), "', X'', 10, 20, 42, 4, ", ImageChecksum(png),
-        "); INSERT INTO templates VALUES ('m.top', 'v2', 1, X'", Hex(png), "', X'', 10, 20, 42, 5, ",
-        ImageChecksum(png), "); PRAGMA user_version = 2;");
+        "); INSERT INTO templates VALUES ('m.top', 'v2', 1, X'", Hex(png),
+        "', X'', 10, 20, 42, 5, ", ImageChecksum(png), "); PRAGMA user_version = 2;");
     ASSERT_EQ(sqlite3_exec(db, sql.c_str(), nullptr, nullptr, nullptr), SQLITE_OK);
     sqlite3_close(db);
   }

@@ -9,10 +9,10 @@
 // Health) are retried on
 // UNAVAILABLE with bounded exponential backoff, on another replica when several are given;
 // nothing is retried after a deadline, and
-// RegisterTemplate, DeleteTemplate, RegisterModule, DeleteModule and streams are never retried. Errors are absl::Status
-// values with the server's canonical code; an unreachable server is kUnavailable with a
-// message naming the address, and a TLS mismatch (a plaintext client at a TLS server, or the
-// reverse, a refused certificate) kUnavailable saying so.
+// RegisterTemplate, DeleteTemplate, RegisterModule, DeleteModule and streams are never retried.
+// Errors are absl::Status values with the server's canonical code; an unreachable server is
+// kUnavailable with a message naming the address, and a TLS mismatch (a plaintext client at a TLS
+// server, or the reverse, a refused certificate) kUnavailable saying so.
 //
 // Example:
 //   iamri::client::ClientOptions options;

@@ -17,8 +17,7 @@ build="$root/build/fuzz"
 targets=("$@")
 [ ${#targets[@]} -gt 0 ] || targets=(frame_decoder template_registration identify_request)
 
-launcher=()
-command -v ccache > /dev/null && launcher=(-DCMAKE_CXX_COMPILER_LAUNCHER=ccache)
+source scripts/compiler-cache.sh
 cmake -S . -B "$build" -G Ninja -DCMAKE_CXX_COMPILER=clang++-14 -DCMAKE_BUILD_TYPE=RelWithDebInfo \
   -DIAMRI_FUZZ=ON -DIAMRI_BUILD_TESTS=OFF "${launcher[@]}" > "$build.configure.log" 2>&1 ||
   { cat "$build.configure.log"; exit 1; }

@@ -22,8 +22,7 @@ presets=("${1:-asan}")
 
 bash scripts/install-deps.sh
 bash scripts/fetch-data.sh
-launcher=()
-command -v ccache > /dev/null && launcher=(-DCMAKE_CXX_COMPILER_LAUNCHER=ccache)
+source scripts/compiler-cache.sh
 mkdir -p build
 for preset in "${presets[@]}"; do
   start=$(date +%s)

@@ -7,6 +7,7 @@ cd "$root"
 
 bash scripts/install-deps.sh
 bash scripts/fetch-data.sh
-cmake --preset ci
+source scripts/compiler-cache.sh
+cmake --preset ci "${launcher[@]}"
 cmake --build --preset ci -j "$(nproc)"
 ctest --preset ci -j "$(nproc)"

@@ -164,6 +164,16 @@ absl::StatusOr<iamri::v1::ServerConfig> ConfigWithFlags(
 }  // namespace
 
 int main(int argc, char** argv) {
+  // Block the stop and reload signals before any thread starts (the library-output reader below
+  // and the server's threads inherit this mask: a thread started earlier would take a SIGTERM
+  // with its default action and kill the process), and take them synchronously at the end.
+  sigset_t signals;
+  sigemptyset(&signals);
+  sigaddset(&signals, SIGTERM);
+  sigaddset(&signals, SIGINT);
+  sigaddset(&signals, SIGHUP);
+  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+
   absl::FlagsUsageConfig usage;
   usage.contains_help_flags = IsServerFlagFile;
   usage.contains_helpshort_flags = IsServerFlagFile;
@@ -195,15 +205,6 @@ int main(int argc, char** argv) {
                          "library messages stay on stderr as they are: %s", captured.ToString());
     }
   }
-
-  // Block the stop and reload signals in every thread (the server's threads inherit this mask)
-  // and take them synchronously below.
-  sigset_t signals;
-  sigemptyset(&signals);
-  sigaddset(&signals, SIGTERM);
-  sigaddset(&signals, SIGINT);
-  sigaddset(&signals, SIGHUP);
-  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
 
   absl::StatusOr<std::unique_ptr<iamri::server::Server>> server =
       iamri::server::Server::Start(settings->server);

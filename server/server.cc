@@ -374,11 +374,11 @@ void Server::StartTrimmer() {
   // has been idle for a check interval: a burst of large frames leaves up to kTrimThreshold per
   // allocator arena in the heap otherwise.
   constexpr int64_t kKeptFreedBytes = int64_t{64} << 20;
-  constexpr absl::Duration kInterval = absl::Seconds(1);
+  const absl::Duration interval = absl::Seconds(1);
   const int64_t keep = kKeptFreedBytes + options_.warm_heap_bytes * pool_->options().workers;
-  trimmer_ = std::thread([this, keep] {
+  trimmer_ = std::thread([this, keep, interval] {
     bool idle_before = false;
-    while (!stop_trimmer_.WaitForNotificationWithTimeout(kInterval)) {
+    while (!stop_trimmer_.WaitForNotificationWithTimeout(interval)) {
       const bool idle = pool_->running() == 0 && pool_->queued() == 0;
       if (idle && idle_before && FreedHeapBytes() > keep) ReleaseFreedMemory();
       idle_before = idle;

@@ -29,6 +29,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <optional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "absl/flags/flag.h"
@@ -63,8 +64,8 @@ ABSL_FLAG(std::string, sets,
 ABSL_FLAG(std::string, configs,
           "default,paper,no-second-look,index,crowd,sift,orb,ablation,pose",
           "Configurations run on the envelope sets: default, paper (IAMRI presets), "
-          "no-second-look (the defaults without core/second_look.h), no-template-views (the "
-          "defaults without core/template_views.h), index (the "
+          "no-second-look (the defaults without core/second_look.h), template-views (the "
+          "defaults with core/template_views.h's views on), index (the "
           "defaults through the template index; index-N: its vote forced, min_votes N; crowd: "
           "through the index beside --crowd_templates templates of other modules), sift "
           "(SIFT + MAGSAC), orb (ORB + RANSAC), ablation (env_light: enhancement off / paper / "
@@ -162,6 +163,25 @@ class Harness {
                       f->times.cpu_ms, false);
     }
     return absl::OkStatus();
+  }
+
+  // The full Identifier on `dataset`'s frames with the template so far: located within the
+  // guidance bound / frames, then each frame's centre error (px; "-": not found).
+  std::string IdentifierSummary(const std::string& dataset) const {
+    const auto t = identifier_tallies_.find(dataset);
+    if (t == identifier_tallies_.end()) return "no frame with the template";
+    return absl::StrCat(t->second.located, "/", t->second.frames, " within ", kGuidanceBoundPx,
+                        " px (", absl::StrJoin(t->second.errors, ", "), " px)");
+  }
+  // Located / frames of the full Identifier over the datasets starting with `prefix`.
+  std::pair<int, int> IdentifierLocated(const std::string& prefix) const {
+    std::pair<int, int> total{0, 0};
+    for (const auto& [dataset, tally] : identifier_tallies_) {
+      if (!absl::StartsWith(dataset, prefix)) continue;
+      total.first += tally.located;
+      total.second += tally.frames;
+    }
+    return total;
   }
 
   absl::Status Evaluate(const Pair& pair) {
@@ -317,10 +337,11 @@ class Harness {
                     Num(d.recall), Num(d.accuracy), Num(d.f1)});
   }
 
-  void WriteLocalization(const Pair& pair, const std::string& extractor,
-                         const std::string& estimator, bool found,
-                         const std::vector<cv::Point2d>& true_outline,
-                         const std::vector<cv::Point2d>& found_outline) {
+  // Returns the centre error (NaN when not found or without the template).
+  double WriteLocalization(const Pair& pair, const std::string& extractor,
+                           const std::string& estimator, bool found,
+                           const std::vector<cv::Point2d>& true_outline,
+                           const std::vector<cv::Point2d>& found_outline) {
     double center = kNaN;
     double corner = kNaN;
     if (found && pair.has_template) {
@@ -330,6 +351,7 @@ class Harness {
     }
     localization_.Row({pair.dataset, pair.image, extractor, estimator,
                        pair.has_template ? "1" : "0", found ? "1" : "0", Num(center), Num(corner)});
+    return center;
   }
 
   void WriteTiming(const Pair& pair, const std::string& method, int keypoints,
@@ -366,8 +388,16 @@ class Harness {
       cpus.push_back(CpuMillisecondsSince(start_cpu));
     }
     const bool found = !result->detections.empty();
-    WriteLocalization(pair, "IAMRI", "Identifier", found, true_outline,
-                      found ? result->detections.front().outline : std::vector<cv::Point2d>());
+    const double center =
+        WriteLocalization(pair, "IAMRI", "Identifier", found, true_outline,
+                          found ? result->detections.front().outline : std::vector<cv::Point2d>());
+    if (pair.has_template) {
+      IdentifierTally& tally = identifier_tallies_[pair.dataset];
+      ++tally.frames;
+      tally.located += center <= kGuidanceBoundPx;  // NaN: not located.
+      tally.errors.push_back(
+          absl::StrCat(pair.image, " ", found ? absl::StrFormat("%.2f", center) : "-"));
+    }
     WriteTiming(pair, "IAMRI Identify", result->frame_features, totals, cpus, result->timings);
     if (pair.overlay) {
       if (absl::Status s = WriteIdentification(pair, templates, true_outline); !s.ok()) return s;
@@ -404,8 +434,15 @@ class Harness {
     return absl::OkStatus();
   }
 
+  struct IdentifierTally {
+    int frames = 0;
+    int located = 0;
+    std::vector<std::string> errors;  // "image error" per frame.
+  };
+
   std::vector<std::unique_ptr<KeypointExtractor>> extractors_;
   Identifier identifier_;
+  std::map<std::string, IdentifierTally> identifier_tallies_;
   FeatureExtractor iamri_;
   int timing_repeats_;
   EstimatorOptions estimator_options_;
@@ -494,8 +531,12 @@ absl::Status RunOxford(Harness& harness, const std::string& root) {
       pair.homography = *h;
       if (absl::Status s = harness.Evaluate(pair); !s.ok()) return s;
     }
-    std::cout << "harness: " << dataset << ": img1 against img2..img6\n";
+    std::cout << "harness: " << dataset << ": img1 against img2..img6; IAMRI Identifier "
+              << harness.IdentifierSummary(dataset) << "\n";
   }
+  const auto [located, frames] = harness.IdentifierLocated("oxford-");
+  std::cout << "harness: oxford: IAMRI Identifier " << located << "/" << frames << " within "
+            << kGuidanceBoundPx << " px\n";
   return absl::OkStatus();
 }
 
@@ -724,9 +765,9 @@ constexpr const char* kCrowdConfig = "crowd";
 // The defaults without the second look (core/second_look.h): what that look finds, beside what
 // it costs (bench/microbench.cc, BM_IamriIdentify/no-second-look).
 constexpr const char* kNoSecondLookConfig = "no-second-look";
-// The defaults without the template views (core/template_views.h): what they find on steep
-// faces and elsewhere, beside what they cost (BM_IamriIdentify/no-template-views).
-constexpr const char* kNoTemplateViewsConfig = "no-template-views";
+// The defaults with the template views on (core/template_views.h): what they find on steep
+// faces and elsewhere, beside what they cost (BM_IamriIdentify/template-views).
+constexpr const char* kTemplateViewsConfig = "template-views";
 
 // What the "paper" configuration is, for the report (meta.csv).
 constexpr const char* kPaperPresetSource = "IdentifierOptions::Preset(\"paper\")";
@@ -766,9 +807,9 @@ absl::StatusOr<std::unique_ptr<ModuleFinder>> MakeFinder(const std::string& conf
     options.second_look.enabled = false;
     return IamriFinder::Create(options);
   }
-  if (config == kNoTemplateViewsConfig) {
+  if (config == kTemplateViewsConfig) {
     IdentifierOptions options;
-    options.template_views.enabled = false;
+    options.template_views.enabled = true;
     return IamriFinder::Create(options);
   }
   // "crowd": the defaults through the template index, which holds --crowd_templates templates

@@ -52,12 +52,13 @@ T Check(const std::string& what, absl::StatusOr<T> value) {
 // The configurations the whole Identify is timed in: the defaults; the defaults without the
 // second look (core/second_look.h), which shows what that look costs; the paper preset
 // (IdentifierOptions::Preset("paper"): its 1000 features, no second look, no refinement, one
-// instance), the configuration the paper times against ORB; the defaults without the template
-// views (core/template_views.h), which shows what matching their features costs a frame.
-enum class IdentifyVariant { kDefault, kNoSecondLook, kPaper, kNoTemplateViews };
+// instance), the configuration the paper times against ORB; the defaults with the template
+// views on (core/template_views.h), which shows what their features cost a frame and, in
+// BM_PrepareTemplate, a registration.
+enum class IdentifyVariant { kDefault, kNoSecondLook, kPaper, kTemplateViews };
 constexpr IdentifyVariant kIdentifyVariants[] = {
     IdentifyVariant::kDefault, IdentifyVariant::kNoSecondLook, IdentifyVariant::kPaper,
-    IdentifyVariant::kNoTemplateViews};
+    IdentifyVariant::kTemplateViews};
 
 IdentifierOptions IdentifyVariantOptions(IdentifyVariant variant) {
   IdentifierOptions options;
@@ -70,8 +71,8 @@ IdentifierOptions IdentifyVariantOptions(IdentifyVariant variant) {
     case IdentifyVariant::kPaper:
       options = Check("paper preset", IdentifierOptions::Preset("paper"));
       break;
-    case IdentifyVariant::kNoTemplateViews:
-      options.template_views.enabled = false;
+    case IdentifyVariant::kTemplateViews:
+      options.template_views.enabled = true;
       break;
   }
   return options;
@@ -252,6 +253,17 @@ void BM_IamriIdentify(benchmark::State& state, IdentifyVariant variant) {
   }
 }
 
+// Registration of the scene's template: its extraction, pyramid and (when on) its views.
+void BM_PrepareTemplate(benchmark::State& state, IdentifyVariant variant) {
+  const Scene& s = GetScene();
+  const Identifier& identifier = *s.identifiers[static_cast<int>(variant)];
+  for (auto _ : state) {
+    benchmark::DoNotOptimize(identifier.PrepareTemplate("module", s.template_gray));
+  }
+  state.counters["features"] =
+      static_cast<double>(s.prepared[static_cast<int>(variant)]->features.keypoints.size());
+}
+
 void BM_CvOrbDetectAndCompute(benchmark::State& state) {
   const Scene& s = GetScene();
   cv::Ptr<cv::ORB> orb = MakeCvOrb();
@@ -347,8 +359,14 @@ void RegisterAll() {
   benchmark::RegisterBenchmark("BM_IamriIdentify/paper", BM_IamriIdentify,
                                IdentifyVariant::kPaper)
       ->Unit(ms);
-  benchmark::RegisterBenchmark("BM_IamriIdentify/no-template-views", BM_IamriIdentify,
-                               IdentifyVariant::kNoTemplateViews)
+  benchmark::RegisterBenchmark("BM_IamriIdentify/template-views", BM_IamriIdentify,
+                               IdentifyVariant::kTemplateViews)
+      ->Unit(ms);
+  benchmark::RegisterBenchmark("BM_PrepareTemplate", BM_PrepareTemplate,
+                               IdentifyVariant::kDefault)
+      ->Unit(ms);
+  benchmark::RegisterBenchmark("BM_PrepareTemplate/template-views", BM_PrepareTemplate,
+                               IdentifyVariant::kTemplateViews)
       ->Unit(ms);
 }
 

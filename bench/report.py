@@ -74,6 +74,13 @@ TARGET_POSE_TRANSLATION_PCT = 1.0
 POSE_BOUND_DEG = 2.0
 POSE_BOUND_PCT = 2.0
 TARGET_FISHEYE_POSED_PCT = 90.0
+# Issue 34: the Oxford affine benchmark located within 5 px by the full Identifier (of 40
+# pairs), the steepest graf pairs among them; the frame's cost (BM_IamriIdentify's CPU ratio to
+# cv::ORB) at most this factor above the ratio measured when the issue was filed.
+TARGET_OXFORD_LOCATED = 37
+OXFORD_REQUIRED = [("graf", "img5.png"), ("graf", "img6.png")]
+TARGET_IDENTIFY_RATIO_GROWTH = 1.15
+IDENTIFY_RATIO_AT_ISSUE34 = 2.66
 # Issue 35: module poses and guidance.
 TARGET_MODULE_POSED_SHARE = 0.95
 TARGET_MODULE_ROTATION_DEG = 1.0
@@ -541,7 +548,26 @@ class Report:
                 header.append("IAMRI Identifier")
             out.append(f"**{title}**\n")
             out.append(table(header, body))
+        self.oxford_target()
         return "\n".join(out)
+
+    def oxford_target(self):
+        rows = {(r["dataset"][len("oxford-"):], r["image"]): r for r in self.localization
+                if r["dataset"].startswith("oxford-") and r["extractor"] == "IAMRI"
+                and r["estimator"] == "Identifier" and r["has_template"] == "1"}
+
+        def located(r):
+            return r["found"] == "1" and num(r["center_px"]) <= GUIDANCE_BOUND_PX
+
+        count = sum(1 for r in rows.values() if located(r))
+        missed = [f"{seq} {image[:-len('.png')]}" for (seq, image), r in sorted(rows.items())
+                  if not located(r)]
+        required = all(k in rows and located(rows[k]) for k in OXFORD_REQUIRED)
+        self.targets.append([
+            f"Oxford affine: ≥ {TARGET_OXFORD_LOCATED}/40 located within 5 px, graf 5 and 6 "
+            "included (IAMRI Identifier)",
+            f"{count}/{len(rows)}" + (f"; not located: {', '.join(missed)}" if missed else ""),
+            "yes" if count >= TARGET_OXFORD_LOCATED and required else "no"])
 
     def section_envelope(self):
         rows = {(r["set"], r["config"]): r for r in self.envelope}
@@ -1095,8 +1121,11 @@ class Report:
                "`BM_IamriIdentify/no-second-look` the same without the second look "
                "(core/second_look.h), `BM_IamriIdentify/paper` with the paper preset "
                "(1000 features, no second look, no photometric refinement, one instance) and "
-               "`BM_IamriIdentify/no-template-views` the defaults without the template views "
-               "(core/template_views.h: what matching their features costs a frame).\n",
+               "`BM_IamriIdentify/template-views` the defaults with the template views on "
+               "(core/template_views.h: what their features cost a frame). "
+               "`BM_PrepareTemplate` is the registration of the frame's template "
+               "(Identifier::PrepareTemplate: its extraction and pyramid), "
+               "`BM_PrepareTemplate/template-views` the same with its views.\n",
                table(["Benchmark", "real ms", "× cv::ORB", "CPU ms", "× cv::ORB"], body)]
         if ref in cpu and "BM_ExtractIamri" in cpu:
             ratio_cpu = cpu["BM_ExtractIamri"] / cpu[ref]
@@ -1112,6 +1141,19 @@ class Report:
                                  f"({fmt(cpu['BM_IamriIdentify'])} vs {fmt(cpu[ref])} ms)",
                                  "yes" if ratio_identify <= TARGET_TIME_RATIO else "no"])
             out.append(self.ratio_history(cpu["BM_ExtractIamri"] / cpu[ref], ratio_identify))
+            bound = TARGET_IDENTIFY_RATIO_GROWTH * IDENTIFY_RATIO_AT_ISSUE34
+            self.targets.append([f"Identify time, one template: ≤ {TARGET_IDENTIFY_RATIO_GROWTH} × "
+                                 f"the ratio when issue 34 was filed ({IDENTIFY_RATIO_AT_ISSUE34}"
+                                 f" × cv::ORB), i.e. ≤ {bound:.2f} ×",
+                                 f"{ratio_identify:.2f} ×",
+                                 "yes" if ratio_identify <= bound else "no"])
+        prepare = [name for name in ("BM_PrepareTemplate", "BM_PrepareTemplate/template-views")
+                   if name in cpu]
+        if prepare:
+            self.targets.append(["Registration time per template reported (Google Benchmark, "
+                                 "CPU time; may grow)",
+                                 "; ".join(f"`{name}` {fmt(cpu[name])} ms" for name in prepare),
+                                 "yes"])
         paper = "BM_IamriIdentify/paper"
         if ref in cpu and paper in cpu:
             ratio_paper = cpu[paper] / cpu[ref]

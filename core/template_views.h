@@ -24,7 +24,7 @@ namespace iamri {
 
 struct TemplateViewsOptions {
   // Off by default: on the envelope sets (bench/harness, configs default and
-  // no-template-views) the views' features found 2 more of the 20 steep modules (50-75
+  // template-views) the views' features found 2 more of the 20 steep modules (50-75
   // degrees) but cost 7 of the 47 env_multi modules, 2 of the 20 env_far ones and 1 of env_near
   // (and gave false detections there): their extra putative matches mislead the improved
   // RANSAC's 10 iterations and the second look's votes. The views' own features need their own

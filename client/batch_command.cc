@@ -183,9 +183,7 @@ void WriteAnnotation(const BatchArgs& args, size_t index, const std::string& pat
   absl::StatusOr<std::string> bytes = ReadFileBytes(path);
   cv::Mat frame;
   if (bytes.ok()) {
-    frame = cv::imdecode(
-        cv::Mat(1, static_cast<int>(bytes->size()), CV_8U, const_cast<char*>(bytes->data())),
-        cv::IMREAD_COLOR);
+    frame = DecodeImageBytes(*bytes, cv::IMREAD_COLOR);
   }
   const absl::Status written =
       frame.empty() ? absl::InvalidArgumentError(DescribeUnreadable(path))

@@ -10,6 +10,7 @@
 #include <fstream>
 #include <iostream>
 #include <iterator>
+#include <opencv2/imgcodecs.hpp>
 #include <sstream>
 
 #include "absl/strings/ascii.h"
@@ -316,6 +317,21 @@ absl::StatusOr<std::string> ReadFileBytes(const std::string& path) {
     return absl::UnavailableError(absl::StrCat("cannot read ", path));
   }
   return bytes.str();
+}
+
+cv::Mat DecodeImageBytes(std::string_view bytes, int flags) {
+  if (bytes.empty()) return cv::Mat();
+  const cv::Mat buffer(1, static_cast<int>(bytes.size()), CV_8UC1, const_cast<char*>(bytes.data()));
+  try {
+    return cv::imdecode(buffer, flags | cv::IMREAD_IGNORE_ORIENTATION);
+  } catch (const cv::Exception&) {
+    return cv::Mat();
+  }
+}
+
+cv::Mat ReadImage(const std::string& path, int flags) {
+  absl::StatusOr<std::string> bytes = ReadFileBytes(path);
+  return bytes.ok() ? DecodeImageBytes(*bytes, flags) : cv::Mat();
 }
 
 absl::StatusOr<std::vector<std::string>> CollectImages(const std::vector<std::string>& inputs) {

@@ -5,6 +5,7 @@
 
 #include <cstddef>
 #include <memory>
+#include <opencv2/core.hpp>
 #include <optional>
 #include <ostream>
 #include <string>
@@ -124,6 +125,16 @@ int ExitCodeFor(const absl::Status& status);
 
 // The whole file; NotFound ("no such file: PATH") or Unavailable when it cannot be read.
 absl::StatusOr<std::string> ReadFileBytes(const std::string& path);
+
+// The one decoding rule of every image file the command line reads (frames, templates, module
+// faces, the pictures it annotates): pixels in the order the file stores them, EXIF orientation
+// never applied. It is the server's rule (server/identification/frame_decoder.h), so that a
+// frame identified offline and through a server gives the same coordinates, and an outline is
+// drawn on the pixels it was found in. `flags` is cv::IMREAD_COLOR (8-bit BGR) or
+// cv::IMREAD_GRAYSCALE; an empty Mat when the bytes cannot be decoded.
+cv::Mat DecodeImageBytes(std::string_view bytes, int flags);
+// The file at `path` decoded by DecodeImageBytes; an empty Mat when it cannot be read or decoded.
+cv::Mat ReadImage(const std::string& path, int flags);
 
 // Image files (by extension, case-insensitive) of each folder, recursively, and every named
 // file as it is; sorted within each folder. NotFound for an argument that does not exist.

@@ -280,9 +280,7 @@ int RunLoad(const std::vector<std::string>& argv) {
       std::cerr << "iamri: load: " << bytes.status().message() << "\n";
       return kExitFailed;
     }
-    const cv::Mat image = cv::imdecode(
-        cv::Mat(1, static_cast<int>(bytes->size()), CV_8U, const_cast<char*>(bytes->data())),
-        cv::IMREAD_COLOR);
+    const cv::Mat image = DecodeImageBytes(*bytes, cv::IMREAD_COLOR);
     if (image.empty()) {
       std::cerr << "iamri: load: cannot decode " << path << " as an image\n";
       return kExitFailed;

@@ -9,6 +9,7 @@
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
 #include "client/annotate.h"
+#include "client/cli_common.h"
 #include "client/json.h"
 #include "client/module_file.h"
 #include "core/heap.h"
@@ -16,14 +17,6 @@
 #include "core/timing.h"
 
 namespace iamri::cli {
-
-cv::Mat ReadImage(const std::string& path, int flags) {
-  try {
-    return cv::imread(path, flags);
-  } catch (const cv::Exception&) {
-    return cv::Mat();
-  }
-}
 
 std::string DescribeUnreadable(const std::string& path) {
   std::error_code error;

@@ -31,10 +31,6 @@ struct OfflineIdentifyArgs {
   std::vector<std::string> frames;
 };
 
-// Reads an image as 8-bit BGR (flags cv::IMREAD_COLOR) or gray (cv::IMREAD_GRAYSCALE); an
-// empty Mat when it cannot be decoded.
-cv::Mat ReadImage(const std::string& path, int flags);
-
 // Identifies every frame in input order, printing one line per frame to `out` (JSON Lines
 // with --json, a human summary otherwise) and problems to `err`. Returns the exit code:
 // 0 when every frame was identified, 1 when the template or some frame failed.

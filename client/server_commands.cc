@@ -306,9 +306,7 @@ int RunServerIdentify(const std::vector<std::string>& args) {
               << "\n";
     std::cout.flush();
     if (!annotate_dir.empty()) {
-      const cv::Mat frame = cv::imdecode(
-          cv::Mat(1, static_cast<int>(bytes->size()), CV_8U, const_cast<char*>(bytes->data())),
-          cv::IMREAD_COLOR);
+      const cv::Mat frame = DecodeImageBytes(*bytes, cv::IMREAD_COLOR);
       const absl::Status written = frame.empty()
                                        ? absl::InvalidArgumentError(DescribeUnreadable(path))
                                        : WritePng(AnnotationPath(annotate_dir, path, index),

@@ -2,7 +2,8 @@
 // size, and the pixel count read from the format's header *before* any pixel is decoded, so
 // that a small file claiming a huge image (a decompression bomb) is refused cheaply. EXIF
 // orientation is ignored for every format: frames and templates are used in the pixel order
-// the file stores (features are rotation invariant; outlines are in stored-pixel coordinates).
+// the file stores (features are rotation invariant; outlines are in stored-pixel coordinates);
+// the command line reads files by the same rule (client/cli_common.h, DecodeImageBytes).
 //
 // Thread-safety: stateless; all functions may be called from any thread.
 #ifndef IAMRI_SERVER_FRAME_DECODER_H_

@@ -337,6 +337,68 @@ TEST_F(CliEndToEnd, AnnotatedPicturesShowTheOutline) {
   }
 }
 
+// `jpeg` with an EXIF APP1 segment right after its start-of-image marker whose IFD0 holds one
+// entry, Orientation (tag 0x0112, one SHORT) = `orientation`, in a little-endian TIFF block.
+std::string WithExifOrientation(const std::vector<unsigned char>& jpeg, int orientation) {
+  const unsigned char tiff[] = {'I',  'I', 0x2A, 0, 8, 0, 0, 0,  // Header, IFD0 at offset 8.
+                                1,    0,                          // One entry.
+                                0x12, 0x01, 3,    0, 1, 0, 0, 0,  // Orientation, SHORT, count 1.
+                                static_cast<unsigned char>(orientation), 0, 0, 0,  // Its value.
+                                0,    0,   0,    0};                                // No IFD1.
+  const std::string payload = std::string("Exif\0\0", 6) +
+                              std::string(reinterpret_cast<const char*>(tiff), sizeof(tiff));
+  const size_t length = payload.size() + 2;  // The length field counts itself.
+  const std::string app1 = std::string("\xFF\xE1") + static_cast<char>(length >> 8) +
+                           static_cast<char>(length & 0xFF) + payload;
+  std::string out(jpeg.begin(), jpeg.end());
+  out.insert(2, app1);
+  return out;
+}
+
+// A JPEG whose EXIF says "rotate 90 degrees clockwise to display" is used in the pixel order it
+// stores, by the server and offline alike (issue 36 row 5): both find the box where the stored
+// pixels have it, and the annotated picture is the stored frame with the outline on the box.
+TEST_F(CliEndToEnd, ExifOrientationIgnoredThroughTheServerAndOffline) {
+  ASSERT_NO_FATAL_FAILURE(AddBox());
+  const Scene scene = Scenes()[0];
+  std::vector<unsigned char> jpeg;
+  ASSERT_TRUE(cv::imencode(".jpg", scene.image, jpeg, {cv::IMWRITE_JPEG_QUALITY, 95}));
+  const std::string frame_path = dir_ + "/rotated-exif.jpg";
+  {
+    std::ofstream out(frame_path, std::ios::binary);
+    out << WithExifOrientation(jpeg, 6);
+  }
+  // OpenCV reads the tag: applied, the frame would be turned on its side.
+  ASSERT_EQ(cv::imread(frame_path, cv::IMREAD_COLOR).size(),
+            cv::Size(kSceneSize.height, kSceneSize.width));
+  const cv::Mat stored = cv::imread(frame_path, cv::IMREAD_COLOR | cv::IMREAD_IGNORE_ORIENTATION);
+  ASSERT_EQ(stored.size(), kSceneSize);
+
+  CliResult r = Run({"identify", "--json", "--annotate", dir_ + "/exif", frame_path});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const json served = json::parse(r.out);
+  r = RunCli({"identify", "--template", DataPath("box.png"), "--template-id", "box", "--json",
+              "--annotate", dir_ + "/exif-offline", frame_path});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const json offline = json::parse(r.out);
+  for (const json* answer : {&served, &offline}) {
+    ASSERT_EQ((*answer)["detections"].size(), 1u) << answer->dump();
+    EXPECT_LT(Distance((*answer)["detections"][0]["center"], scene.center), kCenterTolerancePx)
+        << answer->dump();
+  }
+  const json& a = served["detections"][0]["corners"];
+  const json& b = offline["detections"][0]["corners"];
+  ASSERT_EQ(a.size(), b.size());
+  for (size_t i = 0; i < a.size(); ++i) {
+    EXPECT_LT(Distance(a[i], {b[i][0].get<double>(), b[i][1].get<double>()}), kModeAgreementPx);
+  }
+  for (const std::string& folder : {dir_ + "/exif", dir_ + "/exif-offline"}) {
+    const cv::Mat annotated = cv::imread(folder + "/0-rotated-exif.png", cv::IMREAD_COLOR);
+    ASSERT_EQ(annotated.size(), kSceneSize) << folder;
+    EXPECT_GT(DrawnShare(stored, annotated, scene.outline), kMinDrawnShare) << folder;
+  }
+}
+
 // The pose contract of issue 12, the same in every mode: "pose" holds exactly rotation (9),
 // translation_mm (3), reprojection_px and ambiguous, and is there only with a camera and a size.
 void ExpectPose(const json& detection, const cv::Matx33d& rotation, const cv::Vec3d& t,

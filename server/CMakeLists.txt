@@ -1,7 +1,7 @@
 # The identification server, in rooms: identification/ (engine, decoding, worker pool), store/
 # (template stores, synchronisation, registry), security/ (tokens, TLS files), observability/
 # (metrics, logs) make iamri_server_domain, which knows no gRPC; api/ (the gRPC adapter) with
-# security/'s gRPC credentials and the assembly here (server.cc, server_config.cc) make
+# security/'s gRPC credentials and the assembly here (server.cc, server_config.cc, identifier_config.cc) make
 # iamri_server; main.cc the iamri-server binary.
 find_package(SQLite3 REQUIRED)
 find_package(ZLIB REQUIRED)
@@ -58,6 +58,7 @@ add_library(iamri_server
   api/grpc_status.cc
   api/proto_convert.cc
   server.cc
+  identifier_config.cc
   server_config.cc
   security/tls_server_credentials.cc
 )

@@ -2,8 +2,10 @@
 // server process, flags override the file, and bad files stop the start naming the field.
 #include <gtest/gtest.h>
 
+#include <cstdlib>
 #include <fstream>
 #include <string>
+#include <vector>
 
 #include "iamri/client.h"
 #include "tests/client/test_support.h"
@@ -73,6 +75,34 @@ TEST(ServerConfig, IdentifierOptionsTakeEffectAndFlagsOverrideTheFile) {
             absl::StatusCode::kFailedPrecondition);
 }
 
+// Every options struct of core/ has its block, the ones added last included: a file setting each
+// to its default starts a server that identifies (the tables of server/identifier_config.cc also
+// check at each start that the proto and the structs agree).
+TEST(ServerConfig, EveryOptionsBlockHasItsFields) {
+  const std::string dir = MakeTempDir();
+  const std::string config = WriteConfig(dir, R"(
+    identifier {
+      refinement { border_px: 10 judge_visible_part: true occlusion_grid: 12 }
+      second_look { large_module_px: 240 large_module_min_score: 8 }
+      template_views { enabled: false tilts: [2.2, 3.4] azimuth_step_deg: 72 }
+      pose { ambiguity_ratio: 1.5 same_solution_deg: 1 refine_iterations: 20 }
+      lens { max_field_angle_deg: 70 outline_step_px: 6 max_round_trip_px: 0.5 }
+      module_pose { max_face_reprojection_px: 2 refine_iterations: 30 look_for_faces: true }
+    }
+  )");
+  absl::StatusOr<std::unique_ptr<ServerProcess>> server =
+      ServerProcess::Start(dir + "/data", 0, {"--config=" + config});
+  ASSERT_TRUE(server.ok()) << server.status();
+  std::unique_ptr<client::Client> client = ClientOf(**server);
+  ASSERT_NE(client, nullptr);
+  ASSERT_TRUE(client->RegisterTemplate(Box()).ok());
+  const Scene scene = MakeScene(Similarity(0.8, 15.0, 300.0, 250.0));
+  absl::StatusOr<IdentifyResult> result =
+      client->Identify(client::Frame::Pixels(scene.image), client::IdentifyOptions());
+  ASSERT_TRUE(result.ok()) << result.status();
+  EXPECT_EQ(result->detections.size(), 1u);
+}
+
 // split_frames from the file, and --split-frames over it; the start log says which, and both
 // identify.
 TEST(ServerConfig, SplitFramesFromTheFileAndTheFlag) {
@@ -111,6 +141,12 @@ TEST(ServerConfig, BadFilesStopTheStartNamingTheField) {
       {"identifier { matching { no_such_option: 1 } }", "no_such_option"},
       {"identifier { matching { max_distance: 999 } }", "identifier.matching"},
       {"identifier { ransac { inlier_threshold_px: -1 } }", "identifier.ransac"},
+      {"identifier { frame { pyramid { scale_factor: 0.5 } } }", "identifier.frame.pyramid"},
+      {"identifier { refinement { border_px: -1 } }",
+       "identifier.refinement: refinement.border_px"},
+      {"identifier { second_look { large_module_px: -1 } }", "second_look.large_module_px"},
+      {"identifier { pose { refine_iterations: -1 } }", "identifier.pose: pose.refine_iterations"},
+      {"identifier { template_views { tilts: 0.5 } }", "identifier.template_views"},
       {"workers: -3", "workers"},
       {"grace_period: \"soon\"", "grace_period"},
       {"preset: \"fastest\"", "preset"},

@@ -1,17 +1,18 @@
 // iamri-server: reads the configuration (--config FILE, protobuf text format of
 // iamri.v1.ServerConfig) and the flags into Server::Options, runs the server until SIGTERM or
 // SIGINT, then shuts it down gracefully; SIGHUP reads the TLS files and the tokens file again.
-// Flags may be spelled with dashes or underscores
-// (--data-dir or --data_dir); each flag given on the command line overrides the config field of
-// its name.
+// Flags may be spelled with dashes or underscores (--data-dir or --data_dir, one dash or two);
+// each flag given on the command line, in a --flagfile (one flag a line, names with
+// underscores: absl reads the file itself) or through --fromenv=NAME,... (the variable
+// FLAGS_NAME) overrides the config field of its name.
 #include <csignal>
 #include <cstdio>
 #include <string>
 #include <thread>
 #include <vector>
 
-#include "absl/container/flat_hash_set.h"
 #include "absl/flags/flag.h"
+#include "absl/flags/internal/parse.h"
 #include "absl/flags/parse.h"
 #include "absl/flags/reflection.h"
 #include "absl/flags/usage.h"
@@ -117,43 +118,34 @@ namespace {
 
 bool IsServerFlagFile(absl::string_view file) { return absl::EndsWith(file, "server/main.cc"); }
 
-// absl flags are identifiers: --data-dir becomes --data_dir.
+// absl flags are identifiers: --data-dir (or -data-dir) becomes --data_dir.
 std::vector<std::string> Underscored(int argc, char** argv) {
   std::vector<std::string> args(argv, argv + argc);
   for (std::string& arg : args) {
-    if (arg.rfind("--", 0) == 0) {
-      for (size_t i = 2; i < arg.size() && arg[i] != '='; ++i) {
-        if (arg[i] == '-') arg[i] = '_';
-      }
+    if (arg == "--") break;
+    if (arg.size() < 2 || arg[0] != '-') continue;
+    for (size_t i = arg[1] == '-' ? 2 : 1; i < arg.size() && arg[i] != '='; ++i) {
+      if (arg[i] == '-') arg[i] = '_';
     }
   }
   return args;
 }
 
-// Names of the flags on the command line ("--name", "--name=value", "--noname").
-absl::flat_hash_set<std::string> GivenFlags(const std::vector<std::string>& args) {
-  absl::flat_hash_set<std::string> given;
-  for (const std::string& arg : args) {
-    if (arg == "--") break;
-    if (arg.rfind("--", 0) != 0) continue;
-    const std::string name = arg.substr(2, arg.find('=') - 2);
-    given.insert(name);
-    if (absl::StartsWith(name, "no")) given.insert(name.substr(2));
-  }
-  return given;
+// True when the flag `name` was set by the parse: on the command line (--name, -name, --noname),
+// in a --flagfile or through --fromenv / --tryfromenv. (absl 20220623 answers this only in
+// flags_internal; the public CommandLineFlag does not say where a value came from.)
+bool GivenFlag(absl::string_view name) {
+  return absl::flags_internal::WasPresentOnCommandLine(name);
 }
 
-// The config file (if any) with every flag given on the command line written over it.
-absl::StatusOr<iamri::v1::ServerConfig> ConfigWithFlags(
-    const absl::flat_hash_set<std::string>& given) {
+// The config file (if any) with every flag given written over it.
+absl::StatusOr<iamri::v1::ServerConfig> ConfigWithFlags() {
   iamri::v1::ServerConfig config;
   if (!absl::GetFlag(FLAGS_config).empty()) {
     IAMRI_ASSIGN_OR_RETURN(config, iamri::server::ReadServerConfig(absl::GetFlag(FLAGS_config)));
   }
   for (const auto& [name, flag] : absl::GetAllFlags()) {
-    if (!IsServerFlagFile(flag->Filename()) || given.count(name) == 0 || name == "config") {
-      continue;
-    }
+    if (!IsServerFlagFile(flag->Filename()) || !GivenFlag(name) || name == "config") continue;
     absl::Status status = iamri::server::SetConfigField(name, flag->CurrentValue(), &config);
     // A flag that is no config field is applied by its own code.
     if (!status.ok() && !absl::IsNotFound(status)) return status;
@@ -188,7 +180,7 @@ int main(int argc, char** argv) {
   for (std::string& arg : args) arg_pointers.push_back(arg.data());
   absl::ParseCommandLine(static_cast<int>(arg_pointers.size()), arg_pointers.data());
 
-  absl::StatusOr<iamri::v1::ServerConfig> config = ConfigWithFlags(GivenFlags(args));
+  absl::StatusOr<iamri::v1::ServerConfig> config = ConfigWithFlags();
   absl::StatusOr<iamri::server::ServerSettings> settings =
       config.ok() ? iamri::server::ToServerSettings(*config) : config.status();
   if (!settings.ok()) {

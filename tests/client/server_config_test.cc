@@ -163,6 +163,35 @@ TEST(ServerConfig, BadFilesStopTheStartNamingTheField) {
   EXPECT_NE(missing.err.find("none.cfg"), std::string::npos) << missing.err;
 }
 
+// A flag from a --flagfile, from the environment (--fromenv) or spelled with one dash overrides
+// the config file like one on the command line (issue 36 row 8): the file's max_templates 0
+// alone stops the start, and the flag's 1 holds one template and refuses a second.
+TEST(ServerConfig, FlagsFromAFlagFileTheEnvironmentOrOneDashOverrideTheFile) {
+  const std::string dir = MakeTempDir();
+  const std::string config = WriteConfig(dir, "max_templates: 0\n");
+  const std::string flag_file = dir + "/server.flags";
+  std::ofstream(flag_file) << "--max_templates=1\n";
+  ASSERT_EQ(setenv("FLAGS_max_templates", "1", 1), 0);
+  const std::vector<std::string> ways[] = {
+      {"--flagfile=" + flag_file}, {"--fromenv=max_templates"}, {"-max-templates=1"}};
+  for (const std::vector<std::string>& way : ways) {
+    std::vector<std::string> flags = {"--config=" + config};
+    flags.insert(flags.end(), way.begin(), way.end());
+    absl::StatusOr<std::unique_ptr<ServerProcess>> server =
+        ServerProcess::Start(MakeTempDir() + "/data", 0, flags);
+    ASSERT_TRUE(server.ok()) << way[0] << ": " << server.status();
+    std::unique_ptr<client::Client> client = ClientOf(**server);
+    ASSERT_NE(client, nullptr);
+    EXPECT_TRUE(client->RegisterTemplate(Box()).ok()) << way[0];
+    client::TemplateSpec second = Box();
+    second.id = "box2";
+    EXPECT_EQ(client->RegisterTemplate(second).status().code(),
+              absl::StatusCode::kResourceExhausted)
+        << way[0];
+  }
+  unsetenv("FLAGS_max_templates");
+}
+
 TEST(ServerConfig, HelpListsTheServersFlags) {
   const CliResult help = RunServerBinary({"--help"});
   for (const char* flag : {"--config", "--port", "--data_dir", "--metrics_listen", "--log_format",

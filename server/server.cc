@@ -29,6 +29,7 @@
 #include "server/api/grpc_services.h"
 #include "server/identification/cpu_quota.h"
 #include "server/identification/identification_engine.h"
+#include "server/identification/stream_session.h"
 #include "server/observability/log.h"
 #include "server/observability/metrics.h"
 #include "server/observability/metrics_http_server.h"
@@ -270,7 +271,9 @@ absl::Status Server::StartWorkers(int workers) {
     g.log_lines_suppressed = rejection_log_->suppressed_total();
     return g;
   });
+  open_streams_ = std::make_unique<OpenStreams>();
   context_ = std::make_unique<ServiceContext>();
+  context_->open_streams = open_streams_.get();
   context_->registry = registry_.get();
   context_->engine = engine_.get();
   context_->pool = pool_.get();
@@ -436,6 +439,11 @@ absl::Status Server::Shutdown() {
     // themselves; the rest of the grace period carries the answers out.
     context_->stop_at_unix_ns.store(absl::GetCurrentTimeNanos() +
                                     absl::ToInt64Nanoseconds(options_.grace_period * 0.8));
+    // An open stream would wait for its client's next frame until gRPC cancels it at the end of
+    // the grace period: it ends now, with a status its client can act on.
+    open_streams_->EndAll(absl::UnavailableError(
+        "the server is shutting down: the stream ends here (frames not yet answered were not "
+        "identified); open a new one"));
     grpc_server_->Shutdown(std::chrono::system_clock::now() +
                            absl::ToChronoMilliseconds(options_.grace_period));
     grpc_server_->Wait();

@@ -34,6 +34,7 @@ class LogRateLimiter;
 class IdentificationServiceImpl;
 class Metrics;
 class MetricsHttpServer;
+class OpenStreams;
 class ReloadableTlsCredentials;
 class TokenFile;
 class TemplateRegistry;
@@ -143,9 +144,10 @@ class Server {
   Server(const Server&) = delete;
   Server& operator=(const Server&) = delete;
 
-  // Graceful stop: health NOT_SERVING, new calls refused, in-flight calls get grace_period to
-  // finish (then they are cancelled), workers drained, template sync and metrics endpoint
-  // stopped, store closed.
+  // Graceful stop: health NOT_SERVING, new calls refused, open streams ended at once (UNAVAILABLE,
+  // once the frames being identified are answered), in-flight calls get grace_period to finish
+  // (then they are cancelled), workers drained, template sync and metrics endpoint stopped,
+  // store closed.
   // Idempotent; returns the store's close status.
   absl::Status Shutdown();
 
@@ -190,6 +192,7 @@ class Server {
   std::unique_ptr<WorkerPool> pool_;
   std::unique_ptr<IdentificationEngine> engine_;
   std::unique_ptr<Metrics> metrics_;
+  std::unique_ptr<OpenStreams> open_streams_;
   std::unique_ptr<ServiceContext> context_;
   std::unique_ptr<TemplateServiceImpl> template_service_;
   std::unique_ptr<IdentificationServiceImpl> identification_service_;

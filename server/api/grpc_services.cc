@@ -57,6 +57,25 @@ absl::Status CheckCall(const ServiceContext* c, bool cancelled, SystemTime deadl
   return absl::OkStatus();
 }
 
+// A cancellation this close to the call's deadline is the deadline's: the client's deadline
+// started before the request reached the server (connection set-up and the network included),
+// so its client gives up a little before the server's copy of the deadline passes.
+constexpr absl::Duration kDeadlineSlack = absl::Seconds(1);
+
+// What the client of a call that gRPC cancelled saw: the server's shutdown (UNAVAILABLE), its
+// deadline, or its own cancellation (or it went away).
+absl::Status CancelledCallStatus(const ServiceContext* c, SystemTime deadline) {
+  const int64_t stop_at = c->stop_at_unix_ns.load(std::memory_order_relaxed);
+  if (stop_at != 0 && absl::GetCurrentTimeNanos() >= stop_at) {
+    return absl::UnavailableError("the server is shutting down; the call was cut at the end of "
+                                  "its grace period");
+  }
+  if (absl::FromChrono(deadline) - absl::Now() < kDeadlineSlack) {
+    return absl::DeadlineExceededError("the call's deadline passed");
+  }
+  return absl::CancelledError("the client cancelled the call or went away");
+}
+
 LogLevel LevelFor(absl::StatusCode code) {
   switch (code) {
     case absl::StatusCode::kOk:
@@ -326,12 +345,14 @@ class FrameStreamReactor final : public RawBidiReactor, private StreamTransport 
  public:
   FrameStreamReactor(const ServiceContext* c, grpc::CallbackServerContext* ctx, const char* method,
                      int max_in_flight, int read_ahead)
-      : log_(c, method, ctx, Role::kReader),
+      : c_(c),
+        ctx_(ctx),
+        log_(c, method, ctx, Role::kReader),
         session_(c->engine, c->pool, c->metrics,
                  StreamSession::Options{method, log_.request_id(), max_in_flight, read_ahead,
                                         kMaxQueuedAnswers},
-                 [c, deadline = ctx->deadline()] { return CheckCall(c, false, deadline); },
-                 this) {
+                 [c, deadline = ctx->deadline()] { return CheckCall(c, false, deadline); }, this,
+                 c->open_streams) {
     constructed_.store(true, std::memory_order_release);
     if (const absl::Status allowed = log_.allowed(); !allowed.ok()) {
       session_.Refuse(allowed);
@@ -371,6 +392,18 @@ class FrameStreamReactor final : public RawBidiReactor, private StreamTransport 
 
   void OnDone() override {
     SeeConstruction();
+    // Logged now, as the client saw it: a call cancelled before its status reached the client
+    // (its deadline, the client gone, the server's shutdown) ended for the client with that
+    // reason, whatever the session closed it with (a failed read looks like the client's
+    // half-close). gRPC knows that once the call is done.
+    if (closed_with_) {
+      const absl::Status status =
+          ctx_->IsCancelled() ? CancelledCallStatus(c_, ctx_->deadline()) : *closed_with_;
+      log_.Finish(status, LogFields()
+                              .Add("frames", summary_.frames)
+                              .Add("skipped", summary_.skipped)
+                              .Add("errors", summary_.errors));
+    }
     session_.OnClosed();
   }
 
@@ -390,16 +423,20 @@ class FrameStreamReactor final : public RawBidiReactor, private StreamTransport 
   }
 
   void Close(const absl::Status& status, const StreamSummary& summary) override {
-    log_.Finish(status, LogFields()
-                            .Add("frames", summary.frames)
-                            .Add("skipped", summary.skipped)
-                            .Add("errors", summary.errors));
+    closed_with_ = status;
+    summary_ = summary;
     this->Finish(ToGrpcStatus(status));
   }
 
   void Release() override { delete this; }
 
+  const ServiceContext* const c_;
+  grpc::CallbackServerContext* const ctx_;
   const CallLog log_;
+  // What Close finished the call with (written before Finish, read in OnDone, which gRPC calls
+  // after it).
+  std::optional<absl::Status> closed_with_;
+  StreamSummary summary_;
   // gRPC hands the reactor from the thread that constructed it to the threads that call it
   // back through synchronisation inside libgrpc, which ThreadSanitizer does not see (Debian's
   // gRPC is not built with it): every reaction first acquires what the constructor released,

@@ -27,6 +27,7 @@
 #include "iamri/v1/template_service.grpc.pb.h"
 #include "server/identification/frame_decoder.h"
 #include "server/identification/identification_engine.h"
+#include "server/identification/stream_session.h"
 #include "server/identification/worker_pool.h"
 #include "server/observability/log.h"
 #include "server/observability/metrics.h"
@@ -59,6 +60,8 @@ struct ServiceContext {
   int stream_read_ahead = 1;
   // BatchIdentify: frames of one batch in the pool at once.
   int batch_max_in_flight = 1;
+  // The open streams' sessions, which the server's shutdown ends at once.
+  OpenStreams* open_streams = nullptr;
   // Set by the server's shutdown (absl::GetCurrentTimeNanos; 0 until then): calls still running
   // at that time stop at their next check and answer UNAVAILABLE, before the grace period ends.
   std::atomic<int64_t> stop_at_unix_ns{0};

@@ -1,6 +1,7 @@
 #include "server/identification/stream_session.h"
 
 #include <utility>
+#include <vector>
 
 #include "absl/strings/str_cat.h"
 #include "server/observability/log.h"
@@ -9,17 +10,26 @@ namespace iamri::server {
 
 StreamSession::StreamSession(const IdentificationEngine* engine, WorkerPool* pool, Metrics* metrics,
                              Options options, iamri::ContinueCheck call_check,
-                             StreamTransport* transport)
+                             StreamTransport* transport, OpenStreams* open_streams)
     : engine_(engine),
       pool_(pool),
       metrics_(metrics),
       options_(std::move(options)),
       call_check_(std::move(call_check)),
-      transport_(transport) {}
+      transport_(transport),
+      open_streams_(open_streams) {}
 
 void StreamSession::Start() {
+  if (open_streams_ != nullptr) {
+    if (absl::Status ending = open_streams_->Add(this); !ending.ok()) {
+      Refuse(ending);
+      return;
+    }
+  }
   {
     absl::MutexLock lock(&mu_);
+    // Ended by OpenStreams::EndAll since it was added: closed already, nothing to read.
+    if (close_called_) return;
     reading_ = true;
   }
   transport_->ReadNext();
@@ -94,6 +104,26 @@ void StreamSession::OnCancel() {
 
 void StreamSession::OnClosed() {
   Update([&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { closed_ = true; });
+}
+
+bool StreamSession::Hold() {
+  absl::MutexLock lock(&mu_);
+  if (released_) return false;
+  ++held_;
+  return true;
+}
+
+void StreamSession::Stop(const absl::Status& why) {
+  Update([&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    --held_;
+    if (close_called_) return;
+    EndReading(why);
+    for (Pending& pending : pending_) {
+      metrics_->RecordFrame(options_.method, why.code(), 0.0, 0);
+      Answer(StreamAnswer{pending.frame.frame_id, false, why});
+    }
+    pending_.clear();
+  });
 }
 
 void StreamSession::Update(const std::function<void()>& change) {
@@ -180,7 +210,8 @@ bool StreamSession::WantsFrame() const {
 StreamSession::Actions StreamSession::Pump() {
   Actions actions;
   if (close_called_) {
-    actions.release = !released_ && closed_ && in_flight_ == 0 && background_ == 0;
+    actions.release =
+        !released_ && closed_ && in_flight_ == 0 && background_ == 0 && held_ == 0;
     released_ = released_ || actions.release;
     return actions;
   }
@@ -216,6 +247,7 @@ StreamSession::Actions StreamSession::Pump() {
 void StreamSession::Run(Actions actions) {
   while (true) {
     if (actions.release) {
+      if (open_streams_ != nullptr) open_streams_->Remove(this);
       transport_->Release();  // Last: the session may be destroyed.
       return;
     }
@@ -311,6 +343,32 @@ void StreamSession::OnJobDone(std::optional<StreamAnswer> answer) {
       --background_;
     }
   });
+}
+
+void OpenStreams::EndAll(const absl::Status& why) {
+  std::vector<StreamSession*> held;
+  {
+    absl::MutexLock lock(&mu_);
+    ending_ = why;
+    for (StreamSession* session : sessions_) {
+      // A session being released is removed and destroyed once this lock is free: not touched.
+      if (session->Hold()) held.push_back(session);
+    }
+  }
+  // Outside the lock: a stopped session may be released at once, which removes it.
+  for (StreamSession* session : held) session->Stop(why);
+}
+
+absl::Status OpenStreams::Add(StreamSession* session) {
+  absl::MutexLock lock(&mu_);
+  if (!ending_.ok()) return ending_;
+  sessions_.insert(session);
+  return absl::OkStatus();
+}
+
+void OpenStreams::Remove(StreamSession* session) {
+  absl::MutexLock lock(&mu_);
+  sessions_.erase(session);
 }
 
 }  // namespace iamri::server

@@ -29,6 +29,7 @@
 #include <vector>
 
 #include "absl/base/thread_annotations.h"
+#include "absl/container/flat_hash_set.h"
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "absl/synchronization/mutex.h"
@@ -98,6 +99,8 @@ class StreamTransport {
   virtual void Release() = 0;
 };
 
+class OpenStreams;
+
 class StreamSession {
  public:
   struct Options {
@@ -114,13 +117,17 @@ class StreamSession {
 
   // `engine`, `pool`, `metrics` and `transport` must outlive the session. `call_check` says
   // whether the call may go on (deadline, server shutdown); the session adds its cancellation.
+  // `open_streams` (may be null) holds the session from Start() until its release, so that a
+  // shutdown can end it (OpenStreams::EndAll).
   StreamSession(const IdentificationEngine* engine, WorkerPool* pool, Metrics* metrics,
-                Options options, iamri::ContinueCheck call_check, StreamTransport* transport);
+                Options options, iamri::ContinueCheck call_check, StreamTransport* transport,
+                OpenStreams* open_streams = nullptr);
 
   StreamSession(const StreamSession&) = delete;
   StreamSession& operator=(const StreamSession&) = delete;
 
-  // Starts reading.
+  // Starts reading; when the open streams are being ended, ends the stream at once with
+  // their reason instead.
   void Start();
   // Ends the stream at once with `status` (a refused call), reading nothing.
   void Refuse(const absl::Status& status);
@@ -140,6 +147,8 @@ class StreamSession {
   void OnClosed();
 
  private:
+  friend class OpenStreams;
+
   struct Pending {
     StreamFrame frame;
     Clock::time_point received;
@@ -172,6 +181,11 @@ class StreamSession {
   StreamAnswer Identify(const Pending& pending);
   void Defer(const iamri::IdentifyOptions& options, const Targets& targets);
   void OnJobDone(std::optional<StreamAnswer> answer);
+  // OpenStreams::EndAll: Hold() keeps the session from being released (false: it is being
+  // released already); Stop() ends it with `why` like OnUnreadable, frames read and not yet
+  // started answered with `why`, and lets it go (the hold's end).
+  bool Hold();
+  void Stop(const absl::Status& why);
 
   const IdentificationEngine* const engine_;
   WorkerPool* const pool_;
@@ -179,6 +193,7 @@ class StreamSession {
   const Options options_;
   const iamri::ContinueCheck call_check_;
   StreamTransport* const transport_;
+  OpenStreams* const open_streams_;
   std::atomic<bool> cancelled_{false};
 
   absl::Mutex mu_;
@@ -193,6 +208,8 @@ class StreamSession {
   // Jobs of the session in the pool: frames being identified, and deferred whole frames.
   int in_flight_ ABSL_GUARDED_BY(mu_) = 0;
   int background_ ABSL_GUARDED_BY(mu_) = 0;
+  // Holds of OpenStreams::EndAll, which keep the session from being released.
+  int held_ ABSL_GUARDED_BY(mu_) = 0;
   std::deque<Pending> pending_ ABSL_GUARDED_BY(mu_);
   std::deque<StreamAnswer> answers_ ABSL_GUARDED_BY(mu_);  // Front is being sent.
   // Why reading ended early; the stream's status once all is answered.
@@ -209,6 +226,29 @@ class StreamSession {
   // up to max_in_flight). The tracker's deferred whole frames run beside it (the Tracker is
   // thread-safe for that).
   absl::Mutex tracker_mu_;
+};
+
+// The sessions of a server's open streams, so that its shutdown ends them at once (an open
+// stream would otherwise wait for its client's next frame until the grace period is over).
+//
+// Thread-safety: thread-safe. Lock order: this object's lock, then a session's.
+class OpenStreams {
+ public:
+  // Every open session, and every session started from now on, ends with `why` (the stream's
+  // status, e.g. UNAVAILABLE): reading stops, the frames being identified are answered (they
+  // stop at their next check once the call's own check says so), frames read and not started
+  // are answered `why`.
+  void EndAll(const absl::Status& why);
+
+ private:
+  friend class StreamSession;
+  // OK, or the reason the open streams are being ended (the session ends at once).
+  absl::Status Add(StreamSession* session);
+  void Remove(StreamSession* session);
+
+  absl::Mutex mu_;
+  absl::flat_hash_set<StreamSession*> sessions_ ABSL_GUARDED_BY(mu_);
+  absl::Status ending_ ABSL_GUARDED_BY(mu_);
 };
 
 }  // namespace iamri::server

@@ -75,10 +75,11 @@ add_test(NAME server_malformed_requests
 set_tests_properties(server_malformed_requests PROPERTIES TIMEOUT 120 LABELS server)
 
 # Hostile peers (issue 38): descriptor exhaustion under a descriptor limit, floods of rejected
-# calls, idle connections to the metrics endpoint, reflection off; real iamri-server processes.
+# calls, idle connections to the metrics endpoint, reflection off, open streams at SIGTERM; real
+# iamri-server processes.
 add_test(NAME server_hostile_peers
   COMMAND ${IAMRI_SYSTEM_PYTHON} "${CMAKE_CURRENT_SOURCE_DIR}/hostile_peers_test.py"
-    --server $<TARGET_FILE:iamri-server>)
+    --server $<TARGET_FILE:iamri-server> --stubs "${python_out}")
 # Its own label: it asserts recovery within a second, which the sanitizer builds (label server)
 # need not keep; the guard itself runs under them in every server suite.
 set_tests_properties(server_hostile_peers PROPERTIES TIMEOUT 180 LABELS hostile)

@@ -10,15 +10,21 @@
 - the metrics endpoint answers a scrape while 50 idle connections are open to it;
 - --reflection=false serves no reflection; tokens over plaintext on a non-loopback address are
   warned about;
-- what libraries write to stderr (gRPC at debug verbosity here) is in the log's format.
+- what libraries write to stderr (gRPC at debug verbosity here) is in the log's format;
+- SIGTERM with open IdentifyStreams (one idle, one with a 4K frame sent just before): both end
+  at once UNAVAILABLE (not when the grace period is over), the frame answered first, the process
+  gone soon after, each stream logged with the code its client saw; a stream that ends on its
+  deadline is logged DEADLINE_EXCEEDED, one its client cancels CANCELLED.
 
 Each check prints its figure. Run by ctest (tests/server/CMakeLists.txt)."""
 import argparse
+import json
 import os
 import re
 import resource
 import socket
 import shutil
+import signal
 import sys
 import tempfile
 import threading
@@ -259,6 +265,145 @@ def check_library_output_in_log_format(binary):
     assert not foreign, foreign[:5]
 
 
+IDENTIFY_STREAM = "/iamri.v1.IdentificationService/IdentifyStream"
+
+
+class OpenStream:
+    """An IdentifyStream whose requests are sent when given (send) and whose answers are
+    collected on a thread; `ended` is set with `code` and `request_id` once the call is over."""
+
+    def __init__(self, channel, timeout=60):
+        self._requests = []
+        self._more = threading.Condition()
+        self._closed = False
+        self.answers = []
+        self.code = self.details = self.request_id = None
+        self.ended = threading.Event()
+        self.ended_at = None
+        self._call = channel.stream_stream(IDENTIFY_STREAM)(self._iterate(), timeout=timeout)
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def send(self, request):
+        with self._more:
+            self._requests.append(request)
+            self._more.notify()
+
+    def close(self):
+        with self._more:
+            self._closed = True
+            self._more.notify()
+
+    def cancel(self):
+        self._call.cancel()
+
+    def _iterate(self):
+        while True:
+            with self._more:
+                while not self._requests and not self._closed:
+                    self._more.wait()
+                if not self._requests:
+                    return
+                request = self._requests.pop(0)
+            yield request
+
+    def _read(self):
+        try:
+            for answer in self._call:
+                self.answers.append(answer)
+            self.code = grpc.StatusCode.OK
+        except grpc.RpcError as error:
+            self.code, self.details = error.code(), error.details()
+        self.ended_at = time.monotonic()
+        ids = [v for k, v in (self._call.trailing_metadata() or ()) if k == "x-request-id"]
+        self.request_id = ids[0] if ids else None
+        self.close()
+        self.ended.set()
+
+
+def logged_code(server, request_id):
+    """The code of the call log line (--log-format=json) of `request_id`; waits up to 10 s."""
+    for _ in range(100):
+        for line in server.log_lines():
+            if line.startswith("{") and request_id in line:
+                fields = json.loads(line)
+                if fields.get("message") == "rpc" and fields.get("request_id") == request_id:
+                    return fields["code"]
+        time.sleep(0.1)
+    return None
+
+
+def check_streams_at_shutdown(binary, stubs):
+    sys.path.insert(0, stubs)
+    from iamri.v1 import frame_pb2, identification_service_pb2 as ident_pb2
+    width, height = 3840, 2160
+    frame = frame_pb2.Image(raw=frame_pb2.RawImage(
+        width=width, height=height, format=frame_pb2.PIXEL_FORMAT_GRAY8,
+        data=os.urandom(width * height)))
+    grace = 10.0
+    server = ServerProcess(binary, ["--log-format=json", "--grace-period=%gs" % grace])
+    try:
+        idle = OpenStream(channel_to(server.address))
+        busy = OpenStream(channel_to(server.address))
+        time.sleep(0.5)
+        busy.send(ident_pb2.IdentifyStreamRequest(frame_id=1, frame=frame).SerializeToString())
+        time.sleep(0.5)  # read, and being identified (or answered already)
+        signalled = time.monotonic()
+        os.kill(server.pid, signal.SIGTERM)
+        idle.ended.wait(grace + 5)
+        busy.ended.wait(grace + 5)
+        status = server._process.wait(timeout=grace + 30)
+        exited = time.monotonic() - signalled
+    finally:
+        status = server.stop()
+    ended = [(s.ended_at - signalled) * 1000 if s.ended_at else None for s in (idle, busy)]
+    codes = [logged_code(server, s.request_id) if s.request_id else None for s in (idle, busy)]
+    print("SIGTERM with 2 open streams (grace %.0f s): ended after %s ms, %s (%r); the busy one "
+          "answered %d frame(s) first; logged %s; exit status %d after %.0f ms"
+          % (grace, ", ".join("never" if e is None else "%.0f" % e for e in ended),
+             "/".join(str(s.code) for s in (idle, busy)), idle.details, len(busy.answers),
+             "/".join(str(c) for c in codes), status, exited * 1000))
+    for stream, code, ms in zip((idle, busy), codes, ended):
+        assert stream.code == grpc.StatusCode.UNAVAILABLE, (stream.code, stream.details)
+        assert "shutting down" in stream.details, stream.details
+        assert code == "UNAVAILABLE", code
+        # Before, the streams were cut when the grace period was over.
+        assert ms is not None and ms < grace * 1000 / 2, ms
+    assert len(busy.answers) == 1, len(busy.answers)
+    assert status == 0, status
+    assert exited < grace / 2, exited
+
+    with ServerProcess(binary, ["--log-format=json"]) as server:
+        # Neither call gets metadata back (nothing was sent on them): their lines are found by
+        # method, one call at a time.
+        expired = OpenStream(channel_to(server.address), timeout=0.3)
+        expired.ended.wait(10)
+        expired_code = stream_codes(server, 1)
+        cancelled = OpenStream(channel_to(server.address))
+        time.sleep(0.5)
+        cancelled.cancel()
+        cancelled.ended.wait(10)
+        cancelled_code = stream_codes(server, 2)[1:]
+    print("stream with a 300 ms deadline: client %s, logged %s; a stream its client cancels "
+          "after 500 ms (deadline 60 s): client %s, logged %s"
+          % (expired.code, expired_code, cancelled.code, cancelled_code))
+    assert expired.code == grpc.StatusCode.DEADLINE_EXCEEDED, expired.code
+    assert expired_code == ["DEADLINE_EXCEEDED"], expired_code
+    assert cancelled.code == grpc.StatusCode.CANCELLED, cancelled.code
+    assert cancelled_code == ["CANCELLED"], cancelled_code
+
+
+def stream_codes(server, count):
+    """The codes of the IdentifyStream log lines, once there are `count` (up to 10 s)."""
+    for _ in range(100):
+        lines = [json.loads(l) for l in server.log_lines() if l.startswith("{")]
+        codes = [l["code"] for l in lines
+                 if l.get("message") == "rpc" and l.get("method") == "IdentifyStream"]
+        if len(codes) >= count:
+            return codes
+        time.sleep(0.1)
+    return codes
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--server", required=True)
@@ -276,6 +421,7 @@ def main():
         ("metrics_idle", lambda: check_metrics_with_idle_connections(args.server)),
         ("reflection_plaintext", lambda: check_reflection_and_plaintext_tokens(args.server, work)),
         ("library_output", lambda: check_library_output_in_log_format(args.server)),
+        ("streams_at_shutdown", lambda: check_streams_at_shutdown(args.server, args.stubs)),
     ]
     failed = 0
     for name, check in checks:

@@ -30,6 +30,8 @@ struct Message {
   uint64_t frame_id = 0;
   std::shared_ptr<const std::string> png;
   bool unreadable = false;
+  // The client sends nothing more and keeps the stream open: this read never ends.
+  bool silent = false;
 };
 
 // The client's side of a stream, with its own "network" thread: every operation the session
@@ -50,6 +52,7 @@ class LoopbackTransport final : public StreamTransport {
       }
       const Message& message = script_[next_++];
       if (next_ == script_.size()) SetFlag(&all_read_);
+      if (message.silent) return;
       if (message.unreadable) {
         session_->OnUnreadable(absl::InvalidArgumentError("not a frame"));
         return;
@@ -202,7 +205,7 @@ class StreamSessionTest : public ::testing::Test {
   void RunStream(LoopbackTransport* transport, StreamSession::Options options,
                  iamri::ContinueCheck call_check) {
     StreamSession session(engine_.get(), pool_.get(), &metrics_, std::move(options),
-                          std::move(call_check), transport);
+                          std::move(call_check), transport, &open_streams_);
     transport->set_session(&session);
     session.Start();
     EXPECT_TRUE(transport->WaitForRelease(absl::Minutes(2)));
@@ -216,6 +219,7 @@ class StreamSessionTest : public ::testing::Test {
   std::unique_ptr<IdentificationEngine> engine_;
   Metrics metrics_{[] { return Metrics::Gauges(); }};
   std::unique_ptr<WorkerPool> pool_;
+  OpenStreams open_streams_;
 };
 
 StreamSession::Options SessionOptions(int max_in_flight, int read_ahead) {
@@ -397,6 +401,33 @@ TEST_F(StreamSessionTest, ARefusedCallReadsNothing) {
   EXPECT_EQ(transport.status().code(), absl::StatusCode::kUnauthenticated);
   EXPECT_TRUE(transport.answers().empty());
   EXPECT_EQ(transport.summary().frames, 0);
+}
+
+// Row 8 of issue 38: the server's shutdown ends an open stream whose client sends nothing more
+// (its read would wait until gRPC cancels the call); the frame read before is answered, and a
+// stream started afterwards is ended at once.
+TEST_F(StreamSessionTest, EndAllEndsAnOpenStreamAndTheStreamsStartedAfter) {
+  StartPool(1);
+  Message silent;
+  silent.silent = true;
+  LoopbackTransport transport({{1, Frame(0)}, silent}, StreamSettings());
+  StreamSession session(engine_.get(), pool_.get(), &metrics_, SessionOptions(1, 0), {},
+                        &transport, &open_streams_);
+  transport.set_session(&session);
+  session.Start();
+  ASSERT_TRUE(transport.WaitUntilAllRead(absl::Minutes(1)));
+  open_streams_.EndAll(absl::UnavailableError("shutting down"));
+  EXPECT_TRUE(transport.WaitForRelease(absl::Minutes(1)));
+  transport.Stop();
+  EXPECT_EQ(transport.status().code(), absl::StatusCode::kUnavailable) << transport.status();
+  ASSERT_EQ(transport.answers().size(), 1u);
+  EXPECT_EQ(transport.answers()[0].frame_id, 1u);
+
+  LoopbackTransport later({{2, Frame(0)}}, StreamSettings());
+  RunStream(&later, SessionOptions(1, 0), {});
+  EXPECT_EQ(later.status().code(), absl::StatusCode::kUnavailable) << later.status();
+  EXPECT_TRUE(later.answers().empty());
+  EXPECT_EQ(later.summary().frames, 0);
 }
 
 }  // namespace

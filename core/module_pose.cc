@@ -82,6 +82,11 @@ Pose CandidatePose(const Candidate& c) {
 }  // namespace
 
 absl::Status ModulePoseOptions::Validate() const {
+  if (!(realign_high_pass_sigma_px > 0.0)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("module_pose.realign_high_pass_sigma_px must be > 0, got ",
+                     realign_high_pass_sigma_px));
+  }
   if (!(max_face_reprojection_px > 0.0)) {
     return absl::InvalidArgumentError(absl::StrCat(
         "module_pose.max_face_reprojection_px must be > 0, got ", max_face_reprojection_px));
@@ -103,7 +108,8 @@ absl::StatusOr<ModulePoseEstimator> ModulePoseEstimator::Create(const ModulePose
   return ModulePoseEstimator(options, pose_options, camera, *std::move(face_poses));
 }
 
-absl::StatusOr<ModuleFit> ModulePoseEstimator::Fit(absl::Span<const FaceView> faces) const {
+absl::StatusOr<ModuleFit> ModulePoseEstimator::Fit(absl::Span<const FaceView> faces,
+                                                   absl::Span<const RigidTransform> starts) const {
   if (faces.empty()) return absl::InvalidArgumentError("a module pose needs a face");
   for (const FaceView& face : faces) {
     if (face.points.fit_object.size() < 4) {
@@ -129,7 +135,7 @@ absl::StatusOr<ModuleFit> ModulePoseEstimator::Fit(absl::Span<const FaceView> fa
     }
     const cv::TermCriteria criteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS,
                                     options_.refine_iterations, 1e-10);
-    std::vector<Candidate> candidates;
+    std::vector<RigidTransform> all_starts;
     for (const FaceView& face : faces) {
       std::vector<cv::Mat> rvecs, tvecs;
       const int found = cv::solvePnPGeneric(face.points.fit_object, face.points.fit_image, k,
@@ -137,18 +143,23 @@ absl::StatusOr<ModuleFit> ModulePoseEstimator::Fit(absl::Span<const FaceView> fa
       for (int i = 0; i < found; ++i) {
         // Face frame -> camera, then module -> camera through the placement's inverse.
         const RigidTransform face_pose = ToTransform({rvecs[i], tvecs[i]});
-        Candidate c{ToMotion(Compose(face_pose, Inverse(face.placement))), 0.0, 0.0};
-        if (options_.refine_iterations > 0) {
-          cv::solvePnPRefineLM(fit_object, fit_image, k, distortion, c.motion.rvec, c.motion.tvec,
-                               criteria);
-        }
-        c.fit_rms = std::sqrt(SquaredError(fit_object, fit_image, k, distortion, c.motion) /
-                              static_cast<double>(fit_object.size()));
-        c.measured_rms =
-            std::sqrt(SquaredError(measured_object, measured_image, k, distortion, c.motion) /
-                      static_cast<double>(measured_object.size()));
-        candidates.push_back(std::move(c));
+        all_starts.push_back(Compose(face_pose, Inverse(face.placement)));
       }
+    }
+    all_starts.insert(all_starts.end(), starts.begin(), starts.end());
+    std::vector<Candidate> candidates;
+    for (const RigidTransform& start : all_starts) {
+      Candidate c{ToMotion(start), 0.0, 0.0};
+      if (options_.refine_iterations > 0) {
+        cv::solvePnPRefineLM(fit_object, fit_image, k, distortion, c.motion.rvec, c.motion.tvec,
+                             criteria);
+      }
+      c.fit_rms = std::sqrt(SquaredError(fit_object, fit_image, k, distortion, c.motion) /
+                            static_cast<double>(fit_object.size()));
+      c.measured_rms =
+          std::sqrt(SquaredError(measured_object, measured_image, k, distortion, c.motion) /
+                    static_cast<double>(measured_object.size()));
+      candidates.push_back(std::move(c));
     }
     if (candidates.empty()) return absl::InternalError("module pose: planar PnP found no pose");
     std::sort(candidates.begin(), candidates.end(),
@@ -206,6 +217,23 @@ PoseCorrespondences FacePoints(const Detection& detection, const Template& t) {
   return points;
 }
 
+// `detection` of template `t` realigned on search.frame (ModulePoseOptions::realign_faces), its
+// outline, centre and pose following; unchanged when the alignment fails.
+void Realign(const Template& t, const ModuleSearch& search, Detection* detection) {
+  RefinementOptions options = search.refinement;
+  options.gauss_filter_size = 1;
+  options.coarse_levels = 0;
+  options.high_pass_sigma_px = search.estimator->options().realign_high_pass_sigma_px;
+  absl::StatusOr<Refinement> refined =
+      RefineHomography(t.pyramid, t.outline, search.frame, detection->homography, options);
+  if (!refined.ok()) return;
+  detection->homography = refined->homography;
+  detection->outline = MapPoints(detection->homography, t.outline);
+  detection->center = PolygonCentroid(detection->outline);
+  absl::StatusOr<Pose> own = search.estimator->face_poses().Estimate(*detection, t);
+  if (own.ok()) detection->pose = *own;
+}
+
 // A module instance being assembled: its faces (indices into the module's faces), their
 // detections (indices into the detections) and its fit.
 struct Instance {
@@ -215,22 +243,28 @@ struct Instance {
   int inliers = 0;
 };
 
-// The joint fit of `faces` seen by `detection_indices` (parallel); nullopt when it fails or
-// some face is not explained within the options' bound.
-std::optional<ModuleFit> FitInstance(const ModulePoseEstimator& estimator, const Module& module,
+// The joint fit of `faces` seen by `detection_indices` (parallel), by search.estimator from the
+// search's predictions of `module` as well; nullopt when it fails or some face is not explained
+// within the options' bound.
+std::optional<ModuleFit> FitInstance(const Module& module,
                                      const std::vector<const Template*>& face_templates,
                                      const std::vector<int>& faces,
                                      const std::vector<int>& detection_indices,
-                                     const std::vector<Detection>& detections) {
+                                     const std::vector<Detection>& detections,
+                                     const ModuleSearch& search) {
   std::vector<FaceView> views;
   for (size_t i = 0; i < faces.size(); ++i) {
     views.push_back({module.faces[faces[i]].placement,
                      FacePoints(detections[detection_indices[i]], *face_templates[faces[i]])});
   }
-  absl::StatusOr<ModuleFit> fit = estimator.Fit(views);
+  std::vector<RigidTransform> starts;
+  for (const ModulePrediction& p : search.predictions) {
+    if (p.module_id == module.id) starts.push_back(p.pose);
+  }
+  absl::StatusOr<ModuleFit> fit = search.estimator->Fit(views, starts);
   if (!fit.ok()) return std::nullopt;
   for (double rms : fit->face_fit_rms) {
-    if (!(rms <= estimator.options().max_face_reprojection_px)) return std::nullopt;
+    if (!(rms <= search.estimator->options().max_face_reprojection_px)) return std::nullopt;
   }
   return *std::move(fit);
 }
@@ -268,7 +302,7 @@ std::vector<Instance> Assemble(const Module& module,
       faces.push_back(face);
       indices.push_back(detection);
       std::optional<ModuleFit> fit =
-          FitInstance(*search.estimator, module, face_templates, faces, indices, detections);
+          FitInstance(module, face_templates, faces, indices, detections, search);
       if (fit && (!best_fit || fit->pose.reprojection_px < best_fit->pose.reprojection_px)) {
         best = static_cast<int>(i);
         best_fit = std::move(fit);
@@ -284,7 +318,7 @@ std::vector<Instance> Assemble(const Module& module,
     }
     if (static_cast<int>(instances.size()) >= search.max_instances) continue;
     std::optional<ModuleFit> fit =
-        FitInstance(*search.estimator, module, face_templates, {face}, {detection}, detections);
+        FitInstance(module, face_templates, {face}, {detection}, detections, search);
     if (!fit) continue;
     instances.push_back({{face}, {detection}, std::move(fit), inliers});
   }
@@ -376,8 +410,8 @@ void Look(const Module& module, const std::vector<const Template*>& face_templat
     grown.detections.push_back(static_cast<int>(detections->size()));
     detections->push_back(std::move(detection));
   }
-  grown.fit = FitInstance(*search.estimator, module, face_templates, grown.faces, grown.detections,
-                          *detections);
+  grown.fit =
+      FitInstance(module, face_templates, grown.faces, grown.detections, *detections, search);
   if (grown.fit) *instance = std::move(grown);
 }
 
@@ -391,8 +425,10 @@ std::vector<ModuleDetection> FindModules(absl::Span<const std::shared_ptr<const 
   if (others != nullptr) others->clear();
   std::vector<ModuleDetection> found;
   std::vector<bool> taken(detections->size(), false);
-  const bool look = search.estimator != nullptr && search.estimator->options().look_for_faces &&
-                    search.refinement.enabled && !search.frame.empty();
+  const bool can_align =
+      search.estimator != nullptr && search.refinement.enabled && !search.frame.empty();
+  const bool look = can_align && search.estimator->options().look_for_faces;
+  const bool realign = can_align && search.estimator->options().realign_faces;
   for (const std::shared_ptr<const Module>& module : modules) {
     if (module == nullptr) continue;
     // Each face's template (null when not given, or, for a pose, without a physical size).
@@ -412,6 +448,11 @@ std::vector<ModuleDetection> FindModules(absl::Span<const std::shared_ptr<const 
             (*detections)[d].template_id == module->faces[f].template_id) {
           candidates.emplace_back(static_cast<int>(f), static_cast<int>(d));
         }
+      }
+    }
+    if (realign) {
+      for (const auto& [face, detection] : candidates) {
+        Realign(*face_templates[face], search, &(*detections)[detection]);
       }
     }
     std::stable_sort(candidates.begin(), candidates.end(), [&](const auto& a, const auto& b) {
@@ -471,7 +512,8 @@ absl::Status AddModules(const IdentifyOptions& identify_options, const ModulePos
                         const PoseOptions& pose_options, int max_instances, const cv::Mat& frame,
                         const RefinementOptions& refinement,
                         absl::Span<const Template* const> templates, IdentifyResult* result,
-                        std::vector<std::optional<Pose>>* others) {
+                        std::vector<std::optional<Pose>>* others,
+                        std::vector<ModulePrediction> predictions) {
   if (identify_options.modules.empty()) return absl::OkStatus();
   if (absl::Status status = ValidateModuleOptions(identify_options); !status.ok()) return status;
   std::optional<ModulePoseEstimator> estimator;
@@ -486,6 +528,7 @@ absl::Status AddModules(const IdentifyOptions& identify_options, const ModulePos
   search.max_instances = max_instances;
   search.frame = frame;
   search.refinement = refinement;
+  search.predictions = std::move(predictions);
   result->modules =
       FindModules(identify_options.modules, templates, search, &result->detections, others);
   if (identify_options.camera_mount) AddGuidance(*identify_options.camera_mount, &result->modules);

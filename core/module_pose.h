@@ -7,6 +7,9 @@
 //   2. each start refined by Levenberg-Marquardt (cv::solvePnPRefineLM) on all the faces' points
 //      at once: with two faces or more the points are not coplanar, and the wrong planar
 //      solution of one face does not explain the other;
+//   2b. in a stream, each pose the stream predicts for the module (its track's branches,
+//      core/tracker.h) is a start too: a near-frontal face's two planar solutions are two
+//      shallow minima, and the IPPE starts may both fall into one of them;
 //   3. the refined start with the lowest RMS error on the fitted points is the pose; it is
 //      ambiguous when another, rotated by more than PoseOptions::same_solution_deg, explains the
 //      measured points about as well (PoseOptions::ambiguity_ratio, the rule of core/pose.h).
@@ -22,6 +25,7 @@
 #include <memory>
 #include <opencv2/core.hpp>
 #include <optional>
+#include <string>
 #include <utility>
 #include <vector>
 
@@ -54,6 +58,18 @@ struct ModulePoseOptions {
   bool look_for_faces = true;
   double look_max_incidence_deg = 80.0;
   double look_min_width_px = 32.0;
+  // Before the fit, each face detection's homography is aligned once more by the photometric
+  // refinement, from where the detection left it, without the Gaussian pre-filter and the
+  // coarser passes (RefinementOptions::gauss_filter_size 1, coarse_levels 0) and with a
+  // narrower high-pass (realign_high_pass_sigma_px instead of high_pass_sigma_px). The
+  // detection's filters widen the basin of its alignment and keep light gradients out, but,
+  // taken on the frame, they reach across a small face's outline and mix the background into
+  // its border: a face 100 px wide then comes out tilted by degrees (its perspective is a
+  // fraction of a pixel), often as its other planar solution. Started from a converged
+  // alignment, the realignment needs no wide basin, and light hardly varies over the narrower
+  // high-pass. A face keeps its detection's homography when the realignment fails.
+  bool realign_faces = true;
+  double realign_high_pass_sigma_px = 2.0;
 
   absl::Status Validate() const;
 };
@@ -81,8 +97,10 @@ class ModulePoseEstimator {
                                                     const PoseOptions& pose_options,
                                                     const CameraIntrinsics& camera);
 
-  // The module pose fitted to `faces` (at least one). Internal when OpenCV finds no solution.
-  absl::StatusOr<ModuleFit> Fit(absl::Span<const FaceView> faces) const;
+  // The module pose fitted to `faces` (at least one), from the IPPE starts of each face and
+  // `starts` (module frame -> camera frame). Internal when OpenCV finds no solution.
+  absl::StatusOr<ModuleFit> Fit(absl::Span<const FaceView> faces,
+                                absl::Span<const RigidTransform> starts = {}) const;
 
   const ModulePoseOptions& options() const { return options_; }
   const CameraIntrinsics& camera() const { return camera_; }
@@ -103,6 +121,12 @@ class ModulePoseEstimator {
   PoseEstimator face_poses_;
 };
 
+// Where a stream expects a module in this frame (core/tracker.h): one start of its fit.
+struct ModulePrediction {
+  std::string module_id;
+  RigidTransform pose;  // Module frame -> camera frame.
+};
+
 // What FindModules works with beside the detections.
 struct ModuleSearch {
   // With a camera: the instances are told apart and posed. Null: no poses.
@@ -112,11 +136,14 @@ struct ModuleSearch {
   // disabled refinement looks for no face.
   cv::Mat frame;
   RefinementOptions refinement;
+  // Extra starts of the fits (a stream's predictions); a module without any has none.
+  std::vector<ModulePrediction> predictions;
 };
 
 // Moves the detections of the faces of `modules` (templates found by id among `templates`)
 // out of `detections` into module detections, per module in the given order, most inliers
-// first. With an estimator the face detections are grouped into at most max_instances
+// first; with an estimator, a frame and the refinement enabled, each face detection realigned
+// first (ModulePoseOptions::realign_faces; its own pose then follows the new homography). With an estimator the face detections are grouped into at most max_instances
 // instances by their joint fit, each instance gets the faces its module look finds and its
 // module_pose (a face detection that joins no instance and finds no room for its own stays in
 // `detections`); without, each module seen gets one detection of the best detection of each
@@ -132,13 +159,14 @@ std::vector<ModuleDetection> FindModules(absl::Span<const std::shared_ptr<const 
 // IdentifyOptions::modules found among `result`'s detections (FindModules, with a pose when
 // IdentifyOptions::camera is set and with guidance when camera_mount is too, core/guidance.h),
 // into result->modules. InvalidArgument for an invalid module or mount, or bad options.
-// `frame` and `refinement` as in ModuleSearch. `others` (optional) receives per module
-// detection its pose's other planar solution (ModuleFit::other), when it has one.
+// `frame`, `refinement` and `predictions` as in ModuleSearch. `others` (optional) receives per
+// module detection its pose's other planar solution (ModuleFit::other), when it has one.
 absl::Status AddModules(const IdentifyOptions& identify_options, const ModulePoseOptions& options,
                         const PoseOptions& pose_options, int max_instances, const cv::Mat& frame,
                         const RefinementOptions& refinement,
                         absl::Span<const Template* const> templates, IdentifyResult* result,
-                        std::vector<std::optional<Pose>>* others = nullptr);
+                        std::vector<std::optional<Pose>>* others = nullptr,
+                        std::vector<ModulePrediction> predictions = {});
 
 // Validates IdentifyOptions::modules (ValidateModule) and camera_mount.
 absl::Status ValidateModuleOptions(const IdentifyOptions& identify_options);

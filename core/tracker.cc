@@ -427,15 +427,39 @@ absl::Status Tracker::FinishDetections(absl::Span<const Template* const> templat
   return absl::OkStatus();
 }
 
+namespace {
+
+// `branch` (newest rotation first) continued one frame at its last angular velocity.
+cv::Matx33d PredictRotation(const std::vector<cv::Matx33d>& branch) {
+  if (branch.size() < 2) return branch.front();
+  return branch[0] * branch[1].t() * branch[0];
+}
+
+// `branch` with `rotation` as its newest.
+void Extend(const cv::Matx33d& rotation, std::vector<cv::Matx33d>* branch) {
+  branch->insert(branch->begin(), rotation);
+  if (branch->size() > 2) branch->pop_back();
+}
+
+}  // namespace
+
 absl::Status Tracker::FinishModules(const cv::Mat& gray,
                                     absl::Span<const Template* const> templates,
                                     const IdentifyOptions& identify_options,
                                     IdentifyResult* result) {
   const IdentifierOptions& options = identifier_->options();
+  std::vector<ModulePrediction> predictions;
+  for (const ModuleTrack& t : module_tracks_) {
+    if (t.chosen.empty()) continue;
+    predictions.push_back({t.module_id, {PredictRotation(t.chosen), t.translation_mm}});
+    if (RotationAngleDeg(t.chosen.front(), t.alternative.front()) > options.pose.same_solution_deg) {
+      predictions.push_back({t.module_id, {PredictRotation(t.alternative), t.translation_mm}});
+    }
+  }
   std::vector<std::optional<Pose>> others;
   IAMRI_RETURN_IF_ERROR(AddModules(identify_options, options.module_pose, options.pose,
                                    options.max_instances, gray, options.refinement, templates,
-                                   result, &others));
+                                   result, &others, std::move(predictions)));
   const double threshold = 2.0 * std::log(options.pose.ambiguity_ratio);
   std::vector<bool> continued(module_tracks_.size(), false);
   for (size_t i = 0; i < result->modules.size(); ++i) {
@@ -450,7 +474,9 @@ absl::Status Tracker::FinishModules(const cv::Mat& gray,
       if (d.track_id > 0) t.face_tracks.push_back(d.track_id);
     }
     m.track_id = t.id;
-    if (m.module_pose) Settle(threshold, others[i], &t, &*m.module_pose);
+    if (m.module_pose) {
+      Settle(threshold, options.pose.same_solution_deg, others[i], &t, &*m.module_pose);
+    }
   }
   // Module tracks unseen for longer than a face track may stay lost are forgotten.
   std::vector<ModuleTrack> kept;
@@ -480,30 +506,19 @@ int Tracker::ModuleTrackOf(const ModuleDetection& m, const std::vector<bool>& co
   return static_cast<int>(module_tracks_.size()) - 1;
 }
 
-namespace {
 
-// `branch` (newest rotation first) continued one frame at its last angular velocity.
-cv::Matx33d PredictRotation(const std::vector<cv::Matx33d>& branch) {
-  if (branch.size() < 2) return branch.front();
-  return branch[0] * branch[1].t() * branch[0];
-}
-
-// `branch` with `rotation` as its newest.
-void Extend(const cv::Matx33d& rotation, std::vector<cv::Matx33d>* branch) {
-  branch->insert(branch->begin(), rotation);
-  if (branch->size() > 2) branch->pop_back();
-}
-
-}  // namespace
-
-void Tracker::Settle(double threshold, const std::optional<Pose>& other, ModuleTrack* track,
-                     Pose* pose) {
+void Tracker::Settle(double threshold, double same_solution_deg, const std::optional<Pose>& other,
+                     ModuleTrack* track, Pose* pose) {
+  track->translation_mm = pose->translation_mm;
+  const double cap = kMaxModuleEvidence * threshold;
   if (!other) {
-    // Both solutions are one pose (a face seen straight on, or joined by refinement): nothing to
-    // weigh, nothing ambiguous; both branches pass through it.
+    // Every start joined in one pose (a face seen straight on, or a tilt the image shows):
+    // nothing ambiguous in this frame, which counts as a frame at the single-frame rule's
+    // bound; both branches pass through it.
     Extend(pose->rotation, &track->chosen);
     Extend(pose->rotation, &track->alternative);
-    pose->ambiguous = false;
+    track->evidence = std::min(track->evidence + threshold, cap);
+    pose->ambiguous = track->evidence < threshold;
     return;
   }
   // This frame's evidence for `pose` over `other`: the log of the ratio of their mean squared
@@ -516,17 +531,21 @@ void Tracker::Settle(double threshold, const std::optional<Pose>& other, ModuleT
   } else {
     // Which branch this frame's pose continues: the one whose prediction is nearer.
     const cv::Matx33d chosen = PredictRotation(track->chosen);
-    const cv::Matx33d alternative =
-        track->alternative.empty() ? chosen : PredictRotation(track->alternative);
-    on_chosen = RotationAngleDeg(pose->rotation, chosen) +
-                    RotationAngleDeg(other->rotation, alternative) <=
-                RotationAngleDeg(pose->rotation, alternative) +
-                    RotationAngleDeg(other->rotation, chosen);
+    const cv::Matx33d alternative = PredictRotation(track->alternative);
+    if (RotationAngleDeg(chosen, alternative) <= same_solution_deg) {
+      // Both branches pass through one pose: the chosen one continues in the solution nearer
+      // to it.
+      on_chosen = RotationAngleDeg(pose->rotation, chosen) <= RotationAngleDeg(other->rotation, chosen);
+    } else {
+      on_chosen = RotationAngleDeg(pose->rotation, chosen) +
+                      RotationAngleDeg(other->rotation, alternative) <=
+                  RotationAngleDeg(pose->rotation, alternative) +
+                      RotationAngleDeg(other->rotation, chosen);
+    }
   }
   track->evidence += on_chosen ? evidence : -evidence;
   Extend(on_chosen ? pose->rotation : other->rotation, &track->chosen);
   Extend(on_chosen ? other->rotation : pose->rotation, &track->alternative);
-  const double cap = kMaxModuleEvidence * threshold;
   track->evidence = std::clamp(track->evidence, -cap, cap);
   if (track->evidence < 0.0) {
     // The history prefers the other branch.
@@ -534,7 +553,10 @@ void Tracker::Settle(double threshold, const std::optional<Pose>& other, ModuleT
     std::swap(track->chosen, track->alternative);
     on_chosen = !on_chosen;
   }
-  if (!on_chosen) *pose = *other;
+  if (!on_chosen) {
+    *pose = *other;
+    track->translation_mm = pose->translation_mm;
+  }
   pose->ambiguous = track->evidence < threshold;
 }
 

@@ -235,15 +235,20 @@ class Tracker {
     // their identities where they cross (a face seen straight on, where both solutions meet).
     std::vector<cv::Matx33d> chosen;
     std::vector<cv::Matx33d> alternative;
+    // The last pose's translation (the branches' predictions keep it: the fit refines it).
+    cv::Vec3d translation_mm;
     // Sum over the frames of 2 log(other's RMS error / chosen's), capped at
     // kMaxModuleEvidence times the single-frame threshold 2 log(PoseOptions::ambiguity_ratio);
-    // the pose is ambiguous while it is below that threshold.
+    // the pose is ambiguous while it is below that threshold. A frame whose starts all join in
+    // one pose (no other planar solution: unambiguous by the single-frame rule) counts as much
+    // as that threshold.
     double evidence = 0.0;
   };
   static constexpr double kMaxModuleEvidence = 4.0;
   // The module detections of IdentifyOptions::modules among result's detections (AddModules,
-  // on `gray`), each continuing its module track (or a new one), its planar ambiguity settled
-  // by the track's history (Settle); the inlier pairs dropped unless asked for.
+  // on `gray`, each track's branches predicted as starts of the fits), each continuing its
+  // module track (or a new one), its planar ambiguity settled by the track's history (Settle);
+  // the inlier pairs dropped unless asked for.
   absl::Status FinishModules(const cv::Mat& gray, absl::Span<const Template* const> templates,
                              const IdentifyOptions& identify_options, IdentifyResult* result)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
@@ -253,9 +258,9 @@ class Tracker {
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Adds this frame's evidence (pose against its other planar solution) to `track`'s branches,
   // and makes `pose` the chosen branch's solution, ambiguous while the evidence is short of
-  // `threshold`.
-  static void Settle(double threshold, const std::optional<Pose>& other, ModuleTrack* track,
-                     Pose* pose);
+  // `threshold`. Branches within `same_solution_deg` of each other are one pose.
+  static void Settle(double threshold, double same_solution_deg, const std::optional<Pose>& other,
+                     ModuleTrack* track, Pose* pose);
   // Forgets tracks that are lost too long or whose template is not among `templates`, and
   // predicts the others.
   void PrepareTracks(absl::Span<const Template* const> templates, cv::Size frame_size)

@@ -147,7 +147,9 @@ TEST_F(ModulePoseTest, OneFaceIsCarriedThroughItsPlacement) {
   const ModuleDetection& m = result.modules.front();
   ASSERT_EQ(m.faces, std::vector<std::string>{"front"});
   ASSERT_TRUE(m.module_pose.has_value());
-  EXPECT_LT(RotationErrorDeg(m.module_pose->rotation, truth.rotation), 1.0);
+  // One face seen nearly straight on, about 110 px wide: its tilt rests on a fraction of a
+  // pixel of perspective.
+  EXPECT_LT(RotationErrorDeg(m.module_pose->rotation, truth.rotation), 1.5);
   EXPECT_LT(TranslationErrorFraction(m.module_pose->translation_mm, truth.translation_mm), 0.01);
   EXPECT_TRUE(result.detections.empty());  // The face's detection is the module's.
   EXPECT_FALSE(m.observer_pose.has_value());

@@ -143,13 +143,13 @@ struct ModuleSearch {
 // Moves the detections of the faces of `modules` (templates found by id among `templates`)
 // out of `detections` into module detections, per module in the given order, most inliers
 // first; with an estimator, a frame and the refinement enabled, each face detection realigned
-// first (ModulePoseOptions::realign_faces; its own pose then follows the new homography). With an estimator the face detections are grouped into at most max_instances
-// instances by their joint fit, each instance gets the faces its module look finds and its
-// module_pose (a face detection that joins no instance and finds no room for its own stays in
-// `detections`); without, each module seen gets one detection of the best detection of each
-// face, without a pose. The face detections need their inlier pairs (the points of the fit). A
-// face found by the module look has no matches and no inliers, and its ECC correlation as score.
-// `others` (optional) as in AddModules.
+// first (ModulePoseOptions::realign_faces; its own pose then follows the new homography). With an
+// estimator the face detections are grouped into at most max_instances instances by their joint
+// fit, each instance gets the faces its module look finds and its module_pose (a face detection
+// that joins no instance and finds no room for its own stays in `detections`); without, each module
+// seen gets one detection of the best detection of each face, without a pose. The face detections
+// need their inlier pairs (the points of the fit). A face found by the module look has no matches
+// and no inliers, and its ECC correlation as score. `others` (optional) as in AddModules.
 std::vector<ModuleDetection> FindModules(absl::Span<const std::shared_ptr<const Module>> modules,
                                          absl::Span<const Template* const> templates,
                                          const ModuleSearch& search,

@@ -452,7 +452,8 @@ absl::Status Tracker::FinishModules(const cv::Mat& gray,
   for (const ModuleTrack& t : module_tracks_) {
     if (t.chosen.empty()) continue;
     predictions.push_back({t.module_id, {PredictRotation(t.chosen), t.translation_mm}});
-    if (RotationAngleDeg(t.chosen.front(), t.alternative.front()) > options.pose.same_solution_deg) {
+    if (RotationAngleDeg(t.chosen.front(), t.alternative.front()) >
+        options.pose.same_solution_deg) {
       predictions.push_back({t.module_id, {PredictRotation(t.alternative), t.translation_mm}});
     }
   }
@@ -535,7 +536,8 @@ void Tracker::Settle(double threshold, double same_solution_deg, const std::opti
     if (RotationAngleDeg(chosen, alternative) <= same_solution_deg) {
       // Both branches pass through one pose: the chosen one continues in the solution nearer
       // to it.
-      on_chosen = RotationAngleDeg(pose->rotation, chosen) <= RotationAngleDeg(other->rotation, chosen);
+      on_chosen =
+          RotationAngleDeg(pose->rotation, chosen) <= RotationAngleDeg(other->rotation, chosen);
     } else {
       on_chosen = RotationAngleDeg(pose->rotation, chosen) +
                       RotationAngleDeg(other->rotation, alternative) <=

@@ -299,6 +299,8 @@ struct Table<ModulePoseOptions> {
       {"look_for_faces", &S::look_for_faces},
       {"look_max_incidence_deg", &S::look_max_incidence_deg},
       {"look_min_width_px", &S::look_min_width_px},
+      {"realign_faces", &S::realign_faces},
+      {"realign_high_pass_sigma_px", &S::realign_high_pass_sigma_px},
   };
 };
 

@@ -59,6 +59,45 @@ absl::StatusOr<int> PositiveInteger(const std::string& path, const YAML::Node& n
   return v;
 }
 
+// The optional camera_mount of a camera file (ReadCameraFile); nullopt without the key.
+absl::StatusOr<std::optional<RigidTransform>> ParseCameraFileMount(const std::string& path,
+                                                                   const YAML::Node& root) {
+  const YAML::Node node = root["camera_mount"];
+  if (!node) return std::nullopt;
+  if (!node.IsMap()) {
+    return Malformed(path, node.Mark(), "camera_mount must map rotation and translation_mm");
+  }
+  for (const auto& entry : node) {
+    const std::string key = entry.first.IsScalar() ? entry.first.Scalar() : "";
+    if (key != "rotation" && key != "translation_mm") {
+      return Malformed(path, entry.first.Mark(),
+                       absl::StrCat("camera_mount: unknown key \"", key, "\""));
+    }
+  }
+  RigidTransform mount;
+  absl::StatusOr<YAML::Node> field = Field(path, node, "rotation");
+  if (!field.ok()) return field.status();
+  absl::StatusOr<std::vector<double>> rotation = Numbers(path, *field, "camera_mount.rotation");
+  if (!rotation.ok()) return rotation.status();
+  if (rotation->size() != 9) {
+    return Malformed(path, field->Mark(),
+                     "camera_mount.rotation must be 9 numbers r11, r12, r13, ..., r33");
+  }
+  for (int i = 0; i < 9; ++i) mount.rotation.val[i] = (*rotation)[i];
+  if (field = Field(path, node, "translation_mm"); !field.ok()) return field.status();
+  absl::StatusOr<std::vector<double>> translation =
+      Numbers(path, *field, "camera_mount.translation_mm");
+  if (!translation.ok()) return translation.status();
+  if (translation->size() != 3) {
+    return Malformed(path, field->Mark(), "camera_mount.translation_mm must be 3 numbers");
+  }
+  for (int i = 0; i < 3; ++i) mount.translation_mm[i] = (*translation)[i];
+  if (absl::Status valid = ValidateRigidTransform(mount, "camera_mount"); !valid.ok()) {
+    return Malformed(path, node.Mark(), valid.message());
+  }
+  return Orthonormalized(mount);
+}
+
 absl::StatusOr<CameraFile> ParseCameraFile(const std::string& path, const YAML::Node& root) {
   if (!root.IsMap()) return Malformed(path, root.Mark(), "not a camera_info mapping");
   CameraFile file;
@@ -117,6 +156,9 @@ absl::StatusOr<CameraFile> ParseCameraFile(const std::string& path, const YAML::
   if (absl::Status valid = ValidateCameraIntrinsics(file.camera); !valid.ok()) {
     return Malformed(path, matrix->Mark(), valid.message());
   }
+  absl::StatusOr<std::optional<RigidTransform>> mount = ParseCameraFileMount(path, root);
+  if (!mount.ok()) return mount.status();
+  file.camera_mount = *std::move(mount);
   return file;
 }
 

@@ -6,6 +6,7 @@
 #define IAMRI_CLIENT_CAMERA_OPTIONS_H_
 
 #include <opencv2/core.hpp>
+#include <optional>
 #include <string>
 
 #include "absl/status/statusor.h"
@@ -18,16 +19,22 @@ namespace iamri::cli {
 // equidistant fisheye of cv::fisheye). InvalidArgument naming the problem.
 absl::StatusOr<CameraIntrinsics> ParseCamera(const std::string& text);
 
-// A camera calibration file: the camera and the frame size it was calibrated for.
+// A camera calibration file: the camera, the frame size it was calibrated for and, when the
+// file gives it, the camera's mount on its observer.
 struct CameraFile {
   CameraIntrinsics camera;
   cv::Size image_size;
+  std::optional<RigidTransform> camera_mount;
 };
 
 // Reads a ROS camera_info YAML file (image_width, image_height, camera_matrix.data (3 x 3, no
 // skew), distortion_model plumb_bob | rational_polynomial | equidistant,
-// distortion_coefficients.data). NotFound when it cannot be read; InvalidArgument naming the
-// file, the line and the problem when it is malformed.
+// distortion_coefficients.data) with, optionally, iamri's own key beside ROS's:
+//   camera_mount:                  # the camera frame in the observer's frame, as --camera-mount
+//     rotation: [r11, r12, r13, r21, r22, r23, r31, r32, r33]
+//     translation_mm: [tx, ty, tz]
+// (its rotation made exactly orthonormal). NotFound when it cannot be read; InvalidArgument
+// naming the file, the line and the problem when it is malformed.
 absl::StatusOr<CameraFile> ReadCameraFile(const std::string& path);
 
 // `--camera-mount`'s value, r11,r12,r13,r21,r22,r23,r31,r32,r33,tx,ty,tz: the camera frame in

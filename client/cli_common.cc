@@ -92,30 +92,28 @@ bool ArgReader::FullFramesValue(const std::string& option, bool* defer_full_fram
   return true;
 }
 
-absl::StatusOr<CameraIntrinsics> CameraOption(const std::string& option, const std::string& value) {
+absl::StatusOr<CameraArgument> CameraOption(const std::string& option, const std::string& value) {
   if (option == "--camera-file") {
     absl::StatusOr<CameraFile> file = ReadCameraFile(value);
     if (!file.ok()) return file.status();
-    return file->camera;
+    return CameraArgument{file->camera, file->camera_mount};
   }
-  return ParseCamera(value);
-}
-
-bool ArgReader::CameraValue(const std::string& option, std::optional<CameraIntrinsics>* out) {
-  std::string text;
-  if (!Value(option, &text)) return false;
-  absl::StatusOr<CameraIntrinsics> camera = CameraOption(option, text);
-  if (!camera.ok()) {
-    Fail(std::string(camera.status().message()));
-    return false;
-  }
-  *out = *std::move(camera);
-  return true;
+  absl::StatusOr<CameraIntrinsics> camera = ParseCamera(value);
+  if (!camera.ok()) return camera.status();
+  return CameraArgument{*std::move(camera), std::nullopt};
 }
 
 bool ArgReader::IdentifyOption(const std::string& arg, client::IdentifyOptions* options) {
   if (arg == "--camera" || arg == "--camera-file") {
-    CameraValue(arg, &options->camera);
+    std::string text;
+    if (!Value(arg, &text)) return true;
+    absl::StatusOr<CameraArgument> camera = CameraOption(arg, text);
+    if (!camera.ok()) {
+      Fail(std::string(camera.status().message()));
+      return true;
+    }
+    options->camera = camera->camera;
+    if (camera->camera_mount && !camera_mount_given_) options->camera_mount = camera->camera_mount;
     return true;
   }
   if (arg == "--template-id") {
@@ -134,6 +132,7 @@ bool ArgReader::IdentifyOption(const std::string& arg, client::IdentifyOptions* 
     absl::StatusOr<RigidTransform> mount = ParseCameraMount(text);
     if (mount.ok()) {
       options->camera_mount = *mount;
+      camera_mount_given_ = true;
     } else {
       Fail(std::string(mount.status().message()));
     }

@@ -75,10 +75,9 @@ class ArgReader {
   bool Global(const std::string& arg, GlobalFlags* flags);
   // --full-frames inline|deferred (client::StreamOptions::defer_full_frames).
   bool FullFramesValue(const std::string& option, bool* defer_full_frames);
-  // --camera TEXT or --camera-file FILE (CameraOption).
-  bool CameraValue(const std::string& option, std::optional<CameraIntrinsics>* out);
   // Handles --template-id ID and --module-id ID (repeatable), --max-instances N, --camera ...
-  // or --camera-file ..., and --camera-mount r11,...,r33,tx,ty,tz; true when `arg` was one.
+  // or --camera-file ... (CameraOption; the file's camera mount too, unless --camera-mount is
+  // given, before or after), and --camera-mount r11,...,r33,tx,ty,tz; true when `arg` was one.
   bool IdentifyOption(const std::string& arg, client::IdentifyOptions* options);
 
   // Empty while no usage error happened.
@@ -91,11 +90,17 @@ class ArgReader {
   const std::vector<std::string>& args_;
   size_t index_ = 0;
   std::string error_;
+  bool camera_mount_given_ = false;  // --camera-mount was read (it wins over a file's).
 };
 
-// The camera of `--camera TEXT` (ParseCamera) or `--camera-file FILE` (ReadCameraFile),
-// `option` being one of the two; the error names the problem.
-absl::StatusOr<CameraIntrinsics> CameraOption(const std::string& option, const std::string& value);
+// What `--camera TEXT` (ParseCamera) or `--camera-file FILE` (ReadCameraFile) says, `option`
+// being one of the two: the camera and, from a file that gives it, the camera's mount.
+struct CameraArgument {
+  CameraIntrinsics camera;
+  std::optional<RigidTransform> camera_mount;
+};
+// The error names the problem.
+absl::StatusOr<CameraArgument> CameraOption(const std::string& option, const std::string& value);
 
 // True for "-x" and "--x" (but not "-", which some tools read as stdin).
 bool IsOption(const std::string& arg);

@@ -1,6 +1,7 @@
 // The `iamri` command line. Exit codes: 0 ok, 1 a call or some frames failed, 2 usage.
 #include <cstdlib>
 #include <iostream>
+#include <optional>
 #include <string>
 #include <string_view>
 #include <vector>
@@ -38,7 +39,8 @@ constexpr char kUsage[] =
     "                  (equidistant, cv::fisheye); with a lens, frames are identified in its\n"
     "                  rectified image and outlines drawn as the lens bends them\n"
     "  --camera-file   the same from a ROS camera_info YAML file (distortion_model plumb_bob,\n"
-    "                  rational_polynomial or equidistant)\n"
+    "                  rational_polynomial or equidistant; camera_mount: rotation and\n"
+    "                  translation_mm as --camera-mount's, which wins over it)\n"
     "  --module M.yaml a module file (README.md): its faces, their sizes and placements; with\n"
     "                  a camera each module detection gets its module pose, and with\n"
     "                  --camera-mount (the camera frame in the observer's: x forward, y left,\n"
@@ -82,6 +84,7 @@ int Usage(std::string_view problem) {
 
 int Identify(const std::vector<std::string>& args) {
   iamri::cli::OfflineIdentifyArgs parsed;
+  std::optional<iamri::RigidTransform> file_mount;  // A camera file's (--camera-mount wins).
   for (size_t i = 0; i < args.size(); ++i) {
     const std::string& arg = args[i];
     auto value = [&](std::string* out) {
@@ -122,9 +125,10 @@ int Identify(const std::vector<std::string>& args) {
         return Usage(arg == "--camera" ? "--camera needs [fisheye:]fx,fy,cx,cy[,k...]"
                                        : "--camera-file needs a camera_info YAML file");
       }
-      absl::StatusOr<iamri::CameraIntrinsics> camera = iamri::cli::CameraOption(arg, text);
+      absl::StatusOr<iamri::cli::CameraArgument> camera = iamri::cli::CameraOption(arg, text);
       if (!camera.ok()) return Usage(std::string(camera.status().message()));
-      parsed.camera = *std::move(camera);
+      parsed.camera = camera->camera;
+      file_mount = camera->camera_mount;
     } else if (arg == "--size-mm") {
       iamri::PhysicalSize size;
       std::string height;
@@ -153,6 +157,7 @@ int Identify(const std::vector<std::string>& args) {
   if (parsed.camera_mount && (parsed.module_path.empty() || !parsed.camera)) {
     return Usage("--camera-mount needs --module and --camera");
   }
+  if (!parsed.camera_mount && !parsed.module_path.empty()) parsed.camera_mount = file_mount;
   if (parsed.frames.empty()) return Usage("identify needs at least one frame");
   return iamri::cli::RunOfflineIdentify(parsed, std::cout, std::cerr);
 }

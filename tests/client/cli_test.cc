@@ -817,6 +817,61 @@ TEST(CliModules, ModuleFileOfflineWithPoseAndGuidance) {
   EXPECT_NEAR(m["guidance"]["elevation_deg"].get<double>(),
               std::atan2(t[2], std::hypot(t[0], t[1])) * 180.0 / CV_PI, 0.3);
   EXPECT_TRUE(m.contains("observer_pose"));
+  // The same mount from the camera file (iamri's camera_mount beside ROS camera_info's keys)
+  // gives the same answer; a --camera-mount beside a file's mount wins over it, before or after.
+  const auto camera_file = [&](const std::string& name, const std::string& mount_yaml) {
+    const std::string path = dir + "/" + name;
+    std::ofstream(path) << "image_width: 848\nimage_height: 800\ncamera_name: bench\n"
+                        << "camera_matrix:\n  rows: 3\n  cols: 3\n"
+                        << absl::StrFormat("  data: [%g, 0, %g, 0, %g, %g, 0, 0, 1]\n",
+                                           camera.focal_px, (camera.frame.width - 1) / 2.0,
+                                           camera.focal_px, (camera.frame.height - 1) / 2.0)
+                        << "distortion_model: plumb_bob\ndistortion_coefficients:\n"
+                        << "  rows: 1\n  cols: 5\n  data: [0, 0, 0, 0, 0]\n"
+                        << mount_yaml;
+    return path;
+  };
+  const std::string mounted = camera_file(
+      "mounted.yaml",
+      absl::StrCat("camera_mount:\n  rotation: [", absl::StrJoin(mount.rotation.val, ", "),
+                   "]\n  translation_mm: [", absl::StrJoin(mount.translation_mm.val, ", "),
+                   "]\n"));
+  const CliResult from_file =
+      RunCli({"identify", "--module", dir + "/crm.yaml", "--camera-file", mounted, "--json",
+              frame_path});
+  ASSERT_EQ(from_file.exit_code, 0) << from_file.err;
+  const json f = json::parse(from_file.out)["modules"][0];
+  EXPECT_EQ(f["guidance"], m["guidance"]) << from_file.out;
+  EXPECT_EQ(f["observer_pose"], m["observer_pose"]) << from_file.out;
+  const std::string level = camera_file(
+      "level.yaml", "camera_mount:\n  rotation: [0, 0, 1, -1, 0, 0, 0, -1, 0]\n"
+                    "  translation_mm: [0, 0, 0]\n");
+  const CliResult level_file = RunCli(
+      {"identify", "--module", dir + "/crm.yaml", "--camera-file", level, "--json", frame_path});
+  ASSERT_EQ(level_file.exit_code, 0) << level_file.err;
+  EXPECT_NE(json::parse(level_file.out)["modules"][0]["guidance"], m["guidance"]);
+  for (const bool flag_first : {true, false}) {
+    std::vector<std::string> args = {"identify", "--module", dir + "/crm.yaml"};
+    const std::vector<std::string> file_args = {"--camera-file", level};
+    const std::vector<std::string> flag_args = {"--camera-mount",
+                                                absl::StrJoin(mount_values, ",")};
+    for (const auto* part : flag_first ? std::vector{&flag_args, &file_args}
+                                       : std::vector{&file_args, &flag_args}) {
+      args.insert(args.end(), part->begin(), part->end());
+    }
+    args.insert(args.end(), {"--json", frame_path});
+    const CliResult both = RunCli(args);
+    ASSERT_EQ(both.exit_code, 0) << both.err;
+    EXPECT_EQ(json::parse(both.out)["modules"][0]["guidance"], m["guidance"]) << flag_first;
+  }
+  // A camera file's malformed mount: refused, its line named.
+  const std::string bad_mount = camera_file(
+      "bad_mount.yaml", "camera_mount:\n  rotation: [1, 0, 0, 0, 1, 0, 0, 0]\n"
+                        "  translation_mm: [0, 0, 0]\n");
+  r = RunCli({"identify", "--module", dir + "/crm.yaml", "--camera-file", bad_mount, frame_path});
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_TRUE(absl::StrContains(r.err, "line 14")) << r.err;
+  EXPECT_TRUE(absl::StrContains(r.err, "camera_mount.rotation")) << r.err;
   // A malformed file: refused, its line named.
   std::ofstream(dir + "/bad.yaml") << "id: crm-box\nfaces:\n  - id: top\n    image: x.png\n"
                                       "    size_mm: [425]\n";

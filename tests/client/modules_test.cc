@@ -162,6 +162,19 @@ TEST_P(ModulesTest, ModuleFileAddedListedShownVersionedKeptAndRemoved) {
   EXPECT_TRUE(found.contains("module_pose")) << found;
   ASSERT_TRUE(found.contains("guidance")) << found;
   EXPECT_GT(found["guidance"]["distance_mm"].get<double>(), 100.0);
+  // The same camera and mount from a camera file: the same answer.
+  const json guidance = found["guidance"];
+  std::ofstream(dir_ + "/camera.yaml")
+      << "image_width: 848\nimage_height: 800\ncamera_matrix:\n  data: [800, 0, 424, 0, 800, "
+         "400, 0, 0, 1]\ndistortion_model: plumb_bob\ndistortion_coefficients:\n  data: []\n"
+         "camera_mount:\n  rotation: [0, 0, 1, -1, 0, 0, 0, -1, 0]\n  translation_mm: [100, 0, "
+         "50]\n";
+  r = Run({"identify", "--camera-file", dir_ + "/camera.yaml", "--json", dir_ + "/scene.png"});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  frames = JsonLines(r.out);
+  ASSERT_EQ(frames.size(), 1u) << r.out;
+  ASSERT_EQ(frames[0]["modules"].size(), 1u) << r.out;
+  EXPECT_EQ(frames[0]["modules"][0]["guidance"], guidance) << r.out;
   r = Run({"identify", "--camera-mount", "1,0,0", dir_ + "/scene.png"});
   EXPECT_EQ(r.exit_code, 2);
   EXPECT_TRUE(absl::StrContains(r.err, "--camera-mount")) << r.err;

@@ -64,6 +64,10 @@ OXFORD_CONDITION = {
 GUIDANCE_BOUND_PX = 5.0
 TARGET_UNIFORMITY_GAIN_PCT = 11.6
 TARGET_TIME_RATIO = 1.0
+# Registering templates one after another (issue 36 row 7): from the first count at which the
+# index votes (min_templates 32), the index work per registration stays within this factor.
+TARGET_REGISTRATION_FROM = 32
+TARGET_REGISTRATION_GROWTH = 2.0
 TARGET_MATCHING_F_GAIN_PCT = 13.7
 TARGET_CENTER_ERROR_PX = 2.5
 TARGET_LIGHT_SUCCESS_PCT = 90.0
@@ -965,8 +969,37 @@ class Report:
                 "frames where the detections equal those of one template at a time.\n\n" +
                 table(["templates", "CPU ms", "× 1 template", "identified", "detections",
                        "RSS MB", "template kB", "index kB", "same detections"], body) +
-                self.templates_stages(rows) +
+                self.templates_stages(rows) + self.templates_registration() +
                 "\n\n![templates.png](img/templates.png)\n")
+
+    def templates_registration(self):
+        """The index work of registering the templates one after another (registration.csv)."""
+        rows = read_optional(os.path.join(self.results, "registration.csv"))
+        if not rows:
+            return ""
+        body = [[r["templates"], fmt(num(r["grown_ms"]), 1), fmt(num(r["rebuilt_ms"]), 0),
+                 fmt(num(r["rebuilt_ms"]) / max(num(r["grown_ms"]), 1e-3), 1),
+                 fmt(num(r["grown_ms"]) / num(r["templates"]), 3)] for r in rows]
+        voting = [r for r in rows if num(r["templates"]) >= TARGET_REGISTRATION_FROM]
+        if voting:
+            first, last = voting[0], voting[-1]
+            per = [num(r["grown_ms"]) / num(r["templates"]) for r in (first, last)]
+            self.targets.append([
+                f"Templates: registering {last['templates']} one after another costs O(N) index "
+                f"work (per template ≤ {fmt(TARGET_REGISTRATION_GROWTH, 0)} × the per-template "
+                f"work at {first['templates']})",
+                f"{fmt(per[1], 3)} ms vs {fmt(per[0], 3)} ms per template; "
+                f"{fmt(num(last['grown_ms']), 0)} ms in all, rebuilt each time "
+                f"{fmt(num(last['rebuilt_ms']) / 1000, 0)} s",
+                "yes" if per[1] <= TARGET_REGISTRATION_GROWTH * per[0] else "no"])
+        return ("\n\nRegistering the templates one after another, as the server's registry "
+                "does: the index work in all, CPU ms of one thread, the index grown by "
+                "`TemplateIndex::With` (the new template's features appended to the shared "
+                "tables, which are built again only when the appended features outnumber the "
+                "built ones) against built again over every template held at each registration "
+                "(the registry before; timed every 10th registration and counted for the 10).\n\n" +
+                table(["templates", "grown ms", "rebuilt ms", "rebuilt / grown",
+                       "grown ms per template"], body))
 
     @staticmethod
     def templates_stages(rows):

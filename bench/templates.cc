@@ -4,6 +4,9 @@
 // the frames, single thread), the templates identified one by one, the resident memory of the
 // process and the bytes held per template (features, pyramid, index). Up to --equality_max
 // templates it also checks that the index finds the detections of one template at a time.
+// Then the index work of registering the templates one after another, as the server's registry
+// does: the index grown by TemplateIndex::With, against built again over every template held
+// at each registration (the registry before issue 36 row 7).
 //
 //   iamri_bench_templates --counts=1,10,100,1000 --out=templates.csv
 #include <algorithm>
@@ -25,6 +28,11 @@ ABSL_FLAG(std::string, counts, "1,10,100,1000", "template counts, ascending");
 ABSL_FLAG(int, frames, 4, "frames per count");
 ABSL_FLAG(int, equality_max, 100, "largest count checked against one template at a time");
 ABSL_FLAG(std::string, out, "templates.csv", "CSV output");
+ABSL_FLAG(std::string, registration_out, "registration.csv",
+          "CSV output of the registration table");
+ABSL_FLAG(int, rebuild_stride, 10,
+          "registration table: the index built again is timed at every N-th registration and "
+          "that time counted for the N-1 before it; 1 times every one");
 
 namespace iamri::bench {
 namespace {
@@ -133,6 +141,52 @@ size_t TemplateBytes(const Template& t) {
   return bytes;
 }
 
+// The index work of registering `templates` one after another, CPU ms in all up to each of
+// `counts`: the index grown (With, the new template put last) and built again over every
+// template held (Build, timed every --rebuild_stride registrations and at each count).
+int RegistrationTable(const Identifier& identifier,
+                      const std::vector<std::shared_ptr<const Template>>& templates,
+                      const std::vector<int>& counts) {
+  const int stride = std::max(1, absl::GetFlag(FLAGS_rebuild_stride));
+  absl::StatusOr<TemplateIndex> grown = identifier.BuildIndex({});
+  if (!grown.ok()) return 1;
+  double grown_ms = 0.0;
+  double rebuilt_ms = 0.0;
+  std::printf("\nregistering the templates one after another: index work in all, CPU ms\n");
+  std::printf("%9s %12s %12s %12s %14s\n", "templates", "grown", "rebuilt", "rebuilt/grown",
+              "grown per tmpl");
+  std::ofstream csv(absl::GetFlag(FLAGS_registration_out));
+  csv << "templates,grown_ms,rebuilt_ms\n";
+  size_t next_count = 0;
+  size_t last_timed = 0;
+  for (size_t k = 1; k <= templates.size() && next_count < counts.size(); ++k) {
+    double start = ThreadCpuMs();
+    grown = grown->With(templates[k - 1], k - 1, nullptr);
+    grown_ms += ThreadCpuMs() - start;
+    if (!grown.ok()) return 1;
+    if (k % stride == 0 || k == static_cast<size_t>(counts[next_count])) {
+      const std::vector<std::shared_ptr<const Template>> held(templates.begin(),
+                                                              templates.begin() + k);
+      start = ThreadCpuMs();
+      absl::StatusOr<TemplateIndex> rebuilt = identifier.BuildIndex(held);
+      const double build_ms = ThreadCpuMs() - start;
+      if (!rebuilt.ok()) return 1;
+      // This build stands for each registration since the last one timed (a little more than
+      // they cost: they held fewer templates).
+      rebuilt_ms += build_ms * static_cast<double>(k - last_timed);
+      last_timed = k;
+    }
+    if (k == static_cast<size_t>(counts[next_count])) {
+      std::printf("%9zu %12.1f %12.1f %12.1f x %12.3f\n", k, grown_ms, rebuilt_ms,
+                  rebuilt_ms / std::max(grown_ms, 1e-3), grown_ms / k);
+      std::fflush(stdout);
+      csv << k << ',' << grown_ms << ',' << rebuilt_ms << '\n';
+      ++next_count;
+    }
+  }
+  return 0;
+}
+
 int Run() {
   std::vector<int> counts;
   for (absl::string_view c : absl::StrSplit(absl::GetFlag(FLAGS_counts), ',')) {
@@ -226,7 +280,7 @@ int Run() {
                 stages.ransac / frames, stages.refinement / frames,
                 stages.second_look / frames);
   }
-  return 0;
+  return RegistrationTable(*identifier, templates, counts);
 }
 
 }  // namespace

@@ -28,8 +28,19 @@
 // of 100 templates crowd out the one true match), and keeps its buckets in per-bucket vectors;
 // here the tables are two flat arrays each, built deterministically by a counting sort.
 //
-// Thread-safety: immutable after Build; every method is const and may be called from any number
-// of threads at once.
+// Registering templates one after another (the server's registry) does not rebuild the index:
+// With appends the new template's features to the tables the previous index shares, behind the
+// features it sees (each table's buckets continue in a chain of appended features), and marks a
+// removed template's features dead; every index sees only the features it was made with. The
+// tables are built again, from the live templates in index order, only when the appended
+// features outnumber the built ones or the dead ones half the live ones, so a run of N
+// registrations costs O(N) index work in all. An index answers as Build over the same
+// templates would, save where equally near features of different templates tie for the few
+// nearest a frame feature keeps: there the order the templates were added decides.
+//
+// Thread-safety: an index is immutable; every method is const and may be called from any number
+// of threads at once, With included (appends to the shared tables are serialised among
+// themselves, and never touch what an existing index reads).
 #ifndef IAMRI_CORE_TEMPLATE_INDEX_H_
 #define IAMRI_CORE_TEMPLATE_INDEX_H_
 
@@ -46,6 +57,10 @@
 namespace iamri {
 
 struct Template;  // core/identifier.h
+
+namespace internal {
+class IndexTables;  // core/template_index.cc
+}  // namespace internal
 
 struct TemplateIndexOptions {
   // A frame feature is matched to a template feature of the index within this many bits (of
@@ -116,6 +131,12 @@ class TemplateIndex {
   static absl::StatusOr<TemplateIndex> Build(std::vector<std::shared_ptr<const Template>> templates,
                                              const TemplateIndexOptions& options);
 
+  // This index with `removed` (a template of templates(), or null) taken out and `added` (or
+  // null) put at `position` of templates() (at most its end); this index stays as it is.
+  // InvalidArgument for a template this index does not hold, or descriptors of another shape.
+  absl::StatusOr<TemplateIndex> With(std::shared_ptr<const Template> added, size_t position,
+                                     const Template* removed) const;
+
   const std::vector<std::shared_ptr<const Template>>& templates() const { return templates_; }
   const TemplateIndexOptions& options() const { return options_; }
 
@@ -138,8 +159,8 @@ class TemplateIndex {
   // used.
   std::vector<int> Candidates(const Features& frame, const SecondLookOptions& bins) const;
 
-  // Bytes held by the tables and the descriptor copy (not the templates): 0 when the index
-  // does not vote.
+  // Bytes of the tables and the descriptor copy that hold the features this index sees (not
+  // the templates): 0 when the index does not vote.
   size_t MemoryBytes() const;
 
  private:
@@ -147,14 +168,15 @@ class TemplateIndex {
 
   TemplateIndexOptions options_;
   std::vector<std::shared_ptr<const Template>> templates_;
-  // Feature g of the index is feature g - first_[t] of template t = owner_[g].
+  // Per slot of the tables (a template added, in order), its position in templates_, or -1
+  // once removed; and its first feature: feature g of slot s is feature g - first_[s] of it.
+  std::vector<int32_t> position_of_slot_;
   std::vector<uint32_t> first_;
-  std::vector<uint32_t> owner_;
-  cv::Mat descriptors_;  // One 32-byte row per feature g, contiguous.
-  // Table c: the features whose chunk c has value v are entries_[c][offsets_[c][v] ...
-  // offsets_[c][v + 1]).
-  std::vector<std::vector<uint32_t>> offsets_;
-  std::vector<std::vector<uint32_t>> entries_;
+  // The tables (null when the index does not vote), shared with the indexes made from this one
+  // by With; this index sees their first `features_` features, `dead_features_` of them removed.
+  std::shared_ptr<internal::IndexTables> tables_;
+  uint32_t features_ = 0;
+  uint32_t dead_features_ = 0;
 };
 
 }  // namespace iamri

@@ -5,11 +5,14 @@
 
 #include <gtest/gtest.h>
 
+#include <atomic>
+#include <map>
 #include <memory>
 #include <opencv2/imgproc.hpp>
 #include <random>
 #include <set>
 #include <string>
+#include <thread>
 #include <tuple>
 #include <vector>
 
@@ -239,6 +242,131 @@ TEST(TemplateIndexTest, BadInputGivesClearStatuses) {
   ASSERT_TRUE(empty.ok());
   std::mt19937 rng(3);
   EXPECT_TRUE(empty->MatchFrame(RandomTemplate("f", 10, &rng)->features.descriptors).empty());
+}
+
+// Per template (by id), its matches as (template feature, frame feature, distance).
+using MatchSets = std::map<std::string, std::vector<std::tuple<int, int, int>>>;
+MatchSets MatchesById(const TemplateIndex& index, const cv::Mat& frame) {
+  const std::vector<std::vector<Match>> found = index.MatchFrame(frame);
+  MatchSets sets;
+  for (size_t t = 0; t < found.size(); ++t) {
+    auto& set = sets[index.templates()[t]->id];
+    for (const Match& m : found[t]) set.emplace_back(m.template_index, m.frame_index, m.distance);
+  }
+  return sets;
+}
+
+std::vector<std::string> Ids(const TemplateIndex& index) {
+  std::vector<std::string> ids;
+  for (const auto& t : index.templates()) ids.push_back(t->id);
+  return ids;
+}
+
+// 300 frame descriptors: copies of the first features of `templates` with 0-30 bits flipped.
+cv::Mat FrameOf(const std::vector<std::shared_ptr<const Template>>& templates, std::mt19937* rng) {
+  cv::Mat frame(300, kDescriptorBytes, CV_8UC1);
+  for (int f = 0; f < frame.rows; ++f) {
+    const Template& t = *templates[f % templates.size()];
+    CopyWithFlips(t.features.descriptors, f % t.features.descriptors.rows, f % 31, rng, &frame, f);
+  }
+  return frame;
+}
+
+// `count` random templates of `rows` features, a frame holding copies of their features, and
+// options under which the index votes from one template on.
+struct GrowingCase {
+  std::vector<std::shared_ptr<const Template>> templates;
+  cv::Mat frame;
+  TemplateIndexOptions options;
+};
+GrowingCase MakeGrowingCase(uint32_t seed, int count, int rows) {
+  std::mt19937 rng(seed);
+  GrowingCase c;
+  c.templates = RandomTemplates(count, rows, &rng);
+  c.frame = FrameOf(c.templates, &rng);
+  c.options.min_templates = 1;
+  return c;
+}
+
+// Templates added one at a time (With, the tables grown, not rebuilt) answer as the index
+// built at once over the same templates; removing them too, through the rebuild once half the
+// features are dead; and every earlier index keeps answering as it did.
+TEST(TemplateIndexTest, IndexGrownOneTemplateAtATimeAnswersAsBuiltAtOnce) {
+  const GrowingCase c = MakeGrowingCase(17, 40, 300);
+  const std::vector<std::shared_ptr<const Template>>& templates = c.templates;
+  const cv::Mat& frame = c.frame;
+  const TemplateIndexOptions& options = c.options;
+  absl::StatusOr<TemplateIndex> grown = TemplateIndex::Build({}, options);
+  ASSERT_TRUE(grown.ok()) << grown.status();
+  std::vector<TemplateIndex> earlier;
+  std::vector<MatchSets> earlier_answers;
+  for (const std::shared_ptr<const Template>& t : templates) {
+    absl::StatusOr<TemplateIndex> next = grown->With(t, grown->templates().size(), nullptr);
+    ASSERT_TRUE(next.ok()) << next.status();
+    earlier.push_back(*std::move(grown));
+    earlier_answers.push_back(MatchesById(earlier.back(), frame));
+    grown = *std::move(next);
+    absl::StatusOr<TemplateIndex> built = TemplateIndex::Build(grown->templates(), options);
+    ASSERT_TRUE(built.ok()) << built.status();
+    ASSERT_EQ(MatchesById(*grown, frame), MatchesById(*built, frame)) << t->id;
+  }
+  for (size_t i = 0; i < earlier.size(); ++i) {
+    EXPECT_EQ(MatchesById(earlier[i], frame), earlier_answers[i]) << i;
+  }
+  size_t matched = 0;
+  for (const auto& [id, set] : MatchesById(*grown, frame)) matched += set.size();
+  EXPECT_GT(matched, 100u);  // The frame's planted pairs are found.
+
+  // Removing every other template: the dead features are left out until they are half the
+  // live ones, then the tables are built again; either way the answer is the built index's.
+  for (int t = 0; t < 40; t += 2) {
+    absl::StatusOr<TemplateIndex> next = grown->With(nullptr, 0, templates[t].get());
+    ASSERT_TRUE(next.ok()) << next.status();
+    grown = *std::move(next);
+    absl::StatusOr<TemplateIndex> built = TemplateIndex::Build(grown->templates(), options);
+    ASSERT_TRUE(built.ok()) << built.status();
+    ASSERT_EQ(MatchesById(*grown, frame), MatchesById(*built, frame)) << templates[t]->id;
+  }
+  EXPECT_EQ(grown->templates().size(), 20u);
+  // A template put at a position: templates() in that order, its matches those it holds.
+  absl::StatusOr<TemplateIndex> placed = grown->With(templates[0], 1, nullptr);
+  ASSERT_TRUE(placed.ok()) << placed.status();
+  EXPECT_EQ(Ids(*placed)[1], "t0");
+  EXPECT_EQ(Ids(*placed)[0], "t1");
+  EXPECT_FALSE(MatchesById(*placed, frame)["t0"].empty());
+  // A template the index does not hold cannot be removed.
+  EXPECT_EQ(grown->With(nullptr, 0, templates[0].get()).status().code(),
+            absl::StatusCode::kInvalidArgument);
+}
+
+// Indexes read their tables while another index appends to them (run under TSan by
+// scripts/sanitize.sh): each answers as it did alone.
+TEST(TemplateIndexTest, IndexesReadWhileTheSharedTablesGrow) {
+  const GrowingCase c = MakeGrowingCase(19, 60, 200);
+  const std::vector<std::shared_ptr<const Template>>& templates = c.templates;
+  const cv::Mat& frame = c.frame;
+  const TemplateIndexOptions& options = c.options;
+  absl::StatusOr<TemplateIndex> index = TemplateIndex::Build({templates[0]}, options);
+  ASSERT_TRUE(index.ok()) << index.status();
+  for (int t = 1; t < 20; ++t) {
+    index = index->With(templates[t], t, nullptr);
+    ASSERT_TRUE(index.ok()) << index.status();
+  }
+  const TemplateIndex reader = *index;
+  const MatchSets expected = MatchesById(reader, frame);
+  std::atomic<bool> done{false};
+  int differing = 0;
+  std::thread reading([&] {
+    while (!done.load()) differing += MatchesById(reader, frame) != expected;
+  });
+  for (int t = 20; t < 60; ++t) {
+    index = index->With(templates[t], t, nullptr);
+    ASSERT_TRUE(index.ok()) << index.status();
+  }
+  done.store(true);
+  reading.join();
+  EXPECT_EQ(differing, 0);
+  EXPECT_EQ(MatchesById(reader, frame), expected);
 }
 
 // Distinct templates (photographs and crops of them) and frames that hold some of them.

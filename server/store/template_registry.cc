@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <iterator>
 #include <opencv2/imgcodecs.hpp>
 #include <utility>
 
@@ -267,22 +268,20 @@ absl::Status TemplateRegistry::Delete(const std::string& id) {
 
 absl::StatusOr<std::shared_ptr<const iamri::TemplateIndex>> TemplateRegistry::IndexWith(
     const std::string& id, const std::shared_ptr<const RegisteredTemplate>& entry) const {
-  std::map<std::string, std::shared_ptr<const iamri::Template>> by_id;
+  std::shared_ptr<const iamri::TemplateIndex> index;
+  const iamri::Template* held = nullptr;  // Kept alive by `index`.
+  size_t position = 0;                    // Of `id` in id order.
   {
     absl::ReaderMutexLock lock(&mu_);
-    for (const auto& [other_id, other] : templates_) by_id[other_id] = other->prepared;
+    index = index_;
+    const auto it = templates_.lower_bound(id);
+    position = static_cast<size_t>(std::distance(templates_.begin(), it));
+    if (it != templates_.end() && it->first == id) held = it->second->prepared.get();
   }
-  if (entry != nullptr) {
-    by_id[id] = entry->prepared;
-  } else {
-    by_id.erase(id);
-  }
-  std::vector<std::shared_ptr<const iamri::Template>> prepared;
-  prepared.reserve(by_id.size());
-  for (auto& [other_id, t] : by_id) prepared.push_back(std::move(t));
-  absl::StatusOr<iamri::TemplateIndex> index = identifier_->BuildIndex(std::move(prepared));
-  if (!index.ok()) return index.status();
-  return std::make_shared<const iamri::TemplateIndex>(*std::move(index));
+  IAMRI_ASSIGN_OR_RETURN(
+      iamri::TemplateIndex next,
+      index->With(entry == nullptr ? nullptr : entry->prepared, position, held));
+  return std::make_shared<const iamri::TemplateIndex>(std::move(next));
 }
 
 void TemplateRegistry::Commit(const std::string& id,

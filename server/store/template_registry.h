@@ -6,12 +6,13 @@
 // changes made through other replicas; the store, not the registry, decides whether an id is
 // taken or unknown.
 //
-// Every change rebuilds the index over all templates (core/template_index.h) that identify
-// searches them with; the old index stays valid for the identifications that hold it.
+// Every change makes a new index over all templates (core/template_index.h) that identify
+// searches them with, from the one before (TemplateIndex::With: the tables are shared and grown,
+// not rebuilt); the old index stays valid for the identifications that hold it.
 //
 // Thread-safety: all methods may be called from any thread. Lookups take a short reader lock
 // and never wait for the store; registrations, deletions and refreshes are serialised among
-// themselves, and their feature extraction, index rebuild and store calls run without blocking
+// themselves, and their feature extraction, index update and store calls run without blocking
 // lookups.
 #ifndef IAMRI_SERVER_TEMPLATE_REGISTRY_H_
 #define IAMRI_SERVER_TEMPLATE_REGISTRY_H_
@@ -108,8 +109,8 @@ class TemplateRegistry {
   absl::StatusOr<std::vector<std::shared_ptr<const RegisteredTemplate>>> Resolve(
       const std::vector<std::string>& ids) const;
 
-  // The index over every template held, in id order: a snapshot that stays valid while
-  // templates change.
+  // The index over every template held (templates() in id order): a snapshot that stays valid
+  // while templates change.
   std::shared_ptr<const iamri::TemplateIndex> Index() const;
 
   int size() const;
@@ -157,11 +158,12 @@ class TemplateRegistry {
   // Decodes the stored image and prepares it; errors name the store and the row.
   absl::StatusOr<std::shared_ptr<const RegisteredTemplate>> PrepareStored(
       const StoredTemplate& stored) const;
-  // The index over the templates held, with `id` replaced by `entry` (removed when null).
+  // The index over the templates held, with `id` replaced by `entry` (removed when null), made
+  // from the index held (TemplateIndex::With).
   absl::StatusOr<std::shared_ptr<const iamri::TemplateIndex>> IndexWith(
       const std::string& id, const std::shared_ptr<const RegisteredTemplate>& entry) const
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(write_mu_) ABSL_LOCKS_EXCLUDED(mu_);
-  // Holds `entry` for `id` (removes it when null) with `index`, built by IndexWith.
+  // Holds `entry` for `id` (removes it when null) with `index`, made by IndexWith.
   void Commit(const std::string& id, std::shared_ptr<const RegisteredTemplate> entry,
               std::shared_ptr<const iamri::TemplateIndex> index)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(write_mu_) ABSL_LOCKS_EXCLUDED(mu_);

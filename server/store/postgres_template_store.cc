@@ -8,6 +8,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/time/clock.h"
+#include "core/status_macros.h"
 
 namespace iamri::server {
 namespace {
@@ -212,6 +213,28 @@ absl::StatusOr<std::unique_ptr<PostgresTemplateStore>> PostgresTemplateStore::Op
   return store;
 }
 
+namespace {
+
+// What an upsert of `id` into `table` that returns (version, revision) assigned; when it
+// changed nothing (the id is held and the put does not overwrite), the error `exists` makes of
+// the version held.
+absl::StatusOr<StoredVersion> UpsertedVersion(pqxx::dbtransaction& tx, const pqxx::result& rows,
+                                              const char* table, const std::string& id,
+                                              absl::Status (*exists)(absl::string_view,
+                                                                     int64_t)) {
+  if (rows.empty()) {
+    const pqxx::row held =
+        tx.exec_params1(absl::StrCat("SELECT version FROM ", table, " WHERE id = $1"), id);
+    return exists(id, held[0].as<int64_t>());
+  }
+  StoredVersion assigned;
+  assigned.version = rows[0][0].as<int64_t>();
+  assigned.revision = rows[0][1].as<int64_t>();
+  return assigned;
+}
+
+}  // namespace
+
 absl::Status PostgresTemplateStore::Transact(const char* what, const Body& body) {
   if (closed_) return absl::FailedPreconditionError("the template store is closed");
   absl::MutexLock lock(&mu_);
@@ -307,13 +330,8 @@ absl::StatusOr<StoredVersion> PostgresTemplateStore::Put(const StoredTemplate& t
         int64_t{ImageChecksum(t.image_png)}, pqxx::binarystring(outline.data(), outline.size()),
         t.physical_size ? width.c_str() : nullptr, t.physical_size ? height.c_str() : nullptr,
         t.registered_unix_ms, overwrite);
-    if (rows.empty()) {  // Taken, and no overwrite.
-      const pqxx::row version =
-          tx.exec_params1("SELECT version FROM templates WHERE id = $1", t.id);
-      return TemplateExistsError(t.id, version[0].as<int64_t>());
-    }
-    assigned.version = rows[0][0].as<int64_t>();
-    assigned.revision = rows[0][1].as<int64_t>();
+    IAMRI_ASSIGN_OR_RETURN(assigned,
+                           UpsertedVersion(tx, rows, "templates", t.id, TemplateExistsError));
     tx.exec_params("SELECT pg_notify($1, $2)", kChannel, t.id);
     return absl::OkStatus();
   });
@@ -392,12 +410,8 @@ absl::StatusOr<StoredVersion> PostgresTemplateStore::PutModule(const Module& m, 
         "registered_unix_ms = EXCLUDED.registered_unix_ms WHERE $4::boolean "
         "RETURNING version, revision",
         m.id, m.display_name, m.registered_unix_ms, overwrite);
-    if (rows.empty()) {  // Taken, and no overwrite.
-      const pqxx::row version = tx.exec_params1("SELECT version FROM modules WHERE id = $1", m.id);
-      return ModuleExistsError(m.id, version[0].as<int64_t>());
-    }
-    assigned.version = rows[0][0].as<int64_t>();
-    assigned.revision = rows[0][1].as<int64_t>();
+    IAMRI_ASSIGN_OR_RETURN(assigned,
+                           UpsertedVersion(tx, rows, "modules", m.id, ModuleExistsError));
     tx.exec_params("DELETE FROM module_faces WHERE module_id = $1", m.id);
     for (size_t i = 0; i < m.faces.size(); ++i) {
       const std::string placement = EncodePlacement(m.faces[i].placement);

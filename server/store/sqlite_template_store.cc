@@ -11,6 +11,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "core/status_macros.h"
 
 namespace iamri::server {
 namespace {
@@ -355,38 +356,51 @@ absl::StatusOr<std::vector<StoredRevision>> SqliteTemplateStore::ListRevisions()
   return out;
 }
 
-absl::StatusOr<StoredVersion> SqliteTemplateStore::Put(const StoredTemplate& t, bool overwrite) {
+absl::Status SqliteTemplateStore::Transact(const std::function<absl::Status()>& body) {
   absl::MutexLock lock(&mu_);
   if (db_ == nullptr) return absl::FailedPreconditionError("the template store is closed");
-  if (absl::Status status = Exec("BEGIN IMMEDIATE"); !status.ok()) return status;
-  absl::StatusOr<StoredVersion> assigned = PutLocked(t, overwrite);
-  if (!assigned.ok()) {
+  IAMRI_RETURN_IF_ERROR(Exec("BEGIN IMMEDIATE"));
+  if (absl::Status status = body(); !status.ok()) {
     Exec("ROLLBACK").IgnoreError();
-    return assigned.status();
+    return status;
   }
-  if (absl::Status status = Commit(); !status.ok()) return status;
+  return Commit();
+}
+
+absl::StatusOr<StoredVersion> SqliteTemplateStore::PutVersioned(
+    const char* table, const std::string& id, bool overwrite, ExistsError exists,
+    const std::function<absl::Status(const StoredVersion&)>& write) {
+  StoredVersion assigned;
+  IAMRI_RETURN_IF_ERROR(Transact([&]() -> absl::Status {
+    {
+      Statement select;
+      if (sqlite3_prepare_v2(db_,
+                             absl::StrCat("SELECT (SELECT version FROM ", table,
+                                          " WHERE id = ?), last_revision FROM store_meta")
+                                 .c_str(),
+                             -1, &select.stmt, nullptr) != SQLITE_OK ||
+          !BindText(select.stmt, 1, id) || sqlite3_step(select.stmt) != SQLITE_ROW) {
+        return Error("reading the stored version");
+      }
+      const bool held = sqlite3_column_type(select.stmt, 0) != SQLITE_NULL;
+      if (held && !overwrite) return exists(id, sqlite3_column_int64(select.stmt, 0));
+      assigned.version = held ? sqlite3_column_int64(select.stmt, 0) + 1 : 1;
+      assigned.revision = sqlite3_column_int64(select.stmt, 1) + 1;
+    }
+    IAMRI_RETURN_IF_ERROR(write(assigned));
+    return Exec(
+        absl::StrFormat("UPDATE store_meta SET last_revision = %d", assigned.revision).c_str());
+  }));
   return assigned;
 }
 
-absl::StatusOr<StoredVersion> SqliteTemplateStore::PutLocked(const StoredTemplate& t,
-                                                             bool overwrite) {
-  StoredVersion assigned;
-  {
-    Statement select;
-    if (sqlite3_prepare_v2(db_,
-                           "SELECT (SELECT version FROM templates WHERE id = ?), "
-                           "last_revision FROM store_meta",
-                           -1, &select.stmt, nullptr) != SQLITE_OK ||
-        !BindText(select.stmt, 1, t.id) || sqlite3_step(select.stmt) != SQLITE_ROW) {
-      return Error("reading the stored version");
-    }
-    const bool exists = sqlite3_column_type(select.stmt, 0) != SQLITE_NULL;
-    if (exists && !overwrite) {
-      return TemplateExistsError(t.id, sqlite3_column_int64(select.stmt, 0));
-    }
-    assigned.version = exists ? sqlite3_column_int64(select.stmt, 0) + 1 : 1;
-    assigned.revision = sqlite3_column_int64(select.stmt, 1) + 1;
-  }
+absl::StatusOr<StoredVersion> SqliteTemplateStore::Put(const StoredTemplate& t, bool overwrite) {
+  return PutVersioned("templates", t.id, overwrite, TemplateExistsError,
+                      [&](const StoredVersion& assigned) { return WriteTemplate(t, assigned); });
+}
+
+absl::Status SqliteTemplateStore::WriteTemplate(const StoredTemplate& t,
+                                                const StoredVersion& assigned) {
   Statement upsert;
   bool ok =
       sqlite3_prepare_v2(db_,
@@ -414,26 +428,11 @@ absl::StatusOr<StoredVersion> SqliteTemplateStore::PutLocked(const StoredTemplat
          sqlite3_bind_int64(s, 10, ImageChecksum(t.image_png)) == SQLITE_OK &&
          sqlite3_step(s) == SQLITE_DONE;
   }
-  if (!ok) return Error("storing the template");
-  if (absl::Status status =
-          Exec(absl::StrFormat("UPDATE store_meta SET last_revision = %d", assigned.revision)
-                   .c_str());
-      !status.ok()) {
-    return status;
-  }
-  return assigned;
+  return ok ? absl::OkStatus() : Error("storing the template");
 }
 
 absl::Status SqliteTemplateStore::Delete(const std::string& id) {
-  absl::MutexLock lock(&mu_);
-  if (db_ == nullptr) return absl::FailedPreconditionError("the template store is closed");
-  if (absl::Status status = Exec("BEGIN IMMEDIATE"); !status.ok()) return status;
-  absl::Status status = DeleteLocked(id);
-  if (!status.ok()) {
-    Exec("ROLLBACK").IgnoreError();
-    return status;
-  }
-  return Commit();
+  return Transact([&] { return DeleteLocked(id); });
 }
 
 absl::Status SqliteTemplateStore::DeleteLocked(const std::string& id) {
@@ -572,35 +571,11 @@ absl::StatusOr<std::vector<StoredRevision>> SqliteTemplateStore::ListModuleRevis
 }
 
 absl::StatusOr<StoredVersion> SqliteTemplateStore::PutModule(const Module& m, bool overwrite) {
-  absl::MutexLock lock(&mu_);
-  if (db_ == nullptr) return absl::FailedPreconditionError("the template store is closed");
-  if (absl::Status status = Exec("BEGIN IMMEDIATE"); !status.ok()) return status;
-  absl::StatusOr<StoredVersion> assigned = PutModuleLocked(m, overwrite);
-  if (!assigned.ok()) {
-    Exec("ROLLBACK").IgnoreError();
-    return assigned.status();
-  }
-  if (absl::Status status = Commit(); !status.ok()) return status;
-  return assigned;
+  return PutVersioned("modules", m.id, overwrite, ModuleExistsError,
+                      [&](const StoredVersion& assigned) { return WriteModule(m, assigned); });
 }
 
-absl::StatusOr<StoredVersion> SqliteTemplateStore::PutModuleLocked(const Module& m,
-                                                                   bool overwrite) {
-  StoredVersion assigned;
-  {
-    Statement select;
-    if (sqlite3_prepare_v2(db_,
-                           "SELECT (SELECT version FROM modules WHERE id = ?), "
-                           "last_revision FROM store_meta",
-                           -1, &select.stmt, nullptr) != SQLITE_OK ||
-        !BindText(select.stmt, 1, m.id) || sqlite3_step(select.stmt) != SQLITE_ROW) {
-      return Error("reading the stored module version");
-    }
-    const bool exists = sqlite3_column_type(select.stmt, 0) != SQLITE_NULL;
-    if (exists && !overwrite) return ModuleExistsError(m.id, sqlite3_column_int64(select.stmt, 0));
-    assigned.version = exists ? sqlite3_column_int64(select.stmt, 0) + 1 : 1;
-    assigned.revision = sqlite3_column_int64(select.stmt, 1) + 1;
-  }
+absl::Status SqliteTemplateStore::WriteModule(const Module& m, const StoredVersion& assigned) {
   for (const ModuleFace& face : m.faces) {
     Statement held;
     if (sqlite3_prepare_v2(db_, "SELECT 1 FROM templates WHERE id = ?", -1, &held.stmt,
@@ -644,36 +619,22 @@ absl::StatusOr<StoredVersion> SqliteTemplateStore::PutModuleLocked(const Module&
          BindBlob(insert.stmt, 5, EncodePlacement(face.placement)) &&
          sqlite3_step(insert.stmt) == SQLITE_DONE && sqlite3_reset(insert.stmt) == SQLITE_OK;
   }
-  if (!ok) return Error("storing the module");
-  if (absl::Status status =
-          Exec(absl::StrFormat("UPDATE store_meta SET last_revision = %d", assigned.revision)
-                   .c_str());
-      !status.ok()) {
-    return status;
-  }
-  return assigned;
+  return ok ? absl::OkStatus() : Error("storing the module");
 }
 
 absl::Status SqliteTemplateStore::DeleteModule(const std::string& id) {
-  absl::MutexLock lock(&mu_);
-  if (db_ == nullptr) return absl::FailedPreconditionError("the template store is closed");
-  if (absl::Status status = Exec("BEGIN IMMEDIATE"); !status.ok()) return status;
-  Statement faces;
-  Statement del;
-  const bool ok =
-      sqlite3_prepare_v2(db_, "DELETE FROM module_faces WHERE module_id = ?", -1, &faces.stmt,
-                         nullptr) == SQLITE_OK &&
-      sqlite3_prepare_v2(db_, "DELETE FROM modules WHERE id = ?", -1, &del.stmt, nullptr) ==
-          SQLITE_OK &&
-      BindText(faces.stmt, 1, id) && sqlite3_step(faces.stmt) == SQLITE_DONE &&
-      BindText(del.stmt, 1, id) && sqlite3_step(del.stmt) == SQLITE_DONE;
-  absl::Status status = ok ? absl::OkStatus() : Error("deleting the module");
-  if (status.ok() && sqlite3_changes(db_) == 0) status = ModuleNotFoundError(id);
-  if (!status.ok()) {
-    Exec("ROLLBACK").IgnoreError();
-    return status;
-  }
-  return Commit();
+  return Transact([&]() -> absl::Status {
+    Statement faces;
+    Statement del;
+    const bool ok = sqlite3_prepare_v2(db_, "DELETE FROM module_faces WHERE module_id = ?", -1,
+                                       &faces.stmt, nullptr) == SQLITE_OK &&
+                    sqlite3_prepare_v2(db_, "DELETE FROM modules WHERE id = ?", -1, &del.stmt,
+                                       nullptr) == SQLITE_OK &&
+                    BindText(faces.stmt, 1, id) && sqlite3_step(faces.stmt) == SQLITE_DONE &&
+                    BindText(del.stmt, 1, id) && sqlite3_step(del.stmt) == SQLITE_DONE;
+    if (!ok) return Error("deleting the module");
+    return sqlite3_changes(db_) == 0 ? ModuleNotFoundError(id) : absl::OkStatus();
+  });
 }
 
 StoreLocation SqliteTemplateStore::Locate(const std::string& id) const {

@@ -8,6 +8,7 @@
 #ifndef IAMRI_SERVER_SQLITE_TEMPLATE_STORE_H_
 #define IAMRI_SERVER_SQLITE_TEMPLATE_STORE_H_
 
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -65,7 +66,20 @@ class SqliteTemplateStore : public TemplateStore {
   // Runs `select` (kSelectColumns) and reads every row.
   absl::StatusOr<std::vector<StoredTemplate>> ReadRows(sqlite3_stmt* select)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
-  absl::StatusOr<StoredVersion> PutLocked(const StoredTemplate& t, bool overwrite)
+  // Runs `body` in a BEGIN IMMEDIATE transaction under mu_: committed when it succeeds, rolled
+  // back when not. FailedPrecondition once the store is closed.
+  absl::Status Transact(const std::function<absl::Status()>& body) ABSL_LOCKS_EXCLUDED(mu_);
+  // TemplateExistsError or ModuleExistsError.
+  using ExistsError = absl::Status (*)(absl::string_view id, int64_t version);
+  // A put of `id` into `table` ("templates" or "modules", each with its version and revision),
+  // in one transaction: the stored version + 1 (1 for a new id) and the store's next revision
+  // are handed to `write`, which writes the row, then the store's last revision is moved on.
+  // `exists` makes the error for an id held when !overwrite.
+  absl::StatusOr<StoredVersion> PutVersioned(
+      const char* table, const std::string& id, bool overwrite, ExistsError exists,
+      const std::function<absl::Status(const StoredVersion&)>& write) ABSL_LOCKS_EXCLUDED(mu_);
+  // The rows of a put, with the version and revision PutVersioned assigned.
+  absl::Status WriteTemplate(const StoredTemplate& t, const StoredVersion& assigned)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Inside Delete's transaction: refuses a template a module has as a face.
   absl::Status DeleteLocked(const std::string& id) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
@@ -74,7 +88,8 @@ class SqliteTemplateStore : public TemplateStore {
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // The module row `select` stands on (columns as in kSelectModuleColumns), without faces.
   absl::StatusOr<StoredModule> ReadModuleRow(sqlite3_stmt* select) const;
-  absl::StatusOr<StoredVersion> PutModuleLocked(const Module& m, bool overwrite)
+  // Also refuses a face whose template is not stored.
+  absl::Status WriteModule(const Module& m, const StoredVersion& assigned)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 
   const std::string path_;

@@ -159,6 +159,37 @@ class Transform:
     rotation: List[List[float]]  # 3 x 3, a rotation.
     translation_mm: Tuple[float, float, float]
 
+    @classmethod
+    def camera_mount_from_camera_info(cls, path: Union[str, os.PathLike]) -> Optional["Transform"]:
+        """The camera mount of a ROS camera_info YAML file (iamri's key beside ROS's, as the
+        command line's --camera-file reads it: camera_mount: {rotation: [9 numbers, row-major],
+        translation_mm: [3]}); None when the file has none. ValueError naming the file and the
+        problem."""
+        import yaml  # Debian's python3-yaml; only this reader needs it.
+        try:
+            with open(path, encoding="utf-8") as f:
+                info = yaml.safe_load(f)
+        except yaml.YAMLError as e:
+            mark = getattr(e, "problem_mark", None)
+            where = f", line {mark.line + 1}" if mark is not None else ""
+            raise ValueError(f"camera file {path}{where}: {e}") from e
+        mount = info.get("camera_mount") if isinstance(info, dict) else None
+        if mount is None:
+            return None
+        try:
+            unknown = set(mount) - {"rotation", "translation_mm"}
+            r = [float(v) for v in mount["rotation"]]
+            t = [float(v) for v in mount["translation_mm"]]
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"camera file {path}: missing or malformed camera_mount {e}") from e
+        if unknown:
+            raise ValueError(f"camera file {path}: camera_mount: unknown key "
+                             + ", ".join(sorted(unknown)))
+        if len(r) != 9 or len(t) != 3:
+            raise ValueError(f"camera file {path}: camera_mount takes rotation (9 numbers) and "
+                             "translation_mm (3)")
+        return cls([r[0:3], r[3:6], r[6:9]], (t[0], t[1], t[2]))
+
 
 @dataclasses.dataclass
 class ModuleFace:

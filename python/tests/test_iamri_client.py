@@ -141,6 +141,19 @@ class ClientAgainstServer(unittest.TestCase):
             self.assertEqual((camera.fx, camera.fy, camera.cx, camera.cy),
                              (284.9, 286.1, 425.2, 398.2))
             self.assertEqual(camera.distortion, (-0.00659, 0.04348, -0.04098, 0.00768))
+            self.assertIsNone(Transform.camera_mount_from_camera_info(good))
+            mounted = os.path.join(folder, "mounted.yaml")
+            with open(good, encoding="utf-8") as f, open(mounted, "w", encoding="utf-8") as m:
+                m.write(f.read() + "camera_mount:\n  rotation: [0, 0, 1, -1, 0, 0, 0, -1, 0]\n"
+                        "  translation_mm: [100, 0, 300]\n")
+            mount = Transform.camera_mount_from_camera_info(mounted)
+            self.assertEqual(mount.rotation, [[0, 0, 1], [-1, 0, 0], [0, -1, 0]])
+            self.assertEqual(mount.translation_mm, (100, 0, 300))
+            with open(mounted, "a", encoding="utf-8") as m:
+                m.write("  translation: [1, 2, 3]\n")
+            with self.assertRaises(ValueError) as error:
+                Transform.camera_mount_from_camera_info(mounted)
+            self.assertIn("translation", str(error.exception))
             bad = os.path.join(folder, "bad.yaml")
             with open(bad, "w", encoding="utf-8") as f:
                 f.write("image_width: 848\ncamera_matrix:\n  data: [1, 0, 1\n")

@@ -107,6 +107,8 @@ absl::Status RefinementOptions::Validate() const {
                                     std::pair{"max_enclosed_disagreement",
                                               max_enclosed_disagreement},
                                     std::pair{"min_visible_fraction", min_visible_fraction},
+                                    std::pair{"realign_below_visible_fraction",
+                                              realign_below_visible_fraction},
                                     std::pair{"min_visible_texture", min_visible_texture}}) {
     if (!(value >= 0.0 && value <= 1.0)) {
       return absl::InvalidArgumentError(
@@ -717,10 +719,16 @@ absl::StatusOr<Refinement> RefineHomography(const Pyramid& template_pyramid,
   absl::StatusOr<Refinement> fine =
       AlignLevel(prepared, work, to_work, current, options, /*final_pass=*/true);
   const bool whole_face = fine.ok() && fine->correlation >= options.min_correlation;
+  const bool partial_size = PolygonDiameter(placed) >= kMinPartialDiameterPx;
   if (whole_face && options.judge_visible_part) {
     SetVisibleFraction(prepared, work, to_work, options, &*fine);
-  } else if (!whole_face && options.judge_visible_part &&
-             PolygonDiameter(placed) >= kMinPartialDiameterPx) {
+    if (fine->visible_fraction < options.realign_below_visible_fraction && partial_size) {
+      // Partly hidden: aligned again on the part seen, from the estimate.
+      absl::StatusOr<Refinement> part =
+          AlignVisiblePart(prepared, work, to_work, homography, options);
+      if (part.ok() && part->correlation >= options.min_correlation) fine = *std::move(part);
+    }
+  } else if (!whole_face && options.judge_visible_part && partial_size) {
     // Part of the face may be hidden: ECC again on the part that agrees, from where the
     // coarse pass left the model (the whole-face pass may have drifted away from it).
     fine = AlignVisiblePart(prepared, work, to_work, current, options);

@@ -75,7 +75,16 @@ struct RefinementOptions {
   // cells that no path of disagreeing cells links to it may hold at most
   // max_enclosed_disagreement of the texture (else a face alike but for its logo or label,
   // another module's, would pass as this one with its logo hidden).
+  // A face that reaches min_correlation as a whole but is judged seen on less than
+  // realign_below_visible_fraction of it (a part hidden by another object) is aligned again
+  // the same way, on its agreeing cells from the estimate the refinement started from, and
+  // that model is kept when its part reaches min_correlation: ECC over the whole face is
+  // pulled by the hidden part's pixels, and the outline predicted for the hidden part swings
+  // with it (env_occluded: ECC started at the true model drifted up to 7 px at the centre).
+  // Faces seen on more than this (steep or blurred ones, where cells disagree for other
+  // reasons) keep the whole face's model.
   bool judge_visible_part = true;
+  double realign_below_visible_fraction = 0.7;
   int occlusion_grid = 12;
   double max_cell_disagreement = 0.5;
   int occlusion_rounds = 2;

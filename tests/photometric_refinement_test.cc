@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <opencv2/imgproc.hpp>
 
 #include "core/outline.h"
 #include "tests/scene.h"
@@ -74,6 +75,37 @@ TEST_F(PhotometricRefinementTest, RefinesAModulePartlyOutsideTheFrame) {
   ASSERT_TRUE(refined.ok()) << refined.status();
   EXPECT_LT(CenterError(refined->homography, truth), 0.5);
   EXPECT_GT(refined->correlation, 0.6);
+}
+
+TEST_F(PhotometricRefinementTest, AlignsAFaceHalfHiddenByATexturedObjectOnItsPartSeen) {
+  // The left 55 % of the module's box is covered by a patch of another photograph. ECC over
+  // the whole face still reaches min_correlation there, but the occluder's texture pulls it;
+  // realigned on the part seen, the model stays on the module.
+  const cv::Mat background = testing::LoadPhoto("fruits.jpg");
+  const cv::Mat occluder = testing::LoadPhoto("baboon.jpg");
+  ASSERT_FALSE(occluder.empty());
+  const cv::Matx33d truth = testing::PlaceTemplate(box_.size(), 1.0, 15.0, 0.1, {420, 400});
+  cv::Mat frame = testing::ComposeScene(background, box_, {truth});
+  std::vector<cv::Point> corners;
+  for (const cv::Point2d& p : MapPoints(truth, outline_)) corners.emplace_back(p);
+  const cv::Rect box = cv::boundingRect(corners);
+  const cv::Rect hidden(box.x - 10, box.y - 10, static_cast<int>(0.55 * box.width) + 10,
+                        box.height + 20);
+  occluder(cv::Rect(0, 0, hidden.width, hidden.height)).copyTo(frame(hidden));
+  frame = testing::BlurAndNoise(frame, 1.0, 2.0, 11);
+  const cv::Matx33d off = cv::Matx33d(1, 0, 1.5, 0, 1, -1.5, 0, 0, 1) * truth;
+  RefinementOptions whole;
+  whole.realign_below_visible_fraction = 0.0;
+  absl::StatusOr<Refinement> pulled = RefineHomography(pyramid_, outline_, frame, off, whole);
+  absl::StatusOr<Refinement> refined =
+      RefineHomography(pyramid_, outline_, frame, off, RefinementOptions());
+  ASSERT_TRUE(refined.ok()) << refined.status();
+  EXPECT_LT(refined->visible_fraction, RefinementOptions().realign_below_visible_fraction);
+  EXPECT_GT(refined->visible_fraction, 0.3);
+  EXPECT_LT(CenterError(refined->homography, truth), 1.0);
+  // Without realigning, the whole face's model is the one kept, further off.
+  ASSERT_TRUE(pulled.ok()) << pulled.status();
+  EXPECT_GT(CenterError(pulled->homography, truth), 2.0 * CenterError(refined->homography, truth));
 }
 
 TEST_F(PhotometricRefinementTest, RejectsAModelThatShowsNoModule) {

@@ -17,6 +17,7 @@
 #include "core/identifier.h"
 #include "core/module.h"
 #include "core/template_id.h"
+#include "core/tracker.h"
 #include "tests/scene.h"
 
 namespace iamri {
@@ -154,6 +155,40 @@ TEST_F(ModulePoseTest, OneFaceIsCarriedThroughItsPlacement) {
   EXPECT_TRUE(result.detections.empty());  // The face's detection is the module's.
   EXPECT_FALSE(m.observer_pose.has_value());
   EXPECT_FALSE(m.guidance.has_value());
+}
+
+TEST_F(ModulePoseTest, StreamOfAFarFaceSettlesOnItsTruePlanarSolution) {
+  // The module's left side (425 x 180 mm) about 110 px wide, 2.4 m away, seen within about 10
+  // degrees of straight on while the observer circles slowly: the face's two planar solutions
+  // lie some 15-20 degrees apart and explain its points about equally well, frame by frame.
+  absl::StatusOr<std::unique_ptr<Tracker>> tracker =
+      Tracker::Create(&*identifier_, TrackerOptions());
+  ASSERT_TRUE(tracker.ok()) << tracker.status();
+  constexpr int kFrames = 30;
+  constexpr int kSettle = 5;
+  int ambiguous = 0;
+  double worst = 0.0;
+  for (int i = 0; i < kFrames; ++i) {
+    const RigidTransform truth =
+        bench::LookAt(Eye(83.0 + 0.2 * i, 7.0, 2450.0 - 1.5 * i), {0, 20, 0}, 1.0);
+    std::vector<bench::FaceInView> seen;
+    const cv::Mat frame = bench::RenderModule(box_, scene_camera_, truth, background_, &seen);
+    IdentifyOptions options;
+    options.camera = camera_;
+    options.modules = {module_};
+    absl::StatusOr<TrackedFrame> tracked = (*tracker)->Track(frame, Templates(), options);
+    ASSERT_TRUE(tracked.ok()) << tracked.status();
+    if (i < kSettle) continue;
+    const std::vector<ModuleDetection>& modules = tracked->result.modules;
+    ASSERT_EQ(modules.size(), 1u) << "frame " << i;
+    ASSERT_TRUE(modules.front().module_pose.has_value()) << "frame " << i;
+    const Pose& pose = *modules.front().module_pose;
+    worst = std::max(worst, RotationErrorDeg(pose.rotation, truth.rotation));
+    ambiguous += pose.ambiguous;
+  }
+  // Never the other planar solution, and (nearly) never ambiguous after the first frames.
+  EXPECT_LT(worst, 3.0);
+  EXPECT_LE(ambiguous, 1);
 }
 
 TEST_F(ModulePoseTest, MountedCameraGuidanceMatchesTruth) {

@@ -7,13 +7,17 @@
            content must be OK) and the rest registered, until all REGISTRATIONS are held.
   probes   issue 10's probes that a client can send, against a fresh server: one line each with
            the answer (status, time, log lines and bytes the probe added).
-  floods   issue 38's floods, each by 4 clients for SECONDS beside a 5th, well-behaved client
-           identifying one frame after another over TLS with a reader's token: its p50 / p99
-           unloaded and under each flood (no token, a new TLS handshake per call, junk frames,
-           malformed protobuf, a 4K PNG cut short by one byte, unknown template ids), the ratio
-           to the unloaded p99, the flood's calls and the server's RSS after.
-  burst    BURST concurrent Identify calls with raw 3840 x 2160 gray frames (8.3 MB): the
-           server's RSS idle, its peak, and SETTLE seconds after the burst.
+  floods   issue 38's floods, each by 4 clients (processes of their own, over 127.0.0.1) for
+           SECONDS beside a 5th, well-behaved client (over ::1: another peer address; the
+           server listens on ::) identifying one frame after another over TLS with a reader's
+           token: its p50 / p99 unloaded and under each flood (no token, a new TLS handshake per
+           call, junk frames, malformed protobuf, a 4K PNG cut short by one byte, unknown
+           template ids), the server's part of its latency (queue, decode, identification),
+           the ratio to the unloaded p99 (same run), the flood's calls, the CPU the server got
+           and its RSS after.
+  burst    BURST concurrent Identify calls with raw 3840 x 2160 gray frames (8.3 MB) over
+           CONNECTIONS connections, against one registered template of noise: the answers by code, the server's RSS idle, its peak, and
+           SETTLE seconds after the burst.
   soak     CLIENTS `iamri load` streams for SECONDS while a churn client registers, replaces
            and deletes templates; reports calls, errors by code, p50 / p99 and the server's RSS
            at the start and the end.
@@ -23,9 +27,9 @@ usage: /usr/bin/python3 bench/reliability.py sigkill --server BUILD/server/iamri
        /usr/bin/python3 bench/reliability.py probes --server BUILD/server/iamri-server
            --data .cache/opencv-doc/data
        /usr/bin/python3 bench/reliability.py floods --server BUILD/server/iamri-server
-           --data .cache/opencv-doc/data [--seconds 8]
+           --data .cache/opencv-doc/data [--seconds 8] [--only NAME] [--server-flag=--FLAG=V]
        /usr/bin/python3 bench/reliability.py burst --server BUILD/server/iamri-server
-           [--burst 400] [--settle 60]
+           [--burst 400] [--connections 8] [--settle 60] [--server-flag=--FLAG=VALUE ...]
        /usr/bin/python3 bench/reliability.py soak --server BUILD/server/iamri-server
            --cli BUILD/client/iamri --data .cache/opencv-doc/data [--clients 8] [--seconds 600]
 Debian's python3-grpcio, python3-protobuf and python3-numpy (scripts/install-deps.sh).
@@ -64,8 +68,7 @@ class ServerProcess:
         self.port = None
         for line in self.proc.stderr:
             self.log.write(line)
-            match = re.search(r"listening on 127\.0\.0\.1:(\d+) \(.*?metrics on \S+ port (-?\d+)",
-                              line)
+            match = re.search(r"listening on \S+:(\d+) \(.*?metrics on \S+ port (-?\d+)", line)
             if match:
                 self.port, self.metrics_port = int(match.group(1)), int(match.group(2))
                 break
@@ -397,10 +400,55 @@ def make_certificates(tmp):
     run("openssl", "req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes",
         "-keyout", "server.key", "-out", "server.csr", "-subj", "/CN=server")
     with open(os.path.join(tmp, "server.ext"), "w") as f:
-        f.write("subjectAltName=IP:127.0.0.1\n")
+        f.write("subjectAltName=IP:127.0.0.1,IP:::1\n")
     run("openssl", "x509", "-req", "-in", "server.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
         "-CAcreateserial", "-days", "2", "-extfile", "server.ext", "-out", "server.pem")
     return [os.path.join(tmp, n) for n in ("ca.pem", "server.pem", "server.key")]
+
+
+# The floods of issue 38: name, whether the flood clients send the reader's token (None: a new
+# channel, so a new TLS handshake, per call), what they send (built once by run_floods) and the
+# calls' timeout in seconds.
+FLOODS = [
+    ("no token", False, "good", 10),
+    ("new TLS handshake per call", None, "handshake", 10),
+    ("junk frames (100 KB of noise)", True, "junk", 10),
+    ("malformed protobuf", True, "malformed", 10),
+    ("4K PNG cut short by one byte", True, "truncated_png", 30),
+    ("unknown template ids", True, "unknown", 10),
+]
+
+
+def tls_channel(target, roots, token=None):
+    creds = grpc.ssl_channel_credentials(roots)
+    if token is not None:
+        creds = grpc.composite_channel_credentials(creds, grpc.access_token_call_credentials(token))
+    return grpc.secure_channel(target, creds, options=[
+        ("grpc.use_local_subchannel_pool", 1), ("grpc.max_send_message_length", -1)])
+
+
+def run_flood_client(args):
+    """One flood client (a process of its own, as another machine's client would be): calls
+    Identify with the request of --request for --seconds, one call after another, and prints how
+    many calls it made."""
+    roots = open(args.ca, "rb").read()
+    request = open(args.request, "rb").read()
+    token = args.token or None
+    channel = None if args.channel_per_call else tls_channel(args.target, roots, token)
+    calls = 0
+    stop = time.monotonic() + args.seconds
+    while time.monotonic() < stop:
+        ch = channel or tls_channel(args.target, roots, token)
+        try:
+            ch.unary_unary("/iamri.v1.IdentificationService/Identify")(request,
+                                                                      timeout=args.timeout)
+        except grpc.RpcError:
+            pass
+        if channel is None:
+            ch.close()
+        calls += 1
+    print(calls)
+    return 0
 
 
 def run_floods(args):
@@ -416,24 +464,13 @@ def run_floods(args):
         with open(tokens, "w") as f:
             f.write("admin %s bench\n" % hashlib.sha256(token.encode()).hexdigest())
         os.chmod(tokens, 0o600)
+        # On :: (IPv4 too): the good client comes over ::1, the floods over 127.0.0.1, two peer
+        # addresses as two machines would be.
         server = ServerProcess(args.server, os.path.join(tmp, "data"), os.path.join(tmp, "log"),
                                workers=args.workers,
-                               extra=["--tls-cert=" + cert, "--tls-key=" + key,
-                                      "--auth-tokens=" + tokens])
-        target = f"127.0.0.1:{server.port}"
+                               extra=["--listen=::", "--tls-cert=" + cert, "--tls-key=" + key,
+                                      "--auth-tokens=" + tokens, *args.server_flag])
         roots = open(ca, "rb").read()
-
-        def channel(with_token=True):
-            creds = grpc.ssl_channel_credentials(roots)
-            if with_token:
-                creds = grpc.composite_channel_credentials(
-                    creds, grpc.access_token_call_credentials(token))
-            return grpc.secure_channel(target, creds, options=[
-                ("grpc.use_local_subchannel_pool", 1), ("grpc.max_send_message_length", -1)])
-
-        def method(ch, name):
-            service = "TemplateService" if name == "RegisterTemplate" else "IdentificationService"
-            return ch.unary_unary(f"/iamri.v1.{service}/{name}")
 
         def identify_bytes(image, ids=()):
             return ident_pb2.IdentifyRequest(
@@ -442,78 +479,76 @@ def run_floods(args):
 
         box = open(os.path.join(args.data, "box.png"), "rb").read()
         scene = open(os.path.join(args.data, "box_in_scene.png"), "rb").read()
-        good_channel = channel()
-        method(good_channel, "RegisterTemplate")(tmpl_pb2.RegisterTemplateRequest(
-            id="box", image=frame_pb2.Image(encoded=box)).SerializeToString(), timeout=60)
-        good_request = identify_bytes(frame_pb2.Image(encoded=scene))
+        good_channel = tls_channel(f"[::1]:{server.port}", roots, token)
+        good_channel.unary_unary("/iamri.v1.TemplateService/RegisterTemplate")(
+            tmpl_pb2.RegisterTemplateRequest(
+                id="box", image=frame_pb2.Image(encoded=box)).SerializeToString(), timeout=60)
         rng = numpy.random.default_rng(1)
-        # Built once: the flood clients share the server's cores, so they spend none of it on
-        # building requests.
         png = png_of_gray(rng.integers(0, 256, (2160, 3840), dtype=numpy.uint8))
-        truncated_png = identify_bytes(frame_pb2.Image(encoded=png[:-1]))
-        junk = [identify_bytes(frame_pb2.Image(encoded=rng.bytes(100_000))) for _ in range(16)]
-        unknown = identify_bytes(frame_pb2.Image(encoded=scene),
-                                 [f"unknown-{i}" for i in range(100)])
-        handshake = identify_bytes(frame_pb2.Image(encoded=b"x"))
-        floods = [
-            ("no token", False, lambda ch: method(ch, "Identify")(good_request, timeout=10)),
-            ("new TLS handshake per call", None,
-             lambda ch: method(channel(), "Identify")(handshake, timeout=10)),
-            ("junk frames (100 KB of noise)", True,
-             lambda ch: method(ch, "Identify")(junk[random.randrange(len(junk))], timeout=10)),
-            ("malformed protobuf", True,
-             lambda ch: method(ch, "Identify")(b"\x0a\xff\xff\xff\xff\x0f", timeout=10)),
-            ("4K PNG cut short by one byte", True,
-             lambda ch: method(ch, "Identify")(truncated_png, timeout=30)),
-            ("unknown template ids", True,
-             lambda ch: method(ch, "Identify")(unknown, timeout=10)),
-        ]
+        requests = {
+            "good": identify_bytes(frame_pb2.Image(encoded=scene)),
+            "handshake": identify_bytes(frame_pb2.Image(encoded=b"x")),
+            "junk": identify_bytes(frame_pb2.Image(encoded=rng.bytes(100_000))),
+            "malformed": b"\x0a\xff\xff\xff\xff\x0f",
+            "truncated_png": identify_bytes(frame_pb2.Image(encoded=png[:-1])),
+            "unknown": identify_bytes(frame_pb2.Image(encoded=scene),
+                                      [f"unknown-{i}" for i in range(100)]),
+        }
+        for name, request in requests.items():
+            with open(os.path.join(tmp, name + ".request"), "wb") as f:
+                f.write(request)
 
         def good_client(seconds):
-            call = method(good_channel, "Identify")
-            latencies = []
+            """Latencies (ms) of the good client's calls, and the server's part of each (queue,
+            decode and identification, from the answer's timings)."""
+            call = good_channel.unary_unary("/iamri.v1.IdentificationService/Identify")
+            latencies, served = [], []
             stop = time.monotonic() + seconds
             while time.monotonic() < stop:
                 start = time.monotonic()
-                call(good_request, timeout=60)
+                answer = ident_pb2.IdentifyResponse.FromString(call(requests["good"], timeout=60))
                 latencies.append((time.monotonic() - start) * 1000)
-            return latencies
+                t = answer.timings
+                served.append(t.queue_ms + t.decode_ms + t.total_ms)
+            return latencies, served
 
-        unloaded = good_client(args.seconds)
-        base99 = percentile(unloaded, 0.99)
-        print(f"| flood (4 clients) | good client p50 / p99 ms | p99 / unloaded p99 | flood calls |"
+        def server_cpu_seconds():
+            with open(f"/proc/{server.proc.pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+        def row(name, latencies, served, base99, calls, cpu):
+            p99 = percentile(latencies, 0.99)
+            print(f"| {name} | {percentile(latencies, 0.5):.0f} / {p99:.0f} |"
+                  f" {percentile(served, 0.5):.0f} / {percentile(served, 0.99):.0f} |"
+                  f" {p99 / base99:.1f} | {calls} | {cpu / args.seconds:.2f} |"
+                  f" {server.rss_kib() / 1024:.0f} |")
+
+        print(f"| flood (4 clients) | good client p50 / p99 ms | its server part p50 / p99 ms |"
+              f" p99 / unloaded p99 | flood calls | server CPU cores |"
               f" server RSS after MB |")
-        print("|---|---|---|---|---|")
-        print(f"| none | {percentile(unloaded, 0.5):.0f} / {base99:.0f} | 1.0 | 0 |"
-              f" {server.rss_kib() / 1024:.0f} |")
-        for name, with_token, call in floods:
+        print("|---|---|---|---|---|---|---|")
+        cpu = server_cpu_seconds()
+        unloaded, served = good_client(args.seconds)
+        base99 = percentile(unloaded, 0.99)
+        row("none", unloaded, served, base99, 0, server_cpu_seconds() - cpu)
+        for name, with_token, request, timeout in FLOODS:
             if args.only and args.only not in name:
                 continue
-            stop = threading.Event()
-            counts = [0] * 4
-
-            def flood(i, with_token=with_token, call=call):
-                ch = channel(with_token) if with_token is not None else None
-                while not stop.is_set():
-                    try:
-                        call(ch)
-                    except grpc.RpcError:
-                        pass
-                    counts[i] += 1
-                if ch is not None:
-                    ch.close()
-
-            threads = [threading.Thread(target=flood, args=(i,)) for i in range(4)]
-            for t in threads:
-                t.start()
-            time.sleep(0.5)
-            loaded = good_client(args.seconds)
-            stop.set()
-            for t in threads:
-                t.join()
-            p99 = percentile(loaded, 0.99)
-            print(f"| {name} | {percentile(loaded, 0.5):.0f} / {p99:.0f} | {p99 / base99:.1f} |"
-                  f" {sum(counts)} | {server.rss_kib() / 1024:.0f} |")
+            flooders = [subprocess.Popen(
+                [sys.executable, os.path.abspath(__file__), "flood-client",
+                 "--target", f"127.0.0.1:{server.port}", "--ca", ca,
+                 "--token", token if with_token is not False else "",
+                 *(["--channel-per-call"] if with_token is None else []),
+                 "--request", os.path.join(tmp, request + ".request"),
+                 "--seconds", str(args.seconds + 1.5), "--timeout", str(timeout)],
+                stdout=subprocess.PIPE, text=True) for _ in range(4)]
+            time.sleep(1.0)  # the clients started and connected
+            cpu = server_cpu_seconds()
+            loaded, served = good_client(args.seconds)
+            cpu = server_cpu_seconds() - cpu
+            calls = sum(int(f.communicate(timeout=120)[0] or 0) for f in flooders)
+            row(name, loaded, served, base99, calls, cpu)
         server.stop()
     return 0
 
@@ -525,21 +560,30 @@ def run_burst(args):
 
     with tempfile.TemporaryDirectory() as tmp:
         server = ServerProcess(args.server, os.path.join(tmp, "data"), os.path.join(tmp, "log"),
-                               workers=args.workers)
-        channel = grpc.insecure_channel(f"127.0.0.1:{server.port}",
-                                        options=[("grpc.max_send_message_length", -1)])
+                               workers=args.workers, extra=args.server_flag)
+        # Connections of their own (a connection carries at most --max-concurrent-streams calls).
+        channels = [grpc.insecure_channel(f"127.0.0.1:{server.port}", options=[
+            ("grpc.max_send_message_length", -1), ("grpc.use_local_subchannel_pool", 1)])
+            for _ in range(args.connections)]
         pixels = numpy.random.default_rng(1).integers(0, 256, 3840 * 2160, dtype=numpy.uint8)
         request = ident_pb2.IdentifyRequest(frame=frame_pb2.Image(raw=frame_pb2.RawImage(
             width=3840, height=2160, format=frame_pb2.PIXEL_FORMAT_GRAY8,
             data=pixels.tobytes()))).SerializeToString()
-        call = channel.unary_unary("/iamri.v1.IdentificationService/Identify")
+        # A template, so that each frame is identified (with none, a frame is only decoded).
+        from iamri.v1 import template_service_pb2 as tmpl_pb2
+        texture = numpy.random.default_rng(2).integers(0, 256, 200 * 200, dtype=numpy.uint8)
+        channels[0].unary_unary("/iamri.v1.TemplateService/RegisterTemplate")(
+            tmpl_pb2.RegisterTemplateRequest(id="noise", image=frame_pb2.Image(
+                raw=frame_pb2.RawImage(width=200, height=200, format=frame_pb2.PIXEL_FORMAT_GRAY8,
+                                       data=texture.tobytes()))).SerializeToString(), timeout=60)
+        calls = [c.unary_unary("/iamri.v1.IdentificationService/Identify") for c in channels]
         time.sleep(2)
         idle = server.rss_kib()
         codes = collections.Counter()
 
-        def one(_):
+        def one(i):
             try:
-                call(request, timeout=120)
+                calls[i % len(calls)](request, timeout=120)
                 return "OK"
             except grpc.RpcError as e:
                 return e.code().name
@@ -550,7 +594,8 @@ def run_burst(args):
         after_burst = server.rss_kib()
         time.sleep(args.settle)
         settled = server.rss_kib()
-        print(f"burst of {args.burst} raw 3840 x 2160 frames (8.3 MB each), {args.workers} workers: "
+        print(f"burst of {args.burst} raw 3840 x 2160 frames (8.3 MB each) over {args.connections} "
+              f"connections, {args.workers} workers: "
               f"answers {dict(codes)}; RSS idle {idle / 1024:.0f} MB, peak {peak / 1024:.0f} MB, "
               f"right after {after_burst / 1024:.0f} MB, {args.settle:.0f} s later "
               f"{settled / 1024:.0f} MB")
@@ -584,14 +629,28 @@ def main():
     floods.add_argument("--seconds", type=float, default=8.0)
     floods.add_argument("--workers", type=int, default=2)
     floods.add_argument("--only", help="only the floods whose name holds this")
+    floods.add_argument("--server-flag", action="append", default=[],
+                        help="a flag for the server (repeatable), e.g. --server-flag=--workers=2")
+    flood_client = sub.add_parser("flood-client")
+    flood_client.add_argument("--target", required=True)
+    flood_client.add_argument("--ca", required=True)
+    flood_client.add_argument("--token", default="")
+    flood_client.add_argument("--channel-per-call", action="store_true")
+    flood_client.add_argument("--request", required=True)
+    flood_client.add_argument("--seconds", type=float, required=True)
+    flood_client.add_argument("--timeout", type=float, required=True)
     burst = sub.add_parser("burst")
     burst.add_argument("--server", required=True)
     burst.add_argument("--burst", type=int, default=400)
     burst.add_argument("--settle", type=float, default=60.0)
     burst.add_argument("--workers", type=int, default=2)
+    burst.add_argument("--connections", type=int, default=8)
+    burst.add_argument("--server-flag", action="append", default=[],
+                       help="a flag for the server (repeatable)")
     args = parser.parse_args()
     return {"sigkill": run_sigkill, "probes": run_probes, "soak": run_soak,
-            "floods": run_floods, "burst": run_burst}[args.command](args)
+            "floods": run_floods, "flood-client": run_flood_client,
+            "burst": run_burst}[args.command](args)
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ find_package(TIFF REQUIRED)
 pkg_check_modules(WEBP REQUIRED IMPORTED_TARGET libwebp)
 
 add_library(iamri_server_domain
+  identification/admission.cc
   identification/cpu_quota.cc
   identification/frame_decoder.cc
   identification/identification_engine.cc

@@ -59,6 +59,9 @@ ABSL_FLAG(int, workers, kDefaults.workers,
           "cgroup's CPU quota, e.g. a container's CPU limit).");
 ABSL_FLAG(int, queue_depth, kDefaults.queue_depth,
           "Jobs that may wait for a worker; beyond, calls get RESOURCE_EXHAUSTED.");
+ABSL_FLAG(int, max_jobs_per_peer, kDefaults.max_jobs_per_peer,
+          "Calls of one client address queued or running at once; beyond, RESOURCE_EXHAUSTED at "
+          "once. 0: a quarter of --workers + --queue-depth.");
 ABSL_FLAG(bool, split_frames, kDefaults.split_frames,
           "Run a frame's parts (pyramid levels, templates, second-look regions) on the idle "
           "workers too, when there are any (lower latency with fewer frames in flight than "
@@ -84,7 +87,9 @@ ABSL_FLAG(int, batch_max_in_flight, kDefaults.batch_max_in_flight,
 ABSL_FLAG(int, max_concurrent_streams, kDefaults.max_concurrent_streams,
           "Calls (HTTP/2 streams) one client connection may have open at once; more wait.");
 ABSL_FLAG(int64_t, memory_quota_bytes, kDefaults.memory_quota_bytes,
-          "Memory gRPC may use for connection buffers and messages (a resource quota), bytes.");
+          "Memory for requests, bytes: half for gRPC's connection buffers and messages (a "
+          "resource quota), half for the requests of the calls queued or running (beyond, "
+          "RESOURCE_EXHAUSTED).");
 ABSL_FLAG(int, max_connections, kDefaults.max_connections,
           "Client connections held at once (gRPC and health ports); beyond, new ones are closed "
           "at once. 0: three quarters of the file descriptor limit (ulimit -n, raised to the "

@@ -27,6 +27,7 @@
 #include "server/security/auth_tokens.h"
 #include "server/security/connection_guard.h"
 #include "server/api/grpc_services.h"
+#include "server/identification/admission.h"
 #include "server/identification/cpu_quota.h"
 #include "server/identification/identification_engine.h"
 #include "server/identification/stream_session.h"
@@ -170,10 +171,15 @@ absl::Status Server::Options::Validate() const {
         absl::StrFormat("max frame bytes must be below %d (gRPC's message size is an int), got %d",
                         std::numeric_limits<int>::max() - kMessageOverheadBytes, max_frame_bytes));
   }
-  if (memory_quota_bytes < max_frame_bytes + kMessageOverheadBytes) {
+  if (memory_quota_bytes / 2 < max_frame_bytes + kMessageOverheadBytes) {
     return absl::InvalidArgumentError(absl::StrFormat(
-        "memory quota must hold a message of the largest size (>= %d bytes), got %d",
-        max_frame_bytes + kMessageOverheadBytes, memory_quota_bytes));
+        "memory quota must hold two messages of the largest size (>= %d bytes: half for gRPC's "
+        "buffers, half for the requests admitted), got %d",
+        2 * (max_frame_bytes + kMessageOverheadBytes), memory_quota_bytes));
+  }
+  if (max_jobs_per_peer < 0) {
+    return absl::InvalidArgumentError(absl::StrFormat(
+        "max jobs per peer must be >= 0 (0: automatic), got %d", max_jobs_per_peer));
   }
   IAMRI_RETURN_IF_ERROR(tls.Validate());
   IAMRI_RETURN_IF_ERROR(DecodeLimits{max_frame_bytes, max_frame_pixels}.Validate());
@@ -219,7 +225,8 @@ absl::StatusOr<std::unique_ptr<Server>> Server::Start(const Options& options) {
   }
   Log(LogLevel::kInfo,
       "listening on %s (%s, %s; metrics on %s port %d%s), %d workers (%s), %d OpenCV thread(s) "
-      "each, queue depth %d, connections at most %d (%d per peer address)",
+      "each, queue depth %d (%d jobs per peer address), connections at most %d (%d per peer "
+      "address)",
       s->target(),
       !options.tls.enabled()               ? "plaintext"
       : options.tls.client_ca_file.empty() ? "TLS"
@@ -229,7 +236,8 @@ absl::StatusOr<std::unique_ptr<Server>> Server::Start(const Options& options) {
       s->health_port_ > 0 ? absl::StrFormat("; plaintext health on port %d", s->health_port_) : "",
       workers,
       options.split_frames ? "frames split over the idle ones" : "one frame per worker",
-      opencv_threads, options.queue_depth, s->guard_->options().max_connections,
+      opencv_threads, options.queue_depth, s->admission_->options().max_jobs_per_peer,
+      s->guard_->options().max_connections,
       s->guard_->options().max_connections_per_peer);
   return s;
 }
@@ -269,11 +277,21 @@ absl::Status Server::StartWorkers(int workers) {
     g.templates = reg->size();
     g.connections_open = connections();
     g.log_lines_suppressed = rejection_log_->suppressed_total();
+    g.admitted_request_bytes = admission_->bytes();
     return g;
   });
   open_streams_ = std::make_unique<OpenStreams>();
+  Admission::Options admission;
+  admission.max_jobs = workers + options_.queue_depth;
+  admission.max_jobs_per_peer = options_.max_jobs_per_peer > 0
+                                    ? options_.max_jobs_per_peer
+                                    : std::max(1, (workers + options_.queue_depth) / 4);
+  admission.max_bytes = options_.memory_quota_bytes / 2;
+  IAMRI_RETURN_IF_ERROR(admission.Validate());
+  admission_ = std::make_unique<Admission>(admission);
   context_ = std::make_unique<ServiceContext>();
   context_->open_streams = open_streams_.get();
+  context_->admission = admission_.get();
   context_->registry = registry_.get();
   context_->engine = engine_.get();
   context_->pool = pool_.get();
@@ -320,7 +338,7 @@ absl::Status Server::StartGrpc() {
       static_cast<int>(absl::ToInt64Milliseconds(options_.handshake_timeout)));
   builder.AddChannelArgument(GRPC_ARG_MAX_CONCURRENT_STREAMS, options_.max_concurrent_streams);
   grpc::ResourceQuota quota("iamri-server");
-  quota.Resize(static_cast<size_t>(options_.memory_quota_bytes));
+  quota.Resize(static_cast<size_t>(options_.memory_quota_bytes / 2));
   builder.SetResourceQuota(quota);
   builder.SetMaxReceiveMessageSize(
       static_cast<int>(options_.max_frame_bytes + kMessageOverheadBytes));

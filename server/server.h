@@ -28,6 +28,7 @@ class ExternalConnectionAcceptor;
 
 namespace iamri::server {
 
+class Admission;
 class ConnectionGuard;
 class IdentificationEngine;
 class LogRateLimiter;
@@ -65,6 +66,9 @@ class Server {
     int workers = 0;
     // Jobs that may wait for a worker; beyond, calls get RESOURCE_EXHAUSTED at once.
     int queue_depth = 64;
+    // Jobs of one peer address queued or running at once (server/identification/admission.h);
+    // beyond, its calls get RESOURCE_EXHAUSTED at once. 0: a quarter of workers + queue_depth.
+    int max_jobs_per_peer = 0;
     // A frame's parts (iamri::IdentifyOptions::parallel_for) run on the idle workers too, when
     // there are any (WorkerPool::ParallelFor): fewer frames in flight than workers (one stream,
     // one caller) then get their answer sooner. It changes no answer, and under full load no
@@ -94,9 +98,11 @@ class Server {
     // HTTP/2 streams (calls) one client connection may have open at once; further calls of
     // that connection wait for one to end (gRPC's own default is unlimited).
     int max_concurrent_streams = 100;
-    // Memory gRPC may use for all connections' buffers and messages (a grpc::ResourceQuota),
-    // bytes; 1 GiB holds 64 frames of the largest size. Under pressure gRPC shrinks its read
-    // buffers and refuses new calls.
+    // Memory for requests, bytes: half is gRPC's for all connections' buffers and messages
+    // being read (a grpc::ResourceQuota; under pressure gRPC shrinks its read buffers and
+    // refuses new calls), half bounds the requests the calls queued or running hold (each
+    // counted twice: gRPC's copy and the parsed one), beyond which calls get RESOURCE_EXHAUSTED
+    // at admission. Each half must hold a message of the largest size.
     int64_t memory_quota_bytes = int64_t{1} << 30;
     // Client connections held at once over the gRPC and health ports; beyond, new ones are
     // closed at once (server/security/connection_guard.h). 0: three quarters of the file
@@ -193,6 +199,7 @@ class Server {
   std::unique_ptr<IdentificationEngine> engine_;
   std::unique_ptr<Metrics> metrics_;
   std::unique_ptr<OpenStreams> open_streams_;
+  std::unique_ptr<Admission> admission_;
   std::unique_ptr<ServiceContext> context_;
   std::unique_ptr<TemplateServiceImpl> template_service_;
   std::unique_ptr<IdentificationServiceImpl> identification_service_;

@@ -101,6 +101,7 @@ absl::StatusOr<ServerSettings> ToServerSettings(const v1::ServerConfig& config) 
   IAMRI_RETURN_IF_ERROR(SetDuration(config, "resync_interval", &o.resync_interval));
   IAMRI_CONFIG_SET(config, o, workers);
   IAMRI_CONFIG_SET(config, o, queue_depth);
+  IAMRI_CONFIG_SET(config, o, max_jobs_per_peer);
   IAMRI_CONFIG_SET(config, o, split_frames);
   IAMRI_CONFIG_SET(config, o, warm_heap_bytes);
   IAMRI_CONFIG_SET(config, o, max_frame_bytes);

@@ -276,7 +276,19 @@ grpc::ServerUnaryReactor* ServeUnary(const ServiceContext* c, grpc::CallbackServ
     return reactor;
   }
   const RunOn run_on = run_on_for(*request);
-  auto run = [c, ctx, reactor, log, request, response_bytes, work = std::move(work)] {
+  // A pool job is admitted first (its peer's share, the memory its request holds: gRPC's copy
+  // until the call finishes and the parsed one); the ticket goes with the job.
+  std::shared_ptr<const Admission::Ticket> ticket;
+  if (run_on == RunOn::kPool && c->admission != nullptr) {
+    absl::StatusOr<Admission::Ticket> admitted = c->admission->Admit(
+        PeerAddress(ctx->peer()), 2 * static_cast<int64_t>(request_bytes->Length()));
+    if (!admitted.ok()) {
+      FinishUnary(reactor, *log, admitted.status(), LogFields());
+      return reactor;
+    }
+    ticket = std::make_shared<const Admission::Ticket>(*std::move(admitted));
+  }
+  auto run = [c, ctx, reactor, log, request, response_bytes, ticket, work = std::move(work)] {
     absl::Status status = CheckCall(c, ctx->IsCancelled(), ctx->deadline());
     LogFields details;
     Response response;
@@ -321,6 +333,7 @@ StreamFrame ToStreamFrame(Request request) {
   auto owner = std::make_shared<const Request>(std::move(request));
   StreamFrame frame;
   frame.frame_id = owner->frame_id();
+  frame.request_bytes = static_cast<int64_t>(owner->ByteSizeLong());
   frame.image = ToImageInput(owner->frame());
   frame.targets = ToTargets(owner->options());
   absl::StatusOr<iamri::IdentifyOptions> options = ToIdentifyOptions(owner->options());
@@ -349,10 +362,11 @@ class FrameStreamReactor final : public RawBidiReactor, private StreamTransport 
         ctx_(ctx),
         log_(c, method, ctx, Role::kReader),
         session_(c->engine, c->pool, c->metrics,
-                 StreamSession::Options{method, log_.request_id(), max_in_flight, read_ahead,
-                                        kMaxQueuedAnswers},
+                 StreamSession::Options{method, log_.request_id(),
+                                        std::string(PeerAddress(ctx->peer())), max_in_flight,
+                                        read_ahead, kMaxQueuedAnswers},
                  [c, deadline = ctx->deadline()] { return CheckCall(c, false, deadline); }, this,
-                 c->open_streams) {
+                 c->open_streams, c->admission) {
     constructed_.store(true, std::memory_order_release);
     if (const absl::Status allowed = log_.allowed(); !allowed.ok()) {
       session_.Refuse(allowed);

@@ -25,6 +25,7 @@
 
 #include "iamri/v1/identification_service.grpc.pb.h"
 #include "iamri/v1/template_service.grpc.pb.h"
+#include "server/identification/admission.h"
 #include "server/identification/frame_decoder.h"
 #include "server/identification/identification_engine.h"
 #include "server/identification/stream_session.h"
@@ -60,6 +61,8 @@ struct ServiceContext {
   int stream_read_ahead = 1;
   // BatchIdentify: frames of one batch in the pool at once.
   int batch_max_in_flight = 1;
+  // Admits the pool's jobs (per peer address and by request bytes); null: every job.
+  Admission* admission = nullptr;
   // The open streams' sessions, which the server's shutdown ends at once.
   OpenStreams* open_streams = nullptr;
   // Set by the server's shutdown (absl::GetCurrentTimeNanos; 0 until then): calls still running

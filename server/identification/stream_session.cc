@@ -10,14 +10,16 @@ namespace iamri::server {
 
 StreamSession::StreamSession(const IdentificationEngine* engine, WorkerPool* pool, Metrics* metrics,
                              Options options, iamri::ContinueCheck call_check,
-                             StreamTransport* transport, OpenStreams* open_streams)
+                             StreamTransport* transport, OpenStreams* open_streams,
+                             Admission* admission)
     : engine_(engine),
       pool_(pool),
       metrics_(metrics),
       options_(std::move(options)),
       call_check_(std::move(call_check)),
       transport_(transport),
-      open_streams_(open_streams) {}
+      open_streams_(open_streams),
+      admission_(admission) {}
 
 void StreamSession::Start() {
   if (open_streams_ != nullptr) {
@@ -189,7 +191,20 @@ void StreamSession::SubmitFrames() {
   while (in_flight_ < options_.max_in_flight && !pending_.empty()) {
     auto next = std::make_shared<const Pending>(std::move(pending_.front()));
     pending_.pop_front();
-    const absl::Status submitted = pool_->TrySubmit([this, next] { OnJobDone(Identify(*next)); });
+    std::shared_ptr<const Admission::Ticket> ticket;
+    if (admission_ != nullptr) {
+      absl::StatusOr<Admission::Ticket> admitted =
+          admission_->Admit(options_.peer, next->frame.request_bytes);
+      if (!admitted.ok()) {
+        metrics_->RecordFrame(options_.method, admitted.status().code(), 0.0, 0);
+        Answer(StreamAnswer{next->frame.frame_id, false, admitted.status()});
+        continue;
+      }
+      ticket = std::make_shared<const Admission::Ticket>(*std::move(admitted));
+    }
+    // The ticket is given back when the job is destroyed, after its answer.
+    const absl::Status submitted =
+        pool_->TrySubmit([this, next, ticket] { OnJobDone(Identify(*next)); });
     if (submitted.ok()) {
       ++in_flight_;
       continue;

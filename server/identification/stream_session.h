@@ -36,6 +36,7 @@
 #include "core/timing.h"
 #include "core/tracker.h"
 #include "core/types.h"
+#include "server/identification/admission.h"
 #include "server/identification/frame_decoder.h"
 #include "server/identification/identification_engine.h"
 #include "server/identification/worker_pool.h"
@@ -48,6 +49,8 @@ struct StreamFrame {
   uint64_t frame_id = 0;
   // Owns the bytes `image` views (the request message); dropped once the frame is stale.
   std::shared_ptr<const void> owner;
+  // The size of the request message `owner` holds (for Admission).
+  int64_t request_bytes = 0;
   ImageInput image;
   // What to look for; empty: every registered template and module.
   Targets targets;
@@ -107,6 +110,8 @@ class StreamSession {
     // For metrics and log lines: the stream's method and its call's request id.
     std::string method;
     std::string request_id;
+    // The client's address, for Admission.
+    std::string peer;
     // Frames identified at once (>= 1).
     int max_in_flight = 1;
     // Frames read ahead of those being worked on (without skip_stale).
@@ -118,10 +123,11 @@ class StreamSession {
   // `engine`, `pool`, `metrics` and `transport` must outlive the session. `call_check` says
   // whether the call may go on (deadline, server shutdown); the session adds its cancellation.
   // `open_streams` (may be null) holds the session from Start() until its release, so that a
-  // shutdown can end it (OpenStreams::EndAll).
+  // shutdown can end it (OpenStreams::EndAll). `admission` (may be null: every frame) admits
+  // each frame before it goes to the pool; a refused frame is answered with the refusal.
   StreamSession(const IdentificationEngine* engine, WorkerPool* pool, Metrics* metrics,
                 Options options, iamri::ContinueCheck call_check, StreamTransport* transport,
-                OpenStreams* open_streams = nullptr);
+                OpenStreams* open_streams = nullptr, Admission* admission = nullptr);
 
   StreamSession(const StreamSession&) = delete;
   StreamSession& operator=(const StreamSession&) = delete;
@@ -194,6 +200,7 @@ class StreamSession {
   const iamri::ContinueCheck call_check_;
   StreamTransport* const transport_;
   OpenStreams* const open_streams_;
+  Admission* const admission_;
   std::atomic<bool> cancelled_{false};
 
   absl::Mutex mu_;

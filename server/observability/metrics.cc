@@ -66,7 +66,7 @@ std::string Metrics::RenderPrometheus() const {
       absl::StrAppendFormat(&out, "%s_count{method=\"%s\"} %d\n", name, method, h.count);
     }
   };
-  auto gauge = [&out](absl::string_view name, absl::string_view help, int value) {
+  auto gauge = [&out](absl::string_view name, absl::string_view help, int64_t value) {
     absl::StrAppend(&out, "# HELP ", name, " ", help, "\n# TYPE ", name, " gauge\n", name, " ",
                     value, "\n");
   };
@@ -99,6 +99,9 @@ std::string Metrics::RenderPrometheus() const {
   gauge("iamri_templates", "Templates held in memory.", g.templates);
   gauge("iamri_connections_open", "Client connections held (gRPC and health ports).",
         g.connections_open);
+  gauge("iamri_admitted_request_bytes",
+        "Request bytes held by the calls queued or running (at most half the memory quota).",
+        g.admitted_request_bytes);
   absl::StrAppend(&out,
                   "# HELP iamri_connections_refused_total Client connections closed at once by "
                   "the connection limits, by reason (total, per_peer, descriptors).\n"

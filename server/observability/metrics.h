@@ -34,6 +34,7 @@ class Metrics {
     int templates = 0;
     int connections_open = 0;       // Client connections the server holds.
     int64_t log_lines_suppressed = 0;  // Rejected calls' log lines left out (rate limit).
+    int64_t admitted_request_bytes = 0;  // Request bytes of the calls queued or running.
   };
 
   // `gauges` is called at every scrape; it must be thread-safe and outlive this object.

@@ -14,10 +14,15 @@
 - SIGTERM with open IdentifyStreams (one idle, one with a 4K frame sent just before): both end
   at once UNAVAILABLE (not when the grace period is over), the frame answered first, the process
   gone soon after, each stream logged with the code its client saw; a stream that ends on its
-  deadline is logged DEADLINE_EXCEEDED, one its client cancels CANCELLED.
+  deadline is logged DEADLINE_EXCEEDED, one its client cancels CANCELLED;
+- fair shares: a client address with 20 heavy Identify calls at once holds more than its
+  --max-jobs-per-peer only while as many places of the work queue are left (the rest
+  RESOURCE_EXHAUSTED at once), so a client of another address (::1 beside 127.0.0.1, the server
+  on ::) is admitted and served meanwhile (before: "work queue full").
 
 Each check prints its figure. Run by ctest (tests/server/CMakeLists.txt)."""
 import argparse
+import collections
 import json
 import os
 import re
@@ -404,6 +409,55 @@ def stream_codes(server, count):
     return codes
 
 
+def check_fair_shares(binary, stubs):
+    sys.path.insert(0, stubs)
+    from iamri.v1 import frame_pb2, identification_service_pb2 as ident_pb2
+    from iamri.v1 import template_service_pb2 as tmpl_pb2
+
+    def raw(width, height):
+        return frame_pb2.Image(raw=frame_pb2.RawImage(
+            width=width, height=height, format=frame_pb2.PIXEL_FORMAT_GRAY8,
+            data=os.urandom(width * height)))
+
+    flags = ["--listen=::", "--workers=1", "--queue-depth=8", "--max-jobs-per-peer=2"]
+    with ServerProcess(binary, flags) as server:
+        other = grpc.insecure_channel("[::1]:%d" % server.port)
+        register = other.unary_unary("/iamri.v1.TemplateService/RegisterTemplate")
+        register(tmpl_pb2.RegisterTemplateRequest(id="noise", image=raw(200, 200))
+                 .SerializeToString(), timeout=30)
+        heavy = ident_pb2.IdentifyRequest(frame=raw(3840, 2160)).SerializeToString()
+        flooder = grpc.insecure_channel("127.0.0.1:%d" % server.port,
+                                        options=[("grpc.max_send_message_length", -1)])
+        identify = flooder.unary_unary("/iamri.v1.IdentificationService/Identify")
+        floods = [identify.future(heavy, timeout=120) for _ in range(20)]
+        time.sleep(1.0)  # the flood's calls are in
+        start = time.monotonic()
+        code, details = grpc.StatusCode.OK, ""
+        try:
+            other.unary_unary("/iamri.v1.IdentificationService/Identify")(
+                ident_pb2.IdentifyRequest(frame=raw(640, 480)).SerializeToString(), timeout=120)
+        except grpc.RpcError as error:
+            code, details = error.code(), error.details()
+        ms = (time.monotonic() - start) * 1000
+        codes = collections.Counter()
+        refusals = set()
+        for future in floods:
+            try:
+                future.result()
+                codes["OK"] += 1
+            except grpc.RpcError as error:
+                codes[error.code().name] += 1
+                if error.code() == grpc.StatusCode.RESOURCE_EXHAUSTED:
+                    refusals.add(error.details())
+        other.close()
+        flooder.close()
+    print("20 heavy Identify calls at once from 127.0.0.1 (1 worker, queue depth 8, a share of 2 "
+          "jobs per peer): %s (%s); meanwhile a call from ::1: %s after %.0f ms %s"
+          % (dict(codes), sorted(refusals), code.name, ms, details))
+    assert code == grpc.StatusCode.OK, (code, details)
+    assert any("--max-jobs-per-peer" in r for r in refusals), refusals
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--server", required=True)
@@ -422,6 +476,7 @@ def main():
         ("reflection_plaintext", lambda: check_reflection_and_plaintext_tokens(args.server, work)),
         ("library_output", lambda: check_library_output_in_log_format(args.server)),
         ("streams_at_shutdown", lambda: check_streams_at_shutdown(args.server, args.stubs)),
+        ("fair_shares", lambda: check_fair_shares(args.server, args.stubs)),
     ]
     failed = 0
     for name, check in checks:

@@ -912,11 +912,13 @@ TEST(ServerOptions, ConnectionLimitsAreValidated) {
   options.max_concurrent_streams = 0;
   EXPECT_TRUE(absl::StrContains(options.Validate().message(), "max concurrent streams"));
   options.max_concurrent_streams = 1;
-  // Smaller than one message of the largest size.
-  options.memory_quota_bytes = options.max_frame_bytes;
+  // Each half smaller than one message of the largest size.
+  options.memory_quota_bytes = 2 * (options.max_frame_bytes + Server::kMessageOverheadBytes) - 1;
   EXPECT_TRUE(absl::StrContains(options.Validate().message(), "memory quota"));
-  options.memory_quota_bytes = options.max_frame_bytes + Server::kMessageOverheadBytes;
+  options.memory_quota_bytes = 2 * (options.max_frame_bytes + Server::kMessageOverheadBytes);
   EXPECT_TRUE(options.Validate().ok());
+  options.max_jobs_per_peer = -1;
+  EXPECT_TRUE(absl::StrContains(options.Validate().message(), "max jobs per peer"));
 }
 
 // --max-concurrent-streams: a connection holding its limit of open calls makes its further calls

@@ -21,6 +21,7 @@
 #include "absl/strings/match.h"
 #include "absl/synchronization/notification.h"
 #include "core/heap.h"
+#include "server/identification/admission.h"
 #include "server/identification/cpu_quota.h"
 #include "server/identification/frame_decoder.h"
 #include "server/identification/identification_engine.h"
@@ -31,6 +32,49 @@
 
 namespace iamri::server::testing {
 namespace {
+
+// Issue 38 row 4: a peer beyond its share is refused while only a share of the pool is left for
+// the others; a lone peer may use the rest; a full pool admits (the pool refuses the job).
+TEST(AdmissionTest, APeerBeyondItsShareLeavesAShareToTheOthers) {
+  Admission::Options options;
+  options.max_jobs = 6;
+  options.max_jobs_per_peer = 2;
+  Admission admission(options);
+  std::vector<Admission::Ticket> held;
+  for (int i = 0; i < 4; ++i) {
+    absl::StatusOr<Admission::Ticket> ticket = admission.Admit("10.0.0.1", 1);
+    ASSERT_TRUE(ticket.ok()) << i << ": " << ticket.status();
+    held.push_back(*std::move(ticket));
+  }
+  const absl::StatusOr<Admission::Ticket> fifth = admission.Admit("10.0.0.1", 1);
+  EXPECT_TRUE(absl::IsResourceExhausted(fifth.status())) << fifth.status();
+  EXPECT_TRUE(absl::StrContains(fifth.status().message(), "--max-jobs-per-peer"));
+  for (int i = 0; i < 2; ++i) {
+    absl::StatusOr<Admission::Ticket> other = admission.Admit("10.0.0.2", 1);
+    ASSERT_TRUE(other.ok()) << other.status();
+    held.push_back(*std::move(other));
+  }
+  // The pool is full: admitted, for the pool to refuse with its own reason.
+  EXPECT_TRUE(admission.Admit("10.0.0.1", 1).ok());
+  held.pop_back();
+  EXPECT_EQ(admission.bytes(), 5);
+}
+
+// Row 5: the request bytes of the admitted jobs stay within max_bytes; a job larger than that
+// alone is admitted when nothing else is; a ticket gives its bytes back when destroyed.
+TEST(AdmissionTest, RequestBytesStayWithinTheBudget) {
+  Admission::Options options;
+  options.max_bytes = 100;
+  Admission admission(options);
+  absl::StatusOr<Admission::Ticket> first = admission.Admit("a", 60);
+  ASSERT_TRUE(first.ok());
+  const absl::StatusOr<Admission::Ticket> second = admission.Admit("b", 60);
+  EXPECT_TRUE(absl::IsResourceExhausted(second.status())) << second.status();
+  EXPECT_TRUE(absl::StrContains(second.status().message(), "--memory-quota-bytes"));
+  { const Admission::Ticket gone = *std::move(first); }
+  EXPECT_EQ(admission.bytes(), 0);
+  EXPECT_TRUE(admission.Admit("b", 150).ok());
+}
 
 TEST(WorkerPoolTest, RefusesAtOnceWhenWorkersAndQueueAreFull) {
   WorkerPool::Options options;

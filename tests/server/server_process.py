@@ -17,7 +17,7 @@ import sys
 import tempfile
 import threading
 
-_LISTENING = re.compile(r"listening on (?:127\.0\.0\.1|0\.0\.0\.0):(\d+)")
+_LISTENING = re.compile(r"listening on (?:127\.0\.0\.1|0\.0\.0\.0|\[::\]):(\d+)")
 
 
 class ServerProcess:

@@ -226,6 +226,7 @@ struct Table<RefinementOptions> {
       {"drop_unverified", &S::drop_unverified},
       {"max_corner_shift_fraction", &S::max_corner_shift_fraction},
       {"judge_visible_part", &S::judge_visible_part},
+      {"realign_below_visible_fraction", &S::realign_below_visible_fraction},
       {"occlusion_grid", &S::occlusion_grid},
       {"max_cell_disagreement", &S::max_cell_disagreement},
       {"occlusion_rounds", &S::occlusion_rounds},

@@ -64,8 +64,8 @@ ABSL_FLAG(std::string, sets,
 ABSL_FLAG(std::string, configs,
           "default,paper,no-second-look,index,crowd,sift,orb,ablation,pose",
           "Configurations run on the envelope sets: default, paper (IAMRI presets), "
-          "no-second-look (the defaults without core/second_look.h), template-views (the "
-          "defaults with core/template_views.h's views on), index (the "
+          "no-second-look (the defaults without core/second_look.h), no-template-views "
+          "(the defaults without core/template_views.h's views), index (the "
           "defaults through the template index; index-N: its vote forced, min_votes N; crowd: "
           "through the index beside --crowd_templates templates of other modules), sift "
           "(SIFT + MAGSAC), orb (ORB + RANSAC), ablation (env_light: enhancement off / paper / "
@@ -765,9 +765,9 @@ constexpr const char* kCrowdConfig = "crowd";
 // The defaults without the second look (core/second_look.h): what that look finds, beside what
 // it costs (bench/microbench.cc, BM_IamriIdentify/no-second-look).
 constexpr const char* kNoSecondLookConfig = "no-second-look";
-// The defaults with the template views on (core/template_views.h): what they find on steep
-// faces and elsewhere, beside what they cost (BM_IamriIdentify/template-views).
-constexpr const char* kTemplateViewsConfig = "template-views";
+// The defaults without the template views (core/template_views.h): what they find on steep
+// faces and elsewhere, beside what they cost (BM_PrepareTemplate/no-template-views).
+constexpr const char* kNoTemplateViewsConfig = "no-template-views";
 
 // What the "paper" configuration is, for the report (meta.csv).
 constexpr const char* kPaperPresetSource = "IdentifierOptions::Preset(\"paper\")";
@@ -807,9 +807,9 @@ absl::StatusOr<std::unique_ptr<ModuleFinder>> MakeFinder(const std::string& conf
     options.second_look.enabled = false;
     return IamriFinder::Create(options);
   }
-  if (config == kTemplateViewsConfig) {
+  if (config == kNoTemplateViewsConfig) {
     IdentifierOptions options;
-    options.template_views.enabled = true;
+    options.template_views.enabled = false;
     return IamriFinder::Create(options);
   }
   // "crowd": the defaults through the template index, which holds --crowd_templates templates

@@ -52,13 +52,13 @@ T Check(const std::string& what, absl::StatusOr<T> value) {
 // The configurations the whole Identify is timed in: the defaults; the defaults without the
 // second look (core/second_look.h), which shows what that look costs; the paper preset
 // (IdentifierOptions::Preset("paper"): its 1000 features, no second look, no refinement, one
-// instance), the configuration the paper times against ORB; the defaults with the template
-// views on (core/template_views.h), which shows what their features cost a frame and, in
+// instance), the configuration the paper times against ORB; the defaults without the
+// template views (core/template_views.h), which shows what they cost a frame and, in
 // BM_PrepareTemplate, a registration.
-enum class IdentifyVariant { kDefault, kNoSecondLook, kPaper, kTemplateViews };
+enum class IdentifyVariant { kDefault, kNoSecondLook, kPaper, kNoTemplateViews };
 constexpr IdentifyVariant kIdentifyVariants[] = {
     IdentifyVariant::kDefault, IdentifyVariant::kNoSecondLook, IdentifyVariant::kPaper,
-    IdentifyVariant::kTemplateViews};
+    IdentifyVariant::kNoTemplateViews};
 
 IdentifierOptions IdentifyVariantOptions(IdentifyVariant variant) {
   IdentifierOptions options;
@@ -71,8 +71,8 @@ IdentifierOptions IdentifyVariantOptions(IdentifyVariant variant) {
     case IdentifyVariant::kPaper:
       options = Check("paper preset", IdentifierOptions::Preset("paper"));
       break;
-    case IdentifyVariant::kTemplateViews:
-      options.template_views.enabled = true;
+    case IdentifyVariant::kNoTemplateViews:
+      options.template_views.enabled = false;
       break;
   }
   return options;
@@ -359,14 +359,14 @@ void RegisterAll() {
   benchmark::RegisterBenchmark("BM_IamriIdentify/paper", BM_IamriIdentify,
                                IdentifyVariant::kPaper)
       ->Unit(ms);
-  benchmark::RegisterBenchmark("BM_IamriIdentify/template-views", BM_IamriIdentify,
-                               IdentifyVariant::kTemplateViews)
+  benchmark::RegisterBenchmark("BM_IamriIdentify/no-template-views", BM_IamriIdentify,
+                               IdentifyVariant::kNoTemplateViews)
       ->Unit(ms);
   benchmark::RegisterBenchmark("BM_PrepareTemplate", BM_PrepareTemplate,
                                IdentifyVariant::kDefault)
       ->Unit(ms);
-  benchmark::RegisterBenchmark("BM_PrepareTemplate/template-views", BM_PrepareTemplate,
-                               IdentifyVariant::kTemplateViews)
+  benchmark::RegisterBenchmark("BM_PrepareTemplate/no-template-views", BM_PrepareTemplate,
+                               IdentifyVariant::kNoTemplateViews)
       ->Unit(ms);
 }
 

@@ -1154,11 +1154,11 @@ class Report:
                "`BM_IamriIdentify/no-second-look` the same without the second look "
                "(core/second_look.h), `BM_IamriIdentify/paper` with the paper preset "
                "(1000 features, no second look, no photometric refinement, one instance) and "
-               "`BM_IamriIdentify/template-views` the defaults with the template views on "
-               "(core/template_views.h: what their features cost a frame). "
-               "`BM_PrepareTemplate` is the registration of the frame's template "
-               "(Identifier::PrepareTemplate: its extraction and pyramid), "
-               "`BM_PrepareTemplate/template-views` the same with its views.\n",
+               "`BM_IamriIdentify/no-template-views` the defaults without the template views "
+               "(core/template_views.h; a frame showing the template frontally does not consult "
+               "them). `BM_PrepareTemplate` is the registration of the frame's template "
+               "(Identifier::PrepareTemplate: its extraction, pyramid and template views), "
+               "`BM_PrepareTemplate/no-template-views` the same without its views.\n",
                table(["Benchmark", "real ms", "× cv::ORB", "CPU ms", "× cv::ORB"], body)]
         if ref in cpu and "BM_ExtractIamri" in cpu:
             ratio_cpu = cpu["BM_ExtractIamri"] / cpu[ref]
@@ -1180,7 +1180,7 @@ class Report:
                                  f" × cv::ORB), i.e. ≤ {bound:.2f} ×",
                                  f"{ratio_identify:.2f} ×",
                                  "yes" if ratio_identify <= bound else "no"])
-        prepare = [name for name in ("BM_PrepareTemplate", "BM_PrepareTemplate/template-views")
+        prepare = [name for name in ("BM_PrepareTemplate", "BM_PrepareTemplate/no-template-views")
                    if name in cpu]
         if prepare:
             self.targets.append(["Registration time per template reported (Google Benchmark, "

@@ -50,6 +50,10 @@ constexpr size_t kMaxOutlinePoints = 32;
 constexpr double kPartialView = 0.7;
 constexpr double kMinInlierSpread = 0.1;
 constexpr double kMinInlierAgreement = 0.5;
+// The template views (core/template_views.h) give at most one instance, a steep face, from
+// at most this many of their estimates (most inliers first) verified: each costs an ECC pass,
+// and a frame without the module gives every view a chance of a chance fit.
+constexpr size_t kViewEstimatesConfirmed = 2;
 // Names of IdentifierOptions::Preset.
 constexpr absl::string_view kDefaultPreset = "default";
 constexpr absl::string_view kPaperPreset = "paper";
@@ -360,26 +364,69 @@ absl::Status Identifier::AddViewFeatures(const cv::Mat& image, Template* t) cons
   const std::vector<TemplateView> views = TemplateViews(image.size(), options_.template_views);
   if (views.empty()) return absl::OkStatus();
   IAMRI_ASSIGN_OR_RETURN(const cv::Mat gray, ToGray8(image));
-  std::vector<Features> parts = {t->features};
   for (const TemplateView& view : views) {
-    absl::StatusOr<Features> seen = internal::GuardOpenCv("template views", [&]() {
+    absl::StatusOr<ViewFeatures> seen = internal::GuardOpenCv("template views", [&]() {
       return ExtractViewFeatures(view_extractor_, gray, t->outline, view);
     });
     if (!seen.ok()) {
       return absl::Status(seen.status().code(),
                           absl::StrCat("template '", t->id, "': ", seen.status().message()));
     }
-    if (!seen->keypoints.empty()) parts.push_back(*std::move(seen));
+    if (static_cast<int>(seen->features.keypoints.size()) >= options_.ransac.min_inliers) {
+      t->views.push_back(*std::move(seen));
+    }
   }
-  if (parts.size() == 1) return absl::OkStatus();
-  Features& all = t->features;
-  std::vector<cv::Mat> descriptors;
-  all.keypoints.clear();
-  for (const Features& part : parts) {
-    all.keypoints.insert(all.keypoints.end(), part.keypoints.begin(), part.keypoints.end());
-    descriptors.push_back(part.descriptors);
+  return absl::OkStatus();
+}
+
+absl::Status Identifier::LookThroughViews(const Template& t, const Features& frame_features,
+                                          bool include_inlier_pairs, StageTimings* timings,
+                                          std::vector<RejectedCandidate>* rejected,
+                                          std::vector<Detection>* found) const {
+  struct ViewEstimate {
+    HomographyEstimate estimate;  // Template -> frame.
+    std::vector<Correspondence> correspondences;  // Template -> frame.
+  };
+  std::vector<ViewEstimate> estimates;
+  for (const ViewFeatures& view : t.views) {
+    Clock::time_point start = Clock::now();
+    const std::vector<Match> matches =
+        MatchDescriptors(view.features.descriptors, frame_features.descriptors,
+                         kRegionCandidatesPerFeature, options_.matching);
+    timings->matching_ms += MillisecondsSince(start);
+    start = Clock::now();
+    std::vector<Correspondence> correspondences =
+        MakeCorrespondences(view.features.keypoints, frame_features.keypoints, matches);
+    absl::StatusOr<HomographyEstimate> estimate =
+        EstimateHomography(correspondences, view.outline, options_.ransac);
+    timings->ransac_ms += MillisecondsSince(start);
+    if (absl::IsNotFound(estimate.status())) continue;
+    if (!estimate.ok()) return estimate.status();
+    // Back to template pixels: the view's model after the view's affine map.
+    const cv::Matx33d to_template = view.to_view.inv();
+    for (Correspondence& c : correspondences) {
+      const cv::Point2d p = MapPoints(to_template, {cv::Point2d(c.template_pt)}).front();
+      c.template_pt = cv::Point2f(p);
+    }
+    cv::Matx33d homography = estimate->homography * view.to_view;
+    estimate->homography = homography * (1.0 / homography(2, 2));
+    estimates.push_back({*std::move(estimate), std::move(correspondences)});
   }
-  cv::vconcat(descriptors, all.descriptors);
+  std::stable_sort(estimates.begin(), estimates.end(),
+                   [](const ViewEstimate& a, const ViewEstimate& b) {
+                     return a.estimate.inliers.size() > b.estimate.inliers.size();
+                   });
+  const Clock::time_point start = Clock::now();
+  for (size_t i = 0; i < estimates.size() && i < kViewEstimatesConfirmed; ++i) {
+    std::optional<Detection> detection =
+        Confirm(t, frame_features.image, estimates[i].estimate, estimates[i].correspondences,
+                include_inlier_pairs, rejected);
+    if (detection) {
+      found->push_back(*std::move(detection));
+      break;
+    }
+  }
+  timings->refinement_ms += MillisecondsSince(start);
   return absl::OkStatus();
 }
 
@@ -642,6 +689,10 @@ absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
       return status;
     }
     timings->second_look_ms += MillisecondsSince(start);
+  }
+  if (found.empty() && !t.views.empty() && !frame_features.image.empty()) {
+    IAMRI_RETURN_IF_ERROR(
+        LookThroughViews(t, frame_features, include_inlier_pairs, timings, rejected, &found));
   }
   std::stable_sort(found.begin(), found.end(),
                    [](const Detection& a, const Detection& b) { return a.score > b.score; });

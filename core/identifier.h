@@ -48,8 +48,9 @@ struct IdentifierOptions {
   // 48 px, so that a module meets features of its own scale whether it fills the frame or is
   // 64 px wide, whatever the template's resolution (200-1500 px).
   ExtractorOptions templates = DefaultTemplateExtraction();
-  // Affine-tilted views of each template, synthesised at registration, whose features join
-  // the template's: faces tilted 50-75 degrees (core/template_views.h; off by default).
+  // Affine-tilted views of each template, synthesised at registration, matched and fitted
+  // apart when the template's own features find it nowhere in a frame: faces tilted 50-75
+  // degrees (core/template_views.h).
   TemplateViewsOptions template_views;
   MatchingOptions matching;
   RobustHomographyOptions ransac;
@@ -110,6 +111,8 @@ struct Template {
   cv::Size image_size;
   std::vector<cv::Point2d> outline;  // Template pixels; the image rectangle unless given.
   Features features;
+  // The features of its views (IdentifierOptions::template_views), each in its view's pixels.
+  std::vector<ViewFeatures> views;
   Pyramid pyramid;  // The template's pyramid, for the photometric refinement.
   // The face the image shows, when known (set by the caller after PrepareTemplate): needed for
   // poses (core/pose.h).
@@ -195,8 +198,15 @@ class Identifier {
                                                      const Features& frame_features,
                                                      absl::Span<const Template* const> templates,
                                                      const IdentifyOptions& identify_options) const;
-  // Appends the features of the template views of `image` to t->features.
+  // Sets t->views: the features of the template views of `image`.
   absl::Status AddViewFeatures(const cv::Mat& image, Template* t) const;
+  // The instance of `t` its views find in the frame, when its own features found none: each
+  // view's features matched and fitted in the view's geometry, the best estimates (most
+  // inliers) mapped back to template pixels and confirmed until one is; added to `found`.
+  absl::Status LookThroughViews(const Template& t, const Features& frame_features,
+                                bool include_inlier_pairs, StageTimings* timings,
+                                std::vector<RejectedCandidate>* rejected,
+                                std::vector<Detection>* found) const;
   // The instances of one template in the frame, best score first.
   // `should_continue` and `parallel_for` as in IdentifyOptions.
   // `rejected` (null unless IdentifyOptions::explain) receives the candidates not reported.

@@ -111,34 +111,24 @@ cv::Mat RenderView(const cv::Mat& image, const TemplateView& view) {
   return rendered;
 }
 
-absl::StatusOr<Features> ExtractViewFeatures(const FeatureExtractor& extractor,
-                                             const cv::Mat& image,
-                                             absl::Span<const cv::Point2d> outline,
-                                             const TemplateView& view) {
-  Features kept;
-  kept.image_size = image.size();
+absl::StatusOr<ViewFeatures> ExtractViewFeatures(const FeatureExtractor& extractor,
+                                                 const cv::Mat& image,
+                                                 absl::Span<const cv::Point2d> outline,
+                                                 const TemplateView& view) {
+  ViewFeatures kept;
+  const cv::Matx23d& a = view.affine;
+  kept.to_view = cv::Matx33d(a(0, 0), a(0, 1), a(0, 2), a(1, 0), a(1, 1), a(1, 2), 0, 0, 1);
+  kept.outline = MapPoints(kept.to_view, outline);
+  kept.features.image_size = view.size;
   if (std::min(view.size.width, view.size.height) < kMinViewSide) return kept;
   absl::StatusOr<Extraction> extraction = extractor.Extract(RenderView(image, view));
   if (!extraction.ok()) return extraction.status();
-  const Features& all = extraction->features;
-  cv::Mat to_template;
-  cv::invertAffineTransform(cv::Mat(view.affine), to_template);
-  const cv::Matx23d back(to_template);
-  std::vector<int> rows;
-  for (int i = 0; i < static_cast<int>(all.keypoints.size()); ++i) {
-    cv::KeyPoint k = all.keypoints[i];
-    const cv::Point2d p(back(0, 0) * k.pt.x + back(0, 1) * k.pt.y + back(0, 2),
-                        back(1, 0) * k.pt.x + back(1, 1) * k.pt.y + back(1, 2));
-    if (!ConvexContains(outline, p)) continue;
-    k.pt = cv::Point2f(p);
-    kept.keypoints.push_back(k);
-    rows.push_back(i);
+  std::vector<int> inside;
+  for (int i = 0; i < static_cast<int>(extraction->features.keypoints.size()); ++i) {
+    const cv::Point2f& p = extraction->features.keypoints[i].pt;
+    if (ConvexContains(kept.outline, cv::Point2d(p.x, p.y))) inside.push_back(i);
   }
-  kept.descriptors.create(static_cast<int>(rows.size()), all.descriptors.cols,
-                          all.descriptors.type());
-  for (int r = 0; r < static_cast<int>(rows.size()); ++r) {
-    all.descriptors.row(rows[r]).copyTo(kept.descriptors.row(r));
-  }
+  kept.features = SelectFeatures(extraction->features, inside);
   return kept;
 }
 

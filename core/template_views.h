@@ -3,11 +3,16 @@
 // about 1.6-3.9 times along one direction of the image; rBRIEF patches, invariant to rotation
 // and scale but not to such a squash, then no longer match those of the frontal template.
 // As ASIFT (Morel and Yu, 2009) does, affine tilts t of the template image along several
-// directions simulate those views; unlike ASIFT, on the template side only: each view's
-// features, described where the view shows them and placed back at their template pixels, join
-// the template's own features, so that a frame is extracted once and pays only in matching
-// (the template's descriptors grow by features_per_view per view), and a template index holds
-// them as any template features. Registration extracts every view once.
+// directions simulate those views; unlike ASIFT, on the template side only: a frame is
+// extracted once and pays only in matching. Each view's features are kept apart from the
+// template's own, in the view's pixels, where their orientations and patch sizes hold: the
+// improved RANSAC's direction and spatial filters assume one similarity per match, which a
+// view's features placed back on the frontal template break. They are matched and fitted as a
+// template of their own (the view of the outline), the model mapped back through the view's
+// affine map, and consulted only for a template the frontal features found nowhere in the
+// frame, so that they cannot mislead the frontal fit where it succeeds (mixed into the
+// template's features they cost modules elsewhere: env_multi, env_far). Registration extracts
+// every view once.
 #ifndef IAMRI_CORE_TEMPLATE_VIEWS_H_
 #define IAMRI_CORE_TEMPLATE_VIEWS_H_
 
@@ -23,13 +28,11 @@
 namespace iamri {
 
 struct TemplateViewsOptions {
-  // Off by default: on the envelope sets (bench/harness, configs default and
-  // template-views) the views' features found 2 more of the 20 steep modules (50-75
-  // degrees) but cost 7 of the 47 env_multi modules, 2 of the 20 env_far ones and 1 of env_near
-  // (and gave false detections there): their extra putative matches mislead the improved
-  // RANSAC's 10 iterations and the second look's votes. The views' own features need their own
-  // correspondence filters before they can be on.
-  bool enabled = false;
+  // On: the views found 3 more of env_steep's 20 modules (50-75 degrees) and 2 more of 20 on
+  // frames of another seed, one more on env_tilt, env_plain and env_fisheye, and lost none
+  // elsewhere (bench/harness, configs default and template-views). Registration pays their
+  // extraction; a frame pays their matching only for a template it does not show frontally.
+  bool enabled = true;
   // The tilts t = 1 / cos(theta) simulated: 2.2 (63 degrees) and 3.4 (73 degrees). Faces up
   // to about 45 degrees (t 1.4) match the frontal template; between the tilts, a view's
   // patches still match over about a factor sqrt(2) of squash either way, as ASIFT's
@@ -64,13 +67,19 @@ std::vector<TemplateView> TemplateViews(cv::Size template_size,
 // 0.8 sqrt(t^2 - 1) px, as ASIFT), then warped.
 cv::Mat RenderView(const cv::Mat& image, const TemplateView& view);
 
+// The features of one view of a template, in the view's pixels.
+struct ViewFeatures {
+  cv::Matx33d to_view = cv::Matx33d::eye();  // Template pixels -> view pixels (affine).
+  std::vector<cv::Point2d> outline;          // The template's outline in view pixels.
+  Features features;
+};
+
 // The features of `view` of `image` (8-bit gray) whose template pixels lie inside `outline`,
-// extracted by `extractor`, their points moved back to template pixels (angle, size and
-// descriptor as the view shows them).
-absl::StatusOr<Features> ExtractViewFeatures(const FeatureExtractor& extractor,
-                                             const cv::Mat& image,
-                                             absl::Span<const cv::Point2d> outline,
-                                             const TemplateView& view);
+// extracted by `extractor`, in view pixels.
+absl::StatusOr<ViewFeatures> ExtractViewFeatures(const FeatureExtractor& extractor,
+                                                 const cv::Mat& image,
+                                                 absl::Span<const cv::Point2d> outline,
+                                                 const TemplateView& view);
 
 }  // namespace iamri
 

@@ -28,21 +28,24 @@
 namespace iamri {
 
 struct TemplateViewsOptions {
-  // On: the views found 3 more of env_steep's 20 modules (50-75 degrees) and 2 more of 20 on
-  // frames of another seed, one more on env_tilt, env_plain and env_fisheye, and lost none
-  // elsewhere (bench/harness, configs default and template-views). Registration pays their
-  // extraction; a frame pays their matching only for a template it does not show frontally.
+  // On: the views found 5 more of env_steep's 20 modules (50-75 degrees) and 3 more of 20 on
+  // frames of another seed, two more on env_tilt, one more on env_plain and env_fisheye, and
+  // lost none elsewhere (bench/harness, configs default and no-template-views). Registration
+  // pays their extraction; a frame pays their matching only for a template it does not show
+  // frontally.
   bool enabled = true;
-  // The tilts t = 1 / cos(theta) simulated: 2.2 (63 degrees) and 3.4 (73 degrees). Faces up
-  // to about 45 degrees (t 1.4) match the frontal template; between the tilts, a view's
-  // patches still match over about a factor sqrt(2) of squash either way, as ASIFT's
-  // sampling of t in powers of sqrt(2) relies on.
-  std::vector<double> tilts = {2.2, 3.4};
+  // The tilts t = 1 / cos(theta) simulated: 1.6 (51 degrees), 2.2 (63 degrees) and 3.4 (73
+  // degrees). Faces up to about 45 degrees (t 1.4) match the frontal template, those at 50
+  // degrees no longer (without the first tilt, env_steep's 50-55 degree faces were missed);
+  // between the tilts, a view's patches still match over about a factor sqrt(2) of squash
+  // either way, as ASIFT's sampling of t in powers of sqrt(2) relies on.
+  std::vector<double> tilts = {1.6, 2.2, 3.4};
   // The directions of the squash per tilt: every azimuth_step_deg / t degrees over 180 (ASIFT:
   // 72 / t).
   double azimuth_step_deg = 72.0;
-  // Features kept per view: each view adds as many descriptors for every frame to match.
-  int features_per_view = 100;
+  // Features kept per view: each view adds as many descriptors to match, for a frame that does
+  // not show the template frontally.
+  int features_per_view = 150;
   // Views are extracted on a pyramid whose base is at most this long side: their budget goes
   // to the scales steep modules are seen at (150-600 px), not to a large template's finest.
   int max_view_side_px = 640;

@@ -16,8 +16,9 @@
            the ratio to the unloaded p99 (same run), the flood's calls, the CPU the server got
            and its RSS after.
   burst    BURST concurrent Identify calls with raw 3840 x 2160 gray frames (8.3 MB) over
-           CONNECTIONS connections, against one registered template of noise: the answers by code, the server's RSS idle, its peak, and
-           SETTLE seconds after the burst.
+           CONNECTIONS connections, against one registered template of noise: the answers by
+           code, the server's RSS idle, its peak, SETTLE seconds after the burst, and 10 s
+           after the client closed its connections.
   soak     CLIENTS `iamri load` streams for SECONDS while a churn client registers, replaces
            and deletes templates; reports calls, errors by code, p50 / p99 and the server's RSS
            at the start and the end.
@@ -594,11 +595,17 @@ def run_burst(args):
         after_burst = server.rss_kib()
         time.sleep(args.settle)
         settled = server.rss_kib()
+        # Then the client leaves: gRPC gives back its connections' buffers.
+        for c in channels:
+            c.close()
+        time.sleep(10)
+        gone = server.rss_kib()
         print(f"burst of {args.burst} raw 3840 x 2160 frames (8.3 MB each) over {args.connections} "
               f"connections, {args.workers} workers: "
               f"answers {dict(codes)}; RSS idle {idle / 1024:.0f} MB, peak {peak / 1024:.0f} MB, "
               f"right after {after_burst / 1024:.0f} MB, {args.settle:.0f} s later "
-              f"{settled / 1024:.0f} MB")
+              f"{settled / 1024:.0f} MB (connections open), 10 s after the client closed them "
+              f"{gone / 1024:.0f} MB")
         server.stop()
     return 0
 

@@ -1,7 +1,8 @@
 // Real views (issue 34), each capability pinned on a scene with known truth: a module 40 %
 // hidden by another object found with its whole outline, one cut by the frame's edge, a plain
-// plate (little texture), a frame where the occluder alone, hiding the whole face, gives no
-// detection, and the explanation of a template that was not found (IdentifyOptions::explain).
+// plate (little texture), a face seen at 65 degrees, a frame where the occluder alone, hiding
+// the whole face, gives no detection, and the explanation of a template that was not found
+// (IdentifyOptions::explain).
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -146,6 +147,36 @@ TEST_F(RealViewsTest, FindsAPlainPlate) {
   const cv::Matx33d truth = PlaceTemplate(plate.size(), 0.45, 30.0, 0.1, {400, 430});
   const cv::Mat frame = BlurAndNoise(ComposeScene(background_, plate, {truth}), 0.0, 2.0, 13);
   ExpectFoundWhole(Find(frame, *prepared), plate.size(), truth);
+}
+
+TEST_F(RealViewsTest, FindsAModuleSeenAtSixtyFiveDegrees) {
+  // The box face on a 425 x 270 mm module 650 mm in front of the camera, tilted 65 degrees
+  // about its horizontal axis: squashed 2.4 times from top to bottom, beyond what the frontal
+  // template's patches match; its template views (core/template_views.h) find it.
+  bench::ModulePose pose;
+  pose.distance_mm = 650.0;
+  pose.tilt_x_deg = 65.0;
+  pose.roll_deg = 10.0;
+  pose.center_px = {430.0, 400.0};
+  const cv::Matx33d truth =
+      bench::ModuleHomography(bench::CameraModel(), bench::ModuleGeometry(), pose, box_.size());
+  const cv::Mat frame = BlurAndNoise(ComposeScene(background_, box_, {truth}), 0.0, 2.0, 16);
+  const std::optional<Detection> d = ExpectFoundWhole(Find(frame, *box_template_), box_.size(),
+                                                      truth);
+  ASSERT_TRUE(d.has_value());
+  EXPECT_GT(d->visible_fraction, 0.5);
+  // The frontal template alone does not find it.
+  IdentifierOptions frontal;
+  frontal.template_views.enabled = false;
+  absl::StatusOr<Identifier> without = Identifier::Create(frontal);
+  ASSERT_TRUE(without.ok()) << without.status();
+  absl::StatusOr<Template> box = without->PrepareTemplate("box", box_);
+  ASSERT_TRUE(box.ok()) << box.status();
+  EXPECT_TRUE(box->views.empty());
+  const Template* templates[] = {&*box};
+  absl::StatusOr<IdentifyResult> result = without->Identify(frame, templates, {});
+  ASSERT_TRUE(result.ok()) << result.status();
+  EXPECT_TRUE(result->detections.empty());
 }
 
 TEST_F(RealViewsTest, TheOccluderAloneGivesNoDetection) {

@@ -30,6 +30,7 @@
 #include "core/pose.h"
 #include "core/robust_homography.h"
 #include "core/second_look.h"
+#include "core/template.h"
 #include "core/template_index.h"
 #include "core/template_views.h"
 #include "core/types.h"
@@ -100,23 +101,6 @@ struct IdentifierOptions {
   static std::vector<std::string> PresetNames();
 
   absl::Status Validate() const;
-};
-
-// A prepared template; immutable and cheap to share by pointer.
-struct Template {
-  std::string id;
-  // Set by the owner after PrepareTemplate (the server's registry: TemplateInfo::version, the
-  // store's version of the id); 0 when no registry holds the template. Copied into detections.
-  int64_t version = 0;
-  cv::Size image_size;
-  std::vector<cv::Point2d> outline;  // Template pixels; the image rectangle unless given.
-  Features features;
-  // The features of its views (IdentifierOptions::template_views), each in its view's pixels.
-  std::vector<ViewFeatures> views;
-  Pyramid pyramid;  // The template's pyramid, for the photometric refinement.
-  // The face the image shows, when known (set by the caller after PrepareTemplate): needed for
-  // poses (core/pose.h).
-  std::optional<PhysicalSize> physical_size;
 };
 
 class Identifier {

@@ -8,10 +8,10 @@
 #include "absl/strings/str_cat.h"
 #include "core/cv_guard.h"
 #include "core/guidance.h"
-#include "core/identifier.h"
 #include "core/module.h"
 #include "core/outline.h"
 #include "core/photometric_refinement.h"
+#include "core/template.h"
 
 namespace iamri {
 namespace {

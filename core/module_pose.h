@@ -38,7 +38,7 @@
 
 namespace iamri {
 
-struct Template;  // core/identifier.h
+struct Template;  // core/template.h
 
 struct ModulePoseOptions {
   // A face detection joins a module instance when the joint pose of the instance with it

@@ -8,8 +8,8 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "core/cv_guard.h"
-#include "core/identifier.h"
 #include "core/outline.h"
+#include "core/template.h"
 
 namespace iamri {
 namespace {

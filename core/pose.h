@@ -26,7 +26,7 @@
 
 namespace iamri {
 
-struct Template;  // core/identifier.h
+struct Template;  // core/template.h
 
 struct PoseOptions {
   // The pose is ambiguous when the second IPPE solution, after refinement, is a different pose

@@ -12,10 +12,10 @@
 #include "absl/strings/str_cat.h"
 #include "absl/synchronization/mutex.h"
 #include "core/descriptor.h"
-#include "core/identifier.h"
 #include "core/matching.h"
 #include "core/robust_homography.h"
 #include "core/status_macros.h"
+#include "core/template.h"
 
 namespace iamri {
 namespace {

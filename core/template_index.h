@@ -56,7 +56,7 @@
 
 namespace iamri {
 
-struct Template;  // core/identifier.h
+struct Template;  // core/template.h
 
 namespace internal {
 class IndexTables;  // core/template_index.cc

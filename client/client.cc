@@ -1,6 +1,8 @@
 #include "iamri/client.h"
 
 #include <arpa/inet.h>
+#include <google/protobuf/descriptor.h>
+#include <google/protobuf/message.h>
 #include <grpcpp/grpcpp.h>
 #include <netdb.h>
 #include <netinet/in.h>
@@ -342,21 +344,12 @@ IdentifyResult ToResult(const pb::IdentifyResponse& response) {
   for (const pb::ModuleDetection& m : response.modules()) {
     out.modules.push_back(ToModuleDetection(m));
   }
-  const pb::StageTimings& t = response.timings();
-  out.timings.decode_ms = t.decode_ms();
-  out.timings.pyramid_ms = t.pyramid_ms();
-  out.timings.fast_ms = t.fast_ms();
-  out.timings.quadtree_ms = t.quadtree_ms();
-  out.timings.enhancement_ms = t.enhancement_ms();
-  out.timings.descriptor_ms = t.descriptor_ms();
-  out.timings.matching_ms = t.matching_ms();
-  out.timings.ransac_ms = t.ransac_ms();
-  out.timings.refinement_ms = t.refinement_ms();
-  out.timings.second_look_ms = t.second_look_ms();
-  out.timings.tracking_ms = t.tracking_ms();
-  out.timings.lens_ms = t.lens_ms();
-  out.timings.total_ms = t.total_ms();
-  out.timings.queue_ms = t.queue_ms();
+  // Each row's Timings field is NAME_ms (the server's proto_convert_test checks every one).
+  for (const StageTimingField& f : kStageTimingFields) {
+    out.timings.*f.member = response.timings().GetReflection()->GetDouble(
+        response.timings(),
+        pb::StageTimings::descriptor()->FindFieldByName(absl::StrCat(f.name, "_ms")));
+  }
   out.frame_features = response.frame_features();
   for (const pb::TemplateExplanation& e : response.explanations()) {
     TemplateExplanation& explanation = out.explanations.emplace_back();

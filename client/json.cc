@@ -81,19 +81,9 @@ Json ModuleObject(const ModuleDetection& module) {
 
 Json TimingsObject(const StageTimings& t) {
   Json out;
-  out["decode"] = t.decode_ms;
-  out["pyramid"] = t.pyramid_ms;
-  out["fast"] = t.fast_ms;
-  out["quadtree"] = t.quadtree_ms;
-  out["enhancement"] = t.enhancement_ms;
-  out["descriptors"] = t.descriptor_ms;
-  out["matching"] = t.matching_ms;
-  out["ransac"] = t.ransac_ms;
-  out["refinement"] = t.refinement_ms;
-  out["second_look"] = t.second_look_ms;
-  out["tracking"] = t.tracking_ms;
-  out["lens"] = t.lens_ms;
-  out["total"] = t.total_ms;
+  for (const StageTimingField& f : kStageTimingFields) {
+    if (f.json_key != nullptr) out[f.json_key] = t.*f.member;
+  }
   return out;
 }
 

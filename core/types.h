@@ -10,6 +10,7 @@
 
 #include <cstdint>
 #include <functional>
+#include <iterator>
 #include <memory>
 #include <opencv2/core.hpp>
 #include <optional>
@@ -17,6 +18,7 @@
 #include <vector>
 
 #include "absl/status/status.h"
+#include "core/member_count.h"
 
 namespace iamri {
 
@@ -92,18 +94,42 @@ struct StageTimings {
   double total_ms = 0.0;
 
   // Adds every field of `other` to this one (the parts of a call that ran apart).
-  void Add(const StageTimings& other) {
-    for (auto field : {&StageTimings::queue_ms, &StageTimings::decode_ms,
-                       &StageTimings::pyramid_ms, &StageTimings::fast_ms,
-                       &StageTimings::quadtree_ms, &StageTimings::enhancement_ms,
-                       &StageTimings::descriptor_ms, &StageTimings::matching_ms,
-                       &StageTimings::ransac_ms, &StageTimings::refinement_ms,
-                       &StageTimings::second_look_ms, &StageTimings::tracking_ms,
-                       &StageTimings::lens_ms, &StageTimings::total_ms}) {
-      this->*field += other.*field;
-    }
-  }
+  void Add(const StageTimings& other);
 };
+
+// Every member of StageTimings once: `name` is its field of frame.proto's Timings without the
+// "_ms", `json_key` its key in the command line's "timing_ms" (null: not shown there). Add, the
+// proto conversions of the server and the client library and the JSON walk this table, so a new
+// timing is its member, its row and its proto field (a member without a row does not compile).
+struct StageTimingField {
+  const char* name;
+  const char* json_key;
+  double StageTimings::*member;
+};
+inline constexpr StageTimingField kStageTimingFields[] = {
+    {"queue", nullptr, &StageTimings::queue_ms},
+    {"decode", "decode", &StageTimings::decode_ms},
+    {"pyramid", "pyramid", &StageTimings::pyramid_ms},
+    {"fast", "fast", &StageTimings::fast_ms},
+    {"quadtree", "quadtree", &StageTimings::quadtree_ms},
+    {"enhancement", "enhancement", &StageTimings::enhancement_ms},
+    {"descriptor", "descriptors", &StageTimings::descriptor_ms},
+    {"matching", "matching", &StageTimings::matching_ms},
+    {"ransac", "ransac", &StageTimings::ransac_ms},
+    {"refinement", "refinement", &StageTimings::refinement_ms},
+    {"second_look", "second_look", &StageTimings::second_look_ms},
+    {"tracking", "tracking", &StageTimings::tracking_ms},
+    {"lens", "lens", &StageTimings::lens_ms},
+    {"total", "total", &StageTimings::total_ms},
+};
+static_assert(internal::MemberCount<StageTimings>() == std::size(kStageTimingFields),
+              "every member of StageTimings needs its row in kStageTimingFields");
+
+inline void StageTimings::Add(const StageTimings& other) {
+  for (const StageTimingField& field : kStageTimingFields) {
+    this->*field.member += other.*field.member;
+  }
+}
 
 // Physical size of a module face (what a template image shows edge to edge), millimetres.
 struct PhysicalSize {

@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "absl/strings/str_cat.h"
+#include "core/member_count.h"
 #include "core/status_macros.h"
 
 namespace iamri::server {
@@ -18,35 +19,6 @@ namespace {
 
 using google::protobuf::FieldDescriptor;
 using google::protobuf::Message;
-
-// Converts to whatever a member is; only named in unevaluated operands.
-struct AnyMember {
-  template <typename T>
-  operator T() const;
-};
-
-// Fewer initialisers than members is the point of the probe, not a slip.
-#pragma GCC diagnostic push
-#pragma GCC diagnostic ignored "-Wmissing-field-initializers"
-template <typename T, typename... A>
-constexpr auto AcceptsInitializers(int) -> decltype(T{std::declval<A>()...}, true) {
-  return true;
-}
-#pragma GCC diagnostic pop
-template <typename T, typename... A>
-constexpr bool AcceptsInitializers(...) {
-  return false;
-}
-
-// The number of members of the aggregate T: the most initialisers T{...} takes.
-template <typename T, typename... A>
-constexpr size_t MemberCount() {
-  if constexpr (AcceptsInitializers<T, A..., AnyMember>(0)) {
-    return MemberCount<T, A..., AnyMember>();
-  } else {
-    return sizeof...(A);
-  }
-}
 
 // Applies the message of a nested options block to its member of S, then validates it;
 // `path` names the block in errors ("identifier.frame.pyramid").
@@ -394,7 +366,7 @@ struct SetMember {
 // validates S.
 template <typename S>
 absl::Status ApplyBlock(const Message& message, const std::string& path, S* options) {
-  static_assert(MemberCount<S>() == std::size(Table<S>::kRows),
+  static_assert(internal::MemberCount<S>() == std::size(Table<S>::kRows),
                 "every member of an options struct needs its row in its Table");
   const google::protobuf::Descriptor& descriptor = *message.GetDescriptor();
   IAMRI_RETURN_IF_ERROR(CheckTable<S>(descriptor, path));

@@ -1,5 +1,8 @@
 #include "server/api/proto_convert.h"
 
+#include <google/protobuf/descriptor.h>
+#include <google/protobuf/message.h>
+
 #include <opencv2/imgcodecs.hpp>
 #include <vector>
 
@@ -241,22 +244,13 @@ void ToProto(const iamri::IdentifyResult& result, v1::IdentifyResponse* out) {
       if (!c.outline.empty()) ToProto(c.center, candidate->mutable_center());
     }
   }
-  const iamri::StageTimings& t = result.timings;
+  // Each row's Timings field is NAME_ms (proto_convert_test checks every one exists).
   v1::StageTimings* timings = out->mutable_timings();
-  timings->set_decode_ms(t.decode_ms);
-  timings->set_pyramid_ms(t.pyramid_ms);
-  timings->set_fast_ms(t.fast_ms);
-  timings->set_quadtree_ms(t.quadtree_ms);
-  timings->set_enhancement_ms(t.enhancement_ms);
-  timings->set_descriptor_ms(t.descriptor_ms);
-  timings->set_matching_ms(t.matching_ms);
-  timings->set_ransac_ms(t.ransac_ms);
-  timings->set_refinement_ms(t.refinement_ms);
-  timings->set_second_look_ms(t.second_look_ms);
-  timings->set_tracking_ms(t.tracking_ms);
-  timings->set_lens_ms(t.lens_ms);
-  timings->set_total_ms(t.total_ms);
-  timings->set_queue_ms(t.queue_ms);
+  for (const iamri::StageTimingField& f : iamri::kStageTimingFields) {
+    timings->GetReflection()->SetDouble(
+        timings, v1::StageTimings::descriptor()->FindFieldByName(absl::StrCat(f.name, "_ms")),
+        result.timings.*f.member);
+  }
   out->set_frame_features(result.frame_features);
 }
 

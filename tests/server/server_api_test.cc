@@ -11,6 +11,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <map>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -22,6 +23,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "grpc/health/v1/health.grpc.pb.h"
+#include "server/api/proto_convert.h"
 #include "server/observability/metrics.h"
 #include "tests/server/test_util.h"
 
@@ -1106,6 +1108,27 @@ TEST_F(ServerApiTest, ShutdownStopsCallsThatOutlastTheGracePeriod) {
   EXPECT_NE(metrics.find("iamri_rpc_calls_total{method=\"Identify\",code=\"UNAVAILABLE\"} 1\n"),
             std::string::npos)
       << metrics;
+}
+
+// Every timing reaches its Timings field (issue 36 row 14): each row of kStageTimingFields has its
+// NAME_ms field, every field has its row, and a distinct value per timing arrives in its field.
+TEST(ProtoConvertTest, EveryTimingReachesItsField) {
+  const pb::Descriptor& timings = *v1::StageTimings::descriptor();
+  EXPECT_EQ(static_cast<size_t>(timings.field_count()), std::size(iamri::kStageTimingFields));
+  iamri::IdentifyResult result;
+  double value = 1.0;
+  for (const iamri::StageTimingField& f : iamri::kStageTimingFields) {
+    result.timings.*f.member = value++;
+  }
+  v1::IdentifyResponse response;
+  ToProto(result, &response);
+  value = 1.0;
+  for (const iamri::StageTimingField& f : iamri::kStageTimingFields) {
+    const pb::FieldDescriptor* field = timings.FindFieldByName(absl::StrCat(f.name, "_ms"));
+    ASSERT_NE(field, nullptr) << f.name;
+    EXPECT_EQ(response.timings().GetReflection()->GetDouble(response.timings(), field), value++)
+        << f.name;
+  }
 }
 
 }  // namespace

@@ -17,6 +17,7 @@
 #include "absl/time/time.h"
 #include "core/identifier.h"
 #include "server/identification/frame_decoder.h"
+#include "server/identification/stream_session.h"
 #include "server/security/tls_certificates.h"
 
 namespace grpc {
@@ -92,7 +93,7 @@ class Server {
     std::string metrics_listen = "127.0.0.1";
     int metrics_port = 9464;
     // IdentifyStream: frames read ahead of the one being worked on (without skip_stale).
-    int stream_read_ahead = 2;
+    int stream_read_ahead = kDefaultStreamReadAhead;
     // BatchIdentify: frames of one batch in the pool at once; 0 means the worker count.
     int batch_max_in_flight = 0;
     // HTTP/2 streams (calls) one client connection may have open at once; further calls of

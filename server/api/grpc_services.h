@@ -58,7 +58,7 @@ struct ServiceContext {
   // Limits of template images.
   DecodeLimits limits;
   // IdentifyStream: frames read ahead of the one being worked on (without skip_stale).
-  int stream_read_ahead = 1;
+  int stream_read_ahead = kDefaultStreamReadAhead;
   // BatchIdentify: frames of one batch in the pool at once.
   int batch_max_in_flight = 1;
   // Admits the pool's jobs (per peer address and by request bytes); null: every job.

@@ -102,6 +102,10 @@ class StreamTransport {
   virtual void Release() = 0;
 };
 
+// IdentifyStream's frames read ahead of the one being worked on, unless configured otherwise:
+// the one default of Server::Options::stream_read_ahead, the services' context and the session.
+inline constexpr int kDefaultStreamReadAhead = 2;
+
 class OpenStreams;
 
 class StreamSession {
@@ -115,7 +119,7 @@ class StreamSession {
     // Frames identified at once (>= 1).
     int max_in_flight = 1;
     // Frames read ahead of those being worked on (without skip_stale).
-    int read_ahead = 0;
+    int read_ahead = kDefaultStreamReadAhead;
     // Frames and answers waiting at most.
     size_t max_queued = 64;
   };

@@ -5,7 +5,6 @@
 #include <deque>
 #include <functional>
 #include <memory>
-#include <optional>
 #include <random>
 #include <string>
 #include <utility>
@@ -410,9 +409,9 @@ class FrameStreamReactor final : public RawBidiReactor, private StreamTransport 
     // (its deadline, the client gone, the server's shutdown) ended for the client with that
     // reason, whatever the session closed it with (a failed read looks like the client's
     // half-close). gRPC knows that once the call is done.
-    if (closed_with_) {
+    if (closed_.load(std::memory_order_acquire)) {
       const absl::Status status =
-          ctx_->IsCancelled() ? CancelledCallStatus(c_, ctx_->deadline()) : *closed_with_;
+          ctx_->IsCancelled() ? CancelledCallStatus(c_, ctx_->deadline()) : closed_with_;
       log_.Finish(status, LogFields()
                               .Add("frames", summary_.frames)
                               .Add("skipped", summary_.skipped)
@@ -439,6 +438,7 @@ class FrameStreamReactor final : public RawBidiReactor, private StreamTransport 
   void Close(const absl::Status& status, const StreamSummary& summary) override {
     closed_with_ = status;
     summary_ = summary;
+    closed_.store(true, std::memory_order_release);
     this->Finish(ToGrpcStatus(status));
   }
 
@@ -447,10 +447,13 @@ class FrameStreamReactor final : public RawBidiReactor, private StreamTransport 
   const ServiceContext* const c_;
   grpc::CallbackServerContext* const ctx_;
   const CallLog log_;
-  // What Close finished the call with (written before Finish, read in OnDone, which gRPC calls
-  // after it).
-  std::optional<absl::Status> closed_with_;
+  // What Close finished the call with, written before Finish and read in OnDone, which gRPC
+  // calls after it on another thread. closed_ (released by Close, acquired by OnDone) says that
+  // Close ran and orders these writes before the reads for ThreadSanitizer too, which does not
+  // see libgrpc's own synchronisation (see constructed_).
+  absl::Status closed_with_;
   StreamSummary summary_;
+  std::atomic<bool> closed_{false};
   // gRPC hands the reactor from the thread that constructed it to the threads that call it
   // back through synchronisation inside libgrpc, which ThreadSanitizer does not see (Debian's
   // gRPC is not built with it): every reaction first acquires what the constructor released,

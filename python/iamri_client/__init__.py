@@ -458,14 +458,8 @@ class Client:
                                 template_pb2.GetTemplateRequest(id=template_id)))
 
     def list_templates(self) -> List[TemplateInfo]:
-        out, token = [], ""
-        while True:
-            page = self._call(self._templates.ListTemplates,
-                              template_pb2.ListTemplatesRequest(page_token=token))
-            out.extend(_info(t) for t in page.templates)
-            token = page.next_page_token
-            if not token:
-                return out
+        return [_info(t) for t in self._paged(self._templates.ListTemplates,
+                                              template_pb2.ListTemplatesRequest, "templates")]
 
     def delete_template(self, template_id: str) -> None:
         self._call(self._templates.DeleteTemplate,
@@ -486,14 +480,18 @@ class Client:
                                   template_pb2.GetModuleRequest(id=module_id)))
 
     def list_modules(self) -> List[Module]:
-        out, token = [], ""
+        return [_module(m) for m in self._paged(self._templates.ListModules,
+                                                template_pb2.ListModulesRequest, "modules")]
+
+    def _paged(self, method, request_type, field: str):
+        """Every entry of a listing, page after page until the server gives no next page."""
+        token = ""
         while True:
-            page = self._call(self._templates.ListModules,
-                              template_pb2.ListModulesRequest(page_token=token))
-            out.extend(_module(m) for m in page.modules)
+            page = self._call(method, request_type(page_token=token))
+            yield from getattr(page, field)
             token = page.next_page_token
             if not token:
-                return out
+                return
 
     def delete_module(self, module_id: str) -> None:
         """Its faces' templates stay registered."""

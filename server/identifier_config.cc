@@ -1,67 +1,12 @@
 #include "server/identifier_config.h"
 
-#include <google/protobuf/descriptor.h>
-#include <google/protobuf/message.h>
-
-#include <cstdint>
-#include <iterator>
-#include <string>
-#include <utility>
-#include <variant>
-#include <vector>
-
-#include "absl/strings/str_cat.h"
-#include "core/member_count.h"
-#include "core/status_macros.h"
+#include "server/config_table.h"
 
 namespace iamri::server {
-namespace {
+namespace config_table {
 
-using google::protobuf::FieldDescriptor;
-using google::protobuf::Message;
-
-// Applies the message of a nested options block to its member of S, then validates it;
-// `path` names the block in errors ("identifier.frame.pyramid").
-template <typename S>
-using ApplyNestedFn = absl::Status (*)(const Message& message, const std::string& path,
-                                       S* options);
-
-// One option of the options struct S: the ServerConfig field of its name and the member it
-// sets, a scalar, a list or a nested block.
-template <typename S>
-struct Row {
-  const char* name;
-  std::variant<int S::*, double S::*, bool S::*, uint64_t S::*, std::vector<double> S::*,
-               ApplyNestedFn<S>>
-      member;
-};
-
-// The field each alternative of Row::member takes: its C++ type, and whether it is repeated.
-constexpr FieldDescriptor::CppType kFieldTypes[] = {
-    FieldDescriptor::CPPTYPE_INT32,  FieldDescriptor::CPPTYPE_DOUBLE,
-    FieldDescriptor::CPPTYPE_BOOL,   FieldDescriptor::CPPTYPE_UINT64,
-    FieldDescriptor::CPPTYPE_DOUBLE, FieldDescriptor::CPPTYPE_MESSAGE};
-constexpr size_t kListAlternative = 4;
-
-template <typename S>
-absl::Status ApplyBlock(const Message& message, const std::string& path, S* options);
-
-template <typename M>
-struct MemberOf;
-template <typename S, typename T>
-struct MemberOf<T S::*> {
-  using Struct = S;
-};
-
-template <auto kMember>
-absl::Status ApplyNested(const Message& message, const std::string& path,
-                         typename MemberOf<decltype(kMember)>::Struct* options) {
-  return ApplyBlock(message, path, &(options->*kMember));
-}
-
-// The rows of each options struct of core/, every member once, named as in the proto.
-template <typename S>
-struct Table;
+// The rows of each options struct of core/ (config_table.h), every member once, named as in the
+// proto.
 
 template <>
 struct Table<PyramidOptions> {
@@ -300,100 +245,11 @@ struct Table<IdentifierOptions> {
   };
 };
 
-// Every field of `descriptor` has exactly one row of S, of its type, and a singular scalar
-// field tells whether it was given (proto3 `optional`).
-template <typename S>
-absl::Status CheckTable(const google::protobuf::Descriptor& descriptor, const std::string& path) {
-  if (static_cast<size_t>(descriptor.field_count()) != std::size(Table<S>::kRows)) {
-    return absl::InternalError(absl::StrCat(path, ": ", descriptor.full_name(), " has ",
-                                            descriptor.field_count(), " fields, its options ",
-                                            std::size(Table<S>::kRows)));
-  }
-  for (const Row<S>& row : Table<S>::kRows) {
-    const FieldDescriptor* field = descriptor.FindFieldByName(row.name);
-    const size_t kind = row.member.index();
-    if (field == nullptr || field->cpp_type() != kFieldTypes[kind] ||
-        field->is_repeated() != (kind == kListAlternative) ||
-        (!field->is_repeated() && !field->has_presence())) {
-      return absl::InternalError(absl::StrCat(path, ": option ", row.name, " has no field of its ",
-                                              "type in ", descriptor.full_name()));
-    }
-  }
-  return absl::OkStatus();
-}
+}  // namespace config_table
 
-// Sets the member of a row from its field, when the message gives the field.
-template <typename S>
-struct SetMember {
-  const Message& message;
-  const FieldDescriptor& field;
-  const std::string& path;
-  S* options;
-
-  absl::Status operator()(int S::*member) const {
-    options->*member = message.GetReflection()->GetInt32(message, &field);
-    return absl::OkStatus();
-  }
-  absl::Status operator()(double S::*member) const {
-    options->*member = message.GetReflection()->GetDouble(message, &field);
-    return absl::OkStatus();
-  }
-  absl::Status operator()(bool S::*member) const {
-    options->*member = message.GetReflection()->GetBool(message, &field);
-    return absl::OkStatus();
-  }
-  absl::Status operator()(uint64_t S::*member) const {
-    options->*member = message.GetReflection()->GetUInt64(message, &field);
-    return absl::OkStatus();
-  }
-  absl::Status operator()(std::vector<double> S::*member) const {
-    const google::protobuf::Reflection& reflection = *message.GetReflection();
-    std::vector<double>& list = options->*member;
-    list.clear();
-    for (int i = 0; i < reflection.FieldSize(message, &field); ++i) {
-      list.push_back(reflection.GetRepeatedDouble(message, &field, i));
-    }
-    return absl::OkStatus();
-  }
-  absl::Status operator()(ApplyNestedFn<S> apply) const {
-    return apply(message.GetReflection()->GetMessage(message, &field),
-                 absl::StrCat(path, ".", field.name()), options);
-  }
-};
-
-// Checks the table of S against the message's type, sets the members whose fields `message`
-// gives, applies every nested block (given or not: each is checked and validated), then
-// validates S.
-template <typename S>
-absl::Status ApplyBlock(const Message& message, const std::string& path, S* options) {
-  static_assert(internal::MemberCount<S>() == std::size(Table<S>::kRows),
-                "every member of an options struct needs its row in its Table");
-  const google::protobuf::Descriptor& descriptor = *message.GetDescriptor();
-  IAMRI_RETURN_IF_ERROR(CheckTable<S>(descriptor, path));
-  const google::protobuf::Reflection& reflection = *message.GetReflection();
-  for (const Row<S>& row : Table<S>::kRows) {
-    const FieldDescriptor& field = *descriptor.FindFieldByName(row.name);
-    const bool given = field.is_repeated() ? reflection.FieldSize(message, &field) > 0
-                                           : reflection.HasField(message, &field);
-    if (!given && !std::holds_alternative<ApplyNestedFn<S>>(row.member)) continue;
-    IAMRI_RETURN_IF_ERROR(std::visit(SetMember<S>{message, field, path, options}, row.member));
-  }
-  const absl::Status valid = options->Validate();
-  if (!valid.ok()) return absl::InvalidArgumentError(absl::StrCat(path, ": ", valid.message()));
-  return absl::OkStatus();
-}
-
-}  // namespace
-
-absl::StatusOr<IdentifierOptions> ToIdentifierOptions(const v1::ServerConfig& config) {
-  absl::StatusOr<IdentifierOptions> preset =
-      IdentifierOptions::Preset(config.has_preset() ? config.preset() : "default");
-  if (!preset.ok()) {
-    return absl::InvalidArgumentError(absl::StrCat("preset: ", preset.status().message()));
-  }
-  IdentifierOptions options = *std::move(preset);
-  IAMRI_RETURN_IF_ERROR(ApplyBlock(config.identifier(), "identifier", &options));
-  return options;
+absl::Status ApplyIdentifierConfig(const v1::IdentifierOptions& config,
+                                   IdentifierOptions* options) {
+  return config_table::ApplyBlock(config, "identifier", options);
 }
 
 }  // namespace iamri::server

@@ -305,8 +305,7 @@ absl::Status Server::StartWorkers(int workers) {
   }
   context_->tokens = tokens_.get();
   context_->require_tls = options_.tls.enabled();
-  context_->batch_max_in_flight =
-      options_.batch_max_in_flight > 0 ? options_.batch_max_in_flight : workers;
+  context_->batch_max_in_flight = options_.batch_max_in_flight;
   template_service_ = std::make_unique<TemplateServiceImpl>(context_.get());
   identification_service_ = std::make_unique<IdentificationServiceImpl>(context_.get());
   return absl::OkStatus();

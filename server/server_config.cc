@@ -11,16 +11,12 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
-#include "absl/time/time.h"
 #include "core/status_macros.h"
+#include "server/config_table.h"
 #include "server/identifier_config.h"
 
 namespace iamri::server {
 namespace {
-
-// Copies a field of a config message into the options struct of the same name when it is set.
-#define IAMRI_CONFIG_SET(message, options, field) \
-  if ((message).has_##field()) (options).field = (message).field()
 
 // Collects the parser's complaints as "SOURCE:LINE:COLUMN: message".
 class ErrorCollector : public google::protobuf::io::ErrorCollector {
@@ -39,20 +35,88 @@ class ErrorCollector : public google::protobuf::io::ErrorCollector {
   std::vector<std::string> errors_;
 };
 
-absl::Status SetDuration(const v1::ServerConfig& config, const char* name, absl::Duration* out) {
-  const google::protobuf::FieldDescriptor* field =
-      v1::ServerConfig::descriptor()->FindFieldByName(name);
-  const google::protobuf::Reflection* reflection = config.GetReflection();
-  if (!reflection->HasField(config, field)) return absl::OkStatus();
-  const std::string text = reflection->GetString(config, field);
-  if (!absl::ParseDuration(text, out)) {
-    return absl::InvalidArgumentError(
-        absl::StrFormat("%s: \"%s\" is not a duration (e.g. \"10s\", \"500ms\")", name, text));
+}  // namespace
+
+namespace config_table {
+
+using Options = Server::Options;
+
+// tls_cert, tls_key and tls_client_ca: the members of Options::tls.
+template <std::string TlsOptions::*kMember>
+absl::Status SetTls(const Message& message, const FieldDescriptor& field, Options* options) {
+  const google::protobuf::Reflection& reflection = *message.GetReflection();
+  if (reflection.HasField(message, &field)) {
+    options->tls.*kMember = reflection.GetString(message, &field);
   }
   return absl::OkStatus();
 }
 
-}  // namespace
+// The identifier's starting point, before its block: "default" when not given.
+absl::Status SetPreset(const Message& message, const FieldDescriptor& field, Options* options) {
+  const google::protobuf::Reflection& reflection = *message.GetReflection();
+  if (!reflection.HasField(message, &field)) return absl::OkStatus();
+  absl::StatusOr<IdentifierOptions> preset =
+      IdentifierOptions::Preset(reflection.GetString(message, &field));
+  if (!preset.ok()) {
+    return absl::InvalidArgumentError(absl::StrCat("preset: ", preset.status().message()));
+  }
+  options->identifier = *std::move(preset);
+  return absl::OkStatus();
+}
+
+// The identifier block over the preset's values, checked and validated given or not.
+absl::Status SetIdentifier(const Message& message, const FieldDescriptor& field, Options* options) {
+  return ApplyIdentifierConfig(static_cast<const v1::IdentifierOptions&>(
+                                   message.GetReflection()->GetMessage(message, &field)),
+                               &options->identifier);
+}
+
+template <>
+struct Table<Options> {
+  using S = Options;
+  static_assert(internal::MemberCount<TlsOptions>() == 3, "each TLS option needs its row below");
+  // The three TLS fields set one member, tls; preset sets identifier before its block does;
+  // the log settings are no server option (ToServerSettings reads them).
+  static constexpr size_t kRowsBeyondMembers = 5;
+  // In the order they are applied.
+  static constexpr Row<S> kRows[] = {
+      {"listen", &S::listen},
+      {"port", &S::port},
+      {"data_dir", &S::data_dir},
+      {"store", &S::store},
+      {"resync_interval", &S::resync_interval},
+      {"workers", &S::workers},
+      {"queue_depth", &S::queue_depth},
+      {"max_jobs_per_peer", &S::max_jobs_per_peer},
+      {"split_frames", &S::split_frames},
+      {"warm_heap_bytes", &S::warm_heap_bytes},
+      {"max_frame_bytes", &S::max_frame_bytes},
+      {"max_frame_pixels", &S::max_frame_pixels},
+      {"max_templates", &S::max_templates},
+      {"grace_period", &S::grace_period},
+      {"metrics_listen", &S::metrics_listen},
+      {"metrics_port", &S::metrics_port},
+      {"stream_read_ahead", &S::stream_read_ahead},
+      {"batch_max_in_flight", &S::batch_max_in_flight},
+      {"max_concurrent_streams", &S::max_concurrent_streams},
+      {"memory_quota_bytes", &S::memory_quota_bytes},
+      {"max_connections", &S::max_connections},
+      {"max_connections_per_peer", &S::max_connections_per_peer},
+      {"handshake_timeout", &S::handshake_timeout},
+      {"reflection", &S::reflection},
+      {"tls_cert", &SetTls<&TlsOptions::cert_file>},
+      {"tls_key", &SetTls<&TlsOptions::key_file>},
+      {"tls_client_ca", &SetTls<&TlsOptions::client_ca_file>},
+      {"health_port", &S::health_port},
+      {"auth_tokens", &S::auth_tokens},
+      {"preset", &SetPreset},
+      {"identifier", &SetIdentifier},
+      {"log_level", ReadElsewhere{}},
+      {"log_format", ReadElsewhere{}},
+  };
+};
+
+}  // namespace config_table
 
 absl::StatusOr<v1::ServerConfig> ParseServerConfig(absl::string_view text,
                                                    absl::string_view source) {
@@ -93,44 +157,13 @@ absl::Status SetConfigField(absl::string_view name, const std::string& value,
 
 absl::StatusOr<ServerSettings> ToServerSettings(const v1::ServerConfig& config) {
   ServerSettings settings;
-  Server::Options& o = settings.server;
-  IAMRI_CONFIG_SET(config, o, listen);
-  IAMRI_CONFIG_SET(config, o, port);
-  IAMRI_CONFIG_SET(config, o, data_dir);
-  IAMRI_CONFIG_SET(config, o, store);
-  IAMRI_RETURN_IF_ERROR(SetDuration(config, "resync_interval", &o.resync_interval));
-  IAMRI_CONFIG_SET(config, o, workers);
-  IAMRI_CONFIG_SET(config, o, queue_depth);
-  IAMRI_CONFIG_SET(config, o, max_jobs_per_peer);
-  IAMRI_CONFIG_SET(config, o, split_frames);
-  IAMRI_CONFIG_SET(config, o, warm_heap_bytes);
-  IAMRI_CONFIG_SET(config, o, max_frame_bytes);
-  IAMRI_CONFIG_SET(config, o, max_frame_pixels);
-  IAMRI_CONFIG_SET(config, o, max_templates);
-  IAMRI_RETURN_IF_ERROR(SetDuration(config, "grace_period", &o.grace_period));
-  IAMRI_CONFIG_SET(config, o, metrics_listen);
-  IAMRI_CONFIG_SET(config, o, metrics_port);
-  IAMRI_CONFIG_SET(config, o, stream_read_ahead);
-  IAMRI_CONFIG_SET(config, o, batch_max_in_flight);
-  IAMRI_CONFIG_SET(config, o, max_concurrent_streams);
-  IAMRI_CONFIG_SET(config, o, memory_quota_bytes);
-  IAMRI_CONFIG_SET(config, o, max_connections);
-  IAMRI_CONFIG_SET(config, o, max_connections_per_peer);
-  IAMRI_RETURN_IF_ERROR(SetDuration(config, "handshake_timeout", &o.handshake_timeout));
-  IAMRI_CONFIG_SET(config, o, reflection);
-  if (config.has_tls_cert()) o.tls.cert_file = config.tls_cert();
-  if (config.has_tls_key()) o.tls.key_file = config.tls_key();
-  if (config.has_tls_client_ca()) o.tls.client_ca_file = config.tls_client_ca();
-  IAMRI_CONFIG_SET(config, o, auth_tokens);
-  IAMRI_CONFIG_SET(config, o, health_port);
-  IAMRI_ASSIGN_OR_RETURN(o.identifier, ToIdentifierOptions(config));
   if (config.has_log_level()) {
     IAMRI_ASSIGN_OR_RETURN(settings.log_level, ParseLogLevel(config.log_level()));
   }
   if (config.has_log_format()) {
     IAMRI_ASSIGN_OR_RETURN(settings.log_format, ParseLogFormat(config.log_format()));
   }
-  IAMRI_RETURN_IF_ERROR(o.Validate());
+  IAMRI_RETURN_IF_ERROR(config_table::ApplyBlock(config, "", &settings.server));
   return settings;
 }
 

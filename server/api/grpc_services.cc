@@ -666,8 +666,10 @@ RawBidiReactor* IdentificationServiceImpl::IdentifyStream(grpc::CallbackServerCo
 }
 
 RawBidiReactor* IdentificationServiceImpl::BatchIdentify(grpc::CallbackServerContext* ctx) {
-  return new FrameStreamReactor<v1::BatchIdentifyRequest>(c_, ctx, "BatchIdentify",
-                                                          c_->batch_max_in_flight, 0);
+  const int in_flight = c_->batch_max_in_flight > 0 ? c_->batch_max_in_flight
+                                                   : c_->pool->options().workers;
+  return new FrameStreamReactor<v1::BatchIdentifyRequest>(c_, ctx, "BatchIdentify", in_flight,
+                                                          0);
 }
 
 }  // namespace iamri::server

@@ -59,8 +59,9 @@ struct ServiceContext {
   DecodeLimits limits;
   // IdentifyStream: frames read ahead of the one being worked on (without skip_stale).
   int stream_read_ahead = kDefaultStreamReadAhead;
-  // BatchIdentify: frames of one batch in the pool at once.
-  int batch_max_in_flight = 1;
+  // BatchIdentify: frames of one batch in the pool at once; 0 means the pool's worker count
+  // (Server::Options::batch_max_in_flight).
+  int batch_max_in_flight = 0;
   // Admits the pool's jobs (per peer address and by request bytes); null: every job.
   Admission* admission = nullptr;
   // The open streams' sessions, which the server's shutdown ends at once.

@@ -25,6 +25,7 @@ endfunction()
 iamri_server_test(server_domain_test server_domain_test.cc)
 iamri_server_test(server_auth_tokens_test auth_tokens_test.cc)
 iamri_server_test(server_stream_session_test stream_session_test.cc)
+iamri_server_test(server_settings_test server_settings_test.cc)
 target_link_libraries(server_domain_test PRIVATE SQLite::SQLite3)
 # The store conformance suite runs as one process: one throwaway PostgreSQL cluster for all.
 add_executable(server_template_store_test template_store_test.cc)

@@ -409,6 +409,24 @@ def stream_codes(server, count):
     return codes
 
 
+def tiled_png(width, height, tile=64):
+    """A gray PNG of one tile of noise repeated: a 4K frame with features everywhere that zlib
+    packs into about 180 KB, so that many such calls arrive within milliseconds, long before one
+    of them can be decoded and identified."""
+    import struct
+    import zlib
+    block = os.urandom(tile * tile)
+    rows = b"".join(b"\x00" + block[(y % tile) * tile:(y % tile + 1) * tile] * (width // tile)
+                    for y in range(height))
+
+    def chunk(kind, body):
+        return (struct.pack(">I", len(body)) + kind + body
+                + struct.pack(">I", zlib.crc32(kind + body) & 0xFFFFFFFF))
+    return (b"\x89PNG\r\n\x1a\n"
+            + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(rows, 9)) + chunk(b"IEND", b""))
+
+
 def check_fair_shares(binary, stubs):
     sys.path.insert(0, stubs)
     from iamri.v1 import frame_pb2, identification_service_pb2 as ident_pb2
@@ -419,18 +437,22 @@ def check_fair_shares(binary, stubs):
             width=width, height=height, format=frame_pb2.PIXEL_FORMAT_GRAY8,
             data=os.urandom(width * height)))
 
+    # 1 worker and a queue of 8: 9 places, of which the flood's address may hold 9 - 2 = 7. The
+    # 20 calls are small on the wire and all arrive before the worker can have finished 13 of
+    # them on any machine, so refusals naming the share are certain.
     flags = ["--listen=::", "--workers=1", "--queue-depth=8", "--max-jobs-per-peer=2"]
     with ServerProcess(binary, flags) as server:
         other = grpc.insecure_channel("[::1]:%d" % server.port)
         register = other.unary_unary("/iamri.v1.TemplateService/RegisterTemplate")
         register(tmpl_pb2.RegisterTemplateRequest(id="noise", image=raw(200, 200))
                  .SerializeToString(), timeout=30)
-        heavy = ident_pb2.IdentifyRequest(frame=raw(3840, 2160)).SerializeToString()
-        flooder = grpc.insecure_channel("127.0.0.1:%d" % server.port,
-                                        options=[("grpc.max_send_message_length", -1)])
+        heavy = ident_pb2.IdentifyRequest(
+            frame=frame_pb2.Image(encoded=tiled_png(3840, 2160))).SerializeToString()
+        flooder = grpc.insecure_channel("127.0.0.1:%d" % server.port)
+        grpc.channel_ready_future(flooder).result(timeout=10)
         identify = flooder.unary_unary("/iamri.v1.IdentificationService/Identify")
         floods = [identify.future(heavy, timeout=120) for _ in range(20)]
-        time.sleep(1.0)  # the flood's calls are in
+        time.sleep(0.2)  # the flood's calls are in
         start = time.monotonic()
         code, details = grpc.StatusCode.OK, ""
         try:
@@ -440,7 +462,7 @@ def check_fair_shares(binary, stubs):
             code, details = error.code(), error.details()
         ms = (time.monotonic() - start) * 1000
         codes = collections.Counter()
-        refusals = set()
+        refusals = collections.Counter()
         for future in floods:
             try:
                 future.result()
@@ -448,14 +470,16 @@ def check_fair_shares(binary, stubs):
             except grpc.RpcError as error:
                 codes[error.code().name] += 1
                 if error.code() == grpc.StatusCode.RESOURCE_EXHAUSTED:
-                    refusals.add(error.details())
+                    refusals[error.details()] += 1
         other.close()
         flooder.close()
-    print("20 heavy Identify calls at once from 127.0.0.1 (1 worker, queue depth 8, a share of 2 "
-          "jobs per peer): %s (%s); meanwhile a call from ::1: %s after %.0f ms %s"
-          % (dict(codes), sorted(refusals), code.name, ms, details))
+    print("20 Identify calls with 4K frames at once from 127.0.0.1 (1 worker, queue depth 8, a "
+          "share of 2 jobs per peer): %s (%s); meanwhile a call from ::1: %s after %.0f ms %s"
+          % (dict(codes), dict(refusals), code.name, ms, details))
     assert code == grpc.StatusCode.OK, (code, details)
     assert any("--max-jobs-per-peer" in r for r in refusals), refusals
+    # The share keeps the flood's address below the pool's places: the queue is never full.
+    assert not any("work queue full" in r for r in refusals), refusals
 
 
 def main():

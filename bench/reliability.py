@@ -29,6 +29,7 @@ usage: /usr/bin/python3 bench/reliability.py sigkill --server BUILD/server/iamri
            --data .cache/opencv-doc/data
        /usr/bin/python3 bench/reliability.py floods --server BUILD/server/iamri-server
            --data .cache/opencv-doc/data [--seconds 8] [--only NAME] [--server-flag=--FLAG=V]
+           [--server-cpus 0 --client-cpus 1 [--flood-nice 19]]
        /usr/bin/python3 bench/reliability.py burst --server BUILD/server/iamri-server
            [--burst 400] [--connections 8] [--settle 60] [--server-flag=--FLAG=VALUE ...]
        /usr/bin/python3 bench/reliability.py soak --server BUILD/server/iamri-server
@@ -59,13 +60,14 @@ from iamri_client import Client, IamriError  # noqa: E402
 class ServerProcess:
     """iamri-server on a free loopback port; its log goes to `log_path`."""
 
-    def __init__(self, binary, data_dir, log_path, workers=2, metrics_port=-1, extra=()):
+    def __init__(self, binary, data_dir, log_path, workers=2, metrics_port=-1, extra=(),
+                 cpus=None):
         self.log_path = log_path
         self.log = open(log_path, "a", buffering=1)
         self.proc = subprocess.Popen(
             [binary, "--port=0", f"--metrics-port={metrics_port}", f"--workers={workers}",
              "--data-dir=" + data_dir, *extra], stderr=subprocess.PIPE, text=True,
-            errors="replace")
+            errors="replace", preexec_fn=on_cpus(cpus))
         self.port = None
         for line in self.proc.stderr:
             self.log.write(line)
@@ -102,6 +104,20 @@ class ServerProcess:
     def stop(self):
         self.proc.terminate()
         self.proc.wait(timeout=60)
+
+
+def on_cpus(cpus, niceness=0):
+    """A preexec_fn that keeps the child on the CPUs `cpus` (None: any) at `niceness`."""
+    def apply():
+        if cpus is not None:
+            os.sched_setaffinity(0, cpus)
+        if niceness:
+            os.nice(niceness)
+    return apply if cpus is not None or niceness else None
+
+
+def cpu_list(text):
+    return {int(c) for c in text.split(",")} if text else None
 
 
 def texture(rng, size=96, block=8):
@@ -468,10 +484,12 @@ def run_floods(args):
         # On :: (IPv4 too): the good client comes over ::1, the floods over 127.0.0.1, two peer
         # addresses as two machines would be.
         server = ServerProcess(args.server, os.path.join(tmp, "data"), os.path.join(tmp, "log"),
-                               workers=args.workers,
+                               workers=args.workers, cpus=cpu_list(args.server_cpus),
                                extra=["--listen=::", "--tls-cert=" + cert, "--tls-key=" + key,
                                       "--auth-tokens=" + tokens, *args.server_flag])
         roots = open(ca, "rb").read()
+        if args.client_cpus:
+            os.sched_setaffinity(0, cpu_list(args.client_cpus))
 
         def identify_bytes(image, ids=()):
             return ident_pb2.IdentifyRequest(
@@ -543,7 +561,9 @@ def run_floods(args):
                  *(["--channel-per-call"] if with_token is None else []),
                  "--request", os.path.join(tmp, request + ".request"),
                  "--seconds", str(args.seconds + 1.5), "--timeout", str(timeout)],
-                stdout=subprocess.PIPE, text=True) for _ in range(4)]
+                stdout=subprocess.PIPE, text=True,
+                preexec_fn=on_cpus(cpu_list(args.client_cpus), args.flood_nice))
+                for _ in range(4)]
             time.sleep(1.0)  # the clients started and connected
             cpu = server_cpu_seconds()
             loaded, served = good_client(args.seconds)
@@ -636,6 +656,12 @@ def main():
     floods.add_argument("--seconds", type=float, default=8.0)
     floods.add_argument("--workers", type=int, default=2)
     floods.add_argument("--only", help="only the floods whose name holds this")
+    floods.add_argument("--server-cpus", help="the CPUs the server runs on, e.g. 0 (default any)")
+    floods.add_argument("--client-cpus",
+                        help="the CPUs the good client and the flood clients run on, e.g. 1")
+    floods.add_argument("--flood-nice", type=int, default=0,
+                        help="the flood clients' niceness (e.g. 19: they take what the good "
+                             "client leaves of the client CPUs)")
     floods.add_argument("--server-flag", action="append", default=[],
                         help="a flag for the server (repeatable), e.g. --server-flag=--workers=2")
     flood_client = sub.add_parser("flood-client")

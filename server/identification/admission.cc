@@ -3,6 +3,7 @@
 #include <utility>
 
 #include "absl/strings/str_format.h"
+#include "core/status_macros.h"
 
 namespace iamri::server {
 
@@ -21,7 +22,7 @@ absl::Status Admission::Options::Validate() const {
   return absl::OkStatus();
 }
 
-Admission::Ticket::Ticket(Admission* admission, std::string peer, int64_t bytes)
+Admission::Ticket::Ticket(Admission* admission, std::optional<std::string> peer, int64_t bytes)
     : admission_(admission), peer_(std::move(peer)), bytes_(bytes) {}
 
 Admission::Ticket::Ticket(Ticket&& other) noexcept
@@ -47,16 +48,28 @@ absl::StatusOr<Admission::Ticket> Admission::Admit(absl::string_view peer, int64
         "when one has ended",
         held, options_.max_jobs_per_peer));
   }
+  IAMRI_RETURN_IF_ERROR(CheckBytes(bytes));
+  ++jobs_[peer];
+  ++jobs_total_;
+  bytes_ += bytes;
+  return Ticket(this, std::string(peer), bytes);
+}
+
+absl::StatusOr<Admission::Ticket> Admission::Reserve(int64_t bytes) {
+  absl::MutexLock lock(&mu_);
+  IAMRI_RETURN_IF_ERROR(CheckBytes(bytes));
+  bytes_ += bytes;
+  return Ticket(this, std::nullopt, bytes);
+}
+
+absl::Status Admission::CheckBytes(int64_t bytes) const {
   if (bytes_ > 0 && bytes_ + bytes > options_.max_bytes) {
     return absl::ResourceExhaustedError(absl::StrFormat(
         "the calls queued or running hold %d bytes of requests and this one %d, beyond the %d "
         "they may hold (half of --memory-quota-bytes); send it again later",
         bytes_, bytes, options_.max_bytes));
   }
-  ++jobs_[peer];
-  ++jobs_total_;
-  bytes_ += bytes;
-  return Ticket(this, std::string(peer), bytes);
+  return absl::OkStatus();
 }
 
 int64_t Admission::bytes() const {
@@ -64,11 +77,12 @@ int64_t Admission::bytes() const {
   return bytes_;
 }
 
-void Admission::Release(const std::string& peer, int64_t bytes) {
+void Admission::Release(const std::optional<std::string>& peer, int64_t bytes) {
   absl::MutexLock lock(&mu_);
   bytes_ -= bytes;
+  if (!peer) return;
   --jobs_total_;
-  const auto found = jobs_.find(peer);
+  const auto found = jobs_.find(*peer);
   if (found != jobs_.end() && --found->second == 0) jobs_.erase(found);
 }
 

@@ -13,6 +13,7 @@
 #define IAMRI_SERVER_IDENTIFICATION_ADMISSION_H_
 
 #include <cstdint>
+#include <optional>
 #include <string>
 
 #include "absl/base/thread_annotations.h"
@@ -41,7 +42,8 @@ class Admission {
     absl::Status Validate() const;
   };
 
-  // A job's admission: held while the job is queued or running, given back when destroyed.
+  // A job's admission (or a request's bytes, Reserve): held while the job is queued or running,
+  // given back when destroyed.
   class Ticket {
    public:
     Ticket(Ticket&& other) noexcept;
@@ -51,9 +53,9 @@ class Admission {
 
    private:
     friend class Admission;
-    Ticket(Admission* admission, std::string peer, int64_t bytes);
+    Ticket(Admission* admission, std::optional<std::string> peer, int64_t bytes);
     Admission* admission_;  // Null once moved from.
-    std::string peer_;
+    std::optional<std::string> peer_;  // The job's peer; none: bytes only (Reserve).
     int64_t bytes_;
   };
 
@@ -62,6 +64,10 @@ class Admission {
   // A ticket for a job of `peer` (an address, as the connection limits count it) holding
   // `bytes` of request; ResourceExhausted naming the limit (and its flag) otherwise.
   absl::StatusOr<Ticket> Admit(absl::string_view peer, int64_t bytes);
+  // A ticket for `bytes` of request held before its job is admitted (a stream's frames read
+  // ahead), counted like an admitted job's; ResourceExhausted beyond max_bytes. The job is then
+  // admitted with Admit(peer, 0).
+  absl::StatusOr<Ticket> Reserve(int64_t bytes);
 
   // Request bytes the admitted jobs hold now.
   int64_t bytes() const;
@@ -69,7 +75,9 @@ class Admission {
   const Options& options() const { return options_; }
 
  private:
-  void Release(const std::string& peer, int64_t bytes);
+  // ResourceExhausted when `bytes` more would go beyond max_bytes.
+  absl::Status CheckBytes(int64_t bytes) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  void Release(const std::optional<std::string>& peer, int64_t bytes);
 
   const Options options_;
   mutable absl::Mutex mu_;

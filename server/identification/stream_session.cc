@@ -63,14 +63,27 @@ void StreamSession::OnFrame(StreamFrame frame, const StreamSettings& settings) {
     } else {
       frame.options.camera_mount = camera_mount_;
     }
+    // Its bytes are held from now on (read ahead of its job, they count like a job's); refused,
+    // it is answered so and the frames waiting stay as they were.
+    std::shared_ptr<const Admission::Ticket> bytes;
+    if (admission_ != nullptr) {
+      absl::StatusOr<Admission::Ticket> reserved = admission_->Reserve(frame.request_bytes);
+      if (!reserved.ok()) {
+        metrics_->RecordFrame(options_.method, reserved.status().code(), 0.0, 0);
+        Answer(StreamAnswer{frame.frame_id, false, reserved.status()});
+        return;
+      }
+      bytes = std::make_shared<const Admission::Ticket>(*std::move(reserved));
+    }
     if (skip_stale_) {
       // Every waiting frame is stale now: keep its id for the answer, free its pixels.
       for (Pending& older : pending_) {
         older.frame.owner.reset();
         older.frame.image = NoImage{};
+        older.bytes.reset();
       }
     }
-    pending_.push_back(Pending{std::move(frame), Clock::now()});
+    pending_.push_back(Pending{std::move(frame), std::move(bytes), Clock::now()});
   });
 }
 
@@ -193,8 +206,7 @@ void StreamSession::SubmitFrames() {
     pending_.pop_front();
     std::shared_ptr<const Admission::Ticket> ticket;
     if (admission_ != nullptr) {
-      absl::StatusOr<Admission::Ticket> admitted =
-          admission_->Admit(options_.peer, next->frame.request_bytes);
+      absl::StatusOr<Admission::Ticket> admitted = admission_->Admit(options_.peer, 0);
       if (!admitted.ok()) {
         metrics_->RecordFrame(options_.method, admitted.status().code(), 0.0, 0);
         Answer(StreamAnswer{next->frame.frame_id, false, admitted.status()});
@@ -202,7 +214,8 @@ void StreamSession::SubmitFrames() {
       }
       ticket = std::make_shared<const Admission::Ticket>(*std::move(admitted));
     }
-    // The ticket is given back when the job is destroyed, after its answer.
+    // The tickets (the job's, and its frame's bytes in `next`) are given back when the job is
+    // destroyed, after its answer.
     const absl::Status submitted =
         pool_->TrySubmit([this, next, ticket] { OnJobDone(Identify(*next)); });
     if (submitted.ok()) {

@@ -127,8 +127,9 @@ class StreamSession {
   // `engine`, `pool`, `metrics` and `transport` must outlive the session. `call_check` says
   // whether the call may go on (deadline, server shutdown); the session adds its cancellation.
   // `open_streams` (may be null) holds the session from Start() until its release, so that a
-  // shutdown can end it (OpenStreams::EndAll). `admission` (may be null: every frame) admits
-  // each frame before it goes to the pool; a refused frame is answered with the refusal.
+  // shutdown can end it (OpenStreams::EndAll). `admission` (may be null: every frame) counts
+  // each frame's request bytes from when it is read, and admits the frame before it goes to the
+  // pool; a refused frame is answered with the refusal.
   StreamSession(const IdentificationEngine* engine, WorkerPool* pool, Metrics* metrics,
                 Options options, iamri::ContinueCheck call_check, StreamTransport* transport,
                 OpenStreams* open_streams = nullptr, Admission* admission = nullptr);
@@ -161,6 +162,8 @@ class StreamSession {
 
   struct Pending {
     StreamFrame frame;
+    // The frame's request bytes, reserved from the admission when it was read (null: none).
+    std::shared_ptr<const Admission::Ticket> bytes;
     Clock::time_point received;
     // Frames of the stream skipped as stale just before this one (the tracker's motion model
     // predicts over them).

@@ -76,6 +76,27 @@ TEST(AdmissionTest, RequestBytesStayWithinTheBudget) {
   EXPECT_TRUE(admission.Admit("b", 150).ok());
 }
 
+// Bytes reserved before their job is admitted (a stream's frames read ahead) count like a job's
+// and take no job place.
+TEST(AdmissionTest, ReservedBytesCountAndTakeNoPlace) {
+  Admission::Options options;
+  options.max_jobs = 2;
+  options.max_jobs_per_peer = 1;
+  options.max_bytes = 100;
+  Admission admission(options);
+  absl::StatusOr<Admission::Ticket> reserved = admission.Reserve(60);
+  ASSERT_TRUE(reserved.ok()) << reserved.status();
+  EXPECT_TRUE(absl::IsResourceExhausted(admission.Reserve(60).status()));
+  EXPECT_TRUE(absl::IsResourceExhausted(admission.Admit("a", 60).status()));
+  absl::StatusOr<Admission::Ticket> job = admission.Admit("a", 0);
+  ASSERT_TRUE(job.ok()) << job.status();
+  EXPECT_EQ(admission.bytes(), 60);
+  { const Admission::Ticket gone = *std::move(reserved); }
+  EXPECT_EQ(admission.bytes(), 0);
+  // The job holds its place: a second of the same peer is beyond its share.
+  EXPECT_TRUE(absl::IsResourceExhausted(admission.Admit("a", 0).status()));
+}
+
 TEST(WorkerPoolTest, RefusesAtOnceWhenWorkersAndQueueAreFull) {
   WorkerPool::Options options;
   options.workers = 1;

@@ -61,6 +61,7 @@ class LoopbackTransport final : public StreamTransport {
       frame.frame_id = message.frame_id;
       frame.image = EncodedImageView{*message.png};
       frame.owner = message.png;
+      frame.request_bytes = static_cast<int64_t>(message.png->size());
       session_->OnFrame(std::move(frame), settings_);
     });
   }
@@ -88,6 +89,14 @@ class LoopbackTransport final : public StreamTransport {
   // False when `timeout` passed first.
   bool WaitForRelease(absl::Duration timeout) { return WaitFlag(&released_, timeout); }
   bool WaitUntilAllRead(absl::Duration timeout) { return WaitFlag(&all_read_, timeout); }
+  // False when `timeout` passed before `count` answers were sent.
+  bool WaitForAnswers(size_t count, absl::Duration timeout) {
+    absl::MutexLock lock(&mu_);
+    const auto enough = [this, count]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+      return answers_.size() >= count;
+    };
+    return mu_.AwaitWithTimeout(absl::Condition(&enough), timeout);
+  }
 
   // Ends the network thread (the session is not called any more).
   void Stop() {
@@ -401,6 +410,52 @@ TEST_F(StreamSessionTest, ARefusedCallReadsNothing) {
   EXPECT_EQ(transport.status().code(), absl::StatusCode::kUnauthenticated);
   EXPECT_TRUE(transport.answers().empty());
   EXPECT_EQ(transport.summary().frames, 0);
+}
+
+// Row 5 of issue 38: a frame read ahead of its job holds its request bytes in the admission
+// from when it is read. With room for two frames' bytes, the third frame, read while the first
+// is worked on and the second waits, is refused RESOURCE_EXHAUSTED at once; the first two are
+// answered, and every byte is given back at the end.
+TEST_F(StreamSessionTest, FramesReadAheadHoldTheirBytes) {
+  StartPool(1);
+  const std::shared_ptr<const std::string> png = Frame(0);
+  const int64_t frame_bytes = static_cast<int64_t>(png->size());
+  Admission::Options limits;
+  limits.max_bytes = 2 * frame_bytes + 1;
+  Admission admission(limits);
+  LoopbackTransport transport({{1, png}, {2, png}, {3, png}}, StreamSettings());
+  // The first frame's first check (on the one worker) waits for the refusal to be sent.
+  bool waited = false;
+  int64_t held_at_refusal = -1;
+  const iamri::ContinueCheck wait_for_refusal = [&]() -> absl::Status {
+    if (!waited) {
+      waited = true;
+      EXPECT_TRUE(transport.WaitForAnswers(1, absl::Seconds(10)))
+          << "the third frame was not refused while the first was worked on";
+      held_at_refusal = admission.bytes();
+    }
+    return absl::OkStatus();
+  };
+  StreamSession session(engine_.get(), pool_.get(), &metrics_, SessionOptions(1, 2),
+                        wait_for_refusal, &transport, &open_streams_, &admission);
+  transport.set_session(&session);
+  session.Start();
+  EXPECT_TRUE(transport.WaitForRelease(absl::Minutes(2)));
+  transport.Stop();
+  const std::vector<StreamAnswer> answers = transport.answers();
+  ASSERT_EQ(answers.size(), 3u);
+  EXPECT_EQ(answers[0].frame_id, 3u);
+  EXPECT_EQ(answers[0].result.status().code(), absl::StatusCode::kResourceExhausted)
+      << answers[0].result.status();
+  for (size_t i = 1; i < answers.size(); ++i) {
+    EXPECT_EQ(answers[i].frame_id, i);
+    EXPECT_TRUE(answers[i].result.ok()) << answers[i].result.status();
+  }
+  EXPECT_EQ(held_at_refusal, 2 * frame_bytes);
+  // A job's tickets go with the job, which its worker destroys after the answer: joined, every
+  // job is gone.
+  pool_.reset();
+  EXPECT_EQ(admission.bytes(), 0);
 }
 
 // Row 8 of issue 38: the server's shutdown ends an open stream whose client sends nothing more

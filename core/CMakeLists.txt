@@ -7,6 +7,7 @@ add_library(iamri_core
   guidance.cc
   heap.cc
   identifier.cc
+  instances.cc
   lens.cc
   parallel.cc
   template_index.cc

@@ -9,6 +9,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
 #include "core/cv_guard.h"
+#include "core/instances.h"
 #include "core/outline.h"
 #include "core/parallel.h"
 #include "core/status_macros.h"
@@ -64,19 +65,6 @@ constexpr int kPaperDistanceFloor = 30;
 constexpr double kPaperBrightThreshold = 120.0;
 constexpr double kPaperDarkThreshold = 100.0;
 
-// True when `center`, or `outline` (may be empty), coincides with an accepted detection.
-bool IsDuplicate(const std::vector<Detection>& accepted, absl::Span<const cv::Point2d> outline,
-                 const cv::Point2d& center, double max_iou) {
-  for (const Detection& d : accepted) {
-    if (ConvexContains(d.outline, center)) return true;
-    if (outline.size() >= 3 &&
-        (ConvexContains(outline, d.center) || ConvexIoU(d.outline, outline) > max_iou)) {
-      return true;
-    }
-  }
-  return false;
-}
-
 // The best kMaxExplainedCandidates of `rejected`: most inliers, then most matches, first.
 std::vector<RejectedCandidate> BestRejected(std::vector<RejectedCandidate> rejected) {
   std::stable_sort(rejected.begin(), rejected.end(),
@@ -129,14 +117,16 @@ int CountInside(absl::Span<const Correspondence> correspondences,
   return inside;
 }
 
-// What the reason of a duplicate says.
+// What the reasons of a duplicate say: the weaker of two instances that coincide.
 constexpr absl::string_view kDuplicateReason = "an instance found already";
+constexpr absl::string_view kReplacedReason =
+    "an instance replaced by a stronger one found later (more inliers)";
 
 // Whether the second look estimates `candidate`: its predicted centre lies in no instance found
 // already, and it is worth looking at (WorthLookingAt).
 bool ToEstimate(const std::vector<Detection>& found, const CandidateRegion& candidate,
                 const IdentifierOptions& options) {
-  return !IsDuplicate(found, {}, candidate.module_center, options.duplicate_iou) &&
+  return !IsDuplicate(found, {}, candidate.module_center, /*inliers=*/0, options.duplicate_iou) &&
          WorthLookingAt(candidate, options.second_look);
 }
 
@@ -653,7 +643,8 @@ absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
     if (!estimate.ok()) return estimate.status();
     const int estimate_inliers = static_cast<int>(estimate->inliers.size());
     const std::vector<cv::Point2d> estimated = MapPoints(estimate->homography, t.outline);
-    if (IsDuplicate(found, estimated, PolygonCentroid(estimated), options_.duplicate_iou)) {
+    if (IsDuplicate(found, estimated, PolygonCentroid(estimated), estimate_inliers,
+                    options_.duplicate_iou)) {
       if (rejected != nullptr) {
         rejected->push_back(Rejected(t, RejectionStage::kDuplicate, kDuplicateReason,
                                      estimate->homography, static_cast<int>(remaining.size()),
@@ -667,16 +658,7 @@ absl::StatusOr<std::vector<Detection>> Identifier::IdentifyTemplate(
         Confirm(t, frame_features.image, *estimate, remaining, include_inlier_pairs, rejected);
     refinement_ms += MillisecondsSince(confirm_start);
     SetAside(estimate->inliers, detection ? detection->outline : estimated, &remaining);
-    if (detection && IsDuplicate(found, detection->outline, detection->center,
-                                 options_.duplicate_iou)) {
-      if (rejected != nullptr) {
-        rejected->push_back(Rejected(t, RejectionStage::kDuplicate, kDuplicateReason,
-                                     detection->homography, detection->matches,
-                                     detection->inliers, frame_size));
-      }
-    } else if (detection) {
-      found.push_back(std::move(*detection));
-    }
+    if (detection) Keep(t, std::move(*detection), frame_size, &found, rejected);
   }
   timings->ransac_ms += MillisecondsSince(start) - refinement_ms;
   timings->refinement_ms += refinement_ms;
@@ -761,7 +743,7 @@ absl::Status Identifier::SecondLook(const Template& t, const cv::Mat& frame_imag
     const std::vector<cv::Point2d> outline = MapPoints(estimate->homography, t.outline);
     set_aside(outline);
     const int inliers = static_cast<int>(estimate->inliers.size());
-    if (IsDuplicate(*found, outline, PolygonCentroid(outline), options_.duplicate_iou)) {
+    if (IsDuplicate(*found, outline, PolygonCentroid(outline), inliers, options_.duplicate_iou)) {
       if (rejected != nullptr) {
         rejected->push_back(Rejected(t, RejectionStage::kDuplicate, kDuplicateReason,
                                      estimate->homography, matches, inliers,
@@ -773,13 +755,7 @@ absl::Status Identifier::SecondLook(const Template& t, const cv::Mat& frame_imag
         Confirm(t, frame_image, *estimate, correspondences, include_inlier_pairs, rejected);
     if (!detection) continue;
     set_aside(detection->outline);
-    if (!IsDuplicate(*found, detection->outline, detection->center, options_.duplicate_iou)) {
-      found->push_back(std::move(*detection));
-    } else if (rejected != nullptr) {
-      rejected->push_back(Rejected(t, RejectionStage::kDuplicate, kDuplicateReason,
-                                   detection->homography, detection->matches, detection->inliers,
-                                   frame_image.size()));
-    }
+    Keep(t, std::move(*detection), frame_image.size(), found, rejected);
   }
   return absl::OkStatus();
 }
@@ -855,6 +831,25 @@ absl::StatusOr<std::optional<Detection>> Identifier::IdentifyInRegion(
         if (!estimate.ok()) return estimate.status();
         return Confirm(t, gray, *estimate, correspondences, include_inlier_pairs);
       });
+}
+
+void Identifier::Keep(const Template& t, Detection&& detection, cv::Size frame_size,
+                      std::vector<Detection>* found,
+                      std::vector<RejectedCandidate>* rejected) const {
+  std::vector<Detection> replaced;
+  if (!AddInstance(std::move(detection), options_.duplicate_iou, found,
+                   rejected != nullptr ? &replaced : nullptr)) {
+    if (rejected != nullptr) {
+      rejected->push_back(Rejected(t, RejectionStage::kDuplicate, kDuplicateReason,
+                                   detection.homography, detection.matches, detection.inliers,
+                                   frame_size));
+    }
+    return;
+  }
+  for (const Detection& d : replaced) {
+    rejected->push_back(Rejected(t, RejectionStage::kDuplicate, kReplacedReason, d.homography,
+                                 d.matches, d.inliers, frame_size));
+  }
 }
 
 double Identifier::Score(int inliers, int matches) const {

@@ -70,8 +70,9 @@ struct IdentifierOptions {
   ModulePoseOptions module_pose;
   // Upper bound of instances of one template reported per frame (modules are identical).
   int max_instances = 4;
-  // A further instance is a duplicate, and dropped, when its outline overlaps an earlier one
-  // by more than this intersection-over-union, or its centre lies inside an earlier outline.
+  // Two instances coincide when their outlines overlap by more than this intersection-over-
+  // union, or the centre of one lies inside the other's outline; the one with fewer inliers
+  // (the later one when as many) is a duplicate, and dropped (core/instances.h).
   double duplicate_iou = 0.2;
   // A detection that the photometric refinement cannot verify is dropped
   // (refinement.drop_unverified), unless this is > 0 and it has at least this many inliers:
@@ -232,6 +233,11 @@ class Identifier {
   absl::StatusOr<HomographyEstimate> EstimateInRegion(
       const Template& t, const cv::Mat& frame_image, const CandidateRegion& candidate,
       std::vector<Correspondence>* correspondences) const;
+  // Adds `detection` to `found` (core/instances.h: AddInstance), or records it in `rejected`
+  // (may be null) as a duplicate when it is not added; the weaker instances it replaces are
+  // recorded there too.
+  void Keep(const Template& t, Detection&& detection, cv::Size frame_size,
+            std::vector<Detection>* found, std::vector<RejectedCandidate>* rejected) const;
   // The detection of `estimate` (refined and verified on the frame image when there is one),
   // or nullopt when the verification rejects it (then added to `rejected`, when not null).
   // `correspondences` are those it was fitted to.

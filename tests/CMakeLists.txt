@@ -24,6 +24,7 @@ iamri_add_test(descriptor_test descriptor_test.cc)
 iamri_add_test(matching_test matching_test.cc)
 iamri_add_test(robust_homography_test robust_homography_test.cc)
 iamri_add_test(outline_test outline_test.cc)
+iamri_add_test(instances_test instances_test.cc)
 iamri_add_test(photometric_refinement_test photometric_refinement_test.cc)
 iamri_add_test(identifier_test identifier_test.cc)
 target_link_libraries(identifier_test PRIVATE iamri_bench_lib)  # The SIFT reference's ratio test.

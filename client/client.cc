@@ -417,6 +417,42 @@ ServingStatus ToServingStatus(grpc::health::v1::HealthCheckResponse::ServingStat
   }
 }
 
+// gRPC's bound on retryPolicy.maxAttempts (gRFC A6: larger values are taken as 5).
+constexpr int kMaxAttempts = 5;
+// Requests up to this size are retried (a 16 MiB frame, the server's default limit, and more).
+constexpr int kRetryBufferBytes = 64 << 20;
+
+// A duration as the service config writes it ("0.100000s").
+std::string JsonDuration(absl::Duration d) {
+  return absl::StrFormat("\"%.6fs\"", absl::ToDoubleSeconds(d));
+}
+
+// The channel's service config: the idempotent methods retried on UNAVAILABLE (and waiting for
+// a ready server when asked); the others neither.
+std::string ServiceConfig(const ClientOptions& options) {
+  const std::string identification = pb::IdentificationService::service_full_name();
+  const std::string templates = pb::TemplateService::service_full_name();
+  const std::pair<std::string, const char*> idempotent[] = {
+      {identification, "Identify"},   {templates, "GetTemplate"}, {templates, "ListTemplates"},
+      {templates, "GetModule"},       {templates, "ListModules"},
+      {grpc::health::v1::Health::service_full_name(), "Check"}};
+  std::vector<std::string> names;
+  for (const auto& [service, method] : idempotent) {
+    names.push_back(absl::StrFormat(R"({"service": "%s", "method": "%s"})", service, method));
+  }
+  std::string config = absl::StrCat(R"({"methodConfig": [{"name": [)", absl::StrJoin(names, ", "),
+                                    "]");
+  if (options.wait_for_ready) absl::StrAppend(&config, R"(, "waitForReady": true)");
+  if (options.max_attempts > 1) {
+    absl::StrAppend(&config, R"(, "retryPolicy": {"maxAttempts": )", options.max_attempts,
+                    R"(, "initialBackoff": )", JsonDuration(options.initial_backoff),
+                    R"(, "maxBackoff": )", JsonDuration(options.max_backoff),
+                    R"(, "backoffMultiplier": )", options.backoff_multiplier,
+                    R"(, "retryableStatusCodes": ["UNAVAILABLE"]})");
+  }
+  return absl::StrCat(config, "}]}");
+}
+
 }  // namespace
 
 absl::Status ClientOptions::Validate() const {
@@ -424,9 +460,12 @@ absl::Status ClientOptions::Validate() const {
   if (deadline <= absl::ZeroDuration()) {
     return absl::InvalidArgumentError("the deadline must be positive");
   }
-  if (max_attempts < 1) return absl::InvalidArgumentError("max_attempts must be >= 1");
-  if (initial_backoff < absl::ZeroDuration() || max_backoff < initial_backoff) {
-    return absl::InvalidArgumentError("backoffs must satisfy 0 <= initial <= max");
+  if (max_attempts < 1 || max_attempts > kMaxAttempts) {
+    return absl::InvalidArgumentError(
+        absl::StrFormat("max_attempts must be in [1, %d], got %d", kMaxAttempts, max_attempts));
+  }
+  if (initial_backoff <= absl::ZeroDuration() || max_backoff < initial_backoff) {
+    return absl::InvalidArgumentError("backoffs must satisfy 0 < initial <= max");
   }
   if (backoff_multiplier < 1.0) {
     return absl::InvalidArgumentError("backoff_multiplier must be >= 1");
@@ -570,27 +609,15 @@ class Client::Impl {
 
   const ClientOptions& options() const { return options_; }
 
-  // Runs `call(context)` with a fresh context per attempt, all under one deadline; retries
-  // UNAVAILABLE when `idempotent`, never after the deadline has passed or would pass during
-  // the backoff.
+  // Runs `call(context)` under the call's deadline (gRPC retries it, attempts included, as the
+  // channel's service config says: ServiceConfig).
   template <typename Call>
-  absl::Status Run(bool idempotent, Call call) {
-    const absl::Time deadline = absl::Now() + options_.deadline;
-    absl::Duration backoff = options_.initial_backoff;
-    for (int attempt = 1;; ++attempt) {
-      grpc::ClientContext context;
-      context.set_deadline(absl::ToChronoTime(deadline));
-      AddToken(&context);
-      const grpc::Status status = call(&context);
-      const bool retry = idempotent && status.error_code() == grpc::StatusCode::UNAVAILABLE &&
-                         attempt < options_.max_attempts && absl::Now() + backoff < deadline;
-      if (!retry) {
-        return FromGrpc(status, options_.address, options_.deadline,
-                        !options_.tls_ca_file.empty());
-      }
-      absl::SleepFor(backoff);
-      backoff = std::min(backoff * options_.backoff_multiplier, options_.max_backoff);
-    }
+  absl::Status Run(Call call) {
+    grpc::ClientContext context;
+    context.set_deadline(absl::ToChronoTime(absl::Now() + options_.deadline));
+    AddToken(&context);
+    return FromGrpc(call(&context), options_.address, options_.deadline,
+                    !options_.tls_ca_file.empty());
   }
 
   void AddToken(grpc::ClientContext* context) const {
@@ -642,6 +669,10 @@ absl::StatusOr<std::unique_ptr<Client>> Client::Connect(const ClientOptions& opt
   // Calls go to every replica in turn; one that failed is skipped until it is back, so a
   // retried call lands on another replica.
   arguments.SetLoadBalancingPolicyName("round_robin");
+  arguments.SetServiceConfigJSON(ServiceConfig(options));
+  // gRPC retries a call only while it holds the whole request (256 KiB by default: less than
+  // one raw camera frame).
+  arguments.SetInt(GRPC_ARG_PER_RPC_RETRY_BUFFER_SIZE, kRetryBufferBytes);
   absl::StatusOr<std::string> target = ChannelTarget(options.address);
   if (!target.ok()) return target.status();
   IAMRI_ASSIGN_OR_RETURN(std::shared_ptr<grpc::ChannelCredentials> credentials,
@@ -662,7 +693,7 @@ absl::StatusOr<IdentifyResult> Client::Identify(const Frame& frame,
   IAMRI_RETURN_IF_ERROR(FillImage(frame, request.mutable_frame()));
   FillOptions(options, request.mutable_options());
   pb::IdentifyResponse response;
-  absl::Status status = impl_->Run(true, [&](grpc::ClientContext* context) {
+  absl::Status status = impl_->Run([&](grpc::ClientContext* context) {
     return impl_->identification().Identify(context, request, &response);
   });
   if (!status.ok()) return status;
@@ -685,7 +716,7 @@ absl::StatusOr<TemplateInfo> Client::RegisterTemplate(const TemplateSpec& spec) 
   }
   request.set_overwrite(spec.overwrite);
   pb::RegisterTemplateResponse response;
-  absl::Status status = impl_->Run(false, [&](grpc::ClientContext* context) {
+  absl::Status status = impl_->Run([&](grpc::ClientContext* context) {
     return impl_->templates().RegisterTemplate(context, request, &response);
   });
   if (!status.ok()) return status;
@@ -697,7 +728,7 @@ absl::StatusOr<TemplateInfo> Client::GetTemplate(const std::string& id, bool inc
   request.set_id(id);
   request.set_include_image(include_image);
   pb::TemplateInfo response;
-  absl::Status status = impl_->Run(true, [&](grpc::ClientContext* context) {
+  absl::Status status = impl_->Run([&](grpc::ClientContext* context) {
     return impl_->templates().GetTemplate(context, request, &response);
   });
   if (!status.ok()) return status;
@@ -728,7 +759,7 @@ absl::StatusOr<std::vector<TemplateInfo>> Client::ListTemplates() {
   pb::ListTemplatesRequest request;
   do {
     pb::ListTemplatesResponse response;
-    absl::Status status = impl_->Run(true, [&](grpc::ClientContext* context) {
+    absl::Status status = impl_->Run([&](grpc::ClientContext* context) {
       return impl_->templates().ListTemplates(context, request, &response);
     });
     if (!status.ok()) return status;
@@ -742,7 +773,7 @@ absl::Status Client::DeleteTemplate(const std::string& id) {
   pb::DeleteTemplateRequest request;
   request.set_id(id);
   pb::DeleteTemplateResponse response;
-  return impl_->Run(false, [&](grpc::ClientContext* context) {
+  return impl_->Run([&](grpc::ClientContext* context) {
     return impl_->templates().DeleteTemplate(context, request, &response);
   });
 }
@@ -752,7 +783,7 @@ absl::StatusOr<Module> Client::RegisterModule(const Module& module, bool overwri
   FillModule(module, request.mutable_module());
   request.set_overwrite(overwrite);
   pb::RegisterModuleResponse response;
-  IAMRI_RETURN_IF_ERROR(impl_->Run(false, [&](grpc::ClientContext* context) {
+  IAMRI_RETURN_IF_ERROR(impl_->Run([&](grpc::ClientContext* context) {
     return impl_->templates().RegisterModule(context, request, &response);
   }));
   return ToModule(response.module());
@@ -762,7 +793,7 @@ absl::StatusOr<Module> Client::GetModule(const std::string& id) {
   pb::GetModuleRequest request;
   request.set_id(id);
   pb::Module response;
-  IAMRI_RETURN_IF_ERROR(impl_->Run(true, [&](grpc::ClientContext* context) {
+  IAMRI_RETURN_IF_ERROR(impl_->Run([&](grpc::ClientContext* context) {
     return impl_->templates().GetModule(context, request, &response);
   }));
   return ToModule(response);
@@ -773,7 +804,7 @@ absl::StatusOr<std::vector<Module>> Client::ListModules() {
   pb::ListModulesRequest request;
   do {
     pb::ListModulesResponse response;
-    IAMRI_RETURN_IF_ERROR(impl_->Run(true, [&](grpc::ClientContext* context) {
+    IAMRI_RETURN_IF_ERROR(impl_->Run([&](grpc::ClientContext* context) {
       return impl_->templates().ListModules(context, request, &response);
     }));
     for (const pb::Module& module : response.modules()) all.push_back(ToModule(module));
@@ -786,7 +817,7 @@ absl::Status Client::DeleteModule(const std::string& id) {
   pb::DeleteModuleRequest request;
   request.set_id(id);
   pb::DeleteModuleResponse response;
-  return impl_->Run(false, [&](grpc::ClientContext* context) {
+  return impl_->Run([&](grpc::ClientContext* context) {
     return impl_->templates().DeleteModule(context, request, &response);
   });
 }
@@ -794,7 +825,7 @@ absl::Status Client::DeleteModule(const std::string& id) {
 absl::StatusOr<ServingStatus> Client::Health() {
   grpc::health::v1::HealthCheckRequest request;  // Service "": the whole server.
   grpc::health::v1::HealthCheckResponse response;
-  IAMRI_RETURN_IF_ERROR(impl_->Run(true, [&](grpc::ClientContext* context) {
+  IAMRI_RETURN_IF_ERROR(impl_->Run([&](grpc::ClientContext* context) {
     return impl_->health().Check(context, request, &response);
   }));
   return ToServingStatus(response.status());

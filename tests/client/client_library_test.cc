@@ -60,6 +60,11 @@ TEST(ClientOptions, RejectsValuesOutOfRange) {
   EXPECT_TRUE(options.Validate().ok());
   options.max_attempts = 0;
   EXPECT_EQ(options.Validate().code(), absl::StatusCode::kInvalidArgument);
+  options.max_attempts = 6;  // Beyond gRPC's bound on retryPolicy.maxAttempts.
+  EXPECT_EQ(options.Validate().code(), absl::StatusCode::kInvalidArgument);
+  options = {};
+  options.initial_backoff = absl::ZeroDuration();  // gRPC's retryPolicy needs it positive.
+  EXPECT_EQ(options.Validate().code(), absl::StatusCode::kInvalidArgument);
   options = {};
   options.deadline = absl::ZeroDuration();
   EXPECT_EQ(client::Client::Connect(options).status().code(), absl::StatusCode::kInvalidArgument);
@@ -315,32 +320,34 @@ TEST_F(ClientAgainstServer, SurvivesAServerRestartBetweenTwoCalls) {
   look_for.template_ids = {"box"};
   ExpectFound(client_->Identify(client::Frame::Pixels(scene.image), look_for), scene);
 
-  // A client that keeps retrying for as long as its deadline allows.
+  // A client that waits for a server for as long as its deadline allows.
   client::ClientOptions patient;
   patient.address = server_->address();
-  patient.max_attempts = 1000;
-  patient.max_backoff = absl::Milliseconds(200);
+  patient.wait_for_ready = true;
+  patient.max_reconnect_backoff = absl::Milliseconds(200);
   patient.deadline = absl::Seconds(60);
-  std::unique_ptr<client::Client> retrying = Connect(patient);
-  ASSERT_NE(retrying, nullptr);
-  ExpectFound(retrying->Identify(client::Frame::Pixels(scene.image), look_for), scene);
+  std::unique_ptr<client::Client> waiting = Connect(patient);
+  ASSERT_NE(waiting, nullptr);
+  ExpectFound(waiting->Identify(client::Frame::Pixels(scene.image), look_for), scene);
 
-  // The server is gone: a client without retries sees UNAVAILABLE at once ...
+  // The server is gone: a client that does not wait, without retries, sees UNAVAILABLE at
+  // once ...
   const int port = server_->port();
   server_->Stop();
   client::ClientOptions impatient = patient;
+  impatient.wait_for_ready = false;
   impatient.max_attempts = 1;
   std::unique_ptr<client::Client> once = Connect(impatient);
   ASSERT_NE(once, nullptr);
   EXPECT_EQ(once->Identify(client::Frame::Pixels(scene.image), look_for).status().code(),
             absl::StatusCode::kUnavailable);
 
-  // ... while the retrying client's call, made while the server is down, is answered by the
+  // ... while the waiting client's call, made while the server is down, is answered by the
   // server started again on the same port and data.
   absl::StatusOr<std::unique_ptr<ServerProcess>> restarted;
   std::thread restart([&] { restarted = ServerProcess::Start(data_dir(), port); });
   const absl::StatusOr<IdentifyResult> after =
-      retrying->Identify(client::Frame::Pixels(scene.image), look_for);
+      waiting->Identify(client::Frame::Pixels(scene.image), look_for);
   restart.join();
   ASSERT_TRUE(restarted.ok()) << restarted.status();
   server_ = *std::move(restarted);

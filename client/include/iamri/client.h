@@ -6,10 +6,10 @@
 //
 // Failure behaviour: every call has a deadline (ClientOptions::deadline, all attempts
 // included). Idempotent calls (Identify, GetTemplate, ListTemplates, GetModule, ListModules,
-// Health) are retried on
-// UNAVAILABLE with bounded exponential backoff, on another replica when several are given;
-// nothing is retried after a deadline, and
-// RegisterTemplate, DeleteTemplate, RegisterModule, DeleteModule and streams are never retried.
+// Health) are retried on UNAVAILABLE by gRPC (the channel's service config `retryPolicy`), with
+// bounded, jittered exponential backoff, on another replica when several are given; nothing is
+// retried after a deadline, and RegisterTemplate, DeleteTemplate, RegisterModule, DeleteModule
+// and streams are never retried.
 // Errors are absl::Status values with the server's canonical code; an unreachable server is
 // kUnavailable with a message naming the address, and a TLS mismatch (a plaintext client at a TLS
 // server, or the reverse, a refused certificate) kUnavailable saying so.
@@ -52,13 +52,17 @@ struct ClientOptions {
   std::string address = "localhost:50051";
   // Deadline of every unary call, all retry attempts and backoff included.
   absl::Duration deadline = absl::Seconds(30);
-  // Attempts of an idempotent call that keeps failing with UNAVAILABLE (1 = no retry).
+  // Attempts of an idempotent call that keeps failing with UNAVAILABLE: 1 (no retry) to 5
+  // (gRPC's bound on retryPolicy.maxAttempts).
   int max_attempts = 5;
-  // Wait before the first retry; each further wait is multiplied by backoff_multiplier, up to
-  // max_backoff.
+  // Wait before the first retry (> 0); each further wait is multiplied by backoff_multiplier,
+  // up to max_backoff (gRPC adds jitter to each).
   absl::Duration initial_backoff = absl::Milliseconds(100);
   double backoff_multiplier = 2.0;
   absl::Duration max_backoff = absl::Seconds(2);
+  // Idempotent calls that find no server ready (down, starting, restarting) wait for one until
+  // their deadline instead of failing with UNAVAILABLE at once (gRPC's waitForReady).
+  bool wait_for_ready = false;
   // Upper bound of the channel's reconnection backoff after the server went away, so that a
   // restarted server is found again quickly.
   absl::Duration max_reconnect_backoff = absl::Seconds(1);

@@ -80,6 +80,9 @@ class ArgReader {
   // given, before or after), and --camera-mount r11,...,r33,tx,ty,tz; true when `arg` was one.
   bool IdentifyOption(const std::string& arg, client::IdentifyOptions* options);
 
+  // --camera-mount was read (IdentifyOption), not only a camera file's mount.
+  bool camera_mount_given() const { return camera_mount_given_; }
+
   // Empty while no usage error happened.
   const std::string& error() const { return error_; }
   void Fail(std::string message) {

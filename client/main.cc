@@ -1,12 +1,11 @@
-// The `iamri` command line. Exit codes: 0 ok, 1 a call or some frames failed, 2 usage.
+// The `iamri` command line. Exit codes: 0 ok, 1 a call or some frames failed, 2 usage, 3 the
+// server could not be reached (cli_common.h).
 #include <cstdlib>
 #include <iostream>
-#include <optional>
 #include <string>
 #include <string_view>
 #include <vector>
 
-#include "absl/strings/numbers.h"
 #include "client/cli_common.h"
 #include "client/commands.h"
 #include "client/offline_identify.h"
@@ -64,7 +63,7 @@ constexpr char kUsage[] =
     "               [--camera ...] VIDEO|DEVICE\n"
     "  iamri load [--clients N] [--fps F] [--duration S] [--raw] FRAMES...\n"
     "  iamri health\n"
-    "Exit codes: 0 ok, 1 a call or some frames failed, 2 usage.\n";
+    "Exit codes: 0 ok, 1 a call or some frames failed, 2 usage, 3 server unreachable.\n";
 
 // The server mode of `identify`: no --template, and a server named (--server or IAMRI_SERVER)
 // or a registered template asked for (--template-id).
@@ -82,70 +81,54 @@ int Usage(std::string_view problem) {
   return kUsageError;
 }
 
+// The offline `identify`: its own flags, then those it shares with the server's
+// (ArgReader::IdentifyOption: --camera, --camera-file, --camera-mount, --max-instances,
+// --explain). --template-id names the template file's detections here.
 int Identify(const std::vector<std::string>& args) {
   iamri::cli::OfflineIdentifyArgs parsed;
-  std::optional<iamri::RigidTransform> file_mount;  // A camera file's (--camera-mount wins).
-  for (size_t i = 0; i < args.size(); ++i) {
-    const std::string& arg = args[i];
-    auto value = [&](std::string* out) {
-      if (i + 1 >= args.size()) return false;
-      *out = args[++i];
-      return true;
-    };
-    std::string text;
+  iamri::client::IdentifyOptions options;
+  iamri::cli::ArgReader reader(args);
+  while (!reader.Done() && reader.error().empty()) {
+    const std::string& arg = reader.Next();
     if (arg == "--template") {
-      if (!value(&parsed.template_path)) return Usage("--template needs a file");
+      reader.Value(arg, &parsed.template_path);
     } else if (arg == "--module") {
-      if (!value(&parsed.module_path)) return Usage("--module needs a module file");
-    } else if (arg == "--camera-mount") {
-      if (!value(&text))
-        return Usage("--camera-mount needs r11,r12,r13,r21,r22,r23,r31,r32,r33,tx,ty,tz");
-      absl::StatusOr<iamri::RigidTransform> mount = iamri::cli::ParseCameraMount(text);
-      if (!mount.ok()) return Usage(std::string(mount.status().message()));
-      parsed.camera_mount = *std::move(mount);
+      reader.Value(arg, &parsed.module_path);
     } else if (arg == "--template-id") {
-      if (!value(&parsed.template_id)) return Usage("--template-id needs an id");
-    } else if (arg == "--max-instances") {
-      if (!value(&text) || !absl::SimpleAtoi(text, &parsed.max_instances) ||
-          parsed.max_instances < 1) {
-        return Usage("--max-instances needs a positive integer");
-      }
+      reader.Value(arg, &parsed.template_id);
     } else if (arg == "--json") {
       parsed.json = true;
-    } else if (arg == "--explain") {
-      parsed.explain = true;
     } else if (arg == "--preset") {
-      if (!value(&parsed.preset) || !iamri::IdentifierOptions::Preset(parsed.preset).ok()) {
-        return Usage("--preset needs a name: default or paper");
+      if (reader.Value(arg, &parsed.preset) &&
+          !iamri::IdentifierOptions::Preset(parsed.preset).ok()) {
+        reader.Fail("--preset needs a name: default or paper");
       }
     } else if (arg == "--annotate") {
-      if (!value(&parsed.annotate_dir)) return Usage("--annotate needs a folder");
-    } else if (arg == "--camera" || arg == "--camera-file") {
-      if (!value(&text)) {
-        return Usage(arg == "--camera" ? "--camera needs [fisheye:]fx,fy,cx,cy[,k...]"
-                                       : "--camera-file needs a camera_info YAML file");
-      }
-      absl::StatusOr<iamri::cli::CameraArgument> camera = iamri::cli::CameraOption(arg, text);
-      if (!camera.ok()) return Usage(std::string(camera.status().message()));
-      parsed.camera = camera->camera;
-      file_mount = camera->camera_mount;
+      reader.Value(arg, &parsed.annotate_dir);
     } else if (arg == "--size-mm") {
       iamri::PhysicalSize size;
-      std::string height;
-      if (!value(&text) || !value(&height) || !absl::SimpleAtod(text, &size.width_mm) ||
-          !absl::SimpleAtod(height, &size.height_mm) || !iamri::ValidatePhysicalSize(size).ok()) {
-        return Usage("--size-mm needs the width and the height in millimetres, both > 0");
+      if (reader.DoubleValue(arg, 0.0, &size.width_mm) &&
+          reader.DoubleValue(arg, 0.0, &size.height_mm)) {
+        if (!iamri::ValidatePhysicalSize(size).ok()) {
+          reader.Fail("--size-mm needs the width and the height in millimetres, both > 0");
+        }
+        parsed.size = size;
       }
-      parsed.size = size;
     } else if (arg == "--help" || arg == "-h") {
       std::cout << kUsage;
       return 0;
-    } else if (!arg.empty() && arg[0] == '-' && arg != "-") {
-      return Usage("unknown option " + arg);
+    } else if (arg != "--module-id" && reader.IdentifyOption(arg, &options)) {
+      // Read into `options`.
+    } else if (iamri::cli::IsOption(arg)) {
+      reader.Fail("unknown option " + arg);
     } else {
       parsed.frames.push_back(arg);
     }
   }
+  if (!reader.error().empty()) return Usage(reader.error());
+  parsed.max_instances = options.max_instances;
+  parsed.explain = options.explain;
+  parsed.camera = options.camera;
   if (parsed.template_path.empty() == parsed.module_path.empty()) {
     return Usage(
         "identify needs one of --template T.png and --module M.yaml (offline), or --server "
@@ -154,10 +137,11 @@ int Identify(const std::vector<std::string>& args) {
   if (!parsed.module_path.empty() && parsed.size) {
     return Usage("--size-mm is for --template: a module file gives each face's size");
   }
-  if (parsed.camera_mount && (parsed.module_path.empty() || !parsed.camera)) {
+  if (reader.camera_mount_given() && (parsed.module_path.empty() || !parsed.camera)) {
     return Usage("--camera-mount needs --module and --camera");
   }
-  if (!parsed.camera_mount && !parsed.module_path.empty()) parsed.camera_mount = file_mount;
+  // A camera file's mount serves a module only.
+  if (!parsed.module_path.empty()) parsed.camera_mount = options.camera_mount;
   if (parsed.frames.empty()) return Usage("identify needs at least one frame");
   return iamri::cli::RunOfflineIdentify(parsed, std::cout, std::cerr);
 }

@@ -899,6 +899,10 @@ TEST(CliUsage, UsageErrorsExitTwo) {
       {"identify", "--module", "m.yaml", "--camera", "600,600,400,400", "--camera-mount",
        "1,0,0,0,1,0", "f.png"},
       {"identify", "--server", "localhost:1", "--max-instances", "0", "f.png"},
+      {"identify", "--template", "t.png", "--max-instances", "0", "f.png"},
+      {"identify", "--template", "t.png", "--module-id", "m", "f.png"},  // Server-only.
+      {"identify", "--template", "t.png", "--size-mm", "10", "f.png"},   // Needs W and H.
+      {"identify", "--template", "t.png", "--preset", "fastest", "f.png"},
       {"identify", "--server", "localhost:1", "--deadline", "soon", "f.png"},
       {"batch"},
       {"batch", "--jobs", "0", "folder"},

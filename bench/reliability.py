@@ -14,7 +14,9 @@
            call, junk frames, malformed protobuf, a 4K PNG cut short by one byte, unknown
            template ids), the server's part of its latency (queue, decode, identification),
            the ratio to the unloaded p99 (same run), the flood's calls, the CPU the server got
-           and its RSS after.
+           and its RSS after. --server-cpus / --client-cpus keep the server and the clients on
+           CPUs of their own, --flood-nice lowers the flood clients' priority, so that what the
+           server does under a flood is seen apart from the CPU the flood clients take.
   burst    BURST concurrent Identify calls with raw 3840 x 2160 gray frames (8.3 MB) over
            CONNECTIONS connections, against one registered template of noise: the answers by
            code, the server's RSS idle, its peak, SETTLE seconds after the burst, and 10 s

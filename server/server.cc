@@ -162,6 +162,12 @@ absl::Status Server::Options::Validate() const {
   if (handshake_timeout <= absl::ZeroDuration()) {
     return absl::InvalidArgumentError("handshake timeout must be > 0");
   }
+  if (max_connection_idle < absl::ZeroDuration() ||
+      max_connection_idle > absl::Milliseconds(std::numeric_limits<int>::max())) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "max connection idle must be >= 0 (0: never) and within 24 days, got ",
+        absl::FormatDuration(max_connection_idle)));
+  }
   if (max_concurrent_streams < 1) {
     return absl::InvalidArgumentError(
         absl::StrFormat("max concurrent streams must be >= 1, got %d", max_concurrent_streams));
@@ -336,6 +342,11 @@ absl::Status Server::StartGrpc() {
       GRPC_ARG_SERVER_HANDSHAKE_TIMEOUT_MS,
       static_cast<int>(absl::ToInt64Milliseconds(options_.handshake_timeout)));
   builder.AddChannelArgument(GRPC_ARG_MAX_CONCURRENT_STREAMS, options_.max_concurrent_streams);
+  if (options_.max_connection_idle > absl::ZeroDuration()) {
+    builder.AddChannelArgument(
+        GRPC_ARG_MAX_CONNECTION_IDLE_MS,
+        static_cast<int>(absl::ToInt64Milliseconds(options_.max_connection_idle)));
+  }
   grpc::ResourceQuota quota("iamri-server");
   quota.Resize(static_cast<size_t>(options_.memory_quota_bytes / 2));
   builder.SetResourceQuota(quota);

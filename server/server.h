@@ -116,6 +116,11 @@ class Server {
     // Time a new connection has to finish its TLS handshake and send its HTTP/2 settings, or it
     // is closed (gRPC's default is 120 s: idle connections would hold their places that long).
     absl::Duration handshake_timeout = absl::Seconds(10);
+    // A connection without a call for this long is closed (an HTTP/2 GOAWAY; gRPC clients
+    // connect again at their next call), so that a connection its client no longer uses does
+    // not hold its place under max_connections(_per_peer) and gRPC's buffers for ever; an open
+    // stream is a call. Zero: never (gRPC's default).
+    absl::Duration max_connection_idle = absl::Minutes(1);
     // gRPC server reflection (grpcurl, grpc_cli); false: not served.
     bool reflection = true;
     // TLS of the gRPC service (plaintext when not enabled); mutual TLS with a client CA.

@@ -103,6 +103,7 @@ struct Table<Options> {
       {"max_connections", &S::max_connections},
       {"max_connections_per_peer", &S::max_connections_per_peer},
       {"handshake_timeout", &S::handshake_timeout},
+      {"max_connection_idle", &S::max_connection_idle},
       {"reflection", &S::reflection},
       {"tls_cert", &SetTls<&TlsOptions::cert_file>},
       {"tls_key", &SetTls<&TlsOptions::key_file>},

@@ -8,6 +8,8 @@
 - clients without a token: the log stays bounded (a rate limit per peer and reason, with the
   count of lines left out), and the metrics count every rejected call;
 - the metrics endpoint answers a scrape while 50 idle connections are open to it;
+- a connection without a call for --max-connection-idle is closed (its buffers given back), and
+  its client's next call is served on a new one;
 - --reflection=false serves no reflection; tokens over plaintext on a non-loopback address are
   warned about;
 - what libraries write to stderr (gRPC at debug verbosity here) is in the log's format;
@@ -226,6 +228,32 @@ def check_metrics_with_idle_connections(binary):
         assert "iamri_connections_open" in text
         # A scrape that waits for idle connections to time out takes seconds.
         assert ms is not None and ms < 2000, ms
+
+
+def check_idle_connections_closed(binary):
+    """--max-connection-idle: a connection without a call for that long is closed by the server
+    (an HTTP/2 GOAWAY; gRPC keeps buffers per connection until then), and its client's next call
+    connects again and is served."""
+    with ServerProcess(binary, ["--metrics-port=0", "--max-connection-idle=1s"]) as server:
+        port = metrics_port(server)
+        channel = channel_to(server.address)
+        health = raw(channel, HEALTH)
+        assert health(b"", timeout=5, wait_for_ready=True) == SERVING
+        held = metric(scrape(port), "iamri_connections_open")
+        start = time.monotonic()
+        left = held
+        while left > 0 and time.monotonic() < start + 10:
+            time.sleep(0.1)
+            left = metric(scrape(port), "iamri_connections_open")
+        closed_after = time.monotonic() - start
+        again = health(b"", timeout=5, wait_for_ready=True)
+        channel.close()
+    print("--max-connection-idle=1s: %d connection(s) open after a call, %d left %.1f s later; "
+          "the next call on the same channel: %s" % (held, left, closed_after,
+                                                     "SERVING" if again == SERVING else again))
+    assert held >= 1, held
+    assert left == 0, "the idle connection was not closed within 10 s"
+    assert again == SERVING
 
 
 def check_reflection_and_plaintext_tokens(binary, data):
@@ -497,6 +525,7 @@ def main():
         ("descriptor_exhaustion", lambda: check_descriptor_exhaustion(args.server)),
         ("rejections_bounded", lambda: check_rejections_bounded(args.server, work)),
         ("metrics_idle", lambda: check_metrics_with_idle_connections(args.server)),
+        ("idle_connections", lambda: check_idle_connections_closed(args.server)),
         ("reflection_plaintext", lambda: check_reflection_and_plaintext_tokens(args.server, work)),
         ("library_output", lambda: check_library_output_in_log_format(args.server)),
         ("streams_at_shutdown", lambda: check_streams_at_shutdown(args.server, args.stubs)),

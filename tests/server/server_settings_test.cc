@@ -47,6 +47,7 @@ constexpr char kEveryField[] = R"(
   handshake_timeout: "4s"
   reflection: false
   max_jobs_per_peer: 11
+  max_connection_idle: "50s"
 )";
 
 TEST(ServerSettingsTest, EveryFieldReachesItsOption) {
@@ -97,6 +98,7 @@ TEST(ServerSettingsTest, EveryFieldReachesItsOption) {
   EXPECT_EQ(o.handshake_timeout, absl::Seconds(4));
   EXPECT_FALSE(o.reflection);
   EXPECT_EQ(o.max_jobs_per_peer, 11);
+  EXPECT_EQ(o.max_connection_idle, absl::Seconds(50));
 }
 
 TEST(ServerSettingsTest, AnEmptyFileKeepsTheDefaults) {

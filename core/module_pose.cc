@@ -29,17 +29,6 @@ Motion ToMotion(const RigidTransform& transform) {
   return m;
 }
 
-RigidTransform ToTransform(const Motion& m) {
-  RigidTransform transform;
-  cv::Mat rotation;
-  cv::Rodrigues(m.rvec, rotation);
-  for (int r = 0; r < 3; ++r) {
-    for (int c = 0; c < 3; ++c) transform.rotation(r, c) = rotation.at<double>(r, c);
-    transform.translation_mm[r] = m.tvec.at<double>(r);
-  }
-  return transform;
-}
-
 // Points of one face carried into the module frame.
 std::vector<cv::Point3d> InModule(const RigidTransform& placement,
                                   const std::vector<cv::Point3d>& face_points) {
@@ -52,18 +41,10 @@ std::vector<cv::Point3d> InModule(const RigidTransform& placement,
   return out;
 }
 
-// Sum of squared reprojection errors of `object` -> `image` under `m`.
-double SquaredError(const std::vector<cv::Point3d>& object, const std::vector<cv::Point2d>& image,
-                    const cv::Matx33d& k, const std::vector<double>& distortion, const Motion& m) {
-  if (object.empty()) return 0.0;
-  std::vector<cv::Point2d> projected;
-  cv::projectPoints(object, m.rvec, m.tvec, k, distortion, projected);
-  double sum = 0.0;
-  for (size_t i = 0; i < image.size(); ++i) {
-    const cv::Point2d d = projected[i] - image[i];
-    sum += d.dot(d);
-  }
-  return sum;
+// RMS reprojection error of `object` -> `image` under `m`.
+double Rms(const std::vector<cv::Point3d>& object, const std::vector<cv::Point2d>& image,
+           const cv::Matx33d& k, const std::vector<double>& distortion, const Motion& m) {
+  return RmsReprojectionPx(object, image, k, distortion, m.rvec, m.tvec);
 }
 
 // A refined start: its motion and RMS errors on all fitted and all measured points.
@@ -74,7 +55,7 @@ struct Candidate {
 };
 
 Pose CandidatePose(const Candidate& c) {
-  Pose pose = ToPose(ToTransform(c.motion));
+  Pose pose = ToPose(FromRodrigues(c.motion.rvec, c.motion.tvec));
   pose.reprojection_px = c.measured_rms;
   return pose;
 }
@@ -86,6 +67,14 @@ absl::Status ModulePoseOptions::Validate() const {
     return absl::InvalidArgumentError(
         absl::StrCat("module_pose.realign_high_pass_sigma_px must be > 0, got ",
                      realign_high_pass_sigma_px));
+  }
+  if (realign_border_px < 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("module_pose.realign_border_px must be >= 0, got ", realign_border_px));
+  }
+  if (!(fit_point_area_px > 0.0)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("module_pose.fit_point_area_px must be > 0, got ", fit_point_area_px));
   }
   if (!(max_face_reprojection_px > 0.0)) {
     return absl::InvalidArgumentError(absl::StrCat(
@@ -142,7 +131,7 @@ absl::StatusOr<ModuleFit> ModulePoseEstimator::Fit(absl::Span<const FaceView> fa
                                             distortion, rvecs, tvecs, false, cv::SOLVEPNP_IPPE);
       for (int i = 0; i < found; ++i) {
         // Face frame -> camera, then module -> camera through the placement's inverse.
-        const RigidTransform face_pose = ToTransform({rvecs[i], tvecs[i]});
+        const RigidTransform face_pose = FromRodrigues(rvecs[i], tvecs[i]);
         all_starts.push_back(Compose(face_pose, Inverse(face.placement)));
       }
     }
@@ -154,11 +143,8 @@ absl::StatusOr<ModuleFit> ModulePoseEstimator::Fit(absl::Span<const FaceView> fa
         cv::solvePnPRefineLM(fit_object, fit_image, k, distortion, c.motion.rvec, c.motion.tvec,
                              criteria);
       }
-      c.fit_rms = std::sqrt(SquaredError(fit_object, fit_image, k, distortion, c.motion) /
-                            static_cast<double>(fit_object.size()));
-      c.measured_rms =
-          std::sqrt(SquaredError(measured_object, measured_image, k, distortion, c.motion) /
-                    static_cast<double>(measured_object.size()));
+      c.fit_rms = Rms(fit_object, fit_image, k, distortion, c.motion);
+      c.measured_rms = Rms(measured_object, measured_image, k, distortion, c.motion);
       candidates.push_back(std::move(c));
     }
     if (candidates.empty()) return absl::InternalError("module pose: planar PnP found no pose");
@@ -182,8 +168,7 @@ absl::StatusOr<ModuleFit> ModulePoseEstimator::Fit(absl::Span<const FaceView> fa
                                            fit_image.begin() + begin + face_object[f].size());
       begin += face_object[f].size();
       fit.face_fit_rms.push_back(
-          std::sqrt(SquaredError(face_object[f], image, k, distortion, candidates.front().motion) /
-                    static_cast<double>(image.size())));
+          Rms(face_object[f], image, k, distortion, candidates.front().motion));
     }
     return fit;
   });
@@ -191,30 +176,22 @@ absl::StatusOr<ModuleFit> ModulePoseEstimator::Fit(absl::Span<const FaceView> fa
 
 namespace {
 
-// A face found by the module look carries this many grid points per side of its template into
-// the fit (a detected face carries its inliers): the whole face was aligned.
-constexpr int kLookGridSide = 6;
-
-// The fit points of `detection` of template `t`: PosePoints, and for a face found by the module
-// look (no inliers) a grid over its template as well.
-PoseCorrespondences FacePoints(const Detection& detection, const Template& t) {
-  PoseCorrespondences points = PosePoints(detection, t);
-  if (detection.inliers > 0) return points;
-  std::vector<cv::Point2d> grid;
-  for (int i = 0; i < kLookGridSide; ++i) {
-    for (int j = 0; j < kLookGridSide; ++j) {
-      grid.emplace_back((j + 0.5) * t.image_size.width / kLookGridSide - 0.5,
-                        (i + 0.5) * t.image_size.height / kLookGridSide - 0.5);
+// The fit points of `detection` of template `t` (see ModulePoseOptions::fit_point_area_px): its
+// outline corners and a grid over its template, both where its homography puts them, the grid's
+// side growing with the face's area in the frame; judged on its inliers as found, or on the fit
+// points for a face of the module look, which has none (PosePointsAt).
+PoseCorrespondences FacePoints(const Detection& detection, const Template& t,
+                               double fit_point_area_px) {
+  const double area = std::abs(SignedArea(detection.outline));
+  const int side = std::max(2, static_cast<int>(std::lround(std::sqrt(area / fit_point_area_px))));
+  std::vector<cv::Point2d> template_points = t.outline;
+  for (int i = 0; i < side; ++i) {
+    for (int j = 0; j < side; ++j) {
+      template_points.emplace_back((j + 0.5) * t.image_size.width / side - 0.5,
+                                   (i + 0.5) * t.image_size.height / side - 0.5);
     }
   }
-  const std::vector<cv::Point2d> mapped = MapPoints(detection.homography, grid);
-  for (size_t i = 0; i < grid.size(); ++i) {
-    points.fit_object.push_back(ModulePoint(grid[i], t.image_size, *t.physical_size));
-    points.fit_image.push_back(mapped[i]);
-  }
-  points.measured_object = points.fit_object;
-  points.measured_image = points.fit_image;
-  return points;
+  return PosePointsAt(detection, t, template_points);
 }
 
 // `detection` of template `t` realigned on search.frame (ModulePoseOptions::realign_faces), its
@@ -224,6 +201,7 @@ void Realign(const Template& t, const ModuleSearch& search, Detection* detection
   options.gauss_filter_size = 1;
   options.coarse_levels = 0;
   options.high_pass_sigma_px = search.estimator->options().realign_high_pass_sigma_px;
+  options.border_px = search.estimator->options().realign_border_px;
   absl::StatusOr<Refinement> refined =
       RefineHomography(t.pyramid, t.outline, search.frame, detection->homography, options);
   if (!refined.ok()) return;
@@ -255,7 +233,8 @@ std::optional<ModuleFit> FitInstance(const Module& module,
   std::vector<FaceView> views;
   for (size_t i = 0; i < faces.size(); ++i) {
     views.push_back({module.faces[faces[i]].placement,
-                     FacePoints(detections[detection_indices[i]], *face_templates[faces[i]])});
+                     FacePoints(detections[detection_indices[i]], *face_templates[faces[i]],
+                                search.estimator->options().fit_point_area_px)});
   }
   std::vector<RigidTransform> starts;
   for (const ModulePrediction& p : search.predictions) {
@@ -385,6 +364,7 @@ std::vector<std::pair<int, Detection>> LookForFaces(
     d.outline = MapPoints(d.homography, t->outline);
     d.center = PolygonCentroid(d.outline);
     d.score = std::max(0.0, refined->correlation);
+    if (search.estimator->options().realign_faces) Realign(*t, search, &d);
     found.emplace_back(static_cast<int>(f), std::move(d));
   }
   return found;

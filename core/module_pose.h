@@ -13,10 +13,11 @@
 //   3. the refined start with the lowest RMS error on the fitted points is the pose; it is
 //      ambiguous when another, rotated by more than PoseOptions::same_solution_deg, explains the
 //      measured points about as well (PoseOptions::ambiguity_ratio, the rule of core/pose.h).
-// The points are those core/pose.h fits one face to (PosePoints): each face's outline corners
-// and inliers where its photometrically refined homography puts them, judged on the inliers as
-// found. Several instances of one module (identical modules in view) are told apart by the fit
-// itself: a face joins the instance whose joint pose explains it (FindModules).
+// The points of each face are its outline corners and a grid over its template where its
+// photometrically refined homography puts them, the grid's size growing with the face's area in
+// the frame (ModulePoseOptions::fit_point_area_px), judged on its inliers as found (PosePoints).
+// Several instances of one module (identical modules in view) are told apart by the fit itself: a
+// face joins the instance whose joint pose explains it (FindModules).
 //
 // Thread-safety: a ModulePoseEstimator is immutable; its methods may be called from any thread.
 #ifndef IAMRI_CORE_MODULE_POSE_H_
@@ -52,9 +53,10 @@ struct ModulePoseOptions {
   // The module look: a face of a posed module that no detection found (seen edge-on, or too
   // small for the frame's features) is looked for where the module pose puts it, by the
   // photometric refinement from that prediction (core/photometric_refinement.h, which verifies
-  // it as it verifies every detection), when it faces the camera within look_max_incidence_deg
-  // and is at least look_min_width_px wide. Each planar solution of an ambiguous pose is looked
-  // from: the wrong one puts the other faces where they are not.
+  // it as it verifies every detection; then realigned as a detection is, realign_faces), when
+  // it faces the camera within look_max_incidence_deg and is at least look_min_width_px wide. Each
+  // planar solution of an ambiguous pose is looked from: the wrong one puts the other faces where
+  // they are not.
   bool look_for_faces = true;
   double look_max_incidence_deg = 80.0;
   double look_min_width_px = 32.0;
@@ -70,6 +72,20 @@ struct ModulePoseOptions {
   // high-pass. A face keeps its detection's homography when the realignment fails.
   bool realign_faces = true;
   double realign_high_pass_sigma_px = 2.0;
+  // The realignment's ECC leaves out this band inside the outline (RefinementOptions::border_px,
+  // template-level pixels) instead of the detection's: the band keeps out the pixels the
+  // high-pass mixes with the background, and the narrower high-pass reaches about
+  // 2 * realign_high_pass_sigma_px. A wider band drops the face's border, where a small face's
+  // perspective shows most.
+  int realign_border_px = 4;
+  // The joint fit weighs each face by the precision of its alignment, which grows with the
+  // pixels it was aligned on: a face enters with its outline corners and a grid of
+  // round(sqrt(area / fit_point_area_px)) points per side (at least 2) over its template, both
+  // where its homography puts them (area: the face's outline in the frame, pixels). Its inliers
+  // would weigh a face by its feature count instead (a face of the module look has none), and
+  // crowd where its texture is. 5000: a face about 100 x 50 px enters with its corners and
+  // 2 x 2 grid points, one of 300 x 200 px with its corners and 3 x 3.
+  double fit_point_area_px = 5000.0;
 
   absl::Status Validate() const;
 };

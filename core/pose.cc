@@ -26,27 +26,11 @@ struct Solution {
   double rms = 0.0;
 };
 
-double RmsError(const std::vector<cv::Point3d>& object, const std::vector<cv::Point2d>& image,
-                const cv::Matx33d& k, const std::vector<double>& distortion,
-                const Solution& solution) {
-  std::vector<cv::Point2d> projected;
-  cv::projectPoints(object, solution.rvec, solution.tvec, k, distortion, projected);
-  double sum = 0.0;
-  for (size_t i = 0; i < image.size(); ++i) {
-    const cv::Point2d d = projected[i] - image[i];
-    sum += d.dot(d);
-  }
-  return std::sqrt(sum / static_cast<double>(image.size()));
-}
-
 Pose ToPose(const Solution& s) {
+  const RigidTransform motion = FromRodrigues(s.rvec, s.tvec);
   Pose pose;
-  cv::Mat rotation;
-  cv::Rodrigues(s.rvec, rotation);
-  for (int r = 0; r < 3; ++r) {
-    for (int c = 0; c < 3; ++c) pose.rotation(r, c) = rotation.at<double>(r, c);
-    pose.translation_mm[r] = s.tvec.at<double>(r);
-  }
+  pose.rotation = motion.rotation;
+  pose.translation_mm = motion.translation_mm;
   pose.reprojection_px = s.rms;  // On the measured points.
   return pose;
 }
@@ -58,6 +42,31 @@ double RotationAngleDeg(const cv::Matx33d& a, const cv::Matx33d& b) {
   return std::acos(c) * 180.0 / CV_PI;
 }
 
+RigidTransform FromRodrigues(const cv::Mat& rvec, const cv::Mat& tvec) {
+  RigidTransform transform;
+  cv::Mat rotation;
+  cv::Rodrigues(rvec, rotation);
+  for (int r = 0; r < 3; ++r) {
+    for (int c = 0; c < 3; ++c) transform.rotation(r, c) = rotation.at<double>(r, c);
+    transform.translation_mm[r] = tvec.at<double>(r);
+  }
+  return transform;
+}
+
+double RmsReprojectionPx(absl::Span<const cv::Point3d> object, absl::Span<const cv::Point2d> image,
+                         const cv::Matx33d& k, const std::vector<double>& distortion,
+                         const cv::Mat& rvec, const cv::Mat& tvec) {
+  std::vector<cv::Point2d> projected;
+  cv::projectPoints(std::vector<cv::Point3d>(object.begin(), object.end()), rvec, tvec, k,
+                    distortion, projected);
+  double sum = 0.0;
+  for (size_t i = 0; i < image.size(); ++i) {
+    const cv::Point2d d = projected[i] - image[i];
+    sum += d.dot(d);
+  }
+  return std::sqrt(sum / static_cast<double>(image.size()));
+}
+
 // The pose is fitted to the template's outline corners and its inliers' template points where
 // the detection's homography puts them: that homography was refined on every pixel of the face
 // (photometric refinement), which places the face more exactly than the inliers' own frame
@@ -65,12 +74,19 @@ double RotationAngleDeg(const cv::Matx33d& a, const cv::Matx33d& b) {
 // inliers as found in the frame are the measurements the reprojection error and the ambiguity
 // are judged on (the outline where there are no inliers).
 PoseCorrespondences PosePoints(const Detection& detection, const Template& t) {
-  PoseCorrespondences c;
   std::vector<cv::Point2d> template_points = t.outline;
   for (const auto& [template_pt, frame_pt] : detection.inlier_pairs) {
     template_points.emplace_back(template_pt.x, template_pt.y);
-    c.measured_object.push_back(ModulePoint(template_points.back(), t.image_size,
-                                            *t.physical_size));
+  }
+  return PosePointsAt(detection, t, template_points);
+}
+
+PoseCorrespondences PosePointsAt(const Detection& detection, const Template& t,
+                                 absl::Span<const cv::Point2d> template_points) {
+  PoseCorrespondences c;
+  for (const auto& [template_pt, frame_pt] : detection.inlier_pairs) {
+    c.measured_object.push_back(ModulePoint(cv::Point2d(template_pt.x, template_pt.y),
+                                            t.image_size, *t.physical_size));
     c.measured_image.emplace_back(frame_pt.x, frame_pt.y);
   }
   for (const cv::Point2d& p : template_points) {
@@ -174,8 +190,10 @@ absl::StatusOr<Pose> PoseEstimator::Estimate(const Detection& detection, const T
         cv::solvePnPRefineLM(points.fit_object, points.fit_image, k, distortion, s.rvec, s.tvec,
                              criteria);
       }
-      s.fit_rms = RmsError(points.fit_object, points.fit_image, k, distortion, s);
-      s.rms = RmsError(points.measured_object, points.measured_image, k, distortion, s);
+      s.fit_rms =
+          RmsReprojectionPx(points.fit_object, points.fit_image, k, distortion, s.rvec, s.tvec);
+      s.rms = RmsReprojectionPx(points.measured_object, points.measured_image, k, distortion,
+                                s.rvec, s.tvec);
       solutions.push_back(std::move(s));
     }
     std::sort(solutions.begin(), solutions.end(),

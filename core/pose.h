@@ -49,6 +49,16 @@ cv::Point3d ModulePoint(const cv::Point2d& p, cv::Size template_size, const Phys
 // Angle of the rotation from `a` to `b`, degrees.
 double RotationAngleDeg(const cv::Matx33d& a, const cv::Matx33d& b);
 
+// The rigid motion of OpenCV's calib3d (a Rodrigues rotation vector and a translation, 3 x 1
+// doubles, as cv::solvePnPGeneric returns them).
+RigidTransform FromRodrigues(const cv::Mat& rvec, const cv::Mat& tvec);
+
+// RMS reprojection error (pixels) of `object` -> `image` (same length, at least one) under the
+// calib3d motion (rvec, tvec) seen by the pinhole camera matrix `k` with its `distortion`.
+double RmsReprojectionPx(absl::Span<const cv::Point3d> object, absl::Span<const cv::Point2d> image,
+                         const cv::Matx33d& k, const std::vector<double>& distortion,
+                         const cv::Mat& rvec, const cv::Mat& tvec);
+
 // Frame pixels of module-frame points (millimetres) seen by `camera` in `pose`, through its
 // lens (e.g. to draw the module's axes). Internal when OpenCV refuses the input.
 absl::StatusOr<std::vector<cv::Point2d>> ProjectModulePoints(const CameraIntrinsics& camera,
@@ -68,6 +78,11 @@ struct PoseCorrespondences {
 
 // The correspondences of `detection` of template `t`, whose physical_size must be set.
 PoseCorrespondences PosePoints(const Detection& detection, const Template& t);
+
+// The same with `template_points` (template pixels) as the points fitted, where the detection's
+// homography puts them; measured as in PosePoints (the inliers as found, or the fitted points).
+PoseCorrespondences PosePointsAt(const Detection& detection, const Template& t,
+                                 absl::Span<const cv::Point2d> template_points);
 
 class PoseEstimator {
  public:

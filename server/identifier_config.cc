@@ -219,6 +219,8 @@ struct Table<ModulePoseOptions> {
       {"look_min_width_px", &S::look_min_width_px},
       {"realign_faces", &S::realign_faces},
       {"realign_high_pass_sigma_px", &S::realign_high_pass_sigma_px},
+      {"realign_border_px", &S::realign_border_px},
+      {"fit_point_area_px", &S::fit_point_area_px},
   };
 };
 

@@ -95,6 +95,44 @@ class ModulePoseTest : public ::testing::Test {
     return Compose(ToRigidTransform(*m.face_detections[i].pose), Inverse(face->placement));
   }
 
+  // A stream of the module's left side (425 x 180 mm) about 110 px wide, 2.4 m away, seen within
+  // about 10 degrees of straight on while the observer circles slowly, tracked by `identifier`:
+  // per frame after the first `settle`, the module pose's rotation error and ambiguity. The
+  // face's two planar solutions lie some 15-20 degrees apart and explain its points about equally
+  // well, frame by frame.
+  struct StreamPose {
+    double rotation_error_deg;
+    bool ambiguous;
+  };
+  std::vector<StreamPose> Stream(const Identifier& identifier, int frames, int settle) {
+    std::vector<StreamPose> out;
+    absl::StatusOr<std::unique_ptr<Tracker>> tracker =
+        Tracker::Create(&identifier, TrackerOptions());
+    EXPECT_TRUE(tracker.ok()) << tracker.status();
+    if (!tracker.ok()) return out;
+    for (int i = 0; i < frames; ++i) {
+      const RigidTransform truth =
+          bench::LookAt(Eye(83.0 + 0.2 * i, 7.0, 2450.0 - 1.5 * i), {0, 20, 0}, 1.0);
+      std::vector<bench::FaceInView> seen;
+      const cv::Mat frame = bench::RenderModule(box_, scene_camera_, truth, background_, &seen);
+      IdentifyOptions options;
+      options.camera = camera_;
+      options.modules = {module_};
+      absl::StatusOr<TrackedFrame> tracked = (*tracker)->Track(frame, Templates(), options);
+      EXPECT_TRUE(tracked.ok()) << tracked.status();
+      if (!tracked.ok() || i < settle) continue;
+      const std::vector<ModuleDetection>& modules = tracked->result.modules;
+      EXPECT_EQ(modules.size(), 1u) << "frame " << i;
+      if (modules.size() != 1 || !modules.front().module_pose) {
+        ADD_FAILURE() << "frame " << i << " has no module pose";
+        continue;
+      }
+      const Pose& pose = *modules.front().module_pose;
+      out.push_back({RotationErrorDeg(pose.rotation, truth.rotation), pose.ambiguous});
+    }
+    return out;
+  }
+
   bench::BoxModule box_;
   cv::Mat background_;
   std::optional<Identifier> identifier_;
@@ -158,37 +196,56 @@ TEST_F(ModulePoseTest, OneFaceIsCarriedThroughItsPlacement) {
 }
 
 TEST_F(ModulePoseTest, StreamOfAFarFaceSettlesOnItsTruePlanarSolution) {
-  // The module's left side (425 x 180 mm) about 110 px wide, 2.4 m away, seen within about 10
-  // degrees of straight on while the observer circles slowly: the face's two planar solutions
-  // lie some 15-20 degrees apart and explain its points about equally well, frame by frame.
-  absl::StatusOr<std::unique_ptr<Tracker>> tracker =
-      Tracker::Create(&*identifier_, TrackerOptions());
-  ASSERT_TRUE(tracker.ok()) << tracker.status();
-  constexpr int kFrames = 30;
-  constexpr int kSettle = 5;
-  int ambiguous = 0;
+  const std::vector<StreamPose> poses = Stream(*identifier_, 30, 5);
+  ASSERT_EQ(poses.size(), 25u);
   double worst = 0.0;
-  for (int i = 0; i < kFrames; ++i) {
-    const RigidTransform truth =
-        bench::LookAt(Eye(83.0 + 0.2 * i, 7.0, 2450.0 - 1.5 * i), {0, 20, 0}, 1.0);
-    std::vector<bench::FaceInView> seen;
-    const cv::Mat frame = bench::RenderModule(box_, scene_camera_, truth, background_, &seen);
-    IdentifyOptions options;
-    options.camera = camera_;
-    options.modules = {module_};
-    absl::StatusOr<TrackedFrame> tracked = (*tracker)->Track(frame, Templates(), options);
-    ASSERT_TRUE(tracked.ok()) << tracked.status();
-    if (i < kSettle) continue;
-    const std::vector<ModuleDetection>& modules = tracked->result.modules;
-    ASSERT_EQ(modules.size(), 1u) << "frame " << i;
-    ASSERT_TRUE(modules.front().module_pose.has_value()) << "frame " << i;
-    const Pose& pose = *modules.front().module_pose;
-    worst = std::max(worst, RotationErrorDeg(pose.rotation, truth.rotation));
-    ambiguous += pose.ambiguous;
+  int ambiguous = 0;
+  for (const StreamPose& p : poses) {
+    worst = std::max(worst, p.rotation_error_deg);
+    ambiguous += p.ambiguous;
   }
   // Never the other planar solution, and (nearly) never ambiguous after the first frames.
   EXPECT_LT(worst, 3.0);
   EXPECT_LE(ambiguous, 1);
+}
+
+TEST_F(ModulePoseTest, RealignmentBandKeepsAFarFacesBorder) {
+  // The same stream with the realignment's ECC band (ModulePoseOptions::realign_border_px) and
+  // with the detection's wider band (RefinementOptions::border_px): a small face's perspective
+  // shows most at its border, and the wider band leaves that out.
+  IdentifierOptions wide_options;
+  wide_options.module_pose.realign_border_px = wide_options.refinement.border_px;
+  ASSERT_GT(wide_options.module_pose.realign_border_px,
+            IdentifierOptions().module_pose.realign_border_px);
+  absl::StatusOr<Identifier> wide = Identifier::Create(wide_options);
+  ASSERT_TRUE(wide.ok()) << wide.status();
+  const auto mean_error = [](const std::vector<StreamPose>& poses) {
+    double sum = 0.0;
+    for (const StreamPose& p : poses) sum += p.rotation_error_deg;
+    return poses.empty() ? 1e9 : sum / static_cast<double>(poses.size());
+  };
+  const std::vector<StreamPose> narrow_poses = Stream(*identifier_, 20, 5);
+  const std::vector<StreamPose> wide_poses = Stream(*wide, 20, 5);
+  ASSERT_EQ(narrow_poses.size(), 15u);
+  ASSERT_EQ(wide_poses.size(), 15u);
+  std::vector<double> errors;
+  for (const StreamPose& p : narrow_poses) errors.push_back(p.rotation_error_deg);
+  std::sort(errors.begin(), errors.end());
+  // Within a degree in most frames (the face's tilt rests on a fraction of a pixel).
+  EXPECT_LT(errors[errors.size() / 2], 1.0);
+  EXPECT_LT(mean_error(narrow_poses), mean_error(wide_poses))
+      << "narrow band " << mean_error(narrow_poses) << " deg, wide "
+      << mean_error(wide_poses) << " deg";
+}
+
+TEST(ModulePoseOptionsTest, BadOptionsAreRefused) {
+  ModulePoseOptions options;
+  EXPECT_TRUE(options.Validate().ok());
+  options.realign_border_px = -1;
+  EXPECT_TRUE(absl::StrContains(options.Validate().message(), "realign_border_px"));
+  options = ModulePoseOptions();
+  options.fit_point_area_px = 0.0;
+  EXPECT_TRUE(absl::StrContains(options.Validate().message(), "fit_point_area_px"));
 }
 
 TEST_F(ModulePoseTest, MountedCameraGuidanceMatchesTruth) {

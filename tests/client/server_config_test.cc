@@ -87,7 +87,8 @@ TEST(ServerConfig, EveryOptionsBlockHasItsFields) {
       template_views { enabled: true tilts: [1.6, 2.2, 3.4] azimuth_step_deg: 72 }
       pose { ambiguity_ratio: 1.5 same_solution_deg: 1 refine_iterations: 20 }
       lens { max_field_angle_deg: 70 outline_step_px: 6 max_round_trip_px: 0.5 }
-      module_pose { max_face_reprojection_px: 2 refine_iterations: 30 look_for_faces: true }
+      module_pose { max_face_reprojection_px: 2 refine_iterations: 30 look_for_faces: true
+                    realign_border_px: 4 fit_point_area_px: 5000 }
     }
   )");
   absl::StatusOr<std::unique_ptr<ServerProcess>> server =

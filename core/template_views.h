@@ -44,8 +44,12 @@ struct TemplateViewsOptions {
   // 72 / t).
   double azimuth_step_deg = 72.0;
   // Features kept per view: each view adds as many descriptors to match, for a frame that does
-  // not show the template frontally.
-  int features_per_view = 150;
+  // not show the template frontally. 450 against 150: env_steep 9 / 20 (8), 12 / 20 on frames
+  // of seed 777 (9), one more module on env_occluded (and on env_edge of seed 777), the other
+  // rows and every false count unchanged, 0 false detections beside the 100-template crowd;
+  // a frame without the module costs about 12 % more, registration about 15 % more
+  // (bench/harness, bench/microbench BM_PrepareTemplate).
+  int features_per_view = 450;
   // Views are extracted on a pyramid whose base is at most this long side: their budget goes
   // to the scales steep modules are seen at (150-600 px), not to a large template's finest.
   int max_view_side_px = 640;

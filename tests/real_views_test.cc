@@ -243,5 +243,57 @@ TEST_F(RealViewsTest, ExplainSaysWhyAModuleWasNotFound) {
   ExpectFoundWhole(found->detections, box_.size(), truth);
 }
 
+TEST_F(RealViewsTest, FindsSmallerModulesSeenAtSixtyToSeventyDegreesThroughTheirViews) {
+  // Faces 1200-1600 mm away, tilted 64-72 degrees about their horizontal axis: 180-245 px wide
+  // and 55-100 px high. Their views hold enough of their features for them at the default
+  // budget (TemplateViewsOptions::features_per_view); a third of that budget per view finds
+  // fewer of them.
+  struct Case {
+    const char* photo;
+    double distance_mm;
+    double tilt_deg;
+  };
+  const Case cases[] = {{"box.png", 1200.0, 64.0},   {"box.png", 1200.0, 68.0},
+                        {"box.png", 1600.0, 64.0},   {"box.png", 1600.0, 68.0},
+                        {"pic1.png", 1200.0, 64.0},  {"graf1.png", 1200.0, 64.0},
+                        {"graf1.png", 1200.0, 68.0}, {"graf1.png", 1200.0, 72.0}};
+  IdentifierOptions fewer;
+  fewer.template_views.features_per_view = TemplateViewsOptions().features_per_view / 3;
+  absl::StatusOr<Identifier> few = Identifier::Create(fewer);
+  ASSERT_TRUE(few.ok()) << few.status();
+  int found = 0;
+  int found_with_fewer = 0;
+  for (const Case& c : cases) {
+    const cv::Mat image = LoadPhoto(c.photo);
+    ASSERT_FALSE(image.empty()) << c.photo;
+    bench::ModulePose pose;
+    pose.distance_mm = c.distance_mm;
+    pose.tilt_x_deg = c.tilt_deg;
+    pose.roll_deg = 10.0;
+    pose.center_px = {430.0, 400.0};
+    const cv::Matx33d truth = bench::ModuleHomography(bench::CameraModel(),
+                                                      bench::ModuleGeometry(), pose, image.size());
+    const cv::Mat frame = BlurAndNoise(ComposeScene(background_, image, {truth}), 0.0, 2.0, 17);
+    const cv::Point2d center = TrueCenter(image.size(), truth);
+    const auto located = [&](const Identifier& identifier) {
+      absl::StatusOr<Template> t = identifier.PrepareTemplate("m", image);
+      EXPECT_TRUE(t.ok()) << t.status();
+      if (!t.ok()) return false;
+      const Template* templates[] = {&*t};
+      absl::StatusOr<IdentifyResult> result = identifier.Identify(frame, templates, {});
+      EXPECT_TRUE(result.ok()) << result.status();
+      return result.ok() && result->detections.size() == 1 &&
+             cv::norm(result->detections[0].center - center) < kMaxCenterErrorPx;
+    };
+    found += located(*identifier_);
+    found_with_fewer += located(*few);
+  }
+  // Over 48 such faces (box, pic1, graf1 and starry_night at 900, 1200 and 1600 mm, tilted
+  // 60, 64, 68 and 72 degrees) the default found 42, a third of the budget 34 (never one the
+  // default missed); these are 8 of the difference.
+  EXPECT_EQ(found, 8);
+  EXPECT_LE(found_with_fewer, 2);
+}
+
 }  // namespace
 }  // namespace iamri

@@ -49,10 +49,11 @@ absl::StatusOr<cv::Mat> DecodeEncoded(absl::string_view bytes, const DecodeLimit
   }
   cv::Mat decoded;
   try {
-    if (header->format == "JPEG") {
-      absl::StatusOr<cv::Mat> jpeg = DecodeJpegGray(bytes);
-      if (!jpeg.ok()) return jpeg.status();
-      decoded = *std::move(jpeg);
+    if (header->format == "JPEG" || header->format == "PNG") {
+      absl::StatusOr<cv::Mat> own =
+          header->format == "JPEG" ? DecodeJpegGray(bytes) : DecodePngGray(bytes);
+      if (!own.ok()) return own.status();
+      decoded = *std::move(own);
     } else {
       const cv::Mat buffer(1, static_cast<int>(bytes.size()), CV_8UC1,
                            const_cast<char*>(bytes.data()));

@@ -51,7 +51,7 @@ struct PngSource {
 
 void PngRead(png_structp png, png_bytep out, size_t n) {
   auto* source = static_cast<PngSource*>(png_get_io_ptr(png));
-  if (n > source->size - source->at) png_error(png, "the file ends inside the header");
+  if (n > source->size - source->at) png_error(png, "the file ends early");
   std::memcpy(out, source->data + source->at, n);
   source->at += n;
 }
@@ -63,8 +63,12 @@ void PngError(png_structp png, png_const_charp message) {
 
 void PngWarning(png_structp, png_const_charp) {}
 
-// libpng's errors longjmp back here: only trivially destructible locals.
-bool RunPngHeader(absl::string_view b, uint32_t* width, uint32_t* height, char* message) {
+// Reads the header, and when `out` is set decodes the image to 8-bit gray into `out` (16-bit
+// samples cut to 8, a palette expanded, alpha dropped, colour weighted 0.299 R + 0.587 G +
+// 0.114 B: what OpenCV's gray decoding asks of libpng). libpng's errors longjmp back here:
+// only trivially destructible locals.
+bool RunPng(absl::string_view b, uint32_t* width, uint32_t* height, cv::Mat* out,
+            char* message) {
   png_structp png = png_create_read_struct(PNG_LIBPNG_VER_STRING, message, PngError, PngWarning);
   if (png == nullptr) return false;
   png_infop info = png_create_info_struct(png);
@@ -81,6 +85,22 @@ bool RunPngHeader(absl::string_view b, uint32_t* width, uint32_t* height, char* 
   png_read_info(png, info);  // Every chunk before the first IDAT; no pixel.
   *width = png_get_image_width(png, info);
   *height = png_get_image_height(png, info);
+  if (out != nullptr) {
+    const png_byte color = png_get_color_type(png, info);
+    png_set_strip_16(png);
+    png_set_strip_alpha(png);
+    if (color == PNG_COLOR_TYPE_PALETTE) png_set_palette_to_rgb(png);
+    if ((color & PNG_COLOR_MASK_COLOR) == 0) png_set_expand_gray_1_2_4_to_8(png);
+    if ((color & PNG_COLOR_MASK_COLOR) != 0) png_set_rgb_to_gray(png, 1, 0.299, 0.587);
+    const int passes = png_set_interlace_handling(png);
+    png_read_update_info(png, info);
+    out->create(static_cast<int>(*height), static_cast<int>(*width), CV_8UC1);
+    // An interlaced image is read pass by pass into the same rows, which libpng completes.
+    for (int pass = 0; pass < passes; ++pass) {
+      for (int y = 0; y < out->rows; ++y) png_read_row(png, out->ptr(y), nullptr);
+    }
+    png_read_end(png, nullptr);
+  }
   png_destroy_read_struct(&png, &info, nullptr);
   return true;
 }
@@ -88,7 +108,7 @@ bool RunPngHeader(absl::string_view b, uint32_t* width, uint32_t* height, char* 
 absl::StatusOr<ImageHeader> PngHeader(absl::string_view b) {
   char message[kMessageBytes] = "";
   uint32_t width = 0, height = 0;
-  if (!RunPngHeader(b, &width, &height, message)) return Corrupt("PNG", message);
+  if (!RunPng(b, &width, &height, nullptr, message)) return Corrupt("PNG", message);
   return ImageHeader{width, height, "PNG", 0};
 }
 
@@ -319,6 +339,17 @@ absl::StatusOr<ImageHeader> ReadImageHeader(absl::string_view b) {
       "unrecognised image format (%d bytes); send PNG, JPEG, BMP, PNM, WebP or TIFF, or raw "
       "GRAY8 / BGR8 pixels",
       b.size()));
+}
+
+absl::StatusOr<cv::Mat> DecodePngGray(absl::string_view bytes) {
+  char message[kMessageBytes] = "";
+  uint32_t width = 0, height = 0;
+  cv::Mat gray;
+  if (!RunPng(bytes, &width, &height, &gray, message)) {
+    return absl::InvalidArgumentError(
+        absl::StrFormat("could not decode the PNG image: %s", message));
+  }
+  return gray;
 }
 
 absl::StatusOr<cv::Mat> DecodeJpegGray(absl::string_view bytes) {

@@ -4,7 +4,8 @@
 // have no Debian library (OpenCV decodes them itself), so their fixed header fields are read
 // here, the same fields OpenCV's decoders read. JPEG is also decoded here, with libjpeg, so that
 // a truncated or corrupt stream (which libjpeg only warns about, filling the rest with gray) is
-// an error, and EXIF orientation is never applied.
+// an error, and EXIF orientation is never applied; and PNG, with libpng, so that what libpng has
+// to say about a corrupt file is the call's error (it would write it to stderr under OpenCV).
 //
 // Thread-safety: stateless; all functions may be called from any thread.
 #ifndef IAMRI_SERVER_IMAGE_FORMATS_H_
@@ -39,6 +40,11 @@ absl::StatusOr<ImageHeader> ReadImageHeader(absl::string_view bytes);
 // within its last 64 bytes, a JPEG its end-of-image marker (FF D9). InvalidArgument naming the
 // format; OK for the other formats (their decoders stop at the first missing byte).
 absl::Status CheckImageEnd(absl::string_view bytes, const ImageHeader& header);
+
+// Decodes a PNG into 8-bit gray with libpng, as OpenCV would (the caller checks the header's
+// size first). InvalidArgument with libpng's reason for a corrupt or truncated stream; libpng
+// itself writes nothing to stderr.
+absl::StatusOr<cv::Mat> DecodePngGray(absl::string_view bytes);
 
 // Decodes a JPEG into 8-bit gray with libjpeg, ignoring EXIF orientation (the caller checks the
 // header's size first). InvalidArgument for a corrupt or truncated stream (even one libjpeg

@@ -1,6 +1,7 @@
 // The server's domain parts without gRPC: worker pool, image headers and decoding, the
 // template registry's index.
 #include <gtest/gtest.h>
+#include <png.h>
 #include <sys/mman.h>
 #include <sys/resource.h>
 
@@ -9,6 +10,7 @@
 #include <cstdint>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <functional>
 #include <memory>
 #include <opencv2/imgcodecs.hpp>
@@ -554,6 +556,79 @@ TEST(FrameDecoderTest, JpegPixelsAreOpenCvsGrayPixels) {
     ASSERT_EQ(decoded->size(), expected.size());
     EXPECT_EQ(cv::countNonZero(*decoded != expected), 0);
   }
+}
+
+std::string ReadDataFile(const std::string& name) {
+  std::ifstream file(std::string(IAMRI_DATA_DIR) + "/" + name, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(file), std::istreambuf_iterator<char>());
+}
+
+// `gray` as a PNG written by libpng with Adam7 interlacing (OpenCV writes none).
+std::string InterlacedPng(const cv::Mat& gray) {
+  std::string out;
+  png_structp png = png_create_write_struct(PNG_LIBPNG_VER_STRING, nullptr, nullptr, nullptr);
+  png_infop info = png_create_info_struct(png);
+  png_set_write_fn(
+      png, &out,
+      [](png_structp p, png_bytep data, size_t n) {
+        static_cast<std::string*>(png_get_io_ptr(p))->append(reinterpret_cast<char*>(data), n);
+      },
+      nullptr);
+  png_set_IHDR(png, info, static_cast<png_uint_32>(gray.cols), static_cast<png_uint_32>(gray.rows),
+               8, PNG_COLOR_TYPE_GRAY, PNG_INTERLACE_ADAM7, PNG_COMPRESSION_TYPE_DEFAULT,
+               PNG_FILTER_TYPE_DEFAULT);
+  std::vector<png_bytep> rows;
+  for (int y = 0; y < gray.rows; ++y) rows.push_back(const_cast<png_bytep>(gray.ptr(y)));
+  png_set_rows(png, info, rows.data());
+  png_write_png(png, info, PNG_TRANSFORM_IDENTITY, nullptr);
+  png_destroy_write_struct(&png, &info);
+  return out;
+}
+
+// The PNG decoder (libpng, gray output) gives OpenCV's pixels: gray, gray with alpha, a palette,
+// RGB, RGBA, 16-bit gray and colour, interlaced.
+TEST(FrameDecoderTest, PngPixelsAreOpenCvsGrayPixels) {
+  std::vector<std::pair<std::string, std::string>> cases;
+  for (const char* name : {"box.png", "mask.png", "imageTextN.png", "graf1.png", "cards.png"}) {
+    cases.emplace_back(name, ReadDataFile(name));
+  }
+  const cv::Mat box = LoadGray("box.png");
+  cv::Mat deep_gray, deep_color;
+  box.convertTo(deep_gray, CV_16U, 257);
+  cv::imread(std::string(IAMRI_DATA_DIR) + "/graf1.png", cv::IMREAD_COLOR)
+      .convertTo(deep_color, CV_16U, 257.5);
+  cases.emplace_back("16-bit gray", Encode(".png", deep_gray));
+  cases.emplace_back("16-bit colour", Encode(".png", deep_color));
+  cases.emplace_back("interlaced", InterlacedPng(box));
+  for (const auto& [name, bytes] : cases) {
+    ASSERT_FALSE(bytes.empty()) << name;
+    const cv::Mat expected = cv::imdecode(
+        cv::Mat(1, static_cast<int>(bytes.size()), CV_8UC1, const_cast<char*>(bytes.data())),
+        cv::IMREAD_GRAYSCALE);
+    const absl::StatusOr<cv::Mat> decoded = Decode(bytes);
+    ASSERT_TRUE(decoded.ok()) << name << ": " << decoded.status();
+    ASSERT_EQ(decoded->size(), expected.size()) << name;
+    EXPECT_EQ(cv::countNonZero(*decoded != expected), 0) << name;
+  }
+}
+
+// Issue 38 row 12: a PNG whose image data is corrupt (a byte of its IDAT changed) is refused
+// with libpng's reason in the call's error, and nothing is written to stderr (under OpenCV,
+// libpng wrote "libpng error: bad adaptive filter value" there, outside the log's lines, and
+// the call's error said only "truncated or corrupt data").
+TEST(FrameDecoderTest, ACorruptPngSaysWhyInTheCallsErrorNotOnStderr) {
+  std::string bytes = Encode(".png", LoadGray("box.png"));
+  const size_t idat = bytes.find("IDAT");
+  ASSERT_NE(idat, std::string::npos);
+  bytes[idat + 4 + 100] ^= 0x55;
+  ::testing::internal::CaptureStderr();
+  const absl::StatusOr<cv::Mat> decoded = Decode(bytes);
+  const std::string written = ::testing::internal::GetCapturedStderr();
+  EXPECT_EQ(decoded.status().code(), absl::StatusCode::kInvalidArgument);
+  const std::string prefix = "could not decode the PNG image: ";
+  EXPECT_TRUE(absl::StartsWith(decoded.status().message(), prefix)) << decoded.status();
+  EXPECT_GT(decoded.status().message().size(), prefix.size()) << decoded.status();
+  EXPECT_EQ(written, "");
 }
 
 // An APP1 Exif segment holding only the orientation tag (0x0112) with `orientation`.

@@ -18,6 +18,7 @@ targets=("$@")
 [ ${#targets[@]} -gt 0 ] || targets=(frame_decoder template_registration identify_request)
 
 source scripts/compiler-cache.sh
+mkdir -p "$root/build"
 cmake -S . -B "$build" -G Ninja -DCMAKE_CXX_COMPILER=clang++-14 -DCMAKE_BUILD_TYPE=RelWithDebInfo \
   -DIAMRI_FUZZ=ON -DIAMRI_BUILD_TESTS=OFF "${launcher[@]}" > "$build.configure.log" 2>&1 ||
   { cat "$build.configure.log"; exit 1; }

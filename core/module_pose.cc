@@ -223,7 +223,10 @@ struct Instance {
 
 // The joint fit of `faces` seen by `detection_indices` (parallel), by search.estimator from the
 // search's predictions of `module` as well; nullopt when it fails or some face is not explained
-// within the options' bound.
+// within the options' bound. A face alone is judged on the points of its own pose (PosePoints:
+// its outline corners and inliers) fitted alone: the outline corners and grid it is posed on
+// weigh its corners more, and they stray from any planar pose by pixels when the face's image
+// shows a slightly other aspect than its size's, which the face's own pose tolerates.
 std::optional<ModuleFit> FitInstance(const Module& module,
                                      const std::vector<const Template*>& face_templates,
                                      const std::vector<int>& faces,
@@ -242,7 +245,15 @@ std::optional<ModuleFit> FitInstance(const Module& module,
   }
   absl::StatusOr<ModuleFit> fit = search.estimator->Fit(views, starts);
   if (!fit.ok()) return std::nullopt;
-  for (double rms : fit->face_fit_rms) {
+  std::vector<double> judged = fit->face_fit_rms;
+  if (faces.size() == 1) {
+    const FaceView own{module.faces[faces[0]].placement,
+                       PosePoints(detections[detection_indices[0]], *face_templates[faces[0]])};
+    absl::StatusOr<ModuleFit> alone = search.estimator->Fit({own}, starts);
+    if (!alone.ok()) return std::nullopt;
+    judged = alone->face_fit_rms;
+  }
+  for (double rms : judged) {
     if (!(rms <= search.estimator->options().max_face_reprojection_px)) return std::nullopt;
   }
   return *std::move(fit);

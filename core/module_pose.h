@@ -43,7 +43,8 @@ struct Template;  // core/template.h
 
 struct ModulePoseOptions {
   // A face detection joins a module instance when the joint pose of the instance with it
-  // reprojects each of its faces' fitted points within this RMS error (pixels). The fitted
+  // reprojects each of its faces' fitted points within this RMS error (pixels; a face alone, the
+  // points of its own pose, core/pose.h PosePoints). The fitted
   // points follow refined homographies, which one pose explains to a small fraction of a pixel
   // when they belong to one body; a face of another instance (or a false detection) misses by
   // tens of pixels.

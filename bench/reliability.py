@@ -626,7 +626,8 @@ def run_burst(args):
               f"connections, {args.workers} workers: "
               f"answers {dict(codes)}; RSS idle {idle / 1024:.0f} MB, peak {peak / 1024:.0f} MB, "
               f"right after {after_burst / 1024:.0f} MB, {args.settle:.0f} s later "
-              f"{settled / 1024:.0f} MB (connections open), 10 s after the client closed them "
+              f"{settled / 1024:.0f} MB (the client has not closed its connections), 10 s after "
+              f"it closed them "
               f"{gone / 1024:.0f} MB")
         server.stop()
     return 0

@@ -26,6 +26,15 @@ void KeepFreedMemory();
 int64_t FreedHeapBytes();
 void ReleaseFreedMemory();
 
+// While on, memory is given back to the OS as it is freed (glibc's trim threshold lowered to
+// kGiveBackThreshold), the tops of the threads' arenas included, which malloc_trim leaves
+// resident: a thread arena's top only shrinks on a free in that arena (of 64 KiB or more) while
+// it is above the threshold. Off: kept again as KeepFreedMemory() set. A server turns it on
+// while it is idle after a burst (the buffers of the connections gRPC closes then, for one),
+// and off when work comes.
+inline constexpr int kGiveBackThreshold = 1 << 20;
+void GiveBackOnFree(bool on);
+
 }  // namespace iamri
 
 #endif  // IAMRI_CORE_HEAP_H_

@@ -101,7 +101,7 @@ ABSL_FLAG(absl::Duration, handshake_timeout, kDefaults.handshake_timeout,
           "Time a new connection has to finish its TLS handshake and HTTP/2 settings, e.g. 10s.");
 ABSL_FLAG(absl::Duration, max_connection_idle, kDefaults.max_connection_idle,
           "A connection without a call for this long is closed (clients connect again at their "
-          "next call), giving back its place and buffers, e.g. 60s; 0: never.");
+          "next call), giving back its place and buffers, e.g. 30s; 0: never.");
 ABSL_FLAG(bool, reflection, kDefaults.reflection,
           "Serve gRPC server reflection (grpcurl); --noreflection or --reflection=false: not.");
 ABSL_FLAG(std::string, tls_cert, kDefaults.tls.cert_file,

@@ -403,15 +403,25 @@ absl::Status Server::StartConnectionGuard() {
 void Server::StartTrimmer() {
   // Freed heap beyond what the workers keep warm plus this much is given back once the pool
   // has been idle for a check interval: a burst of large frames leaves up to kTrimThreshold per
-  // allocator arena in the heap otherwise.
+  // allocator arena in the heap otherwise. Until work comes, what is freed then goes back at
+  // once (GiveBackOnFree): malloc_trim leaves the threads' arena tops, which shrink only at a
+  // free, such as gRPC's buffers of the connections it closes when idle.
   constexpr int64_t kKeptFreedBytes = int64_t{64} << 20;
   const absl::Duration interval = absl::Seconds(1);
   const int64_t keep = kKeptFreedBytes + options_.warm_heap_bytes * pool_->options().workers;
   trimmer_ = std::thread([this, keep, interval] {
     bool idle_before = false;
+    bool giving_back = false;  // GiveBackOnFree is on.
     while (!stop_trimmer_.WaitForNotificationWithTimeout(interval)) {
       const bool idle = pool_->running() == 0 && pool_->queued() == 0;
-      if (idle && idle_before && FreedHeapBytes() > keep) ReleaseFreedMemory();
+      if (idle && idle_before && FreedHeapBytes() > keep) {
+        ReleaseFreedMemory();
+        // What is freed from now on (the threads' arena tops shrink at their next free) goes
+        // back too, until work comes.
+        if (!giving_back) GiveBackOnFree(giving_back = true);
+      } else if (!idle && giving_back) {
+        GiveBackOnFree(giving_back = false);
+      }
       idle_before = idle;
     }
   });

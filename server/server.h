@@ -120,7 +120,7 @@ class Server {
     // connect again at their next call), so that a connection its client no longer uses does
     // not hold its place under max_connections(_per_peer) and gRPC's buffers for ever; an open
     // stream is a call. Zero: never (gRPC's default).
-    absl::Duration max_connection_idle = absl::Minutes(1);
+    absl::Duration max_connection_idle = absl::Seconds(30);
     // gRPC server reflection (grpcurl, grpc_cli); false: not served.
     bool reflection = true;
     // TLS of the gRPC service (plaintext when not enabled); mutual TLS with a client CA.

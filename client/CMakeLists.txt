@@ -55,8 +55,8 @@ target_link_libraries(iamri-health PRIVATE iamri_cli_common)
 target_link_options(iamri-health PRIVATE LINKER:--as-needed)
 
 # `cmake --install`: the client library (static, with the generated messages it uses), its header
-# and core/types.h with the header it includes, and a CMake package: find_package(iamri CONFIG)
-# and iamri::client.
+# and the headers it includes (core/types.h with core/member_count.h, proto/iamri/template_info.h),
+# and a CMake package: find_package(iamri CONFIG) and iamri::client.
 include(GNUInstallDirs)
 include(CMakePackageConfigHelpers)
 install(TARGETS iamri_client iamri_proto EXPORT iamriTargets
@@ -64,6 +64,8 @@ install(TARGETS iamri_client iamri_proto EXPORT iamriTargets
 install(FILES include/iamri/client.h DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/iamri)
 install(FILES ${PROJECT_SOURCE_DIR}/core/types.h ${PROJECT_SOURCE_DIR}/core/member_count.h
         DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/core)
+install(FILES ${PROJECT_SOURCE_DIR}/proto/iamri/template_info.h
+        DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/proto/iamri)
 set(iamri_cmake_dir ${CMAKE_INSTALL_LIBDIR}/cmake/iamri)
 install(EXPORT iamriTargets NAMESPACE iamri:: DESTINATION ${iamri_cmake_dir})
 configure_package_config_file(${PROJECT_SOURCE_DIR}/cmake/iamriConfig.cmake.in

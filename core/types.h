@@ -368,23 +368,6 @@ struct TrackedFrame {
   bool full_frame_deferred = false;
 };
 
-// A registered template as a template store holds it and clients see it (the server's registry,
-// the client library, the command line).
-struct TemplateInfo {
-  std::string id;
-  std::string display_name;
-  int64_t version = 0;  // 1 at registration, +1 per overwrite.
-  int feature_count = 0;
-  cv::Size image_size;               // Template image, pixels.
-  std::vector<cv::Point2d> outline;  // Template pixels; the image rectangle when none was given.
-  std::optional<PhysicalSize> physical_size;
-  int64_t registered_unix_ms = 0;  // Registration of this version.
-  // Only when asked for (GetTemplate with include_image): the 8-bit gray template image and its
-  // features (template pixels; octave = pyramid level, response = Harris response).
-  cv::Mat image;
-  std::vector<cv::KeyPoint> keypoints;
-};
-
 }  // namespace iamri
 
 #endif  // IAMRI_CORE_TYPES_H_

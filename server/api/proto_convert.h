@@ -12,6 +12,7 @@
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
 #include "core/identifier.h"
+#include "proto/iamri/template_info.h"
 #include "core/tracker.h"
 #include "iamri/v1/frame.pb.h"
 #include "iamri/v1/identification_service.pb.h"

@@ -30,6 +30,7 @@
 #include "absl/strings/string_view.h"
 #include "absl/synchronization/mutex.h"
 #include "core/identifier.h"
+#include "proto/iamri/template_info.h"
 #include "server/store/template_store.h"
 
 namespace iamri::server {

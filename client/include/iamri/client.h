@@ -42,6 +42,7 @@
 #include "absl/status/statusor.h"
 #include "absl/time/time.h"
 #include "core/types.h"
+#include "proto/iamri/template_info.h"
 
 namespace iamri::client {
 
@@ -125,9 +126,9 @@ struct TemplateSpec {
   bool overwrite = false;
 };
 
-// A registered template as the server holds it: iamri::TemplateInfo (core/types.h). A module
-// (its faces placed on registered templates) is an iamri::Module (core/types.h), its version
-// and registration time set by the server.
+// A registered template as the server holds it: iamri::TemplateInfo
+// (proto/iamri/template_info.h). A module (its faces placed on registered templates) is an
+// iamri::Module (core/types.h), its version and registration time set by the server.
 
 enum class ServingStatus { kUnknown, kServing, kNotServing, kServiceUnknown };
 

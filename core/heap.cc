@@ -13,6 +13,8 @@ int64_t FreedHeapBytes() { return static_cast<int64_t>(mallinfo2().fordblks); }
 
 void ReleaseFreedMemory() { malloc_trim(0); }
 
-void GiveBackOnFree(bool on) { mallopt(M_TRIM_THRESHOLD, on ? kGiveBackThreshold : kTrimThreshold); }
+void GiveBackOnFree(bool on) {
+  mallopt(M_TRIM_THRESHOLD, on ? kGiveBackThreshold : kTrimThreshold);
+}
 
 }  // namespace iamri

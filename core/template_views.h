@@ -28,11 +28,11 @@
 namespace iamri {
 
 struct TemplateViewsOptions {
-  // On: the views found 5 more of env_steep's 20 modules (50-75 degrees) and 3 more of 20 on
-  // frames of another seed, two more on env_tilt, one more on env_plain and env_fisheye, and
-  // lost none elsewhere (bench/harness, configs default and no-template-views). Registration
-  // pays their extraction; a frame pays their matching only for a template it does not show
-  // frontally.
+  // On: steep faces (50-75 degrees) the frontal template misses are found through the views,
+  // and no row of the envelope loses a module for them (docs/results.md, the harness's configs
+  // default and no-template-views). Registration pays their extraction; a frame pays their
+  // matching only for a template it does not show frontally (a frame without the module pays
+  // it in full).
   bool enabled = true;
   // The tilts t = 1 / cos(theta) simulated: 1.6 (51 degrees), 2.2 (63 degrees) and 3.4 (73
   // degrees). Faces up to about 45 degrees (t 1.4) match the frontal template, those at 50
@@ -44,11 +44,11 @@ struct TemplateViewsOptions {
   // 72 / t).
   double azimuth_step_deg = 72.0;
   // Features kept per view: each view adds as many descriptors to match, for a frame that does
-  // not show the template frontally. 450 against 150: env_steep 9 / 20 (8), 12 / 20 on frames
-  // of seed 777 (9), one more module on env_occluded (and on env_edge of seed 777), the other
-  // rows and every false count unchanged, 0 false detections beside the 100-template crowd;
-  // a frame without the module costs about 12 % more, registration about 15 % more
-  // (bench/harness, bench/microbench BM_PrepareTemplate).
+  // not show the template frontally. A small steep face holds few true matches, so a larger
+  // budget per view finds more of them (a test pins modules at 60-72 degrees that 150 misses);
+  // a larger one still found no more on held-out frames. The price: more matching for frames
+  // without the module, more extraction at registration (bench/microbench BM_PrepareTemplate,
+  // docs/results.md).
   int features_per_view = 450;
   // Views are extracted on a pyramid whose base is at most this long side: their budget goes
   // to the scales steep modules are seen at (150-600 px), not to a large template's finest.
